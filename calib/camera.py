@@ -1,0 +1,208 @@
+"""Frozen types for what has identity: intrinsics, poses, cameras, rigs, the wand.
+
+Conventions (DESIGN.md): pixels are OpenCV (u right, v down, (0, 0) the centre of the top-left
+pixel); a pose maps world to camera, ``X_cam = R X_world + t``, millimetres; ``dist`` is OpenCV's
+``(k1, k2, p1, p2, k3)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calib.checks import check_array, check_positive
+from calib.rotations import check_matrix
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr = np.array(arr, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Wand:
+    """Three collinear markers A, B, C with ``|AB| = ab_mm`` and ``|BC| = bc_mm``."""
+
+    ab_mm: float
+    bc_mm: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "ab_mm", check_positive(self.ab_mm, "wand |AB| (mm)"))
+        object.__setattr__(self, "bc_mm", check_positive(self.bc_mm, "wand |BC| (mm)"))
+
+    @property
+    def ac_mm(self) -> float:
+        return self.ab_mm + self.bc_mm
+
+    @property
+    def b_fraction(self) -> float:
+        """Position of B along A->C, ``|AB| / |AC|``."""
+        return self.ab_mm / self.ac_mm
+
+    def markers(self, center_mm, direction) -> np.ndarray:
+        """A, B, C (3, 3) for a wand whose A->C midpoint is ``center_mm`` along unit ``direction``."""
+        c = check_array(center_mm, (3,), "center_mm")
+        d = check_array(direction, (3,), "direction")
+        d = d / np.linalg.norm(d)
+        a = c - 0.5 * self.ac_mm * d
+        return np.stack([a, a + self.ab_mm * d, a + self.ac_mm * d])
+
+
+@dataclass(frozen=True, eq=False)
+class Intrinsics:
+    """Pinhole intrinsics with OpenCV distortion ``(k1, k2, p1, p2, k3)``, pixels."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
+
+    def __post_init__(self):
+        object.__setattr__(self, "fx", check_positive(self.fx, "fx"))
+        object.__setattr__(self, "fy", check_positive(self.fy, "fy"))
+        for name in ("cx", "cy"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v}")
+            object.__setattr__(self, name, v)
+        object.__setattr__(self, "dist", _frozen(check_array(self.dist, (5,), "dist")))
+
+    @classmethod
+    def from_focal(cls, f_px: float, width: int, height: int) -> "Intrinsics":
+        """Square pixels, principal point at the image centre ``((w-1)/2, (h-1)/2)``, no distortion."""
+        return cls(f_px, f_px, (width - 1) / 2.0, (height - 1) / 2.0)
+
+    @classmethod
+    def from_K(cls, K, dist=None) -> "Intrinsics":
+        K = check_array(K, (3, 3), "K")
+        if abs(K[0, 1]) > 1e-9 or np.abs(K[2] - [0, 0, 1]).max() > 1e-9 or abs(K[1, 0]) > 1e-9:
+            raise ValueError(f"K must be [[fx,0,cx],[0,fy,cy],[0,0,1]], got {K.tolist()}")
+        return cls(K[0, 0], K[1, 1], K[0, 2], K[1, 2], np.zeros(5) if dist is None else dist)
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def f_px(self) -> float:
+        """Mean focal length in pixels."""
+        return 0.5 * (self.fx + self.fy)
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """World-to-camera rigid transform: ``X_cam = R @ X_world + t`` (mm)."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "R", _frozen(check_matrix(self.R, "R")))
+        object.__setattr__(self, "t", _frozen(check_array(self.t, (3,), "t")))
+
+    @classmethod
+    def identity(cls) -> "Pose":
+        return cls(np.eye(3), np.zeros(3))
+
+    @property
+    def center(self) -> np.ndarray:
+        """Camera centre in world coordinates, ``-R^T t``."""
+        return -self.R.T @ self.t
+
+    def inverse(self) -> "Pose":
+        """The transform in the opposite direction, ``(R^T, -R^T t)``."""
+        return Pose(self.R.T, -self.R.T @ self.t)
+
+    def then(self, other: "Pose") -> "Pose":
+        """Compose: apply ``self`` first, then ``other`` (``X'' = R2 (R1 X + t1) + t2``)."""
+        return Pose(other.R @ self.R, other.R @ self.t + other.t)
+
+    def apply(self, points) -> np.ndarray:
+        """Transform (n, 3) points."""
+        return np.asarray(points, dtype=np.float64) @ self.R.T + self.t
+
+    @property
+    def P(self) -> np.ndarray:
+        """``[R | t]`` (3, 4)."""
+        return np.hstack([self.R, self.t[:, None]])
+
+
+@dataclass(frozen=True, eq=False)
+class CameraSpec:
+    """A camera not yet calibrated: a name and an image size in pixels."""
+
+    name: str
+    width: int
+    height: int
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"camera name must be a non-empty string, got {self.name!r}")
+        for key in ("width", "height"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+                raise ValueError(f"camera {self.name}: {key} must be a positive integer, got {v!r}")
+            object.__setattr__(self, key, int(v))
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """A calibrated camera."""
+
+    name: str
+    width: int
+    height: int
+    intrinsics: Intrinsics
+    pose: Pose
+
+    def __post_init__(self):
+        CameraSpec(self.name, self.width, self.height)  # validates
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+
+    @property
+    def spec(self) -> CameraSpec:
+        return CameraSpec(self.name, self.width, self.height)
+
+    @property
+    def P(self) -> np.ndarray:
+        """Projection matrix ``K [R | t]`` (3, 4), distortion ignored."""
+        return self.intrinsics.K @ self.pose.P
+
+
+@dataclass(frozen=True, eq=False)
+class Rig:
+    """Calibrated cameras in one world frame (``"camera:<name>"`` or ``"origin"``)."""
+
+    cameras: tuple
+    world_frame: str
+
+    def __post_init__(self):
+        cams = tuple(self.cameras)
+        names = [c.name for c in cams]
+        if len(set(names)) != len(names):
+            raise ValueError(f"camera names must be unique, got {names}")
+        object.__setattr__(self, "cameras", cams)
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def __getitem__(self, name: str) -> Camera:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise KeyError(f"no camera {name!r} in rig (cameras: {', '.join(self.names)})")
+
+    def transformed(self, world_from_new: Pose, world_frame: str) -> "Rig":
+        """The same rig expressed in a new world frame.
+
+        ``world_from_new`` maps new-world coordinates to old-world ones.
+        """
+        cams = tuple(
+            Camera(c.name, c.width, c.height, c.intrinsics, world_from_new.then(c.pose)) for c in self.cameras
+        )
+        return Rig(cams, world_frame)

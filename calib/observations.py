@@ -1,0 +1,71 @@
+"""Wand observations in one documented layout.
+
+``uv`` has shape ``(n_cams, n_samples, 3, 2)``: pixel coordinates (OpenCV convention) of markers
+A, B, C of wand sample ``s`` in camera ``c``; NaN where the camera does not see that marker.
+A sample is one instant; ``frames[s]`` is its frame number (or synchronised sample id).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.checks import check_array
+
+MARKERS = ("A", "B", "C")
+
+
+@dataclass(frozen=True, eq=False)
+class WandObservations:
+    """Ordered A, B, C wand markers seen by several cameras over many samples."""
+
+    camera_names: tuple
+    frames: np.ndarray
+    uv: np.ndarray
+
+    def __post_init__(self):
+        names = tuple(self.camera_names)
+        if len(set(names)) != len(names):
+            raise ValueError(f"camera names must be unique, got {list(names)}")
+        frames = np.asarray(self.frames)
+        if frames.ndim != 1:
+            raise ValueError(f"frames must be 1-D, got shape {frames.shape}")
+        uv = check_array(self.uv, (len(names), frames.shape[0], 3, 2), "uv", finite=False)
+        if np.any(np.isinf(uv)):
+            raise ValueError("uv must not contain infinities (use NaN for missing)")
+        uv = uv.copy()
+        uv.setflags(write=False)
+        frames = frames.copy()
+        frames.setflags(write=False)
+        object.__setattr__(self, "camera_names", names)
+        object.__setattr__(self, "frames", frames)
+        object.__setattr__(self, "uv", uv)
+
+    @property
+    def n_cams(self) -> int:
+        return len(self.camera_names)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.frames.shape[0])
+
+    def seen(self) -> np.ndarray:
+        """(n_cams, n_samples) bool: the camera sees all three markers of the sample."""
+        return np.all(np.isfinite(self.uv), axis=(2, 3))
+
+    def index(self, name: str) -> int:
+        try:
+            return self.camera_names.index(name)
+        except ValueError:
+            raise KeyError(f"no camera {name!r} in observations (cameras: {', '.join(self.camera_names)})") from None
+
+    def shared(self, i: int, j: int) -> np.ndarray:
+        """Indices of samples where cameras ``i`` and ``j`` both see all three markers."""
+        s = self.seen()
+        return np.flatnonzero(s[i] & s[j])
+
+    def subset(self, names) -> "WandObservations":
+        """The observations of the named cameras only, in that order."""
+        idx = [self.index(n) for n in names]
+        return WandObservations(tuple(names), self.frames, self.uv[idx])

@@ -1,0 +1,85 @@
+"""Rotations: Rodrigues vectors and the paper's Euler convention.
+
+The paper (Fu, Quan, Cai, Tables 1 and 3) writes ``R = Rz(phi) . Ry(theta) . Rx(psi)``:
+psi about x, theta about y, phi about z, applied to column vectors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib.checks import check_array
+
+
+def check_matrix(R, name: str = "R", tol: float = 1e-6) -> np.ndarray:
+    """Return ``R`` as a (3, 3) float64 rotation matrix, or raise ValueError.
+
+    A matrix is accepted when ``|R^T R - I| <= tol`` and ``det R > 0``.
+    """
+    R = check_array(R, (3, 3), name)
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    if err > tol or np.linalg.det(R) <= 0:
+        raise ValueError(f"{name} is not a rotation matrix (|R^T R - I| = {err:.2e}, det = {np.linalg.det(R):.3f})")
+    return R
+
+
+def cross_matrix(v) -> np.ndarray:
+    """Skew-symmetric ``[v]x`` with ``[v]x w = v x w``."""
+    x, y, z = np.asarray(v, dtype=np.float64)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def matrix_from_rotvec(rvec) -> np.ndarray:
+    """Rotation matrix from a Rodrigues vector (axis * angle in radians)."""
+    r = check_array(rvec, (3,), "rvec")
+    theta = float(np.linalg.norm(r))
+    K = cross_matrix(r)
+    if theta < 1e-8:
+        # second-order series: R = I + K + K^2/2, exact to O(theta^3)
+        return np.eye(3) + K + 0.5 * (K @ K)
+    return np.eye(3) + (np.sin(theta) / theta) * K + ((1.0 - np.cos(theta)) / theta**2) * (K @ K)
+
+
+def rotvec_from_matrix(R) -> np.ndarray:
+    """Rodrigues vector of a rotation matrix, angle in [0, pi]."""
+    R = check_matrix(R)
+    cos_t = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    theta = float(np.arccos(cos_t))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-6:
+        return 0.5 * w
+    if np.pi - theta < 1e-4:
+        # near pi: axis from the symmetric part, R + I = 2 a a^T (up to O(pi - theta))
+        B = 0.5 * (R + np.eye(3))
+        k = int(np.argmax(np.diag(B)))
+        axis = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
+        if axis @ w < 0:
+            axis = -axis
+        return axis / np.linalg.norm(axis) * theta
+    return w * (theta / (2.0 * np.sin(theta)))
+
+
+def matrix_from_euler_paper(psi: float, theta: float, phi: float) -> np.ndarray:
+    """``R = Rz(phi) Ry(theta) Rx(psi)``, angles in radians (the paper's Table 1 convention)."""
+    cx, sx = np.cos(psi), np.sin(psi)
+    cy, sy = np.cos(theta), np.sin(theta)
+    cz, sz = np.cos(phi), np.sin(phi)
+    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def euler_paper_from_matrix(R) -> np.ndarray:
+    """``(psi, theta, phi)`` in radians with ``R = Rz(phi) Ry(theta) Rx(psi)``, theta in [-pi/2, pi/2]."""
+    R = check_matrix(R)
+    theta = np.arcsin(np.clip(-R[2, 0], -1.0, 1.0))
+    psi = np.arctan2(R[2, 1], R[2, 2])
+    phi = np.arctan2(R[1, 0], R[0, 0])
+    return np.array([psi, theta, phi])
+
+
+def rotation_angle_deg(R_a, R_b) -> float:
+    """Angle in degrees of the rotation ``R_a^T R_b`` (0 when equal)."""
+    D = np.asarray(R_a).T @ np.asarray(R_b)
+    return float(np.degrees(np.arccos(np.clip((np.trace(D) - 1.0) / 2.0, -1.0, 1.0))))

@@ -1,0 +1,56 @@
+"""Linear (DLT) triangulation over two or more views (Hartley & Zisserman sec. 12.2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib.checks import check_array
+
+
+def triangulate_dlt(projections, points_2d) -> np.ndarray:
+    """Triangulate points seen in several views by the homogeneous DLT.
+
+    Parameters
+    ----------
+    projections : (k, 3, 4) array_like
+        Projection matrices mapping world homogeneous points to the coordinates of ``points_2d``
+        (``K [R | t]`` for pixels, ``[R | t]`` for normalised coordinates).
+    points_2d : (k, n, 2) array_like
+        Image points per view; NaN marks a view that does not see the point.
+
+    Returns
+    -------
+    (n, 3) float64
+        World points; NaN where fewer than two views see the point.
+
+    Notes
+    -----
+    Each view contributes rows ``u P3 - P1`` and ``v P3 - P2``; the rows are normalised to unit
+    length so that views with large coordinates do not dominate, then the smallest right singular
+    vector is taken. Exact for noise-free data.
+    """
+    P = check_array(projections, (-1, 3, 4), "projections")
+    x = np.asarray(points_2d, dtype=np.float64)
+    if x.ndim != 3 or x.shape[0] != P.shape[0] or x.shape[2] != 2:
+        raise ValueError(f"points_2d must have shape ({P.shape[0]}, n, 2), got {x.shape}")
+    k, n, _ = x.shape
+    seen = np.all(np.isfinite(x), axis=2)  # (k, n)
+    xs = np.where(seen[..., None], x, 0.0)
+    # rows (k, n, 2, 4)
+    r1 = xs[..., 0, None] * P[:, None, 2, :] - P[:, None, 0, :]
+    r2 = xs[..., 1, None] * P[:, None, 2, :] - P[:, None, 1, :]
+    A = np.stack([r1, r2], axis=2)
+    A = A / np.maximum(np.linalg.norm(A, axis=-1, keepdims=True), 1e-300)
+    A = A * seen[..., None, None]
+    A = np.transpose(A, (1, 0, 2, 3)).reshape(n, 2 * k, 4)
+    _, _, Vt = np.linalg.svd(A)
+    Xh = Vt[:, -1, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = Xh[:, :3] / Xh[:, 3:4]
+    X[seen.sum(axis=0) < 2] = np.nan
+    return X
+
+
+def triangulate_two_view(P_i, P_j, x_i, x_j) -> np.ndarray:
+    """Two-view convenience wrapper: ``x_i``, ``x_j`` (n, 2) -> (n, 3)."""
+    return triangulate_dlt(np.stack([P_i, P_j]), np.stack([np.asarray(x_i, float), np.asarray(x_j, float)]))
