@@ -28,12 +28,18 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
     Each view contributes rows ``u P3 - P1`` and ``v P3 - P2``; the rows are normalised to unit
     length so that views with large coordinates do not dominate, then the smallest right singular
     vector is taken. Exact for noise-free data.
+
+    The world is first conditioned (H&Z sec. 4.4.4): translated to the centroid of the camera
+    centres and scaled by their spread. Without it, millimetre translations make the fourth
+    column of every ``P`` hundreds of times larger than the others and the homogeneous solution
+    degrades by orders of magnitude under pixel noise.
     """
     P = check_array(projections, (-1, 3, 4), "projections")
     x = np.asarray(points_2d, dtype=np.float64)
     if x.ndim != 3 or x.shape[0] != P.shape[0] or x.shape[2] != 2:
         raise ValueError(f"points_2d must have shape ({P.shape[0]}, n, 2), got {x.shape}")
     k, n, _ = x.shape
+    P = P @ _conditioning(P)
     seen = np.all(np.isfinite(x), axis=2)  # (k, n)
     xs = np.where(seen[..., None], x, 0.0)
     # rows (k, n, 2, 4)
@@ -47,8 +53,24 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
     Xh = Vt[:, -1, :]
     with np.errstate(divide="ignore", invalid="ignore"):
         X = Xh[:, :3] / Xh[:, 3:4]
+    H = _conditioning(np.asarray(projections, dtype=np.float64))
+    X = X * H[0, 0] + H[:3, 3]
     X[seen.sum(axis=0) < 2] = np.nan
     return X
+
+
+def _conditioning(P: np.ndarray) -> np.ndarray:
+    """``H`` (4, 4) with ``X_world = s X' + m``: m, s the centroid and spread of the centres."""
+    M, p4 = P[:, :, :3], P[:, :, 3]
+    C = -np.linalg.solve(M, p4[..., None])[..., 0]
+    m = C.mean(axis=0)
+    s = float(np.sqrt(np.mean(np.sum((C - m) ** 2, axis=1))))
+    if not np.isfinite(s) or s <= 0:
+        s = 1.0
+    H = np.eye(4)
+    H[:3, :3] *= s
+    H[:3, 3] = m
+    return H
 
 
 def triangulate_two_view(P_i, P_j, x_i, x_j) -> np.ndarray:

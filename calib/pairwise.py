@@ -1,0 +1,171 @@
+"""Calibration of one camera pair by the paper's method (Fu, Quan, Cai, sec. 3).
+
+8-point F -> Hartley focal lengths (or, when degenerate, a field-of-view search) -> essential
+decomposition -> wand-length scale -> Levenberg-Marquardt on cost (6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from calib.camera import CameraSpec, Pose, Wand
+from calib.errors import CalibrationError
+from calib.essential import decompose_essential, essential_from_fundamental, wand_scale
+from calib.focal import FocalEstimate, focal_hartley
+from calib.fundamental import fundamental_8point, fundamental_ransac
+from calib.rotations import cross_matrix, matrix_from_rotvec, rotvec_from_matrix
+from calib.triangulation import triangulate_dlt
+
+
+def image_center(spec: CameraSpec) -> np.ndarray:
+    """``((w - 1) / 2, (h - 1) / 2)``: the principal point the paper assumes."""
+    return np.array([(spec.width - 1) / 2.0, (spec.height - 1) / 2.0])
+
+
+def focal_from_fov(width_px: int, fov_deg: float) -> float:
+    """Focal length (px) of a horizontal field of view."""
+    return width_px / (2.0 * np.tan(np.radians(fov_deg) / 2.0))
+
+
+def cost6_residuals(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
+                    rho1: float, rho2: float) -> np.ndarray:
+    """Residual vector of the paper's cost (6); ``sum(r**2)`` is the cost.
+
+    Parameters
+    ----------
+    x : (8,)
+        ``(f_i, f_j, rvec (3), t (3))`` with ``X_j = R(rvec) X_i + t`` in mm.
+    c_i, c_j : (n, 3, 2)
+        Principal-point-centred pixel coordinates of A, B, C in each camera.
+
+    Notes
+    -----
+    Per sample: ``g1 = |AB| - L1``, ``g2 = |BC| - L2``, ``g3 = |AC| - L`` (weight rho1) and the
+    collinearity ``g4 = |AC| - |AB| - |BC|`` (weight rho2); per point the algebraic epipolar
+    residual ``g5 = x_j^T K_j^-T [t]x R K_i^-1 x_i`` (weight rho2). METHOD.md step 6.
+    """
+    f_i, f_j = x[0], x[1]
+    R = matrix_from_rotvec(x[2:5])
+    t = x[5:8]
+    n = c_i.shape[0]
+    y_i = c_i.reshape(-1, 2) / f_i
+    y_j = c_j.reshape(-1, 2) / f_j
+    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
+    X = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), np.stack([y_i, y_j])).reshape(n, 3, 3)
+    ab = np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
+    bc = np.linalg.norm(X[:, 2] - X[:, 1], axis=1)
+    ac = np.linalg.norm(X[:, 2] - X[:, 0], axis=1)
+    E = cross_matrix(t) @ R
+    hi = np.column_stack([y_i, np.ones(len(y_i))])
+    hj = np.column_stack([y_j, np.ones(len(y_j))])
+    g5 = np.sum(hj * (hi @ E.T), axis=1)
+    s1, s2 = np.sqrt(rho1), np.sqrt(rho2)
+    return np.concatenate([s1 * (ab - wand.ab_mm), s1 * (bc - wand.bc_mm), s1 * (ac - wand.ac_mm),
+                           s2 * (ac - ab - bc), s2 * g5])
+
+
+@dataclass(frozen=True, eq=False)
+class PairResult:
+    """A calibrated pair: ``j_from_i`` pose (mm), focal lengths (px), cost (6) at the optimum."""
+
+    f_i: float
+    f_j: float
+    j_from_i: Pose
+    cost: float
+    focal_source: str
+    hartley: FocalEstimate
+    inlier_samples: np.ndarray
+
+
+def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
+                 rho1: float = 1500.0, rho2: float = 1.0) -> tuple[float, float, Pose, float]:
+    """Levenberg-Marquardt on cost (6) from a start; returns ``(f_i, f_j, pose, cost)``."""
+    x0 = np.concatenate([[f_i, f_j], rotvec_from_matrix(j_from_i.R), j_from_i.t])
+    res = least_squares(cost6_residuals, x0, method="lm", args=(c_i, c_j, wand, rho1, rho2),
+                        x_scale="jac", ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=4000)
+    x = res.x
+    if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:
+        raise CalibrationError("cost (6) refinement diverged")
+    return float(x[0]), float(x[1]), Pose(matrix_from_rotvec(x[2:5]), x[5:8]), float(2.0 * res.cost)
+
+
+def _start_from_focal(F: np.ndarray, f_i: float, f_j: float, c_i, c_j, wand: Wand) -> Pose:
+    E = essential_from_fundamental(F, np.diag([f_i, f_i, 1.0]), np.diag([f_j, f_j, 1.0]))
+    y_i, y_j = c_i / f_i, c_j / f_j
+    pose, _ = decompose_essential(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
+    lam = wand_scale(pose, y_i, y_j, wand.ac_mm)
+    return Pose(pose.R, lam * pose.t)
+
+
+def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wand, *,
+                   rho1: float = 1500.0, rho2: float = 1.0, robust: bool = True,
+                   fov_range_deg: tuple = (30.0, 120.0), n_fov: int = 10, min_axis_gap_px: float | None = None,
+                   rng: np.random.Generator | None = None) -> PairResult:
+    """Calibrate cameras i and j from the wand samples both see.
+
+    Parameters
+    ----------
+    uv_i, uv_j : (n, 3, 2)
+        Pixel coordinates of A, B, C in each camera, the same n samples, n >= 3 (8 points).
+    spec_i, spec_j : CameraSpec
+        Image sizes; the principal point is taken at the image centre (the paper's assumption).
+    robust : bool
+        RANSAC (Sampson distance 3 px) before the 8-point fit; outlying samples are dropped.
+    fov_range_deg, n_fov : the field-of-view grid searched when Hartley's focal is unusable.
+    min_axis_gap_px : below this distance between principal point j and the epipolar line of
+        principal point i the pair counts as degenerate (default 2 % of image j's diagonal).
+
+    Returns
+    -------
+    PairResult
+        ``focal_source`` is ``"hartley"`` when the linear focal lengths were used as the start,
+        ``"fov-search"`` when the pair was degenerate (optical axes nearly coplanar, f^2 < 0 or
+        f outside the field-of-view range) and the start with the lowest refined cost (6) among
+        the grid (and Hartley's, if plausible) won.
+    """
+    uv_i = np.asarray(uv_i, dtype=np.float64)
+    uv_j = np.asarray(uv_j, dtype=np.float64)
+    if uv_i.shape != uv_j.shape or uv_i.ndim != 3 or uv_i.shape[1:] != (3, 2):
+        raise ValueError(f"uv_i and uv_j must both have shape (n, 3, 2), got {uv_i.shape} and {uv_j.shape}")
+    n = uv_i.shape[0]
+    if n < 3:
+        raise CalibrationError(f"cameras {spec_i.name} and {spec_j.name} share {n} wand samples, need at least 3")
+    c_i = uv_i - image_center(spec_i)
+    c_j = uv_j - image_center(spec_j)
+    keep = np.ones(n, dtype=bool)
+    if robust and n >= 8:
+        rr = fundamental_ransac(c_i.reshape(-1, 2), c_j.reshape(-1, 2), rng or np.random.default_rng(0),
+                                threshold_px=3.0, groups=np.repeat(np.arange(n), 3))
+        keep = rr.inliers.reshape(n, 3).all(axis=1)
+        if keep.sum() < 3:
+            raise CalibrationError(f"cameras {spec_i.name}, {spec_j.name}: fewer than 3 wand samples agree with "
+                                   "one epipolar geometry; check the marker ordering and synchronisation")
+        c_i, c_j = c_i[keep], c_j[keep]
+    F = fundamental_8point(c_i.reshape(-1, 2), c_j.reshape(-1, 2))
+    h = focal_hartley(F)
+    fmin = min(focal_from_fov(s.width, fov_range_deg[1]) for s in (spec_i, spec_j))
+    fmax = max(focal_from_fov(s.width, fov_range_deg[0]) for s in (spec_i, spec_j))
+    gap_min = 0.02 * np.hypot(spec_j.width, spec_j.height) if min_axis_gap_px is None else min_axis_gap_px
+    plausible = all(np.isfinite(f) and fmin <= f <= fmax for f in (h.f_i, h.f_j))
+    starts = []
+    if plausible:
+        starts.append(("hartley", h.f_i, h.f_j))
+    if not plausible or h.axis_gap_px < gap_min:
+        fovs = np.linspace(fov_range_deg[0], fov_range_deg[1], n_fov)
+        starts += [("fov-search", focal_from_fov(spec_i.width, a), focal_from_fov(spec_j.width, a)) for a in fovs]
+    best = None
+    for source, f_i0, f_j0 in starts:
+        try:
+            pose0 = _start_from_focal(F, f_i0, f_j0, c_i, c_j, wand)
+            f_i, f_j, pose, cost = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2)
+        except CalibrationError:
+            continue
+        if best is None or cost < best.cost:
+            best = PairResult(f_i, f_j, pose, cost, source, h, np.flatnonzero(keep))
+    if best is None:
+        raise CalibrationError(f"cameras {spec_i.name}, {spec_j.name}: no focal length start led to a valid "
+                               "pair calibration; the shared wand samples may be too few or too noisy")
+    return best

@@ -1,0 +1,255 @@
+"""The calibrate stage: work folder in, ``rig.json`` and ``report.json`` out.
+
+``run_calibrate`` loads ``cameras.json`` and ``observations.csv``, calibrates with
+:func:`calib.paper.calibrate_paper`, evaluates with :func:`calib.evaluate.evaluate_rig`, writes
+``OUT/report.json`` and then ``OUT/rig.json`` (both atomically, ``rig.json`` last and only on
+success) and returns the report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from pathlib import Path
+
+from calib import paper
+from calib.camera import Wand
+from calib.evaluate import evaluate_rig
+from calib.observations import WandObservations
+from pipeline.io import read_cameras_json, read_observations_csv, rig_to_dict, write_json_atomic
+
+__all__ = ["METHODS", "REPORT_FORMAT", "find_work_files", "run_calibrate", "build_report",
+           "format_calibration_summary"]
+
+log = logging.getLogger(__name__)
+
+METHODS = ("paper", "bundle")
+REPORT_FORMAT = "wandcal-report/1"
+
+
+def find_work_files(input_dir) -> tuple[Path, Path]:
+    """``(cameras.json, observations.csv)`` paths of a work folder.
+
+    Raises
+    ------
+    ValueError
+        If ``input_dir`` is not a folder or holds no ``observations.csv`` (with a hint when it
+        holds ``blobs.csv`` instead, whose wand detection is not implemented yet). A missing
+        ``cameras.json`` is reported by :func:`pipeline.io.read_cameras_json`.
+    """
+    folder = Path(input_dir)
+    if not folder.exists():
+        raise ValueError(f"{folder}: no such folder")
+    if not folder.is_dir():
+        raise ValueError(f"{folder}: expected a work folder holding cameras.json and observations.csv")
+    obs_path = folder / "observations.csv"
+    if not obs_path.exists():
+        if (folder / "blobs.csv").exists():
+            raise ValueError(f"{folder}: has blobs.csv but no observations.csv; wand detection and A/B/C "
+                             "ordering of blobs.csv is not implemented yet")
+        raise ValueError(f"{folder}: no observations.csv (calibrating a frames folder needs `wandcal detect`, "
+                         "which is not implemented yet)")
+    return folder / "cameras.json", obs_path
+
+
+def _finite(x):
+    """``float(x)``, or ``None`` for NaN/inf so that the report stays strict JSON."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _components(edges) -> dict:
+    """Camera name -> set of names in its connected component of the view graph."""
+    adjacent = {}
+    for a, b, _ in edges:
+        adjacent.setdefault(a, set()).add(b)
+        adjacent.setdefault(b, set()).add(a)
+    comp = {}
+    for start in adjacent:
+        if start in comp:
+            continue
+        seen, todo = {start}, [start]
+        while todo:
+            for nb in adjacent[todo.pop()] - seen:
+                seen.add(nb)
+                todo.append(nb)
+        for name in seen:
+            comp[name] = seen
+    return comp
+
+
+def _left_out(obs: WandObservations, names, result, min_shared: int) -> list[dict]:
+    """Every camera of ``names`` missing from the calibrated rig, with the reason."""
+    seen = obs.seen()
+    comp = _components(result.graph.edges)
+    out = []
+    for name in names:
+        if name in result.rig.names:
+            continue
+        k = obs.index(name)
+        n_seen = int(seen[k].sum())
+        best = max((int((seen[k] & seen[j]).sum()) for j in range(obs.n_cams) if j != k), default=0)
+        if n_seen == 0:
+            reason = "sees all three markers A, B, C in no frame"
+        elif best < min_shared:
+            reason = (f"shares at most {best} wand samples with any other camera (min_shared = {min_shared}): "
+                      "wave the wand where it overlaps the others")
+        elif name in comp:
+            others = ", ".join(sorted(comp[name] - {name}))
+            reason = (f"its view-graph component ({others}) does not reach the reference camera "
+                      f"{result.reference}: wave the wand where the two groups overlap")
+        else:
+            reason = "left out of the view graph by the calibration"
+        out.append({"camera": name, "n_frames": n_seen, "reason": reason})
+    return out
+
+
+def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, method: str,
+                 config, inputs: dict) -> dict:
+    """The ``report.json`` object of a calibration.
+
+    Parameters
+    ----------
+    obs : WandObservations
+        All observations that were read.
+    names : sequence of str
+        Every camera of ``cameras.json``.
+    wand : Wand
+    result : calib.paper.PaperCalibration
+    evaluation : calib.evaluate.RigEvaluation
+        Of ``result.rig`` on ``obs``.
+    method : str
+    config : dataclass
+        The resolved configuration of the method.
+    inputs : dict
+        Paths of the files read, as strings.
+
+    Returns
+    -------
+    dict
+        Strict-JSON-ready (NaN becomes ``None``): overall ``reproj_rms_px``, ``wand_score_pct``,
+        ``wand_mean_mm``, ``n_samples``; ``cameras`` (name -> ``n_frames``, ``reproj_rms_px``,
+        ``focal_px``, ``principal_point_px``); ``left_out`` (camera, n_frames, reason); ``graph``
+        (``edges`` as ``{"cameras": [a, b], "n_shared": M}``, ``paths``, ``left_out``); ``pairs``
+        (focal estimates, ``focal_source``, ``cost``); ``rejected`` (empty until bundle adjustment).
+    """
+    cameras = {}
+    for cam, n_frames, rms in zip(result.rig.cameras, evaluation.n_frames, evaluation.reproj_rms_px):
+        intr = cam.intrinsics
+        cameras[cam.name] = {"n_frames": int(n_frames), "reproj_rms_px": _finite(rms), "focal_px": intr.f_px,
+                             "principal_point_px": [intr.cx, intr.cy], "width": cam.width,
+                             "height": cam.height}
+    graph = result.graph
+    pairs = [{"cameras": [p.cam_i, p.cam_j], "n_shared": int(p.n_shared),
+              "focal_px": {p.cam_i: _finite(p.f_i), p.cam_j: _finite(p.f_j)},
+              "focal_source": p.focal_source, "cost": _finite(p.cost)} for p in result.pairs]
+    return {
+        "format": REPORT_FORMAT,
+        "method": method,
+        "reference": result.reference,
+        "world_frame": result.rig.world_frame,
+        "wand": {"ab_mm": wand.ab_mm, "bc_mm": wand.bc_mm},
+        "inputs": dict(inputs),
+        "n_samples": int(evaluation.n_samples),
+        "n_samples_read": obs.n_samples,
+        "reproj_rms_px": _finite(evaluation.overall_reproj_rms_px),
+        "wand_score_pct": _finite(evaluation.wand_score_pct),
+        "wand_mean_mm": _finite(evaluation.wand_mean_mm),
+        "cameras": cameras,
+        "left_out": _left_out(obs, names, result, getattr(config, "min_shared", 0)),
+        "graph": {"edges": [{"cameras": [a, b], "n_shared": int(n)} for a, b, n in graph.edges],
+                  "paths": {k: list(v) for k, v in graph.paths.items()},
+                  "left_out": list(graph.left_out)},
+        "pairs": pairs,
+        "rejected": [],
+        "config": dataclasses.asdict(config),
+    }
+
+
+def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "paper", reference: str | None = None,
+                  config=None) -> dict:
+    """Calibrate the rig of a work folder and write ``OUT/rig.json`` and ``OUT/report.json``.
+
+    Parameters
+    ----------
+    input_dir : str or Path
+        Work folder holding ``cameras.json`` and ``observations.csv``.
+    out_dir : str or Path
+        Output folder, created if needed (only once the calibration has succeeded).
+    wand : Wand
+        Marker spacings in mm.
+    method : {"paper"}
+        ``"bundle"`` is reserved and not implemented yet.
+    reference : str, optional
+        Camera whose frame is the world frame; by default the method chooses.
+    config : calib.paper.PaperConfig, optional
+        Defaults to ``PaperConfig()``.
+
+    Returns
+    -------
+    dict
+        The report written to ``report.json`` (see :func:`build_report`).
+
+    Raises
+    ------
+    ValueError
+        Bad input: unknown or unimplemented method, bad argument types, a reference camera that is
+        not in ``cameras.json``, or any problem reading the files (message names the file, line,
+        camera or key).
+    calib.CalibrationError
+        The data are valid but too weak to calibrate. Nothing is written in either case.
+    """
+    if method == "bundle":
+        raise ValueError("--method bundle is not implemented yet; use --method paper")
+    if method != "paper":
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if not isinstance(wand, Wand):
+        raise ValueError(f"wand must be a calib.camera.Wand, got {type(wand).__name__}")
+    config = paper.PaperConfig() if config is None else config
+    if not isinstance(config, paper.PaperConfig):
+        raise ValueError(f"config must be a calib.paper.PaperConfig for method paper, got {type(config).__name__}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"{out_dir}: exists and is not a folder")
+
+    cameras_path, obs_path = find_work_files(input_dir)
+    specs = read_cameras_json(cameras_path)
+    obs = read_observations_csv(obs_path, specs)
+    names = [s.name for s in specs]
+    if reference is not None and reference not in names:
+        raise ValueError(f"{cameras_path}: reference camera {reference!r} is not one of {', '.join(names)}")
+    log.info("calibrating %d cameras from %d samples (method %s)", len(specs), obs.n_samples, method)
+
+    result = paper.calibrate_paper(obs, specs, wand, reference, config)
+    evaluation = evaluate_rig(result.rig, obs)
+    report = build_report(obs, names, wand, result, evaluation, method, config,
+                          {"cameras": str(cameras_path), "observations": str(obs_path)})
+    rig = rig_to_dict(result.rig, wand)
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out_dir / "report.json", report)
+    write_json_atomic(out_dir / "rig.json", rig)
+    log.info("wrote %s and %s", out_dir / "rig.json", out_dir / "report.json")
+    return report
+
+
+def _fmt(x, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_calibration_summary(report: dict) -> str:
+    """A few lines for people: per-camera frames, RMS and focal, overall RMS and wand score."""
+    cams = report["cameras"]
+    width = max([len("camera")] + [len(n) for n in cams])
+    lines = [f"{len(cams)} cameras calibrated (method {report['method']}, reference {report['reference']}, "
+             f"{report['n_samples']} samples)",
+             f"{'camera':<{width}}  n_frames  reproj_rms_px  focal_px"]
+    for name, c in cams.items():
+        lines.append(f"{name:<{width}}  {c['n_frames']:>8d}  {_fmt(c['reproj_rms_px'], '.3f'):>13}  "
+                     f"{_fmt(c['focal_px'], '.1f'):>8}")
+    lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px; wand score "
+                 f"{_fmt(report['wand_score_pct'], '.3f')} % (mean |AC| {_fmt(report['wand_mean_mm'], '.2f')} mm)")
+    for item in report["left_out"]:
+        lines.append(f"left out {item['camera']}: {item['reason']}")
+    return "\n".join(lines)

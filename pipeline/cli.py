@@ -1,0 +1,158 @@
+"""The ``wandcal`` command line: argument parsing only; every subcommand calls a ``run_<stage>``.
+
+Exit codes (DESIGN.md): 0 success; 2 bad input (one line ``wandcal: error: <message>`` on stderr,
+no traceback); 1 valid data too weak to calibrate (:class:`calib.CalibrationError`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import logging
+import math
+import sys
+from pathlib import Path
+
+from calib.camera import Wand
+from calib.errors import CalibrationError
+
+__all__ = ["main", "build_parser", "parse_wand"]
+
+_WAND_HELP = "--wand must be two positive numbers AB,BC in mm (e.g. --wand 70,140)"
+
+
+class _StageMissing(Exception):
+    """A subcommand whose module is not written yet."""
+
+
+def parse_wand(text: str) -> Wand:
+    """``"AB,BC"`` (mm) -> :class:`Wand`.
+
+    Raises
+    ------
+    ValueError
+        Unless ``text`` is exactly two finite positive numbers separated by a comma.
+    """
+    parts = str(text).split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 2 or not all(math.isfinite(x) and x > 0 for x in values):
+        raise ValueError(f"{_WAND_HELP}, got {text!r}")
+    return Wand(values[0], values[1])
+
+
+def _positive(value, flag: str) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{flag} must be a positive number, got {value!r}")
+    return value
+
+
+def _import_stage(name: str):
+    module = f"pipeline.{name}"
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        if e.name != module:
+            raise
+        raise _StageMissing(f"`wandcal {name}` is not available yet (module {module} is missing)") from None
+
+
+def _cmd_calibrate(args) -> int:
+    from calib.paper import PaperConfig
+    from pipeline.calibrate import format_calibration_summary, run_calibrate
+
+    wand = parse_wand(args.wand)
+    changes = {k: _positive(getattr(args, k), f"--{k}") for k in ("rho1", "rho2") if getattr(args, k) is not None}
+    config = dataclasses.replace(PaperConfig(), **changes)
+    report = run_calibrate(args.input, args.out, wand, method=args.method, reference=args.reference,
+                           config=config)
+    print(format_calibration_summary(report))
+    out = Path(args.out)
+    print(f"wrote {out / 'rig.json'} and {out / 'report.json'}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    bench = _import_stage("bench")
+    if args.seeds is not None and args.seeds <= 0:
+        raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
+    report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick)
+    print(bench.format_bench_table(report))
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    demo = _import_stage("demo")
+    from pipeline.calibrate import format_calibration_summary
+
+    report = demo.run_demo(out_dir=args.out)
+    print(format_calibration_summary(report))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``wandcal`` argument parser with its subcommands."""
+    parser = argparse.ArgumentParser(prog="wandcal", description="Calibrate a multi-camera rig from a waved "
+                                     "three-marker wand.")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=0, help="more log messages (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    cal = sub.add_parser("calibrate", parents=[common], help="calibrate a rig from a work folder",
+                         description="Calibrate from INPUT/cameras.json and INPUT/observations.csv; write "
+                         "OUT_DIR/rig.json and OUT_DIR/report.json.")
+    cal.add_argument("input", metavar="INPUT", help="work folder with cameras.json and observations.csv")
+    cal.add_argument("-o", "--out", metavar="OUT_DIR", required=True, help="output folder")
+    cal.add_argument("--wand", metavar="AB,BC", required=True, help="marker spacings |AB|,|BC| in mm, e.g. 70,140")
+    cal.add_argument("--method", choices=["paper", "bundle"], default="paper", help="calibration method")
+    cal.add_argument("--reference", metavar="NAME", help="camera whose frame is the world frame")
+    cal.add_argument("--rho1", type=float, metavar="X", help="weight rho1 of the paper's cost (6)")
+    cal.add_argument("--rho2", type=float, metavar="Y", help="weight rho2 of the paper's cost (6)")
+    cal.set_defaults(handler=_cmd_calibrate)
+
+    bench = sub.add_parser("bench", parents=[common], help="benchmarks, printed as tables")
+    bench.add_argument("kind", choices=["paper", "scale", "detect"], help="which benchmark")
+    bench.add_argument("--seeds", type=int, metavar="N", help="number of random scenes")
+    bench.add_argument("--quick", action="store_true", help="a smaller, faster run")
+    bench.set_defaults(handler=_cmd_bench)
+
+    demo = sub.add_parser("demo", parents=[common], help="calibrate the committed sample session")
+    demo.add_argument("-o", "--out", metavar="OUT_DIR", help="output folder")
+    demo.set_defaults(handler=_cmd_demo)
+    return parser
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def main(argv=None) -> int:
+    """Run ``wandcal`` with ``argv`` (default ``sys.argv[1:]``) and return the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse: --help (0) or a usage error (2), message already printed
+        return e.code if isinstance(e.code, int) else 0
+    logging.basicConfig(level=max(logging.DEBUG, logging.WARNING - 10 * args.verbose), stream=sys.stderr,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.handler(args)
+    except CalibrationError as e:
+        print(f"wandcal: error: {_one_line(e)}", file=sys.stderr)
+        return 1
+    except _StageMissing as e:
+        print(f"wandcal: error: {e}", file=sys.stderr)
+        return 1
+    except (ValueError, OSError) as e:
+        print(f"wandcal: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("wandcal: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

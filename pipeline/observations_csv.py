@@ -1,0 +1,203 @@
+"""``observations.csv``: ``camera,frame,marker,u,v[,time_s]``, one row per marker (DESIGN.md, Files).
+
+The reader validates every row and raises :class:`ValueError` whose one-line message names the
+file, the 1-based line number and the value at fault; it is a single pass of the ``csv`` module
+(about a second per million rows), the checks across rows are vectorised with NumPy.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from calib.observations import MARKERS, WandObservations
+from pipeline.atomic import atomic_open
+
+__all__ = ["OBSERVATION_COLUMNS", "BOUNDS_MARGIN_PX", "read_observations_csv", "write_observations_csv"]
+
+log = logging.getLogger(__name__)
+
+OBSERVATION_COLUMNS = ("camera", "frame", "marker", "u", "v")
+BOUNDS_MARGIN_PX = 0.5
+"""How far (px) an observation may lie outside the image's outer pixel edges before it is rejected."""
+
+
+def _column_indices(path: Path, header) -> list[int]:
+    if header is None:
+        raise ValueError(f"{path}: empty file, expected the header {','.join(OBSERVATION_COLUMNS)}")
+    header = [h.strip() for h in header]
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise ValueError(f"{path}: line 1: duplicate column(s) {', '.join(dup)}")
+    missing = [c for c in OBSERVATION_COLUMNS if c not in header]
+    if missing:
+        raise ValueError(f"{path}: line 1: missing column(s) {', '.join(missing)} "
+                         f"(header is {','.join(header)!r}; need {','.join(OBSERVATION_COLUMNS)})")
+    return [header.index(c) for c in OBSERVATION_COLUMNS]
+
+
+def _row_error(path, line, row, n_fields, cols, cam_index) -> ValueError:
+    """The first thing wrong with a row that failed the fast path, as a one-line ValueError."""
+    where = f"{path}: line {line}"
+    if len(row) != n_fields:
+        return ValueError(f"{where}: expected {n_fields} fields, got {len(row)}")
+    ic, iframe, im, iu, iv = cols
+    if row[ic] not in cam_index:
+        known = ", ".join(list(cam_index)[:12]) + (", ..." if len(cam_index) > 12 else "")
+        return ValueError(f"{where}: unknown camera {row[ic]!r} (cameras.json has {known})")
+    try:
+        int(row[iframe])
+    except ValueError:
+        return ValueError(f"{where}: frame must be an integer, got {row[iframe]!r}")
+    if row[im] not in MARKERS:
+        return ValueError(f"{where}: marker must be one of {', '.join(MARKERS)}, got {row[im]!r}")
+    for key, i in (("u", iu), ("v", iv)):
+        try:
+            ok = math.isfinite(float(row[i]))
+        except ValueError:
+            ok = False
+        if not ok:
+            return ValueError(f"{where}: {key} must be a finite number, got {row[i]!r}")
+    return ValueError(f"{where}: cannot parse row {row!r}")
+
+
+def read_observations_csv(path, specs) -> WandObservations:
+    """Read ``observations.csv`` (``camera,frame,marker,u,v[,time_s]``) into wand observations.
+
+    Parameters
+    ----------
+    path : str or Path
+        CSV with a header row; columns may come in any order and extra columns are ignored.
+        Blank lines are skipped.
+    specs : sequence of CameraSpec
+        The cameras of ``cameras.json``; the result has one camera per spec, in this order, even
+        if a camera has no rows.
+
+    Returns
+    -------
+    WandObservations
+        ``frames`` is the sorted union of all frame numbers (int64); ``uv[c, s, m]`` holds the
+        pixel of marker ``m`` in camera ``c`` at ``frames[s]``, NaN where there is no row (a camera
+        frame missing one of A/B/C keeps the other two).
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the 1-based line number with the value at fault: missing or duplicate
+        columns, wrong field count, unknown camera, non-integer frame, marker not A/B/C, u or v
+        not a finite number, u or v outside the camera's image by more than
+        :data:`BOUNDS_MARGIN_PX`, or a duplicate ``(camera, frame, marker)`` row.
+
+    Notes
+    -----
+    Rows with the same frame number in different cameras are taken as simultaneous; a ``time_s``
+    column is not used yet (matching by time belongs to ``pipeline.sync``).
+    """
+    path = Path(path)
+    specs = list(specs)
+    if not specs:
+        raise ValueError(f"{path}: no cameras given to read observations for")
+    cam_index = {s.name: i for i, s in enumerate(specs)}
+    marker_index = {m: i for i, m in enumerate(MARKERS)}
+    if not path.exists():
+        raise ValueError(f"{path}: file not found")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, expected a CSV file")
+    cams, frames, marks, us, vs, lines = [], [], [], [], [], []
+    isfinite = math.isfinite
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            reader = csv.reader(f, skipinitialspace=True)
+            header = next(reader, None)
+            cols = _column_indices(path, header)
+            ic, iframe, im, iu, iv = cols
+            n_fields = len(header)
+            for row in reader:
+                try:
+                    c, m, fr = cam_index[row[ic]], marker_index[row[im]], int(row[iframe])
+                    u, v = float(row[iu]), float(row[iv])
+                    if len(row) != n_fields or not (isfinite(u) and isfinite(v)):
+                        raise ValueError
+                except (KeyError, ValueError, IndexError):
+                    if not any(x.strip() for x in row):
+                        continue
+                    raise _row_error(path, reader.line_num, row, n_fields, cols, cam_index) from None
+                cams.append(c)
+                marks.append(m)
+                frames.append(fr)
+                us.append(u)
+                vs.append(v)
+                lines.append(reader.line_num)
+    except csv.Error as e:
+        raise ValueError(f"{path}: line {reader.line_num}: malformed CSV ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    if not cams:
+        raise ValueError(f"{path}: no observation rows after the header")
+    if "time_s" in [h.strip() for h in header]:
+        log.info("%s: time_s column ignored; samples are matched by equal frame number", path)
+
+    cam, mk = np.asarray(cams, np.intp), np.asarray(marks, np.intp)
+    u, v = np.asarray(us, np.float64), np.asarray(vs, np.float64)
+    sample_frames, s_idx = np.unique(np.asarray(frames, np.int64), return_inverse=True)
+    _check_in_image(path, specs, cam, u, v, lines)
+    _check_unique(path, specs, cam, s_idx, mk, sample_frames, lines)
+    uv = np.full((len(specs), sample_frames.size, 3, 2), np.nan)
+    uv[cam, s_idx, mk, 0] = u
+    uv[cam, s_idx, mk, 1] = v
+    log.debug("%s: %d rows, %d samples, %d cameras", path, cam.size, sample_frames.size, len(specs))
+    return WandObservations(tuple(s.name for s in specs), sample_frames, uv)
+
+
+def _check_in_image(path, specs, cam, u, v, lines) -> None:
+    w = np.array([s.width for s in specs], np.float64)[cam]
+    h = np.array([s.height for s in specs], np.float64)[cam]
+    lo = -0.5 - BOUNDS_MARGIN_PX
+    bad = (u < lo) | (v < lo) | (u > w - 0.5 + BOUNDS_MARGIN_PX) | (v > h - 0.5 + BOUNDS_MARGIN_PX)
+    if bad.any():
+        i = int(np.argmax(bad))
+        s = specs[cam[i]]
+        raise ValueError(f"{path}: line {lines[i]}: (u, v) = ({u[i]:g}, {v[i]:g}) lies outside the "
+                         f"{s.width}x{s.height} image of camera {s.name!r} (check its width/height in cameras.json)")
+
+
+def _check_unique(path, specs, cam, s_idx, mk, sample_frames, lines) -> None:
+    key = (cam * sample_frames.size + s_idx) * 3 + mk
+    order = np.argsort(key, kind="stable")
+    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if dup.size:
+        later, earlier = order[dup + 1], order[dup]
+        j = int(np.argmin(later))
+        i, i0 = later[j], earlier[j]
+        raise ValueError(f"{path}: line {lines[i]}: duplicate row for camera {specs[cam[i]].name!r}, frame "
+                         f"{sample_frames[s_idx[i]]}, marker {MARKERS[mk[i]]} (also at line {lines[i0]})")
+
+
+def write_observations_csv(path, obs: WandObservations) -> None:
+    """Write ``obs`` as ``observations.csv`` (``camera,frame,marker,u,v``), atomically.
+
+    One row per finite marker, grouped by camera (in ``obs`` order), then frame, then marker.
+    Floats are written with ``repr`` so that :func:`read_observations_csv` reads them back exactly.
+
+    Raises
+    ------
+    ValueError
+        If ``obs.frames`` are not integers.
+    """
+    frames = np.asarray(obs.frames)
+    if frames.size and not np.all(np.isfinite(frames) & (frames == np.round(frames))):
+        raise ValueError("obs.frames must be integer frame numbers to write observations.csv")
+    frames = frames.astype(np.int64)
+    finite = np.all(np.isfinite(obs.uv), axis=-1)
+    with atomic_open(path, newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(OBSERVATION_COLUMNS)
+        for c, name in enumerate(obs.camera_names):
+            s_idx, m_idx = np.nonzero(finite[c])
+            uv = obs.uv[c, s_idx, m_idx]
+            writer.writerows(zip([name] * s_idx.size, frames[s_idx].tolist(), [MARKERS[m] for m in m_idx],
+                                 uv[:, 0].tolist(), uv[:, 1].tolist()))

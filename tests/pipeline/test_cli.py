@@ -1,0 +1,289 @@
+"""pipeline.cli and pipeline.calibrate: exit codes, one-line messages, outputs written only on success."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import calib.paper
+from calib.errors import CalibrationError
+from calib.paper import PairCalibration, PaperCalibration, PaperConfig, ViewGraphSummary
+from pipeline.calibrate import run_calibrate
+from pipeline.cli import main, parse_wand
+from pipeline.io import read_rig_json
+
+
+def _lines(path):
+    return path.read_text().splitlines()
+
+
+def _set_field(path, line_no, field, value):
+    """Replace field ``field`` of 1-based line ``line_no`` of a CSV written without quoting."""
+    lines = _lines(path)
+    parts = lines[line_no - 1].split(",")
+    parts[field] = value
+    lines[line_no - 1] = ",".join(parts)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _edit_cameras(folder, fn):
+    path = folder / "cameras.json"
+    cams = json.loads(path.read_text())
+    fn(cams)
+    path.write_text(json.dumps(cams))
+
+
+def _drop_column_v(folder):
+    path = folder / "observations.csv"
+    path.write_text("\n".join(",".join(line.split(",")[:4]) for line in _lines(path)) + "\n")
+
+
+def _append_copy_of_line_2(folder):
+    path = folder / "observations.csv"
+    lines = _lines(path)
+    path.write_text("\n".join(lines + [lines[1]]) + "\n")
+    return len(lines) + 1
+
+
+# Each case: how to break a valid session, the --wand value, and what the message must name.
+# ``{n}`` in an expected part is replaced with the number the breaking function returns.
+BAD_INPUT = {
+    "missing-cameras-json": (lambda w: (w / "cameras.json").unlink(), "70,140", ["cameras.json", "not found"]),
+    "malformed-json": (lambda w: (w / "cameras.json").write_text('{"cam0": {"width": 1024,'), "70,140",
+                       ["cameras.json", "invalid JSON", "line 1"]),
+    "width-zero": (lambda w: _edit_cameras(w, lambda c: c["cam1"].update(width=0)), "70,140",
+                   ["cameras.json", "'cam1'", "width", "got 0"]),
+    "width-negative": (lambda w: _edit_cameras(w, lambda c: c["cam2"].update(width=-640)), "70,140",
+                       ["cameras.json", "'cam2'", "width", "-640"]),
+    "missing-column-v": (_drop_column_v, "70,140", ["observations.csv", "line 1", "missing column", "v"]),
+    "non-numeric-u": (lambda w: _set_field(w / "observations.csv", 5, 3, "abc"), "70,140",
+                      ["observations.csv", "line 5", "u must be a finite number", "'abc'"]),
+    "nan-v": (lambda w: _set_field(w / "observations.csv", 7, 4, "nan"), "70,140",
+              ["observations.csv", "line 7", "v must be a finite number", "'nan'"]),
+    "unknown-camera": (lambda w: _set_field(w / "observations.csv", 4, 0, "camX"), "70,140",
+                       ["observations.csv", "line 4", "unknown camera 'camX'"]),
+    "marker-D": (lambda w: _set_field(w / "observations.csv", 6, 2, "D"), "70,140",
+                 ["observations.csv", "line 6", "marker", "'D'"]),
+    "duplicate-row": (_append_copy_of_line_2, "70,140",
+                      ["observations.csv", "line {n}", "duplicate row", "'cam0'", "also at line 2"]),
+    "blobs-only": (lambda w: (w / "observations.csv").rename(w / "blobs.csv"), "70,140",
+                   ["blobs.csv", "not implemented yet"]),
+    "wand-zero": (lambda w: None, "0,140", ["--wand", "'0,140'"]),
+    "wand-one-number": (lambda w: None, "70", ["--wand", "'70'"]),
+    "wand-letters": (lambda w: None, "a,b", ["--wand", "'a,b'"]),
+    "wand-three-numbers": (lambda w: None, "70,140,5", ["--wand", "'70,140,5'"]),
+    "wand-inf": (lambda w: None, "inf,140", ["--wand", "'inf,140'"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUT), ids=list(BAD_INPUT))
+def test_bad_input_exits_2_with_one_line(session, capsys, case):
+    work, _ = session
+    breaker, wand, expected = BAD_INPUT[case]
+    n = breaker(work)
+    out = work.parent / "out"
+    rc = main(["calibrate", str(work), "-o", str(out), "--wand", wand])
+    captured = capsys.readouterr()
+    assert rc == 2, captured.err
+    err = captured.err.strip()
+    assert err.startswith("wandcal: error: ") and "\n" not in err and "Traceback" not in err
+    for part in expected:
+        assert part.format(n=n) in err, f"{part.format(n=n)!r} not in {err!r}"
+    assert not (out / "rig.json").exists() and not out.exists()
+    assert captured.out == ""
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--method", "bundle"], "--method bundle is not implemented yet; use --method paper"),
+    (["--reference", "cam9"], "reference camera 'cam9' is not one of cam0, cam1, cam2"),
+    (["--rho1", "-3"], "--rho1 must be a positive number"),
+    (["--rho2", "0"], "--rho2 must be a positive number"),
+], ids=["bundle", "unknown-reference", "rho1-negative", "rho2-zero"])
+def test_bad_options_exit_2(session, capsys, argv, expected):
+    work, _ = session
+    out = work.parent / "out"
+    rc = main(["calibrate", str(work), "-o", str(out), "--wand", "70,140", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and expected in err and not out.exists()
+
+
+def test_missing_input_folder_exits_2(tmp_path, capsys):
+    rc = main(["calibrate", str(tmp_path / "nowhere"), "-o", str(tmp_path / "out"), "--wand", "70,140"])
+    assert rc == 2 and "nowhere: no such folder" in capsys.readouterr().err
+
+
+def test_argparse_usage_errors_exit_2(tmp_path, capsys):
+    assert main(["calibrate", str(tmp_path)]) == 2  # -o and --wand missing
+    assert main(["calibrate", str(tmp_path), "-o", "x", "--wand", "70,140", "--method", "magic"]) == 2
+    assert main([]) == 2
+    assert main(["--help"]) == 0
+    assert "calibrate" in capsys.readouterr().out
+
+
+def test_parse_wand():
+    wand = parse_wand("70,140.5")
+    assert (wand.ab_mm, wand.bc_mm) == (70.0, 140.5)
+    with pytest.raises(ValueError, match="--wand must be two positive numbers"):
+        parse_wand("-70,140")
+
+
+# ----------------------------------------------------------------------- calibrate with a stand-in method
+
+def _truth_in(scene, ref):
+    """The true rig expressed in the frame of camera ``ref``: what a perfect calibration returns."""
+    return scene.rig.transformed(scene.rig[ref].pose.inverse(), f"camera:{ref}")
+
+
+def _fake_paper(scene, left_out=()):
+    """A stand-in for ``calibrate_paper`` that returns the true rig, minus the cameras ``left_out``."""
+    def fake(obs, specs, wand, reference=None, config=PaperConfig()):
+        ref = reference or "cam0"
+        rig = _truth_in(scene, ref)
+        kept = tuple(c for c in rig.cameras if c.name not in left_out)
+        rig = type(rig)(kept, rig.world_frame)
+        names = rig.names
+        pairs = tuple(PairCalibration(ref, n, len(obs.shared(obs.index(ref), obs.index(n))),
+                                      rig[ref].intrinsics.f_px, rig[n].intrinsics.f_px, rig[n].pose,
+                                      "hartley", 0.01) for n in names if n != ref)
+        graph = ViewGraphSummary(tuple((p.cam_i, p.cam_j, p.n_shared) for p in pairs),
+                                 {n: [n] if n == ref else [n, ref] for n in names}, tuple(left_out))
+        return PaperCalibration(rig, ref, pairs, graph)
+    return fake
+
+
+def test_calibrate_writes_rig_and_report(session, capsys, monkeypatch):
+    work, scene = session
+    monkeypatch.setattr(calib.paper, "calibrate_paper", _fake_paper(scene))
+    out = work.parent / "out" / "nested"
+    rc = main(["calibrate", str(work), "-o", str(out), "--wand", "70,140", "--reference", "cam1",
+               "--rho1", "1000"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert sorted(os.listdir(out)) == ["report.json", "rig.json"]
+    rig, wand = read_rig_json(out / "rig.json")
+    assert rig.world_frame == "camera:cam1" and rig.names == ["cam0", "cam1", "cam2"]
+    assert (wand.ab_mm, wand.bc_mm) == (70.0, 140.0)
+    np.testing.assert_allclose(rig["cam1"].pose.R, np.eye(3), atol=1e-12)
+
+    report = json.loads((out / "report.json").read_text())  # strict JSON: no NaN
+    assert report["method"] == "paper" and report["reference"] == "cam1"
+    assert report["n_samples"] == 60 and report["rejected"] == [] and report["left_out"] == []
+    assert report["config"]["rho1"] == 1000.0 and report["config"]["rho2"] == 1.0
+    # Noise-free projections of the true rig: the errors are rounding only (measured ~1e-10 px).
+    assert 0 <= report["reproj_rms_px"] < 1e-6
+    assert 0 <= report["wand_score_pct"] < 1e-6
+    assert abs(report["wand_mean_mm"] - 210.0) < 1e-6
+    assert set(report["cameras"]) == {"cam0", "cam1", "cam2"}
+    for name, cam in report["cameras"].items():
+        assert cam["n_frames"] == 60 and 0 <= cam["reproj_rms_px"] < 1e-6
+        assert cam["focal_px"] == pytest.approx(scene.rig[name].intrinsics.f_px, rel=1e-12)
+    assert report["graph"]["edges"] == [{"cameras": ["cam1", "cam0"], "n_shared": 60},
+                                        {"cameras": ["cam1", "cam2"], "n_shared": 60}]
+    assert report["graph"]["paths"]["cam2"] == ["cam2", "cam1"] and report["graph"]["left_out"] == []
+    pair = report["pairs"][0]
+    assert set(pair) == {"cameras", "n_shared", "focal_px", "focal_source", "cost"}
+    assert pair["focal_source"] == "hartley" and set(pair["focal_px"]) == set(pair["cameras"])
+
+    assert "cam2" in captured.out and "wand score" in captured.out and "rig.json" in captured.out
+
+
+def test_left_out_cameras_have_reasons(tmp_path, scene_factory, session_writer, monkeypatch):
+    scene = scene_factory(n_cams=4)
+    uv = scene.obs.uv.copy()
+    uv[2] = np.nan  # cam2 never sees the wand
+    uv[3, 5:] = np.nan  # cam3 sees 5 samples, below min_shared = 8
+    scene = type(scene)(scene.rig, scene.wand, scene.points, type(scene.obs)(scene.obs.camera_names,
+                                                                             scene.obs.frames, uv))
+    session_writer(tmp_path / "work", scene)
+    monkeypatch.setattr(calib.paper, "calibrate_paper", _fake_paper(scene, left_out=("cam2", "cam3")))
+    report = run_calibrate(tmp_path / "work", tmp_path / "out", scene.wand)
+    left = {item["camera"]: item for item in report["left_out"]}
+    assert set(left) == {"cam2", "cam3"} and set(report["cameras"]) == {"cam0", "cam1"}
+    assert left["cam2"]["n_frames"] == 0 and "no frame" in left["cam2"]["reason"]
+    assert left["cam3"]["n_frames"] == 5 and "at most 5" in left["cam3"]["reason"]
+    assert report["graph"]["left_out"] == ["cam2", "cam3"]
+
+
+def test_calibration_error_exits_1_and_writes_nothing(session, capsys, monkeypatch):
+    work, _ = session
+
+    def weak(*args, **kwargs):
+        raise CalibrationError("cameras cam2 share no wand frames with the rest: wave the wand where they overlap")
+
+    monkeypatch.setattr(calib.paper, "calibrate_paper", weak)
+    out = work.parent / "out"
+    rc = main(["calibrate", str(work), "-o", str(out), "--wand", "70,140"])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.strip() == ("wandcal: error: cameras cam2 share no wand frames with the rest: "
+                                       "wave the wand where they overlap")
+    assert not out.exists()
+
+
+def test_failed_rerun_keeps_previous_outputs(session, capsys, monkeypatch):
+    work, scene = session
+    monkeypatch.setattr(calib.paper, "calibrate_paper", _fake_paper(scene))
+    out = work.parent / "out"
+    assert main(["calibrate", str(work), "-o", str(out), "--wand", "70,140"]) == 0
+    before = {n: (out / n).read_text() for n in ("rig.json", "report.json")}
+    _set_field(work / "observations.csv", 3, 3, "oops")
+    assert main(["calibrate", str(work), "-o", str(out), "--wand", "70,140"]) == 2
+    assert {n: (out / n).read_text() for n in ("rig.json", "report.json")} == before
+    assert sorted(os.listdir(out)) == ["report.json", "rig.json"]
+
+
+@pytest.mark.parametrize("command", [["bench", "paper", "--quick"], ["demo"]])
+def test_unwritten_stages_fail_cleanly(capsys, command):
+    if importlib.util.find_spec(f"pipeline.{command[0]}") is not None:
+        pytest.skip(f"pipeline.{command[0]} exists; this test covers its absence")
+    assert main(command) == 1
+    assert "is not available yet" in capsys.readouterr().err
+
+
+def test_cli_imports_without_rerun_or_stage_modules():
+    code = "import sys, pipeline.cli, pipeline.calibrate; assert 'rerun' not in sys.modules; print('ok')"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+
+
+# --------------------------------------------------------------------------- calibrate with the real method
+
+def _paper_available(scene):
+    try:
+        calib.paper.calibrate_paper(scene.obs, scene.specs, scene.wand)
+    except NotImplementedError:
+        return False
+    except Exception:  # implemented; let the real test report what goes wrong
+        return True
+    return True
+
+
+def test_calibrate_round_trip_paper(tmp_path, scene_factory, session_writer, capsys):
+    """Three cameras, 150 samples, 0.1 px noise: the paper's method should recover the rig.
+
+    Bands are loose on purpose (the method is pairwise, no bundle adjustment): focal within 3 %,
+    camera centres within 2 % of the 3 m working distance, reprojection RMS above zero (there is
+    noise) and under 1 px, wand score under 1 %.
+    """
+    scene = scene_factory(seed=7, n_cams=3, n_samples=150, noise_px=0.1)
+    if not _paper_available(scene):
+        pytest.skip("calib.paper.calibrate_paper is not implemented yet")
+    session_writer(tmp_path / "work", scene)
+    out = tmp_path / "out"
+    rc = main(["calibrate", str(tmp_path / "work"), "-o", str(out), "--wand", "70,140"])
+    assert rc == 0, capsys.readouterr().err
+    rig, _ = read_rig_json(out / "rig.json")
+    report = json.loads((out / "report.json").read_text())
+    truth = _truth_in(scene, report["reference"])
+    for cam in rig.cameras:
+        f_err = abs(cam.intrinsics.f_px / truth[cam.name].intrinsics.f_px - 1)
+        assert 0 <= f_err < 0.03, f"{cam.name}: focal off by {100 * f_err:.2f} %"
+        c_err = np.linalg.norm(cam.pose.center - truth[cam.name].pose.center)
+        assert c_err < 60.0, f"{cam.name}: centre off by {c_err:.1f} mm"
+    assert 0 < report["reproj_rms_px"] < 1.0
+    assert 0 < report["wand_score_pct"] < 1.0

@@ -1,0 +1,305 @@
+"""pipeline.io: cameras.json, observations.csv and rig.json readers/writers, atomic writes."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from calib.camera import Wand
+from pipeline.io import (atomic_open, natural_key, read_cameras_json, read_observations_csv, read_rig_json,
+                         rig_from_dict, rig_to_dict, write_json_atomic, write_observations_csv,
+                         write_text_atomic)
+
+HEADER = "camera,frame,marker,u,v"
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def _specs(tmp_path, cameras=None):
+    cameras = cameras or {"cam0": {"width": 640, "height": 480}, "cam1": {"width": 640, "height": 480}}
+    return read_cameras_json(_write(tmp_path / "cameras.json", json.dumps(cameras)))
+
+
+# ------------------------------------------------------------------------------------------ cameras.json
+
+def test_cameras_json_natural_order_and_extra_keys(tmp_path):
+    cams = {n: {"width": 100 + i, "height": 50, "model": "x"} for i, n in enumerate(["cam10", "cam2", "b", "cam1"])}
+    specs = read_cameras_json(_write(tmp_path / "cameras.json", json.dumps(cams)))
+    assert [s.name for s in specs] == ["b", "cam1", "cam2", "cam10"]
+    assert [(s.width, s.height) for s in specs] == [(102, 50), (103, 50), (101, 50), (100, 50)]
+
+
+def test_natural_key_orders_numbers_numerically():
+    assert sorted(["c10", "c2", "c1", "c02", "a"], key=natural_key) == ["a", "c1", "c02", "c2", "c10"]
+
+
+@pytest.mark.parametrize("text, expected", [
+    (None, ["not found"]),
+    ("{not json", ["invalid JSON", "line 1"]),
+    ("[1, 2]", ["expected an object"]),
+    ("{}", ["no cameras"]),
+    ('{"cam0": 5}', ["'cam0'", "expected an object"]),
+    ('{"cam0": {"width": 0, "height": 480}}', ["'cam0'", "width", "0"]),
+    ('{"cam0": {"width": 640, "height": -1}}', ["'cam0'", "height", "-1"]),
+    ('{"cam0": {"width": 640.5, "height": 480}}', ["'cam0'", "width", "640.5"]),
+    ('{"cam0": {"width": "640", "height": 480}}', ["'cam0'", "width", "'640'"]),
+    ('{"cam0": {"width": true, "height": 480}}', ["'cam0'", "width", "True"]),
+    ('{"cam0": {"width": 640}}', ["'cam0'", "missing key 'height'"]),
+    ('{"cam0": {"width": 640, "height": 480}, "cam0": {"width": 1, "height": 1}}', ["duplicate key 'cam0'"]),
+    ('{"cam0": {"width": NaN, "height": 480}}', ["NaN"]),
+], ids=["missing", "malformed", "array", "empty", "entry-not-object", "width-zero", "height-negative",
+        "width-float", "width-string", "width-bool", "missing-height", "duplicate-camera", "nan"])
+def test_cameras_json_bad_input(tmp_path, text, expected):
+    path = tmp_path / "cameras.json"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ValueError) as info:
+        read_cameras_json(path)
+    msg = str(info.value)
+    assert str(path) in msg and "\n" not in msg
+    for part in expected:
+        assert part in msg
+
+
+# ------------------------------------------------------------------------------------- observations.csv
+
+def test_observations_round_trip_exact(tmp_path, scene_factory):
+    scene = scene_factory(seed=3, n_cams=3, n_samples=40, noise_px=0.3, distortion=True)
+    uv = scene.obs.uv.copy()
+    uv[1, 5, 1] = np.nan  # one marker missing: the other two of that camera frame stay
+    uv[2, 7] = np.nan  # a whole camera frame missing
+    obs = type(scene.obs)(scene.obs.camera_names, scene.obs.frames, uv)
+    path = tmp_path / "observations.csv"
+    write_observations_csv(path, obs)
+    back = read_observations_csv(path, scene.specs)
+    assert back.camera_names == obs.camera_names
+    np.testing.assert_array_equal(back.frames, obs.frames)
+    assert back.frames.dtype == np.int64
+    np.testing.assert_array_equal(np.isnan(back.uv), np.isnan(obs.uv))
+    np.testing.assert_array_equal(back.uv[np.isfinite(back.uv)], obs.uv[np.isfinite(obs.uv)])  # exact
+    assert np.isnan(back.uv[1, 5, 1]).all() and np.isfinite(back.uv[1, 5, [0, 2]]).all()
+    assert os.listdir(tmp_path) == ["observations.csv"]  # no temporary file left behind
+
+
+def test_observations_union_of_frames_columns_any_order(tmp_path):
+    specs = _specs(tmp_path)
+    text = ("u, v ,marker,camera,frame,time_s,area\n"
+            "10,20,A,cam1,7,0.1,3\n"
+            "\n"
+            "11,21,B,cam1,7,,3\n"
+            "12,22,C,cam0,3,,3\n")
+    obs = read_observations_csv(_write(tmp_path / "observations.csv", text), specs)
+    assert obs.camera_names == ("cam0", "cam1")
+    np.testing.assert_array_equal(obs.frames, [3, 7])
+    np.testing.assert_array_equal(obs.uv[1, 1, 0], [10, 20])
+    np.testing.assert_array_equal(obs.uv[1, 1, 1], [11, 21])
+    assert np.isnan(obs.uv[1, 1, 2]).all() and np.isnan(obs.uv[1, 0]).all()
+    np.testing.assert_array_equal(obs.uv[0, 0, 2], [12, 22])
+    assert obs.seen().sum() == 0
+
+
+def test_observations_camera_without_rows_is_kept(tmp_path):
+    specs = _specs(tmp_path, {"cam0": {"width": 64, "height": 48}, "cam1": {"width": 64, "height": 48},
+                              "cam2": {"width": 64, "height": 48}})
+    text = HEADER + "\ncam0,1,A,1,1\ncam0,1,B,2,2\ncam0,1,C,3,3\n"
+    obs = read_observations_csv(_write(tmp_path / "observations.csv", text), specs)
+    assert obs.camera_names == ("cam0", "cam1", "cam2")
+    assert obs.seen().tolist() == [[True], [False], [False]]
+
+
+ROWS = ["cam0,1,A,10,20", "cam0,1,B,11,21", "cam0,1,C,12,22", "cam1,1,A,13,23"]
+
+
+def _csv(*edits, header=HEADER, extra=()):
+    """The rows above with ``(index, field, value)`` edits applied, plus ``extra`` raw lines."""
+    rows = [r.split(",") for r in ROWS]
+    for i, field, value in edits:
+        rows[i][field] = value
+    return "\n".join([header] + [",".join(r) for r in rows] + list(extra)) + "\n"
+
+
+@pytest.mark.parametrize("text, expected", [
+    (_csv(header="camera,frame,marker,u"), ["line 1", "missing column", "v"]),
+    ("", ["empty file"]),
+    (HEADER + "\n", ["no observation rows"]),
+    (_csv(header="camera,frame,marker,u,u,v"), ["line 1", "duplicate column", "u"]),
+    (_csv((2, 3, "abc")), ["line 4", "u must be a finite number", "'abc'"]),
+    (_csv((1, 3, "")), ["line 3", "u must be", "''"]),
+    (_csv((2, 4, "nan")), ["line 4", "v must be a finite number", "'nan'"]),
+    (_csv((0, 4, "inf")), ["line 2", "v must be", "'inf'"]),
+    (_csv((3, 0, "camX")), ["line 5", "unknown camera", "'camX'", "cam0, cam1"]),
+    (_csv((3, 2, "D")), ["line 5", "marker", "'D'"]),
+    (_csv((1, 1, "1.5")), ["line 3", "frame must be an integer", "'1.5'"]),
+    (_csv((1, 1, "x")), ["line 3", "frame", "'x'"]),
+    (_csv(extra=["cam0,1,B,30,30"]), ["line 6", "duplicate row", "'cam0'", "frame 1", "marker B", "line 3"]),
+    (_csv(extra=["cam0,2,A,1"]), ["line 6", "expected 5 fields, got 4"]),
+    (_csv((0, 3, "700")), ["line 2", "outside the 640x480 image of camera 'cam0'"]),
+    (_csv((0, 4, "-1.5")), ["line 2", "outside"]),
+    (_csv(extra=["", "cam0,1,A,5,5"]), ["line 7", "duplicate row", "line 2"]),
+], ids=["missing-column", "empty-file", "header-only", "duplicate-column", "u-non-numeric", "u-empty", "v-nan",
+        "v-inf", "unknown-camera", "marker-D", "frame-float", "frame-text", "duplicate-row", "short-row",
+        "u-outside-image", "v-negative", "line-numbers-count-blank-lines"])
+def test_observations_bad_input(tmp_path, text, expected):
+    specs = _specs(tmp_path)
+    path = _write(tmp_path / "observations.csv", text)
+    with pytest.raises(ValueError) as info:
+        read_observations_csv(path, specs)
+    msg = str(info.value)
+    assert msg.startswith(f"{path}:") and "\n" not in msg
+    for part in expected:
+        assert part in msg, f"{part!r} not in {msg!r}"
+
+
+def test_observations_missing_file(tmp_path):
+    with pytest.raises(ValueError, match="observations.csv: file not found"):
+        read_observations_csv(tmp_path / "observations.csv", _specs(tmp_path))
+
+
+def test_observations_edge_pixels_accepted(tmp_path):
+    """The outer edges of the image (-0.5 and w - 0.5) plus the 0.5 px margin are inside."""
+    specs = _specs(tmp_path)
+    text = HEADER + "\ncam0,1,A,-1.0,-1.0\ncam0,1,B,640.0,480.0\n"
+    obs = read_observations_csv(_write(tmp_path / "observations.csv", text), specs)
+    np.testing.assert_array_equal(obs.uv[0, 0, 1], [640.0, 480.0])
+
+
+def test_write_observations_refuses_fractional_frames(tmp_path, scene):
+    obs = type(scene.obs)(scene.obs.camera_names, scene.obs.frames + 0.5, scene.obs.uv)
+    with pytest.raises(ValueError, match="integer"):
+        write_observations_csv(tmp_path / "observations.csv", obs)
+    assert not (tmp_path / "observations.csv").exists()
+
+
+# -------------------------------------------------------------------------------------------- rig.json
+
+def _assert_rigs_equal(a, b, tol=1e-12):
+    assert a.names == b.names and a.world_frame == b.world_frame
+    for ca, cb in zip(a.cameras, b.cameras):
+        assert (ca.width, ca.height) == (cb.width, cb.height)
+        for x, y in ((ca.intrinsics.K, cb.intrinsics.K), (ca.intrinsics.dist, cb.intrinsics.dist),
+                     (ca.pose.R, cb.pose.R), (ca.pose.t, cb.pose.t)):
+            np.testing.assert_allclose(x, y, rtol=0, atol=tol * max(1.0, np.abs(x).max()))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rig_json_round_trip(tmp_path, scene_factory, seed):
+    rig = scene_factory(seed=seed, n_cams=4, distortion=True).rig
+    ref = rig["cam1"]
+    rig = rig.transformed(ref.pose.inverse(), "camera:cam1")
+    wand = Wand(70.5, 139.25)
+    d = rig_to_dict(rig, wand)
+    assert d["format"] == "wandcal-rig/1" and d["units"] == "mm" and d["world"] == {"frame": "camera:cam1"}
+    assert d["wand"] == {"ab_mm": 70.5, "bc_mm": 139.25}
+    assert set(d["cameras"][0]) == {"name", "width", "height", "K", "dist", "R", "t"}
+    path = tmp_path / "rig.json"
+    write_json_atomic(path, d)
+    back, wand_back = read_rig_json(path)
+    _assert_rigs_equal(rig, back)
+    assert (wand_back.ab_mm, wand_back.bc_mm) == (70.5, 139.25)
+    assert rig_to_dict(back, wand_back) == d
+
+
+def _rig_dict(scene):
+    return json.loads(json.dumps(rig_to_dict(scene.rig, scene.wand)))
+
+
+def _edit(d, path, value):
+    *keys, last = path
+    for k in keys:
+        d = d[k]
+    if value is KeyError:
+        del d[last]
+    else:
+        d[last] = value
+
+
+@pytest.mark.parametrize("path, value, expected", [
+    (("format",), "other/2", "format must be 'wandcal-rig/1'"),
+    (("units",), "m", "units must be 'mm'"),
+    (("wand", "ab_mm"), 0, "wand"),
+    (("wand", "bc_mm"), KeyError, "wand: missing key 'bc_mm'"),
+    (("world", "frame"), "camera:nope", "world.frame 'camera:nope' names no camera"),
+    (("world", "frame"), "lab", "world.frame must be"),
+    (("cameras",), [], "cameras must be a non-empty array"),
+    (("cameras", 1, "K"), [[1, 0], [0, 1]], "cameras[1] ('cam1').K must be a 3x3 array"),
+    (("cameras", 1, "K"), [[1, 0, 0], [0, 1]], "cameras[1] ('cam1').K must be a 3x3 array of numbers, got a ragged"),
+    (("cameras", 1, "K"), "eye", "cameras[1] ('cam1').K must be a 3x3 array of numbers, got a string"),
+    (("cameras", 1, "K"), [[1000, 5, 500], [0, 1000, 400], [0, 0, 1]], "cameras[1] ('cam1').K"),
+    (("cameras", 0, "dist"), [0, 0, 0, 0],
+     "cameras[0] ('cam0').dist must be a length-5 array of numbers, got shape (4,)"),
+    (("cameras", 2, "R"), [[1, 0, 0], [0, 1, 0], [0, 0, 2]], "cameras[2] ('cam2').R/t: R is not a rotation"),
+    (("cameras", 2, "t"), [0, "1", 2],
+     "cameras[2] ('cam2').t must be a length-3 array of numbers, got an array with non-numbers"),
+    (("cameras", 0, "width"), 0, "cameras[0] ('cam0').width must be a positive integer"),
+    (("cameras", 0, "R"), KeyError, "cameras[0] ('cam0'): missing key 'R'"),
+    (("cameras", 1, "name"), "cam0", "duplicate camera name(s) cam0"),
+])
+def test_rig_json_bad_input(tmp_path, scene, path, value, expected):
+    d = _rig_dict(scene)
+    _edit(d, path, value)
+    with pytest.raises(ValueError) as info:
+        rig_from_dict(d)
+    assert expected in str(info.value)
+    file = tmp_path / "rig.json"
+    file.write_text(json.dumps(d))
+    with pytest.raises(ValueError) as info:
+        read_rig_json(file)
+    assert str(info.value).startswith(f"{file}: ") and expected in str(info.value)
+
+
+def test_rig_json_missing_and_malformed(tmp_path):
+    with pytest.raises(ValueError, match="rig.json: file not found"):
+        read_rig_json(tmp_path / "rig.json")
+    with pytest.raises(ValueError, match="rig.json: invalid JSON at line 2"):
+        read_rig_json(_write(tmp_path / "rig.json", '{"format":\n  }'))
+
+
+# --------------------------------------------------------------------------------------- atomic writes
+
+def test_write_json_atomic_failure_keeps_previous_file(tmp_path):
+    path = tmp_path / "report.json"
+    write_json_atomic(path, {"a": 1, "b": [1.5, 2.5]})
+    before = path.read_text()
+    big = {"rows": [list(range(100))] * 200, "bad": object()}  # fails after most of it is written
+    with pytest.raises(TypeError, match="not JSON serialisable"):
+        write_json_atomic(path, big)
+    assert path.read_text() == before
+    assert json.loads(before) == {"a": 1, "b": [1.5, 2.5]}
+    assert os.listdir(tmp_path) == ["report.json"]
+
+
+def test_write_json_atomic_refuses_nan_and_leaves_nothing(tmp_path):
+    with pytest.raises(ValueError):
+        write_json_atomic(tmp_path / "x.json", {"rms": float("nan")})
+    assert os.listdir(tmp_path) == []
+
+
+def test_write_json_atomic_numpy_values(tmp_path):
+    write_json_atomic(tmp_path / "x.json", {"n": np.int64(3), "f": np.float32(0.5), "a": np.eye(2)})
+    assert json.loads((tmp_path / "x.json").read_text()) == {"n": 3, "f": 0.5, "a": [[1, 0], [0, 1]]}
+
+
+def test_atomic_open_exception_inside_block(tmp_path):
+    path = tmp_path / "out.txt"
+    write_text_atomic(path, "old\n")
+    with pytest.raises(RuntimeError):
+        with atomic_open(path) as f:
+            f.write("new partial")
+            raise RuntimeError("boom")
+    assert path.read_text() == "old\n" and os.listdir(tmp_path) == ["out.txt"]
+
+
+def test_atomic_write_permissions(tmp_path):
+    path = tmp_path / "a.txt"
+    write_text_atomic(path, "x")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    os.chmod(path, 0o600)
+    write_text_atomic(path, "y")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600 and path.read_text() == "y"
