@@ -1,14 +1,27 @@
 """The method of Fu, Quan and Cai: pairwise calibration chained over the view graph.
 
-(Interface fixed; implementation in progress.)
+Each edge of the view graph is calibrated alone (:func:`calib.pairwise.calibrate_pair`); every
+camera's pose is chained to the reference along its Dijkstra path (weights 1/M_ij) and its focal
+length averaged over its well-supported pairs (sec. 3.2). No global refinement: that is
+``--method bundle``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import logging
+from dataclasses import dataclass
 
-from calib.camera import CameraSpec, Pose, Rig, Wand
+import numpy as np
+
+from calib.camera import Camera, CameraSpec, Intrinsics, Rig, Wand
+from calib.checks import check_positive
+from calib.errors import CalibrationError
 from calib.observations import WandObservations
+from calib.pairwise import calibrate_pair
+from calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component, natural_key,
+                             shortest_paths, well_supported_edges)
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -16,9 +29,12 @@ class PaperConfig:
     """Settings of the paper's method.
 
     rho1, rho2 : weights of cost (6) (the paper: 1500 and 1).
-    min_shared : a pair needs at least this many shared wand samples to be an edge.
-    robust : RANSAC in front of the 8-point algorithm.
+    min_shared : a pair needs at least this many shared wand samples (8 points need 3 samples,
+        but so few give a poor F; 8 samples = 24 points is the floor we accept).
+    robust : RANSAC (Sampson 3 px, whole samples) in front of the 8-point algorithm.
     fov_range_deg : horizontal fields of view searched when Hartley's focal is degenerate.
+    support_fraction : a pair counts for a camera's focal if M_ij >= this * its best M.
+    seed : seeds RANSAC.
     """
 
     rho1: float = 1500.0
@@ -26,26 +42,53 @@ class PaperConfig:
     min_shared: int = 8
     robust: bool = True
     fov_range_deg: tuple = (30.0, 120.0)
+    support_fraction: float = 0.5
     seed: int = 0
+
+    def __post_init__(self):
+        check_positive(self.rho1, "rho1")
+        check_positive(self.rho2, "rho2")
+        if int(self.min_shared) != self.min_shared or self.min_shared < 3:
+            raise ValueError(f"min_shared must be an integer >= 3, got {self.min_shared!r}")
+        lo, hi = self.fov_range_deg
+        if not 0 < lo < hi < 180:
+            raise ValueError(f"fov_range_deg must satisfy 0 < low < high < 180, got {self.fov_range_deg!r}")
+        if not 0 < self.support_fraction <= 1:
+            raise ValueError(f"support_fraction must be in (0, 1], got {self.support_fraction!r}")
 
 
 @dataclass(frozen=True, eq=False)
 class PairCalibration:
-    """One edge of the view graph: ``X_j = R X_i + t`` (``j_from_i``), focal lengths in px."""
+    """One calibrated edge: ``X_j = R X_i + t`` (``j_from_i``, mm), focal lengths in px.
+
+    focal_source : ``"hartley"`` (linear focal lengths were the start) or ``"fov-search"``
+        (degenerate pair: the best of a field-of-view grid, scored by the refined cost (6)).
+    cost : cost (6) at the optimum. n_inliers : samples kept by RANSAC.
+    axis_gap_px : distance of the principal points from each other's epipolar lines
+        (0 = optical axes coplanar = Hartley's formula degenerate).
+    """
 
     cam_i: str
     cam_j: str
     n_shared: int
+    n_inliers: int
     f_i: float
     f_j: float
-    j_from_i: Pose
-    focal_source: str  # "hartley" or "fov-search"
+    j_from_i: object
+    focal_source: str
     cost: float
+    axis_gap_px: float
 
 
 @dataclass(frozen=True, eq=False)
 class ViewGraphSummary:
-    """Edges ``(a, b, n_shared)``, the chosen path of every camera to the reference, cameras left out."""
+    """The view graph as calibrated.
+
+    edges : tuple of ``(a, b, n_shared)`` for every pair with ``n_shared >= min_shared``,
+        undirected, names in natural order.
+    paths : ``{camera: (camera, ..., reference)}`` for every calibrated camera.
+    left_out : tuple of ``(camera, reason)`` for cameras not calibrated.
+    """
 
     edges: tuple
     paths: dict
@@ -54,6 +97,8 @@ class ViewGraphSummary:
 
 @dataclass(frozen=True, eq=False)
 class PaperCalibration:
+    """Result of :func:`calibrate_paper`: the rig (world = reference camera) and how it was made."""
+
     rig: Rig
     reference: str
     pairs: tuple
@@ -61,6 +106,83 @@ class PaperCalibration:
 
 
 def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | None = None,
-                    config: PaperConfig = PaperConfig()) -> PaperCalibration:
-    """Calibrate a rig from ordered wand observations by the paper's method."""
-    raise NotImplementedError
+                    config: PaperConfig | None = None) -> PaperCalibration:
+    """Calibrate a rig from ordered wand observations by the paper's method.
+
+    Parameters
+    ----------
+    obs : WandObservations
+        Ordered A, B, C pixels per camera and sample.
+    specs : sequence of CameraSpec
+        Image sizes, one per camera of ``obs`` (extra specs are ignored).
+    wand : Wand
+    reference : str, optional
+        Camera that defines the world (``X_world = X_reference``). Default: the first camera in
+        natural order of the calibrated component.
+    config : PaperConfig, optional
+
+    Returns
+    -------
+    PaperCalibration
+
+    Raises
+    ------
+    ValueError
+        A camera of ``obs`` without a spec, or an unknown reference.
+    CalibrationError
+        No pair of cameras shares ``min_shared`` samples, or the reference's cameras are all
+        too weakly connected.
+    """
+    config = config or PaperConfig()
+    spec_of = {s.name: s for s in specs}
+    missing = [n for n in obs.camera_names if n not in spec_of]
+    if missing:
+        raise ValueError(f"no image size (cameras.json) for cameras {', '.join(missing)}")
+    if reference is not None and reference not in obs.camera_names:
+        raise ValueError(f"reference camera {reference!r} is not among the cameras {', '.join(obs.camera_names)}")
+    G = build_view_graph(obs, config.min_shared)
+    if G.number_of_edges() == 0:
+        raise CalibrationError(f"no pair of cameras shares {config.min_shared} or more wand samples: "
+                               "wave the wand where the cameras' views overlap")
+    comp = choose_component(G, reference)
+    if len(comp) < 2:
+        raise CalibrationError(f"reference camera {reference} shares fewer than {config.min_shared} wand samples "
+                               "with every other camera: choose another --reference or record more overlap")
+    if reference is None:
+        reference = min(comp, key=natural_key)
+    nodes = sorted(comp, key=natural_key)
+    seen_total = dict(zip(obs.camera_names, obs.seen().sum(axis=1)))
+    left_out = []
+    for n in sorted(set(obs.camera_names) - comp, key=natural_key):
+        why = ("sees no whole wand" if seen_total[n] == 0 else
+               f"shares fewer than {config.min_shared} wand samples with the cameras of {reference}")
+        left_out.append((n, why))
+        log.warning("camera %s left out: %s", n, why)
+    paths = shortest_paths(G, reference, nodes)
+    needed = {tuple(sorted(p[k:k + 2], key=natural_key)) for p in paths.values() for k in range(len(p) - 1)}
+    needed |= well_supported_edges(G, nodes, config.support_fraction)
+    rng = np.random.default_rng(config.seed)
+    seen = obs.seen()
+    pairs, edge_poses, pair_focals = [], {}, {}
+    for a, b in sorted(needed, key=lambda e: (natural_key(e[0]), natural_key(e[1]))):
+        ia, ib = obs.index(a), obs.index(b)
+        idx = np.flatnonzero(seen[ia] & seen[ib])
+        r = calibrate_pair(obs.uv[ia, idx], obs.uv[ib, idx], spec_of[a], spec_of[b], wand,
+                           rho1=config.rho1, rho2=config.rho2, robust=config.robust,
+                           fov_range_deg=tuple(config.fov_range_deg), rng=rng)
+        log.info("pair %s-%s: %d samples, f %.1f / %.1f px (%s), cost %.3g", a, b, idx.size, r.f_i, r.f_j,
+                 r.focal_source, r.cost)
+        pairs.append(PairCalibration(a, b, int(idx.size), len(r.inlier_samples), r.f_i, r.f_j, r.j_from_i,
+                                     r.focal_source, r.cost, r.hartley.axis_gap_px))
+        edge_poses[(a, b)] = r.j_from_i
+        pair_focals[(a, b)] = (r.f_i, r.f_j)
+    poses = chain_poses(paths, edge_poses)
+    focals = average_focals(pair_focals, G, nodes, config.support_fraction)
+    cams = tuple(Camera(n, spec_of[n].width, spec_of[n].height,
+                        Intrinsics.from_focal(focals[n], spec_of[n].width, spec_of[n].height), poses[n])
+                 for n in nodes)
+    edges = tuple((a, b, d["n_shared"]) for a, b, d in
+                  sorted(((*sorted((a, b), key=natural_key), d) for a, b, d in G.edges(data=True)),
+                         key=lambda e: (natural_key(e[0]), natural_key(e[1]))))
+    summary = ViewGraphSummary(edges, {n: tuple(p) for n, p in paths.items()}, tuple(left_out))
+    return PaperCalibration(Rig(cams, f"camera:{reference}"), reference, tuple(pairs), summary)
