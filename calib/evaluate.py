@@ -84,3 +84,48 @@ def evaluate_rig(rig: Rig, obs: WandObservations) -> RigEvaluation:
     overall = float(np.sqrt(np.concatenate(sq_all).mean())) if sq_all else float("nan")
     score, mean = wand_score_pct(pts[used])
     return RigEvaluation(tuple(rig.names), tuple(n_frames), tuple(rms), overall, score, mean, int(used.sum()))
+
+
+@dataclass(frozen=True)
+class CameraError:
+    """Errors of one estimated camera against the truth, both in the same world frame.
+
+    focal_pct : 100 |f_est / f_true - 1| (mean focal). rotation_deg : angle of R_est^T R_true.
+    position_mm : distance between the camera centres. distance_mm : |t_est| - |t_true|, the
+    error of the camera's distance from the world origin (the paper's Table 4).
+    euler_deg : (psi, theta, phi) of the true minus the estimated world-to-camera rotation
+    (the paper's Table 3 convention, ``R = Rz(phi) Ry(theta) Rx(psi)``).
+    """
+
+    name: str
+    focal_pct: float
+    rotation_deg: float
+    position_mm: float
+    distance_mm: float
+    euler_deg: tuple
+
+
+def compare_rigs(estimate: Rig, truth: Rig) -> list[CameraError]:
+    """Per-camera errors of ``estimate`` against ``truth`` (same world frame, matched by name)."""
+    from calib.rotations import euler_paper_from_matrix, rotation_angle_deg
+
+    out = []
+    for cam in estimate.cameras:
+        tc = truth[cam.name]
+        e_true = np.degrees(euler_paper_from_matrix(tc.pose.R))
+        e_est = np.degrees(euler_paper_from_matrix(cam.pose.R))
+        d_euler = (e_true - e_est + 180.0) % 360.0 - 180.0
+        out.append(CameraError(
+            cam.name,
+            float(100.0 * abs(cam.intrinsics.f_px / tc.intrinsics.f_px - 1.0)),
+            rotation_angle_deg(cam.pose.R, tc.pose.R),
+            float(np.linalg.norm(cam.pose.center - tc.pose.center)),
+            float(np.linalg.norm(cam.pose.t) - np.linalg.norm(tc.pose.t)),
+            tuple(float(x) for x in d_euler),
+        ))
+    return out
+
+
+def rig_in_camera_frame(rig: Rig, name: str) -> Rig:
+    """The rig re-expressed with camera ``name`` as the world (``world_frame = "camera:<name>"``)."""
+    return rig.transformed(rig[name].pose.inverse(), f"camera:{name}")

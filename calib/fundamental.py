@@ -184,7 +184,9 @@ def fundamental_ransac(x_i, x_j, rng: np.random.Generator, threshold_px: float =
             w = len(np.unique(labels[inl])) / n_lab
             if w >= 1.0:
                 break
-            n_needed = int(np.ceil(np.log(1 - confidence) / np.log(max(1 - w**per_set, 1e-12))))
+            p_clean = w**per_set  # chance that a minimal set is all inliers
+            if p_clean > 1e-12:
+                n_needed = int(np.ceil(np.log(1 - confidence) / np.log1p(-min(p_clean, 1 - 1e-16))))
     if best is None or best.sum() < 8:
         raise CalibrationError(f"RANSAC found no fundamental matrix with 8 or more inliers among {n} points "
                                f"at {threshold_px} px: check the marker ordering and synchronisation")

@@ -81,11 +81,11 @@ class PairResult:
 
 
 def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
-                 rho1: float = 1500.0, rho2: float = 1.0) -> tuple[float, float, Pose, float]:
+                 rho1: float = 1500.0, rho2: float = 1.0, max_nfev: int = 2000) -> tuple[float, float, Pose, float]:
     """Levenberg-Marquardt on cost (6) from a start; returns ``(f_i, f_j, pose, cost)``."""
     x0 = np.concatenate([[f_i, f_j], rotvec_from_matrix(j_from_i.R), j_from_i.t])
     res = least_squares(cost6_residuals, x0, method="lm", args=(c_i, c_j, wand, rho1, rho2),
-                        x_scale="jac", ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=4000)
+                        x_scale="jac", ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=max_nfev)
     x = res.x
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:
         raise CalibrationError("cost (6) refinement diverged")
@@ -156,10 +156,19 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     if not plausible or h.axis_gap_px < gap_min:
         fovs = np.linspace(fov_range_deg[0], fov_range_deg[1], n_fov)
         starts += [("fov-search", focal_from_fov(spec_i.width, a), focal_from_fov(spec_j.width, a)) for a in fovs]
-    best = None
+    # Score every start by a short refinement, then refine the most promising ones fully.
+    scored = []
     for source, f_i0, f_j0 in starts:
         try:
             pose0 = _start_from_focal(F, f_i0, f_j0, c_i, c_j, wand)
+            quick = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2, max_nfev=60 if len(starts) > 1 else 1)
+        except CalibrationError:
+            continue
+        scored.append((quick[3], source, quick))
+    scored.sort(key=lambda e: e[0])
+    best = None
+    for _, source, (f_i0, f_j0, pose0, _) in scored[:2]:
+        try:
             f_i, f_j, pose, cost = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2)
         except CalibrationError:
             continue

@@ -29,16 +29,23 @@ def look_at(center_mm, target_mm) -> Pose:
     return Pose(R, -R @ center)
 
 
-def make_rig(rng, n_cams: int = 3, distance_mm: float = 3000.0, distortion: bool = False) -> Rig:
-    """``n_cams`` cameras on an arc 90 deg wide around the origin, world frame ``"origin"``."""
+def make_rig(rng, n_cams: int = 3, distance_mm: float = 3000.0, distortion: bool = False,
+             paper_model: bool = False) -> Rig:
+    """``n_cams`` cameras on an arc 90 deg wide around the origin, world frame ``"origin"``.
+
+    Principal points are up to 10 px off centre and fx/fy differ by up to 1 %, unless
+    ``paper_model`` (square pixels, principal point at the image centre: the paper's assumption).
+    """
     cams = []
     for k, angle in enumerate(np.linspace(0.0, np.pi / 2, n_cams) + rng.uniform(-0.1, 0.1, n_cams)):
         center = distance_mm * np.array([np.cos(angle), np.sin(angle), rng.uniform(0.2, 0.5)])
         f = rng.uniform(900.0, 1300.0)
         dist = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.05, 0.05), 1e-4, -1e-4, 0.0]) if distortion \
             else np.zeros(5)
-        intr = Intrinsics(f, f * rng.uniform(0.99, 1.01), (WIDTH - 1) / 2 + rng.uniform(-10, 10),
-                          (HEIGHT - 1) / 2 + rng.uniform(-10, 10), dist)
+        aspect, du, dv = rng.uniform(0.99, 1.01), rng.uniform(-10, 10), rng.uniform(-10, 10)
+        if paper_model:
+            aspect, du, dv = 1.0, 0.0, 0.0
+        intr = Intrinsics(f, f * aspect, (WIDTH - 1) / 2 + du, (HEIGHT - 1) / 2 + dv, dist)
         cams.append(Camera(f"cam{k}", WIDTH, HEIGHT, intr, look_at(center, rng.uniform(-50, 50, 3))))
     return Rig(tuple(cams), "origin")
 
@@ -75,10 +82,10 @@ class Scene:
 
 
 def make_scene(seed: int = 0, n_cams: int = 3, n_samples: int = 60, noise_px: float = 0.0,
-               distortion: bool = False) -> Scene:
+               distortion: bool = False, paper_model: bool = False) -> Scene:
     """A rig and a wand session; frame numbers are increasing with gaps (not 0..n-1)."""
     rng = np.random.default_rng(seed)
-    rig = make_rig(rng, n_cams, distortion=distortion)
+    rig = make_rig(rng, n_cams, distortion=distortion, paper_model=paper_model)
     points = wand_points(rng, n_samples)
     frames = np.sort(rng.choice(10 * n_samples, n_samples, replace=False)) + 3
     return Scene(rig, WAND, points, observe(rig, points, frames, rng, noise_px))

@@ -148,9 +148,9 @@ def _fake_paper(scene, left_out=()):
         kept = tuple(c for c in rig.cameras if c.name not in left_out)
         rig = type(rig)(kept, rig.world_frame)
         names = rig.names
-        pairs = tuple(PairCalibration(ref, n, len(obs.shared(obs.index(ref), obs.index(n))),
+        pairs = tuple(PairCalibration(ref, n, len(obs.shared(obs.index(ref), obs.index(n))), len(obs.shared(obs.index(ref), obs.index(n))),
                                       rig[ref].intrinsics.f_px, rig[n].intrinsics.f_px, rig[n].pose,
-                                      "hartley", 0.01) for n in names if n != ref)
+                                      "hartley", 0.01, 1.0) for n in names if n != ref)
         graph = ViewGraphSummary(tuple((p.cam_i, p.cam_j, p.n_shared) for p in pairs),
                                  {n: [n] if n == ref else [n, ref] for n in names}, tuple(left_out))
         return PaperCalibration(rig, ref, pairs, graph)
@@ -264,13 +264,13 @@ def _paper_available(scene):
 
 
 def test_calibrate_round_trip_paper(tmp_path, scene_factory, session_writer, capsys):
-    """Three cameras, 150 samples, 0.1 px noise: the paper's method should recover the rig.
+    """Three cameras, 150 samples, 0.1 px noise, the paper's camera model: the method recovers the rig.
 
     Bands are loose on purpose (the method is pairwise, no bundle adjustment): focal within 3 %,
     camera centres within 2 % of the 3 m working distance, reprojection RMS above zero (there is
     noise) and under 1 px, wand score under 1 %.
     """
-    scene = scene_factory(seed=7, n_cams=3, n_samples=150, noise_px=0.1)
+    scene = scene_factory(seed=7, n_cams=3, n_samples=150, noise_px=0.1, paper_model=True)
     if not _paper_available(scene):
         pytest.skip("calib.paper.calibrate_paper is not implemented yet")
     session_writer(tmp_path / "work", scene)

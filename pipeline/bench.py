@@ -1,0 +1,52 @@
+"""``wandcal bench KIND``: benchmarks printed as tables (never timed assertions in tests).
+
+Each benchmark returns a report ``{"title": str, "machine": str, "tables": [table, ...]}`` where a
+table is ``{"title", "columns", "rows", "notes"}``; :func:`format_bench_table` prints it.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+
+
+def machine_description() -> str:
+    """One line naming the machine the numbers came from."""
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
+
+
+def run_bench(kind: str, seeds: int | None = None, quick: bool = False) -> dict:
+    """Run benchmark ``kind`` (``paper``; ``scale`` and ``detect`` arrive with later stages)."""
+    if kind == "paper":
+        from pipeline.bench_paper import run_bench_paper
+
+        return run_bench_paper(seeds=seeds, quick=quick)
+    raise ValueError(f"`wandcal bench {kind}` is not implemented yet: it arrives with the "
+                     f"{'bundle adjustment' if kind == 'scale' else 'detectors'}; try `wandcal bench paper`")
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        if v != v:
+            return "-"
+        return f"{v:.3f}" if abs(v) < 1000 else f"{v:.0f}"
+    return str(v)
+
+
+def format_table(table: dict) -> str:
+    """A plain-text table with right-aligned columns, its title above and notes below."""
+    cols = table["columns"]
+    rows = [[_cell(v) for v in r] for r in table["rows"]]
+    widths = [max(len(str(c)), *(len(r[k]) for r in rows)) if rows else len(str(c)) for k, c in enumerate(cols)]
+    line = "  ".join(str(c).rjust(w) for c, w in zip(cols, widths))
+    out = [table["title"], line, "-" * len(line)]
+    out += ["  ".join(v.rjust(w) for v, w in zip(r, widths)) for r in rows]
+    out += [f"  {n}" for n in table.get("notes", [])]
+    return "\n".join(out)
+
+
+def format_bench_table(report: dict) -> str:
+    """The whole report: title, machine, then every table separated by a blank line."""
+    parts = [report["title"], f"machine: {report['machine']}", ""]
+    parts += [format_table(t) + "\n" for t in report["tables"]]
+    return "\n".join(parts)

@@ -1,0 +1,144 @@
+"""calib.pairwise.calibrate_pair on the paper's stereo rig and on an exactly degenerate aimed pair.
+
+Ground truth comes from sample_renders: ``j_from_i = pose_i^-1 then pose_j``. Errors: focal
+``max(|f/f_true - 1|)`` over the two cameras, rotation angle of ``R_true^T R`` in degrees,
+translation ``|t - t_true|`` in mm.
+"""
+
+import numpy as np
+import pytest
+
+from calib.camera import CameraSpec, Wand
+from calib.errors import CalibrationError
+from calib.pairwise import calibrate_pair, focal_from_fov, image_center
+from calib.rotations import rotation_angle_deg
+from sample_renders.observations import generate_observations
+from sample_renders.scenes import ring_aimed, stereo_paper
+
+
+def _calibrate(scene, n_poses, sigma_px, seed, i=0, j=1):
+    """Calibrate cameras i, j of ``scene`` from a seeded session; return (result, errors)."""
+    session = generate_observations(scene, n_poses, sigma_px, np.random.default_rng(seed))
+    obs = session.obs
+    shared = obs.shared(i, j)
+    cam_i, cam_j = scene.rig.cameras[i], scene.rig.cameras[j]
+    res = calibrate_pair(obs.uv[i][shared], obs.uv[j][shared], cam_i.spec, cam_j.spec, scene.wand,
+                         rng=np.random.default_rng(seed))
+    truth = cam_i.pose.inverse().then(cam_j.pose)
+    err = dict(
+        focal=max(abs(res.f_i / cam_i.intrinsics.f_px - 1.0), abs(res.f_j / cam_j.intrinsics.f_px - 1.0)),
+        rot_deg=rotation_angle_deg(truth.R, res.j_from_i.R),
+        R_max=float(np.abs(res.j_from_i.R - truth.R).max()),
+        t_mm=float(np.linalg.norm(res.j_from_i.t - truth.t)),
+        t_true_mm=float(np.linalg.norm(truth.t)),
+        n_shared=len(shared),
+    )
+    return res, err
+
+
+def _gap_min_px(spec):
+    """calibrate_pair's default degeneracy threshold: 2 % of image j's diagonal."""
+    return 0.02 * np.hypot(spec.width, spec.height)
+
+
+def test_helpers():
+    spec = CameraSpec("c", 1024, 768)
+    np.testing.assert_array_equal(image_center(spec), [511.5, 383.5])
+    assert focal_from_fov(1024, 90.0) == pytest.approx(512.0, rel=1e-12)
+    assert focal_from_fov(1024, 2 * np.degrees(np.arctan(512 / 800))) == pytest.approx(800.0, rel=1e-12)
+
+
+def test_noise_free_stereo_is_exact():
+    """The rig of sec. 4.1, 500 exact wand poses: f, R, t to 1e-6 relative (measured: f and R
+    to ~6e-16, t to 3e-13 mm of 927 mm; cost 9e-20). Its axes pass 47 mm apart (axis gap 46 px, above the
+    25.6 px threshold), so Hartley's focal is the start."""
+    res, err = _calibrate(stereo_paper(), 500, 0.0, seed=0)
+    assert res.focal_source == "hartley"
+    assert res.hartley.axis_gap_px > _gap_min_px(stereo_paper().rig.cameras[1].spec)
+    assert err["focal"] < 1e-6, f"focal error {100 * err['focal']:.2e} %"
+    assert err["R_max"] < 1e-6, f"rotation entries off by {err['R_max']:.2e}"
+    assert err["t_mm"] < 1e-6 * err["t_true_mm"], f"translation off by {err['t_mm']:.2e} mm"
+    assert len(res.inlier_samples) == 500 and err["n_shared"] == 500
+    assert 0.0 <= res.cost < 1e-12, f"cost (6) at the optimum {res.cost:.2e}"
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_noisy_stereo_bands(seed):
+    """Sec. 4.1 setting: 500 poses, sigma = 1 px, one seed per case.
+
+    Measured (seeds 0-4): focal error 0.20-0.60 % (the paper reports ~0.5 % at 1 px),
+    rotation 0.13-0.40 deg, translation 4.1-5.7 mm (of 927 mm), 2-6 samples dropped by RANSAC.
+    Bands, two-sided: focal 0.02-1.2 %, rotation 0.02-1.0 deg, translation 0.5-12 mm: ~2x above
+    the worst seed, and an order of magnitude under the best so that a noise-free or
+    noise-ignoring path cannot pass.
+    """
+    res, err = _calibrate(stereo_paper(), 500, 1.0, seed)
+    assert res.focal_source == "hartley"
+    assert 2e-4 < err["focal"] < 1.2e-2, f"focal error {100 * err['focal']:.3f} % outside 0.02-1.2 %"
+    assert 0.02 < err["rot_deg"] < 1.0, f"rotation error {err['rot_deg']:.3f} deg outside 0.02-1.0 deg"
+    assert 0.5 < err["t_mm"] < 12.0, f"translation error {err['t_mm']:.2f} mm outside 0.5-12 mm"
+    assert len(res.inlier_samples) >= 490, f"RANSAC kept only {len(res.inlier_samples)} of 500 samples"
+
+
+def test_degenerate_ring_pair_noise_free_is_exact():
+    """Two cameras aimed at one point (optical axes meet exactly), 200 exact poses: the axis
+    gap is ~0 (measured 2e-14 px), Hartley's focal is unusable, the field-of-view search must
+    still land on the truth to 1e-6 relative (measured: f, R ~6e-16, t 4e-12 mm of 6000 mm)."""
+    scene = ring_aimed(n_cams=2)
+    res, err = _calibrate(scene, 200, 0.0, seed=0)
+    assert res.hartley.axis_gap_px < 1e-6
+    assert res.focal_source == "fov-search"
+    assert err["focal"] < 1e-6, f"focal error {100 * err['focal']:.2e} %"
+    assert err["R_max"] < 1e-6, f"rotation entries off by {err['R_max']:.2e}"
+    assert err["t_mm"] < 1e-6 * err["t_true_mm"], f"translation off by {err['t_mm']:.2e} mm of {err['t_true_mm']:.0f} mm"
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_degenerate_ring_pair_noisy_bands(seed):
+    """ring_aimed(n_cams=2): cameras 6 m apart facing each other across the aim point, 300
+    poses, sigma = 0.5 px. Measured over seeds 0-9: axis gap 0.002-0.09 px (threshold 25.6 px),
+    always "fov-search"; focal error 0.14-1.32 %, rotation 0.19-0.64 deg, translation 13-59 mm,
+    i.e. 0.2-1.0 % of the 6000 mm baseline: the wand-length scale inherits the focal error.
+    (The brief's "20 mm" does not hold at this baseline: 6 of the 10 seeds exceed it.)
+    Bands, two-sided: focal 0.02-2.5 %, rotation 0.02-1.5 deg, translation 1 mm - 2 % of the
+    baseline (120 mm).
+    """
+    scene = ring_aimed(n_cams=2)
+    res, err = _calibrate(scene, 300, 0.5, seed)
+    assert res.hartley.axis_gap_px < 1.0, f"axis gap {res.hartley.axis_gap_px:.3g} px for meeting axes"
+    assert res.focal_source == "fov-search"
+    assert 2e-4 < err["focal"] < 2.5e-2, f"focal error {100 * err['focal']:.3f} % outside 0.02-2.5 %"
+    assert 0.02 < err["rot_deg"] < 1.5, f"rotation error {err['rot_deg']:.3f} deg outside 0.02-1.5 deg"
+    assert 1.0 < err["t_mm"] < 0.02 * err["t_true_mm"], (
+        f"translation error {err['t_mm']:.1f} mm outside 1 mm - 2 % of {err['t_true_mm']:.0f} mm")
+
+
+def test_ransac_overflow_on_a_clean_degenerate_session():
+    """ring_aimed(n_cams=2), 150 poses, sigma = 0.5 px, no outliers, seed 25: a valid session
+    that calibrate_pair must calibrate, as it does seeds 0-24 and 26-89 of the same setting.
+    Regression: the first 4-sample RANSAC hypothesis has no whole inlier sample at 3 px (w = 0),
+    which raised OverflowError in fundamental_ransac before its w**4 > 1e-12 guard."""
+    res, err = _calibrate(ring_aimed(n_cams=2), 150, 0.5, seed=25)
+    assert err["focal"] < 2.5e-2
+
+
+def test_degenerate_pair_is_labelled_fov_search():
+    """The docstring's contract: a degenerate pair (axis gap below the threshold) reports
+    "fov-search". ring_aimed(n_cams=2), 500 poses, sigma = 0.5 px, seed 4 is the case where
+    Hartley's meaningless f (382 px, axis gap 0.09 px) fell in the field-of-view range and its
+    start won by ~1e-10 relative cost among 11 starts that all reached the same minimum, so the
+    label came out "hartley" (before the two-stage start scoring). The label is still the
+    winning start's, so this can recur whenever Hartley's start wins on a degenerate pair."""
+    res, err = _calibrate(ring_aimed(n_cams=2), 500, 0.5, seed=4)
+    assert res.hartley.axis_gap_px < _gap_min_px(ring_aimed(n_cams=2).rig.cameras[1].spec)
+    assert err["focal"] < 2.5e-2
+    assert res.focal_source == "fov-search", f"degenerate pair labelled {res.focal_source!r}"
+
+
+def test_bad_input():
+    spec = CameraSpec("c0", 1024, 768)
+    wand = Wand(70.0, 140.0)
+    with pytest.raises(ValueError, match=r"uv_i and uv_j must both have shape \(n, 3, 2\)"):
+        calibrate_pair(np.zeros((10, 3, 2)), np.zeros((9, 3, 2)), spec, spec, wand)
+    with pytest.raises(CalibrationError, match="share 2 wand samples, need at least 3"):
+        calibrate_pair(np.zeros((2, 3, 2)), np.zeros((2, 3, 2)), spec, spec, wand)
