@@ -105,6 +105,29 @@ class PaperCalibration:
     graph: ViewGraphSummary
 
 
+def _left_out_reasons(obs: WandObservations, G, comp: set, reference: str, min_shared: int) -> list:
+    """``(camera, reason)`` for every camera outside the calibrated component, natural order."""
+    import networkx as nx
+
+    M = obs.seen().astype(np.int64)
+    M = M @ M.T
+    out = []
+    for n in sorted(set(obs.camera_names) - comp, key=natural_key):
+        k = obs.index(n)
+        best = max((int(M[k, j]) for j in range(obs.n_cams) if j != k), default=0)
+        if M[k, k] == 0:
+            why = "sees all three markers A, B, C in no frame"
+        elif best < min_shared:
+            why = (f"shares at most {best} wand samples with any other camera (need {min_shared}): "
+                   "wave the wand where it overlaps the others")
+        else:
+            group = ", ".join(sorted(nx.node_connected_component(G, n), key=natural_key))
+            why = (f"its group ({group}) shares fewer than {min_shared} wand samples with the group of "
+                   f"{reference}: wave the wand where the two groups overlap")
+        out.append((n, why))
+    return out
+
+
 def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | None = None,
                     config: PaperConfig | None = None) -> PaperCalibration:
     """Calibrate a rig from ordered wand observations by the paper's method.
@@ -151,12 +174,8 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
     if reference is None:
         reference = min(comp, key=natural_key)
     nodes = sorted(comp, key=natural_key)
-    seen_total = dict(zip(obs.camera_names, obs.seen().sum(axis=1)))
-    left_out = []
-    for n in sorted(set(obs.camera_names) - comp, key=natural_key):
-        why = ("sees no whole wand" if seen_total[n] == 0 else
-               f"shares fewer than {config.min_shared} wand samples with the cameras of {reference}")
-        left_out.append((n, why))
+    left_out = _left_out_reasons(obs, G, comp, reference, config.min_shared)
+    for n, why in left_out:
         log.warning("camera %s left out: %s", n, why)
     paths = shortest_paths(G, reference, nodes)
     needed = {tuple(sorted(p[k:k + 2], key=natural_key)) for p in paths.values() for k in range(len(p) - 1)}

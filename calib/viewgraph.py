@@ -15,9 +15,10 @@ from calib.camera import Pose
 from calib.observations import WandObservations
 
 
-def natural_key(name: str) -> list:
-    """Sort key that orders ``cam2`` before ``cam10``."""
-    return [int(tok) if tok.isdigit() else tok for tok in re.split(r"(\d+)", name)]
+def natural_key(name: str) -> tuple:
+    """Sort key that orders ``cam2`` before ``cam10`` (ties such as ``c02``/``c2`` by the name)."""
+    parts = re.split(r"(\d+)", name)
+    return tuple(int(p) if i % 2 else p for i, p in enumerate(parts)), name
 
 
 def shared_counts(obs: WandObservations) -> np.ndarray:

@@ -59,50 +59,11 @@ def _finite(x):
     return x if math.isfinite(x) else None
 
 
-def _components(edges) -> dict:
-    """Camera name -> set of names in its connected component of the view graph."""
-    adjacent = {}
-    for a, b, _ in edges:
-        adjacent.setdefault(a, set()).add(b)
-        adjacent.setdefault(b, set()).add(a)
-    comp = {}
-    for start in adjacent:
-        if start in comp:
-            continue
-        seen, todo = {start}, [start]
-        while todo:
-            for nb in adjacent[todo.pop()] - seen:
-                seen.add(nb)
-                todo.append(nb)
-        for name in seen:
-            comp[name] = seen
-    return comp
-
-
-def _left_out(obs: WandObservations, names, result, min_shared: int) -> list[dict]:
-    """Every camera of ``names`` missing from the calibrated rig, with the reason."""
-    seen = obs.seen()
-    comp = _components(result.graph.edges)
-    out = []
-    for name in names:
-        if name in result.rig.names:
-            continue
-        k = obs.index(name)
-        n_seen = int(seen[k].sum())
-        best = max((int((seen[k] & seen[j]).sum()) for j in range(obs.n_cams) if j != k), default=0)
-        if n_seen == 0:
-            reason = "sees all three markers A, B, C in no frame"
-        elif best < min_shared:
-            reason = (f"shares at most {best} wand samples with any other camera (min_shared = {min_shared}): "
-                      "wave the wand where it overlaps the others")
-        elif name in comp:
-            others = ", ".join(sorted(comp[name] - {name}))
-            reason = (f"its view-graph component ({others}) does not reach the reference camera "
-                      f"{result.reference}: wave the wand where the two groups overlap")
-        else:
-            reason = "left out of the view graph by the calibration"
-        out.append({"camera": name, "n_frames": n_seen, "reason": reason})
-    return out
+def _left_out(obs: WandObservations, result) -> list[dict]:
+    """Every camera of the observations missing from the calibrated rig, with the reason."""
+    seen = obs.seen().sum(axis=1)
+    return [{"camera": name, "n_frames": int(seen[obs.index(name)]), "reason": reason}
+            for name, reason in result.graph.left_out]
 
 
 def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, method: str,
@@ -157,10 +118,10 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
         "wand_score_pct": _finite(evaluation.wand_score_pct),
         "wand_mean_mm": _finite(evaluation.wand_mean_mm),
         "cameras": cameras,
-        "left_out": _left_out(obs, names, result, getattr(config, "min_shared", 0)),
+        "left_out": _left_out(obs, result),
         "graph": {"edges": [{"cameras": [a, b], "n_shared": int(n)} for a, b, n in graph.edges],
                   "paths": {k: list(v) for k, v in graph.paths.items()},
-                  "left_out": list(graph.left_out)},
+                  "left_out": [name for name, _ in graph.left_out]},
         "pairs": pairs,
         "rejected": [],
         "config": dataclasses.asdict(config),

@@ -8,12 +8,12 @@ names the file and the camera, key or line at fault. Every writer is atomic
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 
 from calib.camera import Camera, CameraSpec, Intrinsics, Pose, Rig, Wand
+from calib.viewgraph import natural_key
 from pipeline.atomic import atomic_open, write_json_atomic, write_text_atomic
 from pipeline.observations_csv import (BOUNDS_MARGIN_PX, OBSERVATION_COLUMNS, read_observations_csv,
                                        write_observations_csv)
@@ -26,12 +26,6 @@ RIG_FORMAT = "wandcal-rig/1"
 
 
 # --------------------------------------------------------------------------------------------- helpers
-
-def natural_key(name: str) -> tuple:
-    """Sort key that orders embedded integers numerically (``cam2`` before ``cam10``)."""
-    parts = re.split(r"(\d+)", name)
-    return tuple(int(p) if i % 2 else p for i, p in enumerate(parts)), name
-
 
 def _json_type(value) -> str:
     return {dict: "an object", list: "an array", str: "a string", bool: "a boolean", type(None): "null"}.get(

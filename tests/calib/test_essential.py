@@ -93,7 +93,8 @@ def test_decompose_essential_picks_the_true_pose_noise_free():
         assert isinstance(pose, Pose)
         assert n_front == len(X), f"trial {trial}: only {n_front} of {len(X)} points in front"
         assert np.abs(pose.R - R).max() < 1e-9, f"trial {trial}: wrong rotation"
-        assert np.abs(pose.t - t / np.linalg.norm(t)).max() < 1e-9, f"trial {trial}: t {pose.t} vs {t / np.linalg.norm(t)}"
+        t_unit = t / np.linalg.norm(t)
+        assert np.abs(pose.t - t_unit).max() < 1e-9, f"trial {trial}: t {pose.t} vs {t_unit}"
 
 
 def test_decompose_essential_rejects_inconsistent_points():

@@ -14,8 +14,8 @@ from sample_renders.scenes import six_paper, stereo_paper
 
 
 def test_exact_stereo_observations_give_zero_errors():
-    """Noise-free stereo (sec. 4.1), 400 samples: reprojection RMS < 1e-9 px (measured 1.2e-13),
-    wand score < 1e-9 % (measured 1.4e-13), mean |AC| = 210 mm to 1e-9 mm; the triangulated
+    """Noise-free stereo (sec. 4.1), 400 samples: reprojection RMS < 1e-9 px (measured 1.1e-13),
+    wand score < 1e-9 % (measured 9.9e-14), mean |AC| = 210 mm to 1e-9 mm; the triangulated
     markers are the true ones to 1e-9 mm."""
     scene = stereo_paper()
     s = generate_observations(scene, 400, 0.0, np.random.default_rng(90))
@@ -31,8 +31,9 @@ def test_exact_stereo_observations_give_zero_errors():
 
 def test_exact_six_camera_observations_with_missing_views():
     """Six cameras (sec. 4.2), each sample seen by 2-6 of them (NaN elsewhere): reprojection
-    RMS < 1e-9 px (measured 1.1e-12) and wand score < 1e-7 % (measured 1.9e-10 %; 1e-9 to
-    2e-9 % with other seeds): some samples are seen only by cameras 1 and 2, whose 280 mm
+    RMS < 1e-9 px (measured 2.7e-11 px; <= 3.5e-11 px with seeds 0-2) and wand score < 1e-8 %
+    (measured 1.2e-10 %; up to 5.5e-10 % with seeds 0-2, and 1.9e-9 % with the earlier SVD
+    triangulation): some samples are seen only by cameras 1 and 2, whose 280 mm
     baseline points almost at the wand, so rounding in their triangulation is amplified ~1e4x
     (with 0.5 px noise the same samples are off by up to ~0.9 m). n_frames counts, per camera,
     the samples it sees whole."""
@@ -43,7 +44,7 @@ def test_exact_six_camera_observations_with_missing_views():
     assert ev.n_samples == 400
     assert ev.n_frames == tuple(int(n) for n in seen.sum(axis=1))
     assert ev.overall_reproj_rms_px < 1e-9, f"reprojection RMS {ev.overall_reproj_rms_px:.2e} px"
-    assert ev.wand_score_pct < 1e-7, f"wand score {ev.wand_score_pct:.2e} %"
+    assert ev.wand_score_pct < 1e-8, f"wand score {ev.wand_score_pct:.2e} %"
 
 
 def test_camera_order_of_the_rig_does_not_matter():
@@ -89,7 +90,7 @@ def test_noisy_stereo_band(sigma_px, seed):
 
 def test_a_wrong_focal_length_is_visible():
     """The true rig with camera 1's focal 2 % too long, exact observations: the evaluator must
-    see it (reprojection RMS > 0.5 px, wand score > 0.1 %; measured 1.53 px and 0.68 %)."""
+    see it (reprojection RMS > 0.5 px, wand score > 0.1 %; measured 1.52 px and 0.68 %)."""
     scene = stereo_paper()
     s = generate_observations(scene, 200, 0.0, np.random.default_rng(94))
     c1 = scene.rig["cam1"]

@@ -10,7 +10,7 @@ import pytest
 
 from calib.focal import FocalEstimate, axis_gap_px, epipole_rotation, focal_bougnoux, focal_hartley
 from calib.fundamental import epipoles
-from calib.rotations import cross_matrix, matrix_from_rotvec
+from calib.rotations import cross_matrix, matrix_from_euler_paper, matrix_from_rotvec
 from sample_renders.scenes import look_at_pose
 
 # calibrate_pair's default degeneracy threshold for a 1024 x 768 image: 2 % of the diagonal.
@@ -52,8 +52,6 @@ def test_epipole_rotation_puts_the_epipole_on_the_x_axis():
 def test_hartley_exact_on_the_paper_stereo_geometry(f_i, f_j):
     """Sec. 4.1's relative pose, any focal pair: f_i, f_j to 1e-9 relative (measured <= 1.4e-13).
     Its axes pass 47 mm apart: axis gap 36-109 px at these f, above GAP_MIN_PX."""
-    from calib.rotations import matrix_from_euler_paper
-
     F = _F(f_i, f_j, matrix_from_euler_paper(1.0, 1.0, 1.0), np.array([-700.0, 100.0, 600.0]))
     est = focal_hartley(F)
     assert _rel_focal_err(est, f_i, f_j) < 1e-9, f"got f = ({est.f_i:.9f}, {est.f_j:.9f}) px, want ({f_i}, {f_j})"

@@ -41,7 +41,8 @@ def _points_in_front(rng, R, t, n):
     """World = camera i: n points 1-3 m deep in camera i and in front of camera j."""
     out = []
     while len(out) < n:
-        X = np.column_stack([rng.uniform(-800, 800, 4 * n), rng.uniform(-600, 600, 4 * n), rng.uniform(1000, 3000, 4 * n)])
+        m = 4 * n
+        X = np.column_stack([rng.uniform(-800, 800, m), rng.uniform(-600, 600, m), rng.uniform(1000, 3000, m)])
         out.extend(X[(X @ R.T + t)[:, 2] > 100])
     return np.array(out[:n])
 
@@ -248,8 +249,8 @@ def _corrupt(rng, F, c_i, c_j, frac, min_visible_px):
             trial[[0, 2]] = trial[[2, 0]]
         else:
             m = rng.integers(3)
-            l = F @ np.append(c_i[s, m], 1.0)
-            normal = l[:2] / np.hypot(l[0], l[1])
+            line = F @ np.append(c_i[s, m], 1.0)
+            normal = line[:2] / np.hypot(line[0], line[1])
             trial[m] += rng.choice([-1, 1]) * rng.uniform(20, 100) * normal
         if sampson_distance(F, c_i[s], trial).max() >= min_visible_px:
             c_j[s] = trial

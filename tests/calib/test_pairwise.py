@@ -50,8 +50,8 @@ def test_helpers():
 
 def test_noise_free_stereo_is_exact():
     """The rig of sec. 4.1, 500 exact wand poses: f, R, t to 1e-6 relative (measured: f and R
-    to ~6e-16, t to 3e-13 mm of 927 mm; cost 9e-20). Its axes pass 47 mm apart (axis gap 46 px, above the
-    25.6 px threshold), so Hartley's focal is the start."""
+    to ~6e-16, t to 3e-13 mm of 927 mm; cost 9e-20). Its axes pass 47 mm apart (axis gap 46 px,
+    above the 25.6 px threshold), so Hartley's focal is the start."""
     res, err = _calibrate(stereo_paper(), 500, 0.0, seed=0)
     assert res.focal_source == "hartley"
     assert res.hartley.axis_gap_px > _gap_min_px(stereo_paper().rig.cameras[1].spec)
@@ -90,7 +90,8 @@ def test_degenerate_ring_pair_noise_free_is_exact():
     assert res.focal_source == "fov-search"
     assert err["focal"] < 1e-6, f"focal error {100 * err['focal']:.2e} %"
     assert err["R_max"] < 1e-6, f"rotation entries off by {err['R_max']:.2e}"
-    assert err["t_mm"] < 1e-6 * err["t_true_mm"], f"translation off by {err['t_mm']:.2e} mm of {err['t_true_mm']:.0f} mm"
+    assert err["t_mm"] < 1e-6 * err["t_true_mm"], (
+        f"translation off by {err['t_mm']:.2e} mm of {err['t_true_mm']:.0f} mm")
 
 
 @pytest.mark.parametrize("seed", range(3))

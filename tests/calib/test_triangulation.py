@@ -44,21 +44,24 @@ def _predicted_mean_sq_mm2(P, X, sigma_px):
 
 @pytest.mark.parametrize("n_views", [2, 3, 4, 5, 6])
 def test_noise_free_points_are_recovered_exactly(n_views):
-    """Noise-free pixels: every point back to 1e-8 mm at ~1 m range, with the world origin 3.9 m
-    away from the rig so that |t| is ~4000 mm. Measured 1.9e-9 to 3.9e-9 mm (2..6 views), i.e.
-    ~1e-12 relative to the coordinates: float64 rounding amplified by the DLT's conditioning."""
+    """Noise-free pixels: every point back to 1e-9 mm at ~1 m range, with the world origin
+    3.9 m away from the rig so that |t| is ~4000 mm. Measured 6e-13 to 4.4e-12 mm (2..6 views).
+    Without the world conditioning (probe) the same draws give up to 5e-8 mm, so this bound
+    also notices its loss.
+    """
     rng = np.random.default_rng(40 + n_views)
     center = np.array([3000.0, -2000.0, 1500.0])
     P = _rig(rng, n_views, center)
     X = center + rng.uniform(-200, 200, (300, 3))
     got = triangulate_dlt(P, _project(P, X))
     err = np.linalg.norm(got - X, axis=1).max()
-    assert err < 1e-8, f"{n_views} views: worst 3-D error {err:.2e} mm"
+    assert err < 1e-9, f"{n_views} views: worst 3-D error {err:.2e} mm"
 
 
 def test_missing_views_are_ignored_and_fewer_than_two_give_nan():
-    """NaN marks a view that misses the point: points seen by >= 2 views stay exact (1e-8 mm),
-    points seen by 0 or 1 view come back NaN, whatever the other views' NaN pattern."""
+    """NaN marks a view that misses the point: points seen by >= 2 views stay exact (1e-9 mm;
+    measured 6.8e-13 mm), points seen by 0 or 1 view come back NaN, whatever the other views'
+    NaN pattern."""
     rng = np.random.default_rng(47)
     center = np.array([0.0, 0.0, 0.0])
     P = _rig(rng, 5, center)
@@ -76,7 +79,7 @@ def test_missing_views_are_ignored_and_fewer_than_two_give_nan():
     assert np.all(np.isnan(got[~ok])), "points seen by fewer than two views must be NaN"
     assert np.all(np.isfinite(got[ok]))
     err = np.linalg.norm(got[ok] - X[ok], axis=1).max()
-    assert err < 1e-8, f"worst 3-D error with missing views {err:.2e} mm"
+    assert err < 1e-9, f"worst 3-D error with missing views {err:.2e} mm"
 
 
 def test_two_view_wrapper_matches_dlt():
