@@ -68,6 +68,8 @@ def fundamental_8point(x_i, x_j) -> np.ndarray:
         b[:, 1] * a[:, 0], b[:, 1] * a[:, 1], b[:, 1],
         a[:, 0], a[:, 1], np.ones(n),
     ])
+    if n < 9:  # keep 9 right singular vectors: with 8 rows the null vector is not returned
+        A = np.vstack([A, np.zeros((9 - n, 9))])
     _, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s[7] < 1e-10 * s[0]:
         raise CalibrationError(

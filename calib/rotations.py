@@ -41,22 +41,29 @@ def matrix_from_rotvec(rvec) -> np.ndarray:
 
 
 def rotvec_from_matrix(R) -> np.ndarray:
-    """Rodrigues vector of a rotation matrix, angle in [0, pi]."""
+    """Rodrigues vector of a rotation matrix, angle in [0, pi].
+
+    The angle is ``atan2(|w| / 2, (tr R - 1) / 2)`` with ``w`` the axial vector of ``R - R^T``
+    (accurate at every angle, unlike ``arccos`` of the trace); near pi, where ``w`` vanishes, the
+    axis is read from the symmetric part ``(R + R^T) / 2 = cos(t) I + (1 - cos(t)) a a^T``.
+    """
     R = check_matrix(R)
-    cos_t = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = float(np.arccos(cos_t))
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    sin_t = 0.5 * np.linalg.norm(w)
+    cos_t = 0.5 * (np.trace(R) - 1.0)
+    theta = float(np.arctan2(sin_t, cos_t))
     if theta < 1e-6:
-        return 0.5 * w
-    if np.pi - theta < 1e-4:
-        # near pi: axis from the symmetric part, R + I = 2 a a^T (up to O(pi - theta))
-        B = 0.5 * (R + np.eye(3))
-        k = int(np.argmax(np.diag(B)))
-        axis = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
-        if axis @ w < 0:
-            axis = -axis
-        return axis / np.linalg.norm(axis) * theta
-    return w * (theta / (2.0 * np.sin(theta)))
+        return 0.5 * w  # theta / sin(theta) = 1 + O(theta^2)
+    if theta < np.pi - 1e-3:
+        return w * (theta / (2.0 * sin_t))
+    S = 0.5 * (R + R.T)
+    aaT = (S - cos_t * np.eye(3)) / (1.0 - cos_t)
+    k = int(np.argmax(np.diag(aaT)))
+    axis = aaT[:, k] / np.sqrt(aaT[k, k])
+    axis /= np.linalg.norm(axis)
+    if axis @ w < 0:
+        axis = -axis
+    return axis * theta
 
 
 def matrix_from_euler_paper(psi: float, theta: float, phi: float) -> np.ndarray:

@@ -85,11 +85,9 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    demo = _import_stage("demo")
-    from pipeline.calibrate import format_calibration_summary
+    from pipeline.demo import format_demo_summary, run_demo
 
-    report = demo.run_demo(out_dir=args.out)
-    print(format_calibration_summary(report))
+    print(format_demo_summary(run_demo(out_dir=args.out)))
     return 0
 
 

@@ -87,12 +87,6 @@ def test_8point_noise_free_is_the_true_F(n_points):
         assert err < 1e-9, f"trial {trial}, {n_points} points: |F - F_true| = {err:.2e} (unit-norm F)"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG calib/fundamental.py fundamental_8point: np.linalg.svd(A, full_matrices=False) on the "
-    "8 x 9 design matrix returns only 8 right singular vectors, so Vt[-1] is the one of the "
-    "smallest non-zero singular value, not the null vector: with exactly 8 exact correspondences "
-    "F is wrong (|F - F_true| ~ 8e-3 for unit-norm F, residual ~1e-3 relative). Every ungrouped "
-    "RANSAC hypothesis (8 points) is affected."))
 def test_8point_with_exactly_eight_exact_points_is_the_true_F():
     """Eight generic noise-free correspondences determine F uniquely (the 1-D null space of the
     8 x 9 system): the result must be the true F to 1e-9, as for 9 or more points."""

@@ -132,11 +132,6 @@ def test_rotvec_round_trip_moderately_near_pi(gap):
         assert abs(np.linalg.norm(r2) - (np.pi - gap)) < 1e-9
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG calib/rotations.py rotvec_from_matrix: near pi the angle comes from arccos of the trace "
-    "(error ~sqrt(eps) = 3e-8 rad at pi, eps/gap^2 for gap = pi - theta) and the pi branch reads "
-    "the axis from the non-symmetrised 0.5 (R + I), whose skew part is O(gap): round-trip errors "
-    "reach 1e-4 at gap = 1e-4, 1.9e-7 at 1.01e-4 and 1.9e-9 at 1e-3 (measured)."))
 @pytest.mark.parametrize("gap", [0.0, 1e-9, 1e-6, 5e-5, 9.9e-5, 1.01e-4, 1e-3])
 def test_rotvec_round_trip_near_pi(gap):
     """R -> rotvec -> R to 1e-9 for angles within 1e-3 of pi.

@@ -236,14 +236,6 @@ def test_failed_rerun_keeps_previous_outputs(session, capsys, monkeypatch):
     assert sorted(os.listdir(out)) == ["report.json", "rig.json"]
 
 
-@pytest.mark.parametrize("command", [["bench", "paper", "--quick"], ["demo"]])
-def test_unwritten_stages_fail_cleanly(capsys, command):
-    if importlib.util.find_spec(f"pipeline.{command[0]}") is not None:
-        pytest.skip(f"pipeline.{command[0]} exists; this test covers its absence")
-    assert main(command) == 1
-    assert "is not available yet" in capsys.readouterr().err
-
-
 def test_cli_imports_without_rerun_or_stage_modules():
     code = "import sys, pipeline.cli, pipeline.calibrate; assert 'rerun' not in sys.modules; print('ok')"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
@@ -251,16 +243,6 @@ def test_cli_imports_without_rerun_or_stage_modules():
 
 
 # --------------------------------------------------------------------------- calibrate with the real method
-
-def _paper_available(scene):
-    try:
-        calib.paper.calibrate_paper(scene.obs, scene.specs, scene.wand)
-    except NotImplementedError:
-        return False
-    except Exception:  # implemented; let the real test report what goes wrong
-        return True
-    return True
-
 
 def test_calibrate_round_trip_paper(tmp_path, scene_factory, session_writer, capsys):
     """Three cameras, 150 samples, 0.1 px noise, the paper's camera model: the method recovers the rig.
@@ -270,8 +252,6 @@ def test_calibrate_round_trip_paper(tmp_path, scene_factory, session_writer, cap
     noise) and under 1 px, wand score under 2 %.
     """
     scene = scene_factory(seed=7, n_cams=3, n_samples=150, noise_px=0.1, paper_model=True)
-    if not _paper_available(scene):
-        pytest.skip("calib.paper.calibrate_paper is not implemented yet")
     session_writer(tmp_path / "work", scene)
     out = tmp_path / "out"
     rc = main(["calibrate", str(tmp_path / "work"), "-o", str(out), "--wand", "70,140"])
