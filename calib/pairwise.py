@@ -155,16 +155,22 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         starts.append(("hartley", h.f_i, h.f_j))
     if not plausible or h.axis_gap_px < gap_min:
         fovs = np.linspace(fov_range_deg[0], fov_range_deg[1], n_fov)
+        fovs = fovs[np.argsort(np.abs(fovs - np.mean(fov_range_deg)))]  # middle of the range first
         starts += [("fov-search", focal_from_fov(spec_i.width, a), focal_from_fov(spec_j.width, a)) for a in fovs]
     # Score every start by a short refinement, then refine the most promising ones fully.
     scored = []
     for source, f_i0, f_j0 in starts:
         try:
             pose0 = _start_from_focal(F, f_i0, f_j0, c_i, c_j, wand)
-            quick = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2, max_nfev=60 if len(starts) > 1 else 1)
+            quick = (refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2, max_nfev=60) if len(starts) > 1
+                     else (f_i0, f_j0, pose0, 0.0))
         except CalibrationError:
             continue
         scored.append((quick[3], source, quick))
+        best_cost = min(e[0] for e in scored)
+        if sum(e[0] <= best_cost * (1 + 1e-6) for e in scored) >= 3:
+            break  # three starts agree on the lowest minimum so far: stop (a heuristic; the ends of
+            # the field-of-view range are tried last and rarely win)
     scored.sort(key=lambda e: e[0])
     best = None
     for _, source, (f_i0, f_j0, pose0, _) in scored[:2]:
