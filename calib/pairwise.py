@@ -121,10 +121,11 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     Returns
     -------
     PairResult
-        ``focal_source`` is ``"hartley"`` when the linear focal lengths were used as the start,
-        ``"fov-search"`` when the pair was degenerate (optical axes nearly coplanar, f^2 < 0 or
-        f outside the field-of-view range) and the start with the lowest refined cost (6) among
-        the grid (and Hartley's, if plausible) won.
+        ``focal_source`` is ``"hartley"`` when the linear focal lengths were plausible and the
+        pair not degenerate, so they alone started the refinement; ``"fov-search"`` when the pair
+        was degenerate (optical axes nearly coplanar, f^2 < 0 or f outside the field-of-view
+        range) and the start with the lowest refined cost (6) among the grid (and Hartley's, if
+        plausible) was kept.
     """
     uv_i = np.asarray(uv_i, dtype=np.float64)
     uv_j = np.asarray(uv_j, dtype=np.float64)
@@ -152,34 +153,35 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     plausible = all(np.isfinite(f) and fmin <= f <= fmax for f in (h.f_i, h.f_j))
     starts = []
     if plausible:
-        starts.append(("hartley", h.f_i, h.f_j))
+        starts.append((h.f_i, h.f_j))
     if not plausible or h.axis_gap_px < gap_min:
         fovs = np.linspace(fov_range_deg[0], fov_range_deg[1], n_fov)
         fovs = fovs[np.argsort(np.abs(fovs - np.mean(fov_range_deg)))]  # middle of the range first
-        starts += [("fov-search", focal_from_fov(spec_i.width, a), focal_from_fov(spec_j.width, a)) for a in fovs]
+        starts += [(focal_from_fov(spec_i.width, a), focal_from_fov(spec_j.width, a)) for a in fovs]
     # Score every start by a short refinement, then refine the most promising ones fully.
     scored = []
-    for source, f_i0, f_j0 in starts:
+    for f_i0, f_j0 in starts:
         try:
             pose0 = _start_from_focal(F, f_i0, f_j0, c_i, c_j, wand)
             quick = (refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2, max_nfev=60) if len(starts) > 1
                      else (f_i0, f_j0, pose0, 0.0))
         except CalibrationError:
             continue
-        scored.append((quick[3], source, quick))
+        scored.append((quick[3], quick))
         best_cost = min(e[0] for e in scored)
         if sum(e[0] <= best_cost * (1 + 1e-6) for e in scored) >= 3:
             break  # three starts agree on the lowest minimum so far: stop (a heuristic; the ends of
             # the field-of-view range are tried last and rarely win)
     scored.sort(key=lambda e: e[0])
     best = None
-    for _, source, (f_i0, f_j0, pose0, _) in scored[:2]:
+    for _, (f_i0, f_j0, pose0, _) in scored[:2]:
         try:
             f_i, f_j, pose, cost = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2)
         except CalibrationError:
             continue
         if best is None or cost < best.cost:
-            best = PairResult(f_i, f_j, pose, cost, source, h, np.flatnonzero(keep))
+            best = PairResult(f_i, f_j, pose, cost, "hartley" if len(starts) == 1 else "fov-search", h,
+                              np.flatnonzero(keep))
     if best is None:
         raise CalibrationError(f"cameras {spec_i.name}, {spec_j.name}: no focal length start led to a valid "
                                "pair calibration; the shared wand samples may be too few or too noisy")

@@ -61,8 +61,9 @@ class PaperConfig:
 class PairCalibration:
     """One calibrated edge: ``X_j = R X_i + t`` (``j_from_i``, mm), focal lengths in px.
 
-    focal_source : ``"hartley"`` (linear focal lengths were the start) or ``"fov-search"``
-        (degenerate pair: the best of a field-of-view grid, scored by the refined cost (6)).
+    focal_source : ``"hartley"`` (the linear focal lengths alone were the start) or
+        ``"fov-search"`` (degenerate pair: the best of a field-of-view grid and Hartley's
+        estimate, scored by the refined cost (6)).
     cost : cost (6) at the optimum. n_inliers : samples kept by RANSAC.
     axis_gap_px : distance of the principal points from each other's epipolar lines
         (0 = optical axes coplanar = Hartley's formula degenerate).
