@@ -268,3 +268,20 @@ def test_calibrate_round_trip_paper(tmp_path, scene_factory, session_writer, cap
     # the 0.1 px noise, dominate the reprojection error; a bundle adjustment removes them
     assert 0 < report["reproj_rms_px"] < 3.0
     assert 0 < report["wand_score_pct"] < 1.0
+
+
+def test_no_pair_sharing_eight_frames_exits_1_with_advice(tmp_path, scene_factory, session_writer, capsys):
+    """Real method, no monkeypatch: every pair of cameras shares at most 5 wand samples."""
+    scene = scene_factory(seed=3, n_cams=3, n_samples=30, paper_model=True)
+    uv = np.full_like(scene.obs.uv, np.nan)
+    for k, sl in enumerate([slice(0, 5), slice(0, 5), slice(10, 30)]):
+        uv[k, sl] = scene.obs.uv[k, sl]
+    scene = type(scene)(scene.rig, scene.wand, scene.points,
+                        type(scene.obs)(scene.obs.camera_names, scene.obs.frames, uv))
+    session_writer(tmp_path / "work", scene)
+    out = tmp_path / "out"
+    rc = main(["calibrate", str(tmp_path / "work"), "-o", str(out), "--wand", "70,140"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and err.startswith("wandcal: error: no pair of cameras shares 8 or more wand samples")
+    assert "wave the wand" in err and len(err.splitlines()) == 1
+    assert not out.exists()
