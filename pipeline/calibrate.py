@@ -29,28 +29,41 @@ REPORT_FORMAT = "wandcal-report/1"
 
 
 def find_work_files(input_dir) -> tuple[Path, Path]:
-    """``(cameras.json, observations.csv)`` paths of a work folder.
+    """``(cameras.json, observations.csv or blobs.csv)`` paths of a work folder.
+
+    ``observations.csv`` is preferred; ``blobs.csv`` is used when it is the only one.
 
     Raises
     ------
     ValueError
-        If ``input_dir`` is not a folder or holds no ``observations.csv`` (with a hint when it
-        holds ``blobs.csv`` instead, whose wand detection is not implemented yet). A missing
-        ``cameras.json`` is reported by :func:`pipeline.io.read_cameras_json`.
+        If ``input_dir`` is not a folder or holds neither file. A missing ``cameras.json`` is
+        reported by :func:`pipeline.io.read_cameras_json`.
     """
     folder = Path(input_dir)
     if not folder.exists():
         raise ValueError(f"{folder}: no such folder")
     if not folder.is_dir():
         raise ValueError(f"{folder}: expected a work folder holding cameras.json and observations.csv")
-    obs_path = folder / "observations.csv"
-    if not obs_path.exists():
-        if (folder / "blobs.csv").exists():
-            raise ValueError(f"{folder}: has blobs.csv but no observations.csv; wand detection and A/B/C "
-                             "ordering of blobs.csv is not implemented yet")
-        raise ValueError(f"{folder}: no observations.csv (calibrating a frames folder needs `wandcal detect`, "
-                         "which is not implemented yet)")
-    return folder / "cameras.json", obs_path
+    for name in ("observations.csv", "blobs.csv"):
+        if (folder / name).exists():
+            return folder / "cameras.json", folder / name
+    raise ValueError(f"{folder}: no observations.csv or blobs.csv (calibrating a frames folder needs "
+                     "`wandcal detect`, which is not implemented yet)")
+
+
+def load_observations(cameras_path: Path, data_path: Path, wand: Wand) -> tuple:
+    """``(specs, obs, ordering)``: the cameras and ordered wand observations of a work folder.
+
+    ``ordering`` is ``None`` for ``observations.csv``; for ``blobs.csv`` it holds, per camera,
+    the frames read, the three-blob frames used as the wand and the frames skipped.
+    """
+    specs = read_cameras_json(cameras_path)
+    if data_path.name == "blobs.csv":
+        from pipeline.blobs_csv import observations_from_blobs, read_blobs_csv
+
+        obs, ordering = observations_from_blobs(read_blobs_csv(data_path, specs), wand)
+        return specs, obs, ordering
+    return specs, read_observations_csv(data_path, specs), None
 
 
 def _finite(x):
@@ -175,8 +188,7 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "paper", referen
         raise ValueError(f"{out_dir}: exists and is not a folder")
 
     cameras_path, obs_path = find_work_files(input_dir)
-    specs = read_cameras_json(cameras_path)
-    obs = read_observations_csv(obs_path, specs)
+    specs, obs, ordering = load_observations(cameras_path, obs_path, wand)
     names = [s.name for s in specs]
     if reference is not None and reference not in names:
         raise ValueError(f"{cameras_path}: reference camera {reference!r} is not one of {', '.join(names)}")
@@ -186,6 +198,8 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "paper", referen
     evaluation = evaluate_rig(result.rig, obs)
     report = build_report(obs, names, wand, result, evaluation, method, config,
                           {"cameras": str(cameras_path), "observations": str(obs_path)})
+    if ordering is not None:
+        report["ordering"] = ordering
     rig = rig_to_dict(result.rig, wand)
 
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -26,18 +26,19 @@ BOUNDS_MARGIN_PX = 0.5
 """How far (px) an observation may lie outside the image's outer pixel edges before it is rejected."""
 
 
-def _column_indices(path: Path, header) -> list[int]:
+def column_indices(path: Path, header, columns=OBSERVATION_COLUMNS) -> list[int]:
+    """Indices of ``columns`` in a CSV header, or a ValueError naming the file and what is wrong."""
     if header is None:
-        raise ValueError(f"{path}: empty file, expected the header {','.join(OBSERVATION_COLUMNS)}")
+        raise ValueError(f"{path}: empty file, expected the header {','.join(columns)}")
     header = [h.strip() for h in header]
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise ValueError(f"{path}: line 1: duplicate column(s) {', '.join(dup)}")
-    missing = [c for c in OBSERVATION_COLUMNS if c not in header]
+    missing = [c for c in columns if c not in header]
     if missing:
         raise ValueError(f"{path}: line 1: missing column(s) {', '.join(missing)} "
-                         f"(header is {','.join(header)!r}; need {','.join(OBSERVATION_COLUMNS)})")
-    return [header.index(c) for c in OBSERVATION_COLUMNS]
+                         f"(header is {','.join(header)!r}; need {','.join(columns)})")
+    return [header.index(c) for c in columns]
 
 
 def _row_error(path, line, row, n_fields, cols, cam_index) -> ValueError:
@@ -113,7 +114,7 @@ def read_observations_csv(path, specs) -> WandObservations:
         with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.reader(f, skipinitialspace=True)
             header = next(reader, None)
-            cols = _column_indices(path, header)
+            cols = column_indices(path, header)
             ic, iframe, im, iu, iv = cols
             n_fields = len(header)
             for row in reader:

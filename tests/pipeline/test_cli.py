@@ -73,7 +73,7 @@ BAD_INPUT = {
     "duplicate-row": (_append_copy_of_line_2, "70,140",
                       ["observations.csv", "line {n}", "duplicate row", "'cam0'", "also at line 2"]),
     "blobs-only": (lambda w: (w / "observations.csv").rename(w / "blobs.csv"), "70,140",
-                   ["blobs.csv", "not implemented yet"]),
+                   ["blobs.csv", "line 1", "missing column", "time_s"]),
     "wand-zero": (lambda w: None, "0,140", ["--wand", "'0,140'"]),
     "wand-one-number": (lambda w: None, "70", ["--wand", "'70'"]),
     "wand-letters": (lambda w: None, "a,b", ["--wand", "'a,b'"]),

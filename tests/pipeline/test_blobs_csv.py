@@ -1,0 +1,86 @@
+"""blobs.csv -> ordered, time-matched observations (the first slice of detect/order/sync)."""
+
+import numpy as np
+import pytest
+
+from calib.camera import CameraSpec, Wand
+from pipeline.blobs_csv import observations_from_blobs, read_blobs_csv
+from pipeline.sync import group_by_time
+
+WAND = Wand(55.0, 102.0)
+
+
+def _write_blobs(path, rows):
+    with open(path, "w") as f:
+        f.write("camera,frame,time_s,u,v\n")
+        for r in rows:
+            f.write(",".join(str(x) for x in r) + "\n")
+
+
+def _session(rng, n=40, drop_every=7):
+    """Two cameras with their own frame numbers (cam1 starts at 1000), jittered shared clock,
+    shuffled blob order, B at 0.35 of AC; cam1 drops every 7th frame; one cam0 frame has 4 blobs."""
+    truth, rows = {}, []
+    for s in range(n):
+        for k, cam in enumerate(["cam0", "cam1"]):
+            if cam == "cam1" and s % drop_every == 3:
+                continue
+            a, d = rng.uniform(200, 500, 2), rng.normal(size=2)
+            d /= np.linalg.norm(d)
+            pts = np.stack([a, a + 35 * d, a + 100 * d])
+            truth[(cam, s)] = pts
+            frame = s + 1000 * k
+            t = s / 40.0 + rng.normal(0, 2e-4)
+            for p in pts[rng.permutation(3)]:
+                rows.append((cam, frame, f"{t:.6f}", *p))
+            if cam == "cam0" and s == 5:
+                rows.append((cam, frame, f"{t:.6f}", 10.0, 10.0))  # a spurious fourth blob
+    return truth, rows
+
+
+def test_blobs_are_ordered_and_matched_by_time(tmp_path):
+    rng = np.random.default_rng(4)
+    truth, rows = _session(rng)
+    _write_blobs(tmp_path / "blobs.csv", rows)
+    specs = [CameraSpec("cam0", 960, 720), CameraSpec("cam1", 960, 720)]
+    obs, stats = observations_from_blobs(read_blobs_csv(tmp_path / "blobs.csv", specs), WAND)
+    assert obs.n_samples == 40  # a sample per instant; drops leave gaps, never shift
+    assert stats["cam0"] == {"n_frames": 40, "n_wand_frames": 39, "n_skipped_not_three_blobs": 1}
+    seen = obs.seen()
+    for s in range(40):
+        for k, cam in enumerate(["cam0", "cam1"]):
+            if (cam, s) in truth and not (cam == "cam0" and s == 5):
+                assert seen[k, s] and np.allclose(obs.uv[k, s], truth[(cam, s)]), (cam, s)
+            else:
+                assert not seen[k, s], (cam, s)
+
+
+def test_without_times_cameras_match_by_frame_number(tmp_path):
+    rows = [("c0", 3, "", 0, 0), ("c0", 3, "", 35, 0), ("c0", 3, "", 100, 0),
+            ("c1", 3, "", 5, 5), ("c1", 3, "", 5, 40), ("c1", 3, "", 5, 105), ("c1", 4, "", 1, 1)]
+    _write_blobs(tmp_path / "blobs.csv", rows)
+    specs = [CameraSpec("c0", 200, 200), CameraSpec("c1", 200, 200)]
+    obs, _ = observations_from_blobs(read_blobs_csv(tmp_path / "blobs.csv", specs), WAND)
+    assert obs.frames.tolist() == [3] and obs.seen().all()
+    assert np.allclose(obs.uv[1, 0], [[5, 5], [5, 40], [5, 105]])
+
+
+@pytest.mark.parametrize("row,message", [
+    (("camX", 1, "0.1", 1, 1), "unknown camera 'camX'"),
+    (("c0", "x", "0.1", 1, 1), "frame must be an integer, got 'x'"),
+    (("c0", 1, "0.1", "nan", 1), "u and v must be finite"),
+    (("c0", 1, "soon", 1, 1), "time_s must be a number or empty, got 'soon'"),
+])
+def test_bad_rows_name_file_line_and_value(tmp_path, row, message):
+    _write_blobs(tmp_path / "blobs.csv", [("c0", 1, "0.1", 5, 5), row])
+    with pytest.raises(ValueError, match=r"blobs.csv: line 3: " + message.replace("(", r"\(")):
+        read_blobs_csv(tmp_path / "blobs.csv", [CameraSpec("c0", 100, 100)])
+
+
+def test_group_by_time_one_frame_per_camera_per_sample():
+    g = group_by_time([[0.0, 0.025, 0.050], [0.0004, 0.0503], [0.026]], 0.005)
+    assert g.tolist() == [[0, 1, 2], [0, -1, 1], [-1, 0, -1]]
+    # two frames of one camera inside the tolerance never share a sample
+    assert group_by_time([[0.0, 0.001]], 0.005).tolist() == [[0, 1]]
+    with pytest.raises(ValueError, match="positive"):
+        group_by_time([[0.0]], 0.0)
