@@ -1,0 +1,391 @@
+"""The bundle adjustment as a least-squares problem: parameters, residuals, Jacobian, sparsity.
+
+Unknowns, packed into one vector ``x`` (cameras first, then wand samples):
+
+- per camera ``k``: a rotation update ``delta`` (3, radians) with ``R = exp([delta]x) R0_k``, the
+  camera centre ``C`` (3, mm, world) with ``X_cam = R (X_world - C)``, then the intrinsics freed
+  by the model, in the order ``f, cx, cy, k1, k2, p1, p2, k3`` (``fx = a_x f``, ``fy = a_y f``
+  with the aspect ``a`` of the initial camera, 1 for square pixels). The reference camera's
+  pose is not in ``x`` (it fixes the world gauge); its intrinsics are.
+- per used wand sample ``s``: the A->C midpoint ``c`` (3, mm, world) and a direction update
+  ``w`` (2) on the unit sphere, ``d = cos|w| d0 + sin|w| (w1 e1 + w2 e2) / |w|`` with ``e1, e2``
+  an orthonormal basis of the plane normal to ``d0`` (the exponential map of the sphere at
+  ``d0``: smooth everywhere, no pole). ``A = c - L/2 d``, ``B = A + |AB| d``, ``C = c + L/2 d``.
+
+Updates are taken about a base state (``delta = 0``, ``w = 0``) that is moved to the solution
+after every solve, so the updates stay small. Residuals: for every kept observation (camera,
+sample; all three markers), the projected minus the observed pixels, ordered sample by sample,
+then camera, marker A, B, C, then u, v; then the principal-point prior rows
+``(cx - cx0) * weight``, ``(cy - cy0) * weight`` of every camera whose model frees pp.
+
+References
+----------
+.. [1] Triggs, McLauchlan, Hartley, Fitzgibbon, "Bundle adjustment - a modern synthesis", 2000.
+.. [2] Hartley & Zisserman, sec. 6.1 (projection) and A6 (sparse Levenberg-Marquardt).
+.. [3] Sola, Deray, Atchuthan, "A micro Lie theory for state estimation in robotics", 2018
+   (left Jacobian of SO(3)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+MODELS = ("f", "f+pp", "f+pp+k2", "full")
+INTRINSIC_NAMES = ("f", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+N_INTRINSICS = {"f": 1, "f+pp": 3, "f+pp+k2": 5, "full": 8}
+N_CAM_SLOTS = 6 + len(INTRINSIC_NAMES)  # delta (3), centre (3), intrinsics (8)
+N_WAND = 5  # centre (3), direction update (2)
+
+
+@dataclass(frozen=True, eq=False)
+class BundleState:
+    """Values of every unknown (free or fixed), about which a problem is linearised.
+
+    R : (n_cams, 3, 3) world-to-camera rotations. C : (n_cams, 3) camera centres (mm, world).
+    intrinsics : (n_cams, 8) ``f, cx, cy, k1, k2, p1, p2, k3`` (px, px, px, dimensionless).
+    aspect : (n_cams, 2) ``fx / f`` and ``fy / f``. centers : (n_samples, 3) A->C midpoints (mm,
+    world), NaN for samples without a pose. directions : (n_samples, 3) unit A->C, NaN likewise.
+    """
+
+    R: np.ndarray
+    C: np.ndarray
+    intrinsics: np.ndarray
+    aspect: np.ndarray
+    centers: np.ndarray
+    directions: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class BundleProblem:
+    """Everything fixed during one solve: base state, which unknowns are free, the observations.
+
+    cam_cols : (n_cams, 14) column of each camera slot (delta, C, f..k3) in ``x``, -1 if fixed.
+    sample_index : (n_used,) indices (into the state's samples) of the samples in ``x``; their
+        columns start at ``wand_col0``, five each. obs_cam, obs_sample : (n_obs,) camera and
+        position in ``sample_index`` of each observation, sorted by sample, then camera.
+    uv : (n_obs, 3, 2) observed pixels. offsets_mm : (3,) positions of A, B, C along the wand
+        from its A->C midpoint. e1, e2 : (n_used, 3) bases of the direction updates.
+    prior_cams : (n_prior,) cameras with a principal-point prior; prior_center : (n_prior, 2)
+        the image centres; prior_weight : multiplies ``cx - cx0`` (``sigma_px / sigma_pp``).
+    """
+
+    state: BundleState
+    cam_cols: np.ndarray
+    n_cam_params: int
+    sample_index: np.ndarray
+    wand_col0: int
+    n_params: int
+    obs_cam: np.ndarray
+    obs_sample: np.ndarray
+    uv: np.ndarray
+    offsets_mm: np.ndarray
+    e1: np.ndarray
+    e2: np.ndarray
+    prior_cams: np.ndarray
+    prior_center: np.ndarray
+    prior_weight: float
+
+    @property
+    def n_obs(self) -> int:
+        return int(self.obs_cam.shape[0])
+
+    @property
+    def n_residuals(self) -> int:
+        return 6 * self.n_obs + 2 * int(self.prior_cams.shape[0])
+
+
+def _tangent_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal ``e1, e2`` (n, 3) normal to unit vectors ``d`` (n, 3), ``e1 x e2 = d``."""
+    a = np.zeros_like(d)
+    a[np.arange(d.shape[0]), np.argmin(np.abs(d), axis=1)] = 1.0
+    e1 = a - np.sum(a * d, axis=1, keepdims=True) * d
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(d, e1)
+
+
+def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarray, uv_all: np.ndarray,
+                  wand_ab_mm: float, wand_bc_mm: float, *, fix_cameras: bool = False,
+                  image_centers: np.ndarray | None = None, prior_weight: float = 0.0) -> BundleProblem:
+    """Lay out the problem for the observations ``keep`` (n_cams, n_samples) bool.
+
+    ``uv_all`` is the observation array (n_cams, n_samples, 3, 2). Samples with no kept
+    observation are left out of ``x``; a kept sample must have a finite pose in ``state``.
+    With ``fix_cameras`` only the wand samples are free (cameras held at ``state``). A pp
+    prior is added for every camera when the model frees pp, ``prior_weight > 0`` and
+    ``image_centers`` (n_cams, 2) is given.
+    """
+    n_cams = state.R.shape[0]
+    n_intr = N_INTRINSICS[model]
+    cam_cols = np.full((n_cams, N_CAM_SLOTS), -1, dtype=np.int64)
+    col = 0
+    if not fix_cameras:
+        for k in range(n_cams):
+            slots = list(range(6, 6 + n_intr)) if k == reference else list(range(6)) + list(range(6, 6 + n_intr))
+            cam_cols[k, slots] = np.arange(col, col + len(slots))
+            col += len(slots)
+    n_cam_params = col
+    sample_index = np.flatnonzero(keep.any(axis=0))
+    local = np.full(keep.shape[1], -1, dtype=np.int64)
+    local[sample_index] = np.arange(sample_index.size)
+    s_idx, c_idx = np.nonzero(keep.T)  # sorted by sample, then camera
+    L = wand_ab_mm + wand_bc_mm
+    d0 = state.directions[sample_index]
+    if not np.all(np.isfinite(d0)) or not np.all(np.isfinite(state.centers[sample_index])):
+        raise ValueError("build_problem: a kept sample has no finite wand pose in the state")
+    e1, e2 = _tangent_basis(d0)
+    use_prior = prior_weight > 0 and n_intr >= 3 and image_centers is not None and not fix_cameras
+    prior_cams = np.arange(n_cams) if use_prior else np.zeros(0, dtype=np.int64)
+    prior_center = (np.asarray(image_centers, dtype=np.float64)[prior_cams] if use_prior else np.zeros((0, 2)))
+    return BundleProblem(
+        state=state, cam_cols=cam_cols, n_cam_params=n_cam_params, sample_index=sample_index,
+        wand_col0=n_cam_params, n_params=n_cam_params + N_WAND * sample_index.size,
+        obs_cam=c_idx, obs_sample=local[s_idx], uv=uv_all[c_idx, s_idx],
+        offsets_mm=np.array([-0.5 * L, -0.5 * L + wand_ab_mm, 0.5 * L]), e1=e1, e2=e2,
+        prior_cams=prior_cams, prior_center=prior_center, prior_weight=float(prior_weight))
+
+
+def pack(problem: BundleProblem) -> np.ndarray:
+    """``x`` at the base state (rotation and direction updates zero)."""
+    st = problem.state
+    x = np.zeros(problem.n_params)
+    slots = np.concatenate([np.zeros((st.R.shape[0], 3)), st.C, st.intrinsics], axis=1)
+    free = problem.cam_cols >= 0
+    x[problem.cam_cols[free]] = slots[free]
+    w = x[problem.wand_col0:].reshape(-1, N_WAND)
+    w[:, :3] = st.centers[problem.sample_index]
+    return x
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``[v]x`` for (..., 3) vectors, shape (..., 3, 3)."""
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
+                     np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def _so3_exp_and_left_jacobian(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``exp([delta]x)`` and the left Jacobian ``J_l(delta)`` for (n, 3) rotation vectors."""
+    th = np.linalg.norm(delta, axis=1)
+    K = _skew(delta)
+    K2 = K @ K
+    small = th < 1e-5
+    ts = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th**2 / 6.0, np.sin(ts) / ts)  # sin t / t
+    b = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)  # (1 - cos t) / t^2
+    c = np.where(small, 1.0 / 6.0 - th**2 / 120.0, (ts - np.sin(ts)) / ts**3)  # (t - sin t) / t^3
+    eye = np.eye(3)
+    R = eye + a[:, None, None] * K + b[:, None, None] * K2
+    Jl = eye + b[:, None, None] * K + c[:, None, None] * K2
+    return R, Jl
+
+
+def _sphere_exp(d0, e1, e2, w) -> tuple[np.ndarray, np.ndarray]:
+    """Unit directions (n, 3) at updates ``w`` (n, 2) and their derivative (n, 3, 2)."""
+    v = w[:, :1] * e1 + w[:, 1:] * e2
+    th = np.linalg.norm(w, axis=1)
+    small = th < 1e-5
+    ts = np.where(small, 1.0, th)
+    sinc = np.where(small, 1.0 - th**2 / 6.0, np.sin(ts) / ts)
+    dsinc = np.where(small, -1.0 / 3.0 + th**2 / 30.0, (ts * np.cos(ts) - np.sin(ts)) / ts**3)  # sinc'(t) / t
+    d = np.cos(th)[:, None] * d0 + sinc[:, None] * v
+    E = np.stack([e1, e2], axis=2)  # (n, 3, 2)
+    dd = (-sinc[:, None, None] * d0[:, :, None] * w[:, None, :] + sinc[:, None, None] * E
+          + dsinc[:, None, None] * v[:, :, None] * w[:, None, :])
+    return d, dd
+
+
+def _unpack(problem: BundleProblem, x: np.ndarray):
+    """Per-camera slots (n_cams, 14) and per-used-sample (centre, direction update) from ``x``."""
+    st = problem.state
+    slots = np.concatenate([np.zeros((st.R.shape[0], 3)), st.C, st.intrinsics], axis=1)
+    free = problem.cam_cols >= 0
+    slots[free] = x[problem.cam_cols[free]]
+    w = x[problem.wand_col0:].reshape(-1, N_WAND)
+    return slots, w[:, :3], w[:, 3:]
+
+
+def state_from_x(problem: BundleProblem, x: np.ndarray) -> BundleState:
+    """The state at ``x``: rotation and direction updates applied (the new base state)."""
+    st = problem.state
+    slots, centers, wd = _unpack(problem, x)
+    dR, _ = _so3_exp_and_left_jacobian(slots[:, :3])
+    R = dR @ st.R
+    # re-orthonormalise against rounding drift over many rounds
+    U, _, Vt = np.linalg.svd(R)
+    R = U @ Vt
+    c_all = st.centers.copy()
+    d_all = st.directions.copy()
+    d, _ = _sphere_exp(st.directions[problem.sample_index], problem.e1, problem.e2, wd)
+    c_all[problem.sample_index] = centers
+    d_all[problem.sample_index] = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return BundleState(R, slots[:, 3:6].copy(), slots[:, 6:].copy(), st.aspect, c_all, d_all)
+
+
+CHUNK_OBS = 20_000  # observations evaluated at once: bounds the temporaries (~100 MB)
+
+
+def obs_chunks(problem: BundleProblem, size: int = CHUNK_OBS) -> list[tuple[int, int]]:
+    """``(lo, hi)`` observation ranges of about ``size``, cut at sample boundaries."""
+    n = problem.n_obs
+    if n == 0:
+        return []
+    starts = np.flatnonzero(np.r_[True, problem.obs_sample[1:] != problem.obs_sample[:-1]])
+    cuts = [0]
+    for target in range(size, n, size):
+        c = int(starts[np.searchsorted(starts, target)]) if target <= starts[-1] else n
+        if c > cuts[-1]:
+            cuts.append(c)
+    if cuts[-1] != n:
+        cuts.append(n)
+    return list(zip(cuts[:-1], cuts[1:]))
+
+
+def _project(problem: BundleProblem, x: np.ndarray, with_jacobian: bool, lo: int = 0, hi: int | None = None):
+    """Predicted pixels (n, 3, 2) of observations ``lo:hi`` and, optionally, their derivatives.
+
+    Returns ``uv, (J_cam (n, 3, 2, 14), J_wand (n, 3, 2, 5))``.
+    """
+    st = problem.state
+    slots, centers, wd = _unpack(problem, x)
+    dR, Jl = _so3_exp_and_left_jacobian(slots[:, :3])
+    R = dR @ st.R
+    k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
+    d, dd = _sphere_exp(st.directions[problem.sample_index], problem.e1, problem.e2, wd)
+    o = problem.offsets_mm
+    X = centers[s][:, None, :] + o[None, :, None] * d[s][:, None, :]  # (n_obs, 3, 3)
+    Rk = R[k]
+    Xc = np.matmul(X - slots[k, None, 3:6], Rk.transpose(0, 2, 1))
+    z = np.maximum(Xc[..., 2], 1e-6)
+    xn, yn = Xc[..., 0] / z, Xc[..., 1] / z
+    intr = slots[k, 6:]
+    f, cx, cy, k1, k2, p1, p2, k3 = (intr[:, i, None] for i in range(8))
+    ax, ay = st.aspect[k, 0, None], st.aspect[k, 1, None]
+    r2 = xn * xn + yn * yn
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
+    yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
+    fx, fy = ax * f, ay * f
+    uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
+    if not with_jacobian:
+        return uv, None
+    n = k.shape[0]
+    g = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    # d(xd, yd) / d(x, y)
+    Dxx = radial + 2.0 * xn * xn * g + 2.0 * p1 * yn + 6.0 * p2 * xn
+    Dxy = 2.0 * xn * yn * g + 2.0 * p1 * xn + 2.0 * p2 * yn
+    Dyy = radial + 2.0 * yn * yn * g + 6.0 * p1 * yn + 2.0 * p2 * xn
+    # d(u, v) / d Xc  (n, 3, 2, 3)
+    iz = 1.0 / z
+    dx_dX = np.stack([iz, np.zeros_like(iz), -xn * iz], -1)
+    dy_dX = np.stack([np.zeros_like(iz), iz, -yn * iz], -1)
+    A = np.empty((n, 3, 2, 3))
+    A[:, :, 0] = fx[..., None] * (Dxx[..., None] * dx_dX + Dxy[..., None] * dy_dX)
+    A[:, :, 1] = fy[..., None] * (Dxy[..., None] * dx_dX + Dyy[..., None] * dy_dX)
+    Jc = np.empty((n, 3, 2, N_CAM_SLOTS))
+    # Xc = exp([delta]) R0 (X - C): dXc/d delta = -[Xc]x J_l(delta), dXc/dC = -R
+    Jc[..., 0:3] = -np.matmul(np.matmul(A, _skew(Xc)), Jl[k][:, None])
+    AR = np.matmul(A, Rk[:, None])  # d(u, v) / d X_world
+    Jc[..., 3:6] = -AR
+    Jc[:, :, 0, 6] = ax * xd
+    Jc[:, :, 1, 6] = ay * yd
+    Jc[:, :, :, 7:9] = 0.0
+    Jc[:, :, 0, 7] = 1.0
+    Jc[:, :, 1, 8] = 1.0
+    for slot, (du, dv) in zip(range(9, 14), (
+            (xn * r2, yn * r2), (xn * r2 * r2, yn * r2 * r2), (2.0 * xn * yn, r2 + 2.0 * yn * yn),
+            (r2 + 2.0 * xn * xn, 2.0 * xn * yn), (xn * r2**3, yn * r2**3))):
+        Jc[:, :, 0, slot] = fx * du
+        Jc[:, :, 1, slot] = fy * dv
+    Jw = np.empty((n, 3, 2, N_WAND))
+    Jw[..., :3] = AR
+    Jw[..., 3:] = np.matmul(AR, dd[s][:, None]) * o[None, :, None, None]
+    return uv, (Jc, Jw)
+
+
+def _prior_residuals(problem: BundleProblem, slots: np.ndarray) -> np.ndarray:
+    if problem.prior_cams.size == 0:
+        return np.zeros(0)
+    pp = slots[problem.prior_cams, 7:9]
+    return ((pp - problem.prior_center) * problem.prior_weight).ravel()
+
+
+def reprojection_errors(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
+    """Projected minus observed pixels (n_obs, 3, 2), evaluated chunk by chunk."""
+    out = np.empty((problem.n_obs, 3, 2))
+    for lo, hi in obs_chunks(problem):
+        uv, _ = _project(problem, x, False, lo, hi)
+        out[lo:hi] = uv - problem.uv[lo:hi]
+    return out
+
+
+def residuals(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
+    """Residual vector (n_residuals,): reprojection errors (px) then the pp prior rows."""
+    return np.concatenate([reprojection_errors(problem, x).ravel(), prior_residuals(problem, x)])
+
+
+def _row_columns(problem: BundleProblem) -> np.ndarray:
+    """(n_obs, 19) columns of an observation's rows: 14 camera slots (-1 = fixed) + 5 wand."""
+    wand = problem.wand_col0 + N_WAND * problem.obs_sample[:, None] + np.arange(N_WAND)
+    return np.concatenate([problem.cam_cols[problem.obs_cam], wand], axis=1)
+
+
+def _assemble(problem: BundleProblem, values: np.ndarray | None) -> sp.csr_matrix:
+    """CSR Jacobian (or its pattern of ones when ``values`` is None) from per-row blocks.
+
+    Every one of an observation's six rows has the same columns, so the matrix is built row by
+    row directly (no COO intermediate): ``values`` is (n_obs, 6, 19) or None.
+    """
+    cols = _row_columns(problem)  # (n_obs, 19)
+    mask = cols >= 0
+    n_per_row = mask.sum(axis=1)
+    n_obs = problem.n_obs
+    shape = (n_obs, 6, cols.shape[1])
+    mask6 = np.broadcast_to(mask[:, None, :], shape)
+    idx = np.broadcast_to(cols[:, None, :], shape)[mask6]
+    data = np.ones(idx.size) if values is None else values[mask6]
+    counts = np.repeat(n_per_row, 6)
+    pk = problem.prior_cams
+    if pk.size:
+        pcols = problem.cam_cols[pk][:, 7:9].ravel()
+        idx = np.concatenate([idx, pcols])
+        data = np.concatenate([data, np.full(pcols.size, problem.prior_weight if values is not None else 1.0)])
+        counts = np.concatenate([counts, np.ones(pcols.size, dtype=np.int64)])
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    return sp.csr_matrix((data, idx.astype(np.int32), indptr.astype(np.int64)), shape=(problem.n_residuals, problem.n_params))
+
+
+def jacobian_blocks(problem: BundleProblem, x: np.ndarray, lo: int = 0,
+                    hi: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reprojection errors and their Jacobian blocks, for observations ``lo:hi``.
+
+    Returns ``errors`` (n, 6) (projected minus observed, px; A u, A v, B u, ...),
+    ``J_cam`` (n, 6, 14) over the camera slots (columns ``cam_cols[obs_cam]``, fixed slots
+    included) and ``J_wand`` (n, 6, 5) over the observation's sample.
+    """
+    uv, (Jc, Jw) = _project(problem, x, True, lo, hi)
+    n = uv.shape[0]
+    return ((uv - problem.uv[lo:hi]).reshape(n, 6), Jc.reshape(n, 6, N_CAM_SLOTS), Jw.reshape(n, 6, N_WAND))
+
+
+def prior_residuals(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
+    """The principal-point prior rows (2 n_prior,): ``(cx - cx0) w, (cy - cy0) w`` per camera.
+
+    Their derivative is ``w`` on the camera's cx and cy columns (``cam_cols[k, 7:9]``).
+    """
+    slots, _, _ = _unpack(problem, x)
+    return _prior_residuals(problem, slots)
+
+
+def jacobian(problem: BundleProblem, x: np.ndarray) -> sp.csr_matrix:
+    """Analytic Jacobian of :func:`residuals` (n_residuals, n_params), CSR."""
+    _, Jc, Jw = jacobian_blocks(problem, x)
+    return _assemble(problem, np.concatenate([Jc, Jw], axis=2))
+
+
+def jacobian_sparsity(problem: BundleProblem) -> sp.csr_matrix:
+    """Pattern of the Jacobian (ones where an entry may be nonzero), for finite differences."""
+    return _assemble(problem, None)

@@ -1,0 +1,352 @@
+"""Sparse Levenberg-Marquardt for the bundle adjustment, with the Schur complement.
+
+The normal matrix of the weighted Gauss-Newton model has the block form
+``[[U, W], [W^T, V]]``: ``U`` over the camera parameters is block diagonal per camera (each
+residual involves one camera), ``V`` over the wand poses is block diagonal with one 5 x 5 block
+per sample. Eliminating the wand poses leaves the reduced camera system
+``S dc = -g_c + W V^-1 g_w`` with ``S = U - W V^-1 W^T`` (dense, n_cam_params square); the wand
+steps follow sample by sample, ``dw_s = V_s^-1 (-g_w_s - W_s^T dc)``. ``W V^-1 W^T`` is
+accumulated in chunks of samples as ``A A^T`` with ``A = W L^-T`` (``V_s = L_s L_s^T``), so the
+memory stays at one chunk plus the per-observation blocks.
+
+A robust loss enters by iteratively reweighted least squares: residual ``r`` gets the weight
+``rho'((r / f_scale)^2)`` in the model (its gradient is then the robust cost's); steps are
+accepted on the robust cost itself. Damping is Marquardt's (``lambda diag``) with Nielsen's
+update of ``lambda``.
+
+Why not :func:`scipy.optimize.least_squares`: with a sparse Jacobian its only trust-region
+solver is LSMR, which converges slowly on the ill-conditioned camera/wand coupling (on the
+six-camera paper rig it had not converged after 200 evaluations, 4 s); this solver converges
+in 10-30 iterations with exact steps. ``BundleConfig(solver="scipy")`` keeps that route.
+
+References
+----------
+.. [1] Triggs, McLauchlan, Hartley, Fitzgibbon, "Bundle adjustment - a modern synthesis", 2000,
+   sec. 4.2 (IRLS for robust costs), sec. 6.1 (Schur complement / reduced camera system).
+.. [2] Hartley & Zisserman, algorithm A6.4 (sparse Levenberg-Marquardt).
+.. [3] Nielsen, "Damping parameter in Marquardt's method", IMM-REP-1999-05 (the lambda update).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from calib.bundle_problem import (N_CAM_SLOTS, N_WAND, BundleProblem, jacobian_blocks, obs_chunks,
+                                  prior_residuals, reprojection_errors)
+
+_CHUNK_ENTRIES = 4_000_000  # entries of one dense chunk of A (32 MB)
+# Starting damping (Marquardt's, relative to the diagonal). Small: starts are usually close,
+# and a large lambda creeps along the ill-conditioned directions (the depth of a wand seen by
+# two nearly parallel rays) at most 3x less damped per step (Nielsen); measured on the paper's
+# six-camera rig, the final polish took 20 iterations from 1e-3 and 5-9 from 1e-7. A start
+# that is far costs a few rejected trial steps (lambda grows 2, 4, 8, ... fold).
+LAMBDA0 = 1e-7
+LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
+
+
+def loss_rho(name: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``rho(z)``, ``rho'(z)``, ``rho''(z)`` of scipy's loss ``name`` at ``z = (r / f_scale)^2``.
+
+    The cost of a residual ``r`` is ``0.5 f_scale^2 rho((r / f_scale)^2)``, as in
+    :func:`scipy.optimize.least_squares`.
+    """
+    z = np.asarray(z, dtype=np.float64)
+    if name == "linear":
+        return z, np.ones_like(z), np.zeros_like(z)
+    if name == "soft_l1":
+        t = 1.0 + z
+        return 2.0 * (np.sqrt(t) - 1.0), t**-0.5, -0.5 * t**-1.5
+    if name == "huber":
+        big = z > 1.0
+        sz = np.sqrt(np.where(big, z, 1.0))
+        return (np.where(big, 2.0 * sz - 1.0, z), np.where(big, 1.0 / sz, 1.0),
+                np.where(big, -0.5 / sz**3, 0.0))
+    if name == "cauchy":
+        t = 1.0 + z
+        return np.log1p(z), 1.0 / t, -1.0 / t**2
+    if name == "arctan":
+        t = 1.0 + z * z
+        return np.arctan(z), 1.0 / t, -2.0 * z / t**2
+    raise ValueError(f"loss must be one of {', '.join(LOSSES)}, got {name!r}")
+
+
+def robust_cost(name: str, r: np.ndarray, f_scale: float) -> float:
+    """``0.5 sum f_scale^2 rho((r / f_scale)^2)`` (least_squares' ``cost``)."""
+    rho, _, _ = loss_rho(name, (np.asarray(r) / f_scale) ** 2)
+    return float(0.5 * f_scale**2 * rho.sum())
+
+
+@dataclass(frozen=True, eq=False)
+class NormalEquations:
+    """Weighted Gauss-Newton model at ``x``: blocks of ``J^T Omega J``, the gradient, the cost.
+
+    slots : (n_act,) the camera slots (of 14) free in some camera; cols : (n_obs, n_act) their
+    columns per observation, ``n_c`` where fixed (a zero row appended to camera vectors).
+    U : (n_c, n_c) camera block, prior included. V : (n_s, 5, 5) wand blocks. B : (n_obs, n_act,
+    5) per-observation coupling ``Jc^T Omega Jw``. g_c : (n_c,), g_w : (n_s, 5) gradient
+    ``J^T Omega r``. starts : (n_s,) first observation of each sample (observations are sorted
+    by sample). err : (n_obs, 6) reprojection errors. prior : prior rows. weights : (n_obs, 6).
+    """
+
+    slots: np.ndarray
+    cols: np.ndarray
+    U: np.ndarray
+    V: np.ndarray
+    B: np.ndarray
+    g_c: np.ndarray
+    g_w: np.ndarray
+    starts: np.ndarray
+    err: np.ndarray
+    prior: np.ndarray
+    weights: np.ndarray
+
+
+def _cost(err: np.ndarray, prior: np.ndarray, loss: str, f_scale: float) -> float:
+    rho, _, _ = loss_rho(loss, (err / f_scale) ** 2)
+    return float(0.5 * f_scale**2 * rho.sum() + 0.5 * np.sum(prior**2))
+
+
+def _sample_starts(problem: BundleProblem) -> np.ndarray:
+    if problem.n_obs == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(np.r_[True, problem.obs_sample[1:] != problem.obs_sample[:-1]])
+
+
+def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_scale: float = 1.0,
+              unit_weights: bool = False) -> NormalEquations:
+    """Assemble :class:`NormalEquations` at ``x``, chunk by chunk (bounded memory).
+
+    The weights are the IRLS weights ``rho'((r / f_scale)^2)`` of the loss, or 1 with
+    ``unit_weights`` (for the covariance).
+    """
+    n_c = problem.n_cam_params
+    n_s = problem.sample_index.size
+    n_cams = problem.cam_cols.shape[0]
+    slots = np.flatnonzero((problem.cam_cols >= 0).any(axis=0))
+    cam_cols = problem.cam_cols[:, slots]
+    cols = np.where(cam_cols >= 0, cam_cols, n_c)[problem.obs_cam]
+    n_act = slots.size
+    starts = _sample_starts(problem)
+    err = np.empty((problem.n_obs, 6))
+    weights = np.empty((problem.n_obs, 6))
+    B = np.empty((problem.n_obs, n_act, N_WAND))
+    V = np.zeros((n_s, N_WAND, N_WAND))
+    g_w = np.zeros((n_s, N_WAND))
+    Ucam = np.zeros((n_cams, n_act, n_act))
+    gcam = np.zeros((n_cams, n_act))
+    for lo, hi in obs_chunks(problem):
+        e, Jc, Jw = jacobian_blocks(problem, x, lo, hi)
+        w = np.ones_like(e) if unit_weights else loss_rho(loss, (e / f_scale) ** 2)[1]
+        err[lo:hi], weights[lo:hi] = e, w
+        Jc = Jc[:, :, slots]
+        WJc = Jc * w[..., None]
+        WJw = Jw * w[..., None]
+        JwT = Jw.transpose(0, 2, 1)
+        # wand blocks: the chunk holds whole samples, in order
+        s_lo, s_hi = problem.obs_sample[lo], problem.obs_sample[hi - 1] + 1
+        st = starts[s_lo:s_hi] - lo
+        V[s_lo:s_hi] = np.add.reduceat(np.matmul(JwT, WJw), st, axis=0)
+        g_w[s_lo:s_hi] = np.add.reduceat(np.matmul(JwT, (w * e)[..., None])[..., 0], st, axis=0)
+        if n_c == 0:
+            continue
+        B[lo:hi] = np.matmul(WJc.transpose(0, 2, 1), Jw)
+        # camera blocks, summed per camera
+        k = problem.obs_cam[lo:hi]
+        order = np.argsort(k, kind="stable")
+        ks = k[order]
+        first = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+        cams = ks[first]
+        Ucam[cams] += np.add.reduceat(np.matmul(WJc.transpose(0, 2, 1), Jc)[order], first, axis=0)
+        gcam[cams] += np.add.reduceat(np.matmul(Jc.transpose(0, 2, 1), (w * e)[..., None])[..., 0][order], first, axis=0)
+    U = np.zeros((n_c + 1, n_c + 1))
+    g_c = np.zeros(n_c + 1)
+    for kk in range(n_cams):
+        c = np.where(cam_cols[kk] >= 0, cam_cols[kk], n_c)
+        U[np.ix_(c, c)] += Ucam[kk]
+        g_c[c] += gcam[kk]
+    U, g_c = U[:n_c, :n_c], g_c[:n_c]
+    prior = prior_residuals(problem, x)
+    if problem.prior_cams.size and n_c:
+        pc = problem.cam_cols[problem.prior_cams][:, 7:9].ravel()
+        U[pc, pc] += problem.prior_weight**2
+        g_c[pc] += problem.prior_weight * prior
+    return NormalEquations(slots, cols, U, V, B, g_c, g_w, starts, err, prior, weights)
+
+
+def reduced_system(problem: BundleProblem, ne: NormalEquations, V: np.ndarray, U: np.ndarray,
+                   rhs_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Schur complement ``S = U - W V^-1 W^T`` and, with ``rhs_w`` (n_s, 5), ``W V^-1 rhs_w``.
+
+    ``V`` (n_s, 5, 5) and ``U`` are the (possibly damped) blocks to use. Also returns the
+    per-sample ``L^-1`` (n_s, 5, 5) with ``V_s = L L^T``. Raises ``np.linalg.LinAlgError``
+    if a ``V_s`` is not positive definite.
+    """
+    n_c = problem.n_cam_params
+    Linv = np.linalg.inv(np.linalg.cholesky(V)) if V.shape[0] else np.zeros((0, 5, 5))
+    S = U.copy()
+    proj = np.zeros(n_c) if rhs_w is not None else None
+    if n_c == 0 or V.shape[0] == 0:
+        return S, proj, Linv
+    s_of = problem.obs_sample
+    y = np.matmul(Linv, rhs_w[..., None])[..., 0] if rhs_w is not None else None
+    n_s = V.shape[0]
+    chunk = max(1, _CHUNK_ENTRIES // (N_WAND * n_c))
+    bounds = np.r_[ne.starts, problem.n_obs]
+    for s0 in range(0, n_s, chunk):
+        s1 = min(n_s, s0 + chunk)
+        o0, o1 = bounds[s0], bounds[s1]
+        Wt = np.matmul(ne.B[o0:o1], Linv[s_of[o0:o1]].transpose(0, 2, 1))  # B_o L_s^-T
+        A = np.zeros((n_c + 1, N_WAND * (s1 - s0)))  # the last row absorbs fixed slots
+        cc = N_WAND * (s_of[o0:o1] - s0)[:, None] + np.arange(N_WAND)
+        A[ne.cols[o0:o1, :, None], cc[:, None, :]] = Wt
+        A = A[:n_c]
+        S -= A @ A.T
+        if y is not None:
+            proj += A @ y[s0:s1].ravel()
+    return 0.5 * (S + S.T), proj, Linv
+
+
+@dataclass(frozen=True, eq=False)
+class SolveResult:
+    """Outcome of :func:`levenberg_marquardt`, in the manner of scipy's ``OptimizeResult``.
+
+    x : solution. cost : robust cost there. costs : cost after every iteration (the first is the
+    initial cost). n_iterations : linearisations. nfev : cost evaluations.
+    status : 1 relative cost decrease below ``ftol`` (wand-only: every sample converged),
+    2 step below ``xtol``, 3 no decrease possible (rounding floor), 0 ``max_iterations``
+    reached. success : status > 0.
+    """
+
+    x: np.ndarray
+    cost: float
+    costs: tuple
+    n_iterations: int
+    nfev: int
+    status: int
+    message: str
+
+    @property
+    def success(self) -> bool:
+        return self.status > 0
+
+
+def _sample_costs(err: np.ndarray, starts: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
+    rho, _, _ = loss_rho(loss, (err / f_scale) ** 2)
+    return np.add.reduceat(0.5 * f_scale**2 * rho.sum(axis=1), starts)
+
+
+def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: float, ftol: float, xtol: float,
+                  max_iterations: int) -> SolveResult:
+    """Levenberg-Marquardt with the cameras fixed: every sample is its own 5-parameter problem,
+    with its own damping and its own acceptance (one shared damping would let the worst sample
+    hold back all the others)."""
+    x = np.array(x0, dtype=np.float64)
+    n_s = problem.sample_index.size
+    lam, nu = np.full(n_s, LAMBDA0), np.full(n_s, 2.0)
+    active = np.ones(n_s, dtype=bool)
+    ne = linearize(problem, x, loss, f_scale)
+    starts = ne.starts
+    per = _sample_costs(ne.err, starts, loss, f_scale)
+    costs = [float(per.sum())]
+    nfev, n_iter = 1, 1
+    eye = np.eye(N_WAND)
+    wx = x[problem.wand_col0:].reshape(-1, N_WAND)  # a view: updates x
+    while active.any() and n_iter <= max_iterations:
+        dV = np.maximum(np.diagonal(ne.V, axis1=1, axis2=2), 1e-12)
+        dw = np.linalg.solve(ne.V + lam[:, None, None] * dV[:, :, None] * eye, -ne.g_w[..., None])[..., 0]
+        dw[~active] = 0.0
+        pred = -np.sum(ne.g_w * dw, axis=1) - 0.5 * np.einsum("sa,sab,sb->s", dw, ne.V, dw)
+        x_new = x.copy()
+        x_new[problem.wand_col0:] += dw.ravel()
+        per_new = _sample_costs(reprojection_errors(problem, x_new).reshape(-1, 6), starts, loss, f_scale)
+        nfev += 1
+        ok = active & np.isfinite(per_new) & (per_new < per) & (pred > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gain = np.where(ok, (per - per_new) / pred, 0.0)
+        step = np.linalg.norm(dw, axis=1)
+        done = ok & (((per - per_new) <= ftol * per_new) | (step <= xtol * (xtol + np.linalg.norm(wx, axis=1))))
+        wx[ok] = x_new[problem.wand_col0:].reshape(-1, N_WAND)[ok]
+        per = np.where(ok, per_new, per)
+        lam = np.where(ok, lam * np.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), lam * np.where(active, nu, 1.0))
+        nu = np.where(ok, 2.0, np.where(active, 2.0 * nu, nu))
+        active &= ~done & (lam <= 1e16)
+        if active.any():
+            ne = linearize(problem, x, loss, f_scale)
+        costs.append(float(per.sum()))
+        n_iter += 1
+    status = 0 if active.any() else 1
+    message = "maximum number of iterations reached" if status == 0 else "every sample converged"
+    return SolveResult(x, float(per.sum()), tuple(costs), n_iter, nfev, status, message)
+
+
+def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "linear", f_scale: float = 1.0,
+                        ftol: float = 1e-10, xtol: float = 1e-10, max_iterations: int = 100) -> SolveResult:
+    """Minimise the robust reprojection cost of ``problem`` from ``x0``.
+
+    The cost is ``0.5 f_scale^2 sum rho((r / f_scale)^2)`` over the reprojection residuals plus
+    ``0.5 sum p^2`` over the prior rows (the prior is Gaussian, not robust). With no camera
+    parameter free, every sample is solved on its own (``_lm_wand_only``).
+    """
+    n_c = problem.n_cam_params
+    if n_c == 0:
+        return _lm_wand_only(problem, x0, loss, f_scale, ftol, xtol, max_iterations)
+    x = np.array(x0, dtype=np.float64)
+    lam, nu = LAMBDA0, 2.0
+    ne = linearize(problem, x, loss, f_scale)
+    cost = _cost(ne.err, ne.prior, loss, f_scale)
+    costs = [cost]
+    nfev, n_iter, status = 1, 1, 0
+    message = "maximum number of iterations reached"
+    fresh = True
+    eye = np.eye(N_WAND)
+    while n_iter <= max_iterations:
+        if fresh:
+            dU = np.maximum(np.diag(ne.U), 1e-12 * max(1.0, np.abs(np.diag(ne.U)).max(initial=0.0)))
+            dV = np.maximum(np.diagonal(ne.V, axis1=1, axis2=2), 1e-12)
+            fresh = False
+        try:
+            S, proj, Linv = reduced_system(problem, ne, ne.V + lam * dV[:, :, None] * eye, ne.U + np.diag(lam * dU),
+                                           rhs_w=ne.g_w)
+            dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), ne.g_c - proj)
+        except np.linalg.LinAlgError:
+            lam, nu = lam * nu, nu * 2.0
+            if lam > 1e16:
+                status, message = 3, "normal equations not positive definite"
+                break
+            continue
+        dco = np.r_[dc, 0.0][ne.cols]  # (n_obs, n_act)
+        wt_dc = np.add.reduceat(np.matmul(ne.B.transpose(0, 2, 1), dco[..., None])[..., 0], ne.starts, axis=0)
+        # dw = V*^-1 (-g_w - W^T dc), with V*^-1 = L^-T L^-1
+        dw = np.matmul(Linv.transpose(0, 2, 1), np.matmul(Linv, (-ne.g_w - wt_dc)[..., None]))[..., 0]
+        # predicted decrease of the reweighted quadratic model: -(g.d + d^T H d / 2)
+        quad = dc @ ne.U @ dc + 2.0 * np.sum(wt_dc * dw) + np.einsum("sa,sab,sb->", dw, ne.V, dw)
+        pred = -(ne.g_c @ dc + np.sum(ne.g_w * dw)) - 0.5 * quad
+        dx = np.concatenate([dc, dw.ravel()])
+        x_new = x + dx
+        cost_new = _cost(reprojection_errors(problem, x_new), prior_residuals(problem, x_new), loss, f_scale)
+        nfev += 1
+        gain = (cost - cost_new) / pred if pred > 0 else -1.0
+        if np.isfinite(cost_new) and cost_new < cost and gain > 0:
+            decrease = cost - cost_new
+            x, cost = x_new, cost_new
+            costs.append(cost)
+            n_iter += 1
+            lam *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+            nu = 2.0
+            if decrease <= ftol * cost_new or cost_new == 0.0:
+                status, message = 1, "relative cost decrease below ftol"
+                break
+            if np.linalg.norm(dx) <= xtol * (xtol + np.linalg.norm(x)):
+                status, message = 2, "step below xtol"
+                break
+            ne = linearize(problem, x, loss, f_scale)
+            fresh = True
+        else:
+            lam, nu = lam * nu, nu * 2.0
+            if lam > 1e16:
+                status, message = 3, "no further decrease possible"
+                break
+    return SolveResult(x, cost, tuple(costs), n_iter, nfev, status, message)

@@ -1,0 +1,357 @@
+"""calib.bundle.bundle_adjust on the paper's simulations and on an aimed ring with distortion.
+
+Errors are measured against the ground truth re-expressed in the reference camera's frame
+(``rig_in_camera_frame(scene.rig, "cam0")``), camera by camera with ``compare_rigs``: focal
+``100 |f / f_true - 1|`` (%), rotation angle of ``R^T R_true`` (deg), camera-centre distance (mm).
+The "oracle" is the same bundle adjustment started from the ground truth: the floor the data
+allow. Numbers quoted were measured on this machine (2 cores) on 2026-12-13.
+
+Reference (six-camera rig, sigma = 0.5 px, 400 poses, default config, seeds 0-7): worst camera
+0.054-0.135 % focal, 0.032-0.050 deg, 0.68-1.43 mm, every time within 1.02x of the oracle;
+the paper's method on the same data 0.39-2.9 %, 0.58-1.55 deg, 14-33 mm. One default bundle
+adjustment (auto model choice included) takes 0.4-0.8 s there.
+"""
+
+import numpy as np
+import pytest
+
+from calib.bundle import BundleConfig, bundle_adjust
+from calib.bundle_problem import BundleState, build_problem, jacobian, jacobian_sparsity, pack, residuals
+from calib.camera import Camera, Intrinsics, Pose, Rig
+from calib.errors import CalibrationError
+from calib.evaluate import compare_rigs, rig_in_camera_frame
+from calib.observations import WandObservations
+from calib.paper import calibrate_paper
+from calib.rotations import matrix_from_rotvec, rotvec_from_matrix
+from sample_renders.observations import generate_observations
+from sample_renders.scenes import Scene, ring_aimed, six_paper, stereo_paper
+
+# The distorted ring: six cameras 1.5 m out and 0.75 m up, aimed at the origin, focal lengths
+# 700-1000 px, principal points up to 20 px off centre, k1 = +-0.1. The wand box is a 1 m cube
+# (ring_aimed's default box is the cube every camera sees whole, 0.46 m here: its markers stay
+# within r < 0.25 of the axis, where k1 = 0.1 moves a point by < 1 px and distortion cannot be
+# told from focal length; the larger cube reaches the image corners).
+RING_PP_PX = np.array([[12, -18], [-20, 7], [5, 20], [-9, -14], [17, 3], [-3, 11]], float)
+RING_K1 = np.array([0.1, -0.1, 0.1, -0.1, 0.1, -0.1])
+
+
+def _distorted_ring() -> Scene:
+    n = len(RING_K1)
+    base = ring_aimed(n, 1500.0, 750.0, focal_px=np.linspace(700.0, 1000.0, n), pp_offset_px=RING_PP_PX,
+                      dist=np.column_stack([RING_K1, np.zeros((n, 4))]), seed=3)
+    return Scene("ring6-distorted", base.rig, base.wand, np.full(3, -500.0), np.full(3, 500.0))
+
+
+def _perturbed(rig: Rig, rng, focal_sd=0.03, rot_sd_deg=1.0, pos_sd_mm=20.0) -> Rig:
+    """A start: focal x (1 + N(0, focal_sd)), pp at the image centre, no distortion, rotations and
+    centres of every camera but the first (the world) perturbed."""
+    cams = []
+    for i, c in enumerate(rig.cameras):
+        intr = Intrinsics.from_focal(c.intrinsics.f_px * (1.0 + rng.normal(0.0, focal_sd)), c.width, c.height)
+        pose = c.pose
+        if i:
+            R = matrix_from_rotvec(rng.normal(0.0, np.radians(rot_sd_deg), 3)) @ c.pose.R
+            pose = Pose(R, -R @ (c.pose.center + rng.normal(0.0, pos_sd_mm, 3)))
+        cams.append(Camera(c.name, c.width, c.height, intr, pose))
+    return Rig(tuple(cams), rig.world_frame)
+
+
+def _worst(rig: Rig, truth: Rig) -> np.ndarray:
+    """Worst camera's (focal %, rotation deg, position mm)."""
+    e = compare_rigs(rig, truth)
+    return np.array([max(x.focal_pct for x in e), max(x.rotation_deg for x in e), max(x.position_mm for x in e)])
+
+
+def _rms(rig: Rig, truth: Rig) -> np.ndarray:
+    """RMS over the non-reference cameras of (focal %, rotation deg, position mm)."""
+    e = [x for x in compare_rigs(rig, truth) if x.name != "cam0"]
+    return np.sqrt(np.mean([[x.focal_pct**2, x.rotation_deg**2, x.position_mm**2] for x in e], axis=0))
+
+
+@pytest.fixture(scope="module")
+def paper6():
+    """Six-camera rig, sigma = 0.5 px, 400 poses, seed 0: the session, the paper's rig, the
+    default bundle adjustment from it, and the oracle."""
+    scene = six_paper()
+    sess = generate_observations(scene, 400, 0.5, np.random.default_rng(0))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    paper = calibrate_paper(sess.obs, [c.spec for c in scene.rig.cameras], scene.wand, reference="cam0")
+    ba = bundle_adjust(sess.obs, paper.rig, scene.wand)
+    oracle = bundle_adjust(sess.obs, truth, scene.wand)
+    return dict(scene=scene, sess=sess, truth=truth, paper=paper, ba=ba, oracle=oracle)
+
+
+def test_config_is_validated():
+    assert BundleConfig().intrinsics == "auto"
+    for kwargs, word in [(dict(intrinsics="f+k1"), "intrinsics"), (dict(loss="l2"), "loss"),
+                         (dict(loss_scale_px=0), "loss_scale_px"), (dict(max_rounds=0), "max_rounds"),
+                         (dict(reject="yes"), "reject"), (dict(pp_prior_sigma_frac=-1), "pp_prior_sigma_frac"),
+                         (dict(holdout_fraction=1.0), "holdout_fraction"), (dict(solver="ceres"), "solver"),
+                         (dict(jacobian="cs"), "jacobian"), (dict(max_iterations=2.5), "max_iterations")]:
+        with pytest.raises(ValueError, match=word):
+            BundleConfig(**kwargs)
+
+
+def test_analytic_jacobian_matches_central_differences():
+    """Ring with every distortion term nonzero, model "full", state off the optimum: the analytic
+    Jacobian matches central differences (step 1e-6 relative) to 1e-5 of each column's largest
+    entry (measured 1.8e-7, the differences' own truncation error); the finite-difference
+    sparsity pattern covers every nonzero."""
+    scene = ring_aimed(4, 1500.0, 750.0, pp_offset_px=[10.0, -5.0], dist=[0.1, -0.05, 0.001, -0.002, 0.01])
+    sess = generate_observations(scene, 20, 0.5, np.random.default_rng(0))
+    cams = scene.rig.cameras
+    m = sess.markers_mm
+    d = (m[:, 2] - m[:, 0]) / np.linalg.norm(m[:, 2] - m[:, 0], axis=1, keepdims=True)
+    state = BundleState(np.stack([c.pose.R for c in cams]), np.stack([c.pose.center for c in cams]),
+                        np.stack([[c.intrinsics.fx, c.intrinsics.cx, c.intrinsics.cy, *c.intrinsics.dist] for c in cams]),
+                        np.ones((4, 2)), 0.5 * (m[:, 0] + m[:, 2]), d)
+    problem = build_problem(state, "full", 0, sess.obs.seen(), sess.obs.uv, 70.0, 140.0,
+                            image_centers=np.tile([511.5, 383.5], (4, 1)), prior_weight=0.01)
+    x = pack(problem) + np.random.default_rng(1).normal(0.0, 1e-2, problem.n_params)
+    J = jacobian(problem, x).toarray()
+    Jn = np.empty_like(J)
+    for i in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[i]))
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        Jn[:, i] = (residuals(problem, xp) - residuals(problem, xm)) / (2.0 * h)
+    rel = (np.abs(J - Jn).max(axis=0) / np.maximum(np.abs(Jn).max(axis=0), 1e-12)).max()
+    assert rel < 1e-5, f"Jacobian column error {rel:.2e} (relative)"
+    pattern = jacobian_sparsity(problem).toarray() > 0
+    assert np.all(pattern[np.abs(Jn) > 1e-9]), "a nonzero derivative lies outside the sparsity pattern"
+
+
+def test_noise_free_round_trip_is_exact():
+    """sigma = 0 from a perturbed start (3 % focal, 1 deg, 20 mm; pp at the centre, no
+    distortion): the truth comes back to <= 1e-6 relative (focal, R entries, centre / its norm,
+    pp / f, distortion coefficients). Measured: paper6 (model f) 3e-15; the distorted ring with
+    every pp and k1, k2 free (model full) 2e-10, reached only after the pp prior's weight has
+    followed the noise estimate to ~0 (with a fixed weight the prior biased pp by 0.03 px)."""
+    ring = _distorted_ring()
+    for scene, model in [(six_paper(), "f"), (ring, "full")]:
+        sess = generate_observations(scene, 200, 0.0, np.random.default_rng(3))
+        truth = rig_in_camera_frame(scene.rig, "cam0")
+        res = bundle_adjust(sess.obs, _perturbed(truth, np.random.default_rng(4)), scene.wand,
+                            BundleConfig(intrinsics=model))
+        assert res.model == model and not res.rejected and res.success
+        for cam in res.rig.cameras:
+            t = truth[cam.name]
+            errs = [abs(cam.intrinsics.f_px / t.intrinsics.f_px - 1.0), np.abs(cam.pose.R - t.pose.R).max(),
+                    np.linalg.norm(cam.pose.center - t.pose.center) / max(1.0, np.linalg.norm(t.pose.center)),
+                    abs(cam.intrinsics.cx - t.intrinsics.cx) / t.intrinsics.fx,
+                    abs(cam.intrinsics.cy - t.intrinsics.cy) / t.intrinsics.fy,
+                    np.abs(cam.intrinsics.dist - t.intrinsics.dist).max()]
+            assert max(errs) < 1e-6, f"{scene.name} {cam.name}: relative errors {np.array(errs)}"
+
+
+def test_paper6_reaches_the_data_floor(paper6):
+    """Six-camera rig, sigma = 0.5 px, 400 poses, started from calibrate_paper, default config.
+
+    Measured (seed 0): worst camera 0.096 %, 0.037 deg, 0.89 mm, the oracle's to 1e-4; paper
+    1.03 %, 0.84 deg, 32.9 mm. Bounds: the issue's 0.15 %, 0.07 deg, 2 mm (the worst of seeds
+    0-7 was 0.135 %, 0.050 deg, 1.43 mm), within 1.25x of the oracle, >= 3x better than the
+    paper on rotation and position (measured >= 14x over seeds 0-7). Auto picks "f": the
+    cameras are ideal, and every richer model raised the held-out sigma (0.4615 px for f,
+    0.4631-0.4671 px for the others)."""
+    ba, oracle, truth = paper6["ba"], paper6["oracle"], paper6["truth"]
+    w, wo, wp = _worst(ba.rig, truth), _worst(oracle.rig, truth), _worst(paper6["paper"].rig, truth)
+    assert ba.model == "f" and oracle.model == "f", (ba.model_scores, oracle.model_scores)
+    assert set(ba.model_scores) == {"f", "f+pp", "f+pp+k2", "full"}
+    assert w[0] < 0.15, f"worst focal error {w[0]:.3f} %"
+    assert w[1] < 0.07, f"worst rotation error {w[1]:.3f} deg"
+    assert w[2] < 2.0, f"worst position error {w[2]:.2f} mm"
+    assert np.all(w <= 1.25 * wo), f"bundle {w} vs oracle {wo} (focal %, deg, mm)"
+    assert np.all(w[1:] * 3.0 <= wp[1:]), f"bundle {w} vs paper {wp} (focal %, deg, mm)"
+    assert ba.rig.world_frame == "camera:cam0" and ba.success
+
+
+def test_result_contents(paper6):
+    """Reference pose untouched, |AC| = 210 mm for every used sample, NaN elsewhere, the cost
+    never rises within a round, one uncertainty entry per camera with zeros where fixed."""
+    ba, sess, paper = paper6["ba"], paper6["sess"], paper6["paper"]
+    ref, ref0 = ba.rig["cam0"].pose, paper.rig["cam0"].pose
+    assert np.array_equal(ref.R, ref0.R) and np.array_equal(ref.t, ref0.t)
+    used = np.all(np.isfinite(ba.wand_points), axis=(1, 2))
+    assert ba.wand_points.shape == (sess.obs.n_samples, 3, 3) and used.sum() == ba.n_samples_used
+    ac = np.linalg.norm(ba.wand_points[used, 2] - ba.wand_points[used, 0], axis=1)
+    ab = np.linalg.norm(ba.wand_points[used, 1] - ba.wand_points[used, 0], axis=1)
+    assert np.allclose(ac, 210.0, atol=1e-9) and np.allclose(ab, 70.0, atol=1e-9)
+    start = 0
+    for r in ba.rounds:
+        n = r["n_iterations"]
+        c = np.array(ba.costs[start:start + n])
+        assert np.all(np.diff(c) <= 1e-9 * c[0]), f"cost rose within round {r['round']}"
+        start += n
+    assert start == len(ba.costs)
+    assert set(ba.uncertainties) == set(ba.rig.names)
+    u0, u1 = ba.uncertainties["cam0"], ba.uncertainties["cam1"]
+    assert u0["position_mm"] == 0.0 and u0["rotation_deg"] == 0.0 and u0["f_px"] > 0
+    assert u1["cx_px"] == 0.0 and u1["k1"] == 0.0  # model f holds them
+    assert 0 < u1["rotation_deg"] < 0.1 and 0 < u1["position_mm"] < 3 and 0 < u1["f_px"] < 2
+    assert 0.4 < ba.sigma_px < 0.6, f"noise estimate {ba.sigma_px:.3f} px for sigma = 0.5 px"
+
+
+def test_distorted_ring_chooses_pp_and_radial_distortion():
+    """Distorted ring (module constants), sigma = 0.5 px, 400 poses, started with pp at the
+    centre and no distortion (3 % focal, 1 deg, 20 mm off). Auto must free pp and k1, k2:
+    measured held-out sigma f 0.875, f+pp 0.783, f+pp+k2 0.485, full 0.483 px -> "f+pp+k2"
+    (full is < 2 % better), seeds 0-4 alike. Errors equal the oracle's (model f+pp+k2 from
+    the truth) to 1e-3 (measured worst 0.10 %, 0.10 deg, 2.1 mm); bound 1.25x. With pp held
+    at the centre (model f) the poses are off by degrees and tens of mm (measured 3.2 deg,
+    99 mm; bounds 1 deg, 20 mm)."""
+    scene = _distorted_ring()
+    sess = generate_observations(scene, 400, 0.5, np.random.default_rng(0))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    start = _perturbed(truth, np.random.default_rng(50))
+    res = bundle_adjust(sess.obs, start, scene.wand)
+    assert res.model in ("f+pp+k2", "full"), res.model_scores
+    oracle = bundle_adjust(sess.obs, truth, scene.wand, BundleConfig(intrinsics="f+pp+k2"))
+    w, wo = _worst(res.rig, truth), _worst(oracle.rig, truth)
+    assert np.all(w <= 1.25 * wo), f"bundle {w} vs oracle {wo} (focal %, deg, mm)"
+    for cam in res.rig.cameras:
+        t = truth[cam.name]
+        assert abs(cam.intrinsics.cx - t.intrinsics.cx) < 4 and abs(cam.intrinsics.cy - t.intrinsics.cy) < 4, cam.name
+        assert abs(cam.intrinsics.dist[0] - t.intrinsics.dist[0]) < 0.02, cam.name
+    naive = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="f"))
+    wn = _worst(naive.rig, truth)
+    assert wn[1] > 1.0 and wn[2] > 20.0, f"model f errors {wn} (focal %, deg, mm)"
+
+
+def _corrupt(obs: WandObservations, rng, fraction=0.1):
+    """Corrupt one camera's view in ``fraction`` of the samples: A and C swapped, or one marker
+    moved 20-100 px in a random direction (half each). Returns the observations, the set of
+    corrupted (camera, frame) and the observations with exactly those views removed (and the
+    samples left with fewer than two views)."""
+    uv = np.array(obs.uv)
+    ideal = np.array(obs.uv)
+    seen = obs.seen()
+    bad = set()
+    for f in rng.choice(obs.n_samples, int(round(fraction * obs.n_samples)), replace=False):
+        k = rng.choice(np.flatnonzero(seen[:, f]))
+        if rng.random() < 0.5:
+            uv[k, f] = uv[k, f, ::-1]
+        else:
+            ang = rng.uniform(0.0, 2.0 * np.pi)
+            uv[k, f, rng.integers(3)] += rng.uniform(20.0, 100.0) * np.array([np.cos(ang), np.sin(ang)])
+        bad.add((obs.camera_names[k], int(obs.frames[f])))
+        ideal[k, f] = np.nan
+        if np.all(np.isfinite(ideal[:, f]), axis=(1, 2)).sum() < 2:
+            ideal[:, f] = np.nan
+    return (WandObservations(obs.camera_names, obs.frames, uv), bad,
+            WandObservations(obs.camera_names, obs.frames, ideal))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_corrupted_samples_are_found_and_do_not_matter(paper6, seed):
+    """10 % of the samples corrupted in one camera (A/C swapped or a marker moved 20-100 px),
+    six-camera rig, sigma = 0.5 px, started from calibrate_paper on the corrupted data.
+
+    Measured over seeds 0-7: every corrupted view rejected (recall 1.0) and no clean sample
+    touched (sample-level precision 1.0); view-level precision 0.56-0.69, because a two-camera
+    sample with one bad view cannot tell which view is bad and goes whole. The RMS over cameras
+    of the focal, rotation and position errors is 0.95-1.09x that of a run on the data with
+    exactly the corrupted views removed (mean 1.00, 1.02, 1.02): the only loss is the discarded
+    data. Against the clean run it is 0.98-1.67x (mean 1.19, 1.03, 1.14; seeds 0, 1: <= 1.20),
+    which the removal alone also costs. Bounds: recall 1, sample precision >= 0.95, <= 1.15x
+    the exact removal, <= 1.3x the clean run."""
+    scene, truth = paper6["scene"], paper6["truth"]
+    if seed == 0:
+        sess, clean = paper6["sess"], paper6["ba"]
+    else:
+        sess = generate_observations(scene, 400, 0.5, np.random.default_rng(seed))
+        clean = bundle_adjust(sess.obs, calibrate_paper(sess.obs, [c.spec for c in scene.rig.cameras], scene.wand,
+                                                        reference="cam0").rig, scene.wand)
+    obs, bad, ideal_obs = _corrupt(sess.obs, np.random.default_rng(100 + seed))
+    specs = [c.spec for c in scene.rig.cameras]
+    start = calibrate_paper(obs, specs, scene.wand, reference="cam0").rig
+    res = bundle_adjust(obs, start, scene.wand)
+    ideal = bundle_adjust(ideal_obs, start, scene.wand)
+    rejected = {(r["camera"], r["frame"]) for r in res.rejected}
+    bad_frames = {f for _, f in bad}
+    rej_frames = {f for _, f in rejected}
+    assert bad <= rejected, f"corrupted views not rejected: {sorted(bad - rejected)}"
+    precision = len(rej_frames & bad_frames) / len(rej_frames)
+    assert precision >= 0.95, f"clean samples rejected: {sorted(rej_frames - bad_frames)}"
+    # a view dropped alone was over the threshold; a sample dropped whole had a view over it
+    over = {r["frame"] for r in res.rejected if r["residual_px"] > r["threshold_px"]}
+    for r in res.rejected:
+        assert r["reason"] in ("observation", "sample"), r
+        assert r["residual_px"] > r["threshold_px"] if r["reason"] == "observation" else r["frame"] in over, r
+    ratio_clean = _rms(res.rig, truth) / _rms(clean.rig, truth)
+    ratio_ideal = _rms(res.rig, truth) / _rms(ideal.rig, truth)
+    assert np.all(ratio_clean <= 1.3), f"corrupted / clean RMS errors {ratio_clean} (focal, rotation, position)"
+    assert np.all(ratio_ideal <= 1.15), f"corrupted / ideal-removal RMS errors {ratio_ideal}"
+
+
+@pytest.mark.parametrize("scene_name,model", [("stereo", "f"), ("ring3", "f+pp+k2")])
+def test_uncertainties_are_honest(scene_name, model):
+    """20 seeds, 100 poses, sigma = 0.5 px, started from the truth, soft_l1 loss: the true error
+    of every free parameter (f, cx, cy, k1, k2, rotation about each camera axis, centre along
+    each world axis) divided by its standard deviation. Gaussian errors with honest sigmas put
+    95.4 % within 2 sigma and give RMS z = 1. Measured: stereo (model f, 160 values) 93.8 %
+    within 2 sigma, RMS z 1.04; three-camera distorted ring (f+pp+k2, 540 values) 94.8 %, 1.02.
+    Bounds: >= 90 % within 2 sigma, RMS z in [0.8, 1.25] (sigmas too small fail the first,
+    too large the second)."""
+    if scene_name == "stereo":
+        scene = stereo_paper()
+    else:
+        base = ring_aimed(3, 1500.0, 750.0, focal_px=[750.0, 850.0, 950.0],
+                          pp_offset_px=[[10.0, -5.0], [-15.0, 8.0], [5.0, 12.0]],
+                          dist=[[0.1, -0.05, 0, 0, 0], [-0.1, 0.02, 0, 0, 0], [0.05, 0, 0, 0, 0]])
+        scene = Scene("ring3", base.rig, base.wand, np.full(3, -400.0), np.full(3, 400.0))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    z = []
+    for seed in range(20):
+        sess = generate_observations(scene, 100, 0.5, np.random.default_rng(seed))
+        res = bundle_adjust(sess.obs, truth, scene.wand, BundleConfig(intrinsics=model))
+        for cam in res.rig.cameras:
+            t, u = truth[cam.name], res.uncertainties[cam.name]
+            z.append((cam.intrinsics.f_px - t.intrinsics.f_px) / u["f_px"])
+            if u["cx_px"] > 0:
+                z += [(cam.intrinsics.cx - t.intrinsics.cx) / u["cx_px"], (cam.intrinsics.cy - t.intrinsics.cy) / u["cy_px"]]
+            if u["k1"] > 0:
+                z += [(cam.intrinsics.dist[0] - t.intrinsics.dist[0]) / u["k1"],
+                      (cam.intrinsics.dist[1] - t.intrinsics.dist[1]) / u["k2"]]
+            if u["position_mm"] > 0:
+                z += list(rotvec_from_matrix(t.pose.R @ cam.pose.R.T) / np.radians(u["rotation_axes_deg"]))
+                z += list((t.pose.center - cam.pose.center) / np.array(u["position_axes_mm"]))
+    z = np.abs(np.array(z))
+    within, rms = float(np.mean(z < 2.0)), float(np.sqrt(np.mean(z**2)))
+    assert within >= 0.90, f"{scene_name}: {100 * within:.1f} % of {z.size} errors within 2 sigma"
+    assert 0.8 <= rms <= 1.25, f"{scene_name}: RMS of error / sigma = {rms:.2f}"
+
+
+@pytest.mark.parametrize("jac", ["analytic", "2-point"])
+def test_scipy_least_squares_route_agrees(jac):
+    """The least_squares route (trf, LSMR, x_scale="jac"; analytic Jacobian or finite differences
+    over jac_sparsity) lands where the Schur-complement solver does. Stereo rig, 100 poses,
+    sigma = 0.5 px, model f+pp: measured |df| 0.004 px, |dcx| 0.011 px, |dt| 0.007 mm (it stops
+    at max_nfev = 200 a little short of the optimum); the parameters' own sigmas are ~0.5 px and
+    ~0.5 mm. Bounds 0.05 px, 0.05 mm."""
+    scene = stereo_paper()
+    sess = generate_observations(scene, 100, 0.5, np.random.default_rng(0))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    a = bundle_adjust(sess.obs, truth, scene.wand, BundleConfig(intrinsics="f+pp"))
+    b = bundle_adjust(sess.obs, truth, scene.wand, BundleConfig(intrinsics="f+pp", solver="scipy", jacobian=jac))
+    for name in ("cam0", "cam1"):
+        ia, ib = a.rig[name].intrinsics, b.rig[name].intrinsics
+        assert abs(ia.f_px - ib.f_px) < 0.05 and abs(ia.cx - ib.cx) < 0.05 and abs(ia.cy - ib.cy) < 0.05, name
+    assert np.linalg.norm(a.rig["cam1"].pose.t - b.rig["cam1"].pose.t) < 0.05
+
+
+def test_bad_input_and_weak_data():
+    scene = stereo_paper()
+    sess = generate_observations(scene, 60, 0.5, np.random.default_rng(0))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    with pytest.raises(ValueError, match="cam1"):
+        bundle_adjust(sess.obs.subset(["cam0"]), truth, scene.wand)
+    with pytest.raises(ValueError, match="reference"):
+        bundle_adjust(sess.obs, truth, scene.wand, reference="cam9")
+    with pytest.raises(ValueError, match="config"):
+        bundle_adjust(sess.obs, truth, scene.wand, config={"intrinsics": "f"})
+    uv = np.array(sess.obs.uv)
+    uv[1, 3:] = np.nan  # cam1 keeps 3 samples
+    with pytest.raises(CalibrationError, match="cam1"):
+        bundle_adjust(WandObservations(sess.obs.camera_names, sess.obs.frames, uv), truth, scene.wand,
+                      BundleConfig(intrinsics="f"))
