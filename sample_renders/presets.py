@@ -1,0 +1,384 @@
+"""Render presets and the scene TOML format.
+
+Presets (:func:`render_scene_by_name`):
+
+- ``ci-small`` — 4 cameras, 640 x 480, f = 540-600 px, no distortion, around a 1 m volume,
+  300 frames at 30 Hz, 20 mm markers: seconds to render, for CI;
+- ``paper6`` — the six-camera rig of Fu, Quan, Cai Table 1 (:func:`sample_renders.scenes.six_paper`),
+  1024 x 768, f = 800 px, in the paper's reference (triangle) frame, called ``"origin"`` here;
+- ``studio12`` — 12 cameras in a ring around a 4 x 4 m floor, 1280 x 1024, focal lengths
+  700-1600 px, principal points up to 30 px off centre, barrel distortion (stronger for the wider
+  lenses), 14 mm markers;
+- ``stress`` — the ``ci-small`` rig with every fault turned up and a noisier sensor.
+
+A preset's rig is fixed (its own constant seed); the render seed only changes the wand's motion,
+the faults and the noise.
+
+Scene TOML (:func:`render_scene_from_toml`): either a preset with overrides, or a rig of one's own::
+
+    preset = "ci-small"            # start from a preset; then "cameras" may not be given
+    name = "my-rig"                # default: the preset's name, else the file name
+    world_frame = "origin"         # or "camera:<name>"; default "origin"
+    n_frames = 300
+    fps = 60.0
+    marker_diameter_mm = 14.0
+
+    [wand]                         # default 70 + 140 mm
+    ab_mm = 70.0
+    bc_mm = 140.0
+
+    [volume]                       # the box the wand centre stays in, world frame (mm)
+    min_mm = [-1000.0, -1000.0, 300.0]
+    max_mm = [1000.0, 1000.0, 1800.0]
+
+    [[cameras]]
+    name = "cam0"
+    width = 1024
+    height = 768
+    focal_px = 900.0               # or fx_px and fy_px
+    cx_px = 520.0                  # default (width - 1) / 2; cy_px likewise
+    dist = [-0.1, 0.01, 0.0, 0.0, 0.0]    # OpenCV (k1, k2, p1, p2, k3); default none
+    position_mm = [3000.0, 0.0, 2000.0]   # camera centre, world frame
+    look_at_mm = [0.0, 0.0, 1000.0]       # a point on the optical axis (image upright for up)
+    up = [0.0, 0.0, 1.0]                  # default +Z
+    # instead of position/look_at: R = [[...], [...], [...]] and t_mm = [...], X_cam = R X + t
+
+    [imaging]                      # fields of sample_renders.frames.ImagingConfig
+    [faults]                       # fields of sample_renders.faults.FaultConfig
+    [motion]                       # fields of sample_renders.trajectory.MotionConfig
+
+Every key is checked: an unknown key or a bad value raises :class:`ValueError` naming the
+source, the key and the value (``scene.toml: cameras[1].focal_px = -5: must be a positive number``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import tomllib
+
+import numpy as np
+
+from calib.camera import Camera, Intrinsics, Pose, Rig, Wand
+from sample_renders.faults import FaultConfig
+from sample_renders.fields import config_from_table
+from sample_renders.frames import ImagingConfig
+from sample_renders.render import RenderScene
+from sample_renders.scenes import PAPER_WAND_MM, Scene, fitting_cube_half_mm, look_at_pose, six_paper
+from sample_renders.trajectory import MotionConfig
+
+__all__ = ["PRESETS", "render_scene_by_name", "render_scene_from_toml", "render_scene_from_dict",
+           "ci_small", "paper6", "studio12", "stress"]
+
+CI_SMALL_SEED = 4101
+STUDIO12_SEED = 4112
+
+
+def _ring_cameras(rng, n_cams: int, size_px: tuple, focal_px, radius_mm: float, heights_mm: tuple,
+                  aim_mm, aim_jitter_mm, pp_jitter_px=(0.0, 0.0), dist=None, azimuth_jitter: float = 0.2):
+    """Cameras on a ring around the world Z axis, each aimed at ``aim_mm`` plus a random offset.
+
+    The aims differ, so no two optical axes meet exactly (the aimed ring of
+    :func:`sample_renders.scenes.ring_aimed` is degenerate for Hartley's focal formula).
+    """
+    w, h = size_px
+    azimuth = 2.0 * np.pi * (np.arange(n_cams) + rng.uniform(-azimuth_jitter, azimuth_jitter, n_cams)) / n_cams
+    heights = rng.uniform(*heights_mm, n_cams)
+    cams = []
+    for k in range(n_cams):
+        center = np.array([radius_mm * np.cos(azimuth[k]), radius_mm * np.sin(azimuth[k]), heights[k]])
+        target = np.asarray(aim_mm, dtype=np.float64) + rng.uniform(-1.0, 1.0, 3) * aim_jitter_mm
+        pp = rng.uniform(-1.0, 1.0, 2) * pp_jitter_px
+        d = np.zeros(5) if dist is None else dist[k]
+        intr = Intrinsics(focal_px[k], focal_px[k], (w - 1) / 2.0 + pp[0], (h - 1) / 2.0 + pp[1], d)
+        cams.append(Camera(f"cam{k}", w, h, intr, look_at_pose(center, target)))
+    return tuple(cams)
+
+
+def ci_small() -> RenderScene:
+    """4 cameras, 640 x 480, f = 540-600 px, no distortion; 300 frames at 30 Hz, 20 mm markers.
+
+    Cameras 1.9 m from the Z axis, 1.6-2.0 m up, aimed near (0, 0, 1000) mm (+-150 mm). The wand
+    centre stays in the largest cube about the aim point that every camera sees whole, so markers
+    leave some images near the cube's corners.
+    """
+    rng = np.random.default_rng(CI_SMALL_SEED)
+    aim = np.array([0.0, 0.0, 1000.0])
+    cams = _ring_cameras(rng, 4, (640, 480), [540.0, 560.0, 580.0, 600.0], 1900.0, (1600.0, 2000.0), aim, 150.0)
+    half = math.floor(fitting_cube_half_mm(cams, aim))
+    scene = Scene("ci-small", Rig(cams, "origin"), Wand(*PAPER_WAND_MM), aim - half, aim + half)
+    return RenderScene(scene, marker_diameter_mm=20.0, fps=30.0, n_frames=300)
+
+
+def paper6() -> RenderScene:
+    """The six-camera rig of the paper's Table 1 (f = 800 px, 1024 x 768), 400 frames, 15 mm markers.
+
+    The paper's reference frame (its right-angle triangle) is the world frame, named ``"origin"``.
+    """
+    sc = six_paper()
+    scene = Scene("paper6", Rig(sc.rig.cameras, "origin"), sc.wand, sc.box_min_mm, sc.box_max_mm)
+    return RenderScene(scene, marker_diameter_mm=15.0, fps=60.0, n_frames=400)
+
+
+def studio12() -> RenderScene:
+    """12 cameras in a ring around a 4 x 4 m floor, 1280 x 1024, f = 700-1600 px, distortion.
+
+    Cameras 3.5 m from the floor's centre, 2.2-2.8 m up, aimed at (0, 0, 900) mm +- (500, 500,
+    300) mm; focal lengths evenly spread over 700-1600 px in a shuffled order; principal points up
+    to (30, 25) px off centre; ``k1`` from -0.23 (700 px) to -0.08 (1600 px), ``k2 = 0.2 |k1|``,
+    ``|p1|, |p2| <= 5e-4``. The wand centre stays over the floor (x, y in [-1800, 1800] mm) at
+    300-1900 mm; 14 mm markers, 600 frames at 60 Hz (10 s; about 2.5 GB of PNGs).
+    """
+    rng = np.random.default_rng(STUDIO12_SEED)
+    n = 12
+    focal = rng.permutation(np.linspace(700.0, 1600.0, n))
+    k1 = -0.08 - 0.15 * (1600.0 - focal) / 900.0
+    p = rng.uniform(-5e-4, 5e-4, (n, 2))
+    dist = np.column_stack([k1, 0.2 * np.abs(k1), p, np.zeros(n)])
+    cams = _ring_cameras(rng, n, (1280, 1024), focal, 3500.0, (2200.0, 2800.0), [0.0, 0.0, 900.0],
+                         np.array([500.0, 500.0, 300.0]), pp_jitter_px=np.array([30.0, 25.0]), dist=dist,
+                         azimuth_jitter=0.15)
+    scene = Scene("studio12", Rig(cams, "origin"), Wand(*PAPER_WAND_MM), [-1800.0, -1800.0, 300.0],
+                  [1800.0, 1800.0, 1900.0])
+    return RenderScene(scene, marker_diameter_mm=14.0, fps=60.0, n_frames=600)
+
+
+def stress() -> RenderScene:
+    """The ``ci-small`` rig with the faults turned up, a noisier sensor and faster waving."""
+    base = ci_small()
+    scene = dataclasses.replace(base.scene, name="stress")
+    faults = FaultConfig(n_distractors=6, spurious_rate=0.3, dropped_rate=0.05, occlusion_rate=0.03,
+                         occlusion_mean_frames=6.0)
+    imaging = ImagingConfig(marker_dn=150.0, psf_sigma_px=1.0, read_noise_dn=3.0, shot_dn_per_electron=0.2,
+                            gain=1.5, background_dn=10.0, vignetting=0.4)
+    motion = MotionConfig(angular_rms_rad_s=4.0, wave_mm=200.0)
+    return RenderScene(scene, marker_diameter_mm=base.marker_diameter_mm, fps=base.fps, n_frames=base.n_frames,
+                       imaging=imaging, faults=faults, motion=motion)
+
+
+PRESETS = {"ci-small": ci_small, "paper6": paper6, "studio12": studio12, "stress": stress}
+
+
+def render_scene_by_name(name: str) -> RenderScene:
+    """The preset ``name`` (one of :data:`PRESETS`).
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not a preset; the message lists them.
+    """
+    if not isinstance(name, str) or name not in PRESETS:
+        raise ValueError(f"unknown render preset {name!r} (presets: {', '.join(PRESETS)}; or give a scene .toml)")
+    return PRESETS[name]()
+
+
+# ------------------------------------------------------------------------------------------ TOML
+
+_TOP_KEYS = ("preset", "name", "world_frame", "n_frames", "fps", "marker_diameter_mm", "wand", "volume",
+             "cameras", "imaging", "faults", "motion")
+_CAMERA_KEYS = ("name", "width", "height", "focal_px", "fx_px", "fy_px", "cx_px", "cy_px", "dist",
+                "position_mm", "look_at_mm", "up", "R", "t_mm")
+
+
+_FOLDER_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+class _Where:
+    """Builds ``"<source>: <key> = <value>: <problem>"`` errors."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def error(self, key: str, value, problem: str) -> ValueError:
+        return ValueError(f"{self.source}: {key} = {value!r}: {problem}")
+
+    def table(self, d: dict, key: str, allowed: tuple, required: tuple = ()) -> dict:
+        value = d.get(key, {}) if key else d
+        if not isinstance(value, dict):
+            raise self.error(key, value, "must be a table")
+        prefix = f"{key}." if key else ""
+        for k, v in value.items():
+            if k not in allowed:
+                raise self.error(prefix + k, v, f"unknown key (allowed: {', '.join(allowed)})")
+        for k in required:
+            if k not in value:
+                raise ValueError(f"{self.source}: missing key {prefix}{k}")
+        return value
+
+    def number(self, value, key: str, positive: bool = False) -> float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        if not ok or (positive and value <= 0):
+            raise self.error(key, value, "must be a positive number" if positive else "must be a finite number")
+        return float(value)
+
+    def integer(self, value, key: str) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise self.error(key, value, "must be an integer >= 1")
+        return value
+
+    def string(self, value, key: str) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise self.error(key, value, "must be a non-empty string")
+        return value
+
+    def array(self, value, shape: tuple, key: str) -> np.ndarray:
+        want = "x".join(map(str, shape))
+        try:
+            arr = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+        if not isinstance(value, list) or arr is None or arr.shape != shape or not np.all(np.isfinite(arr)) \
+                or _has_bool(value):
+            raise self.error(key, value, f"must be an array of {want} finite numbers")
+        return arr
+
+
+def _has_bool(value) -> bool:
+    if isinstance(value, list):
+        return any(_has_bool(x) for x in value)
+    return isinstance(value, bool) or isinstance(value, str)
+
+
+def _camera_from_table(entry, i: int, w: _Where) -> Camera:
+    key = f"cameras[{i}]"
+    if not isinstance(entry, dict):
+        raise w.error(key, entry, "must be a table")
+    w.table({key: entry}, key, _CAMERA_KEYS, required=("name", "width", "height"))
+    name = w.string(entry["name"], f"{key}.name")
+    if not _FOLDER_NAME.match(name) or name == "ground_truth":
+        raise w.error(f"{key}.name", name, "must be a folder name: letters, digits, '_', '.', '-', "
+                      "not 'ground_truth'")
+    width, height = (w.integer(entry[k], f"{key}.{k}") for k in ("width", "height"))
+    if "focal_px" in entry:
+        for k in ("fx_px", "fy_px"):
+            if k in entry:
+                raise w.error(f"{key}.{k}", entry[k], "give either focal_px or fx_px and fy_px, not both")
+        fx = fy = w.number(entry["focal_px"], f"{key}.focal_px", positive=True)
+    elif "fx_px" in entry and "fy_px" in entry:
+        fx = w.number(entry["fx_px"], f"{key}.fx_px", positive=True)
+        fy = w.number(entry["fy_px"], f"{key}.fy_px", positive=True)
+    else:
+        raise ValueError(f"{w.source}: missing key {key}.focal_px (or {key}.fx_px and {key}.fy_px)")
+    cx = w.number(entry.get("cx_px", (width - 1) / 2.0), f"{key}.cx_px")
+    cy = w.number(entry.get("cy_px", (height - 1) / 2.0), f"{key}.cy_px")
+    dist = w.array(entry["dist"], (5,), f"{key}.dist") if "dist" in entry else np.zeros(5)
+    intr = Intrinsics(fx, fy, cx, cy, dist)
+    by_look = "position_mm" in entry or "look_at_mm" in entry
+    by_rt = "R" in entry or "t_mm" in entry
+    if by_look and by_rt:
+        raise w.error(f"{key}.R", entry.get("R", entry.get("t_mm")), "give position_mm/look_at_mm or R/t_mm, not both")
+    if by_rt:
+        if "R" not in entry or "t_mm" not in entry:
+            raise ValueError(f"{w.source}: missing key {key}.{'t_mm' if 'R' in entry else 'R'}")
+        R = w.array(entry["R"], (3, 3), f"{key}.R")
+        t = w.array(entry["t_mm"], (3,), f"{key}.t_mm")
+        try:
+            pose = Pose(R, t)
+        except ValueError as e:
+            raise w.error(f"{key}.R", entry["R"], str(e)) from None
+    else:
+        for k in ("position_mm", "look_at_mm"):
+            if k not in entry:
+                raise ValueError(f"{w.source}: missing key {key}.{k} (or give {key}.R and {key}.t_mm)")
+        c = w.array(entry["position_mm"], (3,), f"{key}.position_mm")
+        target = w.array(entry["look_at_mm"], (3,), f"{key}.look_at_mm")
+        up = w.array(entry["up"], (3,), f"{key}.up") if "up" in entry else np.array([0.0, 0.0, 1.0])
+        try:
+            pose = look_at_pose(c, target, up)
+        except ValueError as e:
+            raise w.error(f"{key}.look_at_mm", entry["look_at_mm"], str(e)) from None
+    return Camera(name, width, height, intr, pose)
+
+
+def render_scene_from_dict(d: dict, source: str = "scene") -> RenderScene:
+    """Build a :class:`RenderScene` from a parsed scene TOML (see the module docstring).
+
+    Parameters
+    ----------
+    d : dict
+        The parsed document.
+    source : str
+        Name used in messages (the file path).
+
+    Raises
+    ------
+    ValueError
+        ``"<source>: <key> = <value>: <problem>"`` for an unknown key or bad value, or
+        ``"<source>: missing key <key>"``.
+    """
+    w = _Where(source)
+    top = w.table(d, "", _TOP_KEYS)
+    if "preset" in top:
+        preset = top["preset"]
+        if preset not in PRESETS:
+            raise w.error("preset", preset, f"unknown preset (presets: {', '.join(PRESETS)})")
+        if "cameras" in top:
+            raise w.error("cameras", "[...]", "cannot be combined with preset (give one or the other)")
+        base = PRESETS[preset]()
+        cameras, world_frame = base.scene.rig.cameras, base.scene.rig.world_frame
+        wand, box = base.scene.wand, (base.scene.box_min_mm, base.scene.box_max_mm)
+        name = base.name
+    else:
+        base = None
+        if "cameras" not in top:
+            raise ValueError(f"{source}: missing key cameras (or give a preset: {', '.join(PRESETS)})")
+        entries = top["cameras"]
+        if not isinstance(entries, list) or not entries:
+            raise w.error("cameras", entries, "must be a non-empty array of tables ([[cameras]])")
+        cameras = tuple(_camera_from_table(e, i, w) for i, e in enumerate(entries))
+        names = [c.name for c in cameras]
+        for i, n in enumerate(names):
+            if n in names[:i]:
+                raise w.error(f"cameras[{i}].name", n, "duplicate camera name")
+        world_frame, wand, box, name = "origin", Wand(*PAPER_WAND_MM), None, None
+    if "name" in top:
+        name = w.string(top["name"], "name")
+    if name is None:
+        name = source.rsplit("/", 1)[-1].removesuffix(".toml") or "scene"
+    if "world_frame" in top:
+        world_frame = top["world_frame"]
+        names = [c.name for c in cameras]
+        if world_frame != "origin" and not (isinstance(world_frame, str) and world_frame.startswith("camera:")
+                                            and world_frame[len("camera:"):] in names):
+            raise w.error("world_frame", world_frame, f'must be "origin" or "camera:<name>" with a camera of '
+                          f"the rig ({', '.join(names)})")
+    if "wand" in top:
+        wt = w.table(top, "wand", ("ab_mm", "bc_mm"), required=("ab_mm", "bc_mm"))
+        wand = Wand(w.number(wt["ab_mm"], "wand.ab_mm", True), w.number(wt["bc_mm"], "wand.bc_mm", True))
+    if "volume" in top or box is None:
+        vt = w.table(top, "volume", ("min_mm", "max_mm"), required=("min_mm", "max_mm"))
+        lo, hi = w.array(vt["min_mm"], (3,), "volume.min_mm"), w.array(vt["max_mm"], (3,), "volume.max_mm")
+        if np.any(hi <= lo):
+            raise w.error("volume.max_mm", vt["max_mm"], f"must exceed volume.min_mm = {vt['min_mm']!r} on every axis")
+        box = (lo, hi)
+    scene = Scene(name, Rig(cameras, world_frame), wand, *box)
+    kwargs = {}
+    for key in ("n_frames", "fps", "marker_diameter_mm"):
+        if key in top:
+            v = top[key]
+            kwargs[key] = w.integer(v, key) if key == "n_frames" else w.number(v, key, positive=True)
+    for key, cls in (("imaging", ImagingConfig), ("faults", FaultConfig), ("motion", MotionConfig)):
+        prev = getattr(base, key) if base is not None else None
+        kwargs[key] = config_from_table(cls, top[key], f"{source}: {key}", base=prev) if key in top else \
+            (prev if prev is not None else cls())
+    if base is not None:
+        kwargs = {"marker_diameter_mm": base.marker_diameter_mm, "fps": base.fps, "n_frames": base.n_frames,
+                  **kwargs}
+    return RenderScene(scene, **kwargs)
+
+
+def render_scene_from_toml(text: str, source: str = "scene.toml") -> RenderScene:
+    """Parse a scene TOML document (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        Invalid TOML (with line and column), or a bad key or value, naming ``source`` and the key.
+    """
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{source}: invalid TOML: {e}") from None
+    return render_scene_from_dict(d, source)
+
