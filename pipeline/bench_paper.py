@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from calib.bundle import bundle_adjust
 from calib.evaluate import compare_rigs, rig_in_camera_frame, triangulate_samples
 from calib.paper import calibrate_paper
 from pipeline.bench import machine_description
@@ -38,7 +39,11 @@ def _stereo_trial(scene, sigma: float, seed: int) -> dict:
     ac = np.linalg.norm(pts[:, 2] - pts[:, 0], axis=1)
     ac = ac[np.isfinite(ac)]
     other = [e for e in errs if e.name != res.reference][0]
+    bundle = bundle_adjust(sess.obs, res.rig, scene.wand).rig
+    b_errs = compare_rigs(bundle, truth)
     return {
+        "bundle_focal_pct": float(np.mean([e.focal_pct for e in b_errs])),
+        "bundle_rotation_deg": [e for e in b_errs if e.name != res.reference][0].rotation_deg,
         "focal_pct": float(np.mean([e.focal_pct for e in errs])),
         "ac_rms_pct": float(100.0 * np.sqrt(np.mean((ac / scene.wand.ac_mm - 1.0) ** 2))),
         "rotation_deg": other.rotation_deg,
@@ -54,11 +59,13 @@ def stereo_sweep(n_trials: int, sigmas) -> dict:
         mean = {k: float(np.mean([t[k] for t in trials])) for k in trials[0]}
         paper = PAPER_STEREO_AT_1PX if abs(sigma - 1.0) < 1e-9 else {}
         rows.append([float(sigma), mean["focal_pct"], paper.get("focal_pct", float("nan")), mean["ac_rms_pct"],
-                     paper.get("ac_rms_pct", float("nan")), mean["rotation_deg"], mean["translation_mm"]])
+                     paper.get("ac_rms_pct", float("nan")), mean["rotation_deg"], mean["translation_mm"],
+                     mean["bundle_focal_pct"], mean["bundle_rotation_deg"]])
         log.info("stereo sigma %.1f done", sigma)
     return {
-        "title": f"(a) stereo rig (sec. 4.1), 500 poses, mean of {n_trials} trials, --method paper",
-        "columns": ["sigma_px", "focal_%", "paper_focal_%", "AC_rms_%", "paper_AC_rms_%", "rot_deg", "t_mm"],
+        "title": f"(a) stereo rig (sec. 4.1), 500 poses, mean of {n_trials} trials: --method paper, then bundle",
+        "columns": ["sigma_px", "focal_%", "paper_focal_%", "AC_rms_%", "paper_AC_rms_%", "rot_deg", "t_mm",
+                    "bundle_focal_%", "bundle_rot_deg"],
         "rows": rows,
         "notes": ["paper values are read off its Fig. 2, which prints numbers only at sigma = 1 px",
                   "focal_% = mean |f/f_true - 1| of both cameras; rot/t: cam1 relative to cam0"],
@@ -69,7 +76,7 @@ def six_camera(n_seeds: int) -> list[dict]:
     scene = six_paper()
     specs = [c.spec for c in scene.rig.cameras]
     cam0 = scene.rig["cam0"].pose  # reference -> cam0, known as in the paper
-    tables, worst_rows = [], []
+    tables, worst_rows, method_rows = [], [], []
     for seed in range(n_seeds):
         sess = generate_observations(scene, 400, 0.5, np.random.default_rng(seed))
         t0 = time.perf_counter()
@@ -81,6 +88,16 @@ def six_camera(n_seeds: int) -> list[dict]:
         worst_rows.append([seed, max(e.focal_pct for e in errs), max(e.rotation_deg for e in errs),
                            max(abs(x) for e in errs for x in e.euler_deg), max(e.position_mm for e in errs),
                            max(abs(e.distance_mm) for e in errs), dt])
+        truth0 = rig_in_camera_frame(scene.rig, "cam0")
+        t0 = time.perf_counter()
+        bundle = bundle_adjust(sess.obs, res.rig, scene.wand)
+        dt_b = time.perf_counter() - t0
+        oracle = bundle_adjust(sess.obs, truth0, scene.wand)  # the data's floor: started from the truth
+        row = [seed]
+        for rig in (res.rig, bundle.rig, oracle.rig):
+            e = compare_rigs(rig, truth0)
+            row += [max(x.focal_pct for x in e), max(x.rotation_deg for x in e), max(x.position_mm for x in e)]
+        method_rows.append(row + [bundle.model, dt_b])
         if seed == 0:
             rows = []
             for k, e in enumerate(errs):
@@ -113,6 +130,16 @@ def six_camera(n_seeds: int) -> list[dict]:
         "rows": worst_rows + [["paper", 0.461, float("nan"), 0.48, float("nan"), 6.70, float("nan")],
                               ["median", *[float(np.median([r[k] for r in worst_rows])) for k in range(1, 7)]]],
         "notes": ["euler_deg = largest |error| of one Euler angle (Table 3); dist_mm = largest |Table 4 error|"],
+    })
+    med = [float(np.median([r[k] for r in method_rows])) for k in range(1, 10)]
+    tables.append({
+        "title": f"(c) six-camera rig, worst camera per seed: paper vs bundle vs oracle ({n_seeds} seeds)",
+        "columns": ["seed", "paper_f_%", "paper_rot", "paper_mm", "bundle_f_%", "bundle_rot", "bundle_mm",
+                    "oracle_f_%", "oracle_rot", "oracle_mm", "model", "bundle_s"],
+        "rows": method_rows + [["median", *med, "", float(np.median([r[-1] for r in method_rows]))]],
+        "notes": ["errors relative to camera 0 (rot in deg, mm = camera-centre error)",
+                  "oracle = the same bundle adjustment started from the ground truth (bench only)",
+                  "the paper prints 0.46 %, 0.48 deg (one Euler angle), 6.7 mm (Table 4 distance)"],
     })
     return tables
 

@@ -13,6 +13,8 @@ import logging
 import math
 from pathlib import Path
 
+import numpy as np
+
 from calib import paper
 from calib.camera import Wand
 from calib.evaluate import evaluate_rig
@@ -79,8 +81,32 @@ def _left_out(obs: WandObservations, result) -> list[dict]:
             for name, reason in result.graph.left_out]
 
 
+def without_rejected(obs: WandObservations, rejected) -> WandObservations:
+    """``obs`` with every rejected ``(camera, frame)`` view set to NaN."""
+    uv = obs.uv.copy()
+    index = {int(f): i for i, f in enumerate(obs.frames)}
+    for r in rejected:
+        uv[obs.index(r["camera"]), index[int(r["frame"])]] = np.nan
+    return WandObservations(obs.camera_names, obs.frames, uv)
+
+
+def bundle_report(result, config) -> dict:
+    """The bundle adjustment's part of ``report.json``: model, rejections, uncertainties, costs."""
+    return {
+        "bundle": {"model": result.model, "model_scores_px": dict(result.model_scores),
+                   "sigma_px": _finite(result.sigma_px), "n_samples_used": int(result.n_samples_used),
+                   "n_observations": int(result.n_observations), "success": bool(result.success),
+                   "message": result.message, "rounds": [dict(r) for r in result.rounds],
+                   "costs": [_finite(c) for c in result.costs], "config": dataclasses.asdict(config)},
+        "uncertainties": {name: {k: (_finite(v) if np.isscalar(v) else [_finite(x) for x in v])
+                                 for k, v in u.items()} for name, u in result.uncertainties.items()},
+        "rejected": [{k: (_finite(v) if isinstance(v, float) else v) for k, v in r.items()}
+                     for r in result.rejected],
+    }
+
+
 def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, method: str,
-                 config, inputs: dict) -> dict:
+                 config, inputs: dict, rig=None) -> dict:
     """The ``report.json`` object of a calibration.
 
     Parameters
@@ -98,6 +124,8 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
         The resolved configuration of the method.
     inputs : dict
         Paths of the files read, as strings.
+    rig : calib.camera.Rig, optional
+        The rig reported (default ``result.rig``; the bundle-adjusted rig for ``bundle``).
 
     Returns
     -------
@@ -108,8 +136,9 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
         (``edges`` as ``{"cameras": [a, b], "n_shared": M}``, ``paths``, ``left_out``); ``pairs``
         (focal estimates, ``focal_source``, ``cost``); ``rejected`` (empty until bundle adjustment).
     """
+    rig = result.rig if rig is None else rig
     cameras = {}
-    for cam, n_frames, rms in zip(result.rig.cameras, evaluation.n_frames, evaluation.reproj_rms_px):
+    for cam, n_frames, rms in zip(rig.cameras, evaluation.n_frames, evaluation.reproj_rms_px):
         intr = cam.intrinsics
         cameras[cam.name] = {"n_frames": int(n_frames), "reproj_rms_px": _finite(rms), "focal_px": intr.f_px,
                              "principal_point_px": [intr.cx, intr.cy], "width": cam.width,
@@ -122,7 +151,7 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
         "format": REPORT_FORMAT,
         "method": method,
         "reference": result.reference,
-        "world_frame": result.rig.world_frame,
+        "world_frame": rig.world_frame,
         "wand": {"ab_mm": wand.ab_mm, "bc_mm": wand.bc_mm},
         "inputs": dict(inputs),
         "n_samples": int(evaluation.n_samples),
@@ -141,8 +170,8 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
     }
 
 
-def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "paper", reference: str | None = None,
-                  config=None) -> dict:
+def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", reference: str | None = None,
+                  config=None, bundle_config=None) -> dict:
     """Calibrate the rig of a work folder and write ``OUT/rig.json`` and ``OUT/report.json``.
 
     Parameters
@@ -153,12 +182,15 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "paper", referen
         Output folder, created if needed (only once the calibration has succeeded).
     wand : Wand
         Marker spacings in mm.
-    method : {"paper"}
-        ``"bundle"`` is reserved and not implemented yet.
+    method : {"bundle", "paper"}
+        ``"paper"``: Fu, Quan and Cai's method alone. ``"bundle"`` (default): the paper's result
+        refined by the global bundle adjustment (:func:`calib.bundle.bundle_adjust`).
     reference : str, optional
         Camera whose frame is the world frame; by default the method chooses.
     config : calib.paper.PaperConfig, optional
         Defaults to ``PaperConfig()``.
+    bundle_config : calib.bundle.BundleConfig, optional
+        Defaults to ``BundleConfig()``; used by ``method="bundle"`` only.
 
     Returns
     -------
@@ -174,9 +206,7 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "paper", referen
     calib.CalibrationError
         The data are valid but too weak to calibrate. Nothing is written in either case.
     """
-    if method == "bundle":
-        raise ValueError("--method bundle is not implemented yet; use --method paper")
-    if method != "paper":
+    if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if not isinstance(wand, Wand):
         raise ValueError(f"wand must be a calib.camera.Wand, got {type(wand).__name__}")
@@ -195,12 +225,22 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "paper", referen
     log.info("calibrating %d cameras from %d samples (method %s)", len(specs), obs.n_samples, method)
 
     result = paper.calibrate_paper(obs, specs, wand, reference, config)
-    evaluation = evaluate_rig(result.rig, obs)
+    rig, bundle_result, used = result.rig, None, obs
+    if method == "bundle":
+        from calib.bundle import BundleConfig, bundle_adjust
+
+        bundle_config = BundleConfig() if bundle_config is None else bundle_config
+        bundle_result = bundle_adjust(obs, result.rig, wand, bundle_config, reference=result.reference)
+        rig = bundle_result.rig
+        used = without_rejected(obs, bundle_result.rejected)
+    evaluation = evaluate_rig(rig, used)
     report = build_report(obs, names, wand, result, evaluation, method, config,
-                          {"cameras": str(cameras_path), "observations": str(obs_path)})
+                          {"cameras": str(cameras_path), "observations": str(obs_path)}, rig=rig)
+    if bundle_result is not None:
+        report.update(bundle_report(bundle_result, bundle_config))
     if ordering is not None:
         report["ordering"] = ordering
-    rig = rig_to_dict(result.rig, wand)
+    rig = rig_to_dict(rig, wand)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out_dir / "report.json", report)
@@ -225,6 +265,10 @@ def format_calibration_summary(report: dict) -> str:
                      f"{_fmt(c['focal_px'], '.1f'):>8}")
     lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px; wand score "
                  f"{_fmt(report['wand_score_pct'], '.3f')} % (mean |AC| {_fmt(report['wand_mean_mm'], '.2f')} mm)")
+    if "bundle" in report:
+        b = report["bundle"]
+        lines.append(f"bundle adjustment: model {b['model']}, pixel noise {_fmt(b['sigma_px'], '.3f')} px, "
+                     f"{b['n_samples_used']} samples used, {len(report['rejected'])} views rejected")
     for item in report["left_out"]:
         lines.append(f"left out {item['camera']}: {item['reason']}")
     return "\n".join(lines)

@@ -67,8 +67,10 @@ def _cmd_calibrate(args) -> int:
     wand = parse_wand(args.wand)
     changes = {k: _positive(getattr(args, k), f"--{k}") for k in ("rho1", "rho2") if getattr(args, k) is not None}
     config = dataclasses.replace(PaperConfig(), **changes)
+    from calib.bundle import BundleConfig
+
     report = run_calibrate(args.input, args.out, wand, method=args.method, reference=args.reference,
-                           config=config)
+                           config=config, bundle_config=BundleConfig(intrinsics=args.intrinsics))
     print(format_calibration_summary(report))
     out = Path(args.out)
     print(f"wrote {out / 'rig.json'} and {out / 'report.json'}")
@@ -81,6 +83,14 @@ def _cmd_bench(args) -> int:
         raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
     report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick)
     print(bench.format_bench_table(report))
+    return 0
+
+
+def _cmd_render(args) -> int:
+    from pipeline.render_cmd import format_render_summary, run_render
+
+    report = run_render(args.scene, args.out, seed=args.seed, n_frames=args.frames, progress=True)
+    print(format_render_summary(report))
     return 0
 
 
@@ -105,11 +115,22 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("input", metavar="INPUT", help="work folder with cameras.json and observations.csv")
     cal.add_argument("-o", "--out", metavar="OUT_DIR", required=True, help="output folder")
     cal.add_argument("--wand", metavar="AB,BC", required=True, help="marker spacings |AB|,|BC| in mm, e.g. 70,140")
-    cal.add_argument("--method", choices=["paper", "bundle"], default="paper", help="calibration method")
+    cal.add_argument("--method", choices=["bundle", "paper"], default="bundle",
+                     help="bundle (default): the paper's method refined by a global bundle adjustment; "
+                          "paper: Fu, Quan and Cai's method alone")
+    cal.add_argument("--intrinsics", choices=["auto", "f", "f+pp", "f+pp+k2", "full"], default="auto",
+                     help="camera model of the bundle adjustment (auto: chosen by held-out error)")
     cal.add_argument("--reference", metavar="NAME", help="camera whose frame is the world frame")
     cal.add_argument("--rho1", type=float, metavar="X", help="weight rho1 of the paper's cost (6)")
     cal.add_argument("--rho2", type=float, metavar="Y", help="weight rho2 of the paper's cost (6)")
     cal.set_defaults(handler=_cmd_calibrate)
+
+    render = sub.add_parser("render", parents=[common], help="render a procedural wand session with ground truth")
+    render.add_argument("scene", metavar="PRESET|SCENE.toml", help="ci-small, paper6, studio12, stress or a TOML file")
+    render.add_argument("-o", "--out", metavar="DIR", required=True, help="session folder to write")
+    render.add_argument("--seed", type=int, default=0, help="random seed (the session is deterministic for it)")
+    render.add_argument("--frames", type=int, metavar="N", help="number of frames (default: the preset's)")
+    render.set_defaults(handler=_cmd_render)
 
     bench = sub.add_parser("bench", parents=[common], help="benchmarks, printed as tables")
     bench.add_argument("kind", choices=["paper", "scale", "detect"], help="which benchmark")

@@ -13,7 +13,7 @@ from sample_renders.sample_session import SAMPLE_DIR
 log = logging.getLogger(__name__)
 
 
-def run_demo(out_dir=None, method: str = "paper") -> dict:
+def run_demo(out_dir=None, method: str = "bundle") -> dict:
     """Calibrate ``sample_renders/sample`` into ``out_dir`` (default ``./wandcal-demo``).
 
     Returns the calibration report with ``ground_truth_errors`` added: per camera focal error

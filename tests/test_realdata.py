@@ -30,3 +30,18 @@ def test_paper_method_calibrates_the_nearly_degenerate_real_pair(tmp_path, capsy
     assert 0.2 < report["reproj_rms_px"] < 0.8, f"reprojection RMS {report['reproj_rms_px']:.3f} px"
     assert 0.5 < report["wand_score_pct"] < 1.5, f"wand score {report['wand_score_pct']:.3f} %"
     assert abs(report["wand_mean_mm"] - 157.0) < 2.0
+
+
+@pytest.mark.skipif(not (REAL / "blobs.csv").exists(), reason="../shared/realdata is not present")
+def test_bundle_adjustment_reaches_the_recordings_noise_floor(tmp_path, capsys):
+    """Default method (paper start + bundle adjustment). Measured (2026-12-13): model f+pp,
+    reprojection RMS 0.20 px, wand score 0.635 % over the 2522 samples kept (42 samples rejected
+    as outliers, listed in report.json); issue 6 asks for <= 0.8 %, a prototype reached 0.75 %."""
+    assert main(["calibrate", str(REAL), "-o", str(tmp_path), "--wand", "55,102"]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["method"] == "bundle"
+    assert 0.3 < report["wand_score_pct"] < 0.8, f"wand score {report['wand_score_pct']:.3f} %"
+    assert 0.1 < report["reproj_rms_px"] < 0.4
+    assert report["n_samples"] > 0.95 * 2564
+    assert all({"camera", "frame", "residual_px", "reason"} <= set(r) for r in report["rejected"])
+    assert all(u["f_px"] > 0 for u in report["uncertainties"].values())

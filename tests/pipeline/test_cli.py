@@ -100,11 +100,10 @@ def test_bad_input_exits_2_with_one_line(session, capsys, case):
 
 
 @pytest.mark.parametrize("argv, expected", [
-    (["--method", "bundle"], "--method bundle is not implemented yet; use --method paper"),
     (["--reference", "cam9"], "reference camera 'cam9' is not one of cam0, cam1, cam2"),
     (["--rho1", "-3"], "--rho1 must be a positive number"),
     (["--rho2", "0"], "--rho2 must be a positive number"),
-], ids=["bundle", "unknown-reference", "rho1-negative", "rho2-zero"])
+], ids=["unknown-reference", "rho1-negative", "rho2-zero"])
 def test_bad_options_exit_2(session, capsys, argv, expected):
     work, _ = session
     out = work.parent / "out"
@@ -162,7 +161,7 @@ def test_calibrate_writes_rig_and_report(session, capsys, monkeypatch):
     monkeypatch.setattr(calib.paper, "calibrate_paper", _fake_paper(scene))
     out = work.parent / "out" / "nested"
     rc = main(["calibrate", str(work), "-o", str(out), "--wand", "70,140", "--reference", "cam1",
-               "--rho1", "1000"])
+               "--rho1", "1000", "--method", "paper"])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert sorted(os.listdir(out)) == ["report.json", "rig.json"]
@@ -285,3 +284,27 @@ def test_no_pair_sharing_eight_frames_exits_1_with_advice(tmp_path, scene_factor
     assert rc == 1 and err.startswith("wandcal: error: no pair of cameras shares 8 or more wand samples")
     assert "wave the wand" in err and len(err.splitlines()) == 1
     assert not out.exists()
+
+
+def test_calibrate_round_trip_bundle(tmp_path, scene_factory, session_writer, capsys):
+    """The default method on the paper round trip's kind of scene (3 cameras 3 m away, 150
+    samples in a 1 m box, so the wand is small in the image), 0.3 px noise. Measured: focal
+    0.34 / 0.24 / 0.21 %, centres 0 / 10.1 / 13.6 mm with reported sigmas of about 8 mm,
+    reprojection RMS 0.31 px (after re-triangulation, which absorbs part of the noise). Bands:
+    1 % focal, 30 mm and 3 reported sigmas for the centres, RMS 0.2-0.6 px."""
+    scene = scene_factory(seed=7, n_cams=3, n_samples=150, noise_px=0.3, paper_model=True)
+    session_writer(tmp_path / "work", scene)
+    out = tmp_path / "out"
+    assert main(["calibrate", str(tmp_path / "work"), "-o", str(out), "--wand", "70,140"]) == 0
+    rig, _ = read_rig_json(out / "rig.json")
+    report = json.loads((out / "report.json").read_text())
+    assert report["method"] == "bundle" and report["bundle"]["model"] in {"f", "f+pp", "f+pp+k2", "full"}
+    truth = _truth_in(scene, report["reference"])
+    for cam in rig.cameras:
+        f_err = abs(cam.intrinsics.f_px / truth[cam.name].intrinsics.f_px - 1)
+        c_err = np.linalg.norm(cam.pose.center - truth[cam.name].pose.center)
+        assert f_err < 0.01, f"{cam.name}: focal off by {100 * f_err:.3f} %"
+        sigma = report["uncertainties"][cam.name]["position_mm"]
+        assert c_err < 30.0 and c_err <= 3 * sigma + 1e-6, f"{cam.name}: centre off by {c_err:.2f} mm (sigma {sigma:.2f})"
+        assert report["uncertainties"][cam.name]["f_px"] > 0
+    assert 0.2 < report["reproj_rms_px"] < 0.6
