@@ -34,6 +34,8 @@ class PaperConfig:
     robust : RANSAC (Sampson 3 px, whole samples) in front of the 8-point algorithm.
     fov_range_deg : horizontal fields of view searched when Hartley's focal is degenerate.
     support_fraction : a pair counts for a camera's focal if M_ij >= this * its best M.
+    max_pairs_per_camera : each camera nominates at most this many well-supported pairs (its
+        best) besides the pairs on the Dijkstra paths; bounds the work on large rigs.
     seed : seeds RANSAC.
     """
 
@@ -43,6 +45,7 @@ class PaperConfig:
     robust: bool = True
     fov_range_deg: tuple = (30.0, 120.0)
     support_fraction: float = 0.5
+    max_pairs_per_camera: int = 4
     seed: int = 0
 
     def __post_init__(self):
@@ -53,6 +56,8 @@ class PaperConfig:
         lo, hi = self.fov_range_deg
         if not 0 < lo < hi < 180:
             raise ValueError(f"fov_range_deg must satisfy 0 < low < high < 180, got {self.fov_range_deg!r}")
+        if int(self.max_pairs_per_camera) != self.max_pairs_per_camera or self.max_pairs_per_camera < 1:
+            raise ValueError(f"max_pairs_per_camera must be an integer >= 1, got {self.max_pairs_per_camera!r}")
         if not 0 < self.support_fraction <= 1:
             raise ValueError(f"support_fraction must be in (0, 1], got {self.support_fraction!r}")
 
@@ -180,7 +185,7 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
         log.warning("camera %s left out: %s", n, why)
     paths = shortest_paths(G, reference, nodes)
     needed = {tuple(sorted(p[k:k + 2], key=natural_key)) for p in paths.values() for k in range(len(p) - 1)}
-    needed |= well_supported_edges(G, nodes, config.support_fraction)
+    needed |= well_supported_edges(G, nodes, config.support_fraction, config.max_pairs_per_camera)
     rng = np.random.default_rng(config.seed)
     seen = obs.seen()
     pairs, edge_poses, pair_focals = [], {}, {}

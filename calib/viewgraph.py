@@ -90,13 +90,22 @@ def chain_poses(paths: dict, edge_poses: dict) -> dict:
     return out
 
 
-def well_supported_edges(G: nx.Graph, nodes, fraction: float = 0.5) -> set:
-    """Edges (sorted name pairs) with ``M_ij >= fraction * max_k M_ik`` for camera i or j."""
-    best = {n: max((d["n_shared"] for _, _, d in G.edges(n, data=True)), default=0) for n in nodes}
+def well_supported_edges(G: nx.Graph, nodes, fraction: float = 0.5, max_per_camera: int | None = None) -> set:
+    """Edges (sorted name pairs) with ``M_ij >= fraction * max_k M_ik`` for camera i or j.
+
+    With ``max_per_camera``, each camera nominates at most that many of its qualifying edges
+    (those with most shared samples), so that a large rig where every camera sees every sample
+    does not calibrate all n (n - 1) / 2 pairs.
+    """
+    sub = G.subgraph(nodes)
     out = set()
-    for a, b, d in G.subgraph(nodes).edges(data=True):
-        if d["n_shared"] >= fraction * best[a] or d["n_shared"] >= fraction * best[b]:
-            out.add(tuple(sorted((a, b), key=natural_key)))
+    for n in nodes:
+        mine = sorted(((d["n_shared"], m) for _, m, d in sub.edges(n, data=True)), key=lambda e: -e[0])
+        if not mine:
+            continue
+        chosen = [m for k, m in mine if k >= fraction * mine[0][0]]
+        for m in chosen[:max_per_camera]:
+            out.add(tuple(sorted((n, m), key=natural_key)))
     return out
 
 

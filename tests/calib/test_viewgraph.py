@@ -98,3 +98,15 @@ def test_focal_average_uses_well_supported_pairs_only():
     G2.add_edge("b", "c", n_shared=100)
     G2.add_edge("a", "c", n_shared=10)
     assert ("a", "c") not in well_supported_edges(G2, ["a", "b", "c"], 0.5)
+
+
+def test_max_per_camera_bounds_the_pairs_of_a_complete_graph():
+    """12 cameras that all share 100 samples: 66 pairs qualify; with a cap of 2 each camera
+    nominates 2, so at most 24 pairs are calibrated and every camera has at least 2."""
+    G = nx.complete_graph([f"c{k}" for k in range(12)])
+    nx.set_edge_attributes(G, 100, "n_shared")
+    nodes = list(G.nodes)
+    assert len(well_supported_edges(G, nodes, 0.5)) == 66
+    capped = well_supported_edges(G, nodes, 0.5, max_per_camera=2)
+    assert 12 <= len(capped) <= 24
+    assert all(sum(n in e for e in capped) >= 2 for n in nodes)
