@@ -70,6 +70,7 @@ class BundleProblem:
         from its A->C midpoint. e1, e2 : (n_used, 3) bases of the direction updates.
     prior_cams : (n_prior,) cameras with a principal-point prior; prior_center : (n_prior, 2)
         the image centres; prior_weight : multiplies ``cx - cx0`` (``sigma_px / sigma_pp``).
+    n_intrinsics : intrinsics the model frees (the first ``n_intrinsics`` of f, cx, ..., k3).
     """
 
     state: BundleState
@@ -87,6 +88,7 @@ class BundleProblem:
     prior_cams: np.ndarray
     prior_center: np.ndarray
     prior_weight: float
+    n_intrinsics: int = 8
 
     @property
     def n_obs(self) -> int:
@@ -144,7 +146,7 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
         wand_col0=n_cam_params, n_params=n_cam_params + N_WAND * sample_index.size,
         obs_cam=c_idx, obs_sample=local[s_idx], uv=uv_all[c_idx, s_idx],
         offsets_mm=np.array([-0.5 * L, -0.5 * L + wand_ab_mm, 0.5 * L]), e1=e1, e2=e2,
-        prior_cams=prior_cams, prior_center=prior_center, prior_weight=float(prior_weight))
+        prior_cams=prior_cams, prior_center=prior_center, prior_weight=float(prior_weight), n_intrinsics=n_intr)
 
 
 def pack(problem: BundleProblem) -> np.ndarray:
@@ -244,65 +246,96 @@ def obs_chunks(problem: BundleProblem, size: int = CHUNK_OBS) -> list[tuple[int,
     return list(zip(cuts[:-1], cuts[1:]))
 
 
-def _project(problem: BundleProblem, x: np.ndarray, with_jacobian: bool, lo: int = 0, hi: int | None = None):
-    """Predicted pixels (n, 3, 2) of observations ``lo:hi`` and, optionally, their derivatives.
+@dataclass(frozen=True, eq=False)
+class SharedTerms:
+    """What every chunk of one evaluation at ``x`` shares: per-camera and per-sample values."""
 
-    Returns ``uv, (J_cam (n, 3, 2, 14), J_wand (n, 3, 2, 5))``.
-    """
+    slots: np.ndarray  # (n_cams, 14)
+    R: np.ndarray  # (n_cams, 3, 3)
+    Jl: np.ndarray  # (n_cams, 3, 3)
+    centers: np.ndarray  # (n_used, 3)
+    d: np.ndarray  # (n_used, 3)
+    dd: np.ndarray  # (n_used, 3, 2)
+
+
+def shared_terms(problem: BundleProblem, x: np.ndarray) -> SharedTerms:
+    """Per-camera and per-sample values at ``x`` (rotations, left Jacobians, wand directions)."""
     st = problem.state
     slots, centers, wd = _unpack(problem, x)
     dR, Jl = _so3_exp_and_left_jacobian(slots[:, :3])
-    R = dR @ st.R
-    k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
     d, dd = _sphere_exp(st.directions[problem.sample_index], problem.e1, problem.e2, wd)
+    return SharedTerms(slots, dR @ st.R, Jl, centers, d, dd)
+
+
+def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: int = 0, hi: int | None = None):
+    """Predicted pixels (n, 3, 2) of observations ``lo:hi`` and, optionally, their derivatives.
+
+    Returns ``uv, (J_cam (n, 3, 2, 14), J_wand (n, 3, 2, 5))``; ``J_cam`` is None when no camera
+    parameter is free.
+    """
+    st = problem.state
+    slots = t.slots
+    k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
     o = problem.offsets_mm
-    X = centers[s][:, None, :] + o[None, :, None] * d[s][:, None, :]  # (n_obs, 3, 3)
-    Rk = R[k]
+    X = t.centers[s][:, None, :] + o[None, :, None] * t.d[s][:, None, :]  # (n_obs, 3, 3)
+    Rk = t.R[k]
     Xc = np.matmul(X - slots[k, None, 3:6], Rk.transpose(0, 2, 1))
     z = np.maximum(Xc[..., 2], 1e-6)
-    xn, yn = Xc[..., 0] / z, Xc[..., 1] / z
+    iz = 1.0 / z
+    xn, yn = Xc[..., 0] * iz, Xc[..., 1] * iz
     intr = slots[k, 6:]
     f, cx, cy, k1, k2, p1, p2, k3 = (intr[:, i, None] for i in range(8))
     ax, ay = st.aspect[k, 0, None], st.aspect[k, 1, None]
-    r2 = xn * xn + yn * yn
+    xx, yy, xy = xn * xn, yn * yn, xn * yn
+    r2 = xx + yy
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
-    yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
+    xd = xn * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
+    yd = yn * radial + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
     fx, fy = ax * f, ay * f
     uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
     if not with_jacobian:
         return uv, None
     n = k.shape[0]
     g = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    # d(xd, yd) / d(x, y)
-    Dxx = radial + 2.0 * xn * xn * g + 2.0 * p1 * yn + 6.0 * p2 * xn
-    Dxy = 2.0 * xn * yn * g + 2.0 * p1 * xn + 2.0 * p2 * yn
-    Dyy = radial + 2.0 * yn * yn * g + 6.0 * p1 * yn + 2.0 * p2 * xn
-    # d(u, v) / d Xc  (n, 3, 2, 3)
-    iz = 1.0 / z
-    dx_dX = np.stack([iz, np.zeros_like(iz), -xn * iz], -1)
-    dy_dX = np.stack([np.zeros_like(iz), iz, -yn * iz], -1)
+    # d(u, v) / d(x, y): diag(fx, fy) times the distortion's Jacobian
+    Dxy = 2.0 * xy * g + 2.0 * p1 * xn + 2.0 * p2 * yn
+    a00 = fx * (radial + 2.0 * xx * g + 2.0 * p1 * yn + 6.0 * p2 * xn)
+    a01, a10 = fx * Dxy, fy * Dxy
+    a11 = fy * (radial + 2.0 * yy * g + 6.0 * p1 * yn + 2.0 * p2 * xn)
+    # d(u, v) / d Xc (n, 3, 2, 3), with dx/dXc = (1/z, 0, -x/z), dy/dXc = (0, 1/z, -y/z)
     A = np.empty((n, 3, 2, 3))
-    A[:, :, 0] = fx[..., None] * (Dxx[..., None] * dx_dX + Dxy[..., None] * dy_dX)
-    A[:, :, 1] = fy[..., None] * (Dxy[..., None] * dx_dX + Dyy[..., None] * dy_dX)
-    Jc = np.empty((n, 3, 2, N_CAM_SLOTS))
-    # Xc = exp([delta]) R0 (X - C): dXc/d delta = -[Xc]x J_l(delta), dXc/dC = -R
-    Jc[..., 0:3] = -np.matmul(np.matmul(A, _skew(Xc)), Jl[k][:, None])
+    A[:, :, 0, 0], A[:, :, 0, 1], A[:, :, 0, 2] = a00 * iz, a01 * iz, -(a00 * xn + a01 * yn) * iz
+    A[:, :, 1, 0], A[:, :, 1, 1], A[:, :, 1, 2] = a10 * iz, a11 * iz, -(a10 * xn + a11 * yn) * iz
     AR = np.matmul(A, Rk[:, None])  # d(u, v) / d X_world
+    Jw = np.empty((n, 3, 2, N_WAND))
+    Jw[..., :3] = AR
+    Jw[..., 3:] = np.matmul(AR, t.dd[s][:, None]) * o[None, :, None, None]
+    if problem.n_cam_params == 0:
+        return uv, (None, Jw)
+    n_act = 6 + int(problem.n_intrinsics)
+    Jc = np.zeros((n, 3, 2, N_CAM_SLOTS)) if n_act < N_CAM_SLOTS else np.empty((n, 3, 2, N_CAM_SLOTS))
+    # Xc = exp([delta]) R0 (X - C): dXc/d delta = -[Xc]x J_l(delta), dXc/dC = -R;
+    # a row a of A gives -a^T [v]x = (v x a)^T
+    v = Xc[:, :, None, :]
+    M = np.empty((n, 3, 2, 3))
+    M[..., 0] = v[..., 1] * A[..., 2] - v[..., 2] * A[..., 1]
+    M[..., 1] = v[..., 2] * A[..., 0] - v[..., 0] * A[..., 2]
+    M[..., 2] = v[..., 0] * A[..., 1] - v[..., 1] * A[..., 0]
+    Jc[..., 0:3] = np.matmul(M, t.Jl[k][:, None])
     Jc[..., 3:6] = -AR
     Jc[:, :, 0, 6] = ax * xd
     Jc[:, :, 1, 6] = ay * yd
-    Jc[:, :, :, 7:9] = 0.0
-    Jc[:, :, 0, 7] = 1.0
-    Jc[:, :, 1, 8] = 1.0
-    for slot, (du, dv) in zip(range(9, 14), (
-            (xn * r2, yn * r2), (xn * r2 * r2, yn * r2 * r2), (2.0 * xn * yn, r2 + 2.0 * yn * yn),
-            (r2 + 2.0 * xn * xn, 2.0 * xn * yn), (xn * r2**3, yn * r2**3))):
-        Jc[:, :, 0, slot] = fx * du
-        Jc[:, :, 1, slot] = fy * dv
-    Jw = np.empty((n, 3, 2, N_WAND))
-    Jw[..., :3] = AR
-    Jw[..., 3:] = np.matmul(AR, dd[s][:, None]) * o[None, :, None, None]
+    if n_act > 7:  # slots the model holds fixed stay zero
+        Jc[:, :, :, 7:9] = 0.0
+        Jc[:, :, 0, 7] = 1.0
+        Jc[:, :, 1, 8] = 1.0
+    if n_act > 9:
+        r4 = r2 * r2
+        for slot, (du, dv) in zip(range(9, n_act), (
+                (xn * r2, yn * r2), (xn * r4, yn * r4), (2.0 * xy, r2 + 2.0 * yy),
+                (r2 + 2.0 * xx, 2.0 * xy), (xn * r4 * r2, yn * r4 * r2))):
+            Jc[:, :, 0, slot] = fx * du
+            Jc[:, :, 1, slot] = fy * dv
     return uv, (Jc, Jw)
 
 
@@ -316,8 +349,9 @@ def _prior_residuals(problem: BundleProblem, slots: np.ndarray) -> np.ndarray:
 def reprojection_errors(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
     """Projected minus observed pixels (n_obs, 3, 2), evaluated chunk by chunk."""
     out = np.empty((problem.n_obs, 3, 2))
+    t = shared_terms(problem, x)
     for lo, hi in obs_chunks(problem):
-        uv, _ = _project(problem, x, False, lo, hi)
+        uv, _ = _project(problem, t, False, lo, hi)
         out[lo:hi] = uv - problem.uv[lo:hi]
     return out
 
@@ -355,20 +389,24 @@ def _assemble(problem: BundleProblem, values: np.ndarray | None) -> sp.csr_matri
         data = np.concatenate([data, np.full(pcols.size, problem.prior_weight if values is not None else 1.0)])
         counts = np.concatenate([counts, np.ones(pcols.size, dtype=np.int64)])
     indptr = np.concatenate([[0], np.cumsum(counts)])
-    return sp.csr_matrix((data, idx.astype(np.int32), indptr.astype(np.int64)), shape=(problem.n_residuals, problem.n_params))
+    return sp.csr_matrix((data, idx.astype(np.int32), indptr.astype(np.int64)),
+                         shape=(problem.n_residuals, problem.n_params))
 
 
-def jacobian_blocks(problem: BundleProblem, x: np.ndarray, lo: int = 0,
-                    hi: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def jacobian_blocks(problem: BundleProblem, x: np.ndarray, lo: int = 0, hi: int | None = None,
+                    terms: SharedTerms | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Reprojection errors and their Jacobian blocks, for observations ``lo:hi``.
 
     Returns ``errors`` (n, 6) (projected minus observed, px; A u, A v, B u, ...),
     ``J_cam`` (n, 6, 14) over the camera slots (columns ``cam_cols[obs_cam]``, fixed slots
-    included) and ``J_wand`` (n, 6, 5) over the observation's sample.
+    included; None when no camera parameter is free) and ``J_wand`` (n, 6, 5) over the
+    observation's sample. ``terms`` (from ``shared_terms(problem, x)``) saves recomputing the
+    per-camera and per-sample values when ``x`` is evaluated chunk by chunk.
     """
-    uv, (Jc, Jw) = _project(problem, x, True, lo, hi)
+    uv, (Jc, Jw) = _project(problem, shared_terms(problem, x) if terms is None else terms, True, lo, hi)
     n = uv.shape[0]
-    return ((uv - problem.uv[lo:hi]).reshape(n, 6), Jc.reshape(n, 6, N_CAM_SLOTS), Jw.reshape(n, 6, N_WAND))
+    return ((uv - problem.uv[lo:hi]).reshape(n, 6), None if Jc is None else Jc.reshape(n, 6, N_CAM_SLOTS),
+            Jw.reshape(n, 6, N_WAND))
 
 
 def prior_residuals(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
@@ -383,6 +421,8 @@ def prior_residuals(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
 def jacobian(problem: BundleProblem, x: np.ndarray) -> sp.csr_matrix:
     """Analytic Jacobian of :func:`residuals` (n_residuals, n_params), CSR."""
     _, Jc, Jw = jacobian_blocks(problem, x)
+    if Jc is None:
+        Jc = np.zeros((problem.n_obs, 6, N_CAM_SLOTS))
     return _assemble(problem, np.concatenate([Jc, Jw], axis=2))
 
 

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from calib.bundle_problem import (N_CAM_SLOTS, N_WAND, BundleProblem, jacobian_blocks, obs_chunks,
-                                  prior_residuals, reprojection_errors)
+from calib.bundle_problem import (N_WAND, BundleProblem, jacobian_blocks, obs_chunks, prior_residuals,
+                                  reprojection_errors, shared_terms)
 
 _CHUNK_ENTRIES = 4_000_000  # entries of one dense chunk of A (32 MB)
 # Starting damping (Marquardt's, relative to the diagonal). Small: starts are usually close,
@@ -137,12 +137,11 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
     g_w = np.zeros((n_s, N_WAND))
     Ucam = np.zeros((n_cams, n_act, n_act))
     gcam = np.zeros((n_cams, n_act))
+    terms = shared_terms(problem, x)
     for lo, hi in obs_chunks(problem):
-        e, Jc, Jw = jacobian_blocks(problem, x, lo, hi)
+        e, Jc, Jw = jacobian_blocks(problem, x, lo, hi, terms)
         w = np.ones_like(e) if unit_weights else loss_rho(loss, (e / f_scale) ** 2)[1]
         err[lo:hi], weights[lo:hi] = e, w
-        Jc = Jc[:, :, slots]
-        WJc = Jc * w[..., None]
         WJw = Jw * w[..., None]
         JwT = Jw.transpose(0, 2, 1)
         # wand blocks: the chunk holds whole samples, in order
@@ -152,6 +151,8 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         g_w[s_lo:s_hi] = np.add.reduceat(np.matmul(JwT, (w * e)[..., None])[..., 0], st, axis=0)
         if n_c == 0:
             continue
+        Jc = Jc[:, :, slots]
+        WJc = Jc * w[..., None]
         B[lo:hi] = np.matmul(WJc.transpose(0, 2, 1), Jw)
         # camera blocks, summed per camera
         k = problem.obs_cam[lo:hi]
@@ -160,7 +161,8 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         first = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
         cams = ks[first]
         Ucam[cams] += np.add.reduceat(np.matmul(WJc.transpose(0, 2, 1), Jc)[order], first, axis=0)
-        gcam[cams] += np.add.reduceat(np.matmul(Jc.transpose(0, 2, 1), (w * e)[..., None])[..., 0][order], first, axis=0)
+        gk = np.matmul(Jc.transpose(0, 2, 1), (w * e)[..., None])[..., 0]
+        gcam[cams] += np.add.reduceat(gk[order], first, axis=0)
     U = np.zeros((n_c + 1, n_c + 1))
     g_c = np.zeros(n_c + 1)
     for kk in range(n_cams):

@@ -9,7 +9,7 @@ allow. Numbers quoted were measured on this machine (2 cores) on 2026-12-13.
 Reference (six-camera rig, sigma = 0.5 px, 400 poses, default config, seeds 0-7): worst camera
 0.054-0.135 % focal, 0.032-0.050 deg, 0.68-1.43 mm, every time within 1.02x of the oracle;
 the paper's method on the same data 0.39-2.9 %, 0.58-1.55 deg, 14-33 mm. One default bundle
-adjustment (auto model choice included) takes 0.4-0.8 s there.
+adjustment (auto model choice included) takes 0.3-0.9 s there (up to 2 s on a shared machine).
 """
 
 import numpy as np
@@ -102,8 +102,8 @@ def test_analytic_jacobian_matches_central_differences():
     cams = scene.rig.cameras
     m = sess.markers_mm
     d = (m[:, 2] - m[:, 0]) / np.linalg.norm(m[:, 2] - m[:, 0], axis=1, keepdims=True)
-    state = BundleState(np.stack([c.pose.R for c in cams]), np.stack([c.pose.center for c in cams]),
-                        np.stack([[c.intrinsics.fx, c.intrinsics.cx, c.intrinsics.cy, *c.intrinsics.dist] for c in cams]),
+    intr = np.stack([[c.intrinsics.fx, c.intrinsics.cx, c.intrinsics.cy, *c.intrinsics.dist] for c in cams])
+    state = BundleState(np.stack([c.pose.R for c in cams]), np.stack([c.pose.center for c in cams]), intr,
                         np.ones((4, 2)), 0.5 * (m[:, 0] + m[:, 2]), d)
     problem = build_problem(state, "full", 0, sess.obs.seen(), sess.obs.uv, 70.0, 140.0,
                             image_centers=np.tile([511.5, 383.5], (4, 1)), prior_weight=0.01)
@@ -125,9 +125,11 @@ def test_analytic_jacobian_matches_central_differences():
 def test_noise_free_round_trip_is_exact():
     """sigma = 0 from a perturbed start (3 % focal, 1 deg, 20 mm; pp at the centre, no
     distortion): the truth comes back to <= 1e-6 relative (focal, R entries, centre / its norm,
-    pp / f, distortion coefficients). Measured: paper6 (model f) 3e-15; the distorted ring with
-    every pp and k1, k2 free (model full) 2e-10, reached only after the pp prior's weight has
-    followed the noise estimate to ~0 (with a fixed weight the prior biased pp by 0.03 px)."""
+    pp / f, distortion coefficients). Measured: paper6 (model f) 1.5e-12, after one sample that
+    started in the wrong depth basin was moved by the depth-flip re-seeding; the distorted ring
+    with every pp and distortion term free (model full) 1.4e-9, reached only after the pp
+    prior's weight has followed the noise estimate to ~0 (with a fixed weight the prior biased
+    pp by 0.03 px)."""
     ring = _distorted_ring()
     for scene, model in [(six_paper(), "f"), (ring, "full")]:
         sess = generate_observations(scene, 200, 0.0, np.random.default_rng(3))
@@ -152,8 +154,8 @@ def test_paper6_reaches_the_data_floor(paper6):
     1.03 %, 0.84 deg, 32.9 mm. Bounds: the issue's 0.15 %, 0.07 deg, 2 mm (the worst of seeds
     0-7 was 0.135 %, 0.050 deg, 1.43 mm), within 1.25x of the oracle, >= 3x better than the
     paper on rotation and position (measured >= 14x over seeds 0-7). Auto picks "f": the
-    cameras are ideal, and every richer model raised the held-out sigma (0.4615 px for f,
-    0.4631-0.4671 px for the others)."""
+    cameras are ideal, and every richer model raised the held-out sigma (0.4910 px for f,
+    0.4921-0.4976 px for the others)."""
     ba, oracle, truth = paper6["ba"], paper6["oracle"], paper6["truth"]
     w, wo, wp = _worst(ba.rig, truth), _worst(oracle.rig, truth), _worst(paper6["paper"].rig, truth)
     assert ba.model == "f" and oracle.model == "f", (ba.model_scores, oracle.model_scores)
@@ -195,11 +197,11 @@ def test_result_contents(paper6):
 def test_distorted_ring_chooses_pp_and_radial_distortion():
     """Distorted ring (module constants), sigma = 0.5 px, 400 poses, started with pp at the
     centre and no distortion (3 % focal, 1 deg, 20 mm off). Auto must free pp and k1, k2:
-    measured held-out sigma f 0.875, f+pp 0.783, f+pp+k2 0.485, full 0.483 px -> "f+pp+k2"
-    (full is < 2 % better), seeds 0-4 alike. Errors equal the oracle's (model f+pp+k2 from
-    the truth) to 1e-3 (measured worst 0.10 %, 0.10 deg, 2.1 mm); bound 1.25x. With pp held
-    at the centre (model f) the poses are off by degrees and tens of mm (measured 3.2 deg,
-    99 mm; bounds 1 deg, 20 mm)."""
+    measured held-out sigma f 0.920, f+pp 0.825, f+pp+k2 0.497, full 0.498 px -> "f+pp+k2",
+    seeds 0-4 alike. Errors equal the oracle's (model f+pp+k2 from the truth) to 1e-3
+    (measured worst 0.10 %, 0.10 deg, 2.1 mm; seeds 0-4 up to 0.18 %, 0.13 deg, 5.4 mm);
+    bound 1.25x. With pp held at the centre (model f) the poses are off by degrees and tens of
+    mm (measured 3.2 deg, 100 mm; bounds 1 deg, 20 mm)."""
     scene = _distorted_ring()
     sess = generate_observations(scene, 400, 0.5, np.random.default_rng(0))
     truth = rig_in_camera_frame(scene.rig, "cam0")
@@ -247,14 +249,14 @@ def test_corrupted_samples_are_found_and_do_not_matter(paper6, seed):
     """10 % of the samples corrupted in one camera (A/C swapped or a marker moved 20-100 px),
     six-camera rig, sigma = 0.5 px, started from calibrate_paper on the corrupted data.
 
-    Measured over seeds 0-7: every corrupted view rejected (recall 1.0) and no clean sample
-    touched (sample-level precision 1.0); view-level precision 0.56-0.69, because a two-camera
-    sample with one bad view cannot tell which view is bad and goes whole. The RMS over cameras
-    of the focal, rotation and position errors is 0.95-1.09x that of a run on the data with
-    exactly the corrupted views removed (mean 1.00, 1.02, 1.02): the only loss is the discarded
-    data. Against the clean run it is 0.98-1.67x (mean 1.19, 1.03, 1.14; seeds 0, 1: <= 1.20),
-    which the removal alone also costs. Bounds: recall 1, sample precision >= 0.95, <= 1.15x
-    the exact removal, <= 1.3x the clean run."""
+    Measured over seeds 0-7: every corrupted view rejected (recall 1.0); sample-level precision
+    1.0 (0.95 for seed 4, where the paper's start was 15 %, 13 deg, 490 mm off); view-level
+    precision 0.53-0.69, because a two-camera sample with one bad view cannot tell which view
+    is bad and goes whole. The RMS over cameras of the focal, rotation and position errors is
+    0.94-1.08x that of a run on the data with exactly the corrupted views removed (mean 1.00,
+    1.01, 1.02): the only loss is the discarded data. Against the clean run it is 0.98-1.75x
+    (mean 1.20, 1.03, 1.14; seeds 0, 1: <= 1.19), which the removal alone costs as well.
+    Bounds: recall 1, sample precision >= 0.95, <= 1.15x the exact removal, <= 1.3x clean."""
     scene, truth = paper6["scene"], paper6["truth"]
     if seed == 0:
         sess, clean = paper6["sess"], paper6["ba"]
@@ -309,7 +311,8 @@ def test_uncertainties_are_honest(scene_name, model):
             t, u = truth[cam.name], res.uncertainties[cam.name]
             z.append((cam.intrinsics.f_px - t.intrinsics.f_px) / u["f_px"])
             if u["cx_px"] > 0:
-                z += [(cam.intrinsics.cx - t.intrinsics.cx) / u["cx_px"], (cam.intrinsics.cy - t.intrinsics.cy) / u["cy_px"]]
+                z += [(cam.intrinsics.cx - t.intrinsics.cx) / u["cx_px"],
+                      (cam.intrinsics.cy - t.intrinsics.cy) / u["cy_px"]]
             if u["k1"] > 0:
                 z += [(cam.intrinsics.dist[0] - t.intrinsics.dist[0]) / u["k1"],
                       (cam.intrinsics.dist[1] - t.intrinsics.dist[1]) / u["k2"]]
@@ -326,7 +329,7 @@ def test_uncertainties_are_honest(scene_name, model):
 def test_scipy_least_squares_route_agrees(jac):
     """The least_squares route (trf, LSMR, x_scale="jac"; analytic Jacobian or finite differences
     over jac_sparsity) lands where the Schur-complement solver does. Stereo rig, 100 poses,
-    sigma = 0.5 px, model f+pp: measured |df| 0.004 px, |dcx| 0.011 px, |dt| 0.007 mm (it stops
+    sigma = 0.5 px, model f+pp: measured |df| 0.004 px, |dpp| 0.012 px, |dt| 0.008 mm (it stops
     at max_nfev = 200 a little short of the optimum); the parameters' own sigmas are ~0.5 px and
     ~0.5 mm. Bounds 0.05 px, 0.05 mm."""
     scene = stereo_paper()

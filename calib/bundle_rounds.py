@@ -1,0 +1,383 @@
+"""Rounds of the bundle adjustment: solves, depth-flip re-seeding, rejection, the auto model rule.
+
+The machinery behind :func:`calib.bundle.bundle_adjust` (see its module docstring for the
+pipeline). Every function takes a :class:`Setup` (the observations in rig order, the wand,
+the reference camera, the configuration) and returns new values; nothing is mutated.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from calib.bundle_problem import (MODELS, N_INTRINSICS, BundleProblem, BundleState, build_problem, jacobian, jacobian_sparsity, pack,
+                                  reprojection_errors, residuals, state_from_x)
+from calib.bundle_solver import levenberg_marquardt, loss_rho, robust_cost
+from calib.camera import Wand
+from calib.errors import CalibrationError
+
+if TYPE_CHECKING:
+    from calib.bundle import BundleConfig
+
+log = logging.getLogger(__name__)
+
+MAD_TO_SIGMA = 1.4826  # sigma of a Gaussian = 1.4826 * median |r|
+# Wand-only solves (cameras fixed) stop here: by then all but a few ill-conditioned samples
+# (nearly parallel rays) have converged to 1e-10, and those are within 1e-4 of their optimum.
+WAND_ONLY_ITERATIONS = 30
+# The wand-only start (cameras at the initial rig) only has to bring every sample near its
+# pose: the joint solve refines them all.
+PRE_SOLVE_ITERATIONS = 10
+# Relative cost decrease that ends a solve whose only use is a decision (model scores, which
+# observations to reject): the decisions do not change below it.
+LOOSE_FTOL = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Setup:
+    """What every solve shares: observations in rig order, the wand, the reference, the config."""
+
+    names: tuple
+    frames: np.ndarray
+    uv: np.ndarray
+    wand: Wand
+    reference: int
+    image_centers: np.ndarray
+    widths: np.ndarray
+    intrinsics0: np.ndarray
+    config: BundleConfig
+
+
+@dataclass(frozen=True, eq=False)
+class Fit:
+    state: BundleState
+    problem: BundleProblem
+    x: np.ndarray
+    errors: np.ndarray  # (n_obs, 3, 2) px
+    sigma_px: float
+    costs: tuple
+    summary: dict
+    converged: bool
+
+
+def robust_sigma(err: np.ndarray) -> float:
+    """``1.4826 median |r|`` over all coordinates (px)."""
+    r = np.abs(np.asarray(err).ravel())
+    return float(MAD_TO_SIGMA * np.median(r)) if r.size else float("nan")
+
+
+def noise_sigma(err: np.ndarray, n_params: int) -> float:
+    """Pixel-noise sigma from the residuals of a fit with ``n_params`` parameters.
+
+    ``sum r^2 / (m - n)`` over the coordinates within 4 sigma (three passes, started from the
+    MAD): the degrees-of-freedom correction is exact for the mean square, not for the median
+    (a two-view wand sample keeps 7 of its 12 degrees of freedom, unevenly spread over the
+    coordinates, so the MAD alone reads ~15 % low), and the 4-sigma cut drops outliers while
+    biasing a Gaussian's variance by only 0.3 %.
+    """
+    r = np.asarray(err, dtype=np.float64).ravel()
+    m = r.size
+    if m == 0:
+        return float("nan")
+    keep = max(m - n_params, 1) / m
+    s = robust_sigma(r) / np.sqrt(keep)
+    for _ in range(3):
+        inl = np.abs(r) <= 4.0 * s
+        if s == 0 or not inl.any():
+            break
+        s = float(np.sqrt(np.sum(r[inl] ** 2) / (inl.sum() * keep)))
+    return float(s)
+
+
+def prior_weight(setup: Setup, sigma_px: float) -> float:
+    frac = setup.config.pp_prior_sigma_frac
+    if frac == 0:
+        return 0.0
+    return float(sigma_px / (frac * np.median(setup.widths)))
+
+
+def solve_scipy(problem: BundleProblem, x0: np.ndarray, cfg: BundleConfig, ftol: float):
+    """:func:`scipy.optimize.least_squares` (trf, LSMR, ``x_scale="jac"``) on ``problem``.
+
+    Its loss applies to the prior rows too (they stay in its quadratic zone). Returns the
+    result, the cost after each Jacobian evaluation (one per accepted step with the analytic
+    Jacobian; only the final cost with finite differences) and the initial cost.
+    """
+    costs = []
+
+    def fun(x):
+        return residuals(problem, x)
+
+    kwargs = {}
+    if cfg.jacobian == "analytic":
+        def jac(x):
+            costs.append(robust_cost(cfg.loss, residuals(problem, x), cfg.loss_scale_px))
+            return jacobian(problem, x)
+    else:
+        jac = cfg.jacobian
+        kwargs["jac_sparsity"] = jacobian_sparsity(problem)
+    initial_cost = robust_cost(cfg.loss, fun(x0), cfg.loss_scale_px)
+    res = least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", loss=cfg.loss, f_scale=cfg.loss_scale_px,
+                        tr_solver="lsmr", ftol=ftol, xtol=cfg.xtol, gtol=cfg.gtol, max_nfev=cfg.max_nfev,
+                        **kwargs)
+    if cfg.jacobian != "analytic":
+        costs.append(float(res.cost))
+    return res, costs, initial_cost
+
+
+def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_px: float, *,
+           fix_cameras: bool = False, ftol: float | None = None, max_iterations: int | None = None) -> Fit:
+    """One least-squares solve of the observations ``keep`` from ``state``."""
+    cfg = setup.config
+    problem = build_problem(state, model, setup.reference, keep, setup.uv, setup.wand.ab_mm, setup.wand.bc_mm,
+                            fix_cameras=fix_cameras, image_centers=setup.image_centers,
+                            prior_weight=prior_weight(setup, sigma_px))
+    x0 = pack(problem)
+    if cfg.solver == "schur" or fix_cameras:
+        n_max = min(cfg.max_iterations, WAND_ONLY_ITERATIONS) if fix_cameras else cfg.max_iterations
+        if max_iterations is not None:
+            n_max = min(n_max, max_iterations)
+        res = levenberg_marquardt(problem, x0, cfg.loss, cfg.loss_scale_px, cfg.ftol if ftol is None else ftol,
+                                  cfg.xtol, n_max)
+        costs, initial_cost, n_it = list(res.costs), res.costs[0], res.n_iterations
+    else:
+        res, costs, initial_cost = solve_scipy(problem, x0, cfg, cfg.ftol if ftol is None else ftol)
+        n_it = int(res.nfev)
+    new_state = state_from_x(problem, res.x)
+    # re-base at the solution (updates zero) for the error and covariance evaluations
+    problem = build_problem(new_state, model, setup.reference, keep, setup.uv, setup.wand.ab_mm, setup.wand.bc_mm,
+                            fix_cameras=fix_cameras, image_centers=setup.image_centers,
+                            prior_weight=problem.prior_weight)
+    x = pack(problem)
+    err = reprojection_errors(problem, x)
+    sigma = noise_sigma(err, problem.n_params)
+    summary = dict(model=model, initial_cost=float(initial_cost), cost=float(res.cost), n_iterations=int(n_it),
+                   n_observations=problem.n_obs, sigma_px=float(sigma), status=int(res.status))
+    log.debug("bundle solve %s (%s): cost %.6g -> %.6g in %d evaluations, sigma %.3f px, status %d", model,
+              "wand only" if fix_cameras else "all", initial_cost, res.cost, n_it, summary["sigma_px"], res.status)
+    return Fit(new_state, problem, x, err, summary["sigma_px"], tuple(costs), summary, res.status > 0)
+
+
+def flag_outliers(setup: Setup, fit: Fit, keep: np.ndarray, round_no: int) -> tuple[np.ndarray, list]:
+    """New rejections after a solve: the updated ``keep`` and the records."""
+    p, cfg, names, frames = fit.problem, setup.config, setup.names, setup.frames
+    worst = np.linalg.norm(fit.errors, axis=2).max(axis=1)  # (n_obs,) px
+    thr = max(cfg.reject_k_sigma * fit.sigma_px, cfg.reject_floor_px)
+    bad = worst > thr
+    if not bad.any():
+        return keep, []
+    keep = keep.copy()
+    records = []
+    n_views = np.bincount(p.obs_sample, minlength=p.sample_index.size)
+    n_bad = np.bincount(p.obs_sample, weights=bad, minlength=p.sample_index.size)
+    whole = (n_views - n_bad) < 2
+    for o in np.flatnonzero(bad | whole[p.obs_sample]):
+        s_local = p.obs_sample[o]
+        s, k = p.sample_index[s_local], p.obs_cam[o]
+        keep[k, s] = False
+        records.append(dict(camera=names[k], frame=int(frames[s]), residual_px=float(worst[o]),
+                            reason="sample" if whole[s_local] else "observation", threshold_px=float(thr),
+                            round=round_no))
+    return keep, records
+
+
+def reseed_flipped(setup: Setup, fit: Fit, keep: np.ndarray, model: str, tried: np.ndarray) -> tuple:
+    """Try the depth-flipped pose for every badly fitted sample; keep it where it fits better.
+
+    A wand seen by nearly parallel rays (two cameras with a short baseline) has two poses that
+    project almost alike: tilted towards or away from the cameras. Triangulation may start in
+    the wrong one, and a solve then stops there with errors of a few px. The other is the
+    direction reflected in the plane normal to the viewing ray, ``d' = d - 2 (d . v) v``
+    (``v`` from the mean centre of the cameras that see the sample to the wand centre). The
+    samples (not yet ``tried``) whose worst marker error exceeds the rejection threshold get a
+    wand-only solve from there, cameras fixed, and the flipped pose replaces the old one if
+    its robust cost is lower by more than 20 %. Returns ``(state, n_adopted, tried)``.
+    """
+    cfg, p, st = setup.config, fit.problem, fit.state
+    thr = max(cfg.reject_k_sigma * fit.sigma_px, cfg.reject_floor_px)
+    worst = np.linalg.norm(fit.errors, axis=2).max(axis=1)
+    bad_local = np.unique(p.obs_sample[worst > thr])
+    bad = p.sample_index[bad_local]
+    fresh = ~tried[bad]
+    bad, bad_local = bad[fresh], bad_local[fresh]
+    tried = tried.copy()
+    tried[bad] = True
+    if bad.size == 0:
+        return st, 0, tried
+    sub = np.zeros_like(keep)
+    sub[:, bad] = keep[:, bad]
+    eye_mean = (sub[:, bad].T.astype(float) @ st.C) / sub[:, bad].sum(axis=0)[:, None]
+    v = st.centers[bad] - eye_mean
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    d = st.directions[bad]
+    d_flip = d - 2.0 * np.sum(d * v, axis=1, keepdims=True) * v
+    dirs = st.directions.copy()
+    dirs[bad] = d_flip / np.linalg.norm(d_flip, axis=1, keepdims=True)
+    flipped = solve(setup, BundleState(st.R, st.C, st.intrinsics, st.aspect, st.centers, dirs), model, sub,
+                     fit.sigma_px, fix_cameras=True)
+
+    def per_sample_cost(err, obs_sample, n):
+        c = cfg.loss_scale_px
+        rho, _, _ = loss_rho(cfg.loss, (err.reshape(err.shape[0], -1) / c) ** 2)
+        return np.bincount(obs_sample, weights=0.5 * c**2 * rho.sum(axis=1), minlength=n)
+
+    old_cost = per_sample_cost(fit.errors, p.obs_sample, p.sample_index.size)[bad_local]
+    fp = flipped.problem  # its samples are ``bad`` in increasing order, as is ``bad`` itself
+    new_cost = per_sample_cost(flipped.errors, fp.obs_sample, fp.sample_index.size)
+    # a real flip out of a wrong basin cuts the cost several-fold; the 20 % margin keeps the
+    # re-fit's small gain over a loosely converged joint solve from counting as one
+    better = new_cost < 0.8 * old_cost
+    centers, dirs = st.centers.copy(), st.directions.copy()
+    take = bad[better]
+    centers[take], dirs[take] = flipped.state.centers[take], flipped.state.directions[take]
+    if take.size:
+        log.info("bundle: %d of %d badly fitted samples moved to their depth-flipped pose", take.size, bad.size)
+    return BundleState(st.R, st.C, st.intrinsics, st.aspect, centers, dirs), int(take.size), tried
+
+
+def check_coverage(keep: np.ndarray, names, cfg: BundleConfig, what: str) -> None:
+    n = keep.sum(axis=1)
+    weak = [f"{names[k]} ({n[k]})" for k in range(len(names)) if n[k] < cfg.min_samples_per_camera]
+    if weak:
+        raise CalibrationError(
+            f"{what}: cameras {', '.join(weak)} see fewer than {cfg.min_samples_per_camera} wand samples that "
+            "another camera also sees: wave the wand where they overlap the other cameras")
+
+
+def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float):
+    """The ``"auto"`` rule: the intrinsics model the held-out samples support.
+
+    Samples (a random ``auto_max_samples`` of them at most) are split, ``holdout_fraction``
+    held out (seeded by ``config.seed``). The models ``f``, ``f+pp``, ``f+pp+k2``, ``full`` are
+    fitted in turn on the training samples, each from the previous one's solution; for each,
+    the held-out samples' wand poses are re-fitted with the cameras fixed and their noise sigma
+    (``noise_sigma``: within 4 sigma, so outliers do not count) is its score. Walking the list,
+    a model replaces the best so far if its score is below ``(1 - auto_margin)`` times the
+    best's. With ideal cameras every extra parameter raised the held-out sigma (by 0.2-1.3 % on
+    the paper's six-camera rig); principal points up to 20 px off and k1 = +-0.1 lowered it by
+    10 % (pp) and 40 % (k1, k2) on an aimed ring. Every model holds the intrinsics it does
+    not free at the initial rig's values. As a simpler model's fit may have stopped in a worse
+    minimum than a richer one's (from a far start), the models simpler than the chosen one are
+    fitted again from its solution, each keeping its better score, and the rule is applied
+    again.
+
+    If the training samples leave a camera with fewer than ``min_samples_per_camera``, the
+    choice is ``"f"`` (with a warning). Returns ``(model, scores, state, sigma_px)``: the state
+    has the chosen model's cameras, the training samples' poses from its fit and the held-out
+    samples' from its re-fit; ``sigma_px`` is its training noise estimate.
+    """
+    cfg = setup.config
+    rng = np.random.default_rng(cfg.seed)
+    held = rng.random(keep.shape[1]) < cfg.holdout_fraction
+    used = np.flatnonzero(keep.any(axis=0))
+    if used.size > cfg.auto_max_samples:
+        keep = keep.copy()
+        keep[:, rng.permutation(used)[cfg.auto_max_samples:]] = False
+    train, test = keep & ~held, keep & held
+    test &= test.sum(axis=0) >= 2
+    try:
+        check_coverage(train, setup.names, cfg, "auto model choice (training samples)")
+    except CalibrationError as exc:
+        log.warning("auto intrinsics: %s; using model %s", exc, MODELS[0])
+        return MODELS[0], {}, state, sigma_px
+    loose = max(cfg.ftol, LOOSE_FTOL)
+
+    def reset(st: BundleState, model: str) -> BundleState:
+        """``st`` with the intrinsics ``model`` does not free put back to the initial rig's."""
+        intr = st.intrinsics.copy()
+        n = N_INTRINSICS[model]
+        intr[:, n:] = setup.intrinsics0[:, n:]
+        return BundleState(st.R, st.C, intr, st.aspect, st.centers, st.directions)
+
+    def fit_and_score(st: BundleState, model: str, sigma: float):
+        fit = solve(setup, reset(st, model), model, train, sigma, ftol=loose)
+        ho = solve(setup, fit.state, model, test, fit.sigma_px, fix_cameras=True, ftol=loose)
+        c, d = fit.state.centers.copy(), fit.state.directions.copy()
+        idx = ho.problem.sample_index
+        c[idx], d[idx] = ho.state.centers[idx], ho.state.directions[idx]
+        fs = fit.state
+        log.info("auto intrinsics: %s training sigma %.4f px, held-out sigma %.4f px", model, fit.sigma_px,
+                 ho.sigma_px)
+        return ho.sigma_px, BundleState(fs.R, fs.C, fs.intrinsics, fs.aspect, c, d), fit.sigma_px
+
+    def walk(scores: dict) -> str:
+        best = MODELS[0]
+        for model in MODELS[1:]:
+            if scores[model] < (1.0 - cfg.auto_margin) * scores[best]:
+                best = model
+        return best
+
+    scores, states, sigmas = {}, {}, {}
+    st, sigma = state, sigma_px
+    for model in MODELS:
+        scores[model], states[model], sigmas[model] = fit_and_score(st, model, sigma)
+        st, sigma = states[model], sigmas[model]
+    best = walk(scores)
+    # a simpler model's fit may have stopped in a worse minimum than the richer ones (a far
+    # start): fit the simpler models again from the chosen one's solution, keep the better score
+    for model in MODELS[:MODELS.index(best)]:
+        score, st2, sig2 = fit_and_score(states[best], model, sigmas[best])
+        if score < scores[model]:
+            scores[model], states[model], sigmas[model] = score, st2, sig2
+    best = walk(scores)
+    log.info("auto intrinsics: chose %s (held-out sigma %s)", best,
+             ", ".join(f"{m} {s:.4f}" for m, s in scores.items()))
+    return best, scores, states[best], sigmas[best]
+
+@dataclass(frozen=True, eq=False)
+class Rounds:
+    fit: Fit
+    state: BundleState
+    sigma_px: float
+    keep: np.ndarray
+    rejected: list
+    rounds: list
+    costs: list
+    converged: bool
+
+
+def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma: float) -> Rounds:
+    """Solve, re-seed depth-flipped samples, reject, re-solve, until nothing changes; then polish.
+
+    Rounds that only prepare a decision (flip, reject, re-weight the pp prior) stop at
+    ``LOOSE_FTOL``; the last one, after which nothing changed, converges to ``config.ftol``.
+    """
+    config = setup.config
+    rounds, costs, rejected = [], [], []
+    converged = True
+    tried = np.zeros(keep.shape[1], dtype=bool)
+    round_no, polish = 0, False
+    while True:
+        round_no += 1
+        last = polish or round_no >= config.max_rounds
+        fit = solve(setup, state, model, keep, sigma, ftol=config.ftol if last else max(config.ftol, LOOSE_FTOL))
+        # the pp prior's weight came from the previous noise estimate: re-solve if it was stale
+        stale = (fit.problem.prior_cams.size > 0
+                 and not 0.5 <= sigma / max(fit.sigma_px, 1e-12 * config.loss_scale_px) <= 2.0)
+        state, sigma = fit.state, fit.sigma_px
+        costs.extend(fit.costs)
+        converged &= fit.converged
+        summary = dict(fit.summary, round=round_no, n_rejected=0, n_flipped=0)
+        rounds.append(summary)
+        if last:
+            break
+        state, n_flipped, tried = reseed_flipped(setup, fit, keep, model, tried)
+        summary["n_flipped"] = n_flipped
+        if n_flipped:
+            continue  # re-solve with the new poses before judging the samples
+        if config.reject:
+            keep, new = flag_outliers(setup, fit, keep, round_no)
+            keep &= (keep.sum(axis=0) >= 2)[None, :]
+            summary["n_rejected"] = len(new)
+            rejected.extend(new)
+            if new:
+                log.info("bundle round %d: rejected %d observations (threshold %.2f px)", round_no, len(new),
+                         new[0]["threshold_px"])
+                check_coverage(keep, setup.names, config, f"bundle adjustment after rejection round {round_no}")
+                continue
+        polish = not stale
+    return Rounds(fit, state, sigma, keep, rejected, rounds, costs, converged)
