@@ -36,6 +36,9 @@ class PaperConfig:
     support_fraction : a pair counts for a camera's focal if M_ij >= this * its best M.
     max_pairs_per_camera : each camera nominates at most this many well-supported pairs (its
         best) besides the pairs on the Dijkstra paths; bounds the work on large rigs.
+    max_pair_samples : if set, each pair is calibrated from at most this many of its shared
+        samples (a seeded random subset). ``None`` (the paper) uses all; a start for the bundle
+        adjustment needs far fewer, and a pair's cost grows with its samples.
     seed : seeds RANSAC.
     """
 
@@ -46,6 +49,7 @@ class PaperConfig:
     fov_range_deg: tuple = (30.0, 120.0)
     support_fraction: float = 0.5
     max_pairs_per_camera: int = 4
+    max_pair_samples: int | None = None
     seed: int = 0
 
     def __post_init__(self):
@@ -58,6 +62,9 @@ class PaperConfig:
             raise ValueError(f"fov_range_deg must satisfy 0 < low < high < 180, got {self.fov_range_deg!r}")
         if int(self.max_pairs_per_camera) != self.max_pairs_per_camera or self.max_pairs_per_camera < 1:
             raise ValueError(f"max_pairs_per_camera must be an integer >= 1, got {self.max_pairs_per_camera!r}")
+        if self.max_pair_samples is not None and (int(self.max_pair_samples) != self.max_pair_samples
+                                                  or self.max_pair_samples < 8):
+            raise ValueError(f"max_pair_samples must be None or an integer >= 8, got {self.max_pair_samples!r}")
         if not 0 < self.support_fraction <= 1:
             raise ValueError(f"support_fraction must be in (0, 1], got {self.support_fraction!r}")
 
@@ -69,7 +76,8 @@ class PairCalibration:
     focal_source : ``"hartley"`` (the linear focal lengths alone were the start) or
         ``"fov-search"`` (degenerate pair: the best of a field-of-view grid and Hartley's
         estimate, scored by the refined cost (6)).
-    cost : cost (6) at the optimum. n_inliers : samples kept by RANSAC.
+    cost : cost (6) at the optimum. n_shared : samples both cameras see. n_inliers : samples
+        kept by RANSAC among those used (all, or max_pair_samples of them).
     axis_gap_px : distance of the principal points from each other's epipolar lines
         (0 = optical axes coplanar = Hartley's formula degenerate).
     """
@@ -192,12 +200,15 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
     for a, b in sorted(needed, key=lambda e: (natural_key(e[0]), natural_key(e[1]))):
         ia, ib = obs.index(a), obs.index(b)
         idx = np.flatnonzero(seen[ia] & seen[ib])
+        n_shared = int(idx.size)
+        if config.max_pair_samples is not None and n_shared > config.max_pair_samples:
+            idx = np.sort(rng.choice(idx, config.max_pair_samples, replace=False))
         r = calibrate_pair(obs.uv[ia, idx], obs.uv[ib, idx], spec_of[a], spec_of[b], wand,
                            rho1=config.rho1, rho2=config.rho2, robust=config.robust,
                            fov_range_deg=tuple(config.fov_range_deg), rng=rng)
-        log.info("pair %s-%s: %d samples, f %.1f / %.1f px (%s), cost %.3g", a, b, idx.size, r.f_i, r.f_j,
-                 r.focal_source, r.cost)
-        pairs.append(PairCalibration(a, b, int(idx.size), len(r.inlier_samples), r.f_i, r.f_j, r.j_from_i,
+        log.info("pair %s-%s: %d of %d samples, f %.1f / %.1f px (%s), cost %.3g", a, b, idx.size, n_shared,
+                 r.f_i, r.f_j, r.focal_source, r.cost)
+        pairs.append(PairCalibration(a, b, n_shared, len(r.inlier_samples), r.f_i, r.f_j, r.j_from_i,
                                      r.focal_source, r.cost, r.hartley.axis_gap_px))
         edge_poses[(a, b)] = r.j_from_i
         pair_focals[(a, b)] = (r.f_i, r.f_j)

@@ -28,6 +28,9 @@ log = logging.getLogger(__name__)
 
 METHODS = ("paper", "bundle")
 REPORT_FORMAT = "wandcal-report/1"
+BUNDLE_START_PAIR_SAMPLES = 600
+"""Shared samples per pair for the paper's start of ``--method bundle`` (a seeded subset): the
+start only has to reach the bundle adjustment's basin; ``--method paper`` uses every sample."""
 
 
 def find_work_files(input_dir) -> tuple[Path, Path]:
@@ -224,6 +227,8 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         raise ValueError(f"{cameras_path}: reference camera {reference!r} is not one of {', '.join(names)}")
     log.info("calibrating %d cameras from %d samples (method %s)", len(specs), obs.n_samples, method)
 
+    if method == "bundle" and config.max_pair_samples is None:
+        config = dataclasses.replace(config, max_pair_samples=BUNDLE_START_PAIR_SAMPLES)
     result = paper.calibrate_paper(obs, specs, wand, reference, config)
     rig, bundle_result, used = result.rig, None, obs
     if method == "bundle":

@@ -153,3 +153,17 @@ def test_bad_arguments_raise_value_error(ring4):
         PaperConfig(min_shared=2)
     with pytest.raises(ValueError, match="rho1"):
         PaperConfig(rho1=0.0)
+
+
+def test_max_pair_samples_uses_a_subset_and_keeps_the_bands(ring4):
+    """A start for the bundle adjustment from at most 40 of each pair's 120 samples: n_shared
+    still counts them all, at most 40 are used, and the rig stays within the paper bands
+    (0.2 px noise; measured worst 0.31 %, 0.17 deg, 13.5 mm)."""
+    scene, sess = ring4
+    res = calibrate_paper(sess.obs, _specs(scene), scene.wand, config=PaperConfig(max_pair_samples=40))
+    assert all(p.n_shared == 120 and p.n_inliers <= 40 for p in res.pairs)
+    errs = compare_rigs(res.rig, rig_in_camera_frame(scene.rig, res.reference))
+    assert max(e.focal_pct for e in errs) < 2.5 and max(e.rotation_deg for e in errs) < 1.6
+    assert max(e.position_mm for e in errs) < 40.0
+    with pytest.raises(ValueError, match="max_pair_samples"):
+        PaperConfig(max_pair_samples=5)
