@@ -16,13 +16,17 @@ def machine_description() -> str:
 
 
 def run_bench(kind: str, seeds: int | None = None, quick: bool = False) -> dict:
-    """Run benchmark ``kind`` (``paper``; ``scale`` and ``detect`` arrive with later stages)."""
+    """Run benchmark ``kind`` (``paper``, ``scale``; ``detect`` arrives with the detectors)."""
     if kind == "paper":
         from pipeline.bench_paper import run_bench_paper
 
         return run_bench_paper(seeds=seeds, quick=quick)
-    raise ValueError(f"`wandcal bench {kind}` is not implemented yet: it arrives with the "
-                     f"{'bundle adjustment' if kind == 'scale' else 'detectors'}; try `wandcal bench paper`")
+    if kind == "scale":
+        from pipeline.bench_scale import run_bench_scale
+
+        return run_bench_scale(quick=quick)
+    raise ValueError(f"`wandcal bench {kind}` is not implemented yet: it arrives with the detectors; "
+                     "try `wandcal bench paper` or `wandcal bench scale`")
 
 
 def _cell(v) -> str:
