@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib
 import logging
 import math
 import sys
@@ -20,10 +19,6 @@ from calib.errors import CalibrationError
 __all__ = ["main", "build_parser", "parse_wand"]
 
 _WAND_HELP = "--wand must be two positive numbers AB,BC in mm (e.g. --wand 70,140)"
-
-
-class _StageMissing(Exception):
-    """A subcommand whose module is not written yet."""
 
 
 def parse_wand(text: str) -> Wand:
@@ -50,16 +45,6 @@ def _positive(value, flag: str) -> float:
     return value
 
 
-def _import_stage(name: str):
-    module = f"pipeline.{name}"
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as e:
-        if e.name != module:
-            raise
-        raise _StageMissing(f"`wandcal {name}` is not available yet (module {module} is missing)") from None
-
-
 def _cmd_calibrate(args) -> int:
     from calib.paper import PaperConfig
     from pipeline.calibrate import format_calibration_summary, run_calibrate
@@ -78,7 +63,8 @@ def _cmd_calibrate(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    bench = _import_stage("bench")
+    from pipeline import bench
+
     if args.seeds is not None and args.seeds <= 0:
         raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
     report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick)
@@ -161,9 +147,6 @@ def main(argv=None) -> int:
         return args.handler(args)
     except CalibrationError as e:
         print(f"wandcal: error: {_one_line(e)}", file=sys.stderr)
-        return 1
-    except _StageMissing as e:
-        print(f"wandcal: error: {e}", file=sys.stderr)
         return 1
     except (ValueError, OSError) as e:
         print(f"wandcal: error: {_one_line(e)}", file=sys.stderr)
