@@ -53,7 +53,7 @@ from calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, c
                                  run_rounds, solve)
 from calib.bundle_solver import LOSSES
 from calib.bundle_uncertainty import camera_covariance, residual_variance
-from calib.camera import Camera, Intrinsics, Pose, Rig, Wand
+from calib.camera import Camera, Intrinsics, Pose, Rig, Wand, image_center_px
 from calib.checks import check_positive
 from calib.observations import WandObservations
 
@@ -320,7 +320,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     order = [obs.index(n) for n in names]
     uv = np.asarray(obs.uv[order], dtype=np.float64)
     setup = Setup(names, obs.frames, uv, wand, ref,
-                  np.array([[(c.width - 1) / 2.0, (c.height - 1) / 2.0] for c in initial.cameras]),
+                  np.array([image_center_px(c.width, c.height) for c in initial.cameras]),
                   np.array([c.width for c in initial.cameras], dtype=np.float64),
                   _intrinsics_of(initial)[0], config)
 

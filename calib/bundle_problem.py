@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from calib.rotations import cross_matrix
+
 MODELS = ("f", "f+pp", "f+pp+k2", "full")
 INTRINSIC_NAMES = ("f", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 N_INTRINSICS = {"f": 1, "f+pp": 3, "f+pp+k2": 5, "full": 8}
@@ -161,18 +163,10 @@ def pack(problem: BundleProblem) -> np.ndarray:
     return x
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """``[v]x`` for (..., 3) vectors, shape (..., 3, 3)."""
-    z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
-                     np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
-
-
 def _so3_exp_and_left_jacobian(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``exp([delta]x)`` and the left Jacobian ``J_l(delta)`` for (n, 3) rotation vectors."""
     th = np.linalg.norm(delta, axis=1)
-    K = _skew(delta)
+    K = cross_matrix(delta)
     K2 = K @ K
     small = th < 1e-5
     ts = np.where(small, 1.0, th)

@@ -15,6 +15,12 @@ from calib.checks import check_array, check_positive
 from calib.rotations import check_matrix
 
 
+def image_center_px(width: int, height: int) -> np.ndarray:
+    """``((w - 1) / 2, (h - 1) / 2)``: the image centre in OpenCV pixel coordinates (the paper's
+    principal point)."""
+    return np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+
+
 def _frozen(arr: np.ndarray) -> np.ndarray:
     arr = np.array(arr, dtype=np.float64)
     arr.setflags(write=False)
@@ -73,7 +79,7 @@ class Intrinsics:
     @classmethod
     def from_focal(cls, f_px: float, width: int, height: int) -> "Intrinsics":
         """Square pixels, principal point at the image centre ``((w-1)/2, (h-1)/2)``, no distortion."""
-        return cls(f_px, f_px, (width - 1) / 2.0, (height - 1) / 2.0)
+        return cls(f_px, f_px, *image_center_px(width, height))
 
     @classmethod
     def from_K(cls, K, dist=None) -> "Intrinsics":

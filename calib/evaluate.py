@@ -13,6 +13,7 @@ import numpy as np
 from calib.camera import Rig
 from calib.observations import WandObservations
 from calib.projection import normalize_pixels, project
+from calib.rotations import euler_paper_from_matrix, rotation_angle_deg
 from calib.triangulation import triangulate_dlt
 
 
@@ -107,8 +108,6 @@ class CameraError:
 
 def compare_rigs(estimate: Rig, truth: Rig) -> list[CameraError]:
     """Per-camera errors of ``estimate`` against ``truth`` (same world frame, matched by name)."""
-    from calib.rotations import euler_paper_from_matrix, rotation_angle_deg
-
     out = []
     for cam in estimate.cameras:
         tc = truth[cam.name]

@@ -18,6 +18,7 @@ import numpy as np
 
 from calib.checks import check_array
 from calib.fundamental import epipoles
+from calib.rotations import cross_matrix
 
 
 def epipole_rotation(e) -> np.ndarray:
@@ -101,7 +102,7 @@ def focal_bougnoux(F) -> tuple[float, float]:
     I2 = np.diag([1.0, 1.0, 0.0])
 
     def one(G, e_other):
-        ex = np.array([[0, -e_other[2], e_other[1]], [e_other[2], 0, -e_other[0]], [-e_other[1], e_other[0], 0]])
+        ex = cross_matrix(e_other)
         num = p @ ex @ I2 @ G @ np.outer(p, p) @ G.T @ p
         den = p @ ex @ I2 @ G @ I2 @ G.T @ p
         return float(-num / den)

@@ -11,18 +11,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from calib.camera import CameraSpec, Pose, Wand
+from calib.camera import CameraSpec, Pose, Wand, image_center_px
 from calib.errors import CalibrationError
 from calib.essential import decompose_essential, essential_from_fundamental, wand_scale
 from calib.focal import FocalEstimate, focal_hartley
 from calib.fundamental import fundamental_8point, fundamental_ransac
 from calib.rotations import cross_matrix, matrix_from_rotvec, rotvec_from_matrix
 from calib.triangulation import triangulate_dlt
-
-
-def image_center(spec: CameraSpec) -> np.ndarray:
-    """``((w - 1) / 2, (h - 1) / 2)``: the principal point the paper assumes."""
-    return np.array([(spec.width - 1) / 2.0, (spec.height - 1) / 2.0])
 
 
 def focal_from_fov(width_px: int, fov_deg: float) -> float:
@@ -134,8 +129,8 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     n = uv_i.shape[0]
     if n < 3:
         raise CalibrationError(f"cameras {spec_i.name} and {spec_j.name} share {n} wand samples, need at least 3")
-    c_i = uv_i - image_center(spec_i)
-    c_j = uv_j - image_center(spec_j)
+    c_i = uv_i - image_center_px(spec_i.width, spec_i.height)
+    c_j = uv_j - image_center_px(spec_j.width, spec_j.height)
     keep = np.ones(n, dtype=bool)
     if robust and n >= 8:
         rr = fundamental_ransac(c_i.reshape(-1, 2), c_j.reshape(-1, 2), rng or np.random.default_rng(0),

@@ -19,7 +19,7 @@ from calib.errors import CalibrationError
 from calib.observations import WandObservations
 from calib.pairwise import calibrate_pair
 from calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component, natural_key,
-                             shortest_paths, well_supported_edges)
+                             shared_counts, shortest_paths, well_supported_edges)
 
 log = logging.getLogger(__name__)
 
@@ -123,8 +123,7 @@ def _left_out_reasons(obs: WandObservations, G, comp: set, reference: str, min_s
     """``(camera, reason)`` for every camera outside the calibrated component, natural order."""
     import networkx as nx
 
-    M = obs.seen().astype(np.int64)
-    M = M @ M.T
+    M = shared_counts(obs)
     out = []
     for n in sorted(set(obs.camera_names) - comp, key=natural_key):
         k = obs.index(n)

@@ -24,9 +24,11 @@ def check_matrix(R, name: str = "R", tol: float = 1e-6) -> np.ndarray:
 
 
 def cross_matrix(v) -> np.ndarray:
-    """Skew-symmetric ``[v]x`` with ``[v]x w = v x w``."""
-    x, y, z = np.asarray(v, dtype=np.float64)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    """Skew-symmetric ``[v]x`` with ``[v]x w = v x w``; (..., 3) vectors give (..., 3, 3)."""
+    v = np.asarray(v, dtype=np.float64)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    o = np.zeros_like(x)
+    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)
 
 
 def matrix_from_rotvec(rvec) -> np.ndarray:

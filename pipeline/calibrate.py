@@ -137,7 +137,8 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
         ``wand_mean_mm``, ``n_samples``; ``cameras`` (name -> ``n_frames``, ``reproj_rms_px``,
         ``focal_px``, ``principal_point_px``); ``left_out`` (camera, n_frames, reason); ``graph``
         (``edges`` as ``{"cameras": [a, b], "n_shared": M}``, ``paths``, ``left_out``); ``pairs``
-        (focal estimates, ``focal_source``, ``cost``); ``rejected`` (empty until bundle adjustment).
+        (focal estimates, ``focal_source``, ``cost``); ``rejected`` (empty here; filled by
+        :func:`bundle_report` for ``--method bundle``).
     """
     rig = result.rig if rig is None else rig
     cameras = {}

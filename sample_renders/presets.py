@@ -60,7 +60,7 @@ import tomllib
 
 import numpy as np
 
-from calib.camera import Camera, Intrinsics, Pose, Rig, Wand
+from calib.camera import Camera, Intrinsics, Pose, Rig, Wand, image_center_px
 from sample_renders.faults import FaultConfig
 from sample_renders.fields import config_from_table
 from sample_renders.frames import ImagingConfig
@@ -260,8 +260,9 @@ def _camera_from_table(entry, i: int, w: _Where) -> Camera:
         fy = w.number(entry["fy_px"], f"{key}.fy_px", positive=True)
     else:
         raise ValueError(f"{w.source}: missing key {key}.focal_px (or {key}.fx_px and {key}.fy_px)")
-    cx = w.number(entry.get("cx_px", (width - 1) / 2.0), f"{key}.cx_px")
-    cy = w.number(entry.get("cy_px", (height - 1) / 2.0), f"{key}.cy_px")
+    cx0, cy0 = image_center_px(width, height)
+    cx = w.number(entry.get("cx_px", cx0), f"{key}.cx_px")
+    cy = w.number(entry.get("cy_px", cy0), f"{key}.cy_px")
     dist = w.array(entry["dist"], (5,), f"{key}.dist") if "dist" in entry else np.zeros(5)
     intr = Intrinsics(fx, fy, cx, cy, dist)
     by_look = "position_mm" in entry or "look_at_mm" in entry

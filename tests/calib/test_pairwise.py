@@ -10,7 +10,8 @@ import pytest
 
 from calib.camera import CameraSpec, Wand
 from calib.errors import CalibrationError
-from calib.pairwise import calibrate_pair, focal_from_fov, image_center
+from calib.camera import image_center_px
+from calib.pairwise import calibrate_pair, focal_from_fov
 from calib.rotations import rotation_angle_deg
 from sample_renders.observations import generate_observations
 from sample_renders.scenes import ring_aimed, stereo_paper
@@ -43,7 +44,7 @@ def _gap_min_px(spec):
 
 def test_helpers():
     spec = CameraSpec("c", 1024, 768)
-    np.testing.assert_array_equal(image_center(spec), [511.5, 383.5])
+    np.testing.assert_array_equal(image_center_px(spec.width, spec.height), [511.5, 383.5])
     assert focal_from_fov(1024, 90.0) == pytest.approx(512.0, rel=1e-12)
     assert focal_from_fov(1024, 2 * np.degrees(np.arctan(512 / 800))) == pytest.approx(800.0, rel=1e-12)
 

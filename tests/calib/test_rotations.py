@@ -116,28 +116,13 @@ def test_rotvec_round_trip_near_zero(angle):
         assert np.abs(r2 - r).max() < 1e-15, f"angle {angle} rad: rotvec error {np.abs(r2 - r).max():.2e} rad"
 
 
-@pytest.mark.parametrize("gap", [1e-2, 3e-2, 0.1])
-def test_rotvec_round_trip_moderately_near_pi(gap):
-    """Angles pi - gap with gap >= 1e-2: R -> rotvec -> R to 1e-9 (measured <= 2.2e-11).
-
-    The generic branch divides by sin(theta) computed from ``arccos`` of the trace, whose error
-    grows like eps / gap^2; at gap = 1e-2 that is still ~1e-11.
-    """
-    rng = np.random.default_rng(4)
-    for _ in range(100):
-        R = matrix_from_rotvec(_random_axis(rng) * (np.pi - gap))
-        r2 = rotvec_from_matrix(R)
-        err = np.abs(matrix_from_rotvec(r2) - R).max()
-        assert err < 1e-9, f"pi - {gap}: |R(rotvec(R)) - R| = {err:.2e}"
-        assert abs(np.linalg.norm(r2) - (np.pi - gap)) < 1e-9
-
-
-@pytest.mark.parametrize("gap", [0.0, 1e-9, 1e-6, 5e-5, 9.9e-5, 1.01e-4, 1e-3])
+@pytest.mark.parametrize("gap", [0.0, 1e-9, 1e-6, 5e-5, 9.9e-5, 1.01e-4, 1e-3, 1e-2, 3e-2, 0.1])
 def test_rotvec_round_trip_near_pi(gap):
-    """R -> rotvec -> R to 1e-9 for angles within 1e-3 of pi.
+    """R -> rotvec -> R to 1e-9 and |rotvec| = pi - gap to 1e-9 for angles near pi.
 
-    An atan2 angle (of |skew part| and trace) and the axis from the symmetric part of R reach
-    ~1e-15 here, so 1e-9 is a loose float64 bound, not a modelling tolerance.
+    An atan2 angle (of |skew part| and trace) and, within 1e-3 of pi, the axis from the
+    symmetric part of R reach ~1e-15 here (the former arccos angle lost ~eps / gap^2), so 1e-9
+    is a loose float64 bound, not a modelling tolerance.
     """
     rng = np.random.default_rng(5)
     for _ in range(50):
@@ -145,6 +130,7 @@ def test_rotvec_round_trip_near_pi(gap):
         r2 = rotvec_from_matrix(R)
         err = np.abs(matrix_from_rotvec(r2) - R).max()
         assert err < 1e-9, f"pi - {gap}: |R(rotvec(R)) - R| = {err:.2e}"
+        assert abs(np.linalg.norm(r2) - (np.pi - gap)) < 1e-9
 
 
 def test_rotvec_at_exactly_pi_is_a_half_turn_about_the_axis():
@@ -226,3 +212,15 @@ def test_rotation_angle_deg_small_angles_floor():
         R_b = R @ matrix_from_rotvec(_random_axis(rng) * np.radians(angle_deg))
         got = rotation_angle_deg(R, R_b)
         assert abs(got - angle_deg) < 1e-6, f"expected {angle_deg} deg, got {got} deg"
+
+
+def test_cross_matrix_batched_equals_one_at_a_time():
+    """(n, 3) vectors give (n, 3, 3) matrices, each equal to the single-vector result, and
+    [v]x w = v x w to 1e-12."""
+    rng = np.random.default_rng(9)
+    v, w = rng.normal(size=(7, 3)), rng.normal(size=(7, 3))
+    K = cross_matrix(v)
+    assert K.shape == (7, 3, 3)
+    for k in range(7):
+        assert np.array_equal(K[k], cross_matrix(v[k]))
+    assert np.abs(np.einsum("nij,nj->ni", K, w) - np.cross(v, w)).max() < 1e-12
