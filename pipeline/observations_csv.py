@@ -95,8 +95,10 @@ def read_observations_csv(path, specs) -> WandObservations:
 
     Notes
     -----
-    Rows with the same frame number in different cameras are taken as simultaneous; a ``time_s``
-    column is not used yet (matching by time belongs to ``pipeline.sync``).
+    Rows with the same frame number in different cameras are taken as simultaneous, unless the
+    file has a ``time_s`` column: then each camera's frames are matched by time
+    (:func:`pipeline.sync.synchronize`) and ``frames`` are sample ids 0..n-1 in time order.
+    A ``time_s`` column must be filled on every row or on none.
     """
     path = Path(path)
     specs = list(specs)
@@ -108,7 +110,7 @@ def read_observations_csv(path, specs) -> WandObservations:
         raise ValueError(f"{path}: file not found")
     if path.is_dir():
         raise ValueError(f"{path}: is a folder, expected a CSV file")
-    cams, frames, marks, us, vs, lines = [], [], [], [], [], []
+    cams, frames, marks, us, vs, lines, times = [], [], [], [], [], [], []
     isfinite = math.isfinite
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
@@ -117,6 +119,8 @@ def read_observations_csv(path, specs) -> WandObservations:
             cols = column_indices(path, header)
             ic, iframe, im, iu, iv = cols
             n_fields = len(header)
+            names = [h.strip() for h in header]
+            it = names.index("time_s") if "time_s" in names else None
             for row in reader:
                 try:
                     c, m, fr = cam_index[row[ic]], marker_index[row[im]], int(row[iframe])
@@ -127,6 +131,8 @@ def read_observations_csv(path, specs) -> WandObservations:
                     if not any(x.strip() for x in row):
                         continue
                     raise _row_error(path, reader.line_num, row, n_fields, cols, cam_index) from None
+                if it is not None:
+                    times.append(_time_field(path, reader.line_num, row[it]))
                 cams.append(c)
                 marks.append(m)
                 frames.append(fr)
@@ -139,9 +145,6 @@ def read_observations_csv(path, specs) -> WandObservations:
         raise ValueError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     if not cams:
         raise ValueError(f"{path}: no observation rows after the header")
-    if "time_s" in [h.strip() for h in header]:
-        log.info("%s: time_s column ignored; samples are matched by equal frame number", path)
-
     cam, mk = np.asarray(cams, np.intp), np.asarray(marks, np.intp)
     u, v = np.asarray(us, np.float64), np.asarray(vs, np.float64)
     sample_frames, s_idx = np.unique(np.asarray(frames, np.int64), return_inverse=True)
@@ -150,8 +153,49 @@ def read_observations_csv(path, specs) -> WandObservations:
     uv = np.full((len(specs), sample_frames.size, 3, 2), np.nan)
     uv[cam, s_idx, mk, 0] = u
     uv[cam, s_idx, mk, 1] = v
+    names = tuple(s.name for s in specs)
     log.debug("%s: %d rows, %d samples, %d cameras", path, cam.size, sample_frames.size, len(specs))
-    return WandObservations(tuple(s.name for s in specs), sample_frames, uv)
+    if not times or np.all(np.isnan(times)):
+        return WandObservations(names, sample_frames, uv)
+    t = np.asarray(times, np.float64)
+    if np.any(np.isnan(t)):
+        i = int(np.argmax(np.isnan(t)))
+        raise ValueError(f"{path}: line {lines[i]}: empty time_s (give every row a time, or none)")
+    return _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines)
+
+
+def _time_field(path, line: int, text: str) -> float:
+    """A ``time_s`` field: a finite number, or empty (NaN)."""
+    if not text.strip():
+        return math.nan
+    try:
+        t = float(text)
+    except ValueError:
+        t = math.nan
+    if not math.isfinite(t):
+        raise ValueError(f"{path}: line {line}: time_s must be a finite number or empty, got {text!r}")
+    return t
+
+
+def _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines) -> WandObservations:
+    """Per-camera frames with their times, matched across cameras by :func:`pipeline.sync.synchronize`."""
+    from pipeline.sync import synchronize
+
+    tracks = {}
+    for c, name in enumerate(names):
+        rows = cam == c
+        if not rows.any():
+            tracks[name] = (np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 2)))
+            continue
+        frame_idx, first = np.unique(s_idx[rows], return_index=True)
+        frame_t = t[rows][first]
+        same = np.isclose(t[rows], frame_t[np.searchsorted(frame_idx, s_idx[rows])], rtol=0.0, atol=1e-9)
+        if not same.all():
+            i = np.flatnonzero(rows)[int(np.argmin(same))]
+            raise ValueError(f"{path}: line {lines[i]}: camera {name!r} frame {sample_frames[s_idx[i]]} has two "
+                             f"different time_s values")
+        tracks[name] = (sample_frames[frame_idx], frame_t, uv[c, frame_idx])
+    return synchronize(tracks)
 
 
 def _check_in_image(path, specs, cam, u, v, lines) -> None:
@@ -178,27 +222,46 @@ def _check_unique(path, specs, cam, s_idx, mk, sample_frames, lines) -> None:
                          f"{sample_frames[s_idx[i]]}, marker {MARKERS[mk[i]]} (also at line {lines[i0]})")
 
 
-def write_observations_csv(path, obs: WandObservations) -> None:
-    """Write ``obs`` as ``observations.csv`` (``camera,frame,marker,u,v``), atomically.
+def write_observations_csv(path, obs: WandObservations, time_s=None) -> None:
+    """Write ``obs`` as ``observations.csv`` (``camera,frame,marker,u,v[,time_s]``), atomically.
 
     One row per finite marker, grouped by camera (in ``obs`` order), then frame, then marker.
     Floats are written with ``repr`` so that :func:`read_observations_csv` reads them back exactly.
 
+    Parameters
+    ----------
+    path : str or Path
+    obs : WandObservations
+        ``frames`` are each camera's frame numbers.
+    time_s : (n_cams, n_samples) array_like, optional
+        Each camera frame's timestamp (s); when given, a ``time_s`` column is written and rows
+        are simultaneous by time, not by frame number.
+
     Raises
     ------
     ValueError
-        If ``obs.frames`` are not integers.
+        If ``obs.frames`` are not integers, or ``time_s`` has the wrong shape or is not finite
+        where a marker is written.
     """
     frames = np.asarray(obs.frames)
     if frames.size and not np.all(np.isfinite(frames) & (frames == np.round(frames))):
         raise ValueError("obs.frames must be integer frame numbers to write observations.csv")
     frames = frames.astype(np.int64)
     finite = np.all(np.isfinite(obs.uv), axis=-1)
+    if time_s is not None:
+        time_s = np.asarray(time_s, np.float64)
+        if time_s.shape != obs.uv.shape[:2]:
+            raise ValueError(f"time_s must have shape (n_cams, n_samples) = {obs.uv.shape[:2]}, got {time_s.shape}")
+        if not np.all(np.isfinite(time_s)[finite.any(axis=2)]):
+            raise ValueError("time_s must be finite for every camera frame with a marker")
     with atomic_open(path, newline="") as f:
         writer = csv.writer(f, lineterminator="\n")
-        writer.writerow(OBSERVATION_COLUMNS)
+        writer.writerow(OBSERVATION_COLUMNS + (("time_s",) if time_s is not None else ()))
         for c, name in enumerate(obs.camera_names):
             s_idx, m_idx = np.nonzero(finite[c])
             uv = obs.uv[c, s_idx, m_idx]
-            writer.writerows(zip([name] * s_idx.size, frames[s_idx].tolist(), [MARKERS[m] for m in m_idx],
-                                 uv[:, 0].tolist(), uv[:, 1].tolist()))
+            columns = [[name] * s_idx.size, frames[s_idx].tolist(), [MARKERS[m] for m in m_idx],
+                       uv[:, 0].tolist(), uv[:, 1].tolist()]
+            if time_s is not None:
+                columns.append(time_s[c, s_idx].tolist())
+            writer.writerows(zip(*columns))

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from calib.camera import Wand
+from calib.observations import WandObservations
 from pipeline.io import (atomic_open, natural_key, read_cameras_json, read_observations_csv, read_rig_json,
                          rig_from_dict, rig_to_dict, write_json_atomic, write_observations_csv,
                          write_text_atomic)
@@ -91,7 +92,7 @@ def test_observations_round_trip_exact(tmp_path, scene_factory):
 def test_observations_union_of_frames_columns_any_order(tmp_path):
     specs = _specs(tmp_path)
     text = ("u, v ,marker,camera,frame,time_s,area\n"
-            "10,20,A,cam1,7,0.1,3\n"
+            "10,20,A,cam1,7,,3\n"
             "\n"
             "11,21,B,cam1,7,,3\n"
             "12,22,C,cam0,3,,3\n")
@@ -103,6 +104,52 @@ def test_observations_union_of_frames_columns_any_order(tmp_path):
     assert np.isnan(obs.uv[1, 1, 2]).all() and np.isnan(obs.uv[1, 0]).all()
     np.testing.assert_array_equal(obs.uv[0, 0, 2], [12, 22])
     assert obs.seen().sum() == 0
+
+
+def test_observations_time_s_matches_cameras_by_time(tmp_path):
+    """With a time_s column, frames are matched by time, not by frame number: cam1 started 5
+    frames later, so its frame 0 is cam0's frame 5 (times 0.25 s); a dropped frame 6 in cam1
+    leaves a gap instead of shifting the pairing."""
+    specs = _specs(tmp_path)
+    rows = ["camera,frame,marker,u,v,time_s"]
+    for f in range(10):
+        rows += [f"cam0,{f},{m},{10 + f},{20 + k},{f * 0.05:.4f}" for k, m in enumerate("ABC")]
+    for f in (0, 1, 3, 4):
+        rows += [f"cam1,{f},{m},{30 + f},{40 + k},{0.25 + f * 0.05 + 0.0007:.4f}" for k, m in enumerate("ABC")]
+    obs = read_observations_csv(_write(tmp_path / "observations.csv", "\n".join(rows) + "\n"), specs)
+    np.testing.assert_array_equal(obs.frames, np.arange(10))
+    both = np.flatnonzero(obs.seen().all(axis=0))
+    np.testing.assert_array_equal(both, [5, 6, 8, 9])
+    np.testing.assert_array_equal(obs.uv[1, both, 0, 0], [30, 31, 33, 34])
+    np.testing.assert_array_equal(obs.uv[0, both, 0, 0], [15, 16, 18, 19])
+
+
+def test_observations_time_s_must_be_all_or_nothing(tmp_path):
+    specs = _specs(tmp_path)
+    text = "camera,frame,marker,u,v,time_s\ncam0,1,A,1,1,0.5\ncam0,1,B,2,2,\n"
+    with pytest.raises(ValueError, match=r"line 3: empty time_s"):
+        read_observations_csv(_write(tmp_path / "observations.csv", text), specs)
+    text = "camera,frame,marker,u,v,time_s\ncam0,1,A,1,1,0.5\ncam0,1,B,2,2,0.6\n"
+    with pytest.raises(ValueError, match=r"camera 'cam0' frame 1 has two different time_s"):
+        read_observations_csv(_write(tmp_path / "observations.csv", text), specs)
+    text = "camera,frame,marker,u,v,time_s\ncam0,1,A,1,1,abc\n"
+    with pytest.raises(ValueError, match=r"line 2: time_s must be a finite number"):
+        read_observations_csv(_write(tmp_path / "observations.csv", text), specs)
+
+
+def test_observations_time_s_round_trip(tmp_path):
+    """write_observations_csv(time_s=...) then read: the same cameras matched by time."""
+    specs = _specs(tmp_path)
+    uv = np.full((2, 4, 3, 2), np.nan)
+    uv[0, :3] = np.arange(18.0).reshape(3, 3, 2) + 1
+    uv[1, 1:] = np.arange(18.0).reshape(3, 3, 2) + 2
+    t = np.array([[0.0, 0.1, 0.2, np.nan], [np.nan, 0.001, 0.101, 0.201]])
+    obs = WandObservations(("cam0", "cam1"), np.arange(4), uv)
+    write_observations_csv(tmp_path / "observations.csv", obs, time_s=t)
+    back = read_observations_csv(tmp_path / "observations.csv", specs)
+    assert back.uv.shape == (2, 3, 3, 2)
+    np.testing.assert_array_equal(back.uv[0], uv[0, :3])
+    np.testing.assert_array_equal(back.uv[1], uv[1, 1:])
 
 
 def test_observations_camera_without_rows_is_kept(tmp_path):

@@ -1,0 +1,274 @@
+"""Ingest: find the cameras of a frames folder and read their frames (DESIGN.md, Files).
+
+A frames folder holds one sub-folder per camera, ``DIR/<camera>/<frame>.<png|jpg|jpeg|tif|tiff|bmp>``
+(the frame number is the last run of digits in the file name, sorted numerically), or one video
+per camera, ``DIR/<camera>.<mp4|avi|mkv|mov>`` (frames numbered 0, 1, ... in decode order).
+Optional timestamps: ``DIR/<camera>/timestamps.csv`` for a folder, ``DIR/<camera>.timestamps.csv``
+for a video, both with the columns ``frame,time_s``.
+
+Problems are kept apart by how far they reach:
+
+* the folder itself is missing or holds no camera -> :class:`ValueError` (the caller exits 2);
+* one camera is unusable (empty folder, two files with one frame number, a video that does not
+  open, a malformed timestamps.csv) -> the camera is listed in :attr:`Session.problems` with the
+  reason, and the other cameras still run;
+* one frame is unreadable (zero bytes, not an image, a corrupt file) -> it is skipped and counted
+  by the reader (:func:`read_frame` returns ``None`` and says why).
+
+Folders named :data:`NOT_CAMERAS` (the renderer's ``ground_truth`` and ``origin`` capture) and
+hidden entries are never cameras. Nothing here decodes more than the frame it is asked for: the
+detection workers each read their own frames.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calib.viewgraph import natural_key
+
+__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "NOT_CAMERAS", "CameraSource", "Session", "discover_session",
+           "read_frame", "iter_video_frames", "read_timestamps_csv"]
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
+NOT_CAMERAS = ("ground_truth", "origin")
+"""Sub-folders of a frames folder that are never cameras (the renderer's ground truth, the
+origin-triangle capture)."""
+TIMESTAMPS = "timestamps.csv"
+_DIGITS = re.compile(r"(\d+)")
+
+
+@dataclass(frozen=True, eq=False)
+class CameraSource:
+    """Where one camera's frames come from.
+
+    Attributes
+    ----------
+    name : str
+        Camera name (folder name or video file stem).
+    kind : str
+        ``"images"`` or ``"video"``.
+    path : Path
+        The camera folder or the video file.
+    frames : (n,) int64
+        Frame numbers in increasing order (images only; empty for a video until it is decoded).
+    files : tuple of Path
+        The image file of each frame (images only).
+    time_s : (n,) float64 or None
+        Timestamps per frame from the timestamps file (images), or the whole ``frame -> time_s``
+        table for a video as a ``(m, 2)`` array; None without a timestamps file.
+    ignored : tuple of str
+        Files in the camera folder that are not frames (named so the user sees them).
+    """
+
+    name: str
+    kind: str
+    path: Path
+    frames: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    files: tuple = ()
+    time_s: np.ndarray | None = None
+    ignored: tuple = ()
+
+
+@dataclass(frozen=True, eq=False)
+class Session:
+    """The cameras of a frames folder: usable ``cameras`` and, per unusable one, ``problems``
+    (camera name -> one-line reason)."""
+
+    folder: Path
+    cameras: tuple
+    problems: dict
+
+
+def _frame_number(path: Path) -> int | None:
+    runs = _DIGITS.findall(path.stem)
+    return int(runs[-1]) if runs else None
+
+
+def read_timestamps_csv(path: Path) -> dict:
+    """``{frame: time_s}`` from a ``frame,time_s`` CSV.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and 1-based line: missing columns, a non-integer frame, a time that is
+        not a finite number, a frame listed twice.
+    """
+    out = {}
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            reader = csv.reader(f, skipinitialspace=True)
+            header = [h.strip() for h in (next(reader, None) or [])]
+            if "frame" not in header or "time_s" not in header:
+                raise ValueError(f"{path}: line 1: expected the columns frame,time_s, got {','.join(header)!r}")
+            i_f, i_t = header.index("frame"), header.index("time_s")
+            for row in reader:
+                if not any(x.strip() for x in row):
+                    continue
+                where = f"{path}: line {reader.line_num}"
+                try:
+                    frame = int(row[i_f])
+                except (ValueError, IndexError):
+                    raise ValueError(f"{where}: frame must be an integer, got {row!r}") from None
+                try:
+                    t = float(row[i_t])
+                except (ValueError, IndexError):
+                    t = math.nan
+                if not math.isfinite(t):
+                    raise ValueError(f"{where}: time_s must be a finite number, got {row!r}")
+                if frame in out:
+                    raise ValueError(f"{where}: frame {frame} listed twice")
+                out[frame] = t
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except csv.Error as e:
+        raise ValueError(f"{path}: malformed CSV ({e})") from None
+    return out
+
+
+def _image_camera(folder: Path) -> CameraSource:
+    """A camera folder's frames; ValueError (one line, naming the camera) if it is unusable."""
+    by_frame, ignored = {}, []
+    for p in sorted(folder.iterdir(), key=lambda q: natural_key(q.name)):
+        if p.name.startswith(".") or p.name == TIMESTAMPS:
+            continue
+        number = _frame_number(p) if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file() else None
+        if number is None:
+            ignored.append(p.name)
+            continue
+        if number in by_frame:
+            raise ValueError(f"camera {folder.name!r}: {by_frame[number].name} and {p.name} both have frame "
+                             f"number {number}")
+        by_frame[number] = p
+    if ignored:
+        log.warning("camera %r: ignored %d file(s) that are not frames: %s", folder.name, len(ignored),
+                    ", ".join(ignored[:5]) + (", ..." if len(ignored) > 5 else ""))
+    if not by_frame:
+        raise ValueError(f"camera {folder.name!r}: folder {folder} holds no frames "
+                         f"({'/'.join(s[1:] for s in IMAGE_SUFFIXES)} files with a frame number in the name)")
+    frames = np.array(sorted(by_frame), dtype=np.int64)
+    time_s = None
+    if (folder / TIMESTAMPS).is_file():
+        table = read_timestamps_csv(folder / TIMESTAMPS)
+        missing = [f for f in frames if f not in table]
+        if missing:
+            raise ValueError(f"{folder / TIMESTAMPS}: no time for frame {missing[0]} "
+                             f"({len(missing)} frame(s) of camera {folder.name!r} missing)")
+        time_s = np.array([table[f] for f in frames], dtype=np.float64)
+    return CameraSource(folder.name, "images", folder, frames, tuple(by_frame[f] for f in frames), time_s,
+                        tuple(ignored))
+
+
+def _video_camera(path: Path) -> CameraSource:
+    stamps = path.with_name(path.stem + ".timestamps.csv")
+    table = None
+    if stamps.is_file():
+        t = read_timestamps_csv(stamps)
+        table = np.array(sorted(t.items()), dtype=np.float64).reshape(-1, 2)
+    if path.stat().st_size == 0:
+        raise ValueError(f"camera {path.stem!r}: video {path} is empty (0 bytes)")
+    return CameraSource(path.stem, "video", path, time_s=table)
+
+
+def discover_session(folder) -> Session:
+    """The cameras of a frames folder.
+
+    Parameters
+    ----------
+    folder : str or Path
+
+    Returns
+    -------
+    Session
+        Usable cameras in natural name order, and the unusable ones with their reasons.
+
+    Raises
+    ------
+    ValueError
+        The folder is missing, is a file, or holds no camera at all (then the message lists what
+        it found), or a camera appears both as a folder and as a video.
+    """
+    folder = Path(folder)
+    if not folder.exists():
+        raise ValueError(f"{folder}: no such folder")
+    if not folder.is_dir():
+        raise ValueError(f"{folder}: expected a frames folder (one sub-folder or video per camera)")
+    cameras, problems = {}, {}
+    for p in sorted(folder.iterdir(), key=lambda q: natural_key(q.name)):
+        if p.name.startswith(".") or p.name in NOT_CAMERAS:
+            continue
+        is_video = p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES
+        if not (p.is_dir() or is_video):
+            continue
+        name = p.stem if is_video else p.name
+        if name in cameras or name in problems:
+            raise ValueError(f"{folder}: camera {name!r} appears twice (a folder and a video?)")
+        try:
+            cameras[name] = _video_camera(p) if is_video else _image_camera(p)
+        except ValueError as e:
+            problems[name] = " ".join(str(e).split())
+            log.warning("%s", problems[name])
+    if not cameras and not problems:
+        raise ValueError(f"{folder}: no camera folders or videos (expected {folder}/<camera>/<frame>.png "
+                         f"or {folder}/<camera>.mp4)")
+    if not cameras:
+        raise ValueError(f"{folder}: no usable camera: " + "; ".join(problems.values()))
+    return Session(folder, tuple(cameras.values()), problems)
+
+
+def read_frame(path) -> tuple[np.ndarray | None, str]:
+    """Decode one image file as stored (8/16-bit, grey or colour).
+
+    Returns
+    -------
+    image : ndarray or None
+        None when the file cannot be used.
+    reason : str
+        Empty on success, else why (``"zero-byte file"``, ``"not a readable image"``, ...).
+    """
+    path = Path(path)
+    try:
+        if path.stat().st_size == 0:
+            return None, "zero-byte file"
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as e:
+        return None, f"unreadable ({e.strerror or e})"
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if image is None or image.size == 0:
+        return None, "not a readable image"
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = image[:, :, :3]
+    return image, ""
+
+
+def iter_video_frames(path):
+    """Yield ``(frame_number, image)`` for every decodable frame of a video, in order.
+
+    Raises
+    ------
+    ValueError
+        If OpenCV cannot open the video (naming the file).
+    """
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise ValueError(f"{path}: OpenCV cannot open this video")
+    try:
+        k = 0
+        while True:
+            ok, image = cap.read()
+            if not ok:
+                break
+            yield k, image
+            k += 1
+    finally:
+        cap.release()
