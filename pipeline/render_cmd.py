@@ -4,17 +4,46 @@ Layout written into ``out_dir`` (DESIGN.md, Files)::
 
     <camera>/<frame>.png              8-bit grey, frame number zero-padded to 6 digits; dropped
                                       frames have no file
+    <camera>/timestamps.csv           frame,time_s: one row per written frame, the time stamp on
+                                      the camera's own clock (s; frame / fps + jitter, see
+                                      sample_renders.timing); frame / fps for synchronised cameras
+    origin/<camera>/<frame>.png       the origin capture: the static right-angle triangle, a few
+                                      frames per camera (sample_renders.origin); no timestamps
     ground_truth/rig.json             the true rig (pipeline.io.rig_to_dict)
     ground_truth/observations.csv     exact projections of the markers that are fully visible
-                                      and separate (sample_renders.render)
-    ground_truth/trajectory.csv       frame,time_s,A_x_mm,...,C_z_mm (world frame)
-    ground_truth/faults.json          every injected fault (sample_renders.render.faults_record)
+                                      and separate (sample_renders.render): camera,frame,marker,u,v
+                                      with synchronised cameras; camera,frame,marker,u,v,time_s
+                                      when they are not, time_s being the frame's mid-exposure time
+                                      on the session clock (s), so rows of equal frame number in
+                                      different cameras are not taken as simultaneous
+    ground_truth/camera_frames.csv    camera,frame,time_s,dropped,A_x_mm,...,C_z_mm: every frame of
+                                      every camera (dropped ones too, dropped = 1), its mid-exposure
+                                      time on the session clock and the wand then (world frame)
+    ground_truth/trajectory.csv       frame,time_s,A_x_mm,...,C_z_mm: the wand at i / fps on the
+                                      session clock (= camera frame i when synchronised)
+    ground_truth/origin.json          the triangle: marker centres (world mm), its pose, and per
+                                      camera the exact projections of the markers it sees
+                                      (sample_renders.origin.origin_record)
+    ground_truth/faults.json          every injected fault, and each camera's true clock offset and
+                                      rate (sample_renders.render.faults_record)
     ground_truth/cameras.json         {"<camera>": {"width": W, "height": H}}
     ground_truth/render_config.json   the resolved scene and settings, the seed, "complete"
 
+With ``video=True`` (``--video``) each folder of PNGs is one lossless video instead:
+``<camera>.avi`` (FFV1, 8-bit; OpenCV reads it back as 3 equal channels) with its time stamps in
+``<camera>.timestamps.csv`` (``frame,time_s``; row ``i`` is the ``i``-th frame of the video, so
+the frame numbers of the frames after a dropped one come from this file), and
+``origin/<camera>.avi`` for the origin capture. The ground truth is the same.
+
+``wandcal detect DIR`` reads the wand session: the camera folders (or videos) directly under
+``DIR``; it must skip ``ground_truth/`` and ``origin/``, which are not cameras (no camera may have
+either name). ``wandcal detect DIR/origin`` reads the origin capture, whose camera names are the
+session's.
+
 ``render_config.json`` is written first with ``"complete": false`` and rewritten with ``true`` at
 the end, so an interrupted render is recognisable. A folder that is not empty is refused unless it
-holds a previous render; then that render's frame files are removed before the new one is written.
+holds a previous render; then that render's frame files, videos and time stamps are removed before
+the new one is written.
 """
 
 from __future__ import annotations
@@ -23,7 +52,6 @@ import csv
 import dataclasses
 import logging
 import re
-import sys
 import time
 from pathlib import Path
 
@@ -33,21 +61,28 @@ import numpy as np
 from calib.observations import MARKERS
 from pipeline.atomic import atomic_open, write_json_atomic
 from pipeline.io import read_json, rig_to_dict, write_observations_csv
-from sample_renders.presets import PRESETS, render_scene_by_name, render_scene_from_toml
-from sample_renders.render import RenderScene, SessionPlan, faults_record, iter_frames, plan_session
+from pipeline.progress import Progress
+from sample_renders.origin import origin_record
+from sample_renders.presets import PRESETS, RESERVED_FOLDER_NAMES, render_scene_by_name, render_scene_from_toml
+from sample_renders.render import RenderScene, SessionPlan, faults_record, iter_frames, iter_origin_frames, plan_session
 
 __all__ = ["run_render", "load_render_scene", "format_render_summary", "frame_file_name"]
 
 log = logging.getLogger(__name__)
 
 GROUND_TRUTH = "ground_truth"
+ORIGIN = "origin"
+VIDEO_SUFFIX = ".avi"
+VIDEO_FOURCC = "FFV1"
+"""Lossless FFV1 in AVI: checked to read back bit-identical through OpenCV (opencv-contrib-python-headless)."""
+TIMESTAMPS = "timestamps.csv"
 CONFIG_FORMAT = "wandcal-render/1"
 PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
 """Huffman coding only: for noisy IR frames it is both the fastest and the smallest of zlib's modes
 (about 0.23 MB for 1024 x 768 at 1 DN read noise: near the entropy of the noise)."""
 if hasattr(cv2, "IMWRITE_PNG_FILTER"):  # unfiltered rows: faster and smaller still for sensor noise
     PNG_PARAMS += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
-_FRAME_FILE = re.compile(r"^\d+\.png$")
+_FRAME_FILE = re.compile(r"^(\d+\.png|timestamps\.csv)$")
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 
 
@@ -80,13 +115,14 @@ def load_render_scene(preset_or_toml) -> RenderScene:
     return render_scene_from_toml(source, str(path))
 
 
-def _config_dict(rs: RenderScene, seed: int, n_frames: int, complete: bool) -> dict:
+def _config_dict(rs: RenderScene, seed: int, n_frames: int, video: bool, complete: bool) -> dict:
     sc = rs.scene
     return {"format": CONFIG_FORMAT, "complete": complete, "scene": sc.name, "seed": seed, "n_frames": n_frames,
-            "fps": rs.fps, "marker_diameter_mm": rs.marker_diameter_mm,
+            "fps": rs.fps, "marker_diameter_mm": rs.marker_diameter_mm, "video": video,
             "volume": {"min_mm": sc.box_min_mm.tolist(), "max_mm": sc.box_max_mm.tolist()},
             "imaging": dataclasses.asdict(rs.imaging), "faults": dataclasses.asdict(rs.faults),
-            "motion": dataclasses.asdict(rs.motion)}
+            "motion": dataclasses.asdict(rs.motion), "sync": dataclasses.asdict(rs.sync),
+            "origin": dataclasses.asdict(rs.origin)}
 
 
 def _prepare_out_dir(out_dir: Path) -> None:
@@ -108,15 +144,24 @@ def _prepare_out_dir(out_dir: Path) -> None:
         old_names = []
     n_removed = 0
     for name in old_names:
-        if not _SAFE_NAME.match(name):
+        if not _SAFE_NAME.match(name) or name in RESERVED_FOLDER_NAMES:
             continue
-        folder = out_dir / name
-        if folder.is_dir():
-            for f in folder.iterdir():
-                if _FRAME_FILE.match(f.name):
+        for base in (out_dir, out_dir / ORIGIN):
+            folder = base / name
+            if folder.is_dir():
+                for f in folder.iterdir():
+                    if _FRAME_FILE.match(f.name):
+                        f.unlink()
+                        n_removed += 1
+                if not any(folder.iterdir()):
+                    folder.rmdir()
+            for f in (base / (name + VIDEO_SUFFIX), base / (name + "." + TIMESTAMPS)):
+                if f.is_file():
                     f.unlink()
                     n_removed += 1
-    log.info("%s: removed %d frame files of the previous render", out_dir, n_removed)
+    if (out_dir / ORIGIN).is_dir() and not any((out_dir / ORIGIN).iterdir()):
+        (out_dir / ORIGIN).rmdir()
+    log.info("%s: removed %d frame, video and time-stamp files of the previous render", out_dir, n_removed)
 
 
 def _write_trajectory_csv(path: Path, plan: SessionPlan) -> None:
@@ -129,35 +174,77 @@ def _write_trajectory_csv(path: Path, plan: SessionPlan) -> None:
         writer.writerows([i, t] + p for i, (t, p) in enumerate(zip(traj.times_s.tolist(), pts)))
 
 
-class _Progress:
-    """A one-line progress bar on stderr when it is a terminal, else a log line every 10 %."""
-
-    def __init__(self, total: int, enabled, label: str):
-        self.total, self.label, self.done = max(total, 1), label, 0
-        self.callback = enabled if callable(enabled) else None
-        self.enabled = bool(enabled)
-        self.tty = self.enabled and self.callback is None and sys.stderr.isatty()
-        self.t0 = time.perf_counter()
-        self.next_log = 0.1
-
-    def step(self) -> None:
-        self.done += 1
-        if self.callback is not None:
-            self.callback(self.done, self.total)
-        elif self.tty:
-            frac = self.done / self.total
-            bar = "#" * int(30 * frac)
-            rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
-            sys.stderr.write(f"\r{self.label} [{bar:<30}] {self.done}/{self.total} ({rate:.0f} frames/s)")
-            if self.done == self.total:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
-        elif self.enabled and self.done / self.total >= self.next_log:
-            log.info("%s: %d/%d frames", self.label, self.done, self.total)
-            self.next_log += 0.1
+def _write_camera_frames_csv(path: Path, plan: SessionPlan) -> None:
+    header = ["camera", "frame", "time_s", "dropped"] + [f"{m}_{axis}_mm" for m in MARKERS for axis in "xyz"]
+    traj = plan.trajectory
+    with atomic_open(path, newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(header)
+        for cp in plan.cameras:
+            times = cp.clock.time_s
+            same = times.shape == traj.times_s.shape and np.array_equal(times, traj.times_s)
+            pts = (traj.markers_mm if same else traj.markers_at(times)).reshape(-1, 9).tolist()
+            writer.writerows([cp.camera.name, j, t, int(d)] + p
+                             for j, (t, d, p) in enumerate(zip(times.tolist(), cp.dropped.tolist(), pts)))
 
 
-def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = None, progress=True) -> dict:
+def _write_timestamps_csv(path: Path, frames, local_s: np.ndarray) -> None:
+    with atomic_open(path, newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(["frame", "time_s"])
+        writer.writerows([j, local_s[j]] for j in frames)
+
+
+class _ImageSink:
+    """Writes one camera's frames as PNG files into a folder, or as one lossless video."""
+
+    def __init__(self, folder: Path, name: str, width: int, height: int, fps: float, n_frames: int, video: bool):
+        self.n_frames, self.video = n_frames, video
+        folder.mkdir(parents=True, exist_ok=True)
+        if video:
+            self.path = folder / (name + VIDEO_SUFFIX)
+            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(fps),
+                                          (width, height), isColor=False)
+            if not self.writer.isOpened():
+                raise OSError(f"{self.path}: OpenCV cannot write {VIDEO_FOURCC} video here (is this "
+                              "opencv-contrib-python-headless with FFmpeg?); render without --video")
+        else:
+            self.path = folder / name
+            self.path.mkdir(parents=True, exist_ok=True)
+
+    def write(self, frame: int, image: np.ndarray) -> None:
+        if self.video:
+            self.writer.write(image)
+            return
+        path = self.path / frame_file_name(frame, self.n_frames)
+        if not cv2.imwrite(str(path), image, PNG_PARAMS):
+            raise OSError(f"{path}: could not write the PNG")
+
+    def close(self) -> None:
+        if self.video:
+            self.writer.release()
+
+
+def _write_images(frames, out: Path, plan: SessionPlan, n_frames: int, video: bool, bar) -> None:
+    """Write ``(cam_index, frame, image)`` items (camera by camera) under ``out``."""
+    sink, current = None, None
+    try:
+        for k, frame, image in frames:
+            if k != current:
+                if sink is not None:
+                    sink.close()
+                cam = plan.cameras[k].camera
+                sink, current = _ImageSink(out, cam.name, cam.width, cam.height, plan.render_scene.fps, n_frames,
+                                           video), k
+            sink.write(frame, image)
+            bar.step()
+    finally:
+        if sink is not None:
+            sink.close()
+
+
+def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = None, progress=True,
+               video: bool = False) -> dict:
     """Render a procedural session with ground truth into ``out_dir``.
 
     Parameters
@@ -173,15 +260,19 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
         Number of frames (default: the scene's).
     progress : bool or callable
         ``True``: a progress bar on a terminal, else a log line every 10 %; a callable is called
-        as ``progress(done, total)`` after each image; ``False``: silent.
+        as ``progress(done, total)`` after each image (session and origin capture); ``False``: silent.
+    video : bool
+        Write each camera as one lossless ``<camera>.avi`` instead of a folder of PNGs (module
+        docstring).
 
     Returns
     -------
     dict
         ``scene``, ``out_dir``, ``seed``, ``n_frames``, ``cameras`` (per camera ``n_images``,
         ``n_dropped``, ``n_observed`` marker rows, ``n_distractors``, ``n_spurious``,
-        ``n_occlusions``), ``n_images``, ``n_observations``, ``elapsed_s``, ``images_per_s``,
-        ``frames_per_s`` (session frames, all cameras, per second).
+        ``n_occlusions``, ``start_offset_frames``, ``n_origin_observed``), ``n_images``,
+        ``n_origin_images``, ``n_observations``, ``synchronised``, ``video``, ``elapsed_s``,
+        ``images_per_s``, ``frames_per_s`` (session frames, all cameras, per second).
 
     Raises
     ------
@@ -195,62 +286,80 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     if n_frames is not None and (isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer))
                                  or n_frames < 1):
         raise ValueError(f"n_frames (--frames) must be an integer >= 1, got {n_frames!r}")
+    if not isinstance(video, bool):
+        raise ValueError(f"video must be true or false, got {video!r}")
     rs = preset_or_toml if isinstance(preset_or_toml, RenderScene) else load_render_scene(preset_or_toml)
     for cam in rs.cameras:
-        if not _SAFE_NAME.match(cam.name) or cam.name == GROUND_TRUTH:
+        if not _SAFE_NAME.match(cam.name) or cam.name in RESERVED_FOLDER_NAMES:
             raise ValueError(f"camera name {cam.name!r} cannot be a folder name (letters, digits, '_', '.', '-'; "
-                             f"not {GROUND_TRUTH!r})")
+                             f"not {' or '.join(map(repr, RESERVED_FOLDER_NAMES))})")
     out_dir = Path(out_dir)
     plan = plan_session(rs, n_frames, np.random.default_rng(int(seed)))
     n = plan.n_frames
     _prepare_out_dir(out_dir)
     gt = out_dir / GROUND_TRUTH
     gt.mkdir(exist_ok=True)
-    write_json_atomic(gt / "render_config.json", _config_dict(rs, int(seed), n, complete=False))
+    write_json_atomic(gt / "render_config.json", _config_dict(rs, int(seed), n, video, complete=False))
     write_json_atomic(gt / "cameras.json", {c.name: {"width": c.width, "height": c.height} for c in rs.cameras})
-    for cam in rs.cameras:
-        (out_dir / cam.name).mkdir(exist_ok=True)
 
     n_images = sum(int((~cp.dropped).sum()) for cp in plan.cameras)
-    bar = _Progress(n_images, progress, f"render {rs.name}")
-    names = plan.camera_names
-    for k, frame, image in iter_frames(plan):
-        path = out_dir / names[k] / frame_file_name(frame, n)
-        if not cv2.imwrite(str(path), image, PNG_PARAMS):
-            raise OSError(f"{path}: could not write the PNG")
-        bar.step()
+    n_origin = len(plan.origin) * rs.origin.n_frames
+    bar = Progress(n_images + n_origin, progress, f"render {rs.name}", unit="images")
+    if not video:
+        for cam in rs.cameras:
+            (out_dir / cam.name).mkdir(exist_ok=True)
+    _write_images(iter_frames(plan), out_dir, plan, n, video, bar)
+    for cp in plan.cameras:
+        name = cp.camera.name
+        path = out_dir / (name + "." + TIMESTAMPS) if video else out_dir / name / TIMESTAMPS
+        _write_timestamps_csv(path, np.flatnonzero(~cp.dropped).tolist(), cp.clock.local_s.tolist())
+    if n_origin:
+        _write_images(iter_origin_frames(plan), out_dir / ORIGIN, plan, rs.origin.n_frames, video, bar)
 
     write_json_atomic(gt / "rig.json", rig_to_dict(rs.scene.rig, rs.scene.wand))
     obs = plan.observations()
-    write_observations_csv(gt / "observations.csv", obs)
+    # unsynchronised cameras: each camera's own frame numbers with the mid-exposure time on the
+    # session clock, so that rows match by time, not by frame number
+    write_observations_csv(gt / "observations.csv", obs, time_s=None if plan.synchronised else
+                           np.stack([cp.clock.time_s for cp in plan.cameras]))
     _write_trajectory_csv(gt / "trajectory.csv", plan)
+    _write_camera_frames_csv(gt / "camera_frames.csv", plan)
+    if plan.origin:
+        write_json_atomic(gt / "origin.json", origin_record(rs.origin, plan.origin, rs.marker_diameter_mm))
     faults = faults_record(plan)
     faults["seed"] = int(seed)
     write_json_atomic(gt / "faults.json", faults)
-    write_json_atomic(gt / "render_config.json", _config_dict(rs, int(seed), n, complete=True))
+    write_json_atomic(gt / "render_config.json", _config_dict(rs, int(seed), n, video, complete=True))
 
     elapsed = time.perf_counter() - t0
     cameras = {}
     for cp in plan.cameras:
         cameras[cp.camera.name] = {"n_images": int((~cp.dropped).sum()), "n_dropped": int(cp.dropped.sum()),
                                    "n_observed": int(cp.observed.sum()), "n_distractors": len(cp.distractors),
-                                   "n_spurious": len(cp.spurious), "n_occlusions": len(cp.occlusion_events)}
+                                   "n_spurious": len(cp.spurious), "n_occlusions": len(cp.occlusion_events),
+                                   "start_offset_frames": int(cp.clock.offset_frames)}
+    for op in plan.origin:
+        cameras[op.camera.name]["n_origin_observed"] = int(op.observed.sum())
     report = {"scene": rs.name, "out_dir": str(out_dir), "seed": int(seed), "n_frames": n, "cameras": cameras,
-              "n_images": n_images, "n_observations": int(np.isfinite(obs.uv[..., 0]).sum()),
-              "elapsed_s": elapsed, "images_per_s": n_images / elapsed, "frames_per_s": n / elapsed}
-    log.info("rendered %s: %d cameras x %d frames in %.1f s (%.1f frames/s)", rs.name, len(names), n, elapsed,
+              "n_images": n_images, "n_origin_images": n_origin, "n_observations": int(np.isfinite(obs.uv[..., 0]).sum()),
+              "synchronised": plan.synchronised, "video": video, "elapsed_s": elapsed,
+              "images_per_s": (n_images + n_origin) / elapsed, "frames_per_s": n / elapsed}
+    log.info("rendered %s: %d cameras x %d frames in %.1f s (%.1f frames/s)", rs.name, len(rs.cameras), n, elapsed,
              report["frames_per_s"])
     return report
 
 
 def format_render_summary(report: dict) -> str:
-    """A short table: per camera images, dropped frames, ground-truth marker rows, faults."""
+    """A short table: per camera images, dropped frames, ground-truth marker rows, faults, start offset
+    (frames) and origin markers observed."""
     lines = [f"{report['scene']}: {len(report['cameras'])} cameras x {report['n_frames']} frames, seed "
              f"{report['seed']}, {report['elapsed_s']:.1f} s ({report['frames_per_s']:.1f} frames/s, "
              f"{report['images_per_s']:.0f} images/s)",
-             f"{'camera':<10} images  dropped  observed  distractors  spurious  occlusions"]
+             f"{'camera':<10} images  dropped  observed  distractors  spurious  occlusions  offset  origin"]
     for name, c in report["cameras"].items():
+        origin = f"{c['n_origin_observed']}/3" if "n_origin_observed" in c else "-"
         lines.append(f"{name:<10} {c['n_images']:6d}  {c['n_dropped']:7d}  {c['n_observed']:8d}  "
-                     f"{c['n_distractors']:11d}  {c['n_spurious']:8d}  {c['n_occlusions']:10d}")
+                     f"{c['n_distractors']:11d}  {c['n_spurious']:8d}  {c['n_occlusions']:10d}  "
+                     f"{c.get('start_offset_frames', 0):6d}  {origin:>6}")
     lines.append(f"wrote {report['out_dir']} (frames) and {Path(report['out_dir']) / GROUND_TRUTH}")
     return "\n".join(lines)

@@ -25,6 +25,7 @@ KINDS = {
     "range_positive": "two positive numbers [low, high] with low <= high",
     "range_nonnegative": "two numbers [low, high] with 0 <= low <= high",
     "bool": "true or false",
+    "vector3": "an array of three finite numbers [x, y, z]",
 }
 
 
@@ -43,7 +44,8 @@ def check_field(value, name: str, kind: str):
     Parameters
     ----------
     value
-        The value as given (Python number, bool, or a 2-sequence for the ``range_*`` kinds).
+        The value as given (Python number, bool, a 2-sequence for the ``range_*`` kinds, a
+        3-sequence for ``vector3``).
     name : str
         Field name used in the message.
     kind : str
@@ -51,7 +53,7 @@ def check_field(value, name: str, kind: str):
 
     Returns
     -------
-    float, int, bool or (float, float)
+    float, int, bool, (float, float) or (float, float, float)
 
     Raises
     ------
@@ -69,6 +71,11 @@ def check_field(value, name: str, kind: str):
         if not _is_int(value) or value < (1 if kind == "positive_count" else 0):
             raise bad
         return int(value)
+    if kind == "vector3":
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 3 \
+                or not all(_is_number(x) for x in value):
+            raise bad
+        return tuple(float(x) for x in value)
     if kind.startswith("range_"):
         if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2 \
                 or not all(_is_number(x) for x in value):

@@ -12,7 +12,8 @@ PSF is a discrete Gaussian on the sub-pixel grid (zero outside the patch, which 
 in that chain is symmetric about ``(u, v)``, so the intensity-weighted centroid of a noise-free
 disk or ellipse is ``(u, v)`` up to the sub-pixel sampling (measured in
 ``tests/sample_renders/test_render_centroid.py``); a lens-warped ellipse is not symmetric, and
-its centroid is that of the warped shape.
+its centroid is that of the warped shape. A motion-blurred marker (:func:`add_streak`) is the sum of
+the coverages of its sub-exposures on one patch, blurred by the PSF once.
 
 Sensor model (DN = digital number, 8-bit): the expected signal ``S`` at unit gain is
 background + blobs; the output is ``gain * (S + sqrt(k S) N1) + read N2`` (``k`` DN per
@@ -34,7 +35,7 @@ import numpy as np
 
 from sample_renders.fields import check_fields
 
-__all__ = ["ImagingConfig", "add_blob", "vignetting_map", "vignetting_at", "expose", "blob_extent_px",
+__all__ = ["ImagingConfig", "add_blob", "add_streak", "vignetting_map", "vignetting_at", "expose", "blob_extent_px",
            "standard_normal_fast"]
 
 PSF_SUPPORT_SIGMAS = 4.0
@@ -75,6 +76,13 @@ class ImagingConfig:
         the projection of the sphere's centre, bent by the lens distortion
         (:mod:`sample_renders.optics`), default true. False centres the ellipse on that projection
         (the ground truth) and maps it linearly, so that centroids are unbiased by construction.
+    exposure_ms : float
+        Exposure time (ms, >= 0), default 0: no motion blur. Otherwise a marker is integrated
+        along its path during the exposure, centred on the frame's time
+        (:mod:`sample_renders.render`).
+    blur_step_px : float
+        Largest image distance (px, > 0) between two sub-exposures of a blurred marker, default
+        1 (with a PSF of 0.7 px or more the sum of sub-exposures is then a smooth streak).
     """
 
     marker_dn: float = 220.0
@@ -87,13 +95,16 @@ class ImagingConfig:
     gain: float = 1.0
     vignetting: float = 0.25
     exact_sphere_images: bool = True
+    exposure_ms: float = 0.0
+    blur_step_px: float = 1.0
 
     def __post_init__(self):
         check_fields(self, {"marker_dn": "positive", "brightness_falloff": "nonnegative",
                             "psf_sigma_px": "nonnegative", "supersample": "positive_count",
                             "background_dn": "nonnegative", "read_noise_dn": "nonnegative",
                             "shot_dn_per_electron": "nonnegative", "gain": "positive",
-                            "vignetting": "fraction", "exact_sphere_images": "bool"})
+                            "vignetting": "fraction", "exact_sphere_images": "bool",
+                            "exposure_ms": "nonnegative", "blur_step_px": "positive"})
 
     @property
     def noise_free(self) -> bool:
@@ -138,16 +149,13 @@ def add_blob(image: np.ndarray, u: float, v: float, radius_px: float, level_dn: 
         ``(L, W)``: the ellipse lives in coordinates ``e = L d + W[d, d]`` (a lens's local
         inverse map, :class:`sample_renders.optics.SphereImages`).
     """
-    h, w = image.shape
-    ext = radius_px + PSF_SUPPORT_SIGMAS * psf_sigma_px + 1.0
-    i0, i1 = int(np.floor(u - ext)), int(np.ceil(u + ext))
-    j0, j1 = int(np.floor(v - ext)), int(np.ceil(v + ext))
-    if i1 < 0 or j1 < 0 or i0 >= w or j0 >= h or radius_px <= 0:
-        return
-    ss = int(supersample)
-    off = _subpixel_offsets(ss)
-    dx = ((np.arange(i0, i1 + 1, dtype=np.float64)[:, None] + off).ravel() - u).astype(np.float32)
-    dy = ((np.arange(j0, j1 + 1, dtype=np.float64)[:, None] + off).ravel() - v).astype(np.float32)
+    add_streak(image, [[u, v]], [radius_px], [level_dn], psf_sigma_px, supersample, inner_radius_px,
+               None if shape is None else [shape], None if warp is None else ([warp[0]], [warp[1]]))
+
+
+def _coverage(dx: np.ndarray, dy: np.ndarray, radius_px: float, ss: int, inner_radius_px: float, shape,
+              warp) -> np.ndarray:
+    """(len(dy), len(dx)) float32 coverage of sub-pixels at offsets ``dx``, ``dy`` from a shape's centre."""
     rho = np.sqrt(dy[:, None] ** 2 + dx[None, :] ** 2)
     if shape is None:
         cov = np.clip((radius_px - rho) * ss + 0.5, 0.0, 1.0)
@@ -167,12 +175,75 @@ def add_blob(image: np.ndarray, u: float, v: float, radius_px: float, level_dn: 
         cov = np.clip(edge * ss + 0.5, 0.0, 1.0)
     if inner_radius_px > 0:
         cov -= np.clip((inner_radius_px - rho) * ss + 0.5, 0.0, 1.0)
+    return cov
+
+
+def add_streak(image: np.ndarray, uv, radius_px, level_dn, psf_sigma_px: float, supersample: int,
+               inner_radius_px: float = 0.0, shapes=None, warps=None) -> None:
+    """Add the sum of ``S`` sub-exposures of a blob (a motion-blurred marker) to a float32 image.
+
+    Each sub-exposure ``s`` is the shape of :func:`add_blob` at ``uv[s]`` with level
+    ``level_dn[s]``; their coverages are summed on one sub-pixel patch, which is then blurred by
+    the PSF once and integrated over the pixels (the PSF is linear, so this is the sum of ``S``
+    calls of :func:`add_blob`, faster).
+
+    Parameters
+    ----------
+    image : (h, w) float32
+        Modified in place.
+    uv : (S, 2) array_like
+        Centres of the sub-exposures (px).
+    radius_px, level_dn : (S,) array_like
+        Outer radius (px, > 0) and intensity (DN; the exposure's share: a marker of level ``l``
+        blurred over ``S`` sub-exposures has ``l / S`` each).
+    psf_sigma_px : float
+    supersample : int
+    inner_radius_px : float
+        Inner radius of a ring (px), the same for every sub-exposure; 0 for disks.
+    shapes : (S, 2, 2) array_like, optional
+        Ellipses ``Q`` (see :func:`add_blob`).
+    warps : ((S, 2, 2), (S, 2, 2, 2)) array_like, optional
+        Lens maps ``(L, W)`` per sub-exposure.
+    """
+    h, w = image.shape
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    radius = np.asarray(radius_px, dtype=np.float64).reshape(-1)
+    level = np.asarray(level_dn, dtype=np.float64).reshape(-1)
+    keep = radius > 0
+    if not keep.any():
+        return
+    psf_ext = PSF_SUPPORT_SIGMAS * psf_sigma_px + 1.0
+    ext = radius + psf_ext
+    i0 = int(np.floor(np.min(uv[keep, 0] - ext[keep])))
+    i1 = int(np.ceil(np.max(uv[keep, 0] + ext[keep])))
+    j0 = int(np.floor(np.min(uv[keep, 1] - ext[keep])))
+    j1 = int(np.ceil(np.max(uv[keep, 1] + ext[keep])))
+    if i1 < 0 or j1 < 0 or i0 >= w or j0 >= h:
+        return
+    ss = int(supersample)
+    off = _subpixel_offsets(ss)
+    gx = (np.arange(i0, i1 + 1, dtype=np.float64)[:, None] + off).ravel()
+    gy = (np.arange(j0, j1 + 1, dtype=np.float64)[:, None] + off).ravel()
+    cov = np.zeros((gy.size, gx.size), dtype=np.float32)
+    for s in np.flatnonzero(keep):
+        u, v = uv[s]
+        # this sub-exposure's own window, in whole pixels of the patch
+        a0, a1 = int(np.floor(u - ext[s])) - i0, int(np.ceil(u + ext[s])) - i0
+        b0, b1 = int(np.floor(v - ext[s])) - j0, int(np.ceil(v + ext[s])) - j0
+        dx = (gx[a0 * ss:(a1 + 1) * ss] - u).astype(np.float32)
+        dy = (gy[b0 * ss:(b1 + 1) * ss] - v).astype(np.float32)
+        shape = None if shapes is None else shapes[s]
+        warp = None if warps is None else (warps[0][s], warps[1][s])
+        c = _coverage(dx, dy, radius[s], ss, inner_radius_px, shape, warp)
+        if level.size > 1 or level[s] != 1.0:
+            c *= np.float32(level[s])
+        cov[b0 * ss:(b1 + 1) * ss, a0 * ss:(a1 + 1) * ss] += c
     if psf_sigma_px > 0:
-        s = psf_sigma_px * ss
-        k = 2 * int(np.ceil(PSF_SUPPORT_SIGMAS * s)) + 1
-        cov = cv2.GaussianBlur(cov, (k, k), s, sigmaY=s, borderType=cv2.BORDER_CONSTANT)
+        sig = psf_sigma_px * ss
+        k = 2 * int(np.ceil(PSF_SUPPORT_SIGMAS * sig)) + 1
+        cov = cv2.GaussianBlur(cov, (k, k), sig, sigmaY=sig, borderType=cv2.BORDER_CONSTANT)
     ny, nx = j1 - j0 + 1, i1 - i0 + 1
-    patch = cov.reshape(ny, ss, nx, ss).mean(axis=(1, 3)) * np.float32(level_dn)
+    patch = cov.reshape(ny, ss, nx, ss).mean(axis=(1, 3))
     a0, b0 = max(i0, 0), max(j0, 0)
     a1, b1 = min(i1, w - 1), min(j1, h - 1)
     image[b0:b1 + 1, a0:a1 + 1] += patch[b0 - j0:b1 - j0 + 1, a0 - i0:a1 - i0 + 1]

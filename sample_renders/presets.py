@@ -9,7 +9,16 @@ Presets (:func:`render_scene_by_name`):
 - ``studio12`` — 12 cameras in a ring around a 4 x 4 m floor, 1280 x 1024, focal lengths
   700-1600 px, principal points up to 30 px off centre, barrel distortion (stronger for the wider
   lenses), 14 mm markers;
-- ``stress`` — the ``ci-small`` rig with every fault turned up and a noisier sensor.
+- ``stress`` — the ``ci-small`` rig with every fault turned up, a noisier sensor, unsynchronised
+  cameras (start offsets up to +-50 frames, clock errors up to 200 ppm, 1 ms jitter) and motion
+  blur (8 ms exposure).
+
+The origin triangle (:mod:`sample_renders.origin`, legs 400 and 300 mm) lies where every camera
+of the preset sees it, on the floor of the capture: ``studio12`` at the world origin (the floor
+is z = 0, so the triangle is the world frame); ``ci-small`` and ``stress`` on the floor of the
+wand's box (corner at (100, -250, 517) mm, x leg along world +Y), whose real floor (z = 0) is out
+of view of two cameras; ``paper6`` on the floor of its box (corner at (-1450, 750, -300) mm, x
+leg along world -X), seen whole by cam1-cam4 (the paper's reference frame is not in view).
 
 A preset's rig is fixed (its own constant seed); the render seed only changes the wand's motion,
 the faults and the noise.
@@ -46,6 +55,16 @@ Scene TOML (:func:`render_scene_from_toml`): either a preset with overrides, or 
     [imaging]                      # fields of sample_renders.frames.ImagingConfig
     [faults]                       # fields of sample_renders.faults.FaultConfig
     [motion]                       # fields of sample_renders.trajectory.MotionConfig
+    [sync]                         # fields of sample_renders.timing.SyncConfig
+    [origin]                       # fields of sample_renders.origin.OriginConfig, e.g.
+    leg_x_mm = 400.0
+    leg_y_mm = 300.0
+    position_mm = [0.0, 0.0, 0.0]  # the corner, world frame (mm); the triangle lies in z = position_mm[2]
+    yaw_deg = 0.0                  # x leg direction, from world X about world Z
+    n_frames = 10                  # frames of the origin capture (0: none)
+
+Camera names are folder names (letters, digits, ``_``, ``.``, ``-``), not ``ground_truth`` nor
+``origin`` (the session folder's other two sub-folders).
 
 Every key is checked: an unknown key or a bad value raises :class:`ValueError` naming the
 source, the key and the value (``scene.toml: cameras[1].focal_px = -5: must be a positive number``).
@@ -64,8 +83,10 @@ from calib.camera import Camera, Intrinsics, Pose, Rig, Wand, image_center_px
 from sample_renders.faults import FaultConfig
 from sample_renders.fields import config_from_table
 from sample_renders.frames import ImagingConfig
+from sample_renders.origin import OriginConfig
 from sample_renders.render import RenderScene
 from sample_renders.scenes import PAPER_WAND_MM, Scene, fitting_cube_half_mm, look_at_pose, six_paper
+from sample_renders.timing import SyncConfig
 from sample_renders.trajectory import MotionConfig
 
 __all__ = ["PRESETS", "render_scene_by_name", "render_scene_from_toml", "render_scene_from_dict",
@@ -108,7 +129,8 @@ def ci_small() -> RenderScene:
     cams = _ring_cameras(rng, 4, (640, 480), [540.0, 560.0, 580.0, 600.0], 1900.0, (1600.0, 2000.0), aim, 150.0)
     half = math.floor(fitting_cube_half_mm(cams, aim))
     scene = Scene("ci-small", Rig(cams, "origin"), Wand(*PAPER_WAND_MM), aim - half, aim + half)
-    return RenderScene(scene, marker_diameter_mm=20.0, fps=30.0, n_frames=300)
+    origin = OriginConfig(position_mm=(100.0, -250.0, float(aim[2] - half)), yaw_deg=90.0)
+    return RenderScene(scene, marker_diameter_mm=20.0, fps=30.0, n_frames=300, origin=origin)
 
 
 def paper6() -> RenderScene:
@@ -118,7 +140,8 @@ def paper6() -> RenderScene:
     """
     sc = six_paper()
     scene = Scene("paper6", Rig(sc.rig.cameras, "origin"), sc.wand, sc.box_min_mm, sc.box_max_mm)
-    return RenderScene(scene, marker_diameter_mm=15.0, fps=60.0, n_frames=400)
+    origin = OriginConfig(position_mm=(-1450.0, 750.0, float(sc.box_min_mm[2])), yaw_deg=180.0)
+    return RenderScene(scene, marker_diameter_mm=15.0, fps=60.0, n_frames=400, origin=origin)
 
 
 def studio12() -> RenderScene:
@@ -145,16 +168,18 @@ def studio12() -> RenderScene:
 
 
 def stress() -> RenderScene:
-    """The ``ci-small`` rig with the faults turned up, a noisier sensor and faster waving."""
+    """The ``ci-small`` rig with the faults turned up, a noisier sensor, faster waving, unsynchronised
+    cameras (offsets up to +-50 frames, clock errors up to 200 ppm, 1 ms jitter) and an 8 ms exposure."""
     base = ci_small()
     scene = dataclasses.replace(base.scene, name="stress")
     faults = FaultConfig(n_distractors=6, spurious_rate=0.3, dropped_rate=0.05, occlusion_rate=0.03,
                          occlusion_mean_frames=6.0)
     imaging = ImagingConfig(marker_dn=150.0, psf_sigma_px=1.0, read_noise_dn=3.0, shot_dn_per_electron=0.2,
-                            gain=1.5, background_dn=10.0, vignetting=0.4)
+                            gain=1.5, background_dn=10.0, vignetting=0.4, exposure_ms=8.0)
     motion = MotionConfig(angular_rms_rad_s=4.0, wave_mm=200.0)
+    sync = SyncConfig(max_offset_frames=50, clock_ppm=200.0, jitter_ms=1.0)
     return RenderScene(scene, marker_diameter_mm=base.marker_diameter_mm, fps=base.fps, n_frames=base.n_frames,
-                       imaging=imaging, faults=faults, motion=motion)
+                       imaging=imaging, faults=faults, motion=motion, sync=sync, origin=base.origin)
 
 
 PRESETS = {"ci-small": ci_small, "paper6": paper6, "studio12": studio12, "stress": stress}
@@ -176,11 +201,13 @@ def render_scene_by_name(name: str) -> RenderScene:
 # ------------------------------------------------------------------------------------------ TOML
 
 _TOP_KEYS = ("preset", "name", "world_frame", "n_frames", "fps", "marker_diameter_mm", "wand", "volume",
-             "cameras", "imaging", "faults", "motion")
+             "cameras", "imaging", "faults", "motion", "sync", "origin")
 _CAMERA_KEYS = ("name", "width", "height", "focal_px", "fx_px", "fy_px", "cx_px", "cy_px", "dist",
                 "position_mm", "look_at_mm", "up", "R", "t_mm")
 
 
+RESERVED_FOLDER_NAMES = ("ground_truth", "origin")
+"""Sub-folders of a session folder that are not cameras."""
 _FOLDER_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 
 
@@ -246,9 +273,9 @@ def _camera_from_table(entry, i: int, w: _Where) -> Camera:
         raise w.error(key, entry, "must be a table")
     w.table({key: entry}, key, _CAMERA_KEYS, required=("name", "width", "height"))
     name = w.string(entry["name"], f"{key}.name")
-    if not _FOLDER_NAME.match(name) or name == "ground_truth":
+    if not _FOLDER_NAME.match(name) or name in RESERVED_FOLDER_NAMES:
         raise w.error(f"{key}.name", name, "must be a folder name: letters, digits, '_', '.', '-', "
-                      "not 'ground_truth'")
+                      "not 'ground_truth' or 'origin'")
     width, height = (w.integer(entry[k], f"{key}.{k}") for k in ("width", "height"))
     if "focal_px" in entry:
         for k in ("fx_px", "fy_px"):
@@ -359,7 +386,8 @@ def render_scene_from_dict(d: dict, source: str = "scene") -> RenderScene:
         if key in top:
             v = top[key]
             kwargs[key] = w.integer(v, key) if key == "n_frames" else w.number(v, key, positive=True)
-    for key, cls in (("imaging", ImagingConfig), ("faults", FaultConfig), ("motion", MotionConfig)):
+    for key, cls in (("imaging", ImagingConfig), ("faults", FaultConfig), ("motion", MotionConfig),
+                     ("sync", SyncConfig), ("origin", OriginConfig)):
         prev = getattr(base, key) if base is not None else None
         kwargs[key] = config_from_table(cls, top[key], f"{source}: {key}", base=prev) if key in top else \
             (prev if prev is not None else cls())

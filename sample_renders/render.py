@@ -20,7 +20,24 @@ diameter), mapped through the lens distortion to second order, whose curvature m
 centroid again (inwards for barrel distortion). Both are real, systematic biases of marker
 centroids, each 0.01-0.04 px for 14-20 mm markers at 1-2 m and 30 deg off axis.
 ``ImagingConfig.exact_sphere_images = False`` centres the ellipse on the ground truth and maps it
-linearly instead, so that centroids are unbiased by construction. Motion blur is not rendered.
+linearly instead, so that centroids are unbiased by construction.
+
+Time (:mod:`sample_renders.timing`): camera ``k``'s frame ``j`` is exposed at its own
+``time_s`` on the session clock (``j / fps`` for synchronised cameras; start offsets, clock-rate
+errors and jitter otherwise), and the wand there is the continuous trajectory evaluated at that
+time (:meth:`sample_renders.trajectory.WandTrajectory.markers_at`). The ground truth of a frame is
+the projection at that time: with motion blur, the middle of the exposure.
+
+Motion blur (``ImagingConfig.exposure_ms > 0``): a marker is the sum of ``S`` sub-exposures at
+the middles of ``S`` equal slices of the exposure, each of ``1 / S`` of its light, ``S`` chosen per
+camera frame so that no marker moves more than ``blur_step_px`` between two (at most
+``MAX_SUB_EXPOSURES``). For motion that is linear in the image the centroid of the streak is the
+mid-exposure projection (the sub-times are symmetric about it); a marker is drawn only when it is
+drawable at every sub-exposure, and the extent used by the visibility rule covers the whole streak.
+
+The origin capture (:mod:`sample_renders.origin`) is planned with the session: the triangle in
+every camera, over the session's static distractors; :func:`render_origin_frame` draws it with
+noise from ``default_rng([noise_key, camera, frame, ORIGIN_NOISE_STREAM])``.
 """
 
 from __future__ import annotations
@@ -32,21 +49,29 @@ import numpy as np
 
 from calib.camera import Camera
 from calib.observations import MARKERS, WandObservations
-from calib.projection import in_image, project_points
+from calib.projection import project_points
 from sample_renders.faults import Blobs, FaultConfig, dropped_frames, occlusions, random_distractors, spurious_blobs
 from sample_renders.fields import check_fields
-from sample_renders.optics import sphere_images, valid_field_radius
-from sample_renders.frames import ImagingConfig, add_blob, blob_extent_px, expose, vignetting_at, vignetting_map
+from sample_renders.frames import ImagingConfig, add_blob, add_streak, expose, vignetting_at, vignetting_map
+from sample_renders.marker_images import (MAX_BLOB_RADIUS_PX, SEPARATION_GUARD_PX, camera_rings, marker_images,
+                                          reference_distance_mm, separation)
+from sample_renders.origin import OriginConfig, draw_triangle, plan_origin
 from sample_renders.scenes import Scene
+from sample_renders.timing import CameraClock, SyncConfig, draw_clocks
 from sample_renders.trajectory import MotionConfig, WandTrajectory, wave_trajectory
 
-__all__ = ["RenderScene", "CameraPlan", "SessionPlan", "plan_session", "static_layer", "render_frame",
-           "iter_frames", "faults_record", "reference_distance_mm", "SEPARATION_GUARD_PX", "MAX_BLOB_RADIUS_PX"]
+__all__ = ["RenderScene", "CameraPlan", "BlurSamples", "SessionPlan", "plan_session", "static_layer", "render_frame",
+           "render_origin_frame", "iter_frames", "iter_origin_frames", "faults_record", "reference_distance_mm",
+           "SEPARATION_GUARD_PX", "MAX_BLOB_RADIUS_PX", "MAX_SUB_EXPOSURES", "ORIGIN_NOISE_STREAM"]
 
-SEPARATION_GUARD_PX = 1.0
-"""Gap (px) required between the extents of two blobs for a marker to count as separate."""
-MAX_BLOB_RADIUS_PX = 100.0
-"""Markers closer to a camera than this radius allows are drawn at this radius."""
+TIME_MODEL = ("time_s = start_offset_frames / fps + local_s * (1 + clock_rate_ppm * 1e-6); "
+              "local_s = frame / fps + jitter_s (the camera's timestamps.csv); time_s is mid-exposure")
+"""How a camera's frame time on the session clock follows from its clock (``faults.json``)."""
+MAX_SUB_EXPOSURES = 64
+"""Most sub-exposures of one motion-blurred camera frame."""
+ORIGIN_NOISE_STREAM = 1
+"""Last entry of the origin capture's noise seeds, which keeps them apart from the session's."""
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +91,10 @@ class RenderScene:
         Default number of frames.
     imaging, faults, motion
         Sensor/optics, realism knobs, wand motion.
+    sync : SyncConfig
+        Camera clocks (default: synchronised).
+    origin : OriginConfig
+        The origin triangle and its capture.
     """
 
     scene: Scene
@@ -75,12 +104,15 @@ class RenderScene:
     imaging: ImagingConfig = ImagingConfig()
     faults: FaultConfig = FaultConfig()
     motion: MotionConfig = MotionConfig()
+    sync: SyncConfig = SyncConfig()
+    origin: OriginConfig = OriginConfig()
 
     def __post_init__(self):
         if not isinstance(self.scene, Scene):
             raise ValueError(f"scene = {self.scene!r}: must be a Scene")
         check_fields(self, {"marker_diameter_mm": "positive", "fps": "positive", "n_frames": "positive_count"})
-        for name, cls in (("imaging", ImagingConfig), ("faults", FaultConfig), ("motion", MotionConfig)):
+        for name, cls in (("imaging", ImagingConfig), ("faults", FaultConfig), ("motion", MotionConfig),
+                          ("sync", SyncConfig), ("origin", OriginConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name} = {getattr(self, name)!r}: must be a {cls.__name__}")
 
@@ -98,9 +130,10 @@ class RenderScene:
                                                                       shot_dn_per_electron=0.0))
 
     def without_faults(self) -> "RenderScene":
-        """The same scene with no distractors, rings, spurious blobs, dropped frames or occlusions."""
+        """The same scene with no distractors, rings, spurious blobs, dropped frames or occlusions, and
+        synchronised cameras."""
         return dataclasses.replace(self, faults=FaultConfig(n_distractors=0, camera_rings=False, spurious_rate=0.0,
-                                                            dropped_rate=0.0, occlusion_rate=0.0))
+                                                            dropped_rate=0.0, occlusion_rate=0.0), sync=SyncConfig())
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,7 +153,10 @@ class CameraPlan:
     shape, warp_linear, warp_quadratic : (n_frames, 3, 2, 2), (.., 2, 2), (.., 2, 2, 2) float64
         The blobs' ellipses and local lens maps (:class:`sample_renders.optics.SphereImages`).
     radius_px : (n_frames, 3) float64
-        Largest semi-axis of each blob, 2 % added for the lens's curvature (px).
+        Largest semi-axis of each blob at mid-exposure, 2 % added for the lens's curvature (px).
+    extent_px : (n_frames, 3) float64
+        Radius about ``blob_uv`` (px) that holds the whole drawn shape before the PSF: ``radius_px``,
+        or with motion blur the reach of the streak.
     level_dn : (n_frames, 3) float64
         Blob brightness (DN, vignetting included); NaN where not drawable.
     drawn : (n_frames, 3) bool
@@ -140,6 +176,10 @@ class CameraPlan:
         Static blobs (in every frame), brightness before vignetting.
     spurious : Blobs
         Single-frame blobs.
+    clock : CameraClock
+        The frames' times (:mod:`sample_renders.timing`).
+    blur : BlurSamples or None
+        The sub-exposures when the scene has motion blur.
     """
 
     camera: Camera
@@ -149,6 +189,7 @@ class CameraPlan:
     warp_linear: np.ndarray
     warp_quadratic: np.ndarray
     radius_px: np.ndarray
+    extent_px: np.ndarray
     level_dn: np.ndarray
     drawn: np.ndarray
     observed: np.ndarray
@@ -160,16 +201,56 @@ class CameraPlan:
     occlusion_events: list
     distractors: Blobs
     spurious: Blobs
+    clock: CameraClock
+    blur: "BlurSamples | None" = None
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """(n_frames,) mid-exposure times on the session clock (s)."""
+        return self.clock.time_s
+
+
+@dataclass(frozen=True, eq=False)
+class BlurSamples:
+    """The sub-exposures of every frame of one camera, frame after frame.
+
+    Frame ``f``'s sub-exposures are rows ``start[f]:start[f + 1]``; their fields are those of
+    :class:`CameraPlan` (marker on the second axis), ``level_dn`` already divided by their number.
+
+    Attributes
+    ----------
+    start : (n_frames + 1,) int64
+    time_s : (N,) float64
+        Sub-exposure times (s, session clock).
+    blob_uv, shape, warp_linear, warp_quadratic, radius_px, level_dn
+        (N, 3, ...) as in :class:`CameraPlan`.
+    """
+
+    start: np.ndarray
+    time_s: np.ndarray
+    blob_uv: np.ndarray
+    shape: np.ndarray
+    warp_linear: np.ndarray
+    warp_quadratic: np.ndarray
+    radius_px: np.ndarray
+    level_dn: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
 class SessionPlan:
-    """A session fully determined: trajectory, per-camera plans, ground truth, noise key."""
+    """A session fully determined: trajectory, per-camera plans, ground truth, noise key, and the
+    origin capture (:class:`sample_renders.origin.OriginCameraPlan` per camera)."""
 
     render_scene: RenderScene
     trajectory: WandTrajectory
     cameras: tuple
     noise_key: int
+    origin: tuple = ()
+
+    @property
+    def synchronised(self) -> bool:
+        """True when every camera's frame ``j`` is at ``j / fps`` on the session clock."""
+        return self.render_scene.sync.synchronised
 
     @property
     def n_frames(self) -> int:
@@ -184,132 +265,83 @@ class SessionPlan:
         uv = np.stack([np.where(p.observed[..., None], p.uv, np.nan) for p in self.cameras])
         return WandObservations(self.camera_names, np.arange(self.n_frames), uv)
 
-
-def _too_close(uv_a, ext_a, uv_b, ext_b) -> np.ndarray:
-    """(n, m) True where blob a_i's extent comes within the guard of blob b_j's."""
-    d = np.linalg.norm(uv_a[:, None, :] - uv_b[None, :, :], axis=-1)
-    return d < ext_a[:, None] + ext_b[None, :] + SEPARATION_GUARD_PX
+    def frame_times(self) -> np.ndarray:
+        """(n_cams, n_frames) mid-exposure time of every camera frame on the session clock (s)."""
+        return np.stack([p.clock.time_s for p in self.cameras])
 
 
-def _camera_rings(k: int, cams, config: FaultConfig) -> Blobs:
-    """The other cameras' LED rings that lie in camera ``k``'s valid field."""
-    cam = cams[k]
-    others = [c for j, c in enumerate(cams) if j != k]
-    if not config.camera_rings or not others:
-        return Blobs.empty()
-    centers = np.stack([c.pose.center for c in others])
-    uv, depth = project_points(centers, cam.intrinsics, cam.pose)
-    xc = cam.pose.apply(centers)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r_norm = np.hypot(xc[:, 0], xc[:, 1]) / depth
-    f = np.sqrt(cam.intrinsics.fx * cam.intrinsics.fy)
-    keep = np.flatnonzero((depth > 0) & (r_norm < valid_field_radius(cam))
-                          & in_image(uv, cam.width, cam.height, margin_px=-20.0))
-    n = keep.size
-    radius = np.maximum(f * config.ring_radius_mm / depth[keep], 1.0)
-    return Blobs(uv[keep], radius, 0.5 * radius, np.full(n, config.ring_dn), np.full(n, -1, np.int64),
-                 ("camera_ring",) * n, tuple(others[j].name for j in keep))
-
-
-def reference_distance_mm(cam: Camera, scene: Scene, n_per_axis: int = 9) -> float:
-    """Median distance (mm) from the camera to the points of a grid over the scene's box that it
-    sees (in front, inside the image); the distance to the box centre if it sees none."""
-    axes = [np.linspace(a, b, n_per_axis) for a, b in zip(scene.box_min_mm, scene.box_max_mm)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    uv, depth = project_points(grid, cam.intrinsics, cam.pose)
-    xc = cam.pose.apply(grid)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r_norm = np.hypot(xc[:, 0], xc[:, 1]) / depth
-    seen = (depth > 0) & (r_norm < valid_field_radius(cam)) & in_image(uv, cam.width, cam.height)
-    if not seen.any():
-        return float(np.linalg.norm(scene.box_center_mm - cam.pose.center))
-    return float(np.median(np.linalg.norm(xc[seen], axis=1)))
-
-
-def _marker_images(cam: Camera, rs: RenderScene, markers_mm: np.ndarray) -> dict:
-    """The markers in one camera: ``uv`` (the ground truth), ``blob_uv``, ``shape``, ``radius_px``,
-    ``level_dn`` (NaN where not drawable) and the (n, 3) ``drawable`` mask."""
-    intr = cam.intrinsics
-    im = rs.imaging
-    uv, depth = project_points(markers_mm, intr, cam.pose)
-    xc = cam.pose.apply(markers_mm.reshape(-1, 3)).reshape(markers_mm.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r_norm = np.hypot(xc[..., 0], xc[..., 1]) / depth
-    radius_mm = 0.5 * rs.marker_diameter_mm
-    img = sphere_images(cam, xc, radius_mm)
-    drawable = img.ok & (depth > 2.0 * radius_mm) & (r_norm < valid_field_radius(cam))
-    center, semi = img.center_px, img.semi_axes_px
-    warp_l, warp_q = img.warp_linear, img.warp_quadratic
-    if not im.exact_sphere_images:  # the same ellipse, linearly mapped, centred on the ground truth
-        center, warp_q = uv, np.zeros_like(warp_q)
-    scale = np.maximum(1.0, semi[..., 0] / MAX_BLOB_RADIUS_PX)  # very close markers: shrink, keep the shape
-    shape = img.shape * scale[..., None, None] ** 2
-    d_ref = reference_distance_mm(cam, rs.scene)
-    distance = np.where(drawable, np.linalg.norm(xc, axis=-1), d_ref)
-    level = im.marker_dn * (d_ref / distance) ** im.brightness_falloff
-    level = level * vignetting_at(np.where(drawable[..., None], center, 0.0), cam.width, cam.height, intr.cx, intr.cy,
-                                  im.vignetting)
-    nan = np.where(drawable, 0.0, np.nan)
-    return {"uv": uv + nan[..., None], "blob_uv": center + nan[..., None], "shape": shape + nan[..., None, None],
-            "warp_linear": warp_l + nan[..., None, None], "warp_quadratic": warp_q + nan[..., None, None, None],
-            "radius_px": semi[..., 0] / scale * 1.02 + nan, "level_dn": level + nan, "drawable": drawable}
-
-
-def _separation(uv: np.ndarray, radius: np.ndarray, drawn: np.ndarray, distractors: Blobs, spurious: Blobs,
-                sigma: float, width: int, height: int):
-    """(inside, merged, near_other), each (n, 3) bool, for drawn markers (see :class:`CameraPlan`)."""
-    n = uv.shape[0]
-    ext = np.where(drawn, blob_extent_px(np.nan_to_num(radius), sigma), np.nan)
-    uv0 = np.nan_to_num(uv)
-    inside = drawn & (uv0[..., 0] - ext >= -0.5) & (uv0[..., 1] - ext >= -0.5)
-    inside &= (uv0[..., 0] + ext <= width - 0.5) & (uv0[..., 1] + ext <= height - 0.5)
-    merged = np.zeros((n, 3), dtype=bool)
-    for a, b in ((0, 1), (0, 2), (1, 2)):
-        d = np.linalg.norm(uv0[:, a] - uv0[:, b], axis=-1)
-        close = drawn[:, a] & drawn[:, b] & (d < ext[:, a] + ext[:, b] + SEPARATION_GUARD_PX)
-        merged[:, a] |= close
-        merged[:, b] |= close
-    near_other = np.zeros((n, 3), dtype=bool)
-    if len(distractors):
-        ext_d = blob_extent_px(distractors.radius_px, sigma)
-        for m in range(3):
-            rows = np.flatnonzero(drawn[:, m])
-            near_other[rows, m] = _too_close(uv0[rows, m], ext[rows, m], distractors.uv, ext_d).any(axis=1)
-    for i in range(len(spurious)):
-        fr = spurious.frame[i]
-        d = np.linalg.norm(uv0[fr] - spurious.uv[i], axis=-1)
-        near_other[fr] |= drawn[fr] & (d < ext[fr] + blob_extent_px(spurious.radius_px[i], sigma) + SEPARATION_GUARD_PX)
-    return inside, merged, near_other
-
-
-def _plan_camera(k: int, rs: RenderScene, markers_mm: np.ndarray, rng: np.random.Generator) -> CameraPlan:
-    cam = rs.cameras[k]
-    n, fc = markers_mm.shape[0], rs.faults
-    mk = _marker_images(cam, rs, markers_mm)
-    distractors = random_distractors(fc, cam.width, cam.height, rng).concat(_camera_rings(k, rs.cameras, fc))
+def _draw_faults(k: int, rs: RenderScene, n: int, rng: np.random.Generator) -> dict:
+    """Camera ``k``'s distractors, spurious blobs, dropped frames and occlusions (in this order from ``rng``)."""
+    cam, fc = rs.cameras[k], rs.faults
+    distractors = random_distractors(fc, cam.width, cam.height, rng).concat(camera_rings(k, rs.cameras, fc))
     spurious = spurious_blobs(fc, n, cam.width, cam.height, rng)
     dropped = dropped_frames(fc, n, rng)
     occluded, events = occlusions(fc, n, rng)
-    drawn = mk["drawable"] & ~occluded
-    inside, merged, near_other = _separation(mk["blob_uv"], mk["radius_px"], drawn, distractors, spurious,
-                                             rs.imaging.psf_sigma_px, cam.width, cam.height)
-    observed = drawn & inside & ~merged & ~near_other & ~dropped[:, None]
+    return {"distractors": distractors, "spurious": spurious, "dropped": dropped, "occluded": occluded,
+            "events": events}
+
+
+def _markers_at(traj: WandTrajectory, times_s: np.ndarray) -> np.ndarray:
+    """The wand at ``times_s``: the trajectory's own samples when the times are its frame times."""
+    if times_s.shape == traj.times_s.shape and np.array_equal(times_s, traj.times_s):
+        return traj.markers_mm
+    return traj.markers_at(times_s)
+
+
+def _blur_samples(cam: Camera, rs: RenderScene, traj: WandTrajectory, times: np.ndarray, mid: dict):
+    """Sub-exposures of every frame, and the (n, 3) drawable mask and extent of the streaks."""
+    im = rs.imaging
+    half = 0.5e-3 * im.exposure_ms
+    n = times.shape[0]
+    length = np.zeros((n, 3))
+    for sign in (-1.0, 1.0):
+        uv, _ = project_points(traj.markers_at(times + sign * half), cam.intrinsics, cam.pose)
+        length += np.linalg.norm(uv - mid["uv"], axis=-1)
+    length = np.nan_to_num(length, nan=0.0, posinf=0.0).max(axis=1)
+    count = np.clip(np.ceil(length / im.blur_step_px), 1, MAX_SUB_EXPOSURES).astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(count)])
+    frame_of = np.repeat(np.arange(n), count)
+    slot = np.arange(start[-1]) - start[frame_of]
+    t_sub = times[frame_of] + ((slot + 0.5) / count[frame_of] - 0.5) * (2.0 * half)
+    sub = marker_images(cam, rs, traj.markers_at(t_sub))
+    drawable = mid["drawable"] & np.logical_and.reduceat(sub["drawable"], start[:-1], axis=0)
+    reach = np.linalg.norm(sub["blob_uv"] - mid["blob_uv"][frame_of], axis=-1) + sub["radius_px"]
+    extent = np.maximum.reduceat(np.nan_to_num(reach, nan=0.0), start[:-1], axis=0)
+    extent = np.where(drawable, np.maximum(extent, np.nan_to_num(mid["radius_px"])), np.nan)
+    samples = BlurSamples(start, t_sub, sub["blob_uv"], sub["shape"], sub["warp_linear"], sub["warp_quadratic"],
+                          sub["radius_px"], sub["level_dn"] / count[frame_of][:, None])
+    return samples, drawable, extent
+
+
+def _plan_camera(k: int, rs: RenderScene, traj: WandTrajectory, clock: CameraClock, faults: dict) -> CameraPlan:
+    cam = rs.cameras[k]
+    mk = marker_images(cam, rs, _markers_at(traj, clock.time_s))
+    blur = None
+    drawable, extent = mk["drawable"], mk["radius_px"]
+    if rs.imaging.exposure_ms > 0:
+        blur, drawable, extent = _blur_samples(cam, rs, traj, clock.time_s, mk)
+    drawn = drawable & ~faults["occluded"]
+    inside, merged, near_other = separation(mk["blob_uv"], extent, drawn, faults["distractors"], faults["spurious"],
+                                            rs.imaging.psf_sigma_px, cam.width, cam.height)
+    observed = drawn & inside & ~merged & ~near_other & ~faults["dropped"][:, None]
     return CameraPlan(cam, mk["uv"], mk["blob_uv"], mk["shape"], mk["warp_linear"], mk["warp_quadratic"],
-                      mk["radius_px"], mk["level_dn"], drawn, observed, inside, merged, near_other, dropped, occluded,
-                      events, distractors, spurious)
+                      mk["radius_px"], extent, mk["level_dn"], drawn, observed, inside, merged, near_other,
+                      faults["dropped"], faults["occluded"], faults["events"], faults["distractors"],
+                      faults["spurious"], clock, blur)
 
 
 def plan_session(render_scene: RenderScene, n_frames: int | None, rng: np.random.Generator) -> SessionPlan:
-    """Draw the trajectory and every fault, and compute the ground truth.
+    """Draw the trajectory, every fault and the camera clocks, and compute the ground truth.
 
     Parameters
     ----------
     render_scene : RenderScene
     n_frames : int or None
-        Number of frames; ``None`` = ``render_scene.n_frames``.
+        Number of frames per camera; ``None`` = ``render_scene.n_frames``.
     rng : numpy.random.Generator
         The only source of randomness: the trajectory first, then each camera's faults in rig
-        order, then the noise key.
+        order, then the noise key, then the camera clocks (so synchronising the cameras changes
+        nothing else).
 
     Returns
     -------
@@ -328,12 +360,15 @@ def plan_session(render_scene: RenderScene, n_frames: int | None, rng: np.random
         raise ValueError(f"n_frames must be an integer >= 1, got {n_frames!r}")
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    sc = render_scene.scene
-    traj = wave_trajectory(sc.box_min_mm, sc.box_max_mm, sc.wand, int(n_frames), render_scene.fps, rng,
-                           render_scene.motion)
-    plans = tuple(_plan_camera(k, render_scene, traj.markers_mm, rng) for k in range(len(render_scene.cameras)))
+    rs, n = render_scene, int(n_frames)
+    sc = rs.scene
+    traj = wave_trajectory(sc.box_min_mm, sc.box_max_mm, sc.wand, n, rs.fps, rng, rs.motion)
+    faults = [_draw_faults(k, rs, n, rng) for k in range(len(rs.cameras))]
     noise_key = int(rng.integers(0, 2**63 - 1))
-    return SessionPlan(render_scene, traj, plans, noise_key)
+    clocks = draw_clocks(rs.sync, len(rs.cameras), n, rs.fps, rng)
+    plans = tuple(_plan_camera(k, rs, traj, clocks[k], faults[k]) for k in range(len(rs.cameras)))
+    origin = plan_origin(rs, [f["distractors"] for f in faults]) if rs.origin.n_frames else ()
+    return SessionPlan(rs, traj, plans, noise_key, origin)
 
 
 def static_layer(plan: SessionPlan, cam_index: int) -> np.ndarray:
@@ -379,7 +414,14 @@ def render_frame(plan: SessionPlan, cam_index: int, frame: int, static: np.ndarr
     im = plan.render_scene.imaging
     image = (static_layer(plan, cam_index) if static is None else static).copy()
     distorted = bool(np.any(cp.camera.intrinsics.dist))
+    b = cp.blur
     for m in np.flatnonzero(cp.drawn[frame]):
+        if b is not None:
+            sl = slice(b.start[frame], b.start[frame + 1])
+            warps = (b.warp_linear[sl, m], b.warp_quadratic[sl, m]) if distorted else None
+            add_streak(image, b.blob_uv[sl, m], b.radius_px[sl, m], b.level_dn[sl, m], im.psf_sigma_px,
+                       im.supersample, 0.0, b.shape[sl, m], warps)
+            continue
         warp = (cp.warp_linear[frame, m], cp.warp_quadratic[frame, m]) if distorted else None
         add_blob(image, cp.blob_uv[frame, m, 0], cp.blob_uv[frame, m, 1], cp.radius_px[frame, m],
                  cp.level_dn[frame, m], im.psf_sigma_px, im.supersample, shape=cp.shape[frame, m], warp=warp)
@@ -394,6 +436,36 @@ def iter_frames(plan: SessionPlan):
         static = static_layer(plan, k)
         for frame in np.flatnonzero(~cp.dropped).tolist():
             yield k, frame, render_frame(plan, k, frame, static)
+
+
+def render_origin_frame(plan: SessionPlan, cam_index: int, frame: int, static: np.ndarray | None = None) -> np.ndarray:
+    """The 8-bit frame ``frame`` of camera ``cam_index`` of the origin capture.
+
+    The triangle over the session's static layer (:func:`static_layer`, reused when given), with
+    noise from ``default_rng([noise_key, cam_index, frame, ORIGIN_NOISE_STREAM])``.
+
+    Returns
+    -------
+    (h, w) uint8
+    """
+    n = plan.render_scene.origin.n_frames
+    if not plan.origin or not 0 <= frame < n:
+        raise ValueError(f"origin frame must be in [0, {n}), got {frame}")
+    im = plan.render_scene.imaging
+    image = (static_layer(plan, cam_index) if static is None else static).copy()
+    draw_triangle(image, plan.origin[cam_index], im)
+    rng = None if im.noise_free else np.random.default_rng([plan.noise_key, cam_index, frame, ORIGIN_NOISE_STREAM])
+    return expose(image, im, rng)
+
+
+def iter_origin_frames(plan: SessionPlan):
+    """Yield ``(cam_index, frame, image)`` for every frame of the origin capture, camera by camera."""
+    if not plan.origin:
+        return
+    for k in range(len(plan.cameras)):
+        static = static_layer(plan, k)
+        for frame in range(plan.render_scene.origin.n_frames):
+            yield k, frame, render_origin_frame(plan, k, frame, static)
 
 
 def _ranges(mask: np.ndarray) -> list[list[int]]:
@@ -414,7 +486,12 @@ def faults_record(plan: SessionPlan) -> dict:
     camera rings: centre, radii, brightness, whose ring), ``spurious`` (one frame each),
     ``occlusions`` (marker, first and last frame), and per marker the frame ranges where it is
     ``outside`` the image (not drawn or its blob not whole), ``merged`` with another marker, or
-    ``near_other_blob`` (touching a distractor or spurious blob); ``n_observed`` per marker.
+    ``near_other_blob`` (touching a distractor or spurious blob); ``n_observed`` per marker; and
+    ``clock``: ``start_offset_frames``, ``start_time_s`` (= offset / fps), ``clock_rate_ppm``,
+    ``jitter_rms_ms`` and ``jitter_max_abs_ms`` (measured over its frames; every frame's time stamp
+    is in its ``timestamps.csv``, every frame's true time in ``ground_truth/camera_frames.csv``).
+    At the top: ``synchronised``, ``sync`` (the configuration), ``time_model`` (the formula of
+    :mod:`sample_renders.timing`) and ``exposure_ms`` (0: no motion blur).
     """
     cams = {}
     for cp in plan.cameras:
@@ -431,5 +508,13 @@ def faults_record(plan: SessionPlan) -> dict:
             "occlusions": [{"marker": MARKERS[m], "first_frame": a, "last_frame": b}
                            for m, a, b in cp.occlusion_events],
             "markers": per_marker,
+            "clock": {"start_offset_frames": int(cp.clock.offset_frames),
+                      "start_time_s": cp.clock.offset_frames / plan.render_scene.fps,
+                      "clock_rate_ppm": float(cp.clock.rate_ppm),
+                      "jitter_rms_ms": float(np.sqrt(np.mean(cp.clock.jitter_s**2)) * 1e3),
+                      "jitter_max_abs_ms": float(np.max(np.abs(cp.clock.jitter_s)) * 1e3)},
         }
-    return {"format": "wandcal-faults/1", "n_frames": plan.n_frames, "cameras": cams}
+    rs = plan.render_scene
+    return {"format": "wandcal-faults/1", "n_frames": plan.n_frames, "synchronised": plan.synchronised,
+            "sync": dataclasses.asdict(rs.sync), "time_model": TIME_MODEL, "exposure_ms": rs.imaging.exposure_ms,
+            "cameras": cams}

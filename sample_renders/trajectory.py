@@ -32,7 +32,7 @@ from calib.checks import check_array
 from calib.rotations import matrix_from_rotvec
 from sample_renders.fields import check_fields
 
-__all__ = ["MotionConfig", "WandTrajectory", "wave_trajectory"]
+__all__ = ["MotionConfig", "WandTrajectory", "WaveMotion", "wave_trajectory"]
 
 
 @dataclass(frozen=True)
@@ -89,8 +89,134 @@ class MotionConfig:
 
 
 @dataclass(frozen=True, eq=False)
+class WaveMotion:
+    """The wand's motion as a function of time: every random parameter of :func:`wave_trajectory`.
+
+    The centre is the closed form of the module docstring, defined at any time. The direction is
+    integrated from ``direction0`` at ``t = 0`` on knots ``t_i = i / fps`` (forwards for ``i > 0``,
+    backwards for ``i < 0``); between two knots the wand turns at the constant angular velocity
+    ``omega(t_i + 1 / (2 fps))``, so :meth:`direction_at` is continuous and the knot values do
+    not depend on which times are asked for.
+
+    Attributes
+    ----------
+    center0_mm, half_mm : (3,) float64
+        Box centre and half-size (mm).
+    spread : float
+        Drift gain before ``tanh``.
+    drift_hz, drift_phase : (K, 3) float64
+        Drift frequencies (Hz) and phases (rad).
+    swing_mm : float
+        RMS swing (mm); 0 for none.
+    swing_hz, swing_phase : (J, 3) float64
+        Swing frequencies (Hz) and phases (rad); J may be 0.
+    direction0 : (3,) float64
+        Unit A->C direction at ``t = 0``.
+    fast_hz, fast_phase, slow_hz, slow_phase : (4, 3), (4, 3), (2, 3), (2, 3) float64
+        The angular velocity's components (Hz, rad).
+    fast_rms_rad_s, slow_rms_rad_s : float
+        Their RMS (rad/s) before the split over three axes.
+    fps : float
+        Knot rate of the direction (Hz): the frame rate.
+    ab_mm, ac_mm : float
+        Marker spacing.
+    """
+
+    center0_mm: np.ndarray
+    half_mm: np.ndarray
+    spread: float
+    drift_hz: np.ndarray
+    drift_phase: np.ndarray
+    swing_mm: float
+    swing_hz: np.ndarray
+    swing_phase: np.ndarray
+    direction0: np.ndarray
+    fast_hz: np.ndarray
+    fast_phase: np.ndarray
+    slow_hz: np.ndarray
+    slow_phase: np.ndarray
+    fast_rms_rad_s: float
+    slow_rms_rad_s: float
+    fps: float
+    ab_mm: float
+    ac_mm: float
+
+    def center_at(self, times_s) -> np.ndarray:
+        """(n, 3) A->C midpoints (world, mm) at the (n,) times (s)."""
+        t = np.asarray(times_s, dtype=np.float64).reshape(-1)
+        arg = self.spread * _unit_sum_fixed(t, self.drift_hz, self.drift_phase)
+        if self.swing_hz.shape[0] and self.swing_mm > 0:
+            arg = arg + self.swing_mm * _unit_sum_fixed(t, self.swing_hz, self.swing_phase) / self.half_mm
+        return self.center0_mm + self.half_mm * np.tanh(arg)
+
+    def _omega(self, knots: np.ndarray) -> np.ndarray:
+        """(n, 3) angular velocity (rad/s) over the knot intervals starting at integer ``knots``."""
+        tm = knots / self.fps + 0.5 / self.fps
+        fast = _unit_sum_fixed(tm, self.fast_hz, self.fast_phase)
+        slow = _unit_sum_fixed(tm, self.slow_hz, self.slow_phase)
+        return (self.fast_rms_rad_s * fast + self.slow_rms_rad_s * slow) / np.sqrt(3.0)
+
+    def _knot_directions(self, i_lo: int, i_hi: int) -> tuple[np.ndarray, np.ndarray]:
+        """Directions at knots ``i_lo..i_hi`` (``i_lo <= 0 <= i_hi``) and the angular velocity after each."""
+        knots = np.arange(i_lo, i_hi + 1)
+        omega = self._omega(knots.astype(np.float64))
+        out = np.empty((knots.size, 3))
+        zero = -i_lo
+        d = self.direction0.copy()
+        for i in range(zero, knots.size):
+            out[i] = d
+            d = matrix_from_rotvec(omega[i] / self.fps) @ d
+            d /= np.linalg.norm(d)
+        d = self.direction0.copy()
+        for i in range(zero - 1, -1, -1):
+            d = matrix_from_rotvec(-omega[i] / self.fps) @ d
+            d /= np.linalg.norm(d)
+            out[i] = d
+        return out, omega
+
+    def direction_at(self, times_s) -> np.ndarray:
+        """(n, 3) unit A->C directions at the (n,) times (s); exactly the knot value at ``i / fps``."""
+        t = np.asarray(times_s, dtype=np.float64).reshape(-1)
+        if not t.size:
+            return np.zeros((0, 3))
+        if not np.all(np.isfinite(t)):
+            raise ValueError("times_s must be finite")
+        s = t * self.fps
+        near = np.round(s)
+        on_knot = np.abs(s - near) < 1e-9
+        idx = np.where(on_knot, near, np.floor(s)).astype(np.int64)
+        i_lo, i_hi = min(int(idx.min()), 0), max(int(idx.max()), 0)
+        knots, omega = self._knot_directions(i_lo, i_hi)
+        d = knots[idx - i_lo]
+        rv = omega[idx - i_lo] * np.where(on_knot, 0.0, t - idx / self.fps)[:, None]
+        return np.where(on_knot[:, None], d, _normalized(_rotate(d, rv)))
+
+    def markers_at(self, times_s) -> np.ndarray:
+        """(n, 3, 3) world A, B, C (mm) at the (n,) times (s)."""
+        center, direction = self.center_at(times_s), self.direction_at(times_s)
+        return _wand_points(center, direction, self.ab_mm, self.ac_mm)
+
+
+def _rotate(v: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    """Rotate the (n, 3) vectors by the (n, 3) rotation vectors (Rodrigues)."""
+    theta = np.linalg.norm(rotvec, axis=1, keepdims=True)
+    k = rotvec / np.where(theta > 0, theta, 1.0)
+    c, s = np.cos(theta), np.sin(theta)
+    return v * c + np.cross(k, v) * s + k * np.sum(k * v, axis=1, keepdims=True) * (1.0 - c)
+
+
+def _normalized(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _wand_points(center: np.ndarray, direction: np.ndarray, ab_mm: float, ac_mm: float) -> np.ndarray:
+    a = center - 0.5 * ac_mm * direction
+    return np.stack([a, a + ab_mm * direction, a + ac_mm * direction], axis=1)
+
+
+@dataclass(frozen=True, eq=False)
 class WandTrajectory:
-    """The wand at every frame.
+    """The wand at every frame of the session clock, and the continuous motion behind it.
 
     Attributes
     ----------
@@ -102,12 +228,15 @@ class WandTrajectory:
         Unit vector from A to C.
     markers_mm : (n, 3, 3) float64
         World A, B, C (mm).
+    motion : WaveMotion, optional
+        The motion at any time (:meth:`markers_at`); ``None`` for a trajectory given by samples only.
     """
 
     times_s: np.ndarray
     center_mm: np.ndarray
     direction: np.ndarray
     markers_mm: np.ndarray
+    motion: WaveMotion | None = None
 
     def __post_init__(self):
         n = np.asarray(self.times_s).shape[0]
@@ -116,10 +245,25 @@ class WandTrajectory:
             arr = np.array(check_array(getattr(self, name), shape, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        if self.motion is not None and not isinstance(self.motion, WaveMotion):
+            raise ValueError(f"motion must be a WaveMotion or None, got {type(self.motion).__name__}")
 
     @property
     def n_frames(self) -> int:
         return self.times_s.shape[0]
+
+    def markers_at(self, times_s) -> np.ndarray:
+        """(n, 3, 3) world A, B, C (mm) at any (n,) times (s), before, during or after the session.
+
+        Raises
+        ------
+        ValueError
+            If the trajectory has no continuous motion, or a time is not finite.
+        """
+        if self.motion is None:
+            raise ValueError("this WandTrajectory holds samples only (motion is None): it cannot be evaluated "
+                             "between frames")
+        return self.motion.markers_at(times_s)
 
 
 def _sinusoid_sum(t: np.ndarray, freqs_hz: np.ndarray, amps: np.ndarray, phases: np.ndarray) -> np.ndarray:
@@ -128,29 +272,13 @@ def _sinusoid_sum(t: np.ndarray, freqs_hz: np.ndarray, amps: np.ndarray, phases:
     return np.einsum("nkd,kd->nd", np.sin(arg), amps)
 
 
-def _unit_sum(t: np.ndarray, freqs_hz: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(n, d) sums of equal-amplitude sinusoids with random phases, unit standard deviation."""
-    phases = rng.uniform(0.0, 2.0 * np.pi, freqs_hz.shape)
+def _unit_sum_fixed(t: np.ndarray, freqs_hz: np.ndarray, phases: np.ndarray) -> np.ndarray:
+    """(n, d) sum of equal-amplitude sinusoids normalised to unit standard deviation."""
     return _sinusoid_sum(t, freqs_hz, np.ones(freqs_hz.shape), phases) / np.sqrt(0.5 * freqs_hz.shape[0])
 
 
-def _directions(t: np.ndarray, fps: float, duration_s: float, config: MotionConfig,
-                rng: np.random.Generator) -> np.ndarray:
-    """(n, 3) unit directions turned by a smooth random angular velocity."""
-    d0 = rng.normal(size=3)
-    d0 /= np.linalg.norm(d0)
-    # evaluated at the middle of each frame interval; each axis carries 1/sqrt(3) of the RMS
-    tm = t + 0.5 / fps
-    fast = _unit_sum(tm, rng.uniform(*config.angular_hz, (4, 3)), rng)
-    slow = _unit_sum(tm, rng.uniform(*config.drift_cycles, (2, 3)) / duration_s, rng)
-    omega = (config.angular_rms_rad_s * fast + config.turn_rms_rad_s * slow) / np.sqrt(3.0)
-    out = np.empty((t.shape[0], 3))
-    d = d0
-    for i in range(t.shape[0]):
-        out[i] = d
-        d = matrix_from_rotvec(omega[i] / fps) @ d
-        d /= np.linalg.norm(d)
-    return out
+def _phases(rng: np.random.Generator, shape) -> np.ndarray:
+    return rng.uniform(0.0, 2.0 * np.pi, shape)
 
 
 def wave_trajectory(box_min_mm, box_max_mm, wand: Wand, n_frames: int, fps: float, rng: np.random.Generator,
@@ -164,7 +292,8 @@ def wave_trajectory(box_min_mm, box_max_mm, wand: Wand, n_frames: int, fps: floa
     wand : Wand
         Marker spacing.
     n_frames : int
-        Number of frames (>= 1); frame ``i`` is at ``t = i / fps``.
+        Number of frames (>= 1); frame ``i`` is at ``t = i / fps``. The motion itself
+        (:attr:`WandTrajectory.motion`) is defined at any time, before and after them too.
     fps : float
         Frame rate (Hz, > 0).
     rng : numpy.random.Generator
@@ -196,19 +325,27 @@ def wave_trajectory(box_min_mm, box_max_mm, wand: Wand, n_frames: int, fps: floa
         raise ValueError(f"wand must be a Wand, got {type(wand).__name__}")
     if not isinstance(config, MotionConfig):
         raise ValueError(f"config must be a MotionConfig, got {type(config).__name__}")
-    t = np.arange(int(n_frames)) / fps
     duration = max(int(n_frames), 2) / fps
     half = 0.5 * (hi - lo)
     drift_hz = rng.uniform(*config.drift_cycles, (config.n_drift, 3)) / duration
     # RMS speed of h * spread * s along each axis where tanh is linear
     speed = half * config.spread * 2.0 * np.pi * np.sqrt(np.mean(drift_hz**2, axis=0))
     drift_hz = drift_hz * np.minimum(1.0, config.drift_speed_mm_s / speed)
-    arg = config.spread * _unit_sum(t, drift_hz, rng)
+    drift_phase = _phases(rng, drift_hz.shape)
+    swing_hz, swing_phase = np.zeros((0, 3)), np.zeros((0, 3))
     if config.n_wave and config.wave_mm > 0:
-        swing_mm = config.wave_mm * _unit_sum(t, rng.uniform(*config.wave_hz, (config.n_wave, 3)), rng)
-        arg = arg + swing_mm / half
-    center = 0.5 * (lo + hi) + half * np.tanh(arg)
-    direction = _directions(t, fps, duration, config, rng)
-    a = center - 0.5 * wand.ac_mm * direction
-    markers = np.stack([a, a + wand.ab_mm * direction, a + wand.ac_mm * direction], axis=1)
-    return WandTrajectory(t, center, direction, markers)
+        swing_hz = rng.uniform(*config.wave_hz, (config.n_wave, 3))
+        swing_phase = _phases(rng, swing_hz.shape)
+    d0 = rng.normal(size=3)
+    d0 /= np.linalg.norm(d0)
+    fast_hz = rng.uniform(*config.angular_hz, (4, 3))
+    fast_phase = _phases(rng, fast_hz.shape)
+    slow_hz = rng.uniform(*config.drift_cycles, (2, 3)) / duration
+    slow_phase = _phases(rng, slow_hz.shape)
+    motion = WaveMotion(0.5 * (lo + hi), half, config.spread, drift_hz, drift_phase, config.wave_mm, swing_hz,
+                        swing_phase, d0, fast_hz, fast_phase, slow_hz, slow_phase, config.angular_rms_rad_s,
+                        config.turn_rms_rad_s, fps, wand.ab_mm, wand.ac_mm)
+    t = np.arange(int(n_frames)) / fps
+    center = motion.center_at(t)
+    direction = motion.direction_at(t)
+    return WandTrajectory(t, center, direction, _wand_points(center, direction, wand.ab_mm, wand.ac_mm), motion)

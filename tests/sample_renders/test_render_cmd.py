@@ -27,19 +27,23 @@ def small(tmp_path_factory):
 
 def test_layout_is_the_design_frames_folder(small):
     """DIR/<camera>/<frame>.png (8-bit grey, 640x480, zero-padded frame numbers) for every camera
-    and frame not dropped, and ground_truth/ with rig.json, observations.csv, trajectory.csv,
-    faults.json, cameras.json and a complete render_config.json."""
+    and frame not dropped, with DIR/<camera>/timestamps.csv; DIR/origin/<camera>/ with the origin
+    capture's 10 frames; and ground_truth/ with rig.json, observations.csv, trajectory.csv,
+    camera_frames.csv, origin.json, faults.json, cameras.json and a complete render_config.json."""
     out, report, _ = small
     gt = out / "ground_truth"
-    assert sorted(p.name for p in gt.iterdir()) == ["cameras.json", "faults.json", "observations.csv",
-                                                    "render_config.json", "rig.json", "trajectory.csv"]
+    assert sorted(p.name for p in gt.iterdir()) == ["camera_frames.csv", "cameras.json", "faults.json",
+                                                    "observations.csv", "origin.json", "render_config.json",
+                                                    "rig.json", "trajectory.csv"]
     rig, _ = read_rig_json(gt / "rig.json")
     assert rig.names == ["cam0", "cam1", "cam2", "cam3"] and rig.world_frame == "origin"
-    assert sorted(p.name for p in out.iterdir()) == rig.names + ["ground_truth"]
+    assert sorted(p.name for p in out.iterdir()) == rig.names + ["ground_truth", "origin"]
+    assert sorted(p.name for p in (out / "origin").iterdir()) == rig.names
     faults = read_json(gt / "faults.json")
     for name in rig.names:
         expected = [frame_file_name(f, 6) for f in range(6) if f not in faults["cameras"][name]["dropped_frames"]]
-        assert sorted(p.name for p in (out / name).iterdir()) == expected
+        assert sorted(p.name for p in (out / name).iterdir()) == expected + ["timestamps.csv"]
+        assert sorted(p.name for p in (out / "origin" / name).iterdir()) == [frame_file_name(f, 10) for f in range(10)]
         image = cv2.imread(str(out / name / expected[0]), cv2.IMREAD_UNCHANGED)
         assert image.dtype == np.uint8 and image.shape == (480, 640)
     assert frame_file_name(123, 300) == "000123.png" and frame_file_name(5, 2_000_000) == "0000005.png"
@@ -52,7 +56,9 @@ def test_layout_is_the_design_frames_folder(small):
 
 def test_progress_callback_counts_every_image(small):
     _, report, calls = small
-    assert calls == [(i + 1, report["n_images"]) for i in range(report["n_images"])]
+    total = report["n_images"] + report["n_origin_images"]
+    assert report["n_origin_images"] == 4 * 10
+    assert calls == [(i + 1, total) for i in range(total)]
 
 
 def test_same_seed_same_bytes_other_seed_other_frames(small, tmp_path):
@@ -77,8 +83,9 @@ def test_rerender_replaces_a_previous_render(tmp_path):
     run_render("ci-small", out, seed=1, n_frames=8, progress=False)
     (out / "notes.txt").write_text("mine")
     run_render("ci-small", out, seed=1, n_frames=3, progress=False)
-    frames = sorted(p.name for p in (out / "cam0").iterdir())
+    frames = sorted(p.name for p in (out / "cam0").iterdir() if p.suffix == ".png")
     assert frames and all(name in ("000000.png", "000001.png", "000002.png") for name in frames)
+    assert (out / "cam0" / "timestamps.csv").read_text().count("\n") == len(frames) + 1
     assert (out / "notes.txt").read_text() == "mine"
 
 

@@ -88,7 +88,7 @@ def test_faults_json_records_every_fault_of_the_plan(faulty_render):
     assert faults == expected
     n_dropped = 0
     for name, fc in faults["cameras"].items():
-        files = sorted(p.name for p in (out / name).iterdir())
+        files = sorted(p.name for p in (out / name).glob("*.png"))
         kept = [f for f in range(20) if f not in fc["dropped_frames"]]
         assert files == [frame_file_name(f, 20) for f in kept], name
         n_dropped += len(fc["dropped_frames"])
