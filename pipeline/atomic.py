@@ -14,12 +14,56 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_open", "write_text_atomic", "write_json_atomic"]
+__all__ = ["atomic_path", "atomic_open", "write_bytes_atomic", "write_text_atomic", "write_json_atomic"]
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """A temporary path whose file replaces ``path`` only if the ``with`` block succeeds.
+
+    For writers that want a file name rather than a file object (e.g. a recording's ``save``).
+
+    Parameters
+    ----------
+    path : str or Path
+        Target file; its folder must exist.
+
+    Yields
+    ------
+    Path
+        An empty file in the target's folder (named ``.<name>.*.tmp``) to write to.
+
+    Notes
+    -----
+    On success the temporary file is fsync'ed and renamed over ``path`` (atomic on POSIX and
+    Windows), then the folder is fsync'ed where the platform allows. On any exception the
+    temporary file is removed, ``path`` keeps its previous content (or stays absent) and the
+    exception propagates. The new file keeps the previous file's permissions, else ``0o644``.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        mode = (path.stat().st_mode & 0o7777) if path.exists() else 0o644
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_folder(path.parent)
 
 
 @contextlib.contextmanager
 def atomic_open(path, *, encoding: str = "utf-8", newline: str | None = None):
-    """Open a text file whose content replaces ``path`` only if the ``with`` block succeeds.
+    """Open a text file whose content replaces ``path`` only if the ``with`` block succeeds
+    (:func:`atomic_path`).
 
     Parameters
     ----------
@@ -31,30 +75,17 @@ def atomic_open(path, *, encoding: str = "utf-8", newline: str | None = None):
     Yields
     ------
     file
-        A writable text file in the target's folder (named ``.<name>.*.tmp``).
-
-    Notes
-    -----
-    On success the temporary file is flushed, fsync'ed and renamed over ``path`` (atomic on POSIX
-    and Windows), then the folder is fsync'ed where the platform allows. On any exception the
-    temporary file is removed, ``path`` keeps its previous content (or stays absent) and the
-    exception propagates. The new file keeps the previous file's permissions, else ``0o644``.
+        A writable text file in the target's folder.
     """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding=encoding, newline=newline) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        mode = (path.stat().st_mode & 0o7777) if path.exists() else 0o644
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_folder(path.parent)
+    with atomic_path(path) as tmp, open(tmp, "w", encoding=encoding, newline=newline) as f:
+        yield f
+        f.flush()
+
+
+def write_bytes_atomic(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def _fsync_folder(folder: Path) -> None:

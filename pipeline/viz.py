@@ -1,0 +1,579 @@
+"""Rerun recordings of a calibration, coverage heat-maps, and the viewer launcher.
+
+The one module of wandcal that imports rerun, and only inside functions: ``calib``,
+``detectors``, ``pipeline.calibrate`` and ``pipeline.cli`` import without it.
+
+Entity paths of :func:`write_calibration_recording` (3-D in mm, in the rig's world frame; camera
+frames are RDF: x right, y down, z forward; pixels are OpenCV ``(u, v)``)::
+
+    world                                 ViewCoordinates of the world frame (static)
+    world/axes                            world x, y, z as red, green, blue arrows (static)
+    world/origin                          the origin triangle, when given (static)
+    world/<cam>                           Transform3D, camera to world (``cam2world``; static)
+    world/<cam>/image                     Pinhole K, width, height, RDF (static)
+    world/<cam>/image/coverage            coverage heat-map, PNG (static)
+    world/<cam>/image/observed            A, B, C as seen, fixed colours          [frame]
+    world/<cam>/image/reprojected         the triangulated wand reprojected       [frame]
+    world/<cam>/image/residual            reprojected - observed, x residual_scale [frame]
+    world/<cam>/image/rejected            views the bundle adjustment dropped     [frame]
+    world/wand                            A-B-C line strip coloured by residual   [frame]
+    world/wand/markers                    A, B, C points, fixed colours           [frame]
+    world/volume                          every triangulated marker (static point cloud)
+    world/volume/box                      their bounding box (static)
+    left_out/<cam>/coverage, observed     cameras of cameras.json left out of the rig
+    plots/bundle_cost                     bundle-adjustment cost                  [iteration]
+    plots/reproj_px/<cam>                 per-sample RMS marker error of a camera [frame]
+    plots/wand_length/ac_mm, nominal_mm   reconstructed and nominal |AC|          [frame]
+    view_graph                            GraphNodes/GraphEdges: cameras, shared-frame counts
+    view_graph/table                      the same as a markdown table
+    summary                               markdown: per-camera RMS, wand score, conventions
+
+Bulk data go through ``send_columns``; the default blueprint is saved with the recording. The
+coverage heat-maps live in :mod:`pipeline.viz_coverage` (no rerun there) and are re-exported here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from calib.camera import Rig, Wand
+from calib.observations import MARKERS, WandObservations
+from pipeline.atomic import atomic_path
+from pipeline.viz_coverage import camera_sizes, coverage_counts, coverage_png, write_coverage_images
+
+__all__ = ["MARKER_COLORS", "write_calibration_recording", "write_coverage_images", "coverage_counts",
+           "coverage_png", "run_view", "viewer_command"]
+
+log = logging.getLogger(__name__)
+
+MARKER_COLORS = np.array([[230, 57, 70, 255], [255, 183, 3, 255], [58, 134, 255, 255]], dtype=np.uint8)
+"""RGBA of markers A (red), B (amber) and C (blue), everywhere."""
+REPROJECTED_COLOR = (255, 255, 255, 255)
+RESIDUAL_COLOR = (255, 0, 255, 255)
+REJECTED_COLOR = (130, 130, 130, 255)
+VOLUME_COLOR = (160, 160, 160, 90)
+REFERENCE_COLOR = (255, 200, 0, 255)
+CAMERA_COLOR = (58, 134, 255, 255)
+LEFT_OUT_COLOR = (130, 130, 130, 255)
+PATH_EDGE_COLOR = (255, 120, 0, 255)
+OTHER_EDGE_COLOR = (150, 150, 150, 255)
+MAX_VOLUME_POINTS = 30000
+RESERVED_NAMES = ("axes", "origin", "wand", "volume")
+
+
+# --------------------------------------------------------------------------- helpers (no rerun)
+
+def _ramp(values, vmax: float) -> np.ndarray:
+    """(n, 4) uint8 RGBA: green at 0, yellow at ``vmax / 2``, red at ``vmax`` and above; NaN grey."""
+    v = np.asarray(values, dtype=np.float64)
+    x = np.clip(v / vmax, 0.0, 1.0) if vmax > 0 else np.zeros_like(v)
+    red = np.clip(2.0 * x, 0.0, 1.0)
+    green = np.clip(2.0 * (1.0 - x), 0.0, 1.0)
+    out = np.stack([255 * red, 220 * green, np.full_like(x, 40.0), np.full_like(x, 255.0)], axis=-1)
+    out[~np.isfinite(v)] = REJECTED_COLOR
+    return np.round(out).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------- what the recording shows
+
+def _rejected_mask(obs: WandObservations, rejected) -> np.ndarray:
+    """(n_cams, n_samples) bool: views listed in ``rejected`` (dicts with ``camera``, ``frame``)."""
+    mask = np.zeros((obs.n_cams, obs.n_samples), dtype=bool)
+    index = {int(f): i for i, f in enumerate(obs.frames)}
+    for r in rejected:
+        if r.get("camera") in obs.camera_names and int(r["frame"]) in index:
+            mask[obs.index(r["camera"]), index[int(r["frame"])]] = True
+    return mask
+
+
+def _geometry(obs: WandObservations, rig: Rig, result, rejected) -> dict:
+    """Wand points, reprojections and residuals of ``rig`` on ``obs`` (rejected views masked)."""
+    from calib.evaluate import triangulate_samples
+    from calib.projection import project
+
+    rej = _rejected_mask(obs, rejected)
+    order = [obs.index(c.name) for c in rig.cameras]
+    seen = obs.seen()
+    points = getattr(result, "wand_points", None)
+    if points is None or np.shape(points) != (obs.n_samples, 3, 3):
+        uv = np.where(rej[:, :, None, None], np.nan, obs.uv)
+        points = triangulate_samples(rig, WandObservations(obs.camera_names, obs.frames, uv))
+    points = np.asarray(points, dtype=np.float64)
+    used = np.all(np.isfinite(points), axis=(1, 2))
+    n = obs.n_samples
+    reproj = np.full((len(order), n, 3, 2), np.nan)
+    err = np.full((len(order), n, 3), np.nan)
+    for j, (k, cam) in enumerate(zip(order, rig.cameras)):
+        valid = seen[k] & used & ~rej[k]
+        if valid.any():
+            reproj[j, valid], _ = project(points[valid], cam)
+            err[j, valid] = np.linalg.norm(reproj[j, valid] - obs.uv[k, valid], axis=-1)
+    with np.errstate(invalid="ignore"), _quiet():
+        sample_rms = np.sqrt(np.nanmean(err.transpose(1, 0, 2).reshape(n, -1) ** 2, axis=1))
+        view_rms = np.sqrt(np.nanmean(err ** 2, axis=2))
+    ac = np.linalg.norm(points[:, 2] - points[:, 0], axis=1)
+    return {"points": points, "used": used, "order": order, "reproj": reproj, "sample_rms_px": sample_rms,
+            "view_rms_px": view_rms, "ac_mm": ac, "rejected": rej, "seen": seen}
+
+
+@contextlib.contextmanager
+def _quiet():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
+
+
+def _evenly(index: np.ndarray, n_max: int) -> np.ndarray:
+    """At most ``n_max`` entries of ``index``, evenly spread, first and last included."""
+    if index.size <= n_max:
+        return index
+    return index[np.unique(np.round(np.linspace(0, index.size - 1, n_max)).astype(np.int64))]
+
+
+def _scene_scale_mm(rig: Rig, points: np.ndarray) -> float:
+    """Median camera-to-volume distance (mm); the frustum and axis sizes follow it."""
+    centers = np.array([c.pose.center for c in rig.cameras])
+    finite = points[np.all(np.isfinite(points), axis=(1, 2))].reshape(-1, 3)
+    if finite.size:
+        d = np.linalg.norm(centers - finite.mean(axis=0), axis=1)
+    else:
+        d = np.linalg.norm(centers - centers.mean(axis=0), axis=1)
+    scale = float(np.median(d)) if d.size else 0.0
+    return scale if np.isfinite(scale) and scale > 0 else 1000.0
+
+
+def _entity(*parts: str) -> str:
+    import rerun as rr
+
+    return "/".join(rr.escape_entity_path_part(p) for p in parts)
+
+
+# --------------------------------------------------------------------------- logging
+
+class _Log:
+    """A recording stream and the entities sent through it (for the returned summary)."""
+
+    def __init__(self, rec, frames: np.ndarray):
+        self.rec, self.frames, self.entities = rec, frames, set()
+
+    def static(self, path: str, *archetypes) -> None:
+        for a in archetypes:
+            self.rec.log(path, a, static=True)
+        self.entities.add(path)
+
+    def columns(self, path: str, timeline: str, times, columns) -> None:
+        import rerun as rr
+
+        self.rec.send_columns(path, indexes=[rr.TimeColumn(timeline, sequence=np.asarray(times, np.int64))],
+                              columns=columns)
+        self.entities.add(path)
+
+
+def _log_world(lg: _Log, rig: Rig, scale_mm: float, axis_mm, origin_triangle) -> None:
+    import rerun as rr
+
+    xyz = rr.ViewCoordinates.RDF if rig.world_frame.startswith("camera:") else rr.ViewCoordinates.RIGHT_HAND_Z_UP
+    lg.static("world", xyz)
+    length = 0.2 * scale_mm if axis_mm is None else float(axis_mm)
+    lg.static("world/axes", rr.Arrows3D(vectors=length * np.eye(3), origins=np.zeros((3, 3)),
+                                        colors=[(255, 0, 0), (0, 255, 0), (0, 0, 255)], labels=["x", "y", "z"]))
+    if origin_triangle is not None:
+        tri = np.asarray(origin_triangle, dtype=np.float64)
+        if tri.shape != (3, 3) or not np.all(np.isfinite(tri)):
+            raise ValueError(f"origin_triangle must be three finite 3-D points (3, 3) in mm, got shape {tri.shape}")
+        lg.static("world/origin", rr.LineStrips3D([np.vstack([tri, tri[:1]])], colors=[(255, 255, 255)]),
+                  rr.Points3D(tri, colors=MARKER_COLORS, labels=list(MARKERS)))
+
+
+def _log_cameras(lg: _Log, rig: Rig, frustum_mm: float, coverage: dict) -> None:
+    import rerun as rr
+
+    for cam in rig.cameras:
+        base = _entity("world", cam.name)
+        cam2world = cam.pose.inverse()  # X_world = R^T X_cam - R^T t
+        lg.static(base, rr.Transform3D(translation=cam2world.t, mat3x3=cam2world.R))
+        lg.static(f"{base}/image", rr.Pinhole(image_from_camera=cam.intrinsics.K, width=cam.width, height=cam.height,
+                                              camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=frustum_mm))
+        lg.static(f"{base}/image/coverage", rr.EncodedImage(contents=coverage[cam.name], media_type="image/png",
+                                                            opacity=0.45, draw_order=-10.0))
+
+
+def _points2d(lg: _Log, path: str, frames, uv: np.ndarray, colors, radius_px: float) -> None:
+    """``uv`` (n, 3, 2) as one row of three points per frame; ``radius_px`` < 0 is in UI points."""
+    import rerun as rr
+
+    n = uv.shape[0]
+    if n == 0:
+        return
+    colors = np.broadcast_to(np.asarray(colors, np.uint8).reshape(-1, 4), (3, 4))
+    cols = rr.Points2D.columns(positions=uv.reshape(-1, 2), colors=np.tile(colors, (n, 1)),
+                               radii=np.full(3 * n, radius_px, np.float32)).partition(np.full(n, 3))
+    lg.columns(path, "frame", frames, cols)
+
+
+def _log_images(lg: _Log, obs: WandObservations, rig: Rig, geo: dict, max_2d: int, residual_scale: float) -> dict:
+    """The 2-D layers of every rig camera; returns ``{camera: n samples drawn}``."""
+    import rerun as rr
+
+    frames, drawn = lg.frames, {}
+    for j, (k, cam) in enumerate(zip(geo["order"], rig.cameras)):
+        base = _entity("world", cam.name, "image")
+        picked = _evenly(np.flatnonzero(geo["seen"][k]), max_2d)
+        drawn[cam.name] = int(picked.size)
+        _points2d(lg, f"{base}/observed", frames[picked], obs.uv[k, picked], MARKER_COLORS, -3.0)
+        good = picked[np.all(np.isfinite(geo["reproj"][j, picked]), axis=(1, 2))]
+        _points2d(lg, f"{base}/reprojected", frames[good], geo["reproj"][j, good], REPROJECTED_COLOR, -1.5)
+        if good.size:
+            vec = residual_scale * (geo["reproj"][j, good] - obs.uv[k, good])
+            cols = rr.Arrows2D.columns(origins=obs.uv[k, good].reshape(-1, 2), vectors=vec.reshape(-1, 2),
+                                       colors=np.tile(RESIDUAL_COLOR, (3 * good.size, 1)).astype(np.uint8),
+                                       radii=np.full(3 * good.size, -0.75, np.float32)).partition(np.full(good.size, 3))
+            lg.columns(f"{base}/residual", "frame", frames[good], cols)
+        rejected = _evenly(np.flatnonzero(geo["rejected"][k] & geo["seen"][k]), max_2d)
+        _points2d(lg, f"{base}/rejected", frames[rejected], obs.uv[k, rejected], REJECTED_COLOR, -5.0)
+    return drawn
+
+
+def _log_left_out(lg: _Log, obs: WandObservations, left_out, coverage: dict, max_2d: int) -> None:
+    """Coverage and observed markers of cameras that are not in the rig (a 2-D space each)."""
+    import rerun as rr
+
+    seen = obs.seen()
+    for name in left_out:
+        base = _entity("left_out", name)
+        lg.static(f"{base}/coverage", rr.EncodedImage(contents=coverage[name], media_type="image/png", opacity=0.45,
+                                                      draw_order=-10.0))
+        k = obs.index(name)
+        picked = _evenly(np.flatnonzero(seen[k]), max_2d)
+        _points2d(lg, f"{base}/observed", lg.frames[picked], obs.uv[k, picked], MARKER_COLORS, -3.0)
+
+
+def _log_wand(lg: _Log, geo: dict, wand: Wand, residual_max_px) -> int:
+    import rerun as rr
+
+    used = np.flatnonzero(geo["used"])
+    if used.size == 0:
+        return 0
+    pts, rms = geo["points"][used], geo["sample_rms_px"][used]
+    finite = rms[np.isfinite(rms)]
+    vmax = residual_max_px if residual_max_px is not None else (
+        float(np.percentile(finite, 99)) if finite.size else 1.0)
+    t = lg.frames[used]
+    lg.columns("world/wand", "frame", t, rr.LineStrips3D.columns(strips=pts, colors=_ramp(rms, max(vmax, 1e-9)),
+                                                                 radii=np.full(used.size, 3.0, np.float32)))
+    lg.columns("world/wand/markers", "frame", t,
+               rr.Points3D.columns(positions=pts.reshape(-1, 3), colors=np.tile(MARKER_COLORS, (used.size, 1)),
+                                   radii=np.full(3 * used.size, 6.0, np.float32)).partition(np.full(used.size, 3)))
+    cloud = pts.reshape(-1, 3)
+    cloud = cloud[:: max(1, -(-cloud.shape[0] // MAX_VOLUME_POINTS))]
+    lo, hi = pts.reshape(-1, 3).min(axis=0), pts.reshape(-1, 3).max(axis=0)
+    lg.static("world/volume", rr.Points3D(cloud, colors=[VOLUME_COLOR], radii=2.0))
+    lg.static("world/volume/box", rr.Boxes3D(mins=[lo], sizes=[hi - lo], colors=[(200, 200, 200)],
+                                             labels=[f"{(hi - lo)[0]:.0f} x {(hi - lo)[1]:.0f} x "
+                                                     f"{(hi - lo)[2]:.0f} mm"]))
+    lg.columns("plots/wand_length/ac_mm", "frame", t, rr.Scalars.columns(scalars=geo["ac_mm"][used]))
+    lg.static("plots/wand_length/ac_mm", rr.SeriesPoints(names="|AC| reconstructed (mm)", marker_sizes=2.0))
+    ends = lg.frames[[used[0], used[-1]]]
+    lg.columns("plots/wand_length/nominal_mm", "frame", ends, rr.Scalars.columns(scalars=[wand.ac_mm, wand.ac_mm]))
+    lg.static("plots/wand_length/nominal_mm", rr.SeriesLines(names="|AC| nominal (mm)"))
+    return int(used.size)
+
+
+def _log_series(lg: _Log, rig: Rig, geo: dict, costs) -> int:
+    import rerun as rr
+
+    for j, cam in enumerate(rig.cameras):
+        rms = geo["view_rms_px"][j]
+        ok = np.flatnonzero(np.isfinite(rms))
+        if ok.size:
+            path = _entity("plots", "reproj_px", cam.name)
+            lg.columns(path, "frame", lg.frames[ok], rr.Scalars.columns(scalars=rms[ok]))
+            lg.static(path, rr.SeriesPoints(names=f"{cam.name} RMS of A, B, C (px)", marker_sizes=2.0))
+    costs = np.asarray(costs, dtype=np.float64)
+    if costs.size:
+        lg.columns("plots/bundle_cost", "iteration", np.arange(costs.size), rr.Scalars.columns(scalars=costs))
+        lg.static("plots/bundle_cost", rr.SeriesLines(names="bundle cost"))
+    return int(costs.size)
+
+
+def _log_graph(lg: _Log, names, report: dict, rig: Rig) -> int:
+    """Cameras as nodes, one small node per edge carrying its shared-frame count."""
+    import rerun as rr
+
+    graph = report.get("graph", {})
+    edges = [(e["cameras"][0], e["cameras"][1], int(e["n_shared"])) for e in graph.get("edges", [])]
+    on_path = set()
+    for path in graph.get("paths", {}).values():
+        on_path.update(frozenset(p) for p in zip(path[:-1], path[1:]))
+    reference = report.get("reference")
+    centers = {c.name: c.pose.center for c in rig.cameras}
+    plane = [0, 2] if rig.world_frame.startswith("camera:") else [0, 1]  # seen from above
+    placed = np.array([centers[n][plane] for n in centers]) if centers else np.zeros((0, 2))
+    spread = float(np.ptp(placed, axis=0).max()) if placed.shape[0] > 1 else 1.0
+    pos = {n: 400.0 * centers[n][plane] / max(spread, 1e-9) for n in centers}
+    for i, n in enumerate(n for n in names if n not in pos):  # left out: a row below
+        pos[n] = np.array([100.0 * i, 500.0])
+    cams = list(names)
+    ids, labels, colors, xy = [], [], [], []
+    for n in cams:
+        ids.append(n)
+        labels.append(n + (" (reference)" if n == reference else ""))
+        colors.append(REFERENCE_COLOR if n == reference else CAMERA_COLOR if n in centers else LEFT_OUT_COLOR)
+        xy.append(pos.get(n, np.zeros(2)))
+    links = []
+    for a, b, count in edges:
+        mid = f"{a}|{b}"
+        ids.append(mid)
+        labels.append(f"{count}")
+        colors.append(PATH_EDGE_COLOR if frozenset((a, b)) in on_path else OTHER_EDGE_COLOR)
+        xy.append(0.5 * (pos.get(a, np.zeros(2)) + pos.get(b, np.zeros(2))))
+        links += [(a, mid), (mid, b)]
+    radii = [12.0 if i < len(cams) else 5.0 for i in range(len(ids))]
+    lg.static("view_graph", rr.GraphNodes(ids, labels=labels, colors=colors, positions=np.array(xy), radii=radii,
+                                          show_labels=True))
+    if links:
+        lg.static("view_graph", rr.GraphEdges(links, graph_type="undirected"))
+    rows = ["| camera | camera | shared frames | on a chosen path |", "|---|---|---:|:---:|"]
+    rows += [f"| {a} | {b} | {n} | {'yes' if frozenset((a, b)) in on_path else ''} |" for a, b, n in edges]
+    rows += ["", "Chosen paths (camera -> ... -> reference):", ""]
+    rows += [f"- {' -> '.join(p)}" for p in graph.get("paths", {}).values()]
+    rows += [f"- left out: {n}" for n in graph.get("left_out", [])]
+    lg.static("view_graph/table", rr.TextDocument("\n".join(rows), media_type=rr.MediaType.MARKDOWN))
+    return len(edges)
+
+
+def _summary_text(report: dict, costs, residual_scale: float, frustum_mm: float) -> str:
+    def fmt(x, spec):
+        return "-" if x is None else format(x, spec)
+
+    lines = [f"# wandcal calibration ({report.get('method', '?')}, reference {report.get('reference', '?')})", "",
+             f"overall reprojection RMS **{fmt(report.get('reproj_rms_px'), '.3f')} px**, wand score "
+             f"**{fmt(report.get('wand_score_pct'), '.3f')} %** (mean |AC| {fmt(report.get('wand_mean_mm'), '.2f')} mm), "
+             f"{report.get('n_samples', '?')} samples, {len(report.get('rejected', []))} views rejected", "",
+             "| camera | frames | RMS px | focal px |", "|---|---:|---:|---:|"]
+    for name, c in report.get("cameras", {}).items():
+        lines.append(f"| {name} | {c.get('n_frames')} | {fmt(c.get('reproj_rms_px'), '.3f')} | "
+                     f"{fmt(c.get('focal_px'), '.1f')} |")
+    for item in report.get("left_out", []):
+        lines.append(f"\nleft out **{item['camera']}**: {item['reason']}")
+    if len(costs):
+        lines += ["", f"bundle cost {costs[0]:.6g} -> {costs[-1]:.6g} over {len(costs)} iterations (plotted on "
+                  "the `iteration` timeline)"]
+    lines += ["", "Conventions: millimetres, world frame " + str(report.get("world_frame", "?")) +
+              "; cameras RDF (x right, y down, z forward); frustums drawn "
+              f"{frustum_mm:.0f} mm deep. Markers A red, B amber, C blue; reprojections white; residual "
+              f"arrows magenta, drawn {residual_scale:g}x their length; rejected views grey. The wand line "
+              "is green (small residual) to red (the 99th percentile and above)."]
+    return "\n".join(lines)
+
+
+def _trail(n_frames: int):
+    """The last ``n_frames`` frames up to the time cursor, on the ``frame`` timeline."""
+    import rerun.blueprint as rrb
+
+    return rrb.VisibleTimeRange("frame", start=rrb.TimeRangeBoundary.cursor_relative(seq=-int(n_frames)),
+                                end=rrb.TimeRangeBoundary.cursor_relative())
+
+
+def _blueprint(rig: Rig, left_out: list, trail_3d: int, trail_2d: int):
+    import rerun.blueprint as rrb
+
+    views2d = [rrb.Spatial2DView(origin=_entity("world", c.name, "image"), name=c.name, time_ranges=_trail(trail_2d))
+               for c in rig.cameras]
+    views2d += [rrb.Spatial2DView(origin=_entity("left_out", n), name=f"{n} (left out)", time_ranges=_trail(trail_2d))
+                for n in left_out]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="rig and wand (mm)", time_ranges=_trail(trail_3d)),
+                rrb.Tabs(rrb.TimeSeriesView(origin="plots/reproj_px", name="reprojection error (px)"),
+                         rrb.TimeSeriesView(origin="plots/wand_length", name="wand |AC| (mm)"),
+                         rrb.TimeSeriesView(origin="plots/bundle_cost", name="bundle cost (timeline: iteration)")),
+                row_shares=[3, 2]),
+            rrb.Vertical(
+                rrb.Grid(*views2d, name="cameras"),
+                rrb.Horizontal(rrb.GraphView(origin="view_graph", name="view graph"),
+                               rrb.Tabs(rrb.TextDocumentView(origin="summary", name="summary"),
+                                        rrb.TextDocumentView(origin="view_graph/table", name="view graph table"))),
+                row_shares=[3, 2]),
+            column_shares=[1, 1]),
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="frame", state="collapsed"))
+
+
+def write_calibration_recording(path, *, obs: WandObservations, names, result, rig: Rig, wand: Wand,
+                                report: dict, max_2d_samples: int = 500, origin_triangle=None,
+                                frustum_mm: float | None = None, axis_mm: float | None = None,
+                                residual_scale: float = 10.0, residual_max_px: float | None = None,
+                                cell_px: int = 32, specs=None, coverage=None, trail_frames: tuple = (30, 100),
+                                application_id: str = "wandcal") -> dict:
+    """Write a rerun recording (``.rrd``, with its default blueprint) of a calibration.
+
+    See the module docstring for the entity paths. The file is written to a temporary name in
+    ``path``'s folder and renamed over ``path`` once complete, so ``path`` is never half-written.
+    Uses its own :class:`rerun.RecordingStream`, never the global one.
+
+    Parameters
+    ----------
+    path : str or Path
+        Target ``.rrd``; its folder must exist.
+    obs : WandObservations
+        Every observation read (rejected views are drawn grey, not reprojected).
+    names : sequence of str
+        Every camera of ``cameras.json``; those missing from ``rig`` go under ``left_out/``.
+    result : calib.bundle.BundleResult or calib.paper.PaperCalibration
+        ``costs`` (bundle cost per iteration) and ``wand_points`` (n_samples, 3, 3) mm are used
+        when present; otherwise the wand is triangulated from ``rig``.
+    rig : calib.camera.Rig
+        The calibrated rig (poses world to camera, mm).
+    wand : Wand
+    report : dict
+        :func:`pipeline.calibrate.build_report` output: ``graph``, ``reference``, ``cameras``,
+        ``rejected`` and the overall figures.
+    max_2d_samples : int
+        Samples drawn per camera in the 2-D views (evenly spread), >= 1.
+    origin_triangle : (3, 3) array_like, optional
+        World points (mm) of the origin triangle's markers, drawn at ``world/origin``.
+    frustum_mm, axis_mm : float, optional
+        Frustum depth and world-axis length; default 15 % and 20 % of the median camera distance.
+    residual_scale : float
+        Residual arrows are drawn this many times their length.
+    residual_max_px : float, optional
+        Residual at which the wand line is fully red (default: 99th percentile of the samples).
+    cell_px : int
+        Coverage heat-map cell in pixels.
+    specs : sequence of CameraSpec, optional
+        Image sizes of the cameras left out of ``rig`` (their coverage is skipped without it).
+    coverage : dict, optional
+        ``{camera: PNG path or bytes}`` of heat-maps already made (e.g. the ``path`` entries of
+        :func:`write_coverage_images`); the others are made with :func:`coverage_png`.
+    trail_frames : (int, int)
+        Frames up to the time cursor that the default blueprint's 3-D and 2-D views show.
+    application_id : str
+
+    Returns
+    -------
+    dict
+        ``path``, ``n_cameras`` (frustums), ``n_samples`` (3-D wand samples on the ``frame``
+        timeline), ``n_2d_samples`` (``{camera: n}``), ``n_cost_iterations``, ``n_graph_edges``,
+        ``left_out``, ``entities`` (sorted paths logged), ``seconds``.
+
+    Raises
+    ------
+    ValueError
+        Bad arguments: a rig camera missing from ``obs``, a camera named like a reserved entity
+        (``axes``, ``origin``, ``wand``, ``volume``), ``path``'s folder missing.
+    """
+    import rerun as rr
+
+    t0 = time.perf_counter()
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise ValueError(f"{path}: folder {path.parent} does not exist")
+    if not isinstance(obs, WandObservations):
+        raise ValueError(f"obs must be a calib.observations.WandObservations, got {type(obs).__name__}")
+    if not isinstance(rig, Rig):
+        raise ValueError(f"rig must be a calib.camera.Rig, got {type(rig).__name__}")
+    if isinstance(max_2d_samples, bool) or not isinstance(max_2d_samples, (int, np.integer)) or max_2d_samples < 1:
+        raise ValueError(f"max_2d_samples must be a positive integer, got {max_2d_samples!r}")
+    missing = [n for n in rig.names if n not in obs.camera_names]
+    if missing:
+        raise ValueError(f"rig cameras {', '.join(missing)} are not in the observations")
+    clash = [n for n in list(rig.names) + list(names) if n in RESERVED_NAMES]
+    if clash:
+        raise ValueError(f"camera {clash[0]!r} clashes with the recording's world/{clash[0]} entity: rename it")
+
+    geo = _geometry(obs, rig, result, report.get("rejected", []))
+    scale = _scene_scale_mm(rig, geo["points"])
+    frustum_mm = 0.15 * scale if frustum_mm is None else float(frustum_mm)
+    sizes = {c.name: (c.width, c.height) for c in rig.cameras}
+    if specs is not None:
+        sizes = {**camera_sizes(specs), **sizes}
+    made = {} if coverage is None else dict(coverage)
+    coverage = {}
+    for n in dict.fromkeys(list(rig.names) + list(names)):
+        if n in made:
+            coverage[n] = made[n] if isinstance(made[n], bytes) else Path(made[n]).read_bytes()
+        elif n in sizes and n in obs.camera_names:
+            coverage[n] = coverage_png(obs.uv[obs.index(n)], *sizes[n], cell_px=cell_px)[0]
+    left_out = [n for n in names if n not in rig.names and n in coverage]
+
+    rec = rr.RecordingStream(application_id, make_default=False)
+    try:
+        with atomic_path(path) as tmp:
+            rec.save(str(tmp), default_blueprint=_blueprint(rig, left_out, *trail_frames))
+            rec.send_recording_name(f"wandcal calibration: {path.parent.name}")
+            lg = _Log(rec, np.asarray(obs.frames).astype(np.int64))
+            _log_world(lg, rig, scale, axis_mm, origin_triangle)
+            _log_cameras(lg, rig, frustum_mm, coverage)
+            n_2d = _log_images(lg, obs, rig, geo, int(max_2d_samples), float(residual_scale))
+            _log_left_out(lg, obs, left_out, coverage, int(max_2d_samples))
+            n_samples = _log_wand(lg, geo, wand, residual_max_px)
+            raw = getattr(result, "costs", None)
+            costs = [] if raw is None else [np.nan if c is None else float(c) for c in raw]
+            n_costs = _log_series(lg, rig, geo, costs)
+            n_edges = _log_graph(lg, names, report, rig)
+            lg.static("summary", rr.TextDocument(_summary_text(report, costs, residual_scale, frustum_mm),
+                                                 media_type=rr.MediaType.MARKDOWN))
+            rec.flush()
+            rec.disconnect()
+    except BaseException:
+        with contextlib.suppress(Exception):
+            rec.disconnect()
+        raise
+    seconds = time.perf_counter() - t0
+    log.info("wrote %s (%d cameras, %d wand samples) in %.2f s", path, len(rig.cameras), n_samples, seconds)
+    return {"path": str(path), "n_cameras": len(rig.cameras), "n_samples": n_samples, "n_2d_samples": n_2d,
+            "n_cost_iterations": n_costs, "n_graph_edges": n_edges, "left_out": left_out,
+            "entities": sorted(lg.entities), "seconds": seconds}
+
+
+# --------------------------------------------------------------------------- the viewer
+
+def viewer_command(path, web: bool = False) -> list[str]:
+    """The command line that opens ``path`` in the rerun viewer bundled with rerun-sdk.
+
+    The ``rerun`` executable beside the running Python (a virtual environment's ``bin``) is
+    preferred, then one on ``PATH``, then ``python -m rerun``. ``web`` adds ``--web-viewer``
+    (serves the web viewer over HTTP and prints its address; for machines without a display).
+    """
+    exe = Path(sys.executable).with_name("rerun.exe" if os.name == "nt" else "rerun")
+    if exe.exists():
+        cmd = [str(exe)]
+    elif shutil.which("rerun"):
+        cmd = [shutil.which("rerun")]
+    else:
+        cmd = [sys.executable, "-m", "rerun"]
+    return cmd + (["--web-viewer"] if web else []) + [str(path)]
+
+
+def run_view(path, web: bool = False) -> int:
+    """Open a recording in the rerun viewer (``web``: serve the web viewer) and wait for it.
+
+    Returns
+    -------
+    int
+        The viewer's exit status.
+
+    Raises
+    ------
+    ValueError
+        If ``path`` is not an existing file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such recording file")
+    cmd = viewer_command(path, web)
+    log.info("running %s", " ".join(cmd))
+    return subprocess.call(cmd)

@@ -1,0 +1,273 @@
+"""The rerun recording of a calibration, the coverage heat-maps and ``wandcal view``.
+
+Recordings are read back with rerun's own reader (``rerun.chunk.RrdReader``) and checked for
+entity paths and row counts; ``rerun rrd verify`` is run on them when the executable is there.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from calib.camera import Rig
+from calib.observations import WandObservations
+from pipeline import viz
+from pipeline.calibrate import run_calibrate
+from pipeline.cli import main
+from pipeline.io import read_rig_json
+from sample_renders.sample_session import SAMPLE_DIR
+
+pytest.importorskip("rerun")
+
+
+def _read(path) -> dict:
+    """``{entity: {"static": rows, "<timeline>": rows, "chunks": [...]}}`` of an .rrd's recording."""
+    from rerun.chunk import RrdReader
+
+    out = defaultdict(lambda: defaultdict(int))
+    for chunk in RrdReader(path).stream().to_chunks():
+        e = out[chunk.entity_path]
+        if chunk.is_static:
+            e["static"] += chunk.num_rows
+        for t in chunk.timeline_names:
+            e[t] += chunk.num_rows
+        e.setdefault("chunks", []).append(chunk)
+    return out
+
+
+def _column(entity: dict, name: str) -> list:
+    """Every value of column ``name`` (e.g. ``"Transform3D:translation"``) of an entity's chunks."""
+    values = []
+    for chunk in entity["chunks"]:
+        batch = chunk.to_record_batch()
+        if name in batch.schema.names:
+            values += batch.column(name).to_pylist()
+    return values
+
+
+def _rerun_exe():
+    exe = Path(sys.executable).with_name("rerun")
+    return str(exe) if exe.exists() else shutil.which("rerun")
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    """``(out_dir, report)`` of ``run_calibrate(..., rerun=True)`` on the committed sample (3 cameras, 150 samples)."""
+    _, wand = read_rig_json(SAMPLE_DIR / "ground_truth" / "rig.json")
+    out = tmp_path_factory.mktemp("calibrated")
+    report = run_calibrate(SAMPLE_DIR, out, wand, rerun=True)
+    return out, report
+
+
+# --------------------------------------------------------------------------- import without rerun
+
+def test_core_imports_without_rerun():
+    """With rerun made unimportable, the core and the CLI import (and so does viz: it imports rerun lazily)."""
+    code = ("import sys; sys.modules['rerun'] = None\n"
+            "import calib, detectors, pipeline.calibrate, pipeline.cli, pipeline.viz\n"
+            "print('ok')")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+    code = ("import sys, calib, detectors, pipeline.calibrate, pipeline.cli, pipeline.viz\n"
+            "assert 'rerun' not in sys.modules, 'rerun was imported'\nprint('ok')")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+
+
+# --------------------------------------------------------------------------- the recording of a real calibration
+
+def test_calibrate_with_rerun_writes_recording_and_coverage(calibrated):
+    out, report = calibrated
+    names = sorted(report["cameras"])
+    assert sorted(os.listdir(out)) == sorted(["recording.rrd", "report.json", "rig.json"]
+                                             + [f"coverage_{n}.png" for n in names])
+    rec = report["recording"]
+    assert rec["path"] == str(out / "recording.rrd")
+    assert rec["n_cameras"] == 3 and rec["n_samples"] == report["n_samples"] == 150
+    assert rec["n_cost_iterations"] == len(report["bundle"]["costs"]) > 1
+    assert "recording" not in json.loads((out / "report.json").read_text())
+    for name in names:
+        assert 0 < rec["coverage"][name]["covered_pct"] <= 100
+
+
+def test_recording_entities_and_counts(calibrated):
+    out, report = calibrated
+    data = _read(out / "recording.rrd")
+    rec = report["recording"]
+    assert set(rec["entities"]) == {e.lstrip("/") for e in data if not e.startswith("/__")}
+    rig, _ = read_rig_json(out / "rig.json")
+    for cam in rig.cameras:
+        base = f"/world/{cam.name}"
+        assert data[base]["static"] == 1 and data[f"{base}/image"]["static"] == 1
+        assert data[f"{base}/image/coverage"]["static"] == 1
+        n_frames = report["cameras"][cam.name]["n_frames"]
+        for layer in ("observed", "reprojected", "residual"):
+            assert data[f"{base}/image/{layer}"]["frame"] == min(500, n_frames) == rec["n_2d_samples"][cam.name]
+        assert data[f"/plots/reproj_px/{cam.name}"]["frame"] == n_frames
+        # camera-to-world: the logged translation is the camera centre -R^T t (mm), not t
+        (translation,) = _column(data[base], "Transform3D:translation")
+        np.testing.assert_allclose(translation[0], cam.pose.center, atol=1e-2)  # one instance per row
+        (R,) = _column(data[base], "Transform3D:mat3x3")
+        np.testing.assert_allclose(np.reshape(R[0], (3, 3)).T, cam.pose.R.T, atol=1e-6)  # column-major
+        (K,) = _column(data[f"{base}/image"], "Pinhole:image_from_camera")
+        np.testing.assert_allclose(np.reshape(K[0], (3, 3)).T, cam.intrinsics.K, rtol=1e-6)  # stored column-major
+    assert "/world/origin" not in data and "/world/cam0/image/rejected" not in data
+    for entity in ("/world/wand", "/world/wand/markers", "/plots/wand_length/ac_mm"):
+        assert data[entity]["frame"] == report["n_samples"], entity
+    assert data["/plots/bundle_cost"]["iteration"] == len(report["bundle"]["costs"])
+    assert data["/world"]["static"] == 1 and data["/world/axes"]["static"] == 1
+    assert data["/world/volume"]["static"] == 1 and data["/world/volume/box"]["static"] == 1
+    edges = report["graph"]["edges"]
+    nodes = _column(data["/view_graph"], "GraphNodes:node_ids")
+    assert len(nodes) == 1 and len(nodes[0]) == 3 + len(edges)
+    assert len(_column(data["/view_graph"], "GraphEdges:edges")[0]) == 2 * len(edges) == 2 * rec["n_graph_edges"]
+    markers = _column(data["/world/wand/markers"], "Points3D:positions")
+    assert len(markers) == 150 and all(len(m) == 3 for m in markers)
+
+
+def test_recording_has_a_default_blueprint(calibrated):
+    from rerun.chunk import RrdReader
+
+    out, _ = calibrated
+    reader = RrdReader(out / "recording.rrd")
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    views = set()
+    for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:class_identifier" in batch.schema.names:
+            kind = batch.column("ViewBlueprint:class_identifier").to_pylist()[0][0]
+            views.add((kind, batch.column("ViewBlueprint:space_origin").to_pylist()[0][0]))
+    assert {("3D", "world"), ("Graph", "view_graph"), ("TimeSeries", "plots/reproj_px"),
+            ("TimeSeries", "plots/wand_length"), ("TimeSeries", "plots/bundle_cost"), ("TextDocument", "summary")} <= views
+    assert {("2D", f"world/cam{k}/image") for k in range(3)} <= views
+
+
+def test_rrd_verify_passes(calibrated):
+    exe = _rerun_exe()
+    if exe is None:
+        pytest.skip("no rerun executable (rerun-sdk's CLI) beside Python or on PATH")
+    out, _ = calibrated
+    res = subprocess.run([exe, "rrd", "verify", str(out / "recording.rrd")], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+# --------------------------------------------------------------------------- direct calls
+
+def _direct(tmp_path, scene, **kwargs):
+    """A recording of ``scene``'s true rig without its last camera, one view rejected, no costs."""
+    rig = Rig(scene.rig.cameras[:2], "origin")
+    names = list(scene.rig.names)
+    frame = int(scene.obs.frames[np.flatnonzero(scene.obs.seen()[0])[0]])
+    report = {"reference": "cam0", "rejected": [{"camera": "cam0", "frame": frame, "reason": "observation"}],
+              "graph": {"edges": [{"cameras": ["cam0", "cam1"], "n_shared": 40}], "paths": {"cam1": ["cam1", "cam0"]},
+                        "left_out": ["cam2"]},
+              "cameras": {}}
+    path = tmp_path / "direct.rrd"
+    summary = viz.write_calibration_recording(path, obs=scene.obs, names=names, result=SimpleNamespace(costs=()),
+                                              rig=rig, wand=scene.wand, report=report, specs=scene.specs, **kwargs)
+    return path, summary, rig
+
+
+def test_direct_recording_subsample_rejected_and_left_out(tmp_path, scene):
+    """60 samples, max 20 drawn per camera; a rejected view is drawn grey and not reprojected."""
+    tri = scene.wand.markers(np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    path, summary, rig = _direct(tmp_path, scene, max_2d_samples=20, origin_triangle=tri)
+    data = _read(path)
+    seen = scene.obs.seen()
+    for k in range(2):
+        assert data[f"/world/cam{k}/image/observed"]["frame"] == min(20, seen[k].sum()) == summary["n_2d_samples"][f"cam{k}"]
+    assert data["/world/cam0/image/rejected"]["frame"] == 1
+    assert data["/world/cam0/image/reprojected"]["frame"] == summary["n_2d_samples"]["cam0"] - 1  # the first is rejected
+    assert summary["left_out"] == ["cam2"] and data["/left_out/cam2/observed"]["frame"] == min(20, seen[2].sum())
+    assert data["/left_out/cam2/coverage"]["static"] == 1 and "/world/cam2" not in data
+    both = seen[0] & seen[1]
+    both[np.flatnonzero(seen[0])[0]] = False  # the rejected view leaves its sample one rig camera at most
+    assert summary["n_samples"] == data["/world/wand"]["frame"] == both.sum()
+    assert summary["n_cost_iterations"] == 0 and "/plots/bundle_cost" not in data
+    assert data["/world/origin"]["static"] == 2  # line strip and marker points
+
+
+def test_failed_recording_leaves_nothing(tmp_path, scene):
+    with pytest.raises(ValueError, match="origin_triangle"):
+        _direct(tmp_path, scene, origin_triangle=np.zeros((2, 3)))
+    assert os.listdir(tmp_path) == []
+
+
+def test_camera_named_like_an_entity_is_refused(tmp_path, scene):
+    obs = WandObservations(("wand", "cam1", "cam2"), scene.obs.frames, scene.obs.uv)
+    with pytest.raises(ValueError, match="'wand'"):
+        viz.write_calibration_recording(tmp_path / "x.rrd", obs=obs, names=list(obs.camera_names), result=None,
+                                        rig=Rig(scene.rig.cameras[1:], "origin"), wand=scene.wand, report={})
+    assert os.listdir(tmp_path) == []
+
+
+# --------------------------------------------------------------------------- coverage
+
+def test_coverage_counts_cells():
+    uv = np.array([[0.0, 0.0], [15.4, 15.4], [16.0, 0.0], [99.0, 49.0], [np.nan, 3.0], [-1.0, 0.0], [100.0, 2.0]])
+    counts = viz.coverage_counts(uv, width=100, height=50, cell_px=16)
+    assert counts.shape == (4, 7) and counts.sum() == 4  # NaN and the two points outside are dropped
+    assert counts[0, 0] == 2 and counts[0, 1] == 1 and counts[3, 6] == 1
+    assert viz.coverage_counts(np.zeros((0, 3, 2)), 100, 50).shape == (2, 4)
+    with pytest.raises(ValueError, match="cell_px"):
+        viz.coverage_counts(uv, 100, 50, cell_px=0)
+
+
+def test_write_coverage_images(tmp_path, scene):
+    import cv2
+
+    written = viz.write_coverage_images(tmp_path, scene.obs, ["cam0", "cam2"], scene.specs)
+    assert sorted(os.listdir(tmp_path)) == ["coverage_cam0.png", "coverage_cam2.png"]
+    for name, item in written.items():
+        img = cv2.imread(item["path"])
+        assert img.shape == (768, 1024, 3) and img.max() > 0 and img[0, 0].max() == 0  # corner: nothing seen
+        assert 0 < item["covered_pct"] < 100
+    with pytest.raises(ValueError, match="cam9"):
+        viz.write_coverage_images(tmp_path, scene.obs, ["cam9"], scene.specs)
+
+
+# --------------------------------------------------------------------------- wandcal view
+
+def test_view_missing_file_exits_2(tmp_path, capsys):
+    missing = tmp_path / "nope.rrd"
+    assert main(["view", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wandcal: error:") and str(missing) in err and len(err.strip().splitlines()) == 1
+
+
+def test_view_runs_the_bundled_viewer(tmp_path, monkeypatch):
+    path = tmp_path / "r.rrd"
+    path.write_bytes(b"")
+    calls = []
+    monkeypatch.setattr(viz.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    assert main(["view", str(path), "--web"]) == 0 and main(["view", str(path)]) == 0
+    assert calls[0][-2:] == ["--web-viewer", str(path)] and calls[1][-1] == str(path) and "--web-viewer" not in calls[1]
+    assert Path(calls[1][0]).name.startswith("rerun") or calls[1][1:3] == ["-m", "rerun"]
+
+
+def test_paper_method_recording(tmp_path):
+    """``--method paper`` has no bundle costs and no wand points: the wand is triangulated from the rig."""
+    _, wand = read_rig_json(SAMPLE_DIR / "ground_truth" / "rig.json")
+    report = run_calibrate(SAMPLE_DIR, tmp_path, wand, method="paper", rerun=True)
+    data = _read(tmp_path / "recording.rrd")
+    assert report["recording"]["n_cost_iterations"] == 0 and "/plots/bundle_cost" not in data
+    assert data["/world/wand"]["frame"] == report["recording"]["n_samples"] == report["n_samples"]
+
+
+def test_cli_calibrate_rerun_flag(session, tmp_path, capsys):
+    work, _ = session
+    out = tmp_path / "out"
+    assert main(["calibrate", str(work), "-o", str(out), "--wand", "70,140", "--method", "paper", "--rerun"]) == 0
+    assert f"wrote {out / 'recording.rrd'}" in capsys.readouterr().out
+    assert (out / "recording.rrd").is_file() and (out / "coverage_cam0.png").is_file()
+    assert not [n for n in os.listdir(out) if n.endswith(".tmp")]
