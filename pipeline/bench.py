@@ -16,17 +16,20 @@ def machine_description() -> str:
 
 
 def run_bench(kind: str, seeds: int | None = None, quick: bool = False) -> dict:
-    """Run benchmark ``kind`` (``paper``, ``scale``; ``detect`` arrives with the detectors)."""
+    """Run benchmark ``kind``: ``paper``, ``detect`` or ``scale``."""
     if kind == "paper":
         from pipeline.bench_paper import run_bench_paper
 
         return run_bench_paper(seeds=seeds, quick=quick)
+    if kind == "detect":
+        from pipeline.bench_detect import run_bench_detect
+
+        return run_bench_detect(quick=quick)
     if kind == "scale":
         from pipeline.bench_scale import run_bench_scale
 
         return run_bench_scale(quick=quick)
-    raise ValueError(f"`wandcal bench {kind}` is not implemented yet: it arrives with the detectors; "
-                     "try `wandcal bench paper` or `wandcal bench scale`")
+    raise ValueError(f"unknown benchmark {kind!r}: try `wandcal bench paper`, `detect` or `scale`")
 
 
 def _cell(v) -> str:

@@ -1,0 +1,228 @@
+"""``wandcal bench detect``: blob detection on rendered frames, wandcal against two baselines.
+
+Renders ``paper6`` (1024 x 768) and ``stress`` (640 x 480, every fault turned up, noisier sensor)
+into a temporary folder with :func:`pipeline.render_cmd.run_render`, decodes every frame file once
+(``cv2.imread(IMREAD_UNCHANGED)``, timed: the decode-only floor) and runs each detector on the
+decoded frame:
+
+- ``wandcal``: :func:`detectors.blobs.detect_blobs` with its defaults;
+- ``cv2.SimpleBlobDetector``: tuned for bright blobs on a dark background (thresholds 20 to 80 DN
+  in steps of 20, a blob kept when seen at two of them; area 3-5000 px; no shape filters);
+- ``skimage regionprops``: ``img > threshold`` (the same automatic threshold as wandcal's, so
+  that only the labelling and the centre differ), ``measure.label`` (8-connected),
+  ``regionprops(...).centroid_weighted`` on ``img - background``; skimage's ``(row, col)``
+  becomes ``(u, v) = (col, row)``.
+
+Per method: the median ms per frame of decode, detect and their sum; the centroid RMS (px)
+against ``ground_truth/observations.csv`` (each ground-truth marker matched to the nearest blob
+within 2 px), also for markers of radius >= 3 px (radii from the re-drawn plan, which
+``run_render`` draws from the same seed); the recall (share of ground-truth markers matched).
+The ground truth is the projection of each sphere's centre; the renderer's sphere-image bias
+(0.01-0.04 px) is part of every method's RMS.
+
+Hook: the speed-up from 1 to 2 worker processes of ``wandcal detect`` is measured with
+``pipeline.detect`` (a row added to this table there); it is not estimated here.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from detectors.blobs import BlobConfig, auto_threshold, detect_blobs, to_grey
+from pipeline.bench import machine_description
+
+__all__ = ["METHODS", "run_bench_detect", "simple_blob_detector_blobs", "skimage_blobs"]
+
+MATCH_RADIUS_PX = 2.0
+"""A ground-truth marker is found when a blob lies within this distance (px)."""
+
+PRESETS = {False: [("paper6", 120), ("stress", 300)], True: [("paper6", 20), ("stress", 40)]}
+"""(preset, frames) per ``quick``."""
+
+SEED = 11
+
+@functools.lru_cache(maxsize=1)
+def _simple_detector():
+    """The ``cv2.SimpleBlobDetector`` baseline, built on first use."""
+    p = cv2.SimpleBlobDetector_Params()
+    p.filterByColor, p.blobColor = True, 255
+    p.minThreshold, p.maxThreshold, p.thresholdStep = 20.0, 80.0, 20.0
+    p.minRepeatability = 2
+    p.minDistBetweenBlobs = 2.0
+    p.filterByArea, p.minArea, p.maxArea = True, 3.0, 5000.0
+    p.filterByCircularity = p.filterByInertia = p.filterByConvexity = False
+    return cv2.SimpleBlobDetector_create(p)
+
+
+def simple_blob_detector_blobs(image: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` blob centres (u, v) from ``cv2.SimpleBlobDetector`` tuned for bright blobs."""
+    grey = to_grey(image)
+    if grey.dtype != np.uint8:
+        grey = cv2.convertScaleAbs(grey, alpha=255.0 / max(float(grey.max()), 1e-12))
+    keypoints = _simple_detector().detect(grey)
+    return np.array([k.pt for k in keypoints], dtype=np.float64).reshape(-1, 2)
+
+
+def skimage_blobs(image: np.ndarray, min_area_px: float = 3.0, max_area_px: float = 5000.0) -> np.ndarray:
+    """``(n, 2)`` blob centres (u, v): skimage ``label`` + ``regionprops`` weighted centroids."""
+    from skimage import measure
+
+    grey = to_grey(image)
+    threshold, background = auto_threshold(grey, BlobConfig())
+    labels = measure.label(grey > threshold, connectivity=2)
+    weights = grey.astype(np.float32) - np.float32(background)
+    out = [p.centroid_weighted for p in measure.regionprops(labels, intensity_image=weights)
+           if min_area_px <= p.area <= max_area_px]
+    rc = np.array(out, dtype=np.float64).reshape(-1, 2)
+    return rc[:, ::-1].copy()  # skimage (row, col) -> (u, v)
+
+
+def _wandcal_blobs(image: np.ndarray) -> np.ndarray:
+    return detect_blobs(image)[:, :2]
+
+
+METHODS = {"wandcal detect_blobs": _wandcal_blobs, "cv2.SimpleBlobDetector": simple_blob_detector_blobs,
+           "skimage regionprops": skimage_blobs}
+"""Method name -> function (image -> (n, 2) u, v)."""
+
+
+def _ground_truth(folder: Path) -> dict:
+    """``{(camera, frame): (k, 2) uv}`` from ``ground_truth/observations.csv``."""
+    gt: dict = {}
+    with open(folder / "ground_truth" / "observations.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            gt.setdefault((row["camera"], int(row["frame"])), []).append((float(row["u"]), float(row["v"])))
+    return {k: np.array(v) for k, v in gt.items()}
+
+
+def _radii(preset: str, n_frames: int, seed: int) -> dict:
+    """``{(camera, frame): ((k, 2) uv, (k,) radius_px)}`` of the observed markers, from the plan
+    that ``run_render`` draws (same preset, frames and seed)."""
+    from sample_renders.presets import render_scene_by_name
+    from sample_renders.render import plan_session
+
+    plan = plan_session(render_scene_by_name(preset), n_frames, np.random.default_rng(seed))
+    out = {}
+    for cp in plan.cameras:
+        for f in np.flatnonzero(cp.observed.any(axis=1)):
+            m = cp.observed[f]
+            out[(cp.camera.name, int(f))] = (cp.uv[f, m], cp.radius_px[f, m])
+    return out
+
+
+def _match(found: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Distance (px) from each ground-truth point to the nearest found blob (inf if none)."""
+    if len(found) == 0:
+        return np.full(len(truth), np.inf)
+    return np.min(np.linalg.norm(truth[:, None, :] - found[None, :, :], axis=-1), axis=1)
+
+
+def _frame_files(folder: Path) -> list:
+    """``[(camera, frame, path)]`` of every frame file of the render."""
+    cameras = json.loads((folder / "ground_truth" / "cameras.json").read_text())
+    files = []
+    for cam in cameras:
+        for path in sorted((folder / cam).glob("*.png")):
+            files.append((cam, int(path.stem), path))
+    return files
+
+
+def _bench_preset(preset: str, n_frames: int, seed: int, tmp: Path) -> tuple[list, dict]:
+    from pipeline.render_cmd import run_render
+
+    folder = tmp / preset
+    run_render(preset, folder, seed=seed, n_frames=n_frames, progress=False)
+    gt = _ground_truth(folder)
+    radii = _radii(preset, n_frames, seed)
+    files = _frame_files(folder)
+    decode_s = []
+    det_s = {name: [] for name in METHODS}
+    dist = {name: [] for name in METHODS}
+    big = []
+    shape = None
+    for cam, frame, path in files:
+        t0 = time.perf_counter()
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        decode_s.append(time.perf_counter() - t0)
+        shape = image.shape
+        truth = gt.get((cam, frame), np.empty((0, 2)))
+        r_uv, r_px = radii.get((cam, frame), (np.empty((0, 2)), np.empty(0)))
+        r = np.full(len(truth), np.nan)
+        for j, p in enumerate(truth):
+            d = np.linalg.norm(r_uv - p, axis=1) if len(r_uv) else np.empty(0)
+            if len(d) and d.min() < 1e-6:
+                r[j] = r_px[np.argmin(d)]
+        big.append(r >= 3.0)
+        for name, fn in METHODS.items():
+            t0 = time.perf_counter()
+            found = fn(image)
+            det_s[name].append(time.perf_counter() - t0)
+            dist[name].append(_match(found, truth))
+    decode = np.array(decode_s)
+    big = np.concatenate(big)
+    rows = [[preset, f"{shape[1]}x{shape[0]}", "decode only (floor)", 1e3 * float(np.median(decode)), float("nan"),
+             1e3 * float(np.median(decode)), float("nan"), float("nan"), float("nan"), float("nan")]]
+    summary = {"n_images": len(files), "n_markers": int(big.size), "n_markers_r3": int(big.sum())}
+    for name in METHODS:
+        det = np.array(det_s[name])
+        d = np.concatenate(dist[name])
+        ok = d < MATCH_RADIUS_PX
+        rms = float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else float("nan")
+        ok3 = ok & big
+        rms3 = float(np.sqrt(np.mean(d[ok3] ** 2))) if ok3.any() else float("nan")
+        recall = float(ok.mean()) if d.size else float("nan")
+        rows.append([preset, f"{shape[1]}x{shape[0]}", name, 1e3 * float(np.median(decode)),
+                     1e3 * float(np.median(det)), 1e3 * float(np.median(decode + det)),
+                     100.0 * float(np.median(det / decode)), rms, rms3, recall])
+        summary[name] = {"detect_ms": 1e3 * float(np.median(det)), "rms_px": rms, "rms_r3_px": rms3,
+                         "recall": recall}
+    return rows, summary
+
+
+def run_bench_detect(quick: bool = False, presets=None, seed: int = SEED) -> dict:
+    """Detection speed and accuracy on rendered frames, wandcal and two baselines side by side.
+
+    Parameters
+    ----------
+    quick : bool
+        Fewer frames (20 of paper6, 40 of stress instead of 120 and 300).
+    presets : sequence of (str, int), optional
+        ``(preset, n_frames)`` to render instead of the defaults (:data:`PRESETS`).
+    seed : int
+        Render seed.
+
+    Returns
+    -------
+    dict
+        The bench report (:mod:`pipeline.bench`): one table, one row per preset and method
+        (the first per preset is the decode-only floor), columns ``preset``, ``size``,
+        ``method``, ``decode ms``, ``detect ms``, ``total ms`` (medians per frame),
+        ``detect/decode %`` (median per frame), ``RMS px``, ``RMS r>=3 px``, ``recall``.
+    """
+    rows, notes = [], []
+    with tempfile.TemporaryDirectory(prefix="wandcal-bench-detect-") as tmp:
+        for preset, n_frames in (PRESETS[bool(quick)] if presets is None else presets):
+            r, s = _bench_preset(preset, int(n_frames), seed, Path(tmp))
+            rows += r
+            notes.append(f"{preset}: {s['n_images']} images, {n_frames} frames, seed {seed}; "
+                         f"{s['n_markers']} ground-truth markers, {s['n_markers_r3']} of radius >= 3 px")
+    notes += [(f"medians per frame; a marker is found when a blob lies within {MATCH_RADIUS_PX:g} px of it; RMS "
+               "over the found ones, against the sphere centre's projection (includes the renderer's 0.01-0.04 px "
+               "sphere-image bias)"),
+              ("skimage uses wandcal's automatic threshold, so only labelling and centre differ; "
+               "cv2.SimpleBlobDetector: thresholds 20-80 DN step 20, repeatability 2, area 3-5000 px"),
+              f"cv2 threads: {cv2.getNumThreads()}",
+              "speed-up from 1 to 2 workers: measured by pipeline.detect (row added there)"]
+    table = {"title": "Blob detection on rendered frames (decode = cv2.imread IMREAD_UNCHANGED of the PNG)",
+             "columns": ["preset", "size", "method", "decode ms", "detect ms", "total ms", "detect/decode %",
+                         "RMS px", "RMS r>=3 px", "recall"],
+             "rows": rows, "notes": notes}
+    return {"title": "wandcal bench detect", "machine": machine_description(), "tables": [table]}

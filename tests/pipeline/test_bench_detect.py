@@ -1,0 +1,41 @@
+"""``wandcal bench detect`` runs on a tiny render and reports sane numbers (no timed assertions)."""
+
+import math
+
+from pipeline.bench import format_bench_table, run_bench
+from pipeline.bench_detect import METHODS, run_bench_detect
+
+
+def test_bench_detect_table_on_a_tiny_render():
+    """8 frames of the stress preset (4 cameras): one table, a decode-only row then one row per
+    method; wandcal finds at least 99 % of the ground-truth markers with a centroid RMS in
+    (0.005, 0.08) px (measured 0.044 px over 64 markers, recall 1.0: 3 DN read noise, 1 px PSF,
+    mostly small markers)."""
+    report = run_bench_detect(presets=[("stress", 8)], seed=2)
+    assert report["title"] and report["machine"] and len(report["tables"]) == 1
+    table = report["tables"][0]
+    cols = table["columns"]
+    assert cols[:3] == ["preset", "size", "method"] and "recall" in cols and "RMS px" in cols
+    rows = table["rows"]
+    assert [r[2] for r in rows] == ["decode only (floor)", *METHODS]
+    assert all(len(r) == len(cols) for r in rows) and rows[0][1] == "640x480"
+    row = {c: v for c, v in zip(cols, rows[1])}
+    assert row["method"] == "wandcal detect_blobs"
+    assert row["recall"] >= 0.99, row
+    assert 0.005 < row["RMS px"] < 0.08, row
+    for r in rows[1:]:
+        d = {c: v for c, v in zip(cols, r)}
+        assert d["decode ms"] > 0 and d["detect ms"] > 0
+        assert math.isclose(d["total ms"], d["decode ms"] + d["detect ms"], rel_tol=0.5)
+        assert 0.0 <= d["recall"] <= 1.0
+    assert any("worker" in n for n in table["notes"])
+    text = format_bench_table(report)
+    assert "wandcal detect_blobs" in text and "skimage regionprops" in text
+
+
+def test_run_bench_dispatches_detect(monkeypatch):
+    import pipeline.bench_detect as bd
+
+    monkeypatch.setattr(bd, "PRESETS", {True: [("stress", 3)], False: [("stress", 3)]})
+    report = run_bench("detect", quick=True)
+    assert report["tables"][0]["rows"][0][0] == "stress"
