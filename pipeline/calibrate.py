@@ -28,32 +28,55 @@ log = logging.getLogger(__name__)
 
 METHODS = ("paper", "bundle")
 REPORT_FORMAT = "wandcal-report/1"
+WORK_SUBDIR = "work"
+"""Sub-folder of OUT_DIR where calibrating a frames folder keeps its detect stage's files."""
 BUNDLE_START_PAIR_SAMPLES = 600
 """Shared samples per pair for the paper's start of ``--method bundle`` (a seeded subset): the
 start only has to reach the bundle adjustment's basin; ``--method paper`` uses every sample."""
 
 
-def find_work_files(input_dir) -> tuple[Path, Path]:
-    """``(cameras.json, observations.csv or blobs.csv)`` paths of a work folder.
+def find_work_files(input_dir) -> tuple[Path, Path] | None:
+    """``(cameras.json, observations.csv or blobs.csv)`` paths of a work folder, or None for a
+    frames folder (one sub-folder or video per camera, :mod:`pipeline.ingest`).
 
     ``observations.csv`` is preferred; ``blobs.csv`` is used when it is the only one.
 
     Raises
     ------
     ValueError
-        If ``input_dir`` is not a folder or holds neither file. A missing ``cameras.json`` is
-        reported by :func:`pipeline.io.read_cameras_json`.
+        If ``input_dir`` is not a folder, or holds neither file nor any camera. A missing
+        ``cameras.json`` is reported by :func:`pipeline.io.read_cameras_json`.
     """
     folder = Path(input_dir)
     if not folder.exists():
         raise ValueError(f"{folder}: no such folder")
     if not folder.is_dir():
-        raise ValueError(f"{folder}: expected a work folder holding cameras.json and observations.csv")
+        raise ValueError(f"{folder}: expected a frames folder or a work folder holding cameras.json and "
+                         "observations.csv")
     for name in ("observations.csv", "blobs.csv"):
         if (folder / name).exists():
             return folder / "cameras.json", folder / name
-    raise ValueError(f"{folder}: no observations.csv or blobs.csv (calibrating a frames folder needs "
-                     "`wandcal detect`, which is not implemented yet)")
+    from pipeline.ingest import NOT_CAMERAS, VIDEO_SUFFIXES
+
+    if any((p.is_dir() and p.name not in NOT_CAMERAS and not p.name.startswith(".")) or
+           (p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES) for p in folder.iterdir()):
+        return None
+    raise ValueError(f"{folder}: neither a work folder (observations.csv or blobs.csv with cameras.json) nor a "
+                     "frames folder (one sub-folder of frames or one video per camera)")
+
+
+def detect_into(frames_dir, out_dir: Path, wand: Wand, jobs: int = 1) -> tuple[Path, Path, dict]:
+    """Run (or reuse) the detect stage of a frames folder into ``OUT/work``.
+
+    The work folder is kept whatever the calibration does next, so a failed or interrupted
+    calibration never costs the detection again (:func:`pipeline.detect.run_detect` with
+    ``reuse=True``).
+    """
+    from pipeline.detect import run_detect
+
+    work = out_dir / WORK_SUBDIR
+    report = run_detect(frames_dir, work, wand=wand, jobs=jobs, reuse=True)
+    return work / "cameras.json", work / "observations.csv", report
 
 
 def load_observations(cameras_path: Path, data_path: Path, wand: Wand) -> tuple:
@@ -175,13 +198,15 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
 
 
 def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", reference: str | None = None,
-                  config=None, bundle_config=None) -> dict:
+                  config=None, bundle_config=None, rerun: bool = False, jobs: int = 1) -> dict:
     """Calibrate the rig of a work folder and write ``OUT/rig.json`` and ``OUT/report.json``.
 
     Parameters
     ----------
     input_dir : str or Path
-        Work folder holding ``cameras.json`` and ``observations.csv``.
+        Work folder holding ``cameras.json`` and ``observations.csv`` (or ``blobs.csv``), or a
+        frames folder: then the detect stage runs first into ``OUT/work`` (:func:`detect_into`),
+        reused on a re-run with the same frames and settings.
     out_dir : str or Path
         Output folder, created if needed (only once the calibration has succeeded).
     wand : Wand
@@ -195,11 +220,18 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         Defaults to ``PaperConfig()``.
     bundle_config : calib.bundle.BundleConfig, optional
         Defaults to ``BundleConfig()``; used by ``method="bundle"`` only.
+    rerun : bool
+        Also write ``OUT/recording.rrd`` (:func:`pipeline.viz.write_calibration_recording`) and
+        ``OUT/coverage_<camera>.png`` (:func:`pipeline.viz.write_coverage_images`) once the rig
+        and report are written.
+    jobs : int
+        Detection worker processes when ``input_dir`` is a frames folder.
 
     Returns
     -------
     dict
-        The report written to ``report.json`` (see :func:`build_report`).
+        The report written to ``report.json`` (see :func:`build_report`); with ``rerun``, plus
+        ``recording`` (``path``, entity counts, ``coverage`` images), which is not in the file.
 
     Raises
     ------
@@ -221,7 +253,11 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir}: exists and is not a folder")
 
-    cameras_path, obs_path = find_work_files(input_dir)
+    work_files, detection = find_work_files(input_dir), None
+    if work_files is None:
+        cameras_path, obs_path, detection = detect_into(input_dir, out_dir, wand, jobs)
+    else:
+        cameras_path, obs_path = work_files
     specs, obs, ordering = load_observations(cameras_path, obs_path, wand)
     names = [s.name for s in specs]
     if reference is not None and reference not in names:
@@ -246,12 +282,25 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         report.update(bundle_report(bundle_result, bundle_config))
     if ordering is not None:
         report["ordering"] = ordering
+    if detection is not None:
+        report["detection"] = {k: detection[k] for k in ("work_dir", "b_fraction", "cameras", "problems",
+                                                         "elapsed_s", "frames_per_s", "reused")}
     rig = rig_to_dict(rig, wand)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out_dir / "report.json", report)
     write_json_atomic(out_dir / "rig.json", rig)
     log.info("wrote %s and %s", out_dir / "rig.json", out_dir / "report.json")
+    if rerun:
+        from pipeline import viz
+
+        coverage = viz.write_coverage_images(out_dir, obs, names, specs)
+        shown = result if bundle_result is None else bundle_result  # rig.json's rig (``rig`` is its dict now)
+        recording = viz.write_calibration_recording(out_dir / "recording.rrd", obs=obs, names=names, result=shown,
+                                                    rig=shown.rig, wand=wand, report=report, specs=specs,
+                                                    coverage={n: c["path"] for n, c in coverage.items()})
+        recording["coverage"] = coverage
+        report = {**report, "recording": recording}
     return report
 
 

@@ -55,10 +55,30 @@ def _cmd_calibrate(args) -> int:
     from calib.bundle import BundleConfig
 
     report = run_calibrate(args.input, args.out, wand, method=args.method, reference=args.reference,
-                           config=config, bundle_config=BundleConfig(intrinsics=args.intrinsics))
+                           config=config, bundle_config=BundleConfig(intrinsics=args.intrinsics),
+                           rerun=args.rerun, jobs=args.jobs)
     print(format_calibration_summary(report))
     out = Path(args.out)
     print(f"wrote {out / 'rig.json'} and {out / 'report.json'}")
+    if "recording" in report:
+        print(f"wrote {report['recording']['path']} and coverage_<camera>.png (open it with: wandcal view "
+              f"{report['recording']['path']})")
+    return 0
+
+
+def _cmd_view(args) -> int:
+    from pipeline.viz import run_view
+
+    return run_view(args.file, web=args.web)
+
+
+def _cmd_detect(args) -> int:
+    from pipeline.detect import format_detect_summary, run_detect
+
+    wand = parse_wand(args.wand) if args.wand is not None else None
+    report = run_detect(args.frames, args.out, wand=wand, jobs=args.jobs, progress=True)
+    print(format_detect_summary(report))
+    print(f"wrote {Path(args.out) / 'observations.csv'}, blobs.csv, cameras.json and detect_report.json")
     return 0
 
 
@@ -75,7 +95,7 @@ def _cmd_bench(args) -> int:
 def _cmd_render(args) -> int:
     from pipeline.render_cmd import format_render_summary, run_render
 
-    report = run_render(args.scene, args.out, seed=args.seed, n_frames=args.frames, progress=True)
+    report = run_render(args.scene, args.out, seed=args.seed, n_frames=args.frames, progress=True, video=args.video)
     print(format_render_summary(report))
     return 0
 
@@ -96,9 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     cal = sub.add_parser("calibrate", parents=[common], help="calibrate a rig from a work folder",
-                         description="Calibrate from INPUT/cameras.json and INPUT/observations.csv; write "
-                         "OUT_DIR/rig.json and OUT_DIR/report.json.")
-    cal.add_argument("input", metavar="INPUT", help="work folder with cameras.json and observations.csv")
+                         description="Calibrate from a frames folder (detected into OUT_DIR/work first) or from "
+                         "INPUT/cameras.json and INPUT/observations.csv; write OUT_DIR/rig.json and "
+                         "OUT_DIR/report.json.")
+    cal.add_argument("input", metavar="INPUT", help="frames folder (one sub-folder or video per camera), or a work "
+                     "folder with cameras.json and observations.csv or blobs.csv")
     cal.add_argument("-o", "--out", metavar="OUT_DIR", required=True, help="output folder")
     cal.add_argument("--wand", metavar="AB,BC", required=True, help="marker spacings |AB|,|BC| in mm, e.g. 70,140")
     cal.add_argument("--method", choices=["bundle", "paper"], default="bundle",
@@ -107,15 +129,38 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--intrinsics", choices=["auto", "f", "f+pp", "f+pp+k2", "full"], default="auto",
                      help="camera model of the bundle adjustment (auto: chosen by held-out error)")
     cal.add_argument("--reference", metavar="NAME", help="camera whose frame is the world frame")
+    cal.add_argument("--jobs", type=int, default=1, metavar="N", help="detection worker processes for a frames "
+                     "folder (default 1)")
     cal.add_argument("--rho1", type=float, metavar="X", help="weight rho1 of the paper's cost (6)")
     cal.add_argument("--rho2", type=float, metavar="Y", help="weight rho2 of the paper's cost (6)")
+    cal.add_argument("--rerun", action="store_true", help="also write OUT_DIR/recording.rrd (a rerun recording "
+                     "of every step) and OUT_DIR/coverage_<camera>.png")
     cal.set_defaults(handler=_cmd_calibrate)
+
+    view = sub.add_parser("view", parents=[common], help="open a recording in the rerun viewer",
+                          description="Open FILE (e.g. OUT_DIR/recording.rrd) in the rerun viewer.")
+    view.add_argument("file", metavar="FILE", help="a .rrd recording")
+    view.add_argument("--web", action="store_true", help="serve the web viewer instead (no display needed)")
+    view.set_defaults(handler=_cmd_view)
+
+    det = sub.add_parser("detect", parents=[common], help="find the wand in every frame of a frames folder",
+                         description="Detect blobs and the wand in FRAMES_DIR/<camera>/<frame>.png (or one video "
+                         "per camera); write WORK_DIR/blobs.csv, observations.csv, cameras.json and "
+                         "detect_report.json.")
+    det.add_argument("frames", metavar="FRAMES_DIR", help="one sub-folder (or video) per camera")
+    det.add_argument("-o", "--out", metavar="WORK_DIR", required=True, help="work folder to write")
+    det.add_argument("--wand", metavar="AB,BC", help="marker spacings |AB|,|BC| in mm (default: the ratio is "
+                     "estimated from the frames)")
+    det.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1)")
+    det.set_defaults(handler=_cmd_detect)
 
     render = sub.add_parser("render", parents=[common], help="render a procedural wand session with ground truth")
     render.add_argument("scene", metavar="PRESET|SCENE.toml", help="ci-small, paper6, studio12, stress or a TOML file")
     render.add_argument("-o", "--out", metavar="DIR", required=True, help="session folder to write")
     render.add_argument("--seed", type=int, default=0, help="random seed (the session is deterministic for it)")
     render.add_argument("--frames", type=int, metavar="N", help="number of frames (default: the preset's)")
+    render.add_argument("--video", action="store_true", help="write each camera as one lossless DIR/<camera>.avi "
+                        "(FFV1) with DIR/<camera>.timestamps.csv instead of PNG folders")
     render.set_defaults(handler=_cmd_render)
 
     bench = sub.add_parser("bench", parents=[common], help="benchmarks, printed as tables")
