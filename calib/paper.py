@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.camera import Camera, CameraSpec, Intrinsics, Rig, Wand
+from calib.camera import Camera, Intrinsics, Rig, Wand
 from calib.checks import check_positive
 from calib.errors import CalibrationError
 from calib.observations import WandObservations

@@ -4,7 +4,8 @@ A frames folder holds one sub-folder per camera, ``DIR/<camera>/<frame>.<png|jpg
 (the frame number is the last run of digits in the file name, sorted numerically), or one video
 per camera, ``DIR/<camera>.<mp4|avi|mkv|mov>`` (frames numbered 0, 1, ... in decode order).
 Optional timestamps: ``DIR/<camera>/timestamps.csv`` for a folder, ``DIR/<camera>.timestamps.csv``
-for a video, both with the columns ``frame,time_s``.
+for a video, both with the columns ``frame,time_s``; for a video, the rows in increasing frame
+order describe its decoded frames in turn, so frame numbers survive dropped frames.
 
 Problems are kept apart by how far they reach:
 
