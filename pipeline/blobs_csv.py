@@ -1,10 +1,11 @@
 """``blobs.csv`` (``camera,frame,time_s,u,v[,area,peak]``) to ordered, synchronised wand observations.
 
-This is the first slice of the detect -> order -> sync chain (issues 5 and 6): a camera frame
-with exactly three blobs is taken as the wand and ordered A, B, C by
-:func:`detectors.wand.order_wand_triplet`; frames with any other number of blobs are skipped and
-counted (candidate search among spurious blobs is the detector's job). Cameras are matched by
-``time_s`` when every row has one (:func:`pipeline.sync.group_by_time`), else by frame number.
+The wand stage of the detect -> order -> sync chain, shared by ``wandcal detect`` and by a
+user's ``blobs.csv``: per camera, static distractors are learned and dropped
+(:mod:`detectors.distractors`), the wand is identified among the remaining blobs and ordered
+A, B, C with temporal tracking (:func:`detectors.wand.identify_wands`); frames without a
+credible wand are skipped and counted by reason. Cameras are then matched by ``time_s`` when
+every row has one, else by frame number (:func:`pipeline.sync.synchronize`).
 """
 
 from __future__ import annotations
@@ -18,10 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from calib.camera import Wand
-from calib.observations import WandObservations
-from detectors.wand import order_wand_triplet
 from pipeline.observations_csv import column_indices
-from pipeline.sync import group_by_time
+from pipeline.sync import synchronize
 
 log = logging.getLogger(__name__)
 
@@ -98,8 +97,56 @@ def read_blobs_csv(path, specs) -> dict:
     return out
 
 
-def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float = 0.25) -> tuple:
-    """Order three-blob frames as A, B, C and match the cameras in time.
+def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) -> tuple:
+    """Per camera: identify and order the wand in every frame (static distractors set aside).
+
+    Parameters
+    ----------
+    blob_frames : dict camera -> BlobFrames
+        Blobs per frame, ``(k_i, >=2)`` with (u, v) first (area, peak may follow).
+    b_fraction : float or None
+        ``|AB| / |AC|`` of the wand; None: estimated from the frames of all cameras (the median
+        of the cameras' estimates, which then identifies every camera again).
+    config : detectors.wand.WandConfig, optional
+
+    Returns
+    -------
+    tracks : dict camera -> (frames, time_s, uv)
+        The wand frames: frame numbers, times (NaN unknown), ``(n, 3, 2)`` A, B, C.
+    stats : dict camera -> dict
+        ``n_frames``, ``n_static`` (static blobs set aside), ``n_wand_frames``, ``skipped``
+        (reason -> frames).
+    b_fraction : float
+        The ratio used.
+
+    Raises
+    ------
+    ValueError
+        ``b_fraction`` is None and no camera shows enough clean wand frames to estimate it.
+    """
+    from detectors.wand import identify_wands
+
+    track = {n: identify_wands(bf.frames, bf.blobs, b_fraction, config) for n, bf in blob_frames.items()}
+    if b_fraction is None:
+        estimates = [t.b_fraction for t in track.values() if np.isfinite(t.b_fraction)]
+        if not estimates:
+            raise ValueError("cannot estimate the wand's |AB|/|AC| from the frames (no camera shows enough clean "
+                             "three-marker wand frames): give --wand AB,BC")
+        b_fraction = float(np.median(estimates))
+        log.info("wand |AB|/|AC| estimated at %.4f (per camera %s)", b_fraction,
+                 ", ".join(f"{e:.4f}" for e in estimates))
+        track = {n: identify_wands(bf.frames, bf.blobs, b_fraction, config) for n, bf in blob_frames.items()}
+    tracks, stats = {}, {}
+    for n, bf in blob_frames.items():
+        t = track[n]
+        tracks[n] = (bf.frames[t.found], bf.time_s[t.found], t.uv[t.found])
+        stats[n] = {"n_frames": int(bf.frames.size), "n_static": int(t.static.shape[0]),
+                    "n_wand_frames": t.n_wand, "skipped": t.skipped_counts()}
+    return tracks, stats, float(b_fraction)
+
+
+def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float = 0.25, config=None) -> tuple:
+    """Identify and order the wand in every camera frame and match the cameras in time.
 
     Parameters
     ----------
@@ -108,35 +155,14 @@ def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float
         Its ``b_fraction`` decides which end is A.
     tolerance_frac : float
         Time matching tolerance as a fraction of the shortest median frame period.
+    config : detectors.wand.WandConfig, optional
 
     Returns
     -------
     obs : WandObservations
         ``frames`` are sample ids (0..n-1) when matched by time, else the frame numbers.
-    stats : dict camera -> {"n_frames", "n_wand_frames", "n_skipped_not_three_blobs"}
+    stats : dict camera -> dict
+        As :func:`order_blob_frames`.
     """
-    names = list(blob_frames)
-    per_cam, stats = {}, {}
-    for n, bf in blob_frames.items():
-        three = np.array([b.shape[0] == 3 for b in bf.blobs], dtype=bool)
-        uv = np.array([order_wand_triplet(b, wand.b_fraction) for b, ok in zip(bf.blobs, three) if ok])
-        per_cam[n] = (bf.frames[three], bf.time_s[three], uv.reshape(-1, 3, 2))
-        stats[n] = {"n_frames": int(bf.frames.size), "n_wand_frames": int(three.sum()),
-                    "n_skipped_not_three_blobs": int((~three).sum())}
-    timed = all(np.all(np.isfinite(bf.time_s)) and bf.frames.size for bf in blob_frames.values())
-    if timed:
-        periods = [np.median(np.diff(np.sort(bf.time_s))) for bf in blob_frames.values() if bf.frames.size > 1]
-        tol = tolerance_frac * min(periods) if periods else 1e-3
-        groups = group_by_time([per_cam[n][1] for n in names], tol)
-        n_samples = groups.shape[1]
-        uv = np.full((len(names), n_samples, 3, 2), np.nan)
-        for k, n in enumerate(names):
-            has = groups[k] >= 0
-            uv[k, has] = per_cam[n][2][groups[k, has]]
-        log.info("matched %d cameras by time_s (tolerance %.4f s): %d samples", len(names), tol, n_samples)
-        return WandObservations(tuple(names), np.arange(n_samples), uv), stats
-    all_frames = np.unique(np.concatenate([per_cam[n][0] for n in names]))
-    uv = np.full((len(names), all_frames.size, 3, 2), np.nan)
-    for k, n in enumerate(names):
-        uv[k, np.searchsorted(all_frames, per_cam[n][0])] = per_cam[n][2]
-    return WandObservations(tuple(names), all_frames, uv), stats
+    tracks, stats, _ = order_blob_frames(blob_frames, wand.b_fraction, config)
+    return synchronize(tracks, tolerance_frac), stats

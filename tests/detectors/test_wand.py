@@ -1,7 +1,29 @@
+"""Wand identification on synthetic blob sets with known truth, on the renderer's plans and on the
+real recording (skipped when ../shared/realdata is absent).
+
+Synthetic sessions: one pinhole camera (f = 800 px, 1024 x 768) at the origin looking down +z; a
+wand |AB| = 55, |BC| = 102 mm waved smoothly at 60 Hz; each frame's blobs are the visible markers
+(plus pixel noise), spurious blobs, static distractors, shuffled. A frame's wand is *fully
+visible* when its three markers are separate blobs in the image. Acceptance (issue 5): recall of
+fully visible wands >= 99 %, wrong or misordered wands <= 0.1 % of the detections, a static
+wand-shaped trio of distractors never a wand.
+"""
+
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from detectors.wand import order_wand_triplet
+from calib.camera import Intrinsics, Pose
+from calib.errors import CalibrationError
+from calib.projection import project_points
+from detectors.wand import WandConfig, WandTrack, estimate_b_fraction, identify_wands, order_wand_triplet
+
+AB_MM, BC_MM = 55.0, 102.0
+F = AB_MM / (AB_MM + BC_MM)
+WIDTH, HEIGHT = 1024, 768
+INTR = Intrinsics(800.0, 800.0, (WIDTH - 1) / 2, (HEIGHT - 1) / 2, np.zeros(5))
+REAL = Path(__file__).resolve().parents[3] / "shared" / "realdata" / "mocaprasp_7jun" / "wandcal"
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -20,3 +42,243 @@ def test_order_rejects_bad_input():
         order_wand_triplet(np.zeros((2, 2)), 0.3)
     with pytest.raises(ValueError, match="not 0.5"):
         order_wand_triplet(np.eye(3)[:, :2], 0.5)
+
+
+# --- synthetic sessions -------------------------------------------------------------------------
+
+def _markers(center, direction):
+    a = center - 0.5 * (AB_MM + BC_MM) * direction
+    return np.stack([a, a + AB_MM * direction, a + (AB_MM + BC_MM) * direction], axis=1)  # (n, 3, 3)
+
+
+def _waving(rng, n):
+    """Wand waved at 1.2-2.8 m, turning through every direction (the image ratio stays near F)."""
+    t = np.arange(n) / 60.0
+    ph = rng.uniform(0, 2 * np.pi, 6)
+    center = np.stack([350 * np.sin(0.9 * t + ph[0]) + 120 * np.sin(3.1 * t + ph[1]),
+                       250 * np.sin(0.7 * t + ph[2]) + 100 * np.sin(2.7 * t + ph[3]),
+                       2000 + 600 * np.sin(0.4 * t + ph[4]) + 100 * np.sin(2.3 * t + ph[5])], axis=1)
+    az = rng.uniform(0, 2 * np.pi) + 1.3 * t + 0.8 * np.sin(1.7 * t)
+    el = 1.2 * np.sin(0.8 * t + rng.uniform(0, 6)) * np.cos(0.23 * t)
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    return _markers(center, d)
+
+
+def _line_of_sight(rng, n):
+    """Wand 0.22-0.7 m from the camera, A towards it, 8-35 deg off the line of sight: the ends'
+    depth ratio reaches 2.1, so the image ratio passes 0.5 and the nearer-end rule fails."""
+    t = np.arange(n) / 60.0
+    ph = rng.uniform(0, 2 * np.pi, 4)
+    z = 460 - 240 * np.cos(0.5 * t + ph[0])
+    center = np.stack([40 * np.sin(0.8 * t + ph[1]), 30 * np.sin(0.6 * t + ph[2]), z], axis=1)
+    tilt = np.radians(21.5 - 13.5 * np.cos(0.9 * t + ph[3]))
+    az = 0.7 * t
+    d = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
+    return _markers(center, d)
+
+
+def _session(seed, n=1500, motion=_waving, noise_px=0.3, spurious=0, distractors=0, wand_trio=False,
+             occlusion_rate=0.0, merge_rate=0.0, drop_rate=0.0, extra_columns=False):
+    """Frames, shuffled blobs per frame, the markers' true pixels (n, 3, 2) and (n,) True where the
+    wand is fully visible. ``spurious``: up to that many random blobs per frame (uniform count)."""
+    rng = np.random.default_rng(seed)
+    markers = motion(rng, n)
+    uv, depth = project_points(markers, INTR, Pose.identity())
+    uv = uv + rng.normal(0.0, noise_px, uv.shape)
+    inside = (depth > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < WIDTH) & (uv[..., 1] >= 0) & (uv[..., 1] < HEIGHT)
+    occluded = np.zeros((n, 3), dtype=bool)
+    for s in np.flatnonzero(rng.random(n) < occlusion_rate):
+        occluded[s:s + rng.integers(1, 8), rng.integers(0, 3)] = True
+    merged = np.zeros(n, dtype=bool)
+    for s in np.flatnonzero(rng.random(n) < merge_rate):
+        merged[s:s + rng.integers(1, 6)] = True
+    static = rng.uniform([0, 0], [WIDTH, HEIGHT], (distractors, 2))
+    if wand_trio:  # three static blobs shaped exactly like the wand
+        a, c = np.array([300.0, 200.0]), np.array([420.0, 260.0])
+        static = np.concatenate([static, [a, a + F * (c - a), c]])
+    frames = np.flatnonzero(rng.random(n) >= drop_rate)
+    blobs, visible = [], []
+    for t in frames:
+        pts = [uv[t, m] for m in range(3) if inside[t, m] and not occluded[t, m]]
+        full = len(pts) == 3
+        if merged[t] and full:
+            pts, full = [0.5 * (uv[t, 0] + uv[t, 1]), uv[t, 2]], False
+        others = np.concatenate([rng.uniform([0, 0], [WIDTH, HEIGHT], (rng.integers(0, spurious + 1), 2)),
+                                 static + rng.normal(0.0, 0.1, static.shape)])
+        if others.size and pts:  # a marker within 3 px of another blob merges with it
+            near = np.linalg.norm(np.reshape(pts, (-1, 1, 2)) - others[None], axis=-1).min(axis=1) < 3.0
+            pts, full = [p for p, bad in zip(pts, near) if not bad], full and not near.any()
+        b = rng.permutation(np.concatenate([np.reshape(pts, (-1, 2)), others]))
+        if extra_columns:
+            b = np.column_stack([b, rng.uniform(20, 40, b.shape[0]), rng.uniform(150, 255, b.shape[0])])
+        blobs.append(b)
+        visible.append(full)
+    return frames, blobs, uv[frames], np.array(visible, dtype=bool)
+
+
+def _score(track: WandTrack, truth_uv: np.ndarray, visible: np.ndarray) -> tuple[float, float, int]:
+    """(recall of fully visible wands, wrong fraction of the detections, number of detections). A
+    detection is right when A, B and C are each within 3 px of the true A, B and C."""
+    found = track.found
+    err = np.linalg.norm(track.uv - truth_uv, axis=-1).max(axis=1)
+    right = found & (err <= 3.0)
+    return right[visible].sum() / max(visible.sum(), 1), (found & ~right).sum() / max(found.sum(), 1), int(found.sum())
+
+
+SCENARIOS = {
+    # name: (session kwargs, min recall, max wrong); measured values in the test's docstring
+    "clean": (dict(noise_px=0.1), 0.99, 0.001),
+    "noise 0.5 px": (dict(noise_px=0.5), 0.99, 0.001),
+    "spurious 0-10": (dict(spurious=10), 0.99, 0.001),
+    "static distractors": (dict(distractors=8, wand_trio=True), 0.99, 0.001),
+    "occlusion": (dict(occlusion_rate=0.03, spurious=4), 0.99, 0.001),
+    "merged markers": (dict(merge_rate=0.02, spurious=4), 0.99, 0.001),
+    "dropped frames": (dict(drop_rate=0.05, spurious=4), 0.99, 0.001),
+    "line of sight": (dict(motion=_line_of_sight, noise_px=0.3, spurious=3), 0.99, 0.001),
+    "everything": (dict(noise_px=0.4, spurious=10, distractors=6, wand_trio=True, occlusion_rate=0.02,
+                        merge_rate=0.01, drop_rate=0.03, extra_columns=True), 0.99, 0.001),
+}
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_synthetic_sessions_meet_the_acceptance(name):
+    """Issue 5's acceptance per scenario (1500 frames, seed 0). Measured (b_fraction given):
+    recall 1.000 and no wrong wand in every scenario except "line of sight" (recall 0.99x: the
+    frames where the ratio is ambiguous and the wand image short are skipped as "ambiguous order")."""
+    kwargs, min_recall, max_wrong = SCENARIOS[name]
+    frames, blobs, truth_uv, visible = _session(0, **kwargs)
+    track = identify_wands(frames, blobs, F)
+    recall, wrong, n_found = _score(track, truth_uv, visible)
+    assert recall >= min_recall, f"{name}: recall {recall:.4f} < {min_recall} ({track.skipped_counts()})"
+    assert wrong <= max_wrong, f"{name}: {wrong * n_found:.0f} wrong of {n_found} wands ({wrong:.4%})"
+    assert np.all((track.confidence > 0) == track.found)
+    assert np.all(np.isnan(track.uv[~track.found])) and np.all(track.indices[~track.found] == -1)
+
+
+def test_b_fraction_is_estimated_when_not_given():
+    """Measured: 0.3497-0.3530 over the scenarios (true 0.3503); the perspective spread is symmetric."""
+    frames, blobs, truth_uv, visible = _session(1, spurious=6, occlusion_rate=0.02)
+    track = identify_wands(frames, blobs)
+    assert abs(track.b_fraction - F) < 0.01, f"estimated b_fraction {track.b_fraction:.4f}, true {F:.4f}"
+    recall, wrong, _ = _score(track, truth_uv, visible)
+    assert recall >= 0.99 and wrong <= 0.001
+    assert abs(estimate_b_fraction(blobs) - track.b_fraction) < 1e-12
+
+
+def test_b_fraction_not_estimable_skips_every_frame():
+    frames = np.arange(4)
+    blobs = [np.array([[0.0, 0.0], [10.0, 0.0]])] * 4
+    track = identify_wands(frames, blobs)
+    assert np.isnan(track.b_fraction) and track.n_wand == 0
+    assert track.skipped_counts() == {"b_fraction not estimable": 4}
+    with pytest.raises(CalibrationError, match="single collinear"):
+        estimate_b_fraction(blobs)
+
+
+def test_b_fraction_above_half_puts_a_at_the_far_end():
+    frames, blobs, truth_uv, visible = _session(2, n=200, spurious=3)
+    near = identify_wands(frames, blobs, F)
+    far = identify_wands(frames, blobs, 1.0 - F)
+    assert near.n_wand == far.n_wand > 190
+    assert np.array_equal(near.indices, far.indices[:, ::-1])
+
+
+def test_a_static_wand_shaped_trio_alone_is_never_a_wand():
+    rng = np.random.default_rng(3)
+    a, c = np.array([300.0, 200.0]), np.array([420.0, 260.0])
+    trio = np.stack([a, a + F * (c - a), c])
+    blobs = [rng.permutation(trio + rng.normal(0, 0.1, (3, 2))) for _ in range(100)]
+    track = identify_wands(np.arange(100), blobs, F)
+    assert track.n_wand == 0
+    assert track.skipped_counts() == {"fewer than three candidates": 100}
+
+
+def test_empty_frames_and_empty_input():
+    track = identify_wands(np.zeros(0, dtype=int), [], F)
+    assert track.uv.shape == (0, 3, 2) and track.indices.shape == (0, 3) and track.confidence.shape == (0,)
+    assert track.n_wand == 0 and track.skipped_counts() == {}
+    track = identify_wands(np.array([3, 7]), [np.zeros((0, 2)), np.zeros((0, 4))], F)
+    assert track.reasons == ("no blobs", "no blobs") and np.all(np.isnan(track.uv))
+
+
+def test_many_blobs_are_capped_by_brightness():
+    """60 blobs a frame, the wand among the 30 brightest: found, and fast."""
+    frames, blobs, truth_uv, visible = _session(4, n=200, spurious=0)
+    rng = np.random.default_rng(4)
+    heavy = []
+    for b in blobs:
+        peak = np.full(b.shape[0], 250.0)
+        junk = rng.uniform([0, 0], [WIDTH, HEIGHT], (57, 2))
+        heavy.append(np.column_stack([np.concatenate([b, junk]), np.full(b.shape[0] + 57, 30.0),
+                                      np.concatenate([peak, rng.uniform(50, 240, 57)])]))
+    track = identify_wands(frames, heavy, F)
+    recall, wrong, _ = _score(track, truth_uv, visible)
+    assert recall >= 0.99 and wrong == 0.0
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="strictly increasing"):
+        identify_wands(np.array([1, 1]), [np.zeros((0, 2))] * 2, F)
+    with pytest.raises(ValueError, match="one array per frame"):
+        identify_wands(np.array([1, 2]), [np.zeros((0, 2))], F)
+    with pytest.raises(ValueError, match=r"blobs\[0\]"):
+        identify_wands(np.array([1]), [np.zeros((3, 1))], F)
+    with pytest.raises(ValueError, match="non-finite"):
+        identify_wands(np.array([1]), [np.array([[np.nan, 0.0], [1, 1], [2, 2]])], F)
+    with pytest.raises(ValueError, match="not 0.5"):
+        identify_wands(np.array([1]), [np.zeros((0, 2))], 0.5)
+    with pytest.raises(ValueError, match="max_depth_ratio"):
+        WandConfig(max_depth_ratio=0.9)
+    with pytest.raises(ValueError, match="max_gap_frames"):
+        WandConfig(max_gap_frames=0)
+    with pytest.raises(ValueError, match="collinearity_px"):
+        WandConfig(collinearity_px=float("nan"))
+
+
+def _plan_blobs(cp, rng):
+    """A render plan's camera as blob sets: observed markers, static distractors and rings, that
+    frame's spurious blobs (centres + 0.05 px noise); dropped frames are missing."""
+    frames = np.flatnonzero(~cp.dropped)
+    blobs = []
+    for t in frames:
+        b = np.concatenate([cp.uv[t, cp.observed[t]], cp.distractors.uv, cp.spurious.uv[cp.spurious.frame == t]])
+        blobs.append(rng.permutation(b + rng.normal(0.0, 0.05, b.shape)))
+    return frames, blobs
+
+
+@pytest.mark.parametrize("preset", ["ci_small", "stress"])
+def test_render_plans(preset):
+    """The renderer's ground truth with its distractors and spurious blobs mixed in (300 frames,
+    seed 1, b_fraction estimated). Measured: ci-small recall 1.000 in all four cameras; stress
+    0.961, 1.000, 0.994, 0.991 (the lost frames are in visible runs of one or two frames between
+    gaps longer than max_gap_frames: "short track"); no wrong wand in either."""
+    from sample_renders import presets
+    from sample_renders.render import plan_session
+
+    plan = plan_session(getattr(presets, preset)(), 300, np.random.default_rng(1))
+    f = plan.render_scene.scene.wand.b_fraction
+    for k, cp in enumerate(plan.cameras):
+        frames, blobs = _plan_blobs(cp, np.random.default_rng(k))
+        track = identify_wands(frames, blobs)
+        assert abs(track.b_fraction - f) < 0.01, f"{cp.camera.name}: b_fraction {track.b_fraction:.4f}, true {f:.4f}"
+        recall, wrong, n_found = _score(track, cp.uv[frames], cp.observed[frames].all(axis=1))
+        assert recall >= (0.99 if preset == "ci_small" else 0.95), f"{cp.camera.name}: recall {recall:.4f}"
+        assert wrong == 0.0, f"{cp.camera.name}: {wrong * n_found:.0f} wrong of {n_found}"
+
+
+@pytest.mark.skipif(not (REAL / "blobs.csv").exists(), reason="../shared/realdata is not present")
+def test_real_recording():
+    """MoCapRasp (|AB| = 55, |BC| = 102 mm; three shuffled blobs per frame). Measured: identified
+    cam0 2873 / 2883 frames (99.65 %), cam1 2941 / 2947 (99.80 %); the ordering differs from the
+    plain nearer-end rule in 4 and 7 frames, all with an image ratio near 0.5 (0.50-0.58 in the
+    tracked labels), where the tracking carries the ordering of the neighbours."""
+    from pipeline.blobs_csv import read_blobs_csv
+    from pipeline.io import read_cameras_json
+
+    cams = read_blobs_csv(REAL / "blobs.csv", read_cameras_json(REAL / "cameras.json"))
+    for name, bf in cams.items():
+        track = identify_wands(bf.frames, bf.blobs, F)
+        assert track.n_wand >= 0.99 * bf.frames.size, f"{name}: {track.n_wand} of {bf.frames.size} ({track.skipped_counts()})"
+        rule = np.array([order_wand_triplet(b, F) for b in bf.blobs])
+        differ = track.found & ~np.all(np.isclose(rule, track.uv), axis=(1, 2))
+        assert differ.sum() <= 0.005 * track.n_wand, f"{name}: {differ.sum()} frames differ from the nearer-end rule"

@@ -19,15 +19,17 @@ def _write_blobs(path, rows):
 
 def _session(rng, n=40, drop_every=7):
     """Two cameras with their own frame numbers (cam1 starts at 1000), jittered shared clock,
-    shuffled blob order, B at 0.35 of AC; cam1 drops every 7th frame; one cam0 frame has 4 blobs."""
+    shuffled blob order, B at 55/157 of AC; the wand moves smoothly (about 8 px and 3 deg per
+    frame); cam1 drops every 7th frame; one cam0 frame has a spurious fourth blob."""
     truth, rows = {}, []
     for s in range(n):
         for k, cam in enumerate(["cam0", "cam1"]):
             if cam == "cam1" and s % drop_every == 3:
                 continue
-            a, d = rng.uniform(200, 500, 2), rng.normal(size=2)
-            d /= np.linalg.norm(d)
-            pts = np.stack([a, a + 35 * d, a + 100 * d])
+            a = np.array([250.0 + 8.0 * s + 100 * k, 300.0 + 40 * np.sin(s / 6.0)])
+            ang = 0.3 + 0.05 * s + 0.5 * k
+            d = np.array([np.cos(ang), np.sin(ang)])
+            pts = np.stack([a, a + 55 * d, a + 157 * d]) + rng.normal(0, 0.1, (3, 2))
             truth[(cam, s)] = pts
             frame = s + 1000 * k
             t = s / 40.0 + rng.normal(0, 2e-4)
@@ -39,30 +41,37 @@ def _session(rng, n=40, drop_every=7):
 
 
 def test_blobs_are_ordered_and_matched_by_time(tmp_path):
+    """Every frame's wand is found and ordered (the spurious blob is not collinear with it), and
+    the cameras are matched by time: a sample per instant, drops leave gaps."""
     rng = np.random.default_rng(4)
     truth, rows = _session(rng)
     _write_blobs(tmp_path / "blobs.csv", rows)
     specs = [CameraSpec("cam0", 960, 720), CameraSpec("cam1", 960, 720)]
     obs, stats = observations_from_blobs(read_blobs_csv(tmp_path / "blobs.csv", specs), WAND)
-    assert obs.n_samples == 40  # a sample per instant; drops leave gaps, never shift
-    assert stats["cam0"] == {"n_frames": 40, "n_wand_frames": 39, "n_skipped_not_three_blobs": 1}
+    assert obs.n_samples == 40
+    assert stats["cam0"] == {"n_frames": 40, "n_static": 0, "n_wand_frames": 40, "skipped": {}}
+    assert stats["cam1"]["n_frames"] == stats["cam1"]["n_wand_frames"] == 34
     seen = obs.seen()
     for s in range(40):
         for k, cam in enumerate(["cam0", "cam1"]):
-            if (cam, s) in truth and not (cam == "cam0" and s == 5):
+            if (cam, s) in truth:
                 assert seen[k, s] and np.allclose(obs.uv[k, s], truth[(cam, s)]), (cam, s)
             else:
                 assert not seen[k, s], (cam, s)
 
 
 def test_without_times_cameras_match_by_frame_number(tmp_path):
-    rows = [("c0", 3, "", 0, 0), ("c0", 3, "", 35, 0), ("c0", 3, "", 100, 0),
-            ("c1", 3, "", 5, 5), ("c1", 3, "", 5, 40), ("c1", 3, "", 5, 105), ("c1", 4, "", 1, 1)]
+    """No time_s: equal frame numbers are simultaneous (five frames of a slowly moving wand)."""
+    rows = []
+    for f in range(3, 8):
+        rows += [("c0", f, "", 2.0 * f, 0), ("c0", f, "", 2.0 * f + 35, 0), ("c0", f, "", 2.0 * f + 100, 0)]
+        rows += [("c1", f, "", 5, 2.0 * f), ("c1", f, "", 5, 2.0 * f + 35), ("c1", f, "", 5, 2.0 * f + 100)]
+    rows += [("c1", 9, "", 1, 1)]
     _write_blobs(tmp_path / "blobs.csv", rows)
     specs = [CameraSpec("c0", 200, 200), CameraSpec("c1", 200, 200)]
     obs, _ = observations_from_blobs(read_blobs_csv(tmp_path / "blobs.csv", specs), WAND)
-    assert obs.frames.tolist() == [3] and obs.seen().all()
-    assert np.allclose(obs.uv[1, 0], [[5, 5], [5, 40], [5, 105]])
+    assert obs.frames.tolist() == [3, 4, 5, 6, 7] and obs.seen().all()
+    assert np.allclose(obs.uv[1, 0], [[5, 6], [5, 41], [5, 106]])
 
 
 @pytest.mark.parametrize("row,message", [

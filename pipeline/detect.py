@@ -1,0 +1,397 @@
+"""The detect stage: a frames folder in; ``blobs.csv``, ``observations.csv`` and ``cameras.json`` out.
+
+``run_detect`` finds the cameras (:mod:`pipeline.ingest`), runs the blob detector
+(:func:`detectors.blobs.detect_blobs`) over every frame in worker processes — each worker decodes
+its own frames, so only the small blob arrays travel between processes — then, per camera,
+sets static distractors aside and identifies the wand (:func:`pipeline.blobs_csv.order_blob_frames`,
+the same code that orders a user's ``blobs.csv``). It writes, atomically, into the work folder::
+
+    blobs.csv           camera,frame,time_s,u,v,area,peak   every blob of every readable frame
+    observations.csv    camera,frame,marker,u,v[,time_s]    the identified wand (A, B, C)
+    cameras.json        {"<camera>": {"width", "height", "n_frames", ...}}
+    detect_report.json  per camera counts (frames, unreadable frames, blobs, static blobs, wand
+                        frames, skipped frames by reason), the problems, b_fraction, timing
+
+``detect_report.json`` is written last: a work folder without it holds no finished detection.
+A camera that cannot be used (empty folder, mixed resolutions, every frame unreadable) is named
+in the report and left out; the others still run. An unreadable frame is skipped and counted.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from calib.camera import Wand
+from calib.observations import WandObservations
+from detectors.blobs import BlobConfig, detect_blobs
+from detectors.wand import WandConfig
+from pipeline.atomic import atomic_open, write_json_atomic
+from pipeline.blobs_csv import BlobFrames, order_blob_frames
+from pipeline.ingest import CameraSource, discover_session, iter_video_frames, read_frame
+from pipeline.io import write_observations_csv
+from pipeline.progress import Progress
+
+__all__ = ["DetectConfig", "run_detect", "session_fingerprint", "detect_camera_chunk", "format_detect_summary", "DETECT_REPORT"]
+
+log = logging.getLogger(__name__)
+
+DETECT_REPORT = "detect_report.json"
+DETECT_FORMAT = "wandcal-detect/1"
+MAX_LISTED_BAD_FRAMES = 20
+"""Unreadable frames named per camera in the report (all are counted)."""
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Settings of the detect stage.
+
+    Attributes
+    ----------
+    blobs : BlobConfig
+        Blob detector settings (:class:`detectors.blobs.BlobConfig`).
+    wand : WandConfig
+        Wand identification settings, static distractors included (:class:`detectors.wand.WandConfig`).
+    chunk_frames : int
+        Frames per worker task, default 64.
+    """
+
+    blobs: BlobConfig = field(default_factory=BlobConfig)
+    wand: WandConfig = field(default_factory=WandConfig)
+    chunk_frames: int = 64
+
+    def __post_init__(self):
+        if not isinstance(self.blobs, BlobConfig):
+            raise ValueError(f"blobs must be a BlobConfig, got {type(self.blobs).__name__}")
+        if not isinstance(self.wand, WandConfig):
+            raise ValueError(f"wand must be a WandConfig, got {type(self.wand).__name__}")
+        if isinstance(self.chunk_frames, bool) or not isinstance(self.chunk_frames, int) or self.chunk_frames < 1:
+            raise ValueError(f"chunk_frames must be an integer >= 1, got {self.chunk_frames!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class _ChunkResult:
+    """Blobs of some frames of one camera: ``frames`` (n,), ``shapes`` (n, 2) as (height, width),
+    ``blobs`` n arrays (k_i, 4); unreadable frames are in ``bad`` as (frame, file, reason)."""
+
+    camera: str
+    frames: np.ndarray
+    shapes: np.ndarray
+    blobs: tuple
+    bad: tuple
+
+
+def detect_camera_chunk(camera: str, frames, files, blob_config: BlobConfig) -> _ChunkResult:
+    """Decode and detect some image frames of one camera (run in a worker process).
+
+    Parameters
+    ----------
+    camera : str
+    frames : sequence of int
+    files : sequence of Path
+        The image file of each frame.
+    blob_config : BlobConfig
+
+    Returns
+    -------
+    _ChunkResult
+        The readable frames with their blobs; the unreadable ones listed with the reason.
+    """
+    out_frames, shapes, blobs, bad = [], [], [], []
+    for frame, path in zip(frames, files):
+        image, why = read_frame(path)
+        if image is None:
+            bad.append((int(frame), Path(path).name, why))
+            continue
+        try:
+            found = detect_blobs(image, blob_config)
+        except ValueError as e:
+            bad.append((int(frame), Path(path).name, " ".join(str(e).split())))
+            continue
+        out_frames.append(int(frame))
+        shapes.append(image.shape[:2])
+        blobs.append(found)
+    return _ChunkResult(camera, np.array(out_frames, np.int64), np.array(shapes, np.int64).reshape(-1, 2),
+                        tuple(blobs), tuple(bad))
+
+
+def _detect_video(camera: str, path, blob_config: BlobConfig) -> _ChunkResult:
+    """Decode and detect every frame of one camera's video (run in a worker process)."""
+    out_frames, shapes, blobs, bad = [], [], [], []
+    for frame, image in iter_video_frames(path):
+        try:
+            found = detect_blobs(image, blob_config)
+        except ValueError as e:
+            bad.append((int(frame), Path(path).name, " ".join(str(e).split())))
+            continue
+        out_frames.append(frame)
+        shapes.append(image.shape[:2])
+        blobs.append(found)
+    return _ChunkResult(camera, np.array(out_frames, np.int64), np.array(shapes, np.int64).reshape(-1, 2),
+                        tuple(blobs), tuple(bad))
+
+
+def _worker_init() -> None:
+    """One OpenCV thread per worker process: the processes are the parallelism."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _tasks(cameras, config: DetectConfig) -> list:
+    tasks = []
+    for cam in cameras:
+        if cam.kind == "video":
+            tasks.append((_detect_video, (cam.name, cam.path, config.blobs), None))
+            continue
+        for i in range(0, cam.frames.size, config.chunk_frames):
+            sl = slice(i, i + config.chunk_frames)
+            tasks.append((detect_camera_chunk, (cam.name, cam.frames[sl].tolist(), cam.files[sl], config.blobs),
+                          len(cam.frames[sl])))
+    return tasks
+
+
+def _run_tasks(tasks, jobs: int, bar: Progress) -> list:
+    """Run the detection tasks, in this process (``jobs == 1``) or in ``jobs`` worker processes."""
+    results = []
+    if jobs == 1 or len(tasks) == 1:
+        for fn, args, n in tasks:
+            r = fn(*args)
+            results.append(r)
+            bar.step(n if n is not None else r.frames.size + len(r.bad))
+        return results
+    with cf.ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+        futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
+        try:
+            for fut in cf.as_completed(futures):
+                r = fut.result()
+                results.append(r)
+                n = futures[fut]
+                bar.step(n if n is not None else r.frames.size + len(r.bad))
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    return results
+
+
+def _merge(cam: CameraSource, chunks: list) -> dict:
+    """One camera's chunk results in frame order, with its resolution checked."""
+    chunks = sorted(chunks, key=lambda r: int(r.frames[0]) if r.frames.size else -1)
+    frames = np.concatenate([r.frames for r in chunks]) if chunks else np.zeros(0, np.int64)
+    shapes = np.concatenate([r.shapes for r in chunks]) if chunks else np.zeros((0, 2), np.int64)
+    blobs = [b for r in chunks for b in r.blobs]
+    bad = sorted((b for r in chunks for b in r.bad), key=lambda b: b[0])
+    order = np.argsort(frames, kind="stable")
+    frames, shapes, blobs = frames[order], shapes[order], [blobs[i] for i in order]
+    problem = None
+    if frames.size == 0:
+        problem = f"camera {cam.name!r}: no readable frame ({len(bad)} unreadable, e.g. {bad[0][1]}: {bad[0][2]})" \
+            if bad else f"camera {cam.name!r}: no frames"
+    else:
+        sizes, counts = np.unique(shapes, axis=0, return_counts=True)
+        if sizes.shape[0] > 1:
+            main = sizes[np.argmax(counts)]
+            odd = np.flatnonzero(np.any(shapes != main, axis=1))[0]
+            name = cam.files[int(np.searchsorted(cam.frames, frames[odd]))].name if cam.kind == "images" \
+                else f"frame {frames[odd]}"
+            problem = (f"camera {cam.name!r}: mixed resolutions ({', '.join(f'{w}x{h}' for h, w in sizes)}; e.g. "
+                       f"{name} is {shapes[odd][1]}x{shapes[odd][0]}, most frames {main[1]}x{main[0]}): one "
+                       "camera must keep one resolution")
+    time_s = np.full(frames.size, np.nan)
+    if cam.time_s is not None and frames.size:
+        if cam.kind == "images":
+            time_s = cam.time_s[np.searchsorted(cam.frames, frames)]
+        elif frames.max() >= cam.time_s.shape[0]:
+            problem = problem or (f"camera {cam.name!r}: the video has more frames than its timestamps file has rows "
+                                  f"({cam.time_s.shape[0]})")
+        else:  # row i of a video's timestamps is its i-th decoded frame: frame number and time
+            frames, time_s = cam.time_s[frames, 0].astype(np.int64), cam.time_s[frames, 1]
+    height, width = (int(shapes[0][0]), int(shapes[0][1])) if frames.size else (0, 0)
+    return {"frames": frames, "time_s": time_s, "blobs": blobs, "bad": bad, "problem": problem,
+            "width": width, "height": height}
+
+
+def _write_blobs_csv(path: Path, per_cam: dict) -> int:
+    n = 0
+    with atomic_open(path, newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(("camera", "frame", "time_s", "u", "v", "area", "peak"))
+        for name, d in per_cam.items():
+            for frame, t, b in zip(d["frames"].tolist(), d["time_s"].tolist(), d["blobs"]):
+                ts = "" if t != t else repr(t)
+                writer.writerows((name, frame, ts, *row) for row in b.tolist())
+                n += b.shape[0]
+    return n
+
+
+def session_fingerprint(session, config: DetectConfig, b_fraction: float | None) -> str:
+    """A hash of what the detection depends on: every camera's frame files (name, size, mtime),
+    the settings and the wand ratio. Equal fingerprints -> the same detection."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"config": dataclasses.asdict(config), "b_fraction": b_fraction,
+                         "format": DETECT_FORMAT}, sort_keys=True, default=str).encode())
+    for cam in session.cameras:
+        h.update(f"|{cam.name}|{cam.kind}|".encode())
+        paths = cam.files if cam.kind == "images" else (cam.path,)
+        stamps = [cam.path / "timestamps.csv"] if cam.kind == "images" else \
+            [cam.path.with_name(cam.path.stem + ".timestamps.csv")]
+        for p in (*paths, *stamps):
+            try:
+                st = p.stat()
+                h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+            except OSError:
+                h.update(f"{p.name}:-;".encode())
+    for name, why in sorted(session.problems.items()):
+        h.update(f"|problem|{name}|{why}".encode())
+    return h.hexdigest()
+
+
+def _finished_report(work: Path) -> dict | None:
+    """The previous detect report of ``work`` when it and every file it describes exist."""
+    path = work / DETECT_REPORT
+    if not path.is_file() or not all((work / n).is_file() for n in ("blobs.csv", "observations.csv", "cameras.json")):
+        return None
+    try:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return report if isinstance(report, dict) and report.get("format") == DETECT_FORMAT else None
+
+
+def run_detect(frames_dir, work_dir, wand: Wand | None = None, jobs: int = 1, config: DetectConfig | None = None,
+               progress=True, reuse: bool = False) -> dict:
+    """Detect blobs and the wand in every frame of a frames folder.
+
+    Parameters
+    ----------
+    frames_dir : str or Path
+        ``DIR/<camera>/<frame>.png`` (or jpg, tif, bmp) or ``DIR/<camera>.mp4`` (DESIGN.md).
+    work_dir : str or Path
+        Output folder (created).
+    wand : Wand, optional
+        Gives ``b_fraction = |AB| / |AC|`` for the identification; without it the ratio is
+        estimated from the frames (reported).
+    jobs : int
+        Worker processes (>= 1); each decodes its own frames.
+    config : DetectConfig, optional
+    progress : bool or callable
+        As :class:`pipeline.progress.Progress`.
+    reuse : bool
+        Return the previous result of ``work_dir`` without detecting again when it was made from
+        the same frame files with the same settings (:func:`session_fingerprint`).
+
+    Returns
+    -------
+    dict
+        The detect report (also written to ``WORK/detect_report.json``).
+
+    Raises
+    ------
+    ValueError
+        A missing or empty frames folder, no usable camera, bad ``jobs``, an unwritable work
+        folder.
+    """
+    t0 = time.perf_counter()
+    config = config or DetectConfig()
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise ValueError(f"jobs (--jobs) must be an integer >= 1, got {jobs!r}")
+    session = discover_session(frames_dir)
+    work = Path(work_dir)
+    fingerprint = session_fingerprint(session, config, None if wand is None else wand.b_fraction)
+    if reuse:
+        previous = _finished_report(work)
+        if previous is not None and previous.get("fingerprint") == fingerprint:
+            log.info("%s: detection is up to date (same frames and settings): reused", work)
+            return {**previous, "reused": True}
+    try:
+        work.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{work}: cannot create the work folder ({e.strerror or e})") from None
+    if not os.access(work, os.W_OK):
+        raise ValueError(f"{work}: work folder is not writable")
+    n_total = sum(c.frames.size for c in session.cameras if c.kind == "images")
+    bar = Progress(n_total or len(session.cameras), progress, "detect")
+    results = _run_tasks(_tasks(session.cameras, config), int(jobs), bar)
+    t_detect = time.perf_counter() - t0
+
+    problems = dict(session.problems)
+    per_cam = {}
+    for cam in session.cameras:
+        d = _merge(cam, [r for r in results if r.camera == cam.name])
+        if d["problem"]:
+            problems[cam.name] = d["problem"]
+            log.warning("%s", d["problem"])
+        else:
+            per_cam[cam.name] = d
+        for frame, file, why in d["bad"][:MAX_LISTED_BAD_FRAMES]:
+            log.warning("camera %r frame %d (%s): skipped, %s", cam.name, frame, file, why)
+    if not per_cam:
+        raise ValueError(f"{session.folder}: no usable camera: " + "; ".join(problems.values()))
+
+    blob_frames = {n: BlobFrames(n, d["frames"], d["time_s"], tuple(d["blobs"])) for n, d in per_cam.items()}
+    tracks, stats, b_fraction = order_blob_frames(blob_frames, None if wand is None else wand.b_fraction, config.wand)
+
+    n_blobs = _write_blobs_csv(work / "blobs.csv", per_cam)
+    _write_observations(work / "observations.csv", tracks)
+    cameras = {n: {"width": d["width"], "height": d["height"], "n_frames": int(d["frames"].size)}
+               for n, d in per_cam.items()}
+    write_json_atomic(work / "cameras.json", cameras)
+
+    elapsed = time.perf_counter() - t0
+    n_frames = sum(int(d["frames"].size) + len(d["bad"]) for d in per_cam.values())
+    report = {"format": DETECT_FORMAT, "fingerprint": fingerprint, "frames_dir": str(session.folder), "work_dir": str(work), "jobs": int(jobs),
+              "b_fraction": b_fraction, "b_fraction_source": "wand" if wand is not None else "estimated",
+              "cameras": {}, "problems": problems, "n_blobs": n_blobs,
+              "config": dataclasses.asdict(config), "elapsed_s": elapsed, "detect_s": t_detect, "reused": False,
+              "frames_per_s": n_frames / max(elapsed, 1e-9)}
+    for n, d in per_cam.items():
+        report["cameras"][n] = {"n_frames": int(d["frames"].size) + len(d["bad"]), "n_unreadable": len(d["bad"]),
+                                "unreadable": [{"frame": f, "file": fl, "reason": w}
+                                               for f, fl, w in d["bad"][:MAX_LISTED_BAD_FRAMES]],
+                                "n_blobs": int(sum(b.shape[0] for b in d["blobs"])), **stats[n]}
+    write_json_atomic(work / DETECT_REPORT, report)
+    log.info("detected %d cameras x %d frames in %.1f s (%.0f frames/s)", len(per_cam), n_frames, elapsed,
+             report["frames_per_s"])
+    return report
+
+
+def _write_observations(path: Path, tracks: dict) -> None:
+    """``observations.csv`` from per-camera tracks ``(frames, time_s, uv)``; with ``time_s`` when
+    every camera has timestamps."""
+    names = list(tracks)
+    frames = np.unique(np.concatenate([np.asarray(tracks[n][0], np.int64) for n in names]))
+    uv = np.full((len(names), frames.size, 3, 2), np.nan)
+    t = np.full((len(names), frames.size), np.nan)
+    for k, n in enumerate(names):
+        f, ts, u = tracks[n]
+        idx = np.searchsorted(frames, f)
+        uv[k, idx] = u
+        if ts is not None:
+            t[k, idx] = ts
+    timed = all(tracks[n][1] is not None and np.all(np.isfinite(tracks[n][1])) for n in names)
+    write_observations_csv(path, WandObservations(tuple(names), frames, uv), time_s=t if timed else None)
+
+
+def format_detect_summary(report: dict) -> str:
+    """A short table: per camera frames, unreadable frames, blobs, static blobs, wand frames."""
+    lines = [f"{len(report['cameras'])} cameras, {report['elapsed_s']:.1f} s ({report['frames_per_s']:.0f} "
+             f"frames/s, {report['jobs']} job(s)); wand |AB|/|AC| = {report['b_fraction']:.4f} "
+             f"({report['b_fraction_source']})",
+             f"{'camera':<12}{'frames':>8}{'unreadable':>12}{'blobs':>9}{'static':>8}{'wand':>8}"]
+    for n, c in report["cameras"].items():
+        lines.append(f"{n:<12}{c['n_frames']:>8}{c['n_unreadable']:>12}{c['n_blobs']:>9}{c.get('n_static', 0):>8}"
+                     f"{c.get('n_wand_frames', 0):>8}")
+    for n, why in report["problems"].items():
+        lines.append(f"left out {n}: {why}")
+    return "\n".join(lines)

@@ -1,0 +1,170 @@
+"""``wandcal detect`` on rendered sessions: the wand found against the ground truth, workers,
+unreadable frames, unusable cameras, reuse, exit codes; and ``wandcal calibrate FRAMES_DIR``."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calib.camera import Wand
+from calib.projection import project_points
+from pipeline.cli import main
+from pipeline.detect import run_detect
+from pipeline.io import read_cameras_json, read_observations_csv, read_rig_json
+from pipeline.render_cmd import run_render
+
+N_FRAMES = 60
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory) -> Path:
+    """ci-small (4 cameras, 640 x 480, distractors, other cameras' rings, spurious blobs, drops,
+    occlusions), 60 frames, seed 3."""
+    out = tmp_path_factory.mktemp("render") / "session"
+    run_render("ci-small", out, seed=3, n_frames=N_FRAMES, progress=False)
+    return out
+
+
+def _copy(rendered: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "frames"
+    shutil.copytree(rendered, dst)
+    return dst
+
+
+def _wand(rendered: Path) -> Wand:
+    return read_rig_json(rendered / "ground_truth" / "rig.json")[1]
+
+
+def _rows(path: Path) -> dict:
+    """``{(camera, frame): (3, 2) A, B, C}`` of an observations.csv, by each camera's own frame
+    numbers (whatever its time_s says); markers without a row are NaN."""
+    out = {}
+    with open(path) as f:
+        for r in csv.DictReader(f):
+            uv = out.setdefault((r["camera"], int(r["frame"])), np.full((3, 2), np.nan))
+            uv["ABC".index(r["marker"])] = float(r["u"]), float(r["v"])
+    return out
+
+
+def _projected(rendered: Path) -> dict:
+    """``{(camera, frame): (3, 2)}``: the true projections of A, B, C in every rendered camera
+    frame (ground_truth/camera_frames.csv through the true rig), whether or not the ground truth
+    counts them as observed (it leaves out markers near another blob or the image edge)."""
+    rig, _ = read_rig_json(rendered / "ground_truth" / "rig.json")
+    out = {}
+    with open(rendered / "ground_truth" / "camera_frames.csv") as f:
+        for r in csv.DictReader(f):
+            if r["dropped"] != "0":
+                continue
+            cam = rig[r["camera"]]
+            X = np.array([[float(r[f"{m}_{a}_mm"]) for a in "xyz"] for m in "ABC"])
+            out[(r["camera"], int(r["frame"]))] = project_points(X, cam.intrinsics, cam.pose)[0]
+    return out
+
+
+def test_detect_finds_the_true_wand(rendered, tmp_path):
+    """Recall: of the camera frames whose three markers are all observed in the ground truth,
+    >= 95 % are found (measured 100 % for seeds 3-6; the band allows a frame lost to a rare blob
+    merge). Accuracy and no wrong or misordered wand: every detected marker, in any frame, lies
+    within 0.15 px of the true projection of its sphere (ground_truth/camera_frames.csv through
+    the true rig; measured max 0.033-0.044 px over seeds 3-6, the 0.01-0.04 px sphere-image bias
+    included). Markers merged with a static distractor are excluded, not found biased (before
+    that rule, seed 4 had A 2.9 and 4.4 px off in two frames)."""
+    work = tmp_path / "work"
+    report = run_detect(rendered, work, wand=_wand(rendered), progress=False)
+    truth, got = _rows(rendered / "ground_truth" / "observations.csv"), _rows(work / "observations.csv")
+    projected = _projected(rendered)
+    assert report["problems"] == {} and set(report["cameras"]) == {"cam0", "cam1", "cam2", "cam3"}
+    errs = {k: np.linalg.norm(uv - projected[k], axis=1).max() for k, uv in got.items()}
+    wrong = sorted(k for k, e in errs.items() if e > 0.15)
+    assert not wrong, f"{len(wrong)} detections off the true wand, e.g. {[(k, errs[k]) for k in wrong[:3]]}"
+    full = {k for k, uv in truth.items() if np.all(np.isfinite(uv))}
+    recall = len(set(got) & full) / len(full)
+    assert 0.95 <= recall <= 1.0, f"recall {recall:.3f} of {len(full)} camera frames"
+    assert 0.0 < max(errs.values()), "detections cannot coincide exactly with the truth"
+
+
+def test_two_workers_write_the_same_files(rendered, tmp_path):
+    run_detect(rendered, tmp_path / "w1", wand=_wand(rendered), jobs=1, progress=False)
+    r2 = run_detect(rendered, tmp_path / "w2", wand=_wand(rendered), jobs=2, progress=False)
+    assert r2["jobs"] == 2
+    for name in ("blobs.csv", "observations.csv", "cameras.json"):
+        assert (tmp_path / "w1" / name).read_bytes() == (tmp_path / "w2" / name).read_bytes(), name
+
+
+def test_blobs_csv_holds_the_distractors_and_the_wand_ratio_is_estimated(rendered, tmp_path):
+    """Without --wand the ratio |AB|/|AC| is estimated from the frames: within 0.03 of the true
+    0.333 (perspective spreads the image ratio; measured 0.005 off); static distractors from
+    faults.json are learned (each camera's static count >= its static distractors in view)."""
+    report = run_detect(rendered, tmp_path / "w", progress=False)
+    wand = _wand(rendered)
+    assert report["b_fraction_source"] == "estimated"
+    assert abs(report["b_fraction"] - wand.b_fraction) < 0.03
+    faults = json.loads((rendered / "ground_truth" / "faults.json").read_text())
+    with open(tmp_path / "w" / "blobs.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and set(rows[0]) == {"camera", "frame", "time_s", "u", "v", "area", "peak"}
+    for name, cam in report["cameras"].items():
+        n_static = sum(1 for d in faults["cameras"][name]["distractors"] if d.get("kind") == "static")
+        assert cam["n_static"] >= min(n_static, 1) and cam["n_wand_frames"] > 0.5 * N_FRAMES
+
+
+def test_unreadable_frames_are_skipped_and_counted(rendered, tmp_path):
+    frames = _copy(rendered, tmp_path)
+    files = sorted((frames / "cam1").glob("*.png"))
+    files[3].write_bytes(b"")
+    files[5].write_text("not a png")
+    (frames / "cam1" / "notes.txt").write_text("shoot notes")
+    report = run_detect(frames, tmp_path / "w", wand=_wand(rendered), progress=False)
+    cam = report["cameras"]["cam1"]
+    assert cam["n_unreadable"] == 2
+    assert [(u["file"], u["reason"]) for u in cam["unreadable"]] == [(files[3].name, "zero-byte file"),
+                                                                   (files[5].name, "not a readable image")]
+    assert report["cameras"]["cam0"]["n_unreadable"] == 0 and cam["n_wand_frames"] > 0
+
+
+def test_unusable_cameras_are_named_and_the_rest_run(rendered, tmp_path):
+    frames = _copy(rendered, tmp_path)
+    f = sorted((frames / "cam2").glob("*.png"))[7]
+    cv2.imwrite(str(f), np.zeros((240, 320), np.uint8))
+    (frames / "cam9").mkdir()
+    report = run_detect(frames, tmp_path / "w", wand=_wand(rendered), progress=False)
+    assert set(report["cameras"]) == {"cam0", "cam1", "cam3"}
+    assert "mixed resolutions" in report["problems"]["cam2"] and f.name in report["problems"]["cam2"]
+    assert "holds no frames" in report["problems"]["cam9"]
+    assert set(json.loads((tmp_path / "w" / "cameras.json").read_text())) == {"cam0", "cam1", "cam3"}
+
+
+def test_reuse_only_when_nothing_changed(rendered, tmp_path):
+    frames = _copy(rendered, tmp_path)
+    work = tmp_path / "w"
+    first = run_detect(frames, work, wand=_wand(rendered), progress=False, reuse=True)
+    again = run_detect(frames, work, wand=_wand(rendered), progress=False, reuse=True)
+    assert not first["reused"] and again["reused"] and again["fingerprint"] == first["fingerprint"]
+    other = run_detect(frames, work, wand=Wand(60.0, 140.0), progress=False, reuse=True)
+    assert not other["reused"]
+    assert run_detect(frames, work, wand=Wand(60.0, 140.0), progress=False, reuse=True)["reused"]
+    f = sorted((frames / "cam0").glob("*.png"))[0]
+    st = f.stat()
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # the same bytes, touched
+    assert not run_detect(frames, work, wand=Wand(60.0, 140.0), progress=False, reuse=True)["reused"]
+
+
+def test_cli_detect_exit_codes(rendered, tmp_path, capsys):
+    assert main(["detect", str(tmp_path / "nowhere"), "-o", str(tmp_path / "w")]) == 2
+    assert "nowhere: no such folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["detect", str(tmp_path / "empty"), "-o", str(tmp_path / "w")]) == 2
+    assert "no camera folders or videos" in capsys.readouterr().err
+    assert main(["detect", str(rendered), "-o", str(tmp_path / "w"), "--jobs", "0"]) == 2
+    assert "--jobs" in capsys.readouterr().err
+    assert main(["detect", str(rendered), "-o", str(tmp_path / "w"), "--wand", "70,140"]) == 0
+    out = capsys.readouterr().out
+    assert "cam0" in out and (tmp_path / "w" / "detect_report.json").is_file()
