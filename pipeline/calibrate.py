@@ -198,7 +198,8 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
 
 
 def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", reference: str | None = None,
-                  config=None, bundle_config=None, rerun: bool = False, jobs: int = 1) -> dict:
+                  config=None, bundle_config=None, rerun: bool = False, jobs: int = 1, origin_dir=None,
+                  origin_legs_mm: tuple = (400.0, 300.0)) -> dict:
     """Calibrate the rig of a work folder and write ``OUT/rig.json`` and ``OUT/report.json``.
 
     Parameters
@@ -226,6 +227,12 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         and report are written.
     jobs : int
         Detection worker processes when ``input_dir`` is a frames folder.
+    origin_dir : str or Path, optional
+        Frames of the origin triangle (one sub-folder or video per camera): the rig is then
+        expressed in the triangle's frame, X along its x leg, Y along its y leg, Z = X x Y, mm
+        (:func:`pipeline.origin.run_origin`); otherwise in the reference camera's frame.
+    origin_legs_mm : (float, float)
+        The triangle's leg lengths |OX|, |OY| (mm).
 
     Returns
     -------
@@ -285,7 +292,12 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
     if detection is not None:
         report["detection"] = {k: detection[k] for k in ("work_dir", "b_fraction", "cameras", "problems",
                                                          "elapsed_s", "frames_per_s", "reused")}
-    rig = rig_to_dict(rig, wand)
+    if origin_dir is not None:
+        from pipeline.origin import run_origin
+
+        rig, report["origin"] = run_origin(origin_dir, rig, float(origin_legs_mm[0]), float(origin_legs_mm[1]))
+        report["world_frame"] = rig.world_frame
+    final_rig, rig = rig, rig_to_dict(rig, wand)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out_dir / "report.json", report)
@@ -295,9 +307,11 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         from pipeline import viz
 
         coverage = viz.write_coverage_images(out_dir, obs, names, specs)
-        shown = result if bundle_result is None else bundle_result  # rig.json's rig (``rig`` is its dict now)
+        shown = result if bundle_result is None else bundle_result
+        if origin_dir is not None and bundle_result is not None:  # its wand poses are in the old world frame
+            shown = dataclasses.replace(bundle_result, wand_points=None)
         recording = viz.write_calibration_recording(out_dir / "recording.rrd", obs=obs, names=names, result=shown,
-                                                    rig=shown.rig, wand=wand, report=report, specs=specs,
+                                                    rig=final_rig, wand=wand, report=report, specs=specs,
                                                     coverage={n: c["path"] for n, c in coverage.items()})
         recording["coverage"] = coverage
         report = {**report, "recording": recording}

@@ -56,7 +56,8 @@ def _cmd_calibrate(args) -> int:
 
     report = run_calibrate(args.input, args.out, wand, method=args.method, reference=args.reference,
                            config=config, bundle_config=BundleConfig(intrinsics=args.intrinsics),
-                           rerun=args.rerun, jobs=args.jobs)
+                           rerun=args.rerun, jobs=args.jobs, origin_dir=args.origin,
+                           origin_legs_mm=_legs(args.origin_legs))
     print(format_calibration_summary(report))
     out = Path(args.out)
     print(f"wrote {out / 'rig.json'} and {out / 'report.json'}")
@@ -70,6 +71,18 @@ def _cmd_view(args) -> int:
     from pipeline.viz import run_view
 
     return run_view(args.file, web=args.web)
+
+
+def _legs(text: str) -> tuple:
+    """``--origin-legs X,Y``: the origin triangle's leg lengths in mm."""
+    parts = text.split(",")
+    try:
+        legs = tuple(float(p) for p in parts)
+    except ValueError:
+        legs = ()
+    if len(legs) != 2 or not all(math.isfinite(x) and x > 0 for x in legs):
+        raise ValueError(f"--origin-legs must be two positive lengths in mm, e.g. 400,300; got {text!r}")
+    return legs
 
 
 def _cmd_detect(args) -> int:
@@ -129,6 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--intrinsics", choices=["auto", "f", "f+pp", "f+pp+k2", "full"], default="auto",
                      help="camera model of the bundle adjustment (auto: chosen by held-out error)")
     cal.add_argument("--reference", metavar="NAME", help="camera whose frame is the world frame")
+    cal.add_argument("--origin", metavar="DIR", help="frames of the origin triangle (one sub-folder or video per "
+                     "camera): express the rig with X, Y along its legs and Z = X x Y")
+    cal.add_argument("--origin-legs", metavar="X,Y", default="400,300", help="the triangle's leg lengths |OX|,|OY| "
+                     "in mm (default 400,300)")
     cal.add_argument("--jobs", type=int, default=1, metavar="N", help="detection worker processes for a frames "
                      "folder (default 1)")
     cal.add_argument("--rho1", type=float, metavar="X", help="weight rho1 of the paper's cost (6)")

@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.camera import Wand
+from calib.camera import Pose, Wand
+from calib.evaluate import compare_rigs
 from calib.projection import project_points
 from pipeline.cli import main
 from pipeline.detect import run_detect
@@ -168,3 +169,38 @@ def test_cli_detect_exit_codes(rendered, tmp_path, capsys):
     assert main(["detect", str(rendered), "-o", str(tmp_path / "w"), "--wand", "70,140"]) == 0
     out = capsys.readouterr().out
     assert "cam0" in out and (tmp_path / "w" / "detect_report.json").is_file()
+
+
+@pytest.fixture(scope="module")
+def rendered_long(tmp_path_factory) -> Path:
+    """ci-small, 240 frames, seed 5: enough wand samples for a calibration."""
+    out = tmp_path_factory.mktemp("render_long") / "session"
+    run_render("ci-small", out, seed=5, n_frames=240, progress=False)
+    return out
+
+
+def test_calibrate_from_frames_with_origin_end_to_end(rendered_long, tmp_path, capsys):
+    """`wandcal calibrate FRAMES --origin FRAMES/origin` on rendered ci-small (4 cameras, 240
+    frames, faults on): detection into OUT/work, bundle adjustment, world frame from the
+    triangle. Against the truth expressed in the triangle's frame (origin.json), worst camera,
+    measured (seeds 5, 6): focal 0.012 / 0.009 %, rotation 0.004 / 0.002 deg, position 0.32 /
+    0.24 mm. Bands (0, 0.15 %], (0, 0.07 deg], (0, 2 mm]: issue 3's bundle-adjustment bands for
+    the six-camera rig, which this 4-camera session clears by 5x. A second run reuses the
+    detection."""
+    out = tmp_path / "out"
+    wand = _wand(rendered_long)
+    argv = ["calibrate", str(rendered_long), "-o", str(out), "--wand", f"{wand.ab_mm:g},{wand.bc_mm:g}",
+            "--origin", str(rendered_long / "origin"), "--origin-legs", "400,300", "--jobs", "2"]
+    assert main(argv) == 0, capsys.readouterr().err
+    report = json.loads((out / "report.json").read_text())
+    assert report["world_frame"] == "origin" and report["detection"]["reused"] is False
+    rig, _ = read_rig_json(out / "rig.json")
+    truth, _ = read_rig_json(rendered_long / "ground_truth" / "rig.json")
+    tri = json.loads((rendered_long / "ground_truth" / "origin.json").read_text())["world_from_triangle"]
+    truth_tri = truth.transformed(Pose(np.array(tri["R"]), np.array(tri["t_mm"])), "origin")
+    errs = compare_rigs(rig, truth_tri)
+    worst = [max(getattr(e, k) for e in errs) for k in ("focal_pct", "rotation_deg", "position_mm")]
+    assert 0 < worst[0] <= 0.15 and 0 < worst[1] <= 0.07 and 0 < worst[2] <= 2.0, \
+        f"worst focal {worst[0]:.3f} %, rotation {worst[1]:.3f} deg, position {worst[2]:.2f} mm"
+    assert main(argv) == 0
+    assert json.loads((out / "report.json").read_text())["detection"]["reused"] is True
