@@ -20,8 +20,9 @@ within 2 px), also for markers of radius >= 3 px (radii from the re-drawn plan, 
 The ground truth is the projection of each sphere's centre; the renderer's sphere-image bias
 (0.01-0.04 px) is part of every method's RMS.
 
-Hook: the speed-up from 1 to 2 worker processes of ``wandcal detect`` is measured with
-``pipeline.detect`` (a row added to this table there); it is not estimated here.
+A second table times the whole ``wandcal detect`` stage with 1 and 2 worker processes against
+the decode-only floor with as many processes (:func:`worker_table`): the speed-up from 1 to 2
+workers and the stage's cost over decoding.
 """
 
 from __future__ import annotations
@@ -187,6 +188,52 @@ def _bench_preset(preset: str, n_frames: int, seed: int, tmp: Path) -> tuple[lis
     return rows, summary
 
 
+def _decode_only(paths) -> int:
+    """Decode every file (a worker of the decode-only floor); returns the number decoded."""
+    import cv2 as _cv2
+
+    _cv2.setNumThreads(1)
+    return sum(_cv2.imread(str(p), _cv2.IMREAD_UNCHANGED) is not None for p in paths)
+
+
+def _decode_floor_s(files: list, jobs: int) -> float:
+    """Seconds to decode all ``files`` in ``jobs`` processes (chunks as ``wandcal detect``)."""
+    import concurrent.futures as cf
+
+    chunks = [files[i:i + 64] for i in range(0, len(files), 64)]
+    t0 = time.perf_counter()
+    if jobs == 1:
+        for c in chunks:
+            _decode_only(c)
+    else:
+        with cf.ProcessPoolExecutor(max_workers=jobs) as pool:
+            list(pool.map(_decode_only, chunks))
+    return time.perf_counter() - t0
+
+
+def worker_table(folder: Path, repeats: int = 3) -> dict:
+    """``wandcal detect`` end to end (decode, blobs, wand, files written) with 1 and 2 worker
+    processes against the decode-only floor with as many processes; best of ``repeats``."""
+    from pipeline.detect import run_detect
+    from pipeline.io import read_rig_json
+
+    wand = read_rig_json(folder / "ground_truth" / "rig.json")[1]
+    files = [p for _, _, p in _frame_files(folder)]
+    rows, best = [], {}
+    for jobs in (1, 2):
+        floor = min(_decode_floor_s(files, jobs) for _ in range(repeats))
+        with tempfile.TemporaryDirectory(prefix="wandcal-bench-work-") as work:
+            total = min(run_detect(folder, work, wand=wand, jobs=jobs, progress=False)["elapsed_s"] for _ in range(repeats))
+        best[jobs] = total
+        rows.append([jobs, len(files) / floor, len(files) / total, total / floor])
+    return {"title": f"wandcal detect throughput ({folder.name}: {len(files)} PNG images), best of {repeats}",
+            "columns": ["workers", "decode-only images/s", "detect images/s", "detect / decode time"],
+            "rows": rows,
+            "notes": [f"speed-up from 1 to 2 workers: {best[1] / best[2]:.2f}x (issue 5 asks >= 1.8x)",
+                      "detect = the whole stage: decode, blobs, static distractors, wand identification, "
+                      "blobs.csv/observations.csv written; issue 6 asks <= 1.3x the decode-only floor"]}
+
+
 def run_bench_detect(quick: bool = False, presets=None, seed: int = SEED) -> dict:
     """Detection speed and accuracy on rendered frames, wandcal and two baselines side by side.
 
@@ -207,22 +254,23 @@ def run_bench_detect(quick: bool = False, presets=None, seed: int = SEED) -> dic
         ``method``, ``decode ms``, ``detect ms``, ``total ms`` (medians per frame),
         ``detect/decode %`` (median per frame), ``RMS px``, ``RMS r>=3 px``, ``recall``.
     """
-    rows, notes = [], []
+    rows, notes, extra = [], [], []
     with tempfile.TemporaryDirectory(prefix="wandcal-bench-detect-") as tmp:
-        for preset, n_frames in (PRESETS[bool(quick)] if presets is None else presets):
+        for k, (preset, n_frames) in enumerate(PRESETS[bool(quick)] if presets is None else presets):
             r, s = _bench_preset(preset, int(n_frames), seed, Path(tmp))
             rows += r
             notes.append(f"{preset}: {s['n_images']} images, {n_frames} frames, seed {seed}; "
                          f"{s['n_markers']} ground-truth markers, {s['n_markers_r3']} of radius >= 3 px")
+            if k == 0:
+                extra.append(worker_table(Path(tmp) / preset, repeats=1 if quick else 3))
     notes += [(f"medians per frame; a marker is found when a blob lies within {MATCH_RADIUS_PX:g} px of it; RMS "
                "over the found ones, against the sphere centre's projection (includes the renderer's 0.01-0.04 px "
                "sphere-image bias)"),
               ("skimage uses wandcal's automatic threshold, so only labelling and centre differ; "
                "cv2.SimpleBlobDetector: thresholds 20-80 DN step 20, repeatability 2, area 3-5000 px"),
-              f"cv2 threads: {cv2.getNumThreads()}",
-              "speed-up from 1 to 2 workers: measured by pipeline.detect (row added there)"]
+              f"cv2 threads: {cv2.getNumThreads()}"]
     table = {"title": "Blob detection on rendered frames (decode = cv2.imread IMREAD_UNCHANGED of the PNG)",
              "columns": ["preset", "size", "method", "decode ms", "detect ms", "total ms", "detect/decode %",
                          "RMS px", "RMS r>=3 px", "recall"],
              "rows": rows, "notes": notes}
-    return {"title": "wandcal bench detect", "machine": machine_description(), "tables": [table]}
+    return {"title": "wandcal bench detect", "machine": machine_description(), "tables": [table, *extra]}

@@ -11,9 +11,15 @@ bundle adjustment).
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from calib.evaluate import triangulate_samples
+from calib.observations import WandObservations
+from calib.projection import project
+from pipeline.calibrate import load_observations
 from pipeline.cli import main
+from pipeline.io import read_rig_json
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "mocaprasp_7jun" / "wandcal"
 
@@ -34,11 +40,30 @@ def test_paper_method_calibrates_the_nearly_degenerate_real_pair(tmp_path, capsy
 
 @pytest.mark.skipif(not (REAL / "blobs.csv").exists(), reason="../shared/realdata is not present")
 def test_bundle_adjustment_reaches_the_recordings_noise_floor(tmp_path, capsys):
-    """Default method (paper start + bundle adjustment). Measured (2026-12-13): model f+pp,
-    reprojection RMS 0.20 px, wand score 0.635 % over the 2522 samples kept (42 samples rejected
-    as outliers, listed in report.json); issue 6 asks for <= 0.8 %, a prototype reached 0.75 %."""
+    """Default method (paper start + bundle adjustment). Measured (session 2, with the tracking
+    wand identification): model f+pp, reprojection RMS 0.21 px, wand score 0.689 % over 2527
+    samples (46 views rejected as outliers, listed in report.json); issue 6 asks for <= 0.8 %,
+    a prototype reached 0.75 %.
+
+    The A/B/C ordering checked in 3-D: with the calibrated rig, each sample is triangulated as
+    ordered and with A and C exchanged in cam1. Where the two differ by more than 1 px of
+    reprojection error (2333 of 2550 samples; the rest hold the wand near an epipolar plane, where
+    no two-camera check can tell), the given ordering is the better one in every sample
+    (measured 100 %). Bound: >= 99.5 % of >= 2000 decidable samples."""
     assert main(["calibrate", str(REAL), "-o", str(tmp_path), "--wand", "55,102"]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
+    rig, wand = read_rig_json(tmp_path / "rig.json")
+    _, obs, _ = load_observations(REAL / "cameras.json", REAL / "blobs.csv", wand)
+    errors = []
+    for uv in (obs.uv, np.concatenate([obs.uv[:1], obs.uv[1:, :, ::-1]])):
+        o = WandObservations(obs.camera_names, obs.frames, uv)
+        points = triangulate_samples(rig, o)
+        errors.append(np.max([np.linalg.norm(project(points, cam)[0] - o.uv[o.index(cam.name)], axis=-1).max(-1)
+                              for cam in rig.cameras], axis=0))
+    both = obs.seen().all(axis=0) & np.isfinite(errors[0]) & np.isfinite(errors[1])
+    decidable = both & (np.abs(errors[0] - errors[1]) > 1.0)
+    agree = float(np.mean(errors[0][decidable] < errors[1][decidable]))
+    assert decidable.sum() >= 2000 and agree >= 0.995, f"{agree:.4f} of {decidable.sum()} samples ordered consistently"
     assert report["method"] == "bundle"
     assert 0.3 < report["wand_score_pct"] < 0.8, f"wand score {report['wand_score_pct']:.3f} %"
     assert 0.1 < report["reproj_rms_px"] < 0.4

@@ -12,7 +12,10 @@ def test_bench_detect_table_on_a_tiny_render():
     (0.005, 0.08) px (measured 0.044 px over 64 markers, recall 1.0: 3 DN read noise, 1 px PSF,
     mostly small markers)."""
     report = run_bench_detect(presets=[("stress", 8)], seed=2)
-    assert report["title"] and report["machine"] and len(report["tables"]) == 1
+    assert report["title"] and report["machine"] and len(report["tables"]) == 2
+    workers = report["tables"][1]
+    assert [r[0] for r in workers["rows"]] == [1, 2]
+    assert all(r[1] > 0 and r[2] > 0 and r[3] > 0 for r in workers["rows"]), workers["rows"]
     table = report["tables"][0]
     cols = table["columns"]
     assert cols[:3] == ["preset", "size", "method"] and "recall" in cols and "RMS px" in cols
