@@ -7,8 +7,8 @@ from pipeline.bench_detect import METHODS, run_bench_detect
 
 
 def test_bench_detect_table_on_a_tiny_render():
-    """8 frames of the stress preset (4 cameras): one table, a decode-only row then one row per
-    method; wandcal finds at least 99 % of the ground-truth markers with a centroid RMS in
+    """8 frames of the stress preset (4 cameras): a table with a decode-only row then one row per
+    method, and a table of the detect stage with 1 and 2 workers; wandcal finds at least 99 % of the ground-truth markers with a centroid RMS in
     (0.005, 0.08) px (measured 0.044 px over 64 markers, recall 1.0: 3 DN read noise, 1 px PSF,
     mostly small markers)."""
     report = run_bench_detect(presets=[("stress", 8)], seed=2)
@@ -31,7 +31,7 @@ def test_bench_detect_table_on_a_tiny_render():
         assert d["decode ms"] > 0 and d["detect ms"] > 0
         assert math.isclose(d["total ms"], d["decode ms"] + d["detect ms"], rel_tol=0.5)
         assert 0.0 <= d["recall"] <= 1.0
-    assert any("worker" in n for n in table["notes"])
+    assert any("speed-up from 1 to 2 workers" in n for n in workers["notes"])
     text = format_bench_table(report)
     assert "wandcal detect_blobs" in text and "skimage regionprops" in text
 
