@@ -1,39 +1,69 @@
-"""``wandcal demo``: calibrate the committed sample session and compare with its ground truth."""
+"""``wandcal demo``: calibrate the committed sample session from its frames and compare with its
+ground truth.
+
+The sample (``sample_renders/sample_frames``, :mod:`sample_renders.sample_session`) is a rendered
+three-camera session with the renderer's faults and an origin-triangle capture. The demo runs the
+whole chain — detection, the paper's start, bundle adjustment, the world frame from the triangle
+— and compares the rig with the truth expressed in the triangle's frame.
+"""
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
 
-from calib.evaluate import compare_rigs, rig_in_camera_frame
+import numpy as np
+
+from calib.camera import Pose
+from calib.evaluate import compare_rigs
 from pipeline.calibrate import format_calibration_summary, run_calibrate
-from pipeline.io import read_rig_json
-from sample_renders.sample_session import SAMPLE_DIR
+from pipeline.io import read_json, read_rig_json
+from sample_renders.sample_session import FRAMES_DIR
 
 log = logging.getLogger(__name__)
 
 
-def run_demo(out_dir=None, method: str = "bundle") -> dict:
-    """Calibrate ``sample_renders/sample`` into ``out_dir`` (default ``./wandcal-demo``).
+def run_demo(out_dir=None, method: str = "bundle", sample_dir=None) -> dict:
+    """Calibrate the frames sample into ``out_dir`` (default ``./wandcal-demo``).
 
-    Returns the calibration report with ``ground_truth_errors`` added: per camera focal error
-    (%), rotation error (deg) and camera-centre error (mm) against ``ground_truth/rig.json``,
-    both rigs expressed in the reference camera's frame.
+    Parameters
+    ----------
+    out_dir : str or Path, optional
+    method : {"bundle", "paper"}
+    sample_dir : str or Path, optional
+        A rendered session with ``origin/`` and ``ground_truth/`` (default: the committed sample).
+
+    Returns
+    -------
+    dict
+        The calibration report with ``ground_truth_errors`` added: per camera focal error (%),
+        rotation error (deg) and camera-centre error (mm) against ``ground_truth/rig.json``, both
+        rigs in the origin triangle's frame.
     """
+    sample = Path(FRAMES_DIR if sample_dir is None else sample_dir)
     out_dir = Path("wandcal-demo" if out_dir is None else out_dir)
-    truth, wand = read_rig_json(SAMPLE_DIR / "ground_truth" / "rig.json")
-    report = run_calibrate(SAMPLE_DIR, out_dir, wand, method=method)
+    truth, wand = read_rig_json(sample / "ground_truth" / "rig.json")
+    origin = read_json(sample / "ground_truth" / "origin.json")
+    legs = (float(origin["leg_x_mm"]), float(origin["leg_y_mm"]))
+    report = run_calibrate(sample, out_dir, wand, method=method, origin_dir=sample / "origin", origin_legs_mm=legs)
     est, _ = read_rig_json(out_dir / "rig.json")
-    errs = compare_rigs(est, rig_in_camera_frame(truth, report["reference"]))
+    tri = origin["world_from_triangle"]
+    truth = truth.transformed(Pose(np.array(tri["R"], float), np.array(tri["t_mm"], float)), "origin")
+    errs = compare_rigs(est, truth)
     report["ground_truth_errors"] = {e.name: {"focal_pct": e.focal_pct, "rotation_deg": e.rotation_deg,
                                               "position_mm": e.position_mm} for e in errs}
+    report["sample_dir"] = str(sample)
     report["out_dir"] = str(out_dir)
     return report
 
 
 def format_demo_summary(report: dict) -> str:
     """The calibration summary, then the errors against the ground truth."""
-    lines = [format_calibration_summary(report), "", "error against the ground truth (sample_renders/sample):",
+    det = report.get("detection", {})
+    lines = [f"detected the wand in {report['sample_dir']}: "
+             + ", ".join(f"{n} {c['n_wand_frames']}/{c['n_frames']} frames" for n, c in det.get("cameras", {}).items()),
+             format_calibration_summary(report), "",
+             "error against the ground truth (world frame: the origin triangle):",
              f"{'camera':<8}  focal_%  rotation_deg  position_mm"]
     for name, e in report["ground_truth_errors"].items():
         lines.append(f"{name:<8}  {e['focal_pct']:7.3f}  {e['rotation_deg']:12.3f}  {e['position_mm']:11.2f}")
