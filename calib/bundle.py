@@ -22,10 +22,13 @@ Pipeline of :func:`bundle_adjust`:
 3. Rounds (``run_rounds``): solve (robust loss); samples still badly fitted get their
    depth-flipped pose tried (``reseed_flipped``); observations whose worst marker error
    exceeds ``max(reject_k_sigma * sigma, reject_floor_px)`` are flagged, with ``sigma`` the
-   robust noise estimate (``noise_sigma``); a flagged observation is dropped alone if its
-   sample keeps two good cameras, else the whole sample is dropped; re-solve until nothing
-   changes (at most ``max_rounds``), then polish to full tolerance. Rejected observations are
-   not re-admitted.
+   robust noise estimate (``noise_sigma``); each sample with a flagged observation is
+   diagnosed (``diagnose_samples``: its wand pose refitted, cameras fixed, under each
+   explanation): a view whose A and C labels are exchanged is repaired and kept, a view with
+   one marker off, or off as a whole, is dropped alone; undiagnosed samples lose their flagged
+   views; a sample left with fewer than two views goes whole. Re-solve until nothing changes
+   (at most ``max_rounds``), then polish to full tolerance. Rejected observations are not
+   re-admitted.
 4. Standard deviations of every camera's parameters from the Jacobian at the optimum
    (:mod:`calib.bundle_uncertainty`).
 
@@ -43,7 +46,7 @@ References
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -149,9 +152,12 @@ class BundleResult:
     model : the intrinsics model used (``"auto"`` resolved).
     rejected : one dict per dropped observation, in order: ``camera``, ``frame``,
         ``residual_px`` (its worst marker error when dropped; NaN for ``"no initial pose"``),
-        ``reason`` (``"observation"``: this camera's view alone; ``"sample"``: the sample kept
-        fewer than two good cameras, so all its views went; ``"no initial pose"``: the initial
-        rig could not triangulate it), ``threshold_px`` and ``round``.
+        ``reason`` (``"swapped"``: its A and C labels were exchanged; repaired and kept, the
+        only reason that does not drop the view; ``"marker"``: one marker off, named by the
+        extra key ``marker`` (``"A"``, ``"B"``, ``"C"``), the view dropped; ``"observation"``:
+        this camera's view alone; ``"sample"``: the sample kept fewer than two good cameras, so
+        its other views went; ``"no initial pose"``: the initial rig could not triangulate it),
+        ``threshold_px`` and ``round``.
     uncertainties : ``{camera: {...}}`` standard deviations: ``f_px``, ``cx_px``, ``cy_px``,
         ``k1`` .. ``k3`` (0 where the model holds the parameter fixed), ``rotation_deg``
         (``sqrt(trace)`` of the rotation covariance, the RMS rotation error),
@@ -353,7 +359,8 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         # outliers pull every model's training fit, and richer intrinsics absorb part of the
         # pull: choose again without them, and if the choice changes, redo the rounds (and
         # the rejections) with the new model from all the data
-        model2, scores, state2, sigma2 = choose_model(setup, result.state, result.keep, result.sigma_px)
+        model2, scores, state2, sigma2 = choose_model(replace(setup, uv=result.uv), result.state, result.keep,
+                                                      result.sigma_px)
         if model2 != model:
             log.info("auto intrinsics: without the rejected views the choice is %s, not %s: rounds again",
                      model2, model)

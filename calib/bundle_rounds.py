@@ -8,14 +8,15 @@ the reference camera, the configuration) and returns new values; nothing is muta
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from calib.bundle_problem import (MODELS, N_INTRINSICS, BundleProblem, BundleState, build_problem, jacobian, jacobian_sparsity, pack,
-                                  reprojection_errors, residuals, state_from_x)
+from calib.bundle_problem import (MODELS, N_INTRINSICS, N_WAND, BundleProblem, BundleState, build_problem, jacobian,
+                                  jacobian_blocks, jacobian_sparsity, pack, reprojection_errors, residuals,
+                                  state_from_x)
 from calib.bundle_solver import levenberg_marquardt, loss_rho, robust_cost
 from calib.camera import Wand
 from calib.errors import CalibrationError
@@ -162,27 +163,221 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
     return Fit(new_state, problem, x, err, summary["sigma_px"], tuple(costs), summary, res.status > 0)
 
 
-def flag_outliers(setup: Setup, fit: Fit, keep: np.ndarray, round_no: int) -> tuple[np.ndarray, list]:
-    """New rejections after a solve: the updated ``keep`` and the records."""
+MARKERS = ("A", "B", "C")
+# What a badly fitted sample's diagnosis may find, in the order it is preferred (the first keeps
+# the most data): nothing wrong once refitted, one view's A and C labels exchanged (repaired),
+# one marker of one view off (the view goes: problems hold whole views), one view off.
+CAUSES = ("refit", "swapped", "marker", "observation")
+
+
+def _flip(directions: np.ndarray, centers: np.ndarray, eyes: np.ndarray) -> np.ndarray:
+    """Depth-flipped directions: ``d`` reflected in the plane normal to the ray from ``eyes``."""
+    v = centers - eyes
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    d = directions - 2.0 * np.sum(directions * v, axis=1, keepdims=True) * v
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.ndarray, marker_mask: np.ndarray,
+                    centers: np.ndarray, directions: np.ndarray,
+                    n_iterations: int = WAND_ONLY_ITERATIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares wand poses of independent samples, cameras fixed, some markers left out.
+
+    Parameters
+    ----------
+    setup : Setup
+    state : BundleState
+        Cameras (held fixed); its samples are not used.
+    keep : (n_cams, n_h) bool
+        Views of each of the ``n_h`` samples (each needs at least one).
+    uv : (n_cams, n_h, 3, 2) float
+        Their A, B, C pixels.
+    marker_mask : (n_cams, n_h, 3) bool
+        Markers that count (False: left out of the fit and of the errors).
+    centers, directions : (n_h, 3)
+        Starting A->C midpoints (mm) and unit directions.
+
+    Returns
+    -------
+    cost : (n_h,) sum of squared errors (px^2) over the counted markers.
+    worst : (n_h,) largest counted marker error (px).
+    centers, directions : (n_h, 3) the fitted poses.
+
+    Notes
+    -----
+    ``n_iterations`` Levenberg-Marquardt steps with one 5x5 system per sample, each kept only
+    where it lowers that sample's cost (plain least squares: each sample is one hypothesis
+    about which data are sound, so what remains should be noise; a few dozen small systems per
+    badly fitted sample, so a fixed number of steps costs little).
+    """
+    st = BundleState(state.R, state.C, state.intrinsics, state.aspect, centers, directions)
+    p = build_problem(st, MODELS[0], setup.reference, keep, uv, setup.wand.ab_mm, setup.wand.bc_mm, fix_cameras=True)
+    w6 = np.repeat(marker_mask[p.obs_cam, p.sample_index[p.obs_sample]], 2, axis=1).astype(np.float64)
+    starts = np.flatnonzero(np.r_[True, p.obs_sample[1:] != p.obs_sample[:-1]])
+    n_h = p.sample_index.size
+
+    def cost_of(x):
+        err = reprojection_errors(p, x).reshape(-1, 6)
+        return np.add.reduceat(np.sum(w6 * err**2, axis=1), starts)
+
+    x = pack(p)
+    cost = cost_of(x)
+    lam = np.full(n_h, 1e-3)
+    for _ in range(n_iterations):
+        err, _, Jw = jacobian_blocks(p, x)
+        Jw_w = Jw * w6[:, :, None]
+        H = np.add.reduceat(np.einsum("nri,nrj->nij", Jw_w, Jw), starts, axis=0)
+        g = np.add.reduceat(np.einsum("nri,nr->ni", Jw_w, err), starts, axis=0)
+        diag = np.einsum("nii->ni", H)
+        A = H + (lam[:, None] * diag + 1e-12 * (1.0 + diag))[:, :, None] * np.eye(N_WAND)
+        step = -np.linalg.solve(A, g[:, :, None])[:, :, 0]
+        x_new = x.copy()
+        x_new[p.wand_col0:] += step.ravel()
+        new = cost_of(x_new)
+        ok = new < cost
+        xw = x[p.wand_col0:].reshape(-1, N_WAND)
+        xw[ok] = x_new[p.wand_col0:].reshape(-1, N_WAND)[ok]
+        cost = np.where(ok, new, cost)
+        lam = np.where(ok, lam * 0.3, lam * 10.0)
+    fitted = state_from_x(p, x)
+    e = np.linalg.norm(reprojection_errors(p, x), axis=2) * marker_mask[p.obs_cam, p.sample_index[p.obs_sample]]
+    worst = np.maximum.reduceat(e.max(axis=1), starts)
+    return cost, worst, fitted.centers[p.sample_index], fitted.directions[p.sample_index]
+
+
+def diagnose_samples(setup: Setup, uv: np.ndarray, state: BundleState, keep: np.ndarray, samples: np.ndarray,
+                     threshold_px: float) -> list:
+    """Find what is wrong with each badly fitted sample by refitting it under each hypothesis.
+
+    For every sample of ``samples`` (its kept views ``V``) the wand pose is refitted with the
+    cameras fixed (:func:`fit_wand_masked`, from the current pose, its reverse and both depth
+    flips: a corrupted view may have pulled the sample into a wrong basin) under each
+    hypothesis: nothing wrong (``"refit"``); view ``k``'s A and C exchanged (``"swapped"``: an
+    A/C swap is a correct image of the wand with its ends' labels exchanged, so the swapped
+    ordering fits as well as a clean view); marker ``i`` of view ``k`` off (``"marker"``: that
+    marker left out); view ``k`` off (``"observation"``: left out; only with ``|V| >= 3``, as
+    one view alone always fits). A hypothesis holds when every marker it keeps is within
+    ``threshold_px``. The first cause of :data:`CAUSES` that holds for exactly one camera
+    (or ``"refit"``) is the diagnosis; the lowest cost decides among its hypotheses of that
+    camera. Two cameras with the same cause would be ambiguous (a two-view sample with one bad
+    view can fit either way when the ends are near each other in the image): no diagnosis.
+
+    Returns one ``(sample, cause, camera, marker, center, direction)`` per diagnosed sample
+    (``camera`` -1 for ``"refit"``, ``marker`` -1 unless ``"marker"``; ``center``,
+    ``direction`` the pose under the diagnosis).
+    """
+    hyps = []  # (sample, cause, camera, marker)
+    for s in samples:
+        views = np.flatnonzero(keep[:, s])
+        hyps.append((s, "refit", -1, -1))
+        for k in views:
+            hyps.append((s, "swapped", k, -1))
+            hyps += [(s, "marker", k, i) for i in range(3)]
+            if views.size >= 3:
+                hyps.append((s, "observation", k, -1))
+    n_h = len(hyps)
+    if n_h == 0:
+        return []
+    hs = np.array([h[0] for h in hyps])
+    h_keep = keep[:, hs].copy()
+    h_uv = uv[:, hs].copy()
+    h_mask = np.ones(h_keep.shape + (3,), dtype=bool)
+    for j, (_, cause, k, i) in enumerate(hyps):
+        if cause == "swapped":
+            h_uv[k, j] = h_uv[k, j, ::-1]
+        elif cause == "marker":
+            h_mask[k, j, i] = False
+        elif cause == "observation":
+            h_keep[k, j] = False
+    c0, d0 = state.centers[hs], state.directions[hs]
+    eyes = (h_keep.T.astype(np.float64) @ state.C) / h_keep.sum(axis=0)[:, None]
+    starts = [(c0, d0), (c0, -d0), (c0, _flip(d0, c0, eyes)), (c0, _flip(-d0, c0, eyes))]
+    n_s = len(starts)
+    cost, worst, cen, dirs = fit_wand_masked(
+        setup, state, np.tile(h_keep, (1, n_s)), np.tile(h_uv, (1, n_s, 1, 1)), np.tile(h_mask, (1, n_s, 1)),
+        np.concatenate([c for c, _ in starts]), np.concatenate([d for _, d in starts]))
+    best = np.argmin(cost.reshape(n_s, n_h), axis=0)
+    pick = best * n_h + np.arange(n_h)
+    cost, worst, cen, dirs = cost[pick], worst[pick], cen[pick], dirs[pick]
+    holds = worst <= threshold_px
+    out = []
+    for s in samples:
+        idx = np.flatnonzero(hs == s)
+        for cause in CAUSES:
+            cand = [j for j in idx if hyps[j][1] == cause and holds[j]]
+            if not cand:
+                continue
+            if len({hyps[j][2] for j in cand}) > 1:
+                break  # two cameras explain it equally: ambiguous
+            j = min(cand, key=lambda j: cost[j])
+            out.append((s, cause, hyps[j][2], hyps[j][3], cen[j], dirs[j]))
+            break
+    return out
+
+
+def flag_outliers(setup: Setup, fit: Fit, keep: np.ndarray, round_no: int) -> tuple:
+    """New rejections and repairs after a solve.
+
+    Observations whose worst marker error exceeds ``max(reject_k_sigma * sigma,
+    reject_floor_px)`` mark their samples as badly fitted; :func:`diagnose_samples` looks for
+    the cause in each. A sample that fits once refitted keeps all its views; an A/C-swapped view
+    is repaired (its A and C exchanged in ``uv``) and kept, listed as ``"swapped"``; a view with
+    one marker off (``"marker"``, the marker named) or off as a whole (``"observation"``) is
+    dropped alone. Samples without a diagnosis lose their views over the threshold. Where a
+    sample is left with fewer than two views, the rest go too (``"sample"``). The diagnosed
+    samples start the next solve from their refitted poses.
+
+    Returns ``(keep, records, uv, state)``: the updated views, one record per rejected or
+    repaired view, ``setup.uv`` with the repairs applied, and the state with the diagnosed
+    samples' poses.
+    """
     p, cfg, names, frames = fit.problem, setup.config, setup.names, setup.frames
+    uv, st = setup.uv, fit.state
     worst = np.linalg.norm(fit.errors, axis=2).max(axis=1)  # (n_obs,) px
     thr = max(cfg.reject_k_sigma * fit.sigma_px, cfg.reject_floor_px)
     bad = worst > thr
     if not bad.any():
-        return keep, []
-    keep = keep.copy()
+        return keep, [], uv, st
+    keep, uv = keep.copy(), uv.copy()
+    worst_view = np.zeros(keep.shape)
+    worst_view[p.obs_cam, p.sample_index[p.obs_sample]] = worst
+    bad_samples = p.sample_index[np.unique(p.obs_sample[bad])]
     records = []
-    n_views = np.bincount(p.obs_sample, minlength=p.sample_index.size)
-    n_bad = np.bincount(p.obs_sample, weights=bad, minlength=p.sample_index.size)
-    whole = (n_views - n_bad) < 2
-    for o in np.flatnonzero(bad | whole[p.obs_sample]):
-        s_local = p.obs_sample[o]
-        s, k = p.sample_index[s_local], p.obs_cam[o]
-        keep[k, s] = False
-        records.append(dict(camera=names[k], frame=int(frames[s]), residual_px=float(worst[o]),
-                            reason="sample" if whole[s_local] else "observation", threshold_px=float(thr),
-                            round=round_no))
-    return keep, records
+
+    def record(k, s, reason, **extra):
+        records.append(dict(camera=names[k], frame=int(frames[s]), residual_px=float(worst_view[k, s]),
+                            reason=reason, threshold_px=float(thr), round=round_no, **extra))
+
+    centers, directions = st.centers.copy(), st.directions.copy()
+    diagnosed = {}
+    for s, cause, k, i, c, d in diagnose_samples(setup, uv, st, keep, bad_samples, thr):
+        diagnosed[s] = cause
+        centers[s], directions[s] = c, d
+        if cause == "swapped":
+            uv[k, s] = uv[k, s, ::-1]
+            record(k, s, "swapped")
+        elif cause == "marker":
+            keep[k, s] = False
+            record(k, s, "marker", marker=MARKERS[i])
+        elif cause == "observation":
+            keep[k, s] = False
+            record(k, s, "observation")
+    for s in bad_samples:
+        if s in diagnosed:
+            continue
+        for k in np.flatnonzero(keep[:, s] & (worst_view[:, s] > thr)):
+            keep[k, s] = False
+            record(k, s, "observation")
+    for s in bad_samples:
+        if 0 < keep[:, s].sum() < 2:
+            for k in np.flatnonzero(keep[:, s]):
+                keep[k, s] = False
+                record(k, s, "sample")
+    n_causes = {c: sum(1 for v in diagnosed.values() if v == c) for c in CAUSES}
+    log.info("bundle round %d: %d badly fitted samples; diagnosed %s; %d without a diagnosis", round_no,
+             bad_samples.size, ", ".join(f"{n} {c}" for c, n in n_causes.items() if n),
+             bad_samples.size - len(diagnosed))
+    return keep, records, uv, BundleState(st.R, st.C, st.intrinsics, st.aspect, centers, directions)
 
 
 def reseed_flipped(setup: Setup, fit: Fit, keep: np.ndarray, model: str, tried: np.ndarray) -> tuple:
@@ -338,6 +533,7 @@ class Rounds:
     rounds: list
     costs: list
     converged: bool
+    uv: np.ndarray  # the observations with the repaired (A/C-swapped) views exchanged back
 
 
 def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma: float) -> Rounds:
@@ -345,6 +541,8 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
 
     Rounds that only prepare a decision (flip, reject, re-weight the pp prior) stop at
     ``LOOSE_FTOL``; the last one, after which nothing changed, converges to ``config.ftol``.
+    Views repaired by :func:`flag_outliers` are solved with their repaired pixels from then on
+    (``Rounds.uv``); ``setup`` itself is not changed.
     """
     config = setup.config
     rounds, costs, rejected = [], [], []
@@ -370,14 +568,15 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
         if n_flipped:
             continue  # re-solve with the new poses before judging the samples
         if config.reject:
-            keep, new = flag_outliers(setup, fit, keep, round_no)
+            keep, new, uv, state = flag_outliers(setup, fit, keep, round_no)
+            setup = replace(setup, uv=uv)
             keep &= (keep.sum(axis=0) >= 2)[None, :]
             summary["n_rejected"] = len(new)
             rejected.extend(new)
             if new:
-                log.info("bundle round %d: rejected %d observations (threshold %.2f px)", round_no, len(new),
-                         new[0]["threshold_px"])
+                log.info("bundle round %d: rejected or repaired %d observations (threshold %.2f px)", round_no,
+                         len(new), new[0]["threshold_px"])
                 check_coverage(keep, setup.names, config, f"bundle adjustment after rejection round {round_no}")
                 continue
         polish = not stale
-    return Rounds(fit, state, sigma, keep, rejected, rounds, costs, converged)
+    return Rounds(fit, state, sigma, keep, rejected, rounds, costs, converged, setup.uv)

@@ -3,6 +3,9 @@
 (a) Stereo rig of sec. 4.1: noise sweep sigma = 0..1 px, trials of 500 wand poses.
 (b) Six-camera rig of Table 1 (as corrected in METHOD.md), sigma = 0.5 px, 400 poses: Tables 2-4
     per camera, the view graph with shared-sample counts and chosen paths, worst errors per seed.
+(c) The same rig: --method paper vs the bundle adjustment vs its oracle.
+(d)-(f) Bundle adjustment beyond the paper (:mod:`pipeline.bench_bundle`): distorted aimed ring,
+    10 % corrupted samples, uncertainty honesty.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from calib.bundle import bundle_adjust
 from calib.evaluate import compare_rigs, rig_in_camera_frame, triangulate_samples
 from calib.paper import calibrate_paper
 from pipeline.bench import machine_description
+from pipeline.bench_bundle import bundle_tables
 from sample_renders.observations import generate_observations
 from sample_renders.scenes import six_paper, stereo_paper
 
@@ -145,10 +149,13 @@ def six_camera(n_seeds: int) -> list[dict]:
 
 
 def run_bench_paper(seeds: int | None = None, quick: bool = False) -> dict:
-    """Both experiments; ``quick`` runs 3 noise levels x 3 trials and 2 seeds."""
+    """Every table; ``quick`` runs 3 noise levels x 3 trials, 2 seeds and 5 honesty seeds (else 20).
+
+    ``seeds`` sets the scenes of (b)-(e); the honesty table (f) always uses 20 unless ``quick``.
+    """
     n_trials = 3 if quick else 10
     sigmas = [0.0, 0.5, 1.0] if quick else [round(0.1 * k, 1) for k in range(11)]
     n_seeds = seeds or (2 if quick else 5)
-    tables = [stereo_sweep(n_trials, sigmas)] + six_camera(n_seeds)
+    tables = [stereo_sweep(n_trials, sigmas)] + six_camera(n_seeds) + bundle_tables(n_seeds, 5 if quick else 20)
     return {"title": "wandcal bench paper: Fu, Quan, Cai's simulations rerun", "machine": machine_description(),
             "tables": tables}

@@ -17,55 +17,20 @@ import pytest
 
 from calib.bundle import BundleConfig, bundle_adjust
 from calib.bundle_problem import BundleState, build_problem, jacobian, jacobian_sparsity, pack, residuals
-from calib.camera import Camera, Intrinsics, Pose, Rig
 from calib.errors import CalibrationError
-from calib.evaluate import compare_rigs, rig_in_camera_frame
+from calib.evaluate import rig_in_camera_frame
 from calib.observations import WandObservations
 from calib.paper import calibrate_paper
-from calib.rotations import matrix_from_rotvec, rotvec_from_matrix
+from pipeline.bench_bundle import (corrupt_observations, distorted_ring, distorted_ring3, honesty_z, perturbed_rig,
+                                   rejection_scores, rms_errors, worst_errors)
 from sample_renders.observations import generate_observations
 from sample_renders.scenes import Scene, ring_aimed, six_paper, stereo_paper
 
-# The distorted ring: six cameras 1.5 m out and 0.75 m up, aimed at the origin, focal lengths
-# 700-1000 px, principal points up to 20 px off centre, k1 = +-0.1. The wand box is a 1 m cube
-# (ring_aimed's default box is the cube every camera sees whole, 0.46 m here: its markers stay
-# within r < 0.25 of the axis, where k1 = 0.1 moves a point by < 1 px and distortion cannot be
-# told from focal length; the larger cube reaches the image corners).
-RING_PP_PX = np.array([[12, -18], [-20, 7], [5, 20], [-9, -14], [17, 3], [-3, 11]], float)
-RING_K1 = np.array([0.1, -0.1, 0.1, -0.1, 0.1, -0.1])
 
 
 def _distorted_ring() -> Scene:
-    n = len(RING_K1)
-    base = ring_aimed(n, 1500.0, 750.0, focal_px=np.linspace(700.0, 1000.0, n), pp_offset_px=RING_PP_PX,
-                      dist=np.column_stack([RING_K1, np.zeros((n, 4))]), seed=3)
-    return Scene("ring6-distorted", base.rig, base.wand, np.full(3, -500.0), np.full(3, 500.0))
-
-
-def _perturbed(rig: Rig, rng, focal_sd=0.03, rot_sd_deg=1.0, pos_sd_mm=20.0) -> Rig:
-    """A start: focal x (1 + N(0, focal_sd)), pp at the image centre, no distortion, rotations and
-    centres of every camera but the first (the world) perturbed."""
-    cams = []
-    for i, c in enumerate(rig.cameras):
-        intr = Intrinsics.from_focal(c.intrinsics.f_px * (1.0 + rng.normal(0.0, focal_sd)), c.width, c.height)
-        pose = c.pose
-        if i:
-            R = matrix_from_rotvec(rng.normal(0.0, np.radians(rot_sd_deg), 3)) @ c.pose.R
-            pose = Pose(R, -R @ (c.pose.center + rng.normal(0.0, pos_sd_mm, 3)))
-        cams.append(Camera(c.name, c.width, c.height, intr, pose))
-    return Rig(tuple(cams), rig.world_frame)
-
-
-def _worst(rig: Rig, truth: Rig) -> np.ndarray:
-    """Worst camera's (focal %, rotation deg, position mm)."""
-    e = compare_rigs(rig, truth)
-    return np.array([max(x.focal_pct for x in e), max(x.rotation_deg for x in e), max(x.position_mm for x in e)])
-
-
-def _rms(rig: Rig, truth: Rig) -> np.ndarray:
-    """RMS over the non-reference cameras of (focal %, rotation deg, position mm)."""
-    e = [x for x in compare_rigs(rig, truth) if x.name != "cam0"]
-    return np.sqrt(np.mean([[x.focal_pct**2, x.rotation_deg**2, x.position_mm**2] for x in e], axis=0))
+    """The bench's distorted ring (pipeline.bench_bundle) with focal lengths 700-1000 px."""
+    return distorted_ring((700.0, 1000.0))
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +99,7 @@ def test_noise_free_round_trip_is_exact():
     for scene, model in [(six_paper(), "f"), (ring, "full")]:
         sess = generate_observations(scene, 200, 0.0, np.random.default_rng(3))
         truth = rig_in_camera_frame(scene.rig, "cam0")
-        res = bundle_adjust(sess.obs, _perturbed(truth, np.random.default_rng(4)), scene.wand,
+        res = bundle_adjust(sess.obs, perturbed_rig(truth, np.random.default_rng(4)), scene.wand,
                             BundleConfig(intrinsics=model))
         assert res.model == model and not res.rejected and res.success
         for cam in res.rig.cameras:
@@ -157,7 +122,7 @@ def test_paper6_reaches_the_data_floor(paper6):
     cameras are ideal, and every richer model raised the held-out sigma (0.4910 px for f,
     0.4921-0.4976 px for the others)."""
     ba, oracle, truth = paper6["ba"], paper6["oracle"], paper6["truth"]
-    w, wo, wp = _worst(ba.rig, truth), _worst(oracle.rig, truth), _worst(paper6["paper"].rig, truth)
+    w, wo, wp = worst_errors(ba.rig, truth), worst_errors(oracle.rig, truth), worst_errors(paper6["paper"].rig, truth)
     assert ba.model == "f" and oracle.model == "f", (ba.model_scores, oracle.model_scores)
     assert set(ba.model_scores) == {"f", "f+pp", "f+pp+k2", "full"}
     assert w[0] < 0.15, f"worst focal error {w[0]:.3f} %"
@@ -205,43 +170,19 @@ def test_distorted_ring_chooses_pp_and_radial_distortion():
     scene = _distorted_ring()
     sess = generate_observations(scene, 400, 0.5, np.random.default_rng(0))
     truth = rig_in_camera_frame(scene.rig, "cam0")
-    start = _perturbed(truth, np.random.default_rng(50))
+    start = perturbed_rig(truth, np.random.default_rng(50))
     res = bundle_adjust(sess.obs, start, scene.wand)
     assert res.model in ("f+pp+k2", "full"), res.model_scores
     oracle = bundle_adjust(sess.obs, truth, scene.wand, BundleConfig(intrinsics="f+pp+k2"))
-    w, wo = _worst(res.rig, truth), _worst(oracle.rig, truth)
+    w, wo = worst_errors(res.rig, truth), worst_errors(oracle.rig, truth)
     assert np.all(w <= 1.25 * wo), f"bundle {w} vs oracle {wo} (focal %, deg, mm)"
     for cam in res.rig.cameras:
         t = truth[cam.name]
         assert abs(cam.intrinsics.cx - t.intrinsics.cx) < 4 and abs(cam.intrinsics.cy - t.intrinsics.cy) < 4, cam.name
         assert abs(cam.intrinsics.dist[0] - t.intrinsics.dist[0]) < 0.02, cam.name
     naive = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="f"))
-    wn = _worst(naive.rig, truth)
+    wn = worst_errors(naive.rig, truth)
     assert wn[1] > 1.0 and wn[2] > 20.0, f"model f errors {wn} (focal %, deg, mm)"
-
-
-def _corrupt(obs: WandObservations, rng, fraction=0.1):
-    """Corrupt one camera's view in ``fraction`` of the samples: A and C swapped, or one marker
-    moved 20-100 px in a random direction (half each). Returns the observations, the set of
-    corrupted (camera, frame) and the observations with exactly those views removed (and the
-    samples left with fewer than two views)."""
-    uv = np.array(obs.uv)
-    ideal = np.array(obs.uv)
-    seen = obs.seen()
-    bad = set()
-    for f in rng.choice(obs.n_samples, int(round(fraction * obs.n_samples)), replace=False):
-        k = rng.choice(np.flatnonzero(seen[:, f]))
-        if rng.random() < 0.5:
-            uv[k, f] = uv[k, f, ::-1]
-        else:
-            ang = rng.uniform(0.0, 2.0 * np.pi)
-            uv[k, f, rng.integers(3)] += rng.uniform(20.0, 100.0) * np.array([np.cos(ang), np.sin(ang)])
-        bad.add((obs.camera_names[k], int(obs.frames[f])))
-        ideal[k, f] = np.nan
-        if np.all(np.isfinite(ideal[:, f]), axis=(1, 2)).sum() < 2:
-            ideal[:, f] = np.nan
-    return (WandObservations(obs.camera_names, obs.frames, uv), bad,
-            WandObservations(obs.camera_names, obs.frames, ideal))
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -249,14 +190,21 @@ def test_corrupted_samples_are_found_and_do_not_matter(paper6, seed):
     """10 % of the samples corrupted in one camera (A/C swapped or a marker moved 20-100 px),
     six-camera rig, sigma = 0.5 px, started from calibrate_paper on the corrupted data.
 
-    Measured over seeds 0-7: every corrupted view rejected (recall 1.0); sample-level precision
-    1.0 (0.95 for seed 4, where the paper's start was 15 %, 13 deg, 490 mm off); view-level
-    precision 0.53-0.69, because a two-camera sample with one bad view cannot tell which view
-    is bad and goes whole. The RMS over cameras of the focal, rotation and position errors is
-    0.94-1.08x that of a run on the data with exactly the corrupted views removed (mean 1.00,
-    1.01, 1.02): the only loss is the discarded data. Against the clean run it is 0.98-1.75x
-    (mean 1.20, 1.03, 1.14; seeds 0, 1: <= 1.19), which the removal alone costs as well.
-    Bounds: recall 1, sample precision >= 0.95, <= 1.15x the exact removal, <= 1.3x clean."""
+    Every badly fitted sample is diagnosed by refitting its wand pose (cameras fixed) under each
+    explanation: A/C-swapped views are repaired and kept, a view with one marker off or off as a
+    whole is dropped alone. Measured over seeds 0-7 (before the diagnosis, in brackets): every
+    corrupted view listed (recall 1.0 [1.0]), each with the right cause ("swapped", or "marker"
+    with the moved marker) on every seed; view-level precision 0.75-0.87 [0.53-0.69], the rest
+    being the good view of a two-camera sample whose other view lost a marker (the problem holds
+    whole views, so that sample goes); precision over the views listed as a cause 1.0 (0.976 on
+    seed 4, where the paper's start was 15 %, 13 deg, 490 mm off). The RMS over cameras of the
+    focal, rotation and position errors against the clean run, worst of the three: 1.07, 1.04,
+    1.08, 1.11, 1.07, 1.02, 1.27, 1.24 [1.06, 1.19, 1.15, 1.14, 1.28, 1.18, 1.25, 1.75]; seeds 6
+    and 7 (focal) are exactly what removing the moved-marker views alone from the clean data
+    costs (1.274, 1.240), so only keeping those views' two good markers would close them.
+    Against a run with exactly the corrupted views removed: 0.74-1.12. Bounds: recall 1, right
+    cause for >= 95 %, cause and sample precision >= 0.95, view precision >= 0.7, 0.8-1.2x clean
+    (the issue's acceptance, met on these two seeds), <= 1.15x the exact removal."""
     scene, truth = paper6["scene"], paper6["truth"]
     if seed == 0:
         sess, clean = paper6["sess"], paper6["ba"]
@@ -264,25 +212,25 @@ def test_corrupted_samples_are_found_and_do_not_matter(paper6, seed):
         sess = generate_observations(scene, 400, 0.5, np.random.default_rng(seed))
         clean = bundle_adjust(sess.obs, calibrate_paper(sess.obs, [c.spec for c in scene.rig.cameras], scene.wand,
                                                         reference="cam0").rig, scene.wand)
-    obs, bad, ideal_obs = _corrupt(sess.obs, np.random.default_rng(100 + seed))
+    obs, bad, ideal_obs = corrupt_observations(sess.obs, np.random.default_rng(100 + seed))
     specs = [c.spec for c in scene.rig.cameras]
     start = calibrate_paper(obs, specs, scene.wand, reference="cam0").rig
     res = bundle_adjust(obs, start, scene.wand)
     ideal = bundle_adjust(ideal_obs, start, scene.wand)
-    rejected = {(r["camera"], r["frame"]) for r in res.rejected}
-    bad_frames = {f for _, f in bad}
-    rej_frames = {f for _, f in rejected}
-    assert bad <= rejected, f"corrupted views not rejected: {sorted(bad - rejected)}"
-    precision = len(rej_frames & bad_frames) / len(rej_frames)
-    assert precision >= 0.95, f"clean samples rejected: {sorted(rej_frames - bad_frames)}"
-    # a view dropped alone was over the threshold; a sample dropped whole had a view over it
-    over = {r["frame"] for r in res.rejected if r["residual_px"] > r["threshold_px"]}
+    sc = rejection_scores(res.rejected, bad)
+    listed = {(r["camera"], r["frame"]) for r in res.rejected}
+    assert sc["recall"] == 1.0, f"corrupted views not listed: {sorted(bad.keys() - listed)}"
+    assert sc["right_cause"] >= 0.95, f"{100 * sc['right_cause']:.0f} % of corrupted views with the right cause"
+    assert sc["cause_precision"] >= 0.95 and sc["sample_precision"] >= 0.95, sc
+    assert sc["precision"] >= 0.7, sc
     for r in res.rejected:
-        assert r["reason"] in ("observation", "sample"), r
-        assert r["residual_px"] > r["threshold_px"] if r["reason"] == "observation" else r["frame"] in over, r
-    ratio_clean = _rms(res.rig, truth) / _rms(clean.rig, truth)
-    ratio_ideal = _rms(res.rig, truth) / _rms(ideal.rig, truth)
-    assert np.all(ratio_clean <= 1.3), f"corrupted / clean RMS errors {ratio_clean} (focal, rotation, position)"
+        assert {"camera", "frame", "residual_px", "reason", "threshold_px", "round"} <= r.keys(), r
+        assert r["reason"] in ("swapped", "marker", "observation", "sample"), r
+        assert (r["reason"] == "marker") == (r.get("marker") in ("A", "B", "C")), r
+    ratio_clean = rms_errors(res.rig, truth) / rms_errors(clean.rig, truth)
+    ratio_ideal = rms_errors(res.rig, truth) / rms_errors(ideal.rig, truth)
+    assert np.all((0.8 <= ratio_clean) & (ratio_clean <= 1.2)), \
+        f"corrupted / clean RMS errors {ratio_clean} (focal, rotation, position)"
     assert np.all(ratio_ideal <= 1.15), f"corrupted / ideal-removal RMS errors {ratio_ideal}"
 
 
@@ -295,31 +243,8 @@ def test_uncertainties_are_honest(scene_name, model):
     within 2 sigma, RMS z 1.04; three-camera distorted ring (f+pp+k2, 540 values) 94.8 %, 1.02.
     Bounds: >= 90 % within 2 sigma, RMS z in [0.8, 1.25] (sigmas too small fail the first,
     too large the second)."""
-    if scene_name == "stereo":
-        scene = stereo_paper()
-    else:
-        base = ring_aimed(3, 1500.0, 750.0, focal_px=[750.0, 850.0, 950.0],
-                          pp_offset_px=[[10.0, -5.0], [-15.0, 8.0], [5.0, 12.0]],
-                          dist=[[0.1, -0.05, 0, 0, 0], [-0.1, 0.02, 0, 0, 0], [0.05, 0, 0, 0, 0]])
-        scene = Scene("ring3", base.rig, base.wand, np.full(3, -400.0), np.full(3, 400.0))
-    truth = rig_in_camera_frame(scene.rig, "cam0")
-    z = []
-    for seed in range(20):
-        sess = generate_observations(scene, 100, 0.5, np.random.default_rng(seed))
-        res = bundle_adjust(sess.obs, truth, scene.wand, BundleConfig(intrinsics=model))
-        for cam in res.rig.cameras:
-            t, u = truth[cam.name], res.uncertainties[cam.name]
-            z.append((cam.intrinsics.f_px - t.intrinsics.f_px) / u["f_px"])
-            if u["cx_px"] > 0:
-                z += [(cam.intrinsics.cx - t.intrinsics.cx) / u["cx_px"],
-                      (cam.intrinsics.cy - t.intrinsics.cy) / u["cy_px"]]
-            if u["k1"] > 0:
-                z += [(cam.intrinsics.dist[0] - t.intrinsics.dist[0]) / u["k1"],
-                      (cam.intrinsics.dist[1] - t.intrinsics.dist[1]) / u["k2"]]
-            if u["position_mm"] > 0:
-                z += list(rotvec_from_matrix(t.pose.R @ cam.pose.R.T) / np.radians(u["rotation_axes_deg"]))
-                z += list((t.pose.center - cam.pose.center) / np.array(u["position_axes_mm"]))
-    z = np.abs(np.array(z))
+    scene = stereo_paper() if scene_name == "stereo" else distorted_ring3()
+    z = honesty_z(scene, model, 20)
     within, rms = float(np.mean(z < 2.0)), float(np.sqrt(np.mean(z**2)))
     assert within >= 0.90, f"{scene_name}: {100 * within:.1f} % of {z.size} errors within 2 sigma"
     assert 0.8 <= rms <= 1.25, f"{scene_name}: RMS of error / sigma = {rms:.2f}"

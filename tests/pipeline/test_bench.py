@@ -16,3 +16,23 @@ def test_format_bench_table_prints_every_row():
     text = format_bench_table({"title": "t", "machine": "m", "tables": [
         {"title": "x", "columns": ["a", "b"], "rows": [[1, 2.5], ["z", float("nan")]], "notes": ["n"]}]})
     assert "machine: m" in text and "2.500" in text and "  n" in text and text.count("\n") >= 6
+
+
+def test_bench_bundle_scores_and_honesty_table():
+    """rejection_scores on a hand-made list (one swapped view found, one marker view found with
+    the wrong marker, one good view listed as "sample"), and the honesty table for one seed:
+    both scenes, every free parameter counted (stereo: 2 focal + 3 rotation + 3 position; ring3:
+    3 x (f, cx, cy, k1, k2) + 2 x 6 pose values), sane shares (measured 87.5 % of 8 within 2
+    sigma, RMS z 1.30 for stereo; one seed is few values, so only a loose band)."""
+    from pipeline.bench_bundle import honesty_table, rejection_scores
+
+    rec = [dict(camera="cam1", frame=3, reason="swapped"), dict(camera="cam2", frame=5, reason="marker", marker="A"),
+           dict(camera="cam0", frame=5, reason="sample")]
+    sc = rejection_scores(rec, {("cam1", 3): "swapped", ("cam2", 5): "marker B"})
+    assert sc["recall"] == 1.0 and abs(sc["precision"] - 2 / 3) < 1e-12 and sc["cause_precision"] == 1.0
+    assert sc["right_cause"] == 0.5 and sc["sample_precision"] == 1.0 and sc["reasons"]["sample"] == 1
+    table = honesty_table(1)
+    assert [r[0] for r in table["rows"]] == ["stereo", "ring3"]
+    assert [r[3] for r in table["rows"]] == [8, 27]
+    for row in table["rows"]:
+        assert 50.0 <= row[4] <= 100.0 and 0.2 < row[5] < 3.0, row
