@@ -124,18 +124,23 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) 
     ValueError
         ``b_fraction`` is None and no camera shows enough clean wand frames to estimate it.
     """
-    from detectors.wand import identify_wands
+    from calib.errors import CalibrationError
+    from detectors.wand import estimate_b_fraction, identify_wands
 
-    track = {n: identify_wands(bf.frames, bf.blobs, b_fraction, config) for n, bf in blob_frames.items()}
     if b_fraction is None:
-        estimates = [t.b_fraction for t in track.values() if np.isfinite(t.b_fraction)]
+        estimates = []
+        for n, bf in blob_frames.items():
+            try:
+                estimates.append(estimate_b_fraction(bf.blobs, config))
+            except CalibrationError as e:
+                log.info("camera %s: %s", n, e)
         if not estimates:
             raise ValueError("cannot estimate the wand's |AB|/|AC| from the frames (no camera shows enough clean "
                              "three-marker wand frames): give --wand AB,BC")
         b_fraction = float(np.median(estimates))
         log.info("wand |AB|/|AC| estimated at %.4f (per camera %s)", b_fraction,
                  ", ".join(f"{e:.4f}" for e in estimates))
-        track = {n: identify_wands(bf.frames, bf.blobs, b_fraction, config) for n, bf in blob_frames.items()}
+    track = {n: identify_wands(bf.frames, bf.blobs, b_fraction, config) for n, bf in blob_frames.items()}
     tracks, stats = {}, {}
     for n, bf in blob_frames.items():
         t = track[n]

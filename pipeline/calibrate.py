@@ -56,10 +56,9 @@ def find_work_files(input_dir) -> tuple[Path, Path] | None:
     for name in ("observations.csv", "blobs.csv"):
         if (folder / name).exists():
             return folder / "cameras.json", folder / name
-    from pipeline.ingest import NOT_CAMERAS, VIDEO_SUFFIXES
+    from pipeline.ingest import is_camera_entry
 
-    if any((p.is_dir() and p.name not in NOT_CAMERAS and not p.name.startswith(".")) or
-           (p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES) for p in folder.iterdir()):
+    if any(is_camera_entry(p) for p in folder.iterdir()):
         return None
     raise ValueError(f"{folder}: neither a work folder (observations.csv or blobs.csv with cameras.json) nor a "
                      "frames folder (one sub-folder of frames or one video per camera)")

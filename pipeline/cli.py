@@ -21,6 +21,17 @@ __all__ = ["main", "build_parser", "parse_wand"]
 _WAND_HELP = "--wand must be two positive numbers AB,BC in mm (e.g. --wand 70,140)"
 
 
+def _two_lengths(text: str, usage: str) -> tuple:
+    """``"X,Y"`` -> two finite positive floats, else ValueError ``usage`` + what was given."""
+    try:
+        values = tuple(float(p) for p in str(text).split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 2 or not all(math.isfinite(x) and x > 0 for x in values):
+        raise ValueError(f"{usage}, got {text!r}")
+    return values
+
+
 def parse_wand(text: str) -> Wand:
     """``"AB,BC"`` (mm) -> :class:`Wand`.
 
@@ -29,14 +40,7 @@ def parse_wand(text: str) -> Wand:
     ValueError
         Unless ``text`` is exactly two finite positive numbers separated by a comma.
     """
-    parts = str(text).split(",")
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        values = []
-    if len(values) != 2 or not all(math.isfinite(x) and x > 0 for x in values):
-        raise ValueError(f"{_WAND_HELP}, got {text!r}")
-    return Wand(values[0], values[1])
+    return Wand(*_two_lengths(text, _WAND_HELP))
 
 
 def _positive(value, flag: str) -> float:
@@ -75,14 +79,7 @@ def _cmd_view(args) -> int:
 
 def _legs(text: str) -> tuple:
     """``--origin-legs X,Y``: the origin triangle's leg lengths in mm."""
-    parts = text.split(",")
-    try:
-        legs = tuple(float(p) for p in parts)
-    except ValueError:
-        legs = ()
-    if len(legs) != 2 or not all(math.isfinite(x) and x > 0 for x in legs):
-        raise ValueError(f"--origin-legs must be two positive lengths in mm, e.g. 400,300; got {text!r}")
-    return legs
+    return _two_lengths(text, "--origin-legs must be two positive lengths |OX|,|OY| in mm (e.g. 400,300)")
 
 
 def _cmd_detect(args) -> int:

@@ -42,7 +42,8 @@ from pipeline.ingest import CameraSource, discover_session, iter_video_frames, r
 from pipeline.io import write_observations_csv
 from pipeline.progress import Progress
 
-__all__ = ["DetectConfig", "run_detect", "session_fingerprint", "detect_camera_chunk", "format_detect_summary", "DETECT_REPORT"]
+__all__ = ["DetectConfig", "run_detect", "session_fingerprint", "detect_camera", "detect_camera_chunk", "detect_video",
+           "format_detect_summary", "DETECT_REPORT"]
 
 log = logging.getLogger(__name__)
 
@@ -91,6 +92,31 @@ class _ChunkResult:
     bad: tuple
 
 
+def _detect_frames(camera: str, items, blob_config: BlobConfig) -> _ChunkResult:
+    """Detect blobs in ``(frame, image or None, file name, why unreadable)`` items of one camera;
+    an image the detector refuses counts as unreadable too."""
+    out_frames, shapes, blobs, bad = [], [], [], []
+    for frame, image, name, why in items:
+        if image is not None:
+            try:
+                found = detect_blobs(image, blob_config)
+            except ValueError as e:
+                image, why = None, " ".join(str(e).split())
+        if image is None:
+            bad.append((int(frame), name, why))
+            continue
+        out_frames.append(int(frame))
+        shapes.append(image.shape[:2])
+        blobs.append(found)
+    return _ChunkResult(camera, np.array(out_frames, np.int64), np.array(shapes, np.int64).reshape(-1, 2),
+                        tuple(blobs), tuple(bad))
+
+
+def _read_named(frame: int, path) -> tuple:
+    image, why = read_frame(path)
+    return frame, image, Path(path).name, why
+
+
 def detect_camera_chunk(camera: str, frames, files, blob_config: BlobConfig) -> _ChunkResult:
     """Decode and detect some image frames of one camera (run in a worker process).
 
@@ -107,38 +133,21 @@ def detect_camera_chunk(camera: str, frames, files, blob_config: BlobConfig) -> 
     _ChunkResult
         The readable frames with their blobs; the unreadable ones listed with the reason.
     """
-    out_frames, shapes, blobs, bad = [], [], [], []
-    for frame, path in zip(frames, files):
-        image, why = read_frame(path)
-        if image is None:
-            bad.append((int(frame), Path(path).name, why))
-            continue
-        try:
-            found = detect_blobs(image, blob_config)
-        except ValueError as e:
-            bad.append((int(frame), Path(path).name, " ".join(str(e).split())))
-            continue
-        out_frames.append(int(frame))
-        shapes.append(image.shape[:2])
-        blobs.append(found)
-    return _ChunkResult(camera, np.array(out_frames, np.int64), np.array(shapes, np.int64).reshape(-1, 2),
-                        tuple(blobs), tuple(bad))
+    return _detect_frames(camera, (_read_named(f, p) for f, p in zip(frames, files)), blob_config)
 
 
-def _detect_video(camera: str, path, blob_config: BlobConfig) -> _ChunkResult:
-    """Decode and detect every frame of one camera's video (run in a worker process)."""
-    out_frames, shapes, blobs, bad = [], [], [], []
-    for frame, image in iter_video_frames(path):
-        try:
-            found = detect_blobs(image, blob_config)
-        except ValueError as e:
-            bad.append((int(frame), Path(path).name, " ".join(str(e).split())))
-            continue
-        out_frames.append(frame)
-        shapes.append(image.shape[:2])
-        blobs.append(found)
-    return _ChunkResult(camera, np.array(out_frames, np.int64), np.array(shapes, np.int64).reshape(-1, 2),
-                        tuple(blobs), tuple(bad))
+def detect_video(camera: str, path, blob_config: BlobConfig) -> _ChunkResult:
+    """Decode and detect every frame of one camera's video (run in a worker process); frames are
+    numbered in decode order."""
+    name = Path(path).name
+    return _detect_frames(camera, ((f, image, name, "") for f, image in iter_video_frames(path)), blob_config)
+
+
+def detect_camera(cam: CameraSource, blob_config: BlobConfig) -> _ChunkResult:
+    """All frames of one camera, images or video, in this process."""
+    if cam.kind == "video":
+        return detect_video(cam.name, cam.path, blob_config)
+    return detect_camera_chunk(cam.name, cam.frames, cam.files, blob_config)
 
 
 def _worker_init() -> None:
@@ -152,7 +161,7 @@ def _tasks(cameras, config: DetectConfig) -> list:
     tasks = []
     for cam in cameras:
         if cam.kind == "video":
-            tasks.append((_detect_video, (cam.name, cam.path, config.blobs), None))
+            tasks.append((detect_video, (cam.name, cam.path, config.blobs), None))
             continue
         for i in range(0, cam.frames.size, config.chunk_frames):
             sl = slice(i, i + config.chunk_frames)

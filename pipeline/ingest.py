@@ -35,8 +35,8 @@ import numpy as np
 
 from calib.viewgraph import natural_key
 
-__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "NOT_CAMERAS", "CameraSource", "Session", "discover_session",
-           "read_frame", "iter_video_frames", "read_timestamps_csv"]
+__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "NOT_CAMERAS", "CameraSource", "Session", "is_camera_entry",
+           "discover_session", "read_frame", "iter_video_frames", "read_timestamps_csv"]
 
 log = logging.getLogger(__name__)
 
@@ -181,6 +181,14 @@ def _video_camera(path: Path) -> CameraSource:
     return CameraSource(path.stem, "video", path, time_s=table)
 
 
+def is_camera_entry(path: Path) -> bool:
+    """True for an entry of a frames folder that is a camera: a sub-folder (not hidden, not one of
+    :data:`NOT_CAMERAS`) or a video file."""
+    if path.name.startswith(".") or path.name in NOT_CAMERAS:
+        return False
+    return path.is_dir() or (path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES)
+
+
 def discover_session(folder) -> Session:
     """The cameras of a frames folder.
 
@@ -206,11 +214,9 @@ def discover_session(folder) -> Session:
         raise ValueError(f"{folder}: expected a frames folder (one sub-folder or video per camera)")
     cameras, problems = {}, {}
     for p in sorted(folder.iterdir(), key=lambda q: natural_key(q.name)):
-        if p.name.startswith(".") or p.name in NOT_CAMERAS:
+        if not is_camera_entry(p):
             continue
-        is_video = p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES
-        if not (p.is_dir() or is_video):
-            continue
+        is_video = p.is_file()
         name = p.stem if is_video else p.name
         if name in cameras or name in problems:
             raise ValueError(f"{folder}: camera {name!r} appears twice (a folder and a video?)")

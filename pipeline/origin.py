@@ -2,7 +2,7 @@
 
 ``run_origin`` reads every frame of every camera of the origin capture (a frames folder,
 DESIGN.md: ``DIR/<camera>/<frame>.png`` or ``DIR/<camera>.avi``; the renderer writes one as
-``SESSION/origin``), detects the blobs (:func:`pipeline.detect.detect_camera_chunk`, the detect
+``SESSION/origin``), detects the blobs (:func:`pipeline.detect.detect_camera`, the detect
 stage's own code), keeps each camera's static blobs (:func:`detectors.origin.origin_candidates`),
 locates the triangle among them in 3-D (:func:`calib.world.locate_origin_triangle`) and returns the
 rig re-expressed in its frame (:func:`calib.world.align_rig_to_origin`) with a JSON-ready report.
@@ -20,10 +20,10 @@ import numpy as np
 from calib.camera import Rig
 from calib.checks import check_positive
 from calib.world import ORIGIN_MARKERS, OriginFit, align_rig_to_origin, locate_origin_triangle
-from detectors.blobs import BlobConfig, detect_blobs
+from detectors.blobs import BlobConfig
 from detectors.origin import origin_candidates
-from pipeline.detect import detect_camera_chunk
-from pipeline.ingest import discover_session, iter_video_frames
+from pipeline.detect import detect_camera
+from pipeline.ingest import discover_session
 from pipeline.progress import Progress
 
 __all__ = ["run_origin", "origin_report"]
@@ -33,11 +33,8 @@ log = logging.getLogger(__name__)
 
 def _camera_blobs(cam, blob_config: BlobConfig) -> tuple[list, list]:
     """Blob arrays of the readable frames of one camera, and the unreadable ones as strings."""
-    if cam.kind == "images":
-        chunk = detect_camera_chunk(cam.name, cam.frames, cam.files, blob_config)
-        return list(chunk.blobs), [f"{file} ({why})" for _, file, why in chunk.bad]
-    blobs = [detect_blobs(image, blob_config) for _, image in iter_video_frames(cam.path)]
-    return blobs, []
+    chunk = detect_camera(cam, blob_config)
+    return list(chunk.blobs), [f"{file} ({why})" for _, file, why in chunk.bad]
 
 
 def origin_report(fit: OriginFit) -> dict:

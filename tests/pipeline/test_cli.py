@@ -103,7 +103,8 @@ def test_bad_input_exits_2_with_one_line(session, capsys, case):
     (["--reference", "cam9"], "reference camera 'cam9' is not one of cam0, cam1, cam2"),
     (["--rho1", "-3"], "--rho1 must be a positive number"),
     (["--rho2", "0"], "--rho2 must be a positive number"),
-], ids=["unknown-reference", "rho1-negative", "rho2-zero"])
+    (["--origin-legs", "400"], "--origin-legs must be two positive lengths |OX|,|OY| in mm (e.g. 400,300), got '400'"),
+], ids=["unknown-reference", "rho1-negative", "rho2-zero", "origin-legs-one-number"])
 def test_bad_options_exit_2(session, capsys, argv, expected):
     work, _ = session
     out = work.parent / "out"
