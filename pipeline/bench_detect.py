@@ -190,23 +190,22 @@ def _bench_preset(preset: str, n_frames: int, seed: int, tmp: Path) -> tuple[lis
 
 def _decode_only(paths) -> int:
     """Decode every file (a worker of the decode-only floor); returns the number decoded."""
-    import cv2 as _cv2
-
-    _cv2.setNumThreads(1)
-    return sum(_cv2.imread(str(p), _cv2.IMREAD_UNCHANGED) is not None for p in paths)
+    return sum(cv2.imread(str(p), cv2.IMREAD_UNCHANGED) is not None for p in paths)
 
 
 def _decode_floor_s(files: list, jobs: int) -> float:
-    """Seconds to decode all ``files`` in ``jobs`` processes (chunks as ``wandcal detect``)."""
-    import concurrent.futures as cf
+    """Seconds to decode all ``files`` in ``jobs`` processes, chunked and started as ``wandcal
+    detect`` does (:func:`pipeline.detect.process_pool`)."""
+    from pipeline.detect import DetectConfig, process_pool
 
-    chunks = [files[i:i + 64] for i in range(0, len(files), 64)]
+    n = DetectConfig().chunk_frames
+    chunks = [files[i:i + n] for i in range(0, len(files), n)]
     t0 = time.perf_counter()
     if jobs == 1:
         for c in chunks:
             _decode_only(c)
     else:
-        with cf.ProcessPoolExecutor(max_workers=jobs) as pool:
+        with process_pool(jobs) as pool:
             list(pool.map(_decode_only, chunks))
     return time.perf_counter() - t0
 

@@ -43,7 +43,7 @@ from pipeline.io import write_observations_csv
 from pipeline.progress import Progress
 
 __all__ = ["DetectConfig", "run_detect", "session_fingerprint", "detect_camera", "detect_camera_chunk", "detect_video",
-           "format_detect_summary", "DETECT_REPORT"]
+           "worker_init", "process_pool", "format_detect_summary", "DETECT_REPORT"]
 
 log = logging.getLogger(__name__)
 
@@ -150,11 +150,26 @@ def detect_camera(cam: CameraSource, blob_config: BlobConfig) -> _ChunkResult:
     return detect_camera_chunk(cam.name, cam.frames, cam.files, blob_config)
 
 
-def _worker_init() -> None:
+def worker_init() -> None:
     """One OpenCV thread per worker process: the processes are the parallelism."""
     import cv2
 
     cv2.setNumThreads(1)
+
+
+def process_pool(jobs: int) -> cf.ProcessPoolExecutor:
+    """``jobs`` worker processes for frame decoding and detection.
+
+    Workers come from a fresh server process (``forkserver``; ``spawn`` where the platform has
+    no fork), never forked from the caller: forking a process that runs other threads (OpenCV's
+    pool among them) can leave a lock held in the child — ``wandcal bench detect`` hung that way
+    in its 2-worker decode after the in-process runs. A script that calls :func:`run_detect`
+    with ``jobs > 1`` therefore needs the usual ``if __name__ == "__main__":`` guard.
+    """
+    import multiprocessing as mp
+
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context(method), initializer=worker_init)
 
 
 def _tasks(cameras, config: DetectConfig) -> list:
@@ -179,7 +194,7 @@ def _run_tasks(tasks, jobs: int, bar: Progress) -> list:
             results.append(r)
             bar.step(n if n is not None else r.frames.size + len(r.bad))
         return results
-    with cf.ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+    with process_pool(jobs) as pool:
         futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
         try:
             for fut in cf.as_completed(futures):
