@@ -219,6 +219,7 @@ def worker_table(folder: Path, repeats: int = 3) -> dict:
     wand = read_rig_json(folder / "ground_truth" / "rig.json")[1]
     files = [p for _, _, p in _frame_files(folder)]
     rows, best = [], {}
+    _decode_floor_s(files[:4], 2)  # untimed: starts the workers' server process once (process_pool)
     for jobs in (1, 2):
         floor = min(_decode_floor_s(files, jobs) for _ in range(repeats))
         with tempfile.TemporaryDirectory(prefix="wandcal-bench-work-") as work:

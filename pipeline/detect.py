@@ -160,16 +160,20 @@ def worker_init() -> None:
 def process_pool(jobs: int) -> cf.ProcessPoolExecutor:
     """``jobs`` worker processes for frame decoding and detection.
 
-    Workers come from a fresh server process (``forkserver``; ``spawn`` where the platform has
-    no fork), never forked from the caller: forking a process that runs other threads (OpenCV's
+    Workers are forked from a server process that has only imported this module (``forkserver``
+    with a preload; ``spawn`` where the platform has no fork), never from the caller: forking a process that runs other threads (OpenCV's
     pool among them) can leave a lock held in the child — ``wandcal bench detect`` hung that way
     in its 2-worker decode after the in-process runs. A script that calls :func:`run_detect`
     with ``jobs > 1`` therefore needs the usual ``if __name__ == "__main__":`` guard.
     """
     import multiprocessing as mp
 
-    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context(method), initializer=worker_init)
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["pipeline.detect"])  # imported once in the server, not per worker
+    else:
+        ctx = mp.get_context("spawn")
+    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=worker_init)
 
 
 def _tasks(cameras, config: DetectConfig) -> list:
