@@ -258,6 +258,10 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir}: exists and is not a folder")
+    if rerun:
+        from pipeline.viz import preload_rerun
+
+        preload_rerun()
 
     work_files, detection = find_work_files(input_dir), None
     if work_files is None:
@@ -306,15 +310,43 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         from pipeline import viz
 
         coverage = viz.write_coverage_images(out_dir, obs, names, specs)
-        shown = result if bundle_result is None else bundle_result
-        if origin_dir is not None and bundle_result is not None:  # its wand poses are in the old world frame
-            shown = dataclasses.replace(bundle_result, wand_points=None)
+        shown, triangle = result if bundle_result is None else bundle_result, None
+        if origin_dir is not None:
+            shown, triangle = _in_origin_frame(shown, report["origin"])
         recording = viz.write_calibration_recording(out_dir / "recording.rrd", obs=obs, names=names, result=shown,
                                                     rig=final_rig, wand=wand, report=report, specs=specs,
-                                                    coverage={n: c["path"] for n, c in coverage.items()})
+                                                    coverage={n: c["path"] for n, c in coverage.items()},
+                                                    origin_triangle=triangle,
+                                                    **_detection_for_recording(detection, cameras_path.parent,
+                                                                               input_dir, obs))
         recording["coverage"] = coverage
         report = {**report, "recording": recording}
     return report
+
+
+def _in_origin_frame(result, origin: dict) -> tuple:
+    """``(result, triangle)`` for the recording of a rig aligned to the origin triangle: the
+    result's wand poses (when it has them) and the triangle's located markers O, X, Y (3, 3),
+    both moved from the frame they were found in to the triangle's (``X_origin = R^T (X - t)``)."""
+    pose = origin["world_from_origin"]
+    R, t = np.asarray(pose["R"], np.float64), np.asarray(pose["t_mm"], np.float64)
+    triangle = np.array([origin["markers"][m]["position_mm"] for m in ("O", "X", "Y")], np.float64)
+    triangle = (triangle - t) @ R
+    points = getattr(result, "wand_points", None)
+    if points is not None and dataclasses.is_dataclass(result):
+        result = dataclasses.replace(result, wand_points=(np.asarray(points, np.float64) - t) @ R)
+    return result, triangle if np.all(np.isfinite(triangle)) else None
+
+
+def _detection_for_recording(detection, work_dir: Path, frames_dir, obs: WandObservations) -> dict:
+    """``write_calibration_recording`` arguments that add the detect stage's layers: only when
+    this run detected (or reused) a frames folder and its samples are numbered by camera frame."""
+    if detection is None:
+        return {}
+    from pipeline.viz_detect import detection_layers
+
+    layers = detection_layers(work_dir, frames_dir)
+    return {"detection": layers}
 
 
 def _fmt(x, spec: str) -> str:

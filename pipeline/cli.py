@@ -86,9 +86,11 @@ def _cmd_detect(args) -> int:
     from pipeline.detect import format_detect_summary, run_detect
 
     wand = parse_wand(args.wand) if args.wand is not None else None
-    report = run_detect(args.frames, args.out, wand=wand, jobs=args.jobs, progress=True)
+    report = run_detect(args.frames, args.out, wand=wand, jobs=args.jobs, progress=True, rerun=args.rerun)
     print(format_detect_summary(report))
     print(f"wrote {Path(args.out) / 'observations.csv'}, blobs.csv, cameras.json and detect_report.json")
+    if args.rerun:
+        print(f"wrote {report['recording']['path']} (open it with: wandcal view {report['recording']['path']})")
     return 0
 
 
@@ -114,6 +116,14 @@ def _cmd_demo(args) -> int:
     from pipeline.demo import format_demo_summary, run_demo
 
     print(format_demo_summary(run_demo(out_dir=args.out)))
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from pipeline.export import run_export
+
+    report = run_export(args.rig, args.format, args.out)
+    print(f"wrote {report['path']} ({report['format']}, {report['n_cameras']} cameras)")
     return 0
 
 
@@ -166,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     det.add_argument("--wand", metavar="AB,BC", help="marker spacings |AB|,|BC| in mm (default: the ratio is "
                      "estimated from the frames)")
     det.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1)")
+    det.add_argument("--rerun", action="store_true", help="also write WORK_DIR/recording.rrd: blobs, the chosen "
+                     "A, B, C, blobs that are not the wand, static distractors and a few raw frames per camera")
     det.set_defaults(handler=_cmd_detect)
 
     render = sub.add_parser("render", parents=[common], help="render a procedural wand session with ground truth")
@@ -186,6 +198,15 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", parents=[common], help="calibrate the committed sample session")
     demo.add_argument("-o", "--out", metavar="OUT_DIR", help="output folder")
     demo.set_defaults(handler=_cmd_demo)
+
+    export = sub.add_parser("export", parents=[common], help="write a rig.json for anipose, OpenCV or Pose2Sim",
+                            description="Convert RIG_JSON (e.g. OUT_DIR/rig.json) into another tool's calibration "
+                            "file, by default next to it: calibration.toml (anipose, mm), calibration.yml (OpenCV "
+                            "FileStorage, mm) or Calib.toml (Pose2Sim, metres).")
+    export.add_argument("rig", metavar="RIG_JSON", help="a rig.json written by wandcal calibrate")
+    export.add_argument("--format", required=True, metavar="anipose|opencv|pose2sim", help="the file format to write")
+    export.add_argument("-o", "--out", metavar="FILE", help="output file (default: next to RIG_JSON)")
+    export.set_defaults(handler=_cmd_export)
     return parser
 
 

@@ -298,8 +298,26 @@ def _finished_report(work: Path) -> dict | None:
 
 
 def run_detect(frames_dir, work_dir, wand: Wand | None = None, jobs: int = 1, config: DetectConfig | None = None,
-               progress=True, reuse: bool = False) -> dict:
+               progress=True, reuse: bool = False, rerun: bool = False) -> dict:
     """Detect blobs and the wand in every frame of a frames folder.
+
+    With ``rerun``, also write ``WORK/recording.rrd`` (:func:`pipeline.viz_detect.write_detection_recording`;
+    made from the work files, so a reused detection is recorded too) and add its summary to the
+    returned report as ``recording`` (not in ``detect_report.json``). See :func:`_detect` for the
+    other parameters.
+    """
+    report = _detect(frames_dir, work_dir, wand, jobs, config, progress, reuse)
+    if rerun:
+        from pipeline.viz_detect import write_detection_recording
+
+        report = {**report, "recording": write_detection_recording(Path(work_dir) / "recording.rrd", work_dir,
+                                                                   frames_dir)}
+    return report
+
+
+def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectConfig | None, progress,
+            reuse: bool) -> dict:
+    """Detect blobs and the wand in every frame of a frames folder (:func:`run_detect`).
 
     Parameters
     ----------

@@ -9,7 +9,8 @@ frames are RDF: x right, y down, z forward; pixels are OpenCV ``(u, v)``)::
     world                                 ViewCoordinates of the world frame (static)
     world/axes                            world x, y, z as red, green, blue arrows (static)
     world/origin                          the origin triangle, when given (static)
-    world/<cam>                           Transform3D, camera to world (``cam2world``; static)
+    world/<cam>                           Transform3D, camera to world (``cam2world``; static); a camera
+                                          named axes, origin, wand or volume is ``world/<name> (camera)``
     world/<cam>/image                     Pinhole K, width, height, RDF (static)
     world/<cam>/image/coverage            coverage heat-map, PNG (static)
     world/<cam>/image/observed            A, B, C as seen, fixed colours          [frame]
@@ -40,6 +41,7 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -50,7 +52,7 @@ from calib.observations import MARKERS, WandObservations
 from pipeline.atomic import atomic_path
 from pipeline.viz_coverage import camera_sizes, coverage_counts, coverage_png, write_coverage_images
 
-__all__ = ["MARKER_COLORS", "write_calibration_recording", "write_coverage_images", "coverage_counts",
+__all__ = ["MARKER_COLORS", "preload_rerun", "write_calibration_recording", "write_coverage_images", "coverage_counts",
            "coverage_png", "run_view", "viewer_command"]
 
 log = logging.getLogger(__name__)
@@ -159,6 +161,13 @@ def _entity(*parts: str) -> str:
     return "/".join(rr.escape_entity_path_part(p) for p in parts)
 
 
+def camera_entity(name: str, *parts: str) -> str:
+    """``world/<cam>/...``: a camera's entity. A camera named like one of the world's own entities
+    (:data:`RESERVED_NAMES`) goes to ``world/<name> (camera)`` instead, so that nothing clashes."""
+    part = f"{name} (camera)" if name in RESERVED_NAMES else name
+    return _entity("world", part, *parts)
+
+
 # --------------------------------------------------------------------------- logging
 
 class _Log:
@@ -200,7 +209,7 @@ def _log_cameras(lg: _Log, rig: Rig, frustum_mm: float, coverage: dict) -> None:
     import rerun as rr
 
     for cam in rig.cameras:
-        base = _entity("world", cam.name)
+        base = camera_entity(cam.name)
         cam2world = cam.pose.inverse()  # X_world = R^T X_cam - R^T t
         lg.static(base, rr.Transform3D(translation=cam2world.t, mat3x3=cam2world.R))
         lg.static(f"{base}/image", rr.Pinhole(image_from_camera=cam.intrinsics.K, width=cam.width, height=cam.height,
@@ -228,7 +237,7 @@ def _log_images(lg: _Log, obs: WandObservations, rig: Rig, geo: dict, max_2d: in
 
     frames, drawn = lg.frames, {}
     for j, (k, cam) in enumerate(zip(geo["order"], rig.cameras)):
-        base = _entity("world", cam.name, "image")
+        base = camera_entity(cam.name, "image")
         picked = _evenly(np.flatnonzero(geo["seen"][k]), max_2d)
         drawn[cam.name] = int(picked.size)
         _points2d(lg, f"{base}/observed", frames[picked], obs.uv[k, picked], MARKER_COLORS, -3.0)
@@ -257,6 +266,23 @@ def _log_left_out(lg: _Log, obs: WandObservations, left_out, coverage: dict, max
         k = obs.index(name)
         picked = _evenly(np.flatnonzero(seen[k]), max_2d)
         _points2d(lg, f"{base}/observed", lg.frames[picked], obs.uv[k, picked], MARKER_COLORS, -3.0)
+
+
+def _log_detection(lg: _Log, detection: dict, rig: Rig, left_out: list, sample_of_frame: dict, max_2d: int) -> dict:
+    """The detect stage's layers in each camera's image (rig cameras and those left out)."""
+    from pipeline.viz_detect import log_detection_layers
+
+    out = {}
+    for name, layer in detection.items():
+        if name in rig.names:
+            base = camera_entity(name, "image")
+        elif name in left_out:
+            base = _entity("left_out", name)
+        else:
+            continue
+        out[name] = log_detection_layers(lg, layer, base, sample_of_frame.get(name), max_frames=max_2d,
+                                         wand_layers=False)
+    return out
 
 
 def _log_wand(lg: _Log, geo: dict, wand: Wand, residual_max_px) -> int:
@@ -389,7 +415,7 @@ def _trail(n_frames: int):
 def _blueprint(rig: Rig, left_out: list, trail_3d: int, trail_2d: int):
     import rerun.blueprint as rrb
 
-    views2d = [rrb.Spatial2DView(origin=_entity("world", c.name, "image"), name=c.name, time_ranges=_trail(trail_2d))
+    views2d = [rrb.Spatial2DView(origin=camera_entity(c.name, "image"), name=c.name, time_ranges=_trail(trail_2d))
                for c in rig.cameras]
     views2d += [rrb.Spatial2DView(origin=_entity("left_out", n), name=f"{n} (left out)", time_ranges=_trail(trail_2d))
                 for n in left_out]
@@ -417,6 +443,7 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
                                 frustum_mm: float | None = None, axis_mm: float | None = None,
                                 residual_scale: float = 10.0, residual_max_px: float | None = None,
                                 cell_px: int = 32, specs=None, coverage=None, trail_frames: tuple = (30, 100),
+                                detection: dict | None = None, sample_of_frame: dict | None = None,
                                 application_id: str = "wandcal") -> dict:
     """Write a rerun recording (``.rrd``, with its default blueprint) of a calibration.
 
@@ -460,6 +487,14 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
         :func:`write_coverage_images`); the others are made with :func:`coverage_png`.
     trail_frames : (int, int)
         Frames up to the time cursor that the default blueprint's 3-D and 2-D views show.
+    detection : dict, optional
+        ``{camera: pipeline.viz_detect.DetectionLayers}`` of a detect stage: each camera's blobs,
+        static distractors, blobs that are not the wand and a few raw frames are added to its image
+        (:func:`pipeline.viz_detect.log_detection_layers`).
+    sample_of_frame : dict, optional
+        ``{camera: callable}`` mapping that camera's frame numbers to the ``frame`` timeline (the
+        samples of ``obs``; -1 where a frame is in no sample). Default: frame numbers are sample
+        numbers (cameras matched by frame number).
     application_id : str
 
     Returns
@@ -472,8 +507,7 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
     Raises
     ------
     ValueError
-        Bad arguments: a rig camera missing from ``obs``, a camera named like a reserved entity
-        (``axes``, ``origin``, ``wand``, ``volume``), ``path``'s folder missing.
+        Bad arguments: a rig camera missing from ``obs``, ``path``'s folder missing.
     """
     import rerun as rr
 
@@ -490,9 +524,6 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
     missing = [n for n in rig.names if n not in obs.camera_names]
     if missing:
         raise ValueError(f"rig cameras {', '.join(missing)} are not in the observations")
-    clash = [n for n in list(rig.names) + list(names) if n in RESERVED_NAMES]
-    if clash:
-        raise ValueError(f"camera {clash[0]!r} clashes with the recording's world/{clash[0]} entity: rename it")
 
     geo = _geometry(obs, rig, result, report.get("rejected", []))
     scale = _scene_scale_mm(rig, geo["points"])
@@ -519,6 +550,7 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
             _log_cameras(lg, rig, frustum_mm, coverage)
             n_2d = _log_images(lg, obs, rig, geo, int(max_2d_samples), float(residual_scale))
             _log_left_out(lg, obs, left_out, coverage, int(max_2d_samples))
+            n_detect = _log_detection(lg, detection or {}, rig, left_out, sample_of_frame or {}, int(max_2d_samples))
             n_samples = _log_wand(lg, geo, wand, residual_max_px)
             raw = getattr(result, "costs", None)
             costs = [] if raw is None else [np.nan if c is None else float(c) for c in raw]
@@ -535,8 +567,18 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
     seconds = time.perf_counter() - t0
     log.info("wrote %s (%d cameras, %d wand samples) in %.2f s", path, len(rig.cameras), n_samples, seconds)
     return {"path": str(path), "n_cameras": len(rig.cameras), "n_samples": n_samples, "n_2d_samples": n_2d,
-            "n_cost_iterations": n_costs, "n_graph_edges": n_edges, "left_out": left_out,
+            "n_cost_iterations": n_costs, "n_graph_edges": n_edges, "left_out": left_out, "detection": n_detect,
             "entities": sorted(lg.entities), "seconds": seconds}
+
+
+def preload_rerun() -> threading.Thread:
+    """Start importing rerun in a background thread (it takes ~0.3-0.5 s) while the caller goes on
+    computing; the first rerun call afterwards waits for it through Python's import lock."""
+    import importlib
+
+    thread = threading.Thread(target=importlib.import_module, args=("rerun",), name="import-rerun", daemon=True)
+    thread.start()
+    return thread
 
 
 # --------------------------------------------------------------------------- the viewer

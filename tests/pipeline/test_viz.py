@@ -6,6 +6,7 @@ entity paths and row counts; ``rerun rrd verify`` is run on them when the execut
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -203,12 +204,16 @@ def test_failed_recording_leaves_nothing(tmp_path, scene):
     assert os.listdir(tmp_path) == []
 
 
-def test_camera_named_like_an_entity_is_refused(tmp_path, scene):
+def test_camera_named_like_an_entity_gets_its_own_path(tmp_path, scene):
+    """A camera called "wand" must not collide with world/wand (the wand line strip)."""
     obs = WandObservations(("wand", "cam1", "cam2"), scene.obs.frames, scene.obs.uv)
-    with pytest.raises(ValueError, match="'wand'"):
-        viz.write_calibration_recording(tmp_path / "x.rrd", obs=obs, names=list(obs.camera_names), result=None,
-                                        rig=Rig(scene.rig.cameras[1:], "origin"), wand=scene.wand, report={})
-    assert os.listdir(tmp_path) == []
+    cams = [dataclasses.replace(scene.rig.cameras[0], name="wand")] + list(scene.rig.cameras[1:])
+    summary = viz.write_calibration_recording(tmp_path / "x.rrd", obs=obs, names=list(obs.camera_names), result=None,
+                                              rig=Rig(cams, "origin"), wand=scene.wand, report={})
+    data = _read(tmp_path / "x.rrd")
+    own = [e for e in data if e.startswith("/world/wand") and "camera" in e]
+    assert own and any(data[e]["static"] for e in own)  # the frustum (Transform3D, Pinhole) under its own path
+    assert data["/world/wand"]["frame"] == summary["n_samples"] > 0  # the wand line strip is still the wand
 
 
 # --------------------------------------------------------------------------- coverage
