@@ -97,6 +97,13 @@ def read_blobs_csv(path, specs) -> dict:
     return out
 
 
+WAND_RATIO_TOLERANCE = 0.03
+"""Largest difference between the ``|AB|/|AC|`` a given wand implies and the one the frames show
+(:func:`detectors.wand.estimate_b_fraction`, median over cameras) before ``--wand`` is refused.
+The estimate was 0.005 off on ci-small renders and 0.004-0.007 off on the real recording
+(0.354, 0.358 for 55/157 = 0.350); a wand 60,150 given for a 70,140 one differs by 0.048."""
+
+
 def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) -> tuple:
     """Per camera: identify and order the wand in every frame (static distractors set aside).
 
@@ -122,24 +129,31 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) 
     Raises
     ------
     ValueError
-        ``b_fraction`` is None and no camera shows enough clean wand frames to estimate it.
+        ``b_fraction`` is None and no camera shows enough clean wand frames to estimate it, or
+        it is given and differs from the frames' estimate by more than :data:`WAND_RATIO_TOLERANCE`
+        (a wrong ``--wand``).
     """
     from calib.errors import CalibrationError
     from detectors.wand import estimate_b_fraction, identify_wands
 
+    estimates = {}
+    for n, bf in blob_frames.items():
+        try:
+            estimates[n] = estimate_b_fraction(bf.blobs, config)
+        except CalibrationError as e:
+            log.info("camera %s: %s", n, e)
+    seen = float(np.median(list(estimates.values()))) if estimates else None
     if b_fraction is None:
-        estimates = []
-        for n, bf in blob_frames.items():
-            try:
-                estimates.append(estimate_b_fraction(bf.blobs, config))
-            except CalibrationError as e:
-                log.info("camera %s: %s", n, e)
-        if not estimates:
+        if seen is None:
             raise ValueError("cannot estimate the wand's |AB|/|AC| from the frames (no camera shows enough clean "
                              "three-marker wand frames): give --wand AB,BC")
-        b_fraction = float(np.median(estimates))
+        b_fraction = seen
         log.info("wand |AB|/|AC| estimated at %.4f (per camera %s)", b_fraction,
-                 ", ".join(f"{e:.4f}" for e in estimates))
+                 ", ".join(f"{e:.4f}" for e in estimates.values()))
+    elif seen is not None and abs(min(b_fraction, 1.0 - b_fraction) - seen) > WAND_RATIO_TOLERANCE:
+        raise ValueError(f"--wand gives |AB|/|AC| = {min(b_fraction, 1.0 - b_fraction):.3f} but the frames show "
+                         f"{seen:.3f} (median over cameras {', '.join(estimates)}): check --wand AB,BC (the "
+                         "spacings from the middle marker B to each end, in mm)")
     track = {n: identify_wands(bf.frames, bf.blobs, b_fraction, config) for n, bf in blob_frames.items()}
     tracks, stats = {}, {}
     for n, bf in blob_frames.items():

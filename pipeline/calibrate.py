@@ -20,6 +20,8 @@ from calib.camera import Wand
 from calib.evaluate import evaluate_rig
 from calib.observations import WandObservations
 from pipeline.io import read_cameras_json, read_observations_csv, rig_to_dict, write_json_atomic
+from pipeline.observations_csv import write_samples_csv
+from pipeline.stages import StageCache, fingerprint
 
 __all__ = ["METHODS", "REPORT_FORMAT", "find_work_files", "run_calibrate", "build_report",
            "format_calibration_summary"]
@@ -33,6 +35,30 @@ WORK_SUBDIR = "work"
 BUNDLE_START_PAIR_SAMPLES = 600
 """Shared samples per pair for the paper's start of ``--method bundle`` (a seeded subset): the
 start only has to reach the bundle adjustment's basin; ``--method paper`` uses every sample."""
+
+
+def check_writable_folder(folder: Path) -> None:
+    """Refuse, before any work, an output folder that could not be written at the end.
+
+    Raises
+    ------
+    ValueError
+        ``folder`` (or the nearest part of its path that exists) is not a folder, or is not
+        writable by this process; the message names it.
+    """
+    import os
+
+    existing = folder
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        what = "exists and is not a folder" if existing == folder else f"cannot be created: {existing} is not a folder"
+        raise ValueError(f"{folder}: {what}")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        where = "" if existing == folder else f" (cannot create it in {existing})"
+        raise ValueError(f"{folder}: output folder is not writable{where}")
 
 
 def find_work_files(input_dir) -> tuple[Path, Path] | None:
@@ -64,17 +90,17 @@ def find_work_files(input_dir) -> tuple[Path, Path] | None:
                      "frames folder (one sub-folder of frames or one video per camera)")
 
 
-def detect_into(frames_dir, out_dir: Path, wand: Wand, jobs: int = 1) -> tuple[Path, Path, dict]:
+def detect_into(frames_dir, out_dir: Path, wand: Wand, jobs: int = 1, reuse: bool = True) -> tuple[Path, Path, dict]:
     """Run (or reuse) the detect stage of a frames folder into ``OUT/work``.
 
     The work folder is kept whatever the calibration does next, so a failed or interrupted
     calibration never costs the detection again (:func:`pipeline.detect.run_detect` with
-    ``reuse=True``).
+    ``reuse=True``; ``reuse=False`` detects again whatever is there).
     """
     from pipeline.detect import run_detect
 
     work = out_dir / WORK_SUBDIR
-    report = run_detect(frames_dir, work, wand=wand, jobs=jobs, reuse=True)
+    report = run_detect(frames_dir, work, wand=wand, jobs=jobs, reuse=reuse)
     return work / "cameras.json", work / "observations.csv", report
 
 
@@ -198,7 +224,7 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
 
 def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", reference: str | None = None,
                   config=None, bundle_config=None, rerun: bool = False, jobs: int = 1, origin_dir=None,
-                  origin_legs_mm: tuple = (400.0, 300.0)) -> dict:
+                  origin_legs_mm: tuple = (400.0, 300.0), overwrite: bool = False) -> dict:
     """Calibrate the rig of a work folder and write ``OUT/rig.json`` and ``OUT/report.json``.
 
     Parameters
@@ -232,6 +258,12 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         (:func:`pipeline.origin.run_origin`); otherwise in the reference camera's frame.
     origin_legs_mm : (float, float)
         The triangle's leg lengths |OX|, |OY| (mm).
+    overwrite : bool
+        Recompute every stage. By default each stage whose inputs and settings are unchanged is
+        reused from ``OUT/work`` (:mod:`pipeline.stages`): the detection (frames input), the
+        paper's start (``start.stage.pkl``) and the bundle adjustment (``bundle.stage.pkl``), so
+        a re-run after a crash, a kill or a changed ``--origin`` / ``--rerun`` redoes only what
+        changed. ``OUT/work/samples.csv`` holds the matched samples (the synchronizer's output).
 
     Returns
     -------
@@ -256,8 +288,7 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
     if not isinstance(config, paper.PaperConfig):
         raise ValueError(f"config must be a calib.paper.PaperConfig for method paper, got {type(config).__name__}")
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ValueError(f"{out_dir}: exists and is not a folder")
+    check_writable_folder(out_dir)
     if rerun:
         from pipeline.viz import preload_rerun
 
@@ -265,7 +296,7 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
 
     work_files, detection = find_work_files(input_dir), None
     if work_files is None:
-        cameras_path, obs_path, detection = detect_into(input_dir, out_dir, wand, jobs)
+        cameras_path, obs_path, detection = detect_into(input_dir, out_dir, wand, jobs, reuse=not overwrite)
     else:
         cameras_path, obs_path = work_files
     specs, obs, ordering = load_observations(cameras_path, obs_path, wand)
@@ -276,13 +307,19 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
 
     if method == "bundle" and config.max_pair_samples is None:
         config = dataclasses.replace(config, max_pair_samples=BUNDLE_START_PAIR_SAMPLES)
-    result = paper.calibrate_paper(obs, specs, wand, reference, config)
+    stages = StageCache(out_dir / WORK_SUBDIR, enabled=not overwrite)
+    start_key = fingerprint("start", obs.camera_names, obs.frames, obs.uv, specs, wand, reference, config)
+    result = stages.get_or_compute("start", start_key,
+                                   lambda: paper.calibrate_paper(obs, specs, wand, reference, config))
+    write_samples_csv(out_dir / WORK_SUBDIR / "samples.csv", obs)
     rig, bundle_result, used = result.rig, None, obs
     if method == "bundle":
         from calib.bundle import BundleConfig, bundle_adjust
 
         bundle_config = BundleConfig() if bundle_config is None else bundle_config
-        bundle_result = bundle_adjust(obs, result.rig, wand, bundle_config, reference=result.reference)
+        bundle_result = stages.get_or_compute(
+            "bundle", fingerprint("bundle", start_key, bundle_config),
+            lambda: bundle_adjust(obs, result.rig, wand, bundle_config, reference=result.reference))
         rig = bundle_result.rig
         used = without_rejected(obs, bundle_result.rejected)
     evaluation = evaluate_rig(rig, used)
@@ -290,6 +327,8 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
                           {"cameras": str(cameras_path), "observations": str(obs_path)}, rig=rig)
     if bundle_result is not None:
         report.update(bundle_report(bundle_result, bundle_config))
+    report["stages"] = {"detect": None if detection is None else ("reused" if detection["reused"] else "computed"),
+                        **stages.status}
     if ordering is not None:
         report["ordering"] = ordering
     if detection is not None:

@@ -61,7 +61,7 @@ def _cmd_calibrate(args) -> int:
     report = run_calibrate(args.input, args.out, wand, method=args.method, reference=args.reference,
                            config=config, bundle_config=BundleConfig(intrinsics=args.intrinsics),
                            rerun=args.rerun, jobs=args.jobs, origin_dir=args.origin,
-                           origin_legs_mm=_legs(args.origin_legs))
+                           origin_legs_mm=_legs(args.origin_legs), overwrite=args.overwrite)
     print(format_calibration_summary(report))
     out = Path(args.out)
     print(f"wrote {out / 'rig.json'} and {out / 'report.json'}")
@@ -159,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--rho2", type=float, metavar="Y", help="weight rho2 of the paper's cost (6)")
     cal.add_argument("--rerun", action="store_true", help="also write OUT_DIR/recording.rrd (a rerun recording "
                      "of every step) and OUT_DIR/coverage_<camera>.png")
+    cal.add_argument("--overwrite", action="store_true", help="recompute every stage (by default the detection, "
+                     "the paper's start and the bundle adjustment are reused from OUT_DIR/work when their inputs and "
+                     "settings are unchanged)")
     cal.set_defaults(handler=_cmd_calibrate)
 
     view = sub.add_parser("view", parents=[common], help="open a recording in the rerun viewer",

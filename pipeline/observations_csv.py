@@ -17,7 +17,8 @@ import numpy as np
 from calib.observations import MARKERS, WandObservations
 from pipeline.atomic import atomic_open
 
-__all__ = ["OBSERVATION_COLUMNS", "BOUNDS_MARGIN_PX", "read_observations_csv", "write_observations_csv"]
+__all__ = ["OBSERVATION_COLUMNS", "BOUNDS_MARGIN_PX", "SAMPLE_COLUMNS", "read_observations_csv",
+           "write_observations_csv", "write_samples_csv"]
 
 log = logging.getLogger(__name__)
 
@@ -265,3 +266,25 @@ def write_observations_csv(path, obs: WandObservations, time_s=None) -> None:
             if time_s is not None:
                 columns.append(time_s[c, s_idx].tolist())
             writer.writerows(zip(*columns))
+
+
+SAMPLE_COLUMNS = ("sample", "camera", "marker", "u", "v")
+"""Header of ``samples.csv``: the synchronizer's output, one row per (sample, camera, marker)."""
+
+
+def write_samples_csv(path, obs: WandObservations) -> None:
+    """Write the matched samples as ``samples.csv`` (``sample,camera,marker,u,v``), atomically.
+
+    ``sample`` is ``obs.frames`` (the frame number under hardware sync, the sample's index in
+    time order when cameras were matched by time); rows are grouped by sample, then camera (in
+    ``obs`` order), then marker; missing markers have no row. Floats are written with ``repr``.
+    """
+    finite = np.all(np.isfinite(obs.uv), axis=-1)  # (n_cams, n_samples, 3)
+    s_idx, c_idx, m_idx = np.nonzero(finite.transpose(1, 0, 2))
+    uv = obs.uv[c_idx, s_idx, m_idx]
+    samples = np.asarray(obs.frames)[s_idx]
+    with atomic_open(path, newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(SAMPLE_COLUMNS)
+        writer.writerows(zip(samples.tolist(), [obs.camera_names[c] for c in c_idx], [MARKERS[m] for m in m_idx],
+                             uv[:, 0].tolist(), uv[:, 1].tolist()))

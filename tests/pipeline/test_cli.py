@@ -165,7 +165,7 @@ def test_calibrate_writes_rig_and_report(session, capsys, monkeypatch):
                "--rho1", "1000", "--method", "paper"])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
-    assert sorted(os.listdir(out)) == ["report.json", "rig.json"]
+    assert sorted(os.listdir(out)) == ["report.json", "rig.json", "work"]
     rig, wand = read_rig_json(out / "rig.json")
     assert rig.world_frame == "camera:cam1" and rig.names == ["cam0", "cam1", "cam2"]
     assert (wand.ab_mm, wand.bc_mm) == (70.0, 140.0)
@@ -233,7 +233,7 @@ def test_failed_rerun_keeps_previous_outputs(session, capsys, monkeypatch):
     _set_field(work / "observations.csv", 3, 3, "oops")
     assert main(["calibrate", str(work), "-o", str(out), "--wand", "70,140"]) == 2
     assert {n: (out / n).read_text() for n in ("rig.json", "report.json")} == before
-    assert sorted(os.listdir(out)) == ["report.json", "rig.json"]
+    assert sorted(os.listdir(out)) == ["report.json", "rig.json", "work"]
 
 
 def test_cli_imports_without_rerun_or_stage_modules():

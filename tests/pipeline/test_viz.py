@@ -89,7 +89,7 @@ def test_core_imports_without_rerun():
 def test_calibrate_with_rerun_writes_recording_and_coverage(calibrated):
     out, report = calibrated
     names = sorted(report["cameras"])
-    assert sorted(os.listdir(out)) == sorted(["recording.rrd", "report.json", "rig.json"]
+    assert sorted(os.listdir(out)) == sorted(["recording.rrd", "report.json", "rig.json", "work"]
                                              + [f"coverage_{n}.png" for n in names])
     rec = report["recording"]
     assert rec["path"] == str(out / "recording.rrd")

@@ -1,0 +1,143 @@
+"""Stage caching and resume: a re-run redoes only what changed, an interrupted run resumes.
+
+Run on the committed observations sample (3 cameras, 150 samples) through ``run_calibrate``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+import calib.bundle
+import calib.paper
+from calib.bundle import BundleConfig
+from calib.camera import Wand
+from pipeline.calibrate import run_calibrate
+from pipeline.cli import main
+from pipeline.stages import StageCache, fingerprint
+from sample_renders.sample_session import SAMPLE_DIR
+
+WAND = Wand(70.0, 140.0)
+
+
+def _counting(monkeypatch, module, name):
+    calls = []
+    original = getattr(module, name)
+
+    def wrapped(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, wrapped)
+    return calls
+
+
+def test_fingerprint_is_exact_and_order_stable():
+    a = np.arange(6.0).reshape(2, 3)
+    assert fingerprint("x", a, {"b": 1, "a": 2}) == fingerprint("x", a.copy(), {"a": 2, "b": 1})
+    b = a.copy()
+    b[1, 2] = np.nextafter(b[1, 2], 10)  # one ulp
+    assert fingerprint("x", a) != fingerprint("x", b)
+    assert fingerprint(BundleConfig()) != fingerprint(BundleConfig(intrinsics="f"))
+    assert fingerprint(float("nan")) == fingerprint(float("nan"))
+    with pytest.raises(TypeError, match="object"):
+        fingerprint(object())
+
+
+def test_rerun_reuses_every_stage_and_gives_the_same_rig(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    first = run_calibrate(SAMPLE_DIR, out, WAND)
+    assert first["stages"] == {"detect": None, "start": "computed", "bundle": "computed"}
+    rig_before = (out / "rig.json").read_text()
+    start_calls = _counting(monkeypatch, calib.paper, "calibrate_paper")
+    bundle_calls = _counting(monkeypatch, calib.bundle, "bundle_adjust")
+    second = run_calibrate(SAMPLE_DIR, out, WAND)
+    assert second["stages"] == {"detect": None, "start": "reused", "bundle": "reused"}
+    assert start_calls == [] and bundle_calls == []
+    assert (out / "rig.json").read_text() == rig_before
+    for key in ("reproj_rms_px", "wand_score_pct", "rejected", "uncertainties", "cameras"):
+        assert second[key] == first[key], key
+
+
+def test_changed_option_redoes_only_later_stages(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    run_calibrate(SAMPLE_DIR, out, WAND)
+    start_calls = _counting(monkeypatch, calib.paper, "calibrate_paper")
+    changed = run_calibrate(SAMPLE_DIR, out, WAND, bundle_config=BundleConfig(intrinsics="f+pp"))
+    assert changed["stages"] == {"detect": None, "start": "reused", "bundle": "computed"}
+    assert start_calls == [] and changed["bundle"]["model"] == "f+pp"
+    # A different wand changes every stage.
+    other = run_calibrate(SAMPLE_DIR, out, Wand(70.0, 141.0))
+    assert other["stages"] == {"detect": None, "start": "computed", "bundle": "computed"}
+
+
+def test_overwrite_recomputes(tmp_path):
+    out = tmp_path / "out"
+    run_calibrate(SAMPLE_DIR, out, WAND)
+    again = run_calibrate(SAMPLE_DIR, out, WAND, overwrite=True)
+    assert again["stages"] == {"detect": None, "start": "computed", "bundle": "computed"}
+
+
+def test_interrupted_run_resumes_from_the_last_finished_stage(tmp_path, monkeypatch):
+    """Ctrl-C during the bundle adjustment: no rig.json or report.json, the start is kept and
+    the next run reuses it."""
+    out = tmp_path / "out"
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(calib.bundle, "bundle_adjust", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_calibrate(SAMPLE_DIR, out, WAND)
+    assert sorted(os.listdir(out)) == ["work"]
+    assert sorted(os.listdir(out / "work")) == ["samples.csv", "start.stage.pkl"]  # no temporary file left
+    monkeypatch.undo()
+    start_calls = _counting(monkeypatch, calib.paper, "calibrate_paper")
+    resumed = run_calibrate(SAMPLE_DIR, out, WAND)
+    assert resumed["stages"] == {"detect": None, "start": "reused", "bundle": "computed"}
+    assert start_calls == []
+    fresh = run_calibrate(SAMPLE_DIR, tmp_path / "fresh", WAND)
+    assert json.loads((out / "rig.json").read_text()) == json.loads((tmp_path / "fresh" / "rig.json").read_text())
+    assert resumed["wand_score_pct"] == fresh["wand_score_pct"]
+
+
+def test_damaged_cache_is_recomputed_not_fatal(tmp_path):
+    out = tmp_path / "out"
+    run_calibrate(SAMPLE_DIR, out, WAND)
+    (out / "work" / "start.stage.pkl").write_bytes(b"\x80\x05truncated")
+    report = run_calibrate(SAMPLE_DIR, out, WAND)
+    assert report["stages"]["start"] == "computed"
+
+
+def test_stage_cache_keys(tmp_path):
+    cache = StageCache(tmp_path / "w")
+    assert cache.load("s", "k1") is None and not (tmp_path / "w").exists()
+    cache.save("s", "k1", {"x": np.arange(3)})
+    assert cache.load("s", "k2") is None
+    np.testing.assert_array_equal(cache.load("s", "k1")["x"], np.arange(3))
+    assert StageCache(tmp_path / "w", enabled=False).load("s", "k1") is None
+
+
+def test_samples_csv_holds_every_matched_marker(tmp_path):
+    out = tmp_path / "out"
+    report = run_calibrate(SAMPLE_DIR, out, WAND)
+    with open(out / "work" / "samples.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["sample", "camera", "marker", "u", "v"]
+    with open(SAMPLE_DIR / "observations.csv", newline="") as f:
+        n_obs = sum(1 for _ in csv.DictReader(f))
+    assert len(rows) == n_obs  # hardware-synchronised sample: one row per observed marker
+    assert len({r["sample"] for r in rows}) == report["n_samples_read"]
+    samples = [int(r["sample"]) for r in rows]
+    assert samples == sorted(samples)
+
+
+def test_cli_overwrite_flag(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["calibrate", str(SAMPLE_DIR), "-o", str(out), "--wand", "70,140"]) == 0
+    assert main(["calibrate", str(SAMPLE_DIR), "-o", str(out), "--wand", "70,140", "--overwrite"]) == 0
+    assert json.loads((out / "report.json").read_text())["stages"]["start"] == "computed"
