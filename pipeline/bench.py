@@ -16,7 +16,7 @@ def machine_description() -> str:
 
 
 def run_bench(kind: str, seeds: int | None = None, quick: bool = False) -> dict:
-    """Run benchmark ``kind``: ``paper``, ``detect`` or ``scale``."""
+    """Run benchmark ``kind``: ``paper``, ``detect``, ``scale`` or ``e2e``."""
     if kind == "paper":
         from pipeline.bench_paper import run_bench_paper
 
@@ -25,11 +25,15 @@ def run_bench(kind: str, seeds: int | None = None, quick: bool = False) -> dict:
         from pipeline.bench_detect import run_bench_detect
 
         return run_bench_detect(quick=quick)
+    if kind == "e2e":
+        from pipeline.bench_e2e import run_bench_e2e
+
+        return run_bench_e2e(quick=quick)
     if kind == "scale":
         from pipeline.bench_scale import run_bench_scale
 
         return run_bench_scale(quick=quick)
-    raise ValueError(f"unknown benchmark {kind!r}: try `wandcal bench paper`, `detect` or `scale`")
+    raise ValueError(f"unknown benchmark {kind!r}: try `wandcal bench paper`, `detect`, `scale` or `e2e`")
 
 
 def _cell(v) -> str:

@@ -1,0 +1,159 @@
+"""``wandcal bench e2e``: rendered sessions end to end, from frames to rig, against two yardsticks.
+
+For each preset (``ci-small``, ``paper6``, ``studio12``; ``--quick``: ``ci-small`` only) a session
+is rendered into a temporary folder (:func:`pipeline.render_cmd.run_render`, fixed seed) and
+calibrated three ways with the default method:
+
+- ``frames``: the whole pipeline, ``run_calibrate(FRAMES_DIR, jobs=2)`` (decode, blobs, wand,
+  sync, paper start, bundle adjustment);
+- ``truth + detector noise``: the session's ground-truth observations (exact projections) with
+  Gaussian noise of the detector's own measured centroid error on that session (the RMS over
+  every marker it found, against the truth) — what the frames would give with a perfect
+  identification and the same centroid noise; the median of :data:`NOISE_SEEDS` noise draws
+  (one draw's error is itself a random number: single draws differ by 2x);
+- ``truth, exact``: the ground-truth observations as they are (the geometry's floor, ~0).
+
+Errors are per camera against ``ground_truth/rig.json`` in the reference camera's frame (worst
+camera: focal %, rotation deg, camera centre mm). The detect stage's throughput is printed next to
+the decode-only floor of the same PNG files with as many processes
+(``pipeline.bench_detect._decode_floor_s``).
+"""
+
+from __future__ import annotations
+
+import csv
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from calib.evaluate import compare_rigs, rig_in_camera_frame
+from pipeline.bench import machine_description
+
+__all__ = ["run_bench_e2e", "detector_rms_px"]
+
+SEED = 11
+JOBS = 2
+PRESETS = {"ci-small": 240, "paper6": 400, "studio12": 300}
+QUICK_PRESETS = {"ci-small": 240}
+NOISE_SEEDS = 5
+"""Noise draws of the ``truth + detector noise`` run; its row holds their medians."""
+
+
+def _rows(path: Path) -> dict:
+    with open(path, newline="") as f:
+        return {(r["camera"], int(r["frame"]), r["marker"]): (float(r["u"]), float(r["v"])) for r in csv.DictReader(f)}
+
+
+def detector_rms_px(detected_csv, truth_csv) -> tuple[float, int]:
+    """``(RMS px, n)``: root-mean-square distance of detected markers from the true projections of the same camera,
+    frame and marker (markers the truth does not list, e.g. partly occluded ones, are skipped)."""
+    det, truth = _rows(Path(detected_csv)), _rows(Path(truth_csv))
+    common = [k for k in det if k in truth]
+    if not common:
+        return float("nan"), 0
+    d = np.array([det[k] for k in common]) - np.array([truth[k] for k in common])
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))), len(common)
+
+
+def _errors(out: Path, truth) -> tuple:
+    import json
+
+    from pipeline.io import read_rig_json
+
+    est, _ = read_rig_json(out / "rig.json")
+    ref = json.loads((out / "report.json").read_text())["reference"]
+    errs = compare_rigs(est, rig_in_camera_frame(truth, ref))
+    return (max(e.focal_pct for e in errs), max(e.rotation_deg for e in errs), max(e.position_mm for e in errs))
+
+
+def _noisy_truth(session: Path, work: Path, sigma_px: float, seed: int) -> Path:
+    """``work`` with the session's ground-truth observations plus N(0, sigma) per coordinate."""
+    from calib.observations import WandObservations
+    from pipeline.io import read_cameras_json, read_observations_csv
+    from pipeline.observations_csv import write_observations_csv
+
+    work.mkdir(parents=True)
+    gt = session / "ground_truth"
+    (work / "cameras.json").write_text((gt / "cameras.json").read_text())
+    specs = read_cameras_json(work / "cameras.json")
+    obs = read_observations_csv(gt / "observations.csv", specs)
+    rng = np.random.default_rng(seed)
+    uv = obs.uv + (rng.normal(0.0, sigma_px, obs.uv.shape) if sigma_px > 0 else 0.0)
+    write_observations_csv(work / "observations.csv", WandObservations(obs.camera_names, obs.frames, uv))
+    return work
+
+
+def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
+    from pipeline.bench_detect import _decode_floor_s as decode_floor_s
+    from pipeline.calibrate import run_calibrate
+    from pipeline.io import read_rig_json
+    from pipeline.render_cmd import run_render
+
+    session = tmp / preset
+    t0 = time.perf_counter()
+    run_render(preset, session, seed=SEED, n_frames=n_frames, progress=False)
+    render_s = time.perf_counter() - t0
+    truth, wand = read_rig_json(session / "ground_truth" / "rig.json")
+
+    t0 = time.perf_counter()
+    report = run_calibrate(session, tmp / f"{preset}-frames", wand, jobs=JOBS)
+    frames_s = time.perf_counter() - t0
+    det = report["detection"]
+    files = sorted(p for p in session.glob("*/*.png") if p.parent.name not in ("ground_truth", "origin"))
+    floor_fps = len(files) / decode_floor_s(files, JOBS)
+    rms, n_markers = detector_rms_px(tmp / f"{preset}-frames" / "work" / "observations.csv",
+                                       session / "ground_truth" / "observations.csv")
+    sigma = rms / np.sqrt(2.0)  # per coordinate
+    rows = [[preset, "frames", len(truth.cameras), n_frames, report["n_samples"], frames_s,
+             *_errors(tmp / f"{preset}-frames", truth), report["wand_score_pct"],
+             det["frames_per_s"], floor_fps, floor_fps / det["frames_per_s"]]]
+    for label, s, seeds in (("truth + detector noise", sigma, range(NOISE_SEEDS)), ("truth, exact", 0.0, [0])):
+        errs, seconds, scores = [], [], []
+        for seed in seeds:
+            work = _noisy_truth(session, tmp / f"{preset}-{s}-{seed}-work", s, SEED + seed)
+            t0 = time.perf_counter()
+            rep = run_calibrate(work, tmp / f"{preset}-{s}-{seed}-out", wand)
+            seconds.append(time.perf_counter() - t0)
+            errs.append(_errors(tmp / f"{preset}-{s}-{seed}-out", truth))
+            scores.append(rep["wand_score_pct"])
+        rows.append([preset, label, len(truth.cameras), n_frames, rep["n_samples"], float(np.median(seconds)),
+                     *np.median(np.array(errs), axis=0).tolist(), float(np.median(scores)),
+                     float("nan"), float("nan"), float("nan")])
+    ratio = [preset, "frames / (truth + noise)", "", "", "", float("nan"),
+             *[a / b if b > 0 else float("nan") for a, b in zip(rows[0][6:9], rows[1][6:9])],
+             float("nan"), float("nan"), float("nan"), float("nan")]
+    rows.append(ratio)
+    rows[0].append(f"render {render_s:.0f} s; detector error RMS {rms:.3f} px (noise {sigma:.3f} px per coordinate) over {n_markers} markers")
+    return rows
+
+
+def run_bench_e2e(quick: bool = False, presets=None) -> dict:
+    """Render, detect and calibrate each preset; returns the bench report (module docstring).
+
+    Parameters
+    ----------
+    quick : bool
+        ``ci-small`` only.
+    presets : dict, optional
+        ``{preset: n_frames}`` instead of the defaults.
+    """
+    presets = dict(presets or (QUICK_PRESETS if quick else PRESETS))
+    rows, notes = [], []
+    with tempfile.TemporaryDirectory(prefix="wandcal-bench-e2e-") as tmp:
+        for preset, n in presets.items():
+            got = _bench_preset(preset, int(n), Path(tmp))
+            notes.append(f"{preset}: {got[0].pop()}")
+            rows += got
+    table = {"title": "(a) frames to rig, against the ground truth (worst camera, reference camera's frame)",
+             "columns": ["preset", "source", "cams", "frames", "samples", "seconds", "focal %", "rot deg", "pos mm",
+                         "wand %", "detect fps", "decode-only fps", "detect/decode"],
+             "rows": rows,
+             "notes": notes + [
+                 f"seed {SEED}; frames run with {JOBS} detection workers; 'detect fps' is the whole detect stage "
+                 "(decode, blobs, wand, files) in images/s, 'decode-only fps' the same PNGs decoded with as many "
+                 "processes; issue 6 asks detect/decode <= 1.3",
+                 "truth + detector noise: ground-truth observations with Gaussian noise of the detector's measured "
+                 "centroid RMS; issue 6 asks the frames run within 1.5x of it"]}
+    return {"title": "wandcal bench e2e", "machine": machine_description(), "tables": [table]}
