@@ -8,7 +8,7 @@ frames are RDF: x right, y down, z forward; pixels are OpenCV ``(u, v)``)::
 
     world                                 ViewCoordinates of the world frame (static)
     world/axes                            world x, y, z as red, green, blue arrows (static)
-    world/origin                          the origin triangle, when given (static)
+    world/origin                          the origin triangle O, X, Y, when given (static)
     world/<cam>                           Transform3D, camera to world (``cam2world``; static); a camera
                                           named axes, origin, wand or volume is ``world/<name> (camera)``
     world/<cam>/image                     Pinhole K, width, height, RDF (static)
@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.camera import Rig, Wand
-from calib.observations import MARKERS, WandObservations
+from calib.observations import WandObservations
 from pipeline.atomic import atomic_path
 from pipeline.viz_coverage import camera_sizes, coverage_counts, coverage_png, write_coverage_images
 
@@ -59,6 +59,8 @@ log = logging.getLogger(__name__)
 
 MARKER_COLORS = np.array([[230, 57, 70, 255], [255, 183, 3, 255], [58, 134, 255, 255]], dtype=np.uint8)
 """RGBA of markers A (red), B (amber) and C (blue), everywhere."""
+ORIGIN_COLORS = np.array([[255, 255, 255, 255], [255, 0, 0, 255], [0, 255, 0, 255]], dtype=np.uint8)
+"""RGBA of the origin triangle's O (white), X (red, like the x axis) and Y (green, like y)."""
 REPROJECTED_COLOR = (255, 255, 255, 255)
 RESIDUAL_COLOR = (255, 0, 255, 255)
 REJECTED_COLOR = (130, 130, 130, 255)
@@ -202,7 +204,7 @@ def _log_world(lg: _Log, rig: Rig, scale_mm: float, axis_mm, origin_triangle) ->
         if tri.shape != (3, 3) or not np.all(np.isfinite(tri)):
             raise ValueError(f"origin_triangle must be three finite 3-D points (3, 3) in mm, got shape {tri.shape}")
         lg.static("world/origin", rr.LineStrips3D([np.vstack([tri, tri[:1]])], colors=[(255, 255, 255)]),
-                  rr.Points3D(tri, colors=MARKER_COLORS, labels=list(MARKERS)))
+                  rr.Points3D(tri, colors=ORIGIN_COLORS, labels=["O", "X", "Y"], radii=-6.0))
 
 
 def _log_cameras(lg: _Log, rig: Rig, frustum_mm: float, coverage: dict) -> None:

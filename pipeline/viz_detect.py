@@ -152,7 +152,7 @@ def _radii(blobs: np.ndarray) -> np.ndarray:
     return np.full(blobs.shape[0], 2.0, np.float32)
 
 
-def _log_points(lg, path: str, times: np.ndarray, per_frame: list, colors, radii=None) -> int:
+def _log_points(lg, path: str, times: np.ndarray, per_frame: list, colors, radii=None, draw_order: float = 0.0) -> int:
     """Points2D with a varying number of points per time (``per_frame``: (k_i, 2) arrays)."""
     import rerun as rr
 
@@ -165,6 +165,7 @@ def _log_points(lg, path: str, times: np.ndarray, per_frame: list, colors, radii
     col = np.tile(col.reshape(1, 4), (pts.shape[0], 1)) if col.ndim == 1 else col
     rad = np.full(pts.shape[0], -2.0, np.float32) if radii is None else np.asarray(radii, np.float32)
     lg.columns(path, "frame", times[keep], rr.Points2D.columns(positions=pts, colors=col, radii=rad).partition(counts))
+    lg.static(path, rr.Points2D.from_fields(draw_order=draw_order))
     return int(pts.shape[0])
 
 
@@ -206,7 +207,7 @@ def log_detection_layers(lg, layer: DetectionLayers, base: str, sample_of_frame=
     blobs = [np.asarray(layer.blobs[i], np.float64).reshape(-1, max(2, np.shape(layer.blobs[i])[-1]))
              for i in picked]
     n_blobs = _log_points(lg, f"{base}/blobs", t, blobs, BLOB_COLOR,
-                          np.concatenate([_radii(b) for b in blobs]) if blobs else None)
+                          np.concatenate([_radii(b) for b in blobs]) if blobs else None, draw_order=10.0)
     others, wands = [], []
     for i, b in zip(picked, blobs):
         idx = layer.wand_index[i]
@@ -217,7 +218,7 @@ def log_detection_layers(lg, layer: DetectionLayers, base: str, sample_of_frame=
         else:
             wands.append(np.zeros((0, 2)))
         others.append(b[mask, :2])
-    n_not = _log_points(lg, f"{base}/not_wand", t, others, NOT_WAND_COLOR, None)
+    n_not = _log_points(lg, f"{base}/not_wand", t, others, NOT_WAND_COLOR, None, draw_order=20.0)
     if wand_layers:
         has = [k for k, w in enumerate(wands) if len(w)]
         if has:
@@ -225,6 +226,7 @@ def log_detection_layers(lg, layer: DetectionLayers, base: str, sample_of_frame=
             lg.columns(f"{base}/wand", "frame", t[has],
                        rr.Points2D.columns(positions=np.concatenate([wands[k] for k in has]), colors=cols,
                                            radii=np.full(3 * len(has), -3.0, np.float32)).partition(np.full(len(has), 3)))
+            lg.static(f"{base}/wand", rr.Points2D.from_fields(draw_order=30.0))
             lg.columns(f"{base}/wand/line", "frame", t[has],
                        rr.LineStrips2D.columns(strips=[wands[k] for k in has], colors=np.tile(MARKER_COLORS[1], (len(has), 1)),
                                                radii=np.full(len(has), -1.0, np.float32)))
