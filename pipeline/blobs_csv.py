@@ -5,7 +5,8 @@ user's ``blobs.csv``: per camera, static distractors are learned and dropped
 (:mod:`detectors.distractors`), the wand is identified among the remaining blobs and ordered
 A, B, C with temporal tracking (:func:`detectors.wand.identify_wands`); frames without a
 credible wand are skipped and counted by reason. Cameras are then matched by ``time_s`` when
-every row has one, else by frame number (:func:`pipeline.sync.synchronize`).
+every row has one, else by frame number, after each camera's start offset estimated from the wand
+(:func:`pipeline.sync.synchronize`).
 """
 
 from __future__ import annotations
@@ -164,7 +165,8 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) 
     return tracks, stats, float(b_fraction)
 
 
-def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float = 0.25, config=None) -> tuple:
+def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float = 0.25, config=None,
+                            offsets="auto") -> tuple:
     """Identify and order the wand in every camera frame and match the cameras in time.
 
     Parameters
@@ -175,13 +177,17 @@ def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float
     tolerance_frac : float
         Time matching tolerance as a fraction of the shortest median frame period.
     config : detectors.wand.WandConfig, optional
+    offsets : {"auto", "none"} or mapping camera -> int
+        Cameras' start offsets (frames), as :func:`pipeline.sync.synchronize`: by default
+        estimated from the wand and applied where reliable.
 
     Returns
     -------
     obs : WandObservations
-        ``frames`` are sample ids (0..n-1) when matched by time, else the frame numbers.
+        ``frames`` are sample ids (0..n-1) when matched by time, else the frame numbers (after
+        the offsets; :func:`pipeline.sync.sync_report` says which were applied).
     stats : dict camera -> dict
         As :func:`order_blob_frames`.
     """
     tracks, stats, _ = order_blob_frames(blob_frames, wand.b_fraction, config)
-    return synchronize(tracks, tolerance_frac), stats
+    return synchronize(tracks, tolerance_frac, offsets=offsets), stats

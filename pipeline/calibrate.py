@@ -331,6 +331,10 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
                         **stages.status}
     if ordering is not None:
         report["ordering"] = ordering
+    from pipeline.sync import sync_report
+
+    if (sync := sync_report(obs)) is not None:
+        report["sync"] = sync  # start offsets estimated and applied (pipeline.sync.synchronize)
     if detection is not None:
         report["detection"] = {k: detection[k] for k in ("work_dir", "b_fraction", "cameras", "problems",
                                                          "elapsed_s", "frames_per_s", "reused")}

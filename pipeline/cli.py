@@ -107,7 +107,10 @@ def _cmd_bench(args) -> int:
 def _cmd_render(args) -> int:
     from pipeline.render_cmd import format_render_summary, run_render
 
-    report = run_render(args.scene, args.out, seed=args.seed, n_frames=args.frames, progress=True, video=args.video)
+    sync = {k: v for k, v in (("max_offset_frames", args.sync_offset), ("jitter_ms", args.jitter_ms),
+                              ("clock_ppm", args.clock_ppm)) if v is not None}
+    report = run_render(args.scene, args.out, seed=args.seed, n_frames=args.frames, progress=True, video=args.video,
+                        sync=sync)
     print(format_render_summary(report))
     return 0
 
@@ -190,10 +193,17 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--frames", type=int, metavar="N", help="number of frames (default: the preset's)")
     render.add_argument("--video", action="store_true", help="write each camera as one lossless DIR/<camera>.avi "
                         "(FFV1) with DIR/<camera>.timestamps.csv instead of PNG folders")
+    render.add_argument("--sync-offset", type=int, metavar="N", help="unsynchronised cameras: each camera starts up "
+                        "to N frames before or after the session clock (sync.max_offset_frames; true offsets in "
+                        "DIR/ground_truth/faults.json)")
+    render.add_argument("--jitter-ms", type=float, metavar="MS", help="per-frame time-stamp jitter, standard "
+                        "deviation in ms (sync.jitter_ms)")
+    render.add_argument("--clock-ppm", type=float, metavar="PPM", help="largest camera clock-rate error in parts per "
+                        "million (sync.clock_ppm)")
     render.set_defaults(handler=_cmd_render)
 
     bench = sub.add_parser("bench", parents=[common], help="benchmarks, printed as tables")
-    bench.add_argument("kind", choices=["paper", "scale", "detect"], help="which benchmark")
+    bench.add_argument("kind", choices=["paper", "scale", "detect", "e2e"], help="which benchmark")
     bench.add_argument("--seeds", type=int, metavar="N", help="number of random scenes")
     bench.add_argument("--quick", action="store_true", help="a smaller, faster run")
     bench.set_defaults(handler=_cmd_bench)

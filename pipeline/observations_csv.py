@@ -67,7 +67,7 @@ def _row_error(path, line, row, n_fields, cols, cam_index) -> ValueError:
     return ValueError(f"{where}: cannot parse row {row!r}")
 
 
-def read_observations_csv(path, specs) -> WandObservations:
+def read_observations_csv(path, specs, offsets="auto") -> WandObservations:
     """Read ``observations.csv`` (``camera,frame,marker,u,v[,time_s]``) into wand observations.
 
     Parameters
@@ -78,13 +78,17 @@ def read_observations_csv(path, specs) -> WandObservations:
     specs : sequence of CameraSpec
         The cameras of ``cameras.json``; the result has one camera per spec, in this order, even
         if a camera has no rows.
+    offsets : {"auto", "none"} or mapping camera -> int
+        Cameras' start offsets (frames), as :func:`pipeline.sync.synchronize`: by default
+        estimated from the wand and applied where reliable.
 
     Returns
     -------
     WandObservations
-        ``frames`` is the sorted union of all frame numbers (int64); ``uv[c, s, m]`` holds the
-        pixel of marker ``m`` in camera ``c`` at ``frames[s]``, NaN where there is no row (a camera
-        frame missing one of A/B/C keeps the other two).
+        ``frames`` is the sorted union of all frame numbers (int64), after any start offset (the
+        reference camera's numbering); ``uv[c, s, m]`` holds the pixel of marker ``m`` in camera
+        ``c`` at ``frames[s]``, NaN where there is no row (a camera frame missing one of A/B/C
+        keeps the other two). :func:`pipeline.sync.sync_report` says which offsets were applied.
 
     Raises
     ------
@@ -96,10 +100,11 @@ def read_observations_csv(path, specs) -> WandObservations:
 
     Notes
     -----
-    Rows with the same frame number in different cameras are taken as simultaneous, unless the
-    file has a ``time_s`` column: then each camera's frames are matched by time
-    (:func:`pipeline.sync.synchronize`) and ``frames`` are sample ids 0..n-1 in time order.
-    A ``time_s`` column must be filled on every row or on none.
+    Rows with the same frame number in different cameras are taken as simultaneous (once a
+    camera's reliably estimated start offset is added to its frame numbers), unless the file has
+    a ``time_s`` column: then each camera's frames are matched by time (after its offset in whole
+    frame periods) and ``frames`` are sample ids 0..n-1 in time order
+    (:func:`pipeline.sync.synchronize`). A ``time_s`` column must be filled on every row or on none.
     """
     path = Path(path)
     specs = list(specs)
@@ -157,12 +162,24 @@ def read_observations_csv(path, specs) -> WandObservations:
     names = tuple(s.name for s in specs)
     log.debug("%s: %d rows, %d samples, %d cameras", path, cam.size, sample_frames.size, len(specs))
     if not times or np.all(np.isnan(times)):
-        return WandObservations(names, sample_frames, uv)
+        return _synchronize_frames(names, sample_frames, uv, offsets)
     t = np.asarray(times, np.float64)
     if np.any(np.isnan(t)):
         i = int(np.argmax(np.isnan(t)))
         raise ValueError(f"{path}: line {lines[i]}: empty time_s (give every row a time, or none)")
-    return _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines)
+    return _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines, offsets)
+
+
+def _synchronize_frames(names, sample_frames, uv, offsets) -> WandObservations:
+    """Per-camera frames matched by frame number after their start offsets (:func:`pipeline.sync.synchronize`);
+    with every offset 0 the result is ``uv`` at ``sample_frames`` unchanged."""
+    from pipeline.sync import synchronize
+
+    tracks = {}
+    for c, name in enumerate(names):
+        has = np.any(np.isfinite(uv[c]), axis=(1, 2))
+        tracks[name] = (sample_frames[has], None, uv[c, has])
+    return synchronize(tracks, offsets=offsets)
 
 
 def _time_field(path, line: int, text: str) -> float:
@@ -178,7 +195,7 @@ def _time_field(path, line: int, text: str) -> float:
     return t
 
 
-def _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines) -> WandObservations:
+def _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines, offsets) -> WandObservations:
     """Per-camera frames with their times, matched across cameras by :func:`pipeline.sync.synchronize`."""
     from pipeline.sync import synchronize
 
@@ -196,7 +213,7 @@ def _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines) -> W
             raise ValueError(f"{path}: line {lines[i]}: camera {name!r} frame {sample_frames[s_idx[i]]} has two "
                              f"different time_s values")
         tracks[name] = (sample_frames[frame_idx], frame_t, uv[c, frame_idx])
-    return synchronize(tracks)
+    return synchronize(tracks, offsets=offsets)
 
 
 def _check_in_image(path, specs, cam, u, v, lines) -> None:

@@ -243,8 +243,25 @@ def _write_images(frames, out: Path, plan: SessionPlan, n_frames: int, video: bo
             sink.close()
 
 
+def _with_sync(rs: RenderScene, sync) -> RenderScene:
+    """``rs`` with the fields of ``sync`` (a dict of :class:`sample_renders.timing.SyncConfig` fields)
+    replacing those of its camera clocks."""
+    if not sync:
+        return rs
+    if not isinstance(sync, dict):
+        raise ValueError(f"sync must be a dict of SyncConfig fields, got {type(sync).__name__}")
+    known = [f.name for f in dataclasses.fields(rs.sync)]
+    unknown = sorted(set(sync) - set(known))
+    if unknown:
+        raise ValueError(f"sync: unknown key(s) {', '.join(unknown)} (known: {', '.join(known)})")
+    try:
+        return dataclasses.replace(rs, sync=dataclasses.replace(rs.sync, **sync))
+    except ValueError as e:
+        raise ValueError(f"sync.{e}") from None
+
+
 def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = None, progress=True,
-               video: bool = False) -> dict:
+               video: bool = False, sync: dict | None = None) -> dict:
     """Render a procedural session with ground truth into ``out_dir``.
 
     Parameters
@@ -264,6 +281,10 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     video : bool
         Write each camera as one lossless ``<camera>.avi`` instead of a folder of PNGs (module
         docstring).
+    sync : dict, optional
+        Fields of :class:`sample_renders.timing.SyncConfig` replacing the scene's camera clocks,
+        e.g. ``{"max_offset_frames": 50, "jitter_ms": 0.5}`` (``--sync-offset``, ``--jitter-ms``,
+        ``--clock-ppm``); each camera's true offset is in ``ground_truth/faults.json``.
 
     Returns
     -------
@@ -277,8 +298,8 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     Raises
     ------
     ValueError
-        Bad preset or scene file, bad seed or frame count, or an output folder that is neither
-        empty nor a previous render.
+        Bad preset or scene file, bad seed or frame count, bad ``sync`` field, or an output
+        folder that is neither empty nor a previous render.
     """
     t0 = time.perf_counter()
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -289,6 +310,7 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     if not isinstance(video, bool):
         raise ValueError(f"video must be true or false, got {video!r}")
     rs = preset_or_toml if isinstance(preset_or_toml, RenderScene) else load_render_scene(preset_or_toml)
+    rs = _with_sync(rs, sync)
     for cam in rs.cameras:
         if not _SAFE_NAME.match(cam.name) or cam.name in RESERVED_FOLDER_NAMES:
             raise ValueError(f"camera name {cam.name!r} cannot be a folder name (letters, digits, '_', '.', '-'; "

@@ -1,18 +1,38 @@
-"""Matching cameras in time (the synchronizer). Issue 6 extends this with frame offsets and
-interpolation; here: grouping frames of all cameras by timestamp within a tolerance, or by equal
-frame numbers (hardware sync)."""
+"""Matching cameras in time (the synchronizer).
+
+Each camera's wand frames become samples shared with the other cameras, matched by timestamp
+within a tolerance when every camera has timestamps (:func:`group_by_time`), else by equal frame
+numbers. Before matching, each camera's unknown constant start offset (whole frames) is estimated
+from the wand itself and applied (:mod:`pipeline.sync_offsets`): a camera started ``d`` frames
+after the reference has its frame ``j`` (or its time ``t``) moved to the reference camera's frame
+``j + d`` (or time ``t + d * period``). What was estimated and applied is recorded for the report
+(:func:`sync_report`).
+"""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import logging
+import time
+import weakref
+from collections.abc import Mapping
 
 import numpy as np
 
 from calib.observations import WandObservations
+from pipeline.sync_offsets import CameraOffset, OffsetConfig, estimate_offsets
 
-__all__ = ["group_by_time", "synchronize"]
+__all__ = ["OFFSET_MODES", "common_period", "frame_period", "group_by_time", "synchronize", "sync_report",
+           "time_slots"]
 
 log = logging.getLogger(__name__)
+
+OFFSET_MODES = ("auto", "none")
+"""``offsets`` of :func:`synchronize` other than a mapping of known offsets."""
+
+_REPORTS: weakref.WeakKeyDictionary[WandObservations, dict] = weakref.WeakKeyDictionary()
+"""The report of each :func:`synchronize` result, for as long as the result lives (:func:`sync_report`)."""
 
 
 def group_by_time(times_s: list, tolerance_s: float) -> np.ndarray:
@@ -55,45 +75,250 @@ def group_by_time(times_s: list, tolerance_s: float) -> np.ndarray:
     return out
 
 
-def synchronize(tracks: dict, tolerance_frac: float = 0.25) -> WandObservations:
-    """Match the cameras' wand images in time: the samples of the calibration.
+def frame_period(time_s, frames=None) -> tuple:
+    """A camera's frame period (s): the least-squares slope of its times against whole periods.
+
+    With frame numbers that count the frames (the times lie within a quarter period of a line
+    through them), the slope of the times against the frame numbers. Otherwise each interval is
+    counted as a whole number of periods, the interval over the current estimate rounded
+    (starting from the median interval, refined twice), and the slope is taken against the
+    cumulative count. Over thousands of frames this matters: a median interval 0.04 % off (1 ms
+    jitter at 60 Hz) shifts frame 3000 by 1.2 periods.
 
     Parameters
     ----------
-    tracks : dict camera -> (frames, time_s, uv)
-        Per camera: ``frames`` (n,) int frame numbers, ``time_s`` (n,) float seconds or None,
-        ``uv`` (n, 3, 2) pixels of A, B, C (NaN where a marker is missing).
-    tolerance_frac : float
-        When every camera has timestamps, frames are simultaneous when they lie within this
-        fraction of the shortest median frame period (:func:`group_by_time`).
+    time_s : (n,) array_like
+        The camera's frame times (s).
+    frames : (n,) array_like, optional
+        Its frame numbers (counting frames, gaps where frames are missing).
 
     Returns
     -------
-    WandObservations
-        Cameras in the order of ``tracks``. Matched by time: ``frames`` are sample ids 0..n-1 in
-        time order. Otherwise (hardware sync): equal frame numbers are simultaneous and
-        ``frames`` are those numbers. A dropped frame leaves a gap; it never shifts the pairing.
+    period_s : float or None
+        None with fewer than two distinct times.
+    n_periods : float
+        Whole periods between the first and last time (how well the slope is determined).
     """
-    if not 0.0 < tolerance_frac < 0.5:
-        raise ValueError(f"tolerance_frac must be in (0, 0.5), got {tolerance_frac}")
-    names = list(tracks)
-    frames = [np.asarray(tracks[n][0], np.int64) for n in names]
-    uvs = [np.asarray(tracks[n][2], np.float64).reshape(-1, 3, 2) for n in names]
-    times = [None if tracks[n][1] is None else np.asarray(tracks[n][1], np.float64) for n in names]
-    timed = all(t is not None and np.all(np.isfinite(t)) for t in times) and any(f.size for f in frames)
-    if timed:
-        periods = [np.median(np.diff(np.sort(t))) for t in times if t.size > 1]
-        periods = [p for p in periods if p > 0]
-        tol = tolerance_frac * min(periods) if periods else 1e-3
-        groups = group_by_time(times, tol)
-        uv = np.full((len(names), groups.shape[1], 3, 2), np.nan)
-        for k in range(len(names)):
-            has = groups[k] >= 0
-            uv[k, has] = uvs[k][groups[k, has]]
-        log.info("matched %d cameras by time_s (tolerance %.4f s): %d samples", len(names), tol, groups.shape[1])
-        return WandObservations(tuple(names), np.arange(groups.shape[1]), uv)
+    t = np.asarray(time_s, np.float64)
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    dt = np.diff(t)
+    if not np.any(dt > 0):
+        return None, 0.0
+    period = float(np.median(dt[dt > 0]))
+    if frames is not None:
+        f = np.asarray(frames, np.float64)[order]
+        if np.all(np.diff(f) >= 1):
+            slope, intercept = np.polyfit(f, t, 1)
+            if slope > 0 and np.all(np.abs(t - intercept - slope * f) < 0.25 * slope):
+                return float(slope), float(f[-1] - f[0])
+    for _ in range(3):
+        count = np.concatenate([[0.0], np.cumsum(np.round(dt / period))])
+        if count[-1] < 1:
+            return period, 0.0
+        period = float(np.polyfit(count, t, 1)[0])
+    return period, float(count[-1])
+
+
+def common_period(times, frames=None) -> float | None:
+    """The frame period (s) that slots all cameras: the best-determined :func:`frame_period`
+    (most periods spanned) among the cameras whose median interval is within 10 % of the
+    shortest (the fastest cameras, when frame rates differ)."""
+    frames = [None] * len(times) if frames is None else frames
+    fits = [(np.median(np.diff(np.sort(t))), *frame_period(t, f)) for t, f in zip(times, frames) if len(t) > 1]
+    fits = [(m, p, n) for m, p, n in fits if m > 0 and p is not None and p > 0]
+    if not fits:
+        return None
+    fastest = min(m for m, _, _ in fits)
+    return max((n, p) for m, p, n in fits if m <= 1.1 * fastest)[1]
+
+
+def time_slots(time_s, period_s: float) -> np.ndarray:
+    """Whole frame periods of each timestamp, about the camera's own phase.
+
+    Parameters
+    ----------
+    time_s : (n,) array_like
+        One camera's frame times (s).
+    period_s : float
+        The frame period (s, > 0).
+
+    Returns
+    -------
+    (n,) int64
+        ``round((t - phase) / period_s)``, ``phase`` being the circular mean of ``t`` modulo the
+        period, so that jitter of a camera whose frames fall half-way between multiples of the
+        period does not round some frames up and others down.
+    """
+    if not period_s > 0:
+        raise ValueError(f"period_s must be positive, got {period_s!r}")
+    t = np.asarray(time_s, np.float64)
+    if t.size == 0:
+        return np.zeros(0, np.int64)
+    phase = np.angle(np.mean(np.exp(2j * np.pi * (t % period_s) / period_s))) / (2 * np.pi) * period_s
+    return np.round((t - phase) / period_s).astype(np.int64)
+
+
+def _unique_slots(slots: np.ndarray, uv: np.ndarray) -> tuple:
+    """Sorted unique slots with their markers (the first frame of a repeated slot)."""
+    order = np.argsort(slots, kind="stable")
+    s, first = np.unique(slots[order], return_index=True)
+    return s, uv[order][first]
+
+
+def _check_offsets(offsets, names) -> None:
+    if isinstance(offsets, str):
+        if offsets not in OFFSET_MODES:
+            raise ValueError(f"offsets must be one of {', '.join(OFFSET_MODES)} or a mapping camera -> frames, "
+                             f"got {offsets!r}")
+        return
+    if not isinstance(offsets, Mapping):
+        raise ValueError(f"offsets must be one of {', '.join(OFFSET_MODES)} or a mapping camera -> frames, "
+                         f"got {type(offsets).__name__}")
+    unknown = [k for k in offsets if k not in names]
+    if unknown:
+        raise ValueError(f"offsets: unknown camera(s) {', '.join(map(str, unknown))} (cameras: {', '.join(names)})")
+    bad = {k: v for k, v in offsets.items() if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer))}
+    if bad:
+        raise ValueError(f"offsets must be whole frames, got {bad}")
+
+
+def _offsets(offsets, names, slots, uvs, config: OffsetConfig) -> tuple:
+    """``(reference, [CameraOffset], [PairOffset])`` for the ``offsets`` mode of :func:`synchronize`."""
+    if isinstance(offsets, Mapping):
+        cams = [CameraOffset(n, int(offsets.get(n, 0)), int(offsets.get(n, 0)), None, None, None, True, None, "given")
+                for n in names]
+        return None, cams, []
+    if offsets == "none" or config.max_offset_frames == 0:
+        return None, [CameraOffset(n, 0, None, None, None, None, False, None, "not estimated") for n in names], []
+    return estimate_offsets(names, slots, uvs, config)
+
+
+def _report(mode, offsets, reference, period_s, config, cams, pairs, elapsed_s) -> dict:
+    return {
+        "matched_by": mode,
+        "offsets": offsets if isinstance(offsets, str) else "given",
+        "reference": reference,
+        "period_s": period_s,
+        "offset_units": "frame periods of period_s" if mode == "time_s" else "frame numbers",
+        "cameras": {c.camera: c.to_dict() for c in cams},
+        "pairs": [{"cameras": [p.cam_i, p.cam_j], "offset_frames": p.offset_frames, "score": p.score,
+                   "n_matched": p.n_matched, "rival_offset_frames": p.rival_offset_frames,
+                   "rival_score": p.rival_score, "confidence": p.confidence, "reliable": p.reliable,
+                   "reason": p.reason} for p in pairs],
+        "config": dataclasses.asdict(config),
+        "elapsed_s": elapsed_s,
+    }
+
+
+def _match_by_time(names, times, uvs, tolerance_s: float) -> WandObservations:
+    """Samples of frames within ``tolerance_s`` of each other (:func:`group_by_time`), ids 0..n-1."""
+    groups = group_by_time(times, tolerance_s)
+    uv = np.full((len(names), groups.shape[1], 3, 2), np.nan)
+    for k in range(len(names)):
+        has = groups[k] >= 0
+        uv[k, has] = uvs[k][groups[k, has]]
+    log.info("matched %d cameras by time_s (tolerance %.4f s): %d samples", len(names), tolerance_s, groups.shape[1])
+    return WandObservations(tuple(names), np.arange(groups.shape[1]), uv)
+
+
+def _match_by_frame(names, frames, uvs) -> WandObservations:
+    """Samples of equal frame numbers: the union of all cameras' frames."""
     all_frames = np.unique(np.concatenate(frames)) if frames else np.zeros(0, np.int64)
     uv = np.full((len(names), all_frames.size, 3, 2), np.nan)
     for k in range(len(names)):
         uv[k, np.searchsorted(all_frames, frames[k])] = uvs[k]
     return WandObservations(tuple(names), all_frames, uv)
+
+
+def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto",
+                config: OffsetConfig | None = None) -> WandObservations:
+    """Match the cameras' wand images in time: the samples of the calibration.
+
+    Parameters
+    ----------
+    tracks : dict camera -> (frames, time_s, uv)
+        Per camera: ``frames`` (n,) int frame numbers (unique), ``time_s`` (n,) float seconds
+        or None, ``uv`` (n, 3, 2) pixels of A, B, C (NaN where a marker is missing).
+    tolerance_frac : float
+        When every camera has timestamps, frames are simultaneous when they lie within this
+        fraction of the shortest median frame period (:func:`group_by_time`).
+    offsets : {"auto", "none"} or mapping camera -> int
+        Each camera's constant start offset in whole frames: ``"auto"`` (default) estimated from
+        the wand (:func:`pipeline.sync_offsets.estimate_offsets`) and applied where reliable;
+        ``"none"``: taken as 0; a mapping: these offsets (0 for cameras not in it). A camera's
+        frame ``j`` becomes frame ``j + offset``; with timestamps, its time ``t`` becomes
+        ``t + offset * period`` (:func:`common_period`).
+    config : OffsetConfig, optional
+        The offset search (default ``OffsetConfig()``); ``max_offset_frames = 0`` is ``"none"``.
+
+    Returns
+    -------
+    WandObservations
+        Cameras in the order of ``tracks``. Matched by time: ``frames`` are sample ids 0..n-1 in
+        time order. Otherwise: equal frame numbers (after the offsets) are simultaneous and
+        ``frames`` are those numbers, the reference camera's numbering. A dropped frame leaves
+        a gap; it never shifts the pairing. :func:`sync_report` gives what was estimated and
+        applied.
+
+    Raises
+    ------
+    ValueError
+        Bad ``tolerance_frac``, ``offsets`` or ``config``, or a track of the wrong shape.
+    """
+    if not 0.0 < tolerance_frac < 0.5:
+        raise ValueError(f"tolerance_frac must be in (0, 0.5), got {tolerance_frac}")
+    config = OffsetConfig() if config is None else config
+    if not isinstance(config, OffsetConfig):
+        raise ValueError(f"config must be a pipeline.sync_offsets.OffsetConfig, got {type(config).__name__}")
+    names = list(tracks)
+    _check_offsets(offsets, names)
+    frames = [np.asarray(tracks[n][0], np.int64).ravel() for n in names]
+    uvs = [np.asarray(tracks[n][2], np.float64).reshape(-1, 3, 2) for n in names]
+    for n, f, u in zip(names, frames, uvs):
+        if f.size != u.shape[0]:
+            raise ValueError(f"camera {n}: {f.size} frames but {u.shape[0]} rows of markers")
+    times = [None if tracks[n][1] is None else np.asarray(tracks[n][1], np.float64) for n in names]
+    timed = all(t is not None and np.all(np.isfinite(t)) for t in times) and any(f.size for f in frames)
+    t0 = time.perf_counter()
+    period = None
+    if timed:
+        medians = [np.median(np.diff(np.sort(t))) for t in times if t.size > 1]
+        medians = [p for p in medians if p > 0]
+        period = common_period(times, frames)
+        slots = [time_slots(t, period) if period else np.arange(t.size) for t in times]
+    else:
+        slots = frames
+    tracks_by_slot = [_unique_slots(s, u) for s, u in zip(slots, uvs)]
+    reference, cams, pairs = _offsets(offsets, names, [s for s, _ in tracks_by_slot], [u for _, u in tracks_by_slot],
+                                      config)
+    shift = [c.offset_frames for c in cams]
+    if timed:
+        tol = tolerance_frac * min(medians) if medians else 1e-3
+        obs = _match_by_time(names, [t + d * (period or 0.0) for t, d in zip(times, shift)], uvs, tol)
+    else:
+        obs = _match_by_frame(names, [f + d for f, d in zip(frames, shift)], uvs)
+    moved = {c.camera: c.offset_frames for c in cams if c.offset_frames}
+    if moved:
+        log.info("start offsets applied (frames, relative to %s): %s", reference or "the given frame numbers",
+                 ", ".join(f"{n} {d:+d}" for n, d in moved.items()))
+    _REPORTS[obs] = _report("time_s" if timed else "frame", offsets, reference, period, config, cams, pairs,
+                            time.perf_counter() - t0)
+    return obs
+
+
+def sync_report(obs: WandObservations) -> dict | None:
+    """What :func:`synchronize` estimated and applied for ``obs``, JSON-ready; None if ``obs`` did
+    not come from it (e.g. a subset or a copy).
+
+    Returns
+    -------
+    dict or None
+        ``matched_by`` (``"time_s"`` or ``"frame"``), ``offsets`` (``"auto"``, ``"none"`` or
+        ``"given"``), ``reference``, ``period_s`` (time matching), ``cameras`` (per camera
+        :meth:`pipeline.sync_offsets.CameraOffset.to_dict`: ``offset_frames`` applied,
+        ``estimate_frames``, ``confidence``, ``score``, ``n_matched``, ``applied``, ``via``,
+        ``status``), ``pairs`` (every camera pair scored), ``config``, ``elapsed_s``.
+    """
+    report = _REPORTS.get(obs)
+    return None if report is None else copy.deepcopy(report)

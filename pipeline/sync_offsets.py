@@ -1,0 +1,528 @@
+"""Start offsets of unsynchronised cameras, found from the wand itself.
+
+A camera that started ``d`` frames after the reference shows, at its frame ``s``, the wand of the
+reference's frame ``s + d``. For each candidate whole-frame offset ``d`` the markers A, B, C of two
+cameras are paired frame by frame; only at the true offset are the pairs images of the same 3-D
+points, so only there does one epipolar geometry fit (almost) all of them. The score of an offset is the number of
+marker pairs within ``threshold_px`` (Sampson distance) of the geometry fitted robustly to them
+(:func:`epipolar_inlier_counts`). The estimate is the best score; its confidence is
+``1 - rival / best``, the rival being the best score outside the peak around the best (a slowly
+moving wand makes the neighbours of the true offset nearly as good: at 40 Hz on the real session
+offsets +-1 score 90 % of the best, +-2 70 %; they are no rival).
+
+Cost: every candidate is scored at once (batched normal equations) on every k-th frame, at most
+``coarse_frames``; a short list (the peak's top five, the best rivals) is rescored on at most
+``fine_frames`` frames with the distortion-aware model. Measured on one shared core: 70-110 ms per
+camera pair for +-100 frames; 12 cameras x 3000 frames (studio12) in 1.0 s, 4 x 3000 in 0.3 s.
+
+Cameras are linked to a reference (the camera with the most three-marker frames); a camera whose
+pair with the reference is not reliable (too few shared frames, an ambiguous or weak fit) is linked
+through a camera placed before it instead; one that stays unreliable keeps offset 0 and is reported
+so (:class:`CameraOffset`).
+
+References
+----------
+Hartley & Zisserman, *Multiple View Geometry*, 2nd ed., sec. 11.1-11.2 (normalised 8-point),
+11.4.3 (Sampson distance). Fitzgibbon, "Simultaneous linear estimation of multiple view geometry
+and lens distortion", CVPR 2001 (division model). Robust fit: least squares followed by trimmed
+refits (the "concentration steps" of Rousseeuw & Van Driessen, "Computing LTS regression for large
+data sets", 2006).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.fundamental import hartley_normalization
+
+__all__ = ["OffsetConfig", "PairOffset", "CameraOffset", "epipolar_inlier_counts", "estimate_pair_offset",
+           "estimate_offsets"]
+
+log = logging.getLogger(__name__)
+
+MIN_PAIRS = 16
+"""Marker pairs needed to fit the 16 entries of the lifted epipolar matrix."""
+TRIM_FRACTION = 0.5
+"""Fraction of each candidate's pairs (the closest to the least-squares fit) that the first refit keeps."""
+LIFT_RIDGE = 1e-3
+"""Ridge on the lifted entries of ``G`` (relative to the mean diagonal of the normal matrix). With
+little distortion the 16 entries have near-null directions away from the plain ``F``, and the
+fitted ``G`` then keeps none of the true offset's pairs once made rank 2 (paper6, cam2-cam1: 0 of
+565); 1e-3 keeps 562 there and still fits studio12's distortion (all 1649 pairs of cam0-cam10)."""
+_LIFTED = np.array([4 * p + q for p in range(4) for q in range(4) if p == 3 or q == 3])
+"""Entries of the (4, 4) lifted matrix (row-major) that a plain fundamental matrix does not have."""
+PEAK_HALF_WIDTH = 2
+"""Offsets either side of the coarse best that are rescored: the true offset is among them."""
+
+
+@dataclass(frozen=True)
+class OffsetConfig:
+    """How camera start offsets are searched and when an estimate is trusted.
+
+    Attributes
+    ----------
+    max_offset_frames : int
+        Candidate offsets between two cameras are the integers in ``[-max_offset_frames,
+        max_offset_frames]`` (frames, >= 0; 0 disables the search). Default 100: a render's
+        ``sync.max_offset_frames = 50`` puts two cameras up to 100 frames apart.
+    threshold_px : float
+        Sampson distance (px, > 0) under which a marker pair is consistent with the fitted
+        epipolar geometry. Default 2.0: several times the detection noise (0.1-0.3 px), under a
+        frame's motion of a waved wand.
+    min_confidence : float
+        ``1 - rival / best`` under which an estimate is ambiguous and not applied (in [0, 1)).
+        Default 0.5: true offsets measure 0.70-0.91 (ground truth of ci-small, stress and
+        studio12 with offsets up to +-50 frames and 1 ms jitter; rendered ci-small frames; the
+        real session, 0.87), 0.59-0.91 between paper6's cameras, which share a few dozen frames;
+        pairs of unrelated sessions 0-0.45, a wand held still 0.18, 26 frames of a 2-D toy
+        motion that no epipolar geometry explains 0.31.
+    min_inlier_fraction : float
+        Share of the paired markers at the best offset that must be consistent (in (0, 1]).
+        Default 0.5: true offsets measure 0.78-1.0 (0.95 with 2 % of frames A/C swapped),
+        unrelated sessions 0.13-0.27.
+    min_inlier_frames : int
+        Least number of three-marker frames' worth of consistent pairs (``score / 3``) for an
+        estimate to be applied. Default 30 (90 pairs for the lifted model's 16 entries).
+    coarse_frames : int
+        Frames of the second camera used to score every candidate (>= 1). Default 200.
+    fine_frames : int
+        Frames used to rescore the short list (>= 1). Default 1500.
+    n_rivals : int
+        Best candidates outside the peak that are rescored (>= 1). Default 4.
+    """
+
+    max_offset_frames: int = 100
+    threshold_px: float = 2.0
+    min_confidence: float = 0.5
+    min_inlier_fraction: float = 0.5
+    min_inlier_frames: int = 30
+    coarse_frames: int = 200
+    fine_frames: int = 1500
+    n_rivals: int = 4
+
+    def __post_init__(self):
+        for name in ("max_offset_frames", "min_inlier_frames"):
+            _check_int(getattr(self, name), name, 0)
+        for name in ("coarse_frames", "fine_frames", "n_rivals"):
+            _check_int(getattr(self, name), name, 1)
+        _check_number(self.threshold_px, "threshold_px", lambda x: x > 0, "a positive number")
+        _check_number(self.min_confidence, "min_confidence", lambda x: 0 <= x < 1, "a number in [0, 1)")
+        _check_number(self.min_inlier_fraction, "min_inlier_fraction", lambda x: 0 < x <= 1, "a number in (0, 1]")
+
+
+def _check_int(value, name: str, low: int) -> None:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _check_number(value, name: str, ok, what: str) -> None:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(value) or not ok(value):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class PairOffset:
+    """The offset of camera ``cam_j`` relative to camera ``cam_i``.
+
+    Attributes
+    ----------
+    cam_i, cam_j : str
+    offset_frames : int
+        ``cam_j``'s slot ``s`` (frame number, or time in frame periods) is simultaneous with
+        ``cam_i``'s slot ``s + offset_frames``.
+    score, n_matched : int
+        Consistent and paired markers at that offset.
+    rival_offset_frames : int or None
+        The best-scoring offset outside the peak (None if every candidate is in the peak).
+    rival_score : int
+    confidence : float
+        ``1 - rival_score / score`` (0 when ``score`` is 0).
+    reliable : bool
+        Good enough to apply; otherwise ``reason`` says why not.
+    reason : str
+    """
+
+    cam_i: str
+    cam_j: str
+    offset_frames: int
+    score: int
+    n_matched: int
+    rival_offset_frames: int | None
+    rival_score: int
+    confidence: float
+    reliable: bool
+    reason: str
+
+
+@dataclass(frozen=True)
+class CameraOffset:
+    """One camera's start offset relative to the reference camera, as estimated and as applied.
+
+    Attributes
+    ----------
+    camera : str
+    offset_frames : int
+        Applied: the camera's slot ``s`` becomes the reference's slot ``s + offset_frames``
+        (0 when not applied).
+    estimate_frames : int or None
+        The best offset found, relative to the reference (0 for the reference; None where no
+        pair could be scored).
+    confidence : float or None
+        Of the weakest link on the way to the reference (None for the reference and where no
+        pair could be scored).
+    score, n_matched : int or None
+        Consistent and paired markers of the link that placed the camera (None for the
+        reference).
+    applied : bool
+        False: ambiguous or too weak; the camera keeps offset 0 and ``status`` says why.
+    via : str or None
+        The camera of that link (the reference, or a camera placed through it).
+    status : str
+        ``"reference"``, ``"estimated"``, ``"given"``, or why the estimate was not applied.
+    """
+
+    camera: str
+    offset_frames: int
+    estimate_frames: int | None
+    confidence: float | None
+    score: int | None
+    n_matched: int | None
+    applied: bool
+    via: str | None
+    status: str
+
+    def to_dict(self) -> dict:
+        """JSON-ready, without the name (the key of the report's ``cameras``)."""
+        d = dataclasses.asdict(self)
+        del d["camera"]
+        return d
+
+
+def _lift(p: np.ndarray) -> np.ndarray:
+    """(..., 4) lifted points ``(x, y, 1, x^2 + y^2)`` of (..., 2) points."""
+    return np.concatenate([p, np.ones(p.shape[:-1] + (1,)), np.sum(p * p, axis=-1, keepdims=True)], axis=-1)
+
+
+def _fit_batch(rows: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """(K, m, m) rank-2 least-squares matrices of each candidate's weighted rows (K, n, m*m), (K, n).
+
+    With ``m = 4`` the seven lifted entries (those a plain ``F`` does not have) are pulled towards
+    0 by a ridge of :data:`LIFT_RIDGE` times the mean diagonal of the normal matrix.
+    """
+    M = np.matmul(rows.transpose(0, 2, 1), rows * weight[..., None])
+    m = {9: 3, 16: 4}[rows.shape[-1]]
+    if m == 4:
+        M[:, _LIFTED, _LIFTED] += LIFT_RIDGE * np.trace(M, axis1=1, axis2=2)[:, None] / 16.0
+    U, s, Vt = np.linalg.svd(np.linalg.eigh(M)[1][:, :, 0].reshape(-1, m, m))
+    s[:, 2:] = 0.0
+    return (U * s[:, None, :]) @ Vt
+
+
+def _sampson_batch(G: np.ndarray, la: np.ndarray, lb: np.ndarray, scale_a: float, scale_b: float) -> np.ndarray:
+    """(K, n) Sampson distances (px) of lifted normalised pairs (K, n, 4) under (K, m, m) ``G``.
+
+    ``m = 3``: a fundamental matrix on ``(x, y, 1)``; ``m = 4``: the lifted constraint on
+    ``(x, y, 1, x^2 + y^2)``, whose gradient with respect to ``(x, y)`` has the extra terms
+    ``2 x``, ``2 y`` of the last coordinate. ``scale_a``, ``scale_b``: normalised units per pixel
+    of each image, so that the distance is in pixels.
+    """
+    m = G.shape[-1]
+    Ga = np.matmul(la[..., :m], G.transpose(0, 2, 1))
+    Gtb = np.matmul(lb[..., :m], G)
+    r = np.sum(lb[..., :m] * Ga, axis=-1)
+    gax, gay, gbx, gby = Gtb[..., 0], Gtb[..., 1], Ga[..., 0], Ga[..., 1]
+    if m == 4:
+        gax = gax + 2.0 * la[..., 0] * Gtb[..., 3]
+        gay = gay + 2.0 * la[..., 1] * Gtb[..., 3]
+        gbx = gbx + 2.0 * lb[..., 0] * Ga[..., 3]
+        gby = gby + 2.0 * lb[..., 1] * Ga[..., 3]
+    den = scale_a**2 * (gax**2 + gay**2) + scale_b**2 * (gbx**2 + gby**2)
+    return np.abs(r) / np.sqrt(np.maximum(den, 1e-300))
+
+
+def _outer_rows(la: np.ndarray, lb: np.ndarray, m: int) -> np.ndarray:
+    """(K, n, m*m) rows ``kron(lb, la)`` of the linear system ``lb^T G la = 0``."""
+    K, n = la.shape[:2]
+    return (lb[..., :m, None] * la[..., None, :m]).reshape(K, n, m * m)
+
+
+def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
+                           T_j=None) -> np.ndarray:
+    """Consistent pairs of each candidate correspondence set under its own robustly fitted geometry.
+
+    The geometry is a fundamental matrix ``x_j^T F x_i = 0``, then (``lifted``) the epipolar
+    constraint of two cameras with one-parameter division-model radial distortion,
+    ``lift(x_j)^T G lift(x_i) = 0`` with ``lift(x) = (x, y, 1, x^2 + y^2)`` and ``G`` a rank-2
+    (4, 4) matrix fitted linearly (16 unknowns) on the pairs that ``F`` kept. A plain ``F``
+    leaves residuals of several pixels on distorted lenses (``studio12``: k1 down to -0.23),
+    enough for an offset one frame wrong to fit better than the true one; ``G`` fits the true
+    offset's pairs to the detection noise.
+
+    Parameters
+    ----------
+    x_i, x_j : (K, n, 2) array_like
+        K candidate sets of n pixel pairs (any values where not ``valid``).
+    valid : (K, n) bool
+        Which pairs exist.
+    threshold_px : float
+        Sampson distance (px) of an inlier.
+    lifted : bool
+        Refit with the distortion-aware ``G`` after ``F`` (default True).
+    T_i, T_j : (3, 3), optional
+        Normalising similarities of the two images (:func:`calib.fundamental.hartley_normalization`
+        of all their points); default: from the valid points given.
+
+    Returns
+    -------
+    (K,) int
+        Inliers of each set after a least-squares ``F``, a refit on the closest half and a refit
+        on the pairs within 4 times the threshold (counted under that ``F``); with ``lifted``, a
+        refit of ``F`` on the pairs within the threshold and ``G`` fitted on those it keeps
+        (counted under ``G``). 0 for a set with fewer than :data:`MIN_PAIRS` pairs.
+
+    References
+    ----------
+    Fitzgibbon, "Simultaneous linear estimation of multiple view geometry and lens distortion",
+    CVPR 2001 (the division model, whose undistorted point is linear in ``lift(x)``); Hartley &
+    Zisserman sec. 11.2 (normalisation), 11.4.3 (Sampson distance).
+    """
+    x_i, x_j = np.asarray(x_i, np.float64), np.asarray(x_j, np.float64)
+    valid = np.asarray(valid, bool)
+    if valid.ndim != 2:
+        raise ValueError(f"valid must have shape (K, n), got {valid.shape}")
+    K, n = valid.shape
+    if x_i.shape != (K, n, 2) or x_j.shape != (K, n, 2):
+        raise ValueError(f"x_i and x_j must have shape (K, n, 2) = ({K}, {n}, 2), got {x_i.shape} and {x_j.shape}")
+    x_i = np.where(valid[..., None], x_i, 0.0)
+    x_j = np.where(valid[..., None], x_j, 0.0)
+    T_i = _normalizer(x_i[valid]) if T_i is None else np.asarray(T_i, np.float64)
+    T_j = _normalizer(x_j[valid]) if T_j is None else np.asarray(T_j, np.float64)
+    la = _lift(x_i @ T_i[:2, :2].T + T_i[:2, 2])
+    lb = _lift(x_j @ T_j[:2, :2].T + T_j[:2, 2])
+    rows = {3: _outer_rows(la, lb, 3)}
+    n_valid = valid.sum(axis=1)
+
+    def distances(weight, m):
+        G = _fit_batch(rows[m], weight.astype(np.float64))
+        return np.where(valid, _sampson_batch(G, la, lb, T_i[0, 0], T_j[0, 0]), np.inf)
+
+    def refit(weight, factor, m):
+        new = distances(weight, m) < factor * threshold_px
+        return np.where((new.sum(axis=1) >= MIN_PAIRS)[:, None], new, weight)
+
+    d = distances(valid, 3)
+    kth = np.maximum(np.ceil(TRIM_FRACTION * n_valid).astype(int) - 1, 0)
+    cut = np.take_along_axis(np.partition(d, kth, axis=1), kth[:, None], axis=1)
+    weight = refit(valid & (d <= cut), 4.0, 3)
+    m = 3
+    if lifted:
+        rows[4] = _outer_rows(la, lb, 4)
+        weight, m = refit(weight, 1.0, 3), 4
+    counts = (distances(weight, m) < threshold_px).sum(axis=1)
+    return np.where(n_valid >= MIN_PAIRS, counts, 0)
+
+
+def _paired(slots_i, uv_i, slots_j, uv_j, offsets) -> tuple:
+    """Marker pairs of camera j's frames with camera i's frames ``offsets`` later: (K, 3n, 2) x 2, (K, 3n)."""
+    K, n = offsets.size, slots_j.size
+    target = slots_j[None, :] + offsets[:, None]
+    idx = np.clip(np.searchsorted(slots_i, target), 0, max(slots_i.size - 1, 0))
+    hit = slots_i[idx] == target if slots_i.size else np.zeros((K, n), bool)
+    a = uv_i[idx] if slots_i.size else np.full((K, n, 3, 2), np.nan)
+    b = np.broadcast_to(uv_j, (K, n, 3, 2))
+    valid = hit[..., None] & np.all(np.isfinite(a), axis=-1) & np.all(np.isfinite(b), axis=-1)
+    return a.reshape(K, 3 * n, 2), b.reshape(K, 3 * n, 2), valid.reshape(K, 3 * n)
+
+
+def _subsample(slots, uv, n_max: int) -> tuple:
+    """Every k-th frame, so that at most ``n_max`` remain (deterministic)."""
+    step = max(1, int(np.ceil(slots.size / n_max)))
+    return slots[::step], uv[::step]
+
+
+def _scores(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, lifted, T_i, T_j) -> tuple:
+    a, b, valid = _paired(slots_i, uv_i, slots_j, uv_j, offsets)
+    return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j), valid.sum(axis=1)
+
+
+def _hill(score: np.ndarray, k: int) -> tuple[int, int]:
+    """First and last index of the peak around ``score[k]``.
+
+    The peak reaches as far as the score stays above a quarter of the way from the background
+    (the median score) to the top, and beyond that as long as it keeps falling; a rival is a
+    candidate outside it.
+    """
+    level = np.median(score) + 0.25 * (score[k] - np.median(score))
+    lo = k
+    while lo > 0 and (score[lo - 1] > level or score[lo - 1] <= score[lo]):
+        lo -= 1
+    hi = k
+    while hi < score.size - 1 and (score[hi + 1] > level or score[hi + 1] <= score[hi]):
+        hi += 1
+    return lo, hi
+
+
+def _normalizer(uv) -> np.ndarray:
+    """:func:`calib.fundamental.hartley_normalization` of the finite points of (..., 2) ``uv``."""
+    pts = np.asarray(uv, np.float64).reshape(-1, 2)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    return hartley_normalization(pts) if pts.shape[0] else np.eye(3)
+
+
+def _check_track(slots, uv, name) -> tuple:
+    slots, uv = np.asarray(slots), np.asarray(uv, np.float64)
+    if slots.ndim != 1 or (slots.size and not np.issubdtype(slots.dtype, np.integer)):
+        raise ValueError(f"camera {name}: slots must be a 1-D integer array, got {slots.dtype} shape {slots.shape}")
+    if uv.shape != (slots.size, 3, 2):
+        raise ValueError(f"camera {name}: uv must have shape ({slots.size}, 3, 2), got {uv.shape}")
+    if slots.size > 1 and np.any(np.diff(slots) <= 0):
+        raise ValueError(f"camera {name}: frame slots must be strictly increasing")
+    return slots.astype(np.int64), uv
+
+
+def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = OffsetConfig(),
+                         names: tuple = ("i", "j")) -> PairOffset:
+    """The whole-frame offset of camera j relative to camera i that best fits one epipolar geometry.
+
+    Parameters
+    ----------
+    slots_i, slots_j : (n_i,), (n_j,) int
+        Each camera's frame numbers (or times in frame periods), strictly increasing.
+    uv_i, uv_j : (n_i, 3, 2), (n_j, 3, 2) float
+        Markers A, B, C (px) at those frames, NaN where missing.
+    config : OffsetConfig
+    names : (str, str)
+        The cameras' names, for the result and its messages.
+
+    Returns
+    -------
+    PairOffset
+        ``j``'s slot ``s`` is simultaneous with ``i``'s slot ``s + offset_frames``; ``reliable``
+        is False (with the reason) when fewer than ``3 min_inlier_frames`` pairs or under
+        ``min_inlier_fraction`` of them are consistent, when the best offset is at the end of
+        the search range, or when the confidence is under ``min_confidence``.
+
+    Raises
+    ------
+    ValueError
+        Slots not strictly increasing integers, or ``uv`` of the wrong shape.
+    """
+    slots_i, uv_i = _check_track(slots_i, uv_i, names[0])
+    slots_j, uv_j = _check_track(slots_j, uv_j, names[1])
+    D, thr = config.max_offset_frames, config.threshold_px
+    offsets = np.arange(-D, D + 1)
+    T_i, T_j = _normalizer(uv_i), _normalizer(uv_j)
+    cs, cuv = _subsample(slots_j, uv_j, config.coarse_frames)
+    coarse, _ = _scores(slots_i, uv_i, cs, cuv, offsets, thr, False, T_i, T_j)
+    k0 = int(np.argmax(coarse))
+    lo, hi = _hill(coarse, k0)
+    outside = np.r_[0:lo, hi + 1:offsets.size]
+    rivals = offsets[outside[np.argsort(-coarse[outside], kind="stable")[:config.n_rivals]]]
+    near = offsets[max(lo, k0 - PEAK_HALF_WIDTH):min(hi, k0 + PEAK_HALF_WIDTH) + 1]
+    short = np.concatenate([near, rivals])
+    fs, fuv = _subsample(slots_j, uv_j, config.fine_frames)
+    fine, matched = _scores(slots_i, uv_i, fs, fuv, short, thr, True, T_i, T_j)
+    k = int(np.argmax(fine[:near.size]))
+    d1, s1, m1 = int(short[k]), int(fine[k]), int(matched[k])
+    d2, s2 = None, 0
+    if rivals.size:
+        k2 = near.size + int(np.argmax(fine[near.size:]))
+        d2, s2 = int(short[k2]), int(fine[k2])
+    confidence = max(0.0, 1.0 - s2 / s1) if s1 > 0 else 0.0
+    reason = ""
+    if s1 < 3 * config.min_inlier_frames:
+        reason = (f"too few shared wand frames: {s1} consistent marker pairs at offset {d1:+d} "
+                  f"(need {3 * config.min_inlier_frames})")
+    elif s1 < config.min_inlier_fraction * m1:
+        reason = (f"no offset fits: at best {d1:+d}, {s1} of {m1} marker pairs are within {thr:g} px of one "
+                  f"epipolar geometry (need {config.min_inlier_fraction:.0%})")
+    elif D > 0 and abs(d1) == D:
+        reason = f"the best offset {d1:+d} is at the end of the search range (raise max_offset_frames)"
+    elif confidence < config.min_confidence:
+        reason = (f"ambiguous: offset {d1:+d} scores {s1}, offset {d2:+d} scores {s2} "
+                  f"(confidence {confidence:.2f} < {config.min_confidence:g})")
+    return PairOffset(names[0], names[1], d1, s1, m1, d2, s2, float(confidence), not reason, reason)
+
+
+def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig()) -> tuple:
+    """Every camera's start offset relative to a reference camera, linked over the camera graph.
+
+    Parameters
+    ----------
+    names : sequence of str
+    slots : sequence of (n_c,) int
+        Each camera's frame numbers (or times in frame periods), strictly increasing.
+    uvs : sequence of (n_c, 3, 2) float
+        Markers A, B, C (px), NaN where missing.
+    config : OffsetConfig
+
+    Returns
+    -------
+    reference : str or None
+        The camera with the most three-marker frames (the first of equals); None without cameras.
+    cameras : list of CameraOffset
+        In the order of ``names``.
+    pairs : list of PairOffset
+        Every pair scored, in the order scored.
+
+    Notes
+    -----
+    The reference is paired with every other camera; the cameras whose pair is reliable are
+    placed. Each camera still unplaced is then paired with the cameras placed in the last round,
+    and so on, taking its most confident reliable link (its confidence is the weakest on its way
+    to the reference). A camera never reliably linked keeps offset 0, with a warning that says why.
+    """
+    names = list(names)
+    if len(slots) != len(names) or len(uvs) != len(names):
+        raise ValueError(f"names, slots and uvs must have the same length, got {len(names)}, {len(slots)}, "
+                         f"{len(uvs)}")
+    tracks = [_check_track(s, u, n) for n, s, u in zip(names, slots, uvs)]
+    if not names:
+        return None, [], []
+    n_full = [int(np.all(np.isfinite(u), axis=(1, 2)).sum()) for _, u in tracks]
+    ref = int(np.argmax(n_full))
+    placed = {ref: (0, 1.0)}  # camera -> (offset relative to the reference, confidence of its path)
+    link: dict = {}  # camera -> (PairOffset, confidence): the link that placed it, or its best unreliable one
+    pairs, new = [], [ref]
+    while new and len(placed) < len(names):
+        found = {}
+        for k in (k for k in range(len(names)) if k not in placed and n_full[k] > 0):
+            for r in new:
+                p = estimate_pair_offset(*tracks[r], *tracks[k], config, (names[r], names[k]))
+                pairs.append(p)
+                log.debug("sync %s -> %s: offset %+d, score %d of %d, rival %s (%d), confidence %.3f%s", p.cam_i,
+                          p.cam_j, p.offset_frames, p.score, p.n_matched, p.rival_offset_frames, p.rival_score,
+                          p.confidence, "" if p.reliable else f" ({p.reason})")
+                conf = min(p.confidence, placed[r][1])
+                if p.reliable and (k not in found or conf > found[k][2]):
+                    found[k] = (r, p, conf)
+                elif k not in found and (k not in link or p.score > link[k][0].score):
+                    link[k] = (p, conf)
+        for k, (r, p, conf) in found.items():
+            placed[k] = (placed[r][0] + p.offset_frames, conf)
+            link[k] = (p, conf)
+        new = list(found)
+    return names[ref], [_camera_offset(k, names, ref, placed, link) for k in range(len(names))], pairs
+
+
+def _camera_offset(k: int, names: list, ref: int, placed: dict, link: dict) -> CameraOffset:
+    name = names[k]
+    if k == ref:
+        return CameraOffset(name, 0, 0, None, None, None, True, None, "reference")
+    if k in placed:
+        (p, _), (off, conf) = link[k], placed[k]
+        return CameraOffset(name, int(off), int(off), float(conf), p.score, p.n_matched, True, p.cam_i, "estimated")
+    if k not in link:
+        why = "no wand frames"
+        log.warning("camera %s: start offset not estimated (kept 0): %s", name, why)
+        return CameraOffset(name, 0, None, None, None, None, False, None, f"not applied, offset 0 kept: {why}")
+    p, conf = link[k]
+    log.warning("camera %s: start offset not applied (kept 0): %s", name, p.reason)
+    estimate = placed[names.index(p.cam_i)][0] + p.offset_frames
+    return CameraOffset(name, 0, int(estimate), float(conf), p.score, p.n_matched, False, p.cam_i,
+                        f"not applied, offset 0 kept: {p.reason}")
