@@ -57,6 +57,12 @@ _LIFTED = np.array([4 * p + q for p in range(4) for q in range(4) if p == 3 or q
 """Entries of the (4, 4) lifted matrix (row-major) that a plain fundamental matrix does not have."""
 PEAK_HALF_WIDTH = 2
 """Offsets either side of the coarse best that are rescored: the true offset is among them."""
+TIE_TOLERANCE = 0.01
+"""Offsets of the peak scoring within this fraction of the best count as tied, and the one
+nearest 0 is taken: equal frame numbers stay simultaneous (DESIGN.md) unless the wand clearly
+says otherwise. Hardware-synchronised cameras with a slow wand (a tenth of a 30 Hz wave's motion
+per frame) scored offset -1 highest before this rule; a true offset of one frame scores its
+neighbours 5-10 % lower on the real recording, well outside the tolerance."""
 
 
 @dataclass(frozen=True)
@@ -424,10 +430,15 @@ def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = Of
     outside = np.r_[0:lo, hi + 1:offsets.size]
     rivals = offsets[outside[np.argsort(-coarse[outside], kind="stable")[:config.n_rivals]]]
     near = offsets[max(lo, k0 - PEAK_HALF_WIDTH):min(hi, k0 + PEAK_HALF_WIDTH) + 1]
+    if not np.any(near == 0):  # offset 0 (equal frame numbers) is always rescored: see TIE_TOLERANCE
+        near = np.sort(np.append(near, 0))
+        rivals = rivals[rivals != 0]
     short = np.concatenate([near, rivals])
     fs, fuv = _subsample(slots_j, uv_j, config.fine_frames)
     fine, matched = _scores(slots_i, uv_i, fs, fuv, short, thr, True, T_i, T_j)
-    k = int(np.argmax(fine[:near.size]))
+    peak = fine[:near.size]
+    tied = np.flatnonzero(peak >= (1.0 - TIE_TOLERANCE) * peak.max())
+    k = int(tied[np.argmin(np.abs(near[tied]))])
     d1, s1, m1 = int(short[k]), int(fine[k]), int(matched[k])
     d2, s2 = None, 0
     if rivals.size:

@@ -292,3 +292,24 @@ def test_real_recording_shares_one_clock():
         if c["status"] != "reference":
             assert c["confidence"] > 0.7 and c["score"] > 0.95 * c["n_matched"], c
     np.testing.assert_array_equal(obs.uv, synchronize(tracks, offsets="none").uv)
+
+
+def test_synchronised_slow_wand_keeps_equal_frame_numbers():
+    """Hardware-synchronised cameras and a wand moving a tenth of the usual distance per frame
+    (the 30 Hz track linearly interpolated 10x), 0.2 px noise: offsets 0 and +-1 then explain
+    nearly the same pairs, and equal frame numbers must stay simultaneous (DESIGN.md) unless the
+    wand clearly says otherwise: every camera's offset is 0."""
+    plan = _plan(n_frames=80)
+    obs0 = plan.observations()
+    rng = np.random.default_rng(4)
+    t = np.arange(0, 79, 0.1)
+    tracks = {}
+    for k, name in enumerate(obs0.camera_names):
+        uv = obs0.uv[k]
+        lo = np.floor(t).astype(int)
+        w = (t - lo)[:, None, None]
+        slow = (1 - w) * uv[lo] + w * uv[lo + 1] + rng.normal(0, 0.2, (t.size, 3, 2))
+        keep = np.all(np.isfinite(slow), axis=(1, 2))
+        tracks[name] = (np.arange(t.size)[keep], None, slow[keep])
+    report = sync_report(synchronize(tracks))
+    assert {n: c["offset_frames"] for n, c in report["cameras"].items()} == {n: 0 for n in obs0.camera_names}
