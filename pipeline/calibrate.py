@@ -90,7 +90,8 @@ def find_work_files(input_dir) -> tuple[Path, Path] | None:
                      "frames folder (one sub-folder of frames or one video per camera)")
 
 
-def detect_into(frames_dir, out_dir: Path, wand: Wand, jobs: int = 1, reuse: bool = True) -> tuple[Path, Path, dict]:
+def detect_into(frames_dir, out_dir: Path, wand: Wand, jobs: int = 1, reuse: bool = True,
+                scheduler: str | None = None) -> tuple[Path, Path, dict]:
     """Run (or reuse) the detect stage of a frames folder into ``OUT/work``.
 
     The work folder is kept whatever the calibration does next, so a failed or interrupted
@@ -100,7 +101,7 @@ def detect_into(frames_dir, out_dir: Path, wand: Wand, jobs: int = 1, reuse: boo
     from pipeline.detect import run_detect
 
     work = out_dir / WORK_SUBDIR
-    report = run_detect(frames_dir, work, wand=wand, jobs=jobs, reuse=reuse)
+    report = run_detect(frames_dir, work, wand=wand, jobs=jobs, reuse=reuse, scheduler=scheduler)
     return work / "cameras.json", work / "observations.csv", report
 
 
@@ -224,7 +225,8 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
 
 def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", reference: str | None = None,
                   config=None, bundle_config=None, rerun: bool = False, jobs: int = 1, origin_dir=None,
-                  origin_legs_mm: tuple = (400.0, 300.0), overwrite: bool = False) -> dict:
+                  origin_legs_mm: tuple = (400.0, 300.0), overwrite: bool = False,
+                  scheduler: str | None = None) -> dict:
     """Calibrate the rig of a work folder and write ``OUT/rig.json`` and ``OUT/report.json``.
 
     Parameters
@@ -252,6 +254,9 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         and report are written.
     jobs : int
         Detection worker processes when ``input_dir`` is a frames folder.
+    scheduler : str, optional
+        Run the detection on a Dask cluster instead (``tcp://host:8786``, or ``local`` /
+        ``local:N``; :mod:`pipeline.executors`).
     origin_dir : str or Path, optional
         Frames of the origin triangle (one sub-folder or video per camera): the rig is then
         expressed in the triangle's frame, X along its x leg, Y along its y leg, Z = X x Y, mm
@@ -296,7 +301,8 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
 
     work_files, detection = find_work_files(input_dir), None
     if work_files is None:
-        cameras_path, obs_path, detection = detect_into(input_dir, out_dir, wand, jobs, reuse=not overwrite)
+        cameras_path, obs_path, detection = detect_into(input_dir, out_dir, wand, jobs, reuse=not overwrite,
+                                                        scheduler=scheduler)
     else:
         cameras_path, obs_path = work_files
     specs, obs, ordering = load_observations(cameras_path, obs_path, wand)

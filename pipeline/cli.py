@@ -61,7 +61,8 @@ def _cmd_calibrate(args) -> int:
     report = run_calibrate(args.input, args.out, wand, method=args.method, reference=args.reference,
                            config=config, bundle_config=BundleConfig(intrinsics=args.intrinsics),
                            rerun=args.rerun, jobs=args.jobs, origin_dir=args.origin,
-                           origin_legs_mm=_legs(args.origin_legs), overwrite=args.overwrite)
+                           origin_legs_mm=_legs(args.origin_legs), overwrite=args.overwrite,
+                           scheduler=args.scheduler)
     print(format_calibration_summary(report))
     out = Path(args.out)
     print(f"wrote {out / 'rig.json'} and {out / 'report.json'}")
@@ -86,7 +87,8 @@ def _cmd_detect(args) -> int:
     from pipeline.detect import format_detect_summary, run_detect
 
     wand = parse_wand(args.wand) if args.wand is not None else None
-    report = run_detect(args.frames, args.out, wand=wand, jobs=args.jobs, progress=True, rerun=args.rerun)
+    report = run_detect(args.frames, args.out, wand=wand, jobs=args.jobs, progress=True, rerun=args.rerun,
+                        scheduler=args.scheduler)
     print(format_detect_summary(report))
     print(f"wrote {Path(args.out) / 'observations.csv'}, blobs.csv, cameras.json and detect_report.json")
     if args.rerun:
@@ -162,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--rho2", type=float, metavar="Y", help="weight rho2 of the paper's cost (6)")
     cal.add_argument("--rerun", action="store_true", help="also write OUT_DIR/recording.rrd (a rerun recording "
                      "of every step) and OUT_DIR/coverage_<camera>.png")
+    cal.add_argument("--scheduler", metavar="ADDRESS", help="detect on a Dask distributed cluster (tcp://host:8786; "
+                     "local or local:N for a local one; needs pip install 'wandcal[dask]', and every worker must see "
+                     "the frames at the same path)")
     cal.add_argument("--overwrite", action="store_true", help="recompute every stage (by default the detection, "
                      "the paper's start and the bundle adjustment are reused from OUT_DIR/work when their inputs and "
                      "settings are unchanged)")
@@ -182,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     det.add_argument("--wand", metavar="AB,BC", help="marker spacings |AB|,|BC| in mm (default: the ratio is "
                      "estimated from the frames)")
     det.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1)")
+    det.add_argument("--scheduler", metavar="ADDRESS", help="detect on a Dask distributed cluster (tcp://host:8786; "
+                     "local or local:N for a local one; needs pip install 'wandcal[dask]', and every worker must see "
+                     "the frames at the same path)")
     det.add_argument("--rerun", action="store_true", help="also write WORK_DIR/recording.rrd: blobs, the chosen "
                      "A, B, C, blobs that are not the wand, static distractors and a few raw frames per camera")
     det.set_defaults(handler=_cmd_detect)

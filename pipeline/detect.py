@@ -189,16 +189,19 @@ def _tasks(cameras, config: DetectConfig) -> list:
     return tasks
 
 
-def _run_tasks(tasks, jobs: int, bar: Progress) -> list:
-    """Run the detection tasks, in this process (``jobs == 1``) or in ``jobs`` worker processes."""
+def _run_tasks(tasks, jobs: int, bar: Progress, scheduler: str | None = None) -> list:
+    """Run the detection tasks: in this process (``jobs == 1``, no scheduler), in ``jobs`` worker
+    processes, or on a Dask cluster (:func:`pipeline.executors.detection_executor`)."""
+    from pipeline.executors import detection_executor
+
     results = []
-    if jobs == 1 or len(tasks) == 1:
+    if scheduler is None and (jobs == 1 or len(tasks) == 1):
         for fn, args, n in tasks:
             r = fn(*args)
             results.append(r)
             bar.step(n if n is not None else r.frames.size + len(r.bad))
         return results
-    with process_pool(jobs) as pool:
+    with detection_executor(jobs, scheduler) as pool:
         futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
         try:
             for fut in cf.as_completed(futures):
@@ -298,15 +301,17 @@ def _finished_report(work: Path) -> dict | None:
 
 
 def run_detect(frames_dir, work_dir, wand: Wand | None = None, jobs: int = 1, config: DetectConfig | None = None,
-               progress=True, reuse: bool = False, rerun: bool = False) -> dict:
+               progress=True, reuse: bool = False, rerun: bool = False, scheduler: str | None = None) -> dict:
     """Detect blobs and the wand in every frame of a frames folder.
 
     With ``rerun``, also write ``WORK/recording.rrd`` (:func:`pipeline.viz_detect.write_detection_recording`;
     made from the work files, so a reused detection is recorded too) and add its summary to the
-    returned report as ``recording`` (not in ``detect_report.json``). See :func:`_detect` for the
-    other parameters.
+    returned report as ``recording`` (not in ``detect_report.json``). ``scheduler`` (a Dask
+    scheduler address, or ``local`` / ``local:N``) runs the frame tasks on a Dask cluster instead
+    of ``jobs`` local processes (:mod:`pipeline.executors`). See :func:`_detect` for the other
+    parameters.
     """
-    report = _detect(frames_dir, work_dir, wand, jobs, config, progress, reuse)
+    report = _detect(frames_dir, work_dir, wand, jobs, config, progress, reuse, scheduler)
     if rerun:
         from pipeline.viz_detect import write_detection_recording
 
@@ -316,7 +321,7 @@ def run_detect(frames_dir, work_dir, wand: Wand | None = None, jobs: int = 1, co
 
 
 def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectConfig | None, progress,
-            reuse: bool) -> dict:
+            reuse: bool, scheduler: str | None = None) -> dict:
     """Detect blobs and the wand in every frame of a frames folder (:func:`run_detect`).
 
     Parameters
@@ -368,7 +373,7 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
         raise ValueError(f"{work}: work folder is not writable")
     n_total = sum(c.frames.size for c in session.cameras if c.kind == "images")
     bar = Progress(n_total or len(session.cameras), progress, "detect")
-    results = _run_tasks(_tasks(session.cameras, config), int(jobs), bar)
+    results = _run_tasks(_tasks(session.cameras, config), int(jobs), bar, scheduler)
     t_detect = time.perf_counter() - t0
 
     problems = dict(session.problems)
@@ -396,7 +401,7 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
 
     elapsed = time.perf_counter() - t0
     n_frames = sum(int(d["frames"].size) + len(d["bad"]) for d in per_cam.values())
-    report = {"format": DETECT_FORMAT, "fingerprint": fingerprint, "frames_dir": str(session.folder), "work_dir": str(work), "jobs": int(jobs),
+    report = {"format": DETECT_FORMAT, "fingerprint": fingerprint, "frames_dir": str(session.folder), "work_dir": str(work), "jobs": int(jobs), "scheduler": scheduler,
               "b_fraction": b_fraction, "b_fraction_source": "wand" if wand is not None else "estimated",
               "cameras": {}, "problems": problems, "n_blobs": n_blobs,
               "config": dataclasses.asdict(config), "elapsed_s": elapsed, "detect_s": t_detect, "reused": False,
