@@ -21,14 +21,16 @@ Pipeline of :func:`bundle_adjust`:
    a changed choice restarts the rounds from all the data.
 3. Rounds (``run_rounds``): solve (robust loss); samples still badly fitted get their
    depth-flipped pose tried (``reseed_flipped``); observations whose worst marker error
-   exceeds ``max(reject_k_sigma * sigma, reject_floor_px)`` are flagged, with ``sigma`` the
-   robust noise estimate (``noise_sigma``); each sample with a flagged observation is
-   diagnosed (``diagnose_samples``: its wand pose refitted, cameras fixed, under each
-   explanation): a view whose A and C labels are exchanged is repaired and kept, a view with
-   one marker off, or off as a whole, is dropped alone; undiagnosed samples lose their flagged
-   views; a sample left with fewer than two views goes whole. Re-solve until nothing changes
-   (at most ``max_rounds``), then polish to full tolerance. Rejected observations are not
-   re-admitted.
+   exceeds ``max(k sigma, reject_floor_px)`` are flagged, with ``sigma`` the robust noise
+   estimate (``noise_sigma``) and ``k`` at least ``reject_k_sigma``, raised with the number of
+   markers so that about ``reject_false_flags`` good markers are flagged per round
+   (``reject_threshold``); each sample with a flagged observation is diagnosed
+   (``diagnose_samples``: its wand pose refitted, cameras fixed, under each explanation): a
+   view whose A and C labels are exchanged is repaired and kept, a view with one marker off
+   keeps its other two markers (that marker alone is masked), a view off as a whole is
+   dropped alone; undiagnosed samples lose their flagged views; a sample left with fewer than
+   two views goes whole. Re-solve until nothing changes (at most ``max_rounds``), then polish
+   to full tolerance. Rejected observations and masked markers are not re-admitted.
 4. Standard deviations of every camera's parameters from the Jacobian at the optimum
    (:mod:`calib.bundle_uncertainty`).
 
@@ -51,7 +53,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from calib.bundle_init import initial_wand_poses
-from calib.bundle_problem import INTRINSIC_NAMES, MODELS, BundleState
+from calib.bundle_problem import INTRINSIC_NAMES, MODELS, BundleState, counted_errors
 from calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, choose_model,
                                  run_rounds, solve)
 from calib.bundle_solver import LOSSES
@@ -74,10 +76,14 @@ class BundleConfig:
     loss, loss_scale_px : robust loss of :func:`scipy.optimize.least_squares` and its scale
         (``f_scale``) in pixels, applied to every residual coordinate.
     reject : run rejection rounds. max_rounds : solves at most (>= 1).
-    reject_k_sigma, reject_floor_px : an observation is flagged when its worst marker error
-        exceeds ``max(reject_k_sigma * sigma, reject_floor_px)``; ``sigma`` is the solve's robust
-        noise estimate (``noise_sigma``). At 5 sigma a Gaussian marker error is flagged with
-        probability ``exp(-12.5) = 4e-6``.
+    reject_k_sigma, reject_floor_px, reject_false_flags : an observation is flagged when its
+        worst marker error exceeds ``max(k sigma, reject_floor_px)``; ``sigma`` is the solve's
+        robust noise estimate (``noise_sigma``), ``k = max(reject_k_sigma,
+        sqrt(2 ln(n_markers / reject_false_flags)))`` with ``n_markers`` the markers in the
+        solve: a Gaussian marker error exceeds ``k sigma`` with probability ``exp(-k^2 / 2)``
+        (``4e-6`` at 5 sigma), so about ``reject_false_flags`` good markers are flagged per round
+        (``calib.bundle_rounds.reject_threshold``; ``k`` = 5 up to 134,000 markers, 5.58 at
+        2.9 million).
     pp_prior_sigma_frac : principal-point prior sigma as a fraction of the image width (0 = no
         prior); applies to models that free pp. The prior row is ``(cx - cx0) sigma / sigma_pp``
         with ``sigma`` the current pixel-noise estimate, a Gaussian prior of ``sigma_pp`` px.
@@ -104,6 +110,7 @@ class BundleConfig:
     max_rounds: int = 5
     reject_k_sigma: float = 5.0
     reject_floor_px: float = 2.0
+    reject_false_flags: float = 0.5
     pp_prior_sigma_frac: float = 0.05
     holdout_fraction: float = 0.2
     auto_margin: float = 0.02
@@ -127,7 +134,7 @@ class BundleConfig:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         if self.jacobian not in JACOBIANS:
             raise ValueError(f"jacobian must be one of {', '.join(JACOBIANS)}, got {self.jacobian!r}")
-        for name in ("loss_scale_px", "reject_k_sigma", "ftol", "xtol", "gtol"):
+        for name in ("loss_scale_px", "reject_k_sigma", "reject_false_flags", "ftol", "xtol", "gtol"):
             check_positive(getattr(self, name), name)
         if not isinstance(self.reject, bool):
             raise ValueError(f"reject must be True or False, got {self.reject!r}")
@@ -152,11 +159,12 @@ class BundleResult:
     model : the intrinsics model used (``"auto"`` resolved).
     rejected : one dict per dropped observation, in order: ``camera``, ``frame``,
         ``residual_px`` (its worst marker error when dropped; NaN for ``"no initial pose"``),
-        ``reason`` (``"swapped"``: its A and C labels were exchanged; repaired and kept, the
-        only reason that does not drop the view; ``"marker"``: one marker off, named by the
-        extra key ``marker`` (``"A"``, ``"B"``, ``"C"``), the view dropped; ``"observation"``:
-        this camera's view alone; ``"sample"``: the sample kept fewer than two good cameras, so
-        its other views went; ``"no initial pose"``: the initial rig could not triangulate it),
+        ``reason`` (``"swapped"``: its A and C labels were exchanged; repaired and kept;
+        ``"marker"``: one marker off, named by the extra key ``marker`` (``"A"``, ``"B"``,
+        ``"C"``, in the view's order after any repair listed before it): that marker alone is
+        left out, the view's other two markers kept; ``"observation"``: this camera's view
+        alone dropped; ``"sample"``: the sample kept fewer than two good cameras, so its other
+        views went; ``"no initial pose"``: the initial rig could not triangulate it),
         ``threshold_px`` and ``round``.
     uncertainties : ``{camera: {...}}`` standard deviations: ``f_px``, ``cx_px``, ``cy_px``,
         ``k1`` .. ``k3`` (0 where the model holds the parameter fixed), ``rotation_deg``
@@ -172,11 +180,12 @@ class BundleResult:
         ``n_observations``, ``sigma_px``, ``n_rejected``, ``n_flipped`` (samples moved to their
         depth-flipped pose, see ``reseed_flipped``), ``status``.
     model_scores : ``{model: held-out sigma px}`` when ``"auto"`` chose (else empty).
-    n_samples_used : samples in the final solve. n_observations : camera views in it.
+    n_samples_used : samples in the final solve. n_observations : camera views in it (a view
+        with a masked marker counts).
     wand_points : (n_samples, 3, 3) A, B, C (mm, world) per sample of ``obs``, NaN if unused.
     sigma_px : pixel-noise estimate of the final solve (``noise_sigma``: the residuals' mean
         square within 4 sigma, corrected for the parameters fitted). reproj_rms_px : RMS marker
-        error (px).
+        error (px) over the markers in the final solve.
     success : every solve ended by a tolerance, not by its iteration limit. message : a summary.
     """
 
@@ -328,7 +337,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     setup = Setup(names, obs.frames, uv, wand, ref,
                   np.array([image_center_px(c.width, c.height) for c in initial.cameras]),
                   np.array([c.width for c in initial.cameras], dtype=np.float64),
-                  _intrinsics_of(initial)[0], config)
+                  _intrinsics_of(initial)[0], config, np.ones(uv.shape[:3], dtype=bool))
 
     seen = np.all(np.isfinite(uv), axis=(2, 3))
     two = seen.sum(axis=0) >= 2
@@ -359,8 +368,8 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         # outliers pull every model's training fit, and richer intrinsics absorb part of the
         # pull: choose again without them, and if the choice changes, redo the rounds (and
         # the rejections) with the new model from all the data
-        model2, scores, state2, sigma2 = choose_model(replace(setup, uv=result.uv), result.state, result.keep,
-                                                      result.sigma_px)
+        model2, scores, state2, sigma2 = choose_model(replace(setup, uv=result.uv, marker_mask=result.marker_mask),
+                                                      result.state, result.keep, result.sigma_px)
         if model2 != model:
             log.info("auto intrinsics: without the rejected views the choice is %s, not %s: rounds again",
                      model2, model)
@@ -371,14 +380,14 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     rounds, costs, converged = result.rounds, result.costs, result.converged
 
     p = fit.problem
-    r_obs = fit.errors.ravel()
+    r_obs = counted_errors(p, fit.errors)  # (n_markers, 2): the masked markers left out
     s2 = residual_variance(config.loss, r_obs, config.loss_scale_px, p.n_params)
     unc = _uncertainties(setup, fit, s2)
     pts = np.full((obs.n_samples, 3, 3), np.nan)
     d = state.directions[p.sample_index]
     a = state.centers[p.sample_index] - 0.5 * wand.ac_mm * d
     pts[p.sample_index] = np.stack([a, a + wand.ab_mm * d, a + wand.ac_mm * d], axis=1)
-    rms = float(np.sqrt(np.mean(np.sum(fit.errors**2, axis=2)))) if p.n_obs else float("nan")
+    rms = float(np.sqrt(np.mean(np.sum(r_obs**2, axis=1)))) if p.n_obs else float("nan")
     msg = (f"model {model}, {len(rounds)} round(s), {p.sample_index.size} samples, {p.n_obs} views, "
            f"{len(rejected)} rejected, sigma {sigma:.3f} px, RMS {rms:.3f} px")
     if not converged:

@@ -15,8 +15,10 @@ Unknowns, packed into one vector ``x`` (cameras first, then wand samples):
 Updates are taken about a base state (``delta = 0``, ``w = 0``) that is moved to the solution
 after every solve, so the updates stay small. Residuals: for every kept observation (camera,
 sample; all three markers), the projected minus the observed pixels, ordered sample by sample,
-then camera, marker A, B, C, then u, v; then the principal-point prior rows
-``(cx - cx0) * weight``, ``(cy - cy0) * weight`` of every camera whose model frees pp.
+then camera, marker A, B, C, then u, v (zero, with zero derivatives, for a marker that the
+problem's ``marker_mask`` leaves out: the view's other markers still count); then the
+principal-point prior rows ``(cx - cx0) * weight``, ``(cy - cy0) * weight`` of every camera whose
+model frees pp.
 
 References
 ----------
@@ -73,6 +75,8 @@ class BundleProblem:
     prior_cams : (n_prior,) cameras with a principal-point prior; prior_center : (n_prior, 2)
         the image centres; prior_weight : multiplies ``cx - cx0`` (``sigma_px / sigma_pp``).
     n_intrinsics : intrinsics the model frees (the first ``n_intrinsics`` of f, cx, ..., k3).
+    marker_mask : (n_obs, 3) bool, the markers that count (a False marker's two residuals and
+        their Jacobian rows are zero), or None when every marker counts.
     """
 
     state: BundleState
@@ -91,10 +95,16 @@ class BundleProblem:
     prior_center: np.ndarray
     prior_weight: float
     n_intrinsics: int = 8
+    marker_mask: np.ndarray | None = None
 
     @property
     def n_obs(self) -> int:
         return int(self.obs_cam.shape[0])
+
+    @property
+    def n_markers(self) -> int:
+        """Markers that count (3 per observation less the masked ones)."""
+        return 3 * self.n_obs if self.marker_mask is None else int(self.marker_mask.sum())
 
     @property
     def n_residuals(self) -> int:
@@ -112,11 +122,15 @@ def _tangent_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarray, uv_all: np.ndarray,
                   wand_ab_mm: float, wand_bc_mm: float, *, fix_cameras: bool = False,
-                  image_centers: np.ndarray | None = None, prior_weight: float = 0.0) -> BundleProblem:
+                  image_centers: np.ndarray | None = None, prior_weight: float = 0.0,
+                  marker_mask: np.ndarray | None = None) -> BundleProblem:
     """Lay out the problem for the observations ``keep`` (n_cams, n_samples) bool.
 
     ``uv_all`` is the observation array (n_cams, n_samples, 3, 2). Samples with no kept
     observation are left out of ``x``; a kept sample must have a finite pose in ``state``.
+    ``marker_mask`` (n_cams, n_samples, 3) bool, optional: the markers of the kept views that
+    count (default all); the problem stores it per observation, or None if every kept marker
+    counts.
     With ``fix_cameras`` only the wand samples are free (cameras held at ``state``). A pp
     prior is added for every camera when the model frees pp, ``prior_weight > 0`` and
     ``image_centers`` (n_cams, 2) is given.
@@ -143,12 +157,18 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
     use_prior = prior_weight > 0 and n_intr >= 3 and image_centers is not None and not fix_cameras
     prior_cams = np.arange(n_cams) if use_prior else np.zeros(0, dtype=np.int64)
     prior_center = (np.asarray(image_centers, dtype=np.float64)[prior_cams] if use_prior else np.zeros((0, 2)))
+    mask = None
+    if marker_mask is not None:
+        mask = np.asarray(marker_mask, dtype=bool)[c_idx, s_idx]
+        if mask.all():
+            mask = None
     return BundleProblem(
         state=state, cam_cols=cam_cols, n_cam_params=n_cam_params, sample_index=sample_index,
         wand_col0=n_cam_params, n_params=n_cam_params + N_WAND * sample_index.size,
         obs_cam=c_idx, obs_sample=local[s_idx], uv=uv_all[c_idx, s_idx],
         offsets_mm=np.array([-0.5 * L, -0.5 * L + wand_ab_mm, 0.5 * L]), e1=e1, e2=e2,
-        prior_cams=prior_cams, prior_center=prior_center, prior_weight=float(prior_weight), n_intrinsics=n_intr)
+        prior_cams=prior_cams, prior_center=prior_center, prior_weight=float(prior_weight), n_intrinsics=n_intr,
+        marker_mask=mask)
 
 
 def pack(problem: BundleProblem) -> np.ndarray:
@@ -340,14 +360,28 @@ def _prior_residuals(problem: BundleProblem, slots: np.ndarray) -> np.ndarray:
     return ((pp - problem.prior_center) * problem.prior_weight).ravel()
 
 
+def _masked_errors(problem: BundleProblem, uv: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """``uv - observed`` (n, 3, 2) for observations ``lo:hi``, 0 at the masked markers."""
+    err = uv - problem.uv[lo:hi]
+    if problem.marker_mask is not None:
+        err = np.where(problem.marker_mask[lo:hi, :, None], err, 0.0)
+    return err
+
+
 def reprojection_errors(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
-    """Projected minus observed pixels (n_obs, 3, 2), evaluated chunk by chunk."""
+    """Projected minus observed pixels (n_obs, 3, 2), evaluated chunk by chunk; 0 where masked."""
     out = np.empty((problem.n_obs, 3, 2))
     t = shared_terms(problem, x)
     for lo, hi in obs_chunks(problem):
         uv, _ = _project(problem, t, False, lo, hi)
-        out[lo:hi] = uv - problem.uv[lo:hi]
+        out[lo:hi] = _masked_errors(problem, uv, lo, hi)
     return out
+
+
+def counted_errors(problem: BundleProblem, errors: np.ndarray) -> np.ndarray:
+    """The marker errors (n_markers, 2) of ``errors`` (n_obs, 3, 2) that count (mask applied)."""
+    errors = np.asarray(errors).reshape(problem.n_obs, 3, 2)
+    return errors.reshape(-1, 2) if problem.marker_mask is None else errors[problem.marker_mask]
 
 
 def residuals(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
@@ -395,12 +429,20 @@ def jacobian_blocks(problem: BundleProblem, x: np.ndarray, lo: int = 0, hi: int 
     ``J_cam`` (n, 6, 14) over the camera slots (columns ``cam_cols[obs_cam]``, fixed slots
     included; None when no camera parameter is free) and ``J_wand`` (n, 6, 5) over the
     observation's sample. ``terms`` (from ``shared_terms(problem, x)``) saves recomputing the
-    per-camera and per-sample values when ``x`` is evaluated chunk by chunk.
+    per-camera and per-sample values when ``x`` is evaluated chunk by chunk. Rows of masked
+    markers are zero (errors and derivatives).
     """
     uv, (Jc, Jw) = _project(problem, shared_terms(problem, x) if terms is None else terms, True, lo, hi)
     n = uv.shape[0]
-    return ((uv - problem.uv[lo:hi]).reshape(n, 6), None if Jc is None else Jc.reshape(n, 6, N_CAM_SLOTS),
-            Jw.reshape(n, 6, N_WAND))
+    hi = lo + n
+    err = _masked_errors(problem, uv, lo, hi).reshape(n, 6)
+    Jc = None if Jc is None else Jc.reshape(n, 6, N_CAM_SLOTS)
+    Jw = Jw.reshape(n, 6, N_WAND)
+    if problem.marker_mask is not None:
+        m6 = np.repeat(problem.marker_mask[lo:hi], 2, axis=1)[:, :, None]
+        Jw = Jw * m6
+        Jc = None if Jc is None else Jc * m6
+    return err, Jc, Jw
 
 
 def prior_residuals(problem: BundleProblem, x: np.ndarray) -> np.ndarray:

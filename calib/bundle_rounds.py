@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.optimize import least_squares
 
-from calib.bundle_problem import (MODELS, N_INTRINSICS, N_WAND, BundleProblem, BundleState, build_problem, jacobian,
-                                  jacobian_blocks, jacobian_sparsity, pack, reprojection_errors, residuals,
-                                  state_from_x)
+from calib.bundle_problem import (MODELS, N_INTRINSICS, N_WAND, BundleProblem, BundleState, build_problem,
+                                  counted_errors, jacobian, jacobian_blocks, jacobian_sparsity, pack,
+                                  reprojection_errors, residuals, state_from_x)
 from calib.bundle_solver import levenberg_marquardt, loss_rho, robust_cost
 from calib.camera import Wand
 from calib.errors import CalibrationError
@@ -40,7 +40,12 @@ LOOSE_FTOL = 1e-6
 
 @dataclass(frozen=True, eq=False)
 class Setup:
-    """What every solve shares: observations in rig order, the wand, the reference, the config."""
+    """What every solve shares: observations in rig order, the wand, the reference, the config.
+
+    uv : (n_cams, n_samples, 3, 2) the observations (with the repaired A/C swaps once
+    :func:`flag_outliers` has found any). marker_mask : (n_cams, n_samples, 3) bool, the markers
+    that count (False: one marker of a view diagnosed off; the view's other markers stay).
+    """
 
     names: tuple
     frames: np.ndarray
@@ -51,6 +56,7 @@ class Setup:
     widths: np.ndarray
     intrinsics0: np.ndarray
     config: BundleConfig
+    marker_mask: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,6 +98,22 @@ def noise_sigma(err: np.ndarray, n_params: int) -> float:
             break
         s = float(np.sqrt(np.sum(r[inl] ** 2) / (inl.sum() * keep)))
     return float(s)
+
+
+def reject_threshold(cfg: BundleConfig, sigma_px: float, n_markers: int) -> float:
+    """Marker error (px) above which an observation is flagged: ``max(k sigma, reject_floor_px)``.
+
+    A Gaussian marker error of ``sigma`` per coordinate has a norm beyond ``k sigma`` with
+    probability ``exp(-k^2 / 2)`` (Rayleigh), so over ``n_markers`` good markers
+    ``n_markers exp(-k^2 / 2)`` are flagged on average; ``k`` is the smallest value that keeps this
+    at ``config.reject_false_flags``, ``sqrt(2 ln(n_markers / reject_false_flags))``, and never
+    below ``config.reject_k_sigma`` (5 sigma up to 134,000 markers at the default 0.5; 5.58
+    sigma at 48 cameras x 20,000 samples, 2.9 million markers).
+    """
+    k = cfg.reject_k_sigma
+    if n_markers > cfg.reject_false_flags:
+        k = max(k, float(np.sqrt(2.0 * np.log(n_markers / cfg.reject_false_flags))))
+    return max(k * sigma_px, cfg.reject_floor_px)
 
 
 def prior_weight(setup: Setup, sigma_px: float) -> float:
@@ -136,7 +158,7 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
     cfg = setup.config
     problem = build_problem(state, model, setup.reference, keep, setup.uv, setup.wand.ab_mm, setup.wand.bc_mm,
                             fix_cameras=fix_cameras, image_centers=setup.image_centers,
-                            prior_weight=prior_weight(setup, sigma_px))
+                            prior_weight=prior_weight(setup, sigma_px), marker_mask=setup.marker_mask)
     x0 = pack(problem)
     if cfg.solver == "schur" or fix_cameras:
         n_max = min(cfg.max_iterations, WAND_ONLY_ITERATIONS) if fix_cameras else cfg.max_iterations
@@ -152,10 +174,10 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
     # re-base at the solution (updates zero) for the error and covariance evaluations
     problem = build_problem(new_state, model, setup.reference, keep, setup.uv, setup.wand.ab_mm, setup.wand.bc_mm,
                             fix_cameras=fix_cameras, image_centers=setup.image_centers,
-                            prior_weight=problem.prior_weight)
+                            prior_weight=problem.prior_weight, marker_mask=setup.marker_mask)
     x = pack(problem)
     err = reprojection_errors(problem, x)
-    sigma = noise_sigma(err, problem.n_params)
+    sigma = noise_sigma(counted_errors(problem, err), problem.n_params)
     summary = dict(model=model, initial_cost=float(initial_cost), cost=float(res.cost), n_iterations=int(n_it),
                    n_observations=problem.n_obs, sigma_px=float(sigma), status=int(res.status))
     log.debug("bundle solve %s (%s): cost %.6g -> %.6g in %d evaluations, sigma %.3f px, status %d", model,
@@ -166,12 +188,18 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
 MARKERS = ("A", "B", "C")
 # What a badly fitted sample's diagnosis may find, in the order it is preferred (the first keeps
 # the most data): nothing wrong once refitted, one view's A and C labels exchanged (repaired),
-# one marker of one view off (the view goes: problems hold whole views), one view off.
+# one marker of one view off (that marker is masked, the view's other two stay), one view off.
 CAUSES = ("refit", "swapped", "marker", "observation")
 
 
-def _flip(directions: np.ndarray, centers: np.ndarray, eyes: np.ndarray) -> np.ndarray:
-    """Depth-flipped directions: ``d`` reflected in the plane normal to the ray from ``eyes``."""
+def depth_flip(directions: np.ndarray, centers: np.ndarray, keep: np.ndarray, camera_centers: np.ndarray) -> np.ndarray:
+    """Depth-flipped wand directions (n, 3) of ``n`` samples (see :func:`reseed_flipped`).
+
+    ``d`` is reflected in the plane normal to the viewing ray ``v``, ``d' = d - 2 (d . v) v``,
+    ``v`` the unit vector from the mean centre of the cameras that see the sample (``keep``
+    (n_cams, n) bool; ``camera_centers`` (n_cams, 3) mm) to its wand centre ``centers`` (n, 3).
+    """
+    eyes = (keep.T.astype(np.float64) @ camera_centers) / keep.sum(axis=0)[:, None]
     v = centers - eyes
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     d = directions - 2.0 * np.sum(directions * v, axis=1, keepdims=True) * v
@@ -211,23 +239,22 @@ def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.n
     badly fitted sample, so a fixed number of steps costs little).
     """
     st = BundleState(state.R, state.C, state.intrinsics, state.aspect, centers, directions)
-    p = build_problem(st, MODELS[0], setup.reference, keep, uv, setup.wand.ab_mm, setup.wand.bc_mm, fix_cameras=True)
-    w6 = np.repeat(marker_mask[p.obs_cam, p.sample_index[p.obs_sample]], 2, axis=1).astype(np.float64)
+    p = build_problem(st, MODELS[0], setup.reference, keep, uv, setup.wand.ab_mm, setup.wand.bc_mm, fix_cameras=True,
+                      marker_mask=marker_mask)
     starts = np.flatnonzero(np.r_[True, p.obs_sample[1:] != p.obs_sample[:-1]])
     n_h = p.sample_index.size
 
-    def cost_of(x):
+    def cost_of(x):  # masked markers have zero errors and zero derivatives
         err = reprojection_errors(p, x).reshape(-1, 6)
-        return np.add.reduceat(np.sum(w6 * err**2, axis=1), starts)
+        return np.add.reduceat(np.sum(err**2, axis=1), starts)
 
     x = pack(p)
     cost = cost_of(x)
     lam = np.full(n_h, 1e-3)
     for _ in range(n_iterations):
         err, _, Jw = jacobian_blocks(p, x)
-        Jw_w = Jw * w6[:, :, None]
-        H = np.add.reduceat(np.einsum("nri,nrj->nij", Jw_w, Jw), starts, axis=0)
-        g = np.add.reduceat(np.einsum("nri,nr->ni", Jw_w, err), starts, axis=0)
+        H = np.add.reduceat(np.einsum("nri,nrj->nij", Jw, Jw), starts, axis=0)
+        g = np.add.reduceat(np.einsum("nri,nr->ni", Jw, err), starts, axis=0)
         diag = np.einsum("nii->ni", H)
         A = H + (lam[:, None] * diag + 1e-12 * (1.0 + diag))[:, :, None] * np.eye(N_WAND)
         step = -np.linalg.solve(A, g[:, :, None])[:, :, 0]
@@ -240,7 +267,7 @@ def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.n
         cost = np.where(ok, new, cost)
         lam = np.where(ok, lam * 0.3, lam * 10.0)
     fitted = state_from_x(p, x)
-    e = np.linalg.norm(reprojection_errors(p, x), axis=2) * marker_mask[p.obs_cam, p.sample_index[p.obs_sample]]
+    e = np.linalg.norm(reprojection_errors(p, x), axis=2)
     worst = np.maximum.reduceat(e.max(axis=1), starts)
     return cost, worst, fitted.centers[p.sample_index], fitted.directions[p.sample_index]
 
@@ -255,9 +282,10 @@ def diagnose_samples(setup: Setup, uv: np.ndarray, state: BundleState, keep: np.
     hypothesis: nothing wrong (``"refit"``); view ``k``'s A and C exchanged (``"swapped"``: an
     A/C swap is a correct image of the wand with its ends' labels exchanged, so the swapped
     ordering fits as well as a clean view); marker ``i`` of view ``k`` off (``"marker"``: that
-    marker left out); view ``k`` off (``"observation"``: left out; only with ``|V| >= 3``, as
-    one view alone always fits). A hypothesis holds when every marker it keeps is within
-    ``threshold_px``. The first cause of :data:`CAUSES` that holds for exactly one camera
+    marker left out, for each marker ``setup.marker_mask`` still counts); view ``k`` off
+    (``"observation"``: left out; only with ``|V| >= 3``, as one view alone always fits).
+    Markers already masked stay out of every hypothesis. A hypothesis holds when every marker
+    it keeps is within ``threshold_px``. The first cause of :data:`CAUSES` that holds for exactly one camera
     (or ``"refit"``) is the diagnosis; the lowest cost decides among its hypotheses of that
     camera. Two cameras with the same cause would be ambiguous (a two-view sample with one bad
     view can fit either way when the ends are near each other in the image): no diagnosis.
@@ -266,13 +294,14 @@ def diagnose_samples(setup: Setup, uv: np.ndarray, state: BundleState, keep: np.
     (``camera`` -1 for ``"refit"``, ``marker`` -1 unless ``"marker"``; ``center``,
     ``direction`` the pose under the diagnosis).
     """
+    markers = setup.marker_mask
     hyps = []  # (sample, cause, camera, marker)
     for s in samples:
         views = np.flatnonzero(keep[:, s])
         hyps.append((s, "refit", -1, -1))
         for k in views:
             hyps.append((s, "swapped", k, -1))
-            hyps += [(s, "marker", k, i) for i in range(3)]
+            hyps += [(s, "marker", k, i) for i in np.flatnonzero(markers[k, s])]
             if views.size >= 3:
                 hyps.append((s, "observation", k, -1))
     n_h = len(hyps)
@@ -281,17 +310,18 @@ def diagnose_samples(setup: Setup, uv: np.ndarray, state: BundleState, keep: np.
     hs = np.array([h[0] for h in hyps])
     h_keep = keep[:, hs].copy()
     h_uv = uv[:, hs].copy()
-    h_mask = np.ones(h_keep.shape + (3,), dtype=bool)
+    h_mask = markers[:, hs].copy()
     for j, (_, cause, k, i) in enumerate(hyps):
         if cause == "swapped":
             h_uv[k, j] = h_uv[k, j, ::-1]
+            h_mask[k, j] = h_mask[k, j, ::-1]
         elif cause == "marker":
             h_mask[k, j, i] = False
         elif cause == "observation":
             h_keep[k, j] = False
     c0, d0 = state.centers[hs], state.directions[hs]
-    eyes = (h_keep.T.astype(np.float64) @ state.C) / h_keep.sum(axis=0)[:, None]
-    starts = [(c0, d0), (c0, -d0), (c0, _flip(d0, c0, eyes)), (c0, _flip(-d0, c0, eyes))]
+    starts = [(c0, d0), (c0, -d0), (c0, depth_flip(d0, c0, h_keep, state.C)),
+              (c0, depth_flip(-d0, c0, h_keep, state.C))]
     n_s = len(starts)
     cost, worst, cen, dirs = fit_wand_masked(
         setup, state, np.tile(h_keep, (1, n_s)), np.tile(h_uv, (1, n_s, 1, 1)), np.tile(h_mask, (1, n_s, 1)),
@@ -318,27 +348,28 @@ def diagnose_samples(setup: Setup, uv: np.ndarray, state: BundleState, keep: np.
 def flag_outliers(setup: Setup, fit: Fit, keep: np.ndarray, round_no: int) -> tuple:
     """New rejections and repairs after a solve.
 
-    Observations whose worst marker error exceeds ``max(reject_k_sigma * sigma,
-    reject_floor_px)`` mark their samples as badly fitted; :func:`diagnose_samples` looks for
-    the cause in each. A sample that fits once refitted keeps all its views; an A/C-swapped view
-    is repaired (its A and C exchanged in ``uv``) and kept, listed as ``"swapped"``; a view with
-    one marker off (``"marker"``, the marker named) or off as a whole (``"observation"``) is
-    dropped alone. Samples without a diagnosis lose their views over the threshold. Where a
-    sample is left with fewer than two views, the rest go too (``"sample"``). The diagnosed
-    samples start the next solve from their refitted poses.
+    Observations whose worst counted marker error exceeds :func:`reject_threshold` mark their
+    samples as badly fitted; :func:`diagnose_samples` looks for the cause in each. A sample that
+    fits once refitted keeps all its views; an A/C-swapped view is repaired (its A and C
+    exchanged in ``uv``) and kept, listed as ``"swapped"``; a view with one marker off
+    (``"marker"``, the marker named) loses that marker alone (masked in ``marker_mask``; the
+    view goes only if fewer than two of its markers are left); a view off as a whole
+    (``"observation"``) is dropped alone. Samples without a diagnosis lose their views over the
+    threshold. Where a sample is left with fewer than two views, the rest go too (``"sample"``).
+    The diagnosed samples start the next solve from their refitted poses.
 
-    Returns ``(keep, records, uv, state)``: the updated views, one record per rejected or
-    repaired view, ``setup.uv`` with the repairs applied, and the state with the diagnosed
-    samples' poses.
+    Returns ``(keep, records, uv, marker_mask, state)``: the updated views, one record per
+    rejected or repaired view, ``setup.uv`` with the repairs applied, ``setup.marker_mask``
+    with the masked markers, and the state with the diagnosed samples' poses.
     """
     p, cfg, names, frames = fit.problem, setup.config, setup.names, setup.frames
-    uv, st = setup.uv, fit.state
-    worst = np.linalg.norm(fit.errors, axis=2).max(axis=1)  # (n_obs,) px
-    thr = max(cfg.reject_k_sigma * fit.sigma_px, cfg.reject_floor_px)
+    uv, markers, st = setup.uv, setup.marker_mask, fit.state
+    worst = np.linalg.norm(fit.errors, axis=2).max(axis=1)  # (n_obs,) px; 0 for masked markers
+    thr = reject_threshold(cfg, fit.sigma_px, p.n_markers)
     bad = worst > thr
     if not bad.any():
-        return keep, [], uv, st
-    keep, uv = keep.copy(), uv.copy()
+        return keep, [], uv, markers, st
+    keep, uv, markers = keep.copy(), uv.copy(), markers.copy()
     worst_view = np.zeros(keep.shape)
     worst_view[p.obs_cam, p.sample_index[p.obs_sample]] = worst
     bad_samples = p.sample_index[np.unique(p.obs_sample[bad])]
@@ -355,9 +386,11 @@ def flag_outliers(setup: Setup, fit: Fit, keep: np.ndarray, round_no: int) -> tu
         centers[s], directions[s] = c, d
         if cause == "swapped":
             uv[k, s] = uv[k, s, ::-1]
+            markers[k, s] = markers[k, s, ::-1]
             record(k, s, "swapped")
         elif cause == "marker":
-            keep[k, s] = False
+            markers[k, s, i] = False
+            keep[k, s] = markers[k, s].sum() >= 2
             record(k, s, "marker", marker=MARKERS[i])
         elif cause == "observation":
             keep[k, s] = False
@@ -377,7 +410,7 @@ def flag_outliers(setup: Setup, fit: Fit, keep: np.ndarray, round_no: int) -> tu
     log.info("bundle round %d: %d badly fitted samples; diagnosed %s; %d without a diagnosis", round_no,
              bad_samples.size, ", ".join(f"{n} {c}" for c, n in n_causes.items() if n),
              bad_samples.size - len(diagnosed))
-    return keep, records, uv, BundleState(st.R, st.C, st.intrinsics, st.aspect, centers, directions)
+    return keep, records, uv, markers, BundleState(st.R, st.C, st.intrinsics, st.aspect, centers, directions)
 
 
 def reseed_flipped(setup: Setup, fit: Fit, keep: np.ndarray, model: str, tried: np.ndarray) -> tuple:
@@ -386,14 +419,13 @@ def reseed_flipped(setup: Setup, fit: Fit, keep: np.ndarray, model: str, tried: 
     A wand seen by nearly parallel rays (two cameras with a short baseline) has two poses that
     project almost alike: tilted towards or away from the cameras. Triangulation may start in
     the wrong one, and a solve then stops there with errors of a few px. The other is the
-    direction reflected in the plane normal to the viewing ray, ``d' = d - 2 (d . v) v``
-    (``v`` from the mean centre of the cameras that see the sample to the wand centre). The
+    direction reflected in the plane normal to the viewing ray (:func:`depth_flip`). The
     samples (not yet ``tried``) whose worst marker error exceeds the rejection threshold get a
     wand-only solve from there, cameras fixed, and the flipped pose replaces the old one if
     its robust cost is lower by more than 20 %. Returns ``(state, n_adopted, tried)``.
     """
     cfg, p, st = setup.config, fit.problem, fit.state
-    thr = max(cfg.reject_k_sigma * fit.sigma_px, cfg.reject_floor_px)
+    thr = reject_threshold(cfg, fit.sigma_px, p.n_markers)
     worst = np.linalg.norm(fit.errors, axis=2).max(axis=1)
     bad_local = np.unique(p.obs_sample[worst > thr])
     bad = p.sample_index[bad_local]
@@ -405,13 +437,8 @@ def reseed_flipped(setup: Setup, fit: Fit, keep: np.ndarray, model: str, tried: 
         return st, 0, tried
     sub = np.zeros_like(keep)
     sub[:, bad] = keep[:, bad]
-    eye_mean = (sub[:, bad].T.astype(float) @ st.C) / sub[:, bad].sum(axis=0)[:, None]
-    v = st.centers[bad] - eye_mean
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    d = st.directions[bad]
-    d_flip = d - 2.0 * np.sum(d * v, axis=1, keepdims=True) * v
     dirs = st.directions.copy()
-    dirs[bad] = d_flip / np.linalg.norm(d_flip, axis=1, keepdims=True)
+    dirs[bad] = depth_flip(st.directions[bad], st.centers[bad], sub[:, bad], st.C)
     flipped = solve(setup, BundleState(st.R, st.C, st.intrinsics, st.aspect, st.centers, dirs), model, sub,
                      fit.sigma_px, fix_cameras=True)
 
@@ -534,6 +561,7 @@ class Rounds:
     costs: list
     converged: bool
     uv: np.ndarray  # the observations with the repaired (A/C-swapped) views exchanged back
+    marker_mask: np.ndarray  # (n_cams, n_samples, 3) the markers that count
 
 
 def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma: float) -> Rounds:
@@ -542,7 +570,8 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
     Rounds that only prepare a decision (flip, reject, re-weight the pp prior) stop at
     ``LOOSE_FTOL``; the last one, after which nothing changed, converges to ``config.ftol``.
     Views repaired by :func:`flag_outliers` are solved with their repaired pixels from then on
-    (``Rounds.uv``); ``setup`` itself is not changed.
+    (``Rounds.uv``), markers it masks stay out (``Rounds.marker_mask``); ``setup`` itself is
+    not changed.
     """
     config = setup.config
     rounds, costs, rejected = [], [], []
@@ -568,8 +597,8 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
         if n_flipped:
             continue  # re-solve with the new poses before judging the samples
         if config.reject:
-            keep, new, uv, state = flag_outliers(setup, fit, keep, round_no)
-            setup = replace(setup, uv=uv)
+            keep, new, uv, markers, state = flag_outliers(setup, fit, keep, round_no)
+            setup = replace(setup, uv=uv, marker_mask=markers)
             keep &= (keep.sum(axis=0) >= 2)[None, :]
             summary["n_rejected"] = len(new)
             rejected.extend(new)
@@ -579,4 +608,4 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
                 check_coverage(keep, setup.names, config, f"bundle adjustment after rejection round {round_no}")
                 continue
         polish = not stale
-    return Rounds(fit, state, sigma, keep, rejected, rounds, costs, converged, setup.uv)
+    return Rounds(fit, state, sigma, keep, rejected, rounds, costs, converged, setup.uv, setup.marker_mask)

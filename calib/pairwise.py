@@ -76,11 +76,18 @@ class PairResult:
 
 
 def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
-                 rho1: float = 1500.0, rho2: float = 1.0, max_nfev: int = 2000) -> tuple[float, float, Pose, float]:
-    """Levenberg-Marquardt on cost (6) from a start; returns ``(f_i, f_j, pose, cost)``."""
+                 rho1: float = 1500.0, rho2: float = 1.0, max_nfev: int = 2000,
+                 tol: float = 1e-14) -> tuple[float, float, Pose, float]:
+    """Levenberg-Marquardt on cost (6) from a start; returns ``(f_i, f_j, pose, cost)``.
+
+    ``tol`` is least_squares' ``ftol``, ``xtol`` and ``gtol``: 1e-14 polishes to the rounding
+    floor; most of its iterations go from 1e-8 down (measured on aimed rings: 18 evaluations
+    per short refinement and 13 per full one at 1e-14, 6 and 4 at 1e-8, the same start rig to
+    4 digits).
+    """
     x0 = np.concatenate([[f_i, f_j], rotvec_from_matrix(j_from_i.R), j_from_i.t])
     res = least_squares(cost6_residuals, x0, method="lm", args=(c_i, c_j, wand, rho1, rho2),
-                        x_scale="jac", ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=max_nfev)
+                        x_scale="jac", ftol=tol, xtol=tol, gtol=tol, max_nfev=max_nfev)
     x = res.x
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:
         raise CalibrationError("cost (6) refinement diverged")
@@ -98,7 +105,8 @@ def _start_from_focal(F: np.ndarray, f_i: float, f_j: float, c_i, c_j, wand: Wan
 def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wand, *,
                    rho1: float = 1500.0, rho2: float = 1.0, robust: bool = True,
                    fov_range_deg: tuple = (30.0, 120.0), n_fov: int = 10, min_axis_gap_px: float | None = None,
-                   rng: np.random.Generator | None = None) -> PairResult:
+                   rng: np.random.Generator | None = None, score_samples: int | None = None,
+                   n_refine: int = 2, refine_tol: float = 1e-14) -> PairResult:
     """Calibrate cameras i and j from the wand samples both see.
 
     Parameters
@@ -112,6 +120,13 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     fov_range_deg, n_fov : the field-of-view grid searched when Hartley's focal is unusable.
     min_axis_gap_px : below this distance between principal point j and the epipolar line of
         principal point i the pair counts as degenerate (default 2 % of image j's diagonal).
+    score_samples : when several focal starts are scored (the field-of-view search), score them
+        on at most this many of the samples (evenly spaced; ``None``: all). A short refinement of
+        cost (6) costs time in proportion to its samples, and the ranking of the starts needs
+        far fewer than the final refinement.
+    n_refine : how many of the best-scored starts are refined fully on all the samples (the
+        lowest cost (6) wins).
+    refine_tol : tolerance of every cost (6) refinement (:func:`refine_cost6` ``tol``).
 
     Returns
     -------
@@ -126,6 +141,12 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     uv_j = np.asarray(uv_j, dtype=np.float64)
     if uv_i.shape != uv_j.shape or uv_i.ndim != 3 or uv_i.shape[1:] != (3, 2):
         raise ValueError(f"uv_i and uv_j must both have shape (n, 3, 2), got {uv_i.shape} and {uv_j.shape}")
+    if score_samples is not None and (int(score_samples) != score_samples or score_samples < 3):
+        raise ValueError(f"score_samples must be None or an integer >= 3, got {score_samples!r}")
+    if int(n_refine) != n_refine or n_refine < 1:
+        raise ValueError(f"n_refine must be an integer >= 1, got {n_refine!r}")
+    if not 0 < refine_tol < 1:
+        raise ValueError(f"refine_tol must be in (0, 1), got {refine_tol!r}")
     n = uv_i.shape[0]
     if n < 3:
         raise CalibrationError(f"cameras {spec_i.name} and {spec_j.name} share {n} wand samples, need at least 3")
@@ -153,13 +174,18 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         fovs = np.linspace(fov_range_deg[0], fov_range_deg[1], n_fov)
         fovs = fovs[np.argsort(np.abs(fovs - np.mean(fov_range_deg)))]  # middle of the range first
         starts += [(focal_from_fov(spec_i.width, a), focal_from_fov(spec_j.width, a)) for a in fovs]
-    # Score every start by a short refinement, then refine the most promising ones fully.
+    # Score every start by a short refinement (on score_samples of the samples), then refine the
+    # most promising ones fully.
+    s_i, s_j = c_i, c_j
+    if len(starts) > 1 and score_samples is not None and c_i.shape[0] > score_samples:
+        sub = np.unique(np.linspace(0, c_i.shape[0] - 1, score_samples).round().astype(int))
+        s_i, s_j = c_i[sub], c_j[sub]
     scored = []
     for f_i0, f_j0 in starts:
         try:
-            pose0 = _start_from_focal(F, f_i0, f_j0, c_i, c_j, wand)
-            quick = (refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2, max_nfev=60) if len(starts) > 1
-                     else (f_i0, f_j0, pose0, 0.0))
+            pose0 = _start_from_focal(F, f_i0, f_j0, s_i, s_j, wand)
+            quick = (refine_cost6(f_i0, f_j0, pose0, s_i, s_j, wand, rho1, rho2, max_nfev=60, tol=refine_tol)
+                     if len(starts) > 1 else (f_i0, f_j0, pose0, 0.0))
         except CalibrationError:
             continue
         scored.append((quick[3], quick))
@@ -169,9 +195,9 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
             # the field-of-view range are tried last and rarely win)
     scored.sort(key=lambda e: e[0])
     best = None
-    for _, (f_i0, f_j0, pose0, _) in scored[:2]:
+    for _, (f_i0, f_j0, pose0, _) in scored[:n_refine]:
         try:
-            f_i, f_j, pose, cost = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2)
+            f_i, f_j, pose, cost = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2, tol=refine_tol)
         except CalibrationError:
             continue
         if best is None or cost < best.cost:

@@ -23,6 +23,11 @@ from calib.viewgraph import (average_focals, build_view_graph, chain_poses, choo
 
 log = logging.getLogger(__name__)
 
+START_SCORE_FRACTION = 3
+"""With ``max_pair_samples`` set, a pair's focal starts are scored on 1 / this of its samples."""
+START_REFINE_TOL = 1e-8
+"""With ``max_pair_samples`` set, the tolerance of every cost (6) refinement."""
+
 
 @dataclass(frozen=True)
 class PaperConfig:
@@ -36,9 +41,16 @@ class PaperConfig:
     support_fraction : a pair counts for a camera's focal if M_ij >= this * its best M.
     max_pairs_per_camera : each camera nominates at most this many well-supported pairs (its
         best) besides the pairs on the Dijkstra paths; bounds the work on large rigs.
-    max_pair_samples : if set, each pair is calibrated from at most this many of its shared
-        samples (a seeded random subset). ``None`` (the paper) uses all; a start for the bundle
-        adjustment needs far fewer, and a pair's cost grows with its samples.
+    max_pair_samples : if set, the pairs only make a start (for the bundle adjustment, which
+        needs far fewer samples; a pair's cost grows with its samples): each pair is calibrated
+        from at most this many of its shared samples (a seeded random subset), a degenerate
+        pair's field-of-view starts are scored on a third of those (``START_SCORE_FRACTION``),
+        only the best-scored start is refined fully, and cost (6) is refined to a relative
+        tolerance of ``START_REFINE_TOL`` (1e-8) rather than 1e-14. ``None`` (the paper) uses
+        every sample for everything, refines the best two starts, to 1e-14. Measured on a
+        24-camera aimed ring (5,000 samples, 86 pairs, every one degenerate) with 600: the start
+        in 23 s instead of 93 s (shared 2-core machine), the same start rig to 4 digits and the
+        same bundle-adjusted rig.
     seed : seeds RANSAC.
     """
 
@@ -195,6 +207,8 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
     needed |= well_supported_edges(G, nodes, config.support_fraction, config.max_pairs_per_camera)
     rng = np.random.default_rng(config.seed)
     seen = obs.seen()
+    start_only = config.max_pair_samples is not None
+    score_samples = max(config.min_shared, config.max_pair_samples // START_SCORE_FRACTION) if start_only else None
     pairs, edge_poses, pair_focals = [], {}, {}
     for a, b in sorted(needed, key=lambda e: (natural_key(e[0]), natural_key(e[1]))):
         ia, ib = obs.index(a), obs.index(b)
@@ -204,7 +218,8 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
             idx = np.sort(rng.choice(idx, config.max_pair_samples, replace=False))
         r = calibrate_pair(obs.uv[ia, idx], obs.uv[ib, idx], spec_of[a], spec_of[b], wand,
                            rho1=config.rho1, rho2=config.rho2, robust=config.robust,
-                           fov_range_deg=tuple(config.fov_range_deg), rng=rng)
+                           fov_range_deg=tuple(config.fov_range_deg), rng=rng, score_samples=score_samples,
+                           n_refine=1 if start_only else 2, refine_tol=START_REFINE_TOL if start_only else 1e-14)
         log.info("pair %s-%s: %d of %d samples, f %.1f / %.1f px (%s), cost %.3g", a, b, idx.size, n_shared,
                  r.f_i, r.f_j, r.focal_source, r.cost)
         pairs.append(PairCalibration(a, b, n_shared, len(r.inlier_samples), r.f_i, r.f_j, r.j_from_i,

@@ -75,18 +75,23 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
 
 
 def _adjugate4(M: np.ndarray) -> np.ndarray:
-    """Adjugate of a batch of 4x4 matrices (n, 4, 4) by explicit cofactors."""
-    n = M.shape[0]
-    adj = np.empty((n, 4, 4))
+    """Adjugate of a batch of 4x4 matrices (n, 4, 4) by explicit cofactors.
+
+    The entries are read from an (4, 4, n) copy, so each minor's nine entries are contiguous
+    rows, not gathered copies (2-3x faster for the few hundred to few thousand points of a pair).
+    """
+    Mt = np.ascontiguousarray(M.transpose(1, 2, 0))
+    adj = np.empty((4, 4, M.shape[0]))
     idx = [[0, 1, 2, 3][:k] + [0, 1, 2, 3][k + 1:] for k in range(4)]
     for i in range(4):
+        r = idx[i]
         for j in range(4):
-            m = M[:, idx[i]][:, :, idx[j]]
-            det = (m[:, 0, 0] * (m[:, 1, 1] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 1])
-                   - m[:, 0, 1] * (m[:, 1, 0] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 0])
-                   + m[:, 0, 2] * (m[:, 1, 0] * m[:, 2, 1] - m[:, 1, 1] * m[:, 2, 0]))
-            adj[:, j, i] = (-1) ** (i + j) * det
-    return adj
+            m = [[Mt[r[a], c] for c in idx[j]] for a in range(3)]
+            det = (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                   - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                   + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+            adj[j, i] = (-1) ** (i + j) * det
+    return np.ascontiguousarray(adj.transpose(2, 0, 1))  # the layout the callers' einsum was written for
 
 
 def _conditioning(P: np.ndarray) -> np.ndarray:

@@ -240,8 +240,8 @@ def corruption_table(n_seeds: int) -> dict:
                   "recall / precision: corrupted views among the listed rejections; cause_prec leaves out the "
                   "'sample' entries (good views of a sample left with one view); right_cause: listed as "
                   "'swapped', or 'marker' with the moved marker",
-                  "n_*: listed entries by reason ('swapped' views are repaired and kept; 'marker' views are "
-                  "dropped whole: the problem holds whole views)"],
+                  "n_*: listed entries by reason ('swapped' views are repaired and kept; a 'marker' view loses "
+                  "that marker alone and keeps its other two)"],
     }
 
 

@@ -46,6 +46,7 @@ rig, _ = read_rig_json(folder / "out" / "rig.json")
 errs = compare_rigs(rig, rig_in_camera_frame(scene.rig, report["reference"]))
 print(json.dumps({"time_s": dt, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                   "n_views": int(sess.obs.seen().sum()), "model": report["bundle"]["model"],
+                  "n_rejected": len(report["rejected"]),
                   "worst_focal_pct": max(e.focal_pct for e in errs),
                   "worst_position_mm": max(e.position_mm for e in errs)}))
 """
@@ -67,19 +68,21 @@ def run_bench_scale(quick: bool = False) -> dict:
     for n_cams, n_samples in sizes:
         t0 = time.perf_counter()
         r = _run_one(n_cams, n_samples)
-        rows.append([n_cams, n_samples, r["n_views"], r["time_s"], r["peak_rss_mb"], r["model"],
+        rows.append([n_cams, n_samples, r["n_views"], r["time_s"], r["peak_rss_mb"], r["model"], r["n_rejected"],
                      r["worst_focal_pct"], r["worst_position_mm"], time.perf_counter() - t0])
         logs.append((np.log(r["n_views"]), np.log(r["time_s"])))
     x, y = np.array(logs).T
     slope = float(np.polyfit(x, y, 1)[0]) if len(logs) >= 2 else float("nan")
     table = {
         "title": "calibration from observations (--method bundle) on rings aimed at one point, sigma 0.5 px",
-        "columns": ["cameras", "samples", "views", "time_s", "peak_MB", "model", "worst_f_%", "worst_mm",
-                    "wall_s"],
+        "columns": ["cameras", "samples", "views", "time_s", "peak_MB", "model", "rejected", "worst_f_%",
+                    "worst_mm", "wall_s"],
         "rows": rows,
         "notes": [f"growth exponent (time ~ views^k): k = {slope:.2f}",
                   "time_s = run_calibrate alone (CSV read, paper start, bundle adjustment, report); "
                   "wall_s adds scene generation and the child process",
-                  "peak_MB = the child's peak resident memory; the target is 48 x 20,000 in < 300 s and < 4 GiB"],
+                  "peak_MB = the child's peak resident memory; the target is 48 x 20,000 in < 300 s and < 4 GiB",
+                  "rejected = entries of report.json 'rejected' (clean data: every one is a good view or marker "
+                  "rejected by chance; the threshold aims at 0.5 good markers flagged per round)"],
     }
     return {"title": "wandcal bench scale", "machine": machine_description(), "tables": [table]}

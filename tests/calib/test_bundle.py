@@ -16,16 +16,19 @@ import numpy as np
 import pytest
 
 from calib.bundle import BundleConfig, bundle_adjust
-from calib.bundle_problem import BundleState, build_problem, jacobian, jacobian_sparsity, pack, residuals
+from calib.bundle_problem import (BundleState, build_problem, counted_errors, jacobian, jacobian_sparsity, pack,
+                                  reprojection_errors, residuals)
+from calib.bundle_rounds import reject_threshold
 from calib.errors import CalibrationError
 from calib.evaluate import rig_in_camera_frame
 from calib.observations import WandObservations
 from calib.paper import calibrate_paper
+from calib.rotations import rotvec_from_matrix
 from pipeline.bench_bundle import (corrupt_observations, distorted_ring, distorted_ring3, honesty_z, perturbed_rig,
                                    rejection_scores, rms_errors, worst_errors)
 from sample_renders.observations import generate_observations
+from pipeline.calibrate import without_rejected
 from sample_renders.scenes import Scene, ring_aimed, six_paper, stereo_paper
-
 
 
 def _distorted_ring() -> Scene:
@@ -57,11 +60,9 @@ def test_config_is_validated():
             BundleConfig(**kwargs)
 
 
-def test_analytic_jacobian_matches_central_differences():
-    """Ring with every distortion term nonzero, model "full", state off the optimum: the analytic
-    Jacobian matches central differences (step 1e-6 relative) to 1e-5 of each column's largest
-    entry (measured 1.8e-7, the differences' own truncation error); the finite-difference
-    sparsity pattern covers every nonzero."""
+def _true_state_problem(marker_mask=None):
+    """Four distorted aimed cameras (every distortion term nonzero), 20 samples, the true state,
+    model "full" with a pp prior."""
     scene = ring_aimed(4, 1500.0, 750.0, pp_offset_px=[10.0, -5.0], dist=[0.1, -0.05, 0.001, -0.002, 0.01])
     sess = generate_observations(scene, 20, 0.5, np.random.default_rng(0))
     cams = scene.rig.cameras
@@ -70,8 +71,17 @@ def test_analytic_jacobian_matches_central_differences():
     intr = np.stack([[c.intrinsics.fx, c.intrinsics.cx, c.intrinsics.cy, *c.intrinsics.dist] for c in cams])
     state = BundleState(np.stack([c.pose.R for c in cams]), np.stack([c.pose.center for c in cams]), intr,
                         np.ones((4, 2)), 0.5 * (m[:, 0] + m[:, 2]), d)
-    problem = build_problem(state, "full", 0, sess.obs.seen(), sess.obs.uv, 70.0, 140.0,
-                            image_centers=np.tile([511.5, 383.5], (4, 1)), prior_weight=0.01)
+    return sess, build_problem(state, "full", 0, sess.obs.seen(), sess.obs.uv, 70.0, 140.0,
+                               image_centers=np.tile([511.5, 383.5], (4, 1)), prior_weight=0.01,
+                               marker_mask=marker_mask)
+
+
+def test_analytic_jacobian_matches_central_differences():
+    """Ring with every distortion term nonzero, model "full", state off the optimum: the analytic
+    Jacobian matches central differences (step 1e-6 relative) to 1e-5 of each column's largest
+    entry (measured 1.8e-7, the differences' own truncation error); the finite-difference
+    sparsity pattern covers every nonzero."""
+    _, problem = _true_state_problem()
     x = pack(problem) + np.random.default_rng(1).normal(0.0, 1e-2, problem.n_params)
     J = jacobian(problem, x).toarray()
     Jn = np.empty_like(J)
@@ -85,6 +95,60 @@ def test_analytic_jacobian_matches_central_differences():
     assert rel < 1e-5, f"Jacobian column error {rel:.2e} (relative)"
     pattern = jacobian_sparsity(problem).toarray() > 0
     assert np.all(pattern[np.abs(Jn) > 1e-9]), "a nonzero derivative lies outside the sparsity pattern"
+
+
+def test_masked_markers_leave_residuals_and_jacobian():
+    """A marker the problem's marker_mask leaves out: its two residuals and Jacobian rows are
+    exactly zero whatever its pixels, every other row is the unmasked problem's, and the counted
+    errors are the other markers'."""
+    sess, full = _true_state_problem()
+    mask = np.ones(sess.obs.uv.shape[:3], dtype=bool)
+    mask[1, 3, 0] = mask[2, 7, 1] = mask[0, 12, 2] = False
+    _, masked = _true_state_problem(mask)
+    assert masked.marker_mask is not None and masked.n_markers == 3 * full.n_obs - 3 and full.marker_mask is None
+    x = pack(full) + np.random.default_rng(1).normal(0.0, 1e-3, full.n_params)
+    rows = np.repeat(masked.marker_mask.ravel(), 2)  # reprojection rows that count
+    n_rep = 6 * full.n_obs
+    r0, r1 = residuals(full, x), residuals(masked, x)
+    J0, J1 = jacobian(full, x).toarray(), jacobian(masked, x).toarray()
+    assert np.array_equal(r1[:n_rep][rows], r0[:n_rep][rows]) and np.all(r1[:n_rep][~rows] == 0.0)
+    assert np.array_equal(r1[n_rep:], r0[n_rep:])
+    assert np.array_equal(J1[:n_rep][rows], J0[:n_rep][rows]) and np.all(J1[:n_rep][~rows] == 0.0)
+    err = reprojection_errors(masked, x)
+    assert counted_errors(masked, err).shape == (masked.n_markers, 2)
+    moved = np.array(sess.obs.uv)
+    moved[~mask] = 1e4  # the masked markers' pixels do not enter
+    moved_problem = build_problem(masked.state, "full", 0, sess.obs.seen(), moved, 70.0, 140.0,
+                                  image_centers=np.tile([511.5, 383.5], (4, 1)), prior_weight=0.01, marker_mask=mask)
+    assert np.array_equal(residuals(moved_problem, x), r1)
+
+
+def test_rejection_threshold_grows_with_the_number_of_markers():
+    """k = max(5, sqrt(2 ln(n / 0.5))): 5 sigma up to n = 0.5 exp(12.5) = 134,000 markers (the
+    paper's rigs: 2,400 views, 7,200 markers), 5.58 sigma at 48 cameras x 20,000 samples (2.88
+    million markers), where 5 sigma flags n exp(-12.5) = 10.8 good markers per round on average;
+    the floor reject_floor_px still applies. Gaussian marker errors (sigma 1 px per coordinate,
+    20 draws of 2.88 million) put 0.5 over the scaled threshold per draw on average (Poisson:
+    the mean of 20 is within 0-1.6 with probability > 0.999), 10.8 over 5 sigma."""
+    cfg = BundleConfig()
+    assert reject_threshold(cfg, 1.0, 7_200) == 5.0
+    assert reject_threshold(cfg, 1.0, 134_000) == 5.0
+    n = 48 * 20_000 * 3
+    k = reject_threshold(cfg, 1.0, n)
+    assert abs(k - np.sqrt(2.0 * np.log(n / 0.5))) < 1e-12 and 5.57 < k < 5.59
+    assert abs(n * np.exp(-0.5 * k * k) - 0.5) < 1e-9
+    assert reject_threshold(cfg, 0.1, n) == cfg.reject_floor_px  # 0.56 px < the 2 px floor
+    assert reject_threshold(BundleConfig(reject_false_flags=5.0), 1.0, n) < k
+    rng = np.random.default_rng(0)
+    over_k = over_5 = 0
+    for _ in range(20):
+        e2 = rng.chisquare(2, n)  # squared norm of a 2-D standard Gaussian
+        over_k += int(np.sum(e2 > k * k))
+        over_5 += int(np.sum(e2 > 25.0))
+    assert over_k / 20 <= 1.6, f"{over_k / 20:.2f} good markers over {k:.2f} sigma per round"
+    assert 8 < over_5 / 20 < 14, over_5 / 20
+    with pytest.raises(ValueError, match="reject_false_flags"):
+        BundleConfig(reject_false_flags=0.0)
 
 
 def test_noise_free_round_trip_is_exact():
@@ -191,20 +255,21 @@ def test_corrupted_samples_are_found_and_do_not_matter(paper6, seed):
     six-camera rig, sigma = 0.5 px, started from calibrate_paper on the corrupted data.
 
     Every badly fitted sample is diagnosed by refitting its wand pose (cameras fixed) under each
-    explanation: A/C-swapped views are repaired and kept, a view with one marker off or off as a
-    whole is dropped alone. Measured over seeds 0-7 (before the diagnosis, in brackets): every
-    corrupted view listed (recall 1.0 [1.0]), each with the right cause ("swapped", or "marker"
-    with the moved marker) on every seed; view-level precision 0.75-0.87 [0.53-0.69], the rest
-    being the good view of a two-camera sample whose other view lost a marker (the problem holds
-    whole views, so that sample goes); precision over the views listed as a cause 1.0 (0.976 on
-    seed 4, where the paper's start was 15 %, 13 deg, 490 mm off). The RMS over cameras of the
-    focal, rotation and position errors against the clean run, worst of the three: 1.07, 1.04,
-    1.08, 1.11, 1.07, 1.02, 1.27, 1.24 [1.06, 1.19, 1.15, 1.14, 1.28, 1.18, 1.25, 1.75]; seeds 6
-    and 7 (focal) are exactly what removing the moved-marker views alone from the clean data
-    costs (1.274, 1.240), so only keeping those views' two good markers would close them.
-    Against a run with exactly the corrupted views removed: 0.74-1.12. Bounds: recall 1, right
-    cause for >= 95 %, cause and sample precision >= 0.95, view precision >= 0.7, 0.8-1.2x clean
-    (the issue's acceptance, met on these two seeds), <= 1.15x the exact removal."""
+    explanation: A/C-swapped views are repaired and kept, a view with one marker off keeps its
+    other two markers (that marker alone is masked), a view off as a whole is dropped alone.
+    Measured over seeds 0-11 (with whole-view dropping for a moved marker, in brackets): every
+    corrupted view listed (recall 1.0), each with the right cause ("swapped", or "marker" with
+    the moved marker); view-level precision 1.0 on every seed but 4 (0.976: one good view also
+    flagged, where the paper's start was 15 %, 13 deg, 490 mm off) [0.75-0.87: the good view of a
+    two-camera sample whose other view lost a marker went with it]. The RMS over cameras of the
+    focal, rotation and position errors against the clean run, worst of the three, seeds 0-11:
+    1.02, 1.00, 0.99, 1.06, 1.13, 1.01, 1.21, 1.14, 1.01, 0.98, 1.02, 1.02 [1.07, 1.04, 1.08, 1.11,
+    1.07, 1.02, 1.27, 1.24, 1.14, 1.01, 1.06, 1.15]. Each is, within 3 % (to 1e-3 on 8 of the 12
+    seeds), the fit of the clean data with exactly the moved markers masked, the floor: on seed 6
+    that floor is itself 1.21 (focal RMS 0.038 -> 0.046 %: 24 of 7,200 markers lost). Against a
+    run with the corrupted views removed whole: 0.68-1.08. Bounds: recall 1, right cause for
+    >= 95 %, view, cause and sample precision >= 0.95, 0.8-1.2x clean (the issue's acceptance;
+    seeds 0 and 1 here), <= 1.15x the whole-view removal."""
     scene, truth = paper6["scene"], paper6["truth"]
     if seed == 0:
         sess, clean = paper6["sess"], paper6["ba"]
@@ -222,7 +287,7 @@ def test_corrupted_samples_are_found_and_do_not_matter(paper6, seed):
     assert sc["recall"] == 1.0, f"corrupted views not listed: {sorted(bad.keys() - listed)}"
     assert sc["right_cause"] >= 0.95, f"{100 * sc['right_cause']:.0f} % of corrupted views with the right cause"
     assert sc["cause_precision"] >= 0.95 and sc["sample_precision"] >= 0.95, sc
-    assert sc["precision"] >= 0.7, sc
+    assert sc["precision"] >= 0.95, sc
     for r in res.rejected:
         assert {"camera", "frame", "residual_px", "reason", "threshold_px", "round"} <= r.keys(), r
         assert r["reason"] in ("swapped", "marker", "observation", "sample"), r
@@ -232,6 +297,63 @@ def test_corrupted_samples_are_found_and_do_not_matter(paper6, seed):
     assert np.all((0.8 <= ratio_clean) & (ratio_clean <= 1.2)), \
         f"corrupted / clean RMS errors {ratio_clean} (focal, rotation, position)"
     assert np.all(ratio_ideal <= 1.15), f"corrupted / ideal-removal RMS errors {ratio_ideal}"
+
+
+def test_a_view_with_one_marker_moved_keeps_its_other_two(paper6):
+    """Six-camera rig, seed 0, sigma = 0.5 px, model f from the truth: one marker (A, B, C in
+    turn) moved 40-95 px in 12 views, six of them in samples that only two cameras see (a
+    whole-view rejection would lose those samples). Every moved marker is listed as "marker"
+    with its name and nothing else is; every view and sample stays in the solve, and every
+    camera lands on the clean fit within a small fraction of its own standard deviation
+    (measured at most 0.05 sigma focal, 0.06 sigma position, 0.06 sigma rotation; bound 0.2
+    sigma); without_rejected blanks exactly the moved markers."""
+    sess, truth, scene = paper6["sess"], paper6["truth"], paper6["scene"]
+    seen = sess.obs.seen()
+    n_views = seen.sum(axis=0)
+    uv = np.array(sess.obs.uv)
+    moved = {}
+    for j, s in enumerate(np.r_[np.flatnonzero(n_views == 2)[:6], np.flatnonzero(n_views >= 3)[:6]]):
+        k = np.flatnonzero(seen[:, s])[j % int(n_views[s])]
+        uv[k, s, j % 3] += (40.0 + 5.0 * j) * np.array([np.cos(0.7 * j), np.sin(0.7 * j)])
+        moved[(sess.obs.camera_names[k], int(sess.obs.frames[s]))] = "ABC"[j % 3]
+    obs = WandObservations(sess.obs.camera_names, sess.obs.frames, uv)
+    cfg = BundleConfig(intrinsics="f")
+    clean = bundle_adjust(sess.obs, truth, scene.wand, cfg)
+    res = bundle_adjust(obs, truth, scene.wand, cfg)
+    assert {(r["camera"], r["frame"]): r["marker"] for r in res.rejected if r["reason"] == "marker"} == moved
+    assert len(res.rejected) == len(moved), res.rejected
+    assert res.n_observations == clean.n_observations and res.n_samples_used == clean.n_samples_used
+    for cam in res.rig.cameras:
+        c, u = clean.rig[cam.name], clean.uncertainties[cam.name]
+        assert abs(cam.intrinsics.f_px - c.intrinsics.f_px) < 0.2 * u["f_px"], cam.name
+        if u["position_mm"] > 0:
+            assert np.linalg.norm(cam.pose.center - c.pose.center) < 0.2 * u["position_mm"], cam.name
+            angle = np.degrees(np.linalg.norm(rotvec_from_matrix(cam.pose.R @ c.pose.R.T)))
+            assert angle < 0.2 * u["rotation_deg"], cam.name
+    used = without_rejected(obs, res.rejected)
+    blank = ~np.isfinite(used.uv[..., 0]) & np.isfinite(obs.uv[..., 0])
+    assert blank.sum() == len(moved)
+    for (cam, frame), marker in moved.items():
+        assert blank[obs.index(cam), list(obs.frames).index(frame), "ABC".index(marker)]
+
+
+def test_without_rejected_repairs_swaps_and_blanks_markers_and_views():
+    """pipeline.calibrate.without_rejected: a "swapped" view gets A and C exchanged (the repaired
+    view the bundle kept), a "marker" record blanks that marker alone, any other reason the whole
+    view; the input is not changed."""
+    uv = np.arange(2 * 3 * 3 * 2, dtype=float).reshape(2, 3, 3, 2)
+    obs = WandObservations(("c0", "c1"), np.array([10, 11, 12]), uv)
+    out = without_rejected(obs, [dict(camera="c0", frame=10, reason="swapped"),
+                                 dict(camera="c0", frame=10, reason="marker", marker="A"),
+                                 dict(camera="c1", frame=11, reason="marker", marker="B"),
+                                 dict(camera="c1", frame=12, reason="observation")])
+    assert np.array_equal(obs.uv, uv)
+    assert np.all(np.isnan(out.uv[0, 0, 0])) and np.array_equal(out.uv[0, 0, 1:], uv[0, 0, [1, 0]])
+    assert np.all(np.isnan(out.uv[1, 1, 1])) and np.array_equal(out.uv[1, 1, [0, 2]], uv[1, 1, [0, 2]])
+    assert np.all(np.isnan(out.uv[1, 2]))
+    untouched = np.ones((2, 3), dtype=bool)
+    untouched[0, 0] = untouched[1, 1] = untouched[1, 2] = False
+    assert np.array_equal(out.uv[untouched], uv[untouched])
 
 
 @pytest.mark.parametrize("scene_name,model", [("stereo", "f"), ("ring3", "f+pp+k2")])

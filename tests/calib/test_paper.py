@@ -156,9 +156,11 @@ def test_bad_arguments_raise_value_error(ring4):
 
 
 def test_max_pair_samples_uses_a_subset_and_keeps_the_bands(ring4):
-    """A start for the bundle adjustment from at most 40 of each pair's 120 samples: n_shared
-    still counts them all, at most 40 are used, and the rig stays within the paper bands
-    (0.2 px noise; measured worst 0.31 %, 0.17 deg, 13.5 mm)."""
+    """A start for the bundle adjustment from at most 40 of each pair's 120 samples (the focal
+    starts scored on 13 of them, the best one refined on the 40, to 1e-8): n_shared still counts
+    them all, at most 40 are used, and the rig stays within the paper bands (0.2 px noise;
+    measured worst 0.31 %, 0.17 deg, 13.5 mm, as when every start was scored on the 40 and
+    refined to 1e-14)."""
     scene, sess = ring4
     res = calibrate_paper(sess.obs, _specs(scene), scene.wand, config=PaperConfig(max_pair_samples=40))
     assert all(p.n_shared == 120 and p.n_inliers <= 40 for p in res.pairs)
@@ -167,3 +169,31 @@ def test_max_pair_samples_uses_a_subset_and_keeps_the_bands(ring4):
     assert max(e.position_mm for e in errs) < 40.0
     with pytest.raises(ValueError, match="max_pair_samples"):
         PaperConfig(max_pair_samples=5)
+
+
+def test_scoring_the_focal_starts_on_a_subset_finds_the_same_minimum():
+    """The bundle start's shortcuts (calibrate_pair(score_samples=200, n_refine=1,
+    refine_tol=1e-8), what max_pair_samples turns on): two degenerate pairs of an aimed ring (600
+    shared samples, sigma 0.5 px) land in the minimum that scoring on all samples and refining
+    the best two to 1e-14 finds. Measured: focal 1.2e-5 px, translation 5e-5 mm, cost (6) 7e-14
+    relative apart; bounds 0.01 px, 0.01 mm, 1e-9."""
+    from calib.pairwise import calibrate_pair
+
+    scene = ring_aimed(n_cams=6, radius_mm=1500.0, height_mm=750.0)
+    o = generate_observations(scene, 1500, 0.5, np.random.default_rng(3)).obs
+    specs = _specs(scene)
+    for a, b in [(0, 1), (1, 3)]:
+        idx = o.shared(a, b)[:600]
+        args = (o.uv[a, idx], o.uv[b, idx], specs[a], specs[b], scene.wand)
+        full = calibrate_pair(*args, rng=np.random.default_rng(0))
+        fast = calibrate_pair(*args, rng=np.random.default_rng(0), score_samples=200, n_refine=1, refine_tol=1e-8)
+        assert full.focal_source == fast.focal_source == "fov-search"
+        assert abs(full.f_i - fast.f_i) < 0.01 and abs(full.f_j - fast.f_j) < 0.01, (a, b)
+        assert np.abs(full.j_from_i.t - fast.j_from_i.t).max() < 0.01, (a, b)
+        assert abs(fast.cost / full.cost - 1.0) < 1e-9, (a, b)
+    with pytest.raises(ValueError, match="score_samples"):
+        calibrate_pair(*args, score_samples=2)
+    with pytest.raises(ValueError, match="n_refine"):
+        calibrate_pair(*args, n_refine=0)
+    with pytest.raises(ValueError, match="refine_tol"):
+        calibrate_pair(*args, refine_tol=0.0)

@@ -10,6 +10,7 @@ def test_scale_child_calibrates_a_small_ring_and_reports_memory():
     r = _run_one(2, 120)
     assert r["n_views"] == 240 and r["time_s"] > 0 and 20 < r["peak_rss_mb"] < 4096
     assert 0 < r["worst_focal_pct"] < 3 and 0 < r["worst_position_mm"] < 50
+    assert isinstance(r["n_rejected"], int) and r["n_rejected"] >= 0
 
 
 def test_format_bench_table_prints_every_row():
