@@ -432,7 +432,32 @@ def format_calibration_summary(report: dict) -> str:
     if "bundle" in report:
         b = report["bundle"]
         lines.append(f"bundle adjustment: model {b['model']}, pixel noise {_fmt(b['sigma_px'], '.3f')} px, "
-                     f"{b['n_samples_used']} samples used, {len(report['rejected'])} views rejected")
+                     f"{b['n_samples_used']} samples used")
+    if report["rejected"]:
+        lines.append(f"rejected or repaired: {_rejection_counts(report['rejected'])} (listed in report.json)")
+    sync = report.get("sync") or {}
+    moved = [f"{n} {c['offset_frames']:+d} frames (confidence {_fmt(c['confidence'], '.2f')})"
+             for n, c in sync.get("cameras", {}).items() if c.get("applied") and c.get("offset_frames")]
+    kept = [f"{n} ({c['status']})" for n, c in sync.get("cameras", {}).items() if not c.get("applied")]
+    if moved:
+        lines.append("start offsets applied: " + ", ".join(moved))
+    if kept:
+        lines.append("start offsets not applied: " + "; ".join(kept))
+    reused = [k for k, v in report.get("stages", {}).items() if v == "reused"]
+    if reused:
+        lines.append(f"reused from the work folder: {', '.join(reused)} (--overwrite recomputes)")
     for item in report["left_out"]:
         lines.append(f"left out {item['camera']}: {item['reason']}")
     return "\n".join(lines)
+
+
+REJECTION_WORDS = {"swapped": "A/C swaps repaired", "marker": "single markers dropped", "observation": "views dropped",
+                   "sample": "samples dropped", "refit": "refitted"}
+
+
+def _rejection_counts(rejected) -> str:
+    """``"single markers dropped 5, A/C swaps repaired 3"``: the rejection list by reason."""
+    counts = {}
+    for r in rejected:
+        counts[r.get("reason", "?")] = counts.get(r.get("reason", "?"), 0) + 1
+    return ", ".join(f"{REJECTION_WORDS.get(k, k)} {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))

@@ -141,3 +141,21 @@ def test_cli_overwrite_flag(tmp_path, capsys):
     assert main(["calibrate", str(SAMPLE_DIR), "-o", str(out), "--wand", "70,140"]) == 0
     assert main(["calibrate", str(SAMPLE_DIR), "-o", str(out), "--wand", "70,140", "--overwrite"]) == 0
     assert json.loads((out / "report.json").read_text())["stages"]["start"] == "computed"
+
+
+def test_summary_names_rejections_offsets_and_reused_stages():
+    from pipeline.calibrate import format_calibration_summary
+
+    report = {"cameras": {"cam0": {"n_frames": 10, "reproj_rms_px": 0.1, "focal_px": 800.0}}, "method": "bundle",
+              "reference": "cam0", "n_samples": 10, "reproj_rms_px": 0.1, "wand_score_pct": 0.5, "wand_mean_mm": 210.0,
+              "rejected": [{"reason": "marker"}, {"reason": "marker"}, {"reason": "swapped"}], "left_out": [],
+              "sync": {"cameras": {"cam0": {"applied": True, "offset_frames": 0, "confidence": None},
+                                   "cam1": {"applied": True, "offset_frames": -12, "confidence": 0.81},
+                                   "cam2": {"applied": False, "offset_frames": 0, "confidence": 0.2,
+                                            "status": "not applied, offset 0 kept: ambiguous"}}},
+              "stages": {"detect": None, "start": "reused", "bundle": "computed"}}
+    text = format_calibration_summary(report)
+    assert "single markers dropped 2, A/C swaps repaired 1" in text
+    assert "start offsets applied: cam1 -12 frames (confidence 0.81)" in text
+    assert "cam2 (not applied, offset 0 kept: ambiguous)" in text
+    assert "reused from the work folder: start" in text
