@@ -15,21 +15,26 @@ columns :data:`BLOB_COLUMNS` = ``u, v, area, peak``:
    rounding of its background) and ``f`` = :attr:`BlobConfig.min_contrast_fraction` (a
    noise-free float image gets a margin too). A pixel belongs to a blob when it is strictly
    above the threshold, so a constant image (all black, all saturated) has no blobs.
-3. **Candidates.** One pass over the frame takes the maximum of every 8 rows; thresholding that
-   and reading each 8 bytes as one word gives a map of the 8 x 8 pixel blocks holding a pixel
-   above the threshold (1/64 of the pixels). The outer contours of that map group the blocks,
-   and only a small region of interest around each group is looked at again.
-4. **Blobs.** In each region of interest the 8-connected components of the threshold mask are
-   the blobs. ``area`` is the number of their pixels above the threshold, ``peak`` the largest
-   grey value among them. Filters: area, peak, blobs touching the image border, and
-   circularity (:attr:`BlobConfig.min_circularity`, from the moments of step 5).
-5. **Centre.** The blob's mask is grown by :attr:`BlobConfig.grow_px` pixels (a disk), so that
-   the faint skirt of the point-spread function below the threshold counts; the centre is the
-   centroid of ``grey - local background`` over that grown region. The local background is the
-   mean of the pixels within ``grow_px + 2`` px of the blob's bounding box that are farther than
-   ``grow_px`` from it, or farther than ``grow_px + 1`` from any thresholded pixel when another
-   blob is that near (the frame's background if none is left). Integer (u, v) are pixel
-   centres (OpenCV convention), u = column, v = row.
+3. **Candidates.** One pass over the frame takes the maximum of every 8 rows (three halvings of
+   strided views); thresholding that and reading each 8 bytes as one word gives a map of the
+   8 x 8 pixel blocks holding a pixel above the threshold (1/64 of the pixels). Its connected
+   components group the blocks, and only a small region of interest around each group is
+   looked at again (a large one holding a blob certainly over ``max_area_px``, a lamp, is cut
+   down to the regions around its other blobs by outer contours first).
+4. **Blobs.** The regions of interest are copied one below the other into a mosaic, which is
+   thresholded and labelled at once: the 8-connected components of the threshold mask are the
+   blobs. ``area`` is the number of their pixels above the threshold, ``peak`` the largest grey
+   value among them. Filters: area, peak, blobs touching the image border, and circularity
+   (:attr:`BlobConfig.min_circularity`, from the moments of step 5).
+5. **Centre.** The blob's mask is grown by :attr:`BlobConfig.grow_px` pixels (a disk), less the
+   pixels of other components, so that the faint skirt of the point-spread function below the
+   threshold counts; the centre is the centroid of ``grey - local background`` over that grown
+   region. The local background is the mean of the pixels within ``grow_px + 2`` px of the
+   blob's bounding box that are farther than ``grow_px`` from it and farther than ``grow_px +
+   1`` from any other thresholded pixel (the frame's background if none is left). A handful of
+   whole-mosaic operations and two matrix products give every blob's sums at once
+   (:func:`_measure_blobs`). Integer (u, v) are pixel centres (OpenCV convention), u = column,
+   v = row.
 
 The intensity-weighted centroid of a blob that is symmetric about its centre is unbiased as long
 as the region it is taken over is symmetric too; growing the thresholded mask makes the region's
@@ -45,6 +50,7 @@ References
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
 from dataclasses import dataclass
@@ -60,7 +66,7 @@ BLOB_COLUMNS = ("u", "v", "area", "peak")
 _BLOCK_SHIFT = 3
 """Candidate pixels are grouped in blocks of ``2 ** _BLOCK_SHIFT`` = 8 pixels a side."""
 _BIG_ROI_PX = 4096
-"""Regions of interest larger than this (px) are first checked for a single over-sized blob."""
+"""Regions of interest larger than this (px) are first checked for an over-sized blob (:func:`_split_oversized`)."""
 _SAMPLE_STEP = 8
 """The automatic threshold samples every 8th pixel of every 8th row."""
 
@@ -205,15 +211,17 @@ def to_grey(image) -> np.ndarray:
     return a
 
 
-_EDGES_UINT8 = np.arange(257, dtype=np.float64) - 0.5
-_QUARTILES = np.array([0.25, 0.5, 0.75])
-
-
-def _quartiles_uint8(sample: np.ndarray) -> np.ndarray:
-    """25th, 50th, 75th percentiles of uint8 values, each value spread evenly over [k - 0.5, k + 0.5]."""
-    hist = cv2.calcHist([sample], [0], None, [256], [0, 256]).ravel()
-    cdf = np.concatenate([[0.0], np.cumsum(hist, dtype=np.float64)])
-    return np.interp(_QUARTILES * cdf[-1], cdf, _EDGES_UINT8)
+def _quartiles_uint8(sample: np.ndarray) -> tuple[float, float]:
+    """25th and 50th percentiles of uint8 values, each value spread evenly over [k - 0.5, k + 0.5]
+    (the histogram's cumulative counts interpolated linearly)."""
+    hist = cv2.calcHist([sample], [0], None, [256], [0, 256])
+    cdf = cv2.integral(hist)[1].tolist()  # 257 cumulative counts, from 0
+    out = []
+    for q in (0.25, 0.5):
+        target = q * cdf[-1]
+        k = bisect.bisect_right(cdf, target) - 1
+        out.append(k - 0.5 + (target - cdf[k]) / (cdf[k + 1] - cdf[k]))
+    return out[0], out[1]
 
 
 def auto_threshold(grey: np.ndarray, config: BlobConfig = _DEFAULT_CONFIG) -> tuple[float, float]:
@@ -235,7 +243,7 @@ def auto_threshold(grey: np.ndarray, config: BlobConfig = _DEFAULT_CONFIG) -> tu
     if sample.size < 16:
         sample = grey
     if grey.dtype == np.uint8:
-        q25, background = (float(x) for x in _quartiles_uint8(np.ascontiguousarray(sample))[:2])
+        q25, background = _quartiles_uint8(np.ascontiguousarray(sample))
     else:
         q25, background = (float(x) for x in np.percentile(sample, [25.0, 50.0]))
     sigma = max(background - q25, 0.0) / 0.6745  # the lower half only: blobs may fill the upper quarter
@@ -286,16 +294,22 @@ def detect_blobs(image, config: BlobConfig | None = None) -> np.ndarray:
     elif not isinstance(config, BlobConfig):
         raise ValueError(f"config must be a BlobConfig, got {type(config).__name__}")
     grey = to_grey(image)
+    if not grey.flags.c_contiguous:
+        grey = np.ascontiguousarray(grey)
     threshold, background = auto_threshold(grey, config)
     if config.threshold is not None:
         threshold = config.threshold
-    rows, seen = [], set()
-    for roi in _candidate_regions(grey, threshold, config.grow_px + 3):
-        rows += _roi_blobs(grey, threshold, roi, background, config, seen)
-    if not rows:
+    rois = [r for roi in _candidate_regions(grey, threshold, config.grow_px + 3)
+            for r in _split_oversized(grey, threshold, roi, config)]
+    if not rois:
         return np.empty((0, 4))
-    out = np.array(rows, dtype=np.float64)
-    return out[np.lexsort((out[:, 0], out[:, 1]))]
+    mosaic, labels, tops, blobs, clipped = _label_regions(grey, threshold, rois, config)
+    if not blobs:
+        return np.empty((0, 4))
+    out = _measure_blobs(mosaic, labels, blobs, background, config,
+                         [(tops[k], r[3] - r[1], r[2] - r[0]) for k, r in enumerate(rois)], clipped)
+    out.sort(key=lambda row: (row[1], row[0]))
+    return np.array(out, dtype=np.float64).reshape(-1, 4)
 
 
 def _threshold_mask(grey: np.ndarray, threshold: float) -> np.ndarray:
@@ -309,16 +323,17 @@ def _threshold_mask(grey: np.ndarray, threshold: float) -> np.ndarray:
 
 
 def _components(mask: np.ndarray):
-    """``cv2.connectedComponentsWithStats`` (8-connected), with 16-bit labels where they fit
-    (three times faster than 32-bit ones here)."""
+    """``cv2.connectedComponentsWithStats`` (8-connected): ``labels`` and ``stats`` as a list of
+    ``[left, top, width, height, area]``, row 0 the background; 16-bit labels where they fit
+    (three times faster than 32-bit ones)."""
     h, w = mask.shape
     ltype = cv2.CV_16U if ((h + 1) // 2) * ((w + 1) // 2) < 65535 else cv2.CV_32S
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=ltype)
-    return n, labels, stats
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=ltype)
+    return labels, stats.tolist()
 
 
 def _candidate_regions(grey: np.ndarray, threshold: float, margin: int) -> list:
-    """Regions of interest ``[x0, y0, x1, y1]`` (pixels ``[x0, x1) x [y0, y1)``) around the
+    """Regions of interest ``[(x0, y0, x1, y1), ...]`` (pixels ``[x0, x1) x [y0, y1)``) around the
     pixels above ``threshold`` (module docstring, step 3), ``margin`` px added on each side and
     clipped to the image; empty when no pixel is above the threshold."""
     h, w = grey.shape
@@ -327,31 +342,27 @@ def _candidate_regions(grey: np.ndarray, threshold: float, margin: int) -> list:
     if (hp, wp) != (h, w):  # pad with the image's minimum, which is never above a threshold that matters
         low = min(float(grey.min()), threshold)
         grey = cv2.copyMakeBorder(grey, 0, hp - h, 0, wp - w, cv2.BORDER_CONSTANT, value=low)
-    rows = np.ascontiguousarray(grey).reshape(hp // b, b, wp).max(axis=1)
+    rows = grey
+    for _ in range(_BLOCK_SHIFT):  # the maximum of every 2, 4, 8 rows, from strided views
+        rows = cv2.max(rows[0::2], rows[1::2])
     blocks = (_threshold_mask(rows, threshold).view(np.uint64) != 0).view(np.uint8)
-    contours, _ = cv2.findContours(blocks, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    out = []
-    for c in contours:
-        bx, by, bw, bh = cv2.boundingRect(c)
-        out.append((max(bx * b - margin, 0), max(by * b - margin, 0), min((bx + bw) * b + margin, w),
-                    min((by + bh) * b + margin, h)))
-    return out
+    _, stats = _components(blocks)
+    return [(max(x * b - margin, 0), max(y * b - margin, 0), min((x + bw) * b + margin, w),
+             min((y + bh) * b + margin, h)) for x, y, bw, bh, _ in stats[1:]]
 
 
-def _roi_blobs(grey: np.ndarray, threshold: float, roi: tuple, background: float, config: BlobConfig,
-               seen: set) -> list:
-    """Rows ``(u, v, area, peak)`` of the blobs of one region of interest ``(x0, y0, x1, y1)``.
-
-    A large region holding more thresholded pixels than ``max_area_px`` is first cleared of the
-    blobs that are certainly too large (a lamp, a near camera's ring: outer contours are much
-    cheaper than the connected components' statistics of a large region); whatever is left is
-    measured in small regions around each remaining blob, the cleared pixels still counting as
-    occupied (neither background nor part of a blob's grown region).
-    """
+def _split_oversized(grey: np.ndarray, threshold: float, roi: tuple, config: BlobConfig) -> list:
+    """``[roi]``, or for a large region holding a blob that is certainly larger than
+    ``max_area_px`` (a lamp, a near camera's ring) the small regions around its other
+    components: outer contours are much cheaper than labelling a large region. In those small
+    regions the large blob's pixels are a piece touching their edge, never measured but still
+    occupied (neither background nor part of a blob's region)."""
     x0, y0, x1, y1 = roi
+    if (x1 - x0) * (y1 - y0) <= _BIG_ROI_PX:
+        return [roi]
     m = _threshold_mask(grey[y0:y1, x0:x1], threshold)
-    if not (m.size > _BIG_ROI_PX and cv2.countNonZero(m) > config.max_area_px):
-        return _measure_blobs(grey, m, None, x0, y0, background, config, seen)
+    if cv2.countNonZero(m) <= config.max_area_px:
+        return [roi]
     contours, hierarchy = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     parent = hierarchy[0, :, 3]
     outer = np.flatnonzero(parent < 0)
@@ -361,90 +372,183 @@ def _roi_blobs(grey: np.ndarray, threshold: float, roi: tuple, background: float
     for j, i in enumerate(outer):
         holes = np.flatnonzero(parent == i)
         net[j] -= sum(cv2.contourArea(contours[k]) for k in holes) + len(holes)
-    too_big = net > config.max_area_px
-    if not too_big.any():
-        return _measure_blobs(grey, m, None, x0, y0, background, config, seen)
-    components = m.copy()
-    cv2.drawContours(components, [contours[i] for i in outer[too_big]], -1, 0, thickness=cv2.FILLED)
+    if not np.any(net > config.max_area_px):
+        return [roi]
     margin = config.grow_px + 3
     out = []
-    for i in outer[~too_big]:
+    for i in outer[net <= config.max_area_px]:
         bx, by, bw, bh = cv2.boundingRect(contours[i])
-        a0, b0 = max(bx - margin, 0), max(by - margin, 0)
-        a1, b1 = min(bx + bw + margin, x1 - x0), min(by + bh + margin, y1 - y0)
-        out += _measure_blobs(grey, components[b0:b1, a0:a1], m[b0:b1, a0:a1], x0 + a0, y0 + b0, background,
-                              config, seen)
+        out.append((x0 + max(bx - margin, 0), y0 + max(by - margin, 0), x0 + min(bx + bw + margin, x1 - x0),
+                    y0 + min(by + bh + margin, y1 - y0)))
     return out
 
 
-def _measure_blobs(grey: np.ndarray, components: np.ndarray, occupied: np.ndarray | None, x0: int, y0: int,
-                   background: float, config: BlobConfig, seen: set) -> list:
-    """Rows ``(u, v, area, peak)`` of the blobs (8-connected components of ``components``) of one
-    crop whose top-left pixel is ``(x0, y0)`` in the image; ``occupied`` marks every thresholded
-    pixel of the crop when some were cleared from ``components`` (None: the same).
+def _label_regions(grey: np.ndarray, threshold: float, rois: list, config: BlobConfig):
+    """Step 4 (module docstring): the regions of interest copied one below the other into a
+    mosaic, ``grow_px + 2`` empty rows apart (so that no dilation reaches the next region),
+    thresholded and labelled at once.
 
-    The crop holds its blobs whole, at least ``grow_px + 3`` px from its edges (except where an
-    edge is the image's). A component touching another edge is part of a neighbouring region's
-    blob and is measured there; a neighbour's blob lying whole in the crop is measured once
-    (``seen`` holds the image bounding box and area of every blob measured so far).
+    Returns the mosaic, its labels, the first mosaic row of each region, the blobs kept,
+    ``[label, a0, b0, a1, b1, dx, dy, area, roi, crowded]`` (the blob's bounding box grown by
+    ``grow_px + 2`` and clipped to its region, ``[a0, a1) x [b0, b1)`` in mosaic pixels, ``(dx,
+    dy)`` from mosaic to image pixels, its region of interest's index, and whether that region
+    holds other components too), and whether a blob's grown region would reach past the image's
+    edge.
+
+    Each region holds its blobs whole, at least ``grow_px + 3`` px from its edges (except where
+    an edge is the image's), so a component touching another edge of its region is a piece of
+    a blob that lies whole in an overlapping region, and a blob lying whole in two regions is
+    measured once.
     """
     h_img, w_img = grey.shape
-    hc, wc = components.shape
-    x1, y1 = x0 + wc, y0 + hc
-    n, labels, stats = _components(components)
-    crowded = n > 2 or occupied is not None
-    if occupied is None:
-        occupied = components
-    grow_kernel, bg_kernel = _disk_kernel(config.grow_px), _disk_kernel(config.grow_px + 1)
-    pad = config.grow_px + 2
-    out = []
-    for i, (left, top, cw, ch, area) in enumerate(stats.tolist()):
-        if i == 0 or not config.min_area_px <= area <= config.max_area_px:
+    gap = config.grow_px + 2
+    tops, o = [], 0
+    for x0, y0, x1, y1 in rois:
+        tops.append(o)
+        o += y1 - y0 + gap
+    mosaic = np.zeros((o - gap, max(r[2] - r[0] for r in rois)), grey.dtype)
+    for (x0, y0, x1, y1), o in zip(rois, tops):
+        mosaic[o:o + y1 - y0, :x1 - x0] = grey[y0:y1, x0:x1]
+    mask = _threshold_mask(mosaic, threshold)
+    if grey.dtype == np.float32 or threshold < 0:  # zero can be above the threshold
+        inside = np.zeros(mosaic.shape, np.uint8)
+        for (x0, y0, x1, y1), o in zip(rois, tops):
+            inside[o:o + y1 - y0, :x1 - x0] = 1
+        mask &= inside
+    labels, stats = _components(mask)
+    lo, hi, pad, drop_border = config.min_area_px, config.max_area_px, config.grow_px + 2, config.drop_border_blobs
+    blobs, seen, per_roi, clipped = [], set(), [0] * len(rois), False
+    for i in range(1, len(stats)):
+        left, top, cw, ch, area = stats[i]
+        r = bisect.bisect_right(tops, top) - 1
+        per_roi[r] += 1
+        if not lo <= area <= hi:
             continue
-        gx, gy = left + x0, top + y0
-        if (left == 0 and x0 > 0) or (top == 0 and y0 > 0) or (gx + cw == x1 and x1 < w_img) \
+        x0, y0, x1, y1 = rois[r]
+        o = tops[r]
+        gx, gy = left + x0, top - o + y0
+        if (left == 0 and x0 > 0) or (gy == y0 and y0 > 0) or (gx + cw == x1 and x1 < w_img) \
                 or (gy + ch == y1 and y1 < h_img):
-            continue  # a piece of a neighbouring region's blob
-        if config.drop_border_blobs and (gx == 0 or gy == 0 or gx + cw == w_img or gy + ch == h_img):
+            continue  # a piece of a blob that lies whole in another region
+        if drop_border and (gx == 0 or gy == 0 or gx + cw == w_img or gy + ch == h_img):
             continue
         key = (gx, gy, cw, ch, area)
-        if key in seen:
+        if key in seen:  # whole in two overlapping regions (one nested in another's bounding box)
             continue
         seen.add(key)
-        a0, b0 = max(left - pad, 0), max(top - pad, 0)
-        a1, b1 = min(left + cw + pad, wc), min(top + ch + pad, hc)
-        crop = grey[y0 + b0:y0 + b1, x0 + a0:x0 + a1]
+        blobs.append([i, max(left - pad, 0), max(top - pad, o), min(left + cw + pad, x1 - x0),
+                      min(top + ch + pad, o + y1 - y0), x0, y0 - o, area, r])
+        clipped = clipped or min(gx, gy, w_img - gx - cw, h_img - gy - ch) < config.grow_px
+    for b in blobs:
+        b.append(per_roi[b[8]] > 1)
+    return mosaic, labels, tops, blobs, clipped
+
+
+@functools.lru_cache(maxsize=64)
+def _powers(n: int) -> np.ndarray:
+    """``(n, 3)`` float64: ``1, k, k^2`` for ``k = 0 .. n - 1``."""
+    k = np.arange(n, dtype=np.float64)
+    return np.stack([np.ones(n), k, k * k], axis=1)
+
+
+def _measure_blobs(mosaic: np.ndarray, labels: np.ndarray, blobs: list, background: float, config: BlobConfig,
+                   regions: list, clipped: bool) -> list:
+    """Step 5 (module docstring): rows ``(u, v, area, peak)`` of the ``blobs`` of
+    :func:`_label_regions` that pass the peak and circularity filters, in no order.
+
+    In the blob's box, the region is its mask grown by a disk of ``grow_px``, less the pixels
+    of other components; the background pixels are those farther than ``grow_px`` from the
+    blob and farther than ``grow_px + 1`` from every other component. The moments of ``grey -
+    background`` over the region are those of ``grey`` less ``background`` times those of the
+    region's indicator. ``regions`` gives each region of interest's first row, height and width
+    in the mosaic; ``clipped``, whether a region must be cut at the image's edge.
+
+    Every blob is measured in a band of rows that holds no other blob: a blob alone in its
+    region of interest (the common case) in that region's rows, one that shares it in a copy of
+    its box's rows appended to the mosaic. So one dilation gives every region, two integral
+    images every box's background, and two matrix products the sums over each band of ``grey``
+    and ``1`` over the region times ``1, x, x^2`` (along a row) and ``1, y, y^2`` (over the
+    band's rows).
+    """
+    grow = config.grow_px
+    gap = grow + 2
+    hm, wm = mosaic.shape
+    n = len(blobs)
+    extra = sum(b[4] - b[2] + gap for b in blobs if b[9])
+    if extra:  # the crowded blobs' box rows, appended
+        grey = np.zeros((hm + extra, wm), mosaic.dtype)
+        lab = np.zeros((hm + extra, wm), labels.dtype)
+        grey[:hm], lab[:hm] = mosaic, labels
+    else:
+        grey, lab = mosaic, labels
+    none = np.iinfo(labels.dtype).max  # no label is this large (labels are fewer than the pixels)
+    own_label = np.full(grey.shape[0], none, labels.dtype)  # the one blob measured in each row
+    bands, o = [], hm + gap
+    for i, a0, b0, a1, b1, dx, dy, area, r, crowded in blobs:
         if crowded:
-            sub_labels = labels[b0:b1, a0:a1]
-            comp = (sub_labels == i).view(np.uint8)
+            grey[o:o + b1 - b0] = mosaic[b0:b1]
+            lab[o:o + b1 - b0] = labels[b0:b1]
+            own_label[o:o + b1 - b0] = i
+            bands.append((o, o + b1 - b0, o - b0))
+            o += b1 - b0 + gap
         else:
-            comp = components[b0:b1, a0:a1]
-        peak = cv2.minMaxLoc(crop, mask=comp)[1]
-        if peak < config.min_peak:
+            top, h, _ = regions[r]
+            own_label[top:top + h] = i
+            bands.append((top, top + h, 0))
+    own = lab == own_label[:, None]
+    own8 = own.view(np.uint8)
+    region = cv2.dilate(own8, _disk_kernel(grow)) if grow else own8.copy()
+    if clipped:  # the region ends at the image's edge: the mosaic's padding is no pixel
+        inside = np.zeros(grey.shape, np.uint8)
+        for top, h, w in regions:
+            inside[top:top + h, :w] = 1
+        for (_, _, b0, _, b1, _, _, _, _, crowded), (s, e, _) in zip(blobs, bands):
+            if crowded:
+                inside[s:e] = inside[b0:b1]
+        region &= inside
+    if extra:  # other components share a band only where a blob is crowded
+        other = ((lab != 0) > own).view(np.uint8)
+        far = cv2.dilate(other, _disk_kernel(grow + 1)) | region
+        region = np.greater(region, other, out=own).view(np.uint8)  # less the others' pixels (own is not needed again)
+    else:
+        far = region.copy()
+    # background sums over each box (integral images of the far pixels and of their grey)
+    np.equal(far, 0, out=far.view(bool))
+    n_far_sum = cv2.integral(far)
+    g_far_sum = cv2.integral(grey * far, sdepth=cv2.CV_64F)
+    # sums over each band of grey and 1 over the region, times 1, x, x^2 and 1, y, y^2
+    planes = np.empty((2,) + grey.shape)
+    np.multiply(grey, region, out=planes[0])
+    planes[1] = region
+    per_row = planes.reshape(2 * grey.shape[0], wm) @ _powers(wm)
+    weights = np.zeros((3 * n, grey.shape[0]))
+    ramp = _powers(max(e - s for s, e, _ in bands)).T
+    for j, (s, e, _) in enumerate(bands):
+        weights[j::n, s:e] = ramp[:, :e - s]
+    g, one = (weights @ per_row.reshape(2, grey.shape[0], 3)).tolist()  # [y power * n + blob][x power]
+    # a band's brightest pixel in the region is one of its blob's own
+    row_max = (np.where(region, grey, -np.inf) if grey.dtype == np.float32 else grey * region).max(axis=1).tolist()
+    lo_c, lo_p = config.min_circularity, config.min_peak
+    out = []
+    for j, ((i, a0, b0, a1, b1, dx, dy, area, _, _), (s, e, shift)) in enumerate(zip(blobs, bands)):
+        b0, b1 = b0 + shift, b1 + shift
+        peak = max(row_max[s:e])
+        if peak < lo_p:
             continue
-        region = cv2.dilate(comp, grow_kernel)
-        if crowded:  # other blobs' pixels stay out of this one's region and of its background
-            occ = occupied[b0:b1, a0:a1]
-            region[(occ > 0) & (sub_labels != i)] = 0
-            far = cv2.compare(cv2.dilate(occ, bg_kernel), 0, cv2.CMP_EQ)
-            n_far = cv2.countNonZero(far)
-            local_bg = cv2.mean(crop, mask=far)[0] if n_far else background
-        else:
-            n_far = crop.size - cv2.countNonZero(region)
-            local_bg = (cv2.sumElems(crop)[0] - cv2.mean(crop, mask=region)[0] * (crop.size - n_far)) / n_far \
-                if n_far else background
-        weights = crop.astype(np.float32)
-        weights -= np.float32(local_bg)
-        weights *= region
-        mo = cv2.moments(weights)
-        m00 = mo["m00"]
+        n_far = n_far_sum.item(b1, a1) - n_far_sum.item(b0, a1) - n_far_sum.item(b1, a0) + n_far_sum.item(b0, a0)
+        bg = (g_far_sum.item(b1, a1) - g_far_sum.item(b0, a1) - g_far_sum.item(b1, a0) + g_far_sum.item(b0, a0)) \
+            / n_far if n_far else background
+        m00 = g[j][0] - bg * one[j][0]
         if not m00 > 0:
             continue
+        xc, yc = (g[j][1] - bg * one[j][1]) / m00, (g[n + j][0] - bg * one[n + j][0]) / m00
+        va = (g[j][2] - bg * one[j][2]) / m00 - xc * xc
+        vb = (g[n + j][1] - bg * one[n + j][1]) / m00 - xc * yc
+        vc = (g[2 * n + j][0] - bg * one[2 * n + j][0]) / m00 - yc * yc
         # circularity: minor / major axis of the intensity-weighted second moments
-        va, vb, vc = mo["mu20"] / m00, mo["mu11"] / m00, mo["mu02"] / m00
         half_diff = math.sqrt(0.25 * (va - vc) ** 2 + vb * vb)
         mean = 0.5 * (va + vc) + 1.0 / 12.0  # each pixel a unit square
-        if math.sqrt(max(mean - half_diff, 0.0) / (mean + half_diff)) < config.min_circularity:
+        if math.sqrt(max(mean - half_diff, 0.0) / (mean + half_diff)) < lo_c:
             continue
-        out.append((mo["m10"] / m00 + x0 + a0, mo["m01"] / m00 + y0 + b0, float(area), float(peak)))
+        out.append((xc + dx, yc + s - shift + dy, float(area), float(peak)))
     return out

@@ -8,7 +8,12 @@ Pure functions over pixel arrays (no I/O). One camera at a time:
    line through them, whose division ratio is compatible with the wand's under perspective (below).
 3. *Tracking*: a dynamic programme over the frames picks at most one triple per frame so that
    chosen triples of frames up to ``max_gap_frames`` apart move and deform little, keep their
-   image ratio, and are well shaped; frames where no triple fits are skipped.
+   image ratio, and are well shaped; frames where no triple fits are skipped. A track shorter
+   than ``min_track_frames`` (the wand whole for a frame or two between occlusions or merges) is
+   kept only when the frames around it show its markers moving on as a partial wand: frames
+   where at least two of its markers (or, once their motion is known, one) lie where they are
+   predicted, enough to make up ``min_track_frames``, with each marker seen in two frames near
+   each other, and none that contradicts it (:mod:`detectors.partial_wands`).
 4. *Ordering* along each track: a two-label chain (the nearer-end rule of
    :func:`order_wand_triplet`, or its flip) whose neighbours must keep the A->C direction, so that
    frames whose ratio alone cannot tell the ends apart (the wand along the line of sight) inherit
@@ -98,8 +103,9 @@ class WandConfig:
     max_gap_frames : int
         Frames (>= 1) a track may bridge over missing, occluded or dropped frames. Default 5.
     min_track_frames : int
-        Frames (>= 1) a track needs to be kept; shorter tracks are skipped as "short track".
-        Default 3 (a lone frame has no neighbour to check it against).
+        Frames (>= 1) a track needs to be kept, the neighbouring frames that show part of its
+        wand where it is predicted counted too (module docstring, step 3); shorter tracks are
+        skipped as "short track". Default 3 (a lone frame has no neighbour to check it against).
     min_confidence : float
         Frames with confidence below this (in [0, 1)) are skipped. Default 0.5.
     max_candidates : int
@@ -483,8 +489,12 @@ def _track(hyps: list, frames: np.ndarray, config: WandConfig) -> list:
     return tracks[::-1]
 
 
-def _choice_margins(track: list, hyps: list, frames: np.ndarray, config: WandConfig) -> np.ndarray:
-    """(len(track),) cost increase of the best alternative (another triple, or none) at each frame."""
+def _choice_margins(track: list, hyps: list, frames: np.ndarray, config: WandConfig, supported: bool = False) \
+        -> np.ndarray:
+    """(len(track),) cost increase of the best alternative (another triple, or none) at each frame.
+    ``supported``: a lone frame's wand is vouched for by partial wands around it
+    (:func:`detectors.partial_wands.partial_support`), so leaving it out costs a track start, as
+    for a track's end."""
     out = np.empty(len(track))
     for m, (t, h) in enumerate(track):
         q = hyps[t]
@@ -509,7 +519,7 @@ def _choice_margins(track: list, hyps: list, frames: np.ndarray, config: WandCon
             none = _START if gap > config.max_gap_frames else \
                 min(_START, _transition(hyps[prev[0]], hyps[nxt[0]], gap, config, v_prev)[prev[1], nxt[1]])
         else:
-            none = _START if (prev is None and nxt is not None) else 0.0
+            none = _START if (prev is None and (nxt is not None or supported)) else 0.0
         alt = np.delete(local, h)
         out[m] = min(none, alt.min() if alt.size else np.inf) - local[h]
     return out
@@ -631,6 +641,8 @@ def identify_wands(frames, blobs, b_fraction: float | None = None, config: WandC
     ----------
     R. Hartley and A. Zisserman, *Multiple View Geometry*, 2nd ed., sec. 2.5 (the cross-ratio).
     """
+    from detectors.partial_wands import partial_support  # builds on this module
+
     config = WandConfig() if config is None else config
     if not isinstance(config, WandConfig):
         raise ValueError(f"config must be a WandConfig, got {type(config).__name__}")
@@ -652,20 +664,24 @@ def identify_wands(frames, blobs, b_fraction: float | None = None, config: WandC
     f_int = min(b_fraction, 1.0 - b_fraction)
     reasons = ["not tracked"] * n
     statics, static = _static_masks(arrays, config)
-    hyps = []
+    hyps, candidates = [], []
     for t, (b, st) in enumerate(zip(arrays, statics)):
         rows = _candidates(b, st, config.max_candidates)
+        candidates.append(b[rows, :2])
         h = _frame_hypotheses(b, rows, f_int, config)
         if h is None:
             reasons[t] = "no blobs" if b.shape[0] == 0 else \
                 "fewer than three candidates" if rows.size < 3 else "no collinear triple"
         hyps.append(h)
-    for track in _track(hyps, fr, config):
-        if len(track) < config.min_track_frames:
+    tracks = _track(hyps, fr, config)
+    chosen = {t: hyps[t].uv[h] for track in tracks if len(track) >= config.min_track_frames for t, h in track}
+    for track in tracks:
+        supported = len(track) < config.min_track_frames
+        if supported and not partial_support(track, hyps, fr, candidates, chosen, config):
             for t, _ in track:
                 reasons[t] = "short track"
             continue
-        c_margin = _choice_margins(track, hyps, fr, config)
+        c_margin = _choice_margins(track, hyps, fr, config, supported)
         labels, o_margin = _order_track(track, hyps, fr, config)
         for (t, h), mc, lab, mo in zip(track, c_margin, labels, o_margin):
             c_choice, c_order = 1.0 - math.exp(-max(mc, 0.0) / 2.0), 1.0 - math.exp(-mo / 2.0)

@@ -3,7 +3,7 @@
 Renders ``paper6`` (1024 x 768) and ``stress`` (640 x 480, every fault turned up, noisier sensor)
 into a temporary folder with :func:`pipeline.render_cmd.run_render`, decodes every frame file once
 (``cv2.imread(IMREAD_UNCHANGED)``, timed: the decode-only floor) and runs each detector on the
-decoded frame:
+decoded frame, OpenCV on one thread as in the detect stage's workers:
 
 - ``wandcal``: :func:`detectors.blobs.detect_blobs` with its defaults;
 - ``cv2.SimpleBlobDetector``: tuned for bright blobs on a dark background (thresholds 20 to 80 DN
@@ -21,8 +21,9 @@ The ground truth is the projection of each sphere's centre; the renderer's spher
 (0.01-0.04 px) is part of every method's RMS.
 
 A second table times the whole ``wandcal detect`` stage with 1 and 2 worker processes against
-the decode-only floor with as many processes (:func:`worker_table`): the speed-up from 1 to 2
-workers and the stage's cost over decoding.
+the decode-only floor with as many processes (:func:`worker_table`; the runs interleaved, the
+machine's load average noted): the speed-up from 1 to 2 workers and the stage's cost over
+decoding.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from __future__ import annotations
 import csv
 import functools
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -137,6 +139,7 @@ def _frame_files(folder: Path) -> list:
 
 
 def _bench_preset(preset: str, n_frames: int, seed: int, tmp: Path) -> tuple[list, dict]:
+    from pipeline.detect import one_opencv_thread
     from pipeline.render_cmd import run_render
 
     folder = tmp / preset
@@ -147,31 +150,35 @@ def _bench_preset(preset: str, n_frames: int, seed: int, tmp: Path) -> tuple[lis
     decode_s = []
     det_s = {name: [] for name in METHODS}
     dist = {name: [] for name in METHODS}
-    big = []
+    big, n_blobs = [], []
     shape = None
-    for cam, frame, path in files:
-        t0 = time.perf_counter()
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        decode_s.append(time.perf_counter() - t0)
-        shape = image.shape
-        truth = gt.get((cam, frame), np.empty((0, 2)))
-        r_uv, r_px = radii.get((cam, frame), (np.empty((0, 2)), np.empty(0)))
-        r = np.full(len(truth), np.nan)
-        for j, p in enumerate(truth):
-            d = np.linalg.norm(r_uv - p, axis=1) if len(r_uv) else np.empty(0)
-            if len(d) and d.min() < 1e-6:
-                r[j] = r_px[np.argmin(d)]
-        big.append(r >= 3.0)
-        for name, fn in METHODS.items():
+    with one_opencv_thread():  # as in the detect stage's workers (and its one-job run)
+        for cam, frame, path in files:
             t0 = time.perf_counter()
-            found = fn(image)
-            det_s[name].append(time.perf_counter() - t0)
-            dist[name].append(_match(found, truth))
+            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            decode_s.append(time.perf_counter() - t0)
+            shape = image.shape
+            truth = gt.get((cam, frame), np.empty((0, 2)))
+            r_uv, r_px = radii.get((cam, frame), (np.empty((0, 2)), np.empty(0)))
+            r = np.full(len(truth), np.nan)
+            for j, p in enumerate(truth):
+                d = np.linalg.norm(r_uv - p, axis=1) if len(r_uv) else np.empty(0)
+                if len(d) and d.min() < 1e-6:
+                    r[j] = r_px[np.argmin(d)]
+            big.append(r >= 3.0)
+            for name, fn in METHODS.items():
+                t0 = time.perf_counter()
+                found = fn(image)
+                det_s[name].append(time.perf_counter() - t0)
+                if fn is _wandcal_blobs:
+                    n_blobs.append(len(found))
+                dist[name].append(_match(found, truth))
     decode = np.array(decode_s)
     big = np.concatenate(big)
     rows = [[preset, f"{shape[1]}x{shape[0]}", "decode only (floor)", 1e3 * float(np.median(decode)), float("nan"),
              1e3 * float(np.median(decode)), float("nan"), float("nan"), float("nan"), float("nan")]]
-    summary = {"n_images": len(files), "n_markers": int(big.size), "n_markers_r3": int(big.sum())}
+    summary = {"n_images": len(files), "n_markers": int(big.size), "n_markers_r3": int(big.sum()),
+               "blobs_per_image": float(np.mean(n_blobs)) if n_blobs else 0.0}
     for name in METHODS:
         det = np.array(det_s[name])
         d = np.concatenate(dist[name])
@@ -196,9 +203,9 @@ def _decode_only(paths) -> int:
 def _decode_floor_s(files: list, jobs: int) -> float:
     """Seconds to decode all ``files`` in ``jobs`` processes, chunked and started as ``wandcal
     detect`` does (:func:`pipeline.detect.process_pool`)."""
-    from pipeline.detect import DetectConfig, process_pool
+    from pipeline.detect import DetectConfig, process_pool, task_frames
 
-    n = DetectConfig().chunk_frames
+    n = task_frames(len(files), jobs, DetectConfig())
     chunks = [files[i:i + n] for i in range(0, len(files), n)]
     t0 = time.perf_counter()
     if jobs == 1:
@@ -212,26 +219,34 @@ def _decode_floor_s(files: list, jobs: int) -> float:
 
 def worker_table(folder: Path, repeats: int = 3) -> dict:
     """``wandcal detect`` end to end (decode, blobs, wand, files written) with 1 and 2 worker
-    processes against the decode-only floor with as many processes; best of ``repeats``."""
-    from pipeline.detect import run_detect
+    processes against the decode-only floor with as many processes; best of ``repeats``, the
+    runs with 1 and 2 workers interleaved so that a change in the machine's load hits both."""
+    from pipeline.detect import DetectConfig, run_detect, task_frames
     from pipeline.io import read_rig_json
 
     wand = read_rig_json(folder / "ground_truth" / "rig.json")[1]
     files = [p for _, _, p in _frame_files(folder)]
-    rows, best = [], {}
     _decode_floor_s(files[:4], 2)  # untimed: starts the workers' server process once (process_pool)
-    for jobs in (1, 2):
-        floor = min(_decode_floor_s(files, jobs) for _ in range(repeats))
-        with tempfile.TemporaryDirectory(prefix="wandcal-bench-work-") as work:
-            total = min(run_detect(folder, work, wand=wand, jobs=jobs, progress=False)["elapsed_s"] for _ in range(repeats))
-        best[jobs] = total
-        rows.append([jobs, len(files) / floor, len(files) / total, total / floor])
+    load = [os.getloadavg()[0]]
+    floors, totals = {1: [], 2: []}, {1: [], 2: []}
+    for _ in range(repeats):
+        for jobs in (1, 2):
+            floors[jobs].append(_decode_floor_s(files, jobs))
+            with tempfile.TemporaryDirectory(prefix="wandcal-bench-work-") as work:
+                totals[jobs].append(run_detect(folder, work, wand=wand, jobs=jobs, progress=False)["elapsed_s"])
+    load.append(os.getloadavg()[0])
+    best = {jobs: min(t) for jobs, t in totals.items()}
+    rows = [[jobs, len(files) / min(floors[jobs]), len(files) / best[jobs], best[jobs] / min(floors[jobs])]
+            for jobs in (1, 2)]
     return {"title": f"wandcal detect throughput ({folder.name}: {len(files)} PNG images), best of {repeats}",
             "columns": ["workers", "decode-only images/s", "detect images/s", "detect / decode time"],
             "rows": rows,
-            "notes": [f"speed-up from 1 to 2 workers: {best[1] / best[2]:.2f}x (issue 5 asks >= 1.8x)",
-                      "detect = the whole stage: decode, blobs, static distractors, wand identification, "
-                      "blobs.csv/observations.csv written; issue 6 asks <= 1.3x the decode-only floor"]}
+            "notes": [(f"speed-up from 1 to 2 workers: {best[1] / best[2]:.2f}x (issue 5 asks >= 1.8x); "
+                       f"{task_frames(len(files), 2, DetectConfig())} frames a task with 2 workers"),
+                      (f"load average (1 min) {load[0]:.2f} before, {load[1]:.2f} after, on {os.cpu_count()} cores: "
+                       "other processes take their share of the cores from the workers"),
+                      ("detect = the whole stage: decode, blobs, static distractors, wand identification, "
+                       "blobs.csv/observations.csv written; issue 6 asks <= 1.3x the decode-only floor")]}
 
 
 def run_bench_detect(quick: bool = False, presets=None, seed: int = SEED) -> dict:
@@ -260,7 +275,8 @@ def run_bench_detect(quick: bool = False, presets=None, seed: int = SEED) -> dic
             r, s = _bench_preset(preset, int(n_frames), seed, Path(tmp))
             rows += r
             notes.append(f"{preset}: {s['n_images']} images, {n_frames} frames, seed {seed}; "
-                         f"{s['n_markers']} ground-truth markers, {s['n_markers_r3']} of radius >= 3 px")
+                         f"{s['n_markers']} ground-truth markers, {s['n_markers_r3']} of radius >= 3 px; "
+                         f"wandcal finds {s['blobs_per_image']:.1f} blobs an image")
             if k == 0:
                 extra.append(worker_table(Path(tmp) / preset, repeats=1 if quick else 3))
     notes += [(f"medians per frame; a marker is found when a blob lies within {MATCH_RADIUS_PX:g} px of it; RMS "
@@ -268,7 +284,7 @@ def run_bench_detect(quick: bool = False, presets=None, seed: int = SEED) -> dic
                "sphere-image bias)"),
               ("skimage uses wandcal's automatic threshold, so only labelling and centre differ; "
                "cv2.SimpleBlobDetector: thresholds 20-80 DN step 20, repeatability 2, area 3-5000 px"),
-              f"cv2 threads: {cv2.getNumThreads()}"]
+              "cv2 threads: 1 while timing, as in the detect stage's workers (pipeline.detect.one_opencv_thread)"]
     table = {"title": "Blob detection on rendered frames (decode = cv2.imread IMREAD_UNCHANGED of the PNG)",
              "columns": ["preset", "size", "method", "decode ms", "detect ms", "total ms", "detect/decode %",
                          "RMS px", "RMS r>=3 px", "recall"],

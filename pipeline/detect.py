@@ -20,6 +20,7 @@ in the report and left out; the others still run. An unreadable frame is skipped
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -43,7 +44,8 @@ from pipeline.io import write_observations_csv
 from pipeline.progress import Progress
 
 __all__ = ["DetectConfig", "run_detect", "session_fingerprint", "detect_camera", "detect_camera_chunk", "detect_video",
-           "worker_init", "process_pool", "format_detect_summary", "DETECT_REPORT"]
+           "worker_init", "one_opencv_thread", "process_pool", "task_frames", "format_detect_summary",
+           "DETECT_REPORT"]
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +53,10 @@ DETECT_REPORT = "detect_report.json"
 DETECT_FORMAT = "wandcal-detect/1"
 MAX_LISTED_BAD_FRAMES = 20
 """Unreadable frames named per camera in the report (all are counted)."""
+TASKS_PER_JOB = 16
+"""With several workers, image frames are cut into at least this many tasks per worker (:func:`task_frames`)."""
+MIN_TASK_FRAMES = 8
+"""...of at least this many frames each (a task's own cost is about a millisecond)."""
 
 
 @dataclass(frozen=True)
@@ -64,7 +70,8 @@ class DetectConfig:
     wand : WandConfig
         Wand identification settings, static distractors included (:class:`detectors.wand.WandConfig`).
     chunk_frames : int
-        Frames per worker task, default 64.
+        Frames per worker task at most, default 64; with several workers the tasks are smaller
+        (:func:`task_frames`).
     """
 
     blobs: BlobConfig = field(default_factory=BlobConfig)
@@ -157,6 +164,22 @@ def worker_init() -> None:
     cv2.setNumThreads(1)
 
 
+@contextlib.contextmanager
+def one_opencv_thread():
+    """OpenCV on one thread within the block, as in a worker process (:func:`worker_init`), and
+    as many as before afterwards: ``jobs == 1`` is one worker, in this process. (OpenCV's own
+    threads cost more than they give on frame-sized calls of a busy machine: on a 1024 x 768
+    frame, its row maxima took 84 instead of 45 us with two threads.)"""
+    import cv2
+
+    n = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(n)
+
+
 def process_pool(jobs: int) -> cf.ProcessPoolExecutor:
     """``jobs`` worker processes for frame decoding and detection.
 
@@ -176,14 +199,29 @@ def process_pool(jobs: int) -> cf.ProcessPoolExecutor:
     return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=worker_init)
 
 
-def _tasks(cameras, config: DetectConfig) -> list:
+def task_frames(n_frames: int, jobs: int, config: DetectConfig) -> int:
+    """Frames per task for ``n_frames`` image frames in all and ``jobs`` workers.
+
+    ``config.chunk_frames``; with several workers fewer, so that each worker gets at least
+    :data:`TASKS_PER_JOB` tasks (but no fewer than :data:`MIN_TASK_FRAMES` frames a task): the
+    workers then run out of work within a short task of each other, where otherwise one may
+    wait up to a whole task for the other at the end (64 frames of 1024 x 768: 0.3 s of CPU, in
+    a two-worker run of about 2 s) whenever the tasks do not split evenly.
+    """
+    if jobs <= 1:
+        return config.chunk_frames
+    return min(config.chunk_frames, max(MIN_TASK_FRAMES, -(-n_frames // (jobs * TASKS_PER_JOB))))
+
+
+def _tasks(cameras, config: DetectConfig, jobs: int = 1) -> list:
+    size = task_frames(sum(c.frames.size for c in cameras if c.kind == "images"), jobs, config)
     tasks = []
     for cam in cameras:
         if cam.kind == "video":
             tasks.append((detect_video, (cam.name, cam.path, config.blobs), None))
             continue
-        for i in range(0, cam.frames.size, config.chunk_frames):
-            sl = slice(i, i + config.chunk_frames)
+        for i in range(0, cam.frames.size, size):
+            sl = slice(i, i + size)
             tasks.append((detect_camera_chunk, (cam.name, cam.frames[sl].tolist(), cam.files[sl], config.blobs),
                           len(cam.frames[sl])))
     return tasks
@@ -196,10 +234,11 @@ def _run_tasks(tasks, jobs: int, bar: Progress, scheduler: str | None = None) ->
 
     results = []
     if scheduler is None and (jobs == 1 or len(tasks) == 1):
-        for fn, args, n in tasks:
-            r = fn(*args)
-            results.append(r)
-            bar.step(n if n is not None else r.frames.size + len(r.bad))
+        with one_opencv_thread():
+            for fn, args, n in tasks:
+                r = fn(*args)
+                results.append(r)
+                bar.step(n if n is not None else r.frames.size + len(r.bad))
         return results
     with detection_executor(jobs, scheduler) as pool:
         futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
@@ -373,7 +412,7 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
         raise ValueError(f"{work}: work folder is not writable")
     n_total = sum(c.frames.size for c in session.cameras if c.kind == "images")
     bar = Progress(n_total or len(session.cameras), progress, "detect")
-    results = _run_tasks(_tasks(session.cameras, config), int(jobs), bar, scheduler)
+    results = _run_tasks(_tasks(session.cameras, config, int(jobs)), int(jobs), bar, scheduler)
     t_detect = time.perf_counter() - t0
 
     problems = dict(session.problems)

@@ -289,6 +289,19 @@ def test_close_blobs_are_separated_and_unbiased():
     np.testing.assert_allclose(b[:, :2], [[30.2, 30.0], [39.2, 30.4]], atol=0.03)
 
 
+def test_a_speck_beside_a_blob_leaves_its_centre_alone():
+    """A 2-pixel speck (below ``min_area_px``) 6 px beyond the noisy blob's box, in the same
+    region of interest: not a blob, and the blob's centre is the same to 1e-9 px as without it
+    (the background is taken the same way whether or not another component shares the region;
+    it used to lose its inner ring then, which moved this centre by 0.00015 px)."""
+    alone = _frame([(30.2, 30.4, 3.0, 200.0)], rng=np.random.default_rng(12))
+    speck = alone.copy()
+    speck[30, 45:47] = 200
+    a, b = detect_blobs(alone), detect_blobs(speck)
+    assert a.shape == b.shape == (1, 4)
+    np.testing.assert_allclose(b, a, atol=1e-9)
+
+
 def test_small_blob_beside_an_oversized_one():
     """A blob next to a region larger than ``max_area_px`` (a lamp) is still measured, the lamp is
     dropped, and the lamp's pixels do not leak into the blob's centre (within 0.01 px)."""

@@ -235,6 +235,62 @@ def test_bad_input_is_named():
         WandConfig(collinearity_px=float("nan"))
 
 
+def _blinking(seed, n=420, period=14, spurious=2):
+    """A waved wand whose markers take turns behind an occluder: of every ``period`` frames, C is
+    hidden for the first half less one, the wand is whole for one frame, B is hidden for the
+    rest but the last, whole again: lone whole frames 7 apart (more than max_gap_frames), each
+    between runs of two-marker frames. Plus 0-``spurious`` random blobs per frame."""
+    rng = np.random.default_rng(seed)
+    uv, _ = project_points(_waving(rng, n), INTR, Pose.identity())
+    uv = uv + rng.normal(0.0, 0.3, uv.shape)
+    half = period // 2
+    phase = np.arange(n) % period
+    hidden = np.where(phase < half - 1, 2, np.where((phase >= half) & (phase < period - 1), 1, -1))
+    blobs = []
+    for t in range(n):
+        pts = [uv[t, m] for m in range(3) if m != hidden[t]]
+        others = rng.uniform([0, 0], [WIDTH, HEIGHT], (rng.integers(0, spurious + 1), 2))
+        blobs.append(rng.permutation(np.concatenate([np.reshape(pts, (-1, 2)), others])))
+    return np.arange(n), blobs, uv, hidden < 0
+
+
+def test_lone_whole_frames_between_occlusions_are_kept():
+    """Short tracks vouched for by the partial wands around them (module docstring, step 3): of
+    the 60 lone whole frames of :func:`_blinking` (every one a "short track" before), at least
+    80 % are found, and no wrong wand. Measured, seeds 0-3: 57, 57, 57, 51 (the rest
+    "ambiguous", "ambiguous order", or a neighbour too far off its prediction); over seeds 0-7
+    with 0-1 / 0-2 / 0-3 spurious blobs a frame 96 / 93 / 87 % and no wrong wand but four of a
+    long track of spurious triples that the tracking made before too."""
+    for seed in range(4):
+        frames, blobs, truth_uv, visible = _blinking(seed)
+        track = identify_wands(frames, blobs, F)
+        recall, wrong, n_found = _score(track, truth_uv, visible)
+        assert recall >= 0.8, f"seed {seed}: recall {recall:.4f} of {visible.sum()} ({track.skipped_counts()})"
+        assert wrong == 0.0, f"seed {seed}: {wrong * n_found:.0f} wrong of {n_found}"
+
+
+def test_a_lone_chance_triple_on_a_partial_wand_is_not_a_wand():
+    """C hidden throughout; every 12th frame a spurious blob lies on the line through A and B
+    where a C would give the image ratio 0.30 instead of 0.35 (inside the ratio window, about
+    17 px from the true C): each such frame is a lone track, the partial wands around vouch for
+    A and B, but no other frame shows a marker where that C would be, so no wand is identified
+    (a guess would be wrong in every one)."""
+    rng = np.random.default_rng(8)
+    n = 300
+    uv, _ = project_points(_waving(rng, n), INTR, Pose.identity())
+    uv = uv + rng.normal(0.0, 0.1, uv.shape)
+    lure = set(range(6, n - 6, 12))
+    blobs = []
+    for t in range(n):
+        pts = [uv[t, 0], uv[t, 1]]
+        if t in lure:
+            pts.append(uv[t, 0] + (uv[t, 1] - uv[t, 0]) / 0.30)
+        blobs.append(rng.permutation(np.concatenate([np.reshape(pts, (-1, 2)),
+                                                     rng.uniform([0, 0], [WIDTH, HEIGHT], (2, 2))])))
+    track = identify_wands(np.arange(n), blobs, F)
+    assert track.n_wand == 0, f"{track.n_wand} wands identified on a wand whose C is hidden: {track.skipped_counts()}"
+
+
 def _plan_blobs(cp, rng):
     """A render plan's camera as blob sets: observed markers, static distractors and rings, that
     frame's spurious blobs (centres + 0.05 px noise); dropped frames are missing."""
@@ -249,9 +305,11 @@ def _plan_blobs(cp, rng):
 @pytest.mark.parametrize("preset", ["ci_small", "stress"])
 def test_render_plans(preset):
     """The renderer's ground truth with its distractors and spurious blobs mixed in (300 frames,
-    seed 1, b_fraction estimated). Measured: ci-small recall 1.000 in all four cameras; stress
-    0.961, 1.000, 0.994, 0.991 (the lost frames are in visible runs of one or two frames between
-    gaps longer than max_gap_frames: "short track"); no wrong wand in either."""
+    seed 1, b_fraction estimated). Measured: recall 1.000 in all four cameras of both presets, no
+    wrong wand. (Before short tracks could be vouched for by the partial wands around them,
+    stress had 0.961, 1.000, 0.994, 0.991: the wand whole for one or two frames between
+    occlusions and merges. Seeds 0-6: every stress camera >= 0.98, 22 of 28 at 1.000; what is
+    left are lone frames whose neighbours show a single marker.)"""
     from sample_renders import presets
     from sample_renders.render import plan_session
 
@@ -262,7 +320,7 @@ def test_render_plans(preset):
         track = identify_wands(frames, blobs)
         assert abs(track.b_fraction - f) < 0.01, f"{cp.camera.name}: b_fraction {track.b_fraction:.4f}, true {f:.4f}"
         recall, wrong, n_found = _score(track, cp.uv[frames], cp.observed[frames].all(axis=1))
-        assert recall >= (0.99 if preset == "ci_small" else 0.95), f"{cp.camera.name}: recall {recall:.4f}"
+        assert recall >= 0.99, f"{cp.camera.name}: recall {recall:.4f}"
         assert wrong == 0.0, f"{cp.camera.name}: {wrong * n_found:.0f} wrong of {n_found}"
 
 

@@ -17,7 +17,7 @@ from calib.camera import Pose, Wand
 from calib.evaluate import compare_rigs
 from calib.projection import project_points
 from pipeline.cli import main
-from pipeline.detect import run_detect
+from pipeline.detect import MIN_TASK_FRAMES, TASKS_PER_JOB, DetectConfig, run_detect, task_frames
 from pipeline.io import read_cameras_json, read_observations_csv, read_rig_json
 from pipeline.render_cmd import run_render
 
@@ -98,6 +98,18 @@ def test_two_workers_write_the_same_files(rendered, tmp_path):
     assert r2["jobs"] == 2
     for name in ("blobs.csv", "observations.csv", "cameras.json"):
         assert (tmp_path / "w1" / name).read_bytes() == (tmp_path / "w2" / name).read_bytes(), name
+
+
+def test_task_frames_give_each_worker_many_short_tasks():
+    """One worker: ``chunk_frames`` frames a task. Several: small enough for 16 tasks a worker
+    (so that the workers finish within a short task of each other), never under 8 frames, never
+    over ``chunk_frames``."""
+    config = DetectConfig()
+    assert task_frames(720, 1, config) == config.chunk_frames == 64
+    assert task_frames(720, 2, config) == 23 and -(-720 // 23) >= 2 * TASKS_PER_JOB
+    assert task_frames(40, 2, config) == MIN_TASK_FRAMES
+    assert task_frames(100_000, 4, config) == 64
+    assert task_frames(720, 2, DetectConfig(chunk_frames=5)) == 5
 
 
 def test_blobs_csv_holds_the_distractors_and_the_wand_ratio_is_estimated(rendered, tmp_path):
