@@ -131,16 +131,24 @@ class PaperCalibration:
     graph: ViewGraphSummary
 
 
-def _left_out_reasons(obs: WandObservations, G, comp: set, reference: str, min_shared: int) -> list:
-    """``(camera, reason)`` for every camera outside the calibrated component, natural order."""
+def _left_out_reasons(obs: WandObservations, G, comp: set, reference: str, min_shared: int,
+                      failed: dict | None = None) -> list:
+    """``(camera, reason)`` for every camera outside the calibrated component, natural order.
+
+    ``failed`` maps camera pairs whose calibration failed (and that ``G`` no longer has) to why."""
     import networkx as nx
 
     M = shared_counts(obs)
+    failed = failed or {}
     out = []
     for n in sorted(set(obs.camera_names) - comp, key=natural_key):
         k = obs.index(n)
         best = max((int(M[k, j]) for j in range(obs.n_cams) if j != k), default=0)
-        if M[k, k] == 0:
+        mine = [f"{a}-{b}: {why}" for (a, b), why in failed.items() if n in (a, b)]
+        if mine:
+            why = ("its pairs with the calibrated cameras could not be calibrated (" + "; ".join(mine) +
+                   "): record more wand samples it shares with them")
+        elif M[k, k] == 0:
             why = "sees all three markers A, B, C in no frame"
         elif best < min_shared:
             why = (f"shares at most {best} wand samples with any other camera (need {min_shared}): "
@@ -192,40 +200,61 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
     if G.number_of_edges() == 0:
         raise CalibrationError(f"no pair of cameras shares {config.min_shared} or more wand samples: "
                                "wave the wand where the cameras' views overlap")
-    comp = choose_component(G, reference)
-    if len(comp) < 2:
-        raise CalibrationError(f"reference camera {reference} shares fewer than {config.min_shared} wand samples "
-                               "with every other camera: choose another --reference or record more overlap")
-    if reference is None:
-        reference = min(comp, key=natural_key)
-    nodes = sorted(comp, key=natural_key)
-    left_out = _left_out_reasons(obs, G, comp, reference, config.min_shared)
-    for n, why in left_out:
-        log.warning("camera %s left out: %s", n, why)
-    paths = shortest_paths(G, reference, nodes)
-    needed = {tuple(sorted(p[k:k + 2], key=natural_key)) for p in paths.values() for k in range(len(p) - 1)}
-    needed |= well_supported_edges(G, nodes, config.support_fraction, config.max_pairs_per_camera)
     rng = np.random.default_rng(config.seed)
     seen = obs.seen()
     start_only = config.max_pair_samples is not None
     score_samples = max(config.min_shared, config.max_pair_samples // START_SCORE_FRACTION) if start_only else None
-    pairs, edge_poses, pair_focals = [], {}, {}
-    for a, b in sorted(needed, key=lambda e: (natural_key(e[0]), natural_key(e[1]))):
-        ia, ib = obs.index(a), obs.index(b)
-        idx = np.flatnonzero(seen[ia] & seen[ib])
-        n_shared = int(idx.size)
-        if config.max_pair_samples is not None and n_shared > config.max_pair_samples:
-            idx = np.sort(rng.choice(idx, config.max_pair_samples, replace=False))
-        r = calibrate_pair(obs.uv[ia, idx], obs.uv[ib, idx], spec_of[a], spec_of[b], wand,
-                           rho1=config.rho1, rho2=config.rho2, robust=config.robust,
-                           fov_range_deg=tuple(config.fov_range_deg), rng=rng, score_samples=score_samples,
-                           n_refine=1 if start_only else 2, refine_tol=START_REFINE_TOL if start_only else 1e-14)
-        log.info("pair %s-%s: %d of %d samples, f %.1f / %.1f px (%s), cost %.3g", a, b, idx.size, n_shared,
-                 r.f_i, r.f_j, r.focal_source, r.cost)
-        pairs.append(PairCalibration(a, b, n_shared, len(r.inlier_samples), r.f_i, r.f_j, r.j_from_i,
-                                     r.focal_source, r.cost, r.hartley.axis_gap_px))
-        edge_poses[(a, b)] = r.j_from_i
-        pair_focals[(a, b)] = (r.f_i, r.f_j)
+    pairs, edge_poses, pair_focals, failed = [], {}, {}, {}
+    given_reference = reference
+    while True:  # a pair that cannot be calibrated leaves the graph; its cameras go another way or are left out
+        H = G.copy()
+        H.remove_edges_from(failed)
+        comp = choose_component(H, given_reference)
+        if len(comp) < 2:
+            why = "; ".join(failed.values())
+            raise CalibrationError(f"reference camera {given_reference} shares fewer than {config.min_shared} wand "
+                                   "samples with every other camera: choose another --reference or record more "
+                                   "overlap" if not failed else f"no camera pair could be calibrated: {why}")
+        reference = min(comp, key=natural_key) if given_reference is None else given_reference
+        nodes = sorted(comp, key=natural_key)
+        paths = shortest_paths(H, reference, nodes)
+        needed = {tuple(sorted(p[k:k + 2], key=natural_key)) for p in paths.values() for k in range(len(p) - 1)}
+        needed |= well_supported_edges(H, nodes, config.support_fraction, config.max_pairs_per_camera)
+        todo = sorted((e for e in needed if e not in edge_poses),
+                      key=lambda e: (natural_key(e[0]), natural_key(e[1])))
+        new_failure = False
+        for a, b in todo:
+            ia, ib = obs.index(a), obs.index(b)
+            idx = np.flatnonzero(seen[ia] & seen[ib])
+            n_shared = int(idx.size)
+            if config.max_pair_samples is not None and n_shared > config.max_pair_samples:
+                idx = np.sort(rng.choice(idx, config.max_pair_samples, replace=False))
+            try:
+                r = calibrate_pair(obs.uv[ia, idx], obs.uv[ib, idx], spec_of[a], spec_of[b], wand,
+                                   rho1=config.rho1, rho2=config.rho2, robust=config.robust,
+                                   fov_range_deg=tuple(config.fov_range_deg), rng=rng, score_samples=score_samples,
+                                   n_refine=1 if start_only else 2,
+                                   refine_tol=START_REFINE_TOL if start_only else 1e-14)
+            except CalibrationError as e:
+                failed[(a, b)] = str(e)
+                new_failure = True
+                log.warning("pair %s-%s (%d shared samples) dropped from the view graph: %s", a, b, n_shared, e)
+                continue
+            log.info("pair %s-%s: %d of %d samples, f %.1f / %.1f px (%s), cost %.3g", a, b, idx.size, n_shared,
+                     r.f_i, r.f_j, r.focal_source, r.cost)
+            pairs.append(PairCalibration(a, b, n_shared, len(r.inlier_samples), r.f_i, r.f_j, r.j_from_i,
+                                         r.focal_source, r.cost, r.hartley.axis_gap_px))
+            edge_poses[(a, b)] = r.j_from_i
+            pair_focals[(a, b)] = (r.f_i, r.f_j)
+        if not new_failure:
+            break
+    left_out = _left_out_reasons(obs, H, comp, reference, config.min_shared, failed)
+    for n, why in left_out:
+        log.warning("camera %s left out: %s", n, why)
+    pairs = [p for p in pairs if (p.cam_i, p.cam_j) in needed]
+    edge_poses = {e: v for e, v in edge_poses.items() if e in needed}
+    pair_focals = {e: v for e, v in pair_focals.items() if e in needed}
+    G = H
     poses = chain_poses(paths, edge_poses)
     focals = average_focals(pair_focals, G, nodes, config.support_fraction)
     cams = tuple(Camera(n, spec_of[n].width, spec_of[n].height,

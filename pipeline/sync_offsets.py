@@ -57,6 +57,13 @@ _LIFTED = np.array([4 * p + q for p in range(4) for q in range(4) if p == 3 or q
 """Entries of the (4, 4) lifted matrix (row-major) that a plain fundamental matrix does not have."""
 PEAK_HALF_WIDTH = 2
 """Offsets either side of the coarse best that are rescored: the true offset is among them."""
+NONZERO_MIN_INLIER_FRACTION = 0.75
+"""Share of the paired markers a non-zero offset must explain to be applied. True offsets measure
+0.78-1.0; on studio12's strongly distorted lenses (exact, synchronised ground truth) the pair
+cam7-cam5 scored offset +1 at 0.65 and 0 at 0.49, and +1 was applied before this rule."""
+ZERO_MARGIN = 1.2
+"""A non-zero offset must score this many times offset 0's score to be applied (when 0 is in the
+search range): equal frame numbers are the default (DESIGN.md)."""
 TIE_TOLERANCE = 0.01
 """Offsets of the peak scoring within this fraction of the best count as tied, and the one
 nearest 0 is taken: equal frame numbers stay simultaneous (DESIGN.md) unless the wand clearly
@@ -445,6 +452,7 @@ def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = Of
         k2 = near.size + int(np.argmax(fine[near.size:]))
         d2, s2 = int(short[k2]), int(fine[k2])
     confidence = max(0.0, 1.0 - s2 / s1) if s1 > 0 else 0.0
+    zero_score = int(peak[np.flatnonzero(near == 0)[0]]) if np.any(near == 0) else None
     reason = ""
     if s1 < 3 * config.min_inlier_frames:
         reason = (f"too few shared wand frames: {s1} consistent marker pairs at offset {d1:+d} "
@@ -457,6 +465,12 @@ def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = Of
     elif confidence < config.min_confidence:
         reason = (f"ambiguous: offset {d1:+d} scores {s1}, offset {d2:+d} scores {s2} "
                   f"(confidence {confidence:.2f} < {config.min_confidence:g})")
+    elif d1 != 0 and s1 < NONZERO_MIN_INLIER_FRACTION * m1:
+        reason = (f"offset {d1:+d} fits only {s1} of {m1} marker pairs (need {NONZERO_MIN_INLIER_FRACTION:.0%} to "
+                  "move a camera off equal frame numbers)")
+    elif d1 != 0 and zero_score is not None and s1 < ZERO_MARGIN * zero_score:
+        reason = (f"offset {d1:+d} scores {s1}, not clearly more than equal frame numbers ({zero_score}; need "
+                  f"{ZERO_MARGIN:g}x)")
     return PairOffset(names[0], names[1], d1, s1, m1, d2, s2, float(confidence), not reason, reason)
 
 

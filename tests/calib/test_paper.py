@@ -197,3 +197,27 @@ def test_scoring_the_focal_starts_on_a_subset_finds_the_same_minimum():
         calibrate_pair(*args, n_refine=0)
     with pytest.raises(ValueError, match="refine_tol"):
         calibrate_pair(*args, refine_tol=0.0)
+
+
+def test_a_pair_that_cannot_be_calibrated_leaves_the_graph(ring4, monkeypatch):
+    """A pair whose calibration fails (studio12, seed 11: cam3-cam11, 132 exact shared samples,
+    no focal start converged) is dropped and its cameras reached through other pairs; a camera
+    whose every pair fails is left out with the pairs' reasons — the rest still calibrate."""
+    import calib.paper as paper
+
+    scene, sess = ring4
+    real = paper.calibrate_pair
+
+    def failing(uv_i, uv_j, spec_i, spec_j, *args, **kwargs):
+        if "cam3" in (spec_i.name, spec_j.name) or {spec_i.name, spec_j.name} == {"cam0", "cam1"}:
+            raise CalibrationError(f"cameras {spec_i.name}, {spec_j.name}: no focal length start led to a valid pair")
+        return real(uv_i, uv_j, spec_i, spec_j, *args, **kwargs)
+
+    monkeypatch.setattr(paper, "calibrate_pair", failing)
+    res, errs = _errors(scene, sess)
+    assert res.rig.names == ["cam0", "cam1", "cam2"]  # cam1 reached through cam2
+    assert all((p.cam_i, p.cam_j) != ("cam0", "cam1") for p in res.pairs)
+    (name, why), = res.graph.left_out
+    assert name == "cam3" and "could not be calibrated" in why and "cam0-cam3" in why
+    # 120 poses at 0.2 px: the paper's method alone, loose bands (measured < 0.3 %, < 0.3 deg).
+    assert max(e.focal_pct for e in errs) < 2.0 and max(e.rotation_deg for e in errs) < 2.0
