@@ -105,7 +105,26 @@ The estimate was 0.005 off on ci-small renders and 0.004-0.007 off on the real r
 (0.354, 0.358 for 55/157 = 0.350); a wand 60,150 given for a 70,140 one differs by 0.048."""
 
 
-def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) -> tuple:
+def _estimate_camera(args):
+    """:func:`detectors.wand.estimate_b_fraction` of one camera, or the reason it cannot (a task)."""
+    from calib.errors import CalibrationError
+    from detectors.wand import estimate_b_fraction
+
+    blobs, config = args
+    try:
+        return estimate_b_fraction(blobs, config), None
+    except CalibrationError as e:
+        return None, str(e)
+
+
+def _identify_camera(args):
+    """:func:`detectors.wand.identify_wands` of one camera (a task that a worker process can run)."""
+    from detectors.wand import identify_wands
+
+    return identify_wands(*args)
+
+
+def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, map_fn=map) -> tuple:
     """Per camera: identify and order the wand in every frame (static distractors set aside).
 
     Parameters
@@ -116,6 +135,9 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) 
         ``|AB| / |AC|`` of the wand; None: estimated from the frames of all cameras (the median
         of the cameras' estimates, which then identifies every camera again).
     config : detectors.wand.WandConfig, optional
+    map_fn : callable
+        ``map``-like, used to run the per-camera estimation and identification (e.g. a worker
+        pool's ``map``: the cameras are independent). Default: the built-in ``map``.
 
     Returns
     -------
@@ -134,15 +156,13 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) 
         it is given and differs from the frames' estimate by more than :data:`WAND_RATIO_TOLERANCE`
         (a wrong ``--wand``).
     """
-    from calib.errors import CalibrationError
-    from detectors.wand import estimate_b_fraction, identify_wands
-
+    names = list(blob_frames)
     estimates = {}
-    for n, bf in blob_frames.items():
-        try:
-            estimates[n] = estimate_b_fraction(bf.blobs, config)
-        except CalibrationError as e:
-            log.info("camera %s: %s", n, e)
+    for n, (est, why) in zip(names, map_fn(_estimate_camera, [(blob_frames[n].blobs, config) for n in names])):
+        if est is None:
+            log.info("camera %s: %s", n, why)
+        else:
+            estimates[n] = est
     seen = float(np.median(list(estimates.values()))) if estimates else None
     if b_fraction is None:
         if seen is None:
@@ -155,7 +175,8 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None) 
         raise ValueError(f"--wand gives |AB|/|AC| = {min(b_fraction, 1.0 - b_fraction):.3f} but the frames show "
                          f"{seen:.3f} (median over cameras {', '.join(estimates)}): check --wand AB,BC (the "
                          "spacings from the middle marker B to each end, in mm)")
-    track = {n: identify_wands(bf.frames, bf.blobs, b_fraction, config) for n, bf in blob_frames.items()}
+    found = map_fn(_identify_camera, [(blob_frames[n].frames, blob_frames[n].blobs, b_fraction, config) for n in names])
+    track = dict(zip(names, found))
     tracks, stats = {}, {}
     for n, bf in blob_frames.items():
         t = track[n]

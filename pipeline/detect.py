@@ -39,6 +39,7 @@ from detectors.blobs import BlobConfig, detect_blobs
 from detectors.wand import WandConfig
 from pipeline.atomic import atomic_open, write_json_atomic
 from pipeline.blobs_csv import BlobFrames, order_blob_frames
+from pipeline.executors import detection_executor
 from pipeline.ingest import CameraSource, discover_session, iter_video_frames, read_frame
 from pipeline.io import write_observations_csv
 from pipeline.progress import Progress
@@ -227,31 +228,28 @@ def _tasks(cameras, config: DetectConfig, jobs: int = 1) -> list:
     return tasks
 
 
-def _run_tasks(tasks, jobs: int, bar: Progress, scheduler: str | None = None) -> list:
-    """Run the detection tasks: in this process (``jobs == 1``, no scheduler), in ``jobs`` worker
-    processes, or on a Dask cluster (:func:`pipeline.executors.detection_executor`)."""
-    from pipeline.executors import detection_executor
-
+def _run_tasks(tasks, bar: Progress, pool=None) -> list:
+    """Run the detection tasks: in this process (``pool`` None) or on ``pool`` (an executor of
+    worker processes or a Dask cluster, :func:`pipeline.executors.detection_executor`)."""
     results = []
-    if scheduler is None and (jobs == 1 or len(tasks) == 1):
+    if pool is None:
         with one_opencv_thread():
             for fn, args, n in tasks:
                 r = fn(*args)
                 results.append(r)
                 bar.step(n if n is not None else r.frames.size + len(r.bad))
         return results
-    with detection_executor(jobs, scheduler) as pool:
-        futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
-        try:
-            for fut in cf.as_completed(futures):
-                r = fut.result()
-                results.append(r)
-                n = futures[fut]
-                bar.step(n if n is not None else r.frames.size + len(r.bad))
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+    futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
+    try:
+        for fut in cf.as_completed(futures):
+            r = fut.result()
+            results.append(r)
+            n = futures[fut]
+            bar.step(n if n is not None else r.frames.size + len(r.bad))
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
     return results
 
 
@@ -412,9 +410,25 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
         raise ValueError(f"{work}: work folder is not writable")
     n_total = sum(c.frames.size for c in session.cameras if c.kind == "images")
     bar = Progress(n_total or len(session.cameras), progress, "detect")
-    results = _run_tasks(_tasks(session.cameras, config, int(jobs)), int(jobs), bar, scheduler)
-    t_detect = time.perf_counter() - t0
+    tasks = _tasks(session.cameras, config, int(jobs))
+    parallel = scheduler is not None or (jobs > 1 and len(tasks) > 1)
+    with detection_executor(int(jobs), scheduler) if parallel else contextlib.nullcontext() as pool:
+        results = _run_tasks(tasks, bar, pool)
+        t_detect = time.perf_counter() - t0
+        tracks, stats, b_fraction, per_cam, problems = _order(session, results, wand, config, pool)
 
+    n_blobs = _write_blobs_csv(work / "blobs.csv", per_cam)
+    _write_observations(work / "observations.csv", tracks)
+    cameras = {n: {"width": d["width"], "height": d["height"], "n_frames": int(d["frames"].size)}
+               for n, d in per_cam.items()}
+    write_json_atomic(work / "cameras.json", cameras)
+    return _finish(work, session, fingerprint, jobs, scheduler, wand, config, per_cam, problems, stats, b_fraction,
+                   n_blobs, t0, t_detect)
+
+
+def _order(session, results, wand, config: DetectConfig, pool) -> tuple:
+    """Merge the chunk results per camera, then identify and order the wand in each camera (on
+    ``pool`` when given: the cameras are independent)."""
     problems = dict(session.problems)
     per_cam = {}
     for cam in session.cameras:
@@ -430,14 +444,14 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
         raise ValueError(f"{session.folder}: no usable camera: " + "; ".join(problems.values()))
 
     blob_frames = {n: BlobFrames(n, d["frames"], d["time_s"], tuple(d["blobs"])) for n, d in per_cam.items()}
-    tracks, stats, b_fraction = order_blob_frames(blob_frames, None if wand is None else wand.b_fraction, config.wand)
+    tracks, stats, b_fraction = order_blob_frames(blob_frames, None if wand is None else wand.b_fraction, config.wand,
+                                                  map_fn=map if pool is None else pool.map)
+    return tracks, stats, b_fraction, per_cam, problems
 
-    n_blobs = _write_blobs_csv(work / "blobs.csv", per_cam)
-    _write_observations(work / "observations.csv", tracks)
-    cameras = {n: {"width": d["width"], "height": d["height"], "n_frames": int(d["frames"].size)}
-               for n, d in per_cam.items()}
-    write_json_atomic(work / "cameras.json", cameras)
 
+def _finish(work: Path, session, fingerprint: str, jobs: int, scheduler, wand, config: DetectConfig, per_cam: dict,
+            problems: dict, stats: dict, b_fraction: float, n_blobs: int, t0: float, t_detect: float) -> dict:
+    """The detect report, written to ``WORK/detect_report.json``."""
     elapsed = time.perf_counter() - t0
     n_frames = sum(int(d["frames"].size) + len(d["bad"]) for d in per_cam.values())
     report = {"format": DETECT_FORMAT, "fingerprint": fingerprint, "frames_dir": str(session.folder), "work_dir": str(work), "jobs": int(jobs), "scheduler": scheduler,

@@ -1,6 +1,5 @@
 """``wandcal bench detect`` runs on a tiny render and reports sane numbers (no timed assertions)."""
 
-import math
 
 from pipeline.bench import format_bench_table, run_bench
 from pipeline.bench_detect import METHODS, run_bench_detect
@@ -29,7 +28,7 @@ def test_bench_detect_table_on_a_tiny_render():
     for r in rows[1:]:
         d = {c: v for c, v in zip(cols, r)}
         assert d["decode ms"] > 0 and d["detect ms"] > 0
-        assert math.isclose(d["total ms"], d["decode ms"] + d["detect ms"], rel_tol=0.5)
+        assert d["total ms"] > 0  # medians of per-frame sums: no timing relation is asserted (shared machine)
         assert 0.0 <= d["recall"] <= 1.0
     assert any("speed-up from 1 to 2 workers" in n for n in workers["notes"])
     text = format_bench_table(report)

@@ -18,7 +18,7 @@ from calib.evaluate import compare_rigs
 from calib.projection import project_points
 from pipeline.cli import main
 from pipeline.detect import MIN_TASK_FRAMES, TASKS_PER_JOB, DetectConfig, run_detect, task_frames
-from pipeline.io import read_cameras_json, read_observations_csv, read_rig_json
+from pipeline.io import read_rig_json
 from pipeline.render_cmd import run_render
 
 N_FRAMES = 60
