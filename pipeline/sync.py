@@ -1,12 +1,15 @@
 """Matching cameras in time (the synchronizer).
 
-Each camera's wand frames become samples shared with the other cameras, matched by timestamp
-within a tolerance when every camera has timestamps (:func:`group_by_time`), else by equal frame
-numbers. Before matching, each camera's unknown constant start offset (whole frames) is estimated
-from the wand itself and applied (:mod:`pipeline.sync_offsets`): a camera started ``d`` frames
-after the reference has its frame ``j`` (or its time ``t``) moved to the reference camera's frame
-``j + d`` (or time ``t + d * period``). What was estimated and applied is recorded for the report
-(:func:`sync_report`).
+Each camera's wand frames become samples shared with the other cameras. Before matching, each
+camera's unknown constant start offset (whole frames) is estimated from the wand itself and
+applied (:mod:`pipeline.sync_offsets`): a camera started ``d`` frames after the reference has its
+frame ``j`` (or its time ``t``) moved to the reference camera's frame ``j + d`` (or time
+``t + d * period``). Without timestamps, equal frame numbers are then simultaneous. When every
+camera has timestamps, each sample is formed at one of the reference camera's instants and every
+other camera's markers are interpolated to it from its own frames, after an optional fractional
+shift and rate correction of its clock found from the wand (:mod:`pipeline.sync_interp`); or, with
+interpolation off, frames within a tolerance of each other are grouped (:func:`group_by_time`).
+What was estimated and applied is recorded for the report (:func:`sync_report`).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from calib.observations import WandObservations
+from pipeline.sync_interp import COUNTS, ClockFit, SubframeConfig, match_subframe, refine_clock
 from pipeline.sync_offsets import CameraOffset, OffsetConfig, estimate_offsets
 
 __all__ = ["OFFSET_MODES", "common_period", "frame_period", "group_by_time", "synchronize", "sync_report",
@@ -99,38 +103,68 @@ def frame_period(time_s, frames=None) -> tuple:
     n_periods : float
         Whole periods between the first and last time (how well the slope is determined).
     """
+    period, count, _ = _period_count(time_s, frames)
+    return period, (0.0 if count is None else float(count[-1] - count[0]))
+
+
+def _period_count(time_s, frames=None) -> tuple:
+    """``(period_s, count, t)`` of :func:`frame_period`: the whole periods ``count`` of each sorted
+    time ``t`` (None when fewer than two distinct times or less than one period spanned)."""
     t = np.asarray(time_s, np.float64)
     order = np.argsort(t, kind="stable")
     t = t[order]
     dt = np.diff(t)
     if not np.any(dt > 0):
-        return None, 0.0
+        return None, None, t
     period = float(np.median(dt[dt > 0]))
     if frames is not None:
         f = np.asarray(frames, np.float64)[order]
         if np.all(np.diff(f) >= 1):
             slope, intercept = np.polyfit(f, t, 1)
             if slope > 0 and np.all(np.abs(t - intercept - slope * f) < 0.25 * slope):
-                return float(slope), float(f[-1] - f[0])
+                return float(slope), f, t
     for _ in range(3):
         count = np.concatenate([[0.0], np.cumsum(np.round(dt / period))])
         if count[-1] < 1:
-            return period, 0.0
+            return period, None, t
         period = float(np.polyfit(count, t, 1)[0])
-    return period, float(count[-1])
+    return period, count, t
+
+
+POOL_TOLERANCE = 2e-4
+"""Cameras whose own periods lie within this fraction of the best-determined camera's share one
+period fit (:func:`common_period`): clock-rate errors of a few dozen ppm, not different frame rates
+(59.94 and 60 Hz differ by 1e-3)."""
 
 
 def common_period(times, frames=None) -> float | None:
-    """The frame period (s) that slots all cameras: the best-determined :func:`frame_period`
-    (most periods spanned) among the cameras whose median interval is within 10 % of the
-    shortest (the fastest cameras, when frame rates differ)."""
+    """The frame period (s) that slots all cameras.
+
+    Among the cameras whose median interval is within 10 % of the shortest (the fastest, when
+    frame rates differ), the best-determined :func:`frame_period` (most periods spanned) is
+    refined by one least-squares slope over every camera whose own period is within
+    :data:`POOL_TOLERANCE` of it (a line per camera, one common slope). Whole-frame offsets are
+    applied in these periods: at 30 Hz with 0.5 ms jitter, one camera of 240 frames gives the
+    period to 5e-7 s (25 us over a 50-frame offset), four cameras to half that.
+    """
     frames = [None] * len(times) if frames is None else frames
-    fits = [(np.median(np.diff(np.sort(t))), *frame_period(t, f)) for t, f in zip(times, frames) if len(t) > 1]
-    fits = [(m, p, n) for m, p, n in fits if m > 0 and p is not None and p > 0]
+    fits = []
+    for t, f in zip(times, frames):
+        if len(t) > 1:
+            period, count, ts = _period_count(t, f)
+            m = np.median(np.diff(ts))
+            if m > 0 and period is not None and period > 0:
+                fits.append((m, period, count, ts))
     if not fits:
         return None
-    fastest = min(m for m, _, _ in fits)
-    return max((n, p) for m, p, n in fits if m <= 1.1 * fastest)[1]
+    fastest = min(m for m, _, _, _ in fits)
+    fast = [x for x in fits if x[0] <= 1.1 * fastest]
+    best = max(fast, key=lambda x: 0.0 if x[2] is None else x[2][-1] - x[2][0])[1]
+    pool = [(c, ts) for _, p, c, ts in fast if c is not None and abs(p - best) <= POOL_TOLERANCE * best]
+    den = sum(float(np.sum((c - c.mean()) ** 2)) for c, _ in pool)
+    if den <= 0:
+        return best
+    return sum(float(np.sum((c - c.mean()) * (ts - ts.mean()))) for c, ts in pool) / den
 
 
 def time_slots(time_s, period_s: float) -> np.ndarray:
@@ -194,7 +228,7 @@ def _offsets(offsets, names, slots, uvs, config: OffsetConfig) -> tuple:
     return estimate_offsets(names, slots, uvs, config)
 
 
-def _report(mode, offsets, reference, period_s, config, cams, pairs, elapsed_s) -> dict:
+def _report(mode, offsets, reference, period_s, config, cams, pairs, elapsed_s, subframe=None) -> dict:
     return {
         "matched_by": mode,
         "offsets": offsets if isinstance(offsets, str) else "given",
@@ -207,6 +241,7 @@ def _report(mode, offsets, reference, period_s, config, cams, pairs, elapsed_s) 
                    "rival_score": p.rival_score, "confidence": p.confidence, "reliable": p.reliable,
                    "reason": p.reason} for p in pairs],
         "config": dataclasses.asdict(config),
+        "subframe": subframe,
         "elapsed_s": elapsed_s,
     }
 
@@ -231,8 +266,60 @@ def _match_by_frame(names, frames, uvs) -> WandObservations:
     return WandObservations(tuple(names), all_frames, uv)
 
 
-def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto",
-                config: OffsetConfig | None = None) -> WandObservations:
+def _placement_order(cams, reference: int) -> list:
+    """Camera indices, each after the camera that placed it (``via``); the reference first."""
+    names = [c.camera for c in cams]
+    order, rest = [reference], [k for k in range(len(cams)) if k != reference]
+    while rest:
+        ready = [k for k in rest if cams[k].via not in names or names.index(cams[k].via) in order] or rest
+        order += ready
+        rest = [k for k in rest if k not in ready]
+    return order
+
+
+def _subframe_match(names, times, frames, uvs, cams, reference, period, offsets, subframe: SubframeConfig) -> tuple:
+    """Samples at the reference's instants (:func:`pipeline.sync_interp.match_subframe`), each camera's
+    clock first refined from the wand (:func:`pipeline.sync_interp.refine_clock`) unless ``refine``
+    is off or ``offsets`` is ``"none"``: ``(obs, report)``."""
+    own = [frame_period(t, f)[0] or period for t, f in zip(times, frames)]
+    order = [np.argsort(t, kind="stable") for t in times]
+    tracks = [(t[o], f[o], u[o]) for t, f, u, o in zip(times, frames, uvs, order)]
+    fits: dict[int, ClockFit | None] = {k: None for k in range(len(names))}
+    corrected = [t for t, _, _ in tracks]
+    if subframe.refine == "auto" and offsets != "none":
+        for k in _placement_order(cams, reference)[1:]:
+            c = cams[k]
+            if not c.applied:
+                continue
+            p = names.index(c.via) if c.via in names and c.via != c.camera else reference
+            t, _, u = tracks[k]
+            if t.size < 2 or corrected[p].size < 2:
+                continue
+            keep = np.r_[True, np.diff(corrected[p]) > 0]
+            mono = np.r_[True, np.diff(t) > 0]
+            pu = tracks[p][2]
+            fit = refine_clock(names[k], names[p], corrected[p][keep], pu[keep], t[mono], u[mono], own[k], subframe)
+            fits[k] = fit
+            corrected[k] = fit.correct(t)
+            log.log(logging.INFO if fit.applied else logging.DEBUG, "camera %s clock against %s: shift %s ms, "
+                    "rate %s ppm, median Sampson %s -> %s px (%s)", names[k], names[p],
+                    _fmt(fit.estimate_shift_s, 1e3), _fmt(fit.estimate_rate_ppm, 1.0), _fmt(fit.median_px_before),
+                    _fmt(fit.median_px_best), fit.status)
+    obs, counts, _ = match_subframe(names, corrected, [u for _, _, u in tracks], own, reference,
+                                    [f for _, f, _ in tracks], subframe)
+    cam_reports = {n: {**counts[n], "period_s": own[k], "clock": None if fits[k] is None else fits[k].to_dict()}
+                   for k, n in enumerate(names)}
+    totals = {key: sum(c[key] for c in counts.values()) for key in COUNTS}
+    return obs, {"method": subframe.method, "reference": names[reference], **totals, "cameras": cam_reports,
+                 "config": dataclasses.asdict(subframe)}
+
+
+def _fmt(x, scale=1.0) -> str:
+    return "-" if x is None else f"{x * scale:.3f}"
+
+
+def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto", config: OffsetConfig | None = None,
+                subframe: SubframeConfig | None = None) -> WandObservations:
     """Match the cameras' wand images in time: the samples of the calibration.
 
     Parameters
@@ -241,21 +328,25 @@ def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto",
         Per camera: ``frames`` (n,) int frame numbers (unique), ``time_s`` (n,) float seconds
         or None, ``uv`` (n, 3, 2) pixels of A, B, C (NaN where a marker is missing).
     tolerance_frac : float
-        When every camera has timestamps, frames are simultaneous when they lie within this
-        fraction of the shortest median frame period (:func:`group_by_time`).
+        With timestamps and ``subframe.interpolate`` off, frames are simultaneous when they lie
+        within this fraction of the shortest median frame period (:func:`group_by_time`).
     offsets : {"auto", "none"} or mapping camera -> int
         Each camera's constant start offset in whole frames: ``"auto"`` (default) estimated from
         the wand (:func:`pipeline.sync_offsets.estimate_offsets`) and applied where reliable;
-        ``"none"``: taken as 0; a mapping: these offsets (0 for cameras not in it). A camera's
-        frame ``j`` becomes frame ``j + offset``; with timestamps, its time ``t`` becomes
-        ``t + offset * period`` (:func:`common_period`).
+        ``"none"``: taken as 0 (and no fractional clock refinement); a mapping: these offsets (0
+        for cameras not in it). A camera's frame ``j`` becomes frame ``j + offset``; with
+        timestamps, its time ``t`` becomes ``t + offset * period`` (:func:`common_period`).
     config : OffsetConfig, optional
         The offset search (default ``OffsetConfig()``); ``max_offset_frames = 0`` is ``"none"``.
+    subframe : pipeline.sync_interp.SubframeConfig, optional
+        Matching of time-stamped cameras below one frame (default ``SubframeConfig()``: samples at
+        the reference camera's instants, the other cameras linearly interpolated to them, each
+        camera's fractional clock shift estimated and applied where it clearly helps).
 
     Returns
     -------
     WandObservations
-        Cameras in the order of ``tracks``. Matched by time: ``frames`` are sample ids 0..n-1 in
+        Cameras in the order of ``tracks``. With timestamps: ``frames`` are sample ids 0..n-1 in
         time order. Otherwise: equal frame numbers (after the offsets) are simultaneous and
         ``frames`` are those numbers, the reference camera's numbering. A dropped frame leaves
         a gap; it never shifts the pairing. :func:`sync_report` gives what was estimated and
@@ -264,13 +355,17 @@ def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto",
     Raises
     ------
     ValueError
-        Bad ``tolerance_frac``, ``offsets`` or ``config``, or a track of the wrong shape.
+        Bad ``tolerance_frac``, ``offsets``, ``config`` or ``subframe``, or a track of the wrong
+        shape.
     """
     if not 0.0 < tolerance_frac < 0.5:
         raise ValueError(f"tolerance_frac must be in (0, 0.5), got {tolerance_frac}")
     config = OffsetConfig() if config is None else config
     if not isinstance(config, OffsetConfig):
         raise ValueError(f"config must be a pipeline.sync_offsets.OffsetConfig, got {type(config).__name__}")
+    subframe = SubframeConfig() if subframe is None else subframe
+    if not isinstance(subframe, SubframeConfig):
+        raise ValueError(f"subframe must be a pipeline.sync_interp.SubframeConfig, got {type(subframe).__name__}")
     names = list(tracks)
     _check_offsets(offsets, names)
     frames = [np.asarray(tracks[n][0], np.int64).ravel() for n in names]
@@ -283,6 +378,9 @@ def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto",
     t0 = time.perf_counter()
     period = None
     if timed:
+        for n, t, f in zip(names, times, frames):
+            if t.size != f.size:
+                raise ValueError(f"camera {n}: {f.size} frames but {t.size} times")
         medians = [np.median(np.diff(np.sort(t))) for t in times if t.size > 1]
         medians = [p for p in medians if p > 0]
         period = common_period(times, frames)
@@ -293,7 +391,13 @@ def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto",
     reference, cams, pairs = _offsets(offsets, names, [s for s, _ in tracks_by_slot], [u for _, u in tracks_by_slot],
                                       config)
     shift = [c.offset_frames for c in cams]
-    if timed:
+    sub = None
+    if timed and subframe.interpolate and period:
+        ref = names.index(reference) if reference in names else \
+            int(np.argmax([np.all(np.isfinite(u), axis=(1, 2)).sum() for u in uvs]))
+        obs, sub = _subframe_match(names, [t + d * period for t, d in zip(times, shift)], frames, uvs, cams, ref,
+                                   period, offsets, subframe)
+    elif timed:
         tol = tolerance_frac * min(medians) if medians else 1e-3
         obs = _match_by_time(names, [t + d * (period or 0.0) for t, d in zip(times, shift)], uvs, tol)
     else:
@@ -303,7 +407,7 @@ def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto",
         log.info("start offsets applied (frames, relative to %s): %s", reference or "the given frame numbers",
                  ", ".join(f"{n} {d:+d}" for n, d in moved.items()))
     _REPORTS[obs] = _report("time_s" if timed else "frame", offsets, reference, period, config, cams, pairs,
-                            time.perf_counter() - t0)
+                            time.perf_counter() - t0, sub)
     return obs
 
 
@@ -318,7 +422,11 @@ def sync_report(obs: WandObservations) -> dict | None:
         ``"given"``), ``reference``, ``period_s`` (time matching), ``cameras`` (per camera
         :meth:`pipeline.sync_offsets.CameraOffset.to_dict`: ``offset_frames`` applied,
         ``estimate_frames``, ``confidence``, ``score``, ``n_matched``, ``applied``, ``via``,
-        ``status``), ``pairs`` (every camera pair scored), ``config``, ``elapsed_s``.
+        ``status``), ``pairs`` (every camera pair scored), ``config``, ``subframe`` (None unless
+        matched at sub-frame instants: ``method``, ``reference``, totals ``n_exact``,
+        ``n_interpolated``, ``n_nearest``, ``n_dropped``, and per camera those counts, its
+        ``period_s`` and ``clock``, :meth:`pipeline.sync_interp.ClockFit.to_dict` or None),
+        ``elapsed_s``.
     """
     report = _REPORTS.get(obs)
     return None if report is None else copy.deepcopy(report)

@@ -39,8 +39,8 @@ import numpy as np
 
 from calib.fundamental import hartley_normalization
 
-__all__ = ["OffsetConfig", "PairOffset", "CameraOffset", "epipolar_inlier_counts", "estimate_pair_offset",
-           "estimate_offsets"]
+__all__ = ["OffsetConfig", "PairOffset", "CameraOffset", "epipolar_distances", "epipolar_inlier_counts",
+           "estimate_pair_offset", "estimate_offsets"]
 
 log = logging.getLogger(__name__)
 
@@ -304,6 +304,30 @@ def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = 
     CVPR 2001 (the division model, whose undistorted point is linear in ``lift(x)``); Hartley &
     Zisserman sec. 11.2 (normalisation), 11.4.3 (Sampson distance).
     """
+    d, n_valid = _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j)
+    return np.where(n_valid >= MIN_PAIRS, (d < threshold_px).sum(axis=1), 0)
+
+
+def epipolar_distances(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
+                       T_j=None) -> np.ndarray:
+    """Sampson distances (px) of every pair under its set's robustly fitted epipolar geometry.
+
+    The fit of :func:`epipolar_inlier_counts` (same arguments), whose inliers are the pairs
+    under ``threshold_px``; here every valid pair's distance is returned, e.g. for the median
+    distance as a measure of how well a set of correspondences fits one geometry.
+
+    Returns
+    -------
+    (K, n) float
+        Distances (px); ``inf`` where not ``valid`` and for every pair of a set with fewer than
+        :data:`MIN_PAIRS` valid pairs.
+    """
+    d, n_valid = _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j)
+    return np.where((n_valid >= MIN_PAIRS)[:, None], d, np.inf)
+
+
+def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j) -> tuple:
+    """``(K, n)`` distances under the final fit of :func:`epipolar_inlier_counts` and ``(K,)`` valid pairs."""
     x_i, x_j = np.asarray(x_i, np.float64), np.asarray(x_j, np.float64)
     valid = np.asarray(valid, bool)
     if valid.ndim != 2:
@@ -336,8 +360,7 @@ def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = 
     if lifted:
         rows[4] = _outer_rows(la, lb, 4)
         weight, m = refit(weight, 1.0, 3), 4
-    counts = (distances(weight, m) < threshold_px).sum(axis=1)
-    return np.where(n_valid >= MIN_PAIRS, counts, 0)
+    return distances(weight, m), n_valid
 
 
 def _paired(slots_i, uv_i, slots_j, uv_j, offsets) -> tuple:
@@ -544,10 +567,11 @@ def _camera_offset(k: int, names: list, ref: int, placed: dict, link: dict) -> C
         return CameraOffset(name, int(off), int(off), float(conf), p.score, p.n_matched, True, p.cam_i, "estimated")
     if k not in link:
         why = "no wand frames"
-        log.warning("camera %s: start offset not estimated (kept 0): %s", name, why)
+        log.info("camera %s: start offset not estimated (kept 0): %s", name, why)
         return CameraOffset(name, 0, None, None, None, None, False, None, f"not applied, offset 0 kept: {why}")
     p, conf = link[k]
-    log.warning("camera %s: start offset not applied (kept 0): %s", name, p.reason)
     estimate = placed[names.index(p.cam_i)][0] + p.offset_frames
+    # Keeping 0 matters only when the best estimate was another offset; otherwise it is a note.
+    (log.warning if estimate != 0 else log.info)("camera %s: start offset not applied (kept 0): %s", name, p.reason)
     return CameraOffset(name, 0, int(estimate), float(conf), p.score, p.n_matched, False, p.cam_i,
                         f"not applied, offset 0 kept: {p.reason}")

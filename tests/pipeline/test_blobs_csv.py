@@ -42,7 +42,9 @@ def _session(rng, n=40, drop_every=7):
 
 def test_blobs_are_ordered_and_matched_by_time(tmp_path):
     """Every frame's wand is found and ordered (the spurious blob is not collinear with it), and
-    the cameras are matched by time: a sample per instant, drops leave gaps."""
+    the cameras are matched by time: a sample per instant, drops leave gaps. cam1 is interpolated
+    to cam0's instants (:mod:`pipeline.sync_interp`), so its markers match its own frame's to
+    1 px (the wand moves 8 px per frame, the two clocks differ by up to 0.9 ms)."""
     rng = np.random.default_rng(4)
     truth, rows = _session(rng)
     _write_blobs(tmp_path / "blobs.csv", rows)
@@ -55,7 +57,7 @@ def test_blobs_are_ordered_and_matched_by_time(tmp_path):
     for s in range(40):
         for k, cam in enumerate(["cam0", "cam1"]):
             if (cam, s) in truth:
-                assert seen[k, s] and np.allclose(obs.uv[k, s], truth[(cam, s)]), (cam, s)
+                assert seen[k, s] and np.allclose(obs.uv[k, s], truth[(cam, s)], rtol=0, atol=1.0), (cam, s)
             else:
                 assert not seen[k, s], (cam, s)
 

@@ -109,7 +109,9 @@ def test_observations_union_of_frames_columns_any_order(tmp_path):
 def test_observations_time_s_matches_cameras_by_time(tmp_path):
     """With a time_s column, frames are matched by time, not by frame number: cam1 started 5
     frames later, so its frame 0 is cam0's frame 5 (times 0.25 s); a dropped frame 6 in cam1
-    leaves a gap instead of shifting the pairing."""
+    leaves a gap instead of shifting the pairing. cam1's markers are interpolated to cam0's
+    instants (:mod:`pipeline.sync_interp`), 0.7 ms before each of its frames: u moves 1 px per
+    50 ms frame, so it reads 0.014 px less than in the frame."""
     specs = _specs(tmp_path)
     rows = ["camera,frame,marker,u,v,time_s"]
     for f in range(10):
@@ -120,7 +122,7 @@ def test_observations_time_s_matches_cameras_by_time(tmp_path):
     np.testing.assert_array_equal(obs.frames, np.arange(10))
     both = np.flatnonzero(obs.seen().all(axis=0))
     np.testing.assert_array_equal(both, [5, 6, 8, 9])
-    np.testing.assert_array_equal(obs.uv[1, both, 0, 0], [30, 31, 33, 34])
+    np.testing.assert_allclose(obs.uv[1, both, 0, 0], np.array([30, 31, 33, 34]) - 0.014, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(obs.uv[0, both, 0, 0], [15, 16, 18, 19])
 
 
@@ -138,7 +140,9 @@ def test_observations_time_s_must_be_all_or_nothing(tmp_path):
 
 
 def test_observations_time_s_round_trip(tmp_path):
-    """write_observations_csv(time_s=...) then read: the same cameras matched by time."""
+    """write_observations_csv(time_s=...) then read: the same cameras matched by time. cam1's
+    frames come 1 ms after cam0's (a hundredth of the 0.1 s period): they are interpolated to
+    cam0's instants (:mod:`pipeline.sync_interp`), 0.06 px back along their 6 px per frame."""
     specs = _specs(tmp_path)
     uv = np.full((2, 4, 3, 2), np.nan)
     uv[0, :3] = np.arange(18.0).reshape(3, 3, 2) + 1
@@ -149,7 +153,7 @@ def test_observations_time_s_round_trip(tmp_path):
     back = read_observations_csv(tmp_path / "observations.csv", specs)
     assert back.uv.shape == (2, 3, 3, 2)
     np.testing.assert_array_equal(back.uv[0], uv[0, :3])
-    np.testing.assert_array_equal(back.uv[1], uv[1, 1:])
+    np.testing.assert_allclose(back.uv[1], uv[1, 1:] - 0.06, rtol=0, atol=1e-9)
 
 
 def test_observations_camera_without_rows_is_kept(tmp_path):

@@ -1,4 +1,6 @@
-"""The synchronizer: camera start offsets found from the wand, applied by frame number or by time.
+"""The synchronizer: camera start offsets found from the wand, applied by frame number or by time;
+time-stamped cameras interpolated to the reference's instants, their fractional clock offsets and
+rate errors found from the wand (:mod:`pipeline.sync_interp`).
 
 Tracks come from the renderer's ground truth without images (:func:`sample_renders.render.plan_session`
 of ``ci-small``: 4 cameras, 30 Hz, a waved wand): each camera's own frame numbers, optionally its
@@ -16,6 +18,7 @@ import pytest
 from calib.camera import CameraSpec
 from pipeline.io import read_observations_csv, write_observations_csv
 from pipeline.sync import common_period, frame_period, group_by_time, sync_report, synchronize, time_slots
+from pipeline.sync_interp import SubframeConfig
 from pipeline.sync_offsets import OffsetConfig, epipolar_inlier_counts, estimate_pair_offset
 from sample_renders.presets import ci_small
 from sample_renders.render import plan_session
@@ -101,7 +104,10 @@ def test_known_offsets_recovered_by_frame_number():
 def test_offsets_recovered_from_own_time_stamps():
     """Rendered clocks: offsets up to +-50 frames, 0.5 ms jitter; each camera's time stamps start
     at 0 (``local_s``). The offsets (whole periods) added to them give the same samples as the
-    true session times do, and every offset is the true one."""
+    true session times do, to 0.02 px (measured 0.0054 px: the offsets are whole periods of the
+    period fitted to the jittered stamps, 1.1e-7 s short of 1/30 s, so 50 frames land 6 us early
+    and the interpolated markers move by that; exactly, with interpolation off), and every
+    offset is the true one."""
     plan = _plan(seed=2, n_frames=300, sync=SyncConfig(max_offset_frames=50, jitter_ms=0.5))
     obs = plan.observations()
     rng = np.random.default_rng(3)
@@ -116,7 +122,11 @@ def test_offsets_recovered_from_own_time_stamps():
     assert est == want, f"estimated {est}, true {want} (frames)"
     assert report["matched_by"] == "time_s" and abs(report["period_s"] - 1 / 30) < 1e-6
     oracle = synchronize(session, offsets="none")
-    np.testing.assert_array_equal(synced.uv, oracle.uv)
+    np.testing.assert_array_equal(np.isnan(synced.uv), np.isnan(oracle.uv))
+    np.testing.assert_allclose(synced.uv, oracle.uv, rtol=0, atol=0.02)
+    nearest = SubframeConfig(interpolate=False)
+    np.testing.assert_array_equal(synchronize(local, subframe=nearest).uv,
+                                  synchronize(session, offsets="none", subframe=nearest).uv)
 
 
 def test_camera_far_from_the_reference_is_placed_through_another():
@@ -278,7 +288,12 @@ def test_observations_csv_without_times_is_shifted(tmp_path):
 def test_real_recording_shares_one_clock():
     """The MoCapRasp recording (two cameras, own frame numbers, one clock at 40 Hz): offset 0,
     confidence 0.87 measured (bound 0.7), 3810 of 3822 marker pairs consistent; the samples are
-    those of matching without offsets."""
+    those of matching with the offsets given as 0. Below a frame the wand says more: cam0's
+    markers interpolated 5.2 ms later than its time stamps (0.21 of a period) fit cam1's
+    epipolar geometry with half the median Sampson distance (0.175 -> 0.085 px), so that shift
+    is applied (bounds 4-6.5 ms, improvement > 30 %); no rate error applied (-20 ppm estimated
+    over six stretches, under three standard errors). The calibration's reprojection RMS drops
+    from 0.21 to 0.13 px with it, its wand score from 0.689 to 0.683 %."""
     from calib.camera import Wand
     from pipeline.blobs_csv import order_blob_frames, read_blobs_csv
     from pipeline.io import read_cameras_json
@@ -291,7 +306,11 @@ def test_real_recording_shares_one_clock():
         assert c["offset_frames"] == 0 and c["applied"], (name, c)
         if c["status"] != "reference":
             assert c["confidence"] > 0.7 and c["score"] > 0.95 * c["n_matched"], c
-    np.testing.assert_array_equal(obs.uv, synchronize(tracks, offsets="none").uv)
+    np.testing.assert_array_equal(obs.uv, synchronize(tracks, offsets={}).uv)
+    clock = report["subframe"]["cameras"]["cam0"]["clock"]
+    assert report["subframe"]["reference"] == "cam1" and clock["partner"] == "cam1"
+    assert clock["applied"] and 4e-3 < clock["shift_s"] < 6.5e-3 and clock["improvement"] > 0.3, clock
+    assert clock["rate_ppm"] == 0.0
 
 
 def test_synchronised_slow_wand_keeps_equal_frame_numbers():
@@ -313,3 +332,227 @@ def test_synchronised_slow_wand_keeps_equal_frame_numbers():
         tracks[name] = (np.arange(t.size)[keep], None, slow[keep])
     report = sync_report(synchronize(tracks))
     assert {n: c["offset_frames"] for n, c in report["cameras"].items()} == {n: 0 for n in obs0.camera_names}
+
+
+def _exact_rows(track_uv, view_uv) -> np.ndarray:
+    """(n_views,) index of the row of ``track_uv`` equal to each view (NaN equal to NaN), -1 if none."""
+    same = np.all((track_uv[None] == view_uv[:, None]) | (np.isnan(track_uv[None]) & np.isnan(view_uv[:, None])),
+                  axis=(2, 3))
+    return np.where(same.any(axis=1), np.argmax(same, axis=1), -1)
+
+
+@pytest.mark.parametrize("jitter_ms,median_px,p99_px,max_px", [(0.5, 0.003, 0.025, 0.35), (1.0, 0.005, 0.05, 0.7)])
+def test_interpolated_views_match_the_true_projections(jitter_ms, median_px, p99_px, max_px):
+    """Rendered clocks (offsets up to +-50 frames, jitter, 3 % of frames dropped, exact
+    projections, 2400 views of 1850 samples over seeds 0-2): each sample is at a reference
+    frame's instant, and every other camera's view is the true projection of the wand at that
+    instant. Measured, cubic (the default) at 0.5 ms: median error 0.0007 px, 99th percentile
+    0.0076 px, worst 0.11 px (a marker missing in the frame after a dropped one, taken from the
+    nearest frame 0.5 ms away); at 1 ms 0.0014, 0.015, 0.22 px. Linear interpolation: 0.0077,
+    0.055, 0.14 px (0.5 ms); the nearest frame (interpolation off): 0.069, 0.58, 1.04 px. Bounds
+    three to four times the measured."""
+    from calib.projection import project_points
+
+    errors, n_interpolated = [], 0
+    for seed in range(3):
+        plan = _plan(seed=seed, n_frames=300, sync=SyncConfig(max_offset_frames=50, jitter_ms=jitter_ms))
+        obs = plan.observations()
+        rng = np.random.default_rng(seed + 20)
+        tracks = {}
+        for k, cp in enumerate(plan.cameras):
+            frames, uv = _spoil(rng, obs.frames, obs.uv[k], nan=0.0, swap=0.0)
+            tracks[cp.camera.name] = (frames, cp.clock.local_s[frames], uv)
+        out = synchronize(tracks)
+        report = sync_report(out)
+        r = out.index(report["reference"])
+        frames_r, _, uv_r = tracks[report["reference"]]
+        row = _exact_rows(uv_r, out.uv[r])
+        has = row >= 0
+        markers = plan.trajectory.markers_at(plan.cameras[r].clock.time_s[frames_r[row[has]]])
+        for k, cp in enumerate(plan.cameras):
+            if k != r:
+                truth, _ = project_points(markers, cp.camera.intrinsics, cp.camera.pose)
+                e = np.linalg.norm(out.uv[k, has] - truth, axis=-1)
+                errors.append(e[np.isfinite(e)])
+        sub = report["subframe"]
+        assert sub["method"] == "cubic" and sub["n_interpolated"] > 2 * out.n_samples and sub["n_nearest"] < 5
+        n_interpolated += sub["n_interpolated"]
+    e = np.concatenate(errors)
+    assert np.median(e) < median_px and np.percentile(e, 99) < p99_px and e.max() < max_px, \
+        f"median {np.median(e):.4f} px, 99 % {np.percentile(e, 99):.4f} px, worst {e.max():.4f} px " \
+        f"({n_interpolated} views interpolated)"
+
+
+def test_neighbours_swapped_missing_or_dropped_are_not_interpolated_across():
+    """A wand moving 10 px per frame (33 ms), one camera interpolated at instants 10 ms after
+    each frame: exact between good frames; not across an A/C exchange, a dropped frame or a
+    frame number gap (the instant is 0.3 period from both frames: the view is left out); a marker
+    missing in one neighbour is taken from the other side's extrapolation only when the instant
+    lies within ``nearest_periods``; the nearest frame is kept as it is only when no neighbour
+    supports an extrapolation."""
+    from pipeline.sync_interp import DROPPED, EXACT, EXTRAPOLATED, INTERPOLATED, NEAREST, interpolate_at
+
+    period = 1 / 30
+    n = 12
+    t = np.arange(n) * period
+    frames = np.arange(n)
+    uv = np.stack([np.stack([10 * frames + 100, np.full(n, 50.0 + m * 30)], axis=-1) for m in range(3)], axis=1)
+    uv[4] = uv[4, ::-1]  # A and C exchanged in frame 4
+    keep = frames != 8  # frame 8 dropped
+    at = t + 0.010
+    out, how = interpolate_at(t[keep], uv[keep], at, period, frames[keep])
+    want_u = 10 * (at / period) + 100
+    for f in (0, 1, 2, 5, 9, 10):
+        assert how[f] == INTERPOLATED and np.allclose(out[f, :, 0], want_u[f]), (f, out[f], how[f])
+    for f in (3, 4, 7):  # brackets frame 4 (exchanged) or the gap left by frame 8
+        assert how[f] == DROPPED and np.isnan(out[f]).all(), (f, how[f])
+    assert how[11] == DROPPED  # after the last frame, 0.3 period away
+    near = t + 0.002  # 0.06 period after each frame: within nearest_periods (0.1)
+    out, how = interpolate_at(t[keep], uv[keep], near, period, frames[keep])
+    assert how[7] == EXTRAPOLATED and np.allclose(out[7, :, 0], 10 * near[7] / period + 100)  # from frames 6, 7
+    assert how[4] == NEAREST and np.array_equal(out[4], uv[4])  # exchanged: no neighbour agrees with it
+    assert how[11] == EXTRAPOLATED and how[0] == INTERPOLATED
+    out, how = interpolate_at(t[keep], uv[keep], t[keep], period, frames[keep])
+    assert np.all(how == EXACT) and np.array_equal(out, uv[keep])
+    holed = uv.copy()
+    holed[10, 1] = np.nan  # B missing in frame 10
+    out, how = interpolate_at(t, holed, near, period, None)  # B of 9 + 2 ms: extrapolated from frames 8, 9
+    assert how[9] == INTERPOLATED and np.allclose(out[9, :, 0], 10 * near[9] / period + 100)
+    out, how = interpolate_at(t, holed, t + 0.010, period, None)  # 0.3 period: B left out
+    assert how[9] == INTERPOLATED and np.isnan(out[9, 1]).all() and np.allclose(out[9, [0, 2], 0], want_u[9])
+    renumbered = np.where(frames >= 9, frames + 1, frames)  # a frame-number gap between 8 and 9
+    _, how = interpolate_at(t, uv, t + 0.010, period, renumbered)
+    assert how[8] == DROPPED and how[9] == INTERPOLATED
+
+
+def _clock_tracks(seed, n, shift_frames, rate_ppm, jitter_ms=0.5, noise_px=0.1, fps=30.0):
+    """ci-small's wand seen by its four cameras, camera k's frame j at session time
+    ``2 + shift_frames[k] / fps + local * (1 + rate_ppm[k] 1e-6)``, ``local = j / fps`` + jitter
+    (its time stamps); markers inside the image with ``noise_px`` of noise, then 3 % of frames
+    dropped, 5 % of markers blanked, 1 % of frames A/C exchanged. Returns the tracks and, per
+    camera, its ``(shift_frames, rate_ppm)``."""
+    from calib.projection import project_points
+
+    plan = plan_session(ci_small(), n + 150, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed + 50)
+    tracks, clocks = {}, {}
+    sigma = jitter_ms * 1e-3
+    for k, cp in enumerate(plan.cameras):
+        j = np.arange(n)
+        local = j / fps + np.clip(rng.normal(0, sigma, n), -3 * sigma, 3 * sigma)
+
+        def session(t, k=k):
+            return 2.0 + shift_frames[k] / fps + np.asarray(t) * (1 + rate_ppm[k] * 1e-6)
+
+        uv, depth = project_points(plan.trajectory.markers_at(session(local)), cp.camera.intrinsics, cp.camera.pose)
+        inside = (depth > 0) & np.all((uv > 0) & (uv < np.array([cp.camera.width, cp.camera.height]) - 1), axis=-1)
+        uv = np.where(inside[..., None], uv + rng.normal(0, noise_px, uv.shape), np.nan)
+        frames, uv = _spoil(rng, j, uv, swap=0.01)
+        tracks[cp.camera.name] = (frames, local[frames], uv)
+        clocks[cp.camera.name] = (shift_frames[k] / fps, rate_ppm[k] * 1e-6)
+    return tracks, clocks
+
+
+def _clock_errors_s(report, tracks, clocks) -> dict:
+    """Per camera, the worst error (s) over its frames of its time stamps mapped to the
+    reference's clock (whole-frame offset and clock fit applied) against the truth."""
+    ref, period = report["reference"], report["period_s"]
+    out = {}
+    for name, (_, local, _) in tracks.items():
+        cam = report["cameras"][name]
+        clock = report["subframe"]["cameras"][name]["clock"] or {"shift_s": 0.0, "rate_ppm": 0.0, "centre_s": 0.0}
+        t = local + cam["offset_frames"] * period
+        est = t + clock["shift_s"] + clock["rate_ppm"] * 1e-6 * (t - clock["centre_s"])
+        (shift, rate), (shift_ref, rate_ref) = clocks[name], clocks[ref]
+        true = (shift + local * (1 + rate) - shift_ref) / (1 + rate_ref)  # the reference's stamp at that instant
+        out[name] = float(np.max(np.abs(est - true)))
+    return out
+
+
+def test_fractional_start_offsets_are_found_and_applied():
+    """Start offsets of 20.3, -30.45 and 10.2 frames relative to cam0 (300 frames, 0.5 ms jitter,
+    0.1 px noise, drops, blanks, exchanges): the whole frames are found, and the fraction from the
+    wand (median Sampson distance of the interpolated markers against the reference's):
+    every camera's clock is then within 0.6 ms of the truth over all its frames (measured, seeds
+    0-2: 0.001-0.34 ms; without the fraction 3.3-15 ms), the median distance falls from 0.26-1.2
+    px to 0.061-0.070 px (improvement 74-94 %, bound 50 %), and the best shifts of three or four
+    stretches of the session agree. The same cameras with whole-frame offsets: nothing applied
+    (best improvement at most 5 %, the threshold 15 %), clocks within 0.01 ms (bound 0.1 ms)."""
+    tracks, clocks = _clock_tracks(0, 300, [0, 20.3, -30.45, 10.2], [0, 0, 0, 0])
+    report = sync_report(synchronize(tracks))
+    errors = _clock_errors_s(report, tracks, clocks)
+    sub = report["subframe"]["cameras"]
+    for name, err in errors.items():
+        clock = sub[name]["clock"]
+        assert err < 0.6e-3, f"{name}: clock {err * 1e3:.3f} ms off ({clock})"
+        if name != report["reference"]:
+            assert clock["applied"] and clock["improvement"] > 0.5, (name, clock)
+    off = sync_report(synchronize(tracks, subframe=SubframeConfig(refine="off")))
+    assert max(_clock_errors_s(off, tracks, clocks).values()) > 3e-3
+    json.dumps(report)
+    tracks, clocks = _clock_tracks(0, 300, [0, 20.0, -30.0, 10.0], [0, 0, 0, 0])
+    report = sync_report(synchronize(tracks))
+    for name, c in report["subframe"]["cameras"].items():
+        if name != report["reference"]:
+            assert not c["clock"]["applied"] and c["clock"]["improvement"] < 0.1, (name, c["clock"])
+            assert c["clock"]["shift_s"] == 0.0 and "not applied" in c["clock"]["status"]
+    assert max(_clock_errors_s(report, tracks, clocks).values()) < 0.1e-3
+
+
+def test_clock_rate_is_found_over_a_long_session():
+    """1500 frames (50 s) with clocks 100, -80 and 30 ppm off cam0's and fractional offsets: the
+    rate is the slope of the best shift over six stretches of the session, applied where over
+    three standard errors; every camera's clock is then within 0.5 ms of the truth over the
+    whole session (measured, seeds 1-2: 0.03-0.30 ms; the shift alone leaves 2.1-5.2 ms at the
+    ends), rates within 15 ppm (measured 1.0-8.5 ppm off). 300 frames are too few: no rate is
+    estimated."""
+    tracks, clocks = _clock_tracks(1, 1500, [0, 20.3, -30.45, 10.2], [0, 100, -80, 30])
+    report = sync_report(synchronize(tracks))
+    ref = report["reference"]
+    rate = {"cam0": 0.0, "cam1": 100.0, "cam2": -80.0, "cam3": 30.0}
+    for name, err in _clock_errors_s(report, tracks, clocks).items():
+        clock = report["subframe"]["cameras"][name]["clock"]
+        assert err < 0.5e-3, f"{name}: clock {err * 1e3:.3f} ms off ({clock})"
+        if name != ref:
+            true_ppm = rate[name] - rate[ref]
+            assert clock["applied"] and abs(clock["rate_ppm"] - true_ppm) < 15, (name, true_ppm, clock)
+    short, _ = _clock_tracks(1, 300, [0, 20.3, -30.45, 10.2], [0, 100, -80, 30])
+    for c in sync_report(synchronize(short))["subframe"]["cameras"].values():
+        assert c["clock"] is None or (c["clock"]["estimate_rate_ppm"] is None and c["clock"]["rate_ppm"] == 0.0)
+
+
+def test_sub_frame_report_and_options():
+    """The report counts every camera's views by kind; with interpolation off there is none;
+    frame numbers without times are matched whole (no sub-frame section)."""
+    plan = _plan(seed=5, n_frames=120, sync=SyncConfig(max_offset_frames=10, jitter_ms=0.5))
+    obs = plan.observations()
+    tracks = {cp.camera.name: (obs.frames, cp.clock.local_s, obs.uv[k]) for k, cp in enumerate(plan.cameras)}
+    out = synchronize(tracks)
+    sub = sync_report(out)["subframe"]
+    views = np.isfinite(out.uv).any(axis=(2, 3)).sum(axis=1)
+    for k, name in enumerate(out.camera_names):
+        c = sub["cameras"][name]
+        assert c["n_exact"] + c["n_interpolated"] + c["n_extrapolated"] + c["n_nearest"] == views[k], (name, c)
+    assert sub["n_interpolated"] == sum(c["n_interpolated"] for c in sub["cameras"].values())
+    assert sync_report(synchronize(tracks, subframe=SubframeConfig(interpolate=False)))["subframe"] is None
+    assert sync_report(synchronize({n: (f, None, u) for n, (f, _, u) in tracks.items()}))["subframe"] is None
+    linear = synchronize(tracks, subframe=SubframeConfig(method="linear"))
+    assert sync_report(linear)["subframe"]["method"] == "linear" and linear.n_samples == out.n_samples
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    ({"method": "spline"}, "method must be one of linear, cubic"),
+    ({"refine": "yes"}, "refine must be one of auto, off"),
+    ({"interpolate": 1}, "interpolate must be True or False"),
+    ({"max_gap_periods": 1.0}, "max_gap_periods must be a number > 1"),
+    ({"nearest_periods": 0.6}, r"nearest_periods must be a number in \[0, 0.5\]"),
+    ({"max_shift_periods": 0}, r"max_shift_periods must be a number in \(0, 1\]"),
+    ({"min_improvement": 1.0}, r"min_improvement must be a number in \(0, 1\)"),
+    ({"refine_frames": 0}, "refine_frames must be an integer >= 1"),
+])
+def test_subframe_config_validated(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SubframeConfig(**kwargs)
+    with pytest.raises(ValueError, match="subframe must be a pipeline.sync_interp.SubframeConfig"):
+        synchronize({"c0": (np.arange(3), np.arange(3) / 30, np.zeros((3, 3, 2)))}, subframe={"method": "linear"})
+

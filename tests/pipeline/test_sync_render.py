@@ -1,11 +1,24 @@
 """Unsynchronised rendered sessions calibrated end to end: the synchronizer finds every camera's
-start offset, and the calibration equals that of the same data matched on the true session clock.
+start offset, matches the cameras below a frame, and the calibration is that of a synchronised
+session.
 
 ``ci-small`` (4 cameras, 30 Hz) with start offsets up to +-50 frames per camera (so up to 100
 between two cameras), 0.5 ms time-stamp jitter and dropped frames. The jitter is real: the
-cameras expose up to 1.5 ms apart, so the wand moves between their images and a jittered session
-calibrates less well than a synchronised one whatever the synchronizer does; the comparison that
-isolates the synchronizer is with the true session clock (``ground_truth/camera_frames.csv``).
+cameras expose up to 3 ms apart, so the wand moves between their images (about 10 px per frame).
+Each sample is formed at a reference frame's instant with the other cameras interpolated to it
+(:mod:`pipeline.sync_interp`); with the nearest frames instead, the calibration is ten times worse
+than a synchronised session's. The true session clock (``ground_truth/camera_frames.csv``) in
+place of the cameras' own time stamps isolates the offsets.
+
+Errors against ``ground_truth/rig.json``, worst camera, ``wandcal render ci-small --frames 240
+--sync-offset 50`` with 2 % of frames dropped, calibrated from its frames, seeds 3, 5, 6, 7, 8, 9:
+
+- synchronised (``--jitter-ms 0``): focal 0.0042-0.0114 %, rotation 0.0007-0.0014 deg, position
+  0.146-0.363 mm;
+- 0.5 ms jitter, interpolated (cubic, the default): 0.0047-0.0115 %, 0.0007-0.0023 deg,
+  0.149-0.396 mm (linear, seeds 3, 5, 6: 0.021-0.032 %, 0.0034-0.1 deg, 0.56-3.8 mm);
+- 0.5 ms jitter, nearest frames (interpolation off), seeds 3, 5, 6: 0.073-0.162 %,
+  0.020-0.038 deg, 1.5-3.7 mm.
 """
 
 import csv
@@ -45,9 +58,9 @@ def _worst_errors(rig, truth, reference) -> tuple:
     return tuple(max(getattr(e, k) for e in errs) for k in ("focal_pct", "rotation_deg", "position_mm"))
 
 
-def _assert_same_rig(a, b):
+def _assert_close_rigs(a, b, focal_pct, rotation_deg, position_mm):
     for e in compare_rigs(a, b):
-        assert e.focal_pct < 1e-6 and e.rotation_deg < 1e-5 and e.position_mm < 1e-5, e
+        assert e.focal_pct < focal_pct and e.rotation_deg < rotation_deg and e.position_mm < position_mm, e
 
 
 def test_render_cli_makes_unsynchronised_cameras(tmp_path, capsys):
@@ -65,14 +78,15 @@ def test_render_cli_makes_unsynchronised_cameras(tmp_path, capsys):
     assert "sync.jitter_ms = -1.0: must be a number >= 0" in capsys.readouterr().err
 
 
-def test_ground_truth_by_frame_number_calibrates_like_the_session_clock(tmp_path):
+def test_ground_truth_by_frame_number_and_by_the_session_clock(tmp_path):
     """The ground truth of a render (exact projections; seed 3, 240 frames, 3 % dropped) written
     with each camera's own frame numbers and no time_s: every offset is recovered (measured
-    relative to cam1: cam0 +16, cam2 -55, cam3 -16 frames, confidence 0.75-0.88), and the rig is
-    the one calibrated from the same rows matched on the true session clock (time_s), to 1e-6 %.
-    Errors against ground_truth/rig.json, worst camera, measured: focal 0.089 %, rotation
-    0.019 deg, position 2.9 mm, all from the 0.5 ms jitter (the same session without jitter
-    calibrates exactly: 2e-13 %); bands (0, 0.3 %], (0, 0.06 deg], (0, 6 mm]."""
+    relative to cam1: cam0 +16, cam2 -55, cam3 -16 frames, confidence 0.75-0.88), and equal
+    frame numbers (after the offsets) are matched whole, so the 0.5 ms jitter stays in the rig:
+    worst focal 0.089 %, rotation 0.019 deg, position 2.9 mm, bands (0, 0.3 %], (0, 0.06 deg],
+    (0, 6 mm]. The same rows with the true session times (time_s): interpolated to the
+    reference's instants, measured 0.0008 %, 0.0001 deg, 0.023 mm (the same session without
+    jitter calibrates exactly, 2e-13 %); bands (0, 0.004 %], (0, 0.0005 deg], (0, 0.1 mm]."""
     plan = plan_session(_scene(0.03), 240, np.random.default_rng(3))
     obs = plan.observations()
     cameras = {c.name: {"width": c.width, "height": c.height} for c in plan.render_scene.cameras}
@@ -82,18 +96,18 @@ def test_ground_truth_by_frame_number_calibrates_like_the_session_clock(tmp_path
         write_observations_csv(tmp_path / name / "observations.csv", obs, time_s=times)
     own = run_calibrate(tmp_path / "own", tmp_path / "own_out", WAND)
     clock = run_calibrate(tmp_path / "clock", tmp_path / "clock_out", WAND)
-    assert own["sync"]["matched_by"] == "frame" and clock["sync"]["matched_by"] == "time_s"
+    assert own["sync"]["matched_by"] == "frame" and own["sync"]["subframe"] is None
+    assert clock["sync"]["matched_by"] == "time_s" and clock["sync"]["subframe"]["n_interpolated"] > 500
     truth = {cp.camera.name: cp.clock.offset_frames for cp in plan.cameras}
     ref = own["sync"]["reference"]
     est = {n: c["offset_frames"] for n, c in own["sync"]["cameras"].items()}
     assert est == {n: truth[n] - truth[ref] for n in truth}, f"estimated {est}, true {truth} (frames)"
     assert all(c["offset_frames"] == 0 for c in clock["sync"]["cameras"].values())
-    rig_own, _ = read_rig_json(tmp_path / "own_out" / "rig.json")
-    rig_clock, _ = read_rig_json(tmp_path / "clock_out" / "rig.json")
-    _assert_same_rig(rig_own, rig_clock)
-    focal, rot, pos = _worst_errors(rig_own, plan.render_scene.scene.rig, own["reference"])
-    assert 0 < focal <= 0.3 and 0 < rot <= 0.06 and 0 < pos <= 6.0, \
-        f"worst focal {focal:.4f} %, rotation {rot:.4f} deg, position {pos:.2f} mm"
+    for name, report, bands in (("own", own, (0.3, 0.06, 6.0)), ("clock", clock, (0.004, 0.0005, 0.1))):
+        rig, _ = read_rig_json(tmp_path / f"{name}_out" / "rig.json")
+        focal, rot, pos = _worst_errors(rig, plan.render_scene.scene.rig, report["reference"])
+        assert 0 < focal <= bands[0] and 0 < rot <= bands[1] and 0 < pos <= bands[2], \
+            f"{name}: worst focal {focal:.5f} %, rotation {rot:.5f} deg, position {pos:.4f} mm"
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +123,9 @@ def unsynchronised(tmp_path_factory):
 def test_frames_end_to_end_recovers_every_offset(unsynchronised):
     """Timestamps start at 0 in every camera; the offsets found (whole frames added to them)
     are the true ones (measured relative to cam1: cam0 +16, cam2 -55, cam3 -16; confidence
-    0.82-0.89, bound 0.6) and applied; the report says so."""
+    0.82-0.89, bound 0.6) and applied; the report says so. Below a frame: every non-reference
+    view interpolated or extrapolated (564 and 22 measured; none nearest or dropped), and no
+    fractional shift applied (the jitter is in the time stamps; best shifts 0.001-0.012 ms)."""
     base, report = unsynchronised
     sync = report["sync"]
     assert sync["matched_by"] == "time_s" and abs(sync["period_s"] - 1 / 30) < 1e-6
@@ -120,16 +136,23 @@ def test_frames_end_to_end_recovers_every_offset(unsynchronised):
     for name, c in sync["cameras"].items():
         assert c["applied"], f"{name}: {c['status']}"
         assert c["status"] == "reference" or c["confidence"] > 0.6, (name, c)
+    sub = sync["subframe"]
+    assert sub["reference"] == sync["reference"] and sub["n_interpolated"] > 500, sub
+    assert sub["n_nearest"] + sub["n_dropped"] <= 5, sub
+    for name, c in sub["cameras"].items():
+        assert c["clock"] is None or (not c["clock"]["applied"] and abs(c["clock"]["estimate_shift_s"]) < 1e-4), c
     assert json.loads((base / "out" / "report.json").read_text())["sync"] == sync
 
 
-def test_frames_end_to_end_calibrates_like_the_session_clock(unsynchronised):
-    """The same detected rows with the true session times (camera_frames.csv) in place of the
-    cameras' own time stamps give the same samples and the same rig, to 1e-6 %. Errors against
-    ground_truth/rig.json, worst camera, measured (seed 3): focal 0.081 %, rotation 0.020 deg,
-    position 2.7 mm (seeds 5, 6: 0.16 / 0.07 %, 0.038 / 0.027 deg, 3.7 / 1.5 mm); the same
-    sessions synchronised and without jitter: 0.006-0.013 %, 0.001-0.002 deg, 0.18-0.35 mm.
-    Bands (0, 0.4 %], (0, 0.1 deg], (0, 8 mm]: twice the worst jittered seed."""
+def test_frames_end_to_end_calibrates_like_a_synchronised_session(unsynchronised):
+    """Errors against ground_truth/rig.json, worst camera, seed 3: focal 0.0054 %, rotation
+    0.0017 deg, position 0.149 mm (the synchronised session: 0.0042 %, 0.0009 deg, 0.146 mm;
+    the nearest frames: 0.081 %, 0.020 deg, 2.7 mm). Bands 1.5 times the synchronised band's top
+    over six seeds (module docstring): (0, 0.017 %], (0, 0.0021 deg], (0, 0.54 mm]. The same
+    detected rows with the true session times (camera_frames.csv) in place of the cameras' own
+    time stamps give as many samples and the same rig to 0.002 %, 0.0005 deg, 0.03 mm
+    (measured 0.0003 %, 0.00006 deg, 0.008 mm: the offsets are whole periods of the period
+    fitted to the jittered stamps, a few microseconds off over 55 frames)."""
     base, report = unsynchronised
     session, work = base / "session", base / "out" / "work"
     true_time = {}
@@ -149,8 +172,40 @@ def test_frames_end_to_end_calibrates_like_the_session_clock(unsynchronised):
     assert all(c["offset_frames"] == 0 for c in oracle["sync"]["cameras"].values())
     assert oracle["n_samples"] == report["n_samples"]
     rig, _ = read_rig_json(base / "out" / "rig.json")
-    _assert_same_rig(rig, read_rig_json(base / "clock_out" / "rig.json")[0])
+    _assert_close_rigs(rig, read_rig_json(base / "clock_out" / "rig.json")[0], 0.002, 0.0005, 0.03)
     truth, _ = read_rig_json(session / "ground_truth" / "rig.json")
     focal, rot, pos = _worst_errors(rig, truth, report["reference"])
-    assert 0 < focal <= 0.4 and 0 < rot <= 0.1 and 0 < pos <= 8.0, \
-        f"worst focal {focal:.4f} %, rotation {rot:.4f} deg, position {pos:.2f} mm"
+    assert 0 < focal <= 0.017 and 0 < rot <= 0.0021 and 0 < pos <= 0.54, \
+        f"worst focal {focal:.5f} %, rotation {rot:.5f} deg, position {pos:.4f} mm"
+
+
+def test_fractional_start_offsets_found_end_to_end(unsynchronised):
+    """The renderer's start offsets are whole frames; a real camera's are not. The detected rows
+    with 0.4, -0.25 and 0.1 of a frame added to the time stamps of the three cameras other than
+    the reference: every fraction is found from the wand (measured within 0.012 ms of the
+    truth, bound 0.2 ms; median Sampson distance 98-99 % lower) and applied, and the rig is that
+    of the unshifted rows to 0.0035 %, 0.0007 deg, 0.052 mm (bounds 0.01 %, 0.002 deg, 0.15 mm;
+    seeds 5, 6 measured 0.0026 / 0.0007 %, 0.0003 / 0.0002 deg, 0.058 / 0.014 mm). Without the
+    fractions found (``refine="off"``) the same rows calibrate to 3.0 %, 1.7 deg, 72 mm."""
+    base, report = unsynchronised
+    work = base / "out" / "work"
+    others = sorted(n for n in report["sync"]["cameras"] if n != report["sync"]["reference"])
+    added = dict(zip(others, np.array([0.4, -0.25, 0.1]) / 30.0))
+    shifted = base / "fractional"
+    shifted.mkdir()
+    shutil.copy(work / "cameras.json", shifted / "cameras.json")
+    with open(work / "observations.csv", newline="") as f, open(shifted / "observations.csv", "w", newline="") as g:
+        rows = csv.DictReader(f)
+        writer = csv.DictWriter(g, rows.fieldnames, lineterminator="\n")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({**row, "time_s": f"{float(row['time_s']) + added.get(row['camera'], 0.0):.7f}"})
+    out = run_calibrate(shifted, base / "fractional_out", WAND)
+    sync = out["sync"]
+    assert {n: c["offset_frames"] for n, c in sync["cameras"].items()} == \
+        {n: c["offset_frames"] for n, c in report["sync"]["cameras"].items()}
+    for name, extra in added.items():
+        clock = sync["subframe"]["cameras"][name]["clock"]
+        assert clock["applied"] and abs(clock["shift_s"] + extra) < 2e-4 and clock["improvement"] > 0.9, (name, clock)
+    rig, _ = read_rig_json(base / "fractional_out" / "rig.json")
+    _assert_close_rigs(rig, read_rig_json(base / "out" / "rig.json")[0], 0.01, 0.002, 0.15)

@@ -1,0 +1,631 @@
+"""Sub-frame matching of time-stamped cameras: interpolated views and fractional clock offsets.
+
+Cameras that are not hardware-synchronised expose at different instants even once their whole-frame
+start offsets are known (:mod:`pipeline.sync_offsets`): per-frame jitter (the renderer's 0.5 ms
+puts two cameras up to 3 ms apart), a fractional start offset, a clock that runs slightly fast.
+Pairing each camera's nearest frame then pairs images of a wand that has moved in between, which
+the calibration cannot tell from a lens or pose error (ci-small rendered with 0.5 ms jitter: ten
+times the error of a synchronised session).
+
+Here every sample is formed at one instant, the reference camera's frame time (or, where the
+reference has no frame, the time its frame would have had), and every other camera's markers A, B,
+C are interpolated to that instant from its own frames bracketing it (:func:`interpolate_at`):
+in the image, by the cubic through the two bracketing frames and their outer neighbours
+(``method="cubic"``, the default; ten times closer to the true projection than ``"linear"``,
+between the two bracketing frames only, on the renderer's exact projections). A view
+is interpolated only from frames that are consecutive (no dropped frame between, at most
+``max_gap_periods`` apart) and consistent (no marker jumps by more than twice the wand's length,
+A and C not exchanged between them); otherwise, within ``nearest_periods`` of the nearest frame,
+the view is extrapolated from that frame and its consecutive neighbours on the other side, or,
+where it has none, the nearest frame is kept as it is; else the view is left out of that sample.
+A marker missing in one of the frames is never interpolated across: it is extrapolated (or taken
+from the nearest frame) within ``nearest_periods``, else left out.
+
+A camera's clock on the reference clock is ``t + offset + shift_s + rate (t - centre)``: its time
+stamps ``t``, the whole-frame ``offset``, and optionally a fractional ``shift_s`` and a rate error
+found from the wand (:func:`refine_clock`): the shift (and rate) under which the camera's
+interpolated markers fit one epipolar geometry with the reference's best (least median Sampson
+distance).
+
+References
+----------
+Hartley & Zisserman, *Multiple View Geometry*, 2nd ed., sec. 11.4.3 (Sampson distance).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.observations import WandObservations
+from pipeline.sync_offsets import MIN_PAIRS, _check_int, _check_number, epipolar_distances
+
+__all__ = ["SubframeConfig", "ClockFit", "EXACT", "INTERPOLATED", "EXTRAPOLATED", "NEAREST", "DROPPED", "NONE",
+           "interpolate_at", "sample_instants", "match_subframe", "refine_clock"]
+
+log = logging.getLogger(__name__)
+
+NONE, DROPPED, NEAREST, EXTRAPOLATED, INTERPOLATED, EXACT = 0, -1, 1, 2, 3, 4
+"""How :func:`interpolate_at` formed a view: no frame near the instant (``NONE``), a frame within
+half a period that could not be used (``DROPPED``), the nearest frame as it is (``NEAREST``),
+extrapolated from the nearest frame and its neighbours on the other side (``EXTRAPOLATED``),
+interpolated (``INTERPOLATED``), a frame at the instant itself (``EXACT``, within :data:`EXACT_S`)."""
+EXACT_S = 1e-7
+"""A frame this close to the instant (s) is taken as it is: the reference's own frames, and cameras
+whose time stamps agree (hardware synchronised, the renderer without jitter)."""
+COUNTS = {"n_exact": EXACT, "n_interpolated": INTERPOLATED, "n_extrapolated": EXTRAPOLATED, "n_nearest": NEAREST,
+          "n_dropped": DROPPED}
+"""The views of each kind that :func:`match_subframe` counts per camera."""
+MAX_STEP_LENGTHS = 2.0
+"""Frames whose markers move by more than this many wand image lengths (|AC|) between them are not
+interpolated between (a wand found elsewhere, a marker mistaken for another)."""
+METHODS = ("linear", "cubic")
+REFINE_MODES = ("auto", "off")
+COARSE_STEP = 0.1
+"""Shift grid of the first pass of :func:`refine_clock` (frame periods)."""
+FINE_STEP = 0.01
+"""Shift grid around the coarse best (frame periods), refined by a parabola through its best three."""
+RATE_SPAN = 0.2
+"""Shifts searched about the session's best in each stretch of the session, and once a rate is
+applied (frame periods): 100 ppm moves a 30 Hz camera 0.1 period in 33 s."""
+SEGMENT_FRAMES = 40
+"""Least partner frames per stretch of the session whose best shifts check the session's."""
+MAX_SEGMENTS = 6
+"""Most stretches."""
+SIGMAS = 3.0
+"""A shift (or rate) is applied only when the stretches' best shifts put it this many standard
+errors from 0, and the session's best shift within this many of theirs (plus two fine steps)."""
+
+
+@dataclass(frozen=True)
+class SubframeConfig:
+    """How time-stamped cameras are matched below one frame.
+
+    Attributes
+    ----------
+    interpolate : bool
+        Form each sample at one instant and interpolate the other cameras to it (default True);
+        False: frames within the matching tolerance of each other are grouped, each camera's as
+        it is (:func:`pipeline.sync.group_by_time`).
+    method : {"linear", "cubic"}
+        ``"cubic"`` (default): the cubic through the two bracketing frames and one more on each
+        side (a quadratic where one outer frame is missing or not consecutive, linear where
+        both are); ``"linear"``: between the two bracketing frames. Measured on ci-small's
+        exact projections with 0.5 ms jitter: cubic 0.0006 px median error, linear 0.007 px;
+        rendered and detected (0.008 px RMS detection noise), the calibration with cubic is
+        within 1.3 times a synchronised session's errors, with linear within 3 times. With 0.2 px
+        of noise the two are alike (0.23 px).
+    max_gap_periods : float
+        Bracketing frames further apart than this (frame periods of the camera, > 1) are not
+        consecutive: a frame was dropped between them. Default 1.5.
+    nearest_periods : float
+        A view that cannot be interpolated is extrapolated from the camera's nearest frame and
+        its neighbours (or that frame is kept as it is) when the frame lies within this (frame
+        periods, in [0, 0.5]) of the instant. Default 0.1 (3.3 ms at 30 Hz: 3 sigma of 0.5 ms
+        jitter on two clocks is 2.1 ms).
+    refine : {"auto", "off"}
+        ``"auto"`` (default): estimate each camera's fractional shift (and rate error) from the
+        wand and apply it when it improves the epipolar consistency by ``min_improvement``.
+    max_shift_periods : float
+        Fractional shifts searched either side of the whole-frame offset (frame periods, in
+        (0, 1]). Default 0.5.
+    min_improvement : float
+        Relative decrease of the median Sampson distance needed to apply a shift (in (0, 1)).
+        Default 0.15. Measured on ci-small tracks (300 frames, 4 seeds, 0.5-1 ms jitter, 0 or
+        0.2 px noise): with jitter only (true shift 0) the best shift improves it by at most 6 %;
+        a true shift of 0.05 period by 27 % (median, 0.2 px noise; 96 % without noise), 0.1 period
+        52 %, 0.3 period 82 %. The real two-camera recording: 51 % (a 5.2 ms shift at 40 Hz).
+    min_rate_frames : int
+        Three-marker frames the partner must have over the camera's span for a rate error to be
+        estimated (the slope of the best shifts over stretches of the session, at least four).
+        Default 800.
+    refine_frames : int
+        Partner frames used to score each shift (at most; every k-th). Default 800.
+    threshold_px : float
+        Sampson distance (px) of an inlier of the robust fit (:func:`epipolar_distances`).
+        Default 2.0.
+    """
+
+    interpolate: bool = True
+    method: str = "cubic"
+    max_gap_periods: float = 1.5
+    nearest_periods: float = 0.1
+    refine: str = "auto"
+    max_shift_periods: float = 0.5
+    min_improvement: float = 0.15
+    min_rate_frames: int = 800
+    refine_frames: int = 800
+    threshold_px: float = 2.0
+
+    def __post_init__(self):
+        if not isinstance(self.interpolate, (bool, np.bool_)):
+            raise ValueError(f"interpolate must be True or False, got {self.interpolate!r}")
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.refine not in REFINE_MODES:
+            raise ValueError(f"refine must be one of {', '.join(REFINE_MODES)}, got {self.refine!r}")
+        _check_number(self.max_gap_periods, "max_gap_periods", lambda x: x > 1, "a number > 1")
+        _check_number(self.nearest_periods, "nearest_periods", lambda x: 0 <= x <= 0.5, "a number in [0, 0.5]")
+        _check_number(self.max_shift_periods, "max_shift_periods", lambda x: 0 < x <= 1, "a number in (0, 1]")
+        _check_number(self.min_improvement, "min_improvement", lambda x: 0 < x < 1, "a number in (0, 1)")
+        _check_number(self.threshold_px, "threshold_px", lambda x: x > 0, "a positive number")
+        for name in ("min_rate_frames", "refine_frames"):
+            _check_int(getattr(self, name), name, 1)
+
+
+@dataclass(frozen=True)
+class ClockFit:
+    """A camera's fractional shift and rate error relative to its partner, as found and as applied.
+
+    Attributes
+    ----------
+    camera : str
+    partner : str or None
+        The camera it was fitted against (the reference, or the camera that placed it).
+    shift_s : float
+        Added to the camera's times after the whole-frame offset (s; 0 when not applied).
+    rate_ppm : float
+        Its clock runs fast by this (parts per million; 0 when not applied): ``rate_ppm * 1e-6
+        * (t - centre_s)`` is added as well.
+    centre_s : float
+        The time (camera clock after the whole-frame offset, s) about which the rate acts.
+    estimate_shift_s, estimate_rate_ppm : float or None
+        What was found (None where nothing could be fitted; the rate also where the session is
+        too short).
+    median_px_before, median_px_best : float or None
+        Median Sampson distance (px) of the camera's interpolated markers against its partner's
+        at the whole-frame offset, and at the estimated shift (and rate).
+    improvement : float or None
+        ``1 - median_px_best / median_px_before``.
+    n_pairs : int
+        Marker pairs of the fit.
+    applied : bool
+    status : str
+    """
+
+    camera: str
+    partner: str | None
+    shift_s: float
+    rate_ppm: float
+    centre_s: float
+    estimate_shift_s: float | None
+    estimate_rate_ppm: float | None
+    median_px_before: float | None
+    median_px_best: float | None
+    improvement: float | None
+    n_pairs: int
+    applied: bool
+    status: str
+
+    def correct(self, time_s) -> np.ndarray:
+        """(n,) the camera's times (s, after the whole-frame offset) on the partner's clock."""
+        t = np.asarray(time_s, np.float64)
+        return t + self.shift_s + self.rate_ppm * 1e-6 * (t - self.centre_s)
+
+    def to_dict(self) -> dict:
+        """JSON-ready, without the name."""
+        d = dataclasses.asdict(self)
+        del d["camera"]
+        return d
+
+
+def _towards_a(v: np.ndarray) -> np.ndarray:
+    """(n, 2) the wand's direction towards A in views (n, 3, 2): ``A - C``, else ``A - B``, else
+    ``B - C``, whichever markers the view has; NaN with fewer than two."""
+    out = v[:, 0] - v[:, 2]
+    for d in (v[:, 0] - v[:, 1], v[:, 1] - v[:, 2]):
+        out = np.where(np.isfinite(out).all(axis=-1, keepdims=True), out, d)
+    return out
+
+
+def _consistent(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n,) bool: views ``b`` follow ``a`` (n, 3, 2) closely enough to be interpolated between.
+
+    They share a marker, none moves by more than :data:`MAX_STEP_LENGTHS` times the wand's image
+    length, and the wand does not turn by 90 degrees or more between them (:func:`_towards_a`;
+    A and C exchanged turn it by 180).
+    """
+    with np.errstate(invalid="ignore"):
+        length = np.fmax(np.linalg.norm(a[:, 2] - a[:, 0], axis=-1), np.linalg.norm(b[:, 2] - b[:, 0], axis=-1))
+        step = np.linalg.norm(b - a, axis=-1)  # (n, 3), NaN where a marker is missing
+        bad = ~np.isfinite(step).any(axis=1)
+        limit = np.where(np.isfinite(length), MAX_STEP_LENGTHS * length, np.inf)
+        bad |= np.any(step > limit[:, None], axis=1)
+        bad |= np.sum(_towards_a(a) * _towards_a(b), axis=-1) <= 0
+    return ~bad
+
+
+def interpolate_at(time_s, uv, at_s, period_s: float, frames=None, config: SubframeConfig = SubframeConfig(),
+                   nearest: bool = True) -> tuple:
+    """One camera's markers at given instants, from the frames that bracket each.
+
+    Parameters
+    ----------
+    time_s : (n,) array_like
+        The camera's frame times (s) on the clock of ``at_s``, strictly increasing.
+    uv : (n, 3, 2) array_like
+        Markers A, B, C (px) at those frames, NaN where missing.
+    at_s : (m,) array_like
+        The instants (s).
+    period_s : float
+        The camera's frame period (s, > 0).
+    frames : (n,) array_like of int, optional
+        Its frame numbers: bracketing frames must then also be numbered consecutively.
+    config : SubframeConfig
+        ``method``, ``max_gap_periods``, ``nearest_periods``.
+    nearest : bool
+        Keep the nearest frame as it is where nothing else is possible (default True).
+
+    Returns
+    -------
+    uv_at : (m, 3, 2) float64
+        Interpolated between the bracketing frames where they are linked (consecutive and
+        consistent, :func:`_consistent`; ``method``: cubic through four frames, else a quadratic
+        through three, else linear); otherwise, within ``nearest_periods`` of the nearest frame,
+        extrapolated from it and its linked neighbours on the other side (three frames, or two),
+        else that frame as it is (``nearest``). A marker missing in one of the frames is never
+        interpolated across: it is extrapolated or taken from the nearest frame within
+        ``nearest_periods``, else NaN. NaN where there is no view.
+    how : (m,) int8
+        :data:`EXACT`, :data:`INTERPOLATED`, :data:`EXTRAPOLATED`, :data:`NEAREST`,
+        :data:`DROPPED` (a frame within half a period that could not be used) or :data:`NONE`.
+
+    Raises
+    ------
+    ValueError
+        Times not strictly increasing, shapes that do not match, or a period that is not positive.
+    """
+    t = np.asarray(time_s, np.float64).ravel()
+    uv = np.asarray(uv, np.float64)
+    at = np.asarray(at_s, np.float64).ravel()
+    if uv.shape != (t.size, 3, 2):
+        raise ValueError(f"uv must have shape ({t.size}, 3, 2), got {uv.shape}")
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        raise ValueError("time_s must be strictly increasing")
+    if not period_s > 0:
+        raise ValueError(f"period_s must be positive, got {period_s!r}")
+    return _interpolate(t, uv, _links(t, uv, frames, period_s, config), at, period_s, config, nearest)
+
+
+def _interpolate(t, uv, link, at, period_s, config, nearest) -> tuple:
+    """:func:`interpolate_at` on checked arrays, ``link`` from :func:`_links`."""
+    out = np.full((at.size, 3, 2), np.nan)
+    how = np.full(at.size, NONE, np.int8)
+    if t.size == 0 or at.size == 0:
+        return out, how
+    n = t.size
+    i = np.clip(np.searchsorted(t, at, side="right") - 1, 0, n - 1)  # t[i] <= at where possible
+    j = np.minimum(i + 1, n - 1)
+    d_i, d_j = np.abs(at - t[i]), np.abs(t[j] - at)
+    near = np.where(d_j < d_i, j, i)
+    d_near = np.minimum(d_i, d_j)
+    exact = d_near <= EXACT_S
+    cubic = config.method == "cubic"
+    val, ok = _through(t, uv, link, i, 2, at, (t[i] <= at) & (at < t[j]) & ~exact)
+    if cubic:  # the cubic through i - 1 .. i + 2, else a quadratic with i and i + 1, else linear
+        for first, count in ((i, 3), (i - 1, 3), (i - 1, 4)):
+            v, done = _through(t, uv, link, first, count, at, ok)
+            val = np.where(done[:, None, None] & np.isfinite(v), v, val)
+    close = (d_near <= config.nearest_periods * period_s) & ~exact
+    after = at > t[near]
+    ext = np.full_like(val, np.nan)
+    for k in ((3, 2) if cubic else (2,)):  # from the nearest frame and its neighbours away from the instant
+        e, _ = _through(t, uv, link, np.where(after, near - (k - 1), near), k, at, close)
+        ext = np.where(np.isnan(ext), e, ext)
+    raw = np.where((close & nearest)[:, None, None], uv[near], np.nan)
+    fill = np.where(np.isnan(ext), raw, ext)
+    val = np.where(np.isnan(val), fill, val)
+    interp = ok & np.isfinite(val).any(axis=(1, 2))
+    out[interp] = val[interp]
+    how[interp] = INTERPOLATED
+    extrap = ~interp & close & np.isfinite(ext).any(axis=(1, 2))
+    out[extrap] = fill[extrap]
+    how[extrap] = EXTRAPOLATED
+    keep = ~interp & ~extrap & (exact | (nearest & close)) & np.isfinite(uv[near]).any(axis=(1, 2))
+    out[keep] = uv[near[keep]]
+    how[keep & exact] = EXACT
+    how[keep & ~exact] = NEAREST
+    how[(how == NONE) & (d_near <= 0.5 * period_s)] = DROPPED
+    return out, how
+
+
+def _links(t, uv, frames, period_s, config) -> np.ndarray:
+    """(n - 1,) bool: frames ``k`` and ``k + 1`` are consecutive and consistent."""
+    if t.size < 2:
+        return np.zeros(0, bool)
+    link = np.diff(t) <= config.max_gap_periods * period_s
+    if frames is not None:
+        link &= np.diff(np.asarray(frames, np.int64).ravel()) == 1
+    return link & _consistent(uv[:-1], uv[1:])
+
+
+def _through(t, uv, link, start, count, at, rows) -> tuple:
+    """The polynomial through frames ``start .. start + count - 1`` (Lagrange, at their own times)
+    at ``at``, for the ``rows`` where those frames exist and are linked: ``(m, 3, 2)`` values (NaN
+    elsewhere, and for a marker missing in one of the frames) and the ``(m,)`` rows done."""
+    n, m = t.size, at.size
+    out = np.full((m, 3, 2), np.nan)
+    can = rows & (start >= 0) & (start + count - 1 <= n - 1)
+    for k in range(count - 1):
+        can[can] &= link[start[can] + k]
+    if not can.any():
+        return out, can
+    idx = start[can, None] + np.arange(count)[None, :]  # (q, count)
+    ts, x = t[idx], at[can]
+    weight = np.ones_like(ts)
+    for a in range(count):
+        for b in range(count):
+            if a != b:
+                weight[:, a] *= (x - ts[:, b]) / (ts[:, a] - ts[:, b])
+    out[can] = np.einsum("qk,qkmc->qmc", weight, uv[idx])
+    return out, can
+
+
+def sample_instants(ref_time_s, all_times_s, period_s: float) -> tuple:
+    """The instants of the samples: the reference camera's frame times and the times its missing
+    frames would have had.
+
+    Parameters
+    ----------
+    ref_time_s : (n_r,) array_like
+        The reference camera's frame times (s), strictly increasing, at least one.
+    all_times_s : sequence of (n_c,) array_like
+        Every camera's frame times (s) on the reference clock.
+    period_s : float
+        The frame period (s) of the grid.
+
+    Returns
+    -------
+    instants_s : (m,) float64
+        Increasing: one per slot of the reference's frame grid (a line fitted to its times) that
+        any camera has a frame in; the reference's own time where it has a frame there.
+    is_ref : (m,) bool
+        The instant is a reference frame's time.
+    """
+    tr = np.asarray(ref_time_s, np.float64)
+    s_ref = np.round((tr - tr[0]) / period_s)
+    slope, intercept = (np.polyfit(s_ref, tr, 1) if np.ptp(s_ref) > 0 else (period_s, tr[0]))
+    slope = slope if slope > 0 else period_s
+    s_ref = np.round((tr - intercept) / slope).astype(np.int64)
+    s_all = np.unique(np.concatenate([np.round((np.asarray(t, np.float64) - intercept) / slope).astype(np.int64)
+                                      for t in all_times_s] + [s_ref]))
+    slots, first = np.unique(s_ref, return_index=True)
+    at = intercept + slope * s_all.astype(np.float64)
+    pos = np.searchsorted(slots, s_all)
+    is_ref = (pos < slots.size) & (slots[np.minimum(pos, slots.size - 1)] == s_all)
+    at[is_ref] = tr[first[pos[is_ref]]]
+    order = np.argsort(at, kind="stable")
+    return at[order], is_ref[order]
+
+
+def match_subframe(names, times, uvs, periods, reference: int, frames=None,
+                   config: SubframeConfig = SubframeConfig()) -> tuple:
+    """Samples at the reference camera's instants, every camera interpolated to them.
+
+    Parameters
+    ----------
+    names : sequence of str
+    times : sequence of (n_c,) array_like
+        Each camera's frame times (s) on the reference clock (offsets and clock fits applied),
+        any order.
+    uvs : sequence of (n_c, 3, 2) array_like
+        Markers A, B, C (px), NaN where missing.
+    periods : sequence of float
+        Each camera's frame period (s); the reference's is the grid's.
+    reference : int
+        Index of the reference camera (must have a frame).
+    frames : sequence of (n_c,) int, optional
+        Frame numbers (consecutive frames must then be numbered consecutively).
+    config : SubframeConfig
+
+    Returns
+    -------
+    obs : WandObservations
+        ``frames`` are sample ids 0..n-1 in time order; samples where some camera has a view.
+    counts : dict camera -> dict
+        Views of each kind (:data:`COUNTS`: ``n_exact``, ``n_interpolated``, ``n_extrapolated``,
+        ``n_nearest``, ``n_dropped``).
+    instants_s : (n,) float64
+        The samples' instants (s, reference clock).
+    """
+    names = list(names)
+    order = [np.argsort(np.asarray(t, np.float64), kind="stable") for t in times]
+    ts = [np.asarray(t, np.float64)[o] for t, o in zip(times, order)]
+    us = [np.asarray(u, np.float64).reshape(-1, 3, 2)[o] for u, o in zip(uvs, order)]
+    fs = [None] * len(names) if frames is None else [np.asarray(f, np.int64)[o] for f, o in zip(frames, order)]
+    ts, us, fs = zip(*[_strictly_increasing(t, u, f) for t, u, f in zip(ts, us, fs)]) if names else ((), (), ())
+    at, _ = sample_instants(ts[reference], ts, periods[reference])
+    uv = np.full((len(names), at.size, 3, 2), np.nan)
+    counts = {}
+    for k, name in enumerate(names):
+        uv[k], how = interpolate_at(ts[k], us[k], at, periods[k], fs[k], config)
+        counts[name] = {key: int(np.sum(how == code)) for key, code in COUNTS.items()}
+    keep = np.isfinite(uv).any(axis=(0, 2, 3))
+    log.info("matched %d cameras at %s's instants (%s): %d samples; interpolated %s", len(names), names[reference],
+             config.method, int(keep.sum()), ", ".join(f"{n} {c['n_interpolated']}" for n, c in counts.items()))
+    return WandObservations(tuple(names), np.arange(int(keep.sum())), uv[:, keep]), counts, at[keep]
+
+
+def _strictly_increasing(t, uv, f) -> tuple:
+    """The first frame of each run of equal times (sorted input)."""
+    if t.size < 2:
+        return t, uv, f
+    keep = np.r_[True, np.diff(t) > 0]
+    return t[keep], uv[keep], None if f is None else f[keep]
+
+
+def _median_distances(ref_t, ref_uv, track, period_s, shifts_s, rates, centre_s, config) -> tuple:
+    """Median Sampson distance (px) of the camera (``track``: times, markers, links) interpolated
+    at the partner's instants, per candidate ``(shift, rate)``: ``(K,)`` medians (inf where too
+    few pairs) and ``(K,)`` pair counts."""
+    K = shifts_s.size
+    a = np.broadcast_to(ref_uv, (K,) + ref_uv.shape)
+    # the camera's time t maps to t + shift + rate (t - centre) on the partner's clock
+    local = (ref_t[None, :] - shifts_s[:, None] + (rates * centre_s)[:, None]) / (1.0 + rates[:, None])
+    b, _ = _interpolate(*track, local.ravel(), period_s, config, False)
+    b = b.reshape((K,) + ref_uv.shape)
+    valid = np.all(np.isfinite(a) & np.isfinite(b), axis=-1).reshape(K, -1)
+    d = epipolar_distances(a.reshape(K, -1, 2), b.reshape(K, -1, 2), valid, config.threshold_px)
+    d = np.sort(np.where(valid & np.isfinite(d), d, np.inf), axis=1)
+    n = np.isfinite(d).sum(axis=1)
+    lo, hi = np.maximum((n - 1) // 2, 0)[:, None], np.maximum(n // 2, 0)[:, None]
+    med = 0.5 * (np.take_along_axis(d, lo, axis=1) + np.take_along_axis(d, hi, axis=1))[:, 0]
+    return np.where(n >= MIN_PAIRS, med, np.inf), n
+
+
+def _best_shift(ref_t, ref_uv, track, period_s, centre_s, rate, lo, hi, config) -> tuple:
+    """``(shift_s, median_px, n_pairs)`` minimising the median distance over ``[lo, hi]`` (s)."""
+    coarse = np.arange(lo, hi + 1e-12 * period_s, COARSE_STEP * period_s)
+    med, _ = _median_distances(ref_t, ref_uv, track, period_s, coarse, np.full(coarse.size, rate), centre_s, config)
+    if not np.isfinite(med).any():
+        return None, np.inf, 0
+    c = coarse[int(np.argmin(med))]
+    fine = np.clip(np.arange(c - COARSE_STEP * period_s, c + (COARSE_STEP + 1e-9) * period_s, FINE_STEP * period_s),
+                   lo, hi)
+    med_f, n_f = _median_distances(ref_t, ref_uv, track, period_s, fine, np.full(fine.size, rate), centre_s, config)
+    k = int(np.argmin(med_f))
+    best, best_med = float(fine[k]), float(med_f[k])
+    if 0 < k < fine.size - 1 and np.all(np.isfinite(med_f[k - 1:k + 2])):
+        y0, y1, y2 = med_f[k - 1:k + 2]
+        den = y0 - 2 * y1 + y2
+        if den > 0:
+            best = float(np.clip(fine[k] + 0.5 * (y0 - y2) / den * (fine[k + 1] - fine[k]), fine[k - 1], fine[k + 1]))
+            med_b, n_b = _median_distances(ref_t, ref_uv, track, period_s, np.array([best]), np.array([rate]), centre_s,
+                                           config)
+            if med_b[0] <= best_med:
+                return best, float(med_b[0]), int(n_b[0])
+            best = float(fine[k])
+    return best, best_med, int(n_f[k])
+
+
+def _segment_shifts(rt, ru, track, period_s, centre, lo, hi, config) -> np.ndarray:
+    """``(n_seg, 2)``: median time and best shift (s, in ``[lo, hi]``) of each stretch of the
+    partner's frames (:data:`SEGMENT_FRAMES` at least, at most :data:`MAX_SEGMENTS` stretches);
+    stretches where no shift could be scored are left out."""
+    n_seg = int(min(MAX_SEGMENTS, rt.size // SEGMENT_FRAMES))
+    points = []
+    for part in np.array_split(np.arange(rt.size), max(n_seg, 1)) if n_seg else []:
+        p = part[::max(1, int(np.ceil(part.size / config.refine_frames)))]
+        shift, _, _ = _best_shift(rt[p], ru[p], track, period_s, centre, 0.0, lo, hi, config)
+        if shift is not None:
+            points.append((float(np.median(rt[p])), shift))
+    return np.array(points).reshape(-1, 2)
+
+
+def _fit_segments(points, centre, with_rate, floor_s) -> tuple:
+    """``(shift, se_shift, rate, se_rate)`` of the stretches' best shifts against time, robustly:
+    their median (``rate`` None), or with ``with_rate`` (at least four stretches) the Theil-Sen
+    line about ``centre``; standard errors from the median absolute deviation (at least
+    ``floor_s`` for the shift, the same over the stretches' time spread for the rate)."""
+    x, y = points[:, 0] - centre, points[:, 1]
+    n = x.size
+    if with_rate and n >= 4 and np.ptp(x) > 0:
+        i, j = np.triu_indices(n, 1)
+        keep = x[j] != x[i]
+        slope = float(np.median((y[j] - y[i])[keep] / (x[j] - x[i])[keep]))
+        intercept = float(np.median(y - slope * x))
+        sigma = 1.4826 * float(np.median(np.abs(y - intercept - slope * x)))
+        spread = float(np.sqrt(np.sum((x - x.mean()) ** 2)))
+        return intercept, max(sigma / np.sqrt(n), floor_s), slope, max(sigma, floor_s) / spread
+    c = float(np.median(y))
+    return c, max(1.4826 * float(np.median(np.abs(y - c))) / np.sqrt(n), floor_s), None, None
+
+
+def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period_s: float,
+                 config: SubframeConfig = SubframeConfig()) -> ClockFit:
+    """A camera's fractional time shift (and clock-rate error) against its partner, from the wand.
+
+    Parameters
+    ----------
+    name, partner : str
+        The camera and the camera it is fitted against (for the result and its messages).
+    ref_time_s : (n_p,) array_like
+        The partner's frame times (s, on the reference clock), strictly increasing.
+    ref_uv : (n_p, 3, 2) array_like
+        Its markers (px), NaN where missing.
+    time_s : (n,) array_like
+        The camera's frame times (s), its whole-frame offset applied, strictly increasing.
+    uv : (n, 3, 2) array_like
+        Its markers (px).
+    period_s : float
+        The camera's frame period (s).
+    config : SubframeConfig
+        ``max_shift_periods``, ``min_improvement``, ``min_rate_frames``, ``refine_frames``,
+        ``threshold_px``.
+
+    Returns
+    -------
+    ClockFit
+        The shift within ``max_shift_periods`` (a grid of :data:`COARSE_STEP`, one of
+        :data:`FINE_STEP` about its best, a parabola through the best three, kept if no worse)
+        that minimises the median Sampson distance of the camera's markers interpolated at the
+        partner's instants (robust epipolar fit, :func:`pipeline.sync_offsets.epipolar_distances`).
+        The same search over stretches of the session (at least three of :data:`SEGMENT_FRAMES`,
+        each within :data:`RATE_SPAN` of the session's best) checks it: it is applied only when their mean is :data:`SIGMAS` standard errors from 0,
+        the session's best agrees with it, and the median distance falls by ``min_improvement``.
+        A wand lens model that does not fit (strong distortion) lets a wrong shift lower the
+        median too, but not the same shift in every stretch. With at least ``min_rate_frames``
+        shared frames the stretches' shifts are fitted by a (Theil-Sen) line: a slope
+        :data:`SIGMAS` standard errors from 0 is a rate error, applied with the shift found again
+        under it.
+    """
+    rt, ru = np.asarray(ref_time_s, np.float64), np.asarray(ref_uv, np.float64)
+    t, u = np.asarray(time_s, np.float64), np.asarray(uv, np.float64)
+    full = np.all(np.isfinite(ru), axis=(1, 2))
+    full &= (rt >= t[0]) & (rt <= t[-1]) if t.size else False
+    rt, ru = rt[full], ru[full]
+    step = max(1, int(np.ceil(rt.size / config.refine_frames)))
+    st, su = rt[::step], ru[::step]
+    centre = float(np.median(st)) if st.size else 0.0
+    span = config.max_shift_periods * period_s
+
+    def result(status, before=None, n=0, shift=None, rate=None, best=None, gain=None, applied_rate=None):
+        applied = status == "applied"
+        return ClockFit(name, partner, float(shift) if applied else 0.0,
+                        float(applied_rate) * 1e6 if applied and applied_rate is not None else 0.0, centre,
+                        None if shift is None else float(shift), None if rate is None else float(rate * 1e6),
+                        before, best, gain, n, applied, status)
+
+    if st.size < MIN_PAIRS:
+        return result(f"not refined: {st.size} shared three-marker frames with {partner}")
+    track = (t, u, _links(t, u, None, period_s, config))
+    before, n0 = _median_distances(st, su, track, period_s, np.zeros(1), np.zeros(1), centre, config)
+    before = float(before[0]) if np.isfinite(before[0]) else None
+    shift, best, n = _best_shift(st, su, track, period_s, centre, 0.0, -span, span, config)
+    if shift is None or before is None:
+        return result(f"not refined: too few interpolated marker pairs with {partner}", before, int(n0[0]))
+    points = _segment_shifts(rt, ru, track, period_s, centre, shift - RATE_SPAN * period_s,
+                             shift + RATE_SPAN * period_s, config)
+    if points.shape[0] < 3:
+        return result(f"not applied: too few frames shared with {partner} to check the shift in three stretches "
+                      f"of {SEGMENT_FRAMES}", before, n, shift, None, best, 1.0 - best / before if before > 0 else 0.0)
+    floor = 0.5 * FINE_STEP * period_s
+    mean, se, rate, se_rate = _fit_segments(points, centre, rt.size >= config.min_rate_frames, floor)
+    rate_on = rate is not None and abs(rate) > SIGMAS * se_rate
+    if rate_on:
+        s2, best2, n2 = _best_shift(st, su, track, period_s, centre, rate, mean - RATE_SPAN * period_s,
+                                    mean + RATE_SPAN * period_s, config)
+        if s2 is None or best2 >= best:
+            rate_on = False
+        else:
+            shift, best, n = s2, best2, n2
+    if not rate_on:
+        mean, se, _, _ = _fit_segments(points, centre, False, floor)
+    gain = 1.0 - best / before if before > 0 else 0.0
+    slack = SIGMAS * se + 2 * FINE_STEP * period_s
+    why = ""
+    if not (rate_on or abs(mean) > SIGMAS * se):
+        why = (f"the best shifts of {points.shape[0]} stretches, {mean * 1e3:+.3f} +- {se * 1e3:.3f} ms (median), "
+               f"are not {SIGMAS:g} standard errors from 0")
+    elif abs(shift - mean) > slack:
+        why = (f"the session's best shift {shift * 1e3:+.3f} ms disagrees with its stretches' "
+               f"{mean * 1e3:+.3f} +- {se * 1e3:.3f} ms (a lens the epipolar model does not fit?)")
+    elif gain < config.min_improvement:
+        why = (f"the best shift, {shift * 1e3:+.3f} ms, lowers the median Sampson distance by {gain:.1%} "
+               f"(need {config.min_improvement:.0%})")
+    if why:
+        return result(f"not applied: {why}", before, n, shift, rate, best, gain)
+    return result("applied", before, n, shift, rate, best, gain, rate if rate_on else None)
