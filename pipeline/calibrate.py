@@ -443,6 +443,14 @@ def format_calibration_summary(report: dict) -> str:
         lines.append("start offsets applied: " + ", ".join(moved))
     if kept:
         lines.append("start offsets not applied: " + "; ".join(kept))
+    sub = sync.get("subframe") or {}
+    clocks = [f"{n} {1e3 * c['clock']['shift_s']:+.2f} ms" + (f", {c['clock']['rate_ppm']:+.0f} ppm"
+                                                             if c["clock"].get("rate_ppm") else "")
+              for n, c in sub.get("cameras", {}).items() if (c.get("clock") or {}).get("applied")]
+    if sub:
+        lines.append(f"matched at {sub.get('reference')}'s instants: {sub.get('n_interpolated', 0)} views "
+                     f"interpolated ({sub.get('method')}), {sub.get('n_dropped', 0)} left out"
+                     + (f"; clock shifts applied: {', '.join(clocks)}" if clocks else ""))
     reused = [k for k, v in report.get("stages", {}).items() if v == "reused"]
     if reused:
         lines.append(f"reused from the work folder: {', '.join(reused)} (--overwrite recomputes)")

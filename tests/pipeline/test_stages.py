@@ -154,8 +154,12 @@ def test_summary_names_rejections_offsets_and_reused_stages():
                                    "cam2": {"applied": False, "offset_frames": 0, "confidence": 0.2,
                                             "status": "not applied, offset 0 kept: ambiguous"}}},
               "stages": {"detect": None, "start": "reused", "bundle": "computed"}}
+    report["sync"]["subframe"] = {"reference": "cam0", "method": "cubic", "n_interpolated": 40, "n_dropped": 2,
+                                  "cameras": {"cam1": {"clock": {"applied": True, "shift_s": 0.00525, "rate_ppm": 0.0}},
+                                              "cam2": {"clock": None}}}
     text = format_calibration_summary(report)
     assert "single markers dropped 2, A/C swaps repaired 1" in text
     assert "start offsets applied: cam1 -12 frames (confidence 0.81)" in text
     assert "cam2 (not applied, offset 0 kept: ambiguous)" in text
     assert "reused from the work folder: start" in text
+    assert "40 views interpolated (cubic), 2 left out; clock shifts applied: cam1 +5.25 ms" in text
