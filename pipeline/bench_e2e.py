@@ -14,7 +14,8 @@ calibrated three ways with the default method:
 - ``truth, exact``: the ground-truth observations as they are (the geometry's floor, ~0).
 
 Errors are per camera against ``ground_truth/rig.json`` in the reference camera's frame (worst
-camera: focal %, rotation deg, camera centre mm). The detect stage's throughput is printed next to
+camera over the cameras every run calibrated: focal %, rotation deg, camera centre mm; a camera
+only the frames run keeps is noted with its own errors). The detect stage's throughput is printed next to
 the decode-only floor of the same PNG files with as many processes
 (``pipeline.bench_detect._decode_floor_s``).
 """
@@ -57,15 +58,21 @@ def detector_rms_px(detected_csv, truth_csv) -> tuple[float, int]:
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))), len(common)
 
 
-def _errors(out: Path, truth) -> tuple:
+def _camera_errors(out: Path, truth) -> dict:
+    """``{camera: (focal %, rotation deg, position mm)}`` of ``out/rig.json`` against the truth."""
     import json
 
     from pipeline.io import read_rig_json
 
     est, _ = read_rig_json(out / "rig.json")
     ref = json.loads((out / "report.json").read_text())["reference"]
-    errs = compare_rigs(est, rig_in_camera_frame(truth, ref))
-    return (max(e.focal_pct for e in errs), max(e.rotation_deg for e in errs), max(e.position_mm for e in errs))
+    return {e.name: (e.focal_pct, e.rotation_deg, e.position_mm)
+            for e in compare_rigs(est, rig_in_camera_frame(truth, ref))}
+
+
+def _worst(errors: dict, cameras) -> list:
+    """Worst focal %, rotation deg and position mm over ``cameras``."""
+    return [max(errors[c][k] for c in cameras) for k in range(3)]
 
 
 def _noisy_truth(session: Path, work: Path, sigma_px: float, seed: int) -> Path:
@@ -106,9 +113,8 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
     rms, n_markers = detector_rms_px(tmp / f"{preset}-frames" / "work" / "observations.csv",
                                        session / "ground_truth" / "observations.csv")
     sigma = rms / np.sqrt(2.0)  # per coordinate
-    rows = [[preset, "frames", len(truth.cameras), n_frames, report["n_samples"], frames_s,
-             *_errors(tmp / f"{preset}-frames", truth), report["wand_score_pct"],
-             det["frames_per_s"], floor_fps, floor_fps / det["frames_per_s"]]]
+    frame_errors = _camera_errors(tmp / f"{preset}-frames", truth)
+    runs = []
     for label, s, seeds in (("truth + detector noise", sigma, range(NOISE_SEEDS)), ("truth, exact", 0.0, [0])):
         errs, seconds, scores = [], [], []
         for seed in seeds:
@@ -116,16 +122,27 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
             t0 = time.perf_counter()
             rep = run_calibrate(work, tmp / f"{preset}-{s}-{seed}-out", wand)
             seconds.append(time.perf_counter() - t0)
-            errs.append(_errors(tmp / f"{preset}-{s}-{seed}-out", truth))
+            errs.append(_camera_errors(tmp / f"{preset}-{s}-{seed}-out", truth))
             scores.append(rep["wand_score_pct"])
-        rows.append([preset, label, len(truth.cameras), n_frames, rep["n_samples"], float(np.median(seconds)),
-                     *np.median(np.array(errs), axis=0).tolist(), float(np.median(scores)),
-                     float("nan"), float("nan"), float("nan")])
+        runs.append((label, errs, seconds, scores, rep["n_samples"]))
+    # Worst camera over the cameras every run calibrated: a camera one run keeps and another
+    # leaves out (a handful of samples, its uncertainty as large as its error) is listed apart.
+    common = sorted(set(frame_errors).intersection(*[set(e) for _, errs, *_ in runs for e in errs]))
+    rows = [[preset, "frames", len(common), n_frames, report["n_samples"], frames_s, *_worst(frame_errors, common),
+             report["wand_score_pct"], det["frames_per_s"], floor_fps, floor_fps / det["frames_per_s"]]]
+    for label, errs, seconds, scores, n_samples in runs:
+        rows.append([preset, label, len(common), n_frames, n_samples, float(np.median(seconds)),
+                     *np.median(np.array([_worst(e, common) for e in errs]), axis=0).tolist(),
+                     float(np.median(scores)), float("nan"), float("nan"), float("nan")])
+    extra = {c: v for c, v in frame_errors.items() if c not in common}
     ratio = [preset, "frames / (truth + noise)", "", "", "", float("nan"),
              *[a / b if b > 0 else float("nan") for a, b in zip(rows[0][6:9], rows[1][6:9])],
              float("nan"), float("nan"), float("nan"), float("nan")]
     rows.append(ratio)
-    rows[0].append(f"render {render_s:.0f} s; detector error RMS {rms:.3f} px (noise {sigma:.3f} px per coordinate) over {n_markers} markers")
+    rows[0].append(f"render {render_s:.0f} s; detector error RMS {rms:.3f} px (noise {sigma:.3f} px per coordinate) "
+                   f"over {n_markers} markers" + "".join(
+                       f"; {c} calibrated from the frames only: {v[0]:.3f} %, {v[1]:.3f} deg, {v[2]:.1f} mm"
+                       for c, v in extra.items()))
     return rows
 
 
@@ -147,7 +164,7 @@ def run_bench_e2e(quick: bool = False, presets=None) -> dict:
             notes.append(f"{preset}: {got[0].pop()}")
             rows += got
     table = {"title": "(a) frames to rig, against the ground truth (worst camera, reference camera's frame)",
-             "columns": ["preset", "source", "cams", "frames", "samples", "seconds", "focal %", "rot deg", "pos mm",
+             "columns": ["preset", "source", "common cams", "frames", "samples", "seconds", "focal %", "rot deg", "pos mm",
                          "wand %", "detect fps", "decode-only fps", "detect/decode"],
              "rows": rows,
              "notes": notes + [
