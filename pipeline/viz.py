@@ -172,6 +172,26 @@ def camera_entity(name: str, *parts: str) -> str:
 
 # --------------------------------------------------------------------------- logging
 
+@contextlib.contextmanager
+def open_recording(path, application_id: str, blueprint, name: str, frames=None):
+    """A :class:`_Log` on a new recording stream saved to ``path`` (atomically: a temporary file
+    renamed over ``path`` when the block succeeds; on any error nothing is left)."""
+    import rerun as rr
+
+    rec = rr.RecordingStream(application_id, make_default=False)
+    try:
+        with atomic_path(path) as tmp:
+            rec.save(str(tmp), default_blueprint=blueprint)
+            rec.send_recording_name(name)
+            yield _Log(rec, np.zeros(0, np.int64) if frames is None else frames)
+            rec.flush()
+            rec.disconnect()
+    except BaseException:
+        with contextlib.suppress(Exception):
+            rec.disconnect()
+        raise
+
+
 class _Log:
     """A recording stream and the entities sent through it (for the returned summary)."""
 
@@ -542,30 +562,20 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
             coverage[n] = coverage_png(obs.uv[obs.index(n)], *sizes[n], cell_px=cell_px)[0]
     left_out = [n for n in names if n not in rig.names and n in coverage]
 
-    rec = rr.RecordingStream(application_id, make_default=False)
-    try:
-        with atomic_path(path) as tmp:
-            rec.save(str(tmp), default_blueprint=_blueprint(rig, left_out, *trail_frames))
-            rec.send_recording_name(f"wandcal calibration: {path.parent.name}")
-            lg = _Log(rec, np.asarray(obs.frames).astype(np.int64))
-            _log_world(lg, rig, scale, axis_mm, origin_triangle)
-            _log_cameras(lg, rig, frustum_mm, coverage)
-            n_2d = _log_images(lg, obs, rig, geo, int(max_2d_samples), float(residual_scale))
-            _log_left_out(lg, obs, left_out, coverage, int(max_2d_samples))
-            n_detect = _log_detection(lg, detection or {}, rig, left_out, sample_of_frame or {}, int(max_2d_samples))
-            n_samples = _log_wand(lg, geo, wand, residual_max_px)
-            raw = getattr(result, "costs", None)
-            costs = [] if raw is None else [np.nan if c is None else float(c) for c in raw]
-            n_costs = _log_series(lg, rig, geo, costs)
-            n_edges = _log_graph(lg, names, report, rig)
-            lg.static("summary", rr.TextDocument(_summary_text(report, costs, residual_scale, frustum_mm),
-                                                 media_type=rr.MediaType.MARKDOWN))
-            rec.flush()
-            rec.disconnect()
-    except BaseException:
-        with contextlib.suppress(Exception):
-            rec.disconnect()
-        raise
+    with open_recording(path, application_id, _blueprint(rig, left_out, *trail_frames),
+                        f"wandcal calibration: {path.parent.name}", np.asarray(obs.frames).astype(np.int64)) as lg:
+        _log_world(lg, rig, scale, axis_mm, origin_triangle)
+        _log_cameras(lg, rig, frustum_mm, coverage)
+        n_2d = _log_images(lg, obs, rig, geo, int(max_2d_samples), float(residual_scale))
+        _log_left_out(lg, obs, left_out, coverage, int(max_2d_samples))
+        n_detect = _log_detection(lg, detection or {}, rig, left_out, sample_of_frame or {}, int(max_2d_samples))
+        n_samples = _log_wand(lg, geo, wand, residual_max_px)
+        raw = getattr(result, "costs", None)
+        costs = [] if raw is None else [np.nan if c is None else float(c) for c in raw]
+        n_costs = _log_series(lg, rig, geo, costs)
+        n_edges = _log_graph(lg, names, report, rig)
+        lg.static("summary", rr.TextDocument(_summary_text(report, costs, residual_scale, frustum_mm),
+                                             media_type=rr.MediaType.MARKDOWN))
     seconds = time.perf_counter() - t0
     log.info("wrote %s (%d cameras, %d wand samples) in %.2f s", path, len(rig.cameras), n_samples, seconds)
     return {"path": str(path), "n_cameras": len(rig.cameras), "n_samples": n_samples, "n_2d_samples": n_2d,

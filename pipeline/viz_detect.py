@@ -29,7 +29,6 @@ calibration's sample timeline, where each camera frame is placed at the sample i
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import time
@@ -37,7 +36,6 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_path
 
 __all__ = ["DetectionLayers", "detection_layers", "log_detection_layers", "write_detection_recording"]
 
@@ -282,7 +280,7 @@ def write_detection_recording(path, work_dir, frames_dir=None, *, max_frames: in
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from pipeline.viz import _entity, _Log
+    from pipeline.viz import _entity, open_recording
 
     t0 = time.perf_counter()
     path, work = Path(path), Path(work_dir)
@@ -297,32 +295,21 @@ def write_detection_recording(path, work_dir, frames_dir=None, *, max_frames: in
                      rrb.TextDocumentView(origin="summary", name="summary")),
         column_shares=[3, 1]), rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline="frame", state="collapsed"))
-    rec = rr.RecordingStream(application_id, make_default=False)
     drawn = {}
-    try:
-        with atomic_path(path) as tmp:
-            rec.save(str(tmp), default_blueprint=blueprint)
-            rec.send_recording_name(f"wandcal detection: {work.name}")
-            lg = _Log(rec, np.zeros(0, np.int64))
-            for name, la in layers.items():
-                base = _entity("cameras", name)
-                lg.static(base, rr.Boxes2D(mins=[[0.0, 0.0]], sizes=[[la.width, la.height]], colors=[(90, 90, 90)]))
-                drawn[name] = log_detection_layers(lg, la, base, max_frames=max_frames, max_images=max_images)
-                if la.frames.size:
-                    p = _entity("plots", "blobs_per_frame", name)
-                    lg.columns(p, "frame", la.frames, rr.Scalars.columns(scalars=[len(b) for b in la.blobs]))
-                    lg.static(p, rr.SeriesLines(names=f"{name} blobs"))
-                if la.found.any():
-                    p = _entity("plots", "confidence", name)
-                    lg.columns(p, "frame", la.frames[la.found], rr.Scalars.columns(scalars=la.confidence[la.found]))
-                    lg.static(p, rr.SeriesPoints(names=f"{name} confidence", marker_sizes=2.0))
-            lg.static("summary", rr.TextDocument(_summary(layers, work), media_type=rr.MediaType.MARKDOWN))
-            rec.flush()
-            rec.disconnect()
-    except BaseException:
-        with contextlib.suppress(Exception):
-            rec.disconnect()
-        raise
+    with open_recording(path, application_id, blueprint, f"wandcal detection: {work.name}") as lg:
+        for name, la in layers.items():
+            base = _entity("cameras", name)
+            lg.static(base, rr.Boxes2D(mins=[[0.0, 0.0]], sizes=[[la.width, la.height]], colors=[(90, 90, 90)]))
+            drawn[name] = log_detection_layers(lg, la, base, max_frames=max_frames, max_images=max_images)
+            if la.frames.size:
+                p = _entity("plots", "blobs_per_frame", name)
+                lg.columns(p, "frame", la.frames, rr.Scalars.columns(scalars=[len(b) for b in la.blobs]))
+                lg.static(p, rr.SeriesLines(names=f"{name} blobs"))
+            if la.found.any():
+                p = _entity("plots", "confidence", name)
+                lg.columns(p, "frame", la.frames[la.found], rr.Scalars.columns(scalars=la.confidence[la.found]))
+                lg.static(p, rr.SeriesPoints(names=f"{name} confidence", marker_sizes=2.0))
+        lg.static("summary", rr.TextDocument(_summary(layers, work), media_type=rr.MediaType.MARKDOWN))
     seconds = time.perf_counter() - t0
     log.info("wrote %s (%d cameras) in %.2f s", path, len(layers), seconds)
     return {"path": str(path), "cameras": drawn, "entities": sorted(lg.entities), "seconds": seconds}
