@@ -124,7 +124,8 @@ def _identify_camera(args):
     return identify_wands(*args)
 
 
-def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, map_fn=map) -> tuple:
+def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, map_fn=map,
+                      return_tracks: bool = False) -> tuple:
     """Per camera: identify and order the wand in every frame (static distractors set aside).
 
     Parameters
@@ -138,6 +139,9 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, 
     map_fn : callable
         ``map``-like, used to run the per-camera estimation and identification (e.g. a worker
         pool's ``map``: the cameras are independent). Default: the built-in ``map``.
+    return_tracks : bool
+        Also return ``{camera: detectors.wand.WandTrack}`` (chosen blob rows, confidence, skip
+        reasons, static blobs) as a fourth value.
 
     Returns
     -------
@@ -183,6 +187,8 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, 
         tracks[n] = (bf.frames[t.found], bf.time_s[t.found], t.uv[t.found])
         stats[n] = {"n_frames": int(bf.frames.size), "n_static": int(t.static.shape[0]),
                     "n_wand_frames": t.n_wand, "skipped": t.skipped_counts()}
+    if return_tracks:
+        return tracks, stats, float(b_fraction), track
     return tracks, stats, float(b_fraction)
 
 

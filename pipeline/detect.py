@@ -37,7 +37,7 @@ from calib.camera import Wand
 from calib.observations import WandObservations
 from detectors.blobs import BlobConfig, detect_blobs
 from detectors.wand import WandConfig
-from pipeline.atomic import atomic_open, write_json_atomic
+from pipeline.atomic import atomic_open, write_bytes_atomic, write_json_atomic
 from pipeline.blobs_csv import BlobFrames, order_blob_frames
 from pipeline.executors import detection_executor
 from pipeline.ingest import CameraSource, discover_session, iter_video_frames, read_frame
@@ -415,10 +415,11 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     with detection_executor(int(jobs), scheduler) if parallel else contextlib.nullcontext() as pool:
         results = _run_tasks(tasks, bar, pool)
         t_detect = time.perf_counter() - t0
-        tracks, stats, b_fraction, per_cam, problems = _order(session, results, wand, config, pool)
+        tracks, stats, b_fraction, per_cam, problems, wand_tracks = _order(session, results, wand, config, pool)
 
     n_blobs = _write_blobs_csv(work / "blobs.csv", per_cam)
     _write_observations(work / "observations.csv", tracks)
+    write_wand_tracks(work / WAND_TRACKS, wand_tracks, fingerprint)
     cameras = {n: {"width": d["width"], "height": d["height"], "n_frames": int(d["frames"].size)}
                for n, d in per_cam.items()}
     write_json_atomic(work / "cameras.json", cameras)
@@ -444,9 +445,10 @@ def _order(session, results, wand, config: DetectConfig, pool) -> tuple:
         raise ValueError(f"{session.folder}: no usable camera: " + "; ".join(problems.values()))
 
     blob_frames = {n: BlobFrames(n, d["frames"], d["time_s"], tuple(d["blobs"])) for n, d in per_cam.items()}
-    tracks, stats, b_fraction = order_blob_frames(blob_frames, None if wand is None else wand.b_fraction, config.wand,
-                                                  map_fn=map if pool is None else pool.map)
-    return tracks, stats, b_fraction, per_cam, problems
+    tracks, stats, b_fraction, wand_tracks = order_blob_frames(
+        blob_frames, None if wand is None else wand.b_fraction, config.wand, map_fn=map if pool is None else pool.map,
+        return_tracks=True)
+    return tracks, stats, b_fraction, per_cam, problems, wand_tracks
 
 
 def _finish(work: Path, session, fingerprint: str, jobs: int, scheduler, wand, config: DetectConfig, per_cam: dict,
@@ -468,6 +470,41 @@ def _finish(work: Path, session, fingerprint: str, jobs: int, scheduler, wand, c
     log.info("detected %d cameras x %d frames in %.1f s (%.0f frames/s)", len(per_cam), n_frames, elapsed,
              report["frames_per_s"])
     return report
+
+
+WAND_TRACKS = "wand_tracks.npz"
+"""Work file with each camera's identification (chosen blob rows, confidence, skip reasons, static
+blobs) for the rerun recordings, so that they need not identify the wand again."""
+
+
+def write_wand_tracks(path: Path, wand_tracks: dict, fingerprint: str) -> None:
+    """Save ``{camera: WandTrack}`` as ``.npz`` (atomically), tagged with the detection's fingerprint."""
+    import io
+
+    arrays = {"fingerprint": np.array(fingerprint), "cameras": np.array(list(wand_tracks), dtype=str)}
+    for k, t in enumerate(wand_tracks.values()):
+        arrays[f"{k}_frames"] = t.frames
+        arrays[f"{k}_indices"] = t.indices
+        arrays[f"{k}_confidence"] = t.confidence
+        arrays[f"{k}_reasons"] = np.array(t.reasons, dtype=str)
+        arrays[f"{k}_static"] = t.static
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    write_bytes_atomic(path, buf.getvalue())
+
+
+def read_wand_tracks(path: Path, fingerprint: str) -> dict | None:
+    """``{camera: (frames, indices, confidence, reasons, static)}`` of :func:`write_wand_tracks`, or
+    None when the file is missing, unreadable or from another detection."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["fingerprint"]) != fingerprint:
+                return None
+            return {str(n): (z[f"{k}_frames"], z[f"{k}_indices"], z[f"{k}_confidence"],
+                             tuple(str(r) for r in z[f"{k}_reasons"]), z[f"{k}_static"])
+                    for k, n in enumerate(z["cameras"])}
+    except (OSError, KeyError, ValueError):
+        return None
 
 
 def _write_observations(path: Path, tracks: dict) -> None:

@@ -5,9 +5,9 @@
 each camera's image in its calibration recording (:func:`log_detection_layers`, called by
 :mod:`pipeline.viz`). Everything is read back from the work folder (``blobs.csv``,
 ``detect_report.json``, ``cameras.json``), so a reused detection shows exactly what was reused.
-Identification is run again on those blobs with the ratio and settings the detect stage used
-(:func:`detectors.wand.identify_wands`: one implementation), which also gives each skipped
-frame's reason.
+The chosen A, B, C, confidences and skip reasons come from the detect stage's
+``wand_tracks.npz`` (:func:`pipeline.detect.write_wand_tracks`); for an older work folder without
+it, identification is run again on the blobs with the ratio and settings the detect stage used.
 
 Entity paths of the detection recording (pixels are OpenCV ``(u, v)``)::
 
@@ -120,7 +120,7 @@ def detection_layers(work_dir, frames_dir=None) -> dict:
     """
     from detectors.wand import WandConfig, identify_wands
     from pipeline.blobs_csv import read_blobs_csv
-    from pipeline.detect import DETECT_REPORT
+    from pipeline.detect import DETECT_REPORT, WAND_TRACKS, read_wand_tracks
     from pipeline.io import read_cameras_json, read_json
 
     work = Path(work_dir)
@@ -135,12 +135,17 @@ def detection_layers(work_dir, frames_dir=None) -> dict:
         raise ValueError(f"{work / DETECT_REPORT}: bad wand config ({e})") from None
     blob_frames = read_blobs_csv(work / "blobs.csv", specs)
     files = _image_files(frames_dir if frames_dir is not None else report.get("frames_dir"))
+    saved = read_wand_tracks(work / WAND_TRACKS, str(report.get("fingerprint"))) or {}
     out = {}
     for spec in specs:
         bf = blob_frames[spec.name]
-        track = identify_wands(bf.frames, bf.blobs, float(report["b_fraction"]), config)
-        out[spec.name] = DetectionLayers(spec.name, spec.width, spec.height, bf.frames, bf.blobs, track.indices,
-                                         track.confidence, track.reasons, track.static, files.get(spec.name, {}))
+        if spec.name in saved and np.array_equal(saved[spec.name][0], bf.frames):
+            _, indices, confidence, reasons, static = saved[spec.name]
+        else:  # an older work folder: identify again, as the detect stage did
+            t = identify_wands(bf.frames, bf.blobs, float(report["b_fraction"]), config)
+            indices, confidence, reasons, static = t.indices, t.confidence, t.reasons, t.static
+        out[spec.name] = DetectionLayers(spec.name, spec.width, spec.height, bf.frames, bf.blobs, indices,
+                                         confidence, reasons, static, files.get(spec.name, {}))
     return out
 
 

@@ -119,3 +119,28 @@ def _wand():
 
     gt = json.loads((FRAMES_SAMPLE_DIR / "ground_truth" / "rig.json").read_text())["wand"]
     return Wand(gt["ab_mm"], gt["bc_mm"])
+
+
+def test_layers_come_from_the_saved_identification(detected, monkeypatch, tmp_path):
+    """wand_tracks.npz spares the recording a second identification; without it (an older work
+    folder) the wand is identified again and the layers are the same."""
+    import shutil
+
+    import detectors.wand
+    from pipeline.viz_detect import detection_layers
+
+    work, _ = detected
+    saved = detection_layers(work)
+    copy = tmp_path / "old"
+    shutil.copytree(work, copy)
+    (copy / "wand_tracks.npz").unlink()
+    again = detection_layers(copy)
+    for name in saved:
+        np.testing.assert_array_equal(saved[name].wand_index, again[name].wand_index)
+        assert saved[name].reasons == again[name].reasons
+
+    def boom(*args, **kwargs):
+        raise AssertionError("identified again")
+
+    monkeypatch.setattr(detectors.wand, "identify_wands", boom)
+    assert detection_layers(work).keys() == saved.keys()
