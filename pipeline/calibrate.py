@@ -447,7 +447,7 @@ def format_calibration_summary(report: dict) -> str:
     clocks = [f"{n} {1e3 * c['clock']['shift_s']:+.2f} ms" + (f", {c['clock']['rate_ppm']:+.0f} ppm"
                                                              if c["clock"].get("rate_ppm") else "")
               for n, c in sub.get("cameras", {}).items() if (c.get("clock") or {}).get("applied")]
-    if sub:
+    if sub and (sub.get("n_interpolated") or sub.get("n_dropped") or clocks):
         lines.append(f"matched at {sub.get('reference')}'s instants: {sub.get('n_interpolated', 0)} views "
                      f"interpolated ({sub.get('method')}), {sub.get('n_dropped', 0)} left out"
                      + (f"; clock shifts applied: {', '.join(clocks)}" if clocks else ""))
