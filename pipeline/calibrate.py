@@ -403,14 +403,34 @@ def _in_origin_frame(result, origin: dict) -> tuple:
 
 
 def _detection_for_recording(detection, work_dir: Path, frames_dir, obs: WandObservations) -> dict:
-    """``write_calibration_recording`` arguments that add the detect stage's layers: only when
-    this run detected (or reused) a frames folder and its samples are numbered by camera frame."""
+    """``write_calibration_recording`` arguments that add the detect stage's layers when this run
+    detected (or reused) a frames folder: each camera frame is drawn at the sample it went to
+    (:func:`pipeline.sync.sample_timeline`); a frame without a wand at the sample its neighbours'
+    frame numbers put it at; frames outside the matched range are not drawn."""
     if detection is None:
         return {}
+    from pipeline.sync import sample_timeline
     from pipeline.viz_detect import detection_layers
 
     layers = detection_layers(work_dir, frames_dir)
-    return {"detection": layers}
+    timeline = sample_timeline(obs) or {}
+    return {"detection": layers, "sample_of_frame": {n: _frame_to_sample(*timeline[n]) for n in timeline}}
+
+
+def _frame_to_sample(frames: np.ndarray, samples: np.ndarray):
+    """A callable mapping camera frame numbers to samples, from the frames that went to one."""
+    ok = samples >= 0
+    order = np.argsort(frames[ok])
+    f, s = frames[ok][order].astype(np.float64), samples[ok][order].astype(np.float64)
+
+    def to_sample(query):
+        q = np.asarray(query, np.float64)
+        if f.size == 0:
+            return np.full(q.shape, -1, np.int64)
+        out = np.rint(np.interp(q, f, s)).astype(np.int64)
+        return np.where((q < f[0]) | (q > f[-1]), -1, out)
+
+    return to_sample
 
 
 def _fmt(x, spec: str) -> str:

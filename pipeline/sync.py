@@ -28,7 +28,7 @@ from pipeline.sync_interp import COUNTS, ClockFit, SubframeConfig, match_subfram
 from pipeline.sync_offsets import CameraOffset, OffsetConfig, estimate_offsets
 
 __all__ = ["OFFSET_MODES", "common_period", "frame_period", "group_by_time", "synchronize", "sync_report",
-           "time_slots"]
+           "sample_timeline", "time_slots"]
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,8 @@ OFFSET_MODES = ("auto", "none")
 
 _REPORTS: weakref.WeakKeyDictionary[WandObservations, dict] = weakref.WeakKeyDictionary()
 """The report of each :func:`synchronize` result, for as long as the result lives (:func:`sync_report`)."""
+_TIMELINES: weakref.WeakKeyDictionary[WandObservations, dict] = weakref.WeakKeyDictionary()
+"""Each result's camera frame -> sample map (:func:`sample_timeline`)."""
 
 
 def group_by_time(times_s: list, tolerance_s: float) -> np.ndarray:
@@ -246,15 +248,21 @@ def _report(mode, offsets, reference, period_s, config, cams, pairs, elapsed_s, 
     }
 
 
-def _match_by_time(names, times, uvs, tolerance_s: float) -> WandObservations:
+def _match_by_time(names, times, uvs, tolerance_s: float, frames) -> WandObservations:
     """Samples of frames within ``tolerance_s`` of each other (:func:`group_by_time`), ids 0..n-1."""
     groups = group_by_time(times, tolerance_s)
     uv = np.full((len(names), groups.shape[1], 3, 2), np.nan)
+    timeline = {}
     for k in range(len(names)):
         has = groups[k] >= 0
         uv[k, has] = uvs[k][groups[k, has]]
+        samples = np.full(len(times[k]), -1, np.int64)
+        samples[groups[k, has]] = np.flatnonzero(has)
+        timeline[names[k]] = (np.asarray(frames[k]), samples)
     log.info("matched %d cameras by time_s (tolerance %.4f s): %d samples", len(names), tolerance_s, groups.shape[1])
-    return WandObservations(tuple(names), np.arange(groups.shape[1]), uv)
+    obs = WandObservations(tuple(names), np.arange(groups.shape[1]), uv)
+    _TIMELINES[obs] = timeline
+    return obs
 
 
 def _match_by_frame(names, frames, uvs) -> WandObservations:
@@ -305,13 +313,34 @@ def _subframe_match(names, times, frames, uvs, cams, reference, period, offsets,
                     "rate %s ppm, median Sampson %s -> %s px (%s)", names[k], names[p],
                     _fmt(fit.estimate_shift_s, 1e3), _fmt(fit.estimate_rate_ppm, 1.0), _fmt(fit.median_px_before),
                     _fmt(fit.median_px_best), fit.status)
-    obs, counts, _ = match_subframe(names, corrected, [u for _, _, u in tracks], own, reference,
-                                    [f for _, f, _ in tracks], subframe)
+    obs, counts, instants = match_subframe(names, corrected, [u for _, _, u in tracks], own, reference,
+                                           [f for _, f, _ in tracks], subframe)
+    _TIMELINES[obs] = {n: (tracks[k][1], _nearest(instants, corrected[k], 0.5 * own[k])) for k, n in enumerate(names)}
     cam_reports = {n: {**counts[n], "period_s": own[k], "clock": None if fits[k] is None else fits[k].to_dict()}
                    for k, n in enumerate(names)}
     totals = {key: sum(c[key] for c in counts.values()) for key in COUNTS}
     return obs, {"method": subframe.method, "reference": names[reference], **totals, "cameras": cam_reports,
                  "config": dataclasses.asdict(subframe)}
+
+
+def _nearest(instants: np.ndarray, times: np.ndarray, within: float) -> np.ndarray:
+    """Index of the instant nearest each time (-1 where none lies within ``within``)."""
+    instants = np.asarray(instants, np.float64)
+    if instants.size == 0:
+        return np.full(np.size(times), -1, np.int64)
+    j = np.clip(np.searchsorted(instants, times), 1, max(instants.size - 1, 1))
+    lo = np.clip(j - 1, 0, instants.size - 1)
+    hi = np.clip(j, 0, instants.size - 1)
+    pick = np.where(np.abs(instants[lo] - times) <= np.abs(instants[hi] - times), lo, hi)
+    return np.where(np.abs(instants[pick] - times) <= within, pick, -1).astype(np.int64)
+
+
+def sample_timeline(obs: WandObservations) -> dict | None:
+    """``{camera: (frames, samples)}``: the sample of ``obs`` (its ``frames`` value) that each
+    camera frame given to :func:`synchronize` went to (-1: none), or None when ``obs`` did not come
+    from it. For drawing per-frame data (e.g. the detection recording) on the samples' timeline."""
+    got = _TIMELINES.get(obs)
+    return None if got is None else {n: (f.copy(), s.copy()) for n, (f, s) in got.items()}
 
 
 def _fmt(x, scale=1.0) -> str:
@@ -399,9 +428,10 @@ def synchronize(tracks: dict, tolerance_frac: float = 0.25, offsets="auto", conf
                                    period, offsets, subframe)
     elif timed:
         tol = tolerance_frac * min(medians) if medians else 1e-3
-        obs = _match_by_time(names, [t + d * (period or 0.0) for t, d in zip(times, shift)], uvs, tol)
+        obs = _match_by_time(names, [t + d * (period or 0.0) for t, d in zip(times, shift)], uvs, tol, frames)
     else:
         obs = _match_by_frame(names, [f + d for f, d in zip(frames, shift)], uvs)
+        _TIMELINES[obs] = {n: (f, f + d) for n, f, d in zip(names, frames, shift)}
     moved = {c.camera: c.offset_frames for c in cams if c.offset_frames}
     if moved:
         log.info("start offsets applied (frames, relative to %s): %s", reference or "the given frame numbers",

@@ -209,3 +209,39 @@ def test_fractional_start_offsets_found_end_to_end(unsynchronised):
         assert clock["applied"] and abs(clock["shift_s"] + extra) < 2e-4 and clock["improvement"] > 0.9, (name, clock)
     rig, _ = read_rig_json(base / "fractional_out" / "rig.json")
     _assert_close_rigs(rig, read_rig_json(base / "out" / "rig.json")[0], 0.01, 0.002, 0.15)
+
+
+def test_recording_draws_each_cameras_blobs_at_its_sample(unsynchronised):
+    """With offsets up to 55 frames, each camera frame's blobs are drawn at the sample it was
+    matched to (pipeline.sync.sample_timeline), not at its own frame number: at a sample, the
+    observed (interpolated) A lies on one of that camera's blobs — within 2 px in >= 95 % of the
+    samples (measured: 0.01-0.8 px, the motion within a fraction of a frame; at the camera's own
+    frame numbers it would be tens of px off)."""
+    pytest.importorskip("rerun")
+    from tests.pipeline.test_viz import _read
+
+    base, report = unsynchronised
+    again = run_calibrate(base / "session", base / "out", WAND, rerun=True)  # every stage reused
+    assert again["stages"] == {"detect": "reused", "start": "reused", "bundle": "reused"}
+    data = _read(base / "out" / "recording.rrd")
+
+    def rows(entity):
+        out = {}
+        for chunk in data[entity]["chunks"]:
+            batch = chunk.to_record_batch()
+            if "frame" not in batch.schema.names or "Points2D:positions" not in batch.schema.names:
+                continue  # static parts (draw order)
+            times = batch.column("frame").to_pylist()
+            pos = batch.column("Points2D:positions").to_pylist()
+            for t, p in zip(times, pos):
+                out[int(t)] = np.asarray(p, np.float64).reshape(-1, 2)
+        return out
+
+    moved = [n for n, c in report["sync"]["cameras"].items() if abs(c["offset_frames"]) > 30]
+    assert moved
+    for name in moved:
+        observed, blobs = rows(f"/world/{name}/image/observed"), rows(f"/world/{name}/image/blobs")
+        common = sorted(set(observed) & set(blobs))
+        assert len(common) > 50, name
+        near = [np.min(np.linalg.norm(blobs[t] - observed[t][0], axis=1)) < 2.0 for t in common]
+        assert np.mean(near) >= 0.95, (name, np.mean(near))
