@@ -348,6 +348,7 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
                           {"cameras": str(cameras_path), "observations": str(obs_path)}, rig=rig)
     if bundle_result is not None:
         report.update(bundle_report(bundle_result, bundle_config))
+        report["uncertainties_axes_frame"] = rig.world_frame
     report["stages"] = {"detect": None if detection is None else ("reused" if detection["reused"] else "computed"),
                         **stages.status}
     if ordering is not None:
@@ -362,8 +363,11 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
     if origin_dir is not None:
         from pipeline.origin import run_origin
 
+        located_in = rig.world_frame
         rig, report["origin"] = run_origin(origin_dir, rig, float(origin_legs_mm[0]), float(origin_legs_mm[1]))
         report["world_frame"] = rig.world_frame
+        if "uncertainties" in report:  # the per-axis sigmas were computed along the bundle's world axes
+            report["uncertainties_axes_frame"] = located_in
     final_rig, rig = rig, rig_to_dict(rig, wand)
 
     out_dir.mkdir(parents=True, exist_ok=True)

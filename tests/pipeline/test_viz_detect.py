@@ -101,6 +101,8 @@ def test_calibration_recording_has_detection_layers_and_origin(tmp_path):
     report = run_calibrate(FRAMES_SAMPLE_DIR, out, _wand(), origin_dir=FRAMES_SAMPLE_DIR / "origin",
                            origin_legs_mm=tuple(legs), rerun=True)
     data = _read(out / "recording.rrd")
+    # The per-axis sigmas stay along the axes the bundle adjustment used; the report says which.
+    assert report["world_frame"] == "origin" and report["uncertainties_axes_frame"] == f"camera:{report['reference']}"
     blobs = _csv_counts(out / "work" / "blobs.csv", lambda r: r["camera"])
     for cam in ("cam0", "cam1", "cam2"):
         base = f"/world/{cam}/image"
