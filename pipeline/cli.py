@@ -132,6 +132,14 @@ def _cmd_export(args) -> int:
     return 0
 
 
+def _add_detection_workers(parser) -> None:
+    """``--jobs`` and ``--scheduler``: where the detect stage runs (detect, and calibrate from frames)."""
+    parser.add_argument("--jobs", type=int, default=1, metavar="N", help="detection worker processes (default 1)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="detect on a Dask distributed cluster "
+                        "(tcp://host:8786; local or local:N for a local one; needs pip install 'wandcal[dask]', and "
+                        "every worker must see the frames at the same path)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``wandcal`` argument parser with its subcommands."""
     parser = argparse.ArgumentParser(prog="wandcal", description="Calibrate a multi-camera rig from a waved "
@@ -158,15 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
                      "camera): express the rig with X, Y along its legs and Z = X x Y")
     cal.add_argument("--origin-legs", metavar="X,Y", default="400,300", help="the triangle's leg lengths |OX|,|OY| "
                      "in mm (default 400,300)")
-    cal.add_argument("--jobs", type=int, default=1, metavar="N", help="detection worker processes for a frames "
-                     "folder (default 1)")
+    _add_detection_workers(cal)
     cal.add_argument("--rho1", type=float, metavar="X", help="weight rho1 of the paper's cost (6)")
     cal.add_argument("--rho2", type=float, metavar="Y", help="weight rho2 of the paper's cost (6)")
     cal.add_argument("--rerun", action="store_true", help="also write OUT_DIR/recording.rrd (a rerun recording "
                      "of every step) and OUT_DIR/coverage_<camera>.png")
-    cal.add_argument("--scheduler", metavar="ADDRESS", help="detect on a Dask distributed cluster (tcp://host:8786; "
-                     "local or local:N for a local one; needs pip install 'wandcal[dask]', and every worker must see "
-                     "the frames at the same path)")
     cal.add_argument("--overwrite", action="store_true", help="recompute every stage (by default the detection, "
                      "the paper's start and the bundle adjustment are reused from OUT_DIR/work when their inputs and "
                      "settings are unchanged)")
@@ -186,10 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     det.add_argument("-o", "--out", metavar="WORK_DIR", required=True, help="work folder to write")
     det.add_argument("--wand", metavar="AB,BC", help="marker spacings |AB|,|BC| in mm (default: the ratio is "
                      "estimated from the frames)")
-    det.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1)")
-    det.add_argument("--scheduler", metavar="ADDRESS", help="detect on a Dask distributed cluster (tcp://host:8786; "
-                     "local or local:N for a local one; needs pip install 'wandcal[dask]', and every worker must see "
-                     "the frames at the same path)")
+    _add_detection_workers(det)
     det.add_argument("--rerun", action="store_true", help="also write WORK_DIR/recording.rrd: blobs, the chosen "
                      "A, B, C, blobs that are not the wand, static distractors and a few raw frames per camera")
     det.set_defaults(handler=_cmd_detect)

@@ -328,7 +328,8 @@ def session_fingerprint(session, config: DetectConfig, b_fraction: float | None)
 def _finished_report(work: Path) -> dict | None:
     """The previous detect report of ``work`` when it and every file it describes exist."""
     path = work / DETECT_REPORT
-    if not path.is_file() or not all((work / n).is_file() for n in ("blobs.csv", "observations.csv", "cameras.json")):
+    if not path.is_file() or not all((work / n).is_file()
+                                     for n in ("blobs.csv", "observations.csv", "cameras.json", WAND_TRACKS)):
         return None
     try:
         report = json.loads(path.read_text(encoding="utf-8"))

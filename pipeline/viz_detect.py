@@ -6,8 +6,8 @@ each camera's image in its calibration recording (:func:`log_detection_layers`, 
 :mod:`pipeline.viz`). Everything is read back from the work folder (``blobs.csv``,
 ``detect_report.json``, ``cameras.json``), so a reused detection shows exactly what was reused.
 The chosen A, B, C, confidences and skip reasons come from the detect stage's
-``wand_tracks.npz`` (:func:`pipeline.detect.write_wand_tracks`); for an older work folder without
-it, identification is run again on the blobs with the ratio and settings the detect stage used.
+``wand_tracks.npz`` (:func:`pipeline.detect.write_wand_tracks`); a work folder without it is not
+reused by the detect stage, so it is detected again.
 
 Entity paths of the detection recording (pixels are OpenCV ``(u, v)``)::
 
@@ -118,7 +118,6 @@ def detection_layers(work_dir, frames_dir=None) -> dict:
     ValueError
         A missing or unreadable file (named).
     """
-    from detectors.wand import WandConfig, identify_wands
     from pipeline.blobs_csv import read_blobs_csv
     from pipeline.detect import DETECT_REPORT, WAND_TRACKS, read_wand_tracks
     from pipeline.io import read_cameras_json, read_json
@@ -126,24 +125,21 @@ def detection_layers(work_dir, frames_dir=None) -> dict:
     work = Path(work_dir)
     specs = read_cameras_json(work / "cameras.json")
     report = read_json(work / DETECT_REPORT)
-    if not isinstance(report, dict) or "b_fraction" not in report:
-        raise ValueError(f"{work / DETECT_REPORT}: not a detect report (no b_fraction)")
-    wand_config = report.get("config", {}).get("wand", {})
-    try:
-        config = WandConfig(**wand_config)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{work / DETECT_REPORT}: bad wand config ({e})") from None
+    if not isinstance(report, dict) or "fingerprint" not in report:
+        raise ValueError(f"{work / DETECT_REPORT}: not a detect report (no fingerprint)")
     blob_frames = read_blobs_csv(work / "blobs.csv", specs)
     files = _image_files(frames_dir if frames_dir is not None else report.get("frames_dir"))
-    saved = read_wand_tracks(work / WAND_TRACKS, str(report.get("fingerprint"))) or {}
+    saved = read_wand_tracks(work / WAND_TRACKS, str(report.get("fingerprint")))
+    if saved is None:
+        raise ValueError(f"{work / WAND_TRACKS}: missing, unreadable or from another detection: run wandcal detect "
+                         "again")
     out = {}
     for spec in specs:
         bf = blob_frames[spec.name]
-        if spec.name in saved and np.array_equal(saved[spec.name][0], bf.frames):
-            _, indices, confidence, reasons, static = saved[spec.name]
-        else:  # an older work folder: identify again, as the detect stage did
-            t = identify_wands(bf.frames, bf.blobs, float(report["b_fraction"]), config)
-            indices, confidence, reasons, static = t.indices, t.confidence, t.reasons, t.static
+        if spec.name not in saved or not np.array_equal(saved[spec.name][0], bf.frames):
+            raise ValueError(f"{work / WAND_TRACKS}: camera {spec.name!r} does not match blobs.csv: run wandcal "
+                             "detect again")
+        _, indices, confidence, reasons, static = saved[spec.name]
         out[spec.name] = DetectionLayers(spec.name, spec.width, spec.height, bf.frames, bf.blobs, indices,
                                          confidence, reasons, static, files.get(spec.name, {}))
     return out
@@ -172,10 +168,6 @@ def _log_points(lg, path: str, times: np.ndarray, per_frame: list, colors, radii
     return int(pts.shape[0])
 
 
-def _evenly(n: int, n_max: int) -> np.ndarray:
-    return np.arange(n) if n <= n_max else np.unique(np.linspace(0, n - 1, n_max).round().astype(np.int64))
-
-
 def log_detection_layers(lg, layer: DetectionLayers, base: str, sample_of_frame=None, *, max_frames: int = 500,
                          max_images: int = 20, wand_layers: bool = True) -> dict:
     """Log one camera's detection under entity ``base`` on the ``frame`` timeline.
@@ -201,11 +193,11 @@ def log_detection_layers(lg, layer: DetectionLayers, base: str, sample_of_frame=
     """
     import rerun as rr
 
-    from pipeline.viz import MARKER_COLORS
+    from pipeline.viz import MARKER_COLORS, _evenly
 
     times = layer.frames if sample_of_frame is None else np.asarray(sample_of_frame(layer.frames), np.int64)
     shown = np.flatnonzero(times >= 0)
-    picked = shown[_evenly(shown.size, max_frames)]
+    picked = _evenly(shown, max_frames)
     t = times[picked]
     blobs = [np.asarray(layer.blobs[i], np.float64).reshape(-1, max(2, np.shape(layer.blobs[i])[-1]))
              for i in picked]
@@ -238,7 +230,7 @@ def log_detection_layers(lg, layer: DetectionLayers, base: str, sample_of_frame=
                                                 colors=[STATIC_COLOR], labels=["static"] * layer.static.shape[0]))
     n_images = 0
     with_image = [i for i in picked if int(layer.frames[i]) in layer.image_files]
-    for i in [with_image[k] for k in _evenly(len(with_image), max_images)]:
+    for i in _evenly(np.asarray(with_image, np.int64), max_images):
         path = layer.image_files[int(layer.frames[i])]
         lg.rec.set_time("frame", sequence=int(times[i]))
         lg.rec.log(f"{base}/frame", rr.EncodedImage(path=path, draw_order=-20.0))

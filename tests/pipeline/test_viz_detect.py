@@ -123,26 +123,23 @@ def _wand():
     return Wand(gt["ab_mm"], gt["bc_mm"])
 
 
-def test_layers_come_from_the_saved_identification(detected, monkeypatch, tmp_path):
-    """wand_tracks.npz spares the recording a second identification; without it (an older work
-    folder) the wand is identified again and the layers are the same."""
+def test_layers_need_the_saved_identification(detected, tmp_path):
+    """The recording draws the detect stage's own identification (wand_tracks.npz); a work folder
+    without it is not reused by the detect stage but detected again, and drawn the same."""
     import shutil
 
-    import detectors.wand
     from pipeline.viz_detect import detection_layers
 
-    work, _ = detected
+    work, report = detected
     saved = detection_layers(work)
     copy = tmp_path / "old"
     shutil.copytree(work, copy)
     (copy / "wand_tracks.npz").unlink()
-    again = detection_layers(copy)
+    with pytest.raises(ValueError, match="wand_tracks.npz: missing"):
+        detection_layers(copy)
+    again = run_detect(FRAMES_SAMPLE_DIR, copy, progress=False, reuse=True)
+    assert again["reused"] is False
+    redone = detection_layers(copy)
     for name in saved:
-        np.testing.assert_array_equal(saved[name].wand_index, again[name].wand_index)
-        assert saved[name].reasons == again[name].reasons
-
-    def boom(*args, **kwargs):
-        raise AssertionError("identified again")
-
-    monkeypatch.setattr(detectors.wand, "identify_wands", boom)
-    assert detection_layers(work).keys() == saved.keys()
+        np.testing.assert_array_equal(saved[name].wand_index, redone[name].wand_index)
+        assert saved[name].reasons == redone[name].reasons
