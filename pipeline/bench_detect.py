@@ -42,7 +42,7 @@ import numpy as np
 from detectors.blobs import BlobConfig, auto_threshold, detect_blobs, to_grey
 from pipeline.bench import machine_description
 
-__all__ = ["METHODS", "run_bench_detect", "simple_blob_detector_blobs", "skimage_blobs"]
+__all__ = ["METHODS", "decode_floor_s", "run_bench_detect", "simple_blob_detector_blobs", "skimage_blobs"]
 
 MATCH_RADIUS_PX = 2.0
 """A ground-truth marker is found when a blob lies within this distance (px)."""
@@ -200,7 +200,7 @@ def _decode_only(paths) -> int:
     return sum(cv2.imread(str(p), cv2.IMREAD_UNCHANGED) is not None for p in paths)
 
 
-def _decode_floor_s(files: list, jobs: int) -> float:
+def decode_floor_s(files: list, jobs: int) -> float:
     """Seconds to decode all ``files`` in ``jobs`` processes, chunked and started as ``wandcal
     detect`` does (:func:`pipeline.detect.process_pool`)."""
     from pipeline.detect import DetectConfig, process_pool, task_frames
@@ -226,12 +226,12 @@ def worker_table(folder: Path, repeats: int = 3) -> dict:
 
     wand = read_rig_json(folder / "ground_truth" / "rig.json")[1]
     files = [p for _, _, p in _frame_files(folder)]
-    _decode_floor_s(files[:4], 2)  # untimed: starts the workers' server process once (process_pool)
+    decode_floor_s(files[:4], 2)  # untimed: starts the workers' server process once (process_pool)
     load = [os.getloadavg()[0]]
     floors, totals = {1: [], 2: []}, {1: [], 2: []}
     for _ in range(repeats):
         for jobs in (1, 2):
-            floors[jobs].append(_decode_floor_s(files, jobs))
+            floors[jobs].append(decode_floor_s(files, jobs))
             with tempfile.TemporaryDirectory(prefix="wandcal-bench-work-") as work:
                 totals[jobs].append(run_detect(folder, work, wand=wand, jobs=jobs, progress=False)["elapsed_s"])
     load.append(os.getloadavg()[0])

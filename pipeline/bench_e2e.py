@@ -17,7 +17,7 @@ Errors are per camera against ``ground_truth/rig.json`` in the reference camera'
 camera over the cameras every run calibrated: focal %, rotation deg, camera centre mm; a camera
 only the frames run keeps is noted with its own errors). The detect stage's throughput is printed next to
 the decode-only floor of the same PNG files with as many processes
-(``pipeline.bench_detect._decode_floor_s``).
+(:func:`pipeline.bench_detect.decode_floor_s`).
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def _noisy_truth(session: Path, work: Path, sigma_px: float, seed: int) -> Path:
 
 
 def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
-    from pipeline.bench_detect import _decode_floor_s as decode_floor_s
+    from pipeline.bench_detect import decode_floor_s
     from pipeline.calibrate import run_calibrate
     from pipeline.io import read_rig_json
     from pipeline.render_cmd import run_render

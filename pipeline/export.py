@@ -128,6 +128,16 @@ def _toml_table(key: str, items: list[tuple[str, str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _camera_items(cam: Camera, n_dist: int, unit_mm: float) -> list[tuple[str, str]]:
+    """``matrix``, ``distortions`` (the first ``n_dist`` OpenCV coefficients), ``rotation``
+    (Rodrigues vector of ``R``, world to camera) and ``translation`` (``t / unit_mm``: 1 for mm,
+    1000 for metres): the camera entries anipose and Pose2Sim share."""
+    return [("matrix", _toml_array(cam.intrinsics.K)),
+            ("distortions", _toml_array(cam.intrinsics.dist[:n_dist])),
+            ("rotation", _toml_array(rotvec_from_matrix(cam.pose.R))),
+            ("translation", _toml_array(cam.pose.t / unit_mm))]
+
+
 # ---------------------------------------------------------------------------------------------- formats
 
 def anipose_toml(rig: Rig) -> str:
@@ -154,10 +164,7 @@ def anipose_toml(rig: Rig) -> str:
         tables.append(_toml_table(f"cam_{i:0{width}d}", [
             ("name", toml_string(cam.name)),
             ("size", f"[{cam.width}, {cam.height}]"),
-            ("matrix", _toml_array(cam.intrinsics.K)),
-            ("distortions", _toml_array(cam.intrinsics.dist)),
-            ("rotation", _toml_array(rotvec_from_matrix(cam.pose.R))),
-            ("translation", _toml_array(cam.pose.t)),
+            *_camera_items(cam, n_dist=5, unit_mm=1.0),
         ]))
     tables.append(_toml_table("metadata", [("adjusted", "false"), ("source", toml_string("wandcal")),
                                            ("units", toml_string("mm")),
@@ -190,10 +197,7 @@ def pose2sim_toml(rig: Rig) -> str:
         tables.append(_toml_table(f"cam_{i + 1:0{width}d}", [
             ("name", toml_string(cam.name)),
             ("size", _toml_array([cam.width, cam.height])),
-            ("matrix", _toml_array(cam.intrinsics.K)),
-            ("distortions", _toml_array(cam.intrinsics.dist[:4])),
-            ("rotation", _toml_array(rotvec_from_matrix(cam.pose.R))),
-            ("translation", _toml_array(cam.pose.t / 1000.0)),
+            *_camera_items(cam, n_dist=4, unit_mm=1000.0),
             ("fisheye", "false"),
         ]))
     tables.append(_toml_table("metadata", [("adjusted", "false"), ("error", "0.0")]))
