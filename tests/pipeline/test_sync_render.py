@@ -25,6 +25,7 @@ import csv
 import dataclasses
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,6 +111,20 @@ def test_ground_truth_by_frame_number_and_by_the_session_clock(tmp_path):
             f"{name}: worst focal {focal:.5f} %, rotation {rot:.5f} deg, position {pos:.4f} mm"
 
 
+def _retimed(work: Path, folder: Path, time_of) -> Path:
+    """A work folder with ``work``'s cameras.json and observations.csv, each row's ``time_s``
+    replaced by ``time_of(row)``."""
+    folder.mkdir()
+    shutil.copy(work / "cameras.json", folder / "cameras.json")
+    with open(work / "observations.csv", newline="") as f, open(folder / "observations.csv", "w", newline="") as g:
+        rows = csv.DictReader(f)
+        writer = csv.DictWriter(g, rows.fieldnames, lineterminator="\n")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({**row, "time_s": time_of(row)})
+    return folder
+
+
 @pytest.fixture(scope="module")
 def unsynchronised(tmp_path_factory):
     """``wandcal render ci-small --seed 3 --frames 240 --sync-offset 50 --jitter-ms 0.5`` with 2 %
@@ -159,15 +174,7 @@ def test_frames_end_to_end_calibrates_like_a_synchronised_session(unsynchronised
     with open(session / "ground_truth" / "camera_frames.csv", newline="") as f:
         for row in csv.DictReader(f):
             true_time[(row["camera"], row["frame"])] = row["time_s"]
-    clock = base / "clock"
-    clock.mkdir()
-    shutil.copy(work / "cameras.json", clock / "cameras.json")
-    with open(work / "observations.csv", newline="") as f, open(clock / "observations.csv", "w", newline="") as g:
-        rows = csv.DictReader(f)
-        writer = csv.DictWriter(g, rows.fieldnames, lineterminator="\n")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({**row, "time_s": true_time[(row["camera"], row["frame"])]})
+    clock = _retimed(work, base / "clock", lambda row: true_time[(row["camera"], row["frame"])])
     oracle = run_calibrate(clock, base / "clock_out", WAND)
     assert all(c["offset_frames"] == 0 for c in oracle["sync"]["cameras"].values())
     assert oracle["n_samples"] == report["n_samples"]
@@ -191,15 +198,8 @@ def test_fractional_start_offsets_found_end_to_end(unsynchronised):
     work = base / "out" / "work"
     others = sorted(n for n in report["sync"]["cameras"] if n != report["sync"]["reference"])
     added = dict(zip(others, np.array([0.4, -0.25, 0.1]) / 30.0))
-    shifted = base / "fractional"
-    shifted.mkdir()
-    shutil.copy(work / "cameras.json", shifted / "cameras.json")
-    with open(work / "observations.csv", newline="") as f, open(shifted / "observations.csv", "w", newline="") as g:
-        rows = csv.DictReader(f)
-        writer = csv.DictWriter(g, rows.fieldnames, lineterminator="\n")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({**row, "time_s": f"{float(row['time_s']) + added.get(row['camera'], 0.0):.7f}"})
+    shifted = _retimed(work, base / "fractional",
+                       lambda row: f"{float(row['time_s']) + added.get(row['camera'], 0.0):.7f}")
     out = run_calibrate(shifted, base / "fractional_out", WAND)
     sync = out["sync"]
     assert {n: c["offset_frames"] for n, c in sync["cameras"].items()} == \
