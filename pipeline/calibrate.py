@@ -396,13 +396,16 @@ def _in_origin_frame(result, origin: dict) -> tuple:
     """``(result, triangle)`` for the recording of a rig aligned to the origin triangle: the
     result's wand poses (when it has them) and the triangle's located markers O, X, Y (3, 3),
     both moved from the frame they were found in to the triangle's (``X_origin = R^T (X - t)``)."""
+    from calib.camera import Pose
+    from calib.world import ORIGIN_MARKERS
+
     pose = origin["world_from_origin"]
-    R, t = np.asarray(pose["R"], np.float64), np.asarray(pose["t_mm"], np.float64)
-    triangle = np.array([origin["markers"][m]["position_mm"] for m in ("O", "X", "Y")], np.float64)
-    triangle = (triangle - t) @ R
+    origin_from_world = Pose(np.asarray(pose["R"], np.float64), np.asarray(pose["t_mm"], np.float64)).inverse()
+    triangle = origin_from_world.apply([origin["markers"][m]["position_mm"] for m in ORIGIN_MARKERS])
     points = getattr(result, "wand_points", None)
     if points is not None and dataclasses.is_dataclass(result):
-        result = dataclasses.replace(result, wand_points=(np.asarray(points, np.float64) - t) @ R)
+        moved = origin_from_world.apply(np.asarray(points, np.float64).reshape(-1, 3)).reshape(np.shape(points))
+        result = dataclasses.replace(result, wand_points=moved)
     return result, triangle if np.all(np.isfinite(triangle)) else None
 
 
