@@ -96,9 +96,13 @@ def _walk(step: int, t0: int, pos: np.ndarray, vel, frames: np.ndarray, candidat
     return out
 
 
-def partial_support(track: list, hyps: list, frames: np.ndarray, candidates: list, chosen: dict,
+def partial_support(track: list, triples_uv: np.ndarray, frames: np.ndarray, candidates: list, chosen: dict,
                      config: WandConfig) -> bool:
     """Whether the frames around a short track show its wand moving on (module docstring, step 3).
+
+    ``track`` lists ``(t, r)``: a frame index into ``frames`` and ``candidates`` (each frame's
+    candidate points, (m_t, 2)) and the triple chosen there, whose points are ``triples_uv[r]``
+    (3, 2).
 
     Walking out from each end over the frames within ``max_gap_frames`` of it (:func:`_walk`), a
     frame supports the track when :func:`_match_partial` finds its markers there at their
@@ -118,8 +122,8 @@ def partial_support(track: list, hyps: list, frames: np.ndarray, candidates: lis
     if any(int(frames[b]) - int(frames[a]) > _VELOCITY_SPAN_FRAMES for (a, _), (b, _) in itertools.pairwise(track)):
         return False  # frames far apart tie their triples together too loosely to vouch for each other
     pts = []  # each frame's triple, ends ordered as in the first
-    for t, h in track:
-        p = hyps[t].uv[h]
+    for _, r in track:
+        p = triples_uv[r]
         pts.append(p if not pts or np.dot(p[2] - p[0], pts[0][2] - pts[0][0]) >= 0 else p[::-1])
     seen = np.full(3, len(track))  # each marker's sightings
     n_support = 0

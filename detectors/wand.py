@@ -63,6 +63,9 @@ _LOGIT_DRIFT_PER_FRAME = 0.03  # change of logit(r) per frame besides noise (the
 # stress preset's largest is 0.03)
 _MAX_HYPOTHESES = 64  # candidate triples kept per frame (lowest shape cost first)
 _ORDER_MEMORY_FRAMES = 10  # the ends' depth ratio persists about this long: so many frames' ratios are one vote
+_BLOCK_ROWS = 65536  # rows per block of the batched array operations (bounds their memory)
+MIN_ESTIMATE_FRAMES = 10
+"""Frames showing a single collinear triple that :func:`estimate_b_fraction` needs by default."""
 
 
 def _logit(x):
@@ -194,6 +197,10 @@ class WandTrack:
         :data:`SKIP_REASONS`).
     static : (m, 3) float64
         The static blobs set aside (``u, v, radius_px``, :func:`detectors.distractors.learn_static_blobs`).
+    b_fraction_seen : float
+        This camera's own estimate of ``|AB| / |AC|`` (< 0.5), as :func:`estimate_b_fraction` would
+        give it from these frames (a by-product of the identification); NaN where fewer than
+        :data:`MIN_ESTIMATE_FRAMES` frames show a single collinear triple.
     """
 
     frames: np.ndarray
@@ -203,6 +210,7 @@ class WandTrack:
     b_fraction: float
     reasons: tuple
     static: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    b_fraction_seen: float = math.nan
 
     @property
     def found(self) -> np.ndarray:
@@ -308,22 +316,23 @@ def _static_masks(blobs: list, config: WandConfig) -> tuple[list, np.ndarray]:
     covers a static position without being it: a marker merged with a distractor, whose centroid
     is pulled towards the distractor by pixels. "Covers" means the static position lies within
     the blob's radius ``sqrt(area / pi)`` (third column, when given; else 3 ``static_radius_px``)
-    plus the static blob's match radius plus 1 px.
+    plus the static blob's match radius plus 1 px. All frames are tested at once.
     """
     sizes = [b.shape[0] for b in blobs]
     if len(blobs) < config.static_min_frames or sum(sizes) == 0:
         return [np.zeros(s, dtype=bool) for s in sizes], np.zeros((0, 3))
     static = learn_static_blobs(blobs, radius_px=config.static_radius_px, min_fraction=config.static_min_fraction)
-    masks = []
-    for b in blobs:
-        excluded = is_static(b, static)
-        if static.shape[0] and b.shape[0]:
-            r_blob = np.sqrt(np.maximum(b[:, 2], 0.0) / np.pi) if b.shape[1] > 2 else \
-                np.full(b.shape[0], 3.0 * config.static_radius_px)
-            d = np.linalg.norm(b[:, None, :2] - static[None, :, :2], axis=2)
-            excluded |= np.any(d < r_blob[:, None] + static[None, :, 2] + 1.0, axis=1)
-        masks.append(excluded)
-    return masks, static
+    if static.shape[0] == 0:
+        return [np.zeros(s, dtype=bool) for s in sizes], static
+    uv = np.concatenate([b[:, :2] for b in blobs])
+    area = np.concatenate([b[:, 2] if b.shape[1] > 2 else np.full(b.shape[0], np.nan) for b in blobs])
+    r_blob = np.where(np.isnan(area), 3.0 * config.static_radius_px, np.sqrt(np.maximum(area, 0.0) / np.pi))
+    excluded = is_static(uv, static)
+    for s in range(0, uv.shape[0], _BLOCK_ROWS):  # blocks bound the (blobs, static) distance matrix
+        d = uv[s:s + _BLOCK_ROWS, None, :] - static[None, :, :2]
+        near = np.sqrt(np.sum(d * d, axis=2)) < r_blob[s:s + _BLOCK_ROWS, None] + static[None, :, 2] + 1.0
+        excluded[s:s + _BLOCK_ROWS] |= near.any(axis=1)
+    return np.split(excluded, np.cumsum(sizes)[:-1]), static
 
 
 def _candidates(b: np.ndarray, static: np.ndarray, max_candidates: int) -> np.ndarray:
@@ -340,30 +349,62 @@ def _candidates(b: np.ndarray, static: np.ndarray, max_candidates: int) -> np.nd
 
 
 def _collinear_triples(uv: np.ndarray, config: WandConfig):
-    """Every (end, middle, end) triple of ``uv`` (m, 2) with the middle near the segment.
+    """Every (end, middle, end) triple with the middle near the segment, in each of ``F`` frames
+    of ``m`` points ``uv`` (F, m, 2).
 
-    Returns ``near, mid, far`` (t,) int (the ends ordered so that ``near`` is nearer the middle),
-    ``rho`` (t,) = |near mid| / |near far| in (0, 0.5], ``length`` (t,) px and ``z_col`` (t,) in [0, 1]
-    (distance of the middle from the line over the collinearity tolerance).
+    Returns ``frame`` (t,) (index into the F frames), ``near, mid, far`` (t,) int (point indices,
+    the ends ordered so that ``near`` is nearer the middle), ``rho`` (t,) = |near mid| / |near
+    far| in (0, 0.5], ``length`` (t,) px and ``z_col`` (t,) in [0, 1] (distance of the middle
+    from the line over the collinearity tolerance); per frame in the order of the end pairs
+    (``triu_indices``), then of the middle.
     """
-    m = uv.shape[0]
+    m = uv.shape[1]
     i, j = np.triu_indices(m, 1)
-    e = uv[j] - uv[i]
-    length = np.linalg.norm(e, axis=1)
-    keep = length >= config.min_length_px
-    i, j, e, length = i[keep], j[keep], e[keep], length[keep]
-    w = uv[None, :, :] - uv[i][:, None, :]  # (pairs, m, 2)
-    t = (w @ e[:, :, None])[..., 0] / length[:, None] ** 2
-    perp = np.abs(w[..., 0] * e[:, None, 1] - w[..., 1] * e[:, None, 0]) / length[:, None]
+    e = uv[:, j] - uv[:, i]  # (F, pairs, 2)
+    length = np.sqrt(np.sum(e * e, axis=2))
+    long_enough = length >= config.min_length_px
+    safe = np.where(long_enough, length, 1.0)[..., None]
+    w = uv[:, None, :, :] - uv[:, i][:, :, None, :]  # (F, pairs, m, 2)
+    t = (w[..., 0] * e[..., None, 0] + w[..., 1] * e[..., None, 1]) / safe ** 2
+    perp = np.abs(w[..., 0] * e[..., None, 1] - w[..., 1] * e[..., None, 0]) / safe
     tol = config.collinearity_px + config.collinearity_rel * length
-    ok = (perp <= tol[:, None]) & (t > 0.0) & (t < 1.0)
-    ok[np.arange(i.size), i] = ok[np.arange(i.size), j] = False  # t rounds to 0 or 1 for the ends themselves
-    p, k = np.nonzero(ok)
-    t, z_col = t[p, k], perp[p, k] / tol[p]
+    ok = (perp <= tol[..., None]) & (t > 0.0) & (t < 1.0) & long_enough[..., None]
+    pairs = np.arange(i.size)
+    ok[:, pairs, i] = ok[:, pairs, j] = False  # t rounds to 0 or 1 for the ends themselves
+    f, p, k = np.nonzero(ok)
+    t, z_col = t[f, p, k], perp[f, p, k] / tol[f, p]
     first_near = t <= 0.5
     near = np.where(first_near, i[p], j[p])
     far = np.where(first_near, j[p], i[p])
-    return near, k, far, np.minimum(t, 1.0 - t), length[p], z_col
+    return f, near, k, far, np.minimum(t, 1.0 - t), length[f, p], z_col
+
+
+def _all_triples(candidates: list, config: WandConfig):
+    """:func:`_collinear_triples` of every frame's candidate points (a list of (m_t, 2) arrays),
+    frames with equally many candidates in one batch. Returns ``frame`` (t,) (index into
+    ``candidates``), ``points`` (t, 3) (near, middle, far: indices into that frame's
+    candidates), ``rho``, ``length``, ``z_col``; grouped by frame, each frame's triples in
+    :func:`_collinear_triples`'s order."""
+    sizes = np.array([c.shape[0] for c in candidates], dtype=np.int64)
+    parts = []
+    for m in np.unique(sizes[sizes >= 3]).tolist():
+        frames = np.flatnonzero(sizes == m)
+        per_batch = max(1, _BLOCK_ROWS * 8 // (m * m * m))  # bounds the (F, pairs, m, 2) arrays
+        for s in range(0, frames.size, per_batch):
+            batch = frames[s:s + per_batch]
+            f, near, mid, far, rho, length, z = _collinear_triples(np.stack([candidates[t] for t in batch]), config)
+            parts.append((batch[f], np.stack([near, mid, far], axis=1), rho, length, z))
+    if not parts:
+        return np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
+    frame, points, rho, length, z = (np.concatenate(a) for a in zip(*parts))
+    order = np.argsort(frame, kind="stable")
+    return frame[order], points[order], rho[order], length[order], z[order]
+
+
+def _single_triple_ratios(frame: np.ndarray, rho: np.ndarray, n: int) -> np.ndarray:
+    """``rho`` of the frames (of ``n``) that have exactly one triple, from :func:`_all_triples`."""
+    single = np.flatnonzero(np.bincount(frame, minlength=n) == 1)
+    return rho[np.searchsorted(frame, single)]
 
 
 def _ratio_tolerances(rho, length, config: WandConfig):
@@ -374,8 +415,11 @@ def _ratio_tolerances(rho, length, config: WandConfig):
 
 @dataclass(frozen=True, eq=False)
 class _Hypotheses:
-    """Candidate triples of one frame, labelled by the nearer-end rule (A near B)."""
+    """Candidate triples of every frame of a camera, labelled by the nearer-end rule (A near B):
+    frame ``t``'s are the triples ``start[t]:start[t + 1]``, lowest shape cost first."""
 
+    start: np.ndarray  # (n + 1,) first triple of each frame
+    frame: np.ndarray  # (s,) frame index of each triple
     rows: np.ndarray  # (s, 3) rows in the frame's blob array: near end, middle, far end
     uv: np.ndarray  # (s, 3, 2)
     cost: np.ndarray  # (s,) shape cost: collinearity^2 + ratio z^2
@@ -385,177 +429,188 @@ class _Hypotheses:
     length: np.ndarray  # (s,)
 
 
-def _frame_hypotheses(b: np.ndarray, rows: np.ndarray, f_int: float, config: WandConfig) -> _Hypotheses | None:
-    if rows.size < 3:
-        return None
-    near, mid, far, rho, length, z_col = _collinear_triples(b[rows, :2], config)
+def _hypotheses(arrays: list, statics: list, f_int: float, config: WandConfig) -> tuple:
+    """Every frame's candidate triples (step 2 of the module docstring), the candidate points
+    of each frame, the skip reason of each frame without a triple ("not tracked" for the
+    others, until the tracking says more) and the frames' own ``|AB| / |AC|`` estimate
+    (:attr:`WandTrack.b_fraction_seen`)."""
+    n = len(arrays)
+    rows = [_candidates(b, st, config.max_candidates) for b, st in zip(arrays, statics)]
+    candidates = [b[r, :2] for b, r in zip(arrays, rows)]
+    frame, points, rho, length, z_col = _all_triples(candidates, config)
+    single = _single_triple_ratios(frame, rho, n)
+    seen = float(np.median(single)) if single.size >= MIN_ESTIMATE_FRAMES else math.nan
     rho = np.clip(rho, 1e-6, 0.5)
     strict, tracked, sig = _ratio_tolerances(rho, length, config)
     lr, lf = _logit(rho), _logit(f_int)
     dev_rule, dev_flip = np.abs(lr - lf), np.abs(-lr - lf)
-    keep = dev_rule <= tracked
-    if not keep.any():
-        return None
     z_rule, z_flip = dev_rule / strict, dev_flip / strict
     cost = z_col ** 2 + z_rule ** 2
     unary = np.stack([np.where(dev_rule <= tracked, z_rule ** 2, _BIG), np.where(dev_flip <= tracked, z_flip ** 2, _BIG)],
                      axis=1)
-    sel = np.flatnonzero(keep)
-    sel = sel[np.argsort(cost[sel], kind="stable")[:_MAX_HYPOTHESES]]
-    tri = np.stack([rows[near[sel]], rows[mid[sel]], rows[far[sel]]], axis=1)
-    return _Hypotheses(tri, b[tri, :2], cost[sel], unary[sel], lr[sel], sig[sel], length[sel])
+    sel = np.flatnonzero(dev_rule <= tracked)
+    sel = sel[np.lexsort((cost[sel], frame[sel]))]  # by frame, then by cost (ties: as found)
+    first = np.searchsorted(frame[sel], np.arange(n + 1))
+    sel = sel[np.arange(sel.size) - first[frame[sel]] < _MAX_HYPOTHESES]
+    start = np.searchsorted(frame[sel], np.arange(n + 1))
+    frame = frame[sel]
+    sizes = [r.size for r in rows]
+    at = (np.cumsum(sizes) - sizes)[frame][:, None] + points[sel]  # into every frame's candidates, one after another
+    tri = np.concatenate(rows)[at] if at.size else np.zeros((0, 3), np.int64)
+    tri_uv = np.concatenate(candidates)[at] if at.size else np.zeros((0, 3, 2))
+    reasons = ["not tracked"] * n
+    for t in np.flatnonzero(np.diff(start) == 0).tolist():
+        reasons[t] = "no blobs" if arrays[t].shape[0] == 0 else \
+            "fewer than three candidates" if rows[t].size < 3 else "no collinear triple"
+    hyps = _Hypotheses(start, frame, tri, tri_uv, cost[sel], unary[sel], lr[sel], sig[sel], length[sel])
+    return hyps, candidates, reasons, seen
 
 
-def _transition(p: _Hypotheses, q: _Hypotheses, gap: int, config: WandConfig, vel=None) -> np.ndarray:
-    """Cost (s_p, s_q) of following a triple of ``p`` by one of ``q`` ``gap`` frames later; inf
-    where a marker jumps too far. ``vel`` (s_p, 2): B's velocity at each ``p`` triple (px per
-    frame, NaN where unknown) predicts B in ``q``."""
-    same = (p.uv[:, 2] - p.uv[:, 0]) @ (q.uv[:, 2] - q.uv[:, 0]).T >= 0.0  # rule labels keep A->C's direction
-    pa = np.where(same[..., None], p.uv[:, None, 0], p.uv[:, None, 2])
-    pc = np.where(same[..., None], p.uv[:, None, 2], p.uv[:, None, 0])
-    da = q.uv[None, :, 0] - pa
-    dc = q.uv[None, :, 2] - pc
-    db = q.uv[None, :, 1] - p.uv[:, None, 1]
-    jump = np.maximum(np.maximum(np.linalg.norm(da, axis=-1), np.linalg.norm(dc, axis=-1)), np.linalg.norm(db, axis=-1))
-    sig_def = (config.deform_px + config.deform_rel * np.minimum(p.length[:, None], q.length[None, :])) * math.sqrt(gap)
-    deform = (np.sum((da - db) ** 2, axis=-1) + np.sum((dc - db) ** 2, axis=-1)) / sig_def ** 2
-    sig_l = np.hypot(p.sig_logit[:, None], q.sig_logit[None, :]) + _LOGIT_DRIFT_PER_FRAME * gap
-    dl = np.abs(q.logit[None, :] - p.logit[:, None])  # min(r, 1 - r) persists, whichever end is A
-    motion = (np.linalg.norm(db, axis=-1) / (config.max_jump_px * gap)) ** 2
+def _sq(x: np.ndarray) -> np.ndarray:
+    """Squared length along the last axis."""
+    return np.add.reduce(x * x, axis=-1)
+
+
+def _link_cost(h: _Hypotheses, p, q, gap: np.ndarray, config: WandConfig, vel=None) -> np.ndarray:
+    """Cost of following triple ``p`` of ``h`` by triple ``q`` ``gap`` frames later, for index
+    arrays ``p``, ``q`` and a float array ``gap`` that broadcast against each other (e.g. (P, 1)
+    and (1, S) for every pair); inf where a marker jumps too far. ``vel`` (..., 2), broadcasting
+    as ``p`` does: B's velocity at each ``p`` triple (px per frame, NaN where unknown), which
+    predicts B in ``q``."""
+    pu, qu = h.uv[p], h.uv[q]
+    ep, eq = pu[..., 2, :] - pu[..., 0, :], qu[..., 2, :] - qu[..., 0, :]
+    same = (np.add.reduce(ep * eq, axis=-1) >= 0.0)[..., None]
+    pa = np.where(same, pu[..., 0, :], pu[..., 2, :])  # rule labels keep A->C's direction
+    pc = np.where(same, pu[..., 2, :], pu[..., 0, :])
+    da, dc, db = qu[..., 0, :] - pa, qu[..., 2, :] - pc, qu[..., 1, :] - pu[..., 1, :]
+    db2 = _sq(db)
+    step = config.max_jump_px * gap
+    too_far = np.maximum(np.maximum(_sq(da), _sq(dc)), db2) > step * step
+    sig_def = (config.deform_px + config.deform_rel * np.minimum(h.length[p], h.length[q])) * np.sqrt(gap)
+    deform = (_sq(da - db) + _sq(dc - db)) / sig_def ** 2
+    sig_l = np.hypot(h.sig_logit[p], h.sig_logit[q]) + _LOGIT_DRIFT_PER_FRAME * gap
+    dl = (h.logit[q] - h.logit[p]) / sig_l  # min(r, 1 - r) persists, whichever end is A
+    motion = db2 / step ** 2
     if vel is not None:
-        known = np.isfinite(vel[:, 0])
+        known = np.isfinite(vel[..., 0])
         if known.any():
-            resid = np.linalg.norm(db - gap * np.nan_to_num(vel)[:, None, :], axis=-1)
-            predicted = (resid / (config.accel_px * gap ** 1.5)) ** 2
-            motion = np.where(known[:, None], predicted, motion)
-    cost = deform + (dl / sig_l) ** 2 + motion
-    cost[jump > config.max_jump_px * gap] = np.inf
+            predicted = _sq(db - gap[..., None] * vel) / (config.accel_px * gap ** 1.5) ** 2
+            motion = np.where(known, predicted, motion)
+    cost = deform + dl * dl + motion
+    cost[too_far] = np.inf
     return cost
-
-
-def _velocity(p: _Hypotheses, hp, q: _Hypotheses, hq, gap: int) -> np.ndarray:
-    """B's velocity (n, 2) px per frame from triple ``hp`` of ``p`` to triples ``hq`` of ``q``."""
-    return (q.uv[hq, 1] - p.uv[hp, 1]) / gap
 
 
 _GAIN = 9.0  # cost saved by each frame given a wand (a triple costs its shape cost plus transitions)
 _START = 6.0  # cost of starting a track
 
 
-def _track(hyps: list, frames: np.ndarray, config: WandConfig) -> list:
-    """Dynamic programme: at most one triple per frame. Returns tracks, each a list of (t, h)."""
-    n = len(hyps)
-    best = [None] * n
-    vel = [None] * n  # B's velocity at each state along its best path (NaN at a track start)
-    back = [None] * n  # per t: (prev_t (s,), prev_h (s,)); prev_t = -1: track start
-    start_ptr = [None] * n
-    f_val, f_ptr = 0.0, None
-    recent = []
-    for t in range(n):
-        q = hyps[t]
-        if q is None:
-            continue
-        recent = [u for u in recent if frames[t] - frames[u] <= config.max_gap_frames]
-        s = q.cost.size
-        cost = np.full(s, f_val + _START)
-        pt = np.full(s, -1)
-        ph = np.zeros(s, dtype=np.int64)
-        for u in recent:
-            c = best[u][:, None] + _transition(hyps[u], q, int(frames[t] - frames[u]), config, vel[u])
+def _track(h: _Hypotheses, frames: np.ndarray, config: WandConfig) -> list:
+    """Dynamic programme: at most one triple per frame. Returns tracks, each a list of triple
+    indices into ``h``, one per frame, in frame order."""
+    n_triples = h.cost.size
+    best = np.empty(n_triples)
+    vel = np.full((n_triples, 2), np.nan)  # B's velocity at each triple along its best path (NaN at a track start)
+    back = np.full(n_triples, -1, dtype=np.int64)  # the triple before on the best path; -1: a track start
+    start_ptr = {}  # per frame: the best finished solution before it (a triple index, -1 for none)
+    f_val, f_ptr = 0.0, -1
+    reach = np.searchsorted(frames, frames - config.max_gap_frames)  # first frame within max_gap_frames
+    frame_of = frames[h.frame].astype(np.float64)
+    for t in np.flatnonzero(np.diff(h.start)).tolist():
+        a, b = int(h.start[t]), int(h.start[t + 1])
+        r0 = int(h.start[reach[t]])
+        cost = np.full(b - a, f_val + _START)
+        prev = np.full(b - a, -1, dtype=np.int64)
+        if r0 < a:
+            gap = (frames[t] - frame_of[r0:a])[:, None]
+            c = best[r0:a, None] + _link_cost(h, np.arange(r0, a)[:, None], np.arange(a, b)[None, :], gap, config,
+                                              vel[r0:a, None])
             j = np.argmin(c, axis=0)
-            v = c[j, np.arange(s)]
+            v = c[j, np.arange(b - a)]
             better = v < cost
-            cost[better], pt[better], ph[better] = v[better], u, j[better]
-        best[t] = q.cost - _GAIN + cost
-        back[t], start_ptr[t] = (pt, ph), f_ptr
-        vel[t] = np.full((s, 2), np.nan)
-        for u in np.unique(pt[pt >= 0]):
-            on = np.flatnonzero(pt == u)
-            vel[t][on] = _velocity(hyps[u], ph[on], q, on, int(frames[t] - frames[u]))
-        h = int(np.argmin(best[t]))
-        if best[t][h] < f_val:
-            f_val, f_ptr = float(best[t][h]), (t, h)
-        recent.append(t)
+            cost[better], prev[better] = v[better], r0 + j[better]
+            if better.any():
+                on = np.flatnonzero(better)
+                vel[a + on] = (h.uv[a + on, 1] - h.uv[prev[on], 1]) / (frames[t] - frame_of[prev[on]])[:, None]
+        best[a:b] = h.cost[a:b] - _GAIN + cost
+        back[a:b] = prev
+        start_ptr[t] = f_ptr
+        k = a + int(np.argmin(best[a:b]))
+        if best[k] < f_val:
+            f_val, f_ptr = float(best[k]), k
     tracks, node, cur = [], f_ptr, []
-    while node is not None:
-        t, h = node
-        cur.append((t, h))
-        pt, ph = back[t]
-        if pt[h] >= 0:
-            node = (int(pt[h]), int(ph[h]))
+    while node >= 0:
+        cur.append(node)
+        if back[node] >= 0:
+            node = int(back[node])
         else:
             tracks.append(cur[::-1])
-            cur, node = [], start_ptr[t]
+            cur, node = [], start_ptr[int(h.frame[node])]
     return tracks[::-1]
 
 
-def _choice_margins(track: list, hyps: list, frames: np.ndarray, config: WandConfig, supported: bool = False) \
-        -> np.ndarray:
+def _choice_margins(track: np.ndarray, h: _Hypotheses, frames: np.ndarray, config: WandConfig,
+                    supported: bool = False) -> np.ndarray:
     """(len(track),) cost increase of the best alternative (another triple, or none) at each frame.
     ``supported``: a lone frame's wand is vouched for by partial wands around it
     (:func:`detectors.partial_wands.partial_support`), so leaving it out costs a track start, as
-    for a track's end."""
-    out = np.empty(len(track))
-    for m, (t, h) in enumerate(track):
-        q = hyps[t]
-        local = q.cost - _GAIN
-        prev = track[m - 1] if m > 0 else None
-        nxt = track[m + 1] if m + 1 < len(track) else None
-        v_prev = None  # B's velocity at prev, from the frame before it
-        if m > 1:
-            (t2, h2), (t1, h1) = track[m - 2], prev
-            v_prev = _velocity(hyps[t2], [h2], hyps[t1], [h1], int(frames[t1] - frames[t2]))
-        if prev is None:
-            local = local + _START
-            v_here = None
-        else:
-            gap = int(frames[t] - frames[prev[0]])
-            local = local + _transition(hyps[prev[0]], q, gap, config, v_prev)[prev[1]]
-            v_here = _velocity(hyps[prev[0]], np.full(q.cost.size, prev[1]), q, np.arange(q.cost.size), gap)
-        if nxt is not None:
-            local = local + _transition(q, hyps[nxt[0]], int(frames[nxt[0]] - frames[t]), config, v_here)[:, nxt[1]]
-        if prev is not None and nxt is not None:
-            gap = int(frames[nxt[0]] - frames[prev[0]])
-            none = _START if gap > config.max_gap_frames else \
-                min(_START, _transition(hyps[prev[0]], hyps[nxt[0]], gap, config, v_prev)[prev[1], nxt[1]])
-        else:
-            none = _START if (prev is None and (nxt is not None or supported)) else 0.0
-        alt = np.delete(local, h)
-        out[m] = min(none, alt.min() if alt.size else np.inf) - local[h]
-    return out
+    for a track's end. Every alternative of every frame of the track is costed at once."""
+    k = track.size
+    fr = frames[h.frame[track]].astype(np.float64)
+    v_b = np.full((k, 2), np.nan)  # B's velocity at each frame of the track, from the frame before
+    v_b[1:] = (h.uv[track[1:], 1] - h.uv[track[:-1], 1]) / (fr[1:] - fr[:-1])[:, None]
+    first, sizes = h.start[h.frame[track]], np.diff(h.start)[h.frame[track]]
+    offsets = np.cumsum(sizes) - sizes
+    owner = np.repeat(np.arange(k), sizes)  # the track frame of each alternative
+    alt = np.arange(int(sizes.sum())) + np.repeat(first - offsets, sizes)  # every triple of those frames
+    local = h.cost[alt] - _GAIN
+    local[owner == 0] += _START
+    v_here = np.full((alt.size, 2), np.nan)  # B's velocity at each alternative, from the track's frame before
+    on = np.flatnonzero(owner > 0)
+    if on.size:
+        prev, gap = track[owner[on] - 1], (fr[owner[on]] - fr[owner[on] - 1])
+        local[on] += _link_cost(h, prev, alt[on], gap, config, v_b[owner[on] - 1])
+        v_here[on] = (h.uv[alt[on], 1] - h.uv[prev, 1]) / gap[:, None]
+    on = np.flatnonzero(owner < k - 1)
+    if on.size:
+        local[on] += _link_cost(h, alt[on], track[owner[on] + 1], fr[owner[on] + 1] - fr[owner[on]], config, v_here[on])
+    none = np.zeros(k)
+    if k > 1 or supported:
+        none[0] = _START
+    if k > 2:
+        gap = fr[2:] - fr[:-2]
+        bridge = _link_cost(h, track[:-2], track[2:], gap, config, v_b[:-2])
+        none[1:-1] = np.where(gap > config.max_gap_frames, _START, np.minimum(_START, bridge))
+    mine = offsets + (track - first)
+    others = local.copy()
+    others[mine] = np.inf
+    return np.minimum(none, np.minimum.reduceat(others, offsets)) - local[mine]
 
 
-def _order_track(track: list, hyps: list, frames: np.ndarray, config: WandConfig):
+def _order_track(track: np.ndarray, h: _Hypotheses, frames: np.ndarray, config: WandConfig):
     """Two-label chain along a track: label 1 = flip the rule's ends. Returns (labels, margins)."""
-    k = len(track)
-    unary = np.stack([hyps[t].unary[h] for t, h in track]) / min(k, _ORDER_MEMORY_FRAMES)
-    same = np.ones(k - 1, dtype=bool)
-    w = np.zeros(k - 1)
-    for m in range(k - 1):
-        (t0, h0), (t1, h1) = track[m], track[m + 1]
-        gap = int(frames[t1] - frames[t0])
-        p, q = hyps[t0], hyps[t1]
-        ep = p.uv[h0, 2] - p.uv[h0, 0]
-        eq = q.uv[h1, 2] - q.uv[h1, 0]
-        dot = float(ep @ eq)
-        sig = (config.deform_px + config.deform_rel * min(p.length[h0], q.length[h1])) * gap
-        same[m], w[m] = dot >= 0.0, min(_BIG, abs(dot) / sig ** 2)
-    pair = np.empty((k - 1, 2, 2))  # pair[m, l0, l1]
-    pair[:, 0, 0] = pair[:, 1, 1] = np.where(same, 0.0, w)
-    pair[:, 0, 1] = pair[:, 1, 0] = np.where(same, w, 0.0)
-    fwd = np.empty((k, 2))
-    bwd = np.zeros((k, 2))
-    fwd[0] = unary[0]
+    k = track.size
+    unary = (h.unary[track] / min(k, _ORDER_MEMORY_FRAMES)).tolist()
+    e = h.uv[track, 2] - h.uv[track, 0]
+    dot = np.sum(e[:-1] * e[1:], axis=1)
+    sig = (config.deform_px + config.deform_rel * np.minimum(h.length[track[:-1]], h.length[track[1:]])) \
+        * np.diff(frames[h.frame[track]])
+    w = np.minimum(_BIG, np.abs(dot) / sig ** 2)
+    keep = np.where(dot >= 0.0, 0.0, w).tolist()  # cost of the same label at both frames
+    switch = np.where(dot >= 0.0, w, 0.0).tolist()  # ...and of different labels
+    fwd = [unary[0]]
     for m in range(1, k):
-        fwd[m] = unary[m] + np.min(fwd[m - 1][:, None] + pair[m - 1], axis=0)
+        (f0, f1), u = fwd[-1], unary[m]
+        fwd.append([u[0] + min(f0 + keep[m - 1], f1 + switch[m - 1]), u[1] + min(f0 + switch[m - 1], f1 + keep[m - 1])])
+    bwd = [[0.0, 0.0]] * k
     for m in range(k - 2, -1, -1):
-        bwd[m] = np.min(pair[m] + (unary[m + 1] + bwd[m + 1])[None, :], axis=1)
-    total = fwd + bwd
-    labels = np.argmin(total, axis=1)
-    return labels, np.abs(total[:, 1] - total[:, 0])
+        g0, g1 = unary[m + 1][0] + bwd[m + 1][0], unary[m + 1][1] + bwd[m + 1][1]
+        bwd[m] = [min(keep[m] + g0, switch[m] + g1), min(switch[m] + g0, keep[m] + g1)]
+    total = np.array(fwd) + np.array(bwd)
+    return np.argmin(total, axis=1), np.abs(total[:, 1] - total[:, 0])
 
 
-def estimate_b_fraction(blobs, config: WandConfig | None = None, min_frames: int = 10) -> float:
+def estimate_b_fraction(blobs, config: WandConfig | None = None, min_frames: int = MIN_ESTIMATE_FRAMES) -> float:
     """Estimate the wand's ``|AB| / |AC|`` (< 0.5) from frames with a single clean collinear triple.
 
     Parameters
@@ -586,14 +641,9 @@ def estimate_b_fraction(blobs, config: WandConfig | None = None, min_frames: int
         raise ValueError(f"min_frames must be an integer >= 1, got {min_frames!r}")
     _, arrays = _check_inputs(np.arange(len(blobs)), blobs)
     statics, _ = _static_masks(arrays, config)
-    rhos = []
-    for b, st in zip(arrays, statics):
-        rows = _candidates(b, st, config.max_candidates)
-        if rows.size < 3:
-            continue
-        _, _, _, rho, _, _ = _collinear_triples(b[rows, :2], config)
-        if rho.size == 1:
-            rhos.append(float(rho[0]))
+    frame, _, rho, _, _ = _all_triples([b[_candidates(b, st, config.max_candidates), :2]
+                                        for b, st in zip(arrays, statics)], config)
+    rhos = _single_triple_ratios(frame, rho, len(arrays))
     if len(rhos) < min_frames:
         raise CalibrationError(f"cannot estimate the wand's |AB|/|AC|: only {len(rhos)} frames show a single collinear "
                                f"triple of blobs (need {min_frames}); give the wand's lengths")
@@ -662,35 +712,29 @@ def identify_wands(frames, blobs, b_fraction: float | None = None, config: WandC
     if n == 0:
         return WandTrack(fr, uv, idx, conf, b_fraction, ())
     f_int = min(b_fraction, 1.0 - b_fraction)
-    reasons = ["not tracked"] * n
     statics, static = _static_masks(arrays, config)
-    hyps, candidates = [], []
-    for t, (b, st) in enumerate(zip(arrays, statics)):
-        rows = _candidates(b, st, config.max_candidates)
-        candidates.append(b[rows, :2])
-        h = _frame_hypotheses(b, rows, f_int, config)
-        if h is None:
-            reasons[t] = "no blobs" if b.shape[0] == 0 else \
-                "fewer than three candidates" if rows.size < 3 else "no collinear triple"
-        hyps.append(h)
-    tracks = _track(hyps, fr, config)
-    chosen = {t: hyps[t].uv[h] for track in tracks if len(track) >= config.min_track_frames for t, h in track}
+    hyps, candidates, reasons, seen = _hypotheses(arrays, statics, f_int, config)
+    tracks = [np.array(track, dtype=np.int64) for track in _track(hyps, fr, config)]
+    chosen = {int(hyps.frame[r]): hyps.uv[r] for track in tracks if track.size >= config.min_track_frames
+              for r in track.tolist()}
     for track in tracks:
-        supported = len(track) < config.min_track_frames
-        if supported and not partial_support(track, hyps, fr, candidates, chosen, config):
-            for t, _ in track:
+        at = hyps.frame[track]
+        supported = track.size < config.min_track_frames
+        if supported and not partial_support(list(zip(at.tolist(), track.tolist())), hyps.uv, fr, candidates, chosen,
+                                             config):
+            for t in at.tolist():
                 reasons[t] = "short track"
             continue
-        c_margin = _choice_margins(track, hyps, fr, config, supported)
+        c_choice = 1.0 - np.exp(-np.maximum(_choice_margins(track, hyps, fr, config, supported), 0.0) / 2.0)
         labels, o_margin = _order_track(track, hyps, fr, config)
-        for (t, h), mc, lab, mo in zip(track, c_margin, labels, o_margin):
-            c_choice, c_order = 1.0 - math.exp(-max(mc, 0.0) / 2.0), 1.0 - math.exp(-mo / 2.0)
-            if c_choice * c_order < config.min_confidence:
-                reasons[t] = "ambiguous" if c_choice <= c_order else "ambiguous order"
-                continue
-            rows = hyps[t].rows[h]
-            swap = bool(lab) != (b_fraction > 0.5)  # rule labels put A at the end nearer B
-            rows = rows[::-1] if swap else rows
-            idx[t], uv[t] = rows, arrays[t][rows, :2]
-            conf[t], reasons[t] = c_choice * c_order, ""
-    return WandTrack(fr, uv, idx, conf, float(b_fraction), tuple(reasons), static)
+        c_order = 1.0 - np.exp(-o_margin / 2.0)
+        ok = c_choice * c_order >= config.min_confidence
+        for t, cc, co in zip(at[~ok].tolist(), c_choice[~ok].tolist(), c_order[~ok].tolist()):
+            reasons[t] = "ambiguous" if cc <= co else "ambiguous order"
+        swap = (labels == 1) != (b_fraction > 0.5)  # rule labels put A at the end nearer B
+        rows, points = hyps.rows[track], hyps.uv[track]
+        rows[swap], points[swap] = rows[swap, ::-1], points[swap, ::-1]
+        idx[at[ok]], uv[at[ok]], conf[at[ok]] = rows[ok], points[ok], (c_choice * c_order)[ok]
+        for t in at[ok].tolist():
+            reasons[t] = ""
+    return WandTrack(fr, uv, idx, conf, float(b_fraction), tuple(reasons), static, seen)

@@ -163,6 +163,19 @@ def test_b_fraction_is_estimated_when_not_given():
     recall, wrong, _ = _score(track, truth_uv, visible)
     assert recall >= 0.99 and wrong <= 0.001
     assert abs(estimate_b_fraction(blobs) - track.b_fraction) < 1e-12
+    assert track.b_fraction_seen == track.b_fraction  # the same frames, the same estimate
+
+
+def test_b_fraction_seen_comes_with_a_given_b_fraction():
+    """Identifying with a given (even a wrong) ratio still reports the frames' own estimate, the
+    same number :func:`estimate_b_fraction` gives; NaN with too few single-triple frames."""
+    frames, blobs, _, _ = _session(2, spurious=3)
+    for given in (F, 0.25):
+        track = identify_wands(frames, blobs, given)
+        assert track.b_fraction == given
+        assert track.b_fraction_seen == estimate_b_fraction(blobs)
+    few = identify_wands(frames[:5], blobs[:5], F)
+    assert np.isnan(few.b_fraction_seen)
 
 
 def test_b_fraction_not_estimable_skips_every_frame():
