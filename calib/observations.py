@@ -7,6 +7,7 @@ A sample is one instant; ``frames[s]`` is its frame number (or synchronised samp
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,6 +15,13 @@ import numpy as np
 from calib.checks import check_array
 
 MARKERS = ("A", "B", "C")
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key for camera names that orders ``cam2`` before ``cam10`` (ties such as ``c02``/``c2``
+    by the name)."""
+    parts = re.split(r"(\d+)", name)
+    return tuple(int(p) if i % 2 else p for i, p in enumerate(parts)), name
 
 
 @dataclass(frozen=True, eq=False)

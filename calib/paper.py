@@ -16,9 +16,9 @@ import numpy as np
 from calib.camera import Camera, Intrinsics, Rig, Wand
 from calib.checks import check_positive
 from calib.errors import CalibrationError
-from calib.observations import WandObservations
+from calib.observations import WandObservations, natural_key
 from calib.pairwise import calibrate_pair
-from calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component, natural_key,
+from calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component,
                              shared_counts, shortest_paths, well_supported_edges)
 
 log = logging.getLogger(__name__)

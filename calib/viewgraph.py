@@ -6,19 +6,11 @@ pose is chained to the reference along its Dijkstra shortest path.
 
 from __future__ import annotations
 
-import re
-
 import networkx as nx
 import numpy as np
 
 from calib.camera import Pose
-from calib.observations import WandObservations
-
-
-def natural_key(name: str) -> tuple:
-    """Sort key that orders ``cam2`` before ``cam10`` (ties such as ``c02``/``c2`` by the name)."""
-    parts = re.split(r"(\d+)", name)
-    return tuple(int(p) if i % 2 else p for i, p in enumerate(parts)), name
+from calib.observations import WandObservations, natural_key
 
 
 def shared_counts(obs: WandObservations) -> np.ndarray:

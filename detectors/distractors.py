@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 __all__ = ["STATIC_COLUMNS", "is_static", "learn_static_blobs"]
 
@@ -93,6 +92,8 @@ def learn_static_blobs(blobs_per_frame, *, radius_px: float = 2.0, min_fraction:
     uv = np.concatenate(frames)
     frame_of = np.repeat(np.arange(n_frames), [len(f) for f in frames])
     need = math.ceil(min_fraction * n_frames - 1e-9)
+    from scipy.spatial import cKDTree  # here, not at the top: the detect stage's workers never need it
+
     tree = cKDTree(uv)
     support = tree.query_ball_point(uv, radius_px, return_length=True)
     candidates = np.flatnonzero(support >= need)

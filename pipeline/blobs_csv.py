@@ -105,27 +105,75 @@ The estimate was 0.005 off on ci-small renders and 0.004-0.007 off on the real r
 (0.354, 0.358 for 55/157 = 0.350); a wand 60,150 given for a 70,140 one differs by 0.048."""
 
 
-def _estimate_camera(args):
-    """:func:`detectors.wand.estimate_b_fraction` of one camera, or the reason it cannot (a task)."""
+def estimate_camera(blobs, config=None) -> tuple:
+    """``(estimate, None)`` of one camera's ``|AB| / |AC|`` (:func:`detectors.wand.estimate_b_fraction`
+    over its frames' blobs), or ``(None, why)`` when its frames cannot give one."""
     from calib.errors import CalibrationError
     from detectors.wand import estimate_b_fraction
 
-    blobs, config = args
     try:
         return estimate_b_fraction(blobs, config), None
     except CalibrationError as e:
         return None, str(e)
 
 
-def _identify_camera(args):
-    """:func:`detectors.wand.identify_wands` of one camera (a task that a worker process can run)."""
+def estimate_cameras(blob_frames: dict, config=None) -> dict:
+    """``{camera: estimate}`` (:func:`estimate_camera`) of the cameras that give one; the others
+    are logged with the reason."""
+    out = {}
+    for n, bf in blob_frames.items():
+        est, why = estimate_camera(bf.blobs, config)
+        if est is None:
+            log.info("camera %s: %s", n, why)
+        else:
+            out[n] = est
+    return out
+
+
+def seen_b_fractions(wand_tracks: dict) -> dict:
+    """``{camera: estimate}`` from identified cameras (``{camera: WandTrack}``): each one's own
+    :attr:`detectors.wand.WandTrack.b_fraction_seen`, where its frames gave one."""
+    return {n: t.b_fraction_seen for n, t in wand_tracks.items() if math.isfinite(t.b_fraction_seen)}
+
+
+def choose_b_fraction(b_fraction: float | None, estimates: dict) -> float:
+    """The wand ratio to identify with: ``b_fraction`` when given and it agrees with the cameras'
+    ``estimates`` (camera -> estimate, :func:`estimate_camera`), else their median.
+
+    Raises
+    ------
+    ValueError
+        ``b_fraction`` is None and ``estimates`` is empty, or it is given and differs from their
+        median by more than :data:`WAND_RATIO_TOLERANCE` (a wrong ``--wand``).
+    """
+    seen = float(np.median(list(estimates.values()))) if estimates else None
+    if b_fraction is None:
+        if seen is None:
+            raise ValueError("cannot estimate the wand's |AB|/|AC| from the frames (no camera shows enough clean "
+                             "three-marker wand frames): give --wand AB,BC")
+        log.info("wand |AB|/|AC| estimated at %.4f (per camera %s)", seen,
+                 ", ".join(f"{e:.4f}" for e in estimates.values()))
+        return seen
+    if seen is not None and abs(min(b_fraction, 1.0 - b_fraction) - seen) > WAND_RATIO_TOLERANCE:
+        raise ValueError(f"--wand gives |AB|/|AC| = {min(b_fraction, 1.0 - b_fraction):.3f} but the frames show "
+                         f"{seen:.3f} (median over cameras {', '.join(estimates)}): check --wand AB,BC (the "
+                         "spacings from the middle marker B to each end, in mm)")
+    return float(b_fraction)
+
+
+def identify_camera(bf: BlobFrames, b_fraction: float, config=None) -> tuple:
+    """:func:`detectors.wand.identify_wands` over one camera's frames. Returns its wand frames
+    ``(frames, time_s, uv)``, its counts (``n_frames``, ``n_static`` static blobs set aside,
+    ``n_wand_frames``, ``skipped``: reason -> frames) and the :class:`detectors.wand.WandTrack`."""
     from detectors.wand import identify_wands
 
-    return identify_wands(*args)
+    t = identify_wands(bf.frames, bf.blobs, b_fraction, config)
+    stats = {"n_frames": int(bf.frames.size), "n_static": int(t.static.shape[0]), "n_wand_frames": t.n_wand,
+             "skipped": t.skipped_counts()}
+    return (bf.frames[t.found], bf.time_s[t.found], t.uv[t.found]), stats, t
 
 
-def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, map_fn=map,
-                      return_tracks: bool = False) -> tuple:
+def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, return_tracks: bool = False) -> tuple:
     """Per camera: identify and order the wand in every frame (static distractors set aside).
 
     Parameters
@@ -134,11 +182,8 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, 
         Blobs per frame, ``(k_i, >=2)`` with (u, v) first (area, peak may follow).
     b_fraction : float or None
         ``|AB| / |AC|`` of the wand; None: estimated from the frames of all cameras (the median
-        of the cameras' estimates, which then identifies every camera again).
+        of the cameras' estimates, :func:`choose_b_fraction`).
     config : detectors.wand.WandConfig, optional
-    map_fn : callable
-        ``map``-like, used to run the per-camera estimation and identification (e.g. a worker
-        pool's ``map``: the cameras are independent). Default: the built-in ``map``.
     return_tracks : bool
         Also return ``{camera: detectors.wand.WandTrack}`` (chosen blob rows, confidence, skip
         reasons, static blobs) as a fourth value.
@@ -156,40 +201,18 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, 
     Raises
     ------
     ValueError
-        ``b_fraction`` is None and no camera shows enough clean wand frames to estimate it, or
-        it is given and differs from the frames' estimate by more than :data:`WAND_RATIO_TOLERANCE`
-        (a wrong ``--wand``).
+        As :func:`choose_b_fraction` (no estimate, or a wrong ``--wand``).
     """
-    names = list(blob_frames)
-    estimates = {}
-    for n, (est, why) in zip(names, map_fn(_estimate_camera, [(blob_frames[n].blobs, config) for n in names])):
-        if est is None:
-            log.info("camera %s: %s", n, why)
-        else:
-            estimates[n] = est
-    seen = float(np.median(list(estimates.values()))) if estimates else None
     if b_fraction is None:
-        if seen is None:
-            raise ValueError("cannot estimate the wand's |AB|/|AC| from the frames (no camera shows enough clean "
-                             "three-marker wand frames): give --wand AB,BC")
-        b_fraction = seen
-        log.info("wand |AB|/|AC| estimated at %.4f (per camera %s)", b_fraction,
-                 ", ".join(f"{e:.4f}" for e in estimates.values()))
-    elif seen is not None and abs(min(b_fraction, 1.0 - b_fraction) - seen) > WAND_RATIO_TOLERANCE:
-        raise ValueError(f"--wand gives |AB|/|AC| = {min(b_fraction, 1.0 - b_fraction):.3f} but the frames show "
-                         f"{seen:.3f} (median over cameras {', '.join(estimates)}): check --wand AB,BC (the "
-                         "spacings from the middle marker B to each end, in mm)")
-    found = map_fn(_identify_camera, [(blob_frames[n].frames, blob_frames[n].blobs, b_fraction, config) for n in names])
-    track = dict(zip(names, found))
-    tracks, stats = {}, {}
-    for n, bf in blob_frames.items():
-        t = track[n]
-        tracks[n] = (bf.frames[t.found], bf.time_s[t.found], t.uv[t.found])
-        stats[n] = {"n_frames": int(bf.frames.size), "n_static": int(t.static.shape[0]),
-                    "n_wand_frames": t.n_wand, "skipped": t.skipped_counts()}
+        b_fraction = choose_b_fraction(None, estimate_cameras(blob_frames, config))
+        found = {n: identify_camera(bf, b_fraction, config) for n, bf in blob_frames.items()}
+    else:  # each camera's own estimate comes with its identification
+        found = {n: identify_camera(bf, b_fraction, config) for n, bf in blob_frames.items()}
+        b_fraction = choose_b_fraction(b_fraction, seen_b_fractions({n: f[2] for n, f in found.items()}))
+    tracks, stats = {n: f[0] for n, f in found.items()}, {n: f[1] for n, f in found.items()}
     if return_tracks:
-        return tracks, stats, float(b_fraction), track
-    return tracks, stats, float(b_fraction)
+        return tracks, stats, b_fraction, {n: f[2] for n, f in found.items()}
+    return tracks, stats, b_fraction
 
 
 def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float = 0.25, config=None,

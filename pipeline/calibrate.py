@@ -19,6 +19,7 @@ from calib import paper
 from calib.camera import Wand
 from calib.evaluate import evaluate_rig
 from calib.observations import WandObservations
+from pipeline.executors import import_in_background
 from pipeline.io import read_cameras_json, read_observations_csv, rig_to_dict, write_json_atomic
 from pipeline.observations_csv import write_samples_csv
 from pipeline.stages import StageCache, fingerprint
@@ -310,9 +311,7 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
     out_dir = Path(out_dir)
     check_writable_folder(out_dir)
     if rerun:
-        from pipeline.viz import preload_rerun
-
-        preload_rerun()
+        import_in_background("rerun")
 
     work_files, detection = find_work_files(input_dir), None
     if work_files is None:

@@ -3,8 +3,9 @@
 ``run_detect`` finds the cameras (:mod:`pipeline.ingest`), runs the blob detector
 (:func:`detectors.blobs.detect_blobs`) over every frame in worker processes — each worker decodes
 its own frames, so only the small blob arrays travel between processes — then, per camera,
-sets static distractors aside and identifies the wand (:func:`pipeline.blobs_csv.order_blob_frames`,
-the same code that orders a user's ``blobs.csv``). It writes, atomically, into the work folder::
+sets static distractors aside and identifies the wand (:func:`pipeline.blobs_csv.identify_camera`,
+the same code that orders a user's ``blobs.csv``), in this process, each camera as soon as its
+frames are in. It writes, atomically, into the work folder::
 
     blobs.csv           camera,frame,time_s,u,v,area,peak   every blob of every readable frame
     observations.csv    camera,frame,marker,u,v[,time_s]    the identified wand (A, B, C)
@@ -38,8 +39,8 @@ from calib.observations import WandObservations
 from detectors.blobs import BlobConfig, detect_blobs
 from detectors.wand import WandConfig
 from pipeline.atomic import atomic_open, write_bytes_atomic, write_json_atomic
-from pipeline.blobs_csv import BlobFrames, order_blob_frames
-from pipeline.executors import detection_executor
+from pipeline.blobs_csv import BlobFrames, choose_b_fraction, estimate_cameras, identify_camera, seen_b_fractions
+from pipeline.executors import detection_executor, import_in_background
 from pipeline.ingest import CameraSource, discover_session, iter_video_frames, read_frame
 from pipeline.io import write_observations_csv
 from pipeline.progress import Progress
@@ -228,29 +229,28 @@ def _tasks(cameras, config: DetectConfig, jobs: int = 1) -> list:
     return tasks
 
 
-def _run_tasks(tasks, bar: Progress, pool=None) -> list:
+def _run_tasks(tasks, bar: Progress, pool=None, on_result=None) -> None:
     """Run the detection tasks: in this process (``pool`` None) or on ``pool`` (an executor of
-    worker processes or a Dask cluster, :func:`pipeline.executors.detection_executor`)."""
-    results = []
+    worker processes or a Dask cluster, :func:`pipeline.executors.detection_executor`); each
+    result goes to ``on_result`` as it comes."""
     if pool is None:
         with one_opencv_thread():
             for fn, args, n in tasks:
                 r = fn(*args)
-                results.append(r)
                 bar.step(n if n is not None else r.frames.size + len(r.bad))
-        return results
+                on_result(r)
+        return
     futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
     try:
         for fut in cf.as_completed(futures):
             r = fut.result()
-            results.append(r)
             n = futures[fut]
             bar.step(n if n is not None else r.frames.size + len(r.bad))
+            on_result(r)
     except BaseException:
         for fut in futures:
             fut.cancel()
         raise
-    return results
 
 
 def _merge(cam: CameraSource, chunks: list) -> dict:
@@ -413,10 +413,12 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     bar = Progress(n_total or len(session.cameras), progress, "detect")
     tasks = _tasks(session.cameras, config, int(jobs))
     parallel = scheduler is not None or (jobs > 1 and len(tasks) > 1)
+    ident = _Identification(session, tasks, wand, config)
+    import_in_background("scipy.spatial")  # for the static distractors, while the workers start
     with detection_executor(int(jobs), scheduler) if parallel else contextlib.nullcontext() as pool:
-        results = _run_tasks(tasks, bar, pool)
-        t_detect = time.perf_counter() - t0
-        tracks, stats, b_fraction, per_cam, problems, wand_tracks = _order(session, results, wand, config, pool)
+        _run_tasks(tasks, bar, pool, ident.add)
+    t_detect = time.perf_counter() - t0
+    tracks, stats, b_fraction, per_cam, problems, wand_tracks = ident.finish()
 
     n_blobs = _write_blobs_csv(work / "blobs.csv", per_cam)
     _write_observations(work / "observations.csv", tracks)
@@ -428,28 +430,63 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
                    n_blobs, t0, t_detect)
 
 
-def _order(session, results, wand, config: DetectConfig, pool) -> tuple:
-    """Merge the chunk results per camera, then identify and order the wand in each camera (on
-    ``pool`` when given: the cameras are independent)."""
-    problems = dict(session.problems)
-    per_cam = {}
-    for cam in session.cameras:
-        d = _merge(cam, [r for r in results if r.camera == cam.name])
-        if d["problem"]:
-            problems[cam.name] = d["problem"]
-            log.warning("%s", d["problem"])
-        else:
-            per_cam[cam.name] = d
+class _Identification:
+    """The wand identified camera by camera, in this process, as soon as a camera's frames are
+    all in (:meth:`add`), while the workers go on with the other cameras' frames: its chunks
+    merged (:func:`_merge`) and, when the wand is given, the wand identified
+    (:func:`pipeline.blobs_csv.identify_camera`, about 0.1 ms a frame; the camera's own
+    ``|AB| / |AC|`` estimate, which checks ``--wand``, comes with it). Without a wand the cameras
+    are estimated as they come and identified once every camera's estimate is in (:meth:`finish`)."""
+
+    def __init__(self, session, tasks: list, wand: Wand | None, config: DetectConfig):
+        self.session, self.config = session, config
+        self.b_fraction = None if wand is None else wand.b_fraction
+        self.left = {c.name: 0 for c in session.cameras}
+        for _, args, _ in tasks:
+            self.left[args[0]] += 1  # every task's first argument is its camera's name
+        self.chunks = {c.name: [] for c in session.cameras}
+        self.per_cam, self.problems, self.blob_frames, self.estimates, self.found = {}, dict(session.problems), {}, {}, {}
+
+    def add(self, r: _ChunkResult) -> None:
+        self.chunks[r.camera].append(r)
+        self.left[r.camera] -= 1
+        if self.left[r.camera] == 0:
+            self._camera_done(next(c for c in self.session.cameras if c.name == r.camera))
+
+    def _camera_done(self, cam: CameraSource) -> None:
+        d = _merge(cam, self.chunks.pop(cam.name))
         for frame, file, why in d["bad"][:MAX_LISTED_BAD_FRAMES]:
             log.warning("camera %r frame %d (%s): skipped, %s", cam.name, frame, file, why)
-    if not per_cam:
-        raise ValueError(f"{session.folder}: no usable camera: " + "; ".join(problems.values()))
+        if d["problem"]:
+            self.problems[cam.name] = d["problem"]
+            log.warning("%s", d["problem"])
+            return
+        self.per_cam[cam.name] = d
+        bf = self.blob_frames[cam.name] = BlobFrames(cam.name, d["frames"], d["time_s"], tuple(d["blobs"]))
+        if self.b_fraction is not None:
+            self.found[cam.name] = identify_camera(bf, self.b_fraction, self.config.wand)
+        else:
+            self.estimates.update(estimate_cameras({cam.name: bf}, self.config.wand))
 
-    blob_frames = {n: BlobFrames(n, d["frames"], d["time_s"], tuple(d["blobs"])) for n, d in per_cam.items()}
-    tracks, stats, b_fraction, wand_tracks = order_blob_frames(
-        blob_frames, None if wand is None else wand.b_fraction, config.wand, map_fn=map if pool is None else pool.map,
-        return_tracks=True)
-    return tracks, stats, b_fraction, per_cam, problems, wand_tracks
+    def finish(self) -> tuple:
+        """``(tracks, stats, b_fraction, per_cam, problems, wand_tracks)``, cameras in the session's
+        order; raises ValueError when no camera is usable or the wand ratio is refused
+        (:func:`pipeline.blobs_csv.choose_b_fraction`)."""
+        for cam in self.session.cameras:
+            if cam.name in self.chunks:  # a camera without a task
+                self._camera_done(cam)
+        names = [c.name for c in self.session.cameras if c.name in self.per_cam]
+        if not names:
+            raise ValueError(f"{self.session.folder}: no usable camera: " + "; ".join(self.problems.values()))
+        if self.b_fraction is None:
+            b_fraction = choose_b_fraction(None, {n: self.estimates[n] for n in names if n in self.estimates})
+            for n in names:
+                self.found[n] = identify_camera(self.blob_frames[n], b_fraction, self.config.wand)
+        else:
+            b_fraction = choose_b_fraction(self.b_fraction, seen_b_fractions({n: self.found[n][2] for n in names}))
+        found = [self.found[n] for n in names]
+        return ({n: f[0] for n, f in zip(names, found)}, {n: f[1] for n, f in zip(names, found)}, b_fraction,
+                {n: self.per_cam[n] for n in names}, self.problems, {n: f[2] for n, f in zip(names, found)})
 
 
 def _finish(work: Path, session, fingerprint: str, jobs: int, scheduler, wand, config: DetectConfig, per_cam: dict,

@@ -15,13 +15,27 @@ the same code path without a cluster, e.g. to try it.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import logging
+import sys
+import threading
 
-__all__ = ["detection_executor", "parse_scheduler"]
+__all__ = ["detection_executor", "import_in_background", "parse_scheduler"]
 
 log = logging.getLogger(__name__)
 
 CONNECT_TIMEOUT_S = 20
+
+
+def import_in_background(module: str) -> threading.Thread | None:
+    """Start importing ``module`` in a background thread (rerun takes ~0.3-0.5 s, scipy.spatial
+    ~0.2 s) while the caller goes on, e.g. waiting for its worker processes to start; the first
+    use afterwards waits for it through Python's import lock. None when it is imported already."""
+    if module in sys.modules:
+        return None
+    thread = threading.Thread(target=importlib.import_module, args=(module,), name=f"import-{module}", daemon=True)
+    thread.start()
+    return thread
 
 
 def parse_scheduler(address: str, jobs: int) -> tuple[str, int | None]:

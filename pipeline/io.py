@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.camera import Camera, CameraSpec, Intrinsics, Pose, Rig, Wand
-from calib.viewgraph import natural_key
+from calib.observations import natural_key
 from pipeline.atomic import atomic_open, write_json_atomic, write_text_atomic
 from pipeline.observations_csv import (BOUNDS_MARGIN_PX, OBSERVATION_COLUMNS, read_observations_csv,
                                        write_observations_csv)

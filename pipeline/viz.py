@@ -41,7 +41,6 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -52,7 +51,7 @@ from calib.observations import WandObservations
 from pipeline.atomic import atomic_path
 from pipeline.viz_coverage import camera_sizes, coverage_counts, coverage_png, write_coverage_images
 
-__all__ = ["MARKER_COLORS", "preload_rerun", "write_calibration_recording", "write_coverage_images", "coverage_counts",
+__all__ = ["MARKER_COLORS", "write_calibration_recording", "write_coverage_images", "coverage_counts",
            "coverage_png", "run_view", "viewer_command"]
 
 log = logging.getLogger(__name__)
@@ -581,16 +580,6 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
     return {"path": str(path), "n_cameras": len(rig.cameras), "n_samples": n_samples, "n_2d_samples": n_2d,
             "n_cost_iterations": n_costs, "n_graph_edges": n_edges, "left_out": left_out, "detection": n_detect,
             "entities": sorted(lg.entities), "seconds": seconds}
-
-
-def preload_rerun() -> threading.Thread:
-    """Start importing rerun in a background thread (it takes ~0.3-0.5 s) while the caller goes on
-    computing; the first rerun call afterwards waits for it through Python's import lock."""
-    import importlib
-
-    thread = threading.Thread(target=importlib.import_module, args=("rerun",), name="import-rerun", daemon=True)
-    thread.start()
-    return thread
 
 
 # --------------------------------------------------------------------------- the viewer

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from calib.camera import Pose
-from calib.observations import WandObservations
+from calib.observations import WandObservations, natural_key
 from calib.rotations import matrix_from_rotvec
-from calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component, natural_key,
+from calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component,
                              shared_counts, shortest_paths, well_supported_edges)
 
 

@@ -47,3 +47,25 @@ def test_missing_dask_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
     with pytest.raises(ValueError, match=r"pip install 'wandcal\[dask\]'"):
         run_detect(FRAMES_DIR, tmp_path / "w", progress=False, scheduler="local")
+
+
+def test_import_in_background():
+    """A module not yet imported is imported by the thread; one imported already gives None."""
+    assert executors.import_in_background("sys") is None
+    name = next(m for m in ("colorsys", "tabnanny", "netrc", "filecmp", "plistlib") if m not in sys.modules)
+    thread = executors.import_in_background(name)
+    thread.join(30)
+    assert not thread.is_alive() and name in sys.modules
+    assert executors.import_in_background(name) is None
+
+
+def test_the_workers_preload_is_light():
+    """The detect stage's worker processes are forked from a server that imports only
+    ``pipeline.detect`` (:func:`pipeline.detect.process_pool`): that import must not pull in
+    scipy or networkx, which took 0.3 s of every run's start-up before the workers could begin
+    (measured: ``python -X importtime -c "import pipeline.detect"`` 0.55 s -> 0.23 s)."""
+    import subprocess
+
+    code = "import sys, pipeline.detect; print(sorted(m for m in ('scipy', 'networkx') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
