@@ -16,7 +16,7 @@ frames are RDF: x right, y down, z forward; pixels are OpenCV ``(u, v)``)::
     world/<cam>/image/observed            A, B, C as seen, fixed colours          [frame]
     world/<cam>/image/reprojected         the triangulated wand reprojected       [frame]
     world/<cam>/image/residual            reprojected - observed, x residual_scale [frame]
-    world/<cam>/image/rejected            views the bundle adjustment dropped     [frame]
+    world/<cam>/image/rejected            markers the bundle adjustment left out  [frame]
     world/wand                            A-B-C line strip coloured by residual   [frame]
     world/wand/markers                    A, B, C points, fixed colours           [frame]
     world/volume                          every triangulated marker (static point cloud)
@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.camera import Rig, Wand
-from calib.observations import WandObservations
+from calib.observations import MARKERS, WandObservations
 from pipeline.atomic import atomic_path
 from pipeline.viz_coverage import camera_sizes, coverage_counts, coverage_png, write_coverage_images
 
@@ -88,27 +88,52 @@ def _ramp(values, vmax: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------- what the recording shows
 
-def _rejected_mask(obs: WandObservations, rejected) -> np.ndarray:
-    """(n_cams, n_samples) bool: views listed in ``rejected`` (dicts with ``camera``, ``frame``)."""
-    mask = np.zeros((obs.n_cams, obs.n_samples), dtype=bool)
+def _rejections(obs: WandObservations, rejected) -> tuple[np.ndarray, np.ndarray]:
+    """What the bundle adjustment's ``rejected`` records (dicts with ``camera``, ``frame``,
+    ``reason`` and, for ``"marker"``, ``marker``; :mod:`calib.bundle_rounds`) left out of ``obs``:
+    ``(n_cams, n_samples, 3)`` bool, the markers that did not count (a ``"marker"`` record: that
+    marker; a view left with fewer than two markers, or any other reason: the whole view; a
+    ``"swapped"`` view was repaired and kept: none), and ``(n_cams, n_samples)`` bool, the
+    swapped views (solved with A and C exchanged)."""
+    out = np.zeros((obs.n_cams, obs.n_samples, 3), dtype=bool)
+    swapped = np.zeros((obs.n_cams, obs.n_samples), dtype=bool)
     index = {int(f): i for i, f in enumerate(obs.frames)}
     for r in rejected:
-        if r.get("camera") in obs.camera_names and int(r["frame"]) in index:
-            mask[obs.index(r["camera"]), index[int(r["frame"])]] = True
-    return mask
+        if r.get("camera") not in obs.camera_names or int(r["frame"]) not in index:
+            continue
+        k, s = obs.index(r["camera"]), index[int(r["frame"])]
+        if r.get("reason") == "swapped":
+            swapped[k, s] = not swapped[k, s]
+        elif r.get("reason") == "marker" and r.get("marker") in MARKERS:
+            out[k, s, MARKERS.index(r["marker"])] = True
+        else:
+            out[k, s] = True
+    seen = np.isfinite(obs.uv[..., 0])
+    out |= (np.sum(seen & ~out, axis=2) < 2)[..., None] & out.any(axis=2, keepdims=True)
+    return out, swapped
 
 
-def _geometry(obs: WandObservations, rig: Rig, result, rejected) -> dict:
-    """Wand points, reprojections and residuals of ``rig`` on ``obs`` (rejected views masked)."""
+def _as_solved(obs: WandObservations, swapped: np.ndarray) -> WandObservations:
+    """``obs`` with the swapped views' A and C exchanged, as the bundle adjustment solved them."""
+    if not swapped.any():
+        return obs
+    uv = obs.uv.copy()
+    uv[swapped] = uv[swapped][:, ::-1]
+    return WandObservations(obs.camera_names, obs.frames, uv)
+
+
+def _geometry(obs: WandObservations, rig: Rig, result, rejected: np.ndarray) -> dict:
+    """Wand points, reprojections and residuals of ``rig`` on ``obs`` (the ``rejected`` markers,
+    (n_cams, n_samples, 3) bool, masked)."""
     from calib.evaluate import triangulate_samples
     from calib.projection import project
 
-    rej = _rejected_mask(obs, rejected)
+    rej = rejected
     order = [obs.index(c.name) for c in rig.cameras]
     seen = obs.seen()
     points = getattr(result, "wand_points", None)
     if points is None or np.shape(points) != (obs.n_samples, 3, 3):
-        uv = np.where(rej[:, :, None, None], np.nan, obs.uv)
+        uv = np.where(rej[..., None], np.nan, obs.uv)
         points = triangulate_samples(rig, WandObservations(obs.camera_names, obs.frames, uv))
     points = np.asarray(points, dtype=np.float64)
     used = np.all(np.isfinite(points), axis=(1, 2))
@@ -116,10 +141,10 @@ def _geometry(obs: WandObservations, rig: Rig, result, rejected) -> dict:
     reproj = np.full((len(order), n, 3, 2), np.nan)
     err = np.full((len(order), n, 3), np.nan)
     for j, (k, cam) in enumerate(zip(order, rig.cameras)):
-        valid = seen[k] & used & ~rej[k]
+        valid = seen[k] & used & ~rej[k].all(axis=1)
         if valid.any():
             reproj[j, valid], _ = project(points[valid], cam)
-            err[j, valid] = np.linalg.norm(reproj[j, valid] - obs.uv[k, valid], axis=-1)
+            err[j, valid] = np.where(rej[k, valid], np.nan, np.linalg.norm(reproj[j, valid] - obs.uv[k, valid], axis=-1))
     with np.errstate(invalid="ignore"), _quiet():
         sample_rms = np.sqrt(np.nanmean(err.transpose(1, 0, 2).reshape(n, -1) ** 2, axis=1))
         view_rms = np.sqrt(np.nanmean(err ** 2, axis=2))
@@ -270,8 +295,10 @@ def _log_images(lg: _Log, obs: WandObservations, rig: Rig, geo: dict, max_2d: in
                                        colors=np.tile(RESIDUAL_COLOR, (3 * good.size, 1)).astype(np.uint8),
                                        radii=np.full(3 * good.size, -0.75, np.float32)).partition(np.full(good.size, 3))
             lg.columns(f"{base}/residual", "frame", frames[good], cols)
-        rejected = _evenly(np.flatnonzero(geo["rejected"][k] & geo["seen"][k]), max_2d)
-        _points2d(lg, f"{base}/rejected", frames[rejected], obs.uv[k, rejected], REJECTED_COLOR, -5.0)
+        out = geo["rejected"][k]
+        rejected = _evenly(np.flatnonzero(out.any(axis=1) & geo["seen"][k]), max_2d)
+        _points2d(lg, f"{base}/rejected", frames[rejected],
+                  np.where(out[rejected, :, None], obs.uv[k, rejected], np.nan), REJECTED_COLOR, -5.0)
     return drawn
 
 
@@ -546,7 +573,9 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
     if missing:
         raise ValueError(f"rig cameras {', '.join(missing)} are not in the observations")
 
-    geo = _geometry(obs, rig, result, report.get("rejected", []))
+    rejected, swapped = _rejections(obs, report.get("rejected", []))
+    obs = _as_solved(obs, swapped)
+    geo = _geometry(obs, rig, result, rejected)
     scale = _scene_scale_mm(rig, geo["points"])
     frustum_mm = 0.15 * scale if frustum_mm is None else float(frustum_mm)
     sizes = {c.name: (c.width, c.height) for c in rig.cameras}

@@ -198,6 +198,47 @@ def test_direct_recording_subsample_rejected_and_left_out(tmp_path, scene):
     assert data["/world/origin"]["static"] == 2  # line strip and marker points
 
 
+def test_rejections_by_reason(scene):
+    """A "marker" record leaves out that marker only (the whole view once fewer than two are
+    left); "observation" the whole view; a "swapped" view is kept, with A and C exchanged as the
+    bundle adjustment solved it."""
+    obs = scene.obs
+    whole = np.argwhere(np.all(np.isfinite(obs.uv[..., 0]), axis=2))  # (camera, sample) of views with A, B, C
+    (k0, s0), (k1, s1), (k2, s2), (k3, s3) = [tuple(v) for v in whole[:4]]
+    name, frame = obs.camera_names, obs.frames
+    records = [{"camera": name[k0], "frame": int(frame[s0]), "reason": "marker", "marker": "B"},
+               {"camera": name[k1], "frame": int(frame[s1]), "reason": "observation"},
+               {"camera": name[k2], "frame": int(frame[s2]), "reason": "swapped"},
+               {"camera": name[k3], "frame": int(frame[s3]), "reason": "marker", "marker": "A"},
+               {"camera": name[k3], "frame": int(frame[s3]), "reason": "marker", "marker": "C"},
+               {"camera": "nobody", "frame": 0, "reason": "observation"}]
+    out, swapped = viz._rejections(obs, records)
+    assert out[k0, s0].tolist() == [False, True, False]
+    assert out[k1, s1].all() and out[k3, s3].all()  # one marker left is no view
+    assert not out[k2, s2].any() and swapped[k2, s2] and swapped.sum() == 1
+    assert out.any(axis=2).sum() == 3
+    solved = viz._as_solved(obs, swapped)
+    np.testing.assert_array_equal(solved.uv[k2, s2], obs.uv[k2, s2, ::-1])
+    others = ~swapped
+    np.testing.assert_array_equal(solved.uv[others], obs.uv[others])
+
+
+def test_a_rejected_marker_is_drawn_alone(tmp_path, scene):
+    """The recording draws only the left-out marker grey (before, the whole view was)."""
+    frame = int(scene.obs.frames[np.flatnonzero(scene.obs.seen()[0])[0]])
+    rig = Rig(scene.rig.cameras[:2], "origin")
+    report = {"reference": "cam0", "rejected": [{"camera": "cam0", "frame": frame, "reason": "marker", "marker": "B"}],
+              "graph": {"edges": [], "paths": {}, "left_out": ["cam2"]}, "cameras": {}}
+    path = tmp_path / "marker.rrd"
+    summary = viz.write_calibration_recording(path, obs=scene.obs, names=list(scene.rig.names),
+                                              result=SimpleNamespace(costs=()), rig=rig, wand=scene.wand,
+                                              report=report, specs=scene.specs, max_2d_samples=20)
+    data = _read(path)
+    drawn = np.array(_column(data["/world/cam0/image/rejected"], "Points2D:positions"), dtype=float).reshape(-1, 3, 2)
+    assert drawn.shape[0] == 1 and np.isnan(drawn[0, [0, 2]]).all() and np.isfinite(drawn[0, 1]).all()
+    assert data["/world/cam0/image/observed"]["frame"] == summary["n_2d_samples"]["cam0"]
+
+
 def test_failed_recording_leaves_nothing(tmp_path, scene):
     with pytest.raises(ValueError, match="origin_triangle"):
         _direct(tmp_path, scene, origin_triangle=np.zeros((2, 3)))
