@@ -101,6 +101,13 @@ class BundleConfig:
     max_iterations : ``"schur"`` only: accepted steps per solve at most.
     min_samples_per_camera : a camera must keep this many observed samples.
     seed : seeds the held-out split and the ``auto_max_samples`` subset.
+    marker_diameter_mm : diameter of the wand's spherical markers (mm, >= 0). The centre of a
+        sphere's image lies ``rho^2 / Z^2`` farther from the principal point than the image of
+        its centre (rho its radius, Z its depth; :func:`calib.bundle_problem._project`), which a
+        blob centroid measures: ignored, it shrinks the rig by about that much (-49 ppm for 14 mm
+        markers at 1.4-3.8 m on ci-small renders: 0.18-0.20 mm at the farthest camera). 0
+        (default) treats the markers as points: right for observations that are projections
+        of the markers' centres (e.g. a renderer's ground truth).
     """
 
     intrinsics: str = "auto"
@@ -124,6 +131,7 @@ class BundleConfig:
     max_iterations: int = 100
     min_samples_per_camera: int = 5
     seed: int = 0
+    marker_diameter_mm: float = 0.0
 
     def __post_init__(self):
         if self.intrinsics != "auto" and self.intrinsics not in MODELS:
@@ -143,7 +151,7 @@ class BundleConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-        for name in ("reject_floor_px", "pp_prior_sigma_frac", "auto_margin"):
+        for name in ("reject_floor_px", "pp_prior_sigma_frac", "auto_margin", "marker_diameter_mm"):
             v = getattr(self, name)
             if not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

@@ -77,6 +77,9 @@ class BundleProblem:
     n_intrinsics : intrinsics the model frees (the first ``n_intrinsics`` of f, cx, ..., k3).
     marker_mask : (n_obs, 3) bool, the markers that count (a False marker's two residuals and
         their Jacobian rows are zero), or None when every marker counts.
+    marker_radius_mm : radius of the wand's spherical markers; > 0 predicts the centre of each
+        sphere's image instead of the image of its centre (:func:`_project`), 0 treats the markers
+        as points.
     """
 
     state: BundleState
@@ -96,6 +99,7 @@ class BundleProblem:
     prior_weight: float
     n_intrinsics: int = 8
     marker_mask: np.ndarray | None = None
+    marker_radius_mm: float = 0.0
 
     @property
     def n_obs(self) -> int:
@@ -123,14 +127,14 @@ def _tangent_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarray, uv_all: np.ndarray,
                   wand_ab_mm: float, wand_bc_mm: float, *, fix_cameras: bool = False,
                   image_centers: np.ndarray | None = None, prior_weight: float = 0.0,
-                  marker_mask: np.ndarray | None = None) -> BundleProblem:
+                  marker_mask: np.ndarray | None = None, marker_radius_mm: float = 0.0) -> BundleProblem:
     """Lay out the problem for the observations ``keep`` (n_cams, n_samples) bool.
 
     ``uv_all`` is the observation array (n_cams, n_samples, 3, 2). Samples with no kept
     observation are left out of ``x``; a kept sample must have a finite pose in ``state``.
     ``marker_mask`` (n_cams, n_samples, 3) bool, optional: the markers of the kept views that
     count (default all); the problem stores it per observation, or None if every kept marker
-    counts.
+    counts. ``marker_radius_mm`` > 0: the markers are spheres of that radius (:func:`_project`).
     With ``fix_cameras`` only the wand samples are free (cameras held at ``state``). A pp
     prior is added for every camera when the model frees pp, ``prior_weight > 0`` and
     ``image_centers`` (n_cams, 2) is given.
@@ -168,7 +172,7 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
         obs_cam=c_idx, obs_sample=local[s_idx], uv=uv_all[c_idx, s_idx],
         offsets_mm=np.array([-0.5 * L, -0.5 * L + wand_ab_mm, 0.5 * L]), e1=e1, e2=e2,
         prior_cams=prior_cams, prior_center=prior_center, prior_weight=float(prior_weight), n_intrinsics=n_intr,
-        marker_mask=mask)
+        marker_mask=mask, marker_radius_mm=float(marker_radius_mm))
 
 
 def pack(problem: BundleProblem) -> np.ndarray:
@@ -286,6 +290,12 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
 
     Returns ``uv, (J_cam (n, 3, 2, 14), J_wand (n, 3, 2, 5))``; ``J_cam`` is None when no camera
     parameter is free.
+
+    With ``marker_radius_mm`` = rho > 0 a marker is a sphere, whose image is an ellipse centred
+    not on the image of the sphere's centre ``(X, Y) / Z`` but at ``(X, Y) Z / (Z^2 - rho^2)``
+    in normalised coordinates (the centre of the conic cut by the sphere's tangent cone; it
+    lies farther out by ``rho^2 / Z^2``, ~50 ppm for 10 mm markers at 1.4 m), which is what a
+    blob detector's centroid measures. The lens distortion is then applied to that point.
     """
     st = problem.state
     slots = t.slots
@@ -295,7 +305,14 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     Rk = t.R[k]
     Xc = np.matmul(X - slots[k, None, 3:6], Rk.transpose(0, 2, 1))
     z = np.maximum(Xc[..., 2], 1e-6)
-    iz = 1.0 / z
+    if problem.marker_radius_mm > 0.0:  # the sphere image's centre (docstring)
+        rho2 = problem.marker_radius_mm ** 2
+        den = np.maximum(z * z - rho2, 1e-6 * z * z)
+        iz = z / den  # d xn / d X
+        dz = -(z * z + rho2) / (z * den)  # (d xn / d Z) / xn
+    else:
+        iz = 1.0 / z
+        dz = -iz
     xn, yn = Xc[..., 0] * iz, Xc[..., 1] * iz
     intr = slots[k, 6:]
     f, cx, cy, k1, k2, p1, p2, k3 = (intr[:, i, None] for i in range(8))
@@ -316,10 +333,11 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     a00 = fx * (radial + 2.0 * xx * g + 2.0 * p1 * yn + 6.0 * p2 * xn)
     a01, a10 = fx * Dxy, fy * Dxy
     a11 = fy * (radial + 2.0 * yy * g + 6.0 * p1 * yn + 2.0 * p2 * xn)
-    # d(u, v) / d Xc (n, 3, 2, 3), with dx/dXc = (1/z, 0, -x/z), dy/dXc = (0, 1/z, -y/z)
+    # d(u, v) / d Xc (n, 3, 2, 3), with dx/dXc = (iz, 0, x dz), dy/dXc = (0, iz, y dz) (points:
+    # iz = 1/z, dz = -1/z)
     A = np.empty((n, 3, 2, 3))
-    A[:, :, 0, 0], A[:, :, 0, 1], A[:, :, 0, 2] = a00 * iz, a01 * iz, -(a00 * xn + a01 * yn) * iz
-    A[:, :, 1, 0], A[:, :, 1, 1], A[:, :, 1, 2] = a10 * iz, a11 * iz, -(a10 * xn + a11 * yn) * iz
+    A[:, :, 0, 0], A[:, :, 0, 1], A[:, :, 0, 2] = a00 * iz, a01 * iz, (a00 * xn + a01 * yn) * dz
+    A[:, :, 1, 0], A[:, :, 1, 1], A[:, :, 1, 2] = a10 * iz, a11 * iz, (a10 * xn + a11 * yn) * dz
     AR = np.matmul(A, Rk[:, None])  # d(u, v) / d X_world
     Jw = np.empty((n, 3, 2, N_WAND))
     Jw[..., :3] = AR

@@ -158,7 +158,8 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
     cfg = setup.config
     problem = build_problem(state, model, setup.reference, keep, setup.uv, setup.wand.ab_mm, setup.wand.bc_mm,
                             fix_cameras=fix_cameras, image_centers=setup.image_centers,
-                            prior_weight=prior_weight(setup, sigma_px), marker_mask=setup.marker_mask)
+                            prior_weight=prior_weight(setup, sigma_px), marker_mask=setup.marker_mask,
+                            marker_radius_mm=0.5 * setup.config.marker_diameter_mm)
     x0 = pack(problem)
     if cfg.solver == "schur" or fix_cameras:
         n_max = min(cfg.max_iterations, WAND_ONLY_ITERATIONS) if fix_cameras else cfg.max_iterations
@@ -174,7 +175,8 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
     # re-base at the solution (updates zero) for the error and covariance evaluations
     problem = build_problem(new_state, model, setup.reference, keep, setup.uv, setup.wand.ab_mm, setup.wand.bc_mm,
                             fix_cameras=fix_cameras, image_centers=setup.image_centers,
-                            prior_weight=problem.prior_weight, marker_mask=setup.marker_mask)
+                            prior_weight=problem.prior_weight, marker_mask=setup.marker_mask,
+                            marker_radius_mm=0.5 * setup.config.marker_diameter_mm)
     x = pack(problem)
     err = reprojection_errors(problem, x)
     sigma = noise_sigma(counted_errors(problem, err), problem.n_params)
@@ -240,7 +242,7 @@ def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.n
     """
     st = BundleState(state.R, state.C, state.intrinsics, state.aspect, centers, directions)
     p = build_problem(st, MODELS[0], setup.reference, keep, uv, setup.wand.ab_mm, setup.wand.bc_mm, fix_cameras=True,
-                      marker_mask=marker_mask)
+                      marker_mask=marker_mask, marker_radius_mm=0.5 * setup.config.marker_diameter_mm)
     starts = np.flatnonzero(np.r_[True, p.obs_sample[1:] != p.obs_sample[:-1]])
     n_h = p.sample_index.size
 

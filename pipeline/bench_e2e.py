@@ -5,8 +5,11 @@ is rendered into a temporary folder (:func:`pipeline.render_cmd.run_render`, fix
 calibrated three ways with the default method:
 
 - ``frames``: the whole pipeline, ``run_calibrate(FRAMES_DIR, jobs=2)`` (decode, blobs, wand,
-  sync, paper start, bundle adjustment);
-- ``truth + detector noise``: the session's ground-truth observations (exact projections) with
+  sync, paper start, bundle adjustment), with the preset's marker diameter
+  (``--marker-diameter``: the renderer draws spheres, whose images are centred up to
+  ``(radius / depth)^2`` off the projections of their centres);
+- ``truth + detector noise``: the session's ground-truth observations (exact projections of
+  the markers' centres, so calibrated with the markers as points) with
   Gaussian noise of the detector's own measured centroid error on that session (the RMS over
   every marker it found, against the truth) — what the frames would give with a perfect
   identification and the same centroid noise; the median of :data:`NOISE_SEEDS` noise draws
@@ -93,10 +96,12 @@ def _noisy_truth(session: Path, work: Path, sigma_px: float, seed: int) -> Path:
 
 
 def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
+    from calib.bundle import BundleConfig
     from pipeline.bench_detect import decode_floor_s
     from pipeline.calibrate import run_calibrate
     from pipeline.io import read_rig_json
     from pipeline.render_cmd import run_render
+    from sample_renders.presets import render_scene_by_name
 
     session = tmp / preset
     t0 = time.perf_counter()
@@ -105,7 +110,9 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
     truth, wand = read_rig_json(session / "ground_truth" / "rig.json")
 
     t0 = time.perf_counter()
-    report = run_calibrate(session, tmp / f"{preset}-frames", wand, jobs=JOBS)
+    diameter = render_scene_by_name(preset).marker_diameter_mm
+    report = run_calibrate(session, tmp / f"{preset}-frames", wand, jobs=JOBS,
+                           bundle_config=BundleConfig(marker_diameter_mm=diameter))
     frames_s = time.perf_counter() - t0
     det = report["detection"]
     files = sorted(p for p in session.glob("*/*.png") if p.parent.name not in ("ground_truth", "origin"))

@@ -58,8 +58,10 @@ def _cmd_calibrate(args) -> int:
     config = dataclasses.replace(PaperConfig(), **changes)
     from calib.bundle import BundleConfig
 
+    diameter = 0.0 if args.marker_diameter is None else _positive(args.marker_diameter, "--marker-diameter")
     report = run_calibrate(args.input, args.out, wand, method=args.method, reference=args.reference,
-                           config=config, bundle_config=BundleConfig(intrinsics=args.intrinsics),
+                           config=config,
+                           bundle_config=BundleConfig(intrinsics=args.intrinsics, marker_diameter_mm=diameter),
                            rerun=args.rerun, jobs=args.jobs, origin_dir=args.origin,
                            origin_legs_mm=_legs(args.origin_legs), overwrite=args.overwrite,
                            scheduler=args.scheduler)
@@ -161,6 +163,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "paper: Fu, Quan and Cai's method alone")
     cal.add_argument("--intrinsics", choices=["auto", "f", "f+pp", "f+pp+k2", "full"], default="auto",
                      help="camera model of the bundle adjustment (auto: chosen by held-out error)")
+    cal.add_argument("--marker-diameter", type=float, metavar="MM",
+                     help="diameter of the wand's spherical markers in mm: the bundle adjustment then fits the "
+                          "centres of the spheres' images, which lie up to (radius/depth)^2 farther out than the "
+                          "images of their centres (default: markers as points)")
     cal.add_argument("--reference", metavar="NAME", help="camera whose frame is the world frame")
     cal.add_argument("--origin", metavar="DIR", help="frames of the origin triangle (one sub-folder or video per "
                      "camera): express the rig with X, Y along its legs and Z = X x Y")

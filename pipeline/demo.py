@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.bundle import BundleConfig
 from calib.camera import Pose
 from calib.evaluate import compare_rigs
 from pipeline.calibrate import format_calibration_summary, run_calibrate
 from pipeline.io import read_json, read_rig_json
-from sample_renders.sample_session import FRAMES_DIR
+from sample_renders.sample_session import FRAMES_DIR, frames_render_scene
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +46,10 @@ def run_demo(out_dir=None, method: str = "bundle", sample_dir=None) -> dict:
     truth, wand = read_rig_json(sample / "ground_truth" / "rig.json")
     origin = read_json(sample / "ground_truth" / "origin.json")
     legs = (float(origin["leg_x_mm"]), float(origin["leg_y_mm"]))
-    report = run_calibrate(sample, out_dir, wand, method=method, origin_dir=sample / "origin", origin_legs_mm=legs)
+    # the sample's markers are rendered as spheres of the preset's diameter (--marker-diameter)
+    diameter = frames_render_scene().marker_diameter_mm
+    report = run_calibrate(sample, out_dir, wand, method=method, origin_dir=sample / "origin", origin_legs_mm=legs,
+                           bundle_config=BundleConfig(marker_diameter_mm=diameter))
     est, _ = read_rig_json(out_dir / "rig.json")
     tri = origin["world_from_triangle"]
     truth = truth.transformed(Pose(np.array(tri["R"], float), np.array(tri["t_mm"], float)), "origin")

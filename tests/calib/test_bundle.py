@@ -60,7 +60,7 @@ def test_config_is_validated():
             BundleConfig(**kwargs)
 
 
-def _true_state_problem(marker_mask=None):
+def _true_state_problem(marker_mask=None, marker_radius_mm=0.0):
     """Four distorted aimed cameras (every distortion term nonzero), 20 samples, the true state,
     model "full" with a pp prior."""
     scene = ring_aimed(4, 1500.0, 750.0, pp_offset_px=[10.0, -5.0], dist=[0.1, -0.05, 0.001, -0.002, 0.01])
@@ -73,15 +73,17 @@ def _true_state_problem(marker_mask=None):
                         np.ones((4, 2)), 0.5 * (m[:, 0] + m[:, 2]), d)
     return sess, build_problem(state, "full", 0, sess.obs.seen(), sess.obs.uv, 70.0, 140.0,
                                image_centers=np.tile([511.5, 383.5], (4, 1)), prior_weight=0.01,
-                               marker_mask=marker_mask)
+                               marker_mask=marker_mask, marker_radius_mm=marker_radius_mm)
 
 
-def test_analytic_jacobian_matches_central_differences():
-    """Ring with every distortion term nonzero, model "full", state off the optimum: the analytic
+@pytest.mark.parametrize("marker_radius_mm", [0.0, 40.0])
+def test_analytic_jacobian_matches_central_differences(marker_radius_mm):
+    """Ring with every distortion term nonzero, model "full", state off the optimum, markers as
+    points and as spheres (40 mm: a large radius, so that its terms show): the analytic
     Jacobian matches central differences (step 1e-6 relative) to 1e-5 of each column's largest
     entry (measured 1.8e-7, the differences' own truncation error); the finite-difference
     sparsity pattern covers every nonzero."""
-    _, problem = _true_state_problem()
+    _, problem = _true_state_problem(marker_radius_mm=marker_radius_mm)
     x = pack(problem) + np.random.default_rng(1).normal(0.0, 1e-2, problem.n_params)
     J = jacobian(problem, x).toarray()
     Jn = np.empty_like(J)
@@ -174,6 +176,46 @@ def test_noise_free_round_trip_is_exact():
                     abs(cam.intrinsics.cy - t.intrinsics.cy) / t.intrinsics.fy,
                     np.abs(cam.intrinsics.dist - t.intrinsics.dist).max()]
             assert max(errs) < 1e-6, f"{scene.name} {cam.name}: relative errors {np.array(errs)}"
+
+
+def _sphere_image_session(scene, radius_mm: float, seed: int):
+    """Noise-free observations of ``scene`` whose markers are spheres of ``radius_mm``: each
+    marker at the centre of its sphere's image, as the renderer draws it
+    (:func:`sample_renders.optics.sphere_images`), instead of the image of its centre."""
+    from sample_renders.optics import sphere_images
+
+    sess = generate_observations(scene, 200, 0.0, np.random.default_rng(seed))
+    uv = np.array(sess.obs.uv)
+    for k, cam in enumerate(scene.rig.cameras):
+        name_k = sess.obs.index(cam.name)
+        Xc = sess.markers_mm @ cam.pose.R.T + cam.pose.t
+        seen = np.isfinite(uv[name_k, ..., 0])
+        uv[name_k][seen] = sphere_images(cam, Xc[seen], radius_mm).center_px
+    return sess, WandObservations(sess.obs.camera_names, sess.obs.frames, uv)
+
+
+def test_sphere_images_round_trip():
+    """Markers drawn as the renderer's sphere images (20 mm diameter), no noise, from a perturbed
+    start: with ``marker_diameter_mm`` the truth comes back to <= 1e-9 relative (measured: camera
+    centres 3e-13-2e-12 of their distance on paper6, 2e-11-5e-11 on the distorted ring; focal
+    <= 1.4e-11); as points the camera centres are 8e-5-5.8e-4 of their distance off and the
+    focal lengths 4e-5-3.6e-4 short (paper6's cameras stand 0.5-0.8 m from the wand)."""
+    for scene, model in [(six_paper(), "f"), (_distorted_ring(), "full")]:
+        truth = rig_in_camera_frame(scene.rig, "cam0")
+        sess, obs = _sphere_image_session(scene, 10.0, 3)
+        start = perturbed_rig(truth, np.random.default_rng(4))
+        res = bundle_adjust(obs, start, scene.wand, BundleConfig(intrinsics=model, marker_diameter_mm=20.0))
+        points = bundle_adjust(obs, start, scene.wand, BundleConfig(intrinsics=model))
+        for cam, as_points in zip(res.rig.cameras, points.rig.cameras):
+            t = truth[cam.name]
+            if cam.name == "cam0":  # the reference, at the origin
+                continue
+            c = np.linalg.norm(t.pose.center)
+            err = np.linalg.norm(cam.pose.center - t.pose.center) / c
+            err_points = np.linalg.norm(as_points.pose.center - t.pose.center) / c
+            assert err < 1e-9, f"{scene.name} {cam.name}: centre {err:.1e} of its distance off"
+            assert 5e-5 < err_points < 1e-3, f"{scene.name} {cam.name}: as points {err_points:.1e}"
+            assert abs(cam.intrinsics.f_px / t.intrinsics.f_px - 1.0) < 1e-9
 
 
 def test_paper6_reaches_the_data_floor(paper6):

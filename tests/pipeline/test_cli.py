@@ -103,7 +103,8 @@ def test_bad_input_exits_2_with_one_line(session, capsys, case):
     (["--rho1", "-3"], "--rho1 must be a positive number"),
     (["--rho2", "0"], "--rho2 must be a positive number"),
     (["--origin-legs", "400"], "--origin-legs must be two positive lengths |OX|,|OY| in mm (e.g. 400,300), got '400'"),
-], ids=["unknown-reference", "rho1-negative", "rho2-zero", "origin-legs-one-number"])
+    (["--marker-diameter", "-14"], "--marker-diameter must be a positive number"),
+], ids=["unknown-reference", "rho1-negative", "rho2-zero", "origin-legs-one-number", "marker-diameter-negative"])
 def test_bad_options_exit_2(session, capsys, argv, expected):
     work, _ = session
     out = work.parent / "out"
@@ -308,3 +309,24 @@ def test_calibrate_round_trip_bundle(tmp_path, scene_factory, session_writer, ca
         assert c_err < 30.0 and c_err <= 3 * sigma + 1e-6, f"{cam.name}: centre off by {c_err:.2f} mm (sigma {sigma:.2f})"
         assert report["uncertainties"][cam.name]["f_px"] > 0
     assert 0.2 < report["reproj_rms_px"] < 0.6
+    assert report["bundle"]["config"]["marker_diameter_mm"] == 0.0
+
+
+def test_marker_diameter_reaches_the_bundle_adjustment(tmp_path, scene_factory, session_writer):
+    """``--marker-diameter 14`` is the bundle adjustment's sphere model (report.json says so), and
+    on observations of the markers' centres it moves the rig by the model's tiny amount only:
+    the centres' images stand (7 / 3000)^2 = 5 ppm inside the spheres' images here."""
+    scene = scene_factory(seed=7, n_cams=3, n_samples=150, noise_px=0.0, paper_model=True)
+    session_writer(tmp_path / "work", scene)
+    rigs = {}
+    for d in ("0", "14"):
+        out = tmp_path / f"out{d}"
+        argv = ["calibrate", str(tmp_path / "work"), "-o", str(out), "--wand", "70,140"]
+        assert main(argv + (["--marker-diameter", d] if d != "0" else [])) == 0
+        report = json.loads((out / "report.json").read_text())
+        assert report["bundle"]["config"]["marker_diameter_mm"] == float(d)
+        rigs[d] = read_rig_json(out / "rig.json")[0]
+    for name in rigs["0"].names:
+        a, b = rigs["0"][name], rigs["14"][name]
+        ratio = b.intrinsics.f_px / a.intrinsics.f_px - 1.0
+        assert 0.0 < ratio < 3e-5, f"{name}: the sphere model changed the focal length by {ratio:.1e}"
