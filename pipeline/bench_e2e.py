@@ -20,7 +20,9 @@ Errors are per camera against ``ground_truth/rig.json`` in the reference camera'
 camera over the cameras every run calibrated: focal %, rotation deg, camera centre mm; a camera
 only the frames run keeps is noted with its own errors). The detect stage's throughput is printed next to
 the decode-only floor of the same PNG files with as many processes
-(:func:`pipeline.bench_detect.decode_floor_s`).
+(:func:`pipeline.bench_detect.decode_floor_s`), both after the workers' server process has been
+started once (:func:`pipeline.detect.process_pool`; a fresh ``wandcal`` process pays that start,
+~0.25 s, once).
 """
 
 from __future__ import annotations
@@ -109,13 +111,14 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
     render_s = time.perf_counter() - t0
     truth, wand = read_rig_json(session / "ground_truth" / "rig.json")
 
+    files = sorted(p for p in session.glob("*/*.png") if p.parent.name not in ("ground_truth", "origin"))
+    decode_floor_s(files[:4], JOBS)  # untimed: the workers' server process, started once per process, serves both
     t0 = time.perf_counter()
     diameter = render_scene_by_name(preset).marker_diameter_mm
     report = run_calibrate(session, tmp / f"{preset}-frames", wand, jobs=JOBS,
                            bundle_config=BundleConfig(marker_diameter_mm=diameter))
     frames_s = time.perf_counter() - t0
     det = report["detection"]
-    files = sorted(p for p in session.glob("*/*.png") if p.parent.name not in ("ground_truth", "origin"))
     floor_fps = len(files) / decode_floor_s(files, JOBS)
     rms, n_markers = detector_rms_px(tmp / f"{preset}-frames" / "work" / "observations.csv",
                                        session / "ground_truth" / "observations.csv")
