@@ -15,13 +15,14 @@ columns :data:`BLOB_COLUMNS` = ``u, v, area, peak``:
    rounding of its background) and ``f`` = :attr:`BlobConfig.min_contrast_fraction` (a
    noise-free float image gets a margin too). A pixel belongs to a blob when it is strictly
    above the threshold, so a constant image (all black, all saturated) has no blobs.
-3. **Candidates.** One pass over the frame takes the maximum of every 8 rows (three halvings of
-   strided views); thresholding that and reading each 8 bytes as one word gives a map of the
-   8 x 8 pixel blocks holding a pixel above the threshold (1/64 of the pixels). Its connected
-   components group the blocks, and only a small region of interest around each group is
-   looked at again (a large one holding a blob certainly over ``max_area_px``, a lamp, is cut
-   down to the regions around its other blobs by outer contours first).
-4. **Blobs.** The regions of interest are copied one below the other into a mosaic, which is
+3. **Candidates.** One pass over the frame takes the maximum of every 8 rows (one reduction of
+   the frame viewed as ``(h / 8, 8, w)``); thresholding that and reading each 8 bytes as one
+   word gives a map of the 8 x 8 pixel blocks holding a pixel above the threshold (1/64 of the
+   pixels). Its connected components group the blocks, and only a small region of interest
+   around each group is looked at again (a large one holding a blob certainly over
+   ``max_area_px``, a lamp, is cut down to the regions around its other blobs by outer
+   contours first).
+4. **Blobs.** The regions of interest are copied side by side into a mosaic, which is
    thresholded and labelled at once: the 8-connected components of the threshold mask are the
    blobs. ``area`` is the number of their pixels above the threshold, ``peak`` the largest grey
    value among them. Filters: area, peak, blobs touching the image border, and circularity
@@ -30,11 +31,11 @@ columns :data:`BLOB_COLUMNS` = ``u, v, area, peak``:
    pixels of other components, so that the faint skirt of the point-spread function below the
    threshold counts; the centre is the centroid of ``grey - local background`` over that grown
    region. The local background is the mean of the pixels within ``grow_px + 2`` px of the
-   blob's bounding box that are farther than ``grow_px`` from it and farther than ``grow_px +
-   1`` from any other thresholded pixel (the frame's background if none is left). A handful of
-   whole-mosaic operations and two matrix products give every blob's sums at once
-   (:func:`_measure_blobs`). Integer (u, v) are pixel centres (OpenCV convention), u = column,
-   v = row.
+   blob's bounding box (its box) that are farther than ``grow_px`` from it and farther than
+   ``grow_px + 1`` from any other thresholded pixel in the box's rows (the frame's background
+   if none is left). A handful of whole-mosaic operations and two matrix products give every
+   blob's sums at once (:func:`_measure_blobs`). Integer (u, v) are pixel centres (OpenCV
+   convention), u = column, v = row.
 
 The intensity-weighted centroid of a blob that is symmetric about its centre is unbiased as long
 as the region it is taken over is symmetric too; growing the thresholded mask makes the region's
@@ -114,8 +115,10 @@ class BlobConfig:
         eigenvalues of their covariance over the region the centre is taken over, each pixel
         counted as a unit square, which adds 1/12 px^2 to both): 1 for a
         round blob or ring, about ``b / a`` for an ellipse (rounder for a small one, whose PSF
-        adds to both axes), 0.45 for two equal touching disks, near 0 for a streak. Unlike
-        ``4 pi area / perimeter^2`` it stays meaningful for blobs of a few pixels.
+        adds to both axes), 0.45 for two equal touching disks, near 0 for a streak, and 0 when
+        ``lambda_max <= 0`` (a grown skirt darker than the local background gives some pixels
+        negative weights). Unlike ``4 pi area / perimeter^2`` it stays meaningful for blobs of a
+        few pixels.
     min_peak : float
         Smallest peak (largest grey value of the blob, DN) kept, default 0 (no filter beyond the
         threshold).
@@ -161,7 +164,7 @@ class BlobConfig:
             raise ValueError(f"grow_px = {g!r}: must be an integer in [0, 50]")
         set_(self, "grow_px", int(g))
         if not isinstance(self.drop_border_blobs, (bool, np.bool_)):
-            raise ValueError(f"drop_border_blobs = {self.drop_border_blobs!r}: must be true or false")
+            raise ValueError(f"drop_border_blobs = {self.drop_border_blobs!r}: must be true or false")  # noqa: TRY004
         set_(self, "drop_border_blobs", bool(self.drop_border_blobs))
 
 
@@ -300,14 +303,14 @@ def detect_blobs(image, config: BlobConfig | None = None) -> np.ndarray:
     if config.threshold is not None:
         threshold = config.threshold
     rois = [r for roi in _candidate_regions(grey, threshold, config.grow_px + 3)
-            for r in _split_oversized(grey, threshold, roi, config)]
+            for r in ((roi,) if (roi[2] - roi[0]) * (roi[3] - roi[1]) <= _BIG_ROI_PX
+                      else _split_oversized(grey, threshold, roi, config))]
     if not rois:
         return np.empty((0, 4))
-    mosaic, labels, tops, blobs, clipped = _label_regions(grey, threshold, rois, config)
+    mosaic, mask, labels, regions, per_roi, blobs, clipped = _label_regions(grey, threshold, rois, config)
     if not blobs:
         return np.empty((0, 4))
-    out = _measure_blobs(mosaic, labels, blobs, background, config,
-                         [(tops[k], r[3] - r[1], r[2] - r[0]) for k, r in enumerate(rois)], clipped)
+    out = _measure_blobs(mosaic, mask, labels, regions, per_roi, blobs, background, config, clipped)
     out.sort(key=lambda row: (row[1], row[0]))
     return np.array(out, dtype=np.float64).reshape(-1, 4)
 
@@ -342,9 +345,7 @@ def _candidate_regions(grey: np.ndarray, threshold: float, margin: int) -> list:
     if (hp, wp) != (h, w):  # pad with the image's minimum, which is never above a threshold that matters
         low = min(float(grey.min()), threshold)
         grey = cv2.copyMakeBorder(grey, 0, hp - h, 0, wp - w, cv2.BORDER_CONSTANT, value=low)
-    rows = grey
-    for _ in range(_BLOCK_SHIFT):  # the maximum of every 2, 4, 8 rows, from strided views
-        rows = cv2.max(rows[0::2], rows[1::2])
+    rows = np.maximum.reduce(grey.reshape(hp // b, b, wp), axis=1)  # the maximum of every 8 rows
     blocks = (_threshold_mask(rows, threshold).view(np.uint64) != 0).view(np.uint8)
     _, stats = _components(blocks)
     return [(max(x * b - margin, 0), max(y * b - margin, 0), min((x + bw) * b + margin, w),
@@ -364,19 +365,24 @@ def _split_oversized(grey: np.ndarray, threshold: float, roi: tuple, config: Blo
     if cv2.countNonZero(m) <= config.max_area_px:
         return [roi]
     contours, hierarchy = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    parent = hierarchy[0, :, 3]
-    outer = np.flatnonzero(parent < 0)
+    outer, holes = [], {}
+    for k, (_, _, _, parent) in enumerate(hierarchy[0].tolist()):
+        if parent < 0:
+            outer.append(k)
+        else:
+            holes.setdefault(parent, []).append(k)
     # pixels of a component >= area inside its outer contour - area inside its holes - number
     # of holes (Pick's theorem; the contours run through pixel centres)
-    net = np.array([cv2.contourArea(contours[i]) for i in outer])
-    for j, i in enumerate(outer):
-        holes = np.flatnonzero(parent == i)
-        net[j] -= sum(cv2.contourArea(contours[k]) for k in holes) + len(holes)
-    if not np.any(net > config.max_area_px):
+    area = cv2.contourArea
+    net = [area(contours[i]) - (sum(area(contours[k]) for k in holes.get(i, ())) + len(holes.get(i, ())))
+           for i in outer]
+    if not any(a > config.max_area_px for a in net):
         return [roi]
     margin = config.grow_px + 3
     out = []
-    for i in outer[net <= config.max_area_px]:
+    for i, a in zip(outer, net):
+        if a > config.max_area_px:
+            continue
         bx, by, bw, bh = cv2.boundingRect(contours[i])
         out.append((x0 + max(bx - margin, 0), y0 + max(by - margin, 0), x0 + min(bx + bw + margin, x1 - x0),
                     y0 + min(by + bh + margin, y1 - y0)))
@@ -384,171 +390,193 @@ def _split_oversized(grey: np.ndarray, threshold: float, roi: tuple, config: Blo
 
 
 def _label_regions(grey: np.ndarray, threshold: float, rois: list, config: BlobConfig):
-    """Step 4 (module docstring): the regions of interest copied one below the other into a
-    mosaic, ``grow_px + 2`` empty rows apart (so that no dilation reaches the next region),
+    """Step 4 (module docstring): the regions of interest copied side by side into a mosaic,
+    ``grow_px + 2`` empty columns apart (so that no dilation reaches the next region),
     thresholded and labelled at once.
 
-    Returns the mosaic, its labels, the first mosaic row of each region, the blobs kept,
-    ``[label, a0, b0, a1, b1, dx, dy, area, roi, crowded]`` (the blob's bounding box grown by
-    ``grow_px + 2`` and clipped to its region, ``[a0, a1) x [b0, b1)`` in mosaic pixels, ``(dx,
-    dy)`` from mosaic to image pixels, its region of interest's index, and whether that region
-    holds other components too), and whether a blob's grown region would reach past the image's
-    edge.
+    Returns the mosaic, its threshold mask, its labels, each region's first mosaic column,
+    width and height, the number of components in each region, the blobs kept, ``[label, a0,
+    b0, a1, b1, x0, y0, area, roi]`` (the blob's bounding box grown by ``grow_px + 2`` and
+    clipped to its region, ``[a0, a1) x [b0, b1)`` in mosaic pixels, its region's first image
+    column and row, its area and its region's index), and whether a blob's grown region would
+    reach past its region's edge: the image's, or that of another blob's region in whose margin
+    it lies (then it ends there too).
 
-    Each region holds its blobs whole, at least ``grow_px + 3`` px from its edges (except where
-    an edge is the image's), so a component touching another edge of its region is a piece of
-    a blob that lies whole in an overlapping region, and a blob lying whole in two regions is
-    measured once.
+    Each region holds its own blobs whole, at least ``grow_px + 3`` px from its edges (except
+    where an edge is the image's), so a component touching another edge of its region is a
+    piece of a blob that lies whole in an overlapping region, and a blob lying whole in two
+    regions is measured once, in the first.
     """
     h_img, w_img = grey.shape
     gap = config.grow_px + 2
-    tops, o = [], 0
+    regions, o, hm = [], 0, 0
     for x0, y0, x1, y1 in rois:
-        tops.append(o)
-        o += y1 - y0 + gap
-    mosaic = np.zeros((o - gap, max(r[2] - r[0] for r in rois)), grey.dtype)
-    for (x0, y0, x1, y1), o in zip(rois, tops):
-        mosaic[o:o + y1 - y0, :x1 - x0] = grey[y0:y1, x0:x1]
+        regions.append((o, x1 - x0, y1 - y0))
+        o += x1 - x0 + gap
+        hm = max(hm, y1 - y0)
+    mosaic = np.zeros((hm, o - gap), grey.dtype)
+    for (x0, y0, x1, y1), (o, w, h) in zip(rois, regions):
+        mosaic[:h, o:o + w] = grey[y0:y1, x0:x1]
     mask = _threshold_mask(mosaic, threshold)
     if grey.dtype == np.float32 or threshold < 0:  # zero can be above the threshold
         inside = np.zeros(mosaic.shape, np.uint8)
-        for (x0, y0, x1, y1), o in zip(rois, tops):
-            inside[o:o + y1 - y0, :x1 - x0] = 1
+        for o, w, h in regions:
+            inside[:h, o:o + w] = 1
         mask &= inside
     labels, stats = _components(mask)
-    lo, hi, pad, drop_border = config.min_area_px, config.max_area_px, config.grow_px + 2, config.drop_border_blobs
-    blobs, seen, per_roi, clipped = [], set(), [0] * len(rois), False
-    for i in range(1, len(stats)):
-        left, top, cw, ch, area = stats[i]
-        r = bisect.bisect_right(tops, top) - 1
+    lefts = [o for o, _, _ in regions]
+    lo, hi, pad, grow, drop_border = config.min_area_px, config.max_area_px, gap, config.grow_px, \
+        config.drop_border_blobs
+    blobs, first, per_roi, clipped, bisect_right = [], {}, [0] * len(rois), False, bisect.bisect_right
+    for i, (left, top, cw, ch, area) in enumerate(stats[1:], 1):
+        r = bisect_right(lefts, left) - 1
         per_roi[r] += 1
         if not lo <= area <= hi:
             continue
         x0, y0, x1, y1 = rois[r]
-        o = tops[r]
-        gx, gy = left + x0, top - o + y0
-        if (left == 0 and x0 > 0) or (gy == y0 and y0 > 0) or (gx + cw == x1 and x1 < w_img) \
+        o = lefts[r]
+        gx, gy = left - o + x0, top + y0
+        if (gx == x0 and x0 > 0) or (gy == y0 and y0 > 0) or (gx + cw == x1 and x1 < w_img) \
                 or (gy + ch == y1 and y1 < h_img):
             continue  # a piece of a blob that lies whole in another region
         if drop_border and (gx == 0 or gy == 0 or gx + cw == w_img or gy + ch == h_img):
             continue
+        blob = [i, max(left - pad, o), max(top - pad, 0), min(left + cw + pad, o + x1 - x0),
+                min(top + ch + pad, y1 - y0), x0, y0, area, r]
         key = (gx, gy, cw, ch, area)
-        if key in seen:  # whole in two overlapping regions (one nested in another's bounding box)
+        k = first.get(key)
+        if k is None:
+            first[key] = len(blobs)
+            blobs.append(blob)
+        elif r < blobs[k][8]:  # whole in two overlapping regions: measured in the first
+            blobs[k] = blob
+        else:
             continue
-        seen.add(key)
-        blobs.append([i, max(left - pad, 0), max(top - pad, o), min(left + cw + pad, x1 - x0),
-                      min(top + ch + pad, o + y1 - y0), x0, y0 - o, area, r])
-        clipped = clipped or min(gx, gy, w_img - gx - cw, h_img - gy - ch) < config.grow_px
-    for b in blobs:
-        b.append(per_roi[b[8]] > 1)
-    return mosaic, labels, tops, blobs, clipped
+        clipped = clipped or min(gx - x0, gy - y0, x1 - gx - cw, y1 - gy - ch) < grow
+    return mosaic, mask, labels, regions, per_roi, blobs, clipped
 
 
 @functools.lru_cache(maxsize=64)
 def _powers(n: int) -> np.ndarray:
-    """``(n, 3)`` float64: ``1, k, k^2`` for ``k = 0 .. n - 1``."""
+    """``(3, n)`` float64: ``1, k, k^2`` for ``k = 0 .. n - 1``."""
     k = np.arange(n, dtype=np.float64)
-    return np.stack([np.ones(n), k, k * k], axis=1)
+    return np.stack([np.ones(n), k, k * k])
 
 
-def _measure_blobs(mosaic: np.ndarray, labels: np.ndarray, blobs: list, background: float, config: BlobConfig,
-                   regions: list, clipped: bool) -> list:
+def _measure_blobs(mosaic: np.ndarray, mask: np.ndarray, labels: np.ndarray, regions: list, per_roi: list,
+                   blobs: list, background: float, config: BlobConfig, clipped: bool) -> list:
     """Step 5 (module docstring): rows ``(u, v, area, peak)`` of the ``blobs`` of
-    :func:`_label_regions` that pass the peak and circularity filters, in no order.
+    :func:`_label_regions` that pass the peak and circularity filters, in their order.
 
     In the blob's box, the region is its mask grown by a disk of ``grow_px``, less the pixels
     of other components; the background pixels are those farther than ``grow_px`` from the
-    blob and farther than ``grow_px + 1`` from every other component. The moments of ``grey -
-    background`` over the region are those of ``grey`` less ``background`` times those of the
-    region's indicator. ``regions`` gives each region of interest's first row, height and width
-    in the mosaic; ``clipped``, whether a region must be cut at the image's edge.
+    blob and farther than ``grow_px + 1`` from every other component in the box's rows. The
+    moments of ``grey - background`` over the region are those of ``grey`` less ``background``
+    times those of the region's indicator. ``regions`` gives each region of interest's first
+    column, width and height in the mosaic, ``per_roi`` its number of components; ``clipped``,
+    whether a region must be cut at its edge (the mosaic's padding and gaps are no pixels).
 
-    Every blob is measured in a band of rows that holds no other blob: a blob alone in its
-    region of interest (the common case) in that region's rows, one that shares it in a copy of
-    its box's rows appended to the mosaic. So one dilation gives every region, two integral
-    images every box's background, and two matrix products the sums over each band of ``grey``
-    and ``1`` over the region times ``1, x, x^2`` (along a row) and ``1, y, y^2`` (over the
-    band's rows).
+    Every blob is measured in a band of columns that holds no other blob: a blob alone in its
+    region of interest (the common case) in that region's columns, one that shares it in a copy
+    of its box's rows of the region appended to the mosaic (moved up to row 0, so that ``y``
+    counts from the box's top). So one dilation gives every region, two matrix products the
+    sums over each band of ``grey`` and ``1`` over the region times ``1, y, y^2`` (down a
+    column) and ``1, x, x^2`` (across the band's columns, from its first), and an integral
+    image the sum of ``grey`` over each box. A lone blob's background pixels are the box's
+    pixels outside the region; a crowded one's, those outside the region and the others' pixels
+    grown by ``grow_px + 1`` (two more integral images, over the copies).
     """
     grow = config.grow_px
     gap = grow + 2
     hm, wm = mosaic.shape
     n = len(blobs)
-    extra = sum(b[4] - b[2] + gap for b in blobs if b[9])
-    if extra:  # the crowded blobs' box rows, appended
-        grey = np.zeros((hm + extra, wm), mosaic.dtype)
-        lab = np.zeros((hm + extra, wm), labels.dtype)
-        grey[:hm], lab[:hm] = mosaic, labels
-    else:
-        grey, lab = mosaic, labels
-    none = np.iinfo(labels.dtype).max  # no label is this large (labels are fewer than the pixels)
-    own_label = np.full(grey.shape[0], none, labels.dtype)  # the one blob measured in each row
-    bands, o = [], hm + gap
-    for i, a0, b0, a1, b1, dx, dy, area, r, crowded in blobs:
-        if crowded:
-            grey[o:o + b1 - b0] = mosaic[b0:b1]
-            lab[o:o + b1 - b0] = labels[b0:b1]
-            own_label[o:o + b1 - b0] = i
-            bands.append((o, o + b1 - b0, o - b0))
-            o += b1 - b0 + gap
+    extra = w_max = 0
+    for b in blobs:
+        w = regions[b[8]][1]
+        w_max = max(w_max, w)
+        if per_roi[b[8]] > 1:
+            extra += w + gap
+    wx = wm + extra
+    weights = np.zeros((3 * n, wx))
+    ramp = _powers(w_max)
+    if extra:  # copies of the crowded blobs' box rows, appended
+        grey = np.zeros((hm, wx), mosaic.dtype)
+        own8 = np.zeros((hm, wx), np.uint8)  # each band's blob (the mask, in the regions of lone blobs)
+        other = np.zeros((hm, extra), np.uint8)  # the other components' pixels, in the copies
+        grey[:, :wm], own8[:, :wm] = mosaic, mask
+    else:  # each blob is the only component of its region
+        grey, own8 = mosaic, mask
+    boxes, o = [], wm + gap  # per blob: its band [s, e), its box in the band, its offset to the image
+    for j, (i, a0, b0, a1, b1, x0, y0, area, r) in enumerate(blobs):
+        left, w, _ = regions[r]
+        if per_roi[r] > 1:
+            h = b1 - b0
+            grey[:h, o:o + w] = mosaic[b0:b1, left:left + w]
+            own = own8[:h, o:o + w]
+            np.equal(labels[b0:b1, left:left + w], i, out=own.view(bool))
+            np.subtract(mask[b0:b1, left:left + w], own, out=other[:h, o - wm:o - wm + w])
+            boxes.append((o, o + w, a0 - left + o, 0, a1 - left + o, h, x0, b0 + y0, area, True))
+            s = o
+            o += w + gap
         else:
-            top, h, _ = regions[r]
-            own_label[top:top + h] = i
-            bands.append((top, top + h, 0))
-    own = lab == own_label[:, None]
-    own8 = own.view(np.uint8)
+            boxes.append((left, left + w, a0, b0, a1, b1, x0, y0, area, False))
+            s = left
+        weights[j::n, s:s + w] = ramp[:, :w]
     region = cv2.dilate(own8, _disk_kernel(grow)) if grow else own8.copy()
-    if clipped:  # the region ends at the image's edge: the mosaic's padding is no pixel
+    if clipped:  # a region ends at its region of interest's edge: the mosaic's padding is no pixel
         inside = np.zeros(grey.shape, np.uint8)
-        for top, h, w in regions:
-            inside[top:top + h, :w] = 1
-        for (_, _, b0, _, b1, _, _, _, _, crowded), (s, e, _) in zip(blobs, bands):
+        for left, w, h in regions:
+            inside[:h, left:left + w] = 1
+        for s, e, _, _, _, h, _, _, _, crowded in boxes:
             if crowded:
-                inside[s:e] = inside[b0:b1]
+                inside[:h, s:e] = 1
         region &= inside
-    if extra:  # other components share a band only where a blob is crowded
-        other = ((lab != 0) > own).view(np.uint8)
-        far = cv2.dilate(other, _disk_kernel(grow + 1)) | region
-        region = np.greater(region, other, out=own).view(np.uint8)  # less the others' pixels (own is not needed again)
-    else:
-        far = region.copy()
-    # background sums over each box (integral images of the far pixels and of their grey)
-    np.equal(far, 0, out=far.view(bool))
-    n_far_sum = cv2.integral(far)
-    g_far_sum = cv2.integral(grey * far, sdepth=cv2.CV_64F)
-    # sums over each band of grey and 1 over the region, times 1, x, x^2 and 1, y, y^2
-    planes = np.empty((2,) + grey.shape)
-    np.multiply(grey, region, out=planes[0])
-    planes[1] = region
-    per_row = planes.reshape(2 * grey.shape[0], wm) @ _powers(wm)
-    weights = np.zeros((3 * n, grey.shape[0]))
-    ramp = _powers(max(e - s for s, e, _ in bands)).T
-    for j, (s, e, _) in enumerate(bands):
-        weights[j::n, s:e] = ramp[:, :e - s]
-    g, one = (weights @ per_row.reshape(2, grey.shape[0], 3)).tolist()  # [y power * n + blob][x power]
+    integer = grey.dtype != np.float32
+    sdepth = cv2.CV_32S if grey.dtype == np.uint8 and 255 * grey.size < 2 ** 31 else cv2.CV_64F  # exact sums
+    g_sum = cv2.integral(grey, sdepth=sdepth)
+    if extra:  # in the copies, the region less the others' pixels, and the pixels that are not background
+        copies = region[:, wm:]
+        occupied = cv2.dilate(other, _disk_kernel(grow + 1)) | copies
+        np.greater(copies, other, out=copies.view(bool))
+        n_occ_sum = cv2.integral(occupied)
+        g_occ_sum = cv2.integral(grey[:, wm:] * occupied, sdepth=sdepth)
+    # sums over each band of grey and 1 over the region, times 1, y, y^2 and 1, x, x^2
+    gr = grey * region
+    planes = np.empty((2, hm, wx))
+    planes[0], planes[1] = gr, region
+    g, one = (_powers(hm) @ planes @ weights.T).tolist()  # [plane][y power][x power * n + blob]
     # a band's brightest pixel in the region is one of its blob's own
-    row_max = (np.where(region, grey, -np.inf) if grey.dtype == np.float32 else grey * region).max(axis=1).tolist()
+    col_max = (gr if integer else np.where(region, grey, -np.inf)).max(axis=0).tolist()
+    g0, g1, g2 = g
+    o0, o1, o2 = one
     lo_c, lo_p = config.min_circularity, config.min_peak
     out = []
-    for j, ((i, a0, b0, a1, b1, dx, dy, area, _, _), (s, e, shift)) in enumerate(zip(blobs, bands)):
-        b0, b1 = b0 + shift, b1 + shift
-        peak = max(row_max[s:e])
+    for j, (s, e, a0, b0, a1, b1, dx, dy, area, crowded) in enumerate(boxes):
+        peak = max(col_max[s:e])
         if peak < lo_p:
             continue
-        n_far = n_far_sum.item(b1, a1) - n_far_sum.item(b0, a1) - n_far_sum.item(b1, a0) + n_far_sum.item(b0, a0)
-        bg = (g_far_sum.item(b1, a1) - g_far_sum.item(b0, a1) - g_far_sum.item(b1, a0) + g_far_sum.item(b0, a0)) \
-            / n_far if n_far else background
-        m00 = g[j][0] - bg * one[j][0]
+        g_far = g_sum.item(b1, a1) - g_sum.item(b0, a1) - g_sum.item(b1, a0) + g_sum.item(b0, a0)
+        if crowded:
+            a0, a1 = a0 - wm, a1 - wm
+            n_far = (a1 - a0) * (b1 - b0) - (n_occ_sum.item(b1, a1) - n_occ_sum.item(b0, a1)
+                                             - n_occ_sum.item(b1, a0) + n_occ_sum.item(b0, a0))
+            g_far -= g_occ_sum.item(b1, a1) - g_occ_sum.item(b0, a1) - g_occ_sum.item(b1, a0) + g_occ_sum.item(b0, a0)
+        else:  # the region lies in the box and holds all of the box that is not background
+            n_far = (a1 - a0) * (b1 - b0) - int(o0[j])
+            g_far -= g0[j]
+        bg = g_far / n_far if n_far else background
+        m00 = g0[j] - bg * o0[j]
         if not m00 > 0:
             continue
-        xc, yc = (g[j][1] - bg * one[j][1]) / m00, (g[n + j][0] - bg * one[n + j][0]) / m00
-        va = (g[j][2] - bg * one[j][2]) / m00 - xc * xc
-        vb = (g[n + j][1] - bg * one[n + j][1]) / m00 - xc * yc
-        vc = (g[2 * n + j][0] - bg * one[2 * n + j][0]) / m00 - yc * yc
+        xc, yc = (g0[n + j] - bg * o0[n + j]) / m00, (g1[j] - bg * o1[j]) / m00
+        va = (g0[2 * n + j] - bg * o0[2 * n + j]) / m00 - xc * xc
+        vb = (g1[n + j] - bg * o1[n + j]) / m00 - xc * yc
+        vc = (g2[j] - bg * o2[j]) / m00 - yc * yc
         # circularity: minor / major axis of the intensity-weighted second moments
         half_diff = math.sqrt(0.25 * (va - vc) ** 2 + vb * vb)
         mean = 0.5 * (va + vc) + 1.0 / 12.0  # each pixel a unit square
-        if math.sqrt(max(mean - half_diff, 0.0) / (mean + half_diff)) < lo_c:
+        major = mean + half_diff  # 0 or less for a skirt darker than the background: circularity 0
+        if (math.sqrt(max(mean - half_diff, 0.0) / major) if major > 0.0 else 0.0) < lo_c:
             continue
-        out.append((xc + dx, yc + s - shift + dy, float(area), float(peak)))
+        out.append((xc + dx, yc + dy, float(area), float(peak)))
     return out

@@ -311,6 +311,44 @@ def test_small_blob_beside_an_oversized_one():
     assert np.hypot(b[0, 0] - 95.3, b[0, 1] - 52.6) < 0.01, b
 
 
+def test_a_blob_at_another_regions_edge_does_not_see_the_mosaic_padding():
+    """With ``grow_px = 2``, a noisy blob 1 px inside the right edge of an L-shaped stroke's
+    region of interest (in the empty corner of the stroke's bounding box) is measured there, and
+    its grown region ends at that edge. A far, wider bar makes the mosaic wider than that region:
+    the blob's centre is the same to 1e-12 px with and without it, and within 0.03 px of where it
+    was drawn (0.023 px measured; the grown region used to take in the mosaic's zero padding
+    beyond the edge then, which moved the centre by 0.067 px, to 0.077 px off)."""
+    signal = np.full((64, 128), IMAGING.background_dn, np.float32)
+    add_blob(signal, 48.5, 46.7, 1.6, 200.0, IMAGING.psf_sigma_px, IMAGING.supersample)
+    signal[10:41, 10:14] += 150.0
+    signal[10:14, 10:46] += 150.0
+    bar = signal.copy()
+    bar[50:54, 60:124] += 150.0
+    config = BlobConfig(grow_px=2)
+    found = [detect_blobs(expose(s, IMAGING, np.random.default_rng(0)), config) for s in (signal, bar)]
+    near = [b[np.hypot(b[:, 0] - 48.5, b[:, 1] - 46.7) < 1.0] for b in found]
+    assert near[0].shape == near[1].shape == (1, 4)
+    np.testing.assert_allclose(near[1], near[0], rtol=0, atol=1e-12)
+    assert np.hypot(near[0][0, 0] - 48.5, near[0][0, 1] - 46.7) < 0.03
+
+
+def test_second_moments_without_a_positive_axis_give_circularity_zero():
+    """Three 1-pixel blobs whose grown regions' skirts (0-14 DN) lie below their local background
+    (the few far pixels of their boxes) have signed weights, and second moments with no positive
+    principal axis: ``lambda_max`` is -0.07, exactly 0 (the 20-DN blob at u, v = 8, 7; found by a
+    random search, it raised ZeroDivisionError) and -0.28 px^2. Their circularity is 0: dropped
+    at ``min_circularity`` 0.5, kept at 0."""
+    image = np.zeros((12, 12), np.uint8)
+    image[4:11, 4:12] = [[0, 0, 8, 12, 8, 0, 4, 0], [0, 0, 0, 8, 8, 4, 4, 12], [16, 0, 0, 4, 14, 0, 0, 4],
+                         [0, 0, 0, 4, 20, 0, 12, 12], [0, 0, 24, 0, 4, 12, 0, 4], [0, 0, 0, 0, 0, 0, 8, 14],
+                         [0, 4, 0, 12, 14, 8, 0, 4]]
+    config = BlobConfig(threshold=15.0, min_area_px=1.0, drop_border_blobs=False)
+    assert detect_blobs(image, config).shape == (0, 4)
+    b = detect_blobs(image, dataclasses.replace(config, min_circularity=0.0))
+    assert b.shape == (3, 4)
+    np.testing.assert_array_equal(b[:, 3], [16, 20, 24])
+
+
 def test_manual_threshold():
     """A fixed threshold overrides the automatic one: above the blob's peak there is nothing."""
     image = _frame([(20.0, 20.0, 3.0, 100.0)], shape=(40, 40), imaging=NOISE_FREE)
