@@ -501,6 +501,18 @@ def _link_cost(h: _Hypotheses, p, q, gap: np.ndarray, config: WandConfig, vel=No
     return cost
 
 
+def _pair_costs(h: _Hypotheses, p: np.ndarray, q: np.ndarray, gap: np.ndarray, config: WandConfig,
+                vel: np.ndarray) -> np.ndarray:
+    """:func:`_link_cost` of the pairs ``p[i] -> q[i]`` (1-D index arrays, ``gap`` and ``vel``
+    (n, 2) alike), :data:`_BLOCK_ROWS` pairs at a time (a long track of cluttered frames has
+    millions of alternatives)."""
+    out = np.empty(p.size)
+    for s in range(0, p.size, _BLOCK_ROWS):
+        e = s + _BLOCK_ROWS
+        out[s:e] = _link_cost(h, p[s:e], q[s:e], gap[s:e], config, vel[s:e])
+    return out
+
+
 _GAIN = 9.0  # cost saved by each frame given a wand (a triple costs its shape cost plus transitions)
 _START = 6.0  # cost of starting a track
 
@@ -569,17 +581,18 @@ def _choice_margins(track: np.ndarray, h: _Hypotheses, frames: np.ndarray, confi
     on = np.flatnonzero(owner > 0)
     if on.size:
         prev, gap = track[owner[on] - 1], (fr[owner[on]] - fr[owner[on] - 1])
-        local[on] += _link_cost(h, prev, alt[on], gap, config, v_b[owner[on] - 1])
+        local[on] += _pair_costs(h, prev, alt[on], gap, config, v_b[owner[on] - 1])
         v_here[on] = (h.uv[alt[on], 1] - h.uv[prev, 1]) / gap[:, None]
     on = np.flatnonzero(owner < k - 1)
     if on.size:
-        local[on] += _link_cost(h, alt[on], track[owner[on] + 1], fr[owner[on] + 1] - fr[owner[on]], config, v_here[on])
+        local[on] += _pair_costs(h, alt[on], track[owner[on] + 1], fr[owner[on] + 1] - fr[owner[on]], config,
+                                 v_here[on])
     none = np.zeros(k)
     if k > 1 or supported:
         none[0] = _START
     if k > 2:
         gap = fr[2:] - fr[:-2]
-        bridge = _link_cost(h, track[:-2], track[2:], gap, config, v_b[:-2])
+        bridge = _pair_costs(h, track[:-2], track[2:], gap, config, v_b[:-2])
         none[1:-1] = np.where(gap > config.max_gap_frames, _START, np.minimum(_START, bridge))
     mine = offsets + (track - first)
     others = local.copy()
