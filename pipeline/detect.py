@@ -290,17 +290,21 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
             "width": width, "height": height}
 
 
-def _write_blobs_csv(path: Path, per_cam: dict) -> int:
-    n = 0
-    with atomic_open(path, newline="") as f:
-        writer = csv.writer(f, lineterminator="\n")
-        writer.writerow(("camera", "frame", "time_s", "u", "v", "area", "peak"))
-        for name, d in per_cam.items():
-            for frame, t, b in zip(d["frames"].tolist(), d["time_s"].tolist(), d["blobs"]):
-                ts = "" if t != t else repr(t)
-                writer.writerows((name, frame, ts, *row) for row in b.tolist())
-                n += b.shape[0]
-    return n
+def _blobs_csv_writer(f):
+    """A function writing one camera's rows of ``blobs.csv`` (the header first) to the text file
+    ``f``: ``write(name, merged)`` with :func:`_merge`'s dict; returns the number of blobs."""
+    writer = csv.writer(f, lineterminator="\n")
+    writer.writerow(("camera", "frame", "time_s", "u", "v", "area", "peak"))
+
+    def write(name: str, d: dict) -> int:
+        n = 0
+        for frame, t, b in zip(d["frames"].tolist(), d["time_s"].tolist(), d["blobs"]):
+            ts = "" if t != t else repr(t)
+            writer.writerows((name, frame, ts, *row) for row in b.tolist())
+            n += b.shape[0]
+        return n
+
+    return write
 
 
 def session_fingerprint(session, config: DetectConfig, b_fraction: float | None) -> str:
@@ -413,14 +417,14 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     bar = Progress(n_total or len(session.cameras), progress, "detect")
     tasks = _tasks(session.cameras, config, int(jobs))
     parallel = scheduler is not None or (jobs > 1 and len(tasks) > 1)
-    ident = _Identification(session, tasks, wand, config)
     import_in_background("scipy.spatial")  # for the static distractors, while the workers start
-    with detection_executor(int(jobs), scheduler) if parallel else contextlib.nullcontext() as pool:
-        _run_tasks(tasks, bar, pool, ident.add)
-    t_detect = time.perf_counter() - t0
-    tracks, stats, b_fraction, per_cam, problems, wand_tracks = ident.finish()
-
-    n_blobs = _write_blobs_csv(work / "blobs.csv", per_cam)
+    with atomic_open(work / "blobs.csv", newline="") as blobs_file:  # in place only if the detection succeeds
+        ident = _Identification(session, tasks, wand, config, _blobs_csv_writer(blobs_file))
+        with detection_executor(int(jobs), scheduler) if parallel else contextlib.nullcontext() as pool:
+            _run_tasks(tasks, bar, pool, ident.add)
+        t_detect = time.perf_counter() - t0
+        tracks, stats, b_fraction, per_cam, problems, wand_tracks = ident.finish()
+    n_blobs = ident.n_blobs
     _write_observations(work / "observations.csv", tracks)
     write_wand_tracks(work / WAND_TRACKS, wand_tracks, fingerprint)
     cameras = {n: {"width": d["width"], "height": d["height"], "n_frames": int(d["frames"].size)}
@@ -436,10 +440,14 @@ class _Identification:
     merged (:func:`_merge`) and, when the wand is given, the wand identified
     (:func:`pipeline.blobs_csv.identify_camera`, about 0.1 ms a frame; the camera's own
     ``|AB| / |AC|`` estimate, which checks ``--wand``, comes with it). Without a wand the cameras
-    are estimated as they come and identified once every camera's estimate is in (:meth:`finish`)."""
+    are estimated as they come and identified once every camera's estimate is in (:meth:`finish`).
+    ``write_blobs(name, merged)`` gets each usable camera's blobs in the session's order as soon as
+    it and the cameras before it are in (so ``blobs.csv`` is written while the workers go on);
+    :attr:`n_blobs` counts them."""
 
-    def __init__(self, session, tasks: list, wand: Wand | None, config: DetectConfig):
-        self.session, self.config = session, config
+    def __init__(self, session, tasks: list, wand: Wand | None, config: DetectConfig, write_blobs=None):
+        self.session, self.config, self.write_blobs = session, config, write_blobs
+        self.n_written, self.n_blobs = 0, 0
         self.b_fraction = None if wand is None else wand.b_fraction
         self.left = {c.name: 0 for c in session.cameras}
         for _, args, _ in tasks:
@@ -460,13 +468,24 @@ class _Identification:
         if d["problem"]:
             self.problems[cam.name] = d["problem"]
             log.warning("%s", d["problem"])
+            self._write_ready()
             return
         self.per_cam[cam.name] = d
+        self._write_ready()
         bf = self.blob_frames[cam.name] = BlobFrames(cam.name, d["frames"], d["time_s"], tuple(d["blobs"]))
         if self.b_fraction is not None:
             self.found[cam.name] = identify_camera(bf, self.b_fraction, self.config.wand)
         else:
             self.estimates.update(estimate_cameras({cam.name: bf}, self.config.wand))
+
+    def _write_ready(self) -> None:
+        """Hand the cameras that are in, from the first not yet written, to ``write_blobs``."""
+        cams = self.session.cameras
+        while self.n_written < len(cams) and cams[self.n_written].name not in self.chunks:
+            name = cams[self.n_written].name
+            if name in self.per_cam and self.write_blobs is not None:
+                self.n_blobs += self.write_blobs(name, self.per_cam[name])
+            self.n_written += 1
 
     def finish(self) -> tuple:
         """``(tracks, stats, b_fraction, per_cam, problems, wand_tracks)``, cameras in the session's
