@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,8 +92,9 @@ class Session:
     problems: dict
 
 
-def _frame_number(path: Path) -> int | None:
-    runs = _DIGITS.findall(path.stem)
+def _frame_number(stem: str) -> int | None:
+    """The last run of digits in a file name's stem, or None."""
+    runs = _DIGITS.findall(stem)
     return int(runs[-1]) if runs else None
 
 
@@ -140,17 +142,22 @@ def read_timestamps_csv(path: Path) -> dict:
 def _image_camera(folder: Path) -> CameraSource:
     """A camera folder's frames; ValueError (one line, naming the camera) if it is unusable."""
     by_frame, ignored = {}, []
-    for p in sorted(folder.iterdir(), key=lambda q: natural_key(q.name)):
-        if p.name.startswith(".") or p.name == TIMESTAMPS:
+    with os.scandir(folder) as entries:  # names and file types in one pass (no stat per file)
+        entries = sorted(entries, key=lambda e: natural_key(e.name))
+    for e in entries:
+        name = e.name
+        if name.startswith(".") or name == TIMESTAMPS:
             continue
-        number = _frame_number(p) if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file() else None
+        stem, dot, ext = name.rpartition(".")
+        image = bool(dot) and f".{ext.lower()}" in IMAGE_SUFFIXES and e.is_file()
+        number = _frame_number(stem) if image else None
         if number is None:
-            ignored.append(p.name)
+            ignored.append(name)
             continue
         if number in by_frame:
-            raise ValueError(f"camera {folder.name!r}: {by_frame[number].name} and {p.name} both have frame "
+            raise ValueError(f"camera {folder.name!r}: {by_frame[number].name} and {name} both have frame "
                              f"number {number}")
-        by_frame[number] = p
+        by_frame[number] = folder / name
     if ignored:
         log.warning("camera %r: ignored %d file(s) that are not frames: %s", folder.name, len(ignored),
                     ", ".join(ignored[:5]) + (", ..." if len(ignored) > 5 else ""))
