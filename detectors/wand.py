@@ -477,6 +477,13 @@ def _link_cost(h: _Hypotheses, p, q, gap: np.ndarray, config: WandConfig, vel=No
     and (1, S) for every pair); inf where a marker jumps too far. ``vel`` (..., 2), broadcasting
     as ``p`` does: B's velocity at each ``p`` triple (px per frame, NaN where unknown), which
     predicts B in ``q``."""
+    return _with_motion(*_link_terms(h, p, q, gap, config), gap, config, vel)
+
+
+def _link_terms(h: _Hypotheses, p, q, gap: np.ndarray, config: WandConfig) -> tuple:
+    """The parts of :func:`_link_cost` that do not depend on B's velocity: the deformation and
+    ratio cost (inf where a marker jumps too far), the motion cost without a velocity, and B's
+    displacement ``db`` (..., 2)."""
     pu, qu = h.uv[p], h.uv[q]
     ep, eq = pu[..., 2, :] - pu[..., 0, :], qu[..., 2, :] - qu[..., 0, :]
     same = (np.add.reduce(ep * eq, axis=-1) >= 0.0)[..., None]
@@ -490,15 +497,20 @@ def _link_cost(h: _Hypotheses, p, q, gap: np.ndarray, config: WandConfig, vel=No
     deform = (_sq(da - db) + _sq(dc - db)) / sig_def ** 2
     sig_l = np.hypot(h.sig_logit[p], h.sig_logit[q]) + _LOGIT_DRIFT_PER_FRAME * gap
     dl = (h.logit[q] - h.logit[p]) / sig_l  # min(r, 1 - r) persists, whichever end is A
-    motion = db2 / step ** 2
+    base = deform + dl * dl
+    base[too_far] = np.inf
+    return base, db2 / step ** 2, db
+
+
+def _with_motion(base: np.ndarray, plain: np.ndarray, db: np.ndarray, gap: np.ndarray, config: WandConfig,
+                 vel=None) -> np.ndarray:
+    """:func:`_link_terms`' costs with the motion term: B predicted from ``vel`` where known."""
     if vel is not None:
         known = np.isfinite(vel[..., 0])
         if known.any():
             predicted = _sq(db - gap[..., None] * vel) / (config.accel_px * gap ** 1.5) ** 2
-            motion = np.where(known, predicted, motion)
-    cost = deform + dl * dl + motion
-    cost[too_far] = np.inf
-    return cost
+            return base + np.where(known, predicted, plain)
+    return base + plain
 
 
 def _pair_costs(h: _Hypotheses, p: np.ndarray, q: np.ndarray, gap: np.ndarray, config: WandConfig,
@@ -528,28 +540,41 @@ def _track(h: _Hypotheses, frames: np.ndarray, config: WandConfig) -> list:
     f_val, f_ptr = 0.0, -1
     reach = np.searchsorted(frames, frames - config.max_gap_frames)  # first frame within max_gap_frames
     frame_of = frames[h.frame].astype(np.float64)
-    for t in np.flatnonzero(np.diff(h.start)).tolist():
-        a, b = int(h.start[t]), int(h.start[t + 1])
-        r0 = int(h.start[reach[t]])
-        cost = np.full(b - a, f_val + _START)
-        prev = np.full(b - a, -1, dtype=np.int64)
-        if r0 < a:
-            gap = (frames[t] - frame_of[r0:a])[:, None]
-            c = best[r0:a, None] + _link_cost(h, np.arange(r0, a)[:, None], np.arange(a, b)[None, :], gap, config,
-                                              vel[r0:a, None])
-            j = np.argmin(c, axis=0)
-            v = c[j, np.arange(b - a)]
-            better = v < cost
-            cost[better], prev[better] = v[better], r0 + j[better]
-            if better.any():
-                on = np.flatnonzero(better)
-                vel[a + on] = (h.uv[a + on, 1] - h.uv[prev[on], 1]) / (frames[t] - frame_of[prev[on]])[:, None]
-        best[a:b] = h.cost[a:b] - _GAIN + cost
-        back[a:b] = prev
-        start_ptr[t] = f_ptr
-        k = a + int(np.argmin(best[a:b]))
-        if best[k] < f_val:
-            f_val, f_ptr = float(best[k]), k
+    ts = np.flatnonzero(np.diff(h.start))  # the frames with triples
+    first, lo, hi = h.start[reach[ts]], h.start[ts], h.start[ts + 1]
+    n_pairs = (lo - first) * (hi - lo)  # (earlier triple, this frame's triple) pairs of each frame
+    block = np.cumsum(n_pairs) // (4 * _BLOCK_ROWS)
+    for blk in np.split(np.arange(ts.size), np.flatnonzero(np.diff(block)) + 1):
+        # the velocity-free terms of every pair of these frames at once (_link_terms), then the frames in turn
+        n, offsets = n_pairs[blk], np.cumsum(n_pairs[blk]) - n_pairs[blk]
+        width = np.repeat(hi[blk] - lo[blk], n)
+        k = np.arange(int(n.sum())) - np.repeat(offsets, n)
+        p, q = np.repeat(first[blk], n) + k // width, np.repeat(lo[blk], n) + k % width
+        gaps = frames[np.repeat(ts[blk], n)] - frame_of[p]
+        base, plain, db = _link_terms(h, p, q, gaps, config)
+        for i, t in zip(blk.tolist(), ts[blk].tolist()):
+            a, b, r0 = int(lo[i]), int(hi[i]), int(first[i])
+            cost = np.full(b - a, f_val + _START)
+            prev = np.full(b - a, -1, dtype=np.int64)
+            if r0 < a:
+                o = int(offsets[i - blk[0]])
+                sl, shape = slice(o, o + (a - r0) * (b - a)), (a - r0, b - a)
+                c = best[r0:a, None] + _with_motion(base[sl].reshape(shape), plain[sl].reshape(shape),
+                                                    db[sl].reshape(*shape, 2), gaps[sl].reshape(shape), config,
+                                                    vel[r0:a, None])
+                j = np.argmin(c, axis=0)
+                v = c[j, np.arange(b - a)]
+                better = v < cost
+                cost[better], prev[better] = v[better], r0 + j[better]
+                if better.any():
+                    on = np.flatnonzero(better)
+                    vel[a + on] = (h.uv[a + on, 1] - h.uv[prev[on], 1]) / (frames[t] - frame_of[prev[on]])[:, None]
+            best[a:b] = h.cost[a:b] - _GAIN + cost
+            back[a:b] = prev
+            start_ptr[t] = f_ptr
+            k_best = a + int(np.argmin(best[a:b]))
+            if best[k_best] < f_val:
+                f_val, f_ptr = float(best[k_best]), k_best
     tracks, node, cur = [], f_ptr, []
     while node >= 0:
         cur.append(node)
