@@ -438,7 +438,7 @@ class _Identification:
     """The wand identified camera by camera, in this process, as soon as a camera's frames are
     all in (:meth:`add`), while the workers go on with the other cameras' frames: its chunks
     merged (:func:`_merge`) and, when the wand is given, the wand identified
-    (:func:`pipeline.blobs_csv.identify_camera`, about 0.1 ms a frame; the camera's own
+    (:func:`pipeline.blobs_csv.identify_camera`, about 0.07 ms a frame; the camera's own
     ``|AB| / |AC|`` estimate, which checks ``--wand``, comes with it). Without a wand the cameras
     are estimated as they come and identified once every camera's estimate is in (:meth:`finish`).
     ``write_blobs(name, merged)`` gets each usable camera's blobs in the session's order as soon as
@@ -468,10 +468,11 @@ class _Identification:
         if d["problem"]:
             self.problems[cam.name] = d["problem"]
             log.warning("%s", d["problem"])
-            self._write_ready()
-            return
-        self.per_cam[cam.name] = d
+        else:
+            self.per_cam[cam.name] = d
         self._write_ready()
+        if d["problem"]:
+            return
         bf = self.blob_frames[cam.name] = BlobFrames(cam.name, d["frames"], d["time_s"], tuple(d["blobs"]))
         if self.b_fraction is not None:
             self.found[cam.name] = identify_camera(bf, self.b_fraction, self.config.wand)
