@@ -59,6 +59,9 @@ def _cmd_calibrate(args) -> int:
     from calib.bundle import BundleConfig
 
     diameter = 0.0 if args.marker_diameter is None else _positive(args.marker_diameter, "--marker-diameter")
+    if diameter and args.method == "paper":
+        logging.getLogger(__name__).warning("--marker-diameter is for the bundle adjustment: --method paper treats "
+                                            "the markers as points")
     report = run_calibrate(args.input, args.out, wand, method=args.method, reference=args.reference,
                            config=config,
                            bundle_config=BundleConfig(intrinsics=args.intrinsics, marker_diameter_mm=diameter),

@@ -312,6 +312,14 @@ def test_calibrate_round_trip_bundle(tmp_path, scene_factory, session_writer, ca
     assert report["bundle"]["config"]["marker_diameter_mm"] == 0.0
 
 
+def test_marker_diameter_with_the_paper_method_is_said_to_be_unused(session, caplog):
+    work, _ = session
+    with caplog.at_level("WARNING"):
+        rc = main(["calibrate", str(work), "-o", str(work.parent / "out"), "--wand", "70,140", "--method", "paper",
+                   "--marker-diameter", "14"])
+    assert rc == 0 and any("--method paper treats the markers as points" in r.getMessage() for r in caplog.records)
+
+
 def test_marker_diameter_reaches_the_bundle_adjustment(tmp_path, scene_factory, session_writer):
     """``--marker-diameter 14`` is the bundle adjustment's sphere model (report.json says so), and
     on observations of the markers' centres it moves the rig by the model's tiny amount only:
