@@ -64,6 +64,7 @@ _LOGIT_DRIFT_PER_FRAME = 0.03  # change of logit(r) per frame besides noise (the
 _MAX_HYPOTHESES = 64  # candidate triples kept per frame (lowest shape cost first)
 _ORDER_MEMORY_FRAMES = 10  # the ends' depth ratio persists about this long: so many frames' ratios are one vote
 _BLOCK_ROWS = 65536  # rows per block of the batched array operations (bounds their memory)
+_T_INSIDE = 1e-9  # a middle blob lies this far (a fraction of the segment) inside it at least
 MIN_ESTIMATE_FRAMES = 10
 """Frames showing a single collinear triple that :func:`estimate_b_fraction` needs by default."""
 
@@ -308,30 +309,46 @@ def _check_inputs(frames, blobs) -> tuple[np.ndarray, list]:
     return fr, out
 
 
+def _repeats(blobs: list, sizes: list) -> np.ndarray:
+    """(sum of sizes,) bool over every frame's blobs, one after another: True for a blob at exactly
+    the (u, v) of an earlier blob of its frame (a duplicated row; two triples that differ only by
+    it would make every frame ambiguous)."""
+    if not sum(sizes):
+        return np.zeros(0, dtype=bool)
+    uv = np.concatenate([b[:, :2] for b in blobs])
+    frame = np.repeat(np.arange(len(blobs)), sizes)
+    order = np.lexsort((np.arange(uv.shape[0]), uv[:, 1], uv[:, 0], frame))
+    u, v, f = uv[order, 0], uv[order, 1], frame[order]
+    repeat = np.zeros(uv.shape[0], dtype=bool)
+    repeat[order[1:]] = (u[1:] == u[:-1]) & (v[1:] == v[:-1]) & (f[1:] == f[:-1])
+    return repeat
+
+
 def _static_masks(blobs: list, config: WandConfig) -> tuple[list, np.ndarray]:
     """Per frame, (n_i,) bool True for blobs that cannot be wand markers, and the learned static
     blobs ``(m, 3)``; nothing is static in fewer than ``static_min_frames`` frames.
 
-    A blob is excluded when it is static (:func:`detectors.distractors.is_static`) or when it
-    covers a static position without being it: a marker merged with a distractor, whose centroid
-    is pulled towards the distractor by pixels. "Covers" means the static position lies within
-    the blob's radius ``sqrt(area / pi)`` (third column, when given; else 3 ``static_radius_px``)
-    plus the static blob's match radius plus 1 px. All frames are tested at once.
+    A blob is excluded when it repeats an earlier blob of its frame exactly (:func:`_repeats`),
+    when it is static (:func:`detectors.distractors.is_static`) or when it covers a static
+    position without being it: a marker merged with a distractor, whose centroid is pulled
+    towards the distractor by pixels. "Covers" means the static position lies within the blob's
+    radius ``sqrt(area / pi)`` (third column, when given; else 3 ``static_radius_px``) plus the
+    static blob's match radius plus 1 px. All frames are tested at once.
     """
     sizes = [b.shape[0] for b in blobs]
-    if len(blobs) < config.static_min_frames or sum(sizes) == 0:
-        return [np.zeros(s, dtype=bool) for s in sizes], np.zeros((0, 3))
-    static = learn_static_blobs(blobs, radius_px=config.static_radius_px, min_fraction=config.static_min_fraction)
-    if static.shape[0] == 0:
-        return [np.zeros(s, dtype=bool) for s in sizes], static
-    uv = np.concatenate([b[:, :2] for b in blobs])
-    area = np.concatenate([b[:, 2] if b.shape[1] > 2 else np.full(b.shape[0], np.nan) for b in blobs])
-    r_blob = np.where(np.isnan(area), 3.0 * config.static_radius_px, np.sqrt(np.maximum(area, 0.0) / np.pi))
-    excluded = is_static(uv, static)
-    for s in range(0, uv.shape[0], _BLOCK_ROWS):  # blocks bound the (blobs, static) distance matrix
-        d = uv[s:s + _BLOCK_ROWS, None, :] - static[None, :, :2]
-        near = np.sqrt(np.sum(d * d, axis=2)) < r_blob[s:s + _BLOCK_ROWS, None] + static[None, :, 2] + 1.0
-        excluded[s:s + _BLOCK_ROWS] |= near.any(axis=1)
+    excluded = _repeats(blobs, sizes)
+    static = np.zeros((0, 3))
+    if len(blobs) >= config.static_min_frames and sum(sizes):
+        static = learn_static_blobs(blobs, radius_px=config.static_radius_px, min_fraction=config.static_min_fraction)
+    if static.shape[0]:
+        uv = np.concatenate([b[:, :2] for b in blobs])
+        area = np.concatenate([b[:, 2] if b.shape[1] > 2 else np.full(b.shape[0], np.nan) for b in blobs])
+        r_blob = np.where(np.isnan(area), 3.0 * config.static_radius_px, np.sqrt(np.maximum(area, 0.0) / np.pi))
+        excluded |= is_static(uv, static)
+        for s in range(0, uv.shape[0], _BLOCK_ROWS):  # blocks bound the (blobs, static) distance matrix
+            d = uv[s:s + _BLOCK_ROWS, None, :] - static[None, :, :2]
+            near = np.sqrt(np.sum(d * d, axis=2)) < r_blob[s:s + _BLOCK_ROWS, None] + static[None, :, 2] + 1.0
+            excluded[s:s + _BLOCK_ROWS] |= near.any(axis=1)
     return np.split(excluded, np.cumsum(sizes)[:-1]), static
 
 
@@ -368,9 +385,10 @@ def _collinear_triples(uv: np.ndarray, config: WandConfig):
     t = (w[..., 0] * e[..., None, 0] + w[..., 1] * e[..., None, 1]) / safe ** 2
     perp = np.abs(w[..., 0] * e[..., None, 1] - w[..., 1] * e[..., None, 0]) / safe
     tol = config.collinearity_px + config.collinearity_rel * length
-    ok = (perp <= tol[..., None]) & (t > 0.0) & (t < 1.0) & long_enough[..., None]
+    # strictly inside, by more than rounding: a blob at an end (the end itself, or a duplicate of it) is no middle
+    ok = (perp <= tol[..., None]) & (t > _T_INSIDE) & (t < 1.0 - _T_INSIDE) & long_enough[..., None]
     pairs = np.arange(i.size)
-    ok[:, pairs, i] = ok[:, pairs, j] = False  # t rounds to 0 or 1 for the ends themselves
+    ok[:, pairs, i] = ok[:, pairs, j] = False
     f, p, k = np.nonzero(ok)
     t, z_col = t[f, p, k], perp[f, p, k] / tol[f, p]
     first_near = t <= 0.5

@@ -178,6 +178,23 @@ def test_b_fraction_seen_comes_with_a_given_b_fraction():
     assert np.isnan(few.b_fraction_seen)
 
 
+def test_a_duplicated_blob_is_never_the_middle_marker():
+    """Every frame's blobs listed with one blob twice (a duplicated row, as a blobs.csv may have):
+    the repeat is set aside, so neither a triple through it (A', B, C: every frame ambiguous) nor
+    one with it as the middle of its own copy's segment competes. Measured: recall 1.000 and no
+    wrong wand, as without the duplicates (before: recall 0.33, 405 of 600 frames "ambiguous")."""
+    frames, blobs, truth_uv, visible = _session(4, n=600, spurious=3)
+    rng = np.random.default_rng(5)
+    doubled = [np.vstack([b, b[rng.integers(0, len(b))]]) if len(b) else b for b in blobs]
+    track = identify_wands(frames, doubled, F)
+    recall, wrong, _ = _score(track, truth_uv, visible)
+    assert recall >= 0.99 and wrong == 0.0, f"recall {recall:.4f}, wrong {wrong:.4%} ({track.skipped_counts()})"
+    rows = track.indices[track.found]
+    uv = np.stack([doubled[t][r, :2] for t, r in zip(np.flatnonzero(track.found), rows)])
+    assert np.all(np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1) > 1.0)  # B is never on A
+    assert np.all(np.linalg.norm(uv[:, 1] - uv[:, 2], axis=1) > 1.0)  # ... nor on C
+
+
 def test_b_fraction_not_estimable_skips_every_frame():
     frames = np.arange(4)
     blobs = [np.array([[0.0, 0.0], [10.0, 0.0]])] * 4
