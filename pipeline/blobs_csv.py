@@ -173,6 +173,41 @@ def identify_camera(bf: BlobFrames, b_fraction: float, config=None) -> tuple:
     return (bf.frames[t.found], bf.time_s[t.found], t.uv[t.found]), stats, t
 
 
+class WandOrdering:
+    """The wand identified camera by camera (:meth:`add`, as each camera's blobs become known),
+    the wand ratio chosen and checked once all are in (:meth:`finish`).
+
+    With ``b_fraction`` given each camera is identified as it comes, its own estimate coming with
+    it (:attr:`detectors.wand.WandTrack.b_fraction_seen`) for the check of ``--wand``; without,
+    each camera is estimated as it comes (:func:`estimate_camera`) and all are identified with the
+    median once every estimate is in.
+    """
+
+    def __init__(self, b_fraction: float | None, config=None):
+        self.b_fraction, self.config = b_fraction, config
+        self.blob_frames, self.estimates, self.found = {}, {}, {}
+
+    def add(self, bf: BlobFrames) -> None:
+        self.blob_frames[bf.camera] = bf
+        if self.b_fraction is not None:
+            self.found[bf.camera] = identify_camera(bf, self.b_fraction, self.config)
+        else:
+            self.estimates.update(estimate_cameras({bf.camera: bf}, self.config))
+
+    def finish(self) -> tuple:
+        """``(tracks, stats, b_fraction, wand_tracks)`` in the order the cameras were added (as
+        :func:`order_blob_frames`); ValueError as :func:`choose_b_fraction`."""
+        names = list(self.blob_frames)
+        if self.b_fraction is None:
+            b_fraction = choose_b_fraction(None, self.estimates)
+            self.found = {n: identify_camera(self.blob_frames[n], b_fraction, self.config) for n in names}
+        else:
+            b_fraction = choose_b_fraction(self.b_fraction, seen_b_fractions({n: self.found[n][2] for n in names}))
+        found = [self.found[n] for n in names]
+        return ({n: f[0] for n, f in zip(names, found)}, {n: f[1] for n, f in zip(names, found)}, b_fraction,
+                {n: f[2] for n, f in zip(names, found)})
+
+
 def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, return_tracks: bool = False) -> tuple:
     """Per camera: identify and order the wand in every frame (static distractors set aside).
 
@@ -203,16 +238,11 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, 
     ValueError
         As :func:`choose_b_fraction` (no estimate, or a wrong ``--wand``).
     """
-    if b_fraction is None:
-        b_fraction = choose_b_fraction(None, estimate_cameras(blob_frames, config))
-        found = {n: identify_camera(bf, b_fraction, config) for n, bf in blob_frames.items()}
-    else:  # each camera's own estimate comes with its identification
-        found = {n: identify_camera(bf, b_fraction, config) for n, bf in blob_frames.items()}
-        b_fraction = choose_b_fraction(b_fraction, seen_b_fractions({n: f[2] for n, f in found.items()}))
-    tracks, stats = {n: f[0] for n, f in found.items()}, {n: f[1] for n, f in found.items()}
-    if return_tracks:
-        return tracks, stats, b_fraction, {n: f[2] for n, f in found.items()}
-    return tracks, stats, b_fraction
+    ordering = WandOrdering(b_fraction, config)
+    for bf in blob_frames.values():
+        ordering.add(bf)
+    tracks, stats, b_fraction, wand_tracks = ordering.finish()
+    return (tracks, stats, b_fraction, wand_tracks) if return_tracks else (tracks, stats, b_fraction)
 
 
 def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float = 0.25, config=None,

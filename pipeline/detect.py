@@ -39,7 +39,7 @@ from calib.observations import WandObservations
 from detectors.blobs import BlobConfig, detect_blobs
 from detectors.wand import WandConfig
 from pipeline.atomic import atomic_open, write_bytes_atomic, write_json_atomic
-from pipeline.blobs_csv import BlobFrames, choose_b_fraction, estimate_cameras, identify_camera, seen_b_fractions
+from pipeline.blobs_csv import BlobFrames, WandOrdering
 from pipeline.executors import detection_executor, import_in_background
 from pipeline.ingest import CameraSource, discover_session, iter_video_frames, read_frame
 from pipeline.io import write_observations_csv
@@ -435,25 +435,22 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
 
 
 class _Identification:
-    """The wand identified camera by camera, in this process, as soon as a camera's frames are
-    all in (:meth:`add`), while the workers go on with the other cameras' frames: its chunks
-    merged (:func:`_merge`) and, when the wand is given, the wand identified
-    (:func:`pipeline.blobs_csv.identify_camera`, about 0.07 ms a frame; the camera's own
-    ``|AB| / |AC|`` estimate, which checks ``--wand``, comes with it). Without a wand the cameras
-    are estimated as they come and identified once every camera's estimate is in (:meth:`finish`).
-    ``write_blobs(name, merged)`` gets each usable camera's blobs in the session's order as soon as
-    it and the cameras before it are in (so ``blobs.csv`` is written while the workers go on);
-    :attr:`n_blobs` counts them."""
+    """The detection's results camera by camera, in this process, as soon as a camera's frames
+    are all in (:meth:`add`), while the workers go on with the other cameras' frames: its chunks
+    merged (:func:`_merge`), then handed to :class:`pipeline.blobs_csv.WandOrdering` (with a
+    given wand, identified there and then, about 0.07 ms a frame). ``write_blobs(name, merged)``
+    gets each usable camera's blobs in the session's order as soon as it and the cameras before
+    it are in (so ``blobs.csv`` is written while the workers go on); :attr:`n_blobs` counts them."""
 
     def __init__(self, session, tasks: list, wand: Wand | None, config: DetectConfig, write_blobs=None):
-        self.session, self.config, self.write_blobs = session, config, write_blobs
+        self.session, self.write_blobs = session, write_blobs
+        self.ordering = WandOrdering(None if wand is None else wand.b_fraction, config.wand)
         self.n_written, self.n_blobs = 0, 0
-        self.b_fraction = None if wand is None else wand.b_fraction
         self.left = {c.name: 0 for c in session.cameras}
         for _, args, _ in tasks:
             self.left[args[0]] += 1  # every task's first argument is its camera's name
         self.chunks = {c.name: [] for c in session.cameras}
-        self.per_cam, self.problems, self.blob_frames, self.estimates, self.found = {}, dict(session.problems), {}, {}, {}
+        self.per_cam, self.problems = {}, dict(session.problems)
 
     def add(self, r: _ChunkResult) -> None:
         self.chunks[r.camera].append(r)
@@ -471,13 +468,8 @@ class _Identification:
         else:
             self.per_cam[cam.name] = d
         self._write_ready()
-        if d["problem"]:
-            return
-        bf = self.blob_frames[cam.name] = BlobFrames(cam.name, d["frames"], d["time_s"], tuple(d["blobs"]))
-        if self.b_fraction is not None:
-            self.found[cam.name] = identify_camera(bf, self.b_fraction, self.config.wand)
-        else:
-            self.estimates.update(estimate_cameras({cam.name: bf}, self.config.wand))
+        if not d["problem"]:
+            self.ordering.add(BlobFrames(cam.name, d["frames"], d["time_s"], tuple(d["blobs"])))
 
     def _write_ready(self) -> None:
         """Hand the cameras that are in, from the first not yet written, to ``write_blobs``."""
@@ -498,15 +490,9 @@ class _Identification:
         names = [c.name for c in self.session.cameras if c.name in self.per_cam]
         if not names:
             raise ValueError(f"{self.session.folder}: no usable camera: " + "; ".join(self.problems.values()))
-        if self.b_fraction is None:
-            b_fraction = choose_b_fraction(None, {n: self.estimates[n] for n in names if n in self.estimates})
-            for n in names:
-                self.found[n] = identify_camera(self.blob_frames[n], b_fraction, self.config.wand)
-        else:
-            b_fraction = choose_b_fraction(self.b_fraction, seen_b_fractions({n: self.found[n][2] for n in names}))
-        found = [self.found[n] for n in names]
-        return ({n: f[0] for n, f in zip(names, found)}, {n: f[1] for n, f in zip(names, found)}, b_fraction,
-                {n: self.per_cam[n] for n in names}, self.problems, {n: f[2] for n, f in zip(names, found)})
+        tracks, stats, b_fraction, wand_tracks = self.ordering.finish()  # in the order the cameras came in
+        return ({n: tracks[n] for n in names}, {n: stats[n] for n in names}, b_fraction,
+                {n: self.per_cam[n] for n in names}, self.problems, {n: wand_tracks[n] for n in names})
 
 
 def _finish(work: Path, session, fingerprint: str, jobs: int, scheduler, wand, config: DetectConfig, per_cam: dict,
