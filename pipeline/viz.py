@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.camera import Rig, Wand
-from calib.observations import MARKERS, WandObservations
+from calib.observations import WandObservations
 from pipeline.atomic import atomic_path
 from pipeline.viz_coverage import camera_sizes, coverage_counts, coverage_png, write_coverage_images
 
@@ -88,38 +88,21 @@ def _ramp(values, vmax: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------- what the recording shows
 
-def _rejections(obs: WandObservations, rejected) -> tuple[np.ndarray, np.ndarray]:
-    """What the bundle adjustment's ``rejected`` records (dicts with ``camera``, ``frame``,
-    ``reason`` and, for ``"marker"``, ``marker``; :mod:`calib.bundle_rounds`) left out of ``obs``:
-    ``(n_cams, n_samples, 3)`` bool, the markers that did not count (a ``"marker"`` record: that
-    marker; a view left with fewer than two markers, or any other reason: the whole view; a
-    ``"swapped"`` view was repaired and kept: none), and ``(n_cams, n_samples)`` bool, the
-    swapped views (solved with A and C exchanged)."""
-    out = np.zeros((obs.n_cams, obs.n_samples, 3), dtype=bool)
-    swapped = np.zeros((obs.n_cams, obs.n_samples), dtype=bool)
-    index = {int(f): i for i, f in enumerate(obs.frames)}
-    for r in rejected:
-        if r.get("camera") not in obs.camera_names or int(r["frame"]) not in index:
-            continue
-        k, s = obs.index(r["camera"]), index[int(r["frame"])]
-        if r.get("reason") == "swapped":
-            swapped[k, s] = not swapped[k, s]
-        elif r.get("reason") == "marker" and r.get("marker") in MARKERS:
-            out[k, s, MARKERS.index(r["marker"])] = True
-        else:
-            out[k, s] = True
-    seen = np.isfinite(obs.uv[..., 0])
+def _as_solved(obs: WandObservations, rejected) -> tuple[WandObservations, np.ndarray]:
+    """``obs`` as the bundle adjustment solved it, from its ``rejected`` records
+    (:func:`pipeline.calibrate.without_rejected`): the swapped views with A and C exchanged, and
+    ``(n_cams, n_samples, 3)`` bool, the markers that did not count (the whole view once fewer
+    than two of its markers count, as the bundle adjustment keeps it no longer). Records of
+    cameras or frames not in ``obs`` are passed over."""
+    from pipeline.calibrate import without_rejected
+
+    frames = {int(f) for f in obs.frames}
+    rejected = [r for r in rejected if r.get("camera") in obs.camera_names and int(r["frame"]) in frames]
+    repaired = without_rejected(obs, [r for r in rejected if r.get("reason") == "swapped"])
+    seen = np.isfinite(repaired.uv[..., 0])
+    out = seen & ~np.isfinite(without_rejected(obs, rejected).uv[..., 0])
     out |= (np.sum(seen & ~out, axis=2) < 2)[..., None] & out.any(axis=2, keepdims=True)
-    return out, swapped
-
-
-def _as_solved(obs: WandObservations, swapped: np.ndarray) -> WandObservations:
-    """``obs`` with the swapped views' A and C exchanged, as the bundle adjustment solved them."""
-    if not swapped.any():
-        return obs
-    uv = obs.uv.copy()
-    uv[swapped] = uv[swapped][:, ::-1]
-    return WandObservations(obs.camera_names, obs.frames, uv)
+    return repaired, out
 
 
 def _geometry(obs: WandObservations, rig: Rig, result, rejected: np.ndarray) -> dict:
@@ -573,8 +556,7 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
     if missing:
         raise ValueError(f"rig cameras {', '.join(missing)} are not in the observations")
 
-    rejected, swapped = _rejections(obs, report.get("rejected", []))
-    obs = _as_solved(obs, swapped)
+    obs, rejected = _as_solved(obs, report.get("rejected", []))
     geo = _geometry(obs, rig, result, rejected)
     scale = _scene_scale_mm(rig, geo["points"])
     frustum_mm = 0.15 * scale if frustum_mm is None else float(frustum_mm)

@@ -201,25 +201,29 @@ def test_direct_recording_subsample_rejected_and_left_out(tmp_path, scene):
 def test_rejections_by_reason(scene):
     """A "marker" record leaves out that marker only (the whole view once fewer than two are
     left); "observation" the whole view; a "swapped" view is kept, with A and C exchanged as the
-    bundle adjustment solved it."""
+    bundle adjustment solved it, and a later "marker" record on it names the marker in that
+    repaired order; records of unknown cameras are passed over."""
     obs = scene.obs
     whole = np.argwhere(np.all(np.isfinite(obs.uv[..., 0]), axis=2))  # (camera, sample) of views with A, B, C
-    (k0, s0), (k1, s1), (k2, s2), (k3, s3) = [tuple(v) for v in whole[:4]]
+    (k0, s0), (k1, s1), (k2, s2), (k3, s3), (k4, s4) = [tuple(v) for v in whole[:5]]
     name, frame = obs.camera_names, obs.frames
     records = [{"camera": name[k0], "frame": int(frame[s0]), "reason": "marker", "marker": "B"},
                {"camera": name[k1], "frame": int(frame[s1]), "reason": "observation"},
                {"camera": name[k2], "frame": int(frame[s2]), "reason": "swapped"},
                {"camera": name[k3], "frame": int(frame[s3]), "reason": "marker", "marker": "A"},
                {"camera": name[k3], "frame": int(frame[s3]), "reason": "marker", "marker": "C"},
+               {"camera": name[k4], "frame": int(frame[s4]), "reason": "swapped"},
+               {"camera": name[k4], "frame": int(frame[s4]), "reason": "marker", "marker": "A"},
                {"camera": "nobody", "frame": 0, "reason": "observation"}]
-    out, swapped = viz._rejections(obs, records)
+    solved, out = viz._as_solved(obs, records)
     assert out[k0, s0].tolist() == [False, True, False]
     assert out[k1, s1].all() and out[k3, s3].all()  # one marker left is no view
-    assert not out[k2, s2].any() and swapped[k2, s2] and swapped.sum() == 1
-    assert out.any(axis=2).sum() == 3
-    solved = viz._as_solved(obs, swapped)
-    np.testing.assert_array_equal(solved.uv[k2, s2], obs.uv[k2, s2, ::-1])
-    others = ~swapped
+    assert not out[k2, s2].any() and out[k4, s4].tolist() == [True, False, False]
+    assert out.any(axis=2).sum() == 4
+    for k, s in ((k2, s2), (k4, s4)):
+        np.testing.assert_array_equal(solved.uv[k, s], obs.uv[k, s, ::-1])
+    others = np.ones(obs.uv.shape[:2], dtype=bool)
+    others[k2, s2] = others[k4, s4] = False
     np.testing.assert_array_equal(solved.uv[others], obs.uv[others])
 
 
