@@ -323,7 +323,8 @@ def test_marker_diameter_with_the_paper_method_is_said_to_be_unused(session, cap
 def test_marker_diameter_reaches_the_bundle_adjustment(tmp_path, scene_factory, session_writer):
     """``--marker-diameter 14`` is the bundle adjustment's sphere model (report.json says so), and
     on observations of the markers' centres it moves the rig by the model's tiny amount only:
-    the centres' images stand (7 / 3000)^2 = 5 ppm inside the spheres' images here."""
+    the centres' images stand (7 / 3000)^2 = 5 ppm inside the spheres' images here, so the focal
+    lengths come out that much longer (measured 4.7-5.6 ppm; band 2-12 ppm)."""
     scene = scene_factory(seed=7, n_cams=3, n_samples=150, noise_px=0.0, paper_model=True)
     session_writer(tmp_path / "work", scene)
     rigs = {}
@@ -337,4 +338,4 @@ def test_marker_diameter_reaches_the_bundle_adjustment(tmp_path, scene_factory, 
     for name in rigs["0"].names:
         a, b = rigs["0"][name], rigs["14"][name]
         ratio = b.intrinsics.f_px / a.intrinsics.f_px - 1.0
-        assert 0.0 < ratio < 3e-5, f"{name}: the sphere model changed the focal length by {ratio:.1e}"
+        assert 2e-6 < ratio < 1.2e-5, f"{name}: the sphere model changed the focal length by {ratio:.1e}"
