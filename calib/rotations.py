@@ -6,6 +6,8 @@ psi about x, theta about y, phi about z, applied to column vectors.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from calib.checks import check_array
@@ -89,6 +91,13 @@ def euler_paper_from_matrix(R) -> np.ndarray:
 
 
 def rotation_angle_deg(R_a, R_b) -> float:
-    """Angle in degrees of the rotation ``R_a^T R_b`` (0 when equal)."""
-    D = np.asarray(R_a).T @ np.asarray(R_b)
-    return float(np.degrees(np.arccos(np.clip((np.trace(D) - 1.0) / 2.0, -1.0, 1.0))))
+    """Angle in degrees of the rotation ``R_a^T R_b`` (0 when equal).
+
+    ``atan2(sin, cos)`` with the sine from the antisymmetric part of ``D = R_a^T R_b`` and the
+    cosine from its trace: accurate to rounding at every angle, where ``arccos`` of the trace
+    alone resolves nothing below about 1e-6 degrees (1.2e-6 deg measured for rotations equal to
+    1e-15).
+    """
+    D = np.asarray(R_a, dtype=np.float64).T @ np.asarray(R_b, dtype=np.float64)
+    sine = 0.5 * math.hypot(D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1])
+    return math.degrees(math.atan2(sine, 0.5 * (np.trace(D) - 1.0)))

@@ -198,20 +198,18 @@ def test_rotation_angle_deg_of_known_rotations():
         assert abs(rotation_angle_deg(R_b, R_a) - got) < 1e-9, "rotation_angle_deg is not symmetric"
 
 
-def test_rotation_angle_deg_small_angles_floor():
-    """Equal rotations give 0; small angles are resolved to 1e-6 deg absolute.
-
-    ``arccos`` near 1 has a sqrt(eps) floor (~1.5e-8 rad = 8.5e-7 deg): measured error 4.3e-8 deg
-    at 1e-5 deg, 3.3e-10 deg at 1e-3 deg. Below the floor the function cannot resolve an angle,
-    which is why the noise-free tests compare matrices instead.
-    """
+def test_rotation_angle_deg_small_angles():
+    """Equal rotations give 0 (to 1e-12 deg); small angles are resolved to rounding, 1e-14 deg
+    absolute: measured 1.2e-15 deg at 1e-10 deg, 2.3e-15 at 1e-8 deg, 1.0e-15 at 1e-5 deg (the
+    matrices' own rounding, ~1e-16 rad). ``arccos`` of the trace, used before, had a sqrt(eps)
+    floor near 1 (~1.5e-8 rad = 8.5e-7 deg: 1.2e-6 deg for two equal rotations)."""
     rng = np.random.default_rng(9)
     R = matrix_from_rotvec(rng.normal(size=3))
-    assert rotation_angle_deg(R, R) < 1e-6
-    for angle_deg in (1e-5, 1e-3, 1e-1):
+    assert rotation_angle_deg(R, R) < 1e-12
+    for angle_deg in (1e-10, 1e-8, 1e-5, 1e-3, 1e-1):
         R_b = R @ matrix_from_rotvec(_random_axis(rng) * np.radians(angle_deg))
         got = rotation_angle_deg(R, R_b)
-        assert abs(got - angle_deg) < 1e-6, f"expected {angle_deg} deg, got {got} deg"
+        assert abs(got - angle_deg) < 1e-14, f"expected {angle_deg} deg, got {got} deg"
 
 
 def test_cross_matrix_batched_equals_one_at_a_time():
