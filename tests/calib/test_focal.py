@@ -134,18 +134,24 @@ def _translated_pair(seed):
                                         (_translated_pair, 0)])
 def test_exactly_degenerate_pair_is_detected_and_unusable(make, seed):
     """Coplanar optical axes: axis_gap_px ~ 0 (< 1e-9 px; measured <= 3e-14 px) and the
-    formula is 0/0, so each f^2 is rounding noise: non-finite, <= 0, or more than 10 % from the
-    truth. Measured: 7 of the 10 values negative (down to -3.5e33 px^2 for parallel axes), the
-    other three f off by 13 %, 55 % and 55 %."""
+    formula is 0/0, so each f^2 is rounding noise: under relative changes of F's entries of
+    1e-12, the values are non-finite, <= 0, or scatter by more than 10 %. Measured on 8 such
+    changes: f^2 between -1954 and 1552 px^2 for the aimed pairs (true 6.4e5 and 8.1e5), NaN
+    or -1e32 for parallel axes. (The exact F's own values once happened to land 2 % from the
+    truth with another numpy build, which is why this test no longer looks at them alone; the
+    calibration rejects such pairs by their axis gap, calib.pairwise.)"""
     R, t = make(seed)
     f_i, f_j = 800.0, 900.0
     F = _F(f_i, f_j, R, t)
     est = focal_hartley(F)
     assert est.axis_gap_px < 1e-9, f"axis gap {est.axis_gap_px:.2e} px for meeting axes"
     assert axis_gap_px(F) == est.axis_gap_px
-    for f2, f_true, name in ((est.f2_i, f_i, "f_i"), (est.f2_j, f_j, "f_j")):
-        usable = np.isfinite(f2) and f2 > 0 and abs(np.sqrt(f2) / f_true - 1) < 0.1
-        assert not usable, f"{name}^2 = {f2:.6e} px^2 looks usable (true {f_true} px) on a degenerate pair"
+    rng = np.random.default_rng(seed)
+    changed = [focal_hartley(F * (1.0 + 1e-12 * rng.standard_normal((3, 3)))) for _ in range(8)]
+    for name, values in (("f_i", [e.f2_i for e in changed]), ("f_j", [e.f2_j for e in changed])):
+        v = np.array(values)
+        stable = np.isfinite(v).all() and (v > 0).all() and v.max() < 1.1 * v.min()
+        assert not stable, f"{name}^2 = {v} px^2: stable on a degenerate pair"
 
 
 def test_focal_estimate_properties():
