@@ -15,27 +15,31 @@ columns :data:`BLOB_COLUMNS` = ``u, v, area, peak``:
    rounding of its background) and ``f`` = :attr:`BlobConfig.min_contrast_fraction` (a
    noise-free float image gets a margin too). A pixel belongs to a blob when it is strictly
    above the threshold, so a constant image (all black, all saturated) has no blobs.
-3. **Candidates.** One pass over the frame takes the maximum of every 8 rows (one reduction of
-   the frame viewed as ``(h / 8, 8, w)``); thresholding that and reading each 8 bytes as one
-   word gives a map of the 8 x 8 pixel blocks holding a pixel above the threshold (1/64 of the
-   pixels). Its connected components group the blocks, and only a small region of interest
-   around each group is looked at again (a large one holding a blob certainly over
-   ``max_area_px``, a lamp, is cut down to the regions around its other blobs by outer
-   contours first).
-4. **Blobs.** The regions of interest are copied side by side into a mosaic, which is
-   thresholded and labelled at once: the 8-connected components of the threshold mask are the
-   blobs. ``area`` is the number of their pixels above the threshold, ``peak`` the largest grey
-   value among them. Filters: area, peak, blobs touching the image border, and circularity
-   (:attr:`BlobConfig.min_circularity`, from the moments of step 5).
+3. **Candidates.** One pass over the frame takes the maximum of every 8 rows and compares it
+   with the threshold: the 8 x 8 pixel blocks holding a pixel above it (a few dozen in an IR
+   frame). Only those blocks are looked at again.
+4. **Blobs.** The 8-connected components of the pixels above the threshold, labelled inside
+   those blocks (union-find in raster order, neighbours looked up across block edges; no pixel
+   outside them is above the threshold), are the blobs: ``area`` is the number of their
+   pixels, ``peak`` the largest grey value among them. Filters: area, peak, blobs touching the
+   image border, and circularity (:attr:`BlobConfig.min_circularity`, from the moments of
+   step 5).
 5. **Centre.** The blob's mask is grown by :attr:`BlobConfig.grow_px` pixels (a disk), less the
    pixels of other components, so that the faint skirt of the point-spread function below the
    threshold counts; the centre is the centroid of ``grey - local background`` over that grown
-   region. The local background is the mean of the pixels within ``grow_px + 2`` px of the
-   blob's bounding box (its box) that are farther than ``grow_px`` from it and farther than
-   ``grow_px + 1`` from any other thresholded pixel in the box's rows (the frame's background
-   if none is left). A handful of whole-mosaic operations and two matrix products give every
-   blob's sums at once (:func:`_measure_blobs`). Integer (u, v) are pixel centres (OpenCV
+   region. The local background is the mean of the pixels of the blob's box (its bounding box
+   grown by ``grow_px + 2``, clipped to the image) that are farther than ``grow_px`` from it
+   and farther than ``grow_px + 1`` from every other component (the frame's background if none
+   is left). For integer images every sum is exact. Integer (u, v) are pixel centres (OpenCV
    convention), u = column, v = row.
+
+Steps 3 to 5 run in a compiled kernel, ``detectors/_blobs_native.c`` (one call per frame, the
+GIL released; built by ``setup.py`` when the package is installed): 0.05-0.09 ms a frame at
+640 x 480 with 9 blobs, a few per cent of decoding the PNG (``wandcal bench detect``).
+:func:`_detect_reference` is the same method in numpy and OpenCV (the whole frame labelled by
+``cv2.connectedComponentsWithStats``, each blob measured on its box): the kernel's test oracle
+(``tests/detectors/test_blobs_native.py``: the same blobs to the last bit for integer images)
+and the fallback where no C compiler was at hand at install time, 20-40 times slower.
 
 The intensity-weighted centroid of a blob that is symmetric about its centre is unbiased as long
 as the region it is taken over is symmetric too; growing the thresholded mask makes the region's
@@ -59,15 +63,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["BLOB_COLUMNS", "BlobConfig", "auto_threshold", "detect_blobs", "to_grey"]
+try:  # the compiled kernel (setup.py); without it, the numpy implementation of the same method
+    from detectors import _blobs_native as _native
+except ImportError:  # pragma: no cover - depends on the build
+    _native = None
+
+__all__ = ["BLOB_COLUMNS", "NATIVE", "BlobConfig", "auto_threshold", "detect_blobs", "to_grey"]
 
 BLOB_COLUMNS = ("u", "v", "area", "peak")
 """Columns of :func:`detect_blobs`'s array: centre (px), thresholded area (px), peak (grey DN)."""
 
-_BLOCK_SHIFT = 3
-"""Candidate pixels are grouped in blocks of ``2 ** _BLOCK_SHIFT`` = 8 pixels a side."""
-_BIG_ROI_PX = 4096
-"""Regions of interest larger than this (px) are first checked for an over-sized blob (:func:`_split_oversized`)."""
+NATIVE = _native is not None
+"""Whether :func:`detect_blobs` runs the compiled kernel (else its numpy reference, 20-40 times slower)."""
+
 _SAMPLE_STEP = 8
 """The automatic threshold samples every 8th pixel of every 8th row."""
 
@@ -214,9 +222,17 @@ def to_grey(image) -> np.ndarray:
     return a
 
 
+def _threshold_sample(grey: np.ndarray) -> np.ndarray:
+    """The pixels the automatic threshold looks at: every 8th of every 8th row, or all of a frame
+    too small for 16 of them."""
+    sample = grey[::_SAMPLE_STEP, ::_SAMPLE_STEP]
+    return grey if sample.size < 16 else sample
+
+
 def _quartiles_uint8(sample: np.ndarray) -> tuple[float, float]:
     """25th and 50th percentiles of uint8 values, each value spread evenly over [k - 0.5, k + 0.5]
-    (the histogram's cumulative counts interpolated linearly)."""
+    (the histogram's cumulative counts interpolated linearly); ``_blobs_native.quartiles_u8``
+    computes the same from the whole frame (sampling it itself)."""
     hist = cv2.calcHist([sample], [0], None, [256], [0, 256])
     cdf = cv2.integral(hist)[1].tolist()  # 257 cumulative counts, from 0
     out = []
@@ -242,12 +258,12 @@ def auto_threshold(grey: np.ndarray, config: BlobConfig = _DEFAULT_CONFIG) -> tu
     threshold, background : float
         Grey levels (DN).
     """
-    sample = grey[::_SAMPLE_STEP, ::_SAMPLE_STEP]
-    if sample.size < 16:
-        sample = grey
-    if grey.dtype == np.uint8:
-        q25, background = _quartiles_uint8(np.ascontiguousarray(sample))
+    if grey.dtype == np.uint8 and _native is not None:
+        q25, background = _native.quartiles_u8(np.ascontiguousarray(grey), *grey.shape)
+    elif grey.dtype == np.uint8:
+        q25, background = _quartiles_uint8(np.ascontiguousarray(_threshold_sample(grey)))
     else:
+        sample = _threshold_sample(grey)
         q25, background = (float(x) for x in np.percentile(sample, [25.0, 50.0]))
     sigma = max(background - q25, 0.0) / 0.6745  # the lower half only: blobs may fill the upper quarter
     k = config.threshold_sigmas
@@ -260,8 +276,18 @@ def auto_threshold(grey: np.ndarray, config: BlobConfig = _DEFAULT_CONFIG) -> tu
 
 @functools.lru_cache(maxsize=16)
 def _disk_kernel(radius: int) -> np.ndarray:
-    """A disk structuring element of the given radius (px)."""
+    """A disk structuring element of the given radius (px): ``cv2.MORPH_ELLIPSE``, a plus sign
+    for radius 1."""
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+@functools.lru_cache(maxsize=16)
+def _disk_offsets(radius: int) -> bytes:
+    """The ``(dy, dx)`` offsets of :func:`_disk_kernel`'s pixels from its centre, int32 pairs."""
+    return (np.argwhere(_disk_kernel(radius)) - radius).astype(np.int32).tobytes()
+
+
+_DEPTHS = {np.dtype(np.uint8): 0, np.dtype(np.uint16): 1, np.dtype(np.float32): 2}
 
 
 def detect_blobs(image, config: BlobConfig | None = None) -> np.ndarray:
@@ -280,7 +306,7 @@ def detect_blobs(image, config: BlobConfig | None = None) -> np.ndarray:
         One row per blob, columns :data:`BLOB_COLUMNS`: ``u, v`` the centre (px; OpenCV
         convention, u = column, v = row, integers at pixel centres), ``area`` the number of
         pixels above the threshold, ``peak`` the largest grey value of those (DN). Sorted by
-        ``v`` then ``u``. ``(0, 4)`` when there are none.
+        ``v``, then ``u``, area and peak. ``(0, 4)`` when there are none.
 
     Raises
     ------
@@ -299,284 +325,80 @@ def detect_blobs(image, config: BlobConfig | None = None) -> np.ndarray:
     grey = to_grey(image)
     if not grey.flags.c_contiguous:
         grey = np.ascontiguousarray(grey)
+    if _native is None:
+        return _detect_reference(grey, config)
+    level, background = _threshold_level(grey, config)
+    g = config.grow_px
+    rows = _native.detect(grey, grey.shape[0], grey.shape[1], _DEPTHS[grey.dtype], level, g, _disk_offsets(g),
+                          _disk_offsets(g + 1), config.min_area_px, config.max_area_px, config.min_peak,
+                          config.min_circularity, config.drop_border_blobs, background)
+    return np.frombuffer(rows, np.float64).reshape(-1, 4)
+
+
+def _threshold_level(grey: np.ndarray, config: BlobConfig) -> tuple[float, float]:
+    """``level, background``: a pixel is above the threshold when ``grey > level`` (the floor of
+    the threshold for an integer image, the threshold rounded to float32 for a float one, so that
+    the comparison is the image type's own); the frame's background (DN)."""
     threshold, background = auto_threshold(grey, config)
     if config.threshold is not None:
         threshold = config.threshold
-    rois = [r for roi in _candidate_regions(grey, threshold, config.grow_px + 3)
-            for r in ((roi,) if (roi[2] - roi[0]) * (roi[3] - roi[1]) <= _BIG_ROI_PX
-                      else _split_oversized(grey, threshold, roi, config))]
-    if not rois:
-        return np.empty((0, 4))
-    mosaic, mask, labels, regions, per_roi, blobs, clipped = _label_regions(grey, threshold, rois, config)
-    if not blobs:
-        return np.empty((0, 4))
-    out = _measure_blobs(mosaic, mask, labels, regions, per_roi, blobs, background, config, clipped)
-    out.sort(key=lambda row: (row[1], row[0]))
-    return np.array(out, dtype=np.float64).reshape(-1, 4)
+    return (float(math.floor(threshold)) if grey.dtype != np.float32 else float(np.float32(threshold))), background
 
 
-def _threshold_mask(grey: np.ndarray, threshold: float) -> np.ndarray:
-    """uint8 mask, 1 where ``grey > threshold`` and 0 elsewhere."""
-    if grey.dtype == np.uint8:
-        if threshold >= 255:
-            return np.zeros(grey.shape, np.uint8)
-        # for integers, grey > t  <=>  grey > floor(t)
-        return cv2.threshold(grey, math.floor(threshold), 1, cv2.THRESH_BINARY)[1]
-    return (grey > (math.floor(threshold) if grey.dtype == np.uint16 else np.float32(threshold))).view(np.uint8)
-
-
-def _components(mask: np.ndarray):
-    """``cv2.connectedComponentsWithStats`` (8-connected): ``labels`` and ``stats`` as a list of
-    ``[left, top, width, height, area]``, row 0 the background; 16-bit labels where they fit
-    (three times faster than 32-bit ones)."""
-    h, w = mask.shape
-    ltype = cv2.CV_16U if ((h + 1) // 2) * ((w + 1) // 2) < 65535 else cv2.CV_32S
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=ltype)
-    return labels, stats.tolist()
-
-
-def _candidate_regions(grey: np.ndarray, threshold: float, margin: int) -> list:
-    """Regions of interest ``[(x0, y0, x1, y1), ...]`` (pixels ``[x0, x1) x [y0, y1)``) around the
-    pixels above ``threshold`` (module docstring, step 3), ``margin`` px added on each side and
-    clipped to the image; empty when no pixel is above the threshold."""
+def _detect_reference(grey: np.ndarray, config: BlobConfig = _DEFAULT_CONFIG) -> np.ndarray:
+    """:func:`detect_blobs` of a C-contiguous grey frame (:func:`to_grey`), steps 3 to 5 of the
+    module docstring in numpy and OpenCV: the reference of the compiled kernel
+    (``detectors/_blobs_native.c``) and the fallback where it is not built. For integer images
+    every sum is exact, so that the two implementations agree to the last bit.
+    """
+    level, background = _threshold_level(grey, config)
     h, w = grey.shape
-    b = 1 << _BLOCK_SHIFT
-    hp, wp = -(-h // b) * b, -(-w // b) * b
-    if (hp, wp) != (h, w):  # pad with the image's minimum, which is never above a threshold that matters
-        low = min(float(grey.min()), threshold)
-        grey = cv2.copyMakeBorder(grey, 0, hp - h, 0, wp - w, cv2.BORDER_CONSTANT, value=low)
-    rows = np.maximum.reduce(grey.reshape(hp // b, b, wp), axis=1)  # the maximum of every 8 rows
-    blocks = (_threshold_mask(rows, threshold).view(np.uint64) != 0).view(np.uint8)
-    _, stats = _components(blocks)
-    return [(max(x * b - margin, 0), max(y * b - margin, 0), min((x + bw) * b + margin, w),
-             min((y + bh) * b + margin, h)) for x, y, bw, bh, _ in stats[1:]]
-
-
-def _split_oversized(grey: np.ndarray, threshold: float, roi: tuple, config: BlobConfig) -> list:
-    """``[roi]``, or for a large region holding a blob that is certainly larger than
-    ``max_area_px`` (a lamp, a near camera's ring) the small regions around its other
-    components: outer contours are much cheaper than labelling a large region. In those small
-    regions the large blob's pixels are a piece touching their edge, never measured but still
-    occupied (neither background nor part of a blob's region)."""
-    x0, y0, x1, y1 = roi
-    if (x1 - x0) * (y1 - y0) <= _BIG_ROI_PX:
-        return [roi]
-    m = _threshold_mask(grey[y0:y1, x0:x1], threshold)
-    if cv2.countNonZero(m) <= config.max_area_px:
-        return [roi]
-    contours, hierarchy = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    outer, holes = [], {}
-    for k, (_, _, _, parent) in enumerate(hierarchy[0].tolist()):
-        if parent < 0:
-            outer.append(k)
-        else:
-            holes.setdefault(parent, []).append(k)
-    # pixels of a component >= area inside its outer contour - area inside its holes - number
-    # of holes (Pick's theorem; the contours run through pixel centres)
-    area = cv2.contourArea
-    net = [area(contours[i]) - (sum(area(contours[k]) for k in holes.get(i, ())) + len(holes.get(i, ())))
-           for i in outer]
-    if not any(a > config.max_area_px for a in net):
-        return [roi]
-    margin = config.grow_px + 3
+    _, labels, stats, _ = cv2.connectedComponentsWithStats((grey > level).view(np.uint8), connectivity=8,
+                                                           ltype=cv2.CV_32S)
+    g = config.grow_px
+    near_own_kernel, near_other_kernel = _disk_kernel(g), _disk_kernel(g + 1)
+    pad, ext = g + 2, g + 1
     out = []
-    for i, a in zip(outer, net):
-        if a > config.max_area_px:
+    for j, (x, y, cw, ch, area) in enumerate(stats.tolist()[1:], 1):
+        if not config.min_area_px <= area <= config.max_area_px:
             continue
-        bx, by, bw, bh = cv2.boundingRect(contours[i])
-        out.append((x0 + max(bx - margin, 0), y0 + max(by - margin, 0), x0 + min(bx + bw + margin, x1 - x0),
-                    y0 + min(by + bh + margin, y1 - y0)))
-    return out
-
-
-def _label_regions(grey: np.ndarray, threshold: float, rois: list, config: BlobConfig):
-    """Step 4 (module docstring): the regions of interest copied side by side into a mosaic,
-    ``grow_px + 2`` empty columns apart (so that no dilation reaches the next region),
-    thresholded and labelled at once.
-
-    Returns the mosaic, its threshold mask, its labels, each region's first mosaic column,
-    width and height, the number of components in each region, the blobs kept, ``[label, a0,
-    b0, a1, b1, x0, y0, area, roi]`` (the blob's bounding box grown by ``grow_px + 2`` and
-    clipped to its region, ``[a0, a1) x [b0, b1)`` in mosaic pixels, its region's first image
-    column and row, its area and its region's index), and whether a blob's grown region would
-    reach past its region's edge: the image's, or that of another blob's region in whose margin
-    it lies (then it ends there too).
-
-    Each region holds its own blobs whole, at least ``grow_px + 3`` px from its edges (except
-    where an edge is the image's), so a component touching another edge of its region is a
-    piece of a blob that lies whole in an overlapping region, and a blob lying whole in two
-    regions is measured once, in the first.
-    """
-    h_img, w_img = grey.shape
-    gap = config.grow_px + 2
-    regions, o, hm = [], 0, 0
-    for x0, y0, x1, y1 in rois:
-        regions.append((o, x1 - x0, y1 - y0))
-        o += x1 - x0 + gap
-        hm = max(hm, y1 - y0)
-    mosaic = np.zeros((hm, o - gap), grey.dtype)
-    for (x0, y0, x1, y1), (o, w, h) in zip(rois, regions):
-        mosaic[:h, o:o + w] = grey[y0:y1, x0:x1]
-    mask = _threshold_mask(mosaic, threshold)
-    if grey.dtype == np.float32 or threshold < 0:  # zero can be above the threshold
-        inside = np.zeros(mosaic.shape, np.uint8)
-        for o, w, h in regions:
-            inside[:h, o:o + w] = 1
-        mask &= inside
-    labels, stats = _components(mask)
-    lefts = [o for o, _, _ in regions]
-    lo, hi, pad, grow, drop_border = config.min_area_px, config.max_area_px, gap, config.grow_px, \
-        config.drop_border_blobs
-    blobs, first, per_roi, clipped, bisect_right = [], {}, [0] * len(rois), False, bisect.bisect_right
-    for i, (left, top, cw, ch, area) in enumerate(stats[1:], 1):
-        r = bisect_right(lefts, left) - 1
-        per_roi[r] += 1
-        if not lo <= area <= hi:
+        if config.drop_border_blobs and (x == 0 or y == 0 or x + cw == w or y + ch == h):
             continue
-        x0, y0, x1, y1 = rois[r]
-        o = lefts[r]
-        gx, gy = left - o + x0, top + y0
-        if (gx == x0 and x0 > 0) or (gy == y0 and y0 > 0) or (gx + cw == x1 and x1 < w_img) \
-                or (gy + ch == y1 and y1 < h_img):
-            continue  # a piece of a blob that lies whole in another region
-        if drop_border and (gx == 0 or gy == 0 or gx + cw == w_img or gy + ch == h_img):
+        peak = float(grey[y:y + ch, x:x + cw][labels[y:y + ch, x:x + cw] == j].max())
+        if peak < config.min_peak:
             continue
-        blob = [i, max(left - pad, o), max(top - pad, 0), min(left + cw + pad, o + x1 - x0),
-                min(top + ch + pad, y1 - y0), x0, y0, area, r]
-        key = (gx, gy, cw, ch, area)
-        k = first.get(key)
-        if k is None:
-            first[key] = len(blobs)
-            blobs.append(blob)
-        elif r < blobs[k][8]:  # whole in two overlapping regions: measured in the first
-            blobs[k] = blob
-        else:
-            continue
-        clipped = clipped or min(gx - x0, gy - y0, x1 - gx - cw, y1 - gy - ch) < grow
-    return mosaic, mask, labels, regions, per_roi, blobs, clipped
-
-
-@functools.lru_cache(maxsize=64)
-def _powers(n: int) -> np.ndarray:
-    """``(3, n)`` float64: ``1, k, k^2`` for ``k = 0 .. n - 1``."""
-    k = np.arange(n, dtype=np.float64)
-    return np.stack([np.ones(n), k, k * k])
-
-
-def _measure_blobs(mosaic: np.ndarray, mask: np.ndarray, labels: np.ndarray, regions: list, per_roi: list,
-                   blobs: list, background: float, config: BlobConfig, clipped: bool) -> list:
-    """Step 5 (module docstring): rows ``(u, v, area, peak)`` of the ``blobs`` of
-    :func:`_label_regions` that pass the peak and circularity filters, in their order.
-
-    In the blob's box, the region is its mask grown by a disk of ``grow_px``, less the pixels
-    of other components; the background pixels are those farther than ``grow_px`` from the
-    blob and farther than ``grow_px + 1`` from every other component in the box's rows. The
-    moments of ``grey - background`` over the region are those of ``grey`` less ``background``
-    times those of the region's indicator. ``regions`` gives each region of interest's first
-    column, width and height in the mosaic, ``per_roi`` its number of components; ``clipped``,
-    whether a region must be cut at its edge (the mosaic's padding and gaps are no pixels).
-
-    Every blob is measured in a band of columns that holds no other blob: a blob alone in its
-    region of interest (the common case) in that region's columns, one that shares it in a copy
-    of its box's rows of the region appended to the mosaic (moved up to row 0, so that ``y``
-    counts from the box's top). So one dilation gives every region, two matrix products the
-    sums over each band of ``grey`` and ``1`` over the region times ``1, y, y^2`` (down a
-    column) and ``1, x, x^2`` (across the band's columns, from its first), and an integral
-    image the sum of ``grey`` over each box. A lone blob's background pixels are the box's
-    pixels outside the region; a crowded one's, those outside the region and the others' pixels
-    grown by ``grow_px + 1`` (two more integral images, over the copies).
-    """
-    grow = config.grow_px
-    gap = grow + 2
-    hm, wm = mosaic.shape
-    n = len(blobs)
-    extra = w_max = 0
-    for b in blobs:
-        w = regions[b[8]][1]
-        w_max = max(w_max, w)
-        if per_roi[b[8]] > 1:
-            extra += w + gap
-    wx = wm + extra
-    weights = np.zeros((3 * n, wx))
-    ramp = _powers(w_max)
-    if extra:  # copies of the crowded blobs' box rows, appended
-        grey = np.zeros((hm, wx), mosaic.dtype)
-        own8 = np.zeros((hm, wx), np.uint8)  # each band's blob (the mask, in the regions of lone blobs)
-        other = np.zeros((hm, extra), np.uint8)  # the other components' pixels, in the copies
-        grey[:, :wm], own8[:, :wm] = mosaic, mask
-    else:  # each blob is the only component of its region
-        grey, own8 = mosaic, mask
-    boxes, o = [], wm + gap  # per blob: its band [s, e), its box in the band, its offset to the image
-    for j, (i, a0, b0, a1, b1, x0, y0, area, r) in enumerate(blobs):
-        left, w, _ = regions[r]
-        if per_roi[r] > 1:
-            h = b1 - b0
-            grey[:h, o:o + w] = mosaic[b0:b1, left:left + w]
-            own = own8[:h, o:o + w]
-            np.equal(labels[b0:b1, left:left + w], i, out=own.view(bool))
-            np.subtract(mask[b0:b1, left:left + w], own, out=other[:h, o - wm:o - wm + w])
-            boxes.append((o, o + w, a0 - left + o, 0, a1 - left + o, h, x0, b0 + y0, area, True))
-            s = o
-            o += w + gap
-        else:
-            boxes.append((left, left + w, a0, b0, a1, b1, x0, y0, area, False))
-            s = left
-        weights[j::n, s:s + w] = ramp[:, :w]
-    region = cv2.dilate(own8, _disk_kernel(grow)) if grow else own8.copy()
-    if clipped:  # a region ends at its region of interest's edge: the mosaic's padding is no pixel
-        inside = np.zeros(grey.shape, np.uint8)
-        for left, w, h in regions:
-            inside[:h, left:left + w] = 1
-        for s, e, _, _, _, h, _, _, _, crowded in boxes:
-            if crowded:
-                inside[:h, s:e] = 1
-        region &= inside
-    integer = grey.dtype != np.float32
-    sdepth = cv2.CV_32S if grey.dtype == np.uint8 and 255 * grey.size < 2 ** 31 else cv2.CV_64F  # exact sums
-    g_sum = cv2.integral(grey, sdepth=sdepth)
-    if extra:  # in the copies, the region less the others' pixels, and the pixels that are not background
-        copies = region[:, wm:]
-        occupied = cv2.dilate(other, _disk_kernel(grow + 1)) | copies
-        np.greater(copies, other, out=copies.view(bool))
-        n_occ_sum = cv2.integral(occupied)
-        g_occ_sum = cv2.integral(grey[:, wm:] * occupied, sdepth=sdepth)
-    # sums over each band of grey and 1 over the region, times 1, y, y^2 and 1, x, x^2
-    gr = grey * region
-    planes = np.empty((2, hm, wx))
-    planes[0], planes[1] = gr, region
-    g, one = (_powers(hm) @ planes @ weights.T).tolist()  # [plane][y power][x power * n + blob]
-    # a band's brightest pixel in the region is one of its blob's own
-    col_max = (gr if integer else np.where(region, grey, -np.inf)).max(axis=0).tolist()
-    g0, g1, g2 = g
-    o0, o1, o2 = one
-    lo_c, lo_p = config.min_circularity, config.min_peak
-    out = []
-    for j, (s, e, a0, b0, a1, b1, dx, dy, area, crowded) in enumerate(boxes):
-        peak = max(col_max[s:e])
-        if peak < lo_p:
-            continue
-        g_far = g_sum.item(b1, a1) - g_sum.item(b0, a1) - g_sum.item(b1, a0) + g_sum.item(b0, a0)
-        if crowded:
-            a0, a1 = a0 - wm, a1 - wm
-            n_far = (a1 - a0) * (b1 - b0) - (n_occ_sum.item(b1, a1) - n_occ_sum.item(b0, a1)
-                                             - n_occ_sum.item(b1, a0) + n_occ_sum.item(b0, a0))
-            g_far -= g_occ_sum.item(b1, a1) - g_occ_sum.item(b0, a1) - g_occ_sum.item(b1, a0) + g_occ_sum.item(b0, a0)
-        else:  # the region lies in the box and holds all of the box that is not background
-            n_far = (a1 - a0) * (b1 - b0) - int(o0[j])
-            g_far -= g0[j]
-        bg = g_far / n_far if n_far else background
-        m00 = g0[j] - bg * o0[j]
+        # the box: the blob's bounding box grown by grow_px + 2; the window: the box grown by grow_px + 1
+        bx0, by0, bx1, by1 = max(x - pad, 0), max(y - pad, 0), min(x + cw + pad, w), min(y + ch + pad, h)
+        ex0, ey0, ex1, ey1 = max(bx0 - ext, 0), max(by0 - ext, 0), min(bx1 + ext, w), min(by1 + ext, h)
+        window = labels[ey0:ey1, ex0:ex1]
+        own = (window == j).view(np.uint8)
+        other = ((window != 0) & (window != j)).view(np.uint8)
+        box = (slice(by0 - ey0, by1 - ey0), slice(bx0 - ex0, bx1 - ex0))
+        near_own = cv2.dilate(own, near_own_kernel)[box].view(bool)
+        region = near_own & ~other[box].view(bool)
+        far = ~(near_own | cv2.dilate(other, near_other_kernel)[box].view(bool))
+        values = grey[by0:by1, bx0:bx1].astype(np.float64)
+        ys, xs = np.nonzero(region)
+        v, xd, yd = values[ys, xs], xs.astype(np.float64), ys.astype(np.float64)
+        g0, gx, gy = v.sum(), (v * xd).sum(), (v * yd).sum()
+        gxx, gxy, gyy = (v * xd * xd).sum(), (v * xd * yd).sum(), (v * yd * yd).sum()
+        o0, ox, oy = float(len(v)), xd.sum(), yd.sum()
+        oxx, oxy, oyy = (xd * xd).sum(), (xd * yd).sum(), (yd * yd).sum()
+        n_far = float(np.count_nonzero(far))
+        bg = float(values[far].sum()) / n_far if n_far > 0 else background
+        m00 = g0 - bg * o0
         if not m00 > 0:
             continue
-        xc, yc = (g0[n + j] - bg * o0[n + j]) / m00, (g1[j] - bg * o1[j]) / m00
-        va = (g0[2 * n + j] - bg * o0[2 * n + j]) / m00 - xc * xc
-        vb = (g1[n + j] - bg * o1[n + j]) / m00 - xc * yc
-        vc = (g2[j] - bg * o2[j]) / m00 - yc * yc
+        xc, yc = (gx - bg * ox) / m00, (gy - bg * oy) / m00
+        va = (gxx - bg * oxx) / m00 - xc * xc
+        vb = (gxy - bg * oxy) / m00 - xc * yc
+        vc = (gyy - bg * oyy) / m00 - yc * yc
         # circularity: minor / major axis of the intensity-weighted second moments
-        half_diff = math.sqrt(0.25 * (va - vc) ** 2 + vb * vb)
+        half_diff = math.sqrt(0.25 * (va - vc) * (va - vc) + vb * vb)
         mean = 0.5 * (va + vc) + 1.0 / 12.0  # each pixel a unit square
         major = mean + half_diff  # 0 or less for a skirt darker than the background: circularity 0
-        if (math.sqrt(max(mean - half_diff, 0.0) / major) if major > 0.0 else 0.0) < lo_c:
+        if (math.sqrt(max(mean - half_diff, 0.0) / major) if major > 0.0 else 0.0) < config.min_circularity:
             continue
-        out.append((xc + dx, yc + dy, float(area), float(peak)))
-    return out
+        out.append((float(xc + bx0), float(yc + by0), float(area), peak))
+    out.sort(key=lambda row: (row[1], row[0], row[2], row[3]))  # concentric blobs share v and u
+    return np.array(out, dtype=np.float64).reshape(-1, 4)

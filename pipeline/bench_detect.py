@@ -5,7 +5,8 @@ into a temporary folder with :func:`pipeline.render_cmd.run_render`, decodes eve
 (``cv2.imread(IMREAD_UNCHANGED)``, timed: the decode-only floor) and runs each detector on the
 decoded frame, OpenCV on one thread as in the detect stage's workers:
 
-- ``wandcal``: :func:`detectors.blobs.detect_blobs` with its defaults;
+- ``wandcal``: :func:`detectors.blobs.detect_blobs` with its defaults (the compiled kernel), and
+  its numpy reference (what runs where the kernel could not be built);
 - ``cv2.SimpleBlobDetector``: tuned for bright blobs on a dark background (thresholds 20 to 80 DN
   in steps of 20, a blob kept when seen at two of them; area 3-5000 px; no shape filters);
 - ``skimage regionprops``: ``img > threshold`` (the same automatic threshold as wandcal's, so
@@ -39,6 +40,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from detectors import blobs
 from detectors.blobs import BlobConfig, auto_threshold, detect_blobs, to_grey
 from pipeline.bench import machine_description
 
@@ -92,9 +94,15 @@ def _wandcal_blobs(image: np.ndarray) -> np.ndarray:
     return detect_blobs(image)[:, :2]
 
 
-METHODS = {"wandcal detect_blobs": _wandcal_blobs, "cv2.SimpleBlobDetector": simple_blob_detector_blobs,
-           "skimage regionprops": skimage_blobs}
-"""Method name -> function (image -> (n, 2) u, v)."""
+def _wandcal_reference_blobs(image: np.ndarray) -> np.ndarray:
+    return blobs._detect_reference(np.ascontiguousarray(to_grey(image)))[:, :2]
+
+
+METHODS = {"wandcal detect_blobs": _wandcal_blobs, "wandcal numpy reference": _wandcal_reference_blobs,
+           "cv2.SimpleBlobDetector": simple_blob_detector_blobs, "skimage regionprops": skimage_blobs}
+"""Method name -> function (image -> (n, 2) u, v). ``wandcal detect_blobs`` runs the compiled
+kernel where it is built (:data:`detectors.blobs.NATIVE`), ``wandcal numpy reference`` the same
+method in numpy (what runs without a C compiler at install)."""
 
 
 def _ground_truth(folder: Path) -> dict:
@@ -284,7 +292,9 @@ def run_bench_detect(quick: bool = False, presets=None, seed: int = SEED) -> dic
                "sphere-image bias)"),
               ("skimage uses wandcal's automatic threshold, so only labelling and centre differ; "
                "cv2.SimpleBlobDetector: thresholds 20-80 DN step 20, repeatability 2, area 3-5000 px"),
-              "cv2 threads: 1 while timing, as in the detect stage's workers (pipeline.detect.one_opencv_thread)"]
+              "cv2 threads: 1 while timing, as in the detect stage's workers (pipeline.detect.one_opencv_thread)",
+              ("wandcal detect_blobs: the compiled kernel (detectors._blobs_native)" if blobs.NATIVE else
+               "wandcal detect_blobs: the compiled kernel is NOT built here, so this is the numpy reference too")]
     table = {"title": "Blob detection on rendered frames (decode = cv2.imread IMREAD_UNCHANGED of the PNG)",
              "columns": ["preset", "size", "method", "decode ms", "detect ms", "total ms", "detect/decode %",
                          "RMS px", "RMS r>=3 px", "recall"],

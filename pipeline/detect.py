@@ -36,7 +36,7 @@ import numpy as np
 
 from calib.camera import Wand
 from calib.observations import WandObservations
-from detectors.blobs import BlobConfig, detect_blobs
+from detectors.blobs import NATIVE, BlobConfig, detect_blobs
 from detectors.wand import WandConfig
 from pipeline.atomic import atomic_open, write_bytes_atomic, write_json_atomic
 from pipeline.blobs_csv import BlobFrames, WandOrdering
@@ -407,6 +407,9 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
         if previous is not None and previous.get("fingerprint") == fingerprint:
             log.info("%s: detection is up to date (same frames and settings): reused", work)
             return {**previous, "reused": True}
+    if not NATIVE:
+        log.warning("the compiled blob kernel (detectors._blobs_native) is not built: blobs are found by its numpy "
+                    "reference, 20-40 times slower (reinstall wandcal with a C compiler at hand)")
     try:
         work.mkdir(parents=True, exist_ok=True)
     except OSError as e:

@@ -311,13 +311,12 @@ def test_small_blob_beside_an_oversized_one():
     assert np.hypot(b[0, 0] - 95.3, b[0, 1] - 52.6) < 0.01, b
 
 
-def test_a_blob_at_another_regions_edge_does_not_see_the_mosaic_padding():
-    """With ``grow_px = 2``, a noisy blob 1 px inside the right edge of an L-shaped stroke's
-    region of interest (in the empty corner of the stroke's bounding box) is measured there, and
-    its grown region ends at that edge. A far, wider bar makes the mosaic wider than that region:
-    the blob's centre is the same to 1e-12 px with and without it, and within 0.03 px of where it
-    was drawn (0.023 px measured; the grown region used to take in the mosaic's zero padding
-    beyond the edge then, which moved the centre by 0.067 px, to 0.077 px off)."""
+def test_a_blob_in_the_corner_of_a_stroke_is_measured_alone():
+    """With ``grow_px = 2``, a noisy blob in the empty corner of an L-shaped stroke's bounding box
+    is measured on its own: its centre is the same to 1e-12 px with and without a far, wider bar
+    in the frame, and within 0.03 px of where it was drawn (0.023 px measured). (Written for the
+    earlier mosaic of regions of interest, whose zero padding the grown region once took in:
+    0.077 px off then.)"""
     signal = np.full((64, 128), IMAGING.background_dn, np.float32)
     add_blob(signal, 48.5, 46.7, 1.6, 200.0, IMAGING.psf_sigma_px, IMAGING.supersample)
     signal[10:41, 10:14] += 150.0

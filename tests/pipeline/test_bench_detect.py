@@ -25,6 +25,9 @@ def test_bench_detect_table_on_a_tiny_render():
     assert row["method"] == "wandcal detect_blobs"
     assert row["recall"] >= 0.99, row
     assert 0.005 < row["RMS px"] < 0.08, row
+    reference = {c: v for c, v in zip(cols, rows[2])}
+    assert reference["method"] == "wandcal numpy reference"  # the same method: the same blobs
+    assert reference["recall"] == row["recall"] and abs(reference["RMS px"] - row["RMS px"]) < 1e-9, reference
     for r in rows[1:]:
         d = {c: v for c, v in zip(cols, r)}
         assert d["decode ms"] > 0 and d["detect ms"] > 0
