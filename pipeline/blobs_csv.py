@@ -246,7 +246,7 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None, 
 
 
 def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float = 0.25, config=None,
-                            offsets="auto") -> tuple:
+                            offsets="auto", subframe=None) -> tuple:
     """Identify and order the wand in every camera frame and match the cameras in time.
 
     Parameters
@@ -260,6 +260,8 @@ def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float
     offsets : {"auto", "none"} or mapping camera -> int
         Cameras' start offsets (frames), as :func:`pipeline.sync.synchronize`: by default
         estimated from the wand and applied where reliable.
+    subframe : pipeline.sync_interp.SubframeConfig, optional
+        Sub-frame matching, as :func:`pipeline.sync.synchronize`.
 
     Returns
     -------
@@ -270,4 +272,4 @@ def observations_from_blobs(blob_frames: dict, wand: Wand, tolerance_frac: float
         As :func:`order_blob_frames`.
     """
     tracks, stats, _ = order_blob_frames(blob_frames, wand.b_fraction, config)
-    return synchronize(tracks, tolerance_frac, offsets=offsets), stats
+    return synchronize(tracks, tolerance_frac, offsets=offsets, subframe=subframe), stats

@@ -106,19 +106,20 @@ def detect_into(frames_dir, out_dir: Path, wand: Wand, jobs: int = 1, reuse: boo
     return work / "cameras.json", work / "observations.csv", report
 
 
-def load_observations(cameras_path: Path, data_path: Path, wand: Wand) -> tuple:
+def load_observations(cameras_path: Path, data_path: Path, wand: Wand, subframe=None) -> tuple:
     """``(specs, obs, ordering)``: the cameras and ordered wand observations of a work folder.
 
     ``ordering`` is ``None`` for ``observations.csv``; for ``blobs.csv`` it holds, per camera,
     the frames read, the three-blob frames used as the wand and the frames skipped.
+    ``subframe``: the sub-frame matching (:class:`pipeline.sync_interp.SubframeConfig`).
     """
     specs = read_cameras_json(cameras_path)
     if data_path.name == "blobs.csv":
         from pipeline.blobs_csv import observations_from_blobs, read_blobs_csv
 
-        obs, ordering = observations_from_blobs(read_blobs_csv(data_path, specs), wand)
+        obs, ordering = observations_from_blobs(read_blobs_csv(data_path, specs), wand, subframe=subframe)
         return specs, obs, ordering
-    return specs, read_observations_csv(data_path, specs), None
+    return specs, read_observations_csv(data_path, specs, subframe=subframe), None
 
 
 def _finite(x):
@@ -332,14 +333,17 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
     result = stages.get_or_compute("start", start_key,
                                    lambda: paper.calibrate_paper(obs, specs, wand, reference, config))
     write_samples_csv(out_dir / WORK_SUBDIR / "samples.csv", obs)
-    rig, bundle_result, used = result.rig, None, obs
+    rig, bundle_result, used, clock_checks = result.rig, None, obs, []
     if method == "bundle":
         from calib.bundle import BundleConfig, bundle_adjust
 
         bundle_config = BundleConfig() if bundle_config is None else bundle_config
+        bundle_key = fingerprint("bundle", start_key, bundle_config)
         bundle_result = stages.get_or_compute(
-            "bundle", fingerprint("bundle", start_key, bundle_config),
+            "bundle", bundle_key,
             lambda: bundle_adjust(obs, result.rig, wand, bundle_config, reference=result.reference))
+        obs, bundle_result, clock_checks = check_clock_shifts(obs, bundle_result, (cameras_path, obs_path), wand,
+                                                              bundle_config, result.reference, stages, bundle_key)
         rig = bundle_result.rig
         used = without_rejected(obs, bundle_result.rejected)
     evaluation = evaluate_rig(rig, used)
@@ -355,7 +359,7 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
     from pipeline.sync import sync_report
 
     if (sync := sync_report(obs)) is not None:
-        report["sync"] = sync  # start offsets estimated and applied (pipeline.sync.synchronize)
+        report["sync"] = with_clock_checks(sync, clock_checks)  # start offsets and clocks (pipeline.sync.synchronize)
     if detection is not None:
         report["detection"] = {k: detection[k] for k in ("work_dir", "b_fraction", "cameras", "problems",
                                                          "elapsed_s", "frames_per_s", "reused")}
@@ -389,6 +393,78 @@ def run_calibrate(input_dir, out_dir, wand: Wand, method: str = "bundle", refere
         recording["coverage"] = coverage
         report = {**report, "recording": recording}
     return report
+
+
+def check_clock_shifts(obs: WandObservations, fit, files: tuple, wand: Wand, bundle_config, reference: str,
+                       stages: StageCache, bundle_key: str) -> tuple:
+    """``(obs, fit, checks)``: the bundle adjustment's verdict on the clock shifts that the
+    epipolar check of :func:`pipeline.sync_interp.refine_clock` applied.
+
+    That check scores a shift by the Sampson distance to a fundamental matrix, a model without
+    lens distortion: with a strongly distorted lens a shift can lower it while the cameras are
+    in fact synchronised (measured on studio12, synchronised renders: cam3 got -0.23 ms, which
+    moved its interpolated markers by up to 0.1 px and its rotation error from 0.02 to 0.24
+    deg). So each camera whose clock was shifted is tried without the shift (``keep_clocks``,
+    the observations read again from ``files``, the bundle restarted from ``fit``'s rig with its
+    model): the shift is undone when the pixel-noise estimate ``sigma_px`` is lower without it.
+    Cameras are tried in the sync report's order, each against the best fit so far. The result
+    is a stage of ``stages`` (``"clocks"``); ``checks`` lists, per camera tried, ``camera``,
+    ``shift_ms``, ``sigma_px_with``, ``sigma_px_without`` and ``undone`` (its ``clock`` dict as
+    the epipolar check left it under ``clock``).
+    """
+    from calib.bundle import bundle_adjust
+    from calib.errors import CalibrationError
+    from pipeline.sync import sync_report
+    from pipeline.sync_interp import SubframeConfig
+
+    cams = ((sync_report(obs) or {}).get("subframe") or {}).get("cameras", {})
+    shifted = {n: c["clock"] for n, c in cams.items() if (c.get("clock") or {}).get("applied")}
+    if not shifted:
+        return obs, fit, []
+    best_obs = obs
+
+    def compute():
+        nonlocal best_obs
+        kept, best, checks = (), fit, []
+        for name, clock in shifted.items():
+            trial = (*kept, name)
+            _, trial_obs, _ = load_observations(*files, wand, SubframeConfig(keep_clocks=trial))
+            try:
+                same_model = dataclasses.replace(bundle_config, intrinsics=best.model)
+                alt = bundle_adjust(trial_obs, best.rig, wand, same_model, reference=reference)
+            except CalibrationError as e:
+                log.info("camera %s: clock shift kept (without it the bundle adjustment fails: %s)", name, e)
+                continue
+            undone = bool(alt.sigma_px < best.sigma_px)
+            checks.append({"camera": name, "shift_ms": 1e3 * clock["shift_s"], "sigma_px_with": float(best.sigma_px),
+                           "sigma_px_without": float(alt.sigma_px), "undone": undone, "clock": clock})
+            log.log(logging.WARNING if undone else logging.INFO,
+                    "camera %s: clock shift %+.3f ms %s by the bundle adjustment (pixel noise %.4f px with it, "
+                    "%.4f px without)", name, 1e3 * clock["shift_s"], "undone" if undone else "confirmed",
+                    best.sigma_px, alt.sigma_px)
+            if undone:
+                kept, best, best_obs = trial, alt, trial_obs
+        return kept, best, checks
+
+    kept, best, checks = stages.get_or_compute("clocks", fingerprint("clocks", bundle_key), compute)
+    if kept and best_obs is obs:  # the stage was reused: read the observations it kept
+        best_obs = load_observations(*files, wand, SubframeConfig(keep_clocks=kept))[1]
+    return best_obs, best, checks
+
+
+def with_clock_checks(sync: dict, checks: list) -> dict:
+    """The sync report with :func:`check_clock_shifts`' verdicts: ``clock_checks``, and for an
+    undone shift the camera's ``clock`` as the epipolar check found it, ``applied`` false and
+    the reason in ``status``."""
+    sync = {**sync, "clock_checks": [{k: v for k, v in c.items() if k != "clock"} for c in checks]}
+    cams = (sync.get("subframe") or {}).get("cameras", {})
+    for c in checks:
+        if c["undone"] and c["camera"] in cams:
+            cams[c["camera"]]["clock"] = {
+                **c["clock"], "shift_s": 0.0, "rate_ppm": 0.0, "applied": False,
+                "status": ("undone: the bundle adjustment fits better without it (pixel noise "
+                           f"{c['sigma_px_without']:.4f} px without, {c['sigma_px_with']:.4f} px with)")}
+    return sync
 
 
 def _in_origin_frame(result, origin: dict) -> tuple:
@@ -477,6 +553,10 @@ def format_calibration_summary(report: dict) -> str:
         lines.append(f"matched at {sub.get('reference')}'s instants: {sub.get('n_interpolated', 0)} views "
                      f"interpolated ({sub.get('method')}), {sub.get('n_dropped', 0)} left out"
                      + (f"; clock shifts applied: {', '.join(clocks)}" if clocks else ""))
+    undone = [f"{c['camera']} ({c['shift_ms']:+.2f} ms: pixel noise {c['sigma_px_without']:.3f} px without it, "
+              f"{c['sigma_px_with']:.3f} px with)" for c in sync.get("clock_checks", []) if c["undone"]]
+    if undone:
+        lines.append("clock shifts undone, the bundle adjustment fitting better without them: " + ", ".join(undone))
     reused = [k for k, v in report.get("stages", {}).items() if v == "reused"]
     if reused:
         lines.append(f"reused from the work folder: {', '.join(reused)} (--overwrite recomputes)")

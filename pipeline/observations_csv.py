@@ -67,7 +67,7 @@ def _row_error(path, line, row, n_fields, cols, cam_index) -> ValueError:
     return ValueError(f"{where}: cannot parse row {row!r}")
 
 
-def read_observations_csv(path, specs, offsets="auto") -> WandObservations:
+def read_observations_csv(path, specs, offsets="auto", subframe=None) -> WandObservations:
     """Read ``observations.csv`` (``camera,frame,marker,u,v[,time_s]``) into wand observations.
 
     Parameters
@@ -81,6 +81,8 @@ def read_observations_csv(path, specs, offsets="auto") -> WandObservations:
     offsets : {"auto", "none"} or mapping camera -> int
         Cameras' start offsets (frames), as :func:`pipeline.sync.synchronize`: by default
         estimated from the wand and applied where reliable.
+    subframe : pipeline.sync_interp.SubframeConfig, optional
+        Sub-frame matching of time-stamped rows, as :func:`pipeline.sync.synchronize`.
 
     Returns
     -------
@@ -167,7 +169,7 @@ def read_observations_csv(path, specs, offsets="auto") -> WandObservations:
     if np.any(np.isnan(t)):
         i = int(np.argmax(np.isnan(t)))
         raise ValueError(f"{path}: line {lines[i]}: empty time_s (give every row a time, or none)")
-    return _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines, offsets)
+    return _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines, offsets, subframe)
 
 
 def _synchronize_frames(names, sample_frames, uv, offsets) -> WandObservations:
@@ -195,7 +197,7 @@ def _time_field(path, line: int, text: str) -> float:
     return t
 
 
-def _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines, offsets) -> WandObservations:
+def _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines, offsets, subframe=None) -> WandObservations:
     """Per-camera frames with their times, matched across cameras by :func:`pipeline.sync.synchronize`."""
     from pipeline.sync import synchronize
 
@@ -213,7 +215,7 @@ def _synchronize_rows(path, names, cam, s_idx, sample_frames, uv, t, lines, offs
             raise ValueError(f"{path}: line {lines[i]}: camera {name!r} frame {sample_frames[s_idx[i]]} has two "
                              f"different time_s values")
         tracks[name] = (sample_frames[frame_idx], frame_t, uv[c, frame_idx])
-    return synchronize(tracks, offsets=offsets)
+    return synchronize(tracks, offsets=offsets, subframe=subframe)
 
 
 def _check_in_image(path, specs, cam, u, v, lines) -> None:

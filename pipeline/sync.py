@@ -297,7 +297,7 @@ def _subframe_match(names, times, frames, uvs, cams, reference, period, offsets,
     if subframe.refine == "auto" and offsets != "none":
         for k in _placement_order(cams, reference)[1:]:
             c = cams[k]
-            if not c.applied:
+            if not c.applied or names[k] in subframe.keep_clocks:
                 continue
             p = names.index(c.via) if c.via in names and c.via != c.camera else reference
             t, _, u = tracks[k]
@@ -320,7 +320,7 @@ def _subframe_match(names, times, frames, uvs, cams, reference, period, offsets,
                    for k, n in enumerate(names)}
     totals = {key: sum(c[key] for c in counts.values()) for key in COUNTS}
     return obs, {"method": subframe.method, "reference": names[reference], **totals, "cameras": cam_reports,
-                 "config": dataclasses.asdict(subframe)}
+                 "config": {**dataclasses.asdict(subframe), "keep_clocks": list(subframe.keep_clocks)}}
 
 
 def _nearest(instants: np.ndarray, times: np.ndarray, within: float) -> np.ndarray:

@@ -127,6 +127,11 @@ class SubframeConfig:
     threshold_px : float
         Sampson distance (px) of an inlier of the robust fit (:func:`epipolar_distances`).
         Default 2.0.
+    keep_clocks : tuple of str
+        Cameras whose clocks are not refined: their frame times are used as they are (after the
+        whole-frame offset). Default none. :func:`pipeline.calibrate.run_calibrate` reads the
+        observations again with a camera here when the bundle adjustment, with its lens model,
+        fits better without the shift the epipolar check applied.
     """
 
     interpolate: bool = True
@@ -139,6 +144,7 @@ class SubframeConfig:
     min_rate_frames: int = 800
     refine_frames: int = 800
     threshold_px: float = 2.0
+    keep_clocks: tuple = ()
 
     def __post_init__(self):
         if not isinstance(self.interpolate, (bool, np.bool_)):
@@ -154,6 +160,8 @@ class SubframeConfig:
         _check_number(self.threshold_px, "threshold_px", lambda x: x > 0, "a positive number")
         for name in ("min_rate_frames", "refine_frames"):
             _check_int(getattr(self, name), name, 1)
+        if not (isinstance(self.keep_clocks, tuple) and all(isinstance(n, str) for n in self.keep_clocks)):
+            raise ValueError(f"keep_clocks must be a tuple of camera names, got {self.keep_clocks!r}")
 
 
 @dataclass(frozen=True)

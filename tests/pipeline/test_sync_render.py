@@ -32,7 +32,7 @@ import pytest
 
 from calib.camera import Wand
 from calib.evaluate import compare_rigs, rig_in_camera_frame
-from pipeline.calibrate import run_calibrate
+from pipeline.calibrate import format_calibration_summary, run_calibrate
 from pipeline.cli import main
 from pipeline.io import read_json, read_rig_json, write_json_atomic, write_observations_csv
 from pipeline.render_cmd import run_render
@@ -207,8 +207,54 @@ def test_fractional_start_offsets_found_end_to_end(unsynchronised):
     for name, extra in added.items():
         clock = sync["subframe"]["cameras"][name]["clock"]
         assert clock["applied"] and abs(clock["shift_s"] + extra) < 2e-4 and clock["improvement"] > 0.9, (name, clock)
+    # the bundle adjustment confirms every true shift (pipeline.calibrate.check_clock_shifts):
+    # pixel noise measured 0.0082 px with the three shifts, 0.23-0.32 px without each (bound 2 times)
+    checks = sync["clock_checks"]
+    assert [(c["camera"], c["undone"]) for c in checks] == [(n, False) for n in added], checks
+    assert all(c["sigma_px_without"] > 2 * c["sigma_px_with"] for c in checks), checks
     rig, _ = read_rig_json(base / "fractional_out" / "rig.json")
     _assert_close_rigs(rig, read_rig_json(base / "out" / "rig.json")[0], 0.01, 0.002, 0.15)
+
+
+def test_a_wrong_clock_shift_is_undone_by_the_bundle_adjustment(unsynchronised, monkeypatch):
+    """The epipolar check can apply a shift to a synchronised camera when the lens is distorted
+    (studio12: -0.23 ms on cam3, rotation error 0.02 -> 0.24 deg). Here the rows with the true
+    session times, and the check made to apply +0.2 of a frame (6.7 ms) to one camera: the
+    bundle adjustment fits better without it (pixel noise measured 0.0081 px without, 0.262 px
+    with; bound 5 times), so the shift is undone, the report says so, and the rig is that of the same rows
+    without the fault to 0.002 %, 0.0005 deg, 0.03 mm (the bands of the test above). A second
+    run into the same folder reuses the verdict (stage ``clocks``) and gives the same rig."""
+    import pipeline.sync as sync_module
+
+    base, report = unsynchronised
+    session, work = base / "session", base / "out" / "work"
+    true_time = {}
+    with open(session / "ground_truth" / "camera_frames.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            true_time[(row["camera"], row["frame"])] = row["time_s"]
+    rows = _retimed(work, base / "wrong_clock", lambda row: true_time[(row["camera"], row["frame"])])
+    oracle = run_calibrate(rows, base / "wrong_clock_oracle", WAND)
+    victim = sorted(n for n in oracle["sync"]["cameras"] if n != oracle["sync"]["reference"])[0]
+    real = sync_module.refine_clock
+
+    def wrong(name, *args, **kwargs):
+        fit = real(name, *args, **kwargs)
+        return dataclasses.replace(fit, shift_s=0.2 / 30, applied=True, status="applied") if name == victim else fit
+
+    monkeypatch.setattr(sync_module, "refine_clock", wrong)
+    for run in range(2):
+        out = run_calibrate(rows, base / "wrong_clock_out", WAND)
+        assert out["stages"]["clocks"] == ("computed", "reused")[run]
+        checks = out["sync"]["clock_checks"]
+        assert [(c["camera"], c["undone"]) for c in checks] == [(victim, True)], checks
+        assert checks[0]["sigma_px_with"] > 5 * checks[0]["sigma_px_without"], checks
+        clock = out["sync"]["subframe"]["cameras"][victim]["clock"]
+        assert not clock["applied"] and clock["shift_s"] == 0.0 and clock["status"].startswith("undone"), clock
+        summary = format_calibration_summary(out)
+        assert "clock shifts applied" not in summary and f"clock shifts undone, the bundle adjustment fitting " \
+            f"better without them: {victim} (+6.67 ms" in summary, summary
+        _assert_close_rigs(read_rig_json(base / "wrong_clock_out" / "rig.json")[0],
+                           read_rig_json(base / "wrong_clock_oracle" / "rig.json")[0], 0.002, 0.0005, 0.03)
 
 
 def test_recording_draws_each_cameras_blobs_at_its_sample(unsynchronised):
