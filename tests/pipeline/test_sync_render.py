@@ -125,6 +125,16 @@ def _retimed(work: Path, folder: Path, time_of) -> Path:
     return folder
 
 
+def _with_true_times(base: Path, name: str) -> Path:
+    """``base / name``: the fixture's detected rows with the true session times
+    (``ground_truth/camera_frames.csv``) in place of the cameras' own time stamps."""
+    true_time = {}
+    with open(base / "session" / "ground_truth" / "camera_frames.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            true_time[(row["camera"], row["frame"])] = row["time_s"]
+    return _retimed(base / "out" / "work", base / name, lambda row: true_time[(row["camera"], row["frame"])])
+
+
 @pytest.fixture(scope="module")
 def unsynchronised(tmp_path_factory):
     """``wandcal render ci-small --seed 3 --frames 240 --sync-offset 50 --jitter-ms 0.5`` with 2 %
@@ -169,12 +179,8 @@ def test_frames_end_to_end_calibrates_like_a_synchronised_session(unsynchronised
     (measured 0.0003 %, 0.00006 deg, 0.008 mm: the offsets are whole periods of the period
     fitted to the jittered stamps, a few microseconds off over 55 frames)."""
     base, report = unsynchronised
-    session, work = base / "session", base / "out" / "work"
-    true_time = {}
-    with open(session / "ground_truth" / "camera_frames.csv", newline="") as f:
-        for row in csv.DictReader(f):
-            true_time[(row["camera"], row["frame"])] = row["time_s"]
-    clock = _retimed(work, base / "clock", lambda row: true_time[(row["camera"], row["frame"])])
+    session = base / "session"
+    clock = _with_true_times(base, "clock")
     oracle = run_calibrate(clock, base / "clock_out", WAND)
     assert all(c["offset_frames"] == 0 for c in oracle["sync"]["cameras"].values())
     assert oracle["n_samples"] == report["n_samples"]
@@ -226,13 +232,8 @@ def test_a_wrong_clock_shift_is_undone_by_the_bundle_adjustment(unsynchronised, 
     run into the same folder reuses the verdict (stage ``clocks``) and gives the same rig."""
     import pipeline.sync as sync_module
 
-    base, report = unsynchronised
-    session, work = base / "session", base / "out" / "work"
-    true_time = {}
-    with open(session / "ground_truth" / "camera_frames.csv", newline="") as f:
-        for row in csv.DictReader(f):
-            true_time[(row["camera"], row["frame"])] = row["time_s"]
-    rows = _retimed(work, base / "wrong_clock", lambda row: true_time[(row["camera"], row["frame"])])
+    base, _ = unsynchronised
+    rows = _with_true_times(base, "wrong_clock")
     oracle = run_calibrate(rows, base / "wrong_clock_oracle", WAND)
     victim = sorted(n for n in oracle["sync"]["cameras"] if n != oracle["sync"]["reference"])[0]
     real = sync_module.refine_clock
