@@ -432,7 +432,7 @@ def check_clock_shifts(obs: WandObservations, fit, files: tuple, wand: Wand, bun
             try:
                 same_model = dataclasses.replace(bundle_config, intrinsics=best.model)
                 alt = bundle_adjust(trial_obs, best.rig, wand, same_model, reference=reference)
-            except CalibrationError as e:
+            except (CalibrationError, ValueError) as e:  # e.g. without the shift no view of the camera matches
                 log.info("camera %s: clock shift kept (without it the bundle adjustment fails: %s)", name, e)
                 continue
             undone = bool(alt.sigma_px < best.sigma_px)

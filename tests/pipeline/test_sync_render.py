@@ -258,6 +258,34 @@ def test_a_wrong_clock_shift_is_undone_by_the_bundle_adjustment(unsynchronised, 
                            read_rig_json(base / "wrong_clock_oracle" / "rig.json")[0], 0.002, 0.0005, 0.03)
 
 
+def test_a_clock_check_that_cannot_run_keeps_the_shift(unsynchronised, monkeypatch):
+    """When the bundle adjustment without a camera's shift fails (a ValueError or a
+    CalibrationError, e.g. no view of that camera left to match), the shift stays as the
+    epipolar check applied it and the calibration goes on: no verdict is listed."""
+    import calib.bundle
+    import pipeline.sync as sync_module
+
+    base, _ = unsynchronised
+    rows = _with_true_times(base, "unchecked_clock")
+    real_refine, real_bundle, calls = sync_module.refine_clock, calib.bundle.bundle_adjust, []
+
+    def wrong(name, *args, **kwargs):
+        fit = real_refine(name, *args, **kwargs)
+        return dataclasses.replace(fit, shift_s=0.05 / 30, applied=True, status="applied") if name == "cam0" else fit
+
+    def second_fails(*args, **kwargs):
+        calls.append(1)
+        if len(calls) > 1:
+            raise ValueError("initial rig cameras cam0 have no observations")
+        return real_bundle(*args, **kwargs)
+
+    monkeypatch.setattr(sync_module, "refine_clock", wrong)
+    monkeypatch.setattr(calib.bundle, "bundle_adjust", second_fails)
+    out = run_calibrate(rows, base / "unchecked_clock_out", WAND)
+    assert len(calls) == 2 and out["sync"]["clock_checks"] == []
+    assert out["sync"]["subframe"]["cameras"]["cam0"]["clock"]["applied"]
+
+
 def test_recording_draws_each_cameras_blobs_at_its_sample(unsynchronised):
     """With offsets up to 55 frames, each camera frame's blobs are drawn at the sample it was
     matched to (pipeline.sync.sample_timeline), not at its own frame number: at a sample, the
