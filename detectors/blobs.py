@@ -36,10 +36,12 @@ columns :data:`BLOB_COLUMNS` = ``u, v, area, peak``:
 Steps 3 to 5 run in a compiled kernel, ``detectors/_blobs_native.c`` (one call per frame, the
 GIL released; built by ``setup.py`` when the package is installed): 0.05-0.09 ms a frame at
 640 x 480 with 9 blobs, a few per cent of decoding the PNG (``wandcal bench detect``).
-:func:`_detect_reference` is the same method in numpy and OpenCV (the whole frame labelled by
-``cv2.connectedComponentsWithStats``, each blob measured on its box): the kernel's test oracle
+:func:`_detect_reference` is the same method in numpy and OpenCV (:func:`_label_reference`:
+the blocks by numpy reductions, each group of blocks labelled by
+``cv2.connectedComponentsWithStats``; each blob measured on its box): the kernel's test oracle
 (``tests/detectors/test_blobs_native.py``: the same blobs to the last bit for integer images)
-and the fallback where no C compiler was at hand at install time, 20-40 times slower.
+and the fallback where no C compiler was at hand at install time: 7-11 times slower (1.9-2.0 ms
+a frame of stress or paper6 against 0.17-0.30 ms, ``wandcal bench detect --quick``).
 
 The intensity-weighted centroid of a blob that is symmetric about its centre is unbiased as long
 as the region it is taken over is symmetric too; growing the thresholded mask makes the region's
@@ -74,7 +76,7 @@ BLOB_COLUMNS = ("u", "v", "area", "peak")
 """Columns of :func:`detect_blobs`'s array: centre (px), thresholded area (px), peak (grey DN)."""
 
 NATIVE = _native is not None
-"""Whether :func:`detect_blobs` runs the compiled kernel (else its numpy reference, 20-40 times slower)."""
+"""Whether :func:`detect_blobs` runs the compiled kernel (else its numpy reference, 7-11 times slower)."""
 
 _SAMPLE_STEP = 8
 """The automatic threshold samples every 8th pixel of every 8th row."""
@@ -345,6 +347,42 @@ def _threshold_level(grey: np.ndarray, config: BlobConfig) -> tuple[float, float
     return (float(math.floor(threshold)) if grey.dtype != np.float32 else float(np.float32(threshold))), background
 
 
+def _label_reference(grey: np.ndarray, level: float) -> tuple[np.ndarray, list]:
+    """The 8-connected components of the pixels above ``level``: an int32 label image (0 where
+    none) and per component ``[left, top, width, height, area]`` (label ``k`` in row ``k - 1``).
+
+    Steps 3 and 4 in numpy and OpenCV: the 8 x 8 blocks holding a pixel above the level (row
+    and column maxima), their 8-connected groups, and each group's pixels
+    labelled within its bounding box, the other groups' blocks masked out (a component lies in
+    one group: its pixels' blocks touch). Labelling only the groups' boxes is 4-6 times cheaper
+    than labelling a whole frame of a few blobs.
+    """
+    h, w = grey.shape
+    b = 8
+    hf, wf = h - h % b, w - w % b  # whole blocks, then the frame's last rows and columns
+    rows = np.maximum.reduce(grey[:hf].reshape(hf // b, b, w), axis=1)  # (reduceat is 20 times slower)
+    if h > hf:
+        rows = np.vstack([rows, grey[hf:].max(axis=0, keepdims=True)])
+    above = rows > level  # (h / 8, w): any of each 8 rows above
+    blocks = above[:, :wf].reshape(above.shape[0], wf // b, b).any(axis=2)
+    if w > wf:
+        blocks = np.hstack([blocks, above[:, wf:].any(axis=1, keepdims=True)])
+    n_groups, groups, group_stats, _ = cv2.connectedComponentsWithStats(blocks.view(np.uint8), connectivity=8)
+    labels, stats = np.zeros((h, w), np.int32), []
+    for g, (bx, by, bw, bh, _) in enumerate(group_stats.tolist()[1:], 1):
+        x0, y0, x1, y1 = bx * b, by * b, min((bx + bw) * b, w), min((by + bh) * b, h)
+        mask = grey[y0:y1, x0:x1] > level
+        box = groups[by:by + bh, bx:bx + bw]
+        others = (box != g) & (box != 0)
+        if others.any():  # other groups' blocks in this group's box
+            mask &= ~np.repeat(np.repeat(others, b, axis=0), b, axis=1)[:y1 - y0, :x1 - x0]
+        _, local, local_stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8,
+                                                                    ltype=cv2.CV_32S)
+        np.copyto(labels[y0:y1, x0:x1], local + len(stats), where=local > 0)
+        stats += [(x + x0, y + y0, cw, ch, area) for x, y, cw, ch, area in local_stats.tolist()[1:]]
+    return labels, stats
+
+
 def _detect_reference(grey: np.ndarray, config: BlobConfig = _DEFAULT_CONFIG) -> np.ndarray:
     """:func:`detect_blobs` of a C-contiguous grey frame (:func:`to_grey`), steps 3 to 5 of the
     module docstring in numpy and OpenCV: the reference of the compiled kernel
@@ -353,13 +391,12 @@ def _detect_reference(grey: np.ndarray, config: BlobConfig = _DEFAULT_CONFIG) ->
     """
     level, background = _threshold_level(grey, config)
     h, w = grey.shape
-    _, labels, stats, _ = cv2.connectedComponentsWithStats((grey > level).view(np.uint8), connectivity=8,
-                                                           ltype=cv2.CV_32S)
+    labels, stats = _label_reference(grey, level)
     g = config.grow_px
     near_own_kernel, near_other_kernel = _disk_kernel(g), _disk_kernel(g + 1)
     pad, ext = g + 2, g + 1
     out = []
-    for j, (x, y, cw, ch, area) in enumerate(stats.tolist()[1:], 1):
+    for j, (x, y, cw, ch, area) in enumerate(stats, 1):
         if not config.min_area_px <= area <= config.max_area_px:
             continue
         if config.drop_border_blobs and (x == 0 or y == 0 or x + cw == w or y + ch == h):

@@ -409,7 +409,7 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
             return {**previous, "reused": True}
     if not NATIVE:
         log.warning("the compiled blob kernel (detectors._blobs_native) is not built: blobs are found by its numpy "
-                    "reference, 20-40 times slower (reinstall wandcal with a C compiler at hand)")
+                    "reference, 7-11 times slower (reinstall wandcal with a C compiler at hand)")
     try:
         work.mkdir(parents=True, exist_ok=True)
     except OSError as e:
