@@ -549,6 +549,8 @@ def test_sub_frame_report_and_options():
     ({"max_shift_periods": 0}, r"max_shift_periods must be a number in \(0, 1\]"),
     ({"min_improvement": 1.0}, r"min_improvement must be a number in \(0, 1\)"),
     ({"refine_frames": 0}, "refine_frames must be an integer >= 1"),
+    ({"keep_clocks": ["cam1"]}, "keep_clocks must be a tuple of camera names"),
+    ({"keep_clocks": (1,)}, "keep_clocks must be a tuple of camera names"),
 ])
 def test_subframe_config_validated(kwargs, message):
     with pytest.raises(ValueError, match=message):
