@@ -8,7 +8,7 @@
  *       The 25th and 50th percentiles of the automatic threshold's sample of a uint8 frame.
  *   detect(image, h, w, depth, level, grow, kernel_g, kernel_g1, min_area, max_area, min_peak,
  *          min_circularity, drop_border, background) -> bytearray
- *       n x 4 float64 rows (u, v, area, peak), sorted by v then u.
+ *       n x 4 float64 rows (u, v, area, peak), sorted by v, then u, area and peak.
  *
  * `image` is a C-contiguous buffer of h x w pixels: depth 0 uint8, 1 uint16, 2 float32. A pixel
  * belongs to a blob when its value is strictly above `level` (for an integer image the floor of
@@ -353,12 +353,11 @@ static Py_ssize_t detect_frame(Frame *f, double level, const Settings *s, double
         r = block_map_f32(f, level);
     if (r < 0)
         goto done;
-    int32_t n_slots = f->n_on;
-    if (n_slots == 0) {
+    if (f->n_on == 0) {
         n_out = 0;
         goto done;
     }
-    f->tiles = (int32_t *)calloc((size_t)n_slots * (BLOCK * BLOCK), sizeof(int32_t));
+    f->tiles = (int32_t *)calloc((size_t)f->n_on * (BLOCK * BLOCK), sizeof(int32_t));
     if (!f->tiles)
         goto done;
     int n_comps = label_components(f, level);

@@ -34,8 +34,9 @@ columns :data:`BLOB_COLUMNS` = ``u, v, area, peak``:
    convention), u = column, v = row.
 
 Steps 3 to 5 run in a compiled kernel, ``detectors/_blobs_native.c`` (one call per frame, the
-GIL released; built by ``setup.py`` when the package is installed): 0.05-0.09 ms a frame at
-640 x 480 with 9 blobs, a few per cent of decoding the PNG (``wandcal bench detect``).
+GIL released; built by ``setup.py`` when the package is installed): at 640 x 480 with 9 blobs,
+0.06 ms a frame when called again on the same frame, 0.16-0.17 ms right after decoding it,
+7 per cent of the decode (``wandcal bench detect``).
 :func:`_detect_reference` is the same method in numpy and OpenCV (:func:`_label_reference`:
 the blocks by numpy reductions, each group of blocks labelled by
 ``cv2.connectedComponentsWithStats``; each blob measured on its box): the kernel's test oracle
@@ -354,8 +355,8 @@ def _label_reference(grey: np.ndarray, level: float) -> tuple[np.ndarray, list]:
     Steps 3 and 4 in numpy and OpenCV: the 8 x 8 blocks holding a pixel above the level (row
     and column maxima), their 8-connected groups, and each group's pixels
     labelled within its bounding box, the other groups' blocks masked out (a component lies in
-    one group: its pixels' blocks touch). Labelling only the groups' boxes is 4-6 times cheaper
-    than labelling a whole frame of a few blobs.
+    one group: its pixels' blocks touch). On one OpenCV thread this takes 0.66-0.83 ms a stress
+    or paper6 frame, against 2.4 ms for labelling a whole 640 x 480 frame.
     """
     h, w = grey.shape
     b = 8
@@ -367,7 +368,7 @@ def _label_reference(grey: np.ndarray, level: float) -> tuple[np.ndarray, list]:
     blocks = above[:, :wf].reshape(above.shape[0], wf // b, b).any(axis=2)
     if w > wf:
         blocks = np.hstack([blocks, above[:, wf:].any(axis=1, keepdims=True)])
-    n_groups, groups, group_stats, _ = cv2.connectedComponentsWithStats(blocks.view(np.uint8), connectivity=8)
+    _, groups, group_stats, _ = cv2.connectedComponentsWithStats(blocks.view(np.uint8), connectivity=8)
     labels, stats = np.zeros((h, w), np.int32), []
     for g, (bx, by, bw, bh, _) in enumerate(group_stats.tolist()[1:], 1):
         x0, y0, x1, y1 = bx * b, by * b, min((bx + bw) * b, w), min((by + bh) * b, h)
