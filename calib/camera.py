@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wandcal.calib.checks import check_array, check_int, check_number, check_positive, check_string
+from wandcal.calib.checks import check_array, check_bool, check_int, check_number, check_positive, check_string
 from wandcal.calib.rotations import check_matrix
 
 
@@ -37,14 +37,24 @@ class Wand:
     no B). Observations keep the A, B, C layout either way (DESIGN.md: a 2-marker wand's
     ``observations.csv`` has A and C rows only); :attr:`marker_index` says which of the three
     slots the wand's markers occupy, so that one implementation serves both.
+
+    :meth:`led` is the degenerate calibration object, one point (a single LED, DESIGN.md's
+    ``--object led``): marker A alone, no length (``ac_mm`` None), so no metric scale.
     """
 
     ab_mm: float | None
     bc_mm: float | None
     ac_mm: float | None = None
+    is_led: bool = False
 
     def __post_init__(self):
         set_ = object.__setattr__
+        set_(self, "is_led", check_bool(self.is_led, "is_led"))
+        if self.is_led:
+            if self.ab_mm is not None or self.bc_mm is not None or self.ac_mm is not None:
+                raise ValueError(f"a single LED (is_led=True) has no marker spacings, got ab_mm={self.ab_mm!r}, "
+                                 f"bc_mm={self.bc_mm!r}, ac_mm={self.ac_mm!r}")
+            return
         if self.ab_mm is None and self.bc_mm is None:
             set_(self, "ac_mm", check_positive(self.ac_mm, "wand length |AC| (mm)"))
             return
@@ -62,30 +72,38 @@ class Wand:
         """A 2-marker wand: ends A and C, ``length_mm`` apart, no B."""
         return cls(None, None, length_mm)
 
+    @classmethod
+    def led(cls) -> "Wand":
+        """A single LED (or any one point): marker A only, no length, no scale."""
+        return cls(None, None, None, is_led=True)
+
     def __repr__(self) -> str:
+        if self.is_led:
+            return "Wand.led()"
         if self.n_markers == 2:
             return f"Wand.two_marker({self.ac_mm!r})"
         return f"Wand({self.ab_mm!r}, {self.bc_mm!r})"
 
     @property
     def n_markers(self) -> int:
-        """3 (A, B, C) or 2 (A and C, the ends)."""
-        return 2 if self.ab_mm is None else 3
+        """3 (A, B, C), 2 (A and C, the ends) or 1 (A, a single LED)."""
+        return 1 if self.is_led else 2 if self.ab_mm is None else 3
 
     @property
     def marker_names(self) -> tuple:
-        """``("A", "B", "C")`` or ``("A", "C")``."""
-        return ("A", "C") if self.ab_mm is None else ("A", "B", "C")
+        """``("A", "B", "C")``, ``("A", "C")`` or ``("A",)``."""
+        return ("A",) if self.is_led else ("A", "C") if self.ab_mm is None else ("A", "B", "C")
 
     @property
     def marker_index(self) -> tuple:
-        """Positions of the wand's markers in the A, B, C layout of observations: ``(0, 1, 2)`` or ``(0, 2)``."""
-        return (0, 2) if self.ab_mm is None else (0, 1, 2)
+        """Positions of the wand's markers in the A, B, C layout of observations: ``(0, 1, 2)``, ``(0, 2)``
+        or ``(0,)``."""
+        return (0,) if self.is_led else (0, 2) if self.ab_mm is None else (0, 1, 2)
 
     @property
     def kind(self) -> str:
-        """The calibration object's name in reports: ``"wand-3"`` or ``"wand-2"``."""
-        return f"wand-{self.n_markers}"
+        """The calibration object's name in reports: ``"wand-3"``, ``"wand-2"`` or ``"led"``."""
+        return "led" if self.is_led else f"wand-{self.n_markers}"
 
     @property
     def b_fraction(self) -> float | None:
@@ -95,6 +113,8 @@ class Wand:
     @property
     def offsets_mm(self) -> np.ndarray:
         """(n_markers,) positions of the wand's markers along A->C from its midpoint (mm)."""
+        if self.is_led:
+            return np.zeros(1)
         half = 0.5 * self.ac_mm
         if self.ab_mm is None:
             return np.array([-half, half])
@@ -103,7 +123,11 @@ class Wand:
     def marker_points(self, centers_mm: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """A, B, C (..., 3, 3) of wands whose A->C midpoints are ``centers_mm`` (..., 3) along the
         unit ``directions`` (..., 3), B NaN on a 2-marker wand. Not validated, not normalised
-        (the inner loops' form; :meth:`markers` checks its arguments)."""
+        (the inner loops' form; :meth:`markers` checks its arguments). A single LED is its
+        ``centers_mm``, B and C NaN (``directions`` unused)."""
+        if self.is_led:
+            nan = np.full_like(np.asarray(centers_mm, dtype=np.float64), np.nan)
+            return np.stack([np.asarray(centers_mm, dtype=np.float64), nan, nan], axis=-2)
         a = centers_mm - 0.5 * self.ac_mm * directions
         b = np.full_like(a, np.nan) if self.ab_mm is None else a + self.ab_mm * directions
         return np.stack([a, b, a + self.ac_mm * directions], axis=-2)

@@ -142,9 +142,11 @@ def read_frame_offsets(path) -> dict | None:
 
 # -------------------------------------------------------------------------------------------- rig.json
 
-def wand_to_dict(wand: Wand) -> dict:
+def wand_to_dict(wand: Wand) -> dict | None:
     """``rig.json``'s ``wand`` (DESIGN.md): ``{"ab_mm", "bc_mm"}`` for a 3-marker wand,
-    ``{"length_mm"}`` for a 2-marker wand."""
+    ``{"length_mm"}`` for a 2-marker wand, None for a single LED (the key is then absent)."""
+    if wand.is_led:
+        return None
     if wand.n_markers == 2:
         return {"length_mm": wand.ac_mm}
     return {"ab_mm": wand.ab_mm, "bc_mm": wand.bc_mm}
@@ -177,8 +179,11 @@ def rig_to_dict(rig: Rig, wand: Wand) -> dict:
     cameras = [{"name": c.name, "width": c.width, "height": c.height, "K": c.intrinsics.K.tolist(),
                 "dist": c.intrinsics.dist.tolist(), "R": c.pose.R.tolist(), "t": c.pose.t.tolist()}
                for c in rig.cameras]
-    return {"format": RIG_FORMAT, "units": "mm", "world": {"frame": rig.world_frame},
-            "wand": wand_to_dict(wand), "cameras": cameras}
+    out = {"format": RIG_FORMAT, "units": "mm", "world": {"frame": rig.world_frame},
+           "wand": wand_to_dict(wand), "cameras": cameras}
+    if out["wand"] is None:  # a single LED: DESIGN.md's rig.json has no wand
+        del out["wand"]
+    return out
 
 
 def _check_world_frame(frame, names) -> None:
@@ -252,6 +257,7 @@ def rig_from_dict(d) -> tuple[Rig, Wand]:
     -------
     rig : Rig
     wand : Wand
+        :meth:`Wand.led` when the file has no ``wand`` (a rig calibrated with a single LED).
 
     Raises
     ------
@@ -268,7 +274,7 @@ def rig_from_dict(d) -> tuple[Rig, Wand]:
     units = _get(d, "units")
     if units != "mm":
         raise ValueError(f"units must be 'mm', got {units!r}")
-    wand = wand_from_dict(_get(d, "wand"))
+    wand = wand_from_dict(d["wand"]) if "wand" in d else Wand.led()  # no wand: a single LED's rig (DESIGN.md)
     entries = _get(d, "cameras")
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"cameras must be a non-empty array, got {_json_type(entries)}")

@@ -204,3 +204,15 @@ def test_rig_transformed_keeps_projections_invariant():
         np.testing.assert_allclose(world_from_new.apply(new_cam.pose.center[None])[0], old_cam.pose.center,
                                    atol=1e-9, err_msg=f"{old_cam.name}: centre (mm)")
         assert new_cam.intrinsics is old_cam.intrinsics
+
+
+def test_led_is_one_marker_without_length():
+    led = Wand.led()
+    assert (led.n_markers, led.marker_names, led.marker_index, led.kind) == (1, ("A",), (0,), "led")
+    assert led.ac_mm is None and led.b_fraction is None and repr(led) == "Wand.led()"
+    centers = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    pts = led.marker_points(centers, np.zeros((2, 3)))
+    assert pts.shape == (2, 3, 3) and np.array_equal(pts[:, 0], centers) and np.isnan(pts[:, 1:]).all()
+    with pytest.raises(ValueError, match="single LED"):
+        Wand(None, None, 100.0, is_led=True)
+    assert Wand(70.0, 140.0).n_markers == 3 and Wand.two_marker(200.0).kind == "wand-2"

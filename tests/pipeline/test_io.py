@@ -375,3 +375,15 @@ def test_observations_reader_only_reads(tmp_path):
     assert time_s is None and uv.shape == (2, 3, 2)
     np.testing.assert_array_equal(uv[0, [0, 2]], [[10, 20], [12, 22]])
     assert np.isnan(uv[0, 1]).all() and np.isnan(uv[1, [0, 2]]).all()
+def test_led_rig_has_no_wand_and_reads_back_as_led():
+    import numpy as np
+
+    from wandcal.calib.camera import Camera, Intrinsics, Pose, Rig, Wand
+    from wandcal.formats.json_io import rig_from_dict, rig_to_dict
+
+    cams = tuple(Camera(f"cam{k}", 640, 480, Intrinsics.from_focal(500.0, 640, 480),
+                        Pose(np.eye(3), np.array([100.0 * k, 0.0, 0.0]))) for k in range(2))
+    d = rig_to_dict(Rig(cams, "camera:cam0"), Wand.led())
+    assert "wand" not in d
+    rig, wand = rig_from_dict(d)
+    assert wand.is_led and rig.names == ("cam0", "cam1")
