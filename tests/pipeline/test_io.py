@@ -386,4 +386,4 @@ def test_led_rig_has_no_wand_and_reads_back_as_led():
     d = rig_to_dict(Rig(cams, "camera:cam0"), Wand.led())
     assert "wand" not in d
     rig, wand = rig_from_dict(d)
-    assert wand.is_led and rig.names == ("cam0", "cam1")
+    assert wand.is_led and list(rig.names) == ["cam0", "cam1"]
