@@ -180,6 +180,8 @@ def check_wand_markers(wand, marker_names, name: str = "wand", where: str = "the
     """
     shown = tuple(marker_names)
     if tuple(wand.marker_names) != shown:
+        if shown == ("A",):
+            _refuse(name, f"a single LED (--object led), as {where} show (marker A only)", wand)
         markers = "markers A, B, C" if "B" in shown else "markers A and C, no B"
         _refuse(name, f"a {len(shown)}-marker wand, as {where} show ({markers})", wand)
     return wand
