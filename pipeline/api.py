@@ -197,9 +197,11 @@ class Calibration:
 def parse_wand(wand, name: str = "wand") -> Wand:
     """A :class:`wandcal.calib.camera.Wand` from a Wand, ``"AB,BC"`` (mm, a 3-marker wand), ``"L"``
     (mm, a 2-marker wand of length L: its ends are markers A and C), a pair of numbers or one
-    number; ``name`` is the argument named in the message (``--wand`` for the command line)."""
+    number, or ``"led"`` (a single LED, :meth:`Wand.led`: no scale); ``name`` is the argument named in the message (``--wand`` for the command line)."""
     if isinstance(wand, Wand):
         return wand
+    if isinstance(wand, str) and wand.strip().lower() == "led":  # the API's name of --object led
+        return Wand.led()
     cli = name.startswith("--")
     examples = ("--wand 70,140", "--wand 289.6") if cli else ("'70,140'", "289.6")
     usage = (f"{name} must be AB,BC (a 3-marker wand, mm, e.g. {examples[0]}) or L (a 2-marker wand's length, "

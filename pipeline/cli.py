@@ -48,6 +48,27 @@ def parse_wand(text: str) -> Wand:
     return parse(text, name="--wand")
 
 
+def _calibration_object(args, required: bool) -> Wand | None:
+    """``--wand AB,BC|L`` or ``--object led`` -> :class:`Wand` (:meth:`Wand.led` for the LED);
+    both given, or neither where one is ``required``: ValueError saying which to give."""
+    if args.object == "led":
+        if args.wand is not None:
+            raise ValueError("--object led (a single LED) and --wand describe two calibration objects: give one")
+        return Wand.led()
+    if args.wand is None:
+        if required:
+            raise ValueError("say what was waved: --wand AB,BC (a 3-marker wand, mm, e.g. --wand 70,140), --wand L "
+                             "(a 2-marker wand's length, mm) or --object led (a single LED, no metric scale)")
+        return None
+    return parse_wand(args.wand)
+
+
+def _add_object(parser) -> None:
+    parser.add_argument("--object", choices=["wand", "led"], default="wand",
+                        help="what was waved: wand (default; its markers given by --wand) or led, a single bright "
+                             "point (one moving blob per frame): the rig is then known up to scale only")
+
+
 def _add_wand_ends(parser) -> None:
     parser.add_argument("--wand-ends", metavar="small,large", default=None,
                         help="a 2-marker wand whose balls differ in size: label its ends by blob area, small,large "
@@ -59,7 +80,7 @@ def _cmd_calibrate(args) -> int:
     from wandcal.api import calibrate
     from wandcal.calib.paper import PaperConfig
 
-    wand = parse_wand(args.wand)
+    wand = _calibration_object(args, required=True)
     changes = {k: check_positive(getattr(args, k), f"--{k}") for k in ("rho1", "rho2") if getattr(args, k) is not None}
     diameter = 0.0 if args.marker_diameter is None else check_positive(args.marker_diameter, "--marker-diameter")
     if diameter and args.method == "paper":
@@ -105,7 +126,7 @@ def _cmd_detect(args) -> int:
     from wandcal.api import detect
     from wandcal.stages.detect import format_detect_summary
 
-    wand = parse_wand(args.wand) if args.wand is not None else None
+    wand = _calibration_object(args, required=False)
     report = detect(args.frames, args.out, wand=wand, jobs=args.jobs, rerun=args.rerun, scheduler=args.scheduler,
                     wand_ends=args.wand_ends, watch=args.watch, watch_until=args.watch_until)
     print(format_detect_summary(report))
@@ -204,10 +225,11 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("input", metavar="INPUT", help="frames folder (one sub-folder or video per camera), or a work "
                      "folder with cameras.json and observations.csv or blobs.csv")
     cal.add_argument("-o", "--out", metavar="OUT_DIR", required=True, help="output folder")
-    cal.add_argument("--wand", metavar="AB,BC|L", required=True, help="the wand: a 3-marker wand's spacings "
+    cal.add_argument("--wand", metavar="AB,BC|L", help="the wand: a 3-marker wand's spacings "
                      "|AB|,|BC| in mm (e.g. 70,140), or a 2-marker wand's length L in mm (e.g. 289.6; its ends are "
                      "markers A and C: from frames or blobs.csv, labelled alike in every camera by epipolar "
-                     "votes, or by size with --wand-ends)")
+                     "votes, or by size with --wand-ends); or --object led")
+    _add_object(cal)
     _add_wand_ends(cal)
     cal.add_argument("--method", choices=["bundle", "paper"], default="bundle",
                      help="bundle (default): the paper's method refined by a global bundle adjustment; "
@@ -260,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     det.add_argument("--wand", metavar="AB,BC|L", help="marker spacings |AB|,|BC| in mm (default: the ratio is "
                      "estimated from the frames), or a 2-marker wand's length L in mm (its ends labelled alike in "
                      "every camera)")
+    _add_object(det)
     _add_wand_ends(det)
     _add_detection_workers(det)
     det.add_argument("--rerun", action="store_true", help="also write WORK_DIR/recording.rrd: blobs, the chosen "
