@@ -3,7 +3,8 @@
 ``uv`` has shape ``(n_cams, n_samples, 3, 2)``: pixel coordinates (OpenCV convention) of markers
 A, B, C of wand sample ``s`` in camera ``c``; NaN where the camera does not see that marker.
 A sample is one instant; ``frames[s]`` is its frame number (or synchronised sample id). A
-2-marker wand keeps the layout, its B all NaN (its ends are A and C).
+2-marker wand keeps the layout, its B all NaN (its ends are A and C); so does a single LED, its
+B and C all NaN (the LED is A).
 """
 
 from __future__ import annotations
@@ -19,15 +20,21 @@ from wandcal.calib.checks import check_array
 MARKERS = ("A", "B", "C")
 TWO_MARKERS = ("A", "C")
 """The markers of a 2-marker wand: its ends, A and C of the A, B, C layout."""
+ONE_MARKER = ("A",)
+"""The marker of a single LED: A of the layout."""
 
 
 def markers_shown(uv) -> tuple:
-    """The markers that (..., 3, 2) observations hold: :data:`TWO_MARKERS` when B is seen nowhere
-    but an end is (a 2-marker wand), else :data:`MARKERS`."""
+    """The markers that (..., 3, 2) observations hold: :data:`ONE_MARKER` when A alone is seen
+    anywhere (a single LED), :data:`TWO_MARKERS` when B is seen nowhere but C is (a 2-marker
+    wand), else :data:`MARKERS`."""
     uv = np.asarray(uv)
     seen = np.isfinite(uv[..., 0]) & np.isfinite(uv[..., 1])
-    if not seen[..., 1].any() and (seen[..., 0].any() or seen[..., 2].any()):
-        return TWO_MARKERS
+    if not seen[..., 1].any():
+        if seen[..., 2].any():
+            return TWO_MARKERS
+        if seen[..., 0].any():
+            return ONE_MARKER
     return MARKERS
 
 
@@ -64,8 +71,9 @@ class CameraTrack(NamedTuple):
 class WandObservations:
     """Ordered A, B, C wand markers seen by several cameras over many samples.
 
-    ``marker_names``: the wand's markers, :data:`MARKERS` or :data:`TWO_MARKERS` (B all NaN);
-    by default the markers ``uv`` holds (:func:`markers_shown`).
+    ``marker_names``: the wand's markers, :data:`MARKERS`, :data:`TWO_MARKERS` (B all NaN) or
+    :data:`ONE_MARKER` (a single LED, B and C all NaN); by default the markers ``uv`` holds
+    (:func:`markers_shown`).
     """
 
     camera_names: tuple
@@ -84,11 +92,14 @@ class WandObservations:
         if np.any(np.isinf(uv)):
             raise ValueError("uv must not contain infinities (use NaN for missing)")
         markers = markers_shown(uv) if self.marker_names is None else tuple(self.marker_names)
-        if markers not in (MARKERS, TWO_MARKERS):
-            raise ValueError(f"marker_names must be {MARKERS} or {TWO_MARKERS}, got {markers!r}")
+        if markers not in (MARKERS, TWO_MARKERS, ONE_MARKER):
+            raise ValueError(f"marker_names must be {MARKERS}, {TWO_MARKERS} or {ONE_MARKER}, got {markers!r}")
         if markers == TWO_MARKERS and np.isfinite(uv[:, :, 1]).any():
             raise ValueError("uv must have marker B all NaN for a 2-marker wand (marker_names A, C), got "
                              f"{int(np.isfinite(uv[:, :, 1, 0]).sum())} views with B")
+        if markers == ONE_MARKER and np.isfinite(uv[:, :, 1:]).any():
+            raise ValueError("uv must have markers B and C all NaN for a single LED (marker_names A), got "
+                             f"{int(np.isfinite(uv[:, :, 1:, 0]).any(axis=-1).sum())} views with B or C")
         object.__setattr__(self, "marker_names", tuple(markers))
         uv = uv.copy()
         uv.setflags(write=False)
