@@ -299,8 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
                             "triangle's capture and the ground truth in DIR/ground_truth/) from a preset or a "
                             "scene file.")
     render.add_argument("scene", metavar="PRESET|SCENE.toml",
-                        help="ci-small, paper6, studio12, stress, ci-small-2m, studio12-2m (a 2-marker wand) or a "
-                             "TOML file")
+                        help="ci-small, paper6, studio12, stress, ci-small-2m, studio12-2m (a 2-marker wand), "
+                             "ci-small-led, studio12-led (a single LED) or a TOML file")
     render.add_argument("-o", "--out", metavar="DIR", required=True, help="session folder to write")
     render.add_argument("--seed", type=int, default=0, help="random seed (the session is deterministic for it)")
     render.add_argument("--frames", type=int, metavar="N", help="number of frames (default: the preset's)")
@@ -341,22 +341,25 @@ def build_parser() -> argparse.ArgumentParser:
                             "easywand_dltCoefs.csv + easywand_profile.txt (easyWand, top-left) or "
                             "argus-dlt-coefficients.csv + argus-clicker-profile.txt (Argus, bottom-left origin).")
     export.add_argument("rig", metavar="RIG_JSON", help="a rig.json written by wandcal calibrate")
-    export.add_argument("--format", required=True, metavar="anipose|opencv|pose2sim|dlt|easywand|argus",
-                        help="the file format to write")
-    export.add_argument("-o", "--out", metavar="FILE", help="output file (default: next to RIG_JSON)")
+    export.add_argument("--format", required=True, metavar="anipose|opencv|pose2sim|dlt|easywand|argus|mcsc",
+                        help="the file format to write (mcsc: MultiCamSelfCal's camera<k>.Pmat.cal, basename<k>.rad, "
+                        "Res.dat, camera_order.txt in a folder, for flydra/braid)")
+    export.add_argument("-o", "--out", metavar="FILE", help="output file, for mcsc a folder (default: next to "
+                        "RIG_JSON, mcsc: RIG_JSON's folder/mcsc)")
     export.set_defaults(handler=_cmd_export)
 
     from wandcal.stages.imports import IMPORT_KINDS
 
-    imp = sub.add_parser("import", parents=[common], help="import easyWand, DLTdv or Argus point files into a work "
-                         "folder",
+    imp = sub.add_parser("import", parents=[common], help="import easyWand, DLTdv, Argus or MultiCamSelfCal point "
+                         "files into a work folder",
                          description="Convert another tool's wand points (DLTdv's column layout: pt1_cam1_X,pt1_cam1_Y,"
                          "...), background and axis points and camera profile into WORK_DIR (cameras.json, "
                          "observations.csv, points.csv, axis.csv, intrinsics.json) in wandcal's pixel convention, "
                          "cameras named cam1..camN in the files' column order.")
     imp.add_argument("kind", choices=IMPORT_KINDS, help="the tool that wrote the files")
-    imp.add_argument("wandpoints", metavar="WANDPOINTS.csv", help="wand points: 2 points per row (the wand's ends, "
-                     "markers A and C) or 3 (A, B, C), one row per frame")
+    imp.add_argument("wandpoints", metavar="WANDPOINTS.csv|MCSC_DIR", help="wand points: 2 points per row (the wand's "
+                     "ends, markers A and C) or 3 (A, B, C), one row per frame; for mcsc the MultiCamSelfCal folder "
+                     "(points.dat, IdMat.dat, Res.dat, optionally camera_order.txt and .rad files: one LED, marker A)")
     imp.add_argument("-o", "--out", metavar="WORK_DIR", required=True, help="work folder to write")
     imp.add_argument("--background", metavar="FILE", help="background points (static, one per row) -> points.csv")
     imp.add_argument("--axis", metavar="FILE", help="easyWand axis points (Argus reference points) -> axis.csv")

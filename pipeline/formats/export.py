@@ -1,6 +1,6 @@
 """Export a calibrated rig (``rig.json``) to other tools' calibration files.
 
-``wandcal export OUT_DIR/rig.json --format anipose|opencv|pose2sim|dlt|easywand|argus [-o FILE]``
+``wandcal export OUT_DIR/rig.json --format anipose|opencv|pose2sim|dlt|easywand|argus|mcsc [-o FILE]``
 reads the rig with the validating reader :func:`wandcal.formats.json_io.read_rig_json` and writes
 its files atomically (:mod:`wandcal.formats.atomic`), by default next to ``rig.json``:
 
@@ -37,6 +37,10 @@ easywand   ``easywand_dltCoefs.csv``,      easyWand's results as it saves them (
 argus      ``argus-dlt-coefficients.csv``, Argus Wand's outputs ``<name>-dlt-coefficients.csv``
            ``argus-clicker-profile.txt``   and ``<name>-clicker-profile.txt`` (what Clicker
                                            loads), with Argus's pixel origin, bottom-left.
+mcsc       folder ``mcsc/``: ``camera<k>``  MultiCamSelfCal's outputs as flydra/braid read them
+           ``.Pmat.cal``, ``basename<k>``   (:mod:`wandcal.formats.mcsc`): ``P = K [R | t]``,
+           ``.rad``, ``Res.dat``,          K and k1, k2, p1, p2 (k3 dropped, warned), sizes,
+           ``camera_order.txt``            names; ``-o`` names the folder.
 =========  ==============================  ===================================================
 
 DLT coefficients (``dlt``, ``easywand``, ``argus``)
@@ -139,7 +143,7 @@ log = logging.getLogger(__name__)
 #: argus the DLT coefficients; their camera profile goes beside it, :func:`profile_path`).
 DEFAULT_FILENAMES = {"anipose": "calibration.toml", "opencv": "calibration.yml", "pose2sim": "Calib.toml",
                      "dlt": "dltCoefs.csv", "easywand": "easywand_dltCoefs.csv",
-                     "argus": "argus-dlt-coefficients.csv"}
+                     "argus": "argus-dlt-coefficients.csv", "mcsc": "mcsc"}
 FORMATS = tuple(DEFAULT_FILENAMES)
 
 
@@ -555,6 +559,12 @@ def export_rig(rig: Rig, fmt: str, out_path, source=None, pixel_origin: str | No
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}: expected one of {', '.join(FORMATS)}")
     out = Path(out_path)
+    if fmt == "mcsc":  # a folder of files: wandcal.formats.mcsc
+        from wandcal.formats.mcsc import export_mcsc
+
+        if pixel_origin is not None:
+            raise ValueError("pixel_origin is not taken by the mcsc format (wandcal.formats.mcsc.MCSC_PIXEL_SHIFT_PX)")
+        return export_mcsc(rig, out, source=source)
     if out.is_dir():
         raise ValueError(f"{out}: is a folder, expected the path of the {fmt} file to write")
     if not out.parent.is_dir():

@@ -1,6 +1,7 @@
 """The import stage: another tool's point files in, a wandcal work folder out.
 
 ``run_import("easywand" | "dltdv" | "argus", WANDPOINTS.csv, WORK_DIR, ImportConfig(...))``
+(``run_import("mcsc", MCSC_DIR, WORK_DIR)``: MultiCamSelfCal's single-LED folder, see the end)
 reads the wand points (and optionally background points, axis points and a camera profile) in
 DLTdv's column layout (:mod:`wandcal.formats.dltdv`), converts every pixel and principal point
 to wandcal's convention (OpenCV: u right, v down, (0, 0) the centre of the top-left pixel) and
@@ -18,6 +19,15 @@ writes, each file atomically and only once every input is validated:
 
 Files of those names that a previous import left and this one does not write are removed, so
 that ``calibrate`` never mixes two imports.
+
+``mcsc`` reads a MultiCamSelfCal folder (:mod:`wandcal.formats.mcsc`: ``points.dat``,
+``IdMat.dat``, ``Res.dat``, optionally ``camera_order.txt`` and the ``.rad`` files) and writes
+``cameras.json`` (sizes from ``Res.dat``, ``frame_offset`` 0, the camera_order.txt name as
+``mcsc_name``), ``observations.csv`` (marker ``A`` only, a single LED; ``frame`` the column's
+0-based index; a view where ``IdMat.dat`` says seen and ``points.dat`` gives finite
+coordinates) and, from the ``.rad`` files, ``intrinsics.json``. A camera with no points is kept
+(cam1..camN stay points.dat's order, which flydra/braid and camera_order.txt refer to) and
+named in a warning; ``calibrate`` then says what it cannot do without it.
 """
 
 from __future__ import annotations
@@ -28,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from wandcal.calib.observations import WandObservations
-from wandcal.formats import argus, dltdv, easywand
+from wandcal.calib.observations import ONE_MARKER, WandObservations
+from wandcal.formats import argus, dltdv, easywand, mcsc
 from wandcal.formats.atomic import write_json_atomic
 from wandcal.formats.dltdv import PIXEL_ORIGINS, PointTable, to_opencv_pixels
 from wandcal.formats.observations_csv import BOUNDS_MARGIN_PX, write_observations_csv
@@ -41,7 +51,7 @@ __all__ = ["IMPORT_KINDS", "ImportConfig", "ImportResult", "run_import", "format
 log = logging.getLogger(__name__)
 
 TOOLS = {"easywand": easywand.TOOL, "dltdv": dltdv.TOOL, "argus": argus.TOOL}
-IMPORT_KINDS = tuple(TOOLS)
+IMPORT_KINDS = tuple(TOOLS) + ("mcsc",)
 WORK_FILES = ("cameras.json", "observations.csv", "points.csv", "axis.csv", "intrinsics.json")
 _MARKERS_OF = {2: (0, 2), 3: (0, 1, 2)}
 """Where a wand file's points go among markers A, B, C: 2 points are the ends A and C."""
@@ -123,6 +133,10 @@ class ImportResult:
         Whether ``intrinsics.json`` was written (a profile was given).
     warnings : tuple of str
         Everything the import had to assume or drop (also logged).
+    n_views : tuple of int
+        ``mcsc``: each camera's LED views written (``()`` for the other kinds).
+    notes : tuple of str
+        ``mcsc``: what the summary says besides the counts (the pixel convention, views left out).
     """
 
     kind: str
@@ -138,6 +152,8 @@ class ImportResult:
     pixel_origin: str
     has_intrinsics: bool
     warnings: tuple
+    n_views: tuple = ()
+    notes: tuple = ()
 
     @property
     def n_cameras(self) -> int:
@@ -233,6 +249,8 @@ def run_import(kind: str, wandpoints, out_dir, config: ImportConfig | None = Non
     config = ImportConfig() if config is None else config
     if not isinstance(config, ImportConfig):
         raise ValueError(f"config must be an ImportConfig, got {type(config).__name__}")
+    if kind == "mcsc":
+        return _run_import_mcsc(wandpoints, Path(out_dir), config)
     if kind not in TOOLS:
         raise ValueError(f"unknown import kind {kind!r}: expected one of {', '.join(IMPORT_KINDS)}")
     tool = TOOLS[kind]
@@ -294,11 +312,7 @@ def run_import(kind: str, wandpoints, out_dir, config: ImportConfig | None = Non
     if intrinsics is not None:
         write_json_atomic(out_dir / "intrinsics.json", intrinsics)
         written.append(out_dir / "intrinsics.json")
-    for filename in WORK_FILES:
-        stale = out_dir / filename
-        if stale not in written and stale.is_file():
-            stale.unlink()
-            warnings.append(f"{stale}: removed (left by an earlier import; this one has no such input)")
+    _remove_stale(out_dir, written, warnings)
     for message in warnings:
         log.warning("%s", message)
 
@@ -312,8 +326,81 @@ def run_import(kind: str, wandpoints, out_dir, config: ImportConfig | None = Non
                         intrinsics is not None, tuple(warnings))
 
 
+def _remove_stale(out_dir: Path, written: list, warnings: list) -> None:
+    """Remove the work files (:data:`WORK_FILES`) an earlier import left and this one did not write."""
+    for filename in WORK_FILES:
+        stale = out_dir / filename
+        if stale not in written and stale.is_file():
+            stale.unlink()
+            warnings.append(f"{stale}: removed (left by an earlier import; this one has no such input)")
+
+
+_MCSC_OPTIONS = {"background": "--background", "axis": "--axis", "profile": "--profile",
+                 "image_size": "--image-size", "pixel_origin": "--pixel-origin"}
+
+
+def _run_import_mcsc(folder, out_dir: Path, config: ImportConfig) -> ImportResult:
+    """``run_import("mcsc", MCSC_DIR, WORK_DIR)`` (module docstring)."""
+    for name, flag in _MCSC_OPTIONS.items():
+        if getattr(config, name) is not None:
+            raise ValueError(f"{flag} is not taken by the mcsc import: MultiCamSelfCal's folder gives the image sizes "
+                             "(Res.dat), the intrinsics (.rad files) and its own pixel convention")
+    if folder is None or not str(folder):
+        raise ValueError("the mcsc import needs the MultiCamSelfCal folder (points.dat, IdMat.dat, Res.dat)")
+    _check_out_dir(out_dir)
+    data = mcsc.read_mcsc_folder(folder)
+    warnings = list(data.warnings)
+    names = tuple(f"cam{c + 1}" for c in range(data.n_cams))
+    uv = np.full((data.n_cams, data.n_frames, 3, 2), np.nan)
+    uv[:, :, 0] = data.uv
+    obs = WandObservations(names, np.arange(data.n_frames), uv, marker_names=ONE_MARKER)
+    views = np.all(np.isfinite(data.uv), axis=-1)  # (n_cams, n_frames)
+    points = data.folder / "points.dat"
+    for c in np.flatnonzero(~views.any(axis=1)):
+        warnings.append(f"{points}: camera cam{c + 1} has no points (IdMat.dat and points.dat): kept, calibrate "
+                        "cannot place it")
+    notes = [f"pixels: points.dat read as OpenCV pixels, (0, 0) the centre of the top-left pixel (flydra's and braid's "
+             f"convention, shift {mcsc.MCSC_PIXEL_SHIFT_PX:g} px; MultiCamSelfCal's own MATLAB finder writes 1-based "
+             "pixels, which this reads 1 px off: not stated by the files)"]
+    n_disagree = int(data.n_seen_without_point.sum() + data.n_point_not_seen.sum())
+    if n_disagree == 0:
+        notes.append("IdMat.dat and points.dat agree on every view")
+    for what, counts in (("seen in IdMat.dat but NaN in points.dat", data.n_seen_without_point),
+                         ("with coordinates in points.dat but unseen in IdMat.dat", data.n_point_not_seen)):
+        if counts.any():
+            notes.append(f"{int(counts.sum())} views {what}, not used: "
+                         + ", ".join(f"{n} {int(k)}" for n, k in zip(names, counts)))
+    notes.insert(0, f"{int(np.all(views, axis=0).sum())} frames with the LED in all {len(names)} cameras")
+    intrinsics = {names[c]: {"model": "pinhole", "K": intr.K.tolist(), "dist": intr.dist.tolist()}
+                  for c, intr in sorted(data.intrinsics.items())}
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    cameras = {}
+    for c, name in enumerate(names):
+        cameras[name] = {"width": int(data.sizes[c, 0]), "height": int(data.sizes[c, 1]), "frame_offset": 0}
+        if data.names is not None:
+            cameras[name]["mcsc_name"] = data.names[c]
+    write_json_atomic(out_dir / "cameras.json", cameras)
+    written.append(out_dir / "cameras.json")
+    write_observations_csv(out_dir / "observations.csv", obs)
+    written.append(out_dir / "observations.csv")
+    if intrinsics:
+        write_json_atomic(out_dir / "intrinsics.json", intrinsics)
+        written.append(out_dir / "intrinsics.json")
+    _remove_stale(out_dir, written, warnings)
+    for message in warnings:
+        log.warning("%s", message)
+    n_frames_2cams = int(np.sum(views.sum(axis=0) >= 2))
+    return ImportResult("mcsc", out_dir, tuple(written), names, data.n_frames, 1, n_frames_2cams, 0, 0, 0,
+                        "top-left", bool(intrinsics), tuple(warnings), tuple(int(n) for n in views.sum(axis=1)),
+                        tuple(notes))
+
+
 def format_import_summary(result: ImportResult) -> str:
     """What ``wandcal import`` prints: the counts, the files and the command to run next."""
+    if result.kind == "mcsc":
+        return _format_mcsc_summary(result)
     ends = "both ends" if result.n_markers == 2 else "all three markers"
     lines = [f"{result.kind}: {result.n_cameras} cameras ({', '.join(result.camera_names)}), pixel origin "
              f"{result.pixel_origin}",
@@ -329,4 +416,18 @@ def format_import_summary(result: ImportResult) -> str:
     wand = "L" if result.n_markers == 2 else "AB,BC"
     lines.append(f"next: wandcal calibrate {result.out_dir} -o OUT --wand {wand}"
                  + ("   (L: the wand's length in mm)" if result.n_markers == 2 else "   (|AB|,|BC| in mm)"))
+    return "\n".join(lines)
+
+
+def _format_mcsc_summary(result: ImportResult) -> str:
+    views = ", ".join(f"{name} {n}" for name, n in zip(result.camera_names, result.n_views))
+    lines = [f"mcsc: {result.n_cameras} cameras ({', '.join(result.camera_names)}), a single LED (marker A)",
+             f"led: {result.n_rows} frames, {result.n_wand_frames} with the LED in 2+ cameras; views per camera: {views}",
+             *result.notes]
+    if result.has_intrinsics:
+        lines.append("intrinsics.json: known K and distortion from the .rad files")
+    if result.warnings:
+        lines.append(f"{len(result.warnings)} warning(s), see above")
+    lines.append(f"wrote {', '.join(p.name for p in result.paths)} in {result.out_dir}")
+    lines.append(f"next: wandcal calibrate {result.out_dir} -o OUT --object led")
     return "\n".join(lines)

@@ -89,7 +89,7 @@ def _profile_text(rows):
 
 # ---------------------------------------------------------------------------------- round trips
 
-@pytest.mark.parametrize("kind", IMPORT_KINDS)
+@pytest.mark.parametrize("kind", [k for k in IMPORT_KINDS if k != "mcsc"])  # mcsc's folder: test_mcsc.py
 @pytest.mark.parametrize("origin", ["top-left", "bottom-left"])
 @pytest.mark.parametrize("header", [True, False])
 def test_wand_points_round_trip_to_opencv_pixels(tmp_path, kind, origin, header):
