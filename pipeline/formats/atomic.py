@@ -9,6 +9,7 @@ its temporary file; the file's name says which process wrote it, so that
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import re
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["atomic_path", "atomic_open", "write_bytes_atomic", "write_text_atomic", "write_json_atomic",
-           "remove_stale_temporaries", "STALE_UNOWNED_AGE_S"]
+           "write_json_files_atomic", "remove_stale_temporaries", "STALE_UNOWNED_AGE_S", "WriteError"]
 
 STALE_UNOWNED_AGE_S = 3600.0
 """A temporary file whose name gives no writer (made by an earlier version) is stale once it has
@@ -105,6 +106,30 @@ def remove_stale_temporaries(folder, *, max_unowned_age_s: float = STALE_UNOWNED
     return removed
 
 
+class WriteError(OSError):
+    """A file that could not be written: ``"<path>: cannot write (<why>)"``, naming the target
+    (not the temporary file, which is gone), with the ``errno`` of the failure (ENOSPC, EACCES,
+    ENOENT for a folder removed meanwhile, ...)."""
+
+    def __str__(self) -> str:
+        why = self.strerror or "an error"
+        if self.errno == errno.ENOENT:
+            why += ": its folder is gone"
+        return f"{self.filename}: cannot write ({why})"
+
+
+def _write_error(path: Path, e: OSError, tmp=None) -> OSError:
+    """``e`` as a :class:`WriteError` naming ``path`` when it came from writing ``path``'s
+    temporary file ``tmp``: it names no file (a write, flush or fsync: ENOSPC, EIO) or ``tmp``
+    (creating or renaming it); ``e`` itself otherwise (an error of the ``with`` block about
+    another file, e.g. a frame it was reading). ``tmp`` None: ``e`` came from creating it."""
+    if isinstance(e, WriteError) or e.errno is None:
+        return e
+    if tmp is not None and e.filename is not None and str(e.filename) != str(tmp):
+        return e
+    return WriteError(e.errno, e.strerror or str(e), str(path))
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """A temporary path whose file replaces ``path`` only if the ``with`` block succeeds.
@@ -128,9 +153,15 @@ def atomic_path(path):
     Windows), then the folder is fsync'ed where the platform allows. On any exception the
     temporary file is removed, ``path`` keeps its previous content (or stays absent) and the
     exception propagates. The new file keeps the previous file's permissions, else ``0o644``.
+    A failure to write (creating, writing, fsync'ing or renaming the temporary file: a full disk,
+    a folder one may not write to or one removed meanwhile) is raised as :class:`WriteError`,
+    whose one-line message names ``path``.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_temp_prefix(path), suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_temp_prefix(path), suffix=".tmp")
+    except OSError as e:  # a full disk, a folder one may not write to, or one removed meanwhile
+        raise _write_error(path, e) from None
     os.close(fd)
     try:
         yield Path(tmp)
@@ -142,9 +173,11 @@ def atomic_path(path):
         mode = (path.stat().st_mode & 0o7777) if path.exists() else 0o644
         os.chmod(tmp, mode)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(e, OSError) and (err := _write_error(path, e, tmp)) is not e:
+            raise err from None
         raise
     _fsync_folder(path.parent)
 
@@ -204,6 +237,26 @@ def _json_default(value):
     if isinstance(value, np.ndarray):
         return value.tolist()
     raise TypeError(f"object of type {type(value).__name__} is not JSON serialisable")
+
+
+def write_json_files_atomic(objects: dict, *, indent: int = 2) -> None:
+    """Write JSON files that belong together (``rig.json`` and ``report.json``) so that a failure
+    to write one (a full disk, a folder one may not write to) leaves every one as it was.
+
+    Every file is serialised into its temporary file (:func:`write_json_atomic`'s rules) before
+    any is renamed over its target; the renames come last, one after the other, so only a
+    failing rename (rare: the data are already on disk) can leave some of them replaced.
+
+    Parameters
+    ----------
+    objects : dict path -> object
+        The files to write and what to write in each.
+    """
+    with contextlib.ExitStack() as stack:
+        for path, obj in objects.items():
+            f = stack.enter_context(atomic_open(path))
+            json.dump(obj, f, indent=indent, allow_nan=False, default=_json_default)
+            f.write("\n")
 
 
 def write_json_atomic(path, obj, *, indent: int = 2) -> None:

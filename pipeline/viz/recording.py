@@ -41,6 +41,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -51,7 +52,7 @@ import numpy as np
 
 from wandcal.calib.camera import Rig, Wand
 from wandcal.calib.observations import WandObservations
-from wandcal.formats.atomic import atomic_path
+from wandcal.formats.atomic import WriteError, atomic_path
 from wandcal.viz.coverage import camera_sizes, coverage_counts, coverage_png, write_coverage_images
 
 __all__ = ["MARKER_COLORS", "write_calibration_recording", "write_coverage_images", "coverage_counts",
@@ -200,10 +201,26 @@ def open_recording(path, application_id: str, blueprint, name: str, frames=None)
             yield _Log(rec, np.zeros(0, np.int64) if frames is None else frames)
             rec.flush()
             rec.disconnect()
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(Exception):
             rec.disconnect()
+        if isinstance(e, RuntimeError) and (err := _rerun_write_error(path, e)) is not None:
+            raise err from None
         raise
+
+
+_OS_ERROR = re.compile(r"\(os error (\d+)\)")
+
+
+def _rerun_write_error(path, e: RuntimeError):
+    """rerun's failure to write a recording (a RuntimeError such as ``Failed to encode LogMsg:
+    Failed to write: No space left on device (os error 28)``) as the :class:`WriteError` of
+    ``path``; None for another RuntimeError."""
+    m = _OS_ERROR.search(str(e))
+    if m is None:
+        return None
+    code = int(m[1])
+    return WriteError(code, os.strerror(code), str(path))
 
 
 class _Log:
