@@ -5,7 +5,9 @@ Per camera, static distractors are learned and dropped (:mod:`wandcal.detectors.
 and the wand is identified among the remaining blobs and ordered A, B, C with temporal tracking
 (:func:`wandcal.detectors.wand.identify_wands`); frames without a credible wand are skipped and
 counted by reason. The ratio ``|AB| / |AC|`` is the given wand's, checked against what the
-frames show, or estimated from them (:func:`choose_b_fraction`).
+frames show, or estimated from them (:func:`choose_b_fraction`). A single LED (``--object led``,
+or inferred where no wand can be ordered and the frames show one blob: :func:`infer_led`) is
+tracked as one point per frame (:func:`wandcal.detectors.led.identify_led`).
 """
 
 from __future__ import annotations
@@ -19,9 +21,10 @@ import numpy as np
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import CameraTrack
 
-__all__ = ["BlobFrames", "CameraIdentification", "OrderingResult", "THREE_MARKER_SHARE", "TWO_MARKER_SHARE",
-           "WAND_RATIO_TOLERANCE", "WandOrdering", "check_three_marker_frames", "check_two_marker_frames",
-           "choose_b_fraction", "estimate_camera", "estimate_cameras", "identify_camera", "identify_two_marker_camera",
+__all__ = ["BlobFrames", "CameraIdentification", "ONE_BLOB_SHARE", "OrderingResult", "THREE_MARKER_SHARE",
+           "TWO_MARKER_SHARE", "WAND_RATIO_TOLERANCE", "WandOrdering", "check_led_frames", "check_one_blob_frames",
+           "check_three_marker_frames", "check_two_marker_frames", "choose_b_fraction", "estimate_camera",
+           "estimate_cameras", "identify_camera", "identify_led_camera", "identify_two_marker_camera", "infer_led",
            "order_blob_frames", "seen_b_fractions", "two_marker_stats"]
 
 log = logging.getLogger(__name__)
@@ -59,12 +62,15 @@ class OrderingResult:
 
     ``tracks``: camera -> :class:`~wandcal.calib.observations.CameraTrack` (times NaN where
     unknown); ``stats``: camera -> counts as :class:`CameraIdentification`; ``b_fraction``: the
-    ratio ``|AB| / |AC|`` used; ``wand_tracks``: camera -> ``WandTrack``."""
+    ratio ``|AB| / |AC|`` used (NaN for a 2-marker wand or a single LED); ``wand_tracks``: camera ->
+    ``WandTrack`` (``EndsTrack``, ``LedTrack``); ``led``: None for a wand, ``"given"`` (``--object
+    led``) or ``"inferred"`` (:func:`infer_led`) for a single LED."""
 
     tracks: dict
     stats: dict
     b_fraction: float
     wand_tracks: dict
+    led: str | None = None
 
 
 WAND_RATIO_TOLERANCE = 0.03
@@ -150,8 +156,19 @@ def identify_two_marker_camera(bf: BlobFrames, config=None) -> CameraIdentificat
                                 two_marker_stats(t), t)
 
 
+def identify_led_camera(bf: BlobFrames, config=None) -> CameraIdentification:
+    """:func:`wandcal.detectors.led.identify_led` over one camera's frames: its ``wand_track`` a
+    :class:`~wandcal.detectors.led.LedTrack`, ``stats`` as :func:`identify_two_marker_camera`'s
+    (``n_wand_frames`` the LED's frames, ``n_segments`` its tracks)."""
+    from wandcal.detectors.led import identify_led
+
+    t = identify_led(bf.frames, bf.blobs, config)
+    return CameraIdentification(CameraTrack(bf.frames[t.found], bf.time_s[t.found], t.uv[t.found]),
+                                two_marker_stats(t), t)
+
+
 def two_marker_stats(t) -> dict:
-    """The counts of :func:`identify_two_marker_camera` of an ``EndsTrack``."""
+    """The counts of :func:`identify_two_marker_camera` of an ``EndsTrack`` (or a ``LedTrack``)."""
     return {"n_frames": int(t.frames.size), "n_static": int(t.static.shape[0]), "n_wand_frames": t.n_wand,
             "skipped": t.skipped_counts(), "n_segments": t.n_segments}
 
@@ -165,6 +182,65 @@ TWO_MARKER_SHARE = 0.5
 of every camera's frames and, in the median camera, more than this share of the frames shows
 exactly two blobs (a 2-marker wand): measured 0.94-1.0 per camera on ci-small-2m's rendered
 frames, 0.02-0.07 on ci-small's (seed 5)."""
+
+
+ONE_BLOB_SHARE = 0.5
+"""The frames show a single LED when, in the median camera, more than this share of the frames
+(with any blob, static blobs set aside) holds exactly one blob
+(:func:`wandcal.detectors.led.one_blob_share`): measured 0.985-1.0 per camera on ci-small-led's
+rendered frames, 0.03-0.14 on ci-small's and 0.00-0.04 on ci-small-2m's (seed 5)."""
+
+
+def _median_one_blob_share(blob_frames: dict, config=None) -> float:
+    from wandcal.detectors.led import one_blob_share
+
+    return float(np.median([one_blob_share(bf.blobs, config) for bf in blob_frames.values()])) if blob_frames \
+        else 0.0
+
+
+def infer_led(blob_frames: dict, config=None) -> bool:
+    """True when ``{camera: BlobFrames}`` show a single LED (:data:`ONE_BLOB_SHARE`) and no wand:
+    in the median camera, neither three collinear blobs (:data:`THREE_MARKER_SHARE`) nor two
+    (:data:`TWO_MARKER_SHARE`) in most frames. The detection asks only where no wand's ratio can
+    be estimated, so a wand session is never taken for a LED."""
+    if not blob_frames or _median_one_blob_share(blob_frames, config) <= ONE_BLOB_SHARE:
+        return False
+    from wandcal.detectors.two_marker import three_marker_share, two_marker_share
+
+    three = float(np.median([three_marker_share(bf.blobs, config) for bf in blob_frames.values()]))
+    two = float(np.median([two_marker_share(bf.blobs, config) for bf in blob_frames.values()]))
+    return three <= THREE_MARKER_SHARE and two <= TWO_MARKER_SHARE
+
+
+def check_led_frames(blob_frames: dict, config=None) -> None:
+    """ValueError when frames given as a single LED's (``--object led``) show a wand: three
+    collinear blobs (:data:`THREE_MARKER_SHARE`) or two blobs (:data:`TWO_MARKER_SHARE`) in most
+    frames of the median camera."""
+    if not blob_frames:
+        return
+    from wandcal.detectors.two_marker import three_marker_share, two_marker_share
+
+    three = float(np.median([three_marker_share(bf.blobs, config) for bf in blob_frames.values()]))
+    if three > THREE_MARKER_SHARE:
+        raise ValueError(f"--object led gives a single LED, but the frames show three collinear blobs moving together "
+                         f"in {three:.0%} of the frames (median camera): a 3-marker wand; give --wand AB,BC (its "
+                         "spacings in mm)")
+    two = float(np.median([two_marker_share(bf.blobs, config) for bf in blob_frames.values()]))
+    if two > TWO_MARKER_SHARE:
+        raise ValueError(f"--object led gives a single LED, but the frames show two blobs in {two:.0%} of the frames "
+                         "(median camera): a 2-marker wand; give --wand L (its length in mm)")
+
+
+def check_one_blob_frames(blob_frames: dict, found: dict, config=None) -> None:
+    """ValueError when a wand's identification ``{camera: CameraIdentification}`` found almost
+    nothing (under a tenth of every camera's frames) in frames that show one blob
+    (:data:`ONE_BLOB_SHARE`): a single LED."""
+    if not found or any(f.stats["n_wand_frames"] >= 0.1 * max(f.stats["n_frames"], 1) for f in found.values()):
+        return
+    share = _median_one_blob_share(blob_frames, config)
+    if share > ONE_BLOB_SHARE:
+        raise ValueError(f"--wand gives a wand, but the frames show one blob in {share:.0%} of the frames (median "
+                         "camera) and the wand in almost none: a single LED; give --object led")
 
 
 def check_three_marker_frames(found: dict) -> None:
@@ -200,13 +276,15 @@ class WandOrdering:
     median once every estimate is in.
     """
 
-    def __init__(self, b_fraction: float | None, config=None, two_marker: bool = False):
-        self.b_fraction, self.config, self.two_marker = b_fraction, config, two_marker
+    def __init__(self, b_fraction: float | None, config=None, two_marker: bool = False, led: bool = False):
+        self.b_fraction, self.config, self.two_marker, self.led = b_fraction, config, two_marker, led
         self.blob_frames, self.estimates, self.found = {}, {}, {}
 
     def add(self, bf: BlobFrames) -> None:
         self.blob_frames[bf.camera] = bf
-        if self.two_marker:
+        if self.led:
+            self.found[bf.camera] = identify_led_camera(bf, self.config)
+        elif self.two_marker:
             self.found[bf.camera] = identify_two_marker_camera(bf, self.config)
         elif self.b_fraction is not None:
             self.found[bf.camera] = identify_camera(bf, self.b_fraction, self.config)
@@ -216,11 +294,18 @@ class WandOrdering:
     def finish(self) -> OrderingResult:
         """Every camera added, in the order they were added; ValueError as :func:`choose_b_fraction`."""
         names = list(self.blob_frames)
+        if self.led:
+            check_led_frames(self.blob_frames, self.config)
+            return self._result({n: self.found[n] for n in names}, math.nan, "given")
         if self.two_marker:  # the ends are labelled across cameras by wandcal.stages.ends
             found = {n: self.found[n] for n in names}
             check_three_marker_frames(found)
-            return OrderingResult({n: f.track for n, f in found.items()}, {n: f.stats for n, f in found.items()},
-                                  math.nan, {n: f.wand_track for n, f in found.items()})
+            check_one_blob_frames(self.blob_frames, found, self.config)
+            return self._result(found, math.nan)
+        if self.b_fraction is None and not self.estimates and infer_led(self.blob_frames, self.config):
+            log.info("no wand in the frames, one blob in most: a single LED (give --wand for a wand)")
+            return self._result({n: identify_led_camera(self.blob_frames[n], self.config) for n in names}, math.nan,
+                                "inferred")
         if self.b_fraction is None:
             b_fraction = choose_b_fraction(None, self.estimates)
             self.found = {n: identify_camera(self.blob_frames[n], b_fraction, self.config) for n in names}
@@ -229,12 +314,17 @@ class WandOrdering:
                                            seen_b_fractions({n: self.found[n].wand_track for n in names}))
         found = {n: self.found[n] for n in names}
         check_two_marker_frames(self.blob_frames, found, self.config)
+        check_one_blob_frames(self.blob_frames, found, self.config)
+        return self._result(found, b_fraction)
+
+    @staticmethod
+    def _result(found: dict, b_fraction: float, led: str | None = None) -> OrderingResult:
         return OrderingResult({n: f.track for n, f in found.items()}, {n: f.stats for n, f in found.items()},
-                              b_fraction, {n: f.wand_track for n, f in found.items()})
+                              b_fraction, {n: f.wand_track for n, f in found.items()}, led)
 
 
 def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None,
-                      two_marker: bool = False) -> OrderingResult:
+                      two_marker: bool = False, led: bool = False) -> OrderingResult:
     """Per camera: identify and order the wand in every frame (static distractors set aside).
 
     Parameters
@@ -248,6 +338,11 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None,
     two_marker : bool
         A 2-marker wand (``b_fraction`` unused): each camera's ends tracked in segments
         (:func:`identify_two_marker_camera`), not yet labelled alike across cameras.
+    led : bool
+        A single LED (``b_fraction`` unused): one point tracked per camera
+        (:func:`identify_led_camera`). Without ``b_fraction``, ``two_marker`` and ``led``, a LED
+        is inferred where no camera's frames give a wand ratio and the frames show one blob
+        (:func:`infer_led`; the result's ``led`` then says ``"inferred"``).
 
     Returns
     -------
@@ -258,9 +353,10 @@ def order_blob_frames(blob_frames: dict, b_fraction: float | None, config=None,
     ValueError
         As :func:`choose_b_fraction` (no estimate, or a wrong ``--wand``); a 2-marker wand on a
         3-marker wand's frames (:func:`check_three_marker_frames`) or the reverse
-        (:func:`check_two_marker_frames`).
+        (:func:`check_two_marker_frames`); a LED for a wand's frames (:func:`check_led_frames`)
+        or a wand for a LED's (:func:`check_one_blob_frames`).
     """
-    ordering = WandOrdering(b_fraction, config, two_marker)
+    ordering = WandOrdering(b_fraction, config, two_marker, led)
     for bf in blob_frames.values():
         ordering.add(bf)
     return ordering.finish()

@@ -42,7 +42,7 @@ from wandcal.calib.checks import check_instance
 from wandcal.detectors.wand import FrameTrack, WandConfig, _candidates, _check_inputs, _static_masks
 
 __all__ = ["SIZE_AGREEMENT", "SIZE_RATIO", "TWO_MARKER_SKIP_REASONS", "EndsTrack", "identify_two_marker",
-           "size_contradictions", "size_flips", "three_marker_share", "two_marker_share"]
+           "predict_track", "size_contradictions", "size_flips", "three_marker_share", "two_marker_share"]
 
 TWO_MARKER_SKIP_REASONS = ("no blobs", "one blob", "ambiguous", "jump", "no track", "short track", "unlabelled",
                            "contradicted")
@@ -136,6 +136,22 @@ def _confidence(margin):
     return 1.0 - np.exp(-np.maximum(margin, 0.0) / 2.0)
 
 
+def predict_track(pos, vel, gap: float, config: WandConfig) -> tuple:
+    """A track's constant-velocity prediction ``gap`` frames after its last frame (module
+    docstring, step 2): ``(predicted, sigma_px, max_step_px)``.
+
+    ``pos`` (k, 2) the tracked points' last positions (px), ``vel`` (k, 2) their velocities (px
+    per frame) or None on a track's first step; ``sigma_px`` the expected prediction error
+    (``position_noise_px + accel_px * gap ** 1.5``; without a velocity ``max_jump_px * gap / 3``),
+    ``max_step_px`` the farthest a point may lie from its prediction (``max_jump_px * gap``,
+    :data:`_FIRST_STEP_JUMP` times that without a velocity). Shared by the 2-marker wand's ends and
+    the single LED (:mod:`wandcal.detectors.led`).
+    """
+    if vel is None:
+        return pos + 0.0, config.max_jump_px * gap / 3.0, config.max_jump_px * gap * _FIRST_STEP_JUMP
+    return pos + vel * gap, config.position_noise_px + config.accel_px * gap ** 1.5, config.max_jump_px * gap * 1.0
+
+
 def identify_two_marker(frames, blobs, config: WandConfig | None = None) -> EndsTrack:
     """Find and track a 2-marker wand's ends in each frame of one camera (module docstring).
 
@@ -188,9 +204,7 @@ def identify_two_marker(frames, blobs, config: WandConfig | None = None) -> Ends
         choice = None
         if alive:
             gap = float(fr[t] - fr[last_t])
-            pred = pos + (vel * gap if vel is not None else 0.0)
-            sig = config.position_noise_px + config.accel_px * gap ** 1.5 if vel is not None \
-                else config.max_jump_px * gap / 3.0
+            pred, sig, step = predict_track(pos, vel, gap, config)
             near = np.argsort(np.minimum(np.sum((pts - pred[0]) ** 2, 1), np.sum((pts - pred[1]) ** 2, 1)),
                               kind="stable")[:_MAX_PAIR_BLOBS]
             i, j = np.meshgrid(near, near, indexing="ij")
@@ -199,7 +213,6 @@ def identify_two_marker(frames, blobs, config: WandConfig | None = None) -> Ends
             cost = (np.sum((pts[i] - pred[0]) ** 2, 1) + np.sum((pts[j] - pred[1]) ** 2, 1)) / sig ** 2
             k = int(np.argmin(cost))
             a, c = int(i[k]), int(j[k])
-            step = config.max_jump_px * gap * (1.0 if vel is not None else _FIRST_STEP_JUMP)
             length, before = np.linalg.norm(pts[a] - pts[c]), np.linalg.norm(pos[0] - pos[1])
             if max(np.linalg.norm(pts[a] - pred[0]), np.linalg.norm(pts[c] - pred[1])) > step or \
                     not before / _MAX_LENGTH_CHANGE <= length <= before * _MAX_LENGTH_CHANGE:

@@ -9,12 +9,16 @@ frames are in. It writes, atomically, into the work folder::
 
     blobs.csv           camera,frame,time_s,u,v,area,peak   every blob of every readable frame
     observations.csv    camera,frame,marker,u,v[,time_s]    the identified wand (A, B, C; a
-                        2-marker wand's ends A and C, labelled alike in every camera)
+                        2-marker wand's ends A and C, labelled alike in every camera; a
+                        single LED's A)
     cameras.json        {"<camera>": {"width", "height", "n_frames", ...}}
     detect_report.json  per camera counts (frames, unreadable frames, blobs, static blobs, wand
                         frames, skipped frames by reason; a 2-marker wand's ``ends``), the
                         problems, b_fraction (null for a 2-marker wand, whose ``ends`` says how
-                        they were labelled: :mod:`wandcal.stages.ends`), timing
+                        they were labelled: :mod:`wandcal.stages.ends`), timing; a single
+                        LED's ``object`` ("led") and ``object_source`` ("given" with
+                        ``--object led``, "inferred" from the frames: no wand's ratio could be
+                        estimated and the frames show one blob, :func:`wandcal.detectors.ordering.infer_led`)
 
 ``detect_report.json`` is written last: a work folder without it holds no finished detection.
 A camera that cannot be used (empty folder, mixed resolutions, every frame unreadable) is named
@@ -457,7 +461,8 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     session = discover_session(frames_dir)
     work = Path(work_dir)
     fingerprint = session_fingerprint(session, config, None if wand is None else wand.b_fraction,
-                                      ("two-marker", wand_ends) if two_marker else None)
+                                      ("two-marker", wand_ends) if two_marker else "led" if wand is not None
+                                      and wand.is_led else None)
     if reuse:
         previous = _finished_report(work)
         if previous is not None and previous.get("fingerprint") == fingerprint:
@@ -507,7 +512,8 @@ class _Identification:
                  wand_ends=None):
         self.session, self.write_blobs = session, write_blobs
         self.two_marker, self.wand_ends, self.ends = wand is not None and wand.n_markers == 2, wand_ends, None
-        self.ordering = WandOrdering(None if wand is None else wand.b_fraction, config.wand, self.two_marker)
+        self.ordering = WandOrdering(None if wand is None else wand.b_fraction, config.wand, self.two_marker,
+                                     wand is not None and wand.is_led)
         self.n_written, self.n_blobs = 0, 0
         self.left = {c.name: 0 for c in session.cameras}
         for _, args, _ in tasks:
@@ -562,7 +568,7 @@ class _Identification:
                                    found.b_fraction, {n: found.wand_tracks[n] for n in names})
             found, self.ends = run_ends(found, self.wand_ends)
         return OrderingResult({n: found.tracks[n] for n in names}, {n: found.stats[n] for n in names},
-                              found.b_fraction, {n: found.wand_tracks[n] for n in names})
+                              found.b_fraction, {n: found.wand_tracks[n] for n in names}, found.led)
 
 
 def _finish(work: Path, settings: dict, wand, config: DetectConfig, ident: _Identification,
@@ -572,10 +578,12 @@ def _finish(work: Path, settings: dict, wand, config: DetectConfig, ident: _Iden
     elapsed = time.perf_counter() - t0
     per_cam, stats = ident.per_cam, ordering.stats
     n_frames = sum(int(d["frames"].size) + len(d["bad"]) for d in per_cam.values())
-    two_marker = ident.two_marker
+    two_marker, led = ident.two_marker, ordering.led is not None
     report = {"format": DETECT_FORMAT, **settings,
-              "b_fraction": None if two_marker else ordering.b_fraction,
-              "b_fraction_source": "2-marker wand" if two_marker else "wand" if wand is not None else "estimated",
+              "b_fraction": None if two_marker or led else ordering.b_fraction,
+              "b_fraction_source": "2-marker wand" if two_marker else "single LED" if led
+              else "wand" if wand is not None else "estimated",
+              **({"object": "led", "object_source": ordering.led} if led else {}),
               "cameras": {}, "problems": ident.problems, "n_blobs": ident.n_blobs,
               "config": dataclasses.asdict(config), "elapsed_s": elapsed, "detect_s": t_detect, "reused": False,
               "frames_per_s": n_frames / max(elapsed, 1e-9)}
@@ -669,8 +677,13 @@ def format_ends_counts(ends: dict) -> str:
 def format_detect_summary(report: dict) -> str:
     """A short table: per camera frames, unreadable frames, blobs, static blobs, wand frames."""
     ends = report.get("ends")
-    wand = f"2-marker wand, ends labelled by {ends['method']}" if ends else \
-        f"wand |AB|/|AC| = {report['b_fraction']:.4f} ({report['b_fraction_source']})"
+    if ends:
+        wand = f"2-marker wand, ends labelled by {ends['method']}"
+    elif report.get("object") == "led":
+        wand = "single LED (" + ("inferred: no wand in the frames, one blob in most; give --wand for a wand)"
+                                 if report.get("object_source") == "inferred" else "--object led)")
+    else:
+        wand = f"wand |AB|/|AC| = {report['b_fraction']:.4f} ({report['b_fraction_source']})"
     lines = [f"{len(report['cameras'])} cameras, {report['elapsed_s']:.1f} s ({report['frames_per_s']:.0f} "
              f"frames/s, {report['jobs']} job(s)); {wand}",
              f"{'camera':<12}{'frames':>8}{'unreadable':>12}{'blobs':>9}{'static':>8}{'wand':>8}"

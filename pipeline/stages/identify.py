@@ -3,9 +3,9 @@
 ``run_identify`` reads ``blobs.csv`` (:func:`wandcal.formats.blobs_csv.read_blobs_csv`) and
 identifies the wand in every camera frame (:func:`wandcal.detectors.ordering.order_blob_frames`,
 the code the detect stage runs on the blobs it finds): a 3-marker wand's A, B, C (B's division
-ratio tells A from C), or a 2-marker wand's ends, tracked per camera and then labelled alike in
+ratio tells A from C), a 2-marker wand's ends, tracked per camera and then labelled alike in
 every camera (:func:`wandcal.stages.ends.run_ends`: by epipolar votes, or by blob size with
-``wand_ends``). It writes nothing.
+``wand_ends``), or a single LED (:meth:`Wand.led`, marker A, tracked per camera). It writes nothing.
 """
 
 from __future__ import annotations
@@ -42,6 +42,8 @@ def identify_blob_frames(blob_frames: dict, wand: Wand | None, config=None, wand
         from wandcal.stages.ends import run_ends
 
         return run_ends(order_blob_frames(blob_frames, None, config, two_marker=True), wand_ends)
+    if wand is not None and wand.is_led:
+        return order_blob_frames(blob_frames, None, config, led=True), None
     return order_blob_frames(blob_frames, None if wand is None else wand.b_fraction, config), None
 
 
@@ -56,7 +58,8 @@ def run_identify(blobs_path, specs, wand: Wand, config=None, wand_ends=None) -> 
         The cameras of ``cameras.json``.
     wand : Wand
         A 3-marker wand's ``b_fraction`` decides which end is A (checked against what the
-        frames show); a 2-marker wand's ends are labelled by :func:`wandcal.stages.ends.run_ends`.
+        frames show); a 2-marker wand's ends are labelled by :func:`wandcal.stages.ends.run_ends`;
+        a single LED (:meth:`Wand.led`) is its one blob per frame, tracked.
     config : wandcal.detectors.wand.WandConfig, optional
     wand_ends : ("small", "large") or ("large", "small"), optional
         A 2-marker wand's ends labelled by blob area (A the smaller or the larger).
