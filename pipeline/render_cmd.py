@@ -9,7 +9,8 @@ Layout written into ``out_dir`` (DESIGN.md, Files)::
                                       wandcal.renders.timing); frame / fps for synchronised cameras
     origin/<camera>/<frame>.png       the origin capture: the static right-angle triangle, a few
                                       frames per camera (wandcal.renders.origin); no timestamps
-    ground_truth/rig.json             the true rig (wandcal.formats.json_io.rig_to_dict)
+    ground_truth/rig.json             the true rig (wandcal.formats.json_io.rig_to_dict; no
+                                      "wand" for a single LED)
     ground_truth/observations.csv     exact projections of the markers that are fully visible
                                       and separate (wandcal.renders.render): camera,frame,marker,u,v
                                       with synchronised cameras; camera,frame,marker,u,v,time_s
@@ -22,7 +23,7 @@ Layout written into ``out_dir`` (DESIGN.md, Files)::
     ground_truth/trajectory.csv       frame,time_s,A_x_mm,...,C_z_mm: the wand at i / fps on the
                                       session clock (= camera frame i when synchronised)
                                       (a 2-marker wand: A and C only, in these files, in
-                                      observations.csv and in faults.json)
+                                      observations.csv and in faults.json; a single LED: A only)
     ground_truth/points.csv           scenes with background points (wandcal.renders.background):
                                       camera,point,u,v, the exact projections of each static point
                                       in the cameras that see it (not drawn into the frames)
@@ -100,7 +101,8 @@ def frame_file_name(frame: int, n_frames: int) -> str:
 
 def load_render_scene(preset_or_toml) -> RenderScene:
     """A preset name (:data:`wandcal.renders.presets.PRESETS`: ``ci-small``, ``paper6``, ``studio12``,
-    ``stress``, ``ci-small-2m``, ``studio12-2m``) or a scene ``.toml`` file.
+    ``stress``, ``ci-small-2m``, ``studio12-2m``, ``ci-small-led``, ``studio12-led``) or a scene ``.toml``
+    file.
 
     Raises
     ------
@@ -135,13 +137,27 @@ def _config_dict(rs: RenderScene, seed: int, n_frames: int, video: bool, complet
 
 def _wand_extras(rs: RenderScene) -> dict:
     """``render_config.json``'s keys beyond a 3-marker session's (written only where they apply, so
-    that a 3-marker session's file is as it was): the 2-marker wand and its ends, the background."""
+    that a 3-marker session's file is as it was): the 2-marker wand and its ends, the single LED and
+    its size, the background."""
     extras = {}
     if rs.scene.wand.n_markers == 2:
         extras["wand"] = {**wand_to_dict(rs.scene.wand), "end_diameters_mm": rs.wand_diameters_mm.tolist()}
+    elif rs.scene.wand.is_led:
+        extras["wand"] = {"kind": "led", "diameter_mm": float(rs.wand_diameters_mm[0])}
     if rs.background.n_points:
         extras["background"] = dataclasses.asdict(rs.background)
     return extras
+
+
+def _object_words(rs: RenderScene) -> str:
+    """The calibration object in the summary's words: ``3-marker wand (70 + 140 mm)``,
+    ``2-marker wand (200 mm)`` or ``single LED (10 mm)``."""
+    wand = rs.scene.wand
+    if wand.is_led:
+        return f"single LED ({rs.wand_diameters_mm[0]:g} mm)"
+    if wand.n_markers == 2:
+        return f"2-marker wand ({wand.ac_mm:g} mm)"
+    return f"3-marker wand ({wand.ab_mm:g} + {wand.bc_mm:g} mm)"
 
 
 def _prepare_out_dir(out_dir: Path) -> None:
@@ -323,7 +339,8 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     Returns
     -------
     dict
-        ``scene``, ``out_dir``, ``seed``, ``n_frames``, ``cameras`` (per camera ``n_images``,
+        ``scene``, ``object`` (``"single LED (10 mm)"``, ``"2-marker wand (200 mm)"``, ...),
+        ``out_dir``, ``seed``, ``n_frames``, ``cameras`` (per camera ``n_images``,
         ``n_dropped``, ``n_observed`` marker rows, ``n_distractors``, ``n_spurious``,
         ``n_occlusions``, ``start_offset_frames``, ``n_origin_observed``), ``n_images``,
         ``n_origin_images``, ``n_observations``, ``synchronised``, ``video``, ``elapsed_s``,
@@ -395,7 +412,8 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
                                    "start_offset_frames": int(cp.clock.offset_frames)}
     for op in plan.origin:
         cameras[op.camera.name]["n_origin_observed"] = int(op.observed.sum())
-    report = {"scene": rs.name, "out_dir": str(out_dir), "seed": int(seed), "n_frames": n, "cameras": cameras,
+    report = {"scene": rs.name, "object": _object_words(rs), "out_dir": str(out_dir), "seed": int(seed),
+              "n_frames": n, "cameras": cameras,
               "n_images": n_images, "n_origin_images": n_origin, "n_observations": int(np.isfinite(obs.uv[..., 0]).sum()),
               "synchronised": plan.synchronised, "video": video, "elapsed_s": elapsed,
               "images_per_s": (n_images + n_origin) / elapsed, "frames_per_s": n / elapsed}
@@ -408,7 +426,8 @@ def format_render_summary(report: dict) -> str:
     """A short table: per camera images, dropped frames, ground-truth marker rows, faults, start offset
     (frames) and origin markers observed."""
     lines = [f"{report['scene']}: {len(report['cameras'])} cameras x {report['n_frames']} frames, seed "
-             f"{report['seed']}, {report['elapsed_s']:.1f} s ({report['frames_per_s']:.1f} frames/s, "
+             f"{report['seed']}, {report['object']}, {report['elapsed_s']:.1f} s "
+             f"({report['frames_per_s']:.1f} frames/s, "
              f"{report['images_per_s']:.0f} images/s)",
              f"{'camera':<10} images  dropped  observed  distractors  spurious  occlusions  offset  origin"]
     for name, c in report["cameras"].items():

@@ -15,7 +15,16 @@ Presets (:func:`render_scene_by_name`):
 - ``ci-small-2m``, ``studio12-2m`` — ``ci-small`` and ``studio12`` (the same cameras, volume,
   distractors, faults and origin) with a 200 mm 2-marker wand (its ends A and C, both of the
   preset's marker size) and unsynchronised cameras (start offsets up to +-20 frames, clock errors
-  up to 50 ppm, 0.3 ms jitter).
+  up to 50 ppm, 0.3 ms jitter);
+- ``ci-small-led``, ``studio12-led`` — ``ci-small`` and ``studio12`` (the same cameras, distractors,
+  faults and origin) with a single 10 mm LED (marker A only, :meth:`Wand.led`) at the waved
+  trajectory's centre, unsynchronised as the 2-marker presets. One point has to fill the volume on
+  its own, so it is waved wider and faster (:data:`LED_MOTION`) and, in ``ci-small-led``, in a
+  1.6 times larger cube (:data:`CI_SMALL_LED_BOX_SCALE`). Measured over seeds 0-3 (convex hull of
+  each camera's ground-truth observations, share of the image): ``ci-small-led`` (300 frames)
+  50-58 % per camera, 36 % at the least, where the wand presets' motion and cube gave 16-19 %;
+  ``studio12-led`` (600 frames) 12-52 %, 7 % at the least, where it gave 9-32 % (its floor is
+  larger than ten seconds of walking covers).
 
 The origin triangle (:mod:`wandcal.renders.origin`, legs 400 and 300 mm) lies where every camera
 of the preset sees it, on the floor of the capture: ``studio12`` at the world origin (the floor
@@ -42,6 +51,9 @@ Scene TOML (:func:`render_scene_from_toml`): either a preset with overrides, or 
     # length_mm = 200.0            # ... or a 2-marker wand: |AC| (mm), markers A and C only
     # end_diameters_mm = [14.0, 24.0]   # 2-marker only: balls of different sizes at A and C
                                         # (default: both marker_diameter_mm)
+    # kind = "led"                 # ... or a single LED (marker A only), instead of the keys above
+    # diameter_mm = 10.0           # LED only: its glowing ball (default 10 mm, LED_DIAMETER_MM;
+                                   # marker_diameter_mm stays the origin triangle's)
 
     [volume]                       # the box the wand centre stays in, world frame (mm)
     min_mm = [-1000.0, -1000.0, 300.0]
@@ -103,7 +115,8 @@ from wandcal.renders.timing import SyncConfig
 from wandcal.renders.trajectory import MotionConfig
 
 __all__ = ["PRESETS", "render_scene_by_name", "render_scene_from_toml", "render_scene_from_dict",
-           "ci_small", "paper6", "studio12", "stress", "ci_small_2m", "studio12_2m", "TWO_MARKER_WAND_MM"]
+           "ci_small", "paper6", "studio12", "stress", "ci_small_2m", "studio12_2m", "ci_small_led", "studio12_led",
+           "TWO_MARKER_WAND_MM", "LED_DIAMETER_MM"]
 
 CI_SMALL_SEED = 4101
 STUDIO12_SEED = 4112
@@ -222,8 +235,50 @@ def studio12_2m() -> RenderScene:
     return _two_marker(studio12(), "studio12-2m")
 
 
+LED_DIAMETER_MM = 10.0
+"""Diameter of the LED presets' glowing ball (mm): a 5 mm LED behind a small diffuser, as waved for
+point calibrations; 2-5 px wide in the presets' images (ci-small: 560 px at ~2 m; studio12: 700-1600
+px at 2-5 m: measured 1.9-5.4 and 1.3-6.3 px, 1st-99th percentiles, median 3.1-3.2 px, before the
+PSF), a few pixels as in MultiCamSelfCal's LED recordings, and smaller than the wands' 14-20 mm
+balls."""
+LED_MOTION = MotionConfig(drift_speed_mm_s=1200.0, wave_mm=200.0, spread=1.0)
+"""How the LED presets' LED is waved: wider swings (200 mm RMS), pushed nearer the box's walls
+(spread 1.0) and carried across it faster (1.2 m/s RMS per axis at most: walking) than a wand
+(:class:`MotionConfig`'s defaults), since one point has to fill the volume on its own."""
+CI_SMALL_LED_BOX_SCALE = 1.6
+"""``ci-small-led``'s box: ``ci-small``'s cube (half 483 mm) grown 1.6 times about its centre (half
+772 mm). That cube keeps a 210 mm wand whole in every image and projects onto only 34-39 % of each;
+the 1.6 times cube onto 89-100 %, with 98 % of it seen by three cameras or more (86 % by all four)."""
+
+
+def _single_led(base: RenderScene, name: str, box_scale: float = 1.0) -> RenderScene:
+    """``base`` with a single LED (:meth:`Wand.led`, a sphere of :data:`LED_DIAMETER_MM` at the wand
+    trajectory's centre) waved as :data:`LED_MOTION` in ``base``'s box grown ``box_scale`` times about
+    its centre, and the 2-marker presets' unsynchronised cameras (:data:`TWO_MARKER_SYNC`); cameras,
+    faults (distractors, camera rings, spurious blobs, drops, occlusions), imaging and origin as
+    ``base``."""
+    sc = base.scene
+    center, half = sc.box_center_mm, np.floor(0.5 * box_scale * (sc.box_max_mm - sc.box_min_mm))
+    scene = dataclasses.replace(sc, name=name, wand=Wand.led(), box_min_mm=center - half, box_max_mm=center + half)
+    return dataclasses.replace(base, scene=scene, sync=TWO_MARKER_SYNC, motion=LED_MOTION,
+                               led_diameter_mm=LED_DIAMETER_MM)
+
+
+def ci_small_led() -> RenderScene:
+    """``ci-small``'s cameras, faults and origin with a single 10 mm LED in a 1.6 times larger cube
+    (:data:`CI_SMALL_LED_BOX_SCALE`) and unsynchronised cameras (as ``ci-small-2m``)."""
+    return _single_led(ci_small(), "ci-small-led", CI_SMALL_LED_BOX_SCALE)
+
+
+def studio12_led() -> RenderScene:
+    """``studio12`` (cameras, floor volume, faults) with a single 10 mm LED and unsynchronised cameras
+    (as ``studio12-2m``)."""
+    return _single_led(studio12(), "studio12-led")
+
+
 PRESETS = {"ci-small": ci_small, "paper6": paper6, "studio12": studio12, "stress": stress,
-           "ci-small-2m": ci_small_2m, "studio12-2m": studio12_2m}
+           "ci-small-2m": ci_small_2m, "studio12-2m": studio12_2m, "ci-small-led": ci_small_led,
+           "studio12-led": studio12_led}
 
 
 def render_scene_by_name(name: str) -> RenderScene:
@@ -243,7 +298,7 @@ def render_scene_by_name(name: str) -> RenderScene:
 
 _TOP_KEYS = ("preset", "name", "world_frame", "n_frames", "fps", "marker_diameter_mm", "wand", "volume",
              "cameras", "imaging", "faults", "motion", "sync", "origin", "background")
-_WAND_KEYS = ("ab_mm", "bc_mm", "length_mm", "end_diameters_mm")
+_WAND_KEYS = ("ab_mm", "bc_mm", "length_mm", "end_diameters_mm", "kind", "diameter_mm")
 _CAMERA_KEYS = ("name", "width", "height", "focal_px", "fx_px", "fy_px", "cx_px", "cy_px", "dist",
                 "position_mm", "look_at_mm", "up", "R", "t_mm")
 
@@ -344,10 +399,28 @@ def _camera_from_table(entry, i: int, w: _Where) -> Camera:
     return Camera(name, width, height, intr, pose)
 
 
+def _led_from_table(wt: dict, w: _Where) -> tuple:
+    """``[wand]`` with ``kind = "led"`` and optional ``diameter_mm``: ``(Wand.led(), None, diameter)``."""
+    if wt["kind"] != "led":
+        raise w.error("wand.kind", wt["kind"], '"led" (a single LED; a wand is given by ab_mm and bc_mm or length_mm)')
+    other = [k for k in ("ab_mm", "bc_mm", "length_mm", "end_diameters_mm") if k in wt]
+    if other:
+        raise ValueError(f"{w.source}: wand must give either kind = \"led\" (a single LED) or the wand's "
+                         f"{', '.join(other)}, not both")
+    diameter = w.number(wt["diameter_mm"], "wand.diameter_mm", True) if "diameter_mm" in wt else LED_DIAMETER_MM
+    return Wand.led(), None, diameter
+
+
 def _wand_from_table(top: dict, w: _Where) -> tuple:
-    """``[wand]``: ``ab_mm`` and ``bc_mm`` (3-marker) or ``length_mm`` with optional
-    ``end_diameters_mm = [dA, dC]`` (2-marker); returns ``(Wand, end diameters or None)``."""
+    """``[wand]``: ``ab_mm`` and ``bc_mm`` (3-marker), ``length_mm`` with optional
+    ``end_diameters_mm = [dA, dC]`` (2-marker) or ``kind = "led"`` with optional ``diameter_mm``
+    (a single LED); returns ``(Wand, end diameters or None, LED diameter or None)``."""
     wt = w.table(top, "wand", _WAND_KEYS)
+    if "kind" in wt:
+        return _led_from_table(wt, w)
+    if "diameter_mm" in wt:
+        raise ValueError(f'{w.source}: wand.diameter_mm is for a single LED (wand.kind = "led"); a wand\'s balls '
+                         f"are marker_diameter_mm (or wand.end_diameters_mm)")
     three = [k for k in ("ab_mm", "bc_mm") if k in wt]
     if three and "length_mm" in wt:
         raise ValueError(f"{w.source}: wand must give either ab_mm and bc_mm (a 3-marker wand) or length_mm "
@@ -355,21 +428,21 @@ def _wand_from_table(top: dict, w: _Where) -> tuple:
     if "length_mm" in wt:
         wand = Wand.two_marker(w.number(wt["length_mm"], "wand.length_mm", True))
         if "end_diameters_mm" not in wt:
-            return wand, None
+            return wand, None, None
         d = wt["end_diameters_mm"]
         if not (isinstance(d, list) and len(d) == 2):
             raise w.error("wand.end_diameters_mm", d, "two positive numbers [A, C] (mm)")
-        return wand, tuple(w.number(x, f"wand.end_diameters_mm[{i}]", True) for i, x in enumerate(d))
+        return wand, tuple(w.number(x, f"wand.end_diameters_mm[{i}]", True) for i, x in enumerate(d)), None
     if not three:
         raise ValueError(f"{w.source}: missing key wand.length_mm (a 2-marker wand) or wand.ab_mm and wand.bc_mm "
-                         f"(a 3-marker wand)")
+                         f'(a 3-marker wand) or wand.kind = "led" (a single LED)')
     if "end_diameters_mm" in wt:
         raise ValueError(f"{w.source}: wand.end_diameters_mm is for a 2-marker wand (wand.length_mm), not with "
                          f"wand.ab_mm and wand.bc_mm")
     for k in ("ab_mm", "bc_mm"):
         if k not in wt:
             raise ValueError(f"{w.source}: missing key wand.{k}")
-    return Wand(w.number(wt["ab_mm"], "wand.ab_mm", True), w.number(wt["bc_mm"], "wand.bc_mm", True)), None
+    return Wand(w.number(wt["ab_mm"], "wand.ab_mm", True), w.number(wt["bc_mm"], "wand.bc_mm", True)), None, None
 
 
 def render_scene_from_dict(d: dict, source: str = "scene") -> RenderScene:
@@ -399,7 +472,7 @@ def render_scene_from_dict(d: dict, source: str = "scene") -> RenderScene:
         base = PRESETS[preset]()
         cameras, world_frame = base.scene.rig.cameras, base.scene.rig.world_frame
         wand, box = base.scene.wand, (base.scene.box_min_mm, base.scene.box_max_mm)
-        name, end_diameters = base.name, base.end_diameters_mm
+        name, end_diameters, led_diameter = base.name, base.end_diameters_mm, base.led_diameter_mm
     else:
         base = None
         if "cameras" not in top:
@@ -412,7 +485,8 @@ def render_scene_from_dict(d: dict, source: str = "scene") -> RenderScene:
         for i, n in enumerate(names):
             if n in names[:i]:
                 raise w.error(f"cameras[{i}].name", n, f"unique (cameras[{names.index(n)}] has it too)")
-        world_frame, wand, box, name, end_diameters = "origin", Wand(*PAPER_WAND_MM), None, None, None
+        world_frame, wand, box, name = "origin", Wand(*PAPER_WAND_MM), None, None
+        end_diameters = led_diameter = None
     if "name" in top:
         name = w.string(top["name"], "name")
     if name is None:
@@ -425,7 +499,7 @@ def render_scene_from_dict(d: dict, source: str = "scene") -> RenderScene:
             raise w.error("world_frame", world_frame, f'"origin" or "camera:<name>" with a camera of '
                           f"the rig ({', '.join(names)})")
     if "wand" in top:
-        wand, end_diameters = _wand_from_table(top, w)
+        wand, end_diameters, led_diameter = _wand_from_table(top, w)
     if "volume" in top or box is None:
         vt = w.table(top, "volume", ("min_mm", "max_mm"), required=("min_mm", "max_mm"))
         lo, hi = w.array(vt["min_mm"], (3,), "volume.min_mm"), w.array(vt["max_mm"], (3,), "volume.max_mm")
@@ -433,7 +507,7 @@ def render_scene_from_dict(d: dict, source: str = "scene") -> RenderScene:
             raise w.error("volume.max_mm", vt["max_mm"], f"above volume.min_mm = {vt['min_mm']!r} on every axis")
         box = (lo, hi)
     scene = Scene(name, Rig(cameras, world_frame), wand, *box)
-    kwargs = {"end_diameters_mm": end_diameters}
+    kwargs = {"end_diameters_mm": end_diameters, "led_diameter_mm": led_diameter}
     for key in ("n_frames", "fps", "marker_diameter_mm"):
         if key in top:
             v = top[key]
@@ -459,7 +533,7 @@ def render_scene_from_toml(text: str, source: str = "scene.toml") -> RenderScene
     """
     try:
         d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{source}: invalid TOML: {e}") from None
+    except ValueError as e:  # TOMLDecodeError, or an integer of more than 4300 digits
+        raise ValueError(f"{source}: invalid TOML: {' '.join(str(e).split())}") from None
     return render_scene_from_dict(d, source)
 

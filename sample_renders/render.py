@@ -16,7 +16,9 @@ distorted projection of the sphere's centre (:func:`wandcal.calib.projection.pro
 A 2-marker wand (:meth:`wandcal.calib.camera.Wand.two_marker`) has its ends A and C only, each
 drawn at its own diameter (``RenderScene.end_diameters_mm``, default both ``marker_diameter_mm``);
 B keeps its slot in every (n_frames, 3, ...) array of the plan, NaN or False, never drawn nor
-observed. Background points (:mod:`wandcal.renders.background`) are in the ground truth only.
+observed. A single LED (:meth:`wandcal.calib.camera.Wand.led`) is marker A alone, at the
+trajectory's centre, drawn as a glowing sphere of ``RenderScene.led_diameter_mm``; B and C are
+empty slots likewise. Background points (:mod:`wandcal.renders.background`) are in the ground truth only.
 
 A marker is drawn as the sphere's image (:mod:`wandcal.renders.optics`): an ellipse elongated
 away from the principal point whose centre lies outside the ground-truth pixel by about
@@ -53,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wandcal.calib.camera import Camera
-from wandcal.calib.checks import check_array, check_instance, check_int, describe
+from wandcal.calib.checks import check_array, check_instance, check_int, check_positive, describe
 from wandcal.calib.observations import MARKERS, WandObservations
 from wandcal.calib.projection import project_points
 from wandcal.renders.background import BackgroundConfig, BackgroundTruth, plan_background
@@ -107,6 +109,10 @@ class RenderScene:
         sizes; None (default): both ``marker_diameter_mm``.
     background : BackgroundConfig
         Static background points (ground truth only, not drawn; default none).
+    led_diameter_mm : float or None
+        A single LED only (:meth:`wandcal.calib.camera.Wand.led`): the diameter of its glowing
+        ball (mm), drawn as a marker sphere; None (default): ``marker_diameter_mm``. The origin
+        triangle keeps ``marker_diameter_mm``.
     """
 
     scene: Scene
@@ -120,6 +126,7 @@ class RenderScene:
     origin: OriginConfig = OriginConfig()
     end_diameters_mm: tuple | None = None
     background: BackgroundConfig = BackgroundConfig()
+    led_diameter_mm: float | None = None
 
     def __post_init__(self):
         check_instance(self.scene, Scene, "scene")
@@ -135,6 +142,11 @@ class RenderScene:
             if np.any(d <= 0):
                 raise ValueError(f"end_diameters_mm must be two positive numbers, got {d.tolist()}")
             object.__setattr__(self, "end_diameters_mm", tuple(float(x) for x in d))
+        if self.led_diameter_mm is not None:
+            if not self.scene.wand.is_led:
+                raise ValueError(f"led_diameter_mm is for a single LED, got {describe(self.led_diameter_mm)} "
+                                 f"with {self.scene.wand!r}")
+            object.__setattr__(self, "led_diameter_mm", check_positive(self.led_diameter_mm, "led_diameter_mm"))
 
     @property
     def name(self) -> str:
@@ -149,6 +161,8 @@ class RenderScene:
         """(n_markers,) diameters (mm) of the wand's markers, in :attr:`Wand.marker_names` order."""
         if self.end_diameters_mm is not None:
             return np.array(self.end_diameters_mm)
+        if self.led_diameter_mm is not None:
+            return np.array([self.led_diameter_mm])
         return np.full(self.scene.wand.n_markers, self.marker_diameter_mm)
 
     def noise_free(self) -> "RenderScene":
@@ -173,7 +187,7 @@ class CameraPlan:
     uv : (n_frames, 3, 2) float64
         Distorted projections of the centres of A, B, C (px): the ground truth; NaN where not
         drawable (behind the camera or outside the lens's valid field), and at B throughout for a
-        2-marker wand (its fields below are NaN or False there too).
+        2-marker wand, at B and C for a single LED (its fields below are NaN or False there too).
     blob_uv : (n_frames, 3, 2) float64
         Reference points of the drawn blobs (px): the lens image of the sphere's perspective
         ellipse centre, outside ``uv`` by the perspective offset (:mod:`wandcal.renders.optics`);
@@ -320,7 +334,7 @@ def _markers_at(traj: WandTrajectory, times_s: np.ndarray) -> np.ndarray:
 
 def _wand_images(cam: Camera, rs: RenderScene, markers_mm: np.ndarray) -> dict:
     """:func:`marker_images` of the wand's (n, 3, 3) A, B, C, each marker at its own diameter; on a
-    2-marker wand B is left out (NaN, never drawable)."""
+    2-marker wand B is left out (NaN, never drawable), on a single LED B and C."""
     wand = rs.scene.wand
     if wand.n_markers == 3:
         return marker_images(cam, rs, markers_mm)

@@ -119,7 +119,8 @@ class WaveMotion:
     fps : float
         Knot rate of the direction (Hz): the frame rate.
     ab_mm, ac_mm : float
-        Marker spacing; ``ab_mm`` None for a 2-marker wand (no B).
+        Marker spacing; ``ab_mm`` None for a 2-marker wand (no B), both None for a single LED
+        (marker A at the centre, no direction drawn).
     """
 
     center0_mm: np.ndarray
@@ -139,7 +140,7 @@ class WaveMotion:
     slow_rms_rad_s: float
     fps: float
     ab_mm: float | None
-    ac_mm: float
+    ac_mm: float | None
 
     def center_at(self, times_s) -> np.ndarray:
         """(n, 3) A->C midpoints (world, mm) at the (n,) times (s)."""
@@ -193,8 +194,10 @@ class WaveMotion:
         return np.where(on_knot[:, None], d, _normalized(_rotate(d, rv)))
 
     def markers_at(self, times_s) -> np.ndarray:
-        """(n, 3, 3) world A, B, C (mm) at the (n,) times (s); B NaN for a 2-marker wand."""
-        center, direction = self.center_at(times_s), self.direction_at(times_s)
+        """(n, 3, 3) world A, B, C (mm) at the (n,) times (s); B NaN for a 2-marker wand, B and C for a
+        single LED (A, the centre)."""
+        center = self.center_at(times_s)
+        direction = np.zeros_like(center) if self.ac_mm is None else self.direction_at(times_s)
         return _wand_points(center, direction, self.ab_mm, self.ac_mm)
 
 
@@ -210,7 +213,9 @@ def _normalized(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
-def _wand_points(center: np.ndarray, direction: np.ndarray, ab_mm: float | None, ac_mm: float) -> np.ndarray:
+def _wand_points(center: np.ndarray, direction: np.ndarray, ab_mm: float | None, ac_mm: float | None) -> np.ndarray:
+    if ac_mm is None:  # a single LED: A is the centre
+        return Wand.led().marker_points(center, direction)
     a = center - 0.5 * ac_mm * direction
     b = np.full_like(a, np.nan) if ab_mm is None else a + ab_mm * direction
     return np.stack([a, b, a + ac_mm * direction], axis=1)
@@ -229,7 +234,7 @@ class WandTrajectory:
     direction : (n, 3) float64
         Unit vector from A to C.
     markers_mm : (n, 3, 3) float64
-        World A, B, C (mm); B NaN for a 2-marker wand.
+        World A, B, C (mm); B NaN for a 2-marker wand, B and C NaN for a single LED.
     motion : WaveMotion, optional
         The motion at any time (:meth:`markers_at`); ``None`` for a trajectory given by samples only.
     """
@@ -245,8 +250,11 @@ class WandTrajectory:
         for name, shape in (("times_s", (n,)), ("center_mm", (n, 3)), ("direction", (n, 3)),
                             ("markers_mm", (n, 3, 3))):
             arr = np.array(check_array(getattr(self, name), shape, name, finite=name != "markers_mm"))
-            if name == "markers_mm" and not np.all(np.isfinite(arr[:, ::2])):  # B may be NaN (2-marker wand)
-                raise ValueError("markers_mm must have finite A and C, got a NaN or infinite entry")
+            # B may be NaN (2-marker wand), B and C throughout (single LED)
+            led = name == "markers_mm" and np.all(np.isnan(arr[:, 1:]))
+            if name == "markers_mm" and not np.all(np.isfinite(arr[:, :1] if led else arr[:, ::2])):
+                raise ValueError("markers_mm must have finite A and C (A for a single LED), got a NaN or infinite "
+                                 "entry")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         if self.motion is not None:

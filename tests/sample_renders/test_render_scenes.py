@@ -94,9 +94,10 @@ def test_ci_small_volume_is_seen_by_every_camera():
 
 def test_unknown_preset_lists_the_presets():
     with pytest.raises(ValueError, match="unknown render preset 'paper7'.*ci-small, paper6, studio12, stress, "
-                                         "ci-small-2m, studio12-2m"):
+                                         "ci-small-2m, studio12-2m, ci-small-led, studio12-led"):
         render_scene_by_name("paper7")
-    assert set(PRESETS) == {"ci-small", "paper6", "studio12", "stress", "ci-small-2m", "studio12-2m"}
+    assert set(PRESETS) == {"ci-small", "paper6", "studio12", "stress", "ci-small-2m", "studio12-2m", "ci-small-led",
+                            "studio12-led"}
 
 
 def test_good_toml_builds_the_described_scene():
@@ -132,7 +133,8 @@ def test_preset_with_overrides():
     ('preset = "ci-small"\nfps = "30"', r"s\.toml: fps must be a positive number, got '30' \(str\)"),
     ('preset = "ci-small"\nfps = nan', r"s\.toml: fps must be a positive number, got nan \(float\)"),
     ('preset = "ci-small"\nn_frames = 2.5', r"s\.toml: n_frames must be an integer >= 1, got 2\.5 \(float\)"),
-    ('preset = "ci-smal"', r"s\.toml: preset must be one of ci-small, paper6, studio12, stress, ci-small-2m, studio12-2m, got 'ci-smal'"),
+    ('preset = "ci-smal"', r"s\.toml: preset must be one of ci-small, paper6, studio12, stress, ci-small-2m, "
+                           r"studio12-2m, ci-small-led, studio12-led, got 'ci-smal'"),
     ('preset = "ci-small"\n[imaging]\npsf_sigma = 1', r"s\.toml: imaging\.psf_sigma: unknown key"),
     ('preset = "ci-small"\n[imaging]\npsf_sigma_px = -1',
      r"s\.toml: imaging\.psf_sigma_px must be a number >= 0, got -1 \(int\)"),

@@ -175,7 +175,8 @@ def test_two_marker_frames_draw_two_wand_blobs_with_motion_blur():
      r"s\.toml: wand\.end_diameters_mm is for a 2-marker wand \(wand\.length_mm\)"),
     ("ab_mm = 70.0", r"s\.toml: missing key wand\.bc_mm"),
     ("", r"s\.toml: missing key wand\.length_mm \(a 2-marker wand\) or wand\.ab_mm and wand\.bc_mm"),
-    ("lenght_mm = 200.0", r"s\.toml: wand\.lenght_mm: unknown key \(allowed: ab_mm, bc_mm, length_mm, end_diameters_mm\)"),
+    ("lenght_mm = 200.0", r"s\.toml: wand\.lenght_mm: unknown key \(allowed: ab_mm, bc_mm, length_mm, end_diameters_mm, "
+                            r"kind, diameter_mm\)"),
 ])
 def test_bad_wand_table_names_the_key(table, message):
     with pytest.raises(ValueError, match=message):
