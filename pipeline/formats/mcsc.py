@@ -64,7 +64,7 @@ from wandcal.formats.files import check_input_file, read_text
 
 __all__ = ["MCSC_PIXEL_SHIFT_PX", "McscFolder", "read_dat_matrix", "read_rad_file", "read_mcsc_folder",
            "opencv_from_mcsc_pixels", "mcsc_from_opencv_pixels", "pixel_map", "pmat_text", "rad_text",
-           "export_mcsc", "PMAT_NAME", "RAD_NAME"]
+           "export_mcsc", "imported_names", "PMAT_NAME", "RAD_NAME"]
 
 log = logging.getLogger(__name__)
 
@@ -432,28 +432,49 @@ def rad_text(camera) -> str:
     return "\n".join(lines) + "\n\n"
 
 
-def _check_names(rig: Rig) -> None:
-    for cam in rig.cameras:
-        if any(ch in cam.name for ch in "\r\n") or cam.name != cam.name.strip():
-            raise ValueError(f"camera {cam.name!r}: camera_order.txt holds one name a line, without line breaks or "
+def _check_names(names) -> None:
+    for name in names:
+        if not name or any(ch in name for ch in "\r\n") or name != name.strip():
+            raise ValueError(f"camera {name!r}: camera_order.txt holds one name a line, without line breaks or "
                              "leading or trailing spaces")
 
 
-def export_mcsc(rig: Rig, out_dir, source=None) -> dict:
+def imported_names(rig_path, rig: Rig) -> tuple | None:
+    """The MultiCamSelfCal names ``wandcal import mcsc`` kept for the rig's cameras, or None.
+
+    Found through ``report.json`` beside ``rig_path``: its ``inputs.cameras`` (the work folder's
+    ``cameras.json``) giving every rig camera a ``mcsc_name``. Anything missing or unreadable
+    gives None (the rig's own names are written then).
+    """
+    import json
+
+    try:
+        report = json.loads((Path(rig_path).parent / "report.json").read_text(encoding="utf-8"))
+        cameras = json.loads(Path(report["inputs"]["cameras"]).read_text(encoding="utf-8"))
+        names = tuple(cameras[cam.name]["mcsc_name"] for cam in rig.cameras)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return names if all(isinstance(n, str) and n for n in names) and len(set(names)) == len(names) else None
+
+
+def export_mcsc(rig: Rig, out_dir, source=None, names=None) -> dict:
     """Write ``rig`` as MultiCamSelfCal's outputs into the folder ``out_dir`` (created if missing).
 
     Per camera ``k`` (1-based, rig order) ``camera<k>.Pmat.cal`` (:func:`pmat_text`) and
     ``basename<k>.rad`` (:func:`rad_text`); ``Res.dat`` (``width height`` per camera) and
-    ``camera_order.txt`` (the names). Every file is computed before any is written, each written
-    atomically. Files ``camera<k>.Pmat.cal`` and ``basename<k>.rad`` with ``k`` beyond the rig's
-    cameras (an earlier export of a bigger rig) are removed, so that a reader never mixes two.
+    ``camera_order.txt``: ``names``, else the names an MCSC import kept (:func:`imported_names`
+    of ``source``, the rig.json, so that flydra/braid get their camera ids back), else the rig's.
+    Every file is computed before any is written, each written atomically. Files
+    ``camera<k>.Pmat.cal`` and ``basename<k>.rad`` with ``k`` beyond the rig's cameras (an
+    earlier export of a bigger rig) are removed, so that a reader never mixes two.
 
     Returns
     -------
     dict
         ``path`` (the folder), ``files`` (written), ``format`` ``"mcsc"``, ``n_cameras``,
         ``warnings`` (a k3 the ``.rad`` file cannot hold, with how far dropping it moves the image
-        corners; files removed), ``pixel_shift_px``.
+        corners; files removed), ``pixel_shift_px``, ``camera_order`` (the names written) and
+        ``camera_order_source`` (``"given"``, ``"mcsc import"`` or ``"rig"``).
 
     Raises
     ------
@@ -467,14 +488,21 @@ def export_mcsc(rig: Rig, out_dir, source=None) -> dict:
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: is a file, expected the folder to write MultiCamSelfCal's files into")
+    order_source = "given" if names is not None else "rig"
+    if names is None and source is not None and Path(source).name == "rig.json":
+        names = imported_names(source, rig)
+        order_source = "rig" if names is None else "mcsc import"
+    names = tuple(rig.names) if names is None else tuple(str(n) for n in names)
     try:
-        _check_names(rig)
+        if len(names) != len(rig.cameras):
+            raise ValueError(f"{len(names)} camera_order names for {len(rig.cameras)} cameras")
+        _check_names(names)
         texts = {}
         for k, cam in enumerate(rig.cameras, start=1):
             texts[out / PMAT_NAME.format(k=k)] = pmat_text(cam)
             texts[out / RAD_NAME.format(basename=EXPORT_BASENAME, k=k)] = rad_text(cam)
         texts[out / "Res.dat"] = "".join(f"{cam.width} {cam.height}\n" for cam in rig.cameras)
-        texts[out / "camera_order.txt"] = "".join(f"{cam.name}\n" for cam in rig.cameras)
+        texts[out / "camera_order.txt"] = "".join(f"{name}\n" for name in names)
     except ValueError as e:
         raise ValueError(f"{source if source is not None else out}: {e}") from None
     warnings = []
@@ -501,4 +529,5 @@ def export_mcsc(rig: Rig, out_dir, source=None) -> dict:
     for message in warnings:
         log.warning("%s: %s", out, message)
     return {"path": str(out), "files": [str(p) for p in texts], "format": "mcsc", "n_cameras": n,
-            "warnings": warnings, "pixel_shift_px": MCSC_PIXEL_SHIFT_PX}
+            "warnings": warnings, "pixel_shift_px": MCSC_PIXEL_SHIFT_PX, "camera_order": list(names),
+            "camera_order_source": order_source}

@@ -340,6 +340,26 @@ def test_export_then_import_keeps_the_rigs_intrinsics(tmp_path):
         assert cameras[f"cam{k}"]["mcsc_name"] == cam.name
 
 
+def test_export_writes_back_the_imported_camera_ids(tmp_path):
+    """camera_order.txt gets the names the MCSC import kept (cameras.json's mcsc_name, found
+    through report.json's inputs beside rig.json), else the rig's own names."""
+    rig, _, uv = _truth(seed=6)
+    _write_folder(tmp_path / "mcsc", rig, uv)
+    run_import("mcsc", tmp_path / "mcsc", tmp_path / "work")
+    renamed = Rig(tuple(Camera(f"cam{k}", c.width, c.height, c.intrinsics, c.pose)
+                        for k, c in enumerate(rig.cameras, start=1)), "origin")
+    rig_path = _write_rig(tmp_path / "out", renamed)
+    report = mcsc.export_mcsc(renamed, tmp_path / "a", source=rig_path)
+    assert report["camera_order_source"] == "rig"  # no report.json yet
+    (tmp_path / "out" / "report.json").write_text(json.dumps(
+        {"inputs": {"cameras": str(tmp_path / "work" / "cameras.json")}}))
+    report = mcsc.export_mcsc(renamed, tmp_path / "b", source=rig_path)
+    assert report["camera_order_source"] == "mcsc import"
+    assert (tmp_path / "b" / "camera_order.txt").read_text().split() == list(NAMES)
+    report = mcsc.export_mcsc(renamed, tmp_path / "c", names=["w", "x", "y", "z"])
+    assert (tmp_path / "c" / "camera_order.txt").read_text().split() == ["w", "x", "y", "z"]
+
+
 def test_led_rig_json_exports(tmp_path):
     """A LED rig.json (no wand key) reads and exports."""
     rig = _loose_rig()
