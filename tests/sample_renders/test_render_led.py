@@ -97,8 +97,7 @@ def test_led_blob_is_at_its_ground_truth_position(rendered):
     has the LED (visible, clear of other blobs), lies at the ground-truth pixel. Noisy PNGs: median
     0.03 px, largest 0.12 px over 116 views (seed 3, 40 frames), so bounds 0.05 and 0.2 px; the
     same frames without noise: median 0.008 px, largest 0.057 px (8-bit rounding and the sphere's
-    perspective offset, ~0.005 px for 10 mm at 2 m), bound 0.08 px. Only one blob (the LED's) is
-    drawn besides the static ones, and a frame where the truth has no LED has no moving blob."""
+    perspective offset, ~0.003 px for 10 mm at 2 m, 30 deg off axis), bound 0.08 px. B and C are never drawn."""
     out, rs, _ = rendered
     plan = plan_session(rs, N_FRAMES, np.random.default_rng(SEED))
     quiet = plan_session(rs.noise_free(), N_FRAMES, np.random.default_rng(SEED))
@@ -216,3 +215,26 @@ def test_cli_renders_the_led_preset_and_refuses_a_contradiction(tmp_path, capsys
     err = capsys.readouterr().err
     assert "bad.toml: wand must give either kind = \"led\"" in err and "\n" not in err.strip()
     assert not Path(tmp_path / "out").exists()
+
+
+def test_led_with_motion_blur_draws_one_streak():
+    """With motion blur (the stress imaging) only the LED's slot A has sub-exposures and is drawn or
+    observed; B and C stay empty; a noise-free frame holds the LED's light at its ground truth (the
+    streak's centroid is the mid-exposure projection but for the path's bend within the 8 ms
+    exposure: largest 0.066-0.114 px over 6 frames of seeds 1-4, so bound 0.2 px)."""
+    stress = render_scene_by_name("stress")
+    rs = dataclasses.replace(render_scene_by_name("ci-small-led"), imaging=stress.imaging).without_faults().noise_free()
+    plan = plan_session(rs, 6, np.random.default_rng(1))
+    worst, n = 0.0, 0
+    for k, cp in enumerate(plan.cameras):
+        assert not cp.drawn[:, 1:].any() and not cp.observed[:, 1:].any() and np.all(np.isnan(cp.uv[:, 1:]))
+        assert cp.blur is not None and np.all(np.isnan(cp.blur.blob_uv[:, 1:]))
+        static = static_layer(plan, k).astype(np.float64)
+        yy, xx = np.mgrid[0:cp.camera.height, 0:cp.camera.width]
+        for f in np.flatnonzero(cp.observed[:, 0]).tolist():
+            w = render_frame(plan, k, f).astype(np.float64) - static
+            u, v = cp.uv[f, 0]
+            w *= (xx - u) ** 2 + (yy - v) ** 2 <= (cp.extent_px[f, 0] + 3.0 * rs.imaging.psf_sigma_px + 1.5) ** 2
+            c = np.array([np.sum(w * xx), np.sum(w * yy)]) / np.sum(w)
+            worst, n = max(worst, float(np.linalg.norm(c - cp.uv[f, 0]))), n + 1
+    assert n >= 12 and worst < 0.2, (n, worst)
