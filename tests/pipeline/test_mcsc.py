@@ -22,7 +22,8 @@ from wandcal.calib.projection import in_image, project
 from wandcal.cli import main
 from wandcal.formats import mcsc
 from wandcal.formats.atomic import write_json_atomic
-from wandcal.formats.json_io import read_rig_json, rig_to_dict
+from wandcal.formats.intrinsics import match_intrinsics, read_intrinsics
+from wandcal.formats.json_io import read_cameras_json, read_rig_json, rig_to_dict
 from wandcal.stages.imports import run_import
 
 from .conftest import make_rig
@@ -137,6 +138,8 @@ def test_import_round_trip_with_masks_and_rad_files(tmp_path):
         assert entry["model"] == "pinhole"
         assert np.array_equal(entry["K"], cam.intrinsics.K)
         assert np.array_equal(entry["dist"], cam.intrinsics.dist)  # conftest's k3 is 0: all five held
+    known = read_intrinsics(tmp_path / "work" / "intrinsics.json")  # what calibrate reads
+    assert list(match_intrinsics(known, read_cameras_json(tmp_path / "work" / "cameras.json"))) == list(cameras)
 
 
 def test_rad_basename_without_cfg_and_no_rad_files(tmp_path):
