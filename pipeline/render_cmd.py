@@ -339,8 +339,9 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     Returns
     -------
     dict
-        ``scene``, ``object`` (``"single LED (10 mm)"``, ``"2-marker wand (200 mm)"``, ...),
-        ``out_dir``, ``seed``, ``n_frames``, ``cameras`` (per camera ``n_images``,
+        ``scene``, ``object`` (:attr:`wandcal.calib.camera.Wand.kind`: ``"wand-3"``, ``"wand-2"``,
+        ``"led"``, as the calibrate and detect reports), ``object_words`` (``"single LED (10 mm)"``,
+        ``"2-marker wand (200 mm)"``, ...), ``out_dir``, ``seed``, ``n_frames``, ``cameras`` (per camera ``n_images``,
         ``n_dropped``, ``n_observed`` marker rows, ``n_distractors``, ``n_spurious``,
         ``n_occlusions``, ``start_offset_frames``, ``n_origin_observed``), ``n_images``,
         ``n_origin_images``, ``n_observations``, ``synchronised``, ``video``, ``elapsed_s``,
@@ -412,7 +413,8 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
                                    "start_offset_frames": int(cp.clock.offset_frames)}
     for op in plan.origin:
         cameras[op.camera.name]["n_origin_observed"] = int(op.observed.sum())
-    report = {"scene": rs.name, "object": _object_words(rs), "out_dir": str(out_dir), "seed": int(seed),
+    report = {"scene": rs.name, "object": rs.scene.wand.kind, "object_words": _object_words(rs),
+              "out_dir": str(out_dir), "seed": int(seed),
               "n_frames": n, "cameras": cameras,
               "n_images": n_images, "n_origin_images": n_origin, "n_observations": int(np.isfinite(obs.uv[..., 0]).sum()),
               "synchronised": plan.synchronised, "video": video, "elapsed_s": elapsed,
@@ -426,7 +428,7 @@ def format_render_summary(report: dict) -> str:
     """A short table: per camera images, dropped frames, ground-truth marker rows, faults, start offset
     (frames) and origin markers observed."""
     lines = [f"{report['scene']}: {len(report['cameras'])} cameras x {report['n_frames']} frames, seed "
-             f"{report['seed']}, {report['object']}, {report['elapsed_s']:.1f} s "
+             f"{report['seed']}, {report['object_words']}, {report['elapsed_s']:.1f} s "
              f"({report['frames_per_s']:.1f} frames/s, "
              f"{report['images_per_s']:.0f} images/s)",
              f"{'camera':<10} images  dropped  observed  distractors  spurious  occlusions  offset  origin"]

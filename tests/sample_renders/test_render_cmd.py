@@ -51,7 +51,8 @@ def test_layout_is_the_design_frames_folder(small):
     assert config["complete"] is True and config["seed"] == 3 and config["n_frames"] == 6
     assert read_json(gt / "cameras.json") == {n: {"width": 640, "height": 480} for n in rig.names}
     assert report["n_frames"] == 6 and report["n_images"] == sum(c["n_images"] for c in report["cameras"].values())
-    assert "ci-small: 4 cameras x 6 frames, seed 3" in format_render_summary(report)
+    assert "ci-small: 4 cameras x 6 frames, seed 3, 3-marker wand (70 + 140 mm)," in format_render_summary(report)
+    assert report["object"] == "wand-3"
 
 
 def test_progress_callback_counts_every_image(small):

@@ -87,7 +87,7 @@ def test_led_truth_is_the_projection_of_the_rendered_led(rendered):
     assert not faults["synchronised"]
     for cam in faults["cameras"].values():
         assert set(cam["markers"]) == {"A"} and all(o["marker"] == "A" for o in cam["occlusions"])
-    assert report["object"] == "single LED (10 mm)"
+    assert report["object"] == "led" and report["object_words"] == "single LED (10 mm)"
     assert "ci-small-led: 4 cameras x 40 frames, seed 3, single LED (10 mm)," in format_render_summary(report)
 
 
