@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from wandcal.calib.bundle_problem import _so3_exp_and_left_jacobian
 from wandcal.calib.camera import CameraSpec, Intrinsics, Pose, Wand, image_center_px
 from wandcal.calib.checks import check_instance, check_int, check_number
 from wandcal.calib.errors import CalibrationError
@@ -25,7 +26,7 @@ from wandcal.calib.focal import FocalEstimate, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
 from wandcal.calib.rotations import cross_matrix, matrix_from_rotvec, rotvec_from_matrix
-from wandcal.calib.triangulation import triangulate_dlt
+from wandcal.calib.triangulation import _adjugate4, triangulate_dlt
 
 
 def focal_from_fov(width_px: int, fov_deg: float) -> float:
@@ -74,6 +75,89 @@ def cost6_residuals(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
                            s2 * (ac - ab - bc), s2 * g5])
 
 
+def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
+                   rho1: float, rho2: float) -> np.ndarray:
+    """Jacobian (rows of :func:`cost6_residuals`, 8 columns of ``x``) of cost (6)'s residuals.
+
+    Notes
+    -----
+    The exact derivative of the residuals as computed, the DLT triangulation included
+    (:func:`wandcal.calib.triangulation.triangulate_dlt`): in its conditioned frame (centres 0 and
+    ``-R^T t``, so ``X = s X' + mid`` with ``s = |t| / 2``, ``mid = -R^T t / 2``) the cameras
+    are ``[s I | mid]`` and ``[s R | t / 2]``; each point's four rows ``a = u P_3 - P_1`` are
+    normalised, ``M`` is the sum of their outer products and ``X'`` its smallest eigenvector
+    ``v``, whose derivative is ``-(M - lambda I)^+ (dM) v`` (first-order perturbation; the
+    pseudo-inverse as ``(M - lambda I + v v^T)^-1``, which differs by a multiple of ``v``, and
+    ``X' = v_123 / v_4`` does not see that). Rotations: ``dR = [J_l(rvec) d rvec]x R``. Checked
+    against central differences of :func:`cost6_residuals` (tests/calib/test_pairwise_jacobian.py).
+    """
+    f_i, f_j = x[0], x[1]
+    R = matrix_from_rotvec(x[2:5])
+    t = x[5:8]
+    n, m = c_i.shape[:2]
+    y_i = c_i.reshape(-1, 2) / f_i
+    y_j = c_j.reshape(-1, 2) / f_j
+    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
+    X = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))  # (N, 3)
+    s, mid = 0.5 * np.linalg.norm(t), -0.5 * (R.T @ t)
+    Jl = _so3_exp_and_left_jacobian(x[None, 2:5])[1][0]
+    # per column q (f_i, f_j, rvec, t): dR = [omega_q]x R, dt_q
+    omega, dt = np.zeros((8, 3)), np.zeros((8, 3))
+    omega[2:5], dt[5:8] = Jl.T, np.eye(3)
+    ds = dt @ t / (4.0 * s)
+    dmid = 0.5 * (np.cross(omega, t) - dt) @ R  # R^T (omega x t - dt) / 2
+    Pc = np.zeros((2, 3, 4))  # the conditioned cameras and their derivatives
+    Pc[0, :, :3], Pc[0, :, 3], Pc[1, :, :3], Pc[1, :, 3] = s * np.eye(3), mid, s * R, 0.5 * t
+    dPc = np.zeros((8, 2, 3, 4))
+    dPc[:, 0, :, :3] = ds[:, None, None] * np.eye(3)
+    dPc[:, 0, :, 3] = dmid
+    dPc[:, 1, :, :3] = ds[:, None, None] * R + s * (cross_matrix(omega) @ R)
+    dPc[:, 1, :, 3] = 0.5 * dt
+    y = np.stack([y_i, y_j])  # (2, N, 2)
+    a = y[..., None] * Pc[:, None, None, 2, :] - Pc[:, None, :2, :]  # rows (view, point, u/v, 4)
+    da = y[None, ..., None] * dPc[:, :, None, None, 2, :] - dPc[:, :, None, :2, :]  # (8, view, point, u/v, 4)
+    da[0, 0] -= (y_i / f_i)[..., None] * Pc[0, 2]
+    da[1, 1] -= (y_j / f_j)[..., None] * Pc[1, 2]
+    norm = np.linalg.norm(a, axis=-1, keepdims=True)
+    a = a / norm
+    da = (da - a * np.sum(a * da, axis=-1, keepdims=True)) / norm
+    Xc = (X - mid) / s
+    v = np.column_stack([Xc, np.ones(len(Xc))])
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    M = np.einsum("knri,knrj->nij", a, a)
+    av = np.einsum("knri,ni->knr", a, v)
+    dav = np.einsum("qknri,ni->qknr", da, v)
+    dMv = np.einsum("qknri,knr->nqi", da, av) + np.einsum("knri,qknr->nqi", a, dav)  # (dM) v, (N, 8, 4)
+    lam = np.einsum("ni,nij,nj->n", v, M, v)
+    B = M - lam[:, None, None] * np.eye(4) + v[:, :, None] * v[:, None, :]
+    adj = _adjugate4(B)
+    det = np.einsum("nj,nj->n", B[:, 0, :], adj[:, :, 0])
+    dv = -np.einsum("nij,nqj->nqi", adj, dMv) / det[:, None, None]  # (N, 8, 4), up to multiples of v
+    dXc = (dv[..., :3] - Xc[:, None, :] * dv[..., 3:]) / v[:, None, 3:]
+    dX = (ds[None, :, None] * Xc[:, None, :] + s * dXc + dmid[None]).reshape(n, m, 8, 3)
+    X = X.reshape(n, m, 3)
+
+    def length(p: int, q: int) -> np.ndarray:  # d|X_q - X_p|, (n, 8)
+        d = X[:, q] - X[:, p]
+        return np.einsum("ni,nqi->nq", d / np.linalg.norm(d, axis=1)[:, None], dX[:, q] - dX[:, p])
+
+    hi = np.column_stack([y_i, np.ones(len(y_i))])
+    hj = np.column_stack([y_j, np.ones(len(y_j))])
+    E = cross_matrix(t) @ R
+    g5 = np.empty((len(hi), 8))  # g5 = hj^T [t]x R hi
+    g5[:, 0] = -np.sum(hj * (y_i @ E[:, :2].T), axis=1) / f_i
+    g5[:, 1] = -np.sum(y_j * (hi @ E.T)[:, :2], axis=1) / f_j
+    Rhi = hi @ R.T
+    g5[:, 2:5] = np.cross(Rhi, np.cross(hj, t)) @ Jl
+    g5[:, 5:8] = np.cross(Rhi, hj)
+    s1, s2 = np.sqrt(rho1), np.sqrt(rho2)
+    dac = length(0, -1)
+    if wand.n_markers == 2:
+        return np.concatenate([s1 * dac, s2 * g5])
+    dab, dbc = length(0, 1), length(1, 2)
+    return np.concatenate([s1 * dab, s1 * dbc, s1 * dac, s2 * (dac - dab - dbc), s2 * g5])
+
+
 @dataclass(frozen=True, eq=False)
 class PairResult:
     """A calibrated pair: ``j_from_i`` pose (mm), focal lengths (px), cost (6) at the optimum."""
@@ -96,18 +180,20 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
     floor; most of its iterations go from 1e-8 down (measured on aimed rings: 18 evaluations
     per short refinement and 13 per full one at 1e-14, 6 and 4 at 1e-8, the same start rig to
     4 digits). ``hold``: ``(hold f_i, hold f_j)``, a held focal keeps its start (a camera of
-    known intrinsics).
+    known intrinsics). The Jacobian is :func:`cost6_jacobian` (finite differences cost 9
+    evaluations of the residuals per linearisation).
     """
     x0 = np.concatenate([[f_i, f_j], rotvec_from_matrix(j_from_i.R), j_from_i.t])
     free = np.array([not hold[0], not hold[1]] + [True] * 6)
 
-    def residuals(z):
+    def full(z):
         x = x0.copy()
         x[free] = z
-        return cost6_residuals(x, c_i, c_j, wand, rho1, rho2)
+        return x
 
-    res = least_squares(residuals, x0[free], method="lm", x_scale="jac", ftol=tol, xtol=tol, gtol=tol,
-                        max_nfev=max_nfev)
+    res = least_squares(lambda z: cost6_residuals(full(z), c_i, c_j, wand, rho1, rho2), x0[free],
+                        jac=lambda z: cost6_jacobian(full(z), c_i, c_j, wand, rho1, rho2)[:, free],
+                        method="lm", x_scale="jac", ftol=tol, xtol=tol, gtol=tol, max_nfev=max_nfev)
     x = x0.copy()
     x[free] = res.x
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:

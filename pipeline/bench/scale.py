@@ -3,8 +3,12 @@
 Each size runs in its own process (so that its peak resident memory is its own): a ring of
 cameras aimed at one point (1.5 m, every pair degenerate for Hartley), sigma 0.5 px, written as a
 work folder and calibrated by :func:`wandcal.stages.calibrate.run_calibrate` (``--method bundle``:
-reading the CSV, the paper's start, the bundle adjustment, the report). The growth exponent is
-the least-squares slope of log(time) against log(number of camera views).
+reading the CSV, the paper's start, the bundle adjustment, the report). Each stage's time comes
+from ``report.json``'s ``timings_s``; the model choice (inside the bundle adjustment) is timed by
+wrapping :func:`wandcal.calib.bundle_auto.choose_model` in the child. The oracle is one bundle
+adjustment (:func:`wandcal.calib.bundle.bundle_adjust`, the model the calibration chose, no
+choice) started from the true rig on the same observations: the time a perfect start would leave.
+The growth exponent is the least-squares slope of log(time) against log(number of camera views).
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ _CHILD = r"""
 import json, resource, sys, time
 from pathlib import Path
 import numpy as np
+import wandcal.calib.bundle as bundle_module
+from wandcal.calib.bundle import BundleConfig, bundle_adjust
 from wandcal.calib.evaluate import compare_rigs, rig_in_camera_frame
 from wandcal.formats.atomic import write_json_atomic
 from wandcal.stages.calibrate import CalibrateConfig, run_calibrate
@@ -32,56 +38,85 @@ from wandcal.formats.json_io import read_rig_json, write_observations_csv
 from wandcal.renders.observations import generate_observations
 from wandcal.renders.scenes import ring_aimed
 
-n_cams, n_samples, folder = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
+n_cams, n_samples, folder, oracle = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3]), sys.argv[4] == "1"
 scene = ring_aimed(n_cams=n_cams, radius_mm=1500.0, height_mm=750.0)
 sess = generate_observations(scene, n_samples, 0.5, np.random.default_rng(n_cams))
 work = folder / "work"
 work.mkdir(parents=True)
 write_json_atomic(work / "cameras.json", {c.name: {"width": c.width, "height": c.height} for c in scene.rig.cameras})
 write_observations_csv(work / "observations.csv", sess.obs)
+choice = [0.0]
+_choose = bundle_module.choose_model
+
+def timed_choose(*args, **kwargs):
+    t = time.perf_counter()
+    try:
+        return _choose(*args, **kwargs)
+    finally:
+        choice[0] += time.perf_counter() - t
+
+bundle_module.choose_model = timed_choose
 t0 = time.perf_counter()
 report = run_calibrate(work, folder / "out", CalibrateConfig(scene.wand)).report
 dt = time.perf_counter() - t0
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+steps = report["timings_s"]
 rig, _ = read_rig_json(folder / "out" / "rig.json")
-errs = compare_rigs(rig, rig_in_camera_frame(scene.rig, report["reference"]))
-print(json.dumps({"time_s": dt, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                  "n_views": int(sess.obs.seen().sum()), "model": report["bundle"]["model"],
-                  "n_rejected": len(report["rejected"]),
-                  "worst_focal_pct": max(e.focal_pct for e in errs),
-                  "worst_position_mm": max(e.position_mm for e in errs)}))
+truth = rig_in_camera_frame(scene.rig, report["reference"])
+errs = compare_rigs(rig, truth)
+out = {"time_s": dt, "peak_rss_mb": peak, "n_views": int(sess.obs.seen().sum()), "model": report["bundle"]["model"],
+       "n_rejected": len(report["rejected"]), "worst_focal_pct": max(e.focal_pct for e in errs),
+       "worst_position_mm": max(e.position_mm for e in errs),
+       "read_s": steps["input"] + steps["synchronize"], "start_s": steps["start"],
+       "model_s": choice[0], "bundle_s": steps["bundle"] - choice[0],
+       "report_s": dt - steps["input"] - steps["synchronize"] - steps["start"] - steps["bundle"]}
+if oracle:
+    t = time.perf_counter()
+    fit = bundle_adjust(sess.obs, truth, scene.wand, BundleConfig(intrinsics=out["model"]),
+                        reference=report["reference"])
+    out["oracle_s"] = time.perf_counter() - t
+    out["oracle_worst_mm"] = max(e.position_mm for e in compare_rigs(fit.rig, truth))
+print(json.dumps(out))
 """
 
 
-def _run_one(n_cams: int, n_samples: int) -> dict:
+def _run_one(n_cams: int, n_samples: int, oracle: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="wandcal-scale-") as tmp:
-        res = subprocess.run([sys.executable, "-c", _CHILD, str(n_cams), str(n_samples), tmp],
+        res = subprocess.run([sys.executable, "-c", _CHILD, str(n_cams), str(n_samples), tmp, str(int(oracle))],
                              capture_output=True, text=True)
         if res.returncode != 0:
             raise RuntimeError(f"bench scale {n_cams} x {n_samples} failed: {res.stderr.strip().splitlines()[-1]}")
         return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def run_bench_scale(quick: bool = False) -> dict:
-    """Calibrate rings of 2 .. 48 cameras (``quick``: up to 12) and fit the growth exponent."""
-    sizes = SIZES[:3] if quick else SIZES
+def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True) -> dict:
+    """Calibrate rings of 2 .. 48 cameras (``quick``: up to 12; ``sizes``: these
+    ``(cameras, samples)`` instead) and fit the growth exponent; ``oracle``: time the oracle
+    bundle adjustment of each size too."""
+    sizes = sizes if sizes is not None else SIZES[:3] if quick else SIZES
     rows, logs = [], []
     for n_cams, n_samples in sizes:
         t0 = time.perf_counter()
-        r = _run_one(n_cams, n_samples)
-        rows.append([n_cams, n_samples, r["n_views"], r["time_s"], r["peak_rss_mb"], r["model"], r["n_rejected"],
-                     r["worst_focal_pct"], r["worst_position_mm"], time.perf_counter() - t0])
+        r = _run_one(n_cams, n_samples, oracle)
+        oracle_s = r.get("oracle_s", float("nan"))
+        rows.append([n_cams, n_samples, r["n_views"], r["read_s"], r["start_s"], r["bundle_s"], r["model_s"],
+                     r["report_s"], r["time_s"], oracle_s, r["time_s"] / oracle_s, r["peak_rss_mb"], r["model"],
+                     r["n_rejected"], r["worst_focal_pct"], r["worst_position_mm"], time.perf_counter() - t0])
         logs.append((np.log(r["n_views"]), np.log(r["time_s"])))
     x, y = np.array(logs).T
     slope = float(np.polyfit(x, y, 1)[0]) if len(logs) >= 2 else float("nan")
     table = {
         "title": "calibration from observations (--method bundle) on rings aimed at one point, sigma 0.5 px",
-        "columns": ["cameras", "samples", "views", "time_s", "peak_MB", "model", "rejected", "worst_f_%",
-                    "worst_mm", "wall_s"],
+        "columns": ["cameras", "samples", "views", "read_s", "start_s", "bundle_s", "model_s", "report_s", "time_s",
+                    "oracle_s", "ratio", "peak_MB", "model", "rejected", "worst_f_%", "worst_mm", "wall_s"],
         "rows": rows,
         "notes": [f"growth exponent (time ~ views^k): k = {slope:.2f}",
-                  "time_s = run_calibrate alone (CSV read, paper start, bundle adjustment, report); "
-                  "wall_s adds scene generation and the child process",
-                  "peak_MB = the child's peak resident memory; the target is 48 x 20,000 in < 300 s and < 4 GiB",
+                  "time_s = run_calibrate alone = read_s (CSV read and synchronize) + start_s (the paper's start) + "
+                  "bundle_s (the bundle adjustment but its model choice) + model_s (the intrinsics model choice) + "
+                  "report_s (the report, writing); wall_s adds scene generation, the oracle and the child process",
+                  "oracle_s = one bundle adjustment of the chosen model started from the true rig on the same "
+                  "observations; ratio = time_s / oracle_s (the figure to drive down, issue 17: <= 3)",
+                  "peak_MB = the child's peak resident memory (the calibration's; the oracle runs after it)",
                   "rejected = entries of report.json 'rejected' (clean data: every one is a good view or marker "
                   "rejected by chance; the threshold aims at 0.5 good markers flagged per round)"],
     }
