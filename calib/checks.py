@@ -29,6 +29,7 @@ SciPy ``optimize.least_squares`` (every argument validated up front, the message
 
 from __future__ import annotations
 
+import math
 import re
 
 import numpy as np
@@ -55,6 +56,15 @@ def describe(value) -> str:
 
 def _is_real(value) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def _finite(x) -> bool:
+    """Whether a real number (:func:`_is_real`) is finite; a Python int beyond a float's range is
+    not (``np.isfinite`` raises TypeError for one beyond int64)."""
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
 
 
 def _fmt(x) -> str:
@@ -110,7 +120,7 @@ def check_number(value, name: str, *, gt=None, ge=None, lt=None, le=None, allow_
         return None
     bounds = _bounds_text(gt, ge, lt, le)
     what = what or (f"a number {bounds}" if bounds else "a finite number")
-    if not _is_real(value) or not np.isfinite(value) or not _within(value, gt, ge, lt, le):
+    if not _is_real(value) or not _finite(value) or not _within(value, gt, ge, lt, le):
         _refuse(name, what, value, allow_none)
     return float(value)
 
@@ -197,7 +207,7 @@ def check_interval(value, name: str, *, gt=None, ge=None, lt=None, le=None, stri
     above = f" < {_fmt(lt)}" if lt is not None else f" <= {_fmt(le)}" if le is not None else ""
     what = f"two numbers [low, high] with {below}low {'<' if strict else '<='} high{above}"
     if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2 \
-            or not all(_is_real(x) and np.isfinite(x) for x in value):
+            or not all(_is_real(x) and _finite(x) for x in value):
         _refuse(name, what, value)
     lo, hi = float(value[0]), float(value[1])
     if (lo >= hi if strict else lo > hi) or not _within(lo, gt, ge, lt, le) or not _within(hi, gt, ge, lt, le):

@@ -49,9 +49,10 @@ def complete_views(uv, marker_names: tuple | None = None) -> np.ndarray:
 
 def natural_key(name: str) -> tuple:
     """Sort key for camera names that orders ``cam2`` before ``cam10`` (ties such as ``c02``/``c2``
-    by the name)."""
-    parts = re.split(r"(\d+)", name)
-    return tuple(int(p) if i % 2 else p for i, p in enumerate(parts)), name
+    by the name). A run of ASCII digits is compared by its value, as (digits without leading zeros,
+    them): the order of ``int`` without its 4300-digit limit."""
+    parts = re.split(r"([0-9]+)", name)
+    return tuple((len(p.lstrip("0")), p.lstrip("0")) if i % 2 else p for i, p in enumerate(parts)), name
 
 
 class CameraTrack(NamedTuple):

@@ -145,7 +145,7 @@ def _cmd_bench(args) -> int:
 
     if args.seeds is not None and args.seeds <= 0:
         raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
-    report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick)
+    report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick, cases=args.cases, seed=args.seed)
     print(bench.format_bench_table(report))
     return 0
 
@@ -318,10 +318,13 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", parents=[common], help="benchmarks, printed as tables",
                            description="paper: the paper's simulations beside its numbers; detect: blob "
                            "detection against OpenCV and scikit-image; scale: calibration time and memory for 2 to "
-                           "48 cameras; e2e: rendered sessions calibrated from their frames.")
-    bench.add_argument("kind", choices=["paper", "scale", "detect", "e2e"], help="which benchmark")
+                           "48 cameras; e2e: rendered sessions calibrated from their frames; fuzz: every input "
+                           "file's reader under random corruption.")
+    bench.add_argument("kind", choices=["paper", "scale", "detect", "e2e", "fuzz"], help="which benchmark")
     bench.add_argument("--seeds", type=int, metavar="N", help="number of random scenes")
     bench.add_argument("--quick", action="store_true", help="a smaller, faster run")
+    bench.add_argument("--cases", type=int, metavar="N", help="fuzz: corrupted files per reader (default 1000)")
+    bench.add_argument("--seed", type=int, metavar="S", help="fuzz: the random seed (default 0)")
     bench.set_defaults(handler=_cmd_bench)
 
     demo = sub.add_parser("demo", parents=[common], help="calibrate the committed sample session",

@@ -15,8 +15,10 @@ def machine_description() -> str:
     return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
 
 
-def run_bench(kind: str, seeds: int | None = None, quick: bool = False) -> dict:
-    """Run benchmark ``kind``: ``paper``, ``detect``, ``scale`` or ``e2e``."""
+def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: int | None = None,
+              seed: int | None = None) -> dict:
+    """Run benchmark ``kind``: ``paper``, ``detect``, ``scale``, ``e2e`` or ``fuzz`` (``cases`` per
+    reader under ``seed``)."""
     if kind == "paper":
         from wandcal.bench.paper import run_bench_paper
 
@@ -33,7 +35,11 @@ def run_bench(kind: str, seeds: int | None = None, quick: bool = False) -> dict:
         from wandcal.bench.scale import run_bench_scale
 
         return run_bench_scale(quick=quick)
-    raise ValueError(f"unknown benchmark {kind!r}: try `wandcal bench paper`, `detect`, `scale` or `e2e`")
+    if kind == "fuzz":
+        from wandcal.bench.fuzz import run_bench_fuzz
+
+        return run_bench_fuzz(cases=cases, seed=seed, quick=quick)
+    raise ValueError(f"unknown benchmark {kind!r}: try `wandcal bench paper`, `detect`, `scale`, `e2e` or `fuzz`")
 
 
 def _cell(v) -> str:

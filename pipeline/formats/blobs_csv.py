@@ -13,7 +13,7 @@ import numpy as np
 
 from wandcal.detectors.ordering import BlobFrames
 from wandcal.formats.observations_csv import column_indices
-from wandcal.formats.files import csv_reader
+from wandcal.formats.files import csv_reader, frame_number
 
 __all__ = ["BLOB_COLUMNS", "read_blobs_csv"]
 
@@ -52,10 +52,7 @@ def read_blobs_csv(path, specs, with_area: bool = False) -> dict:
             cam = row[ic]
             if cam not in rows:
                 raise ValueError(f"{where}: unknown camera {cam!r} (cameras.json has {', '.join(names)})")
-            try:
-                frame = int(row[ifr])
-            except ValueError:
-                raise ValueError(f"{where}: frame must be an integer, got {row[ifr]!r}") from None
+            frame = frame_number(where, row[ifr])
             try:
                 u, v = float(row[iu]), float(row[iv])
             except ValueError:

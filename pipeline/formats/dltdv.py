@@ -52,7 +52,8 @@ PIXEL_ORIGINS = ("top-left", "bottom-left")
 WAND_POINT_COUNTS = (2, 3)
 """Points per row of a wand file: a 2-marker wand's ends (easyWand, Argus), or a 3-marker wand."""
 
-_COLUMN = re.compile(r"^(?:(?P<point>.+?)_)?cam_?(?P<cam>\d+)_(?P<axis>[xy])$", re.IGNORECASE)
+# camera numbers of 1-9 ASCII digits (int() refuses 4300 digits or more)
+_COLUMN = re.compile(r"^(?:(?P<point>.+?)_)?cam_?(?P<cam>[0-9]{1,9})_(?P<axis>[xy])$", re.IGNORECASE)
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +114,7 @@ def _parse_header(path: Path, header: list) -> tuple[tuple, int]:
     for j, cell in enumerate(header):
         m = _COLUMN.match(cell.strip())
         if m is None:
-            raise ValueError(f"{path}: line 1, column {j + 1}: {cell.strip()!r} is not a DLTdv column name "
+            raise ValueError(f"{path}: line 1, column {j + 1}: {cell.strip()[:60]!r} is not a DLTdv column name "
                              f"(expected the layout pt1_cam1_X,pt1_cam1_Y,pt1_cam2_X,...: point, camera number, "
                              f"X or Y)")
         parsed.append((m["point"] or "", int(m["cam"]), m["axis"].upper()))

@@ -6,7 +6,10 @@ import contextlib
 import csv
 from pathlib import Path
 
-__all__ = ["check_input_file", "csv_reader", "read_text"]
+__all__ = ["check_input_file", "csv_reader", "read_text", "frame_number", "MAX_FRAME"]
+
+MAX_FRAME = 2 ** 63 - 1
+"""The largest frame number a file may give (frame numbers are int64 arrays)."""
 
 
 def check_input_file(path, expected: str) -> Path:
@@ -44,3 +47,16 @@ def csv_reader(path, skipinitialspace: bool = True):
         raise ValueError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except csv.Error as e:
         raise ValueError(f"{path}: line {0 if reader is None else reader.line_num}: malformed CSV ({e})") from None
+
+
+def frame_number(where: str, text: str) -> int:
+    """A frame-number field: an integer within +-:data:`MAX_FRAME`; else ValueError
+    ``"<where>: frame must be an integer ..., got '<text>'"`` (``where`` names the file and line)."""
+    try:
+        frame = int(text)
+    except ValueError:
+        frame = None
+    if frame is None or abs(frame) > MAX_FRAME:
+        raise ValueError(f"{where}: frame must be an integer{'' if frame is None else ' of at most 19 digits'}, "
+                         f"got {text[:40]!r}")
+    return frame

@@ -34,6 +34,9 @@ image size in the file must be the one in ``cameras.json``. Only the pinhole mod
 
 from __future__ import annotations
 
+import math
+import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -122,7 +125,7 @@ def _size(path: Path, camera: str, value) -> tuple[int, int]:
         w, h = (float(x) for x in np.asarray(value, dtype=np.float64).ravel())
     except (TypeError, ValueError):
         raise ValueError(f"{path}: camera {camera!r}: size must be [width, height] in pixels, got {value!r}") from None
-    if not (w > 0 and h > 0 and w == int(w) and h == int(h)):
+    if not (math.isfinite(w) and math.isfinite(h) and w > 0 and h > 0 and w == int(w) and h == int(h)):
         raise ValueError(f"{path}: camera {camera!r}: size must be two positive whole numbers of pixels, got {value!r}")
     return int(w), int(h)
 
@@ -151,7 +154,8 @@ def _read_rig_json(path: Path) -> KnownIntrinsics:
     from wandcal.formats.json_io import read_json, rig_from_dict
 
     data = read_json(path)
-    for i, entry in enumerate(data.get("cameras") or []):
+    entries = data.get("cameras")
+    for i, entry in enumerate(entries if isinstance(entries, list) else []):  # rig_from_dict says what is wrong
         if isinstance(entry, dict) and entry.get("model", "pinhole") != "pinhole":
             _intrinsics(path, str(entry.get("name", i)), None, None, entry["model"])  # refuses, naming it
     try:
@@ -165,10 +169,11 @@ def _read_rig_json(path: Path) -> KnownIntrinsics:
 def _read_anipose(path: Path) -> KnownIntrinsics:
     import tomllib
 
+    text = read_text(path, "an anipose calibration.toml")
     try:
-        data = tomllib.loads(read_text(path, "an anipose calibration.toml"))
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: invalid TOML: {e}") from None
+        data = tomllib.loads(text)
+    except ValueError as e:  # TOMLDecodeError, or an integer of more than 4300 digits
+        raise ValueError(f"{path}: invalid TOML: {' '.join(str(e).split())}") from None
     tables = [(k, v) for k, v in data.items() if isinstance(v, dict) and k != "metadata"]
     if not tables:
         raise ValueError(f"{path}: no camera tables (expected [cam_0], [cam_1], ... with name, size, matrix, "
@@ -188,37 +193,135 @@ def _read_anipose(path: Path) -> KnownIntrinsics:
     return KnownIntrinsics(path, "anipose", cameras, sizes)
 
 
+def _cv_error(e: Exception) -> str:
+    """The gist of an OpenCV error (the bindings raise some as a SystemError caused by it)."""
+    cause = e.__cause__ if isinstance(e, SystemError) and e.__cause__ is not None else e
+    text = " ".join(str(cause).split())
+    return text.rsplit("error: ", 1)[-1][:160]
+
+
+OPENCV_PARSE_TIMEOUT_S = 60.0
+"""How long OpenCV's parser may take over one file in its child process (s) before it is taken
+for a hang: a camera file is parsed in milliseconds."""
+
+
 def _read_opencv(path: Path) -> KnownIntrinsics:
+    """An OpenCV FileStorage file, parsed by OpenCV in a child process where ``os.fork`` exists:
+    OpenCV's YAML parser corrupts its heap (``free(): invalid next size``) on some malformed
+    matrices (``rows`` given twice and ``cols`` not at all; found by ``wandcal bench fuzz``), which
+    would end the whole run; a parser that dies is then this file's ValueError."""
+    check_input_file(path, "an OpenCV FileStorage file")
+    entries = _in_child(_opencv_entries, path) if hasattr(os, "fork") else _opencv_entries(path)
+    cameras, sizes = {}, {}
+    for name, model, K, dist, size in entries:
+        cameras[name] = _intrinsics(path, name, K, dist, model)
+        if size is not None:
+            sizes[name] = _size(path, name, size)
+    return KnownIntrinsics(path, "opencv", cameras, sizes)
+
+
+def _in_child(fn, path: Path):
+    """``fn(path)`` run in a forked child; its result or ValueError comes back through a pipe. A
+    child that dies (a signal) or runs past :data:`OPENCV_PARSE_TIMEOUT_S` is a ValueError naming
+    ``path``."""
+    import pickle
+    import select
+    import signal
+
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: nothing of the parent's (atexit, buffered output) may run here
+        code = 0
+        try:
+            os.close(read_fd)
+            try:
+                reply = ("ok", fn(path))
+            except ValueError as e:
+                reply = ("error", str(e))
+            data = pickle.dumps(reply)
+            view = memoryview(data)
+            while view:
+                view = view[os.write(write_fd, view):]
+        except BaseException:  # noqa: BLE001 - the parent reports a child without an answer
+            code = 1
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    chunks, deadline, timed_out = [], time.monotonic() + OPENCV_PARSE_TIMEOUT_S, False
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([read_fd], [], [], left)[0]:
+                timed_out = True
+                os.kill(pid, signal.SIGKILL)
+                break
+            chunk = os.read(read_fd, 1 << 16)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    finally:
+        os.close(read_fd)
+        _, status = os.waitpid(pid, 0)
+    if timed_out:
+        raise ValueError(f"{path}: OpenCV's parser did not finish within {OPENCV_PARSE_TIMEOUT_S:g} s")
+    if not chunks:
+        why = f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else f"exit status {os.waitstatus_to_exitcode(status)}"
+        raise ValueError(f"{path}: not an OpenCV FileStorage file that OpenCV can parse (its parser died: {why})")
+    kind, value = pickle.loads(b"".join(chunks))
+    if kind == "error":
+        raise ValueError(value)
+    return value
+
+
+def _cv_error(e: Exception) -> str:
+    """The gist of an OpenCV error (the bindings raise some as a SystemError caused by it)."""
+    cause = e.__cause__ if isinstance(e, SystemError) and e.__cause__ is not None else e
+    text = " ".join(str(cause).split())
+    return text.rsplit("error: ", 1)[-1][:160]
+
+
+def _opencv_entries(path: Path) -> list:
+    """Per camera of an OpenCV FileStorage file ``(name, model, K, dist, size)`` as plain lists
+    (None where absent), in the layout of ``wandcal export --format opencv``."""
     import cv2
 
-    check_input_file(path, "an OpenCV FileStorage file")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
-        raise ValueError(f"{path}: not an OpenCV FileStorage file ({' '.join(str(e).split())[:120]})") from None
+    except (cv2.error, SystemError) as e:
+        raise ValueError(f"{path}: not an OpenCV FileStorage file ({_cv_error(e)})") from None
     try:
         if not fs.isOpened():
             raise ValueError(f"{path}: not an OpenCV FileStorage file")
-        n = fs.getNode("n_cameras")
-        if n.empty():
-            raise ValueError(f"{path}: no n_cameras (expected the layout of wandcal export --format opencv: "
-                             "camera_<i>_name, camera_<i>_size, camera_<i>_K, camera_<i>_dist)")
-        cameras, sizes = {}, {}
-        for i in range(int(n.real())):
-            key = f"camera_{i}"
-            nodes = {k: fs.getNode(f"{key}_{k}") for k in ("name", "size", "K", "dist", "model")}
-            for k in ("K", "dist"):
-                if nodes[k].empty():
-                    raise ValueError(f"{path}: missing {key}_{k}")
-            name = nodes["name"].string() if not nodes["name"].empty() else key
-            model = nodes["model"].string() if not nodes["model"].empty() else "pinhole"
-            cameras[name] = _intrinsics(path, name, nodes["K"].mat(), nodes["dist"].mat(), model)
-            if not nodes["size"].empty():
-                size = nodes["size"]
-                sizes[name] = _size(path, name, [size.at(j).real() for j in range(size.size())])
+        return _opencv_nodes(path, fs)
+    except (cv2.error, SystemError) as e:  # a node of another type than the layout's (e.g. a string for K)
+        raise ValueError(f"{path}: not the layout of wandcal export --format opencv ({_cv_error(e)})") from None
     finally:
         fs.release()
-    return KnownIntrinsics(path, "opencv", cameras, sizes)
+
+
+def _opencv_nodes(path: Path, fs) -> list:
+    n = fs.getNode("n_cameras")
+    if n.empty():
+        raise ValueError(f"{path}: no n_cameras (expected the layout of wandcal export --format opencv: "
+                         "camera_<i>_name, camera_<i>_size, camera_<i>_K, camera_<i>_dist)")
+    count = n.real()
+    if not (math.isfinite(count) and count >= 0 and count == int(count)):
+        raise ValueError(f"{path}: n_cameras must be a whole number of cameras, got {count!r}")
+    entries = []
+    for i in range(int(count)):
+        key = f"camera_{i}"
+        nodes = {k: fs.getNode(f"{key}_{k}") for k in ("name", "size", "K", "dist", "model")}
+        for k in ("K", "dist"):
+            if nodes[k].empty():
+                raise ValueError(f"{path}: missing {key}_{k}")
+        name = nodes["name"].string() if not nodes["name"].empty() else key
+        model = nodes["model"].string() if not nodes["model"].empty() else "pinhole"
+        K, dist = (None if m is None else m.tolist() for m in (nodes["K"].mat(), nodes["dist"].mat()))
+        size = None
+        if not nodes["size"].empty():
+            size = [nodes["size"].at(j).real() for j in range(nodes["size"].size())]
+        entries.append((name, model, K, dist, size))
+    return entries
 
 
 def _read_profile(path: Path) -> KnownIntrinsics:

@@ -17,7 +17,7 @@ import numpy as np
 
 from wandcal.calib.observations import MARKERS, CameraTrack, WandObservations
 from wandcal.formats.atomic import atomic_open
-from wandcal.formats.files import check_input_file, csv_reader
+from wandcal.formats.files import MAX_FRAME, check_input_file, csv_reader, frame_number
 
 __all__ = ["OBSERVATION_COLUMNS", "BOUNDS_MARGIN_PX", "SAMPLE_COLUMNS", "read_observations_csv",
            "write_observations_csv", "write_samples_csv"]
@@ -137,7 +137,12 @@ def read_observations_csv(path, specs) -> dict:
         raise ValueError(f"{path}: no observation rows after the header")
     cam, mk = np.asarray(cams, np.intp), np.asarray(marks, np.intp)
     u, v = np.asarray(us, np.float64), np.asarray(vs, np.float64)
-    sample_frames, s_idx = np.unique(np.asarray(frames, np.int64), return_inverse=True)
+    try:
+        frames = np.asarray(frames, np.int64)
+    except OverflowError:  # a frame number of 20 digits or more
+        i = next(k for k, f in enumerate(frames) if abs(f) > MAX_FRAME)
+        frame_number(f"{path}: line {lines[i]}", str(frames[i]))  # raises, naming the line
+    sample_frames, s_idx = np.unique(frames, return_inverse=True)
     _check_in_image(path, specs, cam, u, v, lines)
     _check_unique(path, specs, cam, s_idx, mk, sample_frames, lines)
     uv = np.full((len(specs), sample_frames.size, 3, 2), np.nan)

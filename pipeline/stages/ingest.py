@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from wandcal.calib.observations import natural_key
-from wandcal.formats.files import csv_reader
+from wandcal.formats.files import csv_reader, frame_number
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "NOT_CAMERAS", "CameraSource", "Session", "frame_of_file",
            "is_camera_entry",
@@ -122,10 +122,9 @@ def read_timestamps_csv(path: Path) -> dict:
             if not any(x.strip() for x in row):
                 continue
             where = f"{path}: line {reader.line_num}"
-            try:
-                frame = int(row[i_f])
-            except (ValueError, IndexError):
-                raise ValueError(f"{where}: frame must be an integer, got {row!r}") from None
+            if i_f >= len(row):
+                raise ValueError(f"{where}: frame must be an integer, got {row!r}")
+            frame = frame_number(where, row[i_f])
             try:
                 t = float(row[i_t])
             except (ValueError, IndexError):
