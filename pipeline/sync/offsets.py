@@ -253,20 +253,22 @@ def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = 
 
 
 def epipolar_distances(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
-                       T_j=None) -> np.ndarray:
+                       T_j=None, fit=None) -> np.ndarray:
     """Sampson distances (px) of every pair under its set's robustly fitted epipolar geometry.
 
     The fit of :func:`epipolar_inlier_counts` (same arguments), whose inliers are the pairs
     under ``threshold_px``; here every valid pair's distance is returned, e.g. for the median
-    distance as a measure of how well a set of correspondences fits one geometry.
+    distance as a measure of how well a set of correspondences fits one geometry. ``fit`` (K, n)
+    bool, optional: the pairs the geometry is fitted to (default every valid pair); the other
+    valid pairs are only measured under it.
 
     Returns
     -------
     (K, n) float
         Distances (px); ``inf`` where not ``valid`` and for every pair of a set with fewer than
-        :data:`MIN_PAIRS` valid pairs.
+        :data:`MIN_PAIRS` valid pairs to fit.
     """
-    d, n_valid = _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j)
+    d, n_valid = _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit)
     return np.where((n_valid >= MIN_PAIRS)[:, None], d, np.inf)
 
 

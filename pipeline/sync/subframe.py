@@ -463,10 +463,12 @@ def _strictly_increasing(t, uv, f) -> tuple:
     return t[keep], uv[keep], None if f is None else f[keep]
 
 
-def _median_distances(ref_t, ref_uv, track, period_s, shifts_s, rates, centre_s, config) -> tuple:
+def _median_distances(ref_t, ref_uv, track, period_s, shifts_s, rates, centre_s, config, anchor=None) -> tuple:
     """Median Sampson distance (px) of the camera (``track``: times, markers, links) interpolated
     at the partner's instants, per candidate ``(shift, rate)``: ``(K,)`` medians (inf where too
-    few pairs) and ``(K,)`` pair counts."""
+    few pairs) and ``(K,)`` pair counts. ``anchor`` ((m, 2), (m, 2)), optional: marker pairs
+    (partner, camera) that each candidate's geometry is fitted to instead of its own pairs, which
+    are then only measured (:func:`_anchor_pairs`)."""
     K = shifts_s.size
     a = np.broadcast_to(ref_uv, (K,) + ref_uv.shape)
     # the camera's time t maps to t + shift + rate (t - centre) on the partner's clock
@@ -474,7 +476,15 @@ def _median_distances(ref_t, ref_uv, track, period_s, shifts_s, rates, centre_s,
     b, _ = _interpolate(*track, local.ravel(), period_s, config, False)
     b = b.reshape((K,) + ref_uv.shape)
     valid = np.all(np.isfinite(a) & np.isfinite(b), axis=-1).reshape(K, -1)
-    d = epipolar_distances(a.reshape(K, -1, 2), b.reshape(K, -1, 2), valid, config.threshold_px)
+    if anchor is None:
+        d = epipolar_distances(a.reshape(K, -1, 2), b.reshape(K, -1, 2), valid, config.threshold_px)
+    else:
+        m = anchor[0].shape[0]
+        x_i = np.concatenate([np.broadcast_to(anchor[0], (K, m, 2)), a.reshape(K, -1, 2)], axis=1)
+        x_j = np.concatenate([np.broadcast_to(anchor[1], (K, m, 2)), b.reshape(K, -1, 2)], axis=1)
+        fit = np.concatenate([np.ones((K, m), bool), np.zeros_like(valid)], axis=1)
+        d = epipolar_distances(x_i, x_j, fit | np.concatenate([fit[:, :m], valid], axis=1), config.threshold_px,
+                               fit=fit)[:, m:]
     d = np.sort(np.where(valid & np.isfinite(d), d, np.inf), axis=1)
     n = np.isfinite(d).sum(axis=1)
     lo, hi = np.maximum((n - 1) // 2, 0)[:, None], np.maximum(n // 2, 0)[:, None]
@@ -482,16 +492,19 @@ def _median_distances(ref_t, ref_uv, track, period_s, shifts_s, rates, centre_s,
     return np.where(n >= MIN_PAIRS, med, np.inf), n
 
 
-def _best_shift(ref_t, ref_uv, track, period_s, centre_s, rate, lo, hi, config) -> tuple:
-    """``(shift_s, median_px, n_pairs)`` minimising the median distance over ``[lo, hi]`` (s)."""
+def _best_shift(ref_t, ref_uv, track, period_s, centre_s, rate, lo, hi, config, anchor=None) -> tuple:
+    """``(shift_s, median_px, n_pairs)`` minimising the median distance over ``[lo, hi]`` (s)
+    (``anchor``: as :func:`_median_distances`)."""
     coarse = np.arange(lo, hi + 1e-12 * period_s, COARSE_STEP * period_s)
-    med, _ = _median_distances(ref_t, ref_uv, track, period_s, coarse, np.full(coarse.size, rate), centre_s, config)
+    med, _ = _median_distances(ref_t, ref_uv, track, period_s, coarse, np.full(coarse.size, rate), centre_s, config,
+                               anchor)
     if not np.isfinite(med).any():
         return None, np.inf, 0
     c = coarse[int(np.argmin(med))]
     fine = np.clip(np.arange(c - COARSE_STEP * period_s, c + (COARSE_STEP + 1e-9) * period_s, FINE_STEP * period_s),
                    lo, hi)
-    med_f, n_f = _median_distances(ref_t, ref_uv, track, period_s, fine, np.full(fine.size, rate), centre_s, config)
+    med_f, n_f = _median_distances(ref_t, ref_uv, track, period_s, fine, np.full(fine.size, rate), centre_s, config,
+                                   anchor)
     k = int(np.argmin(med_f))
     best, best_med = float(fine[k]), float(med_f[k])
     if 0 < k < fine.size - 1 and np.all(np.isfinite(med_f[k - 1:k + 2])):
@@ -500,25 +513,34 @@ def _best_shift(ref_t, ref_uv, track, period_s, centre_s, rate, lo, hi, config) 
         if den > 0:
             best = float(np.clip(fine[k] + 0.5 * (y0 - y2) / den * (fine[k + 1] - fine[k]), fine[k - 1], fine[k + 1]))
             med_b, n_b = _median_distances(ref_t, ref_uv, track, period_s, np.array([best]), np.array([rate]), centre_s,
-                                           config)
+                                           config, anchor)
             if med_b[0] <= best_med:
                 return best, float(med_b[0]), int(n_b[0])
             best = float(fine[k])
     return best, best_med, int(n_f[k])
 
 
-def _segment_shifts(rt, ru, track, period_s, centre, lo, hi, config) -> np.ndarray:
+def _segment_shifts(rt, ru, track, period_s, centre, lo, hi, config, anchor=None) -> np.ndarray:
     """``(n_seg, 2)``: median time and best shift (s, in ``[lo, hi]``) of each stretch of the
     partner's frames (:data:`SEGMENT_FRAMES` at least, at most :data:`MAX_SEGMENTS` stretches);
-    stretches where no shift could be scored are left out."""
+    stretches where no shift could be scored are left out (``anchor``: as :func:`_median_distances`)."""
     n_seg = int(min(MAX_SEGMENTS, rt.size // SEGMENT_FRAMES))
     points = []
     for part in np.array_split(np.arange(rt.size), max(n_seg, 1)) if n_seg else []:
         p = part[::max(1, int(np.ceil(part.size / config.refine_frames)))]
-        shift, _, _ = _best_shift(rt[p], ru[p], track, period_s, centre, 0.0, lo, hi, config)
+        shift, _, _ = _best_shift(rt[p], ru[p], track, period_s, centre, 0.0, lo, hi, config, anchor)
         if shift is not None:
             points.append((float(np.median(rt[p])), shift))
     return np.array(points).reshape(-1, 2)
+
+
+def _anchor_pairs(ref_t, ref_uv, track, period_s, shift_s, config) -> tuple:
+    """``((m, 2), (m, 2))``: the partner's markers at ``ref_t`` and the camera's interpolated to
+    them at ``shift_s``, where both are seen: the geometry a single LED's stretches are measured
+    under (:func:`refine_clock`)."""
+    b, _ = _interpolate(*track, ref_t - shift_s, period_s, config, False)
+    ok = np.all(np.isfinite(ref_uv) & np.isfinite(b), axis=-1)
+    return ref_uv[ok], b[ok]
 
 
 def _fit_segments(points, centre, with_rate, floor_s) -> tuple:
@@ -597,7 +619,7 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
                         before, best, gain, n, applied, status)
 
     if st.size < MIN_PAIRS:
-        kind = "three-marker" if len(shown) == 3 else "two-marker"
+        kind = {3: "three-marker", 2: "two-marker"}.get(len(shown), "LED")
         return result(f"not refined: {st.size} shared {kind} frames with {partner}")
     track = (t, u, _links(t, u, None, period_s, config))
     before, n0 = _median_distances(st, su, track, period_s, np.zeros(1), np.zeros(1), centre, config)
@@ -605,8 +627,12 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
     shift, best, n = _best_shift(st, su, track, period_s, centre, 0.0, -span, span, config)
     if shift is None or before is None:
         return result(f"not refined: too few interpolated marker pairs with {partner}", before, int(n0[0]))
+    # A single LED's stretches give one point a frame: a stretch of its path alone lets each
+    # shift's own geometry absorb the shift (biased stretch shifts, measured on synthetic
+    # sessions), so its stretches are measured under the geometry of the session's best shift.
+    anchor = _anchor_pairs(st, su, track, period_s, shift, config) if len(shown) == 1 else None
     points = _segment_shifts(rt, ru, track, period_s, centre, shift - RATE_SPAN * period_s,
-                             shift + RATE_SPAN * period_s, config)
+                             shift + RATE_SPAN * period_s, config, anchor)
     if points.shape[0] < 3:
         return result(f"not applied: too few frames shared with {partner} to check the shift in three stretches "
                       f"of {SEGMENT_FRAMES}", before, n, shift, None, best, 1.0 - best / before if before > 0 else 0.0)
