@@ -269,8 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
                           description="Open FILE (e.g. OUT_DIR/recording.rrd) in the rerun viewer.")
     view.add_argument("file", metavar="FILE", help="a .rrd recording")
     view.add_argument("--web", action="store_true", help="serve the web viewer instead (no display needed)")
-    view.add_argument("--bind", metavar="ADDR", help="with --web: the address the viewer's servers listen on (e.g. "
-                      "0.0.0.0 to reach it from another machine)")
+    view.add_argument("--bind", metavar="ADDR", help="with --web: the address the viewer's servers listen on "
+                      "(default 127.0.0.1, this machine only; e.g. 0.0.0.0 to reach it from another machine)")
     view.set_defaults(handler=_cmd_view)
 
     det = sub.add_parser("detect", parents=[common], help="find the wand in every frame of a frames folder",

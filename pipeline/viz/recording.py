@@ -56,7 +56,7 @@ from wandcal.formats.atomic import WriteError, atomic_path
 from wandcal.viz.coverage import camera_sizes, coverage_counts, coverage_png, write_coverage_images
 
 __all__ = ["MARKER_COLORS", "write_calibration_recording", "write_coverage_images", "coverage_counts",
-           "coverage_png", "run_view", "viewer_command"]
+           "coverage_png", "run_view", "viewer_command", "web_viewer_url", "LOOPBACK"]
 
 log = logging.getLogger(__name__)
 
@@ -648,12 +648,20 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
 
 # --------------------------------------------------------------------------- the viewer
 
+LOOPBACK = "127.0.0.1"
+"""Where ``wandcal view --web`` serves unless ``--bind`` says otherwise: this machine only (rerun's
+own default, 0.0.0.0, would open the recording to the whole network)."""
+WEB_VIEWER_PORT, GRPC_PORT = 9090, 9876
+"""rerun's ports for the web viewer (HTTP) and for the recording (gRPC)."""
+
+
 def viewer_command(path, web: bool = False, bind: str | None = None) -> list[str]:
     """The command line that opens ``path`` in the rerun viewer bundled with rerun-sdk.
 
     The ``rerun`` executable beside the running Python (a virtual environment's ``bin``) is
     preferred, then one on ``PATH``, then ``python -m rerun``. ``web`` adds ``--web-viewer``
-    (serves the web viewer over HTTP and prints its address; for machines without a display).
+    (serves the web viewer over HTTP; for machines without a display) on ``bind``, by default
+    :data:`LOOPBACK`.
     """
     exe = Path(sys.executable).with_name("rerun.exe" if os.name == "nt" else "rerun")
     if exe.exists():
@@ -662,7 +670,25 @@ def viewer_command(path, web: bool = False, bind: str | None = None) -> list[str
         cmd = [shutil.which("rerun")]
     else:
         cmd = [sys.executable, "-m", "rerun"]
-    return cmd + (["--web-viewer"] if web else []) + (["--bind", bind] if bind else []) + [str(path)]
+    if web:
+        cmd += ["--bind", bind or LOOPBACK, "--web-viewer"]
+    return cmd + [str(path)]
+
+
+def web_viewer_url(bind: str | None = None) -> str:
+    """The address to open in a browser for ``wandcal view --web [--bind ADDR]``: the web viewer,
+    told where the recording is served. An all-interfaces bind (``0.0.0.0``, ``::``) is shown as
+    this machine's name, the address another machine would use."""
+    import socket
+    from urllib.parse import quote
+
+    host = bind or LOOPBACK
+    if host in ("0.0.0.0", "::", ""):
+        host = socket.gethostname()
+    if ":" in host:  # an IPv6 address
+        host = f"[{host}]"
+    grpc = quote(f"rerun+http://{host}:{GRPC_PORT}/proxy", safe="")
+    return f"http://{host}:{WEB_VIEWER_PORT}/?url={grpc}"
 
 
 def has_display(environ=None) -> bool:
@@ -698,4 +724,7 @@ def run_view(path, web: bool = False, bind: str | None = None) -> int:
                          f"browser instead with: wandcal view {path} --web")
     cmd = viewer_command(path, web, bind)
     log.info("running %s", " ".join(cmd))
+    if web:
+        where = "this machine only (--bind ADDR to serve another interface)" if bind is None else f"{bind}"
+        print(f"serving {path} on {where}: open {web_viewer_url(bind)} in a browser (Ctrl-C stops)", flush=True)
     return subprocess.call(cmd)

@@ -10,6 +10,7 @@ import dataclasses
 import json
 import os
 import shutil
+import socket
 import subprocess
 import sys
 from collections import defaultdict
@@ -309,6 +310,24 @@ def test_view_runs_the_bundled_viewer(tmp_path, monkeypatch):
     assert main(["view", str(path), "--web"]) == 0 and main(["view", str(path)]) == 0
     assert calls[0][-2:] == ["--web-viewer", str(path)] and calls[1][-1] == str(path) and "--web-viewer" not in calls[1]
     assert Path(calls[1][0]).name.startswith("rerun") or calls[1][1:3] == ["-m", "rerun"]
+
+
+def test_view_web_serves_this_machine_only_unless_bind(tmp_path, monkeypatch, capsys):
+    """issue 18 item 7: rerun's servers listen on 0.0.0.0 by default; ``--web`` binds the loopback
+    unless ``--bind`` says otherwise, and prints the address to open."""
+    path = tmp_path / "r.rrd"
+    path.write_bytes(b"")
+    calls = []
+    monkeypatch.setattr(viz.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    assert main(["view", str(path), "--web"]) == 0
+    assert calls[0][-4:] == ["--bind", "127.0.0.1", "--web-viewer", str(path)]
+    url = "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+    assert f"open {url} in a browser" in capsys.readouterr().out
+    assert main(["view", str(path), "--web", "--bind", "0.0.0.0"]) == 0
+    assert calls[1][-4:] == ["--bind", "0.0.0.0", "--web-viewer", str(path)]
+    out = capsys.readouterr().out
+    assert f"http://{socket.gethostname()}:9090/" in out and "127.0.0.1" not in out
+    assert viz.web_viewer_url("::1").startswith("http://[::1]:9090/?url=rerun%2Bhttp%3A%2F%2F%5B%3A%3A1%5D%3A9876")
 
 
 def test_paper_method_recording(tmp_path):
