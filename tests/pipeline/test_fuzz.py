@@ -13,6 +13,9 @@ matrices), so it runs fewer cases.
 
 from __future__ import annotations
 
+import os
+import signal
+
 import numpy as np
 import pytest
 
@@ -77,3 +80,117 @@ def test_bench_fuzz_prints_a_row_per_reader(capsys):
     for name in fuzz.target_names():
         assert name in out
     assert main(["bench", "fuzz", "--cases", "0"]) == 2
+
+
+# --------------------------------------------------------------------------- what the fuzzing found, case by case
+
+def _refused(read, path, *fragments):
+    with pytest.raises(ValueError) as e:
+        read(path)
+    message = str(e.value)
+    assert str(path) in message and len(message.splitlines()) == 1, message
+    for fragment in fragments:
+        assert fragment in message, message
+    return message
+
+
+def test_opencv_parser_that_dies_is_a_value_error(tmp_path):
+    """OpenCV's YAML parser corrupted its heap on some malformed matrices (``free(): invalid next
+    size``, found by seed 1); it runs in a child process, and a child that dies is a refusal."""
+    from wandcal.formats import intrinsics
+
+    path = tmp_path / "calibration.yml"
+    path.write_text("%YAML:1.0\n")
+    # SIGKILL, not abort(): pytest's faulthandler would print the child's stack
+    _refused(lambda p: intrinsics._in_child(lambda q: os.kill(os.getpid(), signal.SIGKILL), p), path,
+             "its parser died: signal 9")
+    assert intrinsics._in_child(lambda q: [("cam0", q.name)], path) == [("cam0", "calibration.yml")]
+
+
+def test_opencv_errors_of_the_bindings_are_refusals(tmp_path):
+    """cv2.FileStorage raised SystemError (an exception set) on a bad indentation, cv2.error on a
+    matrix whose data are not numbers (seed 0, cases 2 and 7)."""
+    from wandcal.formats.intrinsics import read_intrinsics
+
+    path = tmp_path / "calibration.yml"
+    path.write_text("%YAML:1.0\n---\nn_cameras: 1\n  camera_0_K: 3\n camera_0_dist: [\n")
+    _refused(read_intrinsics, path, "not an OpenCV FileStorage file")
+    path.write_text('%YAML:1.0\n---\nn_cameras: 1\ncamera_0_K: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n'
+                    '   data: [ "a", "b" ]\ncamera_0_dist: [ 0, 0, 0, 0, 0 ]\n')
+    _refused(read_intrinsics, path)
+    path.write_text("%YAML:1.0\n---\nn_cameras: .nan\n")
+    _refused(read_intrinsics, path, "n_cameras must be a whole number")
+
+
+def test_toml_integers_beyond_4300_digits(tmp_path):
+    """tomllib raises a plain ValueError (not TOMLDecodeError) for them: it named no file."""
+    from wandcal.formats.intrinsics import read_intrinsics
+    from wandcal.render_cmd import load_render_scene
+
+    huge = "9" * 5000
+    path = tmp_path / "calibration.toml"
+    path.write_text(f"[cam_0]\nname = \"cam0\"\nsize = [{huge}, 480]\n")
+    _refused(read_intrinsics, path, "invalid TOML")
+    path = tmp_path / "scene.toml"
+    path.write_text(f'preset = "ci-small"\nn_frames = {huge}\n')
+    _refused(load_render_scene, path, "invalid TOML")
+
+
+def test_numbers_beyond_int64_and_float(tmp_path):
+    """check_number raised TypeError for an int beyond int64 (np.isfinite); a size of inf raised
+    OverflowError (int(inf)); a frame beyond int64 OverflowError (np.asarray(frames, int64))."""
+    from wandcal.calib.camera import CameraSpec
+    from wandcal.formats.blobs_csv import read_blobs_csv
+    from wandcal.formats.intrinsics import read_intrinsics
+    from wandcal.formats.observations_csv import read_observations_csv
+    from wandcal.render_cmd import load_render_scene
+    from wandcal.stages.ingest import read_timestamps_csv
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text('preset = "ci-small"\n[wand]\nab_mm = 99999999999999999999\nbc_mm = 140.0\n')
+    assert load_render_scene(scene).scene.wand.ab_mm == 1e20  # a finite number, taken as it is
+    scene.write_text(f'preset = "ci-small"\n[wand]\nab_mm = {"9" * 400}\nbc_mm = 140.0\n')
+    _refused(load_render_scene, scene, "wand.ab_mm must be a positive number")
+    toml = tmp_path / "calibration.toml"
+    toml.write_text("[cam_0]\nname = \"cam0\"\nsize = [inf, 480]\nmatrix = [[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], "
+                    "[0.0, 0.0, 1.0]]\ndistortions = [0.0, 0.0, 0.0, 0.0, 0.0]\n")
+    _refused(read_intrinsics, toml, "size must be two positive whole numbers")
+    specs = [CameraSpec("cam0", 640, 480)]
+    big = "99999999999999999999"
+    obs = tmp_path / "observations.csv"
+    obs.write_text(f"camera,frame,marker,u,v\ncam0,1,A,10,10\ncam0,{big},B,20,20\n")
+    _refused(lambda p: read_observations_csv(p, specs), obs, "line 3: frame must be an integer of at most 19 digits")
+    blobs = tmp_path / "blobs.csv"
+    blobs.write_text(f"camera,frame,time_s,u,v\ncam0,{big},,10,10\n")
+    _refused(lambda p: read_blobs_csv(p, specs), blobs, "line 2: frame must be an integer of at most 19 digits")
+    stamps = tmp_path / "timestamps.csv"
+    stamps.write_text(f"frame,time_s\n1,0.5\n-{big},0.6\n")
+    _refused(read_timestamps_csv, stamps, "line 3: frame must be an integer of at most 19 digits")
+
+
+def test_digit_runs_beyond_4300_digits(tmp_path):
+    """natural_key (points.csv's ids, camera names) and DLTdv headers called int() on any run of
+    digits: 4300 or more raised a ValueError that named no file."""
+    from wandcal.calib.camera import CameraSpec
+    from wandcal.calib.observations import natural_key
+    from wandcal.formats.dltdv import TOOL
+    from wandcal.formats.points_csv import read_points_csv
+
+    names = ["cam10", "cam2", "cam02", "cam" + "9" * 5000, "cam1"]
+    assert sorted(names, key=natural_key) == ["cam1", "cam02", "cam2", "cam10", "cam" + "9" * 5000]
+    points = tmp_path / "points.csv"
+    points.write_text(f"camera,point,u,v\ncam0,{'7' * 5000},10,10\ncam0,2,20,20\n")
+    assert read_points_csv(points, [CameraSpec("cam0", 640, 480)]).point_ids == ("2", "7" * 5000)
+    wand = tmp_path / "wandpts.csv"
+    wand.write_text(f"pt1_cam1_X,pt1_cam1_Y,pt2_cam{'1' * 5000}_X,pt2_cam1_Y\n1,2,3,4\n")
+    message = _refused(TOOL.read_wand_points, wand, "is not a DLTdv column name")
+    assert len(message) < 400
+
+
+def test_rig_json_whose_cameras_are_not_a_list(tmp_path):
+    """As known intrinsics, ``"cameras": 5`` raised TypeError (enumerate(5)) before the rig's checks."""
+    from wandcal.formats.intrinsics import read_intrinsics
+
+    path = tmp_path / "rig.json"
+    path.write_text('{"format": "wandcal-rig/1", "units": "mm", "cameras": 5}')
+    _refused(read_intrinsics, path, "cameras must be a non-empty array")
