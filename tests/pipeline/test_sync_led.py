@@ -5,14 +5,19 @@ samples handed to the calibration (``SyncResult.obs``: A only).
 The sessions are synthetic: a seeded random 3-D path (a sum of sinusoids of 0.3-1 Hz per axis,
 a hand waving a LED, within ci-small's wand box) seen by ci-small's four cameras at 30 Hz, each
 camera's frames starting a known number of frames (and fraction of a frame) apart, with 0.3 ms
-time-stamp jitter, 0.1 px centre noise and 3 % of the views dropped.
+time-stamp jitter, 0.1 px centre noise and 3 % of the views dropped. The real one is
+MultiCamSelfCal's own recording (../shared/realdata/mcsc_strawlab_4cam, skipped when absent).
 """
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from wandcal.calib.camera import CameraSpec
 from wandcal.calib.observations import ONE_MARKER, CameraTrack
 from wandcal.stages.synchronize import run_synchronize
 
@@ -110,3 +115,23 @@ def test_led_no_shift_is_invented():
             clock = result.report["subframe"]["cameras"][n]["clock"]
             assert c["offset_frames"] == round(want[n])
             assert clock is None or abs(clock["shift_s"] * FPS) < 0.02, (n, clock)
+
+
+MCSC = Path(__file__).resolve().parents[3] / "shared" / "realdata" / "mcsc_strawlab_4cam"
+
+
+@pytest.mark.skipif(not (MCSC / "points.dat").exists(), reason="../shared/realdata/mcsc_strawlab_4cam is absent")
+def test_real_led_session_stays_synchronised(tmp_path):
+    """MultiCamSelfCal's own 4-camera LED recording (hardware-synchronised: one points.dat
+    column per instant), imported: the search finds offset 0 for every camera with confidence
+    0.9 or more (measured 0.95-0.96: the rivals score 4-5 % of the best), so nothing is moved."""
+    from wandcal.cli import main
+    from wandcal.formats.observations_csv import read_observations_csv
+
+    assert main(["import", "mcsc", str(MCSC), "-o", str(tmp_path / "w")]) == 0
+    cams = json.loads((tmp_path / "w" / "cameras.json").read_text())
+    specs = [CameraSpec(n, c["width"], c["height"]) for n, c in cams.items()]
+    result = run_synchronize(read_observations_csv(tmp_path / "w" / "observations.csv", specs))
+    for n, c in result.report["cameras"].items():
+        assert c["offset_frames"] == 0 and c["estimate_frames"] == 0, (n, c)
+        assert c["status"] == "reference" or c["confidence"] >= 0.9, (n, c)
