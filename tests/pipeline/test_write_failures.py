@@ -149,6 +149,35 @@ def test_calibrate_recording_on_a_full_disk(finished_out, tmp_path, capsys):
     assert not (out / "recording.rrd").exists() and _temporaries(out) == []
 
 
+def test_calibrate_into_a_folder_that_cannot_be_locked_or_made(finished_out, tmp_path, monkeypatch, capsys):
+    """The output folder's lock file cannot be created (EACCES), or the folder cannot be made (a
+    file stands in its path): one line naming the folder, exit 2, the previous results kept."""
+    from wandcal.formats.lock import LOCK_NAME
+
+    out = tmp_path / "out"
+    shutil.copytree(finished_out, out)
+    before = _snapshot(out, ("rig.json", "report.json"))
+    real_open = os.open
+
+    def denied(path, *args, **kwargs):
+        if Path(path).name == LOCK_NAME:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(path))
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "open", denied)
+    capsys.readouterr()
+    rc, msg = _run(["calibrate", str(SAMPLE_DIR), "-o", str(out), "--wand", "70,140", "--reference", "cam1"], capsys)
+    monkeypatch.setattr(os, "open", real_open)
+    assert rc == 2 and msg.strip().splitlines() == [
+        f"wandcal: error: {out}: cannot lock the output folder: {out / LOCK_NAME} cannot be written (Permission denied)"]
+    assert _snapshot(out, ("rig.json", "report.json")) == before and _temporaries(out) == []
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    rc, msg = _run(["calibrate", str(SAMPLE_DIR), "-o", str(blocker / "out"), "--wand", "70,140"], capsys)
+    assert rc == 2 and msg.strip().splitlines() == [
+        f"wandcal: error: {blocker / 'out'}: cannot be created: {blocker} is not a folder"]
+
+
 @pytest.mark.xfail(strict=True, reason="calibrate writes report.json, then rig.json: a failure on rig.json leaves "
                    "the new report.json beside the old rig.json until pipeline/stages/calibrate.py writes both "
                    "with write_json_files_atomic")
