@@ -271,12 +271,15 @@ def _uncertainties(setup: Setup, fit: Fit, s2: float) -> dict:
             c = cols[k, slot]
             return float(np.sqrt(max(cov[c, c], 0.0))) if c >= 0 else 0.0
 
-        def block(slots):
+        def block(slots):  # a held slot (the reference's pose, a single LED's scale coordinate) has none
             c = cols[k, slots]
-            if np.any(c < 0):
-                return np.zeros(3), 0.0
-            b = cov[np.ix_(c, c)]
-            return np.sqrt(np.clip(np.diag(b), 0.0, None)), float(np.sqrt(max(np.trace(b), 0.0)))
+            free = c >= 0
+            axes = np.zeros(3)
+            if not free.any():
+                return axes, 0.0
+            b = cov[np.ix_(c[free], c[free])]
+            axes[free] = np.sqrt(np.clip(np.diag(b), 0.0, None))
+            return axes, float(np.sqrt(max(np.trace(b), 0.0)))
 
         rot_axes, rot = block([0, 1, 2])
         pos_axes, pos = block([3, 4, 5])
@@ -311,6 +314,19 @@ def _rig_from_state(initial: Rig, state: BundleState, reference: int, n_views=No
             pose = Pose(state.R[k], -state.R[k] @ state.C[k])
         cams.append(Camera(cam.name, cam.width, cam.height, intr, pose))
     return Rig(tuple(cams), initial.world_frame)
+
+
+def scale_hold(rig: Rig, reference: int) -> tuple:
+    """``(camera, axis)``: the centre coordinate a single LED's bundle adjustment holds, which
+    fixes its scale (nothing else does): of the camera farthest from the reference, the axis of
+    its largest offset from it, so that the held coordinate is far from zero."""
+    centers = np.stack([c.pose.center for c in rig.cameras])
+    offsets = centers - centers[reference]
+    far = int(np.argmax(np.linalg.norm(offsets, axis=1)))
+    if far == reference or not np.any(offsets[far]):
+        raise CalibrationError("bundle adjustment of a single LED: every camera has the reference's centre; "
+                               "the start placed no baseline")
+    return far, int(np.argmax(np.abs(offsets[far])))
 
 
 def _resolve_reference(initial: Rig, reference: str | None) -> int:
@@ -418,7 +434,8 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     setup = Setup(names, obs.frames, uv, wand, ref,
                   np.array([image_center_px(c.width, c.height) for c in initial.cameras]),
                   np.array([c.width for c in initial.cameras], dtype=np.float64),
-                  _intrinsics_of(initial)[0], config, markers, intrinsics_prior)
+                  _intrinsics_of(initial)[0], config, markers, intrinsics_prior,
+                  scale_hold=scale_hold(initial, ref) if wand.is_led else None)
     points_start, rejected_points = None, []
     if bg is not None:
         points_start = triangulate_points(initial, bg)

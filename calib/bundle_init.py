@@ -166,6 +166,19 @@ def _unit_rays(xy: np.ndarray) -> np.ndarray:
     return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
 
+def _triangulated_point(rig: Rig, obs: WandObservations) -> tuple[np.ndarray, np.ndarray]:
+    """A single point's samples: marker A triangulated from every rig camera that sees it
+    (NaN where fewer than two do, or where it lands behind one of them), direction (1, 0, 0)
+    (unused: a point has none)."""
+    X = triangulate_samples(rig, obs)[:, 0]
+    for k, cam in enumerate(rig.cameras):
+        seen = np.isfinite(obs.uv[k, :, 0]).all(axis=1)
+        depth = (X - cam.pose.center) @ cam.pose.R[2]
+        X[seen & ~(depth > 0)] = np.nan
+    d = np.where(np.isfinite(X).all(axis=1, keepdims=True), np.array([1.0, 0.0, 0.0]), np.nan)
+    return X, d
+
+
 def initial_wand_poses(rig: Rig, obs: WandObservations, wand: Wand, loss: str = "soft_l1",
                        f_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """The best of the candidate poses (module docstring) of every sample.
@@ -185,6 +198,8 @@ def initial_wand_poses(rig: Rig, obs: WandObservations, wand: Wand, loss: str = 
         than two rig cameras see whole, or that no candidate poses.
     """
     mine = obs.subset(rig.names)
+    if wand.is_led:
+        return _triangulated_point(rig, mine)
     uv = mine.uv
     index = list(wand.marker_index)
     seen = mine.seen()

@@ -183,7 +183,8 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
                   image_centers: np.ndarray | None = None, prior_weight: float = 0.0,
                   marker_mask: np.ndarray | None = None, marker_radius_mm: float = 0.0,
                   intrinsics_prior: IntrinsicsPrior | None = None, prior_noise_px: float = 0.0,
-                  points=None, point_keep: np.ndarray | None = None) -> BundleProblem:
+                  points=None, point_keep: np.ndarray | None = None,
+                  scale_hold: tuple | None = None) -> BundleProblem:
     """Lay out the problem for the observations ``keep`` (n_cams, n_samples) bool.
 
     ``uv_all`` is the observation array (n_cams, n_samples, 3, 2) in the A, B, C layout; the
@@ -201,7 +202,9 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
     estimate; no rows when it is 0). ``points`` (a :class:`wandcal.calib.points.BackgroundPoints`
     in the state's camera order) with ``point_keep`` (its observations to use, bool; each point
     with none or at least two, every kept point finite in ``state.points``) adds the points,
-    unless ``fix_cameras``.
+    unless ``fix_cameras``. ``scale_hold`` ``(camera, axis)``: that camera's centre coordinate
+    (axis 0-2) is held at ``state``'s, fixing the scale where nothing else does (a single LED,
+    no wand length): it must not be the reference, whose pose is held anyway.
     """
     n_cams = state.R.shape[0]
     n_intr = N_INTRINSICS[model]
@@ -210,6 +213,8 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
     if not fix_cameras:
         for k in range(n_cams):
             slots = list(range(6, 6 + n_intr)) if k == reference else list(range(6)) + list(range(6, 6 + n_intr))
+            if scale_hold is not None and k == scale_hold[0]:
+                slots.remove(3 + int(scale_hold[1]))
             cam_cols[k, slots] = np.arange(col, col + len(slots))
             col += len(slots)
     n_cam_params = col

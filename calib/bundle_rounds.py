@@ -53,6 +53,8 @@ class Setup:
     prior of every solve that frees the cameras (None: none). points : the background points in
     rig camera order (None: none), in every solve that frees the cameras; point_keep : (their
     n_observations,) bool, the observations in use (each point with none or at least two).
+    scale_hold : ``(camera, axis)`` whose centre coordinate every solve holds (a single LED: the
+    scale, :func:`wandcal.calib.bundle_problem.build_problem`), or None (the wand sets it).
     """
 
     names: tuple
@@ -68,6 +70,7 @@ class Setup:
     intrinsics_prior: IntrinsicsPrior | None = None
     points: BackgroundPoints | None = None
     point_keep: np.ndarray | None = None
+    scale_hold: tuple | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,7 +176,7 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
                             prior_weight=prior_weight(setup, sigma_px), marker_mask=setup.marker_mask,
                             marker_radius_mm=0.5 * setup.config.marker_diameter_mm,
                             intrinsics_prior=setup.intrinsics_prior, prior_noise_px=sigma_px,
-                            points=setup.points, point_keep=setup.point_keep)
+                            points=setup.points, point_keep=setup.point_keep, scale_hold=setup.scale_hold)
     x0 = pack(problem)
     if cfg.solver == "schur" or fix_cameras:
         n_max = min(cfg.max_iterations, WAND_ONLY_ITERATIONS) if fix_cameras else cfg.max_iterations
@@ -192,7 +195,7 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
                             prior_weight=problem.prior_weight, marker_mask=setup.marker_mask,
                             marker_radius_mm=0.5 * setup.config.marker_diameter_mm,
                             intrinsics_prior=setup.intrinsics_prior, prior_noise_px=sigma_px,
-                            points=setup.points, point_keep=setup.point_keep)
+                            points=setup.points, point_keep=setup.point_keep, scale_hold=setup.scale_hold)
     x = pack(problem)
     err = reprojection_errors(problem, x)
     perr = point_errors(problem, x)
@@ -326,7 +329,8 @@ def diagnose_samples(setup: Setup, uv: np.ndarray, state: BundleState, keep: np.
         views = np.flatnonzero(keep[:, s])
         hyps.append((s, "refit", -1, -1))
         for k in views:
-            hyps.append((s, "swapped", k, -1))
+            if setup.wand.n_markers >= 2:  # a single point has no ends to exchange
+                hyps.append((s, "swapped", k, -1))
             if setup.wand.n_markers == 3:
                 hyps += [(s, "marker", k, i) for i in np.flatnonzero(markers[k, s])]
             if views.size >= 3:

@@ -187,6 +187,8 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         WJc = Jc * w[..., None]
         B[lo:hi] = np.matmul(WJc.transpose(0, 2, 1), Jw)
         add_cameras(problem.obs_cam[lo:hi], Jc, WJc, w * e)  # camera blocks, summed per camera
+    if problem.markers_per_view == 1:  # a single point: its direction update moves nothing (zero
+        V[:, 3:, 3:] += np.eye(N_WAND - 3)  # Jacobian); a unit prior holds it at 0, each block invertible
     n_p, n_po = problem.point_index.size, problem.n_point_obs
     pstarts = _starts(problem.pobs_point)
     Vp, g_p = np.zeros((n_p, 3, 3)), np.zeros((n_p, 3))

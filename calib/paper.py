@@ -31,6 +31,8 @@ log = logging.getLogger(__name__)
 PAIR_COSTS = {
     "wand-3": "cost (6): g1-g3 (|AB|, |BC|, |AC| - L1, L2, L), g4 (collinearity), g5 (epipolar)",
     "wand-2": "cost (6) without B: g3 (|AC| - L) and g5 (epipolar); g1, g2, g4 need marker B",
+    "led": "no cost (6) (no wand): pairs' fundamental matrices, then each camera resected from the triangulated "
+           "points (wandcal.calib.point_start)",
 }
 """What the pairwise refinement minimises, by :attr:`wandcal.calib.camera.Wand.kind`."""
 START_SCORE_FRACTION = 3

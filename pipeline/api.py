@@ -229,11 +229,31 @@ def parse_wand(wand, name: str = "wand") -> Wand:
     return Wand.two_marker(values[0]) if len(values) == 1 else Wand(*values)
 
 
+def parse_scale(scale, name: str = "--scale") -> tuple:
+    """``(camera_a, camera_b, distance_mm)`` from ``"A,B=MM"`` (e.g. ``"cam1,cam3=2450"``: the
+    centres of cam1 and cam3 are 2450 mm apart) or such a tuple; ValueError naming ``name``."""
+    usage = f"{name} must be A,B=MM: two camera names and their centres' distance in mm (e.g. cam1,cam3=2450), got"
+    if isinstance(scale, (tuple, list)) and len(scale) == 3:
+        a, b, d = scale
+    elif isinstance(scale, str) and scale.count("=") == 1 and scale.split("=")[0].count(",") == 1:
+        pair, d = scale.split("=")
+        a, b = (x.strip() for x in pair.split(","))
+    else:
+        raise ValueError(f"{usage} {scale!r}")
+    try:
+        d = float(d)
+    except (TypeError, ValueError):
+        raise ValueError(f"{usage} {scale!r}") from None
+    if not (isinstance(a, str) and isinstance(b, str) and a and b and math.isfinite(d) and d > 0):
+        raise ValueError(f"{usage} {scale!r}")
+    return a, b, d
+
+
 def calibrate(input, wand, *, out=None, method: str = "bundle", intrinsics: str = "auto", reference=None,
               origin=None, origin_legs_mm=(400.0, 300.0), marker_diameter_mm=None, jobs: int = 1,
               scheduler=None, rerun: bool = False, overwrite: bool = False, paper_config=None,
               bundle_config=None, sync_config=None, wand_ends=None, intrinsics_from=None,
-              origin_below: bool = False) -> Calibration:
+              origin_below: bool = False, scale=None) -> Calibration:
     """Calibrate a rig from a frames folder or a work folder (what ``wandcal calibrate`` does).
 
     Parameters
@@ -285,6 +305,9 @@ def calibrate(input, wand, *, out=None, method: str = "bundle", intrinsics: str 
     wand_ends : ("small", "large"), ("large", "small") or "small,large", optional
         A 2-marker wand whose balls differ in size, from frames or ``blobs.csv``: its ends labelled
         by blob area, ``("small", "large")`` meaning A is the small ball.
+    scale : "A,B=MM" or (str, str, float), optional
+        A single LED (``wand="led"``) fixes no scale: the distance (mm) between the centres of
+        cameras A and B sets it (:func:`parse_scale`). Without it the rig is up to scale.
 
     Returns
     -------
@@ -324,7 +347,8 @@ def calibrate(input, wand, *, out=None, method: str = "bundle", intrinsics: str 
                              jobs=jobs,
                              scheduler=scheduler, rerun=rerun, overwrite=overwrite,
                              wand_ends=check_wand_ends(wand_ends, "wand_ends"),
-                             intrinsics_from=intrinsics_from, known_intrinsics=known_mode)
+                             intrinsics_from=intrinsics_from, known_intrinsics=known_mode,
+                             scale=None if scale is None else parse_scale(scale))
     if out is not None:
         result = run_calibrate(input, out, config)
         return Calibration(Rig.from_rig(result.rig, config.wand), result.report, result.timings_s, Path(out))

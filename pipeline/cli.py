@@ -92,7 +92,7 @@ def _cmd_calibrate(args) -> int:
                     origin_below=args.origin_below,
                     marker_diameter_mm=diameter, jobs=args.jobs, scheduler=args.scheduler, rerun=args.rerun,
                     overwrite=args.overwrite, paper_config=dataclasses.replace(PaperConfig(), **changes),
-                    wand_ends=args.wand_ends)
+                    wand_ends=args.wand_ends, scale=args.scale)
     print(cal.summary())
     out = Path(args.out)
     print(f"wrote {out / 'rig.json'} and {out / 'report.json'}")
@@ -230,6 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "markers A and C: from frames or blobs.csv, labelled alike in every camera by epipolar "
                      "votes, or by size with --wand-ends); or --object led")
     _add_object(cal)
+    cal.add_argument("--scale", metavar="A,B=MM", help="a single LED (--object led) fixes no scale: the distance in "
+                     "mm between the centres of cameras A and B sets it (e.g. cam1,cam3=2450); without it the rig is "
+                     "up to scale")
     _add_wand_ends(cal)
     cal.add_argument("--method", choices=["bundle", "paper"], default="bundle",
                      help="bundle (default): the paper's method refined by a global bundle adjustment; "

@@ -30,7 +30,7 @@ import numpy as np
 from wandcal.calib import paper
 from wandcal.calib.bundle import BundleConfig
 from wandcal.calib.camera import Rig, Wand
-from wandcal.calib.checks import check_bool, check_wand_markers
+from wandcal.calib.checks import check_bool, check_positive, check_wand_markers
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.evaluate import evaluate_rig
 from wandcal.calib.observations import markers_shown
@@ -116,6 +116,11 @@ class CalibrateConfig:
         A 2-marker wand from frames or ``blobs.csv``: its ends labelled by blob area, A the
         smaller (``small,large``) or the larger ball (:mod:`wandcal.stages.ends`); by default by
         epipolar votes across the cameras.
+    scale : (str, str, float), optional
+        A single LED (:meth:`Wand.led`) gives no scale: ``(camera_a, camera_b, distance_mm)``
+        sets it from the known distance between two cameras' centres (``--scale A,B=MM``).
+        Without it (and without an origin triangle, whose legs then set it) the rig is up to
+        scale (:data:`wandcal.calib.point_start.NOMINAL_SPREAD`), and the report says so.
     """
 
     wand: Wand
@@ -134,12 +139,24 @@ class CalibrateConfig:
     intrinsics_from: object = None
     known_intrinsics: str | None = None
     wand_ends: tuple | None = None
+    scale: tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.wand, Wand):
             raise ValueError(f"wand must be a wandcal.calib.camera.Wand, got {type(self.wand).__name__}")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.wand.is_led and self.method == "paper":
+            raise ValueError("--method paper is Fu, Quan and Cai's wand method: a single LED (--object led) is "
+                             "calibrated with --method bundle (the default)")
+        if self.scale is not None:
+            if not self.wand.is_led:
+                raise ValueError("--scale is for a single LED (--object led): a wand's length sets the scale")
+            if (not isinstance(self.scale, (tuple, list)) or len(self.scale) != 3
+                    or not all(isinstance(n, str) and n for n in self.scale[:2])):
+                raise ValueError(f"scale must be (camera_a, camera_b, distance_mm), got {self.scale!r}")
+            object.__setattr__(self, "scale", (self.scale[0], self.scale[1],
+                                               check_positive(self.scale[2], "--scale distance (mm)")))
         for name, kind in (("paper", paper.PaperConfig), ("bundle", BundleConfig), ("sync", SyncConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__module__}.{kind.__name__}, got "
@@ -401,6 +418,10 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
     inputs = load_input(input_dir, out_dir, config)
     lap("input")
     names = [s.name for s in inputs.specs]
+    unknown = [] if config.scale is None else [n for n in config.scale[:2] if n not in names]
+    if unknown:  # before any calibration work
+        raise ValueError(f"{inputs.cameras_path}: --scale names camera(s) {', '.join(unknown)}, not among "
+                         f"{', '.join(names)}")
     if config.reference is not None and config.reference not in names:
         raise ValueError(f"{inputs.cameras_path}: reference camera {config.reference!r} is not one of "
                          f"{', '.join(names)}")
@@ -434,7 +455,17 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
             raise
         drawn = _failure_recording(e, out_dir, sync, names, inputs, input_dir)
         raise CalibrationError(f"{e} (what was found is drawn in {drawn})") from e
+    scale = None
+    if config.wand.is_led:
+        rig, scale = _led_scale(rig, config)
     report = _report(inputs, sync, names, config, start, rig, used, fit, clock_checks, stages.status)
+    if scale is not None:
+        report["scale"] = scale
+        if scale["factor"] != 1.0 and "uncertainties" in report:  # the fit's sigmas are in its own units
+            for u in report["uncertainties"].values():
+                for k in ("position_mm", "position_axes_mm"):
+                    if u.get(k) is not None:
+                        u[k] = [x * scale["factor"] for x in u[k]] if isinstance(u[k], list) else u[k] * scale["factor"]
     world_error = None
     if config.origin_dir is not None:
         from wandcal.stages.origin import run_origin
@@ -490,6 +521,24 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
                                f"({world_error}); the rig was written in the frame of camera "
                                f"{rig.world_frame.split(':', 1)[-1]} ({out_dir / 'rig.json'}): {hint}")
     return CalibrateResult(rig, report, dict(timings))
+
+
+def _led_scale(rig, config: CalibrateConfig) -> tuple:
+    """A single LED's rig, scaled by ``--scale`` if given, and ``report.json``'s ``scale``: where
+    the scale came from (``"cameras"``: a known distance between two centres, or ``"none"``: up to
+    scale, in the start's arbitrary unit) and the factor applied."""
+    from wandcal.calib.point_start import NOMINAL_SPREAD
+    from wandcal.calib.scale import camera_distance_scale, scaled_rig
+
+    if config.scale is None:
+        return rig, {"source": "none", "factor": 1.0,
+                     "note": f"a single LED fixes no scale: lengths are in an arbitrary unit (the camera centres' RMS "
+                             f"distance from their centroid was {NOMINAL_SPREAD:g} at the start); give --scale A,B=MM "
+                             "(a known distance between two cameras' centres)"}
+    a, b, d = config.scale
+    factor = camera_distance_scale(rig, a, b, d)
+    log.info("scale: %s-%s = %g mm (factor %.6g)", a, b, d, factor)
+    return scaled_rig(rig, factor), {"source": "cameras", "cameras": [a, b], "distance_mm": d, "factor": factor}
 
 
 def _detection_timings(detection: dict | None) -> dict:

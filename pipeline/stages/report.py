@@ -132,6 +132,8 @@ def _object_words(report: dict) -> str:
         return f"2-marker wand {wand['length_mm']:g} mm"
     if "ab_mm" in wand:
         return f"3-marker wand {wand['ab_mm']:g}+{wand['bc_mm']:g} mm"
+    if report.get("object") == "led":
+        return "single LED"
     return str(report.get("object", "?"))
 
 
@@ -183,9 +185,13 @@ def format_calibration_summary(report: dict) -> str:
     if sd:
         lines.append(f"sd_*: one standard deviation from the bundle adjustment's covariance (pose relative to "
                      f"{report['reference']}, whose pose fixes the frame)")
-    lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px; wand score "
-                 f"{_fmt(report['wand_score_pct'], '.3f')} % (100 x std / mean of the reconstructed |AC|, mean "
-                 f"{_fmt(report['wand_mean_mm'], '.2f')} mm)")
+    if report.get("object") == "led":
+        lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px; "
+                     + _scale_words(report.get("scale") or {}))
+    else:
+        lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px; wand score "
+                     f"{_fmt(report['wand_score_pct'], '.3f')} % (100 x std / mean of the reconstructed |AC|, mean "
+                     f"{_fmt(report['wand_mean_mm'], '.2f')} mm)")
     lines.extend(_coverage_words(cams))
     if "bundle" in report:
         b = report["bundle"]
@@ -230,6 +236,16 @@ def format_calibration_summary(report: dict) -> str:
         lines.append("time: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in t.items())
                      + f" (total {sum(t.values()):.1f} s)")
     return "\n".join(lines)
+
+
+def _scale_words(scale: dict) -> str:
+    """A single LED's scale, in words: given by two cameras' distance, by the origin triangle, or none."""
+    if scale.get("source") == "cameras":
+        a, b = scale["cameras"]
+        return f"scale from --scale: {a} to {b} = {scale['distance_mm']:g} mm"
+    if scale.get("source") == "origin":
+        return "scale from the origin triangle's legs"
+    return "scale unknown (a single LED fixes none): lengths in an arbitrary unit; give --scale A,B=MM"
 
 
 def _coverage_words(cams: dict) -> list[str]:

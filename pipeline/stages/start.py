@@ -7,6 +7,9 @@ a seeded subset of its shared samples: the start only has to reach the bundle ad
 With a 2-marker wand ``--method paper`` runs the same steps, its pairs refined on the terms of
 cost (6) that exist without B (:data:`wandcal.calib.paper.PAIR_COSTS`, also in ``report.json``
 ``pair_cost``), and says so: the paper's own cost (6) is the 3-marker wand's.
+
+A single LED has no wand for the paper's method: its start is an incremental reconstruction up
+to scale (:func:`wandcal.calib.point_start.calibrate_points`), refined by the bundle adjustment.
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
     wandcal.calib.CalibrationError
         No camera pair shares enough samples, or the view graph is too weak.
     """
+    if wand.is_led:
+        return _run_point_start(obs, specs, reference, config, stages, known or {})
     if method == "paper" and wand.n_markers != 3:
         log.warning("--method paper with a 2-marker wand: the paper's cost (6) needs marker B (its terms g1, g2, "
                     "g4); each pair is refined on g3 (|AC| - L) and g5 (epipolar) alone (report.json pair_cost)")
@@ -63,4 +68,17 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
     key = fingerprint("start", *parts)
     result = stages.get_or_compute("start", key, lambda: paper.calibrate_paper(obs, specs, wand, reference, config,
                                                                                **extra))
+    return StartResult(result, config, key)
+
+
+def _run_point_start(obs: WandObservations, specs, reference: str | None, config: paper.PaperConfig,
+                     stages: StageCache, known: dict) -> StartResult:
+    """A single LED's start (:func:`wandcal.calib.point_start.calibrate_points`, seeded by
+    ``config.seed``), cached like the wand's."""
+    from wandcal.calib.point_start import PointStartConfig, calibrate_points
+
+    point_config = PointStartConfig(seed=config.seed)
+    key = fingerprint("start-led", obs.camera_names, obs.frames, obs.uv, specs, reference, point_config, known)
+    result = stages.get_or_compute("start", key, lambda: calibrate_points(obs, specs, reference, point_config,
+                                                                          known=known))
     return StartResult(result, config, key)

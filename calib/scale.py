@@ -1,0 +1,55 @@
+"""The scale of a rig that nothing metric fixed (a single LED): given, or left unknown.
+
+A rig calibrated from one point is known up to a similarity; its rotation and translation are
+fixed by the reference camera, its scale by nothing. :func:`scaled_rig` multiplies every length
+(camera centres, and so every ``t``) by one factor, which leaves every reprojection unchanged;
+:func:`camera_distance_scale` is the factor that makes the distance between two cameras' centres
+a known length (``--scale A,B=MM``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wandcal.calib.camera import Camera, Pose, Rig
+from wandcal.calib.checks import check_instance, check_positive
+from wandcal.calib.errors import CalibrationError
+
+__all__ = ["camera_distance_scale", "scaled_rig"]
+
+
+def scaled_rig(rig: Rig, factor: float) -> Rig:
+    """``rig`` with every length multiplied by ``factor`` (> 0): ``t -> factor t``, the world
+    frame and every intrinsic unchanged."""
+    check_instance(rig, Rig, "rig")
+    s = check_positive(factor, "scale factor")
+    cams = tuple(Camera(c.name, c.width, c.height, c.intrinsics, Pose(c.pose.R, s * c.pose.t)) for c in rig.cameras)
+    return Rig(cams, rig.world_frame)
+
+
+def camera_distance_scale(rig: Rig, cam_a: str, cam_b: str, distance_mm: float) -> float:
+    """The factor that makes the distance between the centres of ``cam_a`` and ``cam_b`` equal
+    ``distance_mm``.
+
+    Raises
+    ------
+    ValueError
+        A camera that is not in the rig, the same camera twice, a non-positive distance.
+    CalibrationError
+        The two centres coincide in ``rig`` (no baseline to scale).
+    """
+    check_instance(rig, Rig, "rig")
+    d = check_positive(distance_mm, "the distance between the cameras (mm)")
+    names = list(rig.names)
+    for n in (cam_a, cam_b):
+        if n not in names:
+            raise ValueError(f"--scale names camera {n!r}, which is not in the calibrated rig "
+                             f"({', '.join(names)})")
+    if cam_a == cam_b:
+        raise ValueError(f"--scale needs two different cameras, got {cam_a} twice")
+    ca, cb = (rig.cameras[names.index(n)].pose.center for n in (cam_a, cam_b))
+    now = float(np.linalg.norm(ca - cb))
+    if not now > 0:
+        raise CalibrationError(f"cameras {cam_a} and {cam_b} have the same centre in the calibrated rig: their "
+                               "distance cannot set the scale")
+    return d / now
