@@ -53,6 +53,11 @@ def cost6_residuals(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     residual ``g5 = x_j^T K_j^-T [t]x R K_i^-1 x_i`` (weight rho2). METHOD.md step 6. A 2-marker
     wand has ``g3`` and ``g5`` only (module docstring).
     """
+    return _cost6(x, c_i, c_j, wand, rho1, rho2)[0]
+
+
+def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`cost6_residuals` and the triangulated points ``(n * m, 3)`` they were measured on."""
     f_i, f_j = x[0], x[1]
     R = matrix_from_rotvec(x[2:5])
     t = x[5:8]
@@ -60,7 +65,8 @@ def cost6_residuals(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     y_i = c_i.reshape(-1, 2) / f_i
     y_j = c_j.reshape(-1, 2) / f_j
     P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
-    X = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), np.stack([y_i, y_j])).reshape(n, m, 3)
+    points = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))
+    X = points.reshape(n, m, 3)
     ac = np.linalg.norm(X[:, -1] - X[:, 0], axis=1)
     E = cross_matrix(t) @ R
     hi = np.column_stack([y_i, np.ones(len(y_i))])
@@ -68,16 +74,18 @@ def cost6_residuals(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     g5 = np.sum(hj * (hi @ E.T), axis=1)
     s1, s2 = np.sqrt(rho1), np.sqrt(rho2)
     if wand.n_markers == 2:
-        return np.concatenate([s1 * (ac - wand.ac_mm), s2 * g5])
+        return np.concatenate([s1 * (ac - wand.ac_mm), s2 * g5]), points
     ab = np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
     bc = np.linalg.norm(X[:, 2] - X[:, 1], axis=1)
     return np.concatenate([s1 * (ab - wand.ab_mm), s1 * (bc - wand.bc_mm), s1 * (ac - wand.ac_mm),
-                           s2 * (ac - ab - bc), s2 * g5])
+                           s2 * (ac - ab - bc), s2 * g5]), points
 
 
 def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
-                   rho1: float, rho2: float) -> np.ndarray:
+                   rho1: float, rho2: float, points: np.ndarray | None = None) -> np.ndarray:
     """Jacobian (rows of :func:`cost6_residuals`, 8 columns of ``x``) of cost (6)'s residuals.
+
+    ``points``: the triangulated points ``(n * m, 3)`` at ``x``, if at hand (else computed).
 
     Notes
     -----
@@ -88,8 +96,12 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     normalised, ``M`` is the sum of their outer products and ``X'`` its smallest eigenvector
     ``v``, whose derivative is ``-(M - lambda I)^+ (dM) v`` (first-order perturbation; the
     pseudo-inverse as ``(M - lambda I + v v^T)^-1``, which differs by a multiple of ``v``, and
-    ``X' = v_123 / v_4`` does not see that). Rotations: ``dR = [J_l(rvec) d rvec]x R``. Checked
-    against central differences of :func:`cost6_residuals` (tests/calib/test_pairwise_jacobian.py).
+    ``X' = v_123 / v_4`` does not see that). Rotations: ``dR = [J_l(rvec) d rvec]x R``. The
+    points are the last axis throughout and the rows' derivatives are only ever needed along a
+    vector, so they are contracted with it before they are formed (``along``): no array has
+    more than 32 entries per point. Checked against central differences of
+    :func:`cost6_residuals` (tests/calib/test_pairwise_jacobian.py); it costs about 2-3
+    evaluations of the residuals, the triangulation given.
     """
     f_i, f_j = x[0], x[1]
     R = matrix_from_rotvec(x[2:5])
@@ -97,49 +109,74 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     n, m = c_i.shape[:2]
     y_i = c_i.reshape(-1, 2) / f_i
     y_j = c_j.reshape(-1, 2) / f_j
-    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
-    X = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))  # (N, 3)
+    X = _cost6(x, c_i, c_j, wand, rho1, rho2)[1] if points is None else points  # (N, 3)
+    N = X.shape[0]
     s, mid = 0.5 * np.linalg.norm(t), -0.5 * (R.T @ t)
     Jl = _so3_exp_and_left_jacobian(x[None, 2:5])[1][0]
-    # per column q (f_i, f_j, rvec, t): dR = [omega_q]x R, dt_q
-    omega, dt = np.zeros((8, 3)), np.zeros((8, 3))
+    omega, dt = np.zeros((8, 3)), np.zeros((8, 3))  # per column q of x: dR = [omega_q]x R, dt_q
     omega[2:5], dt[5:8] = Jl.T, np.eye(3)
     ds = dt @ t / (4.0 * s)
     dmid = 0.5 * (np.cross(omega, t) - dt) @ R  # R^T (omega x t - dt) / 2
-    Pc = np.zeros((2, 3, 4))  # the conditioned cameras and their derivatives
+    Pc = np.zeros((2, 3, 4))  # the conditioned cameras and (dPc) their derivatives
     Pc[0, :, :3], Pc[0, :, 3], Pc[1, :, :3], Pc[1, :, 3] = s * np.eye(3), mid, s * R, 0.5 * t
     dPc = np.zeros((8, 2, 3, 4))
     dPc[:, 0, :, :3] = ds[:, None, None] * np.eye(3)
     dPc[:, 0, :, 3] = dmid
     dPc[:, 1, :, :3] = ds[:, None, None] * R + s * (cross_matrix(omega) @ R)
     dPc[:, 1, :, 3] = 0.5 * dt
-    y = np.stack([y_i, y_j])  # (2, N, 2)
-    a = y[..., None] * Pc[:, None, None, 2, :] - Pc[:, None, :2, :]  # rows (view, point, u/v, 4)
-    da = y[None, ..., None] * dPc[:, :, None, None, 2, :] - dPc[:, :, None, :2, :]  # (8, view, point, u/v, 4)
-    da[0, 0] -= (y_i / f_i)[..., None] * Pc[0, 2]
-    da[1, 1] -= (y_j / f_j)[..., None] * Pc[1, 2]
-    norm = np.linalg.norm(a, axis=-1, keepdims=True)
-    a = a / norm
-    da = (da - a * np.sum(a * da, axis=-1, keepdims=True)) / norm
-    Xc = (X - mid) / s
-    v = np.column_stack([Xc, np.ones(len(Xc))])
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    M = np.einsum("knri,knrj->nij", a, a)
-    av = np.einsum("knri,ni->knr", a, v)
-    dav = np.einsum("qknri,ni->qknr", da, v)
-    dMv = np.einsum("qknri,knr->nqi", da, av) + np.einsum("knri,qknr->nqi", a, dav)  # (dM) v, (N, 8, 4)
-    lam = np.einsum("ni,nij,nj->n", v, M, v)
-    B = M - lam[:, None, None] * np.eye(4) + v[:, :, None] * v[:, None, :]
-    adj = _adjugate4(B)
-    det = np.einsum("nj,nj->n", B[:, 0, :], adj[:, :, 0])
-    dv = -np.einsum("nij,nqj->nqi", adj, dMv) / det[:, None, None]  # (N, 8, 4), up to multiples of v
-    dXc = (dv[..., :3] - Xc[:, None, :] * dv[..., 3:]) / v[:, None, 3:]
-    dX = (ds[None, :, None] * Xc[:, None, :] + s * dXc + dmid[None]).reshape(n, m, 8, 3)
-    X = X.reshape(n, m, 3)
+    # rows k = (view i: u, v; view j: u, v), a_k = y_k P3_k - Pr_k, points last (N)
+    y = np.stack([y_i.T, y_j.T]).reshape(4, N)
+    P3 = np.repeat(Pc[:, 2, :], 2, axis=0)  # (4, 4)
+    Pr = Pc[:, :2, :].reshape(4, 4)
+    dP3 = np.repeat(dPc[:, :, 2, :], 2, axis=1)  # (8, 4, 4): d P3_k / d x_q
+    dPr = dPc[:, :, :2, :].reshape(8, 4, 4)
+    dy = np.zeros((8, 4, N))  # d y_k / d f
+    dy[0, :2] = -y[:2] / f_i
+    dy[1, 2:] = -y[2:] / f_j
+    a = y[:, None, :] * P3[:, :, None] - Pr[:, :, None]  # (4, 4, N)
+    inv = 1.0 / np.sqrt(np.sum(a * a, axis=1))  # (4, N)
+    a *= inv[:, None, :]  # the normalised rows a_hat
+    Xc = (X.T - mid[:, None]) / s  # (3, N), the conditioned points: v ~ (Xc, 1)
+    v = np.vstack([Xc, np.ones(N)])
+    v /= np.sqrt(np.sum(v * v, axis=0))
 
-    def length(p: int, q: int) -> np.ndarray:  # d|X_q - X_p|, (n, 8)
-        d = X[:, q] - X[:, p]
-        return np.einsum("ni,nqi->nq", d / np.linalg.norm(d, axis=1)[:, None], dX[:, q] - dX[:, p])
+    def along(u):  # (8, 4, N): da_k . u_k for per-row vectors u (4, 4, N), or da_k . u for one u (4, N)
+        if u.ndim == 2:
+            d3, dr, p3 = (dP3.reshape(32, 4) @ u).reshape(8, 4, N), (dPr.reshape(32, 4) @ u).reshape(8, 4, N), P3 @ u
+        else:
+            d3 = np.matmul(dP3.transpose(1, 0, 2), u).transpose(1, 0, 2)
+            dr = np.matmul(dPr.transpose(1, 0, 2), u).transpose(1, 0, 2)
+            p3 = np.sum(P3[:, :, None] * u, axis=1)
+        return y * d3 - dr + dy * p3
+
+    av = np.sum(a * v, axis=1)  # (4, N)
+    da_v, da_a = along(v), along(a)  # the unnormalised rows' derivatives along v and along a_hat
+    w = av * inv
+    dav = (da_v - av * da_a) * inv  # d(a_hat) = (da - a_hat (a_hat . da)) / |a|, so d(a_hat) . v
+    g = dav - da_a * w
+    # (dM) v = sum_k d(a_hat_k) (a_hat_k . v) + a_hat_k (d(a_hat_k) . v): da_k w_k + a_hat_k g_k
+    dMv = (np.matmul(dP3.transpose(0, 2, 1), y * w) - np.matmul(dPr.transpose(0, 2, 1), w)
+           + np.matmul(P3.T, dy * w))
+    for k in range(4):
+        dMv += a[k][None] * g[:, k, None, :]
+    M = np.sum(a[:, :, None, :] * a[:, None, :, :], axis=0)  # (4, 4, N)
+    lam = np.sum(av * av, axis=0)
+    B = M + v[:, None, :] * v[None, :, :]
+    B[[0, 1, 2, 3], [0, 1, 2, 3]] -= lam  # M - lambda I + v v^T
+    adj = _adjugate4(np.ascontiguousarray(B.transpose(2, 0, 1))).transpose(1, 2, 0)  # (4, 4, N)
+    det = np.sum(B[0] * adj[:, 0], axis=0)
+    dv = adj[None, :, 0] * dMv[:, None, 0]
+    for j in range(1, 4):
+        dv += adj[None, :, j] * dMv[:, None, j]
+    dv *= -1.0 / det  # -B^-1 (dM) v: dv up to a multiple of v
+    dX = s * (dv[:, :3] - Xc[None] * dv[:, 3:]) / v[3] + ds[:, None, None] * Xc[None] + dmid[:, :, None]  # (8, 3, N)
+    dX = dX.reshape(8, 3, n, m)
+    Xs = X.reshape(n, m, 3)
+
+    def length(p: int, q: int) -> np.ndarray:  # d|X_q - X_p| (8, n)
+        d = Xs[:, q] - Xs[:, p]
+        u = (d / np.linalg.norm(d, axis=1)[:, None]).T  # (3, n)
+        return np.sum(u[None] * (dX[..., q] - dX[..., p]), axis=1)  # (8, n)
 
     hi = np.column_stack([y_i, np.ones(len(y_i))])
     hj = np.column_stack([y_j, np.ones(len(y_j))])
@@ -153,9 +190,9 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     s1, s2 = np.sqrt(rho1), np.sqrt(rho2)
     dac = length(0, -1)
     if wand.n_markers == 2:
-        return np.concatenate([s1 * dac, s2 * g5])
+        return np.concatenate([s1 * dac.T, s2 * g5])
     dab, dbc = length(0, 1), length(1, 2)
-    return np.concatenate([s1 * dab, s1 * dbc, s1 * dac, s2 * (dac - dab - dbc), s2 * g5])
+    return np.concatenate([s1 * dab.T, s1 * dbc.T, s1 * dac.T, s2 * (dac - dab - dbc).T, s2 * g5])
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,14 +223,24 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
     x0 = np.concatenate([[f_i, f_j], rotvec_from_matrix(j_from_i.R), j_from_i.t])
     free = np.array([not hold[0], not hold[1]] + [True] * 6)
 
+    last = {}  # the points of the last evaluation: MINPACK asks for the Jacobian where it evaluated last
+
     def full(z):
         x = x0.copy()
         x[free] = z
         return x
 
-    res = least_squares(lambda z: cost6_residuals(full(z), c_i, c_j, wand, rho1, rho2), x0[free],
-                        jac=lambda z: cost6_jacobian(full(z), c_i, c_j, wand, rho1, rho2)[:, free],
-                        method="lm", x_scale="jac", ftol=tol, xtol=tol, gtol=tol, max_nfev=max_nfev)
+    def residuals(z):
+        r, last["points"] = _cost6(full(z), c_i, c_j, wand, rho1, rho2)
+        last["z"] = np.array(z, copy=True)
+        return r
+
+    def jacobian(z):
+        points = last["points"] if np.array_equal(last.get("z"), z) else None
+        return cost6_jacobian(full(z), c_i, c_j, wand, rho1, rho2, points=points)[:, free]
+
+    res = least_squares(residuals, x0[free], jac=jacobian, method="lm", x_scale="jac", ftol=tol, xtol=tol,
+                        gtol=tol, max_nfev=max_nfev)
     x = x0.copy()
     x[free] = res.x
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:

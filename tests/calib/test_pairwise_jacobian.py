@@ -58,7 +58,7 @@ def test_jacobian_matches_central_differences(scene, seed, two_marker):
 def test_refinement_stops_where_the_cost_is_stationary(scene):
     """From a start 3 % / 0.03 rad / 3 % off, refine_cost6's minimum is one of cost (6) itself:
     its gradient by central differences, scaled per parameter by the column norm of the
-    residuals' Jacobian, is below 1e-6 of ``|r|`` (measured 3.5e-10 stereo, 2.4e-9 ring; with
+    residuals' Jacobian, is below 1e-6 of ``|r|`` (measured 1.1e-9 stereo, 2.9e-9 ring; with
     the Jacobian 1 % off in the |AB| rows of one column, LM stops at 1-2e-4: a column scaled
     or mixed as a whole would keep the stationary points, so only such errors go unseen).
     Holding f_i keeps it exactly."""
