@@ -145,7 +145,8 @@ def _cmd_bench(args) -> int:
 
     if args.seeds is not None and args.seeds <= 0:
         raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
-    report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick, cases=args.cases, seed=args.seed)
+    report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick, cases=args.cases, seed=args.seed,
+                             sizes=args.sizes)
     print(bench.format_bench_table(report))
     return 0
 
@@ -328,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="a smaller, faster run")
     bench.add_argument("--cases", type=int, metavar="N", help="fuzz: corrupted files per reader (default 1000)")
     bench.add_argument("--seed", type=int, metavar="S", help="fuzz: the random seed (default 0)")
+    bench.add_argument("--sizes", metavar="CAMSxSAMPLES,...", help="scale: these rings only, e.g. 24x5000,48x20000")
     bench.set_defaults(handler=_cmd_bench)
 
     demo = sub.add_parser("demo", parents=[common], help="calibrate the committed sample session",

@@ -89,10 +89,24 @@ def _run_one(n_cams: int, n_samples: int, oracle: bool = False) -> dict:
         return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+def parse_sizes(text: str) -> list[tuple[int, int]]:
+    """``"24x5000,48x20000"`` -> ``[(24, 5000), (48, 20000)]`` (cameras >= 2, samples >= 20)."""
+    sizes = []
+    for part in str(text).split(","):
+        cams, _, samples = part.strip().lower().partition("x")
+        if not (cams.isdigit() and samples.isdigit()) or int(cams) < 2 or int(samples) < 20:
+            raise ValueError(f"--sizes must be CAMERASxSAMPLES[,...] with at least 2 cameras and 20 samples, e.g. "
+                             f"24x5000, got {text!r} ({type(text).__name__})")
+        sizes.append((int(cams), int(samples)))
+    return sizes
+
+
 def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True) -> dict:
     """Calibrate rings of 2 .. 48 cameras (``quick``: up to 12; ``sizes``: these
-    ``(cameras, samples)`` instead) and fit the growth exponent; ``oracle``: time the oracle
-    bundle adjustment of each size too."""
+    ``(cameras, samples)``, or their text for :func:`parse_sizes`, instead) and fit the growth
+    exponent; ``oracle``: time the oracle bundle adjustment of each size too."""
+    if isinstance(sizes, str):
+        sizes = parse_sizes(sizes)
     sizes = sizes if sizes is not None else SIZES[:3] if quick else SIZES
     rows, logs = [], []
     for n_cams, n_samples in sizes:

@@ -16,9 +16,9 @@ def machine_description() -> str:
 
 
 def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: int | None = None,
-              seed: int | None = None) -> dict:
-    """Run benchmark ``kind``: ``paper``, ``detect``, ``scale``, ``e2e`` or ``fuzz`` (``cases`` per
-    reader under ``seed``)."""
+              seed: int | None = None, sizes: str | None = None) -> dict:
+    """Run benchmark ``kind``: ``paper``, ``detect``, ``scale`` (``sizes``: its rings, e.g.
+    ``"24x5000"``), ``e2e`` or ``fuzz`` (``cases`` per reader under ``seed``)."""
     if kind == "paper":
         from wandcal.bench.paper import run_bench_paper
 
@@ -34,7 +34,7 @@ def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: i
     if kind == "scale":
         from wandcal.bench.scale import run_bench_scale
 
-        return run_bench_scale(quick=quick)
+        return run_bench_scale(quick=quick, sizes=sizes)
     if kind == "fuzz":
         from wandcal.bench.fuzz import run_bench_fuzz
 

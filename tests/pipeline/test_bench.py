@@ -1,16 +1,29 @@
 """Benchmarks are commands, not timed tests: these only check that they run and report sanely."""
 
+import pytest
+
+from wandcal.bench.scale import _run_one, parse_sizes
 from wandcal.bench.tables import format_bench_table
-from wandcal.bench.scale import _run_one
 
 
 def test_scale_child_calibrates_a_small_ring_and_reports_memory():
     """2 cameras x 120 samples: a child process calibrates and reports time, memory and errors
     (noise 0.5 px; the two cameras face each other across the ring, so the bands are loose)."""
-    r = _run_one(2, 120)
+    r = _run_one(2, 120, oracle=True)
     assert r["n_views"] == 240 and r["time_s"] > 0 and 20 < r["peak_rss_mb"] < 4096
     assert 0 < r["worst_focal_pct"] < 3 and 0 < r["worst_position_mm"] < 50
     assert isinstance(r["n_rejected"], int) and r["n_rejected"] >= 0
+    stages = [r[k] for k in ("read_s", "start_s", "bundle_s", "model_s", "report_s")]
+    assert min(stages) >= 0 and abs(sum(stages) - r["time_s"]) < 1e-9 * r["time_s"]  # the stages make the total
+    # the oracle (the chosen model, started from the truth) runs and lands in the calibration's loose band
+    assert r["oracle_s"] > 0 and 0 < r["oracle_worst_mm"] < 50
+
+
+def test_scale_sizes_are_parsed_and_checked():
+    assert parse_sizes("24x5000, 48X20000") == [(24, 5000), (48, 20000)]
+    for bad in ("24", "1x500", "24x10", "ax5", "24x5000,"):
+        with pytest.raises(ValueError, match="--sizes must be CAMERASxSAMPLES"):
+            parse_sizes(bad)
 
 
 def test_format_bench_table_prints_every_row():
