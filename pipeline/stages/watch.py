@@ -67,11 +67,14 @@ class FolderWatch:
         A given wand's ``|AB| / |AC|`` (None: estimated from the frames so far).
     two_marker : bool
         A 2-marker wand.
+    led : bool
+        A single LED (``--object led``); also set once the frames so far show one (inferred).
     """
 
-    def __init__(self, frames_dir: Path, config, b_fraction: float | None = None, two_marker: bool = False):
+    def __init__(self, frames_dir: Path, config, b_fraction: float | None = None, two_marker: bool = False,
+                 led: bool = False):
         self.folder, self.config = Path(frames_dir), config
-        self.b_fraction, self.two_marker = b_fraction, two_marker
+        self.b_fraction, self.two_marker, self.led = b_fraction, two_marker, led
         self.blobs = {}  # camera -> {frame: (k, 4) blobs}
         self.size = {}  # camera -> (width, height) of its first frame
         self.done = {}  # camera -> file names detected or given up on
@@ -214,8 +217,8 @@ class FolderWatch:
         cameras' open blocks together (:func:`wandcal.detectors.ordering.order_blob_frames`)
         until the first block closes, then kept.
         """
-        from wandcal.detectors.ordering import BlobFrames, identify_camera, identify_two_marker_camera, \
-            order_blob_frames
+        from wandcal.detectors.ordering import BlobFrames, identify_camera, identify_led_camera, \
+            identify_two_marker_camera, order_blob_frames
 
         tails, why = {}, {}
         for n, fr in self.blobs.items():
@@ -226,6 +229,8 @@ class FolderWatch:
         try:
             if not tails:
                 found = {}
+            elif self.led:
+                found = {n: identify_led_camera(bf, self.config.wand) for n, bf in tails.items()}
             elif self.two_marker:
                 found = {n: identify_two_marker_camera(bf, self.config.wand) for n, bf in tails.items()}
             elif b is not None:
@@ -233,7 +238,7 @@ class FolderWatch:
             else:
                 r = order_blob_frames(tails, None, self.config.wand)
                 found = {n: _Found(r.tracks[n], r.stats[n]) for n in tails}
-                b = r.b_fraction
+                b, self.led = r.b_fraction, r.led is not None
         except (ValueError, CalibrationError) as e:
             found, why = {}, {n: " ".join(str(e).split()) for n in tails}
             for n in tails:
@@ -243,7 +248,7 @@ class FolderWatch:
             if tails[n].frames.size >= BLOCK_FRAMES:  # close the block: its frames are not identified again
                 self.closed.setdefault(n, []).append(self.tail.pop(n)[1:])
                 self.closed_frames.setdefault(n, set()).update(tails[n].frames.tolist())
-                if not self.two_marker:
+                if not self.two_marker and not self.led:
                     self.b_kept = b
         tracks, n_wand = {}, {}
         for n in self.blobs:
@@ -251,7 +256,7 @@ class FolderWatch:
             if not parts:
                 continue
             tracks[n] = (np.concatenate([t.frames for t, _ in parts]), None,
-                         np.concatenate([np.asarray(t.uv, np.float64).reshape(len(t.frames), -1, 2) for t, _ in parts]))
+                         np.concatenate([np.asarray(t.uv, np.float64).reshape(len(t.frames), 3, 2) for t, _ in parts]))
             n_wand[n] = sum(k for _, k in parts)
         return tracks, n_wand, why
 
@@ -288,7 +293,7 @@ class TerminalBlock:
         self.n_shown = len(lines)
 
 
-def run_watch(frames_dir, *, config=None, b_fraction: float | None = None, two_marker: bool = False,
+def run_watch(frames_dir, *, config=None, b_fraction: float | None = None, two_marker: bool = False, led: bool = False,
               until_s: float | None = None, show=None, record=None, clock=time.monotonic,
               sleep=time.sleep) -> FolderWatch:
     """Follow ``frames_dir`` until Ctrl-C or ``until_s`` seconds without a new frame, showing the
@@ -311,7 +316,7 @@ def run_watch(frames_dir, *, config=None, b_fraction: float | None = None, two_m
     show = show or TerminalBlock()
     import scipy.spatial  # noqa: F401  (the identification's; imported now, not at the first update: 0.7 s)
 
-    watch = FolderWatch(folder, config or DetectConfig(), b_fraction, two_marker)
+    watch = FolderWatch(folder, config or DetectConfig(), b_fraction, two_marker, led)
     t0 = clock()
     last_new, last_shown, cost = t0, -math.inf, 0.0
     stop = "" if until_s is None else f", stops after {until_s:g} s without a new frame"
@@ -368,7 +373,7 @@ def run_watch_detect(frames_dir, work_dir, *, wand=None, until_s: float | None =
     try:
         watch = run_watch(frames_dir, config=detect.get("config"),
                           b_fraction=None if wand is None or two_marker else wand.b_fraction, two_marker=two_marker,
-                          until_s=until_s, show=show, record=record)
+                          led=wand is not None and wand.is_led, until_s=until_s, show=show, record=record)
     finally:
         if recording is not None:
             recording.close()

@@ -177,3 +177,30 @@ def test_three_marker_session_unaffected(tmp_path):
     assert "object" not in report and report["b_fraction_source"] == "estimated"
     rows = (work / "observations.csv").read_text().splitlines()[1:]
     assert {r.split(",")[2] for r in rows} == {"A", "B", "C"}
+
+
+@pytest.mark.parametrize("given", [True, False])
+def test_led_watched_live(rendered_led, detected_led, monkeypatch, given):
+    """``wandcal detect --watch`` of the LED's frames (given with --object led, or inferred from
+    the first frames), frames coming in a few at a time, identified in blocks of 40 frames per
+    camera: every camera's live LED frames are the plain detection's within 2 (a track cut at a
+    block's start; measured equal), also after the first block closed."""
+    import wandcal.stages.watch as watch_module
+    from wandcal.stages.detect import DetectConfig
+    from wandcal.stages.watch import FolderWatch
+
+    monkeypatch.setattr(watch_module, "BLOCK_FRAMES", 40)
+    report = json.loads((detected_led / "detect_report.json").read_text())
+    everything = FolderWatch(rendered_led, DetectConfig())
+    everything.poll()
+    live = FolderWatch(rendered_led, DetectConfig(), led=given)
+    live.size = everything.size
+    for k in range(0, 130, 9):
+        for cam, frames in everything.blobs.items():
+            live.blobs.setdefault(cam, {}).update({f: b for f, b in frames.items() if f < k})
+        live.lines_cache = None
+        live.lines()
+    _, n_led, why = live.identify()
+    assert live.led and not why and len(live.closed["cam0"]) == 2
+    for cam, c in report["cameras"].items():
+        assert abs(n_led[cam] - c["n_wand_frames"]) <= 2, (cam, n_led[cam], c["n_wand_frames"])
