@@ -20,9 +20,10 @@ def check_matrix(R, name: str = "R", tol: float = 1e-6) -> np.ndarray:
     follows :mod:`wandcal.calib.checks` (``"R must be a rotation matrix ..., got one with ..."``).
     """
     R = check_array(R, (3, 3), name)
-    err = np.abs(R.T @ R - np.eye(3)).max()
-    det = np.linalg.det(R)
-    if err > tol or det <= 0:
+    with np.errstate(over="ignore", invalid="ignore"):  # entries near 1e308: inf or NaN, refused below
+        err = np.abs(R.T @ R - np.eye(3)).max()
+        det = np.linalg.det(R)
+    if not (err <= tol and det > 0):  # NaN fails too
         raise ValueError(f"{name} must be a rotation matrix (|R^T R - I| <= {tol:g}, det > 0), got one with "
                          f"|R^T R - I| = {err:.2e}, det = {det:.3f}")
     return R

@@ -392,10 +392,16 @@ def _camera_from_table(entry, i: int, w: _Where) -> Camera:
         up = w.array(entry["up"], (3,), f"{key}.up") if "up" in entry else np.array([0.0, 0.0, 1.0])
         if np.array_equal(c, target):
             raise w.error(f"{key}.look_at_mm", entry["look_at_mm"], f"different from {key}.position_mm")
-        view = (target - c) / np.linalg.norm(target - c)
-        if np.linalg.norm(np.cross(view, up)) < 1e-9:  # as look_at_pose
-            raise w.error(f"{key}.up", up.tolist(), f"a direction not parallel to {key}.look_at_mm - {key}.position_mm")
-        pose = look_at_pose(c, target, up)
+        with np.errstate(over="ignore", invalid="ignore"):  # coordinates near 1e308: refused below, silently
+            view = (target - c) / np.linalg.norm(target - c)
+            if np.linalg.norm(np.cross(view, up)) < 1e-9:  # as look_at_pose
+                raise w.error(f"{key}.up", up.tolist(), f"a direction not parallel to {key}.look_at_mm - "
+                              f"{key}.position_mm")
+            try:
+                pose = look_at_pose(c, target, up)
+            except ValueError as e:  # e.g. a difference of coordinates that overflows
+                raise ValueError(f"{w.source}: {key}: position_mm, look_at_mm and up give no camera pose ({e})") \
+                    from None
     return Camera(name, width, height, intr, pose)
 
 

@@ -137,6 +137,9 @@ def read_camera_profile(path) -> CameraProfile:
             if x[j] <= 0:
                 raise ValueError(f"{path}: line {line}, value {j + 1} ({PROFILE_COLUMNS[j]}): must be positive, "
                                  f"got {x[j]:g}")
+        if not math.isfinite(x[1] * x[6]):
+            raise ValueError(f"{path}: line {line}: f x AR (the focal length fy) must be a finite number, got "
+                             f"{x[1]:g} x {x[6]:g}")
         dist = tuple(x[7:12]) if len(x) == _FULL else (0.0,) * 5
         cameras.append(ProfileCamera(number, x[1], width, height, x[4], x[5], x[6], dist, line))
     if not cameras:

@@ -295,6 +295,8 @@ def _opencv_entries(path: Path) -> list:
         return _opencv_nodes(path, fs)
     except (cv2.error, SystemError) as e:  # a node of another type than the layout's (e.g. a string for K)
         raise ValueError(f"{path}: not the layout of wandcal export --format opencv ({_cv_error(e)})") from None
+    except UnicodeDecodeError as e:  # a string node that is not UTF-8
+        raise ValueError(f"{path}: not UTF-8 text ({e.reason})") from None
     finally:
         fs.release()
 

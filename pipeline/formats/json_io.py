@@ -64,6 +64,8 @@ def read_json(path):
         raise ValueError(f"{path}: invalid JSON at line {e.lineno} column {e.colno}: {e.msg}") from None
     except ValueError as e:
         raise ValueError(f"{path}: invalid JSON: {e}") from None
+    except RecursionError:  # arrays or objects nested some thousand deep
+        raise ValueError(f"{path}: invalid JSON: nested too deeply") from None
 
 
 # ---------------------------------------------------------------------------------------- cameras.json

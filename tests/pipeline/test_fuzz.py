@@ -194,3 +194,28 @@ def test_rig_json_whose_cameras_are_not_a_list(tmp_path):
     path = tmp_path / "rig.json"
     path.write_text('{"format": "wandcal-rig/1", "units": "mm", "cameras": 5}')
     _refused(read_intrinsics, path, "cameras must be a non-empty array")
+
+
+def test_found_by_seed_7(tmp_path):
+    """Seed 7 (2,000 cases per reader): a scene camera whose up overflows (1e308) gave a
+    ValueError about R without the file; JSON arrays nested 500 deep a RecursionError; an OpenCV
+    string that is not UTF-8 a UnicodeDecodeError without the file; a profile whose f x AR
+    overflows a ValueError about fy without the file."""
+    from wandcal.formats.easywand import read_camera_profile
+    from wandcal.formats.intrinsics import read_intrinsics
+    from wandcal.formats.json_io import read_cameras_json
+    from wandcal.render_cmd import load_render_scene
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(fuzz._SCENE_TOML.replace("up = [0.0, 0.0, 1.0]", "up = [0.0, 0.0, 1e308]"))  # case 1631
+    _refused(load_render_scene, scene, "cameras[0]: position_mm, look_at_mm and up give no camera pose")
+    cameras = tmp_path / "cameras.json"
+    cameras.write_text("[" * 5000 + "]" * 5000)
+    _refused(read_cameras_json, cameras, "nested too deeply")
+    yml = tmp_path / "calibration.yml"
+    yml.write_bytes(b'%YAML:1.0\n---\nn_cameras: 1\ncamera_0_name: "\xa0\xa1"\n'
+                    b"camera_0_K: [ 600., 0., 320., 0., 600., 240., 0., 0., 1. ]\ncamera_0_dist: [ 0., 0., 0., 0., 0. ]\n")
+    _refused(read_intrinsics, yml, "not UTF-8 text")
+    profile = tmp_path / "profile.txt"
+    profile.write_text("1 640 640 480 320 240 1e308\n")
+    _refused(read_camera_profile, profile, "line 1: f x AR (the focal length fy) must be a finite number")
