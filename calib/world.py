@@ -554,6 +554,57 @@ def locate_origin_triangle(rig: Rig, candidates, leg_x_mm: float, leg_y_mm: floa
                      lx, ly, lengths, static, n_sets, n_above)
 
 
+def origin_triangle_scale(rig: Rig, candidates, leg_x_mm: float, leg_y_mm: float, *,
+                          leg_tolerance: float = DEFAULT_LEG_TOLERANCE,
+                          max_reproj_px: float = DEFAULT_MAX_REPROJ_PX) -> float:
+    """The factor that makes the origin triangle's legs ``leg_x_mm``, ``leg_y_mm`` in a rig known
+    only up to scale (a single LED's): the static points are triangulated as by
+    :func:`locate_origin_triangle`, and every ordered triple ``(O, X, Y)`` is scaled by its least-
+    squares factor onto ``(|OX|, |OY|, |XY|)``; the triple whose scaled sides are all within
+    ``leg_tolerance`` with the lowest RMS relative error gives the factor. The shape alone must
+    match (two ratios), so ``locate_origin_triangle`` on the scaled rig then finds the same
+    triple (its three lengths within the tolerance).
+
+    Raises
+    ------
+    ValueError
+        Bad arguments (as :func:`locate_origin_triangle`'s).
+    CalibrationError
+        Fewer than three static points, or no triple of the triangle's shape.
+    """
+    rig = check_instance(rig, Rig, "rig", "a wandcal.calib.camera.Rig")
+    lx = check_positive(leg_x_mm, "leg_x_mm")
+    ly = check_positive(leg_y_mm, "leg_y_mm")
+    tol = check_number(leg_tolerance, "leg_tolerance", gt=0, lt=0.5, what="a fraction in (0, 0.5)")
+    static = triangulate_static_points(rig, candidates, max_reproj_px=max_reproj_px)
+    uv = _check_candidates(rig, candidates)
+    nominal = np.array([lx, ly, math.hypot(lx, ly)])
+    k = len(static.points_mm)
+    if k < 3:
+        raise CalibrationError(_no_triangle_message(static, uv, nominal, tol, max_reproj_px))
+    pts = static.points_mm
+    D = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    best = None
+    for o in range(k):
+        sides = np.stack(np.broadcast_arrays(D[o][:, None], D[o][None, :], D), axis=-1)  # (k, k, 3)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.sum(sides * nominal, axis=-1) / np.sum(sides**2, axis=-1)
+            e = (s[..., None] * sides - nominal) / nominal
+        ids = np.arange(k)
+        e[(ids[:, None] == o) | (ids[None, :] == o) | (ids[:, None] == ids[None, :])] = np.inf
+        for x, y in np.argwhere(np.all(np.abs(e) < tol, axis=-1)):
+            if _disjoint(static.index, (o, x, y)):
+                rms = float(np.sqrt(np.mean(e[x, y] ** 2)))
+                if best is None or rms < best[0]:
+                    best = (rms, float(s[x, y]))
+    if best is None:
+        raise CalibrationError("origin triangle not found: no three of the "
+                               f"{k} static 3-D points have the shape of a right triangle with legs {lx:g} x {ly:g} "
+                               f"(tolerance {100 * tol:g} %), at any scale: check --origin-legs and that every "
+                               "triangle marker is in view of at least two cameras")
+    return best[1]
+
+
 def align_rig_to_origin(rig: Rig, fit: OriginFit) -> Rig:
     """The rig expressed in the origin triangle's frame (``world_frame = "origin"``).
 

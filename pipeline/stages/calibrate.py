@@ -460,12 +460,7 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
         rig, scale = _led_scale(rig, config)
     report = _report(inputs, sync, names, config, start, rig, used, fit, clock_checks, stages.status)
     if scale is not None:
-        report["scale"] = scale
-        if scale["factor"] != 1.0 and "uncertainties" in report:  # the fit's sigmas are in its own units
-            for u in report["uncertainties"].values():
-                for k in ("position_mm", "position_axes_mm"):
-                    if u.get(k) is not None:
-                        u[k] = [x * scale["factor"] for x in u[k]] if isinstance(u[k], list) else u[k] * scale["factor"]
+        _rescale_report(report, scale["factor"], scale)
     world_error = None
     if config.origin_dir is not None:
         from wandcal.stages.origin import run_origin
@@ -473,13 +468,18 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
         located_in = rig.world_frame
         try:
             world = run_origin(config.origin_dir, rig, float(config.origin_legs_mm[0]),
-                               float(config.origin_legs_mm[1]), cameras_below=config.origin_below)
+                               float(config.origin_legs_mm[1]), cameras_below=config.origin_below,
+                               scale_free=config.wand.is_led and config.scale is None)
         except CalibrationError as e:  # the rig stands; only its world frame is missing
             world_error = " ".join(str(e).split())
             report["origin"] = {"origin_dir": str(config.origin_dir), "error": world_error}
         else:
             rig, report["origin"] = world.rig, world.report
             report["world_frame"] = rig.world_frame
+            if "scale_factor" in world.report:  # a single LED's scale, from the triangle's legs
+                _rescale_report(report, world.report["scale_factor"], {
+                    "source": "origin", "factor": world.report["scale_factor"],
+                    "legs_mm": [float(x) for x in config.origin_legs_mm]})
             if "uncertainties" in report:  # the per-axis sigmas were computed along the bundle's world axes
                 report["uncertainties_axes_frame"] = located_in
         lap("world_frame")
@@ -521,6 +521,16 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
                                f"({world_error}); the rig was written in the frame of camera "
                                f"{rig.world_frame.split(':', 1)[-1]} ({out_dir / 'rig.json'}): {hint}")
     return CalibrateResult(rig, report, dict(timings))
+
+
+def _rescale_report(report: dict, factor: float, scale: dict) -> None:
+    """``report["scale"] = scale``, and the bundle adjustment's position sigmas (in the fit's
+    units) multiplied by ``factor`` (a single LED's rig scaled after its fit)."""
+    report["scale"] = scale
+    for u in (report.get("uncertainties") or {}).values():
+        for k in ("position_mm", "position_axes_mm"):
+            if u.get(k) is not None:
+                u[k] = [x * factor for x in u[k]] if isinstance(u[k], (list, tuple)) else u[k] * factor
 
 
 def _led_scale(rig, config: CalibrateConfig) -> tuple:

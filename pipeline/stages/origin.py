@@ -19,7 +19,9 @@ import numpy as np
 
 from wandcal.calib.camera import Rig
 from wandcal.calib.checks import check_positive
-from wandcal.calib.world import ORIGIN_MARKERS, OriginFit, align_rig_to_origin, locate_origin_triangle
+from wandcal.calib.scale import scaled_rig
+from wandcal.calib.world import (ORIGIN_MARKERS, OriginFit, align_rig_to_origin, locate_origin_triangle,
+                                 origin_triangle_scale)
 from wandcal.detectors.blobs import BlobConfig
 from wandcal.detectors.origin import origin_candidates
 from wandcal.stages.detect import detect_camera
@@ -94,7 +96,7 @@ def origin_report(fit: OriginFit) -> dict:
 
 
 def run_origin(origin_dir, rig: Rig, leg_x_mm: float, leg_y_mm: float, *, blob_config: BlobConfig | None = None,
-               progress=False, cameras_below: bool = False) -> OriginResult:
+               progress=False, cameras_below: bool = False, scale_free: bool = False) -> OriginResult:
     """Express a calibrated rig in the frame of the origin triangle filmed in ``origin_dir``.
 
     Parameters
@@ -113,6 +115,10 @@ def run_origin(origin_dir, rig: Rig, leg_x_mm: float, leg_y_mm: float, *, blob_c
     cameras_below : bool
         Accept a frame with every camera on the triangle's -Z side (``--origin-below``; see
         :func:`wandcal.calib.world.locate_origin_triangle`).
+    scale_free : bool
+        The rig is known up to scale (a single LED): the triangle's legs set it first
+        (:func:`wandcal.calib.world.origin_triangle_scale`; the factor is the report's
+        ``scale_factor``), then the triangle is located in the scaled rig.
 
     Returns
     -------
@@ -157,8 +163,15 @@ def run_origin(origin_dir, rig: Rig, leg_x_mm: float, leg_y_mm: float, *, blob_c
                              "n_candidates": len(candidates[cam.name])}
         if bad:
             log.warning("origin capture, camera %s: %d unreadable frame(s) skipped", cam.name, len(bad))
+    factor = None
+    if scale_free:
+        factor = origin_triangle_scale(rig, candidates, leg_x_mm, leg_y_mm)
+        rig = scaled_rig(rig, factor)
+        log.info("origin triangle: its legs set the scale (factor %.6g)", factor)
     fit = locate_origin_triangle(rig, candidates, leg_x_mm, leg_y_mm, cameras_below=cameras_below)
     report = {"origin_dir": str(origin_dir), **origin_report(fit), "cameras": per_cam,
               "problems": problems, "not_in_rig": not_in_rig,
               "not_in_capture": [n for n in rig.names if n not in per_cam]}
+    if factor is not None:
+        report["scale_factor"] = factor
     return OriginResult(align_rig_to_origin(rig, fit), report, fit)
