@@ -15,7 +15,7 @@ from wandcal.calib.camera import Camera, Pose, Rig
 from wandcal.calib.checks import check_instance, check_positive
 from wandcal.calib.errors import CalibrationError
 
-__all__ = ["camera_distance_scale", "scaled_rig"]
+__all__ = ["camera_distance_scale", "scale_to", "scaled_rig"]
 
 
 def scaled_rig(rig: Rig, factor: float) -> Rig:
@@ -53,3 +53,27 @@ def camera_distance_scale(rig: Rig, cam_a: str, cam_b: str, distance_mm: float) 
         raise CalibrationError(f"cameras {cam_a} and {cam_b} have the same centre in the calibrated rig: their "
                                "distance cannot set the scale")
     return d / now
+
+
+def scale_to(estimate: Rig, truth: Rig) -> float:
+    """The factor that brings ``estimate``'s camera centres nearest (least squares) to
+    ``truth``'s, both in the same world frame (e.g. their reference camera's), matched by name:
+    ``sum(c_e . c_t) / sum(|c_e|^2)`` over the cameras of ``estimate``. For comparing a rig
+    known up to scale with a ground truth (a single LED without ``--scale``).
+
+    Raises
+    ------
+    ValueError
+        A camera of ``estimate`` that ``truth`` lacks, or every centre of ``estimate`` at the origin.
+    """
+    check_instance(estimate, Rig, "estimate")
+    check_instance(truth, Rig, "truth")
+    missing = [c.name for c in estimate.cameras if c.name not in truth.names]
+    if missing:
+        raise ValueError(f"truth has no camera {', '.join(missing)}")
+    ce = np.stack([c.pose.center for c in estimate.cameras])
+    ct = np.stack([truth[c.name].pose.center for c in estimate.cameras])
+    den = float(np.sum(ce**2))
+    if not den > 0:
+        raise ValueError("every camera centre of estimate is at the world origin: no scale to fit")
+    return float(np.sum(ce * ct)) / den

@@ -47,3 +47,14 @@ def test_camera_distance_scale_refuses_bad_input():
                "camera:cam0")
     with pytest.raises(CalibrationError, match="same centre"):
         camera_distance_scale(same, "cam0", "cam1", 100.0)
+
+
+def test_scale_to_recovers_a_known_factor():
+    from wandcal.calib.scale import scale_to
+
+    rig = _rig(3)
+    assert abs(scale_to(scaled_rig(rig, 0.37), rig) - 1 / 0.37) < 1e-12
+    other = Rig(rig.cameras[:2], "camera:cam0")
+    assert abs(scale_to(other, rig) - 1.0) < 1e-12
+    with pytest.raises(ValueError, match="no camera"):
+        scale_to(rig, other)
