@@ -20,7 +20,7 @@ def check_matrix(R, name: str = "R", tol: float = 1e-6) -> np.ndarray:
     follows :mod:`wandcal.calib.checks` (``"R must be a rotation matrix ..., got one with ..."``).
     """
     R = check_array(R, (3, 3), name)
-    with np.errstate(over="ignore", invalid="ignore"):  # entries near 1e308: inf or NaN, refused below
+    with np.errstate(all="ignore"):  # entries near 1e308: inf or NaN, refused below
         err = np.abs(R.T @ R - np.eye(3)).max()
         det = np.linalg.det(R)
     if not (err <= tol and det > 0):  # NaN fails too

@@ -23,6 +23,7 @@ import re
 import signal
 import tempfile
 import time
+import warnings
 from collections import Counter
 from pathlib import Path
 from typing import Callable
@@ -481,7 +482,7 @@ def _raise_hang(signum, frame):
 @dataclasses.dataclass(frozen=True)
 class CaseOutcome:
     """What one case gave: ``"accepted"``, ``"refused"`` or ``"failed"``, the error (type and
-    message) where there is one, and how long it took (s)."""
+    message) where there is one, how long it took (s) and the first warning it raised, if any."""
 
     name: str
     seed: int
@@ -490,6 +491,7 @@ class CaseOutcome:
     error: str
     mutation: str
     seconds: float
+    warning: str = ""
 
     def reproduce(self) -> str:
         return (f"python -c \"from wandcal.bench.fuzz import run_case; run_case({self.name!r}, {self.seed}, "
@@ -506,6 +508,17 @@ def _one(target: FuzzTarget, path: Path, seed: int, case: int, hang_s: float) ->
     data, mutation = fuzz_input(target.name, seed, case)
     path.write_bytes(data)
     log.debug("fuzz %s seed %d case %d: %s", target.name, seed, case, mutation)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        outcome = _outcome(target, path, seed, case, hang_s, mutation)
+    if caught:  # e.g. numpy's overflow warnings: printed to a user above the one-line error
+        w = caught[0]
+        outcome = dataclasses.replace(outcome, warning=f"{w.category.__name__}: {w.message} "
+                                                       f"({Path(w.filename).name}:{w.lineno})")
+    return outcome
+
+
+def _outcome(target: FuzzTarget, path: Path, seed: int, case: int, hang_s: float, mutation: str) -> CaseOutcome:
     start = time.perf_counter()
     try:
         _with_alarm(lambda: target.read(path), hang_s)
@@ -553,6 +566,7 @@ class FuzzResult:
     refused: int
     failures: tuple
     slowest: CaseOutcome | None
+    warned: tuple = ()
 
     def failure_types(self) -> str:
         counts = Counter(f.error.split(":", 1)[0] for f in self.failures)
@@ -563,7 +577,7 @@ def fuzz_target(name: str, seed: int = 0, cases: int = 100, hang_s: float = HANG
     """Run ``cases`` cases of target ``name`` (:data:`TARGETS`) under ``seed``."""
     _, target = _target(name)
     accepted = refused = 0
-    failures, slowest = [], None
+    failures, warned, slowest = [], [], None
     with tempfile.TemporaryDirectory(prefix="wandcal-fuzz-") as tmp:
         path = Path(tmp) / target.file_name
         path.write_bytes(target.seed())
@@ -578,9 +592,11 @@ def fuzz_target(name: str, seed: int = 0, cases: int = 100, hang_s: float = HANG
             refused += outcome.outcome == "refused"
             if outcome.outcome == "failed":
                 failures.append(outcome)
+            if outcome.warning:
+                warned.append(outcome)
             if slowest is None or outcome.seconds > slowest.seconds:
                 slowest = outcome
-    return FuzzResult(name, int(seed), int(cases), accepted, refused, tuple(failures), slowest)
+    return FuzzResult(name, int(seed), int(cases), accepted, refused, tuple(failures), slowest, tuple(warned))
 
 
 def run_bench_fuzz(cases: int | None = None, seed: int | None = None, quick: bool = False) -> dict:
@@ -596,16 +612,19 @@ def run_bench_fuzz(cases: int | None = None, seed: int | None = None, quick: boo
     for target in TARGETS:
         r = fuzz_target(target.name, seed, cases)
         slow = r.slowest
-        rows.append([r.name, r.n_cases, r.accepted, r.refused, len(r.failures), r.failure_types(),
+        rows.append([r.name, r.n_cases, r.accepted, r.refused, len(r.failures), r.failure_types(), len(r.warned),
                      1e3 * slow.seconds if slow else math.nan, slow.case if slow else "-"])
         notes += [f.describe() for f in r.failures[:5]]
         if len(r.failures) > 5:
             notes.append(f"{r.name}: {len(r.failures) - 5} more failures")
+        for text in sorted({w.warning for w in r.warned})[:3]:
+            first = next(w for w in r.warned if w.warning == text)
+            notes.append(f"{r.name}: warned {text} (seed {first.seed} case {first.case}: {first.reproduce()})")
     notes.insert(0, f"seed {seed}, {cases} cases per reader, {time.perf_counter() - start:.1f} s in all; a failure is "
                  f"an exception other than ValueError, a ValueError whose message does not name the file or spans "
                  f"lines, or a case past {HANG_S:g} s")
     table = {"title": "Readers under random corruption (accepted or refused with a ValueError naming the file)",
-             "columns": ["reader", "cases", "accepted", "refused", "failures", "failure types", "slowest_ms",
-                         "slowest case"],
+             "columns": ["reader", "cases", "accepted", "refused", "failures", "failure types", "warned",
+                         "slowest_ms", "slowest case"],
              "rows": rows, "notes": notes}
     return {"title": "wandcal bench fuzz", "machine": machine_description(), "tables": [table]}

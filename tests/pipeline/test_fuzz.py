@@ -73,6 +73,23 @@ def test_hang_is_a_failure(monkeypatch):
     assert [f.case for f in result.failures] == [0, 1] and result.failures[0].error.startswith("hang")
 
 
+def test_warnings_are_counted_not_failed(monkeypatch):
+    """A warning (numpy's overflow, printed above a user's one-line error) is counted per reader."""
+    import warnings
+
+    target = fuzz.TARGETS[0]
+
+    def read(path):
+        if path.read_bytes() != target.seed():  # the valid file is read outside the cases, unguarded
+            warnings.warn("overflow encountered", RuntimeWarning)
+        return target.read(path)
+
+    monkeypatch.setattr(fuzz, "TARGETS", (fuzz.FuzzTarget(target.name, target.file_name, target.seed, read),))
+    result = fuzz.fuzz_target(target.name, seed=0, cases=3)
+    assert not result.failures and len(result.warned) == 3
+    assert result.warned[0].warning.startswith("RuntimeWarning: overflow encountered (test_fuzz.py:")
+
+
 def test_bench_fuzz_prints_a_row_per_reader(capsys):
     assert main(["bench", "fuzz", "--cases", "3", "--seed", "5"]) == 0
     out = capsys.readouterr().out
