@@ -34,6 +34,7 @@ image size in the file must be the one in ``cameras.json``. Only the pinhole mod
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -247,20 +248,23 @@ def _in_child(fn, path: Path):
         finally:
             os._exit(code)
     os.close(write_fd)
-    chunks, deadline, timed_out = [], time.monotonic() + OPENCV_PARSE_TIMEOUT_S, False
+    chunks, deadline, timed_out, done = [], time.monotonic() + OPENCV_PARSE_TIMEOUT_S, False, False
     try:
         while True:
             left = deadline - time.monotonic()
             if left <= 0 or not select.select([read_fd], [], [], left)[0]:
                 timed_out = True
-                os.kill(pid, signal.SIGKILL)
                 break
             chunk = os.read(read_fd, 1 << 16)
             if not chunk:
                 break
             chunks.append(chunk)
-    finally:
+        done = not timed_out
+    finally:  # a child that did not answer (a timeout, or an interrupt here: Ctrl-C) is not waited for
         os.close(read_fd)
+        if not done:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
         _, status = os.waitpid(pid, 0)
     if timed_out:
         raise ValueError(f"{path}: OpenCV's parser did not finish within {OPENCV_PARSE_TIMEOUT_S:g} s")
