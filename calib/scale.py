@@ -15,7 +15,7 @@ from wandcal.calib.camera import Camera, Pose, Rig
 from wandcal.calib.checks import check_instance, check_positive
 from wandcal.calib.errors import CalibrationError
 
-__all__ = ["camera_distance_scale", "scale_to", "scaled_rig"]
+__all__ = ["camera_distance_scale", "rig_distance_scale", "scale_to", "scaled_rig"]
 
 
 def scaled_rig(rig: Rig, factor: float) -> Rig:
@@ -77,3 +77,36 @@ def scale_to(estimate: Rig, truth: Rig) -> float:
     if not den > 0:
         raise ValueError("every camera centre of estimate is at the world origin: no scale to fit")
     return float(np.sum(ce * ct)) / den
+
+
+def rig_distance_scale(rig: Rig, metric: Rig) -> tuple[float, int, float]:
+    """``(factor, n_pairs, spread)``: the factor that brings ``rig``'s camera-centre distances to
+    those of ``metric`` (a rig of the same cameras calibrated with a wand, any world frame): the
+    median over every pair of cameras both rigs have of the ratio of their distances;
+    ``spread`` is the ratios' relative median absolute deviation (how well the two rigs agree).
+
+    Raises
+    ------
+    ValueError
+        Fewer than two cameras in common.
+    CalibrationError
+        Every pair of common cameras has one centre in ``rig`` or in ``metric``.
+    """
+    check_instance(rig, Rig, "rig")
+    check_instance(metric, Rig, "metric")
+    common = [n for n in rig.names if n in metric.names]
+    if len(common) < 2:
+        raise ValueError(f"--scale: the metric rig shares {len(common)} camera(s) with this one "
+                         f"({', '.join(common) or 'none'}; its cameras: {', '.join(metric.names)}): two are needed")
+    ratios = []
+    for i, a in enumerate(common):
+        for b in common[i + 1:]:
+            d_rig = float(np.linalg.norm(rig[a].pose.center - rig[b].pose.center))
+            d_metric = float(np.linalg.norm(metric[a].pose.center - metric[b].pose.center))
+            if d_rig > 0 and d_metric > 0:
+                ratios.append(d_metric / d_rig)
+    if not ratios:
+        raise CalibrationError("--scale: no pair of common cameras has two distinct centres in both rigs")
+    r = np.array(ratios)
+    factor = float(np.median(r))
+    return factor, len(ratios), float(np.median(np.abs(r - factor)) / factor)

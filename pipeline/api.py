@@ -231,8 +231,13 @@ def parse_wand(wand, name: str = "wand") -> Wand:
 
 def parse_scale(scale, name: str = "--scale") -> tuple:
     """``(camera_a, camera_b, distance_mm)`` from ``"A,B=MM"`` (e.g. ``"cam1,cam3=2450"``: the
-    centres of cam1 and cam3 are 2450 mm apart) or such a tuple; ValueError naming ``name``."""
-    usage = f"{name} must be A,B=MM: two camera names and their centres' distance in mm (e.g. cam1,cam3=2450), got"
+    centres of cam1 and cam3 are 2450 mm apart) or such a tuple, or the Path of a ``rig.json``
+    (a path ending in ``.json``: the same cameras calibrated with a wand, whose camera distances
+    set the scale); ValueError naming ``name``."""
+    usage = (f"{name} must be A,B=MM (two camera names and their centres' distance in mm, e.g. cam1,cam3=2450) or "
+             "a rig.json of the same cameras calibrated with a wand, got")
+    if isinstance(scale, Path) or (isinstance(scale, str) and scale.lower().endswith(".json")):
+        return Path(scale)
     if isinstance(scale, (tuple, list)) and len(scale) == 3:
         a, b, d = scale
     elif isinstance(scale, str) and scale.count("=") == 1 and scale.split("=")[0].count(",") == 1:
@@ -305,9 +310,10 @@ def calibrate(input, wand, *, out=None, method: str = "bundle", intrinsics: str 
     wand_ends : ("small", "large"), ("large", "small") or "small,large", optional
         A 2-marker wand whose balls differ in size, from frames or ``blobs.csv``: its ends labelled
         by blob area, ``("small", "large")`` meaning A is the small ball.
-    scale : "A,B=MM" or (str, str, float), optional
+    scale : "A,B=MM", (str, str, float) or a rig.json path, optional
         A single LED (``wand="led"``) fixes no scale: the distance (mm) between the centres of
-        cameras A and B sets it (:func:`parse_scale`). Without it the rig is up to scale.
+        cameras A and B sets it, or a rig of the same cameras calibrated with a wand (its camera
+        distances; :func:`parse_scale`). Without it the rig is up to scale.
 
     Returns
     -------

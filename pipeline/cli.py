@@ -231,9 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "markers A and C: from frames or blobs.csv, labelled alike in every camera by epipolar "
                      "votes, or by size with --wand-ends); or --object led")
     _add_object(cal)
-    cal.add_argument("--scale", metavar="A,B=MM", help="a single LED (--object led) fixes no scale: the distance in "
-                     "mm between the centres of cameras A and B sets it (e.g. cam1,cam3=2450); without it the rig is "
-                     "up to scale")
+    cal.add_argument("--scale", metavar="A,B=MM|RIG.json", help="a single LED (--object led) fixes no scale: the "
+                     "distance in mm between the centres of cameras A and B sets it (e.g. cam1,cam3=2450), or the "
+                     "rig.json of a wand calibration of the same cameras (their distances); without it (or --origin) "
+                     "the rig is up to scale")
     _add_wand_ends(cal)
     cal.add_argument("--method", choices=["bundle", "paper"], default="bundle",
                      help="bundle (default): the paper's method refined by a global bundle adjustment; "

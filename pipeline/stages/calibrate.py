@@ -116,9 +116,11 @@ class CalibrateConfig:
         A 2-marker wand from frames or ``blobs.csv``: its ends labelled by blob area, A the
         smaller (``small,large``) or the larger ball (:mod:`wandcal.stages.ends`); by default by
         epipolar votes across the cameras.
-    scale : (str, str, float), optional
+    scale : (str, str, float) or Path, optional
         A single LED (:meth:`Wand.led`) gives no scale: ``(camera_a, camera_b, distance_mm)``
-        sets it from the known distance between two cameras' centres (``--scale A,B=MM``).
+        sets it from the known distance between two cameras' centres (``--scale A,B=MM``), a
+        ``rig.json`` path from a wand calibration of the same cameras (``--scale RIG.json``: the
+        median ratio of their camera distances, :func:`wandcal.calib.scale.rig_distance_scale`).
         Without it (and without an origin triangle, whose legs then set it) the rig is up to
         scale (:data:`wandcal.calib.point_start.NOMINAL_SPREAD`), and the report says so.
     """
@@ -152,11 +154,15 @@ class CalibrateConfig:
         if self.scale is not None:
             if not self.wand.is_led:
                 raise ValueError("--scale is for a single LED (--object led): a wand's length sets the scale")
-            if (not isinstance(self.scale, (tuple, list)) or len(self.scale) != 3
+            if isinstance(self.scale, Path):
+                pass
+            elif (not isinstance(self.scale, (tuple, list)) or len(self.scale) != 3
                     or not all(isinstance(n, str) and n for n in self.scale[:2])):
-                raise ValueError(f"scale must be (camera_a, camera_b, distance_mm), got {self.scale!r}")
-            object.__setattr__(self, "scale", (self.scale[0], self.scale[1],
-                                               check_positive(self.scale[2], "--scale distance (mm)")))
+                raise ValueError(f"scale must be (camera_a, camera_b, distance_mm) or a rig.json Path, got "
+                                 f"{self.scale!r}")
+            else:
+                object.__setattr__(self, "scale", (self.scale[0], self.scale[1],
+                                                   check_positive(self.scale[2], "--scale distance (mm)")))
         for name, kind in (("paper", paper.PaperConfig), ("bundle", BundleConfig), ("sync", SyncConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__module__}.{kind.__name__}, got "
@@ -418,7 +424,12 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
     inputs = load_input(input_dir, out_dir, config)
     lap("input")
     names = [s.name for s in inputs.specs]
-    unknown = [] if config.scale is None else [n for n in config.scale[:2] if n not in names]
+    metric = None
+    if isinstance(config.scale, Path):  # read before any calibration work
+        from wandcal.formats.json_io import read_rig_json
+
+        metric = read_rig_json(config.scale)[0]
+    unknown = [] if config.scale is None or metric is not None else [n for n in config.scale[:2] if n not in names]
     if unknown:  # before any calibration work
         raise ValueError(f"{inputs.cameras_path}: --scale names camera(s) {', '.join(unknown)}, not among "
                          f"{', '.join(names)}")
@@ -457,7 +468,7 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
         raise CalibrationError(f"{e} (what was found is drawn in {drawn})") from e
     scale = None
     if config.wand.is_led:
-        rig, scale = _led_scale(rig, config)
+        rig, scale = _led_scale(rig, config, metric)
     report = _report(inputs, sync, names, config, start, rig, used, fit, clock_checks, stages.status)
     if scale is not None:
         _rescale_report(report, scale["factor"], scale)
@@ -533,7 +544,7 @@ def _rescale_report(report: dict, factor: float, scale: dict) -> None:
                 u[k] = [x * factor for x in u[k]] if isinstance(u[k], (list, tuple)) else u[k] * factor
 
 
-def _led_scale(rig, config: CalibrateConfig) -> tuple:
+def _led_scale(rig, config: CalibrateConfig, metric=None) -> tuple:
     """A single LED's rig, scaled by ``--scale`` if given, and ``report.json``'s ``scale``: where
     the scale came from (``"cameras"``: a known distance between two centres, or ``"none"``: up to
     scale, in the start's arbitrary unit) and the factor applied."""
@@ -545,6 +556,17 @@ def _led_scale(rig, config: CalibrateConfig) -> tuple:
                      "note": f"a single LED fixes no scale: lengths are in an arbitrary unit (the camera centres' RMS "
                              f"distance from their centroid was {NOMINAL_SPREAD:g} at the start); give --scale A,B=MM "
                              "(a known distance between two cameras' centres)"}
+    if metric is not None:
+        from wandcal.calib.scale import rig_distance_scale
+
+        factor, n_pairs, spread = rig_distance_scale(rig, metric)
+        if spread > 0.01:
+            log.warning("--scale %s: its camera distances and this rig's disagree by %.1f %% (median deviation of "
+                        "%d ratios): is it the same rig, not moved since?", config.scale, 100 * spread, n_pairs)
+        log.info("scale: from %s (factor %.6g, %d camera pairs, spread %.3g %%)", config.scale, factor, n_pairs,
+                 100 * spread)
+        return scaled_rig(rig, factor), {"source": "rig", "from": str(config.scale), "factor": factor,
+                                         "n_pairs": n_pairs, "spread_pct": 100 * spread}
     a, b, d = config.scale
     factor = camera_distance_scale(rig, a, b, d)
     log.info("scale: %s-%s = %g mm (factor %.6g)", a, b, d, factor)

@@ -243,6 +243,9 @@ def _scale_words(scale: dict) -> str:
     if scale.get("source") == "cameras":
         a, b = scale["cameras"]
         return f"scale from --scale: {a} to {b} = {scale['distance_mm']:g} mm"
+    if scale.get("source") == "rig":
+        return (f"scale from {scale['from']} ({scale['n_pairs']} camera distances, agreeing within "
+                f"{scale['spread_pct']:.2f} %)")
     if scale.get("source") == "origin":
         return "scale from the origin triangle's legs"
     return "scale unknown (a single LED fixes none): lengths in an arbitrary unit; give --scale A,B=MM"

@@ -58,3 +58,15 @@ def test_scale_to_recovers_a_known_factor():
     assert abs(scale_to(other, rig) - 1.0) < 1e-12
     with pytest.raises(ValueError, match="no camera"):
         scale_to(rig, other)
+
+
+def test_rig_distance_scale_from_a_metric_rig_in_another_frame():
+    from wandcal.calib.scale import rig_distance_scale
+
+    rig = _rig(4)
+    moved = scaled_rig(rig, 3.0).transformed(Pose(matrix_from_rotvec([0.3, -0.2, 0.1]), np.array([10.0, 20.0, 30.0])),
+                                             "camera:cam0")
+    factor, n_pairs, spread = rig_distance_scale(rig, moved)
+    assert abs(factor - 3.0) < 1e-9 and n_pairs == 3 and spread < 1e-9
+    with pytest.raises(ValueError, match="two are needed"):
+        rig_distance_scale(rig, Rig(rig.cameras[:1], "camera:cam0"))

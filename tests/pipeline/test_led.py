@@ -111,3 +111,22 @@ def test_wand_observations_with_object_led_refused(tmp_path, capsys):
     assert main(["calibrate", str(sample), "-o", str(tmp_path / "o"), "--object", "led"]) == 2
     err = capsys.readouterr().err
     assert "3-marker wand" in err and "Wand.led()" in err
+
+
+def test_led_scaled_by_a_metric_rig_of_the_same_cameras(led_session, tmp_path, capsys):
+    """--scale RIG.json: a wand calibration of the same cameras (here the render's truth, in its
+    own world frame) gives the scale through the median ratio of the camera distances."""
+    truth_path = led_session / "ground_truth" / "rig.json"
+    out = tmp_path / "rigscaled"
+    assert main(["calibrate", str(led_session), "-o", str(out), "--object", "led", "--scale", str(truth_path)]) == 0
+    assert "camera distances, agreeing within" in capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())
+    assert report["scale"]["source"] == "rig" and report["scale"]["n_pairs"] == 6
+    assert report["scale"]["spread_pct"] < 0.5  # measured 0.03 %
+    rig, _ = read_rig_json(out / "rig.json")
+    truth, _ = read_rig_json(truth_path)
+    f, rot, pos = _worst(compare_rigs(rig, rig_in_camera_frame(truth, report["reference"])))
+    assert pos < 8.0
+    assert main(["calibrate", str(led_session), "-o", str(tmp_path / "x"), "--object", "led", "--scale",
+                 str(tmp_path / "missing.json")]) == 2
+    assert "missing.json" in capsys.readouterr().err
