@@ -43,7 +43,8 @@ def triangulate_samples(rig: Rig, obs: WandObservations) -> np.ndarray:
 
 @dataclass(frozen=True)
 class RigEvaluation:
-    """Per-camera and overall reprojection RMS (px), the wand score and the sample count."""
+    """Per-camera and overall reprojection RMS (px), the wand score and the sample count; the
+    overall mean of the markers' reprojection distances (px, the figure MultiCamSelfCal quotes)."""
 
     camera_names: tuple
     n_frames: tuple
@@ -52,6 +53,7 @@ class RigEvaluation:
     wand_score_pct: float
     wand_mean_mm: float
     n_samples: int
+    overall_reproj_mean_px: float = float("nan")
 
 
 def wand_score_pct(points: np.ndarray) -> tuple[float, float]:
@@ -86,8 +88,10 @@ def evaluate_rig(rig: Rig, obs: WandObservations) -> RigEvaluation:
         sq_all.append(sq)
         rms.append(float(np.sqrt(sq.mean())))
     overall = float(np.sqrt(np.concatenate(sq_all).mean())) if sq_all else float("nan")
+    mean_px = float(np.sqrt(np.concatenate(sq_all)).mean()) if sq_all else float("nan")
     score, mean = wand_score_pct(pts[used])
-    return RigEvaluation(tuple(rig.names), tuple(n_frames), tuple(rms), overall, score, mean, int(used.sum()))
+    return RigEvaluation(tuple(rig.names), tuple(n_frames), tuple(rms), overall, score, mean, int(used.sum()),
+                         mean_px)
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,8 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
         Strict-JSON-ready (NaN becomes ``None``): the calibration ``object`` (``"wand-3"`` or
         ``"wand-2"``) and its ``wand`` (as ``rig.json`` gives it), ``pair_cost`` (what the pairwise
         start minimised: cost (6), or for a 2-marker wand its terms without B); overall
-        ``reproj_rms_px``, ``wand_score_pct`` and ``wand_mean_mm`` (of ``|AC|``, the end-to-end
+        ``reproj_rms_px`` and ``reproj_mean_px`` (the markers' mean reprojection distance), ``wand_score_pct`` and
+        ``wand_mean_mm`` (of ``|AC|``, the end-to-end
         length, for every wand), ``n_samples``; ``cameras`` (name -> ``n_frames``, ``reproj_rms_px``,
         ``focal_px``, ``principal_point_px``, ``coverage``: where the wand was seen in the image, every
         view read, rejected ones included (:meth:`wandcal.calib.coverage.ImageCoverage.to_dict`));
@@ -112,6 +113,7 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
         "n_samples": int(evaluation.n_samples),
         "n_samples_read": obs.n_samples,
         "reproj_rms_px": _finite(evaluation.overall_reproj_rms_px),
+        "reproj_mean_px": _finite(evaluation.overall_reproj_mean_px),
         "wand_score_pct": _finite(evaluation.wand_score_pct),
         "wand_mean_mm": _finite(evaluation.wand_mean_mm),
         "cameras": cameras,
@@ -186,8 +188,8 @@ def format_calibration_summary(report: dict) -> str:
         lines.append(f"sd_*: one standard deviation from the bundle adjustment's covariance (pose relative to "
                      f"{report['reference']}, whose pose fixes the frame)")
     if report.get("object") == "led":
-        lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px; "
-                     + _scale_words(report.get("scale") or {}))
+        lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px (mean "
+                     f"{_fmt(report.get('reproj_mean_px'), '.3f')} px); " + _scale_words(report.get("scale") or {}))
     else:
         lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px; wand score "
                      f"{_fmt(report['wand_score_pct'], '.3f')} % (100 x std / mean of the reconstructed |AC|, mean "
