@@ -397,14 +397,15 @@ def test_real_strawlab_set_calibrates_below_multicamselfcals_error(tmp_path, cap
     """Issue 20's comparison: MultiCamSelfCal reports, after its bundle adjustment, a mean 2-D
     reprojection error of 0.62 px (std 0.61) over its inliers (362-523 per camera, from every
     second frame: its cfg's Use-Nth-Frame 2). wandcal keeps 3883 of the 3914 views (31 rejected
-    over its 5-sigma threshold) and reprojects them with a mean 0.40 px (measured 0.398, RMS
-    0.575; model chosen by held-out error). Its inliers are a superset of any 2,000 views."""
+    over its 5-sigma threshold) and reprojects them with a mean 0.41 px (report.json: 0.406, RMS
+    0.575, points triangulated linearly; 0.398 re-triangulated by least squares). Model chosen by
+    held-out error."""
     work, out = tmp_path / "work", tmp_path / "out"
     assert main(["import", "mcsc", str(REAL), "-o", str(work)]) == 0
     assert main(["calibrate", str(work), "-o", str(out), "--object", "led"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["object"] == "led" and report["scale"]["source"] == "none"
-    assert report["reproj_mean_px"] < 0.62 and 0.25 < report["reproj_mean_px"]  # measured 0.398
+    assert report["reproj_mean_px"] < 0.62 and 0.25 < report["reproj_mean_px"]  # measured 0.406
     n_views = sum(c["n_frames"] for c in report["cameras"].values())
     assert n_views >= 3800  # of 3914; MultiCamSelfCal kept 362-523 a camera
     assert all(c["n_frames"] >= 523 for c in report["cameras"].values())
