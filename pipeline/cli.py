@@ -329,7 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seeds", type=int, metavar="N", help="number of random scenes")
     bench.add_argument("--quick", action="store_true", help="a smaller, faster run")
     bench.add_argument("--cases", type=int, metavar="N", help="fuzz: corrupted files per reader (default 1000)")
-    bench.add_argument("--seed", type=int, metavar="S", help="fuzz: the random seed (default 0)")
+    bench.add_argument("--seed", type=int, metavar="S",
+                       help="fuzz: the random seed (default 0); e2e: the renders' (default 11)")
     bench.add_argument("--sizes", metavar="CAMSxSAMPLES,...", help="scale: these rings only, e.g. 24x5000,48x20000")
     bench.set_defaults(handler=_cmd_bench)
 

@@ -1,14 +1,18 @@
 """``wandcal bench e2e``: rendered sessions end to end, from frames to rig, against two yardsticks.
 
-For each preset (``ci-small``, ``paper6``, ``studio12`` and the 2-marker ``ci-small-2m``,
-``studio12-2m``; ``--quick``: ``ci-small`` and ``ci-small-2m``) a session is rendered into a
-temporary folder (:func:`wandcal.render_cmd.run_render`, fixed seed) and calibrated three ways with
-the default method and the preset's wand (``--wand 70,140``, or ``--wand 200`` for a 2-marker wand):
+For each preset (``ci-small``, ``paper6``, ``studio12``, the 2-marker ``ci-small-2m``,
+``studio12-2m`` and the single-LED ``ci-small-led``, ``studio12-led``; ``--quick``: ``ci-small`` and
+``ci-small-2m``) a session is rendered into a temporary folder (:func:`wandcal.render_cmd.run_render`,
+a fixed seed, :data:`SEED` unless given) and calibrated three ways with the default method and the
+preset's wand (``--wand 70,140``, ``--wand 200`` for a 2-marker wand, ``--object led`` for a single
+LED):
 
 - ``frames``: the whole pipeline, ``run_calibrate(FRAMES_DIR, jobs=2)`` (decode, blobs, wand,
   sync, paper start, bundle adjustment), with the preset's marker diameter
   (``--marker-diameter``: the renderer draws spheres, whose images are centred up to
-  ``(radius / depth)^2`` off the projections of their centres);
+  ``(radius / depth)^2`` off the projections of their centres; a single LED as ``--object led``
+  alone gives it, without one: its 10 mm sphere at 1.5 m and more is off by under 1e-5 of the
+  distance from the image centre);
 - ``truth + detector noise``: the session's ground-truth observations (exact projections of
   the markers' centres, so calibrated with the markers as points) with
   Gaussian noise of the detector's own measured centroid error on that session (the RMS over
@@ -22,7 +26,11 @@ the default method and the preset's wand (``--wand 70,140``, or ``--wand 200`` f
   but matched in time by each camera's own time stamps (``timestamps.csv``, what the frames
   carry: start offsets and clock errors unknown, estimated from the wand as for the frames),
   not by the frames' true times; it separates what the synchronisation costs from what the
-  identification and the centroids cost.
+  identification and the centroids cost. A camera's ``timestamps.csv`` holds
+  ``(time_s - start_time_s) / (1 + clock_rate_ppm * 1e-6)`` of its frames' true times (its
+  ``ground_truth/faults.json`` clock), jitter included: its clock read from its own first frame,
+  so its whole-frame start offset is found from the wand, as for the frames. For a single LED this
+  row is issue 20's yardstick (the frames run within 1.5x of it).
 
 A 2-marker wand's ends look alike, so the frames run may name them the other way round from the
 truth: the detector's error is measured under the labelling that agrees with the truth on most
@@ -35,7 +43,9 @@ error against the truth instead (each true marker matched to the nearest blob wi
 
 Errors are per camera against ``ground_truth/rig.json`` in the reference camera's frame (worst
 camera over the cameras every run calibrated: focal %, rotation deg, camera centre mm; a camera
-only the frames run keeps is noted with its own errors). The detect stage's throughput is printed next to
+only the frames run keeps is noted with its own errors); a single LED's rig, known up to scale, at
+the scale that brings its camera centres nearest the truth's (:func:`wandcal.calib.scale.scale_to`),
+and each run's intrinsics model is in the notes. The detect stage's throughput is printed next to
 the decode-only floor of the same PNG files with as many processes
 (:func:`wandcal.bench.detect.decode_floor_s`), both after the workers' server process has been
 started once (:func:`wandcal.stages.detect.process_pool`; a fresh ``wandcal`` process pays that start
@@ -59,7 +69,8 @@ __all__ = ["run_bench_e2e", "detector_rms_px", "end_labelling"]
 
 SEED = 11
 JOBS = 2
-PRESETS = {"ci-small": 240, "paper6": 400, "studio12": 300, "ci-small-2m": 240, "studio12-2m": 300}
+PRESETS = {"ci-small": 240, "paper6": 400, "studio12": 300, "ci-small-2m": 240, "studio12-2m": 300,
+           "ci-small-led": 300, "studio12-led": 600}
 QUICK_PRESETS = {"ci-small": 240, "ci-small-2m": 240}
 NOISE_SEEDS = 5
 """Noise draws of the ``truth + detector noise`` run; its row holds their medians."""
@@ -107,13 +118,24 @@ def detector_rms_px(detected_csv, truth_csv, swap_ends: bool = False) -> tuple[f
 
 
 def _camera_errors(out: Path, truth) -> dict:
-    """``{camera: (focal %, rotation deg, position mm)}`` of ``out/rig.json`` against the truth."""
+    """``{camera: (focal %, rotation deg, position mm)}`` of ``out/rig.json`` against the truth; a rig
+    without a scale (a single LED, ``report.json`` scale source ``none``) at the scale nearest the
+    truth's camera centres (:func:`wandcal.calib.scale.scale_to`)."""
+    from wandcal.calib.scale import scale_to, scaled_rig
     from wandcal.formats.json_io import read_rig_json
 
     est, _ = read_rig_json(out / "rig.json")
-    ref = json.loads((out / "report.json").read_text())["reference"]
-    return {e.name: (e.focal_pct, e.rotation_deg, e.position_mm)
-            for e in compare_rigs(est, rig_in_camera_frame(truth, ref))}
+    report = json.loads((out / "report.json").read_text())
+    truth = rig_in_camera_frame(truth, report["reference"])
+    if (report.get("scale") or {}).get("source") == "none":
+        est = scaled_rig(est, scale_to(est, truth))
+    return {e.name: (e.focal_pct, e.rotation_deg, e.position_mm) for e in compare_rigs(est, truth)}
+
+
+def _score(report: dict) -> float:
+    """The wand score (%), NaN for a single LED (no wand to score)."""
+    v = report["wand_score_pct"]
+    return float("nan") if v is None else float(v)
 
 
 def _worst(errors: dict, cameras) -> list:
@@ -193,7 +215,7 @@ def _frames_run(session: Path, out: Path, wand, diameter_mm: float) -> dict:
             "n_views": n_views, "n_consistent": n_consistent}
 
 
-def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
+def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED) -> list:
     from wandcal.bench.detect import decode_floor_s
     from wandcal.calib.errors import CalibrationError
     from wandcal.stages.calibrate import CalibrateConfig, run_calibrate
@@ -203,13 +225,13 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
 
     session = tmp / preset
     t0 = time.perf_counter()
-    run_render(preset, session, seed=SEED, n_frames=n_frames, progress=False)
+    run_render(preset, session, seed=seed, n_frames=n_frames, progress=False)
     render_s = time.perf_counter() - t0
     truth, wand = read_rig_json(session / "ground_truth" / "rig.json")
 
     files = sorted(p for p in session.glob("*/*.png") if p.parent.name not in ("ground_truth", "origin"))
     decode_floor_s(files[:4], JOBS)  # untimed: the workers' server process, started once per process, serves both
-    diameter = render_scene_by_name(preset).marker_diameter_mm
+    diameter = 0.0 if wand.is_led else render_scene_by_name(preset).marker_diameter_mm
     fr = _frames_run(session, tmp / f"{preset}-frames", wand, diameter)
     refused = "refused" in fr
     if refused:
@@ -223,22 +245,23 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
     variants = [("truth + detector noise", sigma, range(NOISE_SEEDS), False), ("truth, exact", 0.0, [0], False)]
     if not json.loads((session / "ground_truth" / "faults.json").read_text())["synchronised"]:
         variants.append(("truth + noise, camera clocks", sigma, range(NOISE_SEEDS), True))
-    failures = []
-    for label, s, seeds, clocks in variants:
+    failures, models = [], {}
+    for label, s, draws, clocks in variants:
         errs, seconds, scores, n_samples = [], [], [], float("nan")
-        for seed in seeds:
-            name = f"{preset}-{s}-{seed}-{'clocks' if clocks else 'true'}"
-            work = _noisy_truth(session, tmp / f"{name}-work", s, SEED + seed, camera_clocks=clocks)
+        for draw in draws:
+            name = f"{preset}-{s}-{draw}-{'clocks' if clocks else 'true'}"
+            work = _noisy_truth(session, tmp / f"{name}-work", s, seed + draw, camera_clocks=clocks)
             t0 = time.perf_counter()
             try:
                 rep = run_calibrate(work, tmp / f"{name}-out", CalibrateConfig(wand)).report
             except CalibrationError as e:  # valid but too weak: said in the notes, the row over the others
-                failures.append(f"{label} failed (noise seed {seed} of {len(seeds)}): {str(e).splitlines()[0]}")
+                failures.append(f"{label} failed (noise seed {draw} of {len(draws)}): {str(e).splitlines()[0]}")
                 continue
             seconds.append(time.perf_counter() - t0)
             errs.append(_camera_errors(tmp / f"{name}-out", truth))
-            scores.append(rep["wand_score_pct"])
+            scores.append(_score(rep))
             n_samples = rep["n_samples"]
+            models.setdefault(label, []).append(rep["bundle"]["model"])
         runs.append((label, errs, seconds, scores, n_samples))
     # Worst camera over the cameras every run calibrated: a camera one run keeps and another
     # leaves out (a handful of samples, its uncertainty as large as its error) is listed apart.
@@ -253,7 +276,7 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
         report, det = fr["report"], fr["report"]["timings_s"]["detection"]
         floor_fps = len(files) / decode_floor_s(files, JOBS)
         rows = [[preset, "frames", len(common), n_frames, report["n_samples"], fr["seconds"],
-                 *_worst(frame_errors, common), report["wand_score_pct"], det["frames_per_s"], floor_fps,
+                 *_worst(frame_errors, common), _score(report), det["frames_per_s"], floor_fps,
                  floor_fps / det["frames_per_s"]]]
     for label, errs, seconds, scores, n_samples in runs:
         if not errs:
@@ -274,19 +297,20 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path) -> list:
         note = (f"render {render_s:.0f} s; frames refused: {fr['refused']}; noise from the blob centroids' RMS "
                 f"{rms:.3f} px ({sigma:.3f} px per coordinate) over {n_markers} markers")
     else:
-        note = (f"render {render_s:.0f} s; detector error RMS {rms:.3f} px (noise {sigma:.3f} px per coordinate) "
-                f"over {n_markers} markers")
+        note = (f"render {render_s:.0f} s; frames model {fr['report']['bundle']['model']}; detector error RMS "
+                f"{rms:.3f} px (noise {sigma:.3f} px per coordinate) over {n_markers} markers")
         if wand.n_markers == 2:
             share = fr["n_consistent"] / fr["n_views"] if fr["n_views"] else float("nan")
             note += (f"; end labelling consistent on {fr['n_consistent']}/{fr['n_views']} views ({100 * share:.2f} %)"
                      f"{', A and C named the other way round from the truth' if fr['swapped'] else ''}")
         note += "".join(f"; {c} calibrated from the frames only: {v[0]:.3f} %, {v[1]:.3f} deg, {v[2]:.1f} mm"
                         for c, v in extra.items())
+    note += "".join(f"; {label} model {'/'.join(sorted(set(m)))}" for label, m in models.items())
     rows[0].append("; ".join([note, *failures]))
     return rows
 
 
-def run_bench_e2e(quick: bool = False, presets=None) -> dict:
+def run_bench_e2e(quick: bool = False, presets=None, seed: int | None = None) -> dict:
     """Render, detect and calibrate each preset; returns the bench report (module docstring).
 
     Parameters
@@ -295,14 +319,17 @@ def run_bench_e2e(quick: bool = False, presets=None) -> dict:
         ``ci-small`` and ``ci-small-2m`` only.
     presets : dict, optional
         ``{preset: n_frames}`` instead of the defaults.
+    seed : int, optional
+        The renders' seed (default :data:`SEED`); noise draw ``k`` is seeded ``seed + k``.
     """
     from wandcal.renders.presets import TWO_MARKER_WAND_MM
 
     presets = dict(presets or (QUICK_PRESETS if quick else PRESETS))
+    seed = SEED if seed is None else int(seed)
     rows, notes = [], []
     with tempfile.TemporaryDirectory(prefix="wandcal-bench-e2e-") as tmp:
         for preset, n in presets.items():
-            got = _bench_preset(preset, int(n), Path(tmp))
+            got = _bench_preset(preset, int(n), Path(tmp), seed)
             notes.append(f"{preset}: {got[0].pop()}")
             rows += got
     table = {"title": "(a) frames to rig, against the ground truth (worst camera, reference camera's frame)",
@@ -310,11 +337,14 @@ def run_bench_e2e(quick: bool = False, presets=None) -> dict:
                          "wand %", "detect fps", "decode-only fps", "detect/decode"],
              "rows": rows,
              "notes": notes + [
-                 f"seed {SEED}; frames run with {JOBS} detection workers; 'detect fps' is the whole detect stage "
+                 f"seed {seed}; frames run with {JOBS} detection workers; 'detect fps' is the whole detect stage "
                  "(decode, blobs, wand, files) in images/s, 'decode-only fps' the same PNGs decoded with as many "
                  "processes; target detect/decode <= 1.3",
                  "truth + detector noise: ground-truth observations with Gaussian noise of the detector's measured "
                  "centroid RMS; target: the frames run within 1.5x of it",
                  f"2-marker presets (-2m): a {TWO_MARKER_WAND_MM:g} mm wand, unsynchronised cameras; end labelling: "
-                 "the share of views (camera frames with both ends) named as the majority of views are"]}
+                 "the share of views (camera frames with both ends) named as the majority of views are",
+                 "single-LED presets (-led): --object led, unsynchronised cameras, the rig up to scale (each run at "
+                 "the scale nearest the truth's camera centres); target: the frames run within 1.5x of "
+                 "'truth + noise, camera clocks'"]}
     return {"title": "wandcal bench e2e", "machine": machine_description(), "tables": [table]}

@@ -18,7 +18,7 @@ def machine_description() -> str:
 def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: int | None = None,
               seed: int | None = None, sizes: str | None = None) -> dict:
     """Run benchmark ``kind``: ``paper``, ``detect``, ``scale`` (``sizes``: its rings, e.g.
-    ``"24x5000"``), ``e2e`` or ``fuzz`` (``cases`` per reader under ``seed``)."""
+    ``"24x5000"``), ``e2e`` (its renders seeded ``seed``) or ``fuzz`` (``cases`` per reader under ``seed``)."""
     if kind == "paper":
         from wandcal.bench.paper import run_bench_paper
 
@@ -30,7 +30,7 @@ def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: i
     if kind == "e2e":
         from wandcal.bench.e2e import run_bench_e2e
 
-        return run_bench_e2e(quick=quick)
+        return run_bench_e2e(quick=quick, seed=seed)
     if kind == "scale":
         from wandcal.bench.scale import run_bench_scale
 

@@ -118,3 +118,32 @@ def test_bench_e2e_a_run_too_weak_to_calibrate_is_a_row_left_empty(monkeypatch):
     assert 0 < rows["truth + detector noise"][8] < 10
     assert ("truth + noise, camera clocks failed (noise seed 0 of 1): bundle adjustment: cameras cam2 (0) see "
             "fewer than 5 wand samples") in table["notes"][0] and "more" not in table["notes"][0]
+
+
+
+def test_camera_errors_of_a_rig_up_to_scale(tmp_path):
+    """A rig without a scale (a single LED: report.json scale source "none") is compared at the scale
+    nearest the truth's camera centres: the truth in its reference camera's frame, shrunk 0.37 times,
+    has errors ~0 (a noise-free round trip: 1e-9); the same rig said to have its scale ("cameras", as
+    --scale gives) is compared as it is, its centres 0.63 times their distance from the reference off."""
+    import json
+
+    from wandcal.bench.e2e import _camera_errors
+    from wandcal.calib.camera import Wand
+    from wandcal.calib.evaluate import rig_in_camera_frame
+    from wandcal.calib.scale import scaled_rig
+    from wandcal.formats.json_io import read_rig_json, rig_to_dict
+    from wandcal.renders.sample_session import SAMPLE_DIR
+
+    truth, _ = read_rig_json(SAMPLE_DIR / "ground_truth" / "rig.json")
+    ref = truth.names[1]
+    est = scaled_rig(rig_in_camera_frame(truth, ref), 0.37)
+    (tmp_path / "rig.json").write_text(json.dumps(rig_to_dict(est, Wand.led())))
+    for source in ("none", "cameras"):
+        (tmp_path / "report.json").write_text(json.dumps({"reference": ref, "scale": {"source": source}}))
+        errors = _camera_errors(tmp_path, truth)
+        assert sorted(errors) == sorted(truth.names)
+        assert max(e[0] for e in errors.values()) < 1e-9 and max(e[1] for e in errors.values()) < 1e-6
+        far = {c.name: 0.63 / 0.37 * np.linalg.norm(c.pose.center) for c in est.cameras}
+        for name, e in errors.items():
+            assert e[2] == pytest.approx(0.0 if source == "none" else far[name], abs=1e-9), (source, name)
