@@ -6,9 +6,9 @@ exit 2) — never another exception, and never a case past :data:`wandcal.bench.
 A failure prints the seed and case number and the call that reproduces it
 (``run_case(name, seed, case)``). ``wandcal bench fuzz --cases N --seed S`` runs more.
 
-The case counts (2,900 in all) keep the file near 15 s on 2 shared cores (measured); the
-OpenCV reader forks a child process per file (its parser corrupts its heap on some malformed
-matrices), so it runs fewer cases.
+The case counts (2,860 in all) keep the file at 5 s of CPU (measured: 19 s wall on 2 cores shared
+at a load of 6-7); the OpenCV reader forks a child process per file (its parser corrupts its heap
+on some malformed matrices), so it runs fewer cases.
 """
 
 from __future__ import annotations
