@@ -2,17 +2,25 @@
 
 Conventions (DESIGN.md): pixels are OpenCV (u right, v down, (0, 0) the centre of the top-left
 pixel); a pose maps world to camera, ``X_cam = R X_world + t``, millimetres; ``dist`` is OpenCV's
-``(k1, k2, p1, p2, k3)``.
+``(k1, k2, p1, p2, k3)`` for the ``"pinhole"`` model (the default) and OpenCV's fisheye
+``(k1, k2, k3, k4)`` for the ``"fisheye"`` model (:data:`CAMERA_MODELS`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from wandcal.calib.checks import check_array, check_bool, check_int, check_number, check_positive, check_string
+from wandcal.calib.checks import (check_array, check_bool, check_choice, check_int, check_number, check_positive,
+                                  check_string)
 from wandcal.calib.rotations import check_matrix
+
+CAMERA_MODELS = {"pinhole": 5, "fisheye": 4}
+"""The lens models and the length of their ``dist``: ``"pinhole"``, OpenCV's radial-tangential
+``(k1, k2, p1, p2, k3)``; ``"fisheye"``, OpenCV's fisheye (Kannala-Brandt) model ``(k1, k2, k3,
+k4)``, ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``
+(:mod:`wandcal.calib.projection`)."""
 
 
 def image_center_px(width: int, height: int) -> np.ndarray:
@@ -142,20 +150,35 @@ class Wand:
 
 @dataclass(frozen=True, eq=False)
 class Intrinsics:
-    """Pinhole intrinsics with OpenCV distortion ``(k1, k2, p1, p2, k3)``, pixels."""
+    """Camera intrinsics in pixels: ``K`` (``fx``, ``fy``, ``cx``, ``cy``, no skew) and a lens
+    ``model`` with its distortion ``dist``.
+
+    ``model`` is ``"pinhole"`` (the default: OpenCV's ``(k1, k2, p1, p2, k3)``, ``dist`` (5,)) or
+    ``"fisheye"`` (OpenCV's fisheye model, ``dist`` (4,) = ``(k1, k2, k3, k4)``); ``dist`` None
+    (the default) is no distortion, zeros of the model's length (:data:`CAMERA_MODELS`).
+    """
 
     fx: float
     fy: float
     cx: float
     cy: float
-    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    dist: np.ndarray | None = None
+    model: str = "pinhole"
 
     def __post_init__(self):
         object.__setattr__(self, "fx", check_positive(self.fx, "fx"))
         object.__setattr__(self, "fy", check_positive(self.fy, "fy"))
         for name in ("cx", "cy"):
             object.__setattr__(self, name, check_number(getattr(self, name), name))
-        object.__setattr__(self, "dist", _frozen(check_array(self.dist, (5,), "dist")))
+        n = CAMERA_MODELS[check_choice(self.model, "model", tuple(CAMERA_MODELS))]
+        dist = np.zeros(n) if self.dist is None else self.dist
+        name = "dist" if self.model == "pinhole" else "fisheye dist (k1, k2, k3, k4)"
+        object.__setattr__(self, "dist", _frozen(check_array(dist, (n,), name)))
+
+    @property
+    def is_fisheye(self) -> bool:
+        """True for OpenCV's fisheye model."""
+        return self.model == "fisheye"
 
     @classmethod
     def from_focal(cls, f_px: float, width: int, height: int) -> "Intrinsics":
@@ -163,11 +186,11 @@ class Intrinsics:
         return cls(f_px, f_px, *image_center_px(width, height))
 
     @classmethod
-    def from_K(cls, K, dist=None) -> "Intrinsics":
+    def from_K(cls, K, dist=None, model: str = "pinhole") -> "Intrinsics":
         K = check_array(K, (3, 3), "K")
         if abs(K[0, 1]) > 1e-9 or np.abs(K[2] - [0, 0, 1]).max() > 1e-9 or abs(K[1, 0]) > 1e-9:
             raise ValueError(f"K must be [[fx,0,cx],[0,fy,cy],[0,0,1]], got {K.tolist()}")
-        return cls(K[0, 0], K[1, 1], K[0, 2], K[1, 2], np.zeros(5) if dist is None else dist)
+        return cls(K[0, 0], K[1, 1], K[0, 2], K[1, 2], dist, model)
 
     @property
     def K(self) -> np.ndarray:
