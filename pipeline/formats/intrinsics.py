@@ -1,23 +1,26 @@
 """Known camera intrinsics (``K``, distortion) from another calibration: ``--intrinsics-from FILE``.
 
-:func:`read_intrinsics` detects the file's format and reads, per camera, a pinhole ``K`` and
-OpenCV's distortion ``(k1, k2, p1, p2, k3)`` (:class:`wandcal.calib.camera.Intrinsics`):
+:func:`read_intrinsics` detects the file's format and reads, per camera, ``K`` and a lens model
+with its distortion (:class:`wandcal.calib.camera.Intrinsics`): ``"pinhole"``, OpenCV's ``(k1, k2,
+p1, p2, k3)``, or ``"fisheye"``, OpenCV's fisheye ``(k1, k2, k3, k4)``:
 
 =================  ========================================================================
 format             how it is recognised, what is read
 =================  ========================================================================
 ``intrinsics.json``  a JSON object of objects ``{"<camera>": {"model": "pinhole", "K", "dist"}}``
                    (written by ``wandcal import``; the work folder's own is read by
-                   ``calibrate`` without being asked).
+                   ``calibrate`` without being asked); ``model`` absent is pinhole.
 ``rig.json``       a JSON object with ``"format": "wandcal-rig/1"``
-                   (:func:`wandcal.formats.json_io.rig_from_dict`): each camera's ``K``,
-                   ``dist``, ``width`` and ``height``.
+                   (:func:`wandcal.formats.json_io.rig_from_dict`): each camera's ``model``,
+                   ``K``, ``dist``, ``width`` and ``height``.
 anipose            a ``.toml`` file (aniposelib's ``calibration.toml``, as ``wandcal export
                    --format anipose`` writes it): tables with ``name``, ``size``, ``matrix``,
-                   ``distortions``.
+                   ``distortions``; ``fisheye = true`` (aniposelib's flag) is the fisheye
+                   model with its 4 ``distortions``.
 OpenCV             a ``.yml``/``.yaml``/``.xml`` ``FileStorage`` file as ``wandcal export
                    --format opencv`` writes it: ``camera_<i>_name``, ``camera_<i>_size``,
-                   ``camera_<i>_K``, ``camera_<i>_dist``.
+                   ``camera_<i>_K``, ``camera_<i>_dist``, ``camera_<i>_model`` (absent:
+                   pinhole).
 camera profile     anything else: an easyWand (or Argus) camera profile, ``cam f width height
                    cx cy AR [k1 k2 t1 t2 k3]`` (:func:`wandcal.formats.easywand.read_camera_profile`),
                    camera number ``k`` being ``camk`` (as ``wandcal import`` names them), in
@@ -28,8 +31,9 @@ camera profile     anything else: an easyWand (or Argus) camera profile, ``cam f
 
 Cameras are matched by name. A file may hold a subset of the session's cameras (the others
 are calibrated as without it; :func:`match_intrinsics`), but not a camera the session lacks. An
-image size in the file must be the one in ``cameras.json``. Only the pinhole model is read: a
-``"fisheye"`` camera is refused (OpenCV's fisheye model is a later step).
+image size in the file must be the one in ``cameras.json``. A fisheye camera is read here; the
+calibrate stage refuses it for now (its bundle adjustment does not fit the fisheye model yet:
+issue 16).
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wandcal.calib.camera import Intrinsics
+from wandcal.calib.camera import CAMERA_MODELS, Intrinsics
 from wandcal.calib.observations import natural_key
 from wandcal.formats.files import check_input_file, read_text
 
@@ -97,11 +101,12 @@ def intrinsics_format(path) -> str:
 
 
 def _intrinsics(path: Path, camera: str, K, dist, model="pinhole") -> Intrinsics:
-    """Validated pinhole intrinsics of one camera, or a ValueError naming the file and camera."""
+    """Validated intrinsics of one camera (``model`` ``"pinhole"`` with 5 ``dist`` terms or
+    ``"fisheye"`` with 4), or a ValueError naming the file and camera."""
     where = f"{path}: camera {camera!r}"
-    if model != "pinhole":
-        raise ValueError(f"{where}: model {model!r} is not read yet (only \"pinhole\", OpenCV's k1, k2, p1, p2, k3; "
-                         "known fisheye intrinsics are a later step)")
+    if not isinstance(model, str) or model not in CAMERA_MODELS:
+        raise ValueError(f'{where}: model must be "pinhole" (OpenCV\'s k1, k2, p1, p2, k3) or "fisheye" (OpenCV\'s '
+                         f"fisheye k1, k2, k3, k4), got {model!r}")
     try:
         K = np.asarray(K, dtype=np.float64)
         dist = np.asarray(dist, dtype=np.float64).ravel()
@@ -109,14 +114,16 @@ def _intrinsics(path: Path, camera: str, K, dist, model="pinhole") -> Intrinsics
         raise ValueError(f"{where}: K and dist must be arrays of numbers") from None
     if K.shape != (3, 3):
         raise ValueError(f"{where}: K must be 3x3, got shape {K.shape}")
-    if dist.shape != (5,):
+    if model == "pinhole" and dist.shape != (5,):
         raise ValueError(f"{where}: dist must be the 5 terms k1, k2, p1, p2, k3, got {dist.size}")
+    if model == "fisheye" and dist.shape != (4,):
+        raise ValueError(f"{where}: a fisheye camera's dist must be the 4 terms k1, k2, k3, k4, got {dist.size}")
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(dist))):
         raise ValueError(f"{where}: K and dist must be finite numbers")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(f"{where}: focal lengths must be positive, got fx {K[0, 0]:g}, fy {K[1, 1]:g}")
     try:
-        return Intrinsics.from_K(K, dist)
+        return Intrinsics.from_K(K, dist, model)
     except ValueError as e:
         raise ValueError(f"{where}: {e}") from None
 
@@ -155,10 +162,6 @@ def _read_rig_json(path: Path) -> KnownIntrinsics:
     from wandcal.formats.json_io import read_json, rig_from_dict
 
     data = read_json(path)
-    entries = data.get("cameras")
-    for i, entry in enumerate(entries if isinstance(entries, list) else []):  # rig_from_dict says what is wrong
-        if isinstance(entry, dict) and entry.get("model", "pinhole") != "pinhole":
-            _intrinsics(path, str(entry.get("name", i)), None, None, entry["model"])  # refuses, naming it
     try:
         rig, _ = rig_from_dict(data)
     except ValueError as e:
@@ -187,18 +190,13 @@ def _read_anipose(path: Path) -> KnownIntrinsics:
                 raise ValueError(f"{path}: [{key}] ({name!r}): missing key {k!r}")
         if name in cameras:
             raise ValueError(f"{path}: [{key}]: camera name {name!r} used twice")
-        cameras[name] = _intrinsics(path, name, table["matrix"], table["distortions"],
-                                    "fisheye" if table.get("fisheye") else "pinhole")
+        flag = table.get("fisheye", False)  # aniposelib's FisheyeCamera: true, with 4 distortions
+        if not isinstance(flag, bool):
+            raise ValueError(f"{path}: [{key}] ({name!r}): fisheye must be true or false, got {flag!r}")
+        cameras[name] = _intrinsics(path, name, table["matrix"], table["distortions"], "fisheye" if flag else "pinhole")
         if "size" in table:
             sizes[name] = _size(path, name, table["size"])
     return KnownIntrinsics(path, "anipose", cameras, sizes)
-
-
-def _cv_error(e: Exception) -> str:
-    """The gist of an OpenCV error (the bindings raise some as a SystemError caused by it)."""
-    cause = e.__cause__ if isinstance(e, SystemError) and e.__cause__ is not None else e
-    text = " ".join(str(cause).split())
-    return text.rsplit("error: ", 1)[-1][:160]
 
 
 OPENCV_PARSE_TIMEOUT_S = 60.0
@@ -269,7 +267,8 @@ def _in_child(fn, path: Path):
     if timed_out:
         raise ValueError(f"{path}: OpenCV's parser did not finish within {OPENCV_PARSE_TIMEOUT_S:g} s")
     if not chunks:
-        why = f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else f"exit status {os.waitstatus_to_exitcode(status)}"
+        why = (f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status)
+               else f"exit status {os.waitstatus_to_exitcode(status)}")
         raise ValueError(f"{path}: not an OpenCV FileStorage file that OpenCV can parse (its parser died: {why})")
     kind, value = pickle.loads(b"".join(chunks))
     if kind == "error":
@@ -351,7 +350,8 @@ def read_intrinsics(path) -> KnownIntrinsics:
     ValueError
         One line naming the file (and camera): missing, unreadable, no cameras, a camera whose
         ``K`` is not ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` with positive finite focals, a
-        distortion other than 5 finite terms, a model other than pinhole.
+        distortion other than 5 finite terms (4 for a fisheye camera), a model other than
+        pinhole and fisheye.
     """
     path = check_input_file(path, "a known-intrinsics file")
     return _READERS[intrinsics_format(path)](path)

@@ -38,7 +38,8 @@ def test_reader_accepts_or_refuses_with_a_clear_error(name):
 def test_cases_are_reproducible_one_by_one():
     data, what = fuzz.fuzz_input("observations.csv", 7, 11)
     assert fuzz.fuzz_input("observations.csv", 7, 11) == (data, what)
-    assert fuzz.fuzz_input("observations.csv", 7, 12)[0] != data or fuzz.fuzz_input("observations.csv", 8, 11)[0] != data
+    others = (fuzz.fuzz_input("observations.csv", 7, 12)[0], fuzz.fuzz_input("observations.csv", 8, 11)[0])
+    assert data not in others
     outcome = fuzz.run_case("observations.csv", 7, 11)
     assert outcome.case == 11 and outcome.seed == 7 and "run_case('observations.csv', 7, 11)" in outcome.reproduce()
 
@@ -231,7 +232,8 @@ def test_found_by_seed_7(tmp_path):
     _refused(read_cameras_json, cameras, "nested too deeply")
     yml = tmp_path / "calibration.yml"
     yml.write_bytes(b'%YAML:1.0\n---\nn_cameras: 1\ncamera_0_name: "\xa0\xa1"\n'
-                    b"camera_0_K: [ 600., 0., 320., 0., 600., 240., 0., 0., 1. ]\ncamera_0_dist: [ 0., 0., 0., 0., 0. ]\n")
+                    b"camera_0_K: [ 600., 0., 320., 0., 600., 240., 0., 0., 1. ]\n"
+                    b"camera_0_dist: [ 0., 0., 0., 0., 0. ]\n")
     _refused(read_intrinsics, yml, "not UTF-8 text")
     profile = tmp_path / "profile.txt"
     profile.write_text("1 640 640 480 320 240 1e308\n")

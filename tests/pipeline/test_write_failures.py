@@ -113,7 +113,8 @@ CALIBRATE_CASES = [
 
 
 def _message(path: Path, err: int) -> str:
-    return f"wandcal: error: {path}: cannot write ({os.strerror(err)}{': its folder is gone' if err == errno.ENOENT else ''})"
+    gone = ": its folder is gone" if err == errno.ENOENT else ""
+    return f"wandcal: error: {path}: cannot write ({os.strerror(err)}{gone})"
 
 
 @pytest.mark.parametrize("how,rel,err", CALIBRATE_CASES, ids=[f"{h}-{Path(r).name}" for h, r, _ in CALIBRATE_CASES])
@@ -169,7 +170,8 @@ def test_calibrate_into_a_folder_that_cannot_be_locked_or_made(finished_out, tmp
     rc, msg = _run(["calibrate", str(SAMPLE_DIR), "-o", str(out), "--wand", "70,140", "--reference", "cam1"], capsys)
     monkeypatch.setattr(os, "open", real_open)
     assert rc == 2 and msg.strip().splitlines() == [
-        f"wandcal: error: {out}: cannot lock the output folder: {out / LOCK_NAME} cannot be written (Permission denied)"]
+        f"wandcal: error: {out}: cannot lock the output folder: {out / LOCK_NAME} cannot be written "
+        "(Permission denied)"]
     assert _snapshot(out, ("rig.json", "report.json")) == before and _temporaries(out) == []
     blocker = tmp_path / "a-file"
     blocker.write_text("")
@@ -266,7 +268,8 @@ def test_json_files_written_together_are_all_kept_when_one_fails(tmp_path):
     (tmp_path / "rig.json").write_text("old rig\n")
     with _inject("full", "rig.json"), pytest.raises(WriteError, match="rig.json: cannot write"):
         write_json_files_atomic({tmp_path / "report.json": {"a": 1}, tmp_path / "rig.json": {"b": 2}})
-    assert (tmp_path / "report.json").read_text() == "old report\n" and (tmp_path / "rig.json").read_text() == "old rig\n"
+    assert (tmp_path / "report.json").read_text() == "old report\n"
+    assert (tmp_path / "rig.json").read_text() == "old rig\n"
     assert _temporaries(tmp_path) == []
     write_json_files_atomic({tmp_path / "report.json": {"a": 1}, tmp_path / "rig.json": {"b": 2}})
     assert (tmp_path / "report.json").read_text() == '{\n  "a": 1\n}\n' and (tmp_path / "rig.json").exists()
