@@ -147,3 +147,29 @@ def test_camera_errors_of_a_rig_up_to_scale(tmp_path):
         far = {c.name: 0.63 / 0.37 * np.linalg.norm(c.pose.center) for c in est.cameras}
         for name, e in errors.items():
             assert e[2] == pytest.approx(0.0 if source == "none" else far[name], abs=1e-9), (source, name)
+
+
+def test_bench_e2e_single_led(monkeypatch):
+    """ci-small-led, 120 frames (seed 2, as tests/pipeline/test_led.py), one noise draw: the frames run
+    with --object led and every ground-truth run compared up to scale, the wand score empty (no wand),
+    the camera-clocks row and its ratio present, each run's model named in the notes. Measured: frames
+    0.071 %, 0.028 deg, 1.99 mm (as test_led.py's); camera clocks 0.065 %, 0.026 deg, 1.91 mm (it
+    shares the frames' clock estimation, hence the same bands), their ratio 1.04 in position; the
+    true times with noise 0.73 mm, exact 0.041 mm (interpolated to the reference camera's instants)."""
+    import wandcal.bench.e2e as e2e
+
+    monkeypatch.setattr(e2e, "NOISE_SEEDS", 1)
+    table = run_bench_e2e(presets={"ci-small-led": 120}, seed=2)["tables"][0]
+    rows = {r[1]: r for r in table["rows"]}
+    assert list(rows) == ["frames", "truth + detector noise", "truth, exact", "truth + noise, camera clocks",
+                          "frames / (truth + noise)", "frames / (truth + noise, camera clocks)"]
+    frames, clocks = rows["frames"], rows["truth + noise, camera clocks"]
+    assert frames[2] == 4 and np.isnan(frames[9])
+    for r in (frames, clocks):
+        assert 0 < r[6] < 0.3 and 0 < r[7] < 0.1 and 0 < r[8] < 6.0, r
+    assert 0 < rows["truth + detector noise"][8] < 3.0 and rows["truth, exact"][8] < 0.5
+    assert 0.3 < rows["frames / (truth + noise, camera clocks)"][8] < 3.0
+    note = table["notes"][0]
+    assert "frames model " in note and "truth + noise, camera clocks model " in note, note
+    rms = float(note.split("RMS ")[1].split(" px")[0])
+    assert 0 < rms < 0.3, note  # helper D measured 0.081 px on 120 frames of this session (test_led_detect)
