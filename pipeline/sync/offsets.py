@@ -67,6 +67,20 @@ cam7-cam5 scores offset +1 at 0.65 and 0 at 0.49: without this rule +1 would be 
 ZERO_MARGIN = 1.2
 """A non-zero offset must score this many times offset 0's score to be applied (when 0 is in the
 search range): equal frame numbers are the default (DESIGN.md)."""
+LED_SOLO_CONFIDENCE = 0.8
+"""A single LED's camera (in a session of three cameras or more) is placed by its link alone when
+the link is reliable with this confidence; otherwise only where a triangle of cameras confirms
+it (:func:`estimate_offsets`). One point a frame fits a wrong geometry more easily than a wand:
+cameras that watched unrelated LED sessions (150 frames of slow 0.15-0.6 Hz synthetic paths)
+scored 78 of 90 pairs consistent at confidence 0.54 and 102 of 122 at 0.65, reliable under the
+wands' rules; true links measure 0.59-0.85 (synthetic, 300 frames), 0.59-0.90 (ci-small-led
+renders of 120 frames), 0.95-0.96 (MultiCamSelfCal's real recording)."""
+TRIANGLE_SLACK_FRAMES = 1
+"""Frames by which a triangle's reliable pair between reliably placed cameras may miss their
+estimates and still agree: cameras a fraction of a frame apart round their pairs' whole-frame
+offsets each their own way (38.4 - 28.7 = 9.7: -10, where the estimates 38 and 29 say -9). A pair
+or an estimate that is only confirmable must agree exactly: on slow paths the neighbours of the
+true offset score nearly as well, and one frame of slack confirmed a camera one frame off."""
 TIE_TOLERANCE = 0.01
 """Offsets of the peak scoring within this fraction of the best count as tied, and the one
 nearest 0 is taken: equal frame numbers stay simultaneous (DESIGN.md) unless the wand clearly
@@ -488,6 +502,16 @@ def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = Of
     ValueError
         Slots not strictly increasing integers, or ``uv`` of the wrong shape.
     """
+    return _pair_offset(slots_i, uv_i, slots_j, uv_j, config, names, label_free)[0]
+
+
+def _pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig, names: tuple, label_free: bool) -> tuple:
+    """``(PairOffset, confirmable)`` of :func:`estimate_pair_offset`: ``confirmable`` True for a
+    single LED's pair that is not reliable only for its confidence, or only for the share of its
+    pairs needed to move a camera off equal frame numbers (a fraction of a frame between the
+    cameras: neither whole offset fits all): a consistent triangle of cameras may confirm it
+    (:func:`_confirm_by_triangles`). With both failings, or a pair that fails otherwise, it is
+    not: unrelated sessions' triangles of such pairs agreed (2 of 40)."""
     slots_i, uv_i = _check_track(slots_i, uv_i, names[0])
     slots_j, uv_j = _check_track(slots_j, uv_j, names[1])
     D, thr = config.max_offset_frames, config.threshold_px
@@ -517,25 +541,32 @@ def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = Of
     confidence = max(0.0, 1.0 - s2 / s1) if s1 > 0 else 0.0
     zero_score = int(peak[np.flatnonzero(near == 0)[0]]) if np.any(near == 0) else None
     reason = ""
-    need = len(markers_shown(np.concatenate([uv_i, uv_j]))) * config.min_inlier_frames  # frames' worth of pairs
-    if s1 < need:
+    n_markers = len(markers_shown(np.concatenate([uv_i, uv_j])))
+    need = n_markers * config.min_inlier_frames  # frames' worth of pairs
+    few, loose = s1 < need, s1 < config.min_inlier_fraction * m1
+    at_end, ambiguous = D > 0 and abs(d1) == D, confidence < config.min_confidence
+    thin = d1 != 0 and s1 < NONZERO_MIN_INLIER_FRACTION * m1
+    tied_zero = d1 != 0 and zero_score is not None and s1 < ZERO_MARGIN * zero_score
+    if few:
         reason = (f"too few shared wand frames: {s1} consistent marker pairs at offset {d1:+d} "
                   f"(need {need})")
-    elif s1 < config.min_inlier_fraction * m1:
+    elif loose:
         reason = (f"no offset fits: at best {d1:+d}, {s1} of {m1} marker pairs are within {thr:g} px of one "
                   f"epipolar geometry (need {config.min_inlier_fraction:.0%})")
-    elif D > 0 and abs(d1) == D:
+    elif at_end:
         reason = f"the best offset {d1:+d} is at the end of the search range (raise max_offset_frames)"
-    elif confidence < config.min_confidence:
+    elif ambiguous:
         reason = (f"ambiguous: offset {d1:+d} scores {s1}, offset {d2:+d} scores {s2} "
                   f"(confidence {confidence:.2f} < {config.min_confidence:g})")
-    elif d1 != 0 and s1 < NONZERO_MIN_INLIER_FRACTION * m1:
+    elif thin:
         reason = (f"offset {d1:+d} fits only {s1} of {m1} marker pairs (need {NONZERO_MIN_INLIER_FRACTION:.0%} to "
                   "move a camera off equal frame numbers)")
-    elif d1 != 0 and zero_score is not None and s1 < ZERO_MARGIN * zero_score:
+    elif tied_zero:
         reason = (f"offset {d1:+d} scores {s1}, not clearly more than equal frame numbers ({zero_score}; need "
                   f"{ZERO_MARGIN:g}x)")
-    return PairOffset(names[0], names[1], d1, s1, m1, d2, s2, float(confidence), not reason, reason)
+    # ambiguous alone, or confident but short of the share that moves a camera off equal frame numbers
+    confirmable = n_markers == 1 and not (few or loose or at_end) and (ambiguous != (thin or tied_zero))
+    return PairOffset(names[0], names[1], d1, s1, m1, d2, s2, float(confidence), not reason, reason), confirmable
 
 
 def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), label_free: bool = False) -> tuple:
@@ -566,7 +597,10 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
     The reference is paired with every other camera; the cameras whose pair is reliable are
     placed. Each camera still unplaced is then paired with the cameras placed in the last round,
     and so on, taking its most confident reliable link (its confidence is the weakest on its way
-    to the reference). A camera never reliably linked keeps offset 0, with a warning that says why.
+    to the reference). A single LED's cameras (three or more) are then kept only where their link
+    is reliable with :data:`LED_SOLO_CONFIDENCE` or a triangle of cameras agrees, which also
+    places cameras whose links were only ambiguous (:func:`_confirm_by_triangles`). A camera never
+    reliably linked keeps offset 0, with a warning that says why.
     """
     names = list(names)
     if len(slots) != len(names) or len(uvs) != len(names):
@@ -579,13 +613,15 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
     n_full = [int(complete_views(u, shown).sum()) for _, u in tracks]
     ref = int(np.argmax(n_full))
     placed = {ref: (0, 1.0)}  # camera -> (offset relative to the reference, confidence of its path)
+    confirmable = {}  # (camera, camera) -> a single LED's pair that a triangle may confirm (_pair_offset)
     link: dict = {}  # camera -> (PairOffset, confidence): the link that placed it, or its best unreliable one
     pairs, new = [], [ref]
     while new and len(placed) < len(names):
         found = {}
         for k in (k for k in range(len(names)) if k not in placed and n_full[k] > 0):
             for r in new:
-                p = estimate_pair_offset(*tracks[r], *tracks[k], config, (names[r], names[k]), label_free)
+                p, confirmable[names[r], names[k]] = _pair_offset(*tracks[r], *tracks[k], config, (names[r], names[k]),
+                                                                  label_free)
                 pairs.append(p)
                 log.debug("sync %s -> %s: offset %+d, score %d of %d, rival %s (%d), confidence %.3f%s", p.cam_i,
                           p.cam_j, p.offset_frames, p.score, p.n_matched, p.rival_offset_frames, p.rival_score,
@@ -599,16 +635,120 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
             placed[k] = (placed[r][0] + p.offset_frames, conf)
             link[k] = (p, conf)
         new = list(found)
-    return names[ref], [_camera_offset(k, names, ref, placed, link) for k in range(len(names))], pairs
+    triangles, dropped = {}, {}
+    if len(shown) == 1:  # a single LED
+        triangles, dropped = _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed, link, pairs,
+                                                   confirmable)
+    return names[ref], [_camera_offset(k, names, ref, placed, link, triangles.get(k), dropped.get(k))
+                        for k in range(len(names))], pairs
 
 
-def _camera_offset(k: int, names: list, ref: int, placed: dict, link: dict) -> CameraOffset:
+def _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed, link, pairs, confirmable) -> tuple:
+    """A single LED's placements, each confirmed by a triangle of cameras (three cameras or more).
+
+    Every camera with an estimate (placed by a reliable link, or a link only confirmable,
+    ``confirmable[(camera, camera)]`` of :func:`_pair_offset`; the reference's is 0) is kept when
+    the link that placed it is reliable with :data:`LED_SOLO_CONFIDENCE` from a kept camera, or
+    when it belongs to a triangle of kept cameras whose three pairs, each reliable or
+    confirmable, agree with their estimates (camera j's estimate is camera i's plus the best
+    offset of the pair (i, j), exactly or within :data:`TRIANGLE_SLACK_FRAMES`);
+    cameras with neither are dropped until every camera kept has one. Three pairs' best offsets
+    agreeing by chance is unlikely (measured: no camera of 40 unrelated four-camera sessions of
+    150 frames moved, where the pairs alone moved one in 2), while each pair of a short true
+    session may be ambiguous alone (150 frames of slow paths: 30 of 36 cameras placed, none
+    wrongly, where the pairs alone placed 12, one of them one frame off). Updates ``placed``
+    (and ``pairs`` with the pairs scored for it); returns ``({camera index: (name, name)}``, the
+    other two cameras of the triangle of each camera kept, and ``{camera index: (estimate,
+    why)}`` for those dropped).
+    """
+    est, conf, solo, guessed = {ref: 0}, {ref: 1.0}, {}, set()  # guessed: estimates from confirmable links
+    for k in range(len(names)):
+        if k == ref or n_full[k] == 0:
+            continue
+        if k in placed:
+            est[k], conf[k] = placed[k]
+            p = link[k][0]
+            if p.reliable and p.confidence >= LED_SOLO_CONFIDENCE:
+                solo[k] = names.index(p.cam_i)
+        elif k in link and confirmable.get((link[k][0].cam_i, names[k])) and names.index(link[k][0].cam_i) in placed:
+            p, conf[k] = link[k]
+            est[k] = placed[names.index(p.cam_i)][0] + p.offset_frames
+            guessed.add(k)
+    if sum(1 for k in range(len(names)) if n_full[k] > 0) < 3:
+        return {}, {}  # no triangle to be had: two cameras keep what their pair says
+    scored = {(p.cam_i, p.cam_j): p for p in pairs}
+
+    def agrees(a, b) -> float | None:
+        """The confidence of the pair (a, b) (scored once, either way round) when it is reliable or
+        confirmable and agrees with the estimates; else None."""
+        p = scored.get((names[a], names[b])) or scored.get((names[b], names[a]))
+        if p is None:
+            p, confirmable[names[a], names[b]] = _pair_offset(*tracks[a], *tracks[b], config, (names[a], names[b]),
+                                                              label_free)
+            scored[names[a], names[b]] = p
+            pairs.append(p)
+        i, j = names.index(p.cam_i), names.index(p.cam_j)
+        ok = p.reliable or confirmable.get((p.cam_i, p.cam_j), False)
+        slack = TRIANGLE_SLACK_FRAMES if p.reliable and i not in guessed and j not in guessed else 0
+        return p.confidence if ok and abs(est[i] + p.offset_frames - est[j]) <= slack else None
+
+    kept, triangle, changed = set(est), {}, True
+    while changed:
+        changed = False
+        for k in sorted(kept - {ref}):
+            if solo.get(k) in kept:
+                continue
+            found = None
+            others = sorted(kept - {k})
+            for x, a in enumerate(others):
+                c_a = agrees(a, k)
+                if c_a is None:
+                    continue
+                for b in others[x + 1:]:
+                    c_b = agrees(b, k)
+                    c_ab = agrees(a, b) if c_b is not None else None
+                    if c_ab is not None:
+                        found = ((a, b), min(c_a, c_b, c_ab))
+                        break
+                if found:
+                    break
+            if found is None:
+                kept.discard(k)
+                changed = True
+            else:
+                triangle[k] = found
+    dropped = {}
+    for k, offset in est.items():
+        if k == ref:
+            continue
+        if k in kept:
+            placed[k] = (offset, min(conf[k], triangle[k][1]) if k in triangle else conf[k])
+            continue
+        placed.pop(k, None)
+        dropped[k] = (offset, f"no triangle of cameras confirms offset {offset:+d} (a single LED's pair alone can "
+                              "fit a wrong offset: each camera's must agree with two others')")
+    return {k: (names[a], names[b]) for k, ((a, b), _) in triangle.items() if k in kept and k not in solo}, dropped
+
+
+def _camera_offset(k: int, names: list, ref: int, placed: dict, link: dict, triangle: tuple | None = None,
+                   unconfirmed: tuple | None = None) -> CameraOffset:
+    """``triangle``: the other two cameras of the triangle that confirmed a single LED's camera;
+    ``unconfirmed``: ``(estimate, why)`` of a single LED's camera that was not placed."""
     name = names[k]
     if k == ref:
         return CameraOffset(name, 0, 0, None, None, None, True, None, "reference")
     if k in placed:
         (p, _), (off, conf) = link[k], placed[k]
-        return CameraOffset(name, int(off), int(off), float(conf), p.score, p.n_matched, True, p.cam_i, "estimated")
+        status = "estimated" if triangle is None else \
+            f"estimated, confirmed by the triangle with {triangle[0]} and {triangle[1]}" + \
+            ("" if p.reliable else f" (its link to {p.cam_i} alone: {p.reason})")
+        return CameraOffset(name, int(off), int(off), float(conf), p.score, p.n_matched, True, p.cam_i, status)
+    if unconfirmed is not None:
+        p, conf = link[k]
+        estimate, why = unconfirmed
+        (log.warning if estimate != 0 else log.info)("camera %s: start offset not applied (kept 0): %s", name, why)
+        return CameraOffset(name, 0, int(estimate), float(conf), p.score, p.n_matched, False, p.cam_i,
+                            f"not applied, offset 0 kept: {why}")
     if k not in link:
         why = "no wand frames"
         log.info("camera %s: start offset not estimated (kept 0): %s", name, why)
