@@ -273,3 +273,22 @@ def test_json_files_written_together_are_all_kept_when_one_fails(tmp_path):
     assert _temporaries(tmp_path) == []
     write_json_files_atomic({tmp_path / "report.json": {"a": 1}, tmp_path / "rig.json": {"b": 2}})
     assert (tmp_path / "report.json").read_text() == '{\n  "a": 1\n}\n' and (tmp_path / "rig.json").exists()
+
+
+@pytest.mark.skipif(not HAS_DEV_FULL, reason="needs /dev/full")
+def test_watch_recording_on_a_full_disk(tmp_path):
+    """``detect --watch --rerun`` writes its recording in place as it grows: rerun's RuntimeError
+    on a full disk is the one-line WriteError naming the file."""
+    import numpy as np
+
+    from wandcal.viz.watch import WatchRecording
+
+    path = tmp_path / "watch.rrd"
+    path.symlink_to("/dev/full")
+    uv = np.random.default_rng(0).uniform(0, 400, (50, 3, 2))
+    with pytest.raises(WriteError) as e:
+        rec = WatchRecording(path)
+        for k in range(3):
+            rec.log(float(k), {"cam0": (None, None, uv)}, {"cam0": (640, 480)}, ["line"])
+        rec.close()
+    assert str(e.value) == f"{path}: cannot write (No space left on device)"
