@@ -88,8 +88,13 @@ Notes
 - OpenCV ``FileStorage`` keys must start with a letter or ``_`` and hold only letters, digits,
   ``_`` and ``-``; a camera name that cannot form the ``<name>_K`` keys is refused (the anipose
   and Pose2Sim formats take any name).
-- Every format writes pinhole cameras with OpenCV's (k1, k2, p1, p2, k3): a rig.json camera of
-  another ``model`` (``"fisheye"``) is refused, naming it.
+- A fisheye camera (rig.json ``"model": "fisheye"``, OpenCV's fisheye ``(k1, k2, k3, k4)``):
+  anipose writes aniposelib's ``fisheye = true`` with the 4 ``distortions`` (its
+  ``FisheyeCamera``); opencv writes ``camera_<i>_model: fisheye`` and a 1x4 ``camera_<i>_dist``
+  (every camera has its ``camera_<i>_model``); dlt writes the coefficients (``K [R | t]``, valid
+  for pixels undistorted with the fisheye model) without the camera profile, with a warning;
+  pose2sim, easywand, argus and mcsc refuse it, naming the camera and why (their tools undistort
+  with the pinhole model only).
 - The DLT formats lose the camera names (the tools number cameras 1..N in column order).
 - Argus's Clicker undistorts with ``fx`` on both axes (its profile's AR is not used there): a
   camera with ``fx != fy`` and distortion gets a warning with the shift that causes at the
@@ -131,7 +136,7 @@ from wandcal.calib.rotations import rotvec_from_matrix
 from wandcal.formats.atomic import write_text_atomic
 from wandcal.formats.dltdv import PIXEL_ORIGINS, from_opencv_pixels
 from wandcal.formats.easywand import ProfileCamera, profile_distortion
-from wandcal.formats.json_io import read_json, read_rig_json
+from wandcal.formats.json_io import read_rig_json
 
 __all__ = ["DEFAULT_FILENAMES", "FORMATS", "anipose_toml", "k3_dropped_px", "opencv_yaml", "pose2sim_toml",
            "export_rig", "run_export", "toml_float", "toml_string", "dlt_coefficients", "dlt_csv",
@@ -253,7 +258,8 @@ def anipose_toml(rig: Rig) -> str:
         tables.append(_toml_table(f"cam_{i:0{width}d}", [
             ("name", toml_string(cam.name)),
             ("size", f"[{cam.width}, {cam.height}]"),
-            *_camera_items(cam, n_dist=5, unit_mm=1.0),
+            *_camera_items(cam, n_dist=5, unit_mm=1.0),  # a fisheye camera's 4 terms, then its flag
+            *([("fisheye", "true")] if cam.intrinsics.is_fisheye else []),
         ]))
     tables.append(_toml_table("metadata", [("adjusted", "false"), ("source", toml_string("wandcal")),
                                            ("units", toml_string("mm")),
@@ -306,8 +312,9 @@ def opencv_yaml(rig: Rig) -> str:
     str
         ``%YAML 1.2`` text with ``units: mm``, ``world_frame``, ``n_cameras``, ``camera_names`` (a
         sequence, in rig order) and per camera ``i`` (0-based, in that order) ``camera_<i>_name``,
-        ``camera_<i>_size: [width, height]``, ``camera_<i>_K`` (3x3), ``camera_<i>_dist`` (1x5: k1,
-        k2, p1, p2, k3), ``camera_<i>_R`` (3x3) and ``camera_<i>_t`` (3x1, mm); matrices as
+        ``camera_<i>_size: [width, height]``, ``camera_<i>_model`` (``pinhole`` or ``fisheye``),
+        ``camera_<i>_K`` (3x3), ``camera_<i>_dist`` (1x5: k1, k2, p1, p2, k3; a fisheye camera's
+        1x4: k1, k2, k3, k4), ``camera_<i>_R`` (3x3) and ``camera_<i>_t`` (3x1, mm); matrices as
         ``!!opencv-matrix`` of doubles (17 significant digits: exact). Keys use the index, not the
         name, because a FileStorage key cannot hold every camera name (``1``, ``cam.1``, spaces).
         Read it with ``cv2.FileStorage(path, cv2.FILE_STORAGE_READ)`` and
@@ -326,8 +333,9 @@ def opencv_yaml(rig: Rig) -> str:
         fs.write("", int(cam.width))
         fs.write("", int(cam.height))
         fs.endWriteStruct()
+        fs.write(f"{key}_model", cam.intrinsics.model)
         fs.write(f"{key}_K", np.ascontiguousarray(cam.intrinsics.K, dtype=np.float64))
-        fs.write(f"{key}_dist", np.array(cam.intrinsics.dist, dtype=np.float64).reshape(1, 5))
+        fs.write(f"{key}_dist", np.array(cam.intrinsics.dist, dtype=np.float64).reshape(1, -1))
         fs.write(f"{key}_R", np.array(cam.pose.R, dtype=np.float64))
         fs.write(f"{key}_t", np.array(cam.pose.t, dtype=np.float64).reshape(3, 1))
     return fs.releaseAndGetString()
@@ -427,6 +435,9 @@ def profile_camera(camera: Camera, number: int, pixel_origin: str = "top-left") 
     """
     check_choice(pixel_origin, "pixel_origin", PIXEL_ORIGINS)
     intr = camera.intrinsics
+    if intr.is_fisheye:
+        raise ValueError(f"camera {camera.name!r}: a camera profile holds Bouguet's pinhole distortion (k1, k2, t1, t2, "
+                         "k3), not the fisheye model")
     cx, cy = from_opencv_pixels([intr.cx, intr.cy], pixel_origin, camera.height)
     return ProfileCamera(number, float(intr.fx), camera.width, camera.height, float(cx), float(cy),
                          _aspect_ratio(float(intr.fx), float(intr.fy)),
@@ -481,16 +492,23 @@ def argus_aspect_px(camera: Camera) -> float:
     return float(np.max(np.linalg.norm(by_argus - corners, axis=1)))
 
 
-def _check_models(data, fmt: str) -> None:
-    """Refuse a rig.json camera whose ``model`` is not ``"pinhole"`` (the default when absent)."""
-    if not isinstance(data, dict) or not isinstance(data.get("cameras"), list):
-        return  # the rig reader says what is wrong
-    for i, entry in enumerate(data["cameras"]):
-        if isinstance(entry, dict) and entry.get("model", "pinhole") != "pinhole":
-            holds = ("DLT coefficients and the Bouguet profile beside them" if fmt in _DLT_LAYOUTS
-                     else f"wandcal's {fmt} export")
-            raise ValueError(f"cameras[{i}] ({entry.get('name', '?')!r}): model {entry['model']!r} cannot be written "
-                             f"as {fmt}: {holds} hold pinhole cameras with OpenCV's (k1, k2, p1, p2, k3) only")
+_FISHEYE_REFUSED = {
+    "pose2sim": "Pose2Sim reads every camera as a pinhole with OpenCV's (k1, k2, p1, p2) (its Calib.toml's fisheye "
+                "flag is not read), so it would undistort this camera wrongly",
+    "easywand": "easyWand's camera profile, which it undistorts with, holds Bouguet's pinhole (k1, k2, t1, t2, k3) only",
+    "argus": "Argus's clicker profile, which it undistorts with, holds Bouguet's pinhole (k1, k2, t1, t2, k3) only",
+    "mcsc": "MultiCamSelfCal's .rad files hold Bouguet's pinhole kc1..kc4 only",
+}
+"""Why each format that cannot hold OpenCV's fisheye model refuses a fisheye camera (anipose and
+opencv write it; dlt writes its coefficients with a warning, :func:`export_rig`)."""
+
+
+def _check_models(rig: Rig, fmt: str) -> None:
+    """Refuse a fisheye camera in a format that cannot hold it (:data:`_FISHEYE_REFUSED`), naming it."""
+    for i, cam in enumerate(rig.cameras):
+        if cam.intrinsics.is_fisheye and fmt in _FISHEYE_REFUSED:
+            raise ValueError(f"cameras[{i}] ({cam.name!r}): model 'fisheye' cannot be written as {fmt}: "
+                             f"{_FISHEYE_REFUSED[fmt]}; export it as anipose or opencv (both hold the fisheye model)")
 
 
 # -------------------------------------------------------------------------------------------- the stage
@@ -508,11 +526,6 @@ def run_export(rig_path, fmt: str, out_path=None, pixel_origin: str | None = Non
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}: expected one of {', '.join(FORMATS)}")
     rig_path = Path(rig_path)
-    data = read_json(rig_path)  # its messages name the file
-    try:
-        _check_models(data, fmt)
-    except ValueError as e:
-        raise ValueError(f"{rig_path}: {e}") from None
     rig, _ = read_rig_json(rig_path)
     out = Path(out_path) if out_path is not None else rig_path.parent / DEFAULT_FILENAMES[fmt]
     outputs = [out] + ([profile_path(out, fmt)] if fmt in _DLT_LAYOUTS else [])
@@ -558,6 +571,10 @@ def export_rig(rig: Rig, fmt: str, out_path, source=None, pixel_origin: str | No
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    try:
+        _check_models(rig, fmt)
+    except ValueError as e:
+        raise ValueError(f"{source if source is not None else out_path}: {e}") from None
     out = Path(out_path)
     if fmt == "mcsc":  # a folder of files: wandcal.formats.mcsc
         from wandcal.formats.mcsc import export_mcsc
@@ -578,6 +595,8 @@ def export_rig(rig: Rig, fmt: str, out_path, source=None, pixel_origin: str | No
     try:
         if layout is None:
             texts = {out: _WRITERS[fmt](rig)}
+        elif fmt == "dlt" and any(c.intrinsics.is_fisheye for c in rig.cameras):  # no profile can hold it
+            texts = {out: dlt_csv(rig, origin)}
         else:
             texts = {out: dlt_csv(rig, origin), profile_path(out, fmt): camera_profile_text(rig, origin)}
     except ValueError as e:
@@ -587,6 +606,11 @@ def export_rig(rig: Rig, fmt: str, out_path, source=None, pixel_origin: str | No
             raise ValueError(f"{path}: is a folder, expected the path of the {fmt} file to write")
     warnings = []
     for cam in rig.cameras:
+        if fmt == "dlt" and cam.intrinsics.is_fisheye:
+            warnings.append(f"camera {cam.name!r}: fisheye lens: the DLT coefficients are K [R | t] for pixels undistorted "
+                            f"with OpenCV's fisheye model (k1..k4 = {', '.join(f'{x:.6g}' for x in cam.intrinsics.dist)}; "
+                            "cv2.fisheye.undistortPoints with P = K), which DLTdv cannot do; no camera profile is "
+                            "written (Bouguet's model cannot hold it)")
         if fmt == "pose2sim" and k3_dropped_px(cam) > 0.0:
             warnings.append(f"camera {cam.name!r}: Pose2Sim has no k3, dropped k3 = {float(cam.intrinsics.dist[4]):.6g} "
                             f"(moves image corners by about {k3_dropped_px(cam):.3g} px)")

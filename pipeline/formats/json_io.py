@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wandcal.calib.camera import Camera, CameraSpec, Intrinsics, Pose, Rig, Wand
+from wandcal.calib.camera import CAMERA_MODELS, Camera, CameraSpec, Intrinsics, Pose, Rig, Wand
 from wandcal.calib.observations import natural_key
 from wandcal.formats.atomic import atomic_open, write_json_atomic, write_text_atomic
 from wandcal.formats.files import read_text
@@ -175,11 +175,14 @@ def wand_from_dict(wand_d) -> Wand:
 def rig_to_dict(rig: Rig, wand: Wand) -> dict:
     """The ``rig.json`` object (DESIGN.md) of a calibrated rig and the wand it was scaled with.
 
-    ``R``, ``t`` map world to camera (``X_cam = R X_world + t``, mm); ``K``, ``dist`` follow OpenCV.
+    ``R``, ``t`` map world to camera (``X_cam = R X_world + t``, mm); ``K``, ``dist`` follow OpenCV,
+    ``model`` (written for every camera) says which lens model ``dist`` belongs to: ``"pinhole"``
+    (k1, k2, p1, p2, k3) or ``"fisheye"`` (k1, k2, k3, k4).
     """
     _check_world_frame(rig.world_frame, rig.names)
-    cameras = [{"name": c.name, "width": c.width, "height": c.height, "K": c.intrinsics.K.tolist(),
-                "dist": c.intrinsics.dist.tolist(), "R": c.pose.R.tolist(), "t": c.pose.t.tolist()}
+    cameras = [{"name": c.name, "width": c.width, "height": c.height, "model": c.intrinsics.model,
+                "K": c.intrinsics.K.tolist(), "dist": c.intrinsics.dist.tolist(), "R": c.pose.R.tolist(),
+                "t": c.pose.t.tolist()}
                for c in rig.cameras]
     out = {"format": RIG_FORMAT, "units": "mm", "world": {"frame": rig.world_frame},
            "wand": wand_to_dict(wand), "cameras": cameras}
@@ -239,10 +242,14 @@ def _camera_from_dict(entry, i: int) -> Camera:
         v = values[key]
         if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
             raise ValueError(f"{where}.{key} must be a positive integer, got {v!r}")
-    arrays = {k: _numbers(values[k], shape, f"{where}.{k}")
-              for k, shape in (("K", (3, 3)), ("dist", (5,)), ("R", (3, 3)), ("t", (3,)))}
+    model = entry.get("model", "pinhole")  # absent: pinhole (DESIGN.md), so every earlier file stays valid
+    if not isinstance(model, str) or model not in CAMERA_MODELS:
+        raise ValueError(f'{where}.model must be "pinhole" or "fisheye", got {model!r}')
+    dist_where = f"{where}.dist" if model == "pinhole" else f"{where}.dist (fisheye k1, k2, k3, k4)"
+    arrays = {k: _numbers(values[k], shape, dist_where if k == "dist" else f"{where}.{k}")
+              for k, shape in (("K", (3, 3)), ("dist", (CAMERA_MODELS[model],)), ("R", (3, 3)), ("t", (3,)))}
     try:
-        intrinsics = Intrinsics.from_K(arrays["K"], arrays["dist"])
+        intrinsics = Intrinsics.from_K(arrays["K"], arrays["dist"], model)
     except ValueError as e:
         raise ValueError(f"{where}.K: {e}") from None
     try:
@@ -265,8 +272,10 @@ def rig_from_dict(d) -> tuple[Rig, Wand]:
     ------
     ValueError
         Naming the key at fault (e.g. ``cameras[2] ('cam3').R``): wrong ``format`` or ``units``,
-        missing keys, arrays of the wrong shape or with non-numbers, ``K`` not upper-triangular
-        pinhole, ``R`` not a rotation, duplicate camera names, ``world.frame`` naming no camera.
+        missing keys, an unknown ``model``, arrays of the wrong shape (``dist`` 5 numbers for
+        ``"pinhole"``, the default, 4 for ``"fisheye"``) or with non-numbers, ``K`` not
+        upper-triangular pinhole, ``R`` not a rotation, duplicate camera names, ``world.frame``
+        naming no camera.
     """
     if not isinstance(d, dict):
         raise ValueError(f"expected a rig object, got {_json_type(d)}")

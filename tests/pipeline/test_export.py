@@ -579,10 +579,11 @@ def test_world_origin_in_a_focal_plane_is_refused(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.json"]
 
 
-@pytest.mark.parametrize("fmt", ["dlt", "easywand", "argus", "anipose", "opencv", "pose2sim"])
+@pytest.mark.parametrize("fmt", ["easywand", "argus", "pose2sim", "mcsc"])
 def test_fisheye_camera_is_refused(tmp_path, capsys, fmt):
-    """rig.json's fisheye model (dist = k1..k4) is neither a DLT + Bouguet profile nor what the
-    other writers write: exit 2 naming the camera and model, nothing written."""
+    """rig.json's fisheye model (dist = k1..k4) is not what these tools undistort with (a Bouguet
+    profile, Pose2Sim's pinhole): exit 2 naming the camera and model, nothing written (anipose,
+    opencv and dlt: tests/pipeline/test_fisheye_files.py)."""
     d = rig_to_dict(make_rig(seed=28, n_cams=2), WAND)
     d["cameras"][1]["model"] = "fisheye"
     d["cameras"][1]["dist"] = [0.01, -0.002, 0.0, 0.0]

@@ -114,7 +114,8 @@ GOOD_K = [[1000.0, 0.0, 640.0], [0.0, 1000.0, 400.0], [0.0, 0.0, 1.0]]
 
 
 @pytest.mark.parametrize("entry, words", [
-    ({"model": "fisheye", "K": GOOD_K, "dist": [0, 0, 0, 0]}, "model 'fisheye' is not read yet"),
+    ({"model": "kb", "K": GOOD_K, "dist": [0, 0, 0, 0]}, 'model must be "pinhole"'),
+    ({"model": "fisheye", "K": GOOD_K, "dist": [0] * 5}, "a fisheye camera's dist must be the 4 terms"),
     ({"K": [[-5.0, 0, 640], [0, 1000, 400], [0, 0, 1]], "dist": [0] * 5}, "focal lengths must be positive"),
     ({"K": GOOD_K, "dist": [0, 0, 0, 0]}, "dist must be the 5 terms"),
     ({"K": GOOD_K[:2], "dist": [0] * 5}, "K must be 3x3"),
@@ -135,12 +136,21 @@ def test_non_finite_refused(tmp_path):
         read_intrinsics(path)
 
 
-def test_fisheye_in_rig_json_refused(tmp_path):
+def test_fisheye_in_rig_json_is_read(tmp_path):
+    """A fisheye camera of rig.json is read as one (the calibrate stage refuses it for now:
+    tests/pipeline/test_fisheye_files.py); with 5 dist numbers it is refused, naming it."""
     rig = make_rig()
     d = rig_to_dict(rig, Wand(70.0, 140.0))
     d["cameras"][1]["model"] = "fisheye"
+    d["cameras"][1]["dist"] = [0.02, -0.01, 0.001, 0.0]
     (tmp_path / "rig.json").write_text(json.dumps(d))
-    with pytest.raises(ValueError, match=r"rig.json: camera 'cam2': model 'fisheye'"):
+    known = read_intrinsics(tmp_path / "rig.json")
+    assert known.cameras["cam2"].is_fisheye and known.cameras["cam2"].dist.tolist() == [0.02, -0.01, 0.001, 0.0]
+    assert not known.cameras["cam1"].is_fisheye
+    d["cameras"][1]["dist"] = [0.0] * 5
+    (tmp_path / "rig.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"rig.json: cameras\[1\] \('cam2'\)\.dist \(fisheye k1, k2, k3, k4\) must be a "
+                                         r"length-4 array"):
         read_intrinsics(tmp_path / "rig.json")
 
 

@@ -254,7 +254,7 @@ def test_rig_json_round_trip(tmp_path, scene_factory, seed):
     d = rig_to_dict(rig, wand)
     assert d["format"] == "wandcal-rig/1" and d["units"] == "mm" and d["world"] == {"frame": "camera:cam1"}
     assert d["wand"] == {"ab_mm": 70.5, "bc_mm": 139.25}
-    assert set(d["cameras"][0]) == {"name", "width", "height", "K", "dist", "R", "t"}
+    assert set(d["cameras"][0]) == {"name", "width", "height", "model", "K", "dist", "R", "t"}
     path = tmp_path / "rig.json"
     write_json_atomic(path, d)
     back, wand_back = read_rig_json(path)
