@@ -436,8 +436,8 @@ def profile_camera(camera: Camera, number: int, pixel_origin: str = "top-left") 
     check_choice(pixel_origin, "pixel_origin", PIXEL_ORIGINS)
     intr = camera.intrinsics
     if intr.is_fisheye:
-        raise ValueError(f"camera {camera.name!r}: a camera profile holds Bouguet's pinhole distortion (k1, k2, t1, t2, "
-                         "k3), not the fisheye model")
+        raise ValueError(f"camera {camera.name!r}: a camera profile holds Bouguet's pinhole distortion (k1, k2, "
+                         "t1, t2, k3), not the fisheye model")
     cx, cy = from_opencv_pixels([intr.cx, intr.cy], pixel_origin, camera.height)
     return ProfileCamera(number, float(intr.fx), camera.width, camera.height, float(cx), float(cy),
                          _aspect_ratio(float(intr.fx), float(intr.fy)),
@@ -495,7 +495,8 @@ def argus_aspect_px(camera: Camera) -> float:
 _FISHEYE_REFUSED = {
     "pose2sim": "Pose2Sim reads every camera as a pinhole with OpenCV's (k1, k2, p1, p2) (its Calib.toml's fisheye "
                 "flag is not read), so it would undistort this camera wrongly",
-    "easywand": "easyWand's camera profile, which it undistorts with, holds Bouguet's pinhole (k1, k2, t1, t2, k3) only",
+    "easywand": "easyWand's camera profile, which it undistorts with, holds Bouguet's pinhole (k1, k2, t1, t2, k3) "
+                "only",
     "argus": "Argus's clicker profile, which it undistorts with, holds Bouguet's pinhole (k1, k2, t1, t2, k3) only",
     "mcsc": "MultiCamSelfCal's .rad files hold Bouguet's pinhole kc1..kc4 only",
 }
@@ -607,10 +608,11 @@ def export_rig(rig: Rig, fmt: str, out_path, source=None, pixel_origin: str | No
     warnings = []
     for cam in rig.cameras:
         if fmt == "dlt" and cam.intrinsics.is_fisheye:
-            warnings.append(f"camera {cam.name!r}: fisheye lens: the DLT coefficients are K [R | t] for pixels undistorted "
-                            f"with OpenCV's fisheye model (k1..k4 = {', '.join(f'{x:.6g}' for x in cam.intrinsics.dist)}; "
-                            "cv2.fisheye.undistortPoints with P = K), which DLTdv cannot do; no camera profile is "
-                            "written (Bouguet's model cannot hold it)")
+            k = ", ".join(f"{x:.6g}" for x in cam.intrinsics.dist)
+            warnings.append(f"camera {cam.name!r}: fisheye lens: the DLT coefficients are K [R | t] for pixels "
+                            f"undistorted with OpenCV's fisheye model (k1..k4 = {k}; cv2.fisheye.undistortPoints with "
+                            "P = K), which DLTdv cannot do; no camera profile is written (Bouguet's model cannot "
+                            "hold it)")
         if fmt == "pose2sim" and k3_dropped_px(cam) > 0.0:
             warnings.append(f"camera {cam.name!r}: Pose2Sim has no k3, dropped k3 = {float(cam.intrinsics.dist[4]):.6g} "
                             f"(moves image corners by about {k3_dropped_px(cam):.3g} px)")

@@ -43,7 +43,8 @@ def test_intrinsics_model_and_dist_length():
     fe = Intrinsics(800, 800, 1, 2, model="fisheye")
     assert fe.is_fisheye and fe.dist.shape == (4,) and not np.any(fe.dist)
     assert Intrinsics.from_K(fe.K, [0.1, 0, 0, 0], "fisheye").dist.tolist() == [0.1, 0, 0, 0]
-    with pytest.raises(ValueError, match=r"fisheye dist \(k1, k2, k3, k4\) must be an array of shape \(4\), got shape \(5,\)"):
+    with pytest.raises(ValueError, match=r"fisheye dist \(k1, k2, k3, k4\) must be an array of shape \(4\), got "
+                                         r"shape \(5,\)"):
         Intrinsics(800, 800, 1, 2, np.zeros(5), "fisheye")
     with pytest.raises(ValueError, match=r"model must be one of pinhole, fisheye, got 'kb'"):
         Intrinsics(800, 800, 1, 2, model="kb")
@@ -186,3 +187,47 @@ def test_pinhole_refinement_keeps_converged_points_bit_for_bit():
         dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         xy = np.stack([(xy_d[:, 0] - dx) / radial, (xy_d[:, 1] - dy) / radial], axis=-1)
     assert np.array_equal(undistort_normalized(xy_d, dist), xy)
+
+
+def _look_at(center, target) -> Pose:
+    """World to camera for a camera at ``center`` whose optical axis (z) points at ``target``, y down."""
+    z = np.asarray(target, float) - center
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return Pose(R, -R @ np.asarray(center, float))
+
+
+def test_the_start_takes_known_fisheye_cameras():
+    """calibrate_pair with both cameras' fisheye intrinsics known undistorts through
+    normalize_pixels, which dispatches on the model: 569 noise-free wand samples seen up to 75
+    degrees off the axes (a tenth of the markers beyond 50) give the relative pose exactly (R to
+    1e-9, t to 1e-9 relative; measured 5e-16 and 1e-15) -- the start needs nothing else for a
+    fisheye camera."""
+    from wandcal.calib.camera import CameraSpec, Wand
+    from wandcal.calib.pairwise import calibrate_pair
+
+    wand = Wand(70.0, 140.0)
+    target = np.array([0.0, 0.0, 800.0])
+    poses = [_look_at(np.array([-500.0, -900.0, 1200.0]), target), _look_at(np.array([600.0, -850.0, 1000.0]), target)]
+    rng = np.random.default_rng(164)
+    centres = rng.uniform([-1200, -500, 100], [1200, 1200, 1500], (600, 3))
+    d = rng.normal(size=(600, 3))
+    markers = wand.marker_points(centres, d / np.linalg.norm(d, axis=1, keepdims=True))  # (n, 3, 3)
+    uv, ok = [], np.ones(600, dtype=bool)
+    for pose in poses:
+        p, depth = project_points(markers, FISHEYE, pose)
+        Xc = pose.apply(markers.reshape(-1, 3)).reshape(markers.shape)
+        theta = np.degrees(np.arctan2(np.hypot(Xc[..., 0], Xc[..., 1]), Xc[..., 2]))
+        inside = (p[..., 0] > 0) & (p[..., 0] < W - 1) & (p[..., 1] > 0) & (p[..., 1] < H - 1)
+        ok &= np.all((depth > 0) & (theta < 75.0) & inside, axis=1)
+        uv.append(p)
+    assert ok.sum() > 150
+    spec = CameraSpec("cam1", W, H), CameraSpec("cam2", W, H)
+    res = calibrate_pair(uv[0][ok], uv[1][ok], spec[0], spec[1], wand, rng=np.random.default_rng(0),
+                         known_i=FISHEYE, known_j=FISHEYE)
+    truth = poses[0].inverse().then(poses[1])
+    assert res.focal_source == "known"
+    assert np.abs(res.j_from_i.R - truth.R).max() < 1e-9
+    assert np.linalg.norm(res.j_from_i.t - truth.t) < 1e-9 * np.linalg.norm(truth.t)
