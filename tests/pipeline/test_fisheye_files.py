@@ -205,3 +205,17 @@ def test_calibrate_refuses_known_fisheye_intrinsics(tmp_path, capsys, session):
     assert f"fisheye intrinsics ({name}) are read but the bundle adjustment does not fit the fisheye model yet: " \
            "issue 16" in err, err
     assert not (out / "rig.json").exists()
+
+
+def test_api_rig_of_fisheye_cameras_projects_and_triangulates(tmp_path):
+    """wandcal.api.Rig.load of a rig.json with a fisheye camera: project then triangulate gives the
+    points back (noise-free, to 1e-6 mm; measured 2e-12), the fisheye camera's pixels undistorted with
+    its own model."""
+    from wandcal.api import Rig as ApiRig
+
+    path = write_rig(tmp_path, rig_to_dict(make_rig(fisheye=(0, 1)), WAND))
+    rig = ApiRig.load(path)
+    assert [c.intrinsics.model for c in rig.cameras] == ["fisheye", "fisheye", "pinhole"]
+    X = np.random.default_rng(7).uniform(-300, 300, (40, 3))
+    back = rig.triangulate(rig.project(X))
+    assert np.abs(back - X).max() < 1e-6
