@@ -684,9 +684,10 @@ def format_detect_summary(report: dict) -> str:
                                  if report.get("object_source") == "inferred" else "--object led)")
     else:
         wand = f"wand |AB|/|AC| = {report['b_fraction']:.4f} ({report['b_fraction_source']})"
+    found = "LED" if report.get("object") == "led" else "wand"
     lines = [f"{len(report['cameras'])} cameras, {report['elapsed_s']:.1f} s ({report['frames_per_s']:.0f} "
              f"frames/s, {report['jobs']} job(s)); {wand}",
-             f"{'camera':<12}{'frames':>8}{'unreadable':>12}{'blobs':>9}{'static':>8}{'wand':>8}"
+             f"{'camera':<12}{'frames':>8}{'unreadable':>12}{'blobs':>9}{'static':>8}{found:>8}"
              + (f"{'segments':>10}{'flipped':>9}{'left out':>10}{'ambiguous':>11}" if ends else "")]
     for n, c in report["cameras"].items():
         lines.append(f"{n:<12}{c['n_frames']:>8}{c['n_unreadable']:>12}{c['n_blobs']:>9}{c.get('n_static', 0):>8}"

@@ -95,7 +95,8 @@ def test_led_inferred_without_object(rendered_led, detected_led, tmp_path, capsy
     work = tmp_path / "w"
     capsys.readouterr()
     assert main(["detect", str(rendered_led), "-o", str(work)]) == 0
-    assert "single LED (inferred" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "single LED (inferred" in out and "static     LED" in out
     report = json.loads((work / "detect_report.json").read_text())
     assert report["object"] == "led" and report["object_source"] == "inferred"
     assert (work / "observations.csv").read_bytes() == (detected_led / "observations.csv").read_bytes()
