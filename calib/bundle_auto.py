@@ -23,6 +23,23 @@ __all__ = ["choose_model"]
 log = logging.getLogger(__name__)
 
 
+AUTO_Z = 4.0
+"""A richer model whose held-out sigma is less than ``auto_margin`` better is still taken when
+the improvement is consistent: its per-sample held-out squared errors beat the simpler model's
+with a paired z of at least this (:func:`paired_improvement_z`). At 0.5 px noise a lens's small
+terms (tangential, k3 on a 110 deg field) lower the held-out sigma by well under the 2 % margin
+(measured 0.3 % on an 8-camera wide rig: 0.5048 -> 0.5033 px) while moving the cameras by
+several mm (10.6 -> 7.9 mm); an over-fitted model's held-out errors are no better on average."""
+
+AUTO_MIN_GAIN = 0.001
+"""The least relative held-out improvement the paired test may accept (0.1 %)."""
+
+REFIT_RATIO = 1.25
+"""A simpler model is fitted again from the chosen model's solution (a better minimum might
+change the choice) only if its held-out sigma is within this factor of the chosen one's; one 25 %
+worse is a model that cannot fit (e.g. no distortion on a wide lens), and a refit from a far
+richer solution is the slowest fit of all (measured 17-19 s of a 58 s choice on the wide rig)."""
+
 LED_MAX_SPREAD_GROWTH = 10.0
 """A single LED: a richer model is taken only if its worst camera rotation sigma (training fit's
 covariance) is at most this many times the current choice's. With no length in the data a
@@ -32,6 +49,29 @@ Measured: on ci-small-led (4 cameras, 300 frames, true model ``f``) freeing pp r
 which the richer model absorbs), and the rig came out 56-100 mm off instead of 2.2 mm; on a
 6-camera ring whose lenses need it (k1 to -0.2, pp 5 px off, 0.5 px noise) ``f+pp+k2`` raised
 it 5.6-fold (0.052 -> 0.29 deg) and the held-out sigma fell 40 % (1.00 -> 0.60 px)."""
+
+
+def paired_improvement_z(simple, rich) -> float:
+    """How consistently ``rich`` fits the held-out views better than ``simple``: each given as
+    ``(squared errors (n_obs, m), their samples (n_obs,), held-out sigma)`` over the same views in
+    the same order. Per held-out sample the sum of ``simple - rich`` squared errors over its views
+    (a sample's views share its re-fitted pose, so the sample is the independent unit), views
+    beyond 4 sigma of either model left out (outliers); the z of their mean, ``mean / (std /
+    sqrt(n))``. 0 when there are fewer than 10 samples, or the two do not share their views."""
+    sq_s, samples, sig_s = simple
+    sq_r, samples_r, sig_r = rich
+    if sq_s.shape != sq_r.shape or not np.array_equal(samples, samples_r):
+        return 0.0
+    ok = np.all((sq_s <= (4 * sig_s) ** 2) & (sq_r <= (4 * sig_r) ** 2), axis=1)
+    if not ok.any():
+        return 0.0
+    d = np.sum(sq_s - sq_r, axis=1)[ok]
+    _, first = np.unique(samples[ok], return_index=True)
+    per = np.add.reduceat(d, np.sort(first))
+    if per.size < 10:
+        return 0.0
+    sd = float(per.std(ddof=1))
+    return float(per.mean() / (sd / np.sqrt(per.size))) if sd > 0 else (float("inf") if per.mean() > 0 else 0.0)
 
 
 def rotation_spread_deg(fit) -> float:
@@ -100,6 +140,8 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         if setup.wand.is_led:
             spread[model] = rotation_spread_deg(fit)
         ho = solve(setup, fit.state, model, test, fit.sigma_px, fix_cameras=True, ftol=loose)
+        sq = np.sum(ho.errors**2, axis=-1)  # (n_obs, m) px^2, the held-out views in one order for every model
+        heldout[model] = (sq, ho.problem.obs_sample, ho.sigma_px)
         c, d = fit.state.centers.copy(), fit.state.directions.copy()
         idx = ho.problem.sample_index
         c[idx], d[idx] = ho.state.centers[idx], ho.state.directions[idx]
@@ -108,11 +150,21 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
                  ho.sigma_px)
         return ho.sigma_px, replace(fs, centers=c, directions=d), fit.sigma_px
 
+    heldout = {}  # model -> (held-out squared errors, their samples, held-out sigma)
+
+    def better(model: str, best: str) -> bool:
+        """``model`` fits the held-out samples better than ``best``: by ``auto_margin`` in sigma,
+        or consistently (:func:`paired_improvement_z` at least :data:`AUTO_Z`) by at least
+        :data:`AUTO_MIN_GAIN`; for a single LED also without spreading the rotations."""
+        gain = scores[model] < (1.0 - margin) * scores[best]
+        if not gain and scores[model] < (1.0 - AUTO_MIN_GAIN) * scores[best]:
+            gain = paired_improvement_z(heldout[best], heldout[model]) >= AUTO_Z
+        return gain and (not spread or spread[model] <= LED_MAX_SPREAD_GROWTH * spread[best])
+
     def walk(scores: dict) -> str:
         best = MODELS[0]
         for model in MODELS[1:]:
-            if scores[model] < (1.0 - margin) * scores[best] and (
-                    not spread or spread[model] <= LED_MAX_SPREAD_GROWTH * spread[best]):
+            if better(model, best):
                 best = model
         return best
 
@@ -125,9 +177,14 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     # a simpler model's fit may have stopped in a worse minimum than the richer ones (a far
     # start): fit the simpler models again from the chosen one's solution, keep the better score
     for model in MODELS[:MODELS.index(best)]:
+        if scores[model] > REFIT_RATIO * scores[best]:  # far behind: a better minimum would not close the gap
+            continue
+        kept = heldout[model]
         score, st2, sig2 = fit_and_score(states[best], model, sigmas[best])
         if score < scores[model]:
             scores[model], states[model], sigmas[model] = score, st2, sig2
+        else:
+            heldout[model] = kept
     best = walk(scores)
     log.info("auto intrinsics: chose %s (held-out sigma %s)", best,
              ", ".join(f"{m} {s:.4f}" for m, s in scores.items()))
