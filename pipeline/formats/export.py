@@ -611,8 +611,8 @@ def export_rig(rig: Rig, fmt: str, out_path, source=None, pixel_origin: str | No
             k = ", ".join(f"{x:.6g}" for x in cam.intrinsics.dist)
             warnings.append(f"camera {cam.name!r}: fisheye lens: the DLT coefficients are K [R | t] for pixels "
                             f"undistorted with OpenCV's fisheye model (k1..k4 = {k}; cv2.fisheye.undistortPoints with "
-                            "P = K), which DLTdv cannot do; no camera profile is written (Bouguet's model cannot "
-                            "hold it)")
+                            "P = K), which DLTdv cannot do; the rig's camera profile is not written (Bouguet's model "
+                            "cannot hold this camera)")
         if fmt == "pose2sim" and k3_dropped_px(cam) > 0.0:
             warnings.append(f"camera {cam.name!r}: Pose2Sim has no k3, dropped k3 = {float(cam.intrinsics.dist[4]):.6g} "
                             f"(moves image corners by about {k3_dropped_px(cam):.3g} px)")

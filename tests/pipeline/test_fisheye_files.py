@@ -166,7 +166,7 @@ def test_dlt_export_of_a_fisheye_rig_warns_and_writes_no_profile(tmp_path, caplo
     assert report["files"] == [str(tmp_path / "dltCoefs.csv")]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dltCoefs.csv", "rig.json"]
     assert len(report["warnings"]) == 1 and "camera 'cam2': fisheye lens" in report["warnings"][0]
-    assert "no camera profile is written" in report["warnings"][0]
+    assert "the rig's camera profile is not written" in report["warnings"][0]
     L = np.loadtxt(tmp_path / "dltCoefs.csv", delimiter=",")[:, 1]
     cam = rig["cam2"]
     X = np.random.default_rng(6).uniform(-300, 300, (20, 3))
