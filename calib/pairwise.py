@@ -1,7 +1,8 @@
 """Calibration of one camera pair by the paper's method (Fu, Quan, Cai, sec. 3).
 
 8-point F -> Hartley focal lengths (or, when degenerate, a field-of-view search) -> essential
-decomposition -> wand-length scale -> Levenberg-Marquardt on cost (6).
+decomposition -> wand-length scale -> Levenberg-Marquardt on cost (6) (its Jacobian analytic:
+:func:`cost6_jacobian`).
 
 A 2-marker wand (ends A and C, no B) takes the same steps over its two ends: the 8-point fit
 needs 4 samples, the scale comes from ``|AC|``, and of cost (6) the terms that exist without B
