@@ -93,8 +93,9 @@ def test_led_subframe_shifts_recovered(seed):
     """Time stamps, offsets up to +-30 frames and fractional shifts up to +-0.45 period apart:
     the whole-frame offset and the applied fractional shift together are within 0.05 period of
     the truth for every camera (measured max 0.014 period over 18 cameras of 6 seeds, every one
-    applied; before the stretches were measured under the session's geometry, half of them
-    were refused and the estimates were up to 0.18 period off)."""
+    applied; before the stretches were measured under the session's geometry, seed 1's cam1
+    was refused here, and on a slower 0.15-0.6 Hz path 12 of 18 were, with estimates up to 0.18
+    period off)."""
     offsets, shifts = _draw(seed, True)
     result = run_synchronize(led_session(seed, offsets, shifts))
     want = _relative(result, offsets + shifts)
