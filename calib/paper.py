@@ -213,6 +213,18 @@ def _start_intrinsics(f_px: float, spec, known: Intrinsics | None, refine_known:
     return Intrinsics(known.fx * s, known.fy * s, known.cx, known.cy, known.dist)
 
 
+def specs_by_name(obs: WandObservations, specs, reference: str | None) -> dict:
+    """``{camera: CameraSpec}`` for the cameras of ``obs``; ValueError for a camera without a
+    spec (cameras.json) or a ``reference`` that is not a camera of ``obs``."""
+    spec_of = {s.name: s for s in specs}
+    missing = [n for n in obs.camera_names if n not in spec_of]
+    if missing:
+        raise ValueError(f"no image size (cameras.json) for cameras {', '.join(missing)}")
+    if reference is not None and reference not in obs.camera_names:
+        raise ValueError(f"reference camera {reference!r} is not among the cameras {', '.join(obs.camera_names)}")
+    return spec_of
+
+
 def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | None = None,
                     config: PaperConfig | None = None, known: dict | None = None,
                     refine_known: bool = False) -> PaperCalibration:
@@ -260,12 +272,7 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
     check_bool(refine_known, "refine_known")
     check_instance(obs, WandObservations, "obs")
     check_wand_markers(check_instance(wand, Wand, "wand"), obs.marker_names)
-    spec_of = {s.name: s for s in specs}
-    missing = [n for n in obs.camera_names if n not in spec_of]
-    if missing:
-        raise ValueError(f"no image size (cameras.json) for cameras {', '.join(missing)}")
-    if reference is not None and reference not in obs.camera_names:
-        raise ValueError(f"reference camera {reference!r} is not among the cameras {', '.join(obs.camera_names)}")
+    spec_of = specs_by_name(obs, specs, reference)
     G = build_view_graph(obs, config.min_shared)
     if G.number_of_edges() == 0:
         raise CalibrationError(f"no pair of cameras shares {config.min_shared} or more wand samples: "

@@ -43,7 +43,7 @@ from wandcal.calib.focal import focal_hartley
 from wandcal.calib.fundamental import fundamental_ransac
 from wandcal.calib.observations import ONE_MARKER, WandObservations, natural_key
 from wandcal.calib.pairwise import focal_from_fov
-from wandcal.calib.paper import PaperCalibration, PairCalibration, ViewGraphSummary
+from wandcal.calib.paper import PaperCalibration, PairCalibration, ViewGraphSummary, specs_by_name
 from wandcal.calib.projection import normalize_pixels
 from wandcal.calib.rotations import matrix_from_rotvec
 from wandcal.calib.triangulation import triangulate_dlt
@@ -411,12 +411,7 @@ def calibrate_points(obs: WandObservations, specs, reference: str | None = None,
         raise ValueError(f"calibrate_points needs a single point's observations (marker A only), got markers "
                          f"{', '.join(obs.marker_names)}")
     known = {} if known is None else dict(known)
-    spec_of = {s.name: s for s in specs}
-    missing = [n for n in obs.camera_names if n not in spec_of]
-    if missing:
-        raise ValueError(f"no image size (cameras.json) for cameras {', '.join(missing)}")
-    if reference is not None and reference not in obs.camera_names:
-        raise ValueError(f"reference camera {reference!r} is not among the cameras {', '.join(obs.camera_names)}")
+    spec_of = specs_by_name(obs, specs, reference)
     names = list(obs.camera_names)
     index = {n: k for k, n in enumerate(names)}
     uv = obs.uv[:, :, 0, :]

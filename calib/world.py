@@ -445,6 +445,23 @@ def _no_triangle_message(static: StaticPoints, uv: list, nominal: np.ndarray, to
             f"|OY| {D[o, y]:.1f}, |XY| {D[x, y]:.1f} mm (worst {100 * worst[o][x, y]:.0f} % off){partial}: {fix}")
 
 
+def _static_triangle_setup(rig, candidates, leg_x_mm, leg_y_mm, leg_tolerance, max_reproj_px) -> tuple:
+    """The shared first steps of :func:`locate_origin_triangle` and :func:`origin_triangle_scale`:
+    arguments checked, static points triangulated, and ``(rig, lx, ly, tol, static, uv, nominal
+    sides, their distance matrix)``; CalibrationError with fewer than three static points."""
+    rig = check_instance(rig, Rig, "rig", "a wandcal.calib.camera.Rig")
+    lx = check_positive(leg_x_mm, "leg_x_mm")
+    ly = check_positive(leg_y_mm, "leg_y_mm")
+    tol = check_number(leg_tolerance, "leg_tolerance", gt=0, lt=0.5, what="a fraction in (0, 0.5)")
+    static = triangulate_static_points(rig, candidates, max_reproj_px=max_reproj_px)
+    uv = _check_candidates(rig, candidates)
+    nominal = np.array([lx, ly, math.hypot(lx, ly)])
+    if len(static.points_mm) < 3:
+        raise CalibrationError(_no_triangle_message(static, uv, nominal, tol, max_reproj_px))
+    pts = static.points_mm
+    return rig, lx, ly, tol, static, uv, nominal, np.linalg.norm(pts[:, None] - pts[None], axis=2)
+
+
 def locate_origin_triangle(rig: Rig, candidates, leg_x_mm: float, leg_y_mm: float, *,
                            leg_tolerance: float = DEFAULT_LEG_TOLERANCE,
                            max_reproj_px: float = DEFAULT_MAX_REPROJ_PX, cameras_below: bool = False) -> OriginFit:
@@ -498,19 +515,10 @@ def locate_origin_triangle(rig: Rig, candidates, leg_x_mm: float, leg_y_mm: floa
     towards most cameras is taken. A warning is logged when more than one distinct point triple
     matches, or when most cameras are below the plane (``Z`` away from them).
     """
-    rig = check_instance(rig, Rig, "rig", "a wandcal.calib.camera.Rig")
-    lx = check_positive(leg_x_mm, "leg_x_mm")
-    ly = check_positive(leg_y_mm, "leg_y_mm")
-    tol = check_number(leg_tolerance, "leg_tolerance", gt=0, lt=0.5, what="a fraction in (0, 0.5)")
     cameras_below = check_bool(cameras_below, "cameras_below")
-    static = triangulate_static_points(rig, candidates, max_reproj_px=max_reproj_px)
-    uv = _check_candidates(rig, candidates)
-    nominal = np.array([lx, ly, math.hypot(lx, ly)])
-    k = len(static.points_mm)
-    if k < 3:
-        raise CalibrationError(_no_triangle_message(static, uv, nominal, tol, max_reproj_px))
-    pts = static.points_mm
-    D = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    rig, lx, ly, tol, static, uv, nominal, D = _static_triangle_setup(rig, candidates, leg_x_mm, leg_y_mm,
+                                                                      leg_tolerance, max_reproj_px)
+    k, pts = len(static.points_mm), static.points_mm
     score = {}
     for o in range(k):
         e = _corner_errors(D, o, nominal)
@@ -572,18 +580,9 @@ def origin_triangle_scale(rig: Rig, candidates, leg_x_mm: float, leg_y_mm: float
     CalibrationError
         Fewer than three static points, or no triple of the triangle's shape.
     """
-    rig = check_instance(rig, Rig, "rig", "a wandcal.calib.camera.Rig")
-    lx = check_positive(leg_x_mm, "leg_x_mm")
-    ly = check_positive(leg_y_mm, "leg_y_mm")
-    tol = check_number(leg_tolerance, "leg_tolerance", gt=0, lt=0.5, what="a fraction in (0, 0.5)")
-    static = triangulate_static_points(rig, candidates, max_reproj_px=max_reproj_px)
-    uv = _check_candidates(rig, candidates)
-    nominal = np.array([lx, ly, math.hypot(lx, ly)])
+    rig, lx, ly, tol, static, uv, nominal, D = _static_triangle_setup(rig, candidates, leg_x_mm, leg_y_mm,
+                                                                      leg_tolerance, max_reproj_px)
     k = len(static.points_mm)
-    if k < 3:
-        raise CalibrationError(_no_triangle_message(static, uv, nominal, tol, max_reproj_px))
-    pts = static.points_mm
-    D = np.linalg.norm(pts[:, None] - pts[None], axis=2)
     best = None
     for o in range(k):
         sides = np.stack(np.broadcast_arrays(D[o][:, None], D[o][None, :], D), axis=-1)  # (k, k, 3)
