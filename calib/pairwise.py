@@ -141,14 +141,17 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     v = np.vstack([Xc, np.ones(N)])
     v /= np.sqrt(np.sum(v * v, axis=0))
 
+    dP = np.concatenate([dP3, dPr])  # (16, 4, 4)
+
     def along(u):  # (8, 4, N): da_k . u_k for per-row vectors u (4, 4, N), or da_k . u for one u (4, N)
-        if u.ndim == 2:
-            d3, dr, p3 = (dP3.reshape(32, 4) @ u).reshape(8, 4, N), (dPr.reshape(32, 4) @ u).reshape(8, 4, N), P3 @ u
-        else:
-            d3 = np.matmul(dP3.transpose(1, 0, 2), u).transpose(1, 0, 2)
-            dr = np.matmul(dPr.transpose(1, 0, 2), u).transpose(1, 0, 2)
-            p3 = np.sum(P3[:, :, None] * u, axis=1)
-        return y * d3 - dr + dy * p3
+        out = np.empty((8, 4, N))
+        for k in range(4):
+            d = dP[:, k, :] @ (u[k] if u.ndim == 3 else u)  # (16, N): dP3_k . u, dPr_k . u
+            out[:, k] = y[k] * d[:8] - d[8:]
+        p3 = np.sum(P3[:, :, None] * u, axis=1) if u.ndim == 3 else P3 @ u
+        out[0, :2] += dy[0, :2] * p3[:2]
+        out[1, 2:] += dy[1, 2:] * p3[2:]
+        return out
 
     av = np.sum(a * v, axis=1)  # (4, N)
     da_v, da_a = along(v), along(a)  # the unnormalised rows' derivatives along v and along a_hat
@@ -156,8 +159,9 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     dav = (da_v - av * da_a) * inv  # d(a_hat) = (da - a_hat (a_hat . da)) / |a|, so d(a_hat) . v
     g = dav - da_a * w
     # (dM) v = sum_k d(a_hat_k) (a_hat_k . v) + a_hat_k (d(a_hat_k) . v): da_k w_k + a_hat_k g_k
-    dMv = (np.matmul(dP3.transpose(0, 2, 1), y * w) - np.matmul(dPr.transpose(0, 2, 1), w)
-           + np.matmul(P3.T, dy * w))
+    dMv = (dP3.transpose(0, 2, 1).reshape(32, 4) @ (y * w) - dPr.transpose(0, 2, 1).reshape(32, 4) @ w).reshape(8, 4, N)
+    dMv[0] += P3[:2].T @ (dy[0, :2] * w[:2])
+    dMv[1] += P3[2:].T @ (dy[1, 2:] * w[2:])
     for k in range(4):
         dMv += a[k][None] * g[:, k, None, :]
     M = np.sum(a[:, :, None, :] * a[:, None, :, :], axis=0)  # (4, 4, N)
