@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import networkx as nx
 import numpy as np
 
 from wandcal.calib.camera import Camera, Intrinsics, Pose, Rig, image_center_px
@@ -63,8 +64,11 @@ class PointStartConfig:
     """Settings of :func:`calibrate_points`.
 
     min_shared : a pair (and a resected camera) needs this many shared samples.
-    threshold_px : Sampson distance of the pairs' RANSAC, and the reprojection error over which a
-        view is set aside while placing cameras (px).
+    threshold_px : Sampson distance of the pairs' RANSAC (px).
+    place_threshold_px : the reprojection error over which a view is set aside while placing the
+        cameras (the resections' RANSAC, the triangulations): looser than the pairs', as the
+        focals of a start are a few % off (a 3 px bound left 100 of 400 points and one camera out
+        of a 12-camera rig whose first pair's focals came from the field-of-view grid).
     fov_range_deg : plausible horizontal fields of view; the resection's focal grid spans it.
     n_fov : focals of the resection's coarse grid, beside the focal of a DLT resection and the
         pairs' (a PnP RANSAC each).
@@ -80,6 +84,7 @@ class PointStartConfig:
 
     min_shared: int = 12
     threshold_px: float = 3.0
+    place_threshold_px: float = 10.0
     fov_range_deg: tuple = (15.0, 150.0)
     n_fov: int = 6
     min_axis_gap: float = 0.05
@@ -92,6 +97,7 @@ class PointStartConfig:
         set_ = object.__setattr__
         set_(self, "min_shared", check_int(self.min_shared, "min_shared", ge=8))
         set_(self, "threshold_px", check_number(self.threshold_px, "threshold_px", gt=0))
+        set_(self, "place_threshold_px", check_number(self.place_threshold_px, "place_threshold_px", gt=0))
         set_(self, "fov_range_deg", check_interval(self.fov_range_deg, "fov_range_deg", gt=0, lt=180, strict=True))
         set_(self, "n_fov", check_int(self.n_fov, "n_fov", ge=2))
         set_(self, "min_axis_gap", check_number(self.min_axis_gap, "min_axis_gap", ge=0))
@@ -327,7 +333,7 @@ def _reconstruct(first: _Pair, focal: dict, source: dict, c, usable, index: dict
     pair_records = [PairCalibration(first.a, first.b, int(first.idx.size), int(first.inliers.sum()), focal[first.a],
                                     focal[first.b], b_from_a, f"{source[first.a]}/{source[first.b]}", float("nan"),
                                     first.axis_gap_px)]
-    X, views = _triangulate(poses, focal, c, index, usable, config.threshold_px)
+    X, views = _triangulate(poses, focal, c, index, usable, config.place_threshold_px)
     lo, hi = config.fov_range_deg
     left_out = []
     pending = [n for n in names if n not in poses]
@@ -343,13 +349,13 @@ def _reconstruct(first: _Pair, focal: dict, source: dict, c, usable, index: dict
         else:  # the DLT's focal, the pairs', and a coarse grid for when both mislead
             w = spec_of[n].width
             grid = list(np.geomspace(focal_from_fov(w, hi), focal_from_fov(w, lo), config.n_fov))
-            f_dlt = _dlt_focal(X[pts], c[index[n], pts], rng, config.threshold_px)
+            f_dlt = _dlt_focal(X[pts], c[index[n], pts], rng, config.place_threshold_px)
             grid += [f for f in (f_dlt, focal.get(n, float("nan"))) if _credible(f, w, lo, hi)]
             refine = True
-        got = _resect(X[pts], c[index[n], pts], grid, config.threshold_px, refine)
+        got = _resect(X[pts], c[index[n], pts], grid, config.place_threshold_px, refine)
         if got is None or got[2] < config.min_shared:
             left_out.append((n, f"its {counts[n]} LED samples seen by placed cameras fit no camera pose "
-                                f"(perspective-n-point at {config.threshold_px:g} px)"))
+                                f"(perspective-n-point at {config.place_threshold_px:g} px)"))
             pending.remove(n)
             continue
         pose, f, n_in, inliers = got
@@ -365,7 +371,7 @@ def _reconstruct(first: _Pair, focal: dict, source: dict, c, usable, index: dict
                                             f"resection/{source[n]}", float("nan"), float("nan")))
         log.debug("point start: %s placed from %d of %d points, f %.1f px (%s)", n, n_in, pts.size, f, source[n])
         pending.remove(n)
-        X, views = _triangulate(poses, focal, c, index, usable, config.threshold_px)
+        X, views = _triangulate(poses, focal, c, index, usable, config.place_threshold_px)
     for n in pending:
         have = np.isfinite(X).all(axis=1)
         left_out.append((n, f"sees {int(np.sum(have & usable[index[n]]))} LED samples that placed cameras also see "
@@ -433,9 +439,16 @@ def calibrate_points(obs: WandObservations, specs, reference: str | None = None,
 
     first = max(pairs, key=pair_rank)
     unknown = [n for n in (first.a, first.b) if n not in focal]
+    reachable = len(nx.node_connected_component(nx.Graph([(p.a, p.b) for p in pairs]), first.a))
+    rec = None
     if not unknown:
         rec = _reconstruct(first, focal, source, c, usable, index, names, spec_of, known, config, rng)
-    else:  # the first pair gives no credible focal (e.g. optical axes meeting): try a field-of-view
+        if len(rec.poses) < reachable:  # Hartley's focals were credible but wrong (a pair near the
+            # degenerate configuration, noise): the grid decides, the Hartley start one of its hypotheses
+            log.info("point start: from %s-%s at Hartley's focals %d of %d cameras placed: field-of-view search",
+                     first.a, first.b, len(rec.poses), reachable)
+            unknown = [n for n in (first.a, first.b) if n not in known]
+    if unknown:  # the first pair gives no credible focal (e.g. optical axes meeting): try a field-of-view
         # grid on a subset of the samples, the hypothesis that places most cameras and views wins
         sub = usable.copy()
         n_s = usable.shape[1]
@@ -443,20 +456,24 @@ def calibrate_points(obs: WandObservations, specs, reference: str | None = None,
             keep = np.zeros(n_s, dtype=bool)
             keep[rng.choice(n_s, config.hypothesis_samples, replace=False)] = True
             sub &= keep[None, :]
-        best = None
+        trials = []
         for fov in np.geomspace(*config.fov_range_deg, config.n_hypotheses):
             trial = dict(focal)
             for n in unknown:
                 trial[n] = focal_from_fov(spec_of[n].width, float(fov))
-            got = _reconstruct(first, trial, {**source, **{n: "fov-search" for n in unknown}}, c, sub, index, names,
-                               spec_of, known, config, rng)
-            log.debug("point start: first pair %s-%s at %.0f deg: %d cameras, %d views", first.a, first.b, fov,
-                      *got.score)
+            trials.append((trial, {**source, **{n: "fov-search" for n in unknown}}))
+        if rec is not None:
+            trials.append((focal, source))
+        best = None
+        for trial, trial_source in trials:
+            got = _reconstruct(first, trial, trial_source, c, sub, index, names, spec_of, known, config, rng)
+            log.debug("point start: first pair %s-%s at f %s: %d cameras, %d views", first.a, first.b,
+                      ", ".join(f"{trial[n]:.0f}" for n in (first.a, first.b)), *got.score)
             if best is None or got.score > best[0].score:
-                best = (got, trial)
-        focal = best[1]
-        source = {**source, **{n: "fov-search" for n in unknown}}
-        rec = _reconstruct(first, focal, source, c, usable, index, names, spec_of, known, config, rng)
+                best = (got, trial, trial_source)
+        if rec is None or best[1] is not focal:
+            focal, source = best[1], best[2]
+            rec = _reconstruct(first, focal, source, c, usable, index, names, spec_of, known, config, rng)
     poses, focal, source, parents, pair_records, X, views, left_out = (
         rec.poses, rec.focal, rec.source, rec.parents, rec.pairs, rec.X, rec.views, rec.left_out)
     for n, f in focal.items():
@@ -481,8 +498,6 @@ def calibrate_points(obs: WandObservations, specs, reference: str | None = None,
         else:
             intr = Intrinsics(focal[n], focal[n], *image_center_px(sp.width, sp.height))
         cams.append(Camera(n, sp.width, sp.height, intr, Pose(world[n].R, s * world[n].t)))
-    import networkx as nx
-
     tree = nx.Graph([(n, m) for n, m in parents.items()])
     tree.add_nodes_from(placed)
     paths = {n: tuple(nx.shortest_path(tree, n, ref)) for n in placed}

@@ -545,7 +545,8 @@ def _rescale_report(report: dict, factor: float, scale: dict) -> None:
     for u in (report.get("uncertainties") or {}).values():
         for k in ("position_mm", "position_axes_mm"):
             if u.get(k) is not None:
-                u[k] = [x * factor for x in u[k]] if isinstance(u[k], (list, tuple)) else u[k] * factor
+                u[k] = ([None if x is None else x * factor for x in u[k]] if isinstance(u[k], (list, tuple))
+                        else u[k] * factor)
 
 
 def _led_scale(rig, config: CalibrateConfig, metric=None) -> tuple:

@@ -154,3 +154,28 @@ def test_bad_input():
         calibrate_points(empty, specs)
     with pytest.raises(ValueError, match="min_shared"):
         PointStartConfig(min_shared=2)
+
+
+def test_credible_but_wrong_hartley_focals_fall_back_to_the_search(monkeypatch):
+    """A pair near the degenerate configuration can give Hartley focals in the plausible range
+    but far off (studio12-led: the first pair's placed no third camera): when they place fewer
+    cameras than the pairs connect, the field-of-view grid decides, the Hartley start one of its
+    hypotheses. Here every Hartley focal is made 3x too long (still a plausible field of view),
+    and views are set aside beyond 3 px while placing (as studio12-led's did before the default
+    became 10 px: at 10 px even these focals place every camera, the resections refining them)."""
+    import wandcal.calib.point_start as ps
+    from wandcal.calib.focal import FocalEstimate, focal_hartley
+
+    def wrong(F):
+        h = focal_hartley(F)
+        return FocalEstimate(h.f2_i * 3.0**2, h.f2_j * 3.0**2, h.axis_gap_px)
+
+    monkeypatch.setattr(ps, "focal_hartley", wrong)
+    rig = _ring(6, 1)
+    obs, specs = _led(rig, seed=11, sigma=0.3)
+    start = calibrate_points(obs, specs, config=PointStartConfig(place_threshold_px=3.0))
+    assert sorted(start.rig.names) == sorted(rig.names) and not start.graph.left_out
+    assert "fov-search" in start.pairs[0].focal_source
+    fit = bundle_adjust(obs, start.rig, Wand.led(), BundleConfig(intrinsics="f"))
+    oracle = bundle_adjust(obs, rig_in_camera_frame(rig, start.reference), Wand.led(), BundleConfig(intrinsics="f"))
+    assert np.allclose(_errors(fit.rig, rig), _errors(oracle.rig, rig), rtol=1e-3, atol=1e-4)
