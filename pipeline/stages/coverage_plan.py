@@ -54,14 +54,14 @@ def _any_marker(uv) -> np.ndarray:
     return np.any(np.all(np.isfinite(uv), axis=-1), axis=-1)
 
 
-def coverage_words(cams: dict, where: str) -> list[str]:
-    """``image covered by the wand: cam0 71 %, cam1 64 %`` and, where regions were not reached,
+def coverage_words(cams: dict, where: str, what: str = "the wand") -> list[str]:
+    """``image covered by the wand: cam0 71 %, cam1 64 %`` (``what``: the LED's) and, where regions were not reached,
     ``wave more in: cam1 (bottom left, left) (<where>)``; ``cams``: camera -> a dict holding
     ``coverage`` (:meth:`ImageCoverage.to_dict`), cameras without one left out."""
     covered = {n: c["coverage"] for n, c in cams.items() if c.get("coverage")}
     if not covered:
         return []
-    lines = ["image covered by the wand: " + ", ".join(f"{n} {c['covered_pct']:.0f} %" for n, c in covered.items())]
+    lines = [f"image covered by {what}: " + ", ".join(f"{n} {c['covered_pct']:.0f} %" for n, c in covered.items())]
     wave = [f"{n} ({where_to_wave(c)})" for n, c in covered.items() if c["missing"]]
     if wave:
         lines.append("wave more in: " + "; ".join(wave) + f" ({where})")

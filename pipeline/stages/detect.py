@@ -696,6 +696,7 @@ def format_detect_summary(report: dict) -> str:
         lines.append(f"left out {n}: {why}")
     from wandcal.stages.coverage_plan import coverage_words, pair_words
 
-    lines.extend(coverage_words(report["cameras"], "coverage in detect_report.json and coverage_<camera>.png"))
+    lines.extend(coverage_words(report["cameras"], "coverage in detect_report.json and coverage_<camera>.png",
+                                "the LED" if report.get("object") == "led" else "the wand"))
     lines.extend(pair_words(report.get("pairs") or []))
     return "\n".join(lines)

@@ -194,7 +194,7 @@ def format_calibration_summary(report: dict) -> str:
         lines.append(f"overall reprojection RMS {_fmt(report['reproj_rms_px'], '.3f')} px; wand score "
                      f"{_fmt(report['wand_score_pct'], '.3f')} % (100 x std / mean of the reconstructed |AC|, mean "
                      f"{_fmt(report['wand_mean_mm'], '.2f')} mm)")
-    lines.extend(_coverage_words(cams))
+    lines.extend(_coverage_words(cams, "the LED" if report.get("object") == "led" else "the wand"))
     if "bundle" in report:
         b = report["bundle"]
         lines.append(f"bundle adjustment: model {b['model']}, pixel noise {_fmt(b['sigma_px'], '.3f')} px, "
@@ -253,11 +253,11 @@ def _scale_words(scale: dict) -> str:
     return "scale unknown (a single LED fixes none): lengths in an arbitrary unit; give --scale A,B=MM"
 
 
-def _coverage_words(cams: dict) -> list[str]:
+def _coverage_words(cams: dict, what: str = "the wand") -> list[str]:
     """The coverage lines of the calibration summary (:func:`wandcal.stages.coverage_plan.coverage_words`)."""
     from wandcal.stages.coverage_plan import coverage_words
 
-    return coverage_words(cams, "coverage in report.json; images with --rerun")
+    return coverage_words(cams, "coverage in report.json; images with --rerun", what)
 
 
 def _known_words(report: dict) -> list[str]:
