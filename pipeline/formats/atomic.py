@@ -244,19 +244,41 @@ def write_json_files_atomic(objects: dict, *, indent: int = 2) -> None:
     to write one (a full disk, a folder one may not write to) leaves every one as it was.
 
     Every file is serialised into its temporary file (:func:`write_json_atomic`'s rules) before
-    any is renamed over its target; the renames come last, one after the other, so only a
-    failing rename (rare: the data are already on disk) can leave some of them replaced.
+    any is renamed over its target; the renames come last, one after the other, and the previous
+    targets are hard-linked aside first, so that a failing rename puts back those already
+    replaced (where the file system has no hard links, only a failing rename can leave some
+    replaced). The backups are named as temporary files (:func:`remove_stale_temporaries`).
 
     Parameters
     ----------
     objects : dict path -> object
         The files to write and what to write in each.
     """
-    with contextlib.ExitStack() as stack:
-        for path, obj in objects.items():
-            f = stack.enter_context(atomic_open(path))
-            json.dump(obj, f, indent=indent, allow_nan=False, default=_json_default)
-            f.write("\n")
+    backups = {}  # the previous targets, hard-linked aside: a failing rename puts back those already replaced
+    try:
+        with contextlib.ExitStack() as stack:
+            for path, obj in objects.items():
+                f = stack.enter_context(atomic_open(path))
+                json.dump(obj, f, indent=indent, allow_nan=False, default=_json_default)
+                f.write("\n")
+            for path in map(Path, objects):  # everything serialised: keep the old files before any rename
+                if path.exists():
+                    backup = Path(tempfile.mktemp(dir=path.parent, prefix=_temp_prefix(path), suffix=".tmp"))
+                    try:
+                        os.link(path, backup)
+                    except OSError:  # no hard links here (or no room for one): no rollback for this file
+                        continue
+                    backups[path] = backup
+    except BaseException:
+        for path, backup in backups.items():
+            with contextlib.suppress(OSError):
+                if not os.path.samefile(path, backup):  # replaced already: the previous file back
+                    os.replace(backup, path)
+        raise
+    finally:
+        for backup in backups.values():
+            with contextlib.suppress(OSError):
+                os.unlink(backup)
 
 
 def write_json_atomic(path, obj, *, indent: int = 2) -> None:

@@ -35,7 +35,7 @@ from wandcal.calib.errors import CalibrationError
 from wandcal.calib.evaluate import evaluate_rig
 from wandcal.calib.observations import markers_shown
 from wandcal.executors import import_in_background
-from wandcal.formats.atomic import remove_stale_temporaries
+from wandcal.formats.atomic import remove_stale_temporaries, write_json_files_atomic
 from wandcal.formats.lock import folder_lock
 from wandcal.formats.json_io import (read_cameras_json, read_frame_offsets, read_observations_csv, rig_to_dict,
                                      write_json_atomic)
@@ -515,8 +515,8 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
         lap("world_frame")
     report["timings_s"] = {**timings, **_detection_timings(inputs.detection)}  # the report's only clock readings
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out_dir / "report.json", report)
-    write_json_atomic(out_dir / "rig.json", rig_to_dict(rig, config.wand))
+    write_json_files_atomic({out_dir / "report.json": report,  # both written before either replaces: a failure
+                             out_dir / "rig.json": rig_to_dict(rig, config.wand)})  # leaves the previous pair
     log.info("wrote %s and %s", out_dir / "rig.json", out_dir / "report.json")
     if config.rerun:
         from wandcal.stages.record import run_record

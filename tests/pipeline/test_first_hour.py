@@ -100,7 +100,8 @@ def test_viewer_command_passes_web_and_bind():
     from wandcal.viz.recording import has_display, viewer_command
 
     cmd = viewer_command("r.rrd", web=True, bind="0.0.0.0")
-    assert cmd[-4:] == ["--web-viewer", "--bind", "0.0.0.0", "r.rrd"]
+    assert cmd[-4:] == ["--bind", "0.0.0.0", "--web-viewer", "r.rrd"]
+    assert viewer_command("r.rrd", web=True)[-4:] == ["--bind", "127.0.0.1", "--web-viewer", "r.rrd"]  # loopback by default
     assert viewer_command("r.rrd")[-1] == "r.rrd" and "--web-viewer" not in viewer_command("r.rrd")
     if sys_linux():
         assert has_display({"DISPLAY": ":0"}) and has_display({"WAYLAND_DISPLAY": "wayland-0"})

@@ -131,8 +131,7 @@ def test_calibrate_write_failure_is_one_line_and_keeps_the_previous_results(how,
                         "--overwrite"], capsys)
     assert hits, f"{rel} was never written: the case tests nothing"
     assert rc == 2 and msg.strip().splitlines() == [_message(out / rel, err)], msg
-    kept = ("rig.json",) if rel == "rig.json" else ("rig.json", "report.json")  # report.json: the xfail below
-    assert _snapshot(out, kept) == {k: before[k] for k in kept}
+    assert _snapshot(out, ("rig.json", "report.json")) == before  # both kept, rig.json's failure included
     assert _temporaries(out) == []
 
 
@@ -180,9 +179,6 @@ def test_calibrate_into_a_folder_that_cannot_be_locked_or_made(finished_out, tmp
         f"wandcal: error: {blocker / 'out'}: cannot be created: {blocker} is not a folder"]
 
 
-@pytest.mark.xfail(strict=True, reason="calibrate writes report.json, then rig.json: a failure on rig.json leaves "
-                   "the new report.json beside the old rig.json until pipeline/stages/calibrate.py writes both "
-                   "with write_json_files_atomic")
 def test_calibrate_failure_on_rig_json_keeps_the_previous_report(finished_out, tmp_path, capsys):
     out = tmp_path / "out"
     shutil.copytree(finished_out, out)
