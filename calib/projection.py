@@ -144,7 +144,9 @@ def fisheye_inverse_limit(dist) -> tuple[float, float]:
     theta_max = np.pi / 2.0
     if nonzero[0] < 4:
         s = np.roots(coefficients[nonzero[0]:])
-        s = s[(np.abs(s.imag) <= 1e-12 * np.maximum(1.0, np.abs(s.real))) & (s.real > 0.0)].real
+        # a (near-)double root comes back with a small imaginary part: taken as real, which at worst
+        # refuses a thin band where theta_d is flat and its inverse ill-conditioned anyway
+        s = s[(np.abs(s.imag) <= 1e-6 * np.maximum(1.0, np.abs(s.real))) & (s.real > 0.0)].real
         if s.size:
             theta_max = min(theta_max, float(np.sqrt(s.min())))
     return theta_max, float(_theta_d(np.array(theta_max), k))
