@@ -250,7 +250,24 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
     x[free] = res.x
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:
         raise CalibrationError("cost (6) refinement diverged")
-    return float(x[0]), float(x[1]), Pose(matrix_from_rotvec(x[2:5]), x[5:8]), float(2.0 * res.cost)
+    pose = Pose(matrix_from_rotvec(x[2:5]), x[5:8])
+    return float(x[0]), float(x[1]), _in_front(pose, _cost6(x, c_i, c_j, wand, rho1, rho2)[1]), float(2.0 * res.cost)
+
+
+def _in_front(j_from_i: Pose, points: np.ndarray) -> Pose:
+    """``j_from_i``, or its twin ``(R, -t)`` when the triangulated ``points`` (n, 3, camera i's
+    frame) lie behind both cameras: cost (6) cannot tell them apart (``X -> -X`` images alike
+    and keeps every length), and a refinement can end in the twin (a 2-marker pair refined from
+    a field-of-view start did: its third camera came out mirrored through the first)."""
+    X = np.asarray(points, dtype=np.float64)
+    X = X[np.all(np.isfinite(X), axis=1)]
+    if X.shape[0] == 0:
+        return j_from_i
+    behind_i = np.median(X[:, 2]) < 0
+    behind_j = np.median(X @ j_from_i.R[2] + j_from_i.t[2]) < 0
+    if behind_i and behind_j:
+        return Pose(j_from_i.R, -j_from_i.t)
+    return j_from_i
 
 
 def _centred(uv: np.ndarray, spec: CameraSpec, known: Intrinsics | None) -> np.ndarray:

@@ -79,3 +79,33 @@ def test_refinement_stops_where_the_cost_is_stationary(scene):
         assert np.abs(g).max() < 1e-6 * np.linalg.norm(r), f"scaled gradient {g} at |r| {np.linalg.norm(r)}"
         if hold[0]:
             assert fi == f_i
+
+
+def test_refine_cost6_returns_the_twin_in_front_of_the_cameras():
+    """Cost (6) is the same for (R, t) and (R, -t) (every point X becomes -X: it images alike and
+    keeps its lengths), so a refinement may end in the mirrored twin with the points behind both
+    cameras; refine_cost6 hands back the one that has them in front."""
+    import numpy as np
+
+    from wandcal.calib.camera import Pose, Wand
+    from wandcal.calib.pairwise import _cost6, refine_cost6
+    from wandcal.calib.rotations import matrix_from_rotvec
+
+    rng = np.random.default_rng(3)
+    R, t = matrix_from_rotvec([0.05, -0.6, 0.02]), np.array([1500.0, 50.0, 400.0])
+    wand = Wand.two_marker(210.0)
+    centres = rng.uniform([-400, -300, 1800], [400, 300, 2600], (40, 1, 3))
+    dirs = rng.normal(size=(40, 1, 3))
+    dirs /= np.linalg.norm(dirs, axis=2, keepdims=True)
+    X = np.concatenate([centres - 105.0 * dirs, centres + 105.0 * dirs], axis=1)  # (40, 2, 3) camera i frame
+    f = 900.0
+    c_i = f * X[..., :2] / X[..., 2:]
+    Xj = X @ R.T + t
+    c_j = f * Xj[..., :2] / Xj[..., 2:]
+    twin = Pose(R, -t)  # start in the mirrored twin: the same cost, points behind both cameras
+    x_twin = np.concatenate([[f, f], np.zeros(3), -t])
+    x_twin[2:5] = np.array([0.05, -0.6, 0.02])
+    assert np.median(_cost6(x_twin, c_i, c_j, wand, 1500.0, 1.0)[1][:, 2]) < 0
+    f_i, f_j, pose, cost = refine_cost6(f, f, twin, c_i, c_j, wand, 1500.0, 1.0)
+    assert cost < 1e-12  # noise-free: the minimum (measured ~1e-20)
+    np.testing.assert_allclose(pose.t, t, rtol=1e-6)  # the twin in front, not -t
