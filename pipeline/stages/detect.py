@@ -49,6 +49,7 @@ from wandcal.detectors.wand import WandConfig
 from wandcal.formats.atomic import atomic_open, remove_stale_temporaries, write_bytes_atomic, write_json_atomic
 from wandcal.detectors.ordering import BlobFrames, OrderingResult, WandOrdering
 from wandcal.executors import detection_executor, import_in_background
+from wandcal.stages.detect_pieces import PieceStore, piece_fingerprint, uncovered_runs
 from wandcal.stages.ingest import CameraSource, discover_session, iter_video_frames, read_frame
 from wandcal.formats.json_io import write_observations_csv
 from wandcal.progress import Progress
@@ -219,21 +220,24 @@ def task_frames(n_frames: int, jobs: int, config: DetectConfig) -> int:
     return min(config.chunk_frames, max(MIN_TASK_FRAMES, -(-n_frames // (jobs * TASKS_PER_JOB))))
 
 
-def _tasks(cameras, config: DetectConfig, jobs: int = 1, known=None) -> list:
+def _tasks(cameras, config: DetectConfig, jobs: int = 1, known=None, pieces=None) -> list:
+    """The tasks for the frames that no piece of ``pieces`` (:mod:`wandcal.stages.detect_pieces`) holds."""
     size = task_frames(sum(c.frames.size for c in cameras if c.kind == "images"), jobs, config)
     tasks = []
-    for cam in cameras:
-        if cam.kind == "video":
-            tasks.append((detect_video, (cam.name, cam.path, config.blobs), None))
+    for whole in cameras:
+        if whole.kind == "video":
+            if not (pieces or {}).get(whole.name):
+                tasks.append((detect_video, (whole.name, whole.path, config.blobs), None))
             continue
-        if known:
-            cam, found = _known_frames(cam, known)
-            if found is not None:
-                tasks.append((known_chunk, found, len(found[1])))
-        for i in range(0, cam.frames.size, size):
-            sl = slice(i, i + size)
-            tasks.append((detect_camera_chunk, (cam.name, cam.frames[sl].tolist(), cam.files[sl], config.blobs),
-                          len(cam.frames[sl])))
+        for cam in uncovered_runs(whole, (pieces or {}).get(whole.name)):
+            if known:
+                cam, found = _known_frames(cam, known)
+                if found is not None:
+                    tasks.append((known_chunk, found, len(found[1])))
+            for i in range(0, cam.frames.size, size):
+                sl = slice(i, i + size)
+                tasks.append((detect_camera_chunk, (cam.name, cam.frames[sl].tolist(), cam.files[sl], config.blobs),
+                              len(cam.frames[sl])))
     return tasks
 
 
@@ -480,13 +484,19 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     remove_stale_temporaries(work)  # a killed detection's half-written files
     n_total = sum(c.frames.size for c in session.cameras if c.kind == "images")
     bar = Progress(n_total or len(session.cameras), progress, "detect")
-    tasks = _tasks(session.cameras, config, int(jobs), known)
-    parallel = scheduler is not None or (jobs > 1 and len(tasks) > 1)
+    store = PieceStore(work, piece_fingerprint(session, config))  # the pieces of an interrupted run: resumed
+    pieces = store.load(session.cameras)
+    reused = [r for rs in pieces.values() for r in rs]
+    tasks = _tasks(session.cameras, config, int(jobs), known, pieces)
+    parallel = tasks and (scheduler is not None or (jobs > 1 and len(tasks) > 1))
     import_in_background("scipy.spatial")  # for the static distractors, while the workers start
     with atomic_open(work / "blobs.csv", newline="") as blobs_file:  # in place only if the detection succeeds
-        ident = _Identification(session, tasks, wand, config, _blobs_csv_writer(blobs_file), wand_ends)
+        ident = _Identification(session, tasks + [(None, (r.camera,), None) for r in reused], wand, config,
+                                _blobs_csv_writer(blobs_file), wand_ends)
+        _run_tasks([(lambda r: r, (r,), None) for r in reused], bar, None, ident.add)
+        kinds = {c.name: c.kind for c in session.cameras}
         with detection_executor(int(jobs), scheduler) if parallel else contextlib.nullcontext() as pool:
-            _run_tasks(tasks, bar, pool, ident.add)
+            _run_tasks(tasks, bar, pool, lambda r: (store.save(r, kinds[r.camera]), ident.add(r)))
         t_detect = time.perf_counter() - t0
         ordering = ident.finish()
     _write_observations(work / "observations.csv", ordering.tracks)
@@ -497,7 +507,12 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     _write_coverage_images(work, ordering.tracks, cameras)
     settings = {"fingerprint": fingerprint, "frames_dir": str(session.folder), "work_dir": str(work),
                 "jobs": int(jobs), "scheduler": scheduler}
-    return _finish(work, settings, wand, config, ident, ordering, t0, t_detect)
+    if reused:  # only then: the report of an uninterrupted run has no such key
+        settings["resumed"] = {"pieces": len(reused), "frames": sum(r.frames.size + len(r.bad) for r in reused)}
+        log.info("%s: resumed an interrupted detection: %d pieces reused", work, len(reused))
+    report = _finish(work, settings, wand, config, ident, ordering, t0, t_detect)
+    store.clear()  # the files are written: the pieces are not needed any more
+    return report
 
 
 class _Identification:
@@ -689,6 +704,9 @@ def format_detect_summary(report: dict) -> str:
              f"frames/s, {report['jobs']} job(s)); {wand}",
              f"{'camera':<12}{'frames':>8}{'unreadable':>12}{'blobs':>9}{'static':>8}{found:>8}"
              + (f"{'segments':>10}{'flipped':>9}{'left out':>10}{'ambiguous':>11}" if ends else "")]
+    if report.get("resumed"):
+        lines.insert(1, f"resumed an interrupted detection: {report['resumed']['frames']} frames taken from its "
+                        f"{report['resumed']['pieces']} saved pieces, the others detected")
     for n, c in report["cameras"].items():
         lines.append(f"{n:<12}{c['n_frames']:>8}{c['n_unreadable']:>12}{c['n_blobs']:>9}{c.get('n_static', 0):>8}"
                      f"{c.get('n_wand_frames', 0):>8}" + (format_ends_counts(c["ends"]) if ends and "ends" in c else ""))
