@@ -44,8 +44,8 @@ def _pieces(work: Path) -> list:
 
 
 def _same_outputs(a: Path, b: Path) -> None:
-    """Every file of the work folders ``a`` and ``b`` alike: byte for byte, the detect report less
-    :data:`RUN_KEYS`, ``wand_tracks.npz`` array by array (a zip archive records when it was written)."""
+    """Every file of the work folders ``a`` and ``b`` alike, byte for byte; the detect report less
+    :data:`RUN_KEYS`."""
     names = sorted(p.name for p in a.iterdir())
     assert names == sorted(p.name for p in b.iterdir())
     for name in names:
@@ -55,11 +55,6 @@ def _same_outputs(a: Path, b: Path) -> None:
                 for k in RUN_KEYS:
                     r.pop(k, None)
             assert ra == rb
-        elif name.endswith(".npz"):
-            with np.load(a / name) as za, np.load(b / name) as zb:
-                assert za.files == zb.files
-                for k in za.files:
-                    np.testing.assert_array_equal(za[k], zb[k], err_msg=f"{name}: {k}")
         else:
             assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
