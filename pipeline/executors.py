@@ -20,7 +20,7 @@ import logging
 import sys
 import threading
 
-__all__ = ["detection_executor", "import_in_background", "parse_scheduler"]
+__all__ = ["detection_executor", "exit_with_parent", "import_in_background", "parse_scheduler"]
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +35,32 @@ def import_in_background(module: str) -> threading.Thread | None:
     if module in sys.modules:
         return None
     thread = threading.Thread(target=importlib.import_module, args=(module,), name=f"import-{module}", daemon=True)
+    thread.start()
+    return thread
+
+
+def exit_with_parent() -> threading.Thread | None:
+    """In a worker process: end it as soon as the process that started it is gone (None in a
+    process that was not started by :mod:`multiprocessing`).
+
+    A ``ProcessPoolExecutor``'s workers outlive a parent killed with SIGKILL (or crashed): each
+    holds both ends of its task queue, so it never sees the queue close, and waits on it for
+    ever. The parent's sentinel (:func:`multiprocessing.parent_process`), which becomes ready
+    when the parent dies, is watched by a daemon thread instead."""
+    import multiprocessing as mp
+    import os
+
+    parent = mp.parent_process()
+    if parent is None or parent.sentinel is None:
+        return None
+
+    def watch():
+        from multiprocessing.connection import wait
+
+        wait([parent.sentinel])
+        os._exit(1)  # no clean-up to do: the task's result has no one to go to
+
+    thread = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
     thread.start()
     return thread
 

@@ -48,7 +48,7 @@ from wandcal.detectors.blobs import NATIVE, BlobConfig, detect_blobs
 from wandcal.detectors.wand import WandConfig
 from wandcal.formats.atomic import atomic_open, remove_stale_temporaries, write_bytes_atomic, write_json_atomic
 from wandcal.detectors.ordering import BlobFrames, OrderingResult, WandOrdering
-from wandcal.executors import detection_executor, import_in_background
+from wandcal.executors import detection_executor, exit_with_parent, import_in_background
 from wandcal.stages.detect_pieces import PieceStore, piece_fingerprint, uncovered_runs
 from wandcal.stages.detect_summary import format_detect_summary
 from wandcal.stages.ingest import CameraSource, discover_session, iter_video_frames, read_frame
@@ -167,10 +167,12 @@ def detect_camera(cam: CameraSource, blob_config: BlobConfig) -> _ChunkResult:
 
 
 def worker_init() -> None:
-    """One OpenCV thread per worker process: the processes are the parallelism."""
+    """One OpenCV thread per worker process: the processes are the parallelism. The worker ends
+    when the detection that started it is gone (killed: :func:`wandcal.executors.exit_with_parent`)."""
     import cv2
 
     cv2.setNumThreads(1)
+    exit_with_parent()
 
 
 @contextlib.contextmanager

@@ -9,8 +9,10 @@ from the interrupted run), never timed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import os
 import shutil
 import signal
 import struct
@@ -65,6 +67,19 @@ def _n_frames(piece: Path) -> int:
         return z["frames"].size + len(json.loads(z["entry"].tobytes())["bad"])
 
 
+def _live_in_group(pgid: int) -> list:
+    """The processes of process group ``pgid`` that are alive (not zombies), from /proc."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
 def _cli(*argv) -> list:
     return [sys.executable, "-m", "wandcal", "detect", str(FRAMES_DIR), *argv]
 
@@ -89,14 +104,21 @@ def test_a_killed_detection_resumes_with_only_the_missing_pieces(reference, seed
     n_pieces = N_PIECES[jobs]
     k = int(np.random.default_rng(seed).integers(1, n_pieces - 3))
     proc = subprocess.Popen(_cli("-o", str(work), "--jobs", str(jobs)), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.DEVNULL, start_new_session=True)  # its workers in its group
     try:
         deadline = time.monotonic() + 120
         while len(_pieces(work)) < k and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.005)
-    finally:
-        proc.send_signal(signal.SIGKILL)
+        proc.send_signal(signal.SIGKILL)  # the detection only: its workers see it gone and end
         proc.wait()
+        if jobs > 1 and sys.platform.startswith("linux"):
+            deadline = time.monotonic() + 30
+            while _live_in_group(proc.pid) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert not _live_in_group(proc.pid), "worker processes outlived the killed detection"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # whatever is left of it, should the test fail
     on_disk = _pieces(work)
     assert len(on_disk) >= k, "the run ended before it was killed"
     assert not (work / DETECT_REPORT).exists()
