@@ -131,7 +131,7 @@ def _write_error(path: Path, e: OSError, tmp=None) -> OSError:
 
 
 @contextlib.contextmanager
-def atomic_path(path):
+def atomic_path(path, *, sync: bool = True):
     """A temporary path whose file replaces ``path`` only if the ``with`` block succeeds.
 
     For writers that want a file name rather than a file object (e.g. a recording's ``save``).
@@ -140,6 +140,10 @@ def atomic_path(path):
     ----------
     path : str or Path
         Target file; its folder must exist.
+    sync : bool
+        False: no fsync (a few ms a file), for files whose reader checks them and makes them
+        again when damaged (the detection's pieces, :mod:`wandcal.stages.detect_pieces`): after
+        a power failure such a file may be empty or short, though never a mix of two versions.
 
     Yields
     ------
@@ -165,11 +169,12 @@ def atomic_path(path):
     os.close(fd)
     try:
         yield Path(tmp)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        if sync:
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         mode = (path.stat().st_mode & 0o7777) if path.exists() else 0o644
         os.chmod(tmp, mode)
         os.replace(tmp, path)
@@ -179,7 +184,8 @@ def atomic_path(path):
         if isinstance(e, OSError) and (err := _write_error(path, e, tmp)) is not e:
             raise err from None
         raise
-    _fsync_folder(path.parent)
+    if sync:
+        _fsync_folder(path.parent)
 
 
 @contextlib.contextmanager
@@ -204,9 +210,9 @@ def atomic_open(path, *, encoding: str = "utf-8", newline: str | None = None):
         f.flush()
 
 
-def write_bytes_atomic(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`)."""
-    with atomic_path(path) as tmp:
+def write_bytes_atomic(path, data: bytes, *, sync: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`, and its ``sync``)."""
+    with atomic_path(path, sync=sync) as tmp:
         tmp.write_bytes(data)
 
 

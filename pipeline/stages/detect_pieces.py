@@ -191,7 +191,7 @@ class PieceStore:
         name = f"{r.camera}.video.npz" if kind == "video" else f"{r.camera}.{min(done)}-{max(done)}.npz"
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
-            write_bytes_atomic(self.folder / name, buf.getvalue())
+            write_bytes_atomic(self.folder / name, buf.getvalue(), sync=False)  # checked when read: no fsync
         except OSError as e:
             self._failed = True
             log.warning("%s: the detection's pieces cannot be saved (%s): it goes on, but would start over if "
