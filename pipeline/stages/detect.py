@@ -21,6 +21,8 @@ frames are in. It writes, atomically, into the work folder::
                         estimated and the frames show one blob, :func:`wandcal.detectors.ordering.infer_led`)
 
 ``detect_report.json`` is written last: a work folder without it holds no finished detection.
+Each finished task's blobs are saved as they come in (``WORK/.detect/``, :mod:`wandcal.stages.detect_pieces`):
+a killed or interrupted detection resumes from them, detecting only the frames they lack.
 A camera that cannot be used (empty folder, mixed resolutions, every frame unreadable) is named
 in the report and left out; the others still run. An unreadable frame is skipped and counted.
 """
@@ -273,19 +275,23 @@ def known_chunk(camera: str, frames, shapes, blobs) -> _ChunkResult:
                         tuple(blobs), ())
 
 
-def _run_tasks(tasks, bar: Progress, pool=None, on_result=None) -> None:
+def _run_tasks(tasks, bar: Progress, pool=None, on_result=None, at_hand=(), on_at_hand=None) -> None:
     """Run the detection tasks: in this process (``pool`` None) or on ``pool`` (an executor of
     worker processes or a Dask cluster, :func:`wandcal.executors.detection_executor`); each
-    result goes to ``on_result`` as it comes."""
-    if pool is None:
-        with one_opencv_thread():
-            for fn, args, n in tasks:
-                r = fn(*args)
-                bar.step(n if n is not None else r.frames.size + len(r.bad))
-                on_result(r)
-        return
-    futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
+    result goes to ``on_result`` as it comes. The results ``at_hand`` (an interrupted run's
+    pieces) go to ``on_at_hand`` first, once the tasks are on their way."""
+    futures = {pool.submit(fn, *args): n for fn, args, n in tasks} if pool is not None else {}
     try:
+        for r in at_hand:
+            bar.step(r.frames.size + len(r.bad))
+            on_at_hand(r)
+        if pool is None:
+            with one_opencv_thread():
+                for fn, args, n in tasks:
+                    r = fn(*args)
+                    bar.step(n if n is not None else r.frames.size + len(r.bad))
+                    on_result(r)
+            return
         for fut in cf.as_completed(futures):
             r = fut.result()
             n = futures[fut]
@@ -496,10 +502,9 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     with atomic_open(work / "blobs.csv", newline="") as blobs_file:  # in place only if the detection succeeds
         ident = _Identification(session, tasks + [(None, (r.camera,), None) for r in reused], wand, config,
                                 _blobs_csv_writer(blobs_file), wand_ends)
-        _run_tasks([(lambda r: r, (r,), None) for r in reused], bar, None, ident.add)
         kinds = {c.name: c.kind for c in session.cameras}
         with detection_executor(int(jobs), scheduler) if parallel else contextlib.nullcontext() as pool:
-            _run_tasks(tasks, bar, pool, lambda r: (store.save(r, kinds[r.camera]), ident.add(r)))
+            _run_tasks(tasks, bar, pool, lambda r: (store.save(r, kinds[r.camera]), ident.add(r)), reused, ident.add)
         t_detect = time.perf_counter() - t0
         ordering = ident.finish()
     _write_observations(work / "observations.csv", ordering.tracks)
