@@ -400,7 +400,7 @@ def _finished_report(work: Path) -> dict | None:
 
 def run_detect(frames_dir, work_dir, wand: Wand | None = None, jobs: int = 1, config: DetectConfig | None = None,
                progress=True, reuse: bool = False, rerun: bool = False, scheduler: str | None = None,
-               wand_ends=None, known=None) -> dict:
+               wand_ends=None, known=None, resume: bool = True) -> dict:
     """Detect blobs and the wand in every frame of a frames folder.
 
     ``known``: blobs already found per frame file, ``{(camera, file name): (size, mtime_ns,
@@ -418,7 +418,8 @@ def run_detect(frames_dir, work_dir, wand: Wand | None = None, jobs: int = 1, co
     from wandcal.formats.lock import folder_lock
 
     with folder_lock(work_dir, "detect"):  # one writer per work folder (calibrate's holds OUT above it too)
-        report = _detect(frames_dir, work_dir, wand, jobs, config, progress, reuse, scheduler, wand_ends, known)
+        report = _detect(frames_dir, work_dir, wand, jobs, config, progress, reuse, scheduler, wand_ends, known,
+                         resume)
         if rerun:
             from wandcal.viz.detection import write_detection_recording
 
@@ -428,7 +429,7 @@ def run_detect(frames_dir, work_dir, wand: Wand | None = None, jobs: int = 1, co
 
 
 def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectConfig | None, progress,
-            reuse: bool, scheduler: str | None = None, wand_ends=None, known=None) -> dict:
+            reuse: bool, scheduler: str | None = None, wand_ends=None, known=None, resume: bool = True) -> dict:
     """Detect blobs and the wand in every frame of a frames folder (:func:`run_detect`).
 
     Parameters
@@ -452,6 +453,9 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     reuse : bool
         Return the previous result of ``work_dir`` without detecting again when it was made from
         the same frame files with the same settings (:func:`session_fingerprint`).
+    resume : bool
+        Take the blobs of the frames an interrupted detection of the same frames and blob settings
+        saved (:mod:`wandcal.stages.detect_pieces`) instead of detecting them again; False: ignore them.
 
     Returns
     -------
@@ -494,7 +498,7 @@ def _detect(frames_dir, work_dir, wand: Wand | None, jobs: int, config: DetectCo
     n_total = sum(c.frames.size for c in session.cameras if c.kind == "images")
     bar = Progress(n_total or len(session.cameras), progress, "detect")
     store = PieceStore(work, piece_fingerprint(session, config))  # the pieces of an interrupted run: resumed
-    pieces = store.load(session.cameras)
+    pieces = store.load(session.cameras) if resume else {}
     reused = [r for rs in pieces.values() for r in rs]
     tasks = _tasks(session.cameras, config, int(jobs), known, pieces)
     parallel = tasks and (scheduler is not None or (jobs > 1 and len(tasks) > 1))

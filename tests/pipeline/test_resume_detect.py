@@ -184,6 +184,10 @@ def test_pieces_of_the_same_blobs_are_reused_those_of_other_blob_settings_never(
     _same_outputs(work, small_reference)
 
     _detect(small, work, keep_pieces=True, monkeypatch=monkeypatch)
+    assert "resumed" not in _detect(small, work, resume=False)  # told not to: every frame detected again
+    assert not (work / PIECES_DIR).exists()
+
+    _detect(small, work, keep_pieces=True, monkeypatch=monkeypatch)
     other = DetectConfig(blobs=BlobConfig(min_area_px=4.0), chunk_frames=8)
     report = _detect(small, work, config=other)  # another blob setting: another fingerprint
     assert "resumed" not in report
