@@ -267,3 +267,30 @@ def test_the_lock_still_keeps_a_second_writer_out_of_the_pieces(small, monkeypat
         proc.stdin.close()
         proc.wait(timeout=30)
     shutil.rmtree(work)
+
+
+def test_a_video_camera_is_one_piece_resumed_whole(small, tmp_path, monkeypatch):
+    cv2 = pytest.importorskip("cv2")
+    frames = tmp_path / "frames"
+    shutil.copytree(small, frames)
+    writer = cv2.VideoWriter(str(frames / "camv.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 50.0, (640, 480))
+    if not writer.isOpened():
+        pytest.skip("OpenCV has no MJPG writer here")
+    for png in sorted((small / "cam2").glob("*.png"))[:30]:
+        writer.write(cv2.cvtColor(cv2.imread(str(png), cv2.IMREAD_GRAYSCALE), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    work = tmp_path / "work"
+    _detect(frames, work)
+    reference = work.rename(tmp_path / "reference")
+    _detect(frames, work, keep_pieces=True, monkeypatch=monkeypatch)
+    (work / DETECT_REPORT).unlink()
+    video = [p for p in _pieces(work) if p.name == "camv.video.npz"]
+    assert len(video) == 1 and _n_frames(video[0]) == 30
+    kept = next(p for p in _pieces(work) if p.name.startswith("cam0."))
+    for p in _pieces(work):
+        if p not in (video[0], kept):
+            p.unlink()
+    n_kept = _n_frames(kept)
+    report = _detect(frames, work)  # the video's frames taken whole, and one chunk of cam0's
+    assert report["resumed"] == {"pieces": 2, "frames": 30 + n_kept}
+    _same_outputs(work, reference)
