@@ -309,7 +309,7 @@ def load_input(input_dir, out_dir: Path, config: CalibrateConfig) -> InputResult
         _check_two_cameras([c.name for c in discover_session(input_dir).cameras], f"frames folder {input_dir}")
         work = out_dir / WORK_SUBDIR
         detection = run_detect(input_dir, work, wand=config.wand, wand_ends=config.wand_ends, jobs=config.jobs,
-                               reuse=not config.overwrite,
+                               reuse=not config.overwrite, resume=not config.overwrite,
                                scheduler=config.scheduler)
         cameras_path, data_path = work / "cameras.json", work / "observations.csv"
     else:
@@ -707,5 +707,6 @@ def _report(inputs: InputResult, sync, names, config: CalibrateConfig, start, ri
     if inputs.points is not None:
         report["points"] = points_report(inputs, fit)
     if detection is not None:
-        report["detection"] = {k: detection[k] for k in ("work_dir", "b_fraction", "cameras", "problems", "reused")}
+        report["detection"] = {k: detection[k] for k in ("work_dir", "b_fraction", "cameras", "problems", "reused",
+                                                         "resumed") if k in detection}
     return report

@@ -5,13 +5,20 @@ the coverage, and a line when an interrupted detection was resumed (:mod:`wandca
 
 from __future__ import annotations
 
-__all__ = ["format_detect_summary", "format_ends_counts"]
+__all__ = ["format_detect_summary", "format_ends_counts", "resumed_words"]
 
 
 def format_ends_counts(ends: dict) -> str:
     """One camera's 2-marker labelling counts (segments, flipped, left out, ambiguous views), as table cells."""
     return (f"{ends['n_segments']:>10}{ends['n_flipped']:>9}{ends['n_unlabelled_segments']:>10}"
             f"{ends['n_ambiguous_views']:>11}")
+
+
+def resumed_words(resumed: dict) -> str:
+    """The summary line of a detection resumed from an interrupted run's pieces (detect_report.json
+    ``resumed``), for the detect and the calibrate summaries."""
+    return (f"resumed an interrupted detection: {resumed['frames']} frames taken from its {resumed['pieces']} "
+            "saved pieces, the others detected")
 
 
 def format_detect_summary(report: dict) -> str:
@@ -30,8 +37,7 @@ def format_detect_summary(report: dict) -> str:
              f"{'camera':<12}{'frames':>8}{'unreadable':>12}{'blobs':>9}{'static':>8}{found:>8}"
              + (f"{'segments':>10}{'flipped':>9}{'left out':>10}{'ambiguous':>11}" if ends else "")]
     if report.get("resumed"):
-        lines.insert(1, f"resumed an interrupted detection: {report['resumed']['frames']} frames taken from its "
-                        f"{report['resumed']['pieces']} saved pieces, the others detected")
+        lines.insert(1, resumed_words(report["resumed"]))
     for n, c in report["cameras"].items():
         lines.append(f"{n:<12}{c['n_frames']:>8}{c['n_unreadable']:>12}{c['n_blobs']:>9}{c.get('n_static', 0):>8}"
                      f"{c.get('n_wand_frames', 0):>8}" + (format_ends_counts(c["ends"]) if ends and "ends" in c else ""))

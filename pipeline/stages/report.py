@@ -227,6 +227,11 @@ def format_calibration_summary(report: dict) -> str:
               f"{c['sigma_px_with']:.3f} px with)" for c in sync.get("clock_checks", []) if c["undone"]]
     if undone:
         lines.append("clock shifts undone, the bundle adjustment fitting better without them: " + ", ".join(undone))
+    resumed = (report.get("detection") or {}).get("resumed")
+    if resumed:
+        from wandcal.stages.detect_summary import resumed_words
+
+        lines.append(resumed_words(resumed))
     reused = [k for k, v in report.get("stages", {}).items() if v == "reused"]
     if reused:
         lines.append(f"reused from the work folder: {', '.join(reused)} (--overwrite recomputes)")

@@ -294,3 +294,24 @@ def test_a_video_camera_is_one_piece_resumed_whole(small, tmp_path, monkeypatch)
     report = _detect(frames, work)  # the video's frames taken whole, and one chunk of cam0's
     assert report["resumed"] == {"pieces": 2, "frames": 30 + n_kept}
     _same_outputs(work, reference)
+
+
+def test_calibrate_resumes_its_detection_and_overwrite_does_not(small, small_reference, monkeypatch, capsys):
+    """``wandcal calibrate FRAMES`` runs the detect stage into OUT/work: an interrupted one's
+    pieces are taken (its summary and report.json say so), ``--overwrite`` detects again."""
+    from wandcal.cli import main
+
+    out = small.parent / "cal"
+    _detect(small, out / "work", keep_pieces=True, monkeypatch=monkeypatch)
+    (out / "work" / DETECT_REPORT).unlink()  # killed before its report: the pieces are all that is left
+    capsys.readouterr()
+    assert main(["calibrate", str(small), "-o", str(out), "--wand", "70,140"]) == 0
+    assert "resumed an interrupted detection" in capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())
+    assert report["detection"]["resumed"]["pieces"] >= 1
+    _detect(small, out / "work", keep_pieces=True, monkeypatch=monkeypatch)
+    (out / "work" / DETECT_REPORT).unlink()
+    assert main(["calibrate", str(small), "-o", str(out), "--wand", "70,140", "--overwrite"]) == 0
+    assert "resumed" not in capsys.readouterr().out
+    assert "resumed" not in json.loads((out / "report.json").read_text())["detection"]
+    shutil.rmtree(out)
