@@ -30,9 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wandcal.calib.checks import check_instance
-from wandcal.detectors.two_marker import _candidate_points, _confidence, _drop_short, predict_track
-from wandcal.detectors.wand import FrameTrack, WandConfig, _candidates, _check_inputs, _static_masks
+from wandcal.detectors.two_marker import _candidate_points, _confidence, _drop_short, predict_track, start_tracking
+from wandcal.detectors.wand import FrameTrack, WandConfig, _candidates, _static_masks
 
 __all__ = ["GATE_SIGMAS", "LED_SKIP_REASONS", "LedTrack", "identify_led", "one_blob_share"]
 
@@ -105,15 +104,8 @@ def identify_led(frames, blobs, config: WandConfig | None = None) -> LedTrack:
     ValueError
         As :func:`wandcal.detectors.wand.identify_wands` (bad frames, blobs or config).
     """
-    config = WandConfig() if config is None else config
-    check_instance(config, WandConfig, "config")
-    fr, arrays = _check_inputs(frames, blobs)
+    config, fr, arrays, uv, idx, conf, seg, reasons = start_tracking(frames, blobs, config)
     n = fr.size
-    uv = np.full((n, 3, 2), np.nan)
-    idx = np.full((n, 3), -1, dtype=np.int64)
-    conf = np.zeros(n)
-    seg = np.full(n, -1, dtype=np.int64)
-    reasons = [""] * n
     if n == 0:
         return LedTrack(fr, uv, idx, conf, seg, ())
     statics, static = _static_masks(arrays, config)

@@ -136,6 +136,18 @@ def _confidence(margin):
     return 1.0 - np.exp(-np.maximum(margin, 0.0) / 2.0)
 
 
+def start_tracking(frames, blobs, config: WandConfig | None) -> tuple:
+    """The common start of a per-camera tracker (the 2-marker wand's ends, a single LED):
+    ``(config, frames, blob arrays, uv (n, 3, 2) NaN, blob indices (n, 3) -1, confidences 0,
+    segments -1, reasons "")``, the inputs checked (:func:`wandcal.detectors.wand._check_inputs`)."""
+    config = WandConfig() if config is None else config
+    check_instance(config, WandConfig, "config")
+    fr, arrays = _check_inputs(frames, blobs)
+    n = fr.size
+    return (config, fr, arrays, np.full((n, 3, 2), np.nan), np.full((n, 3), -1, dtype=np.int64), np.zeros(n),
+            np.full(n, -1, dtype=np.int64), [""] * n)
+
+
 def predict_track(pos, vel, gap: float, config: WandConfig) -> tuple:
     """A track's constant-velocity prediction ``gap`` frames after its last frame (module
     docstring, step 2): ``(predicted, sigma_px, max_step_px)``.
@@ -175,15 +187,8 @@ def identify_two_marker(frames, blobs, config: WandConfig | None = None) -> Ends
     ValueError
         As :func:`wandcal.detectors.wand.identify_wands` (bad frames, blobs or config).
     """
-    config = WandConfig() if config is None else config
-    check_instance(config, WandConfig, "config")
-    fr, arrays = _check_inputs(frames, blobs)
+    config, fr, arrays, uv, idx, conf, seg, reasons = start_tracking(frames, blobs, config)
     n = fr.size
-    uv = np.full((n, 3, 2), np.nan)
-    idx = np.full((n, 3), -1, dtype=np.int64)
-    conf = np.zeros(n)
-    seg = np.full(n, -1, dtype=np.int64)
-    reasons = [""] * n
     if n == 0:
         return EndsTrack(fr, uv, idx, conf, seg, ())
     statics, static = _static_masks(arrays, config)
