@@ -474,8 +474,8 @@ def calibrate_points(obs: WandObservations, specs, reference: str | None = None,
         if rec is None or best[1] is not focal:
             focal, source = best[1], best[2]
             rec = _reconstruct(first, focal, source, c, usable, index, names, spec_of, known, config, rng)
-    poses, focal, source, parents, pair_records, X, views, left_out = (
-        rec.poses, rec.focal, rec.source, rec.parents, rec.pairs, rec.X, rec.views, rec.left_out)
+    poses, focal, source, parents, pair_records, left_out = (
+        rec.poses, rec.focal, rec.source, rec.parents, rec.pairs, rec.left_out)
     for n, f in focal.items():
         log.info("point start: %s f %.1f px (%s)", n, f, source[n])
     placed = sorted(poses, key=natural_key)

@@ -37,8 +37,7 @@ from wandcal.calib.observations import markers_shown
 from wandcal.executors import import_in_background
 from wandcal.formats.atomic import remove_stale_temporaries, write_json_files_atomic
 from wandcal.formats.lock import folder_lock
-from wandcal.formats.json_io import (read_cameras_json, read_frame_offsets, read_observations_csv, rig_to_dict,
-                                     write_json_atomic)
+from wandcal.formats.json_io import read_cameras_json, read_frame_offsets, read_observations_csv, rig_to_dict
 from wandcal.stages.axis import AXIS_FILE
 from wandcal.stages.cache import StageCache
 from wandcal.stages.ingest import discover_session
