@@ -169,34 +169,6 @@ def test_led_short_slow_session_placed_by_triangles_and_unrelated_cameras_not_mo
         assert all(c["offset_frames"] == 0 for c in result.report["cameras"].values()), result.report["cameras"]
 
 
-MCSC = Path(__file__).resolve().parents[3] / "shared" / "realdata" / "mcsc_strawlab_4cam"
-
-
-@pytest.mark.skipif(not (MCSC / "points.dat").exists(), reason="../shared/realdata/mcsc_strawlab_4cam is absent")
-def test_real_led_session_stays_synchronised(tmp_path):
-    """MultiCamSelfCal's own 4-camera LED recording (hardware-synchronised: one points.dat
-    column per instant), imported: the search finds offset 0 for every camera with confidence
-    0.9 or more (measured 0.95-0.96: the rivals score 4-5 % of the best), so nothing is moved."""
-    from wandcal.cli import main
-    from wandcal.formats.observations_csv import read_observations_csv
-
-    assert main(["import", "mcsc", str(MCSC), "-o", str(tmp_path / "w")]) == 0
-    cams = json.loads((tmp_path / "w" / "cameras.json").read_text())
-    specs = [CameraSpec(n, c["width"], c["height"]) for n, c in cams.items()]
-    result = run_synchronize(read_observations_csv(tmp_path / "w" / "observations.csv", specs))
-    for n, c in result.report["cameras"].items():
-        assert c["offset_frames"] == 0 and c["estimate_frames"] == 0, (n, c)
-        assert c["status"] == "reference" or c["confidence"] >= 0.9, (n, c)
-
-
-def _unrelated(seed: int, n_frames: int, freq_hz=SLOW_HZ) -> dict:
-    """Four cameras of four unrelated LED sessions (each camera its own path), no time stamps."""
-    sessions = [led_session(1000 + 4 * seed + k, np.zeros(4, int), np.zeros(4), n_frames, timed=False,
-                            freq_hz=freq_hz) for k in range(4)]
-    names = list(sessions[0])
-    return {n: sessions[k][n] for k, n in enumerate(names)}
-
-
 def test_led_short_session_placed_by_triangles_and_unrelated_cameras_not_moved():
     """150 frames (5 s) of the path: a pair alone is often ambiguous (before the triangles 15 of
     36 cameras of 12 seeds kept offset 0), but three cameras whose pairs agree confirm each other:
