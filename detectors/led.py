@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wandcal.detectors.two_marker import _candidate_points, _confidence, _drop_short, predict_track, start_tracking
-from wandcal.detectors.wand import FrameTrack, WandConfig, _candidates, _static_masks
+from wandcal.detectors.wand import FrameTrack, WandConfig
 
 __all__ = ["GATE_SIGMAS", "LED_SKIP_REASONS", "LedTrack", "identify_led", "one_blob_share"]
 
@@ -104,12 +104,10 @@ def identify_led(frames, blobs, config: WandConfig | None = None) -> LedTrack:
     ValueError
         As :func:`wandcal.detectors.wand.identify_wands` (bad frames, blobs or config).
     """
-    config, fr, arrays, uv, idx, conf, seg, reasons = start_tracking(frames, blobs, config)
+    config, fr, arrays, uv, idx, conf, seg, reasons, static, rows = start_tracking(frames, blobs, config)
     n = fr.size
     if n == 0:
         return LedTrack(fr, uv, idx, conf, seg, ())
-    statics, static = _static_masks(arrays, config)
-    rows = [_candidates(b, st, config.max_candidates) for b, st in zip(arrays, statics)]
     n_seg, alive = 0, False
     last_t, pos, vel = -1, None, None
     for t in range(n):

@@ -139,13 +139,19 @@ def _confidence(margin):
 def start_tracking(frames, blobs, config: WandConfig | None) -> tuple:
     """The common start of a per-camera tracker (the 2-marker wand's ends, a single LED):
     ``(config, frames, blob arrays, uv (n, 3, 2) NaN, blob indices (n, 3) -1, confidences 0,
-    segments -1, reasons "")``, the inputs checked (:func:`wandcal.detectors.wand._check_inputs`)."""
+    segments -1, reasons "", static (the static blobs' mask), rows (each frame's candidate blobs))``,
+    the inputs checked (:func:`wandcal.detectors.wand._check_inputs`); ``static`` and ``rows``
+    None for no frame."""
     config = WandConfig() if config is None else config
     check_instance(config, WandConfig, "config")
     fr, arrays = _check_inputs(frames, blobs)
     n = fr.size
+    static = rows = None
+    if n:
+        statics, static = _static_masks(arrays, config)
+        rows = [_candidates(b, st, config.max_candidates) for b, st in zip(arrays, statics)]
     return (config, fr, arrays, np.full((n, 3, 2), np.nan), np.full((n, 3), -1, dtype=np.int64), np.zeros(n),
-            np.full(n, -1, dtype=np.int64), [""] * n)
+            np.full(n, -1, dtype=np.int64), [""] * n, static, rows)
 
 
 def predict_track(pos, vel, gap: float, config: WandConfig) -> tuple:
@@ -187,12 +193,10 @@ def identify_two_marker(frames, blobs, config: WandConfig | None = None) -> Ends
     ValueError
         As :func:`wandcal.detectors.wand.identify_wands` (bad frames, blobs or config).
     """
-    config, fr, arrays, uv, idx, conf, seg, reasons = start_tracking(frames, blobs, config)
+    config, fr, arrays, uv, idx, conf, seg, reasons, static, rows = start_tracking(frames, blobs, config)
     n = fr.size
     if n == 0:
         return EndsTrack(fr, uv, idx, conf, seg, ())
-    statics, static = _static_masks(arrays, config)
-    rows = [_candidates(b, st, config.max_candidates) for b, st in zip(arrays, statics)]
     n_seg, alive = 0, False
     last_t, pos, vel = -1, None, None
     for t in range(n):
