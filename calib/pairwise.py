@@ -57,14 +57,17 @@ def cost6_residuals(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     return _cost6(x, c_i, c_j, wand, rho1, rho2)[0]
 
 
+def _pair_state(x, c_i, c_j) -> tuple:
+    """``(f_i, f_j, R, t, n, m, y_i, y_j)`` of the pair's parameters ``x`` (f_i, f_j, rvec, t) and its
+    centred pixels (n, m, 2): the normalised coordinates ``y = c / f`` flattened to (n * m, 2)."""
+    f_i, f_j = x[0], x[1]
+    n, m = c_i.shape[:2]
+    return f_i, f_j, matrix_from_rotvec(x[2:5]), x[5:8], n, m, c_i.reshape(-1, 2) / f_i, c_j.reshape(-1, 2) / f_j
+
+
 def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`cost6_residuals` and the triangulated points ``(n * m, 3)`` they were measured on."""
-    f_i, f_j = x[0], x[1]
-    R = matrix_from_rotvec(x[2:5])
-    t = x[5:8]
-    n, m = c_i.shape[:2]
-    y_i = c_i.reshape(-1, 2) / f_i
-    y_j = c_j.reshape(-1, 2) / f_j
+    f_i, f_j, R, t, n, m, y_i, y_j = _pair_state(x, c_i, c_j)
     P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
     points = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))
     X = points.reshape(n, m, 3)
@@ -104,12 +107,7 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     :func:`cost6_residuals` (tests/calib/test_pairwise_jacobian.py); it costs about 2-3
     evaluations of the residuals, the triangulation given.
     """
-    f_i, f_j = x[0], x[1]
-    R = matrix_from_rotvec(x[2:5])
-    t = x[5:8]
-    n, m = c_i.shape[:2]
-    y_i = c_i.reshape(-1, 2) / f_i
-    y_j = c_j.reshape(-1, 2) / f_j
+    f_i, f_j, R, t, n, m, y_i, y_j = _pair_state(x, c_i, c_j)
     X = _cost6(x, c_i, c_j, wand, rho1, rho2)[1] if points is None else points  # (N, 3)
     N = X.shape[0]
     s, mid = 0.5 * np.linalg.norm(t), -0.5 * (R.T @ t)
