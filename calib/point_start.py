@@ -131,7 +131,7 @@ def _credible(f: float, width: int, lo: float, hi: float) -> bool:
     return bool(np.isfinite(f) and focal_from_fov(width, hi) <= f <= focal_from_fov(width, lo))
 
 
-def _pairs(obs, c, specs, known, config, rng) -> list:
+def _pairs(obs, c, specs, config, rng) -> list:
     G = build_view_graph(obs, config.min_shared)
     seen = obs.seen()
     lo, hi = config.fov_range_deg
@@ -158,7 +158,7 @@ def _pairs(obs, c, specs, known, config, rng) -> list:
     return out
 
 
-def _pair_focals(pairs, names, specs, known) -> tuple[dict, dict]:
+def _pair_focals(pairs, names, known) -> tuple[dict, dict]:
     """Per camera the start focal and where it came from (known, the median of its pairs'
     credible Hartley focals, or None: left to the resection)."""
     votes = {n: [] for n in names}
@@ -427,11 +427,11 @@ def calibrate_points(obs: WandObservations, specs, reference: str | None = None,
     import cv2
 
     cv2.setRNGSeed(config.seed)
-    pairs = _pairs(obs, c, spec_of, known, config, rng)
+    pairs = _pairs(obs, c, spec_of, config, rng)
     if not pairs:
         raise CalibrationError(f"no pair of cameras shares {config.min_shared} or more LED samples on one epipolar "
                                "geometry: wave the LED where the cameras' views overlap")
-    focal, source = _pair_focals(pairs, names, spec_of, known)
+    focal, source = _pair_focals(pairs, names, known)
 
     def pair_rank(p):
         both = p.a in focal and p.b in focal
