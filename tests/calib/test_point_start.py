@@ -114,7 +114,7 @@ def test_noisy_ring_with_distortion_and_outliers_reaches_the_oracle(seed):
     assert np.allclose(a, b, rtol=1e-3, atol=1e-4)  # the same minimum (measured identical to 1e-6)
     # measured 16.0-17.8 mm, 0.26-0.30 deg, 0.18-0.24 % (500 samples at 0.5 px, errors in the
     # reference camera's frame at the best scale): the oracle's, so the floor of these data
-    assert a[2] < 35.0 and a[1] < 0.6 and a[0] < 0.5
+    assert 8.0 < a[2] < 35.0 and 0.1 < a[1] < 0.6 and 0.05 < a[0] < 0.5
 
 
 def test_bundle_holds_the_scale_coordinate():

@@ -53,7 +53,7 @@ def test_led_from_frames_up_to_scale(led_session, led_calibrated, capsys):
     f, rot, pos = _worst(compare_rigs(scaled_rig(rig, scale_to(rig, t)), t))
     # measured 0.071 % / 0.028 deg / 2.0 mm (the same session from its ground-truth observations
     # at the cameras' own clocks: 2.0 mm on 300 frames); a model that unpins the poses: 21 mm
-    assert f < 0.3 and rot < 0.1 and pos < 6.0
+    assert 0.01 < f < 0.3 and 0.005 < rot < 0.1 and 0.5 < pos < 6.0
     assert sorted(report["cameras"]) == sorted(truth.names)
 
 
@@ -67,7 +67,7 @@ def test_led_with_scale_is_metric(led_session, led_calibrated, tmp_path):
     assert report["scale"]["source"] == "cameras" and report["scale"]["cameras"] == ["cam0", "cam2"]
     assert abs(np.linalg.norm(rig["cam0"].pose.center - rig["cam2"].pose.center) - d) < 1e-3
     f, rot, pos = _worst(compare_rigs(rig, rig_in_camera_frame(truth, report["reference"])))
-    assert pos < 8.0  # measured 2-3 mm: the up-to-scale errors plus the scale of one baseline
+    assert 0.5 < pos < 8.0  # measured 2.30 mm: the up-to-scale errors plus the scale of one baseline
     unscaled = json.loads((led_calibrated / "report.json").read_text())["uncertainties"]
     factor = report["scale"]["factor"]
     name = next(n for n, u in unscaled.items() if u["position_mm"] > 0)
@@ -87,7 +87,7 @@ def test_led_with_origin_takes_its_scale_from_the_legs(led_session, tmp_path, ca
     tri = json.loads((led_session / "ground_truth" / "origin.json").read_text())["world_from_triangle"]
     truth = truth.transformed(Pose(np.array(tri["R"], float), np.array(tri["t_mm"], float)), "origin")
     f, rot, pos = _worst(compare_rigs(rig, truth))
-    assert rot < 0.2 and pos < 8.0  # measured 1.6 mm on 300 frames
+    assert rot < 0.2 and 0.3 < pos < 8.0  # measured 0.017 deg, 1.64 mm (1.57 mm on 300 frames of seed 0)
 
 
 @pytest.mark.parametrize("args, words", [
@@ -126,7 +126,7 @@ def test_led_scaled_by_a_metric_rig_of_the_same_cameras(led_session, tmp_path, c
     rig, _ = read_rig_json(out / "rig.json")
     truth, _ = read_rig_json(truth_path)
     f, rot, pos = _worst(compare_rigs(rig, rig_in_camera_frame(truth, report["reference"])))
-    assert pos < 8.0
+    assert 0.5 < pos < 8.0  # the distances' median ratio: as the up-to-scale errors (2.0 mm)
     assert main(["calibrate", str(led_session), "-o", str(tmp_path / "x"), "--object", "led", "--scale",
                  str(tmp_path / "missing.json")]) == 2
     assert "missing.json" in capsys.readouterr().err
