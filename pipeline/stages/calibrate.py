@@ -43,6 +43,7 @@ from wandcal.stages.cache import StageCache
 from wandcal.stages.ingest import discover_session
 from wandcal.calib.rejections import without_rejected
 from wandcal.stages.report import build_report, bundle_report
+from wandcal.stages.scale import rescale_report, run_scale
 from wandcal.stages.start import run_start
 from wandcal.stages.synchronize import SyncConfig, run_synchronize, write_sync
 
@@ -471,10 +472,10 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
         raise CalibrationError(f"{e} (what was found is drawn in {drawn})") from e
     scale = None
     if config.wand.is_led:
-        rig, scale = _led_scale(rig, config, metric)
+        rig, scale = run_scale(rig, config.scale, metric)
     report = _report(inputs, sync, names, config, start, rig, used, fit, clock_checks, stages.status)
     if scale is not None:
-        _rescale_report(report, scale["factor"], scale)
+        rescale_report(report, scale["factor"], scale)
     world_error = None
     if config.origin_dir is not None:
         from wandcal.stages.origin import run_origin
@@ -491,7 +492,7 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
             rig, report["origin"] = world.rig, world.report
             report["world_frame"] = rig.world_frame
             if "scale_factor" in world.report:  # a single LED's scale, from the triangle's legs
-                _rescale_report(report, world.report["scale_factor"], {
+                rescale_report(report, world.report["scale_factor"], {
                     "source": "origin", "factor": world.report["scale_factor"],
                     "legs_mm": [float(x) for x in config.origin_legs_mm]})
             if "uncertainties" in report:  # the per-axis sigmas were computed along the bundle's world axes
@@ -535,46 +536,6 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
                                f"({world_error}); the rig was written in the frame of camera "
                                f"{rig.world_frame.split(':', 1)[-1]} ({out_dir / 'rig.json'}): {hint}")
     return CalibrateResult(rig, report, dict(timings))
-
-
-def _rescale_report(report: dict, factor: float, scale: dict) -> None:
-    """``report["scale"] = scale``, and the bundle adjustment's position sigmas (in the fit's
-    units) multiplied by ``factor`` (a single LED's rig scaled after its fit)."""
-    report["scale"] = scale
-    for u in (report.get("uncertainties") or {}).values():
-        for k in ("position_mm", "position_axes_mm"):
-            if u.get(k) is not None:
-                u[k] = ([None if x is None else x * factor for x in u[k]] if isinstance(u[k], (list, tuple))
-                        else u[k] * factor)
-
-
-def _led_scale(rig, config: CalibrateConfig, metric=None) -> tuple:
-    """A single LED's rig, scaled by ``--scale`` if given, and ``report.json``'s ``scale``: where
-    the scale came from (``"cameras"``: a known distance between two centres, or ``"none"``: up to
-    scale, in the start's arbitrary unit) and the factor applied."""
-    from wandcal.calib.point_start import NOMINAL_SPREAD
-    from wandcal.calib.scale import camera_distance_scale, scaled_rig
-
-    if config.scale is None:
-        return rig, {"source": "none", "factor": 1.0,
-                     "note": f"a single LED fixes no scale: lengths are in an arbitrary unit (the camera centres' RMS "
-                             f"distance from their centroid was {NOMINAL_SPREAD:g} at the start); give --scale A,B=MM "
-                             "(a known distance between two cameras' centres)"}
-    if metric is not None:
-        from wandcal.calib.scale import rig_distance_scale
-
-        factor, n_pairs, spread = rig_distance_scale(rig, metric)
-        if spread > 0.01:
-            log.warning("--scale %s: its camera distances and this rig's disagree by %.1f %% (median deviation of "
-                        "%d ratios): is it the same rig, not moved since?", config.scale, 100 * spread, n_pairs)
-        log.info("scale: from %s (factor %.6g, %d camera pairs, spread %.3g %%)", config.scale, factor, n_pairs,
-                 100 * spread)
-        return scaled_rig(rig, factor), {"source": "rig", "from": str(config.scale), "factor": factor,
-                                         "n_pairs": n_pairs, "spread_pct": 100 * spread}
-    a, b, d = config.scale
-    factor = camera_distance_scale(rig, a, b, d)
-    log.info("scale: %s-%s = %g mm (factor %.6g)", a, b, d, factor)
-    return scaled_rig(rig, factor), {"source": "cameras", "cameras": [a, b], "distance_mm": d, "factor": factor}
 
 
 def _detection_timings(detection: dict | None) -> dict:
