@@ -9,6 +9,7 @@ that writes its own product into ``OUT/work``::
     synchronize (wandcal.stages.synchronize)                           samples.csv, sync.json
     start       the paper's method (wandcal.stages.start)              start stage cache
     bundle      bundle adjustment, clock checks (wandcal.stages.bundle) bundle and clocks stage caches
+    scale       a single LED's --scale (wandcal.stages.scale)
     world frame the origin triangle (wandcal.stages.origin)
     report      (wandcal.stages.report)                                OUT/report.json, then OUT/rig.json
     record      with --rerun (wandcal.stages.record)                   OUT/recording.rrd, coverage images
