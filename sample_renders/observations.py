@@ -21,6 +21,7 @@ import numpy as np
 from wandcal.calib.checks import check_array, check_instance, check_int, check_number
 from wandcal.calib.observations import WandObservations
 from wandcal.calib.projection import in_image, project
+from wandcal.renders.optics import fold_radius
 from wandcal.renders.scenes import Scene
 
 MAX_DRAWS_PER_POSE = 200  # give up when fewer than 1 draw in 200 is seen by two cameras
@@ -57,11 +58,15 @@ class SyntheticSession:
         object.__setattr__(self, "markers_mm", markers)
 
 
-def _fold_radius(dist: np.ndarray) -> float:
+def _fold_radius(intr) -> float:
     """Normalised radius where the radial distortion ``r (1 + k1 r^2 + k2 r^4 + k3 r^6)`` stops
     increasing (``inf`` if it never does below r = 10); beyond it points would fold back into the image.
+    A fisheye lens: :func:`wandcal.renders.optics.fold_radius` (where ``theta_d`` stops increasing,
+    at most 88 deg off axis).
     """
-    k1, k2, _, _, k3 = dist
+    if intr.is_fisheye:
+        return fold_radius(intr)
+    k1, k2, _, _, k3 = intr.dist
     r = np.linspace(0.0, 10.0, 10001)
     r2 = r * r
     slope = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
@@ -79,7 +84,7 @@ def _observe(scene: Scene, markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     for k, cam in enumerate(cams):
         uv[k], depth = project(markers, cam)
         ok = (depth > 0) & in_image(uv[k], cam.width, cam.height)
-        r_fold = _fold_radius(cam.intrinsics.dist)
+        r_fold = _fold_radius(cam.intrinsics)
         if np.isfinite(r_fold):
             Xc = cam.pose.apply(markers.reshape(-1, 3)).reshape(markers.shape)
             with np.errstate(divide="ignore", invalid="ignore"):

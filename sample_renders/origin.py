@@ -27,6 +27,7 @@ from wandcal.renders.faults import Blobs
 from wandcal.renders.fields import convert_fields
 from wandcal.renders.frames import add_blob
 from wandcal.renders.marker_images import marker_images, separation
+from wandcal.renders.optics import is_warped
 
 __all__ = ["OriginConfig", "OriginCameraPlan", "ORIGIN_MARKERS", "triangle_pose", "triangle_markers_mm",
            "plan_origin", "draw_triangle", "origin_record"]
@@ -136,7 +137,7 @@ def plan_origin(render_scene, distractors: list[Blobs]) -> tuple:
 
 def draw_triangle(image: np.ndarray, plan: OriginCameraPlan, imaging) -> None:
     """Add the triangle's drawn markers to a float32 expected-signal image in place."""
-    distorted = bool(np.any(plan.camera.intrinsics.dist))
+    distorted = is_warped(plan.camera.intrinsics)
     for m in np.flatnonzero(plan.drawn):
         warp = (plan.warp_linear[m], plan.warp_quadratic[m]) if distorted else None
         add_blob(image, plan.blob_uv[m, 0], plan.blob_uv[m, 1], plan.radius_px[m], plan.level_dn[m],

@@ -66,6 +66,8 @@ Scene TOML (:func:`render_scene_from_toml`): either a preset with overrides, or 
     focal_px = 900.0               # or fx_px and fy_px
     cx_px = 520.0                  # default (width - 1) / 2; cy_px likewise
     dist = [-0.1, 0.01, 0.0, 0.0, 0.0]    # OpenCV (k1, k2, p1, p2, k3); default none
+    # model = "fisheye"            # OpenCV's fisheye lens: then dist = [k1, k2, k3, k4]
+                                   # (default "pinhole", the (k1, k2, p1, p2, k3) above)
     position_mm = [3000.0, 0.0, 2000.0]   # camera centre, world frame
     look_at_mm = [0.0, 0.0, 1000.0]       # a point on the optical axis (image upright for up)
     up = [0.0, 0.0, 1.0]                  # default +Z
@@ -101,7 +103,7 @@ import tomllib
 
 import numpy as np
 
-from wandcal.calib.camera import Camera, Intrinsics, Pose, Rig, Wand, image_center_px
+from wandcal.calib.camera import CAMERA_MODELS, Camera, Intrinsics, Pose, Rig, Wand, image_center_px
 from wandcal.calib.checks import check_array, check_int, check_number, check_positive, check_string, describe
 from wandcal.calib.rotations import check_matrix
 from wandcal.renders.background import BackgroundConfig
@@ -299,7 +301,7 @@ def render_scene_by_name(name: str) -> RenderScene:
 _TOP_KEYS = ("preset", "name", "world_frame", "n_frames", "fps", "marker_diameter_mm", "wand", "volume",
              "cameras", "imaging", "faults", "motion", "sync", "origin", "background")
 _WAND_KEYS = ("ab_mm", "bc_mm", "length_mm", "end_diameters_mm", "kind", "diameter_mm")
-_CAMERA_KEYS = ("name", "width", "height", "focal_px", "fx_px", "fy_px", "cx_px", "cy_px", "dist",
+_CAMERA_KEYS = ("name", "width", "height", "focal_px", "fx_px", "fy_px", "cx_px", "cy_px", "dist", "model",
                 "position_mm", "look_at_mm", "up", "R", "t_mm")
 
 
@@ -372,8 +374,12 @@ def _camera_from_table(entry, i: int, w: _Where) -> Camera:
     cx0, cy0 = image_center_px(width, height)
     cx = w.number(entry.get("cx_px", cx0), f"{key}.cx_px")
     cy = w.number(entry.get("cy_px", cy0), f"{key}.cy_px")
-    dist = w.array(entry["dist"], (5,), f"{key}.dist") if "dist" in entry else np.zeros(5)
-    intr = Intrinsics(fx, fy, cx, cy, dist)
+    model = entry.get("model", "pinhole")
+    if not isinstance(model, str) or model not in CAMERA_MODELS:
+        raise w.error(f"{key}.model", model, f"one of {', '.join(map(repr, CAMERA_MODELS))}")
+    n_dist = CAMERA_MODELS[model]
+    dist = w.array(entry["dist"], (n_dist,), f"{key}.dist") if "dist" in entry else np.zeros(n_dist)
+    intr = Intrinsics(fx, fy, cx, cy, dist, model)
     by_look = "position_mm" in entry or "look_at_mm" in entry
     by_rt = "R" in entry or "t_mm" in entry
     if by_look and by_rt:

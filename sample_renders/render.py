@@ -64,6 +64,7 @@ from wandcal.renders.fields import convert_fields
 from wandcal.renders.frames import ImagingConfig, add_blob, add_streak, expose, vignetting_at, vignetting_map
 from wandcal.renders.marker_images import (MAX_BLOB_RADIUS_PX, SEPARATION_GUARD_PX, camera_rings, marker_images,
                                           reference_distance_mm, separation)
+from wandcal.renders.optics import is_warped
 from wandcal.renders.origin import OriginConfig, draw_triangle, plan_origin
 from wandcal.renders.scenes import Scene
 from wandcal.renders.timing import CameraClock, SyncConfig, draw_clocks
@@ -468,7 +469,7 @@ def render_frame(plan: SessionPlan, cam_index: int, frame: int, static: np.ndarr
     check_int(frame, "frame", ge=0, le=plan.n_frames - 1)
     im = plan.render_scene.imaging
     image = (static_layer(plan, cam_index) if static is None else static).copy()
-    distorted = bool(np.any(cp.camera.intrinsics.dist))
+    distorted = is_warped(cp.camera.intrinsics)
     b = cp.blur
     for m in np.flatnonzero(cp.drawn[frame]):
         if b is not None:
