@@ -1,0 +1,142 @@
+"""``wandcal bench detect --memory``: the detect stage's peak resident memory on long sessions of one camera.
+
+One camera of small synthetic frames (160 x 120, 8-bit grey PNG, written fast with OpenCV): a
+3-marker wand (|AB| / |AC| = :data:`B_FRACTION`, 30-60 px long) drifting and turning over a flat dark
+background (10 DN), and one static distractor (a lamp that never moves). The frames are
+written once, for the longest session; a shorter session's folder holds hard links to its first
+frames (the same files: no second write). Each session runs ``run_detect(..., jobs=1)`` (one
+process: every blob, the identification and the files written stay in it) in a child process
+of its own, so its peak resident memory (``ru_maxrss``) is its own; the child also reports its
+resident memory just before ``run_detect`` (imports and interpreter: what does not grow with
+the frames) and the frame count's share of the rest, in bytes per frame.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from wandcal.bench.tables import machine_description
+
+__all__ = ["B_FRACTION", "FRAME_SIZE", "SIZES", "memory_table", "run_detect_memory", "write_frames"]
+
+SIZES = {False: (10_000, 30_000, 100_000), True: (2_000, 6_000)}
+"""Frames per session, per ``quick``."""
+
+FRAME_SIZE = (160, 120)
+"""(width, height) of the synthetic frames."""
+
+B_FRACTION = 0.4
+"""|AB| / |AC| of the synthetic wand (|AB| 40 mm, |BC| 60 mm)."""
+
+_CHILD = r"""
+import json, resource, sys
+from wandcal.calib.camera import Wand
+from wandcal.stages.detect import run_detect
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+frames, work, ab, bc = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
+wand = Wand(ab, bc)
+base = rss_mb()
+report = run_detect(frames, work, wand=wand, jobs=1, progress=False, resume=False)
+cam = next(iter(report["cameras"].values()))
+print(json.dumps({"base_mb": base, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                  "elapsed_s": report["elapsed_s"], "n_frames": cam["n_frames"], "n_blobs": report["n_blobs"],
+                  "n_wand_frames": cam["n_wand_frames"]}))
+"""
+
+
+def _wand_frame(k: int, spot: np.ndarray) -> np.ndarray:
+    """Frame ``k``: dark background, the wand's three markers and the static lamp."""
+    w, h = FRAME_SIZE
+    img = np.full((h, w), 10, np.uint8)  # a flat background: frames small and fast to write
+    t = 0.01 * k
+    centre = np.array([w / 2 + 35 * np.sin(0.7 * t), h / 2 + 25 * np.sin(1.1 * t + 1.0)])
+    length, angle = 45 + 15 * np.sin(0.3 * t), 0.5 * t
+    d = np.array([np.cos(angle), np.sin(angle)])
+    a = centre - 0.5 * length * d
+    points = [a, a + B_FRACTION * length * d, a + length * d, np.array([20.0, 20.0])]
+    r = spot.shape[0] // 2
+    for p in points:
+        u, v = int(round(p[0])), int(round(p[1]))
+        if r <= u < w - r and r <= v < h - r:
+            patch = img[v - r:v + r + 1, u - r:u + r + 1]
+            np.maximum(patch, spot, out=patch)
+    return img
+
+
+def write_frames(folder: Path, n_frames: int) -> None:
+    """``folder/cam0/000000.png ...``: ``n_frames`` synthetic frames (:func:`_wand_frame`)."""
+    import cv2
+
+    cam = Path(folder) / "cam0"
+    cam.mkdir(parents=True, exist_ok=True)
+    yy, xx = np.mgrid[-3:4, -3:4]
+    spot = np.clip(220.0 * np.exp(-(xx**2 + yy**2) / (2 * 1.2**2)), 0, 255).astype(np.uint8)  # a 1.2 px PSF
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    for k in range(n_frames):
+        if not cv2.imwrite(str(cam / f"{k:06d}.png"), _wand_frame(k, spot), params):
+            raise OSError(f"{cam}: cannot write frame {k}")
+
+
+def _link_session(pool: Path, folder: Path, n_frames: int) -> None:
+    """``folder/cam0/`` with hard links to the first ``n_frames`` frames of ``pool/cam0/``."""
+    cam = folder / "cam0"
+    cam.mkdir(parents=True)
+    for k in range(n_frames):
+        os.link(pool / "cam0" / f"{k:06d}.png", cam / f"{k:06d}.png")
+
+
+def _run_child(frames: Path, work: Path) -> dict:
+    res = subprocess.run([sys.executable, "-c", _CHILD, str(frames), str(work), "40", "60"],
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        lines = res.stderr.strip().splitlines() or ["(no error output)"]
+        raise RuntimeError(f"bench detect --memory on {frames}: {lines[-1]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def memory_table(sizes) -> dict:
+    """The table of :func:`run_detect_memory` for sessions of ``sizes`` frames."""
+    sizes = sorted(int(n) for n in sizes)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="wandcal-bench-memory-") as tmp:
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        write_frames(tmp / "pool", sizes[-1])
+        write_s = time.perf_counter() - t0
+        for n in sizes:
+            frames = tmp / "pool" if n == sizes[-1] else tmp / f"s{n}"
+            if n != sizes[-1]:
+                _link_session(tmp / "pool", frames, n)
+            r = _run_child(frames, tmp / f"work{n}")
+            rows.append([n, r["n_wand_frames"], r["n_blobs"], r["elapsed_s"], r["base_mb"], r["peak_mb"],
+                         r["peak_mb"] - r["base_mb"], 2**20 * (r["peak_mb"] - r["base_mb"]) / n])
+    slope = float("nan")
+    if len(rows) >= 2:
+        slope = 2**20 * (rows[-1][5] - rows[0][5]) / (rows[-1][0] - rows[0][0])
+    w, h = FRAME_SIZE
+    return {"title": f"wandcal detect, one camera of {w}x{h} PNG frames, jobs 1: peak resident memory",
+            "columns": ["frames", "wand frames", "blobs", "detect s", "base MB", "peak MB", "peak - base MB",
+                        "bytes/frame"],
+            "rows": rows,
+            "notes": [f"frames written once ({sizes[-1]} in {write_s:.0f} s), shorter sessions hard-linked to them",
+                      "base = the child's resident memory just before run_detect (interpreter, imports); peak = its "
+                      "ru_maxrss after (the whole stage in one process: decode, blobs, identification, files)",
+                      f"growth between the shortest and the longest session: {slope:.0f} bytes per frame",
+                      f"frame: 3 wand markers (|AB|/|AC| = {B_FRACTION}) and a static lamp, background 10 DN"]}
+
+
+def run_detect_memory(quick: bool = False, sizes=None) -> dict:
+    """``wandcal bench detect --memory``: peak resident memory of the detect stage on sessions of
+    10,000, 30,000 and 100,000 frames of one camera (``quick``: 2,000 and 6,000; ``sizes``: these)."""
+    table = memory_table(SIZES[bool(quick)] if sizes is None else sizes)
+    return {"title": "wandcal bench detect --memory", "machine": machine_description(), "tables": [table]}
