@@ -239,8 +239,10 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--method", choices=["bundle", "paper"], default="bundle",
                      help="bundle (default): the paper's method refined by a global bundle adjustment; "
                           "paper: Fu, Quan and Cai's method alone")
-    cal.add_argument("--intrinsics", choices=["auto", "f", "f+pp", "f+pp+k2", "full", "fixed", "prior", "free"],
-                     default="auto", help="camera model of the bundle adjustment (auto: chosen by held-out error); "
+    cal.add_argument("--intrinsics", choices=["auto", "f", "f+pp", "f+pp+k2", "full", "fisheye", "fixed", "prior",
+                                              "free"],
+                     default="auto", help="camera model of the bundle adjustment (auto: chosen by held-out error; "
+                     "fisheye: OpenCV's fisheye lens model for every camera, f, pp and k1..k4); "
                      "with known intrinsics (--intrinsics-from, or the work folder's intrinsics.json): fixed (held), "
                      "prior (the default: they start the fit and act as a prior, the model chosen as auto does; a "
                      "model name: that model with the prior) or free (they only start the fit)")
@@ -309,8 +311,10 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("-o", "--out", metavar="DIR", required=True, help="session folder to write")
     render.add_argument("--seed", type=int, default=0, help="random seed (the session is deterministic for it)")
     render.add_argument("--frames", type=int, metavar="N", help="number of frames (default: the preset's)")
-    render.add_argument("--video", action="store_true", help="write each camera as one lossless DIR/<camera>.avi "
-                        "(FFV1) with DIR/<camera>.timestamps.csv instead of PNG folders")
+    render.add_argument("--video", nargs="?", const="ffv1", choices=("ffv1", "mp4"), help="write each camera as one "
+                        "video with DIR/<camera>.timestamps.csv instead of PNG folders: ffv1 (the default) a lossless "
+                        "DIR/<camera>.avi, mp4 a lossy DIR/<camera>.mp4 (H.264 where OpenCV can write it, else "
+                        "MPEG-4 Part 2; the codec used is in the summary)")
     render.add_argument("--sync-offset", type=int, metavar="N", help="unsynchronised cameras: each camera starts up "
                         "to N frames before or after the session clock (sync.max_offset_frames; true offsets in "
                         "DIR/ground_truth/faults.json)")
