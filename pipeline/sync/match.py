@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from wandcal.calib.observations import WandObservations, complete_views, markers_shown
-from wandcal.sync.subframe import COUNTS, ClockFit, SubframeConfig, match_subframe, refine_clock
+from wandcal.sync.clock import ClockFit, refine_clock
+from wandcal.sync.subframe import COUNTS, SubframeConfig, match_subframe
 from wandcal.sync.offsets import CameraOffset, OffsetConfig, estimate_offsets
 
 __all__ = ["OFFSET_MODES", "SyncResult", "check_offsets", "common_period", "frame_period", "group_by_time", "synchronize",
@@ -52,7 +53,7 @@ class SyncResult:
         ``status``), ``pairs`` (every camera pair scored), ``config``, ``subframe`` (None unless
         matched at sub-frame instants: ``method``, ``reference``, totals ``n_exact``,
         ``n_interpolated``, ``n_nearest``, ``n_dropped``, and per camera those counts, its
-        ``period_s`` and ``clock``, :meth:`wandcal.sync.subframe.ClockFit.to_dict` or None).
+        ``period_s`` and ``clock``, :meth:`wandcal.sync.clock.ClockFit.to_dict` or None).
         No time taken: the same tracks give the same report (the calibration's ``timings_s``
         says how long the step took).
     timeline : dict camera -> (frames, samples)
@@ -312,7 +313,7 @@ def _placement_order(cams, reference: int) -> list:
 
 def _subframe_match(names, times, frames, uvs, cams, reference, period, offsets, subframe: SubframeConfig) -> tuple:
     """Samples at the reference's instants (:func:`wandcal.sync.subframe.match_subframe`), each camera's
-    clock first refined from the wand (:func:`wandcal.sync.subframe.refine_clock`) unless ``refine``
+    clock first refined from the wand (:func:`wandcal.sync.clock.refine_clock`) unless ``refine``
     is off or ``offsets`` is ``"none"``: ``(obs, report, timeline)``."""
     own = [frame_period(t, f)[0] or period for t, f in zip(times, frames)]
     order = [np.argsort(t, kind="stable") for t in times]
