@@ -36,11 +36,22 @@ Layout written into ``out_dir`` (DESIGN.md, Files)::
     ground_truth/cameras.json         {"<camera>": {"width": W, "height": H}}
     ground_truth/render_config.json   the resolved scene and settings, the seed, "complete"
 
-With ``video=True`` (``--video``) each folder of PNGs is one lossless video instead:
+With ``video=True`` or ``"ffv1"`` (``--video``) each folder of PNGs is one lossless video instead:
 ``<camera>.avi`` (FFV1, 8-bit; OpenCV reads it back as 3 equal channels) with its time stamps in
 ``<camera>.timestamps.csv`` (``frame,time_s``; row ``i`` is the ``i``-th frame of the video, so
 the frame numbers of the frames after a dropped one come from this file), and
-``origin/<camera>.avi`` for the origin capture. The ground truth is the same.
+``origin/<camera>.avi`` for the origin capture. The ground truth is the same. With
+``video="mp4"`` (``--video mp4``) the videos are lossy ``<camera>.mp4``: H.264 where this OpenCV
+can write it (fourcc ``avc1``, then ``H264``), else MPEG-4 Part 2 (``mp4v``), the first that
+opens; the one used is ``video_codec`` in ``render_config.json`` and in the summary. OpenCV
+writes a constant frame rate into the container: irregular frame times and dropped frames are
+only in the time-stamp files.
+
+Footage options (``[footage]`` of a scene file, :mod:`wandcal.renders.footage`) add, where set:
+``ground_truth/fused.csv`` (``camera,frame,markers,gap_px``: camera frames whose markers are one
+blob, ``fused_rate_hz``), ``ground_truth/duplicates.csv`` (``camera,frame,source_frame``: frames
+that repeat an earlier one byte for byte, ``duplicate_rate``), 16-bit PNGs (``bit_depth = 16``;
+not with video), and ``"footage"`` in ``render_config.json`` and ``faults.json``.
 
 ``wandcal detect DIR`` reads the wand session: the camera folders (or videos) directly under
 ``DIR``; it must skip ``ground_truth/`` and ``origin/``, which are not cameras (no camera may have
@@ -65,13 +76,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from wandcal.calib.checks import check_bool, check_int
+from wandcal.calib.checks import check_int
 from wandcal.formats.atomic import atomic_open, write_json_atomic
 from wandcal.formats.json_io import read_json, rig_to_dict, wand_to_dict, write_observations_csv
 from wandcal.progress import Progress
+from wandcal.renders.footage import check_footage_for_video
 from wandcal.renders.origin import origin_record
 from wandcal.renders.presets import PRESETS, RESERVED_FOLDER_NAMES, render_scene_by_name, render_scene_from_toml
-from wandcal.renders.render import RenderScene, SessionPlan, faults_record, iter_frames, iter_origin_frames, plan_session
+from wandcal.renders.render import RenderScene, SessionPlan, iter_frames, iter_origin_frames, plan_session
+from wandcal.renders.truth import duplicate_rows, faults_record, fused_rows
 from wandcal.formats.points_csv import write_points_csv
 
 __all__ = ["run_render", "load_render_scene", "format_render_summary", "frame_file_name"]
@@ -83,6 +96,11 @@ ORIGIN = "origin"
 VIDEO_SUFFIX = ".avi"
 VIDEO_FOURCC = "FFV1"
 """Lossless FFV1 in AVI: checked to read back bit-identical through OpenCV (opencv-contrib-python-headless)."""
+MP4_FOURCCS = ("avc1", "H264", "mp4v")
+"""``--video mp4``: the codecs tried in turn, H.264 first (the opencv-python wheels lack an H.264
+encoder: there ``mp4v``, MPEG-4 Part 2, is used)."""
+VIDEO_FORMATS = {"ffv1": (VIDEO_SUFFIX, (VIDEO_FOURCC,)), "mp4": (".mp4", MP4_FOURCCS)}
+"""``video`` choice -> (file suffix, fourccs to try)."""
 TIMESTAMPS = "timestamps.csv"
 CONFIG_FORMAT = "wandcal-render/1"
 PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
@@ -125,10 +143,14 @@ def load_render_scene(preset_or_toml) -> RenderScene:
     return render_scene_from_toml(source, str(path))
 
 
-def _config_dict(rs: RenderScene, seed: int, n_frames: int, video: bool, complete: bool) -> dict:
+def _config_dict(rs: RenderScene, seed: int, n_frames: int, video, complete: bool, codec: str | None = None) -> dict:
     sc = rs.scene
+    extras = {} if rs.footage.is_default else {"footage": dataclasses.asdict(rs.footage)}
+    if video == "mp4":
+        extras["video_codec"] = codec
     return {"format": CONFIG_FORMAT, "complete": complete, "scene": sc.name, "seed": seed, "n_frames": n_frames,
-            "fps": rs.fps, "marker_diameter_mm": rs.marker_diameter_mm, "video": video,
+            "fps": rs.fps, "marker_diameter_mm": rs.marker_diameter_mm,
+            "video": video if video == "mp4" else video is not None, **extras,
             "volume": {"min_mm": sc.box_min_mm.tolist(), "max_mm": sc.box_max_mm.tolist()},
             "imaging": dataclasses.asdict(rs.imaging), "faults": dataclasses.asdict(rs.faults),
             "motion": dataclasses.asdict(rs.motion), "sync": dataclasses.asdict(rs.sync),
@@ -190,7 +212,7 @@ def _prepare_out_dir(out_dir: Path) -> None:
                         n_removed += 1
                 if not any(folder.iterdir()):
                     folder.rmdir()
-            for f in (base / (name + VIDEO_SUFFIX), base / (name + "." + TIMESTAMPS)):
+            for f in (base / (name + VIDEO_SUFFIX), base / (name + ".mp4"), base / (name + "." + TIMESTAMPS)):
                 if f.is_file():
                     f.unlink()
                     n_removed += 1
@@ -245,19 +267,28 @@ def _write_timestamps_csv(path: Path, frames, local_s: np.ndarray) -> None:
         writer.writerows([j, local_s[j]] for j in frames)
 
 
-class _ImageSink:
-    """Writes one camera's frames as PNG files into a folder, or as one lossless video."""
+def _open_video(path: Path, fourccs: tuple, fps: float, width: int, height: int):
+    """``(writer, fourcc)``: the first of ``fourccs`` OpenCV opens for writing ``path`` (grey)."""
+    for fourcc in fourccs:
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), (width, height),
+                                 isColor=False)
+        if writer.isOpened():
+            return writer, fourcc
+        writer.release()
+    raise OSError(f"{path}: OpenCV cannot write {' or '.join(fourccs)} video here (is this "
+                  "opencv-contrib-python-headless with FFmpeg?); render without --video")
 
-    def __init__(self, folder: Path, name: str, width: int, height: int, fps: float, n_frames: int, video: bool):
+
+class _ImageSink:
+    """Writes one camera's frames as PNG files into a folder, or as one video (``"ffv1"``, ``"mp4"``)."""
+
+    def __init__(self, folder: Path, name: str, width: int, height: int, fps: float, n_frames: int, video):
         self.n_frames, self.video = n_frames, video
         folder.mkdir(parents=True, exist_ok=True)
         if video:
-            self.path = folder / (name + VIDEO_SUFFIX)
-            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(fps),
-                                          (width, height), isColor=False)
-            if not self.writer.isOpened():
-                raise OSError(f"{self.path}: OpenCV cannot write {VIDEO_FOURCC} video here (is this "
-                              "opencv-contrib-python-headless with FFmpeg?); render without --video")
+            suffix, fourccs = VIDEO_FORMATS[video]
+            self.path = folder / (name + suffix)
+            self.writer, self.fourcc = _open_video(self.path, fourccs, fps, width, height)
         else:
             self.path = folder / name
             self.path.mkdir(parents=True, exist_ok=True)
@@ -275,9 +306,10 @@ class _ImageSink:
             self.writer.release()
 
 
-def _write_images(frames, out: Path, plan: SessionPlan, n_frames: int, video: bool, bar) -> None:
-    """Write ``(cam_index, frame, image)`` items (camera by camera) under ``out``."""
-    sink, current = None, None
+def _write_images(frames, out: Path, plan: SessionPlan, n_frames: int, video, bar) -> str | None:
+    """Write ``(cam_index, frame, image)`` items (camera by camera) under ``out``; the video fourcc
+    used (the last camera's; every camera tries the same list), None for PNGs."""
+    sink, current, fourcc = None, None, None
     try:
         for k, frame, image in frames:
             if k != current:
@@ -286,11 +318,31 @@ def _write_images(frames, out: Path, plan: SessionPlan, n_frames: int, video: bo
                 cam = plan.cameras[k].camera
                 sink, current = _ImageSink(out, cam.name, cam.width, cam.height, plan.render_scene.fps, n_frames,
                                            video), k
+                fourcc = getattr(sink, "fourcc", None)
             sink.write(frame, image)
             bar.step()
     finally:
         if sink is not None:
             sink.close()
+    return fourcc
+
+
+def _video_choice(video):
+    """``video`` as None (PNGs), ``"ffv1"`` or ``"mp4"`` (``True`` = ``"ffv1"``)."""
+    if video is False or video is None:
+        return None
+    if video is True:
+        return "ffv1"
+    if isinstance(video, str) and video in VIDEO_FORMATS:
+        return video
+    raise ValueError(f"video must be false, true, {' or '.join(map(repr, VIDEO_FORMATS))}, got {video!r}")
+
+
+def _write_csv(path: Path, header: list, rows: list) -> None:
+    with atomic_open(path, newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(header)
+        writer.writerows(rows)
 
 
 def _with_sync(rs: RenderScene, sync) -> RenderScene:
@@ -311,7 +363,7 @@ def _with_sync(rs: RenderScene, sync) -> RenderScene:
 
 
 def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = None, progress=True,
-               video: bool = False, sync: dict | None = None) -> dict:
+               video=False, sync: dict | None = None) -> dict:
     """Render a procedural session with ground truth into ``out_dir``.
 
     Parameters
@@ -328,9 +380,10 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     progress : bool or callable
         ``True``: a progress bar on a terminal, else a log line every 10 %; a callable is called
         as ``progress(done, total)`` after each image (session and origin capture); ``False``: silent.
-    video : bool
-        Write each camera as one lossless ``<camera>.avi`` instead of a folder of PNGs (module
-        docstring).
+    video : bool or str
+        Write each camera as one video instead of a folder of PNGs (module docstring): ``True`` or
+        ``"ffv1"``, a lossless ``<camera>.avi``; ``"mp4"``, a lossy ``<camera>.mp4`` (H.264 or
+        MPEG-4 Part 2, whichever OpenCV can write).
     sync : dict, optional
         Fields of :class:`wandcal.renders.timing.SyncConfig` replacing the scene's camera clocks,
         e.g. ``{"max_offset_frames": 50, "jitter_ms": 0.5}`` (``--sync-offset``, ``--jitter-ms``,
@@ -344,7 +397,9 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
         ``"2-marker wand (200 mm)"``, ...), ``out_dir``, ``seed``, ``n_frames``, ``cameras`` (per camera ``n_images``,
         ``n_dropped``, ``n_observed`` marker rows, ``n_distractors``, ``n_spurious``,
         ``n_occlusions``, ``start_offset_frames``, ``n_origin_observed``), ``n_images``,
-        ``n_origin_images``, ``n_observations``, ``synchronised``, ``video``, ``elapsed_s``,
+        ``n_origin_images``, ``n_observations``, ``synchronised``, ``video`` (False, True for FFV1,
+        ``"mp4"``), ``video_codec`` (the fourcc written, None for PNGs), ``n_fused`` (camera frames
+        with fused markers), ``n_duplicated``, ``elapsed_s``,
         ``images_per_s``, ``frames_per_s`` (session frames, all cameras, per second).
 
     Raises
@@ -356,9 +411,11 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     t0 = time.perf_counter()
     seed = check_int(seed, "seed", ge=0)
     n_frames = None if n_frames is None else check_int(n_frames, "n_frames (--frames)", ge=1)
-    video = check_bool(video, "video")
+    video = _video_choice(video)
     rs = preset_or_toml if isinstance(preset_or_toml, RenderScene) else load_render_scene(preset_or_toml)
     rs = _with_sync(rs, sync)
+    if video:
+        check_footage_for_video(rs.footage, f"scene {rs.name}")
     for cam in rs.cameras:
         if not _SAFE_NAME.match(cam.name) or cam.name in RESERVED_FOLDER_NAMES:
             raise ValueError(f"camera name {cam.name!r} cannot be a folder name (letters, digits, '_', '.', '-'; "
@@ -378,7 +435,9 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     if not video:
         for cam in rs.cameras:
             (out_dir / cam.name).mkdir(exist_ok=True)
-    _write_images(iter_frames(plan), out_dir, plan, n, video, bar)
+    codec = _write_images(iter_frames(plan), out_dir, plan, n, video, bar)
+    if codec is not None:
+        log.info("%s: videos written with fourcc %s", out_dir, codec)
     for cp in plan.cameras:
         name = cp.camera.name
         path = out_dir / (name + "." + TIMESTAMPS) if video else out_dir / name / TIMESTAMPS
@@ -399,10 +458,16 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
     if plan.background is not None:
         write_points_csv(gt / "points.csv", rs.scene.camera_names, plan.background.uv)
         _write_points_xyz_csv(gt / "points_xyz.csv", plan.background.xyz_mm)
+    fused = fused_rows(plan) if rs.footage.fused_rate_hz > 0 else []
+    if rs.footage.fused_rate_hz > 0:
+        _write_csv(gt / "fused.csv", ["camera", "frame", "markers", "gap_px"], fused)
+    duplicates = duplicate_rows(plan)
+    if rs.footage.duplicate_rate > 0:
+        _write_csv(gt / "duplicates.csv", ["camera", "frame", "source_frame"], duplicates)
     faults = faults_record(plan)
     faults["seed"] = int(seed)
     write_json_atomic(gt / "faults.json", faults)
-    write_json_atomic(gt / "render_config.json", _config_dict(rs, int(seed), n, video, complete=True))
+    write_json_atomic(gt / "render_config.json", _config_dict(rs, int(seed), n, video, complete=True, codec=codec))
 
     elapsed = time.perf_counter() - t0
     cameras = {}
@@ -417,7 +482,8 @@ def run_render(preset_or_toml, out_dir, seed: int = 0, n_frames: int | None = No
               "out_dir": str(out_dir), "seed": int(seed),
               "n_frames": n, "cameras": cameras,
               "n_images": n_images, "n_origin_images": n_origin, "n_observations": int(np.isfinite(obs.uv[..., 0]).sum()),
-              "synchronised": plan.synchronised, "video": video, "elapsed_s": elapsed,
+              "synchronised": plan.synchronised, "video": video if video == "mp4" else video is not None,
+              "video_codec": codec, "n_fused": len(fused), "n_duplicated": len(duplicates), "elapsed_s": elapsed,
               "images_per_s": (n_images + n_origin) / elapsed, "frames_per_s": n / elapsed}
     log.info("rendered %s: %d cameras x %d frames in %.1f s (%.1f frames/s)", rs.name, len(rs.cameras), n, elapsed,
              report["frames_per_s"])
@@ -437,5 +503,10 @@ def format_render_summary(report: dict) -> str:
         lines.append(f"{name:<10} {c['n_images']:6d}  {c['n_dropped']:7d}  {c['n_observed']:8d}  "
                      f"{c['n_distractors']:11d}  {c['n_spurious']:8d}  {c['n_occlusions']:10d}  "
                      f"{c.get('start_offset_frames', 0):6d}  {origin:>6}")
+    if report.get("video_codec"):
+        lines.append(f"videos: fourcc {report['video_codec']}")
+    if report.get("n_fused") or report.get("n_duplicated"):
+        lines.append(f"footage: {report['n_fused']} camera frames with fused markers (ground_truth/fused.csv), "
+                     f"{report['n_duplicated']} duplicated frames (ground_truth/duplicates.csv)")
     lines.append(f"wrote {report['out_dir']} (frames) and {Path(report['out_dir']) / GROUND_TRUTH}")
     return "\n".join(lines)

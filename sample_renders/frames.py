@@ -268,8 +268,9 @@ def vignetting_map(width: int, height: int, cx: float, cy: float, falloff: float
     return vignetting_at(np.stack([u, v], axis=-1), width, height, cx, cy, falloff).astype(np.float32)
 
 
-def expose(signal_dn: np.ndarray, imaging: ImagingConfig, rng: np.random.Generator | None) -> np.ndarray:
-    """Sensor read-out of an expected signal: gain, shot and read noise, saturation, 8 bits.
+def expose(signal_dn: np.ndarray, imaging: ImagingConfig, rng: np.random.Generator | None,
+           bit_depth: int = 8) -> np.ndarray:
+    """Sensor read-out of an expected signal: gain, shot and read noise, saturation, 8 (or 16) bits.
 
     Parameters
     ----------
@@ -279,11 +280,15 @@ def expose(signal_dn: np.ndarray, imaging: ImagingConfig, rng: np.random.Generat
         Gain and noise levels.
     rng : numpy.random.Generator or None
         Source of the noise; may be ``None`` when ``imaging.noise_free``.
+    bit_depth : int
+        8 (default) or 16: the same clipped signal times 256, rounded to 16 bits (saturating at
+        the same light, 256 times finer steps).
 
     Returns
     -------
-    (h, w) uint8
-        ``round(clip(gain * (S + sqrt(k S) N1) + read N2, 0, 255))``.
+    (h, w) uint8 (or uint16)
+        ``round(clip(gain * (S + sqrt(k S) N1) + read N2, 0, 255))`` (16 bits: ``round(256 clip(...,
+        0, 65535 / 256))``).
     """
     out = signal_dn * np.float32(imaging.gain)
     if not imaging.noise_free:
@@ -294,6 +299,11 @@ def expose(signal_dn: np.ndarray, imaging: ImagingConfig, rng: np.random.Generat
         np.sqrt(sd, out=sd)
         sd *= standard_normal_fast(rng, out.shape)
         out += sd
+    if bit_depth == 16:
+        out *= np.float32(256.0)
+        np.clip(out, 0.0, 65535.0, out=out)
+        out += np.float32(0.5)
+        return out.astype(np.uint16)
     np.clip(out, 0.0, 255.0, out=out)
     out += np.float32(0.5)
     return out.astype(np.uint8)

@@ -86,6 +86,11 @@ Scene TOML (:func:`render_scene_from_toml`): either a preset with overrides, or 
     [background]                   # fields of wandcal.renders.background.BackgroundConfig: static
     n_points = 200                 # points around the volume, in the ground truth only (points.csv,
                                    # points_xyz.csv), not drawn; default 0
+    [footage]                      # fields of wandcal.renders.footage.FootageConfig, e.g.
+    fused_rate_hz = 0.3            # the wand pointed at a camera (fused markers) 0.3 times a second
+    interval_jitter = 0.2          # irregular frame intervals, (1 +- 0.2) / fps
+    duplicate_rate = 0.01          # frames that repeat the frame before
+    bit_depth = 16                 # 16-bit PNG frames
 
 Camera names are folder names (letters, digits, ``_``, ``.``, ``-``), not ``ground_truth`` nor
 ``origin`` (the session folder's other two sub-folders).
@@ -109,6 +114,7 @@ from wandcal.calib.rotations import check_matrix
 from wandcal.renders.background import BackgroundConfig
 from wandcal.renders.faults import FaultConfig
 from wandcal.renders.fields import config_from_table
+from wandcal.renders.footage import FootageConfig
 from wandcal.renders.frames import ImagingConfig
 from wandcal.renders.origin import OriginConfig
 from wandcal.renders.render import RenderScene
@@ -299,7 +305,7 @@ def render_scene_by_name(name: str) -> RenderScene:
 # ------------------------------------------------------------------------------------------ TOML
 
 _TOP_KEYS = ("preset", "name", "world_frame", "n_frames", "fps", "marker_diameter_mm", "wand", "volume",
-             "cameras", "imaging", "faults", "motion", "sync", "origin", "background")
+             "cameras", "imaging", "faults", "motion", "sync", "origin", "background", "footage")
 _WAND_KEYS = ("ab_mm", "bc_mm", "length_mm", "end_diameters_mm", "kind", "diameter_mm")
 _CAMERA_KEYS = ("name", "width", "height", "focal_px", "fx_px", "fy_px", "cx_px", "cy_px", "dist", "model",
                 "position_mm", "look_at_mm", "up", "R", "t_mm")
@@ -525,7 +531,8 @@ def render_scene_from_dict(d: dict, source: str = "scene") -> RenderScene:
             v = top[key]
             kwargs[key] = w.integer(v, key) if key == "n_frames" else w.number(v, key, positive=True)
     for key, cls in (("imaging", ImagingConfig), ("faults", FaultConfig), ("motion", MotionConfig),
-                     ("sync", SyncConfig), ("origin", OriginConfig), ("background", BackgroundConfig)):
+                     ("sync", SyncConfig), ("origin", OriginConfig), ("background", BackgroundConfig),
+                     ("footage", FootageConfig)):
         prev = getattr(base, key) if base is not None else None
         kwargs[key] = config_from_table(cls, top[key], f"{source}: {key}", base=prev) if key in top else \
             (prev if prev is not None else cls())

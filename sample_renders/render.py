@@ -56,11 +56,13 @@ import numpy as np
 
 from wandcal.calib.camera import Camera
 from wandcal.calib.checks import check_array, check_instance, check_int, check_positive, describe
-from wandcal.calib.observations import MARKERS, WandObservations
+from wandcal.calib.observations import WandObservations
 from wandcal.calib.projection import project_points
 from wandcal.renders.background import BackgroundConfig, BackgroundTruth, plan_background
 from wandcal.renders.faults import Blobs, FaultConfig, dropped_frames, occlusions, random_distractors, spurious_blobs
 from wandcal.renders.fields import convert_fields
+from wandcal.renders.footage import (FootageConfig, duplicated_frames, fused_markers, irregular_clocks, plan_pointing,
+                                     repeat_sources)
 from wandcal.renders.frames import ImagingConfig, add_blob, add_streak, expose, vignetting_at, vignetting_map
 from wandcal.renders.marker_images import (MAX_BLOB_RADIUS_PX, SEPARATION_GUARD_PX, camera_rings, marker_images,
                                           reference_distance_mm, separation)
@@ -68,15 +70,13 @@ from wandcal.renders.optics import is_warped
 from wandcal.renders.origin import OriginConfig, draw_triangle, plan_origin
 from wandcal.renders.scenes import Scene
 from wandcal.renders.timing import CameraClock, SyncConfig, draw_clocks
-from wandcal.renders.trajectory import MotionConfig, WandTrajectory, wave_trajectory
+from wandcal.renders.trajectory import MotionConfig, WandTrajectory, wave_trajectory, with_pointing
+from wandcal.renders.truth import faults_record
 
 __all__ = ["RenderScene", "CameraPlan", "BlurSamples", "SessionPlan", "plan_session", "static_layer", "render_frame",
            "render_origin_frame", "iter_frames", "iter_origin_frames", "faults_record", "reference_distance_mm",
            "SEPARATION_GUARD_PX", "MAX_BLOB_RADIUS_PX", "MAX_SUB_EXPOSURES", "ORIGIN_NOISE_STREAM"]
 
-TIME_MODEL = ("time_s = start_offset_frames / fps + local_s * (1 + clock_rate_ppm * 1e-6); "
-              "local_s = frame / fps + jitter_s (the camera's timestamps.csv); time_s is mid-exposure")
-"""How a camera's frame time on the session clock follows from its clock (``faults.json``)."""
 MAX_SUB_EXPOSURES = 64
 """Most sub-exposures of one motion-blurred camera frame."""
 ORIGIN_NOISE_STREAM = 1
@@ -114,6 +114,9 @@ class RenderScene:
         A single LED only (:meth:`wandcal.calib.camera.Wand.led`): the diameter of its glowing
         ball (mm), drawn as a marker sphere; None (default): ``marker_diameter_mm``. The origin
         triangle keeps ``marker_diameter_mm``.
+    footage : FootageConfig
+        Fused markers, irregular frame timing, duplicated and 16-bit frames
+        (:mod:`wandcal.renders.footage`; default none).
     """
 
     scene: Scene
@@ -128,12 +131,14 @@ class RenderScene:
     end_diameters_mm: tuple | None = None
     background: BackgroundConfig = BackgroundConfig()
     led_diameter_mm: float | None = None
+    footage: FootageConfig = FootageConfig()
 
     def __post_init__(self):
         check_instance(self.scene, Scene, "scene")
         convert_fields(self, {"marker_diameter_mm": "positive", "fps": "positive", "n_frames": "positive_count"})
         for name, cls in (("imaging", ImagingConfig), ("faults", FaultConfig), ("motion", MotionConfig),
-                          ("sync", SyncConfig), ("origin", OriginConfig), ("background", BackgroundConfig)):
+                          ("sync", SyncConfig), ("origin", OriginConfig), ("background", BackgroundConfig),
+                          ("footage", FootageConfig)):
             check_instance(getattr(self, name), cls, name)
         if self.end_diameters_mm is not None:
             if self.scene.wand.n_markers != 2:
@@ -223,6 +228,11 @@ class CameraPlan:
         The frames' times (:mod:`wandcal.renders.timing`).
     blur : BlurSamples or None
         The sub-exposures when the scene has motion blur.
+    fused : (n_frames, 3) bool
+        Drawn markers whose shapes touch another drawn marker's: one blob (a subset of ``merged``;
+        :func:`wandcal.renders.footage.fused_markers`).
+    duplicate_of : (n_frames,) int64
+        The frame each frame repeats byte for byte, -1 for none (:mod:`wandcal.renders.footage`).
     """
 
     camera: Camera
@@ -246,6 +256,8 @@ class CameraPlan:
     spurious: Blobs
     clock: CameraClock
     blur: "BlurSamples | None" = None
+    fused: np.ndarray | None = None
+    duplicate_of: np.ndarray | None = None
 
     @property
     def time_s(self) -> np.ndarray:
@@ -294,8 +306,10 @@ class SessionPlan:
 
     @property
     def synchronised(self) -> bool:
-        """True when every camera's frame ``j`` is at ``j / fps`` on the session clock."""
-        return self.render_scene.sync.synchronised
+        """True when every camera's frame ``j`` is at ``j / fps`` on the session clock (irregular
+        frame timing and duplicated frames, :mod:`wandcal.renders.footage`, break that too)."""
+        fo = self.render_scene.footage
+        return self.render_scene.sync.synchronised and fo.interval_jitter == 0 and fo.duplicate_rate == 0
 
     @property
     def n_frames(self) -> int:
@@ -374,7 +388,8 @@ def _blur_samples(cam: Camera, rs: RenderScene, traj: WandTrajectory, times: np.
     return samples, drawable, extent
 
 
-def _plan_camera(k: int, rs: RenderScene, traj: WandTrajectory, clock: CameraClock, faults: dict) -> CameraPlan:
+def _plan_camera(k: int, rs: RenderScene, traj: WandTrajectory, clock: CameraClock, faults: dict,
+                 duplicate_of: np.ndarray) -> CameraPlan:
     cam = rs.cameras[k]
     mk = _wand_images(cam, rs, _markers_at(traj, clock.time_s))
     blur = None
@@ -385,10 +400,11 @@ def _plan_camera(k: int, rs: RenderScene, traj: WandTrajectory, clock: CameraClo
     inside, merged, near_other = separation(mk["blob_uv"], extent, drawn, faults["distractors"], faults["spurious"],
                                             rs.imaging.psf_sigma_px, cam.width, cam.height)
     observed = drawn & inside & ~merged & ~near_other & ~faults["dropped"][:, None]
+    fused = fused_markers(mk["blob_uv"], extent, drawn)
     return CameraPlan(cam, mk["uv"], mk["blob_uv"], mk["shape"], mk["warp_linear"], mk["warp_quadratic"],
                       mk["radius_px"], extent, mk["level_dn"], drawn, observed, inside, merged, near_other,
                       faults["dropped"], faults["occluded"], faults["events"], faults["distractors"],
-                      faults["spurious"], clock, blur)
+                      faults["spurious"], clock, blur, fused, duplicate_of)
 
 
 def plan_session(render_scene: RenderScene, n_frames: int | None, rng: np.random.Generator) -> SessionPlan:
@@ -402,7 +418,8 @@ def plan_session(render_scene: RenderScene, n_frames: int | None, rng: np.random
     rng : numpy.random.Generator
         The only source of randomness: the trajectory first, then each camera's faults in rig
         order, then the noise key, then the camera clocks (so synchronising the cameras changes
-        nothing else), then the background points if there are any.
+        nothing else), then the footage's draws if it has any (:func:`_footage`), then the
+        background points if there are any.
 
     Returns
     -------
@@ -422,10 +439,26 @@ def plan_session(render_scene: RenderScene, n_frames: int | None, rng: np.random
     faults = [_draw_faults(k, rs, n, rng) for k in range(len(rs.cameras))]
     noise_key = int(rng.integers(0, 2**63 - 1))
     clocks = draw_clocks(rs.sync, len(rs.cameras), n, rs.fps, rng)
-    plans = tuple(_plan_camera(k, rs, traj, clocks[k], faults[k]) for k in range(len(rs.cameras)))
+    sources = [np.full(n, -1, np.int64)] * len(rs.cameras)
+    if not rs.footage.is_default:  # after every other draw but the background's: other scenes are unchanged
+        traj, clocks, faults, sources = _footage(rs, traj, clocks, faults, n, rng)
+    plans = tuple(_plan_camera(k, rs, traj, clocks[k], faults[k], sources[k]) for k in range(len(rs.cameras)))
     origin = plan_origin(rs, [f["distractors"] for f in faults]) if rs.origin.n_frames else ()
     background = plan_background(rs.background, sc, rng) if rs.background.n_points else None
     return SessionPlan(rs, traj, plans, noise_key, origin, background)
+
+
+def _footage(rs: RenderScene, traj: WandTrajectory, clocks: tuple, faults: list, n: int, rng: np.random.Generator):
+    """Irregular clocks, the pointing events (not for a single LED) and the duplicated frames
+    (:mod:`wandcal.renders.footage`), in this order from ``rng``."""
+    fo = rs.footage
+    clocks = irregular_clocks(clocks, fo, rs.fps, rng)
+    if rs.scene.wand.n_markers > 1:
+        pointing = plan_pointing(fo, rs.cameras, traj.motion.center_at, n / rs.fps, rng)
+        traj = traj if pointing is None else with_pointing(traj, pointing)
+    sources = [duplicated_frames(fo, f["dropped"], rng) for f in faults]
+    repeated = [repeat_sources(s, c, f) for s, c, f in zip(sources, clocks, faults)]
+    return traj, tuple(c for c, _ in repeated), [f for _, f in repeated], sources
 
 
 def static_layer(plan: SessionPlan, cam_index: int) -> np.ndarray:
@@ -449,7 +482,8 @@ def _add_blobs(image: np.ndarray, blobs: Blobs, plan: SessionPlan, cam: Camera) 
 
 
 def render_frame(plan: SessionPlan, cam_index: int, frame: int, static: np.ndarray | None = None) -> np.ndarray:
-    """The 8-bit frame ``frame`` of camera ``cam_index`` (rendered even if the plan drops it).
+    """The 8-bit (``footage.bit_depth`` 16: 16-bit) frame ``frame`` of camera ``cam_index`` (rendered
+    even if the plan drops it; a duplicated frame is its source frame).
 
     Parameters
     ----------
@@ -463,10 +497,12 @@ def render_frame(plan: SessionPlan, cam_index: int, frame: int, static: np.ndarr
 
     Returns
     -------
-    (h, w) uint8
+    (h, w) uint8 or uint16
     """
     cp = plan.cameras[cam_index]
     check_int(frame, "frame", ge=0, le=plan.n_frames - 1)
+    if cp.duplicate_of is not None and cp.duplicate_of[frame] >= 0:
+        frame = int(cp.duplicate_of[frame])  # the same bytes as its source
     im = plan.render_scene.imaging
     image = (static_layer(plan, cam_index) if static is None else static).copy()
     distorted = is_warped(cp.camera.intrinsics)
@@ -483,7 +519,7 @@ def render_frame(plan: SessionPlan, cam_index: int, frame: int, static: np.ndarr
                  cp.level_dn[frame, m], im.psf_sigma_px, im.supersample, shape=cp.shape[frame, m], warp=warp)
     _add_blobs(image, cp.spurious.select(cp.spurious.frame == frame), plan, cp.camera)
     rng = None if im.noise_free else np.random.default_rng([plan.noise_key, cam_index, frame])
-    return expose(image, im, rng)
+    return expose(image, im, rng, plan.render_scene.footage.bit_depth)
 
 
 def iter_frames(plan: SessionPlan):
@@ -512,7 +548,7 @@ def render_origin_frame(plan: SessionPlan, cam_index: int, frame: int, static: n
     image = (static_layer(plan, cam_index) if static is None else static).copy()
     draw_triangle(image, plan.origin[cam_index], im)
     rng = None if im.noise_free else np.random.default_rng([plan.noise_key, cam_index, frame, ORIGIN_NOISE_STREAM])
-    return expose(image, im, rng)
+    return expose(image, im, rng, plan.render_scene.footage.bit_depth)
 
 
 def iter_origin_frames(plan: SessionPlan):
@@ -523,57 +559,3 @@ def iter_origin_frames(plan: SessionPlan):
         static = static_layer(plan, k)
         for frame in range(plan.render_scene.origin.n_frames):
             yield k, frame, render_origin_frame(plan, k, frame, static)
-
-
-def _ranges(mask: np.ndarray) -> list[list[int]]:
-    """Runs of True in a 1-D mask as ``[first, last]`` (inclusive)."""
-    idx = np.flatnonzero(mask)
-    if not idx.size:
-        return []
-    breaks = np.flatnonzero(np.diff(idx) > 1)
-    firsts = np.concatenate([[idx[0]], idx[breaks + 1]])
-    lasts = np.concatenate([idx[breaks], [idx[-1]]])
-    return [[int(a), int(b)] for a, b in zip(firsts, lasts)]
-
-
-def faults_record(plan: SessionPlan) -> dict:
-    """Every injected fault, JSON-ready (``ground_truth/faults.json``).
-
-    Per camera: ``dropped_frames`` (frames with no image), ``distractors`` (static blobs and
-    camera rings: centre, radii, brightness, whose ring), ``spurious`` (one frame each),
-    ``occlusions`` (marker, first and last frame), and per marker the frame ranges where it is
-    ``outside`` the image (not drawn or its blob not whole), ``merged`` with another marker, or
-    ``near_other_blob`` (touching a distractor or spurious blob); ``n_observed`` per marker; and
-    ``clock``: ``start_offset_frames``, ``start_time_s`` (= offset / fps), ``clock_rate_ppm``,
-    ``jitter_rms_ms`` and ``jitter_max_abs_ms`` (measured over its frames; every frame's time stamp
-    is in its ``timestamps.csv``, every frame's true time in ``ground_truth/camera_frames.csv``).
-    At the top: ``synchronised``, ``sync`` (the configuration), ``time_model`` (the formula of
-    :mod:`wandcal.renders.timing`) and ``exposure_ms`` (0: no motion blur).
-    """
-    cams = {}
-    wand_index = plan.render_scene.scene.wand.marker_index
-    for cp in plan.cameras:
-        per_marker = {}
-        for m in wand_index:
-            name = MARKERS[m]
-            per_marker[name] = {"outside": _ranges(~cp.inside[:, m] & ~cp.occluded[:, m]),
-                                "merged": _ranges(cp.merged[:, m]),
-                                "near_other_blob": _ranges(cp.near_other[:, m]),
-                                "n_observed": int(cp.observed[:, m].sum())}
-        cams[cp.camera.name] = {
-            "dropped_frames": np.flatnonzero(cp.dropped).tolist(),
-            "distractors": cp.distractors.to_records(),
-            "spurious": cp.spurious.to_records(),
-            "occlusions": [{"marker": MARKERS[m], "first_frame": a, "last_frame": b}
-                           for m, a, b in cp.occlusion_events if m in wand_index],
-            "markers": per_marker,
-            "clock": {"start_offset_frames": int(cp.clock.offset_frames),
-                      "start_time_s": cp.clock.offset_frames / plan.render_scene.fps,
-                      "clock_rate_ppm": float(cp.clock.rate_ppm),
-                      "jitter_rms_ms": float(np.sqrt(np.mean(cp.clock.jitter_s**2)) * 1e3),
-                      "jitter_max_abs_ms": float(np.max(np.abs(cp.clock.jitter_s)) * 1e3)},
-        }
-    rs = plan.render_scene
-    return {"format": "wandcal-faults/1", "n_frames": plan.n_frames, "synchronised": plan.synchronised,
-            "sync": dataclasses.asdict(rs.sync), "time_model": TIME_MODEL, "exposure_ms": rs.imaging.exposure_ms,
-            "cameras": cams}

@@ -23,6 +23,7 @@ count and frame rate give the same trajectory.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ from wandcal.calib.checks import check_array, check_instance, check_int, check_p
 from wandcal.calib.rotations import matrix_from_rotvec
 from wandcal.renders.fields import convert_fields
 
-__all__ = ["MotionConfig", "WandTrajectory", "WaveMotion", "wave_trajectory"]
+__all__ = ["MotionConfig", "WandTrajectory", "WaveMotion", "wave_trajectory", "with_pointing"]
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,9 @@ class WaveMotion:
     ab_mm, ac_mm : float
         Marker spacing; ``ab_mm`` None for a 2-marker wand (no B), both None for a single LED
         (marker A at the centre, no direction drawn).
+    pointing : Pointing or None
+        Times the wand is turned to point at a camera (:class:`wandcal.renders.footage.Pointing`),
+        applied to the waved direction at any time; None (default): never.
     """
 
     center0_mm: np.ndarray
@@ -141,6 +145,7 @@ class WaveMotion:
     fps: float
     ab_mm: float | None
     ac_mm: float | None
+    pointing: object = None
 
     def center_at(self, times_s) -> np.ndarray:
         """(n, 3) A->C midpoints (world, mm) at the (n,) times (s)."""
@@ -191,7 +196,8 @@ class WaveMotion:
         knots, omega = self._knot_directions(i_lo, i_hi)
         d = knots[idx - i_lo]
         rv = omega[idx - i_lo] * np.where(on_knot, 0.0, t - idx / self.fps)[:, None]
-        return np.where(on_knot[:, None], d, _normalized(_rotate(d, rv)))
+        d = np.where(on_knot[:, None], d, _normalized(_rotate(d, rv)))
+        return d if self.pointing is None else self.pointing.turn(t, self.center_at(t), d)
 
     def markers_at(self, times_s) -> np.ndarray:
         """(n, 3, 3) world A, B, C (mm) at the (n,) times (s); B NaN for a 2-marker wand, B and C for a
@@ -199,6 +205,14 @@ class WaveMotion:
         center = self.center_at(times_s)
         direction = np.zeros_like(center) if self.ac_mm is None else self.direction_at(times_s)
         return _wand_points(center, direction, self.ab_mm, self.ac_mm)
+
+
+def with_pointing(traj: "WandTrajectory", pointing) -> "WandTrajectory":
+    """``traj`` with its wand turned at the times of ``pointing`` (:class:`wandcal.renders.footage.Pointing`)."""
+    motion = dataclasses.replace(traj.motion, pointing=pointing)
+    t = traj.times_s
+    center, direction = motion.center_at(t), motion.direction_at(t)
+    return WandTrajectory(t, center, direction, _wand_points(center, direction, motion.ab_mm, motion.ac_mm), motion)
 
 
 def _rotate(v: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
