@@ -25,6 +25,9 @@ Each finished task's blobs are saved as they come in (``WORK/.detect/``, :mod:`w
 a killed or interrupted detection resumes from them, detecting only the frames they lack.
 A camera that cannot be used (empty folder, mixed resolutions, every frame unreadable) is named
 in the report and left out; the others still run. An unreadable frame is skipped and counted.
+A frame whose wand passes by a fused pair of markers or a long streak
+(:mod:`wandcal.detectors.blob_shapes`, found by the workers with the blobs) is skipped for that
+camera, its reason ``"fused"`` or ``"streak"``; never measured.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ import numpy as np
 from wandcal.calib.checks import check_instance, check_int
 from wandcal.calib.camera import Wand
 from wandcal.calib.observations import WandObservations
+from wandcal.detectors.blob_shapes import elongated_blobs, untrusted_frames
 from wandcal.detectors.blobs import NATIVE, BlobConfig, detect_blobs
 from wandcal.detectors.wand import WandConfig
 from wandcal.formats.atomic import atomic_open, remove_stale_temporaries, write_bytes_atomic, write_json_atomic
@@ -101,23 +105,27 @@ class DetectConfig:
 @dataclass(frozen=True, eq=False)
 class _ChunkResult:
     """Blobs of some frames of one camera: ``frames`` (n,), ``shapes`` (n, 2) as (height, width),
-    ``blobs`` n arrays (k_i, 4); unreadable frames are in ``bad`` as (frame, file, reason)."""
+    ``blobs`` n arrays (k_i, 4); unreadable frames are in ``bad`` as (frame, file, reason);
+    ``elongated`` n arrays (m_i, 4) of fused markers and long streaks
+    (:func:`wandcal.detectors.blob_shapes.elongated_blobs`), empty when not known."""
 
     camera: str
     frames: np.ndarray
     shapes: np.ndarray
     blobs: tuple
     bad: tuple
+    elongated: tuple = ()
 
 
 def _detect_frames(camera: str, items, blob_config: BlobConfig) -> _ChunkResult:
     """Detect blobs in ``(frame, image or None, file name, why unreadable)`` items of one camera;
     an image the detector refuses counts as unreadable too."""
-    out_frames, shapes, blobs, bad = [], [], [], []
+    out_frames, shapes, blobs, bad, elongated = [], [], [], [], []
     for frame, image, name, why in items:
         if image is not None:
             try:
                 found = detect_blobs(image, blob_config)
+                odd = elongated_blobs(image, found, blob_config)
             except ValueError as e:
                 image, why = None, " ".join(str(e).split())
         if image is None:
@@ -126,8 +134,9 @@ def _detect_frames(camera: str, items, blob_config: BlobConfig) -> _ChunkResult:
         out_frames.append(int(frame))
         shapes.append(image.shape[:2])
         blobs.append(found)
+        elongated.append(odd)
     return _ChunkResult(camera, np.array(out_frames, np.int64), np.array(shapes, np.int64).reshape(-1, 2),
-                        tuple(blobs), tuple(bad))
+                        tuple(blobs), tuple(bad), tuple(elongated))
 
 
 def _read_named(frame: int, path) -> tuple:
@@ -248,9 +257,9 @@ def _tasks(cameras, config: DetectConfig, jobs: int = 1, known=None, pieces=None
 
 def _known_frames(cam: CameraSource, known: dict) -> tuple:
     """``(cam, args)``: the camera's frames not in ``known`` (``{(camera, file name): (size,
-    mtime_ns, (height, width), blobs)}``, or whose file's size or modification time changed since),
+    mtime_ns, (height, width), blobs[, elongated])}``, or whose file's size or modification time changed since),
     and :func:`known_chunk`'s arguments for the others (None if there are none)."""
-    keep, frames, shapes, blobs = [], [], [], []
+    keep, frames, shapes, blobs, elongated = [], [], [], [], []
     for k, (frame, path) in enumerate(zip(cam.frames.tolist(), cam.files)):
         entry = known.get((cam.name, path.name))
         try:
@@ -263,16 +272,18 @@ def _known_frames(cam: CameraSource, known: dict) -> tuple:
         frames.append(frame)
         shapes.append(entry[2])
         blobs.append(entry[3])
+        elongated.append(entry[4] if len(entry) > 4 else np.zeros((0, 4)))
     if not frames:
         return cam, None
     cam = dataclasses.replace(cam, frames=cam.frames[keep], files=tuple(cam.files[k] for k in keep))
-    return cam, (cam.name, frames, shapes, tuple(blobs))
+    return cam, (cam.name, frames, shapes, tuple(blobs), tuple(elongated))
 
 
-def known_chunk(camera: str, frames, shapes, blobs) -> _ChunkResult:
-    """Blobs found before, by the same detector (``wandcal detect --watch``), as a task's result."""
+def known_chunk(camera: str, frames, shapes, blobs, elongated=None) -> _ChunkResult:
+    """Blobs (and elongated blobs) found before, by the same detector (``wandcal detect --watch``),
+    as a task's result."""
     return _ChunkResult(camera, np.asarray(frames, np.int64), np.asarray(shapes, np.int64).reshape(-1, 2),
-                        tuple(blobs), ())
+                        tuple(blobs), (), tuple(elongated) if elongated is not None else ())
 
 
 def _run_tasks(tasks, bar: Progress, pool=None, on_result=None, at_hand=(), on_at_hand=None) -> None:
@@ -309,9 +320,11 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
     frames = np.concatenate([r.frames for r in chunks]) if chunks else np.zeros(0, np.int64)
     shapes = np.concatenate([r.shapes for r in chunks]) if chunks else np.zeros((0, 2), np.int64)
     blobs = [b for r in chunks for b in r.blobs]
+    elongated = [e for r in chunks for e in (r.elongated or [np.zeros((0, 4))] * len(r.blobs))]
     bad = sorted((b for r in chunks for b in r.bad), key=lambda b: b[0])
     order = np.argsort(frames, kind="stable")
     frames, shapes, blobs = frames[order], shapes[order], [blobs[i] for i in order]
+    elongated = [elongated[i] for i in order]
     problem = None
     if frames.size == 0:
         problem = f"camera {cam.name!r}: no readable frame ({len(bad)} unreadable, e.g. {bad[0][1]}: {bad[0][2]})" \
@@ -337,7 +350,7 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
             frames, time_s = cam.time_s[frames, 0].astype(np.int64), cam.time_s[frames, 1]
     height, width = (int(shapes[0][0]), int(shapes[0][1])) if frames.size else (0, 0)
     return {"frames": frames, "time_s": time_s, "blobs": blobs, "bad": bad, "problem": problem,
-            "width": width, "height": height}
+            "width": width, "height": height, "elongated": elongated}
 
 
 def _blobs_csv_writer(f):
@@ -537,7 +550,7 @@ class _Identification:
 
     def __init__(self, session, tasks: list, wand: Wand | None, config: DetectConfig, write_blobs=None,
                  wand_ends=None):
-        self.session, self.write_blobs = session, write_blobs
+        self.session, self.write_blobs, self.config = session, write_blobs, config.wand
         self.two_marker, self.wand_ends, self.ends = wand is not None and wand.n_markers == 2, wand_ends, None
         self.ordering = WandOrdering(None if wand is None else wand.b_fraction, config.wand, self.two_marker,
                                      wand is not None and wand.is_led)
@@ -586,7 +599,7 @@ class _Identification:
         names = [c.name for c in self.session.cameras if c.name in self.per_cam]
         if not names:
             raise ValueError(f"{self.session.folder}: no usable camera: " + "; ".join(self.problems.values()))
-        found = self.ordering.finish()  # in the order the cameras came in
+        found = _without_untrusted(self.ordering.finish(), self.per_cam, self.config)  # in the order the cameras came in
         self.per_cam = {n: self.per_cam[n] for n in names}
         if self.two_marker:
             from wandcal.stages.ends import run_ends
@@ -596,6 +609,28 @@ class _Identification:
             found, self.ends = run_ends(found, self.wand_ends)
         return OrderingResult({n: found.tracks[n] for n in names}, {n: found.stats[n] for n in names},
                               found.b_fraction, {n: found.wand_tracks[n] for n in names}, found.led)
+
+
+def _without_untrusted(found: OrderingResult, per_cam: dict, config: WandConfig) -> OrderingResult:
+    """``found`` without the wand frames that fused markers or long streaks spoil, and those frames'
+    skip reasons saying so (:func:`wandcal.detectors.blob_shapes.untrusted_frames`)."""
+    tracks, stats, wand_tracks = dict(found.tracks), dict(found.stats), dict(found.wand_tracks)
+    for n, t in found.wand_tracks.items():
+        d = per_cam.get(n)
+        if d is None or not np.array_equal(t.frames, d["frames"]):
+            continue
+        new, dropped = untrusted_frames(t, d["elongated"], static_radius_px=config.static_radius_px,
+                                        static_min_fraction=config.static_min_fraction,
+                                        static_min_frames=config.static_min_frames)
+        if new is t:
+            continue
+        wand_tracks[n] = new
+        stats[n] = {**stats[n], "n_wand_frames": new.n_wand, "skipped": new.skipped_counts()}
+        if dropped.any():
+            old = tracks[n]
+            keep = ~np.isin(old.frames, t.frames[dropped])
+            tracks[n] = type(old)(old.frames[keep], None if old.time_s is None else old.time_s[keep], old.uv[keep])
+    return dataclasses.replace(found, tracks=tracks, stats=stats, wand_tracks=wand_tracks)
 
 
 def _finish(work: Path, settings: dict, wand, config: DetectConfig, ident: _Identification,

@@ -21,7 +21,9 @@ A piece is a NumPy archive read with ``allow_pickle=False``: member ``entry`` is
 ``{"format", "fingerprint", "camera", "kind", "bad"}`` (``bad``: the unreadable frames as
 ``[frame, file, reason]``); ``frames`` (n,) int64 are the readable frames, ``shapes`` (n, 2)
 int64 their (height, width), ``counts`` (n,) int64 their numbers of blobs, ``blobs``
-(sum of counts, 4) float64 the blobs in frame order. A piece that cannot be read or does not fit
+(sum of counts, 4) float64 the blobs in frame order, ``n_elongated`` (n,) int64 and ``elongated``
+(sum of those, 4) float64 the frames' fused markers and long streaks
+(:func:`wandcal.detectors.blob_shapes.elongated_blobs`). A piece that cannot be read or does not fit
 the session (truncated by a kill or a full disk, damaged, a camera or frame the session does not
 have, frames another piece already gave) is not trusted: it is removed (a warning says why) and
 its frames are detected again; never an error.
@@ -137,7 +139,7 @@ class PieceStore:
 
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}  # reads every member in full: a damaged one fails its CRC
-        if set(arrays) != {_ENTRY, "frames", "shapes", "counts", "blobs"}:
+        if set(arrays) != {_ENTRY, "frames", "shapes", "counts", "blobs", "n_elongated", "elongated"}:
             raise ValueError(f"members {sorted(arrays)}")
         raw = arrays[_ENTRY]
         if not (raw.dtype == np.uint8 and raw.ndim == 1):
@@ -151,10 +153,14 @@ class PieceStore:
         if cam is None or entry["kind"] != cam.kind:
             raise ValueError(f"camera {entry['camera']!r} is not in the session")
         frames, shapes, counts, blobs = (arrays[k] for k in ("frames", "shapes", "counts", "blobs"))
+        n_odd, odd = arrays["n_elongated"], arrays["elongated"]
         n = frames.shape[0] if frames.ndim == 1 else -1
-        if not (frames.dtype == shapes.dtype == counts.dtype == np.int64 and blobs.dtype == np.float64
+        if not (frames.dtype == shapes.dtype == counts.dtype == n_odd.dtype == np.int64
+                and blobs.dtype == odd.dtype == np.float64
                 and shapes.shape == (n, 2) and counts.shape == (n,) and blobs.ndim == 2 and blobs.shape[1] == 4
-                and np.all(counts >= 0) and int(counts.sum()) == blobs.shape[0] and np.all(shapes > 0)):
+                and np.all(counts >= 0) and int(counts.sum()) == blobs.shape[0] and np.all(shapes > 0)
+                and n_odd.shape == (n,) and np.all(n_odd >= 0) and odd.ndim == 2 and odd.shape[1] == 4
+                and int(n_odd.sum()) == odd.shape[0]):
             raise ValueError("arrays of inconsistent shapes or types")
         bad = entry["bad"]
         if not (isinstance(bad, list) and all(isinstance(b, list) and len(b) == 3 and type(b[0]) is int
@@ -170,8 +176,10 @@ class PieceStore:
             if any(cam.files[int(i)].name != b[1] for i, b in zip(idx[n:], bad)):
                 raise ValueError("an unreadable frame's file is not the camera's")
         split = np.cumsum(counts)[:-1] if n else []
+        split_odd = np.cumsum(n_odd)[:-1] if n else []
         return _ChunkResult(cam.name, frames, shapes, tuple(np.split(blobs, split)) if n else (),
-                            tuple((int(f), str(fl), str(w)) for f, fl, w in bad))
+                            tuple((int(f), str(fl), str(w)) for f, fl, w in bad),
+                            tuple(np.split(odd, split_odd)) if n else ())
 
     def save(self, r, kind: str) -> None:
         """Write the task result ``r`` of a ``kind`` camera ("images" or "video") as a piece; a
@@ -184,10 +192,14 @@ class PieceStore:
                  "bad": bad}
         blobs = np.concatenate([np.asarray(b, np.float64).reshape(-1, 4) for b in r.blobs]) if r.blobs \
             else np.zeros((0, 4))
+        odd = r.elongated or (np.zeros((0, 4)),) * len(r.blobs)
+        elongated = np.concatenate([np.asarray(e, np.float64).reshape(-1, 4) for e in odd]) if odd \
+            else np.zeros((0, 4))
         buf = io.BytesIO()
         np.savez(buf, **{_ENTRY: np.frombuffer(json.dumps(entry, ensure_ascii=False).encode("utf-8"), np.uint8)},
                  frames=np.asarray(r.frames, np.int64), shapes=np.asarray(r.shapes, np.int64).reshape(-1, 2),
-                 counts=np.array([len(b) for b in r.blobs], np.int64), blobs=blobs)
+                 counts=np.array([len(b) for b in r.blobs], np.int64), blobs=blobs,
+                 n_elongated=np.array([len(e) for e in odd], np.int64), elongated=elongated)
         name = f"{r.camera}.video.npz" if kind == "video" else f"{r.camera}.{min(done)}-{max(done)}.npz"
         try:
             self.folder.mkdir(parents=True, exist_ok=True)

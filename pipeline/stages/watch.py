@@ -129,7 +129,8 @@ class FolderWatch:
                     done.add(name)  # another resolution: the final detection names the camera's problem
                     continue
                 frames[frame] = r.blobs[0]
-                self.known[(cam, name)] = (st.st_size, st.st_mtime_ns, (height, width), r.blobs[0])
+                self.known[(cam, name)] = (st.st_size, st.st_mtime_ns, (height, width), r.blobs[0],
+                                           r.elongated[0] if r.elongated else np.zeros((0, 4)))
                 done.add(name)
                 added += 1
         if added:

@@ -190,7 +190,7 @@ def test_the_final_detection_reuses_the_live_blobs_of_unchanged_files(tmp_path):
     shutil.copytree(FRAMES_DIR, live)
     watch = FolderWatch(live, DetectConfig())
     assert watch.poll() == 449 and len(watch.known) == 449
-    size, mtime, shape, _ = watch.known[("cam0", "000000.png")]
+    size, mtime, shape, *_ = watch.known[("cam0", "000000.png")]
     planted = np.array([[1.5, 2.5, 3.0, 99.0]])
     known = {**watch.known, ("cam0", "000000.png"): (size, mtime, shape, planted)}
     shutil.copy(FRAMES_DIR / "cam2" / "000040.png", live / "cam2" / "000005.png")  # changed after the watch read it
