@@ -307,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "scene file.")
     render.add_argument("scene", metavar="PRESET|SCENE.toml",
                         help="ci-small, paper6, studio12, stress, ci-small-2m, studio12-2m (a 2-marker wand), "
-                             "ci-small-led, studio12-led (a single LED) or a TOML file")
+                             "ci-small-led, studio12-led (a single LED), wide (fisheye lenses) or a TOML file")
     render.add_argument("-o", "--out", metavar="DIR", required=True, help="session folder to write")
     render.add_argument("--seed", type=int, default=0, help="random seed (the session is deterministic for it)")
     render.add_argument("--frames", type=int, metavar="N", help="number of frames (default: the preset's)")
