@@ -119,8 +119,8 @@ def frame_file_name(frame: int, n_frames: int) -> str:
 
 def load_render_scene(preset_or_toml) -> RenderScene:
     """A preset name (:data:`wandcal.renders.presets.PRESETS`: ``ci-small``, ``paper6``, ``studio12``,
-    ``stress``, ``ci-small-2m``, ``studio12-2m``, ``ci-small-led``, ``studio12-led``) or a scene ``.toml``
-    file.
+    ``stress``, ``ci-small-2m``, ``studio12-2m``, ``ci-small-led``, ``studio12-led``, ``wide``) or a scene
+    ``.toml`` file.
 
     Raises
     ------
@@ -505,8 +505,9 @@ def format_render_summary(report: dict) -> str:
                      f"{c.get('start_offset_frames', 0):6d}  {origin:>6}")
     if report.get("video_codec"):
         lines.append(f"videos: fourcc {report['video_codec']}")
-    if report.get("n_fused") or report.get("n_duplicated"):
-        lines.append(f"footage: {report['n_fused']} camera frames with fused markers (ground_truth/fused.csv), "
-                     f"{report['n_duplicated']} duplicated frames (ground_truth/duplicates.csv)")
+    if report.get("n_fused"):
+        lines.append(f"footage: {report['n_fused']} camera frames with fused markers (ground_truth/fused.csv)")
+    if report.get("n_duplicated"):
+        lines.append(f"footage: {report['n_duplicated']} duplicated frames (ground_truth/duplicates.csv)")
     lines.append(f"wrote {report['out_dir']} (frames) and {Path(report['out_dir']) / GROUND_TRUTH}")
     return "\n".join(lines)

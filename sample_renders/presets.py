@@ -25,6 +25,10 @@ Presets (:func:`render_scene_by_name`):
   50-58 % per camera, 36 % at the least, where the wand presets' motion and cube gave 16-19 %;
   ``studio12-led`` (600 frames) 12-52 %, 7 % at the least, where it gave 9-32 % (its floor is
   larger than ten seconds of walking covers).
+- ``wide`` — 8 fisheye cameras (OpenCV's fisheye model), 1280 x 800, 140-170 deg horizontal
+  fields, close around a 3.6 x 3.6 x 2 m volume and turned so that the wand reaches far into each
+  image's periphery; 4 ms exposure, 2 % dropped frames, distractors and fused markers (the wand
+  pointed at a camera now and then) (:func:`wandcal.renders.preset_wide.wide`).
 
 The origin triangle (:mod:`wandcal.renders.origin`, legs 400 and 300 mm) lies where every camera
 of the preset sees it, on the floor of the capture: ``studio12`` at the world origin (the floor
@@ -117,6 +121,7 @@ from wandcal.renders.fields import config_from_table
 from wandcal.renders.footage import FootageConfig
 from wandcal.renders.frames import ImagingConfig
 from wandcal.renders.origin import OriginConfig
+from wandcal.renders.preset_wide import wide
 from wandcal.renders.render import RenderScene
 from wandcal.renders.scenes import PAPER_WAND_MM, Scene, fitting_cube_half_mm, look_at_pose, six_paper
 from wandcal.renders.timing import SyncConfig
@@ -124,7 +129,7 @@ from wandcal.renders.trajectory import MotionConfig
 
 __all__ = ["PRESETS", "render_scene_by_name", "render_scene_from_toml", "render_scene_from_dict",
            "ci_small", "paper6", "studio12", "stress", "ci_small_2m", "studio12_2m", "ci_small_led", "studio12_led",
-           "TWO_MARKER_WAND_MM", "LED_DIAMETER_MM"]
+           "wide", "TWO_MARKER_WAND_MM", "LED_DIAMETER_MM"]
 
 CI_SMALL_SEED = 4101
 STUDIO12_SEED = 4112
@@ -286,7 +291,7 @@ def studio12_led() -> RenderScene:
 
 PRESETS = {"ci-small": ci_small, "paper6": paper6, "studio12": studio12, "stress": stress,
            "ci-small-2m": ci_small_2m, "studio12-2m": studio12_2m, "ci-small-led": ci_small_led,
-           "studio12-led": studio12_led}
+           "studio12-led": studio12_led, "wide": wide}
 
 
 def render_scene_by_name(name: str) -> RenderScene:
