@@ -31,8 +31,8 @@ Presets (:func:`render_scene_by_name`):
   pointed at a camera now and then) (:func:`wandcal.renders.preset_wide.wide`).
 
 The origin triangle (:mod:`wandcal.renders.origin`, legs 400 and 300 mm) lies where every camera
-of the preset sees it, on the floor of the capture: ``studio12`` at the world origin (the floor
-is z = 0, so the triangle is the world frame); ``ci-small`` and ``stress`` on the floor of the
+of the preset sees it, on the floor of the capture: ``studio12`` and ``wide`` at the world origin
+(the floor is z = 0, so the triangle is the world frame); ``ci-small`` and ``stress`` on the floor of the
 wand's box (corner at (100, -250, 517) mm, x leg along world +Y), whose real floor (z = 0) is out
 of view of two cameras; ``paper6`` on the floor of its box (corner at (-1450, 750, -300) mm, x
 leg along world -X), seen whole by cam1-cam4 (the paper's reference frame is not in view).

@@ -94,10 +94,10 @@ def test_ci_small_volume_is_seen_by_every_camera():
 
 def test_unknown_preset_lists_the_presets():
     with pytest.raises(ValueError, match="unknown render preset 'paper7'.*ci-small, paper6, studio12, stress, "
-                                         "ci-small-2m, studio12-2m, ci-small-led, studio12-led"):
+                                         "ci-small-2m, studio12-2m, ci-small-led, studio12-led, wide"):
         render_scene_by_name("paper7")
     assert set(PRESETS) == {"ci-small", "paper6", "studio12", "stress", "ci-small-2m", "studio12-2m", "ci-small-led",
-                            "studio12-led"}
+                            "studio12-led", "wide"}
 
 
 def test_good_toml_builds_the_described_scene():
