@@ -134,7 +134,7 @@ def test_preset_with_overrides():
     ('preset = "ci-small"\nfps = nan', r"s\.toml: fps must be a positive number, got nan \(float\)"),
     ('preset = "ci-small"\nn_frames = 2.5', r"s\.toml: n_frames must be an integer >= 1, got 2\.5 \(float\)"),
     ('preset = "ci-smal"', r"s\.toml: preset must be one of ci-small, paper6, studio12, stress, ci-small-2m, "
-                           r"studio12-2m, ci-small-led, studio12-led, got 'ci-smal'"),
+                           r"studio12-2m, ci-small-led, studio12-led, wide, got 'ci-smal'"),
     ('preset = "ci-small"\n[imaging]\npsf_sigma = 1', r"s\.toml: imaging\.psf_sigma: unknown key"),
     ('preset = "ci-small"\n[imaging]\npsf_sigma_px = -1',
      r"s\.toml: imaging\.psf_sigma_px must be a number >= 0, got -1 \(int\)"),
