@@ -16,9 +16,16 @@ def machine_description() -> str:
 
 
 def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: int | None = None,
-              seed: int | None = None, sizes: str | None = None) -> dict:
-    """Run benchmark ``kind``: ``paper``, ``detect``, ``scale`` (``sizes``: its rings, e.g.
-    ``"24x5000"``), ``e2e`` (its renders seeded ``seed``) or ``fuzz`` (``cases`` per reader under ``seed``)."""
+              seed: int | None = None, sizes: str | None = None, memory: bool = False) -> dict:
+    """Run benchmark ``kind``: ``paper``, ``detect`` (``memory``: its peak memory on long sessions
+    instead), ``scale`` (``sizes``: its rings, e.g. ``"24x5000"``), ``e2e`` (its renders seeded
+    ``seed``) or ``fuzz`` (``cases`` per reader under ``seed``)."""
+    if memory and kind != "detect":
+        raise ValueError(f"--memory is an option of `wandcal bench detect`, got bench {kind!r}")
+    if memory:
+        from wandcal.bench.detect_memory import run_detect_memory
+
+        return run_detect_memory(quick=quick)
     if kind == "paper":
         from wandcal.bench.paper import run_bench_paper
 
