@@ -107,7 +107,9 @@ class _ChunkResult:
     """Blobs of some frames of one camera: ``frames`` (n,), ``shapes`` (n, 2) as (height, width),
     ``blobs`` n arrays (k_i, 4); unreadable frames are in ``bad`` as (frame, file, reason);
     ``elongated`` n arrays (m_i, 4) of fused markers and long streaks
-    (:func:`wandcal.detectors.blob_shapes.elongated_blobs`), empty when not known."""
+    (:func:`wandcal.detectors.blob_shapes.elongated_blobs`), empty when not known; a video's
+    ``time_s`` (n,) the container's time stamps (NaN where none) and ``duplicates`` the frames
+    dropped as repeats of the frame before them (None and empty for image frames)."""
 
     camera: str
     frames: np.ndarray
@@ -115,6 +117,8 @@ class _ChunkResult:
     blobs: tuple
     bad: tuple
     elongated: tuple = ()
+    time_s: np.ndarray | None = None
+    duplicates: tuple = ()
 
 
 def _detect_frames(camera: str, items, blob_config: BlobConfig) -> _ChunkResult:
@@ -165,9 +169,45 @@ def detect_camera_chunk(camera: str, frames, files, blob_config: BlobConfig) -> 
 
 def detect_video(camera: str, path, blob_config: BlobConfig) -> _ChunkResult:
     """Decode and detect every frame of one camera's video (run in a worker process); frames are
-    numbered in decode order."""
+    numbered in decode order, with the container's time stamps. A frame that repeats the one
+    before it (:func:`is_repeat`: a recorder that repeats a frame to keep its rate) is dropped and
+    listed in ``duplicates``: its image is the earlier frame's, taken at the earlier time."""
     name = Path(path).name
-    return _detect_frames(camera, ((f, image, name, "") for f, image in iter_video_frames(path)), blob_config)
+    times, duplicates = {}, []
+
+    def items():
+        previous = None
+        for f, image, t in iter_video_frames(path, with_times=True):
+            if is_repeat(image, previous):
+                duplicates.append(int(f))
+                continue
+            previous = image
+            times[int(f)] = t
+            yield f, image, name, ""
+
+    r = _detect_frames(camera, items(), blob_config)
+    return dataclasses.replace(r, time_s=np.array([times[f] for f in r.frames.tolist()], np.float64),
+                               duplicates=tuple(duplicates))
+
+
+REPEAT_MAX_DN = 8.0
+"""A video frame repeats the one before it when no pixel differs from it by more than this (DN of
+an 8-bit frame; times 257 for 16 bits)...; a repeat re-encoded by a lossy codec is not bit-identical:
+measured 5-6 DN at most (mean 0.006-0.022) for repeats in an MPEG-4 ('mp4v') video of a moving LED,
+whose other consecutive frames differ by 199-209 DN at most (mean 0.60-0.74; ``tests/pipeline/test_video_input.py``)."""
+REPEAT_MEAN_DN = 0.1
+"""...and the mean difference is at most this (DN of an 8-bit frame)."""
+
+
+def is_repeat(image: np.ndarray, previous: np.ndarray | None) -> bool:
+    """Whether a decoded video frame repeats ``previous`` (:data:`REPEAT_MAX_DN`, :data:`REPEAT_MEAN_DN`)."""
+    import cv2
+
+    if previous is None or image.shape != previous.shape or image.dtype != previous.dtype:
+        return False
+    scale = 257.0 if image.dtype == np.uint16 else 1.0
+    diff = cv2.absdiff(image, previous).reshape(image.shape[0], -1)
+    return cv2.minMaxLoc(diff)[1] <= REPEAT_MAX_DN * scale and float(cv2.mean(diff)[0]) <= REPEAT_MEAN_DN * scale
 
 
 def detect_camera(cam: CameraSource, blob_config: BlobConfig) -> _ChunkResult:
@@ -322,6 +362,9 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
     blobs = [b for r in chunks for b in r.blobs]
     elongated = [e for r in chunks for e in (r.elongated or [np.zeros((0, 4))] * len(r.blobs))]
     bad = sorted((b for r in chunks for b in r.bad), key=lambda b: b[0])
+    duplicates = sorted(f for r in chunks for f in r.duplicates)
+    stamped = cam.kind == "video" and bool(chunks) and all(r.time_s is not None for r in chunks)
+    container_s = np.concatenate([r.time_s for r in chunks]) if stamped else None
     order = np.argsort(frames, kind="stable")
     frames, shapes, blobs = frames[order], shapes[order], [blobs[i] for i in order]
     elongated = [elongated[i] for i in order]
@@ -340,6 +383,11 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
                        f"{name} is {shapes[odd][1]}x{shapes[odd][0]}, most frames {main[1]}x{main[0]}): one "
                        "camera must keep one resolution")
     time_s = np.full(frames.size, np.nan)
+    time_source = None
+    if cam.kind == "video":
+        time_source = "timestamps file" if cam.time_s is not None else "container" if stamped else None
+    if cam.time_s is None and container_s is not None and frames.size:
+        time_s = container_s[order]
     if cam.time_s is not None and frames.size:
         if cam.kind == "images":
             time_s = cam.time_s[np.searchsorted(cam.frames, frames)]
@@ -350,7 +398,8 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
             frames, time_s = cam.time_s[frames, 0].astype(np.int64), cam.time_s[frames, 1]
     height, width = (int(shapes[0][0]), int(shapes[0][1])) if frames.size else (0, 0)
     return {"frames": frames, "time_s": time_s, "blobs": blobs, "bad": bad, "problem": problem,
-            "width": width, "height": height, "elongated": elongated}
+            "width": width, "height": height, "elongated": elongated, "duplicates": duplicates,
+            "time_source": time_source}
 
 
 def _blobs_csv_writer(f):
@@ -571,6 +620,9 @@ class _Identification:
         d = _merge(cam, self.chunks.pop(cam.name))
         for frame, file, why in d["bad"][:MAX_LISTED_BAD_FRAMES]:
             log.warning("camera %r frame %d (%s): skipped, %s", cam.name, frame, file, why)
+        if d["duplicates"]:
+            log.warning("camera %r: %d frame(s) repeat the frame before them (a repeated image, e.g. frame %d of %s): "
+                        "dropped", cam.name, len(d["duplicates"]), d["duplicates"][0], cam.path.name)
         if d["problem"]:
             self.problems[cam.name] = d["problem"]
             log.warning("%s", d["problem"])
@@ -639,7 +691,7 @@ def _finish(work: Path, settings: dict, wand, config: DetectConfig, ident: _Iden
     to ``WORK/detect_report.json``."""
     elapsed = time.perf_counter() - t0
     per_cam, stats = ident.per_cam, ordering.stats
-    n_frames = sum(int(d["frames"].size) + len(d["bad"]) for d in per_cam.values())
+    n_frames = sum(int(d["frames"].size) + len(d["bad"]) + len(d["duplicates"]) for d in per_cam.values())
     two_marker, led = ident.two_marker, ordering.led is not None
     report = {"format": DETECT_FORMAT, **settings,
               "b_fraction": None if two_marker or led else ordering.b_fraction,
@@ -650,10 +702,16 @@ def _finish(work: Path, settings: dict, wand, config: DetectConfig, ident: _Iden
               "config": dataclasses.asdict(config), "elapsed_s": elapsed, "detect_s": t_detect, "reused": False,
               "frames_per_s": n_frames / max(elapsed, 1e-9)}
     for n, d in per_cam.items():
-        report["cameras"][n] = {"n_frames": int(d["frames"].size) + len(d["bad"]), "n_unreadable": len(d["bad"]),
+        report["cameras"][n] = {"n_frames": int(d["frames"].size) + len(d["bad"]),
+                                "n_unreadable": len(d["bad"]),
                                 "unreadable": [{"frame": f, "file": fl, "reason": w}
                                                for f, fl, w in d["bad"][:MAX_LISTED_BAD_FRAMES]],
                                 "n_blobs": int(sum(b.shape[0] for b in d["blobs"])), **stats[n]}
+        if d["time_source"] is not None:  # a video's frame times: its timestamps file's, the container's
+            report["cameras"][n]["time_source"] = d["time_source"]
+        if d["duplicates"]:
+            report["cameras"][n]["n_duplicates"] = len(d["duplicates"])
+            report["cameras"][n]["duplicates"] = d["duplicates"][:MAX_LISTED_BAD_FRAMES]
     from wandcal.stages.coverage_plan import camera_coverage, shared_frames
 
     coverage = camera_coverage(ordering.tracks, {n: (d["width"], d["height"]) for n, d in per_cam.items()})

@@ -18,12 +18,13 @@ the wand's ratio and the identification settings do not change, so a run resumed
 ``--wand`` still reuses them, while a changed frame file, blob setting or code never does.
 
 A piece is a NumPy archive read with ``allow_pickle=False``: member ``entry`` is UTF-8 JSON
-``{"format", "fingerprint", "camera", "kind", "bad"}`` (``bad``: the unreadable frames as
-``[frame, file, reason]``); ``frames`` (n,) int64 are the readable frames, ``shapes`` (n, 2)
+``{"format", "fingerprint", "camera", "kind", "bad", "duplicates"}`` (``bad``: the unreadable
+frames as ``[frame, file, reason]``; ``duplicates``: a video's frames dropped as repeats); ``frames`` (n,) int64 are the readable frames, ``shapes`` (n, 2)
 int64 their (height, width), ``counts`` (n,) int64 their numbers of blobs, ``blobs``
 (sum of counts, 4) float64 the blobs in frame order, ``n_elongated`` (n,) int64 and ``elongated``
 (sum of those, 4) float64 the frames' fused markers and long streaks
-(:func:`wandcal.detectors.blob_shapes.elongated_blobs`). A piece that cannot be read or does not fit
+(:func:`wandcal.detectors.blob_shapes.elongated_blobs`), ``time_s`` (n,) float64 a video's
+container time stamps (absent for image frames). A piece that cannot be read or does not fit
 the session (truncated by a kill or a full disk, damaged, a camera or frame the session does not
 have, frames another piece already gave) is not trusted: it is removed (a warning says why) and
 its frames are detected again; never an error.
@@ -139,13 +140,13 @@ class PieceStore:
 
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}  # reads every member in full: a damaged one fails its CRC
-        if set(arrays) != {_ENTRY, "frames", "shapes", "counts", "blobs", "n_elongated", "elongated"}:
+        if set(arrays) - {"time_s"} != {_ENTRY, "frames", "shapes", "counts", "blobs", "n_elongated", "elongated"}:
             raise ValueError(f"members {sorted(arrays)}")
         raw = arrays[_ENTRY]
         if not (raw.dtype == np.uint8 and raw.ndim == 1):
             raise ValueError("no entry")
         entry = json.loads(raw.tobytes().decode("utf-8"))
-        if not (type(entry) is dict and set(entry) == {"format", "fingerprint", "camera", "kind", "bad"}):
+        if not (type(entry) is dict and set(entry) == {"format", "fingerprint", "camera", "kind", "bad", "duplicates"}):
             raise ValueError("not a piece entry")
         if entry["format"] != PIECE_FORMAT or entry["fingerprint"] != self.fingerprint:
             raise ValueError("another format or fingerprint")
@@ -162,6 +163,13 @@ class PieceStore:
                 and n_odd.shape == (n,) and np.all(n_odd >= 0) and odd.ndim == 2 and odd.shape[1] == 4
                 and int(n_odd.sum()) == odd.shape[0]):
             raise ValueError("arrays of inconsistent shapes or types")
+        time_s = arrays.get("time_s")
+        if (time_s is not None) != (cam.kind == "video") or (time_s is not None and not (
+                time_s.dtype == np.float64 and time_s.shape == (n,))):
+            raise ValueError("time stamps of inconsistent shape or type")
+        duplicates = entry["duplicates"]
+        if not (isinstance(duplicates, list) and all(type(f) is int for f in duplicates)):
+            raise ValueError("duplicates list")
         bad = entry["bad"]
         if not (isinstance(bad, list) and all(isinstance(b, list) and len(b) == 3 and type(b[0]) is int
                                               and isinstance(b[1], str) and isinstance(b[2], str) for b in bad)):
@@ -179,7 +187,7 @@ class PieceStore:
         split_odd = np.cumsum(n_odd)[:-1] if n else []
         return _ChunkResult(cam.name, frames, shapes, tuple(np.split(blobs, split)) if n else (),
                             tuple((int(f), str(fl), str(w)) for f, fl, w in bad),
-                            tuple(np.split(odd, split_odd)) if n else ())
+                            tuple(np.split(odd, split_odd)) if n else (), time_s, tuple(duplicates))
 
     def save(self, r, kind: str) -> None:
         """Write the task result ``r`` of a ``kind`` camera ("images" or "video") as a piece; a
@@ -189,7 +197,7 @@ class PieceStore:
         if not done or self._failed:
             return
         entry = {"format": PIECE_FORMAT, "fingerprint": self.fingerprint, "camera": r.camera, "kind": kind,
-                 "bad": bad}
+                 "bad": bad, "duplicates": [int(f) for f in r.duplicates]}
         blobs = np.concatenate([np.asarray(b, np.float64).reshape(-1, 4) for b in r.blobs]) if r.blobs \
             else np.zeros((0, 4))
         odd = r.elongated or (np.zeros((0, 4)),) * len(r.blobs)
@@ -199,7 +207,8 @@ class PieceStore:
         np.savez(buf, **{_ENTRY: np.frombuffer(json.dumps(entry, ensure_ascii=False).encode("utf-8"), np.uint8)},
                  frames=np.asarray(r.frames, np.int64), shapes=np.asarray(r.shapes, np.int64).reshape(-1, 2),
                  counts=np.array([len(b) for b in r.blobs], np.int64), blobs=blobs,
-                 n_elongated=np.array([len(e) for e in odd], np.int64), elongated=elongated)
+                 n_elongated=np.array([len(e) for e in odd], np.int64), elongated=elongated,
+                 **({} if r.time_s is None else {"time_s": np.asarray(r.time_s, np.float64)}))
         name = f"{r.camera}.video.npz" if kind == "video" else f"{r.camera}.{min(done)}-{max(done)}.npz"
         try:
             self.folder.mkdir(parents=True, exist_ok=True)

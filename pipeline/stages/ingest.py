@@ -10,11 +10,20 @@ order describe its decoded frames in turn, so frame numbers survive dropped fram
 Problems are kept apart by how far they reach:
 
 * the folder itself is missing or holds no camera -> :class:`ValueError` (the caller exits 2);
-* one camera is unusable (empty folder, two files with one frame number, a video that does not
-  open, a malformed timestamps.csv or one whose times do not increase) -> the camera is listed in :attr:`Session.problems` with the
-  reason, and the other cameras still run;
+* input that cannot be what the user meant, a video OpenCV cannot decode (not a video, truncated,
+  damaged, or a codec this OpenCV build lacks: the message says which it can tell, with the
+  codec's name where the file gives it) and time stamps that go backwards (in a timestamps file
+  or a video's container) -> :class:`InputError` (a ValueError: the caller exits 2), naming the
+  file (and the frame);
+* one camera is unusable (empty folder, two files with one frame number, a malformed
+  timestamps.csv or one with two frames at one time) -> the camera is listed in
+  :attr:`Session.problems` with the reason, and the other cameras still run;
 * one frame is unreadable (zero bytes, not an image, a corrupt file) -> it is skipped and counted
   by the reader (:func:`read_frame` returns ``None`` and says why).
+
+A video's frames carry the container's time stamps (``CAP_PROP_POS_MSEC``, a variable frame
+rate's included), used as the frame times where no timestamps file is given
+(:func:`iter_video_frames`).
 
 Folders named :data:`NOT_CAMERAS` (the renderer's ``ground_truth`` and ``origin`` capture) and
 hidden entries are never cameras. Nothing here decodes more than the frame it is asked for: the
@@ -23,6 +32,7 @@ detection workers each read their own frames.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -36,7 +46,7 @@ import numpy as np
 from wandcal.calib.observations import natural_key
 from wandcal.formats.files import csv_reader, frame_number
 
-__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "NOT_CAMERAS", "CameraSource", "Session", "frame_of_file",
+__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "NOT_CAMERAS", "CameraSource", "InputError", "Session", "frame_of_file",
            "is_camera_entry",
            "discover_session", "read_frame", "iter_video_frames", "read_timestamps_csv"]
 
@@ -49,6 +59,11 @@ NOT_CAMERAS = ("ground_truth", "origin")
 origin-triangle capture)."""
 TIMESTAMPS = "timestamps.csv"
 _DIGITS = re.compile(r"(\d+)")
+
+
+class InputError(ValueError):
+    """Bad input that stops the whole run (exit 2), not only its camera: a video OpenCV cannot
+    decode, time stamps that go backwards. The message names the file (and the frame)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,13 +154,17 @@ def read_timestamps_csv(path: Path) -> dict:
 
 def _check_increasing(path: Path, frames: np.ndarray, time_s: np.ndarray) -> None:
     """A camera's times must increase with its frame numbers (a clock that runs backwards, or
-    stands still between two frames, is not a clock a frame can be matched with)."""
-    bad = np.flatnonzero(np.diff(time_s) <= 0)
+    stands still between two frames, is not a clock a frame can be matched with): backwards is
+    :class:`InputError` (the run stops), standing still a ValueError (the camera is left out)."""
+    step = np.diff(time_s)
+    bad = np.flatnonzero(step <= 0)
     if bad.size:
-        k = int(bad[0])
-        raise ValueError(f"{path}: time_s must increase with the frame number, but frame {frames[k + 1]} is at "
-                         f"{time_s[k + 1]:.6g} s and frame {frames[k]} at {time_s[k]:.6g} s "
-                         f"({bad.size} such step(s))")
+        back = np.flatnonzero(step < 0)
+        k = int(back[0] if back.size else bad[0])
+        error = InputError if back.size else ValueError
+        raise error(f"{path}: time_s must increase with the frame number, but frame {frames[k + 1]} is at "
+                    f"{time_s[k + 1]:.6g} s and frame {frames[k]} at {time_s[k]:.6g} s "
+                    f"({'it goes backwards' if back.size else 'they are equal'}; {bad.size} such step(s))")
 
 
 def _image_camera(folder: Path) -> CameraSource:
@@ -193,15 +212,75 @@ def _video_camera(path: Path) -> CameraSource:
         table = np.array(sorted(t.items()), dtype=np.float64).reshape(-1, 2)
         _check_increasing(stamps, table[:, 0].astype(np.int64), table[:, 1])
     if path.stat().st_size == 0:
-        raise ValueError(f"camera {path.stem!r}: video {path} is empty (0 bytes)")
-    cap = cv2.VideoCapture(str(path))
-    try:  # opening and decoding one frame is cheap, and keeps one broken video from ending the whole run
-        if not cap.isOpened() or not cap.read()[0]:
-            raise ValueError(f"camera {path.stem!r}: OpenCV cannot decode video {path} (damaged, not a video, or a "
-                             f"codec this OpenCV lacks)")
-    finally:
-        cap.release()
+        raise InputError(f"camera {path.stem!r}: video {path} is empty (0 bytes)")
+    with _quiet_opencv():  # its own error lines would come before the one that names the file
+        cap = cv2.VideoCapture(str(path))
+        try:  # opening and decoding one frame is cheap: a video that cannot be decoded is named before any work
+            opened = cap.isOpened()
+            decoded = opened and cap.read()[0]
+            fourcc = _fourcc(cap) if opened else None
+        finally:
+            cap.release()
+    if not decoded:
+        raise InputError(f"camera {path.stem!r}: OpenCV cannot decode video {path}: " + _why_undecodable(path, opened,
+                                                                                                      fourcc))
     return CameraSource(path.stem, "video", path, time_s=table)
+
+
+@contextlib.contextmanager
+def _quiet_opencv():
+    """OpenCV's log silenced within the block (restored after)."""
+    logging_ = getattr(getattr(cv2, "utils", None), "logging", None)
+    if logging_ is None:
+        yield
+        return
+    level = logging_.getLogLevel()
+    logging_.setLogLevel(logging_.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        logging_.setLogLevel(level)
+
+
+def _fourcc(cap) -> str | None:
+    """The four-character code of an open capture's codec, or None where OpenCV gives none."""
+    code = int(cap.get(cv2.CAP_PROP_FOURCC) or 0)
+    text = code.to_bytes(4, "little").decode("latin-1") if 0 < code < 2 ** 32 else ""
+    return text if text.isprintable() and text.strip() else None
+
+
+_CODEC_IN_HEADER = {"MP4/MOV": re.compile(rb"stsd.{8}(.{4})", re.S), "AVI": re.compile(rb"strf.{20}(.{4})", re.S),
+                    "Matroska": re.compile(rb"\x86[\x81-\xa0]([VA]_[A-Za-z0-9_/.-]{1,30})")}
+
+
+def _container(head: bytes) -> str | None:
+    """The container a file's first bytes announce (MP4/MOV, AVI, Matroska), or None."""
+    if head[4:8] in (b"ftyp", b"moov", b"mdat", b"wide", b"free", b"skip"):
+        return "MP4/MOV"
+    if head[:4] == b"RIFF" and head[8:12] == b"AVI ":
+        return "AVI"
+    if head[:4] == b"\x1a\x45\xdf\xa3":
+        return "Matroska"
+    return None
+
+
+def _why_undecodable(path: Path, opened: bool, fourcc: str | None) -> str:
+    """Why a video gives no frame, as far as its first 64 KiB tell: not a video at all, or a
+    container whose codec (named where the header or OpenCV gives it) this OpenCV cannot decode,
+    or a truncated or damaged file."""
+    with open(path, "rb") as f:
+        head = f.read(65536)
+    kind = _container(head)
+    if kind is None:
+        return "its first bytes are not an MP4/MOV, AVI or Matroska header (not a video, or damaged)"
+    if fourcc is None:
+        m = _CODEC_IN_HEADER[kind].search(head)
+        name = m.group(1).decode("latin-1") if m else ""
+        fourcc = name if name.isprintable() and name.strip() else None
+    codec = f"codec {fourcc!r}" if fourcc else "codec"
+    return (f"a {kind} file {'that OpenCV opens but' if opened else 'that OpenCV cannot open, or'} decodes no "
+            f"frame of: its {codec} could not be decoded (one this OpenCV build lacks), or the file is truncated or "
+            "damaged")
 
 
 def is_camera_entry(path: Path) -> bool:
@@ -245,6 +324,8 @@ def discover_session(folder) -> Session:
             raise ValueError(f"{folder}: camera {name!r} appears twice (a folder and a video?)")
         try:
             cameras[name] = _video_camera(p) if is_video else _image_camera(p)
+        except InputError:
+            raise
         except ValueError as e:
             problems[name] = " ".join(str(e).split())
             log.warning("%s", problems[name])
@@ -280,25 +361,38 @@ def read_frame(path) -> tuple[np.ndarray | None, str]:
     return image, ""
 
 
-def iter_video_frames(path):
-    """Yield ``(frame_number, image)`` for every decodable frame of a video, in order.
+def iter_video_frames(path, with_times: bool = False):
+    """Yield ``(frame_number, image)`` for every decodable frame of a video, in order; with
+    ``with_times``, ``(frame_number, image, time_s)`` with the container's time stamp of the frame
+    (``CAP_PROP_POS_MSEC`` after reading it; NaN where the container gives none).
 
     Raises
     ------
     ValueError
         If OpenCV cannot open the video (naming the file).
+    InputError
+        The container's time stamps go backwards (naming the file and frame).
     """
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise ValueError(f"{path}: OpenCV cannot open this video")
     try:
         claimed = cap.get(cv2.CAP_PROP_FRAME_COUNT)
-        k = 0
+        k, last = 0, -math.inf
         while True:
             ok, image = cap.read()
             if not ok:
                 break
-            yield k, image
+            if not with_times:
+                yield k, image
+            else:
+                ms = cap.get(cv2.CAP_PROP_POS_MSEC)
+                t = ms / 1000.0 if math.isfinite(ms) and ms >= 0 and (ms > 0 or k == 0) else math.nan
+                if t < last:
+                    raise InputError(f"{path}: the container's time stamps go backwards at frame {k}: {ms:.3f} ms, "
+                                     f"after {1000.0 * last:.3f} ms at frame {k - 1}")
+                last = t if math.isfinite(t) else last
+                yield k, image, t
             k += 1
         if math.isfinite(claimed) and claimed > k:
             log.warning("%s: the container says %d frames, %d could be decoded (a truncated or damaged file?); "

@@ -106,8 +106,6 @@ def test_an_empty_camera_folder_is_named(frames, tmp_path, capsys):
 @pytest.mark.parametrize("case, rows, header, words", [
     ("NaN", lambda t: [f"{k},{'nan' if k == 7 else v}" for k, v in t.items()], "frame,time_s",
      "line 9: time_s must be a finite number"),
-    ("non-monotonic", lambda t: [f"{k},{t[3] if k == 30 else v}" for k, v in t.items()], "frame,time_s",
-     "time_s must increase with the frame number, but frame 30"),
     ("equal times", lambda t: [f"{k},{t[29] if k == 30 else v}" for k, v in t.items()], "frame,time_s",
      "time_s must increase with the frame number, but frame 30"),
     ("missing row", lambda t: [f"{k},{v}" for k, v in t.items() if k != 33], "frame,time_s", "no time for frame 33"),
@@ -125,6 +123,15 @@ def test_a_bad_timestamps_file_leaves_its_camera_out_naming_file_and_line(frames
     assert "cam0/timestamps.csv" in rep["problems"]["cam0"] and words in rep["problems"]["cam0"], rep["problems"]
 
 
+def test_timestamps_going_backwards_exit_2_naming_file_and_frame(frames, tmp_path, capsys):
+    """A clock that runs backwards is not a camera to leave out but input to fix (issue 16)."""
+    times = _times(frames / "cam0")
+    _timestamps(frames / "cam0", [f"{k},{times[3] if k == 30 else v}" for k, v in times.items()])
+    rc, err, rep = _detect(frames, tmp_path / "w", capsys)
+    assert rc == 2 and rep is None
+    assert "cam0/timestamps.csv" in err and "but frame 30" in err and "goes backwards" in err
+
+
 def test_timestamps_with_extra_columns_and_rows_are_used(frames, tmp_path, capsys):
     times = _times(frames / "cam0")
     last = max(times)
@@ -139,11 +146,12 @@ def test_timestamps_with_extra_columns_and_rows_are_used(frames, tmp_path, capsy
     assert got and all(float(got[f]) == float(times[f]) for f in got)
 
 
-def test_a_damaged_video_is_one_camera_left_out(frames, tmp_path, capsys):
+def test_a_damaged_video_exits_2_naming_it(frames, tmp_path, capsys):
+    """Issue 16: a video OpenCV cannot decode stops the run (it was one camera left out)."""
     (frames / "cam3.mp4").write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
-    rc, _, rep = _detect(frames, tmp_path / "w", capsys)
-    assert rc == 0 and len(rep["cameras"]) == 3
-    assert "cannot decode video" in rep["problems"]["cam3"] and "cam3.mp4" in rep["problems"]["cam3"]
+    rc, err, rep = _detect(frames, tmp_path / "w", capsys)
+    assert rc == 2 and rep is None
+    assert "cannot decode video" in err and "cam3.mp4" in err
 
 
 def test_a_video_shorter_than_its_container_says_uses_the_frames_decoded(frames, tmp_path, capsys, caplog):
