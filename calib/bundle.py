@@ -61,16 +61,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from wandcal.calib.bundle_init import initial_wand_poses
-from wandcal.calib.bundle_problem import INTRINSIC_NAMES, MODELS, BundleState, counted_errors
+from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
 from wandcal.calib.bundle_auto import choose_model
 from wandcal.calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, run_rounds,
                                  solve)
 from wandcal.calib.bundle_solver import LOSSES
 from wandcal.calib.bundle_uncertainty import camera_covariance, residual_variance
-from wandcal.calib.camera import Camera, Intrinsics, Pose, Rig, Wand, image_center_px
+from wandcal.calib.camera import SLOT_NAMES, Camera, Intrinsics, Pose, Rig, Wand, image_center_px
 from wandcal.calib.checks import (check_bool, check_choice, check_instance, check_int, check_number, check_positive,
                                  check_wand_markers, describe)
 from wandcal.calib.errors import CalibrationError
+from wandcal.calib.lens_models import fisheye_like
 from wandcal.calib.observations import WandObservations
 from wandcal.calib.points import BackgroundPoints, triangulate_points
 from wandcal.calib.priors import IntrinsicsPrior
@@ -87,7 +88,12 @@ class BundleConfig:
 
     intrinsics : ``"auto"`` or one of ``"f"``, ``"f+pp"``, ``"f+pp+k2"``, ``"full"``, or
         ``"fixed"`` (every intrinsic held at the initial rig's, only the poses refined; ``"auto"``
-        never picks it).
+        never picks it), or ``"fisheye"``: every camera as OpenCV's fisheye model (a pinhole
+        camera of the initial rig converted by :func:`wandcal.calib.lens_models.fisheye_like`),
+        ``f``, pp and ``k1 .. k4`` free (the model ``"full"`` on fisheye cameras). Cameras of the
+        initial rig that are fisheye already (known fisheye intrinsics) are fitted as fisheye
+        under every model: a model frees the first slots of each camera's own
+        (:data:`wandcal.calib.camera.SLOT_NAMES`).
     loss, loss_scale_px : robust loss of :func:`scipy.optimize.least_squares` and its scale
         (``f_scale``) in pixels, applied to every residual coordinate.
     reject : run rejection rounds. max_rounds : solves at most (>= 1).
@@ -150,7 +156,7 @@ class BundleConfig:
 
     def __post_init__(self):
         set_ = object.__setattr__
-        check_choice(self.intrinsics, "intrinsics", ("auto", "fixed", *MODELS))
+        check_choice(self.intrinsics, "intrinsics", ("auto", "fixed", "fisheye", *MODELS))
         check_choice(self.loss, "loss", LOSSES)
         check_choice(self.solver, "solver", SOLVERS)
         check_choice(self.jacobian, "jacobian", JACOBIANS)
@@ -244,10 +250,11 @@ class BundleResult:
 
 
 def _intrinsics_of(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
-    """``(n_cams, 8)`` ``f, cx, cy, k1, k2, p1, p2, k3`` (f = mean focal) and ``(n_cams, 2)`` aspect."""
+    """``(n_cams, 8)`` intrinsic slots (``f, cx, cy`` and each camera model's ``dist``,
+    :attr:`wandcal.calib.camera.Intrinsics.slots`; f = mean focal) and ``(n_cams, 2)`` aspect."""
     cams = rig.cameras
     f = np.array([c.intrinsics.f_px for c in cams])
-    intr = np.stack([[c.intrinsics.f_px, c.intrinsics.cx, c.intrinsics.cy, *c.intrinsics.dist] for c in cams])
+    intr = np.stack([c.intrinsics.slots for c in cams])
     return intr, np.stack([[c.intrinsics.fx, c.intrinsics.fy] for c in cams]) / f[:, None]
 
 
@@ -258,7 +265,8 @@ def _initial_state(initial: Rig, centers: np.ndarray, directions: np.ndarray,
     R = np.stack([c.pose.R for c in initial.cameras])
     C = np.stack([c.pose.center for c in initial.cameras])
     intr, aspect = _intrinsics_of(initial)
-    return BundleState(R, C, intr, aspect, centers, directions, points)
+    fisheye = np.array([c.intrinsics.is_fisheye for c in initial.cameras])
+    return BundleState(R, C, intr, aspect, centers, directions, points, fisheye if fisheye.any() else None)
 
 
 def _uncertainties(setup: Setup, fit: Fit, s2: float) -> dict:
@@ -284,7 +292,8 @@ def _uncertainties(setup: Setup, fit: Fit, s2: float) -> dict:
         rot_axes, rot = block([0, 1, 2])
         pos_axes, pos = block([3, 4, 5])
         d = dict(f_px=sd(6) * float(np.mean(fit.state.aspect[k])), cx_px=sd(7), cy_px=sd(8))
-        for i, pname in enumerate(INTRINSIC_NAMES[3:]):
+        model = "fisheye" if fit.state.fisheye_mask[k] else "pinhole"
+        for i, pname in enumerate(SLOT_NAMES[model][3:]):
             d[pname] = sd(9 + i)
         d.update(rotation_deg=float(np.degrees(rot)), rotation_axes_deg=tuple(np.degrees(rot_axes).tolist()),
                  position_mm=pos, position_axes_mm=tuple(pos_axes.tolist()))
@@ -305,9 +314,9 @@ def _rig_from_state(initial: Rig, state: BundleState, reference: int, n_views=No
                                "samples to hold them; record more frames in which they see the wand, or calibrate "
                                "without them")
     cams = []
+    fisheye = state.fisheye_mask
     for k, cam in enumerate(initial.cameras):
-        f, cx, cy = state.intrinsics[k, :3]
-        intr = Intrinsics(f * state.aspect[k, 0], f * state.aspect[k, 1], cx, cy, state.intrinsics[k, 3:])
+        intr = Intrinsics.from_slots(state.intrinsics[k], state.aspect[k], "fisheye" if fisheye[k] else "pinhole")
         if k == reference:
             pose = cam.pose
         else:
@@ -427,6 +436,13 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     if extra:
         log.info("bundle: cameras %s are not in the initial rig and are ignored", ", ".join(extra))
     ref = _resolve_reference(initial, reference)
+    if config.intrinsics == "fisheye":
+        pinhole = [c.name for c in initial.cameras if not c.intrinsics.is_fisheye]
+        if intrinsics_prior is not None and pinhole:
+            raise ValueError(f"intrinsics 'fisheye' with known pinhole intrinsics (cameras {', '.join(pinhole)}): "
+                             "their profile's distortion terms are not the fisheye model's; give fisheye "
+                             "intrinsics, or fit them as pinhole cameras")
+        initial = Rig(tuple(fisheye_like(c) for c in initial.cameras), initial.world_frame)
     order = [obs.index(n) for n in names]
     uv = np.asarray(obs.uv[order], dtype=np.float64)
     markers = np.zeros(uv.shape[:3], dtype=bool)
@@ -474,7 +490,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     if config.intrinsics == "auto":
         model, scores, state, sigma = choose_model(setup, state, keep, sigma)
     else:
-        model = config.intrinsics
+        model = "full" if config.intrinsics == "fisheye" else config.intrinsics
     result = run_rounds(setup, state, model, keep, sigma)
     if config.intrinsics == "auto" and result.rejected:
         # outliers pull every model's training fit, and richer intrinsics absorb part of the
@@ -521,6 +537,8 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     if intrinsics_prior is not None:
         prior_summary = replace(intrinsics_prior, camera_names=names).summary(p.cam_cols[:, 6:] >= 0)
     n_views = np.bincount(p.obs_cam, minlength=len(initial.cameras))
+    if config.intrinsics == "fisheye":
+        model = "fisheye"
     return BundleResult(rig=_rig_from_state(initial, state, ref, n_views), model=model, rejected=tuple(rejected),
                         uncertainties=unc, costs=tuple(costs), rounds=tuple(rounds), model_scores=dict(scores),
                         n_samples_used=int(p.sample_index.size), n_observations=p.n_obs, wand_points=pts,

@@ -64,6 +64,8 @@ class BundleState:
     aspect : (n_cams, 2) ``fx / f`` and ``fy / f``. centers : (n_samples, 3) A->C midpoints (mm,
     world), NaN for samples without a pose. directions : (n_samples, 3) unit A->C, NaN likewise.
     points : (n_points, 3) background points (mm, world), NaN where unused; None without points.
+    fisheye : (n_cams,) bool, the cameras of OpenCV's fisheye model, whose intrinsics are ``f, cx,
+    cy, k1, k2, k3, k4`` (the eighth slot unused, held at 0); None: every camera a pinhole.
     """
 
     R: np.ndarray
@@ -73,6 +75,13 @@ class BundleState:
     centers: np.ndarray
     directions: np.ndarray
     points: np.ndarray | None = None
+    fisheye: np.ndarray | None = None
+
+    @property
+    def fisheye_mask(self) -> np.ndarray:
+        """(n_cams,) bool: the fisheye cameras (all False without :attr:`fisheye`)."""
+        n = self.R.shape[0]
+        return np.zeros(n, dtype=bool) if self.fisheye is None else np.asarray(self.fisheye, dtype=bool)
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,6 +217,7 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
     """
     n_cams = state.R.shape[0]
     n_intr = N_INTRINSICS[model]
+    fisheye = state.fisheye_mask
     cam_cols = np.full((n_cams, N_CAM_SLOTS), -1, dtype=np.int64)
     col = 0
     if not fix_cameras:
@@ -215,6 +225,8 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
             slots = list(range(6, 6 + n_intr)) if k == reference else list(range(6)) + list(range(6, 6 + n_intr))
             if scale_hold is not None and k == scale_hold[0]:
                 slots.remove(3 + int(scale_hold[1]))
+            if fisheye[k] and N_CAM_SLOTS - 1 in slots:  # a fisheye camera has no eighth intrinsic
+                slots.remove(N_CAM_SLOTS - 1)
             cam_cols[k, slots] = np.arange(col, col + len(slots))
             col += len(slots)
     n_cam_params = col
@@ -350,7 +362,7 @@ def state_from_x(problem: BundleProblem, x: np.ndarray) -> BundleState:
     p_all = None if st.points is None else st.points.copy()
     if problem.point_index.size:
         p_all[problem.point_index] = _points_of(problem, x)
-    return BundleState(R, slots[:, 3:6].copy(), slots[:, 6:].copy(), st.aspect, c_all, d_all, p_all)
+    return BundleState(R, slots[:, 3:6].copy(), slots[:, 6:].copy(), st.aspect, c_all, d_all, p_all, st.fisheye)
 
 
 CHUNK_OBS = 20_000  # observations evaluated at once: bounds the temporaries (~100 MB)
@@ -444,24 +456,18 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
         dz = -iz
     xn, yn = Xc[..., 0] * iz, Xc[..., 1] * iz
     intr = slots[k, 6:]
-    f, cx, cy, k1, k2, p1, p2, k3 = (intr[:, i, None] for i in range(8))
+    f, cx, cy = (intr[:, i, None] for i in range(3))
     ax, ay = st.aspect[k, 0, None], st.aspect[k, 1, None]
-    xx, yy, xy = xn * xn, yn * yn, xn * yn
-    r2 = xx + yy
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = xn * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
-    yd = yn * radial + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
     fx, fy = ax * f, ay * f
+    n_act = 6 + int(problem.n_intrinsics)
+    n_dist = max(0, n_act - 9) if with_jacobian and problem.n_cam_params else 0
+    xd, yd, D, dist_d = _distortion(xn, yn, intr[:, 3:], st.fisheye_mask[k], with_jacobian, n_dist)
     uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
     if not with_jacobian:
         return uv, None
     n, m = X.shape[0], X.shape[1]
-    g = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
     # d(u, v) / d(x, y): diag(fx, fy) times the distortion's Jacobian
-    Dxy = 2.0 * xy * g + 2.0 * p1 * xn + 2.0 * p2 * yn
-    a00 = fx * (radial + 2.0 * xx * g + 2.0 * p1 * yn + 6.0 * p2 * xn)
-    a01, a10 = fx * Dxy, fy * Dxy
-    a11 = fy * (radial + 2.0 * yy * g + 6.0 * p1 * yn + 2.0 * p2 * xn)
+    a00, a01, a10, a11 = fx * D[0], fx * D[1], fy * D[1], fy * D[2]
     # d(u, v) / d Xc (n, m, 2, 3), with dx/dXc = (iz, 0, x dz), dy/dXc = (0, iz, y dz) (points:
     # iz = 1/z, dz = -1/z)
     A = np.empty((n, m, 2, 3))
@@ -470,7 +476,6 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
     AR = np.matmul(A, Rk[:, None])  # d(u, v) / d X_world
     if problem.n_cam_params == 0:
         return uv, AR, None
-    n_act = 6 + int(problem.n_intrinsics)
     Jc = np.zeros((n, m, 2, N_CAM_SLOTS)) if n_act < N_CAM_SLOTS else np.empty((n, m, 2, N_CAM_SLOTS))
     # Xc = exp([delta]) R0 (X - C): dXc/d delta = -[Xc]x J_l(delta), dXc/dC = -R;
     # a row a of A gives -a^T [v]x = (v x a)^T
@@ -487,14 +492,96 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
         Jc[:, :, :, 7:9] = 0.0
         Jc[:, :, 0, 7] = 1.0
         Jc[:, :, 1, 8] = 1.0
-    if n_act > 9:
-        r4 = r2 * r2
-        for slot, (du, dv) in zip(range(9, n_act), (
-                (xn * r2, yn * r2), (xn * r4, yn * r4), (2.0 * xy, r2 + 2.0 * yy),
-                (r2 + 2.0 * xx, 2.0 * xy), (xn * r4 * r2, yn * r4 * r2))):
-            Jc[:, :, 0, slot] = fx * du
-            Jc[:, :, 1, slot] = fy * dv
+    for slot, (du, dv) in zip(range(9, n_act), dist_d):
+        Jc[:, :, 0, slot] = fx * du
+        Jc[:, :, 1, slot] = fy * dv
     return uv, AR, Jc
+
+
+def _distortion(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray, fisheye: np.ndarray, with_jacobian: bool,
+                n_dist: int):
+    """Distorted normalised coordinates of ``(xn, yn)`` (n, m) by each row's ``dist`` (n, 5) under
+    its camera's model (``fisheye`` (n,) bool: OpenCV's fisheye, else the pinhole's).
+
+    Returns ``xd, yd, D, dist_d``: with the Jacobian, ``D = (dxd/dxn, dxd/dyn = dyd/dxn, dyd/dyn)``
+    and ``dist_d`` the derivatives ``(dxd, dyd)`` by the first ``n_dist`` distortion slots (zero
+    for a slot the row's model does not have); else ``D`` and ``dist_d`` are None.
+    """
+    if not fisheye.any():
+        return _pinhole_distortion(xn, yn, dist, with_jacobian, n_dist)
+    if fisheye.all():
+        return _fisheye_distortion(xn, yn, dist, with_jacobian, n_dist)
+    out = [np.empty_like(xn), np.empty_like(xn)]
+    D = [np.empty_like(xn) for _ in range(3)] if with_jacobian else None
+    dist_d = [(np.empty_like(xn), np.empty_like(xn)) for _ in range(n_dist)] if with_jacobian else None
+    for rows, fn in ((~fisheye, _pinhole_distortion), (fisheye, _fisheye_distortion)):
+        xd, yd, Dr, dr = fn(xn[rows], yn[rows], dist[rows], with_jacobian, n_dist)
+        out[0][rows], out[1][rows] = xd, yd
+        if with_jacobian:
+            for a, b in zip(D, Dr):
+                a[rows] = b
+            for (a, b), (c, d) in zip(dist_d, dr):
+                a[rows], b[rows] = c, d
+    return out[0], out[1], D, dist_d
+
+
+def _pinhole_distortion(xn, yn, dist, with_jacobian, n_dist):
+    """:func:`_distortion` for OpenCV's ``(k1, k2, p1, p2, k3)``."""
+    k1, k2, p1, p2, k3 = (dist[:, i, None] for i in range(5))
+    xx, yy, xy = xn * xn, yn * yn, xn * yn
+    r2 = xx + yy
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = xn * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)
+    yd = yn * radial + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy
+    if not with_jacobian:
+        return xd, yd, None, None
+    g = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    D = (radial + 2.0 * xx * g + 2.0 * p1 * yn + 6.0 * p2 * xn,
+         2.0 * xy * g + 2.0 * p1 * xn + 2.0 * p2 * yn,
+         radial + 2.0 * yy * g + 6.0 * p1 * yn + 2.0 * p2 * xn)
+    dist_d = []
+    if n_dist:
+        r4 = r2 * r2
+        dist_d = [(xn * r2, yn * r2), (xn * r4, yn * r4), (2.0 * xy, r2 + 2.0 * yy), (r2 + 2.0 * xx, 2.0 * xy),
+                  (xn * r4 * r2, yn * r4 * r2)][:n_dist]
+    return xd, yd, D, dist_d
+
+
+FISHEYE_SERIES_R = 1e-4
+"""Below this normalised radius the fisheye Jacobian's ``(ds/dr) / r`` takes its limit
+``2 (k1 - 1/3)`` (its error there is O(r^2) ~ 1e-8, times ``x^2`` ~ 1e-8); above it the closed form,
+whose cancellation costs ~eps / r^2 ~ 2e-8 relative, again times ``x^2``."""
+
+
+def _fisheye_distortion(xn, yn, dist, with_jacobian, n_dist):
+    """:func:`_distortion` for OpenCV's fisheye ``(k1, k2, k3, k4)``: ``theta = atan(r)``,
+    ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``, ``(xd, yd) = s (xn,
+    yn)`` with ``s = theta_d / r`` (1 at r = 0). Its Jacobian: ``D = s I + q (xn, yn)(xn, yn)^T``
+    with ``q = (ds/dr) / r = (theta_d'(theta) / (1 + r^2) - s) / r^2``; ``d(xd, yd)/dk_i = (xn, yn)
+    (theta / r) theta^(2i)``."""
+    k1, k2, k3, k4 = (dist[:, i, None] for i in range(4))
+    r2 = xn * xn + yn * yn
+    r = np.sqrt(r2)
+    theta = np.arctan(r)
+    t2 = theta * theta
+    poly = 1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
+    small = r < FISHEYE_SERIES_R
+    ratio = np.where(small, 1.0 - r2 / 3.0, theta / np.where(small, 1.0, r))  # theta / r
+    s = ratio * poly
+    xd, yd = s * xn, s * yn
+    if not with_jacobian:
+        return xd, yd, None, None
+    dpoly = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))  # d theta_d / d theta
+    safe = np.where(small, 1.0, r2)
+    q = np.where(small, 2.0 * (k1 - 1.0 / 3.0), (dpoly / (1.0 + r2) - s) / safe)
+    D = (s + q * xn * xn, q * xn * yn, s + q * yn * yn)
+    dist_d = []
+    if n_dist:
+        base_x, base_y = xn * ratio, yn * ratio
+        zero = np.zeros_like(xn)
+        dist_d = [(base_x * t2, base_y * t2), (base_x * t2**2, base_y * t2**2), (base_x * t2**3, base_y * t2**3),
+                  (base_x * t2**4, base_y * t2**4), (zero, zero)][:n_dist]
+    return xd, yd, D, dist_d
 
 
 def _prior_residuals(problem: BundleProblem, slots: np.ndarray) -> np.ndarray:

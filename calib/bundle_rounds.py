@@ -263,7 +263,7 @@ def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.n
     about which data are sound, so what remains should be noise; a few dozen small systems per
     badly fitted sample, so a fixed number of steps costs little).
     """
-    st = BundleState(state.R, state.C, state.intrinsics, state.aspect, centers, directions)
+    st = BundleState(state.R, state.C, state.intrinsics, state.aspect, centers, directions, fisheye=state.fisheye)
     p = build_problem(st, MODELS[0], setup.reference, keep, uv, setup.wand, fix_cameras=True,
                       marker_mask=marker_mask, marker_radius_mm=0.5 * setup.config.marker_diameter_mm)
     starts = np.flatnonzero(np.r_[True, p.obs_sample[1:] != p.obs_sample[:-1]])

@@ -22,6 +22,13 @@ CAMERA_MODELS = {"pinhole": 5, "fisheye": 4}
 k4)``, ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``
 (:mod:`wandcal.calib.projection`)."""
 
+SLOT_NAMES = {"pinhole": ("f", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
+              "fisheye": ("f", "cx", "cy", "k1", "k2", "k3", "k4")}
+"""Each model's intrinsic slots, the order the bundle adjustment stores them in (8 slots; a fisheye
+camera's eighth is unused and held at 0): ``f`` the mean focal (px), the principal point (px),
+then the model's ``dist`` terms."""
+N_SLOTS = 8
+
 
 def image_center_px(width: int, height: int) -> np.ndarray:
     """``((w - 1) / 2, (h - 1) / 2)``: the image centre in OpenCV pixel coordinates (the paper's
@@ -179,6 +186,22 @@ class Intrinsics:
     def is_fisheye(self) -> bool:
         """True for OpenCV's fisheye model."""
         return self.model == "fisheye"
+
+    @property
+    def slots(self) -> np.ndarray:
+        """(8,) ``f, cx, cy`` and the model's ``dist`` (:data:`SLOT_NAMES`), zero-padded."""
+        out = np.zeros(N_SLOTS)
+        out[:3] = self.f_px, self.cx, self.cy
+        out[3:3 + self.dist.size] = self.dist
+        return out
+
+    @classmethod
+    def from_slots(cls, slots, aspect=(1.0, 1.0), model: str = "pinhole") -> "Intrinsics":
+        """The intrinsics of :attr:`slots` values ``(8,)`` with ``fx = aspect[0] f``, ``fy = aspect[1] f``
+        (a fisheye camera's eighth slot is ignored)."""
+        v = check_array(slots, (N_SLOTS,), "intrinsic slots")
+        n = CAMERA_MODELS[check_choice(model, "model", tuple(CAMERA_MODELS))]
+        return cls(v[0] * float(aspect[0]), v[0] * float(aspect[1]), v[1], v[2], v[3:3 + n].copy(), model)
 
     @classmethod
     def from_focal(cls, f_px: float, width: int, height: int) -> "Intrinsics":

@@ -210,7 +210,7 @@ def _start_intrinsics(f_px: float, spec, known: Intrinsics | None, refine_known:
     if not refine_known:
         return known
     s = f_px / known.f_px
-    return Intrinsics(known.fx * s, known.fy * s, known.cx, known.cy, known.dist)
+    return Intrinsics(known.fx * s, known.fy * s, known.cx, known.cy, known.dist, known.model)
 
 
 def specs_by_name(obs: WandObservations, specs, reference: str | None) -> dict:

@@ -29,17 +29,21 @@ from typing import Mapping
 
 import numpy as np
 
+from wandcal.calib.camera import SLOT_NAMES
 from wandcal.calib.checks import check_array, check_positive, describe
 
 __all__ = ["DEFAULT_SIGMA_RULES", "IntrinsicsPrior", "PRIOR_SLOTS", "default_prior_sigmas"]
 
-PRIOR_SLOTS = ("f", "cx", "cy", "k1", "k2", "p1", "p2", "k3")  # = bundle_problem.INTRINSIC_NAMES
+PRIOR_SLOTS = SLOT_NAMES["pinhole"]  # = bundle_problem.INTRINSIC_NAMES; a fisheye camera's: SLOT_NAMES["fisheye"]
+ALL_SLOT_NAMES = tuple(dict.fromkeys(SLOT_NAMES["pinhole"] + SLOT_NAMES["fisheye"]))
 # focal as a fraction of f, principal point as a fraction of the width, distortion absolute
 DEFAULT_SIGMA_RULES = dict(f_frac=0.02, pp_frac_of_width=0.01, k_radial=0.05, p_tangential=0.002)
 
 
-def default_prior_sigmas(f_px: float, width: int, height: int) -> np.ndarray:
-    """The default prior sigmas (8,) of one camera, in :data:`PRIOR_SLOTS` order (see module doc).
+def default_prior_sigmas(f_px: float, width: int, height: int, model: str = "pinhole") -> np.ndarray:
+    """The default prior sigmas (8,) of one camera, in its model's slot order
+    (:data:`wandcal.calib.camera.SLOT_NAMES`; see module doc). A fisheye camera's ``k1 .. k4`` are
+    radial terms (``k_radial`` each); its unused eighth slot has no prior (inf).
 
     ``height`` is taken for symmetry with the image size and not used: the principal point's
     sigma is a fraction of the width on both axes.
@@ -50,6 +54,8 @@ def default_prior_sigmas(f_px: float, width: int, height: int) -> np.ndarray:
     r = DEFAULT_SIGMA_RULES
     pp = r["pp_frac_of_width"] * w
     k, p = r["k_radial"], r["p_tangential"]
+    if model == "fisheye":
+        return np.array([r["f_frac"] * f, pp, pp, k, k, k, k, np.inf])
     return np.array([r["f_frac"] * f, pp, pp, k, k, p, p, k])
 
 
@@ -64,11 +70,14 @@ class IntrinsicsPrior:
         bundle adjustment's image-centre principal-point prior for that camera.
     camera_names : optional tuple of the cameras' names in row order (the initial rig's order);
         when given, :func:`wandcal.calib.bundle.bundle_adjust` checks it against the rig.
+    models : optional tuple of the cameras' lens models (``"pinhole"`` or ``"fisheye"``): the
+        meaning of each row's slots (:data:`wandcal.calib.camera.SLOT_NAMES`); None: pinholes.
     """
 
     values: np.ndarray
     sigmas: np.ndarray
     camera_names: tuple | None = None
+    models: tuple | None = None
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -96,6 +105,12 @@ class IntrinsicsPrior:
                 raise ValueError(f"intrinsics prior camera_names must be {values.shape[0]} camera names, got "
                                  f"{describe(names)}")
             set_(self, "camera_names", tuple(names))
+        if self.models is not None:
+            models = tuple(self.models)
+            if len(models) != values.shape[0] or any(m not in SLOT_NAMES for m in models):
+                raise ValueError(f"intrinsics prior models must be {values.shape[0]} of "
+                                 f"{', '.join(SLOT_NAMES)}, got {describe(self.models)}")
+            set_(self, "models", models)
         values, sigmas = values.copy(), sigmas.copy()
         values.flags.writeable = False
         sigmas.flags.writeable = False
@@ -135,8 +150,9 @@ class IntrinsicsPrior:
         """
         cams = tuple(cameras)
         names = tuple(c.name for c in cams)
-        values = np.stack([[c.intrinsics.f_px, c.intrinsics.cx, c.intrinsics.cy, *c.intrinsics.dist] for c in cams])
-        sig = np.stack([default_prior_sigmas(c.intrinsics.f_px, c.width, c.height) for c in cams])
+        values = np.stack([c.intrinsics.slots for c in cams])
+        sig = np.stack([default_prior_sigmas(c.intrinsics.f_px, c.width, c.height, c.intrinsics.model) for c in cams])
+        models = tuple(c.intrinsics.model for c in cams)
         sigmas_by_camera = dict(sigmas_by_camera or {})
         unknown = [n for n in sigmas_by_camera if n not in names]
         if unknown:
@@ -147,15 +163,18 @@ class IntrinsicsPrior:
                 for slot, value in dict(over).items():
                     targets = ("cx", "cy") if slot == "pp" else (slot,)
                     for t in targets:
-                        if t not in PRIOR_SLOTS:
+                        if t not in ALL_SLOT_NAMES:
                             raise ValueError(f"intrinsics prior sigma slot must be one of "
-                                             f"{', '.join(PRIOR_SLOTS)}, pp, got {describe(slot)}")
+                                             f"{', '.join(ALL_SLOT_NAMES)}, pp, got {describe(slot)}")
+                        own = SLOT_NAMES[models[k]]
+                        if t not in own:  # a term of the other lens model (p1 of a fisheye camera)
+                            continue
                         if not (isinstance(value, (int, float, np.integer, np.floating))
                                 and not isinstance(value, bool) and value > 0):
                             raise ValueError(f"intrinsics prior sigma of {t} must be a number > 0 (inf = no "
                                              f"prior), got {describe(value)} for camera {name}")
-                        sig[k, PRIOR_SLOTS.index(t)] = float(value)
-        return cls(values, sig, names)
+                        sig[k, own.index(t)] = float(value)
+        return cls(values, sig, names, models)
 
     def summary(self, free_slots: np.ndarray | None = None) -> dict:
         """``{camera: {slot: {"value", "sigma", "free"}}}`` over the slots with a finite sigma.
@@ -168,7 +187,7 @@ class IntrinsicsPrior:
         out = {}
         for k, name in enumerate(names):
             entry = {}
-            for i, slot in enumerate(PRIOR_SLOTS):
+            for i, slot in enumerate(SLOT_NAMES[self.models[k]] if self.models else PRIOR_SLOTS):
                 if np.isfinite(self.sigmas[k, i]):
                     entry[slot] = dict(value=float(self.values[k, i]), sigma=float(self.sigmas[k, i]))
                     if free_slots is not None:

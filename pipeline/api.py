@@ -35,9 +35,9 @@ from wandcal.calib.triangulation import triangulate_dlt
 
 __all__ = ["Calibration", "Rig", "calibrate", "detect", "export", "parse_wand"]
 
-INTRINSICS = ("auto", "f", "f+pp", "f+pp+k2", "full", "fixed", "prior", "free")
-"""``intrinsics=``: a bundle-adjustment model (the first five), or how known intrinsics are used
-(the last three, :data:`wandcal.stages.calibrate.KNOWN_INTRINSICS`)."""
+INTRINSICS = ("auto", "f", "f+pp", "f+pp+k2", "full", "fisheye", "fixed", "prior", "free")
+"""``intrinsics=``: a bundle-adjustment model (the first six; ``fisheye``: every camera as OpenCV's
+fisheye model, f, pp and k1..k4 free), or how known intrinsics are used (the last three, :data:`wandcal.stages.calibrate.KNOWN_INTRINSICS`)."""
 MIN_WAND_MM = 1.0
 """Shortest wand (|AC|, mm) taken at its word: below it the lengths were almost surely given in
 metres (a 0.07,0.14 wand would make the rig 1000 times too small, silently)."""
@@ -277,7 +277,7 @@ def calibrate(input, wand, *, out=None, method: str = "bundle", intrinsics: str 
         runs (:func:`wandcal.formats.lock.folder_lock`): a second run on it meanwhile is refused
         with :class:`wandcal.formats.lock.FolderBusyError` (a ValueError) naming the first.
     method : {"bundle", "paper"}
-    intrinsics : {"auto", "f", "f+pp", "f+pp+k2", "full", "fixed", "prior", "free"}
+    intrinsics : {"auto", "f", "f+pp", "f+pp+k2", "full", "fisheye", "fixed", "prior", "free"}
         The bundle adjustment's camera model (``auto``: chosen by held-out error), or what known
         intrinsics do: ``fixed`` held, ``prior`` a start and a prior with the model chosen as
         ``auto`` does (the default whenever there are known intrinsics), ``free`` only a start.

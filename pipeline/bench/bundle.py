@@ -21,6 +21,7 @@ focal ``100 |f / f_true - 1|`` (%), rotation angle (deg), camera-centre distance
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 
@@ -51,6 +52,26 @@ def distorted_ring(focal_range_px: tuple = (700.0, 1500.0)) -> Scene:
     base = ring_aimed(n, 1500.0, 750.0, focal_px=np.linspace(*focal_range_px, n), pp_offset_px=RING_PP_PX,
                       dist=np.column_stack([RING_K1, np.zeros((n, 4))]), seed=3)
     return Scene("ring6-distorted", base.rig, base.wand, np.full(3, -500.0), np.full(3, 500.0))
+
+
+FISHEYE_RING_DIST = [[0.04, -0.012, 0.003, -0.0004], [0.02, 0.01, -0.004, 0.0006], [0.06, -0.03, 0.01, -0.002],
+                     [-0.01, 0.004, 0.0, 0.0]]
+"""OpenCV fisheye terms (k1, k2, k3, k4) of :func:`fisheye_ring`'s four lenses."""
+
+
+def fisheye_ring(which=(0, 1, 2, 3), focal_px=(420.0, 440.0, 400.0, 430.0)) -> Scene:
+    """Four aimed cameras (1024 x 768, 1.5 m, 0.75 m up), those in ``which`` OpenCV fisheye lenses
+    (:data:`FISHEYE_RING_DIST`; f 400-440 px: a 102-104 deg horizontal field at the image edge),
+    the others pinholes with every distortion term (k1 0.08, k2 -0.03, p1, p2, k3 0.005)."""
+    base = ring_aimed(4, 1500.0, 750.0, focal_px=list(focal_px), pp_offset_px=[6.0, -4.0],
+                      dist=[0.08, -0.03, 0.001, -0.002, 0.005])
+    cams = []
+    for k, c in enumerate(base.rig.cameras):
+        i = c.intrinsics
+        if k in which:
+            i = Intrinsics(i.fx, i.fy, i.cx, i.cy, FISHEYE_RING_DIST[k], "fisheye")
+        cams.append(Camera(c.name, c.width, c.height, i, c.pose))
+    return replace(base, name="ring4-fisheye", rig=Rig(tuple(cams), base.rig.world_frame))
 
 
 def distorted_ring3() -> Scene:

@@ -356,10 +356,6 @@ def _known_intrinsics(config: CalibrateConfig, specs, given, work_dir: Path | No
         return {}
     known_file, path = given, given.path
     known = match_intrinsics(known_file, specs)
-    fisheye = [name for name, intr in known.items() if intr.is_fisheye]
-    if fisheye:  # calib/bundle*.py fit the pinhole model only
-        raise ValueError(f"{path}: fisheye intrinsics ({', '.join(fisheye)}) are read but the bundle adjustment does "
-                         "not fit the fisheye model yet: issue 16")
     mode = config.known_intrinsics or "prior"
     unknown = [s.name for s in specs if s.name not in known]
     if mode == "fixed" and unknown:

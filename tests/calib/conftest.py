@@ -39,9 +39,10 @@ def true_state_problem(scene, **build):
     cams = scene.rig.cameras
     m = sess.markers_mm
     d = (m[:, 2] - m[:, 0]) / np.linalg.norm(m[:, 2] - m[:, 0], axis=1, keepdims=True)
-    intr = np.stack([[c.intrinsics.fx, c.intrinsics.cx, c.intrinsics.cy, *c.intrinsics.dist] for c in cams])
+    intr = np.stack([c.intrinsics.slots for c in cams])
+    fisheye = np.array([c.intrinsics.is_fisheye for c in cams])
     state = BundleState(np.stack([c.pose.R for c in cams]), np.stack([c.pose.center for c in cams]), intr,
-                        np.ones((len(cams), 2)), 0.5 * (m[:, 0] + m[:, 2]), d)
+                        np.ones((len(cams), 2)), 0.5 * (m[:, 0] + m[:, 2]), d, None, fisheye if fisheye.any() else None)
     return sess, build_problem(state, "full", 0, sess.obs.seen(), sess.obs.uv, scene.wand,
                                image_centers=np.tile([511.5, 383.5], (len(cams), 1)), prior_weight=0.01, **build)
 

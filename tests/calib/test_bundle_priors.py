@@ -14,7 +14,7 @@ import pytest
 
 from wandcal.calib.bundle import BundleConfig, bundle_adjust
 from wandcal.calib.bundle_problem import BundleState, build_problem, pack, residuals
-from wandcal.calib.camera import Camera, Pose, Rig
+from wandcal.calib.camera import Camera, Intrinsics, Pose, Rig
 from wandcal.calib.evaluate import rig_in_camera_frame
 from wandcal.calib.priors import IntrinsicsPrior, default_prior_sigmas
 from wandcal.calib.rotations import matrix_from_rotvec
@@ -72,7 +72,10 @@ def test_from_cameras_takes_the_cameras_and_the_overrides():
         assert p.values[k, 0] == cam.intrinsics.f_px and np.array_equal(p.values[k, 3:], cam.intrinsics.dist)
         assert p.sigmas[k, 1] == p.sigmas[k, 2] == 2.0 and p.sigmas[k, 7] == np.inf
     assert p.sigmas[1, 0] == 1.5 and p.sigmas[0, 0] == pytest.approx(0.02 * 800.0)
-    for kwargs, word in [(dict(sigmas={"k4": 1.0}), "slot"), (dict(sigmas={"f": 0.0}), "> 0"),
+    # k4 is a fisheye term: no slot of a pinhole camera, so nothing changes
+    assert np.array_equal(IntrinsicsPrior.from_cameras(rig.cameras, {"k4": 1.0}).sigmas,
+                          IntrinsicsPrior.from_cameras(rig.cameras).sigmas)
+    for kwargs, word in [(dict(sigmas={"k5": 1.0}), "slot"), (dict(sigmas={"f": 0.0}), "> 0"),
                          (dict(sigmas_by_camera={"camX": {"f": 1.0}}), "camX")]:
         with pytest.raises(ValueError, match=word):
             IntrinsicsPrior.from_cameras(rig.cameras, **kwargs)
@@ -242,3 +245,17 @@ def test_a_prior_for_other_cameras_is_refused():
         bundle_adjust(sess.obs, scene.rig, scene.wand, intrinsics_prior=renamed)
     with pytest.raises(ValueError, match="intrinsics_prior"):
         bundle_adjust(sess.obs, scene.rig, scene.wand, intrinsics_prior="cam.txt")
+
+
+def test_from_cameras_of_a_fisheye_camera_uses_its_own_slots():
+    rig = _scene().rig
+    fish = Intrinsics(800.0, 800.0, 320.0, 240.0, [0.04, -0.01, 0.002, -0.0005], "fisheye")
+    cams = (Camera(rig.cameras[0].name, rig.cameras[0].width, rig.cameras[0].height, fish, rig.cameras[0].pose),
+            *rig.cameras[1:])
+    p = IntrinsicsPrior.from_cameras(cams, {"k4": 0.01, "p1": 0.5})
+    assert p.models == ("fisheye",) + ("pinhole",) * (len(cams) - 1)
+    assert np.array_equal(p.values[0], [800.0, 320.0, 240.0, 0.04, -0.01, 0.002, -0.0005, 0.0])
+    # k1..k3 radial defaults, k4 overridden, the unused eighth slot without a prior; p1 is not a fisheye term
+    assert np.array_equal(p.sigmas[0, 3:], [0.05, 0.05, 0.05, 0.01, np.inf])
+    assert p.sigmas[1, 5] == 0.5 and p.sigmas[1, 6] == 0.002
+    assert set(p.summary()["cam0"]) == {"f", "cx", "cy", "k1", "k2", "k3", "k4"}

@@ -1,5 +1,5 @@
 """The fisheye model in wandcal's files: rig.json's ``model``, the known-intrinsics readers, the
-exports, and the calibrate stage's refusal (its bundle adjustment fits the pinhole model only)."""
+exports, and the calibrate stage fitting it (known fisheye intrinsics, ``--intrinsics fisheye``)."""
 
 from __future__ import annotations
 
@@ -187,24 +187,57 @@ def test_formats_that_cannot_hold_fisheye_refuse_it_through_the_api(tmp_path, fm
 
 # ------------------------------------------------------------------------------------ the calibrate stage
 
-def test_calibrate_refuses_known_fisheye_intrinsics(tmp_path, capsys, session):
-    """Known fisheye intrinsics are read, but the bundle adjustment fits pinhole cameras only: exit
-    2 naming the file and the camera, before any stage runs."""
-    folder, scene = session
-    known = {c.name: {"model": "pinhole", "K": c.intrinsics.K.tolist(), "dist": c.intrinsics.dist.tolist()}
-             for c in scene.rig.cameras}
-    name = scene.rig.cameras[1].name
-    known[name] = {"model": "fisheye", "K": scene.rig.cameras[1].intrinsics.K.tolist(), "dist": FISHEYE_K}
+def _fisheye_session(tmp_path, fisheye, n_samples=300, seed=3):
+    """A noise-free work folder of four aimed cameras (1024 x 768), those in ``fisheye`` OpenCV
+    fisheye lenses (tests/calib/test_bundle_fisheye.py's ring); returns ``(folder, truth)``."""
+    from wandcal.bench.bundle import fisheye_ring
+    from wandcal.renders.observations import generate_observations
+
+    from .conftest import Scene, write_session
+
+    scene = fisheye_ring(which=fisheye)
+    sess = generate_observations(scene, n_samples, 0.0, np.random.default_rng(seed))
+    folder = tmp_path / "work"
+    write_session(folder, Scene(scene.rig, scene.wand, sess.markers_mm, sess.obs))
+    return folder, scene.rig
+
+
+def _worst_errors(rig, truth):
+    from wandcal.calib.evaluate import compare_rigs, rig_in_camera_frame
+
+    e = compare_rigs(rig_in_camera_frame(rig, "cam0"), rig_in_camera_frame(truth, "cam0"))
+    return max(x.focal_pct for x in e), max(x.rotation_deg for x in e), max(x.position_mm for x in e)
+
+
+def test_calibrate_fits_known_fisheye_intrinsics_as_fisheye(tmp_path, capsys):
+    """Known intrinsics with one fisheye camera (the others pinhole) through the CLI: exit 0, each
+    camera in rig.json in its own model, noise-free to the truth (worst camera measured 0 % focal,
+    5e-14 deg, 2e-12 mm: the prior's auto model refines f and pp; bounded at 1e-4 of each)."""
+    folder, truth = _fisheye_session(tmp_path, (1,))
+    known = {c.name: {"model": c.intrinsics.model, "K": c.intrinsics.K.tolist(), "dist": c.intrinsics.dist.tolist()}
+             for c in truth.cameras}
     (tmp_path / "known.json").write_text(json.dumps(known))
     out = tmp_path / "out"
     code = main(["calibrate", str(folder), "-o", str(out), "--wand", "70,140", "--intrinsics-from",
                  str(tmp_path / "known.json")])
-    err = capsys.readouterr().err
-    assert code == 2, err
-    assert err.count("\n") == 1 and str(tmp_path / "known.json") in err
-    assert f"fisheye intrinsics ({name}) are read but the bundle adjustment does not fit the fisheye model yet: " \
-           "issue 16" in err, err
-    assert not (out / "rig.json").exists()
+    assert code == 0, capsys.readouterr().err
+    rig = read_rig_json(out / "rig.json")[0]
+    assert [c.intrinsics.model for c in rig.cameras] == ["pinhole", "fisheye", "pinhole", "pinhole"]
+    assert max(_worst_errors(rig, truth)) < 1e-4
+
+
+def test_calibrate_intrinsics_fisheye_fits_every_camera_as_fisheye(tmp_path, capsys):
+    """``--intrinsics fisheye`` on three fisheye cameras, no known intrinsics (the start a pinhole
+    rig): exit 0, every camera fisheye in rig.json, report.json's model "fisheye", noise-free to
+    the truth (worst camera measured 2e-9 % focal, 1e-8 deg, 4e-7 mm; bounded at 1e-4 of each)."""
+    folder, truth = _fisheye_session(tmp_path, (0, 1, 2, 3))
+    out = tmp_path / "out"
+    code = main(["calibrate", str(folder), "-o", str(out), "--wand", "70,140", "--intrinsics", "fisheye"])
+    assert code == 0, capsys.readouterr().err
+    rig = read_rig_json(out / "rig.json")[0]
+    assert all(c.intrinsics.is_fisheye for c in rig.cameras)
+    assert json.loads((out / "report.json").read_text())["bundle"]["model"] == "fisheye"
+    assert max(_worst_errors(rig, truth)) < 1e-4
 
 
 def test_api_rig_of_fisheye_cameras_projects_and_triangulates(tmp_path):

@@ -1,0 +1,54 @@
+"""One lens model's camera as another's: a pinhole camera's radial mapping as OpenCV's fisheye.
+
+A start (the paper's, a point start) is a pinhole camera; a fisheye fit (``--intrinsics fisheye``)
+starts from the fisheye camera nearest to it. Both models map the angle ``theta`` of a ray from
+the optical axis to a distorted normalised radius: the pinhole ``r_d = r (1 + k1 r^2 + k2 r^4 + k3
+r^6)`` with ``r = tan(theta)``, the fisheye ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3
+theta^6 + k4 theta^8)``. :func:`fisheye_like` chooses the fisheye terms that reproduce the
+pinhole's ``r_d(theta)`` by linear least squares over the angles the image shows (tangential terms
+have no fisheye counterpart and are dropped).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wandcal.calib.camera import Camera, Intrinsics
+from wandcal.calib.projection import normalize_pixels
+
+__all__ = ["fisheye_like"]
+
+FIT_ANGLES = 200
+"""Angles (evenly spaced from 0 to the image corner's) at which the two mappings are matched."""
+MAX_THETA = np.radians(89.0)
+"""The widest angle fitted: a pinhole's ``tan(theta)`` has no value at 90 degrees."""
+
+
+def _corner_theta(intr: Intrinsics, width: int, height: int) -> float:
+    """The largest ray angle (rad) of the image's corners and edge midpoints under ``intr``."""
+    u = np.array([-0.5, width - 0.5, -0.5, width - 0.5, intr.cx, intr.cx, -0.5, width - 0.5])
+    v = np.array([-0.5, -0.5, height - 0.5, height - 0.5, -0.5, height - 0.5, intr.cy, intr.cy])
+    xy = normalize_pixels(np.stack([u, v], axis=1), intr)
+    r = np.hypot(xy[:, 0], xy[:, 1])
+    r = r[np.isfinite(r)]
+    theta = float(np.arctan(r.max())) if r.size else MAX_THETA
+    return min(max(theta, np.radians(5.0)), MAX_THETA)
+
+
+def fisheye_like(camera: Camera) -> Camera:
+    """``camera`` as OpenCV's fisheye model: the same focal, principal point and pose, ``dist``
+    ``(k1, k2, k3, k4)`` fitted to its pinhole radial mapping over the angles its image shows
+    (module docstring). A fisheye camera is returned as it is."""
+    intr = camera.intrinsics
+    if intr.is_fisheye:
+        return camera
+    k1, k2, _, _, k3 = intr.dist
+    theta = np.linspace(0.0, _corner_theta(intr, camera.width, camera.height), FIT_ANGLES)[1:]
+    r = np.tan(theta)
+    r2 = r * r
+    r_d = r * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+    design = np.stack([theta ** (2 * i + 1) for i in range(1, 5)], axis=1)
+    scale = np.abs(design).max(axis=0)
+    k, *_ = np.linalg.lstsq(design / scale, r_d - theta, rcond=None)
+    fish = Intrinsics(intr.fx, intr.fy, intr.cx, intr.cy, k / scale, "fisheye")
+    return Camera(camera.name, camera.width, camera.height, fish, camera.pose)

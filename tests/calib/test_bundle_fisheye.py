@@ -1,0 +1,101 @@
+"""The bundle adjustment of OpenCV's fisheye model: residuals, Jacobian, the fit, the start.
+
+Measured values are in each test's docstring; the bounds sit above them by the margin stated.
+"""
+
+import numpy as np
+import pytest
+
+from wandcal.calib.bundle import BundleConfig, bundle_adjust
+from wandcal.calib.bundle_problem import pack, reprojection_errors
+from wandcal.calib.camera import Camera, Intrinsics, Rig
+from wandcal.calib.evaluate import rig_in_camera_frame
+from wandcal.calib.lens_models import fisheye_like
+from wandcal.calib.projection import normalize_pixels, project_points
+from wandcal.bench.bundle import fisheye_ring, perturbed_rig
+from wandcal.renders.observations import generate_observations
+from wandcal.renders.scenes import ring_aimed
+
+from .conftest import jacobian_column_error, relative_rig_errors, true_state_problem
+
+
+
+def _fisheye_ring(which=(0, 1, 2, 3)):
+    return fisheye_ring(which)
+
+
+@pytest.mark.parametrize("radius_mm", [0.0, 40.0])
+def test_jacobian_of_a_mixed_rig_matches_central_differences(radius_mm):
+    """Two fisheye and two pinhole cameras, model "full" (a fisheye camera's unused eighth slot
+    held), off the optimum, markers as points and as 40 mm spheres: the analytic Jacobian matches
+    central differences to 1e-5 of each column's largest entry (measured 1.5e-7 and 1.4e-7, the
+    differences' truncation error), and a fisheye camera has no eighth intrinsic column."""
+    _, problem = true_state_problem(_fisheye_ring(which=(0, 2)), marker_radius_mm=radius_mm)
+    assert np.all(problem.cam_cols[[0, 2], 13] == -1) and np.all(problem.cam_cols[[1, 3], 13] >= 0)
+    x = pack(problem) + np.random.default_rng(1).normal(0.0, 1e-2, problem.n_params)
+    rel, _, _ = jacobian_column_error(problem, x)
+    assert rel < 1e-5, f"Jacobian column error {rel:.2e} (relative)"
+
+
+def test_residuals_are_opencv_fisheye_projections():
+    """At the true state the residuals are the observations' noise: the problem's prediction is
+    calib.projection's fisheye projection (exact to 1e-9 px; measured 1.1e-13)."""
+    scene = _fisheye_ring()
+    sess, problem = true_state_problem(scene)
+    predicted = problem.uv + reprojection_errors(problem, pack(problem)).reshape(problem.uv.shape)
+    noise_free = generate_observations(scene, 20, 0.0, np.random.default_rng(0))
+    exact = noise_free.obs.uv[problem.obs_cam, problem.sample_index[problem.obs_sample]]
+    assert np.abs(predicted - exact).max() < 1e-9
+
+
+def test_noise_free_fisheye_round_trip_is_exact():
+    """sigma = 0, 300 samples, a pinhole start (3 % focal, 1 deg, 20 mm, pp at the centre, no
+    distortion) converted by fisheye_like, ``intrinsics="fisheye"``: every camera's focal, pose,
+    pp and k1..k4 come back to <= 1e-6 relative (measured 9.0e-9, where the solves stop: their
+    tolerance, as the pinhole round trip's 1.4e-9)."""
+    scene = _fisheye_ring()
+    sess = generate_observations(scene, 300, 0.0, np.random.default_rng(3))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    res = bundle_adjust(sess.obs, perturbed_rig(truth, np.random.default_rng(4)), scene.wand,
+                        BundleConfig(intrinsics="fisheye"))
+    assert res.model == "fisheye" and res.success and not res.rejected
+    assert all(c.intrinsics.is_fisheye for c in res.rig.cameras)
+    assert relative_rig_errors(res.rig, truth) < 1e-6
+    assert set(res.uncertainties["cam1"]) >= {"k1", "k2", "k3", "k4"} and "p1" not in res.uncertainties["cam1"]
+
+
+def test_a_mixed_rig_keeps_each_cameras_model():
+    """Known fisheye intrinsics on two cameras (the initial rig's), pinholes elsewhere, model
+    "full", sigma 0 from the truth with the poses perturbed: each camera comes back in its own
+    model to <= 1e-6 relative (measured 1.1e-8)."""
+    scene = _fisheye_ring(which=(1, 3))
+    sess = generate_observations(scene, 300, 0.0, np.random.default_rng(5))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    start = perturbed_rig(truth, np.random.default_rng(6), focal_sd=0.0)
+    start = Rig(tuple(Camera(c.name, c.width, c.height, t.intrinsics, c.pose) for c, t in zip(start.cameras, truth.cameras)),
+                start.world_frame)
+    res = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="full"))
+    assert [c.intrinsics.model for c in res.rig.cameras] == ["pinhole", "fisheye", "pinhole", "fisheye"]
+    assert relative_rig_errors(res.rig, truth) < 1e-6
+
+
+@pytest.mark.parametrize("f_px, dist", [(800.0, [0.0] * 5), (420.0, [0.0] * 5), (600.0, [-0.1, 0.02, 0.0, 0.0, 0.0])])
+def test_fisheye_like_follows_the_pinhole_over_the_image(f_px, dist):
+    """The fisheye camera nearest a pinhole one (1024 x 768) projects every ray the pinhole's
+    image shows within 0.1 px of it (measured: f 800 undistorted, 39 deg at the corner, 0.0005 px;
+    f 420 undistorted, 57 deg, 0.045 px; f 600 with k1 -0.1, k2 0.02, 50 deg, 0.062 px): a start as
+    good as the pinhole's (a start is undistorted). Not bounded here: a strongly distorted pinhole
+    (k1 -0.25, k2 0.08 at 57-63 deg) is followed to only 2-6 px at the corners, its tan-power terms
+    beyond what four odd powers of theta follow. A fisheye camera is returned as it is."""
+    cam = Camera("c", 1024, 768, Intrinsics(f_px, f_px, 515.0, 380.0, dist), perturbed_rig(
+        ring_aimed(2).rig, np.random.default_rng(0)).cameras[0].pose)
+    fish = fisheye_like(cam)
+    assert fish.intrinsics.is_fisheye and fish.intrinsics.fx == f_px and fisheye_like(fish) is fish
+    u, v = np.meshgrid(np.linspace(-0.5, 1023.5, 41), np.linspace(-0.5, 767.5, 31))
+    uv = np.stack([u.ravel(), v.ravel()], axis=1)
+    xy = normalize_pixels(uv, cam.intrinsics)
+    rays = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
+    pose = cam.pose
+    X = (rays - pose.t) @ pose.R  # points on those rays, in the world
+    back, _ = project_points(X, fish.intrinsics, pose)
+    assert np.abs(back - uv).max() < 0.1
