@@ -709,6 +709,13 @@ def _finish(work: Path, settings: dict, wand, config: DetectConfig, ident: _Iden
                                 "n_blobs": int(sum(b.shape[0] for b in d["blobs"])), **stats[n]}
         if d["time_source"] is not None:  # a video's frame times: its timestamps file's, the container's
             report["cameras"][n]["time_source"] = d["time_source"]
+        if report["cameras"][n]["n_blobs"] == 0:  # say why, where the frames tell
+            from wandcal.stages.detect_checks import diagnose_blank_camera
+
+            warning = diagnose_blank_camera(next(c for c in ident.session.cameras if c.name == n), d["frames"])
+            if warning:
+                report["cameras"][n]["warning"] = warning
+                log.warning("%s", warning)
         if d["duplicates"]:
             report["cameras"][n]["n_duplicates"] = len(d["duplicates"])
             report["cameras"][n]["duplicates"] = d["duplicates"][:MAX_LISTED_BAD_FRAMES]

@@ -1,5 +1,6 @@
 """The detect stage's summary for the terminal: one line per camera (frames, unreadable frames,
-blobs, static blobs, wand frames; a 2-marker wand's labelling counts), the cameras left out,
+blobs, static blobs, wand frames; a 2-marker wand's labelling counts), the cameras left out, the
+warnings of cameras without any blob (all black, saturated: :mod:`wandcal.stages.detect_checks`),
 the coverage, and a line when an interrupted detection was resumed (:mod:`wandcal.stages.detect_pieces`).
 """
 
@@ -43,6 +44,7 @@ def format_detect_summary(report: dict) -> str:
                      f"{c.get('n_wand_frames', 0):>8}" + (format_ends_counts(c["ends"]) if ends and "ends" in c else ""))
     for n, why in report["problems"].items():
         lines.append(f"left out {n}: {why}")
+    lines.extend(c["warning"] for c in report["cameras"].values() if c.get("warning"))
     from wandcal.stages.coverage_plan import coverage_words, pair_words
 
     lines.extend(coverage_words(report["cameras"], "coverage in detect_report.json and coverage_<camera>.png",
