@@ -79,7 +79,8 @@ def _title_band(width: int, height: int, camera: str, cov) -> np.ndarray:
 
 
 def _draw_regions(img: np.ndarray, missing, width: int, height: int) -> None:
-    """The 3 x 3 regions outlined in grey; the missing ones tinted red."""
+    """The 3 x 3 regions outlined in grey; the missing ones tinted red and named at their centre
+    ("wave more: bottom left" is then found in the image itself, here and in the recording)."""
     import cv2
 
     for i in range(3):
@@ -90,10 +91,27 @@ def _draw_regions(img: np.ndarray, missing, width: int, height: int) -> None:
                 block = img[v0:v1, u0:u1].astype(np.float64)
                 block = 0.7 * block + 0.3 * np.array([0.0, 0.0, 255.0])
                 img[v0:v1, u0:u1] = np.round(block).astype(np.uint8)
+                _name_region(img, REGION_NAMES[i][j], u0, u1, v0, v1)
     for k in (1, 2):
         u, v = int(round(k * width / 3)), int(round(k * height / 3))
         cv2.line(img, (u, 0), (u, height - 1), (160, 160, 160), 1)
         cv2.line(img, (0, v), (width - 1, v), (160, 160, 160), 1)
+
+
+def _name_region(img: np.ndarray, name: str, u0: int, u1: int, v0: int, v1: int) -> None:
+    """``name`` centred in the region ``[u0, u1) x [v0, v1)``, light red on a dark outline so that
+    it reads over the heat-map too; left out where the region is too small for legible text."""
+    import cv2
+
+    room = u1 - u0 - 8
+    scale = _fitted_scale(name, room, max(0.5, (u1 - u0) / 450.0))
+    thick = max(1, int(round(scale * 1.6)))
+    (w, h), _ = cv2.getTextSize(name, _FONT, scale, thick)
+    if w > room or h + 8 > v1 - v0:
+        return
+    org = (u0 + (u1 - u0 - w) // 2, v0 + (v1 - v0 + h) // 2)
+    cv2.putText(img, name, org, _FONT, scale, (0, 0, 0), thick + 3, cv2.LINE_AA)
+    cv2.putText(img, name, org, _FONT, scale, (150, 150, 255), thick, cv2.LINE_AA)
 
 
 def _draw_colour_bar(img: np.ndarray, top_count: int, cell_px: int) -> None:

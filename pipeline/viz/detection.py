@@ -226,8 +226,10 @@ def log_detection_layers(lg, layer: DetectionLayers, base: str, sample_of_frame=
                        rr.LineStrips2D.columns(strips=[wands[k] for k in has], colors=np.tile(MARKER_COLORS[1], (len(has), 1)),
                                                radii=np.full(len(has), -1.0, np.float32)))
     if layer.static.shape[0]:
+        # No per-point label: a dozen "static" labels over a small camera view hid the image
+        # (issue 19's screenshot); the colour is in the summary, the entity path on hover.
         lg.static(f"{base}/static", rr.Points2D(layer.static[:, :2], radii=layer.static[:, 2].astype(np.float32),
-                                                colors=[STATIC_COLOR], labels=["static"] * layer.static.shape[0]))
+                                                colors=[STATIC_COLOR]))
     n_images = 0
     with_image = [i for i in picked if int(layer.frames[i]) in layer.image_files]
     for i in _evenly(np.asarray(with_image, np.int64), max_images):

@@ -13,7 +13,7 @@ frames are RDF: x right, y down, z forward; pixels are OpenCV ``(u, v)``)::
     world/<cam>                           Transform3D, camera to world (``cam2world``; static); a camera
                                           named axes, origin, wand or volume is ``world/<name> (camera)``
     world/<cam>/image                     Pinhole K, width, height, RDF (static)
-    world/<cam>/name                      the camera's name at its centre (static)
+    world/<cam>/name                      the camera's name, just above and behind its centre (static)
     world/<cam>/image/coverage            coverage heat-map, PNG (static)
     world/<cam>/image/observed            A, B, C (a 2-marker wand: A, C) as seen [frame]
     world/<cam>/image/reprojected         the triangulated wand reprojected       [frame]
@@ -70,11 +70,23 @@ REJECTED_COLOR = (130, 130, 130, 255)
 VOLUME_COLOR = (160, 160, 160, 90)
 REFERENCE_COLOR = (255, 200, 0, 255)
 CAMERA_COLOR = (58, 134, 255, 255)
+NAME_COLOR = (130, 185, 255, 255)
+"""The frustums' name labels: a lighter blue than :data:`CAMERA_COLOR`, legible on the label's dark box."""
+NAME_OFFSET = (0.0, -0.25, -0.15)
+"""Where a camera's name is drawn, in its own frame (RDF), in frustum depths: above (-y) and
+behind (-z) the centre, off the frustum's lines, which crossed a label at the centre."""
 LEFT_OUT_COLOR = (130, 130, 130, 255)
 PATH_EDGE_COLOR = (255, 120, 0, 255)
 OTHER_EDGE_COLOR = (150, 150, 150, 255)
 MAX_VOLUME_POINTS = 30000
 RESERVED_NAMES = ("axes", "origin", "wand", "volume")
+MAX_PLAIN_EDGES = 15
+"""The view graph draws the edges off the chosen paths while there are at most this many (every
+pair of 6 cameras); a 12-camera rig's 66 made a tangle in which the paths were lost
+(``view_graph/table`` lists every edge)."""
+COUNT_NODE_PULL = 0.3
+"""A chosen path's count node sits between its cameras, moved this fraction of the way to the
+graph's centre: at the very midpoint of two neighbouring cameras it covered their labels."""
 
 
 # --------------------------------------------------------------------------- helpers (no rerun)
@@ -282,8 +294,8 @@ def _log_cameras(lg: _Log, rig: Rig, frustum_mm: float, coverage: dict) -> None:
                                               camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=frustum_mm))
         lg.static(f"{base}/image/coverage", rr.EncodedImage(contents=coverage[cam.name], media_type="image/png",
                                                             opacity=0.45, draw_order=-10.0))
-        lg.static(f"{base}/name", rr.Points3D(np.zeros((1, 3)), labels=[cam.name], radii=-4.0,
-                                              colors=[CAMERA_COLOR], show_labels=True))
+        lg.static(f"{base}/name", rr.Points3D(frustum_mm * np.array([NAME_OFFSET]), labels=[cam.name], radii=-4.0,
+                                              colors=[NAME_COLOR], show_labels=True))
 
 
 def _points2d(lg: _Log, path: str, frames, uv: np.ndarray, colors, radius_px: float) -> None:
@@ -411,7 +423,8 @@ def _log_series(lg: _Log, rig: Rig, geo: dict, costs) -> int:
 
 def _log_graph(lg: _Log, names, report: dict, rig: Rig) -> int:
     """Cameras as nodes; the edges of the chosen paths through a small node carrying their
-    shared-frame count, the other edges plain (every count is in ``view_graph/table``)."""
+    shared-frame count, the other edges plain while there are at most :data:`MAX_PLAIN_EDGES`
+    of them (every count is in ``view_graph/table``)."""
     import rerun as rr
 
     graph = report.get("graph", {})
@@ -435,15 +448,19 @@ def _log_graph(lg: _Log, names, report: dict, rig: Rig) -> int:
         colors.append(REFERENCE_COLOR if n == reference else CAMERA_COLOR if n in centers else LEFT_OUT_COLOR)
         xy.append(pos.get(n, np.zeros(2)))
     links = []
+    plain = sum(frozenset((a, b)) not in on_path for a, b, _ in edges) <= MAX_PLAIN_EDGES
+    centre = np.mean([pos[n] for n in centers], axis=0) if centers else np.zeros(2)
     for a, b, count in edges:
         if frozenset((a, b)) not in on_path:  # drawn plain: a label on every edge of a big rig is a tangle
-            links.append((a, b))
+            if plain:
+                links.append((a, b))
             continue
         mid = f"{a}|{b}"
         ids.append(mid)
         labels.append(f"{count}")
         colors.append(PATH_EDGE_COLOR)
-        xy.append(0.5 * (pos.get(a, np.zeros(2)) + pos.get(b, np.zeros(2))))
+        half = 0.5 * (pos.get(a, np.zeros(2)) + pos.get(b, np.zeros(2)))
+        xy.append(half + COUNT_NODE_PULL * (centre - half))
         links += [(a, mid), (mid, b)]
     radii = [12.0 if i < len(cams) else 5.0 for i in range(len(ids))]
     lg.static("view_graph", rr.GraphNodes(ids, labels=labels, colors=colors, positions=np.array(xy), radii=radii,
@@ -459,7 +476,9 @@ def _log_graph(lg: _Log, names, report: dict, rig: Rig) -> int:
     return len(edges)
 
 
-def _summary_text(report: dict, costs, residual_scale: float, frustum_mm: float) -> str:
+def _summary_text(report: dict, costs, residual_scale: float, frustum_mm: float, detection: bool = False) -> str:
+    from wandcal.stages.coverage_plan import where_to_wave
+
     def fmt(x, spec):
         return "-" if x is None else format(x, spec)
 
@@ -467,10 +486,13 @@ def _summary_text(report: dict, costs, residual_scale: float, frustum_mm: float)
              f"overall reprojection RMS **{fmt(report.get('reproj_rms_px'), '.3f')} px**, wand score "
              f"**{fmt(report.get('wand_score_pct'), '.3f')} %** (mean |AC| {fmt(report.get('wand_mean_mm'), '.2f')} mm), "
              f"{report.get('n_samples', '?')} samples, {len(report.get('rejected', []))} views rejected", "",
-             "| camera | frames | RMS px | focal px |", "|---|---:|---:|---:|"]
+             "| camera | frames | RMS px | focal px | image covered | wave more in |", "|---|---:|---:|---:|---:|---|"]
     for name, c in report.get("cameras", {}).items():
+        cov = c.get("coverage")
+        covered = "-" if cov is None else f"{fmt(cov.get('covered_pct'), '.0f')} %"
+        wave = "-" if cov is None else where_to_wave(cov) or "nowhere: every region reached"
         lines.append(f"| {name} | {c.get('n_frames')} | {fmt(c.get('reproj_rms_px'), '.3f')} | "
-                     f"{fmt(c.get('focal_px'), '.1f')} |")
+                     f"{fmt(c.get('focal_px'), '.1f')} | {covered} | {wave} |")
     for item in report.get("left_out", []):
         lines.append(f"\nleft out **{item['camera']}**: {item['reason']}")
     if len(costs):
@@ -481,6 +503,9 @@ def _summary_text(report: dict, costs, residual_scale: float, frustum_mm: float)
               f"{frustum_mm:.0f} mm deep. Markers A red, B amber, C blue; reprojections white; residual "
               f"arrows magenta, drawn {residual_scale:g}x their length; rejected views grey. The wand line "
               "is green (small residual) to red (the 99th percentile and above)."]
+    if detection:
+        lines[-1] += (" From the frames: every blob grey, blobs that are not the wand magenta, static "
+                      "distractors (reflections the detection set aside) cyan.")
     return "\n".join(lines)
 
 
@@ -636,7 +661,7 @@ def write_calibration_recording(path, *, obs: WandObservations, names, result, r
         costs = [] if raw is None else [np.nan if c is None else float(c) for c in raw]
         n_costs = _log_series(lg, rig, geo, costs)
         n_edges = _log_graph(lg, names, report, rig)
-        lg.static("summary", rr.TextDocument(_summary_text(report, costs, residual_scale, frustum_mm),
+        lg.static("summary", rr.TextDocument(_summary_text(report, costs, residual_scale, frustum_mm, bool(n_detect)),
                                              media_type=rr.MediaType.MARKDOWN))
     seconds = time.perf_counter() - t0
     log.info("wrote %s (%d cameras, %d wand samples) in %.2f s", path, len(rig.cameras), n_samples, seconds)

@@ -55,6 +55,9 @@ def test_detect_recording_shows_every_blob_and_the_wand(detected):
         # The rest of the blobs are "not the wand".
         assert drawn["n_not_wand"] == n_blobs - 3 * n_wand
         assert data[f"/cameras/{cam}/static"]["static"] == 1
+        # unlabelled: one "static" label per distractor overlapped the others (issue 19's screenshot)
+        assert _column(data[f"/cameras/{cam}/static"], "Points2D:positions") and \
+            not any(_column(data[f"/cameras/{cam}/static"], "Points2D:labels"))
         assert drawn["n_images"] == 20 and data[f"/cameras/{cam}/frame"]["frame"] == 20
         assert data[f"/plots/blobs_per_frame/{cam}"]["frame"] == n_frames_with_blobs(work, cam)
     assert "/summary" in data
