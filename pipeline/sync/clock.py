@@ -27,10 +27,19 @@ __all__ = ["ClockFit", "refine_clock"]
 COARSE_STEP = 0.1
 """Shift grid of the first pass of :func:`refine_clock` (frame periods)."""
 FINE_STEP = 0.01
-"""Shift grid around the coarse best (frame periods), refined by a parabola through its best three."""
+"""Shift grid around the coarse best (frame periods)."""
+FINEST_STEP = 0.001
+"""Shift grid around the fine best (frame periods), refined by a parabola through its best three:
+0.033 ms at 30 Hz, at or below the scatter of the stretches' best shifts on the renders."""
+SHIFT_STEPS = (COARSE_STEP, FINE_STEP, FINEST_STEP)
+RATE_STEPS = (0.02, 0.002)
+"""Grids of a rate error, as the frame periods it moves the ends of the session by (each finer
+one within one coarser step of the best), within :data:`RATE_SPAN`: at 30 Hz over 10 s, 133 then
+13 ppm."""
 RATE_SPAN = 0.2
 """Shifts searched about the session's best in each stretch of the session, and once a rate is
-applied (frame periods): 100 ppm moves a 30 Hz camera 0.1 period in 33 s."""
+applied, and how far a rate of the joint fit may move the ends of the session (frame periods):
+100 ppm moves a 30 Hz camera 0.1 period in 33 s."""
 SEGMENT_FRAMES = 40
 """Least partner frames per stretch of the session whose best shifts check the session's."""
 MAX_SEGMENTS = 6
@@ -38,7 +47,6 @@ MAX_SEGMENTS = 6
 SIGMAS = 3.0
 """A shift (or rate) is applied only when the stretches' best shifts put it this many standard
 errors from 0, and the session's best shift within this many of theirs (plus two fine steps)."""
-
 
 
 @dataclass(frozen=True)
@@ -126,32 +134,81 @@ def _median_distances(ref_t, ref_uv, track, period_s, shifts_s, rates, centre_s,
     return np.where(n >= MIN_PAIRS, med, np.inf), n
 
 
-def _best_shift(ref_t, ref_uv, track, period_s, centre_s, rate, lo, hi, config, anchor=None) -> tuple:
-    """``(shift_s, median_px, n_pairs)`` minimising the median distance over ``[lo, hi]`` (s)
-    (``anchor``: as :func:`_median_distances`)."""
-    coarse = np.arange(lo, hi + 1e-12 * period_s, COARSE_STEP * period_s)
-    med, _ = _median_distances(ref_t, ref_uv, track, period_s, coarse, np.full(coarse.size, rate), centre_s, config,
-                               anchor)
-    if not np.isfinite(med).any():
-        return None, np.inf, 0
-    c = coarse[int(np.argmin(med))]
-    fine = np.clip(np.arange(c - COARSE_STEP * period_s, c + (COARSE_STEP + 1e-9) * period_s, FINE_STEP * period_s),
-                   lo, hi)
-    med_f, n_f = _median_distances(ref_t, ref_uv, track, period_s, fine, np.full(fine.size, rate), centre_s, config,
-                                   anchor)
-    k = int(np.argmin(med_f))
-    best, best_med = float(fine[k]), float(med_f[k])
-    if 0 < k < fine.size - 1 and np.all(np.isfinite(med_f[k - 1:k + 2])):
-        y0, y1, y2 = med_f[k - 1:k + 2]
-        den = y0 - 2 * y1 + y2
-        if den > 0:
-            best = float(np.clip(fine[k] + 0.5 * (y0 - y2) / den * (fine[k + 1] - fine[k]), fine[k - 1], fine[k + 1]))
-            med_b, n_b = _median_distances(ref_t, ref_uv, track, period_s, np.array([best]), np.array([rate]), centre_s,
-                                           config, anchor)
-            if med_b[0] <= best_med:
-                return best, float(med_b[0]), int(n_b[0])
-            best = float(fine[k])
-    return best, best_med, int(n_f[k])
+def _search(score, lo, hi, steps) -> tuple:
+    """``(x, median_px, n_pairs)`` minimising ``score`` (``(K,)`` candidates -> ``(K,)`` medians,
+    ``(K,)`` pair counts) over ``[lo, hi]``: a grid of ``steps[0]`` from ``lo``, then each finer
+    step's grid within one coarser step of the best so far, and a parabola through the best three
+    of the last grid (kept if no worse); ``(None, inf, 0)`` where nothing could be scored."""
+    grid = np.arange(lo, hi + 1e-9 * steps[0], steps[0])
+    best, best_med, best_n = None, np.inf, 0
+    for level, step in enumerate(steps):
+        if level:
+            wide = steps[level - 1]
+            grid = np.unique(np.clip(np.arange(best - wide, best + wide + 1e-9 * step, step), lo, hi))
+        med, n = score(grid)
+        k = int(np.argmin(med))
+        if not np.isfinite(med[k]):
+            break
+        if med[k] <= best_med:
+            best, best_med, best_n = float(grid[k]), float(med[k]), int(n[k])
+    if best is None or not 0 < k < grid.size - 1 or not np.all(np.isfinite(med[k - 1:k + 2])) or grid[k] != best:
+        return best, best_med, best_n
+    y0, y1, y2 = med[k - 1:k + 2]
+    den = y0 - 2 * y1 + y2
+    if den > 0:
+        x = float(np.clip(grid[k] + 0.5 * (y0 - y2) / den * (grid[k + 1] - grid[k]), grid[k - 1], grid[k + 1]))
+        med_x, n_x = score(np.array([x]))
+        if med_x[0] <= best_med:
+            return x, float(med_x[0]), int(n_x[0])
+    return best, best_med, best_n
+
+
+def _best_shift(ref_t, ref_uv, track, period_s, centre_s, rate, lo, hi, config, anchor=None,
+                steps=SHIFT_STEPS) -> tuple:
+    """``(shift_s, median_px, n_pairs)`` minimising the median distance over ``[lo, hi]`` (s) at
+    ``rate`` (:func:`_search` with ``steps``, frame periods; ``anchor``: as :func:`_median_distances`)."""
+    def score(shifts):
+        return _median_distances(ref_t, ref_uv, track, period_s, shifts, np.full(shifts.size, rate), centre_s, config,
+                                 anchor)
+    return _search(score, lo, hi, [step * period_s for step in steps])
+
+
+def _best_rate(ref_t, ref_uv, track, period_s, centre_s, shift, half_span, lo, hi, config, steps=RATE_STEPS) -> tuple:
+    """``(rate, median_px, n_pairs)`` minimising the median distance at ``shift`` over rates that
+    move the ends of the scored frames (``half_span`` s from ``centre_s``) by ``[lo, hi]`` (s)
+    (:func:`_search` with ``steps``, frame periods of end movement)."""
+    def score(ends):
+        return _median_distances(ref_t, ref_uv, track, period_s, np.full(ends.size, shift), ends / half_span,
+                                 centre_s, config)
+    end, med, n = _search(score, lo, hi, [step * period_s for step in steps])
+    return (None if end is None else end / half_span), med, n
+
+
+def _joint_fit(st, su, track, period_s, centre, shift, best, config) -> tuple:
+    """``(shift, rate, median_px, n_pairs)``: the shift and rate error that together minimise the
+    median distance over the scored frames, from the best shift at rate 0 (``shift``, ``best``):
+    the best rate at that shift (its ends moved by at most :data:`RATE_SPAN`), the best shift
+    at that rate (within :data:`COARSE_STEP`), then both once more on their finest grids
+    (the rate acts about ``centre``, so the two hardly depend on each other). ``rate`` None where
+    no rate lowers the median."""
+    half = 0.5 * float(st[-1] - st[0])
+    if half <= 0:
+        return shift, None, best, 0
+    rate, n = 0.0, 0
+    wide = RATE_SPAN * period_s
+    for rate_steps, shift_steps in ((RATE_STEPS, SHIFT_STEPS[1:]), (RATE_STEPS[-1:], SHIFT_STEPS[-1:])):
+        r, med_r, n_r = _best_rate(st, su, track, period_s, centre, shift, half, rate * half - wide, rate * half + wide,
+                                   config, rate_steps)
+        if r is None or med_r >= best:
+            break
+        rate, best, n = r, med_r, n_r
+        wide = rate_steps[0] * period_s
+        lo = shift - COARSE_STEP * period_s if len(shift_steps) > 1 else shift - SHIFT_STEPS[-2] * period_s
+        s, med_s, n_s = _best_shift(st, su, track, period_s, centre, rate, lo, 2 * shift - lo, config, None,
+                                    shift_steps)
+        if s is not None and med_s < best:
+            shift, best, n = s, med_s, n_s
+    return shift, (rate if n else None), best, n
 
 
 def _segment_shifts(rt, ru, track, period_s, centre, lo, hi, config, anchor=None) -> np.ndarray:
@@ -168,11 +225,11 @@ def _segment_shifts(rt, ru, track, period_s, centre, lo, hi, config, anchor=None
     return np.array(points).reshape(-1, 2)
 
 
-def _anchor_pairs(ref_t, ref_uv, track, period_s, shift_s, config) -> tuple:
+def _anchor_pairs(ref_t, ref_uv, track, period_s, shift_s, rate, centre_s, config) -> tuple:
     """``((m, 2), (m, 2))``: the partner's markers at ``ref_t`` and the camera's interpolated to
-    them at ``shift_s``, where both are seen: the geometry a single LED's stretches are measured
-    under (:func:`refine_clock`)."""
-    b, _ = _interpolate(*track, ref_t - shift_s, period_s, config, False)
+    them at ``shift_s`` and ``rate`` (about ``centre_s``), where both are seen: the geometry a
+    single LED's stretches are measured under (:func:`refine_clock`)."""
+    b, _ = _interpolate(*track, (ref_t - shift_s + rate * centre_s) / (1.0 + rate), period_s, config, False)
     ok = np.all(np.isfinite(ref_uv) & np.isfinite(b), axis=-1)
     return ref_uv[ok], b[ok]
 
@@ -221,18 +278,21 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
     Returns
     -------
     ClockFit
-        The shift within ``max_shift_periods`` (a grid of :data:`COARSE_STEP`, one of
-        :data:`FINE_STEP` about its best, a parabola through the best three, kept if no worse)
-        that minimises the median Sampson distance of the camera's markers interpolated at the
-        partner's instants (robust epipolar fit, :func:`wandcal.sync.offsets.epipolar_distances`).
-        The same search over stretches of the session (at least three of :data:`SEGMENT_FRAMES`,
-        each within :data:`RATE_SPAN` of the session's best) checks it: it is applied only when their mean is :data:`SIGMAS` standard errors from 0,
-        the session's best agrees with it, and the median distance falls by ``min_improvement``.
+        The shift within ``max_shift_periods`` (grids of :data:`COARSE_STEP`, :data:`FINE_STEP`
+        and :data:`FINEST_STEP`, each about the best of the one before, and a parabola through
+        the best three, kept if no worse) that minimises the median Sampson distance of the
+        camera's markers interpolated at the partner's instants (robust epipolar fit,
+        :func:`wandcal.sync.offsets.epipolar_distances`). The same search over stretches of the
+        session (at least three of :data:`SEGMENT_FRAMES`, each within :data:`RATE_SPAN` of the
+        session's best) checks it: it is applied only when their median is :data:`SIGMAS`
+        standard errors from 0 (from their scatter; at least half the finest step), the
+        session's best agrees with it, and the median distance falls by ``min_improvement``.
         A wand lens model that does not fit (strong distortion) lets a wrong shift lower the
-        median too, but not the same shift in every stretch. With at least ``min_rate_frames``
-        shared frames the stretches' shifts are fitted by a (Theil-Sen) line: a slope
+        median too, but not the same shift in every stretch. With at least four stretches (and
+        ``min_rate_frames``) the stretches' shifts are fitted by a (Theil-Sen) line: a slope
         :data:`SIGMAS` standard errors from 0 is a rate error, applied with the shift found again
-        under it.
+        under it. A single LED's and a 2-marker wand's stretches are measured under the geometry
+        of the session's best shift and rate found together (:func:`_joint_fit`).
     """
     rt, ru = np.asarray(ref_time_s, np.float64), np.asarray(ref_uv, np.float64)
     t, u = np.asarray(time_s, np.float64), np.asarray(uv, np.float64)
@@ -261,17 +321,23 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
     shift, best, n = _best_shift(st, su, track, period_s, centre, 0.0, -span, span, config)
     if shift is None or before is None:
         return result(f"not refined: too few interpolated marker pairs with {partner}", before, int(n0[0]))
-    # A single LED's stretches give one point a frame: a stretch of its path alone lets each
-    # shift's own geometry absorb the shift (biased stretch shifts, measured on synthetic
-    # sessions), so its stretches are measured under the geometry of the session's best shift.
-    anchor = _anchor_pairs(st, su, track, period_s, shift, config) if len(shown) == 1 else None
+    with_rate = rt.size >= max(config.min_rate_frames, 4 * SEGMENT_FRAMES)
+    # A single LED's stretches give one point a frame, a 2-marker wand's two: a stretch of the path
+    # alone lets each shift's own geometry absorb the shift (biased, scattered stretch shifts,
+    # measured on synthetic sessions and renders), so their stretches are measured under the
+    # geometry of the session's best clock, its shift and rate found together.
+    anchor = None
+    if len(shown) <= 2:
+        j_shift, j_rate, _, _ = (_joint_fit(st, su, track, period_s, centre, shift, best, config) if with_rate
+                                 else (shift, None, best, n))
+        anchor = _anchor_pairs(st, su, track, period_s, j_shift, j_rate or 0.0, centre, config)
     points = _segment_shifts(rt, ru, track, period_s, centre, shift - RATE_SPAN * period_s,
                              shift + RATE_SPAN * period_s, config, anchor)
     if points.shape[0] < 3:
         return result(f"not applied: too few frames shared with {partner} to check the shift in three stretches "
                       f"of {SEGMENT_FRAMES}", before, n, shift, None, best, 1.0 - best / before if before > 0 else 0.0)
-    floor = 0.5 * FINE_STEP * period_s
-    mean, se, rate, se_rate = _fit_segments(points, centre, rt.size >= config.min_rate_frames, floor)
+    floor = 0.5 * FINEST_STEP * period_s
+    mean, se, rate, se_rate = _fit_segments(points, centre, with_rate, floor)
     rate_on = rate is not None and abs(rate) > SIGMAS * se_rate
     if rate_on:
         s2, best2, n2 = _best_shift(st, su, track, period_s, centre, rate, mean - RATE_SPAN * period_s,
@@ -282,6 +348,7 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
             shift, best, n = s2, best2, n2
     if not rate_on:
         mean, se, _, _ = _fit_segments(points, centre, False, floor)
+    estimate_rate = rate
     gain = 1.0 - best / before if before > 0 else 0.0
     slack = SIGMAS * se + 2 * FINE_STEP * period_s
     why = ""
@@ -295,5 +362,5 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
         why = (f"the best shift, {shift * 1e3:+.3f} ms, lowers the median Sampson distance by {gain:.1%} "
                f"(need {config.min_improvement:.0%})")
     if why:
-        return result(f"not applied: {why}", before, n, shift, rate, best, gain)
-    return result("applied", before, n, shift, rate, best, gain, rate if rate_on else None)
+        return result(f"not applied: {why}", before, n, shift, estimate_rate, best, gain)
+    return result("applied", before, n, shift, estimate_rate, best, gain, rate if rate_on else None)
