@@ -25,6 +25,9 @@ A second table times the whole ``wandcal detect`` stage with 1 and 2 worker proc
 the decode-only floor with as many processes (:func:`worker_table`; the runs interleaved, the
 machine's load average noted): the speed-up from 1 to 2 workers and the stage's cost over
 decoding.
+
+``wandcal bench detect --memory`` measures the stage's peak memory on long sessions instead
+(:mod:`wandcal.bench.detect_memory`).
 """
 
 from __future__ import annotations
