@@ -1,11 +1,13 @@
 """``wandcal bench e2e``: rendered sessions end to end, from frames to rig, against two yardsticks.
 
 For each preset (``ci-small``, ``paper6``, ``studio12``, the 2-marker ``ci-small-2m``,
-``studio12-2m`` and the single-LED ``ci-small-led``, ``studio12-led``; ``--quick``: ``ci-small`` and
-``ci-small-2m``) a session is rendered into a temporary folder (:func:`wandcal.render_cmd.run_render`,
-a fixed seed, :data:`SEED` unless given) and calibrated three ways with the default method and the
-preset's wand (``--wand 70,140``, ``--wand 200`` for a 2-marker wand, ``--object led`` for a single
-LED):
+``studio12-2m``, the single-LED ``ci-small-led``, ``studio12-led`` and the fisheye ``wide``;
+``--quick``: ``ci-small`` and ``ci-small-2m``) a session is rendered into a temporary folder
+(:func:`wandcal.render_cmd.run_render`, a fixed seed, :data:`SEED` unless given; as video where
+:data:`VIDEO` says so: ``wide`` as lossy mp4) and calibrated three ways with the default method,
+the preset's wand (``--wand 70,140``, ``--wand 200`` for a 2-marker wand, ``--object led`` for a
+single LED) and the preset's intrinsics model (:data:`INTRINSICS`, default ``auto``; every run of
+a preset uses the same):
 
 - ``frames``: the whole pipeline, ``run_calibrate(FRAMES_DIR, jobs=2)`` (decode, blobs, wand,
   sync, paper start, bundle adjustment), with the preset's marker diameter
@@ -70,8 +72,15 @@ __all__ = ["run_bench_e2e", "detector_rms_px", "end_labelling"]
 SEED = 11
 JOBS = 2
 PRESETS = {"ci-small": 240, "paper6": 400, "studio12": 300, "ci-small-2m": 240, "studio12-2m": 300,
-           "ci-small-led": 300, "studio12-led": 600}
+           "ci-small-led": 300, "studio12-led": 600, "wide": 600}
 QUICK_PRESETS = {"ci-small": 240, "ci-small-2m": 240}
+VIDEO = {"wide": "mp4"}
+"""Presets rendered as video (``run_render``'s ``video``) rather than PNGs: the frames run decodes
+them (the decode-only floor is not measured for video: its columns are empty)."""
+INTRINSICS = {"wide": "auto"}
+"""Intrinsics model (``BundleConfig.intrinsics``, ``--intrinsics``) of every run of a preset; a
+preset not listed uses ``auto``. ``wide``'s true family is ``"fisheye"``: switch it there (or pass
+``intrinsics={"wide": "fisheye"}`` to :func:`run_bench_e2e`) once the bundle adjustment fits it."""
 NOISE_SEEDS = 5
 """Noise draws of the ``truth + detector noise`` run; its row holds their medians."""
 
@@ -144,11 +153,14 @@ def _worst(errors: dict, cameras) -> list:
 
 
 def _camera_clocks(session: Path, tracks: dict) -> dict:
-    """``tracks`` with each camera's own time stamps (``<camera>/timestamps.csv``, what its frames
-    carry) in place of the frames' true times on the session clock."""
+    """``tracks`` with each camera's own time stamps (``<camera>/timestamps.csv``, or
+    ``<camera>.timestamps.csv`` beside a video: what its frames carry) in place of the frames' true
+    times on the session clock."""
     out = {}
     for cam, (frames, _, uv) in tracks.items():
-        with open(session / cam / "timestamps.csv", newline="") as f:
+        path = session / cam / "timestamps.csv"
+        path = path if path.is_file() else session / f"{cam}.timestamps.csv"
+        with open(path, newline="") as f:
             local = {int(r["frame"]): float(r["time_s"]) for r in csv.DictReader(f)}
         out[cam] = (frames, np.array([local[int(j)] for j in frames]), uv)
     return out
@@ -193,7 +205,7 @@ def _blob_rms_px(session: Path) -> tuple[float, int]:
     return (float(np.sqrt(np.mean(d * d))) if d.size else float("nan")), int(d.size)
 
 
-def _frames_run(session: Path, out: Path, wand, diameter_mm: float) -> dict:
+def _frames_run(session: Path, out: Path, wand, diameter_mm: float, intrinsics: str = "auto") -> dict:
     """The whole pipeline on the frames: ``report``, ``seconds``, the detector's RMS and end labelling;
     or ``refused`` (the message) where a 2-marker wand cannot be identified from frames."""
     from wandcal.calib.bundle import BundleConfig
@@ -201,8 +213,8 @@ def _frames_run(session: Path, out: Path, wand, diameter_mm: float) -> dict:
 
     t0 = time.perf_counter()
     try:
-        report = run_calibrate(session, out, CalibrateConfig(wand, jobs=JOBS,
-                                                             bundle=BundleConfig(marker_diameter_mm=diameter_mm))).report
+        bundle = BundleConfig(marker_diameter_mm=diameter_mm, intrinsics=intrinsics)
+        report = run_calibrate(session, out, CalibrateConfig(wand, jobs=JOBS, bundle=bundle)).report
     except ValueError as e:
         if wand.n_markers != 2:
             raise
@@ -215,8 +227,10 @@ def _frames_run(session: Path, out: Path, wand, diameter_mm: float) -> dict:
             "n_views": n_views, "n_consistent": n_consistent}
 
 
-def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED) -> list:
+def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED, intrinsics: str = "auto",
+                  video=False) -> list:
     from wandcal.bench.detect import decode_floor_s
+    from wandcal.calib.bundle import BundleConfig
     from wandcal.calib.errors import CalibrationError
     from wandcal.stages.calibrate import CalibrateConfig, run_calibrate
     from wandcal.formats.json_io import read_rig_json
@@ -225,14 +239,15 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED) -> li
 
     session = tmp / preset
     t0 = time.perf_counter()
-    run_render(preset, session, seed=seed, n_frames=n_frames, progress=False)
+    rendered = run_render(preset, session, seed=seed, n_frames=n_frames, progress=False, video=video)
     render_s = time.perf_counter() - t0
     truth, wand = read_rig_json(session / "ground_truth" / "rig.json")
 
     files = sorted(p for p in session.glob("*/*.png") if p.parent.name not in ("ground_truth", "origin"))
-    decode_floor_s(files[:4], JOBS)  # untimed: the workers' server process, started once per process, serves both
+    if files:
+        decode_floor_s(files[:4], JOBS)  # untimed: the workers' server process, started once per process, serves both
     diameter = 0.0 if wand.is_led else render_scene_by_name(preset).marker_diameter_mm
-    fr = _frames_run(session, tmp / f"{preset}-frames", wand, diameter)
+    fr = _frames_run(session, tmp / f"{preset}-frames", wand, diameter, intrinsics)
     refused = "refused" in fr
     if refused:
         rms, n_markers = _blob_rms_px(session)
@@ -253,7 +268,8 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED) -> li
             work = _noisy_truth(session, tmp / f"{name}-work", s, seed + draw, camera_clocks=clocks)
             t0 = time.perf_counter()
             try:
-                rep = run_calibrate(work, tmp / f"{name}-out", CalibrateConfig(wand)).report
+                rep = run_calibrate(work, tmp / f"{name}-out",
+                                    CalibrateConfig(wand, bundle=BundleConfig(intrinsics=intrinsics))).report
             except CalibrationError as e:  # valid but too weak: said in the notes, the row over the others
                 failures.append(f"{label} failed (noise seed {draw} of {len(draws)}): {str(e).splitlines()[0]}")
                 continue
@@ -274,7 +290,7 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED) -> li
                  *nan3]]
     else:
         report, det = fr["report"], fr["report"]["timings_s"]["detection"]
-        floor_fps = len(files) / decode_floor_s(files, JOBS)
+        floor_fps = len(files) / decode_floor_s(files, JOBS) if files else float("nan")
         rows = [[preset, "frames", len(common), n_frames, report["n_samples"], fr["seconds"],
                  *_worst(frame_errors, common), _score(report), det["frames_per_s"], floor_fps,
                  floor_fps / det["frames_per_s"]]]
@@ -299,6 +315,10 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED) -> li
     else:
         note = (f"render {render_s:.0f} s; frames model {fr['report']['bundle']['model']}; detector error RMS "
                 f"{rms:.3f} px (noise {sigma:.3f} px per coordinate) over {n_markers} markers")
+        if video:
+            note += f"; frames from {video} video (fourcc {rendered['video_codec']}), decode-only floor not measured"
+        if intrinsics != "auto":
+            note += f"; every run with --intrinsics {intrinsics}"
         if wand.n_markers == 2:
             share = fr["n_consistent"] / fr["n_views"] if fr["n_views"] else float("nan")
             note += (f"; end labelling consistent on {fr['n_consistent']}/{fr['n_views']} views ({100 * share:.2f} %)"
@@ -310,7 +330,7 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED) -> li
     return rows
 
 
-def run_bench_e2e(quick: bool = False, presets=None, seed: int | None = None) -> dict:
+def run_bench_e2e(quick: bool = False, presets=None, seed: int | None = None, intrinsics: dict | None = None) -> dict:
     """Render, detect and calibrate each preset; returns the bench report (module docstring).
 
     Parameters
@@ -321,6 +341,8 @@ def run_bench_e2e(quick: bool = False, presets=None, seed: int | None = None) ->
         ``{preset: n_frames}`` instead of the defaults.
     seed : int, optional
         The renders' seed (default :data:`SEED`); noise draw ``k`` is seeded ``seed + k``.
+    intrinsics : dict, optional
+        ``{preset: model}`` replacing :data:`INTRINSICS` for those presets (e.g. ``{"wide": "fisheye"}``).
     """
     from wandcal.renders.presets import TWO_MARKER_WAND_MM
 
@@ -329,7 +351,8 @@ def run_bench_e2e(quick: bool = False, presets=None, seed: int | None = None) ->
     rows, notes = [], []
     with tempfile.TemporaryDirectory(prefix="wandcal-bench-e2e-") as tmp:
         for preset, n in presets.items():
-            got = _bench_preset(preset, int(n), Path(tmp), seed)
+            model = {**INTRINSICS, **(intrinsics or {})}.get(preset, "auto")
+            got = _bench_preset(preset, int(n), Path(tmp), seed, model, VIDEO.get(preset, False))
             notes.append(f"{preset}: {got[0].pop()}")
             rows += got
     table = {"title": "(a) frames to rig, against the ground truth (worst camera, reference camera's frame)",
@@ -346,5 +369,8 @@ def run_bench_e2e(quick: bool = False, presets=None, seed: int | None = None) ->
                  "the share of views (camera frames with both ends) named as the majority of views are",
                  "single-LED presets (-led): --object led, unsynchronised cameras, the rig up to scale (each run at "
                  "the scale nearest the truth's camera centres); target: the frames run within 1.5x of "
-                 "'truth + noise, camera clocks'"]}
+                 "'truth + noise, camera clocks'",
+                 "wide: 8 fisheye cameras (140-170 deg), frames from lossy mp4 video with 4 ms blur, 2 % drops, "
+                 "distractors and fused markers; target: the frames run within 1.5x of 'truth + detector noise' "
+                 "with the true model (--intrinsics fisheye)"]}
     return {"title": "wandcal bench e2e", "machine": machine_description(), "tables": [table]}
