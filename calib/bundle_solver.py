@@ -11,10 +11,12 @@ point, so their block of ``V`` is 3 x 3 per point, subtracted from ``S`` beside 
 accumulated in chunks of samples as ``A A^T`` with ``A = W L^-T`` (``V_s = L_s L_s^T``), so the
 memory stays at one chunk plus the per-observation blocks.
 
-A robust loss enters by iteratively reweighted least squares: residual ``r`` gets the weight
-``rho'((r / f_scale)^2)`` in the model (its gradient is then the robust cost's); steps are
-accepted on the robust cost itself. Damping is Marquardt's (``lambda diag``) with Nielsen's
-update of ``lambda``.
+A robust loss enters the gradient with the weight ``rho'(z)`` of each residual (``z = (r /
+f_scale)^2``: the gradient is then the robust cost's) and the model's curvature with
+``rho' + 2 z rho''`` (the loss's own second derivative, Triggs et al. sec. 4.3) where the
+residual is in the loss's near-quadratic zone, the plain IRLS weight ``rho'`` beyond it
+(:func:`_weights`); steps are accepted on the robust cost itself. Damping is Marquardt's
+(``lambda diag``) with Nielsen's update of ``lambda``.
 
 Why not :func:`scipy.optimize.least_squares`: with a sparse Jacobian its only trust-region
 solver is LSMR, which converges slowly on the ill-conditioned camera/wand coupling (on the
@@ -135,12 +137,44 @@ def _sample_starts(problem: BundleProblem) -> np.ndarray:
     return _starts(problem.obs_sample)
 
 
+HESSIAN_FLOOR = 0.5
+"""The curvature weight of a residual is at least this fraction of its IRLS weight ``rho'``
+(Huber's, Cauchy's and arctan's second-order weights reach 0 or below)."""
+EXACT_ZONE = 1.0
+"""Joint solves: the second-order curvature weight where ``z = (r / f_scale)^2`` is at most this
+(the loss's near-quadratic zone), ``rho'`` beyond. Measured on the 24-camera x 5000 ring (sigma
+0.5 px, soft_l1): the final polish took 3 linearisations instead of 4, the model choice's fits 3
+instead of 4; with the second-order weight everywhere the first joint solve from the start rig
+(residuals of 2 px, z up to 16) crept on in 15-37 steps instead of 5 (steps too long for the
+far residuals). Wand-only solves (every sample damped on its own) use it everywhere: the
+wand-only start took 7 linearisations instead of its limit of 11."""
+
+
+def _weights(loss: str, e: np.ndarray, f_scale: float, unit: bool, zone: float) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient and curvature weights (both ``e``'s shape) of residuals ``e`` (px): ``rho'(z)``,
+    and ``max(rho' + 2 z rho'', HESSIAN_FLOOR rho')`` where ``z <= zone``, ``rho'`` elsewhere
+    (``z = (e / f_scale)^2``; both 1 with ``unit`` or the linear loss).
+
+    For a scalar residual the robust cost's Gauss-Newton curvature is ``rho' + 2 z rho''``
+    (soft_l1: ``(1 + z)^-1.5``, against IRLS's ``(1 + z)^-0.5``, 20 % less at 0.5 px): the IRLS
+    weight alone overstates it, and the steps fall short by that much each iteration (a linear
+    convergence); the second-order weight makes the last steps nearly quadratic.
+    """
+    if unit or loss == "linear":
+        w = np.ones_like(e)
+        return w, w
+    z = (e / f_scale) ** 2
+    _, d1, d2 = loss_rho(loss, z)
+    return d1, np.where(z <= zone, np.maximum(d1 + 2.0 * z * d2, HESSIAN_FLOOR * d1), d1)
+
+
 def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_scale: float = 1.0,
-              unit_weights: bool = False) -> NormalEquations:
+              unit_weights: bool = False, exact_zone: float = EXACT_ZONE) -> NormalEquations:
     """Assemble :class:`NormalEquations` at ``x``, chunk by chunk (bounded memory).
 
-    The weights are the IRLS weights ``rho'((r / f_scale)^2)`` of the loss, or 1 with
-    ``unit_weights`` (for the covariance).
+    The gradient's weights are the IRLS weights ``rho'((r / f_scale)^2)`` of the loss, the
+    blocks' the curvature weights of :func:`_weights` (second order up to ``z = exact_zone``),
+    or 1 with ``unit_weights`` (for the covariance).
     """
     n_c = problem.n_cam_params
     n_s = problem.sample_index.size
@@ -164,17 +198,22 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         """Sum the camera blocks ``Jc^T W Jc`` and gradients ``Jc^T W e`` of rows of cameras ``k``."""
         order = np.argsort(k, kind="stable")
         ks = k[order]
-        first = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-        cams = ks[first]
-        Ucam[cams] += np.add.reduceat(np.matmul(WJc.transpose(0, 2, 1), Jc)[order], first, axis=0)
-        gk = np.matmul(Jc.transpose(0, 2, 1), we[..., None])[..., 0]
-        gcam[cams] += np.add.reduceat(gk[order], first, axis=0)
+        bounds = np.r_[np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]), ks.size]
+        # each camera's rows stacked: one (n_act x rows) @ (rows x n_act) product per camera
+        Js = Jc[order].reshape(-1, Jc.shape[2])
+        WJs = WJc[order].reshape(-1, Jc.shape[2])
+        wes = we[order].ravel()
+        r = Jc.shape[1]
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            cam = ks[a]
+            Ucam[cam] += WJs[r * a:r * b].T @ Js[r * a:r * b]
+            gcam[cam] += Js[r * a:r * b].T @ wes[r * a:r * b]
 
     for lo, hi in obs_chunks(problem):
         e, Jc, Jw = jacobian_blocks(problem, x, lo, hi, terms)
-        w = np.ones_like(e) if unit_weights else loss_rho(loss, (e / f_scale) ** 2)[1]
+        w, h = _weights(loss, e, f_scale, unit_weights, exact_zone)
         err[lo:hi], weights[lo:hi] = e, w
-        WJw = Jw * w[..., None]
+        WJw = Jw * h[..., None]
         JwT = Jw.transpose(0, 2, 1)
         # wand blocks: the chunk holds whole samples, in order
         s_lo, s_hi = problem.obs_sample[lo], problem.obs_sample[hi - 1] + 1
@@ -184,7 +223,7 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         if n_c == 0:
             continue
         Jc = Jc[:, :, slots]
-        WJc = Jc * w[..., None]
+        WJc = Jc * h[..., None]
         B[lo:hi] = np.matmul(WJc.transpose(0, 2, 1), Jw)
         add_cameras(problem.obs_cam[lo:hi], Jc, WJc, w * e)  # camera blocks, summed per camera
     if problem.markers_per_view == 1:  # a single point: its direction update moves nothing (zero
@@ -197,13 +236,13 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
     perr, pw = np.zeros((0, 2)), np.ones((0, 2))
     if n_po:  # background points: every observation at once (a few thousand at most)
         perr, Jpc, Jp = point_jacobian_blocks(problem, x, terms)
-        pw = np.ones_like(perr) if unit_weights else loss_rho(loss, (perr / f_scale) ** 2)[1]
+        pw, ph = _weights(loss, perr, f_scale, unit_weights, exact_zone)
         JpT = Jp.transpose(0, 2, 1)
-        Vp = np.add.reduceat(np.matmul(JpT, Jp * pw[..., None]), pstarts, axis=0)
+        Vp = np.add.reduceat(np.matmul(JpT, Jp * ph[..., None]), pstarts, axis=0)
         g_p = np.add.reduceat(np.matmul(JpT, (pw * perr)[..., None])[..., 0], pstarts, axis=0)
         if n_c:
             Jpc = Jpc[:, :, slots]
-            WJpc = Jpc * pw[..., None]
+            WJpc = Jpc * ph[..., None]
             Bp = np.matmul(WJpc.transpose(0, 2, 1), Jp)
             add_cameras(problem.pobs_cam, Jpc, WJpc, pw * perr)
     U = np.zeros((n_c + 1, n_c + 1))
@@ -222,30 +261,40 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
                            perr, pw)
 
 
-def _eliminate(S: np.ndarray, proj: np.ndarray | None, n_c: int, B: np.ndarray, Linv: np.ndarray,
-               owner: np.ndarray, bounds: np.ndarray, cols: np.ndarray, y: np.ndarray | None) -> None:
+def _eliminate(S: np.ndarray, proj: np.ndarray | None, B: np.ndarray, Linv: np.ndarray, owner: np.ndarray,
+               bounds: np.ndarray, cam: np.ndarray, table: np.ndarray, y: np.ndarray | None) -> None:
     """``S -= W V^-1 W^T`` and ``proj += W V^-1 rhs`` (in place) over blocks of size ``b``.
 
     ``B`` (n_rows, n_act, b): each observation's coupling; ``Linv`` (n_blocks, b, b) the blocks'
     ``L^-1``; ``owner`` (n_rows,) the block of each observation (sorted); ``bounds`` (n_blocks
-    + 1,) each block's first observation, then ``n_rows``; ``cols`` (n_rows, n_act) the camera
-    columns (``n_c`` where fixed); ``y`` (n_blocks, b) ``L^-1 rhs`` or None. Chunks of blocks keep
-    the dense ``A = W L^-T`` within ``_CHUNK_ENTRIES``.
+    + 1,) each block's first observation, then ``n_rows``; ``cam`` (n_rows,) each observation's
+    camera; ``table`` (n_cams, n_act) each camera's column of each active slot (``n_c`` where
+    fixed); ``y`` (n_blocks, b) ``L^-1 rhs`` or None.
+
+    Each observation's ``B_o L_s^-T`` (n_act x b) goes whole into a dense ``A`` laid out
+    (camera, slot) x (block, b): one block copy per observation, no element-wise scatter. The
+    rows of fixed slots are dropped (numpy forms ``A @ A.T`` by BLAS ``syrk``: one triangle).
+    Chunks of blocks keep ``A`` within ``_CHUNK_ENTRIES``.
     """
     size = Linv.shape[1]
     n_b = Linv.shape[0]
-    chunk = max(1, _CHUNK_ENTRIES // (size * n_c))
+    n_cams, n_act = table.shape
+    n_c = S.shape[0]
+    rows = np.flatnonzero(table.ravel() < n_c)  # (camera, slot) rows of A that are free columns
+    c = table.ravel()[rows]
+    chunk = max(1, _CHUNK_ENTRIES // (size * n_cams * n_act))
+    G = 0.0
     for s0 in range(0, n_b, chunk):
         s1 = min(n_b, s0 + chunk)
         o0, o1 = bounds[s0], bounds[s1]
         Wt = np.matmul(B[o0:o1], Linv[owner[o0:o1]].transpose(0, 2, 1))  # B_o L_s^-T
-        A = np.zeros((n_c + 1, size * (s1 - s0)))  # the last row absorbs fixed slots
-        cc = size * (owner[o0:o1] - s0)[:, None] + np.arange(size)
-        A[cols[o0:o1, :, None], cc[:, None, :]] = Wt
-        A = A[:n_c]
-        S -= A @ A.T
+        M = np.zeros((n_cams, n_act, s1 - s0, size))
+        M[cam[o0:o1], :, owner[o0:o1] - s0, :] = Wt
+        A = M.reshape(n_cams * n_act, (s1 - s0) * size)[rows]
+        G = G + A @ A.T
         if y is not None:
-            proj += A @ y[s0:s1].ravel()
+            proj[c] += A @ y[s0:s1].ravel()
+    S[np.ix_(c, c)] -= G
 
 
 def reduced_system(problem: BundleProblem, ne: NormalEquations, V: np.ndarray, U: np.ndarray,
@@ -267,13 +316,15 @@ def reduced_system(problem: BundleProblem, ne: NormalEquations, V: np.ndarray, U
     proj = np.zeros(n_c) if rhs_w is not None else None
     if n_c == 0 or (V.shape[0] == 0 and Vp.shape[0] == 0):
         return S, proj, Linv, Lpinv
+    table = np.where(problem.cam_cols[:, ne.slots] >= 0, problem.cam_cols[:, ne.slots], n_c)
     if V.shape[0]:
         y = np.matmul(Linv, rhs_w[..., None])[..., 0] if rhs_w is not None else None
-        _eliminate(S, proj, n_c, ne.B, Linv, problem.obs_sample, np.r_[ne.starts, problem.n_obs], ne.cols, y)
+        _eliminate(S, proj, ne.B, Linv, problem.obs_sample, np.r_[ne.starts, problem.n_obs], problem.obs_cam, table,
+                   y)
     if Vp.shape[0]:
         yp = np.matmul(Lpinv, rhs_p[..., None])[..., 0] if rhs_w is not None else None
-        _eliminate(S, proj, n_c, ne.Bp, Lpinv, problem.pobs_point, np.r_[ne.pstarts, problem.n_point_obs], ne.pcols,
-                   yp)
+        _eliminate(S, proj, ne.Bp, Lpinv, problem.pobs_point, np.r_[ne.pstarts, problem.n_point_obs],
+                   problem.pobs_cam, table, yp)
     return 0.5 * (S + S.T), proj, Linv, Lpinv
 
 
@@ -315,7 +366,7 @@ def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: fl
     n_s = problem.sample_index.size
     lam, nu = np.full(n_s, LAMBDA0), np.full(n_s, 2.0)
     active = np.ones(n_s, dtype=bool)
-    ne = linearize(problem, x, loss, f_scale)
+    ne = linearize(problem, x, loss, f_scale, exact_zone=np.inf)
     starts = ne.starts
     per = _sample_costs(ne.err, starts, loss, f_scale)
     costs = [float(per.sum())]
@@ -343,7 +394,7 @@ def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: fl
         nu = np.where(ok, 2.0, np.where(active, 2.0 * nu, nu))
         active &= ~done & (lam <= 1e16)
         if active.any():
-            ne = linearize(problem, x, loss, f_scale)
+            ne = linearize(problem, x, loss, f_scale, exact_zone=np.inf)
         costs.append(float(per.sum()))
         n_iter += 1
     status = 0 if active.any() else 1
