@@ -109,9 +109,20 @@ def _name_region(img: np.ndarray, name: str, u0: int, u1: int, v0: int, v1: int)
     (w, h), _ = cv2.getTextSize(name, _FONT, scale, thick)
     if w > room or h + 8 > v1 - v0:
         return
-    org = (u0 + (u1 - u0 - w) // 2, v0 + (v1 - v0 + h) // 2)
-    cv2.putText(img, name, org, _FONT, scale, (0, 0, 0), thick + 3, cv2.LINE_AA)
-    cv2.putText(img, name, org, _FONT, scale, (150, 150, 255), thick, cv2.LINE_AA)
+    _outlined_text(img, name, (u0 + (u1 - u0 - w) // 2, v0 + (v1 - v0 + h) // 2), scale, (150, 150, 255), thick)
+
+
+def _outlined_text(img: np.ndarray, text: str, org, scale: float, colour, thick: int) -> None:
+    """``text`` in ``colour`` on a black outline (the text drawn black shifted around it first: a
+    thicker black stroke does not outline OpenCV 5's proportional font)."""
+    import cv2
+
+    r = max(1, int(round(2 * scale)))
+    for du in (-r, 0, r):
+        for dv in (-r, 0, r):
+            if du or dv:
+                cv2.putText(img, text, (org[0] + du, org[1] + dv), _FONT, scale, (0, 0, 0), thick, cv2.LINE_AA)
+    cv2.putText(img, text, org, _FONT, scale, colour, thick, cv2.LINE_AA)
 
 
 def _draw_colour_bar(img: np.ndarray, top_count: int, cell_px: int) -> None:
@@ -131,9 +142,10 @@ def _draw_colour_bar(img: np.ndarray, top_count: int, cell_px: int) -> None:
         return
     ramp = np.linspace(255, 0, bar_h).astype(np.uint8).reshape(-1, 1)
     img[v0:v0 + bar_h, u0:u0 + bar_w] = cv2.applyColorMap(np.repeat(ramp, bar_w, axis=1), cv2.COLORMAP_TURBO)
-    for text, v in ((str(max(top_count, 1)), v0 + text_h), ("1", v0 + bar_h)):
-        cv2.putText(img, text, (u0 + bar_w + 4, v), _FONT, scale, (255, 255, 255), thick, cv2.LINE_AA)
-    cv2.putText(img, label, (max(0, width - label_w - 6), v0 - 8), _FONT, scale, (255, 255, 255), thick, cv2.LINE_AA)
+    texts = [(str(max(top_count, 1)), (u0 + bar_w + 4, v0 + text_h)), ("1", (u0 + bar_w + 4, v0 + bar_h)),
+             (label, (max(0, width - label_w - 6), v0 - 8))]
+    for text, org in texts:  # outlined: legible where the heat-map runs under it
+        _outlined_text(img, text, org, scale, (255, 255, 255), thick)
 
 
 def camera_sizes(specs) -> dict:
