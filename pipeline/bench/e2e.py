@@ -67,7 +67,7 @@ import numpy as np
 from wandcal.calib.evaluate import compare_rigs, rig_in_camera_frame
 from wandcal.bench.tables import machine_description
 
-__all__ = ["run_bench_e2e", "detector_rms_px", "end_labelling"]
+__all__ = ["run_bench_e2e", "detector_rms_px", "end_labelling", "fused_detections"]
 
 SEED = 11
 JOBS = 2
@@ -124,6 +124,16 @@ def detector_rms_px(detected_csv, truth_csv, swap_ends: bool = False) -> tuple[f
         return float("nan"), 0
     d = np.array([det[k] for k in common]) - np.array([truth[k] for k in common])
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))), len(common)
+
+
+def fused_detections(detected_csv, fused_csv) -> tuple[int, int, int]:
+    """``(n_fused, n_measured, n_rows)``: camera frames the renderer lists as having fused markers
+    (``ground_truth/fused.csv``), how many of them the detection still measured markers in, and
+    how many marker rows those are (the target is 0: a fused blob is skipped, never one marker)."""
+    with open(fused_csv, newline="") as f:
+        fused = {(r["camera"], int(r["frame"])) for r in csv.DictReader(f)}
+    rows = [key[:2] for key in _rows(Path(detected_csv)) if key[:2] in fused]
+    return len(fused), len(set(rows)), len(rows)
 
 
 def _camera_errors(out: Path, truth) -> dict:
@@ -223,8 +233,10 @@ def _frames_run(session: Path, out: Path, wand, diameter_mm: float, intrinsics: 
     detected, truth = out / "work" / "observations.csv", session / "ground_truth" / "observations.csv"
     swapped, n_views, n_consistent = end_labelling(detected, truth) if wand.n_markers == 2 else (False, 0, 0)
     rms, n_markers = detector_rms_px(detected, truth, swap_ends=swapped)
+    fused_csv = session / "ground_truth" / "fused.csv"
+    fused = fused_detections(detected, fused_csv) if fused_csv.is_file() else None
     return {"report": report, "seconds": seconds, "rms": rms, "n_markers": n_markers, "swapped": swapped,
-            "n_views": n_views, "n_consistent": n_consistent}
+            "n_views": n_views, "n_consistent": n_consistent, "fused": fused}
 
 
 def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED, intrinsics: str = "auto",
@@ -317,6 +329,10 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED, intri
                 f"{rms:.3f} px (noise {sigma:.3f} px per coordinate) over {n_markers} markers")
         if video:
             note += f"; frames from {video} video (fourcc {rendered['video_codec']}), decode-only floor not measured"
+        if fr["fused"] is not None:
+            n_fused, n_measured, n_rows = fr["fused"]
+            note += (f"; fused markers in {n_fused} camera frames (ground_truth/fused.csv): markers measured in "
+                     f"{n_measured} of them ({n_rows} rows; target 0)")
         if intrinsics != "auto":
             note += f"; every run with --intrinsics {intrinsics}"
         if wand.n_markers == 2:

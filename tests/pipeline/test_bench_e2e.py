@@ -173,3 +173,14 @@ def test_bench_e2e_single_led(monkeypatch):
     assert "frames model " in note and "truth + noise, camera clocks model " in note, note
     rms = float(note.split("RMS ")[1].split(" px")[0])
     assert 0 < rms < 0.3, note  # helper D measured 0.081 px on 120 frames of this session (test_led_detect)
+
+
+def test_fused_detections_counts_fused_frames_with_measured_markers(tmp_path):
+    """Two fused camera frames; the detection measured two markers in one of them, one marker in a
+    frame that is not fused: (2, 1, 2)."""
+    from wandcal.bench.e2e import fused_detections
+
+    (tmp_path / "fused.csv").write_text("camera,frame,markers,gap_px\ncam0,3,AB,0.5\ncam1,7,ABC,0.1\n")
+    (tmp_path / "obs.csv").write_text("camera,frame,marker,u,v\ncam0,3,A,1,2\ncam0,3,B,2,3\ncam0,4,A,1,1\n"
+                                      "cam1,8,A,5,5\n")
+    assert fused_detections(tmp_path / "obs.csv", tmp_path / "fused.csv") == (2, 1, 2)
