@@ -149,3 +149,27 @@ def test_scene_toml_fisheye_camera():
     with pytest.raises(ValueError, match=r"fe.toml: cameras\[0\].model must be one of 'pinhole', 'fisheye', "
                                          r"got 'kb8'"):
         render_scene_from_toml(_TOML.replace('"fisheye"', '"kb8"'), "fe.toml")
+
+
+def test_observation_sessions_of_the_fisheye_wide_rig():
+    """generate_observations on the wide preset's fisheye rig (observation-level sessions, e.g. at
+    sigma 0.5 px): every kept sample is seen whole by two cameras or more, each exact observation
+    is the fisheye projection of its marker (1e-9 px) inside the image, and some lie more than
+    60 deg off axis."""
+    from wandcal.calib.projection import normalize_pixels
+    from wandcal.renders.observations import generate_observations
+    from wandcal.renders.presets import wide
+
+    scene = wide().scene
+    sess = generate_observations(scene, 300, 0.5, np.random.default_rng(8))
+    uv = sess.obs_exact.uv
+    assert (np.isfinite(uv[..., 0]).all(axis=2).sum(axis=0) >= 2).all()
+    off_axis = []
+    for k, cam in enumerate(scene.rig.cameras):
+        seen = np.isfinite(uv[k, :, 0, 0])
+        want, _ = project(sess.markers_mm[seen], cam)
+        np.testing.assert_allclose(uv[k, seen], want, rtol=0, atol=1e-9)
+        pts = uv[k, seen].reshape(-1, 2)
+        assert (pts > -0.5).all() and (pts[:, 0] < cam.width - 0.5).all() and (pts[:, 1] < cam.height - 0.5).all()
+        off_axis.append(np.degrees(np.arctan(np.linalg.norm(normalize_pixels(pts, cam.intrinsics), axis=1))).max())
+    assert max(off_axis) > 60.0
