@@ -154,8 +154,8 @@ def test_scene_toml_fisheye_camera():
 def test_observation_sessions_of_the_fisheye_wide_rig():
     """generate_observations on the wide preset's fisheye rig (observation-level sessions, e.g. at
     sigma 0.5 px): every kept sample is seen whole by two cameras or more, each exact observation
-    is the fisheye projection of its marker (1e-9 px) inside the image, and some lie more than
-    60 deg off axis."""
+    is the fisheye projection of its marker (1e-9 px) inside the image, and every camera has some
+    more than 65 deg off axis (measured: 75-88 deg at the most, per camera)."""
     from wandcal.calib.projection import normalize_pixels
     from wandcal.renders.observations import generate_observations
     from wandcal.renders.presets import wide
@@ -172,4 +172,4 @@ def test_observation_sessions_of_the_fisheye_wide_rig():
         pts = uv[k, seen].reshape(-1, 2)
         assert (pts > -0.5).all() and (pts[:, 0] < cam.width - 0.5).all() and (pts[:, 1] < cam.height - 0.5).all()
         off_axis.append(np.degrees(np.arctan(np.linalg.norm(normalize_pixels(pts, cam.intrinsics), axis=1))).max())
-    assert max(off_axis) > 60.0
+    assert min(off_axis) > 65.0
