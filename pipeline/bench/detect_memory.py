@@ -4,7 +4,8 @@ One camera of small synthetic frames (160 x 120, 8-bit grey PNG, written fast wi
 3-marker wand (|AB| / |AC| = :data:`B_FRACTION`, 30-60 px long) drifting and turning over a flat dark
 background (10 DN), and one static distractor (a lamp that never moves). The frames are
 written once, for the longest session; a shorter session's folder holds hard links to its first
-frames (the same files: no second write). Each session runs ``run_detect(..., jobs=1)`` (one
+frames (the same files: no second write), and a session of several cameras one such folder per
+camera. Each session runs ``run_detect(..., jobs=1)`` (one
 process: every blob, the identification and the files written stay in it) in a child process
 of its own, so its peak resident memory (``ru_maxrss``) is its own; the child also reports its
 resident memory just before ``run_detect`` (imports and interpreter: what does not grow with
@@ -27,8 +28,9 @@ from wandcal.bench.tables import machine_description
 
 __all__ = ["B_FRACTION", "FRAME_SIZE", "SIZES", "memory_table", "run_detect_memory", "write_frames"]
 
-SIZES = {False: (10_000, 30_000, 100_000), True: (2_000, 6_000)}
-"""Frames per session, per ``quick``."""
+SIZES = {False: ((1, 10_000), (1, 30_000), (1, 100_000), (4, 10_000)), True: ((1, 2_000), (1, 6_000), (2, 2_000))}
+"""(cameras, frames per camera) of each session, per ``quick``: the last one's cameras show the
+same frames (hard links), so it shows what each camera beyond the first adds."""
 
 FRAME_SIZE = (160, 120)
 """(width, height) of the synthetic frames."""
@@ -47,10 +49,10 @@ frames, work, ab, bc = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.a
 wand = Wand(ab, bc)
 base = rss_mb()
 report = run_detect(frames, work, wand=wand, jobs=1, progress=False, resume=False)
-cam = next(iter(report["cameras"].values()))
+cams = report["cameras"].values()
 print(json.dumps({"base_mb": base, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                  "elapsed_s": report["elapsed_s"], "n_frames": cam["n_frames"], "n_blobs": report["n_blobs"],
-                  "n_wand_frames": cam["n_wand_frames"]}))
+                  "elapsed_s": report["elapsed_s"], "n_frames": sum(c["n_frames"] for c in cams),
+                  "n_blobs": report["n_blobs"], "n_wand_frames": sum(c["n_wand_frames"] for c in cams)}))
 """
 
 
@@ -87,12 +89,14 @@ def write_frames(folder: Path, n_frames: int) -> None:
             raise OSError(f"{cam}: cannot write frame {k}")
 
 
-def _link_session(pool: Path, folder: Path, n_frames: int) -> None:
-    """``folder/cam0/`` with hard links to the first ``n_frames`` frames of ``pool/cam0/``."""
-    cam = folder / "cam0"
-    cam.mkdir(parents=True)
-    for k in range(n_frames):
-        os.link(pool / "cam0" / f"{k:06d}.png", cam / f"{k:06d}.png")
+def _link_session(pool: Path, folder: Path, n_cams: int, n_frames: int) -> None:
+    """``folder/cam0/ ...`` (``n_cams`` cameras), each with hard links to the first ``n_frames``
+    frames of ``pool/cam0/``."""
+    for c in range(n_cams):
+        cam = folder / f"cam{c}"
+        cam.mkdir(parents=True)
+        for k in range(n_frames):
+            os.link(pool / "cam0" / f"{k:06d}.png", cam / f"{k:06d}.png")
 
 
 def _run_child(frames: Path, work: Path) -> dict:
@@ -104,39 +108,43 @@ def _run_child(frames: Path, work: Path) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def memory_table(sizes) -> dict:
-    """The table of :func:`run_detect_memory` for sessions of ``sizes`` frames."""
-    sizes = sorted(int(n) for n in sizes)
+def memory_table(sessions) -> dict:
+    """The table of :func:`run_detect_memory` for ``sessions``, ``(cameras, frames per camera)`` each."""
+    sessions = [(int(c), int(n)) for c, n in sessions]
+    longest = max(n for _, n in sessions)
     rows = []
     with tempfile.TemporaryDirectory(prefix="wandcal-bench-memory-") as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
-        write_frames(tmp / "pool", sizes[-1])
+        write_frames(tmp / "pool", longest)
         write_s = time.perf_counter() - t0
-        for n in sizes:
-            frames = tmp / "pool" if n == sizes[-1] else tmp / f"s{n}"
-            if n != sizes[-1]:
-                _link_session(tmp / "pool", frames, n)
-            r = _run_child(frames, tmp / f"work{n}")
-            rows.append([n, r["n_wand_frames"], r["n_blobs"], r["elapsed_s"], r["base_mb"], r["peak_mb"],
-                         r["peak_mb"] - r["base_mb"], 2**20 * (r["peak_mb"] - r["base_mb"]) / n])
+        for k, (n_cams, n) in enumerate(sessions):
+            frames = tmp / "pool" if (n_cams, n) == (1, longest) else tmp / f"s{k}"
+            if frames != tmp / "pool":
+                _link_session(tmp / "pool", frames, n_cams, n)
+            r = _run_child(frames, tmp / f"work{k}")
+            rows.append([n_cams, n, r["n_wand_frames"], r["n_blobs"], r["elapsed_s"], r["base_mb"], r["peak_mb"],
+                         r["peak_mb"] - r["base_mb"], 2**20 * (r["peak_mb"] - r["base_mb"]) / (n_cams * n)])
+    one = sorted((r for r in rows if r[0] == 1), key=lambda r: r[1])
     slope = float("nan")
-    if len(rows) >= 2:
-        slope = 2**20 * (rows[-1][5] - rows[0][5]) / (rows[-1][0] - rows[0][0])
+    if len(one) >= 2 and one[-1][1] > one[0][1]:
+        slope = 2**20 * (one[-1][6] - one[0][6]) / (one[-1][1] - one[0][1])
     w, h = FRAME_SIZE
     return {"title": f"wandcal detect, one camera of {w}x{h} PNG frames, jobs 1: peak resident memory",
-            "columns": ["frames", "wand frames", "blobs", "detect s", "base MB", "peak MB", "peak - base MB",
-                        "bytes/frame"],
+            "columns": ["cameras", "frames", "wand frames", "blobs", "detect s", "base MB", "peak MB",
+                        "peak - base MB", "bytes/frame"],
             "rows": rows,
-            "notes": [f"frames written once ({sizes[-1]} in {write_s:.0f} s), shorter sessions hard-linked to them",
+            "notes": [f"frames written once ({longest} in {write_s:.0f} s), the other sessions hard-linked to them; "
+                      "frames = per camera, wand frames and blobs = all cameras'",
                       "base = the child's resident memory just before run_detect (interpreter, imports); peak = its "
                       "ru_maxrss after (the whole stage in one process: decode, blobs, identification, files)",
-                      f"growth between the shortest and the longest session: {slope:.0f} bytes per frame",
+                      f"growth between the shortest and the longest one-camera session: {slope:.0f} bytes per frame",
                       f"frame: 3 wand markers (|AB|/|AC| = {B_FRACTION}) and a static lamp, background 10 DN"]}
 
 
 def run_detect_memory(quick: bool = False, sizes=None) -> dict:
     """``wandcal bench detect --memory``: peak resident memory of the detect stage on sessions of
-    10,000, 30,000 and 100,000 frames of one camera (``quick``: 2,000 and 6,000; ``sizes``: these)."""
+    10,000, 30,000 and 100,000 frames of one camera and of 4 cameras x 10,000 frames (``quick``:
+    2,000 and 6,000 frames, 2 cameras x 2,000; ``sizes``: these ``(cameras, frames)``)."""
     table = memory_table(SIZES[bool(quick)] if sizes is None else sizes)
     return {"title": "wandcal bench detect --memory", "machine": machine_description(), "tables": [table]}

@@ -34,14 +34,13 @@ def _ends_first(points):
     return points[a], points[k], points[c]
 
 
-def test_memory_table_on_two_short_sessions():
-    """200 and 400 frames: the wand found in every frame, four blobs a frame, the peak above the
-    base in each child; the notes name the growth per frame."""
-    table = memory_table([400, 200])
+def test_memory_table_on_short_sessions():
+    """300 frames of one camera, 150 of two: the rows in the order given, the wand found
+    in every frame of every camera, four blobs a frame, the peak above the base in each child."""
+    table = memory_table([(1, 300), (2, 150)])
     cols = table["columns"]
     rows = [dict(zip(cols, r)) for r in table["rows"]]
-    assert [r["frames"] for r in rows] == [200, 400]
+    assert [(r["cameras"], r["frames"]) for r in rows] == [(1, 300), (2, 150)]
     for r in rows:
-        assert r["wand frames"] == r["frames"] and r["blobs"] == 4 * r["frames"], r
+        assert r["wand frames"] == r["cameras"] * r["frames"] and r["blobs"] == 4 * r["wand frames"], r
         assert r["peak MB"] > r["base MB"] > 0 and r["detect s"] > 0, r
-    assert any("bytes per frame" in n for n in table["notes"])
