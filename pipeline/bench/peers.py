@@ -93,7 +93,8 @@ def peer_row(truth, obs, wand, seed: int = 0, reference: str | None = None, time
         ``base_rss_mb`` (the child's resident memory before the fit: imports and inputs),
         ``worst_focal_pct``, ``worst_rotation_deg``, ``worst_position_mm`` (worst camera against
         the truth), ``median_error_px`` (aniposelib's last reprojection error, the median over
-        the points of the mean over their views), ``scale`` (the factor its free scale took),
+        the points of the mean over their views), ``scale`` (the factor applied to its lengths:
+        ``ac_mm`` over its mean triangulated ``|AC|``),
         ``n_points``, ``n_views``, ``timed_out``.
 
     Raises
