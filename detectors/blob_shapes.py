@@ -27,11 +27,14 @@ two equal points (``6 - 1 / (w (1 - w))`` for weights ``w, 1 - w``: 1.24 at 0.3/
 radius 3 px, PSF 0.8 px, 2 DN noise; ``tests/detectors/test_blob_shapes.py``): streaks of 6 to
 20 px rho 1.22-1.30, saturated ones (clipped at 255) 1.29-1.50 once dropped (10 px and more);
 fused equal pairs 4 to 7 px apart 1.97-2.45, pairs at 1 : 0.6 brightness 1.72-2.80. On ci-small
-(seed 5) every blob the ground truth shows to be two markers was dropped or flagged (rho 1.69
-and more for 95 %) and no single marker was flagged (all single markers have circularity >=
-0.95). A saturated blob's profile is clipped, which is not a convolution: a kept blob with a flat
-top (:data:`SATURATED_PIXELS` pixels at its peak) is not tested (on the stress preset's 8 ms blur
-many single saturated streaks reach rho 2).
+(seed 5) 163 of the 164 frames it skips as fused or streak show two markers within 10 px in the
+ground truth (the other had no wand found anyway), and no single marker is flagged (all have circularity >= 0.95). A saturated blob's
+profile is clipped, which is not a convolution: rendered saturated streaks of 6-8 px (kept by the
+detector) reach rho 1.7-2.1 and would be called fused; measured on the stress preset (8 ms blur,
+120 frames, seed 3) and the wide preset (4 ms blur, fisheye, 150 frames, seed 1), no wand frame is
+lost to that (observations.csv identical with and without this module). What no blob shape can
+tell: markers fused almost exactly (under ~1.5 px apart, a round blob); those frames lack a
+marker and are skipped for that ("fewer than three candidates").
 
 :func:`untrusted_frames` then decides, per camera, which frames the elongated blobs spoil: set
 aside the ones that stay put (a static elongated reflection, learned as the static distractors
@@ -51,12 +54,14 @@ from wandcal.calib.checks import check_instance
 from wandcal.detectors.blobs import BlobConfig, _threshold_level, detect_blobs, to_grey
 from wandcal.detectors.distractors import is_static, learn_static_blobs
 
-__all__ = ["CHECK_CIRCULARITY", "ELONGATED_COLUMNS", "FUSED", "FUSED_RHO", "KINDS", "MIN_EXCESS", "SATURATED_PIXELS",
-           "STREAK", "elongated_blobs", "shape_moments", "untrusted_frames"]
+__all__ = ["AXIS_TOLERANCE_RAD", "CHECK_CIRCULARITY", "ELONGATED_COLUMNS", "FUSED", "FUSED_RHO", "KINDS",
+           "MIN_EXCESS", "STREAK", "elongated_blobs", "no_elongated", "shape_moments", "untrusted_frames"]
 
-ELONGATED_COLUMNS = ("u", "v", "kind", "sigma_major_px")
-"""Columns of :func:`elongated_blobs`'s array: centre (px), :data:`FUSED` or :data:`STREAK`, and
-the standard deviation of the blob's light along its major axis (px)."""
+ELONGATED_COLUMNS = ("u", "v", "kind", "sigma_major_px", "angle_rad", "length_px")
+"""Columns of :func:`elongated_blobs`'s array: centre (px), :data:`FUSED` or :data:`STREAK`, the
+standard deviation of the blob's light along its major axis (px), that axis's direction (radians
+from the u axis towards v, in [-pi/2, pi/2]) and the blob's smear ``sqrt(12 V)`` (px: the length
+of the streak that would spread a round marker so; 1.73 times the distance of two fused points)."""
 FUSED = 1.0
 STREAK = 2.0
 KINDS = {FUSED: "fused", STREAK: "streak"}
@@ -70,8 +75,21 @@ minor axis's variance (``V / var_minor``; below it rho is dominated by the marke
 measured 1.6-3.4 on single blurred markers of the stress preset with 0.4-0.9)."""
 FUSED_RHO = 1.6
 """``rho`` (module docstring) from which an elongated blob is two fused markers rather than a streak."""
-SATURATED_PIXELS = 3
-"""A blob with at least this many pixels at its peak value has a flat, clipped top."""
+AXIS_TOLERANCE_RAD = math.radians(10.0)
+"""A streak-shaped blob whose major axis points (within this angle) at a round blob of its frame
+is two fused markers of a wand, that blob the wand's next marker (:func:`untrusted_frames`): two
+unequal markers fused (the nearer one larger and brighter, as when the wand points at a camera)
+look like a streak to ``rho`` (1.24 at 0.3/0.7), and a streak points along the wand only when
+the wand slides along itself, when its other markers streak alike."""
+STILL_FRACTION = 0.15
+"""A streak-shaped blob that lies within this share of its own smear (``length_px``) of a blob of
+the frame before or after it is not a motion streak (the exposure is at most the frame interval,
+so a marker moves at least its streak's length from frame to frame): it is markers fused, e.g.
+all three of a wand pointed at the camera (whose ``rho``, 1.5 for points spaced 1 : 2, a streak's
+shape cannot be told from). The nearest blob may be another marker, so the share is small:
+measured on ci-small with a 25 ms exposure (90 frames, seed 2), streaks lie 0.16-0.8 of their
+smear from the nearest blob of a neighbouring frame, fused markers 0.01-0.7 (on the pointed wand
+of the footage render, 60 frames, seed 1: 0.01-0.7)."""
 NEAR_WAND_PX = 3.0
 """An elongated blob spoils a frame whose wand passes within this many pixels plus twice the
 blob's major sigma of its centre."""
@@ -79,7 +97,7 @@ blob's major sigma of its centre."""
 
 def shape_moments(grey: np.ndarray, u: float, v: float, area: float, level: float, background: float,
                   grow_px: int = 1) -> tuple | None:
-    """``(circularity, excess, rho, sigma_major_px, saturated)`` of the component above ``level``
+    """``(circularity, excess, rho, sigma_major_px, angle_rad, length_px)`` of the component above ``level``
     at ``(u, v)`` (module docstring), or None when no pixel above the level is near there.
 
     The moments are intensity-weighted (``grey - background``) over the component grown by
@@ -94,36 +112,43 @@ def shape_moments(grey: np.ndarray, u: float, v: float, area: float, level: floa
     n, labels = cv2.connectedComponents((patch > level).astype(np.uint8), connectivity=8)
     if n < 2:
         return None
-    ys, xs = np.nonzero(labels)
-    k = int(np.argmin((xs + x0 - u) ** 2 + (ys + y0 - v) ** 2))
-    j = labels[ys[k], xs[k]]
-    own = (labels == j).astype(np.uint8)
+    j = labels[iv - y0, iu - x0]
+    if j == 0:  # the centre outside the component (a curved streak): the nearest pixel's
+        ys, xs = np.nonzero(labels)
+        k = int(np.argmin((xs + x0 - u) ** 2 + (ys + y0 - v) ** 2))
+        j = labels[ys[k], xs[k]]
+    own = (labels == j).view(np.uint8)
     if grow_px:
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1, 2 * grow_px + 1))
-        region = cv2.dilate(own, kernel).astype(bool) & ~((labels != 0) & (labels != j))
+        region = cv2.dilate(own, kernel).view(bool) & ((labels == 0) | (labels == j))
     else:
-        region = own.astype(bool)
+        region = own.view(bool)
     ry, rx = np.nonzero(region)
     wgt = patch[ry, rx].astype(np.float64) - background
-    total = wgt.sum()
+    total = float(wgt.sum())
     if not total > 0:
         return None
-    xc, yc = (wgt * rx).sum() / total, (wgt * ry).sum() / total
-    dx, dy = rx - xc, ry - yc
-    cov = np.array([[(wgt * dx * dx).sum(), (wgt * dx * dy).sum()], [0.0, (wgt * dy * dy).sum()]]) / total
-    cov[1, 0] = cov[0, 1]
-    _, vec = np.linalg.eigh(cov)
-    p, q = dx * vec[0, 1] + dy * vec[1, 1], dx * vec[0, 0] + dy * vec[1, 0]
-    v_major, v_minor = (wgt * p * p).sum() / total, (wgt * q * q).sum() / total
-    k4_major = (wgt * p ** 4).sum() / total - 3.0 * v_major ** 2
-    k4_minor = (wgt * q ** 4).sum() / total - 3.0 * v_minor ** 2
+    wgt /= total
+    dx, dy = rx - float(wgt @ rx), ry - float(wgt @ ry)
+    wx, wy = wgt * dx, wgt * dy
+    cxx, cxy, cyy = float(wx @ dx), float(wx @ dy), float(wy @ dy)
+    angle = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)  # the major axis (closed form of the 2 x 2 eigenvectors)
+    c, s = math.cos(angle), math.sin(angle)
+    p, q = dx * c + dy * s, dy * c - dx * s
+    p2, q2 = p * p, q * q
+    v_major, v_minor = float(wgt @ p2), float(wgt @ q2)
+    k4_major = float(wgt @ (p2 * p2)) - 3.0 * v_major ** 2
+    k4_minor = float(wgt @ (q2 * q2)) - 3.0 * v_minor ** 2
     excess = v_major - v_minor
     rho = -(k4_major - k4_minor) / excess ** 2 if excess > 0 else math.nan
     circularity = math.sqrt(max(v_minor + 1.0 / 12.0, 0.0) / (v_major + 1.0 / 12.0)) if v_major > -1.0 / 12.0 else 0.0
-    values = patch[own.astype(bool)]
-    saturated = int(np.count_nonzero(values == values.max())) >= SATURATED_PIXELS
-    return (circularity, excess / v_minor if v_minor > 0 else math.inf, rho, math.sqrt(max(v_major, 0.0)),
-            saturated)
+    return (circularity, excess / v_minor if v_minor > 0 else math.inf, rho, math.sqrt(max(v_major, 0.0)), angle,
+            math.sqrt(12.0 * max(excess, 0.0)))
+
+
+def no_elongated() -> np.ndarray:
+    """The (0, 6) array of a frame without an elongated blob."""
+    return np.zeros((0, len(ELONGATED_COLUMNS)))
 
 
 def _rows_not_in(rows: np.ndarray, kept: np.ndarray) -> np.ndarray:
@@ -149,13 +174,13 @@ def elongated_blobs(image, blobs: np.ndarray | None = None, config: BlobConfig |
     Returns
     -------
     (m, 4) float64
-        Columns :data:`ELONGATED_COLUMNS`; ``(0, 4)`` when there are none.
+        Columns :data:`ELONGATED_COLUMNS`; :func:`no_elongated` when there are none.
     """
     config = BlobConfig() if config is None else check_instance(config, BlobConfig, "config")
     grey = np.ascontiguousarray(to_grey(image))
     if blobs is None:
         blobs = detect_blobs(grey, config)
-    dropped = np.zeros((0, 4))
+    dropped = np.zeros((0, 4))  # blob rows
     if config.min_circularity > 0:
         dropped = _rows_not_in(detect_blobs(grey, dataclasses.replace(config, min_circularity=0.0)), blobs)
     borderline = np.zeros((0, 4))
@@ -163,7 +188,7 @@ def elongated_blobs(image, blobs: np.ndarray | None = None, config: BlobConfig |
         borderline = _rows_not_in(blobs, detect_blobs(grey, dataclasses.replace(config,
                                                                                  min_circularity=CHECK_CIRCULARITY)))
     if not (dropped.shape[0] or borderline.shape[0]):
-        return np.zeros((0, 4))
+        return no_elongated()
     level, background = _threshold_level(grey, config)
     out = []
     for rows, is_dropped in ((dropped, True), (borderline, False)):
@@ -171,14 +196,14 @@ def elongated_blobs(image, blobs: np.ndarray | None = None, config: BlobConfig |
             m = shape_moments(grey, u, v, area, level, background, config.grow_px)
             if m is None:
                 continue
-            _, excess, rho, sigma_major, saturated = m
+            _, excess, rho, sigma_major, angle, length = m
             fused = math.isfinite(rho) and rho >= FUSED_RHO
             if is_dropped:
-                out.append((u, v, FUSED if fused else STREAK, sigma_major))
-            elif fused and excess >= MIN_EXCESS and not saturated:
-                out.append((u, v, FUSED, sigma_major))
+                out.append((u, v, FUSED if fused else STREAK, sigma_major, angle, length))
+            elif fused and excess >= MIN_EXCESS:
+                out.append((u, v, FUSED, sigma_major, angle, length))
     out.sort(key=lambda r: (r[1], r[0]))
-    return np.array(out, np.float64).reshape(-1, 4)
+    return np.array(out, np.float64).reshape(-1, len(ELONGATED_COLUMNS))
 
 
 def _distance_to_wand(points: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -195,7 +220,40 @@ def _distance_to_wand(points: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return d
 
 
-def untrusted_frames(track, elongated, *, static_radius_px: float = 1.0, static_min_fraction: float = 0.3,
+def _points_at_round_blob(e: np.ndarray, blobs: np.ndarray, elongated: np.ndarray) -> np.ndarray:
+    """(k,) bool: which elongated blobs ``e`` point, along their major axis, at one of the frame's
+    ``blobs`` (n, >= 2) that is round (not itself one of ``elongated``) and not themselves."""
+    if blobs is None or len(blobs) == 0:
+        return np.zeros(e.shape[0], bool)
+    uv = np.asarray(blobs, np.float64)[:, :2]
+    if elongated.shape[0]:
+        uv = uv[np.min(np.linalg.norm(uv[:, None] - elongated[None, :, :2], axis=2), axis=1) > 1.0]
+    out = np.zeros(e.shape[0], bool)
+    for k, (u, v, _, sigma, angle, _) in enumerate(e.tolist()):
+        d = uv - (u, v)
+        r = np.linalg.norm(d, axis=1)
+        off = np.abs(np.sin(np.arctan2(d[:, 1], d[:, 0]) - angle))  # sine of the angle to the axis, either way
+        out[k] = bool(np.any((r > 2.0 * sigma) & (off < math.sin(AXIS_TOLERANCE_RAD))))
+    return out
+
+
+def _moves_less_than_its_smear(t: int, e: np.ndarray, frames: np.ndarray, blobs, elongated) -> np.ndarray:
+    """(k,) bool: which elongated blobs ``e`` of frame index ``t`` lie within :data:`STILL_FRACTION`
+    of their smear of a blob (round or not) of the frame just before or after (consecutive frame
+    numbers); False where neither is there."""
+    out = np.zeros(e.shape[0], bool)
+    for s in (t - 1, t + 1):
+        if not (0 <= s < frames.size and abs(int(frames[s]) - int(frames[t])) == 1):
+            continue
+        uv = np.concatenate([np.asarray(blobs[s], np.float64).reshape(-1, np.shape(blobs[s])[-1])[:, :2],
+                             elongated[s][:, :2]])
+        if uv.shape[0]:
+            d = np.min(np.linalg.norm(e[:, None, :2] - uv[None], axis=2), axis=1)
+            out |= d < STILL_FRACTION * e[:, 5]
+    return out
+
+
+def untrusted_frames(track, elongated, blobs=None, *, static_radius_px: float = 1.0, static_min_fraction: float = 0.3,
                      static_min_frames: int = 20, keep_reasons=("b_fraction not estimable",)):
     """One camera's wand track without the frames its elongated blobs spoil (module docstring).
 
@@ -204,8 +262,11 @@ def untrusted_frames(track, elongated, *, static_radius_px: float = 1.0, static_
     track : WandTrack, EndsTrack or LedTrack
         The camera's identification (``frames``, ``uv``, ``indices``, ``confidence``, ``reasons``,
         and ``segment`` for the tracks that have one).
-    elongated : sequence of (m_i, 4) arrays
+    elongated : sequence of (m_i, 5) arrays
         :func:`elongated_blobs` of each of the track's frames.
+    blobs : sequence of (n_i, >= 2) arrays, optional
+        The frames' blobs: a streak-shaped blob pointing at a round one (:data:`AXIS_TOLERANCE_RAD`),
+        or moving less than its smear from frame to frame (:data:`STILL_FRACTION`), is named fused.
     static_radius_px, static_min_fraction, static_min_frames
         As :class:`wandcal.detectors.wand.WandConfig`'s: elongated blobs that stay put (a static
         reflection) are set aside.
@@ -221,8 +282,9 @@ def untrusted_frames(track, elongated, *, static_radius_px: float = 1.0, static_
         The frames whose wand was removed.
     """
     n = track.frames.size
-    if len(elongated) != n:
-        raise ValueError(f"elongated must hold one array per frame ({n}), got {len(elongated)}")
+    if len(elongated) != n or (blobs is not None and len(blobs) != n):
+        raise ValueError(f"elongated (and blobs) must hold one array per frame ({n}), got {len(elongated)}"
+                         + ("" if blobs is None else f" (and {len(blobs)})"))
     dropped = np.zeros(n, bool)
     if not any(e.shape[0] for e in elongated):
         return track, dropped
@@ -240,6 +302,11 @@ def untrusted_frames(track, elongated, *, static_radius_px: float = 1.0, static_
             e = e[~is_static(e[:, :2], static)]
             if e.shape[0] == 0:
                 continue
+        if blobs is not None and np.any(e[:, 2] == STREAK):
+            e = e.copy()
+            fused = _points_at_round_blob(e, blobs[t], elongated[t]) | _moves_less_than_its_smear(
+                t, e, track.frames, blobs, elongated)
+            e[(e[:, 2] == STREAK) & fused, 2] = FUSED
         kind = KINDS[FUSED] if np.any(e[:, 2] == FUSED) else KINDS[STREAK]
         if found[t]:
             near = _distance_to_wand(e[:, :2], track.uv[t]) <= NEAR_WAND_PX + 2.0 * e[:, 3]

@@ -49,7 +49,7 @@ import numpy as np
 from wandcal.calib.checks import check_instance, check_int
 from wandcal.calib.camera import Wand
 from wandcal.calib.observations import WandObservations
-from wandcal.detectors.blob_shapes import elongated_blobs, untrusted_frames
+from wandcal.detectors.blob_shapes import elongated_blobs, no_elongated, untrusted_frames
 from wandcal.detectors.blobs import NATIVE, BlobConfig, detect_blobs
 from wandcal.detectors.wand import WandConfig
 from wandcal.formats.atomic import atomic_open, remove_stale_temporaries, write_bytes_atomic, write_json_atomic
@@ -312,7 +312,7 @@ def _known_frames(cam: CameraSource, known: dict) -> tuple:
         frames.append(frame)
         shapes.append(entry[2])
         blobs.append(entry[3])
-        elongated.append(entry[4] if len(entry) > 4 else np.zeros((0, 4)))
+        elongated.append(entry[4] if len(entry) > 4 and entry[4] is not None else no_elongated())
     if not frames:
         return cam, None
     cam = dataclasses.replace(cam, frames=cam.frames[keep], files=tuple(cam.files[k] for k in keep))
@@ -360,7 +360,7 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
     frames = np.concatenate([r.frames for r in chunks]) if chunks else np.zeros(0, np.int64)
     shapes = np.concatenate([r.shapes for r in chunks]) if chunks else np.zeros((0, 2), np.int64)
     blobs = [b for r in chunks for b in r.blobs]
-    elongated = [e for r in chunks for e in (r.elongated or [np.zeros((0, 4))] * len(r.blobs))]
+    elongated = [e for r in chunks for e in (r.elongated or [no_elongated()] * len(r.blobs))]
     bad = sorted((b for r in chunks for b in r.bad), key=lambda b: b[0])
     duplicates = sorted(f for r in chunks for f in r.duplicates)
     stamped = cam.kind == "video" and bool(chunks) and all(r.time_s is not None for r in chunks)
@@ -671,7 +671,7 @@ def _without_untrusted(found: OrderingResult, per_cam: dict, config: WandConfig)
         d = per_cam.get(n)
         if d is None or not np.array_equal(t.frames, d["frames"]):
             continue
-        new, dropped = untrusted_frames(t, d["elongated"], static_radius_px=config.static_radius_px,
+        new, dropped = untrusted_frames(t, d["elongated"], d["blobs"], static_radius_px=config.static_radius_px,
                                         static_min_fraction=config.static_min_fraction,
                                         static_min_frames=config.static_min_frames)
         if new is t:

@@ -22,7 +22,7 @@ A piece is a NumPy archive read with ``allow_pickle=False``: member ``entry`` is
 frames as ``[frame, file, reason]``; ``duplicates``: a video's frames dropped as repeats); ``frames`` (n,) int64 are the readable frames, ``shapes`` (n, 2)
 int64 their (height, width), ``counts`` (n,) int64 their numbers of blobs, ``blobs``
 (sum of counts, 4) float64 the blobs in frame order, ``n_elongated`` (n,) int64 and ``elongated``
-(sum of those, 4) float64 the frames' fused markers and long streaks
+(sum of those, 6) float64 the frames' fused markers and long streaks
 (:func:`wandcal.detectors.blob_shapes.elongated_blobs`), ``time_s`` (n,) float64 a video's
 container time stamps (absent for image frames). A piece that cannot be read or does not fit
 the session (truncated by a kill or a full disk, damaged, a camera or frame the session does not
@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wandcal.detectors.blob_shapes import ELONGATED_COLUMNS, no_elongated
 from wandcal.formats.atomic import remove_stale_temporaries, write_bytes_atomic
 
 __all__ = ["PIECES_DIR", "PIECE_FORMAT", "PieceStore", "piece_fingerprint", "uncovered_runs"]
@@ -160,7 +161,7 @@ class PieceStore:
                 and blobs.dtype == odd.dtype == np.float64
                 and shapes.shape == (n, 2) and counts.shape == (n,) and blobs.ndim == 2 and blobs.shape[1] == 4
                 and np.all(counts >= 0) and int(counts.sum()) == blobs.shape[0] and np.all(shapes > 0)
-                and n_odd.shape == (n,) and np.all(n_odd >= 0) and odd.ndim == 2 and odd.shape[1] == 4
+                and n_odd.shape == (n,) and np.all(n_odd >= 0) and odd.ndim == 2 and odd.shape[1] == len(ELONGATED_COLUMNS)
                 and int(n_odd.sum()) == odd.shape[0]):
             raise ValueError("arrays of inconsistent shapes or types")
         time_s = arrays.get("time_s")
@@ -200,9 +201,9 @@ class PieceStore:
                  "bad": bad, "duplicates": [int(f) for f in r.duplicates]}
         blobs = np.concatenate([np.asarray(b, np.float64).reshape(-1, 4) for b in r.blobs]) if r.blobs \
             else np.zeros((0, 4))
-        odd = r.elongated or (np.zeros((0, 4)),) * len(r.blobs)
-        elongated = np.concatenate([np.asarray(e, np.float64).reshape(-1, 4) for e in odd]) if odd \
-            else np.zeros((0, 4))
+        odd = r.elongated or (no_elongated(),) * len(r.blobs)
+        elongated = np.concatenate([np.asarray(e, np.float64).reshape(-1, len(ELONGATED_COLUMNS)) for e in odd]) \
+            if odd else no_elongated()
         buf = io.BytesIO()
         np.savez(buf, **{_ENTRY: np.frombuffer(json.dumps(entry, ensure_ascii=False).encode("utf-8"), np.uint8)},
                  frames=np.asarray(r.frames, np.int64), shapes=np.asarray(r.shapes, np.int64).reshape(-1, 2),

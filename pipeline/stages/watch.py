@@ -130,7 +130,7 @@ class FolderWatch:
                     continue
                 frames[frame] = r.blobs[0]
                 self.known[(cam, name)] = (st.st_size, st.st_mtime_ns, (height, width), r.blobs[0],
-                                           r.elongated[0] if r.elongated else np.zeros((0, 4)))
+                                           r.elongated[0] if r.elongated else None)
                 done.add(name)
                 added += 1
         if added:

@@ -40,7 +40,8 @@ def test_long_streak_is_a_streak(level, length):
     im = _frame([(_arc(length), 3.0, level)])
     assert detect_blobs(im).shape[0] == 0
     odd = elongated_blobs(im)
-    assert odd.shape == (1, 4) and odd[0, 2] == STREAK
+    assert odd.shape == (1, 6) and odd[0, 2] == STREAK and abs(np.sin(odd[0, 4])) < 0.05  # along u
+    assert 1.0 * length < odd[0, 5] < 1.25 * length  # the smear: the streak's length (measured 1.03-1.16 times it)
     assert np.hypot(odd[0, 0] - 80.0, odd[0, 1] - 60.0) < length ** 2 / 24 / 60 + 0.1  # the arc's mean position
 
 
@@ -54,30 +55,31 @@ def test_short_streak_is_trusted(length):
     assert elongated_blobs(im).shape[0] == 0
 
 
+@pytest.mark.parametrize("level", [200.0, 800.0])
 @pytest.mark.parametrize("weight", [1.0, 0.6])
 @pytest.mark.parametrize("sep", [5.0, 6.0, 7.0, 8.0])
-def test_fused_pair_is_fused(sep, weight):
-    """Two markers 5-8 px apart (radius 3 px; the second at ``weight`` of the first's level) are one
-    blob, kept by the detector up to 6 px apart and dropped beyond: either way reported fused
-    (rho measured 1.72-2.21)."""
-    im = _frame([([[80.0 - sep / 2, 60.0]], 3.0, 200.0), ([[80.0 + sep / 2, 60.0]], 3.0, 200.0 * weight)])
+def test_fused_pair_is_fused(sep, weight, level):
+    """Two markers 5-8 px apart (radius 3 px; the second at ``weight`` of the first's level; 800 DN
+    saturates) are one blob, kept by the detector up to 6-7 px apart and dropped beyond: either
+    way reported fused (rho measured 1.72-2.45)."""
+    im = _frame([([[80.0 - sep / 2, 60.0]], 3.0, level), ([[80.0 + sep / 2, 60.0]], 3.0, level * weight)])
     odd = elongated_blobs(im)
-    assert odd.shape == (1, 4) and odd[0, 2] == FUSED
+    assert odd.shape == (1, 6) and odd[0, 2] == FUSED and abs(np.sin(odd[0, 4])) < 0.05
     assert abs(odd[0, 1] - 60.0) < 0.1
 
 
 def test_separate_markers_and_round_marker_are_not_elongated():
     im = _frame([([[40.0, 60.0]], 3.0, 200.0), ([[80.0, 60.0]], 3.0, 120.0), ([[120.0, 30.0]], 2.0, 90.0)])
     assert detect_blobs(im).shape[0] == 3
-    assert elongated_blobs(im).shape == (0, 4)
+    assert elongated_blobs(im).shape == (0, 6)
 
 
 def test_shape_moments_of_a_round_marker():
     """A round marker: circularity near 1 (measured 0.99), excess variance near 0."""
     im = _frame([([[80.3, 60.7]], 3.0, 200.0)])
     level, bg = _threshold_level(im, BlobConfig())
-    circ, excess, _, sigma, saturated = shape_moments(im, 80.3, 60.7, 30.0, level, bg)
-    assert 0.95 < circ <= 1.0 and excess < 0.1 and 1.0 < sigma < 2.0 and not saturated
+    circ, excess, _, sigma, _, _ = shape_moments(im, 80.3, 60.7, 30.0, level, bg)
+    assert 0.95 < circ <= 1.0 and excess < 0.1 and 1.0 < sigma < 2.0
 
 
 def _track(n=30):
@@ -97,12 +99,12 @@ def test_untrusted_frames_drops_the_wand_next_to_an_elongated_blob():
     t = WandTrack(t.frames, t.uv, t.indices, t.confidence, t.b_fraction, tuple("fewer than three candidates"
                                                                                if k == 9 else "" for k in range(30)))
     t.uv[9], t.indices[9] = np.nan, -1
-    static = [[140.0, 100.0, STREAK, 3.0]]
+    static = [[140.0, 100.0, STREAK, 3.0, 0.5, 9.0]]
     odd = [np.array(static) for _ in range(30)]
-    odd[3] = np.array(static + [[t.uv[3, 0, 0] + 2.0, 50.0, FUSED, 2.5]])
-    odd[5] = np.array(static + [[t.uv[5, 1, 0], 54.0, STREAK, 2.0]])
-    odd[7] = np.array(static + [[t.uv[7, 0, 0], 90.0, FUSED, 2.5]])
-    odd[9] = np.array(static + [[60.0, 60.0, FUSED, 2.5]])
+    odd[3] = np.array(static + [[t.uv[3, 0, 0] + 2.0, 50.0, FUSED, 2.5, 0.0, 7.0]])
+    odd[5] = np.array(static + [[t.uv[5, 1, 0], 54.0, STREAK, 2.0, 1.2, 6.0]])
+    odd[7] = np.array(static + [[t.uv[7, 0, 0], 90.0, FUSED, 2.5, 0.0, 7.0]])
+    odd[9] = np.array(static + [[60.0, 60.0, FUSED, 2.5, 0.0, 7.0]])
     new, dropped = untrusted_frames(t, odd)
     assert dropped.tolist() == [k in (3, 5) for k in range(30)]
     assert new.reasons[3] == "fused" and new.reasons[5] == "streak" and new.reasons[7] == "" and new.reasons[9] == "fused"
@@ -114,4 +116,37 @@ def test_untrusted_frames_drops_the_wand_next_to_an_elongated_blob():
 
 def test_untrusted_frames_checks_its_input():
     with pytest.raises(ValueError, match="one array per frame"):
-        untrusted_frames(_track(5), [np.zeros((0, 4))] * 4)
+        untrusted_frames(_track(5), [np.zeros((0, 6))] * 4)
+    with pytest.raises(ValueError, match="one array per frame"):
+        untrusted_frames(_track(5), [np.zeros((0, 6))] * 5, [np.zeros((0, 4))] * 4)
+
+
+def test_a_streak_pointing_at_a_round_blob_is_fused():
+    """Frame 0: a streak-shaped blob whose axis (along u) points at a round blob 20 px on: fused
+    (two unequal markers and the wand's next one). Frame 1: the round blob 20 px across the axis:
+    a streak. Frame 2: the blob it points at is itself elongated (the wand sliding along itself,
+    every marker streaked): a streak."""
+    t = _track(3)
+    t = WandTrack(np.array([0, 5, 10]), np.full((3, 3, 2), np.nan), np.full((3, 3), -1), np.zeros(3), 0.33,
+                  ("fewer than three candidates",) * 3)  # frames apart: no neighbour to compare motion with
+    odd = [np.array([[50.0, 50.0, STREAK, 3.0, 0.02, 9.0]]), np.array([[50.0, 50.0, STREAK, 3.0, 0.02, 9.0]]),
+           np.array([[50.0, 50.0, STREAK, 3.0, 0.02, 9.0], [70.0, 50.0, STREAK, 3.0, 0.0, 9.0]])]
+    blobs = [np.array([[70.0, 50.4, 30.0, 200.0]]), np.array([[50.0, 70.0, 30.0, 200.0]]),
+             np.array([[70.0, 50.0, 30.0, 200.0]])]
+    new, dropped = untrusted_frames(t, odd, blobs)
+    assert new.reasons == ("fused", "streak", "streak") and not dropped.any()
+
+
+def test_a_streak_that_hardly_moves_is_fused():
+    """A streak-shaped blob with a 12 px smear: 1 px from a blob of the next frame, it cannot have
+    moved its smear's length during the exposure (markers fused, e.g. a wand pointed at the camera:
+    fused); 15 px from the nearest blob of both neighbours, it can (a streak); without a
+    neighbouring frame, it stays a streak."""
+    t = WandTrack(np.array([0, 1, 5, 6, 20]), np.full((5, 3, 2), np.nan), np.full((5, 3), -1), np.zeros(5), 0.33,
+                  ("fewer than three candidates",) * 5)
+    row = [50.0, 50.0, STREAK, 3.5, 1.0, 12.0]
+    odd = [np.array([row]), np.zeros((0, 6)), np.array([row]), np.zeros((0, 6)), np.array([row])]
+    blobs = [np.zeros((0, 4)), np.array([[51.0, 50.0, 30.0, 200.0]]), np.zeros((0, 4)),
+             np.array([[65.0, 50.0, 30.0, 200.0]]), np.zeros((0, 4))]
+    new, _ = untrusted_frames(t, odd, blobs)
+    assert new.reasons == ("fused", "fewer than three candidates", "streak", "fewer than three candidates", "streak")

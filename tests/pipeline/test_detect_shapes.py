@@ -3,7 +3,9 @@ fuses with a moving spot or smears into a long streak are skipped for that reaso
 detect_report.json), never measured; the other frames measured as before.
 
 The session is synthetic: one 160 x 120 camera, 40 frames of the renderer's blobs (radius 3 px,
-PSF 0.8 px, 2 DN noise), the LED on a circle.
+PSF 0.8 px, 2 DN noise), the LED on a circle, the frames either side of the streak dropped (a
+streak longer than the LED's motion from frame to frame would be markers fused instead:
+:data:`wandcal.detectors.blob_shapes.STILL_FRACTION`).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ def _session(folder):
     cam.mkdir(parents=True)
     rng = np.random.default_rng(4)
     for k in range(N):
+        if abs(k - STREAK_FRAME) == 1:
+            continue  # dropped: a 16 px streak is not the 5.5 px a frame the LED moves in the others
         im = np.zeros((120, 160), np.float32)
         u, v = _led(k)
         if k == STREAK_FRAME:  # a 16 px streak through the LED's place
@@ -54,6 +58,6 @@ def test_fused_and_streaked_led_frames_are_skipped(tmp_path):
     with open(work / "observations.csv", newline="") as f:
         rows = {int(r["frame"]): (float(r["u"]), float(r["v"])) for r in csv.DictReader(f)}
     assert FUSED_FRAME not in rows and STREAK_FRAME not in rows
-    assert len(rows) >= N - 4
+    assert len(rows) >= N - 6
     err = [np.hypot(u - _led(k)[0], v - _led(k)[1]) for k, (u, v) in rows.items()]
     assert max(err) < 0.1  # the rendered blobs' centroid noise (measured max 0.032 px)
