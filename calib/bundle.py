@@ -56,6 +56,7 @@ References
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -225,6 +226,9 @@ class BundleResult:
         its other views went; ``"no initial position"``: the initial rig triangulates the point
         nowhere or behind a camera that sees it, round 0), ``threshold_px`` and ``round``
         (:func:`wandcal.calib.points.without_rejected_points` applies them).
+    timings_s : seconds spent on each part: ``wand_poses`` (the starting wand poses and their
+        fit with the cameras fixed), ``model_choice`` (``"auto"``'s fits, 0 otherwise), ``rounds``
+        (the solves and rejections), ``uncertainty``.
     """
 
     rig: Rig
@@ -247,6 +251,7 @@ class BundleResult:
     n_points_unused: int = 0
     point_stats: dict = field(default_factory=dict)
     rejected_points: tuple = ()
+    timings_s: dict = field(default_factory=dict)
 
 
 def _intrinsics_of(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
@@ -467,6 +472,14 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
                                         threshold_px=float("nan"), round=0))
         setup = replace(setup, points=bg, point_keep=(two_views & posed)[bg.point])
 
+    clock = {"t": time.perf_counter()}
+    timings = {"wand_poses": 0.0, "model_choice": 0.0, "rounds": 0.0, "uncertainty": 0.0}
+
+    def lap(part: str) -> None:
+        now = time.perf_counter()
+        timings[part] += now - clock["t"]
+        clock["t"] = now
+
     seen = obs.subset(names).seen()
     two = seen.sum(axis=0) >= 2
     centers, directions = initial_wand_poses(initial, obs, wand, config.loss, config.loss_scale_px)
@@ -486,12 +499,15 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     pre = solve(setup, state, MODELS[0], keep, sigma, fix_cameras=True, ftol=max(config.ftol, LOOSE_FTOL),
                 max_iterations=PRE_SOLVE_ITERATIONS)
     state = pre.state
+    lap("wand_poses")
     scores = {}
     if config.intrinsics == "auto":
         model, scores, state, sigma = choose_model(setup, state, keep, sigma)
+        lap("model_choice")
     else:
         model = "full" if config.intrinsics == "fisheye" else config.intrinsics
     result = run_rounds(setup, state, model, keep, sigma)
+    lap("rounds")
     if config.intrinsics == "auto" and result.rejected:
         # outliers pull every model's training fit, and richer intrinsics absorb part of the
         # pull: choose again without them, and if the choice changes, redo the rounds (and
@@ -499,11 +515,13 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         model2, scores, state2, sigma2 = choose_model(replace(setup, uv=result.uv, marker_mask=result.marker_mask,
                                                               point_keep=result.point_keep),
                                                       result.state, result.keep, result.sigma_px)
+        lap("model_choice")
         if model2 != model:
             log.info("auto intrinsics: without the rejected views the choice is %s, not %s: rounds again",
                      model2, model)
             model = model2
             result = run_rounds(setup, state2, model, keep, sigma2)
+            lap("rounds")
     fit, state, sigma = result.fit, result.state, result.sigma_px
     rejected.extend(result.rejected)
     rounds, costs, converged = result.rounds, result.costs, result.converged
@@ -513,6 +531,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     r_all = np.concatenate([r_obs, fit.point_errors]) if p.n_point_obs else r_obs
     s2 = residual_variance(config.loss, r_all, config.loss_scale_px, p.n_params)
     unc = _uncertainties(setup, fit, s2)
+    lap("uncertainty")
     pts = np.full((obs.n_samples, 3, 3), np.nan)
     pts[p.sample_index] = wand.marker_points(state.centers[p.sample_index], state.directions[p.sample_index])
     rms = float(np.sqrt(np.mean(np.sum(r_obs**2, axis=1)))) if p.n_obs else float("nan")
@@ -545,4 +564,5 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
                         sigma_px=float(sigma), reproj_rms_px=rms, success=bool(converged), message=msg,
                         intrinsics_prior=prior_summary, points_mm=points_mm, n_points_used=int(p.point_index.size),
                         n_points_unused=int(bg.n_points - p.point_index.size) if bg is not None else 0,
-                        point_stats=point_stats, rejected_points=tuple(rejected_points + list(result.rejected_points)))
+                        point_stats=point_stats, rejected_points=tuple(rejected_points + list(result.rejected_points)),
+                        timings_s=timings)

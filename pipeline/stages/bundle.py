@@ -28,11 +28,15 @@ log = logging.getLogger(__name__)
 @dataclasses.dataclass(frozen=True, eq=False)
 class BundleStepResult:
     """``fit``: the bundle adjustment; ``sync``: the samples it was made from (re-matched when a
-    clock shift was undone); ``clock_checks``: :func:`check_clock_shifts`' verdicts."""
+    clock shift was undone); ``clock_checks``: :func:`check_clock_shifts`' verdicts;
+    ``timings_s``: the bundle adjustment's parts (:attr:`BundleResult.timings_s`) when it ran here,
+    empty when reused (the cached result holds no clock readings, so that it is the same file
+    whenever its inputs are)."""
 
     fit: BundleResult
     sync: SyncResult
     clock_checks: list
+    timings_s: dict = dataclasses.field(default_factory=dict)
 
 
 def run_bundle(sync: SyncResult, tracks: dict, start: StartResult, wand: Wand, config: BundleConfig,
@@ -53,11 +57,17 @@ def run_bundle(sync: SyncResult, tracks: dict, start: StartResult, wand: Wand, c
     """
     extra = {k: v for k, v in (("intrinsics_prior", intrinsics_prior), ("points", points)) if v is not None}
     key = fingerprint("bundle", start.key, config, *extra.items())
-    fit = stages.get_or_compute("bundle", key, lambda: bundle_adjust(sync.obs, start.paper.rig, wand, config,
-                                                                      reference=start.paper.reference, **extra))
+    parts = {}
+
+    def compute() -> BundleResult:
+        fit = bundle_adjust(sync.obs, start.paper.rig, wand, config, reference=start.paper.reference, **extra)
+        parts.update(fit.timings_s)
+        return dataclasses.replace(fit, timings_s={})
+
+    fit = stages.get_or_compute("bundle", key, compute)
     sync, fit, checks = check_clock_shifts(sync, fit, tracks, sync_config, wand, config, start.paper.reference,
                                            stages, key, **extra)
-    return BundleStepResult(fit, sync, checks)
+    return BundleStepResult(fit, sync, checks, parts)
 
 
 def check_clock_shifts(sync: SyncResult, fit: BundleResult, tracks: dict, sync_config: SyncConfig, wand: Wand,
@@ -95,7 +105,8 @@ def check_clock_shifts(sync: SyncResult, fit: BundleResult, tracks: dict, sync_c
             trial_sync = matched_keeping(trial)
             try:
                 same_model = dataclasses.replace(bundle_config, intrinsics=best.model)
-                alt = bundle_adjust(trial_sync.obs, best.rig, wand, same_model, reference=reference, **extra)
+                alt = dataclasses.replace(bundle_adjust(trial_sync.obs, best.rig, wand, same_model, reference=reference,
+                                                        **extra), timings_s={})  # cached: no clock readings
             except (CalibrationError, ValueError) as e:  # e.g. without the shift no view of the camera matches
                 log.info("camera %s: clock shift kept (without it the bundle adjustment fails: %s)", name, e)
                 continue

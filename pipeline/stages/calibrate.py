@@ -414,6 +414,7 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
     if config.rerun:
         import_in_background("rerun")
     timings, clock = {}, time.perf_counter()
+    bundle_parts = {}  # the bundle step's parts (calib.bundle's timings_s), when it ran
 
     def lap(step: str) -> None:
         nonlocal clock
@@ -462,6 +463,7 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
             fit, clock_checks, rig = step.fit, step.clock_checks, step.fit.rig
             used = without_rejected(sync.obs, fit.rejected)
             lap("bundle")
+            bundle_parts = dict(step.timings_s)
     except CalibrationError as e:
         if not config.rerun:
             raise
@@ -510,7 +512,8 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
             if "uncertainties" in report:
                 report["uncertainties_axes_frame"] = axis.report["located_in"]
         lap("world_frame")
-    report["timings_s"] = {**timings, **_detection_timings(inputs.detection)}  # the report's only clock readings
+    report["timings_s"] = {**timings, **({"bundle_parts": bundle_parts} if bundle_parts else {}),  # the report's
+                           **_detection_timings(inputs.detection)}  # only clock readings
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_files_atomic({out_dir / "report.json": report,  # both written before either replaces: a failure
                              out_dir / "rig.json": rig_to_dict(rig, config.wand)})  # leaves the previous pair

@@ -240,8 +240,11 @@ def format_calibration_summary(report: dict) -> str:
     lines.append(_world_words(report))
     if report.get("timings_s"):
         t = {k: v for k, v in report["timings_s"].items() if isinstance(v, (int, float))}  # the steps, not their parts
-        lines.append("time: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in t.items())
-                     + f" (total {sum(t.values()):.1f} s)")
+        choice = report["timings_s"].get("bundle_parts", {}).get("model_choice", 0.0)
+        words = {k: f"{k.replace('_', ' ')} {v:.1f} s" for k, v in t.items()}
+        if "bundle" in words and choice > 0:
+            words["bundle"] += f" (model choice {choice:.1f} s)"
+        lines.append("time: " + ", ".join(words.values()) + f" (total {sum(t.values()):.1f} s)")
     return "\n".join(lines)
 
 

@@ -55,6 +55,12 @@ def test_summary_names_the_world_frame_the_wand_score_and_the_time(tmp_path, cap
     assert "wand score" in out and "100 x std / mean of the reconstructed |AC|" in out, out
     for step in ("input", "synchronize", "start", "bundle"):
         assert f"{step} " in out.split("time: ")[1], out
+    # the bundle step's parts (issue 17): auto's model choice is timed apart, in the report and the summary
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    parts = report["timings_s"]["bundle_parts"]
+    assert set(parts) == {"wand_poses", "model_choice", "rounds", "uncertainty"}, parts
+    assert 0 < parts["model_choice"] and sum(parts.values()) <= report["timings_s"]["bundle"] + 1e-6, parts
+    assert f"(model choice {parts['model_choice']:.1f} s)" in out.split("time: ")[1], out
     # Coverage: the report's per-camera figures, and the summary's lines built from them.
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     cams = report["cameras"]
