@@ -396,6 +396,7 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
                                   f"({cam.time_s.shape[0]})")
         else:  # row i of a video's timestamps is its i-th decoded frame: frame number and time
             frames, time_s = cam.time_s[frames, 0].astype(np.int64), cam.time_s[frames, 1]
+            duplicates = [int(cam.time_s[k, 0]) if k < cam.time_s.shape[0] else k for k in duplicates]
     height, width = (int(shapes[0][0]), int(shapes[0][1])) if frames.size else (0, 0)
     return {"frames": frames, "time_s": time_s, "blobs": blobs, "bad": bad, "problem": problem,
             "width": width, "height": height, "elongated": elongated, "duplicates": duplicates,

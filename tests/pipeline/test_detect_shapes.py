@@ -61,3 +61,37 @@ def test_fused_and_streaked_led_frames_are_skipped(tmp_path):
     assert len(rows) >= N - 6
     err = [np.hypot(u - _led(k)[0], v - _led(k)[1]) for k, (u, v) in rows.items()]
     assert max(err) < 0.1  # the rendered blobs' centroid noise (measured max 0.032 px)
+
+
+def test_the_renderers_pointed_wand_is_never_measured(tmp_path):
+    """ci-small (60 frames, seed 1) with the wand pointed at a camera once a second
+    (wandcal.renders.footage, ground_truth/fused.csv: 32 camera frames with fused markers): none of
+    those frames is in observations.csv; most are skipped as fused or streak (measured 22 of 32:
+    13 fused, 9 streak, 10 'fewer than three candidates' where the markers merge into a round
+    blob); the other observations within 0.1 px of the truth (measured max 0.039 px)."""
+    import dataclasses
+
+    from wandcal.render_cmd import run_render
+    from wandcal.renders.footage import FootageConfig
+    from wandcal.renders.presets import ci_small
+    from wandcal.stages.detect import read_wand_tracks
+
+    scene = dataclasses.replace(ci_small(), footage=FootageConfig(fused_rate_hz=1.0))
+    run_render(scene, tmp_path / "s", seed=1, n_frames=60, progress=False)
+    work = tmp_path / "w"
+    assert main(["detect", str(tmp_path / "s"), "-o", str(work)]) == 0
+    with open(tmp_path / "s" / "ground_truth" / "fused.csv", newline="") as f:
+        fused = {(r["camera"], int(r["frame"])) for r in csv.DictReader(f)}
+    with open(work / "observations.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(fused) >= 20 and not fused & {(r["camera"], int(r["frame"])) for r in rows}
+    report = json.loads((work / "detect_report.json").read_text())
+    tracks = read_wand_tracks(work / "wand_tracks.npz", report["fingerprint"])
+    reasons = {(n, f): r for n, (frames, _, _, why, _) in tracks.items() for f, r in zip(frames.tolist(), why)}
+    named = [reasons.get(k) for k in fused]
+    assert sum(r in ("fused", "streak") for r in named) >= len(fused) // 2 and named.count("fused") >= 8
+    with open(tmp_path / "s" / "ground_truth" / "observations.csv", newline="") as f:
+        truth = {(r["camera"], r["frame"], r["marker"]): (float(r["u"]), float(r["v"])) for r in csv.DictReader(f)}
+    err = [np.hypot(float(r["u"]) - truth[k][0], float(r["v"]) - truth[k][1])
+           for r in rows if (k := (r["camera"], r["frame"], r["marker"])) in truth]
+    assert len(err) > 400 and max(err) < 0.1
