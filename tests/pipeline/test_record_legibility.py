@@ -54,7 +54,8 @@ def test_view_graph_of_a_big_rig_draws_the_chosen_paths_only(tmp_path, scene_fac
 def test_count_nodes_sit_inside_the_ring_of_cameras(tmp_path, scene_factory):
     """A count node lies between its two cameras pulled towards the graph's centre, so that two
     neighbouring cameras' labels are not covered: each is COUNT_NODE_PULL of the way from the
-    edge's midpoint to the centre (noise-free geometry: to 1e-9 of the layout's 400 units)."""
+    edge's midpoint to the centre. The recording stores positions as float32: on a layout about
+    400 units wide that is 3e-5 a unit, so 1e-4 is the bound (measured: up to 9e-6)."""
     scene = scene_factory(n_cams=5, n_samples=20)
     nodes, _, _ = _graph_recording(tmp_path, scene)
     cams = [n for n in nodes if "|" not in n]
@@ -64,7 +65,7 @@ def test_count_nodes_sit_inside_the_ring_of_cameras(tmp_path, scene_factory):
     for mid in mids:
         a, b = mid.split("|")
         half = 0.5 * (nodes[a] + nodes[b])
-        np.testing.assert_allclose(nodes[mid], half + viz.COUNT_NODE_PULL * (centre - half), atol=1e-9 * 400)
+        np.testing.assert_allclose(nodes[mid], half + viz.COUNT_NODE_PULL * (centre - half), rtol=0, atol=1e-4)
         assert np.linalg.norm(nodes[mid] - centre) < np.linalg.norm(half - centre)
 
 
