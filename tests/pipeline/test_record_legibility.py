@@ -91,7 +91,8 @@ def test_missing_regions_are_named_in_the_coverage_image(legend):
             block = text[i * 1024 // 3:(i + 1) * 1024 // 3, j * 1280 // 3:(j + 1) * 1280 // 3]
             if (i, j) == (0, 0):
                 assert not block.any()
-            else:  # the name's glyphs, around the region's centre row
+            else:  # the name's glyphs, their rows around the region's middle row (measured:
+                # 295 to 1067 pixels exactly in the text colour, 19-26 rows, 2.5-6 px off the middle)
                 rows = np.flatnonzero(block.any(axis=1))
                 assert block.sum() > 50 and abs(rows.mean() - block.shape[0] / 2) < 30, REGION_NAMES[i][j]
 
