@@ -13,10 +13,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from wandcal.calib.camera import Camera, Intrinsics
+from wandcal.calib.camera import Camera, Intrinsics, image_center_px
+from wandcal.calib.observations import WandObservations
 from wandcal.calib.projection import normalize_pixels
 
-__all__ = ["fisheye_like"]
+__all__ = ["CENTRAL_RADIUS", "central_views", "fisheye_like"]
+
+CENTRAL_RADIUS = 0.6
+"""A fisheye rig's start (``--intrinsics fisheye``) is made from the views whose markers all lie
+within this fraction of half the image's smaller side from its centre (:func:`central_views`),
+where a pinhole camera without distortion is nearest the lens. Measured on the ``wide`` preset
+(8 cameras, 140-170 deg, seed 0, 1500 samples, sigma 0.5 px; load 13 on 2 cores): 30-40 % of the
+views kept, the start 16 s instead of 429 s (the pairs' cost (6) fits far from any pinhole), its
+worst camera 12 % / 11 deg off instead of 38 % / 36 deg, and the fisheye bundle adjustment from
+either at the same minimum (0.033 % / 0.057 deg / 3.10 mm)."""
 
 FIT_ANGLES = 200
 """Angles (evenly spaced from 0 to the image corner's) at which the two mappings are matched."""
@@ -33,6 +43,21 @@ def _corner_theta(intr: Intrinsics, width: int, height: int) -> float:
     r = r[np.isfinite(r)]
     theta = float(np.arctan(r.max())) if r.size else MAX_THETA
     return min(max(theta, np.radians(5.0)), MAX_THETA)
+
+
+def central_views(obs: WandObservations, specs, radius: float = CENTRAL_RADIUS) -> WandObservations:
+    """``obs`` with every view left out (NaN) but those whose markers all lie within ``radius``
+    times half the smaller image side of the image centre (``specs``: the cameras' sizes, by
+    name)."""
+    size = {s.name: (s.width, s.height) for s in specs}
+    uv = np.array(obs.uv, dtype=np.float64)
+    for k, name in enumerate(obs.camera_names):
+        w, h = size[name]
+        with np.errstate(invalid="ignore"):
+            far = ~(np.linalg.norm(uv[k] - image_center_px(w, h), axis=-1) <= radius * 0.5 * min(w, h))
+        shown = np.isfinite(uv[k, ..., 0])
+        uv[k][np.any(far & shown, axis=-1)] = np.nan
+    return WandObservations(obs.camera_names, obs.frames, uv)
 
 
 def fisheye_like(camera: Camera) -> Camera:

@@ -19,6 +19,8 @@ import logging
 
 from wandcal.calib import paper
 from wandcal.calib.camera import Wand
+from wandcal.calib.errors import CalibrationError
+from wandcal.calib.lens_models import CENTRAL_RADIUS, central_views
 from wandcal.calib.observations import WandObservations
 from wandcal.stages.cache import StageCache, fingerprint
 
@@ -43,12 +45,15 @@ class StartResult:
 
 def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, method: str,
               config: paper.PaperConfig, stages: StageCache, *, known: dict | None = None,
-              refine_known: bool = False) -> StartResult:
+              refine_known: bool = False, central: bool = False) -> StartResult:
     """The paper's calibration of ``obs`` (reused from ``stages`` when made from the same samples
     and settings).
 
     ``known`` (camera -> Intrinsics) and ``refine_known``: known intrinsics start the pairs and
-    ride on the start rig (:func:`wandcal.calib.paper.calibrate_paper`).
+    ride on the start rig (:func:`wandcal.calib.paper.calibrate_paper`). ``central`` (a fisheye
+    rig's start, ``--intrinsics fisheye``): the pairs are calibrated from the central views
+    (:func:`wandcal.calib.lens_models.central_views`), or from all where those cannot connect
+    the rig.
 
     Raises
     ------
@@ -65,9 +70,20 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
     parts, extra = (obs.camera_names, obs.frames, obs.uv, specs, wand, reference, config), {}
     if known:  # absent otherwise: a calibration without known intrinsics keeps its key and its call
         parts, extra = parts + (known, refine_known), {"known": known, "refine_known": refine_known}
+    if central:
+        parts = parts + ("central", CENTRAL_RADIUS)
     key = fingerprint("start", *parts)
-    result = stages.get_or_compute("start", key, lambda: paper.calibrate_paper(obs, specs, wand, reference, config,
-                                                                               **extra))
+
+    def compute():
+        if central:
+            try:
+                return paper.calibrate_paper(central_views(obs, specs), specs, wand, reference, config, **extra)
+            except CalibrationError as e:
+                log.info("start: the central views (within %.0f %% of the image's half side) do not connect the "
+                         "rig (%s): started from every view", 100 * CENTRAL_RADIUS, e)
+        return paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
+
+    result = stages.get_or_compute("start", key, compute)
     return StartResult(result, config, key)
 
 

@@ -99,3 +99,21 @@ def test_fisheye_like_follows_the_pinhole_over_the_image(f_px, dist):
     X = (rays - pose.t) @ pose.R  # points on those rays, in the world
     back, _ = project_points(X, fish.intrinsics, pose)
     assert np.abs(back - uv).max() < 0.1
+
+
+def test_central_views_keeps_the_views_near_the_image_centre():
+    """A view stays only if every marker it shows lies within ``radius`` x half the smaller side
+    of the centre; a view with a marker beyond goes whole (its other markers too)."""
+    from wandcal.calib.camera import CameraSpec
+    from wandcal.calib.lens_models import central_views
+    from wandcal.calib.observations import WandObservations
+
+    c = np.array([(640 - 1) / 2, (480 - 1) / 2])
+    inside, edge = c + [0.0, 143.0], c + [145.0, 0.0]  # 0.6 x 240 = 144 px
+    uv = np.full((1, 3, 3, 2), np.nan)
+    uv[0, 0] = [c, inside, c]  # every marker inside: kept
+    uv[0, 1] = [c, edge, c]  # one marker beyond: the view goes
+    uv[0, 2, 0], uv[0, 2, 2] = inside, c  # B not shown (2-marker layout): kept
+    out = central_views(WandObservations(("cam0",), np.arange(3), uv), [CameraSpec("cam0", 640, 480)], 0.6)
+    assert np.array_equal(np.isfinite(out.uv[0, :, :, 0]), [[True] * 3, [False] * 3, [True, False, True]])
+    assert np.array_equal(out.uv[0, 0], uv[0, 0])
