@@ -291,8 +291,8 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
         median too, but not the same shift in every stretch. With at least four stretches (and
         ``min_rate_frames``) the stretches' shifts are fitted by a (Theil-Sen) line: a slope
         :data:`SIGMAS` standard errors from 0 is a rate error, applied with the shift found again
-        under it. A single LED's and a 2-marker wand's stretches are measured under the geometry
-        of the session's best shift and rate found together (:func:`_joint_fit`).
+        under it. A single LED's stretches are measured under the geometry of the session's best
+        shift and rate found together (:func:`_joint_fit`).
     """
     rt, ru = np.asarray(ref_time_s, np.float64), np.asarray(ref_uv, np.float64)
     t, u = np.asarray(time_s, np.float64), np.asarray(uv, np.float64)
@@ -322,12 +322,14 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
     if shift is None or before is None:
         return result(f"not refined: too few interpolated marker pairs with {partner}", before, int(n0[0]))
     with_rate = rt.size >= max(config.min_rate_frames, 4 * SEGMENT_FRAMES)
-    # A single LED's stretches give one point a frame, a 2-marker wand's two: a stretch of the path
-    # alone lets each shift's own geometry absorb the shift (biased, scattered stretch shifts,
-    # measured on synthetic sessions and renders), so their stretches are measured under the
-    # geometry of the session's best clock, its shift and rate found together.
+    # A single LED's stretches give one point a frame: a stretch of its path alone lets each
+    # shift's own geometry absorb the shift (biased stretch shifts, measured on synthetic
+    # sessions), so its stretches are measured under the geometry of the session's best clock,
+    # its shift and rate found together. (A 2-marker wand's stretches measured so agree better on
+    # ci-small-2m, but with studio12's distorted lenses they then confirm rates of 400-800 ppm
+    # that are not there: its stretches keep their own geometry.)
     anchor = None
-    if len(shown) <= 2:
+    if len(shown) == 1:
         j_shift, j_rate, _, _ = (_joint_fit(st, su, track, period_s, centre, shift, best, config) if with_rate
                                  else (shift, None, best, n))
         anchor = _anchor_pairs(st, su, track, period_s, j_shift, j_rate or 0.0, centre, config)
