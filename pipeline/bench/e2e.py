@@ -6,8 +6,8 @@ For each preset (``ci-small``, ``paper6``, ``studio12``, the 2-marker ``ci-small
 (:func:`wandcal.render_cmd.run_render`, a fixed seed, :data:`SEED` unless given; as video where
 :data:`VIDEO` says so: ``wide`` as lossy mp4) and calibrated three ways with the default method,
 the preset's wand (``--wand 70,140``, ``--wand 200`` for a 2-marker wand, ``--object led`` for a
-single LED) and the preset's intrinsics model (:data:`INTRINSICS`, default ``auto``; every run of
-a preset uses the same):
+single LED) and the preset's intrinsics model (:data:`INTRINSICS`: ``fisheye`` for ``wide``,
+else ``auto``; every run of a preset uses the same):
 
 - ``frames``: the whole pipeline, ``run_calibrate(FRAMES_DIR, jobs=2)`` (decode, blobs, wand,
   sync, paper start, bundle adjustment), with the preset's marker diameter
@@ -77,10 +77,11 @@ QUICK_PRESETS = {"ci-small": 240, "ci-small-2m": 240}
 VIDEO = {"wide": "mp4"}
 """Presets rendered as video (``run_render``'s ``video``) rather than PNGs: the frames run decodes
 them (the decode-only floor is not measured for video: its columns are empty)."""
-INTRINSICS = {"wide": "auto"}
+INTRINSICS = {"wide": "fisheye"}
 """Intrinsics model (``BundleConfig.intrinsics``, ``--intrinsics``) of every run of a preset; a
-preset not listed uses ``auto``. ``wide``'s true family is ``"fisheye"``: switch it there (or pass
-``intrinsics={"wide": "fisheye"}`` to :func:`run_bench_e2e`) once the bundle adjustment fits it."""
+preset not listed uses ``auto``. ``wide`` is fitted with its true family, ``"fisheye"`` (the
+acceptance target compares frames and truth under the true model); ``run_bench_e2e(intrinsics=
+{"wide": "auto"})`` measures the model choice instead."""
 NOISE_SEEDS = 5
 """Noise draws of the ``truth + detector noise`` run; its row holds their medians."""
 
@@ -358,7 +359,7 @@ def run_bench_e2e(quick: bool = False, presets=None, seed: int | None = None, in
     seed : int, optional
         The renders' seed (default :data:`SEED`); noise draw ``k`` is seeded ``seed + k``.
     intrinsics : dict, optional
-        ``{preset: model}`` replacing :data:`INTRINSICS` for those presets (e.g. ``{"wide": "fisheye"}``).
+        ``{preset: model}`` replacing :data:`INTRINSICS` for those presets (e.g. ``{"wide": "auto"}``).
     """
     from wandcal.renders.presets import TWO_MARKER_WAND_MM
 
