@@ -8,8 +8,9 @@ a table (the view graph the start could not use); the error in words. Entity pat
     cameras/<cam>/coverage                coverage heat-map, PNG (static)
     cameras/<cam>/observed                A, B, C (a 2-marker wand: A, C) as seen      [frame]
     cameras/<cam>/blobs, not_wand, ...    the detect stage's layers (frames input)     [frame]
-    shared                                GraphNodes/GraphEdges: samples both cameras see whole
-    shared/table                          the same counts as a markdown table
+    shared                                GraphNodes/GraphEdges: samples both cameras see whole (more
+                                          than MAX_PLAIN_EDGES pairs: the strongest links only)
+    shared/table                          every pair's count as a markdown table
     summary                               markdown: the error and what was found
 """
 
@@ -20,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from wandcal.calib.coverage import image_coverage
+from wandcal.calib.coverage import REGION_NAMES, image_coverage
 from wandcal.calib.observations import MARKERS, WandObservations
 from wandcal.calib.viewgraph import shared_counts
 from wandcal.viz.coverage import camera_sizes, coverage_png
-from wandcal.viz.recording import (CAMERA_COLOR, MARKER_COLORS, OTHER_EDGE_COLOR, _entity, _evenly, _points2d,
-                                   _trail, open_recording)
+from wandcal.viz.recording import (CAMERA_COLOR, COUNT_NODE_PULL, MARKER_COLORS, MAX_PLAIN_EDGES, OTHER_EDGE_COLOR,
+                                   _entity, _evenly, _points2d, _trail, open_recording)
 
 __all__ = ["write_failure_recording"]
 
@@ -46,23 +47,45 @@ def _blueprint(names, trail_2d: int):
         rrb.TimePanel(state="collapsed"))
 
 
+ALL_REGIONS = [name for row in REGION_NAMES for name in row]
+
+
 def _summary(error: str, obs: WandObservations, names, sizes, M: np.ndarray) -> str:
+    from wandcal.stages.coverage_plan import where_to_wave
+
     rows = ["# The calibration failed", "", error, "", "## What was found", "",
-            "| camera | wand samples seen whole | image covered | regions not reached |", "|---|---:|---:|---|"]
+            "| camera | wand samples seen whole | image covered | wave more in |", "|---|---:|---:|---|"]
     for n in names:
         if n not in obs.camera_names:
             rows.append(f"| {n} | 0 | - | - |")
             continue
         k = obs.index(n)
         cov = image_coverage(obs.uv[k], *sizes[n]) if n in sizes else None
-        rows.append(f"| {n} | {int(M[k, k])} | {'-' if cov is None else f'{cov.covered_pct:.0f} %'} | "
-                    f"{'-' if cov is None else (', '.join(cov.missing) or 'none')} |")
+        wave = "-" if cov is None else where_to_wave({"missing": cov.missing, "regions": ALL_REGIONS}) or \
+            "nowhere: every region reached"
+        rows.append(f"| {n} | {int(M[k, k])} | {'-' if cov is None else f'{cov.covered_pct:.0f} %'} | {wave} |")
     rows += ["", "A pair of cameras needs 8 or more samples seen whole by both to be calibrated: the "
              "'shared wand samples' view shows which pairs have them."]
     return "\n".join(rows)
 
 
+def _strongest_links(names, M: np.ndarray) -> set:
+    """Index pairs ``(i, j)``, i < j, of a maximum spanning forest of the pairs sharing samples
+    (weight ``M_ij``): the strongest links that join the cameras that can be joined."""
+    import networkx as nx
+
+    G = nx.Graph()
+    G.add_nodes_from(range(len(names)))
+    G.add_weighted_edges_from((i, j, int(M[i, j])) for i in range(len(names)) for j in range(i + 1, len(names))
+                              if M[i, j] > 0)
+    return {tuple(sorted(e)) for e in nx.maximum_spanning_edges(G, weight="weight", data=False)}
+
+
 def _log_shared(lg, obs: WandObservations, M: np.ndarray) -> int:
+    """Cameras on a circle, each pair sharing samples joined through a node with the count; with
+    more than :data:`MAX_PLAIN_EDGES` such pairs (66 on 12 cameras: a tangle of labels) only the
+    strongest links (:func:`_strongest_links`). Every pair is in ``shared/table``. Returns the
+    number of pairs sharing samples."""
     import rerun as rr
 
     names = list(obs.camera_names)
@@ -71,26 +94,31 @@ def _log_shared(lg, obs: WandObservations, M: np.ndarray) -> int:
     ids, labels, colors, pos, links = list(names), [f"{n} ({int(M[i, i])})" for i, n in enumerate(names)], \
         [CAMERA_COLOR] * len(names), list(xy), []
     rows = ["| camera | camera | samples seen whole by both |", "|---|---|---:|"]
-    for i in range(len(names)):
-        for j in range(i + 1, len(names)):
-            if M[i, j] == 0:
-                continue
-            mid = f"{names[i]}|{names[j]}"
-            ids.append(mid)
-            labels.append(str(int(M[i, j])))
-            colors.append(OTHER_EDGE_COLOR)
-            pos.append(0.5 * (xy[i] + xy[j]))
-            links += [(names[i], mid), (mid, names[j])]
-            rows.append(f"| {names[i]} | {names[j]} | {int(M[i, j])} |")
-    if len(rows) == 2:
+    pairs = [(i, j) for i in range(len(names)) for j in range(i + 1, len(names)) if M[i, j] > 0]
+    drawn = set(pairs) if len(pairs) <= MAX_PLAIN_EDGES else _strongest_links(names, M)
+    for i, j in pairs:
+        rows.append(f"| {names[i]} | {names[j]} | {int(M[i, j])} |")
+        if (i, j) not in drawn:
+            continue
+        mid = f"{names[i]}|{names[j]}"
+        ids.append(mid)
+        labels.append(str(int(M[i, j])))
+        colors.append(OTHER_EDGE_COLOR)
+        half = 0.5 * (xy[i] + xy[j])
+        pos.append(half - COUNT_NODE_PULL * half)  # the circle's centre is the origin
+        links += [(names[i], mid), (mid, names[j])]
+    if not pairs:
         rows.append("| - | - | no pair of cameras saw the wand at the same time |")
+    elif len(drawn) < len(pairs):
+        rows += ["", f"The graph draws the {len(drawn)} strongest links joining the cameras (a maximum spanning "
+                 f"forest) of the {len(pairs)} pairs; this table lists them all."]
     lg.static("shared", rr.GraphNodes(ids, labels=labels, colors=colors, positions=np.array(pos),
                                       radii=[12.0 if i < len(names) else 5.0 for i in range(len(ids))],
                                       show_labels=True))
     if links:
         lg.static("shared", rr.GraphEdges(links, graph_type="undirected"))
     lg.static("shared/table", rr.TextDocument("\n".join(rows), media_type=rr.MediaType.MARKDOWN))
-    return len(links) // 2
+    return len(pairs)
 
 
 def write_failure_recording(path, *, obs: WandObservations, names, specs, error: str, detection: dict | None = None,

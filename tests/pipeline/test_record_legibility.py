@@ -130,3 +130,40 @@ def test_summary_says_how_much_each_camera_covered_and_where_to_wave():
     assert "| cam1 | 10 | 0.100 | 900.0 | 90 % | nowhere: every region reached |" in text
     assert "| cam2 | 10 | 0.100 | 900.0 | - | - |" in text
     assert "static distractors" not in text and "static distractors" in viz._summary_text(report, [], 10, 300, True)
+
+
+def test_strongest_links_are_a_maximum_spanning_forest():
+    """Hand-made counts: the forest keeps 1-2 (50), 0-1 (10) and 1-3 (2), not 0-2 (9, which
+    would close a loop) or 2-3 (1); two separate pairs stay two links, one per component."""
+    from wandcal.viz.failure import _strongest_links
+
+    M = np.zeros((4, 4), np.int64)
+    for (i, j), n in {(0, 1): 10, (0, 2): 9, (1, 2): 50, (2, 3): 1, (1, 3): 2}.items():
+        M[i, j] = M[j, i] = n
+    assert _strongest_links(list("abcd"), M) == {(1, 2), (0, 1), (1, 3)}
+    M = np.zeros((4, 4), np.int64)
+    M[0, 1] = M[1, 0] = 5
+    M[2, 3] = M[3, 2] = 7
+    assert _strongest_links(list("abcd"), M) == {(0, 1), (2, 3)}
+
+
+@pytest.mark.parametrize("n_cams", [5, 8])
+def test_failure_recording_of_a_big_rig_draws_its_strongest_links(tmp_path, scene_factory, n_cams):
+    """5 cameras: their 10 pairs all drawn; 8 cameras: 28 pairs, a tangle, so only the 7 links of
+    the maximum spanning tree are drawn, and the table lists all 28 and says so."""
+    from wandcal.viz.failure import write_failure_recording
+
+    scene = scene_factory(n_cams=n_cams, n_samples=30)
+    path = tmp_path / "failed.rrd"
+    summary = write_failure_recording(path, obs=scene.obs, names=list(scene.rig.names), specs=scene.rig.cameras,
+                                      error="test", max_2d_samples=5)
+    n_pairs = n_cams * (n_cams - 1) // 2
+    assert summary["n_shared_pairs"] == n_pairs  # in this scene every pair shares samples
+    data = _read(path)
+    (ids,) = _column(data["/shared"], "GraphNodes:node_ids")
+    (links,) = _column(data["/shared"], "GraphEdges:edges")
+    n_drawn = n_pairs if n_pairs <= viz.MAX_PLAIN_EDGES else n_cams - 1
+    assert len(ids) == n_cams + n_drawn and len(links) == 2 * n_drawn
+    (table,) = _column(data["/shared/table"], "TextDocument:text")
+    assert table[0].count("\n| cam") == n_pairs
+    assert ("strongest links" in table[0]) == (n_drawn < n_pairs)
