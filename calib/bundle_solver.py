@@ -33,7 +33,7 @@ References
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
@@ -357,44 +357,71 @@ def _sample_costs(err: np.ndarray, starts: np.ndarray, loss: str, f_scale: float
     return np.add.reduceat(0.5 * f_scale**2 * rho.sum(axis=1), starts)
 
 
+def _samples_subproblem(problem: BundleProblem, idx: np.ndarray) -> BundleProblem:
+    """``problem`` (cameras fixed, no background points, no prior rows) restricted to its samples
+    ``idx`` (positions in ``sample_index``, increasing), observations and all; its ``x`` is the
+    samples' five columns each, in that order."""
+    take = np.zeros(problem.sample_index.size, dtype=bool)
+    take[idx] = True
+    rows = take[problem.obs_sample]
+    return replace(problem, sample_index=problem.sample_index[idx], e1=problem.e1[idx], e2=problem.e2[idx],
+                   obs_cam=problem.obs_cam[rows], obs_sample=(np.cumsum(take) - 1)[problem.obs_sample[rows]],
+                   uv=problem.uv[rows], n_params=problem.wand_col0 + N_WAND * idx.size,
+                   marker_mask=None if problem.marker_mask is None else problem.marker_mask[rows])
+
+
 def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: float, ftol: float, xtol: float,
                   max_iterations: int) -> SolveResult:
     """Levenberg-Marquardt with the cameras fixed: every sample is its own 5-parameter problem,
     with its own damping and its own acceptance (one shared damping would let the worst sample
-    hold back all the others)."""
+    hold back all the others). Each iteration linearises and evaluates only the samples still
+    active (:func:`_samples_subproblem`): each sample's arithmetic is what it would be among all
+    of them, and converged samples (most of them after two or three steps) cost nothing more."""
     x = np.array(x0, dtype=np.float64)
     n_s = problem.sample_index.size
     lam, nu = np.full(n_s, LAMBDA0), np.full(n_s, 2.0)
     active = np.ones(n_s, dtype=bool)
     ne = linearize(problem, x, loss, f_scale, exact_zone=np.inf)
-    starts = ne.starts
-    per = _sample_costs(ne.err, starts, loss, f_scale)
+    per = _sample_costs(ne.err, ne.starts, loss, f_scale)
     costs = [float(per.sum())]
     nfev, n_iter = 1, 1
     eye = np.eye(N_WAND)
-    wx = x[problem.wand_col0:].reshape(-1, N_WAND)  # a view: updates x
+    c0 = problem.wand_col0
+    wx = x[c0:].reshape(-1, N_WAND)  # a view: updates x
+    subsets = problem.n_point_obs == 0 and problem.point_index.size == 0 and problem.n_prior_rows == 0
+    idx, sub = np.arange(n_s), problem  # ne is the linearisation of sub, the samples idx, at x
     while active.any() and n_iter <= max_iterations:
         dV = np.maximum(np.diagonal(ne.V, axis1=1, axis2=2), 1e-12)
-        dw = np.linalg.solve(ne.V + lam[:, None, None] * dV[:, :, None] * eye, -ne.g_w[..., None])[..., 0]
-        dw[~active] = 0.0
+        lam_i = lam[idx]
+        dw = np.linalg.solve(ne.V + lam_i[:, None, None] * dV[:, :, None] * eye, -ne.g_w[..., None])[..., 0]
+        act = active[idx]
+        dw[~act] = 0.0
         pred = -np.sum(ne.g_w * dw, axis=1) - 0.5 * np.einsum("sa,sab,sb->s", dw, ne.V, dw)
-        x_new = x.copy()
-        x_new[problem.wand_col0:] += dw.ravel()
-        err_new = reprojection_errors(problem, x_new).reshape(-1, 2 * problem.markers_per_view)
-        per_new = _sample_costs(err_new, starts, loss, f_scale)
+        xs = np.concatenate([x[:c0], wx[idx].ravel()])
+        xs[c0:] += dw.ravel()
+        err_new = reprojection_errors(sub, xs).reshape(-1, 2 * sub.markers_per_view)
+        per_new = _sample_costs(err_new, ne.starts, loss, f_scale)
         nfev += 1
-        ok = active & np.isfinite(per_new) & (per_new < per) & (pred > 0)
+        per_i = per[idx]
+        ok = act & np.isfinite(per_new) & (per_new < per_i) & (pred > 0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            gain = np.where(ok, (per - per_new) / pred, 0.0)
+            gain = np.where(ok, (per_i - per_new) / pred, 0.0)
         step = np.linalg.norm(dw, axis=1)
-        done = ok & (((per - per_new) <= ftol * per_new) | (step <= xtol * (xtol + np.linalg.norm(wx, axis=1))))
-        wx[ok] = x_new[problem.wand_col0:].reshape(-1, N_WAND)[ok]
-        per = np.where(ok, per_new, per)
-        lam = np.where(ok, lam * np.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), lam * np.where(active, nu, 1.0))
-        nu = np.where(ok, 2.0, np.where(active, 2.0 * nu, nu))
-        active &= ~done & (lam <= 1e16)
+        done = ok & (((per_i - per_new) <= ftol * per_new)
+                     | (step <= xtol * (xtol + np.linalg.norm(wx[idx], axis=1))))
+        wx[idx[ok]] = xs[c0:].reshape(-1, N_WAND)[ok]
+        per[idx] = np.where(ok, per_new, per_i)
+        lam[idx] = np.where(ok, lam_i * np.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3),
+                            lam_i * np.where(act, nu[idx], 1.0))
+        nu[idx] = np.where(ok, 2.0, np.where(act, 2.0 * nu[idx], nu[idx]))
+        active[idx] &= ~done & (lam[idx] <= 1e16)
         if active.any():
-            ne = linearize(problem, x, loss, f_scale, exact_zone=np.inf)
+            if subsets:
+                idx = np.flatnonzero(active)
+                sub = _samples_subproblem(problem, idx)
+                ne = linearize(sub, np.concatenate([x[:c0], wx[idx].ravel()]), loss, f_scale, exact_zone=np.inf)
+            else:
+                ne = linearize(problem, x, loss, f_scale, exact_zone=np.inf)
         costs.append(float(per.sum()))
         n_iter += 1
     status = 0 if active.any() else 1
