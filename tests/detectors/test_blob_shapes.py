@@ -150,3 +150,22 @@ def test_a_streak_that_hardly_moves_is_fused():
              np.array([[65.0, 50.0, 30.0, 200.0]]), np.zeros((0, 4))]
     new, _ = untrusted_frames(t, odd, blobs)
     assert new.reasons == ("fused", "fewer than three candidates", "streak", "fewer than three candidates", "streak")
+
+
+def test_untrusted_frames_of_a_two_marker_track():
+    """A 2-marker wand's EndsTrack: the frame whose ends pass by a fused blob loses its wand and its
+    segment (-1), the others keep theirs."""
+    from wandcal.detectors.two_marker import EndsTrack
+
+    n = 6
+    uv = np.full((n, 3, 2), np.nan)
+    uv[:, 0] = np.c_[20.0 + 3 * np.arange(n), np.full(n, 40.0)]
+    uv[:, 2] = uv[:, 0] + [40.0, 0.0]
+    t = EndsTrack(np.arange(n, dtype=np.int64), uv, np.tile([0, -1, 1], (n, 1)).astype(np.int64), np.ones(n),
+                  np.zeros(n, np.int64), ("",) * n)
+    odd = [np.zeros((0, 6))] * n
+    odd[2] = np.array([[uv[2, 0, 0] + 20.0, 41.0, FUSED, 2.5, 0.0, 7.0]])
+    new, dropped = untrusted_frames(t, odd)
+    assert dropped.tolist() == [False, False, True, False, False, False]
+    assert new.segment.tolist() == [0, 0, -1, 0, 0, 0] and new.reasons[2] == "fused" and new.n_wand == 5
+    assert isinstance(new, EndsTrack) and np.all(np.isnan(new.uv[2]))
