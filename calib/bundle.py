@@ -19,7 +19,8 @@ Pipeline of :func:`bundle_adjust`:
    more complex model only if its held-out noise sigma is lower than the best simpler one's by
    more than ``auto_margin`` (2 %) (``choose_model``). If the rounds below reject anything,
    the choice is made again without the rejected views (outliers pull richer models more), and
-   a changed choice restarts the rounds from all the data. ``"fixed"`` holds every intrinsic
+   a changed choice restarts the rounds from all the data. A model with distortion is then
+   tried camera by camera as OpenCV's fisheye lens (:mod:`wandcal.calib.bundle_family`). ``"fixed"`` holds every intrinsic
    at the initial rig's and refines the poses alone. Known intrinsics
    (:class:`wandcal.calib.priors.IntrinsicsPrior`) add a Gaussian prior row per freed slot to
    every solve that frees the cameras, ``"auto"``'s training fits included.
@@ -64,6 +65,7 @@ import numpy as np
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
 from wandcal.calib.bundle_auto import choose_model
+from wandcal.calib.bundle_family import choose_family
 from wandcal.calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, run_rounds,
                                  solve)
 from wandcal.calib.bundle_solver import LOSSES
@@ -226,6 +228,9 @@ class BundleResult:
         its other views went; ``"no initial position"``: the initial rig triangulates the point
         nowhere or behind a camera that sees it, round 0), ``threshold_px`` and ``round``
         (:func:`wandcal.calib.points.without_rejected_points` applies them).
+    lens_families : ``"auto"``'s lens family per camera (:func:`wandcal.calib.bundle_family.choose_family`:
+        ``{camera: {"pinhole_px", "fisheye_px", "mixed_px", "model"}}``, held-out RMS), empty when
+        not tried (the model needs no distortion, a single LED, or ``intrinsics`` not ``"auto"``).
     timings_s : seconds spent on each part: ``wand_poses`` (the starting wand poses and their
         fit with the cameras fixed), ``model_choice`` (``"auto"``'s fits, 0 otherwise), ``rounds``
         (the solves and rejections), ``uncertainty``.
@@ -252,6 +257,7 @@ class BundleResult:
     point_stats: dict = field(default_factory=dict)
     rejected_points: tuple = ()
     timings_s: dict = field(default_factory=dict)
+    lens_families: dict = field(default_factory=dict)
 
 
 def _intrinsics_of(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
@@ -500,15 +506,16 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
                 max_iterations=PRE_SOLVE_ITERATIONS)
     state = pre.state
     lap("wand_poses")
-    scores = {}
+    scores, families = {}, {}
     if config.intrinsics == "auto":
         model, scores, state, sigma = choose_model(setup, state, keep, sigma)
+        state, model, families = choose_family(setup, state, keep, sigma, model)
         lap("model_choice")
     else:
         model = "full" if config.intrinsics == "fisheye" else config.intrinsics
     result = run_rounds(setup, state, model, keep, sigma)
     lap("rounds")
-    if config.intrinsics == "auto" and result.rejected:
+    if config.intrinsics == "auto" and result.rejected and not state.fisheye_mask.any():
         # outliers pull every model's training fit, and richer intrinsics absorb part of the
         # pull: choose again without them, and if the choice changes, redo the rounds (and
         # the rejections) with the new model from all the data
@@ -556,7 +563,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     if intrinsics_prior is not None:
         prior_summary = replace(intrinsics_prior, camera_names=names).summary(p.cam_cols[:, 6:] >= 0)
     n_views = np.bincount(p.obs_cam, minlength=len(initial.cameras))
-    if config.intrinsics == "fisheye":
+    if config.intrinsics == "fisheye" or (families and all(v["model"] == "fisheye" for v in families.values())):
         model = "fisheye"
     return BundleResult(rig=_rig_from_state(initial, state, ref, n_views), model=model, rejected=tuple(rejected),
                         uncertainties=unc, costs=tuple(costs), rounds=tuple(rounds), model_scores=dict(scores),
@@ -565,4 +572,4 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
                         intrinsics_prior=prior_summary, points_mm=points_mm, n_points_used=int(p.point_index.size),
                         n_points_unused=int(bg.n_points - p.point_index.size) if bg is not None else 0,
                         point_stats=point_stats, rejected_points=tuple(rejected_points + list(result.rejected_points)),
-                        timings_s=timings)
+                        timings_s=timings, lens_families=families)

@@ -328,8 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
                            description="paper: the paper's simulations beside its numbers; detect: blob "
                            "detection against OpenCV and scikit-image; scale: calibration time and memory for 2 to "
                            "48 cameras; e2e: rendered sessions calibrated from their frames; fuzz: every input "
-                           "file's reader under random corruption.")
-    bench.add_argument("kind", choices=["paper", "scale", "detect", "e2e", "fuzz"], help="which benchmark")
+                           "file's reader under random corruption; lens: the auto camera model on wide radial "
+                           "and fisheye rigs beside the true lens family.")
+    bench.add_argument("kind", choices=["paper", "scale", "detect", "e2e", "fuzz", "lens"], help="which benchmark")
     bench.add_argument("--seeds", type=int, metavar="N", help="number of random scenes")
     bench.add_argument("--quick", action="store_true", help="a smaller, faster run")
     bench.add_argument("--cases", type=int, metavar="N", help="fuzz: corrupted files per reader (default 1000)")

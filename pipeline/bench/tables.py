@@ -42,11 +42,16 @@ def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: i
         from wandcal.bench.scale import run_bench_scale
 
         return run_bench_scale(quick=quick, sizes=sizes)
+    if kind == "lens":
+        from wandcal.bench.lens import run_bench_lens
+
+        return run_bench_lens(seeds=seeds, quick=quick)
     if kind == "fuzz":
         from wandcal.bench.fuzz import run_bench_fuzz
 
         return run_bench_fuzz(cases=cases, seed=seed, quick=quick)
-    raise ValueError(f"unknown benchmark {kind!r}: try `wandcal bench paper`, `detect`, `scale`, `e2e` or `fuzz`")
+    raise ValueError(f"unknown benchmark {kind!r}: try `wandcal bench paper`, `detect`, `scale`, `e2e`, `fuzz` or "
+                     "`lens`")
 
 
 def _cell(v) -> str:

@@ -3,6 +3,8 @@
 Measured values are in each test's docstring; the bounds sit above them by the margin stated.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -22,6 +24,13 @@ from .conftest import jacobian_column_error, relative_rig_errors, true_state_pro
 
 def _fisheye_ring(which=(0, 1, 2, 3)):
     return fisheye_ring(which)
+
+
+def _worst_errors(rig, truth):
+    from wandcal.calib.evaluate import compare_rigs
+
+    e = compare_rigs(rig_in_camera_frame(rig, "cam0"), truth)
+    return max(x.focal_pct for x in e), max(x.rotation_deg for x in e), max(x.position_mm for x in e)
 
 
 @pytest.mark.parametrize("radius_mm", [0.0, 40.0])
@@ -117,3 +126,44 @@ def test_central_views_keeps_the_views_near_the_image_centre():
     out = central_views(WandObservations(("cam0",), np.arange(3), uv), [CameraSpec("cam0", 640, 480)], 0.6)
     assert np.array_equal(np.isfinite(out.uv[0, :, :, 0]), [[True] * 3, [False] * 3, [True, False, True]])
     assert np.array_equal(out.uv[0, 0], uv[0, 0])
+
+
+WIDE_FOCAL_PX = (300.0, 310.0, 290.0, 305.0)
+"""The ring's focal lengths for the lens-family tests: 118-120 deg at the image's side edges, the
+wand (in a 2 m cube) seen up to 55-68 deg off axis (90th percentile 41-43 deg), where a pinhole
+model's k1, k2, k3 no longer follow a fisheye lens (held-out RMS 0.41-0.46 px vs 0.36-0.40 px at
+sigma 0.3 px)."""
+
+
+@pytest.mark.parametrize("which", [(0, 1, 2, 3), (0, 2)])
+def test_auto_gives_the_fisheye_lenses_the_fisheye_model(which):
+    """``auto`` on the ring (:data:`WIDE_FOCAL_PX`) with the fisheye lenses of ``which`` (the others
+    radial-tangential), 400 samples at sigma 0.3 px, from a pinhole start (the truth's poses
+    perturbed, pp at the centre, no distortion): every camera gets its own lens family (measured,
+    held-out RMS pinhole / fisheye px: all fisheye 0.446 / 0.384 ... 0.462 / 0.396; on (0, 2) the
+    pinhole lenses 0.413 / 0.405 and 0.401 / 0.393 in the all-fisheye fit, better wand poses, but
+    0.394 and 0.386 in the mixed fit), the report's per-camera held-out RMS says why, and the rig
+    is as good as with the true lens families (worst camera within 1.25x of each error)."""
+    scene = fisheye_ring(which, focal_px=WIDE_FOCAL_PX)
+    scene = dataclasses.replace(scene, box_min_mm=np.full(3, -1000.0), box_max_mm=np.full(3, 1000.0))
+    sess = generate_observations(scene, 400, 0.3, np.random.default_rng(11))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    start = perturbed_rig(truth, np.random.default_rng(12), focal_sd=0.01, rot_sd_deg=0.3, pos_sd_mm=5.0)
+    res = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="auto"))
+    models = [c.intrinsics.model for c in res.rig.cameras]
+    assert models == ["fisheye" if k in which else "pinhole" for k in range(4)], (models, res.lens_families)
+    assert res.model == ("fisheye" if len(which) == 4 else "full")
+    for k, name in enumerate(truth.names):
+        fam = res.lens_families[name]
+        assert fam["model"] == models[k] and ("mixed_px" in fam) == (len(which) < 4), fam
+        if k in which:
+            assert fam["fisheye_px"] < 0.95 * fam["pinhole_px"], fam
+        else:
+            assert fam["fisheye_px"] >= 0.98 * fam.get("mixed_px", fam["pinhole_px"]), fam
+    # the true families, known: every camera's own model from the start
+    known = Rig(tuple(Camera(c.name, c.width, c.height, Intrinsics(c.intrinsics.fx, c.intrinsics.fy, c.intrinsics.cx,
+                                                                   c.intrinsics.cy, None, t.intrinsics.model), c.pose)
+                      for c, t in zip(start.cameras, truth.cameras)), start.world_frame)
+    ref = bundle_adjust(sess.obs, known, scene.wand, BundleConfig(intrinsics="full"))
+    e_auto, e_true = np.array(_worst_errors(res.rig, truth)), np.array(_worst_errors(ref.rig, truth))
+    assert np.all(e_auto <= 1.25 * e_true), (e_auto, e_true)

@@ -1,0 +1,128 @@
+"""The ``"auto"`` rule's lens family, camera by camera: OpenCV's pinhole or its fisheye model.
+
+The pinhole model's ``(k1, k2, p1, p2, k3)`` follow lenses to ~120 deg; past that (many IR mocap
+cameras, GoPro-class and Raspberry Pi wide lenses) only the fisheye model's ``theta_d(theta)``
+does. Once :func:`wandcal.calib.bundle_auto.choose_model` has chosen a model with distortion,
+:func:`choose_family` fits the same training samples with every camera as a fisheye (started
+from the chosen fit, :func:`wandcal.calib.lens_models.fisheye_like`), re-fits the held-out
+samples' poses under each family with the cameras fixed, and gives a camera the fisheye model
+where its own held-out views fit better: a lens both models follow stays a pinhole, the model
+every other tool reads.
+
+A camera's held-out views are fitted better in the all-fisheye fit as soon as the other cameras'
+are, their wand poses being better (measured: pinhole lenses among fisheye ones improved by 2 %):
+so the fisheye lenses are those that improve by :data:`CLEAR_MARGIN`; where they are some of the
+cameras, the rig is fitted again with them fisheye and the rest pinhole, and each of the rest is a
+fisheye only if the all-fisheye fit beats that mixed one on its views by ``auto_margin``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+
+import numpy as np
+
+from wandcal.calib.bundle_problem import BundleState
+from wandcal.calib.bundle_rounds import LOOSE_FTOL, Setup, solve
+from wandcal.calib.camera import Camera, Intrinsics, Pose
+from wandcal.calib.lens_models import fisheye_like
+
+__all__ = ["FAMILY_MODELS", "choose_family", "holdout_split"]
+
+log = logging.getLogger(__name__)
+
+FAMILY_MODELS = ("f+pp+k2", "full")
+"""The pinhole models after which the fisheye family is tried: the lens needs distortion."""
+CLEAR_MARGIN = 0.05
+"""A camera whose held-out RMS is this much lower in the all-fisheye fit has a fisheye lens
+(measured on a 4-camera ring, 118 deg fields, sigma 0.3 px: fisheye lenses 6-15 %, pinhole lenses
+among them 2 %; the wide preset's 140-170 deg lenses 70-78 %)."""
+
+
+def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(train, test)`` (n_cams, n_samples) bool: the ``"auto"`` rule's seeded split of ``keep``
+    (``cfg.holdout_fraction`` of the samples held out, at most ``cfg.auto_max_samples`` samples in
+    all; a held-out sample kept only with two views or more)."""
+    rng = np.random.default_rng(cfg.seed)
+    held = rng.random(keep.shape[1]) < cfg.holdout_fraction
+    used = np.flatnonzero(keep.any(axis=0))
+    if used.size > cfg.auto_max_samples:
+        keep = keep.copy()
+        keep[:, rng.permutation(used)[cfg.auto_max_samples:]] = False
+    train, test = keep & ~held, keep & held
+    test &= test.sum(axis=0) >= 2
+    return train, test
+
+
+def _as_fisheye(setup: Setup, state: BundleState) -> BundleState:
+    """``state`` with every pinhole camera replaced by :func:`fisheye_like` of it."""
+    intr = state.intrinsics.copy()
+    fisheye = state.fisheye_mask.copy()
+    for k in np.flatnonzero(~fisheye):
+        width = int(setup.widths[k])
+        height = int(round(2.0 * setup.image_centers[k, 1] + 1.0))
+        cam = Camera(setup.names[k], width, height, Intrinsics.from_slots(intr[k], state.aspect[k]), Pose.identity())
+        intr[k] = fisheye_like(cam).intrinsics.slots
+        fisheye[k] = True
+    return replace(state, intrinsics=intr, fisheye=fisheye)
+
+
+def _camera_rms(ho) -> np.ndarray:
+    """(n_cams,) RMS held-out marker error (px) per camera of the held-out fit ``ho``, markers
+    beyond 4 sigma left out; NaN for a camera without held-out views."""
+    d2 = np.sum(ho.errors**2, axis=-1)  # (n_obs, m)
+    ok = d2 <= (4.0 * ho.sigma_px) ** 2
+    n = ho.problem.state.R.shape[0]
+    cams = np.repeat(ho.problem.obs_cam, d2.shape[1])
+    num = np.bincount(cams, weights=np.where(ok, d2, 0.0).ravel(), minlength=n)
+    den = np.bincount(cams, weights=ok.ravel().astype(float), minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(num / den)
+
+
+def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str):
+    """Each camera's lens family under the model ``model`` chosen by ``"auto"`` (module docstring).
+
+    ``state`` is the choice's (its training fit). Returns ``(state, model, scores)``: the state to
+    run the rounds from (unchanged when every camera stays a pinhole; else the fisheye fit's,
+    the pinhole cameras' intrinsics from the pinhole fit) and its model (``"full"`` once a camera
+    is a fisheye: the rounds free each camera's every term), and ``scores`` ``{camera:
+    {"pinhole_px", "fisheye_px", "mixed_px", "model"}}`` (held-out RMS per camera in the all-pinhole,
+    all-fisheye and, where fitted, mixed fits), empty when not tried.
+    """
+    cfg = setup.config
+    if model not in FAMILY_MODELS or setup.wand.is_led:
+        return state, model, {}
+    train, test = holdout_split(cfg, keep)
+    loose = max(cfg.ftol, LOOSE_FTOL)
+    pin = solve(setup, state, model, train, sigma_px, ftol=loose)
+    pin_ho = solve(setup, pin.state, model, test, pin.sigma_px, fix_cameras=True, ftol=loose)
+    fish = solve(setup, _as_fisheye(setup, pin.state), "full", train, pin.sigma_px, ftol=loose)
+    fish_ho = solve(setup, fish.state, "full", test, fish.sigma_px, fix_cameras=True, ftol=loose)
+    rms_p, rms_f = _camera_rms(pin_ho), _camera_rms(fish_ho)
+    chosen = np.isfinite(rms_f) & np.isfinite(rms_p) & (rms_f < (1.0 - CLEAR_MARGIN) * rms_p)
+    chosen |= state.fisheye_mask  # a known fisheye lens stays one
+    base, base_rms = pin, rms_p
+    if chosen.any() and not chosen.all():  # the rest against a fit whose fisheye lenses are fisheye
+        mixed = solve(setup, _mixed(fish.state, pin.state, chosen), "full", train, fish.sigma_px, ftol=loose)
+        mixed_ho = solve(setup, mixed.state, "full", test, mixed.sigma_px, fix_cameras=True, ftol=loose)
+        base, base_rms = mixed, _camera_rms(mixed_ho)
+        chosen |= np.isfinite(base_rms) & (rms_f < (1.0 - cfg.auto_margin) * base_rms)
+    scores = {name: {"pinhole_px": float(rms_p[k]), "fisheye_px": float(rms_f[k]),
+                     **({"mixed_px": float(base_rms[k])} if base is not pin else {}),
+                     "model": "fisheye" if chosen[k] else "pinhole"} for k, name in enumerate(setup.names)}
+    log.info("auto lens family (held-out RMS pinhole / fisheye / mixed px): %s",
+             ", ".join(f"{n} {s['pinhole_px']:.4f} / {s['fisheye_px']:.4f} / {s.get('mixed_px', float('nan')):.4f} -> "
+                       f"{s['model']}" for n, s in scores.items()))
+    if not (chosen & ~state.fisheye_mask).any():
+        return state, model, scores
+    return _mixed(fish.state, base.state, chosen), "full", scores
+
+
+def _mixed(fish: BundleState, pin: BundleState, chosen: np.ndarray) -> BundleState:
+    """``fish`` (an all-fisheye fit's state) with the cameras not ``chosen`` taken from ``pin``
+    (their pinhole intrinsics)."""
+    intr = fish.intrinsics.copy()
+    intr[~chosen] = pin.intrinsics[~chosen]
+    return replace(fish, intrinsics=intr, fisheye=chosen.copy())
