@@ -67,7 +67,7 @@ import numpy as np
 from wandcal.calib.evaluate import compare_rigs, rig_in_camera_frame
 from wandcal.bench.tables import machine_description
 
-__all__ = ["run_bench_e2e", "detector_rms_px", "end_labelling", "fused_detections"]
+__all__ = ["run_bench_e2e", "detector_rms_px", "detector_errors_px", "end_labelling", "fused_detections"]
 
 SEED = 11
 JOBS = 2
@@ -113,18 +113,23 @@ def end_labelling(detected_csv, truth_csv) -> tuple[bool, int, int]:
     return swapped, len(votes), n_swapped if swapped else len(votes) - n_swapped
 
 
-def detector_rms_px(detected_csv, truth_csv, swap_ends: bool = False) -> tuple[float, int]:
-    """``(RMS px, n)``: root-mean-square distance of detected markers from the true projections of the same camera,
-    frame and marker (markers the truth does not list, e.g. partly occluded ones, are skipped);
+def detector_errors_px(detected_csv, truth_csv, swap_ends: bool = False) -> np.ndarray:
+    """(n,) distances (px) of detected markers from the true projections of the same camera, frame
+    and marker (markers the truth does not list, e.g. partly occluded ones, are skipped);
     ``swap_ends``: the detected A is compared with the true C and the reverse (:func:`end_labelling`)."""
     det, truth = _rows(Path(detected_csv)), _rows(Path(truth_csv))
     if swap_ends:
         det = {(c, f, _SWAP_ENDS[m]): uv for (c, f, m), uv in det.items()}
     common = [k for k in det if k in truth]
     if not common:
-        return float("nan"), 0
-    d = np.array([det[k] for k in common]) - np.array([truth[k] for k in common])
-    return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))), len(common)
+        return np.zeros(0)
+    return np.linalg.norm(np.array([det[k] for k in common]) - np.array([truth[k] for k in common]), axis=1)
+
+
+def detector_rms_px(detected_csv, truth_csv, swap_ends: bool = False) -> tuple[float, int]:
+    """``(RMS px, n)``: root-mean-square of :func:`detector_errors_px`."""
+    d = detector_errors_px(detected_csv, truth_csv, swap_ends)
+    return (float(np.sqrt(np.mean(d * d))) if d.size else float("nan")), int(d.size)
 
 
 def fused_detections(detected_csv, fused_csv) -> tuple[int, int, int]:
@@ -234,10 +239,11 @@ def _frames_run(session: Path, out: Path, wand, diameter_mm: float, intrinsics: 
     detected, truth = out / "work" / "observations.csv", session / "ground_truth" / "observations.csv"
     swapped, n_views, n_consistent = end_labelling(detected, truth) if wand.n_markers == 2 else (False, 0, 0)
     rms, n_markers = detector_rms_px(detected, truth, swap_ends=swapped)
+    errors = detector_errors_px(detected, truth, swap_ends=swapped)
     fused_csv = session / "ground_truth" / "fused.csv"
     fused = fused_detections(detected, fused_csv) if fused_csv.is_file() else None
     return {"report": report, "seconds": seconds, "rms": rms, "n_markers": n_markers, "swapped": swapped,
-            "n_views": n_views, "n_consistent": n_consistent, "fused": fused}
+            "n_views": n_views, "n_consistent": n_consistent, "fused": fused, "errors": errors}
 
 
 def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED, intrinsics: str = "auto",
@@ -328,6 +334,10 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED, intri
     else:
         note = (f"render {render_s:.0f} s; frames model {fr['report']['bundle']['model']}; detector error RMS "
                 f"{rms:.3f} px (noise {sigma:.3f} px per coordinate) over {n_markers} markers")
+        if fr["errors"].size:
+            e = fr["errors"]
+            note += (f" (median {np.median(e):.3f} px, 99th percentile {np.percentile(e, 99):.3f} px, "
+                     f"{int(np.sum(e > 1.0))} over 1 px)")
         if video:
             note += f"; frames from {video} video (fourcc {rendered['video_codec']}), decode-only floor not measured"
         if fr["fused"] is not None:
