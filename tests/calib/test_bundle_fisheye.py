@@ -167,3 +167,37 @@ def test_auto_gives_the_fisheye_lenses_the_fisheye_model(which):
     ref = bundle_adjust(sess.obs, known, scene.wand, BundleConfig(intrinsics="full"))
     e_auto, e_true = np.array(_worst_errors(res.rig, truth)), np.array(_worst_errors(ref.rig, truth))
     assert np.all(e_auto <= 1.25 * e_true), (e_auto, e_true)
+
+
+def test_fisheye_distortion_derivatives_from_the_axis_to_85_degrees():
+    """calib.bundle_lens's fisheye derivatives by the point and by k1..k4 against central
+    differences (step 1e-7) at 0 to 85 deg off axis, the series branch near the axis (r < 1e-4)
+    included: within 1e-7 (measured 2.4e-9, the differences' own error); the values equal
+    calib.projection's fisheye projection to 1e-12."""
+    from wandcal.calib.bundle_lens import distortion
+    from wandcal.calib.projection import distort_normalized
+
+    rng = np.random.default_rng(0)
+    theta = np.radians(np.concatenate([[1e-7, 1e-6, 3e-5], np.linspace(0.01, 85.0, 47)]))
+    phi = rng.uniform(0.0, 2.0 * np.pi, theta.size)
+    r = np.tan(theta)
+    xn, yn = (r * np.cos(phi))[:, None], (r * np.sin(phi))[:, None]
+    dist = np.tile([0.05, -0.01, 0.002, -0.0005, 0.0], (theta.size, 1))
+    fish = np.ones(theta.size, dtype=bool)
+    xd, yd, D, dd = distortion(xn, yn, dist, fish, True, 4)
+    ref = distort_normalized(np.stack([xn[:, 0], yn[:, 0]], axis=1), dist[0, :4], "fisheye")
+    assert np.abs(np.stack([xd[:, 0], yd[:, 0]], axis=1) - ref).max() < 1e-12
+    h = 1e-7
+    for i, (dx, dy) in enumerate([(h, 0.0), (0.0, h)]):
+        xp, yp, _, _ = distortion(xn + dx, yn + dy, dist, fish, False, 0)
+        xm, ym, _, _ = distortion(xn - dx, yn - dy, dist, fish, False, 0)
+        assert np.abs((xp - xm) / (2 * h) - D[i]).max() < 1e-7
+        assert np.abs((yp - ym) / (2 * h) - D[i + 1]).max() < 1e-7
+    for j in range(4):
+        up, down = dist.copy(), dist.copy()
+        up[:, j] += h
+        down[:, j] -= h
+        xp, yp, _, _ = distortion(xn, yn, up, fish, False, 0)
+        xm, ym, _, _ = distortion(xn, yn, down, fish, False, 0)
+        assert np.abs((xp - xm) / (2 * h) - dd[j][0]).max() < 1e-7
+        assert np.abs((yp - ym) / (2 * h) - dd[j][1]).max() < 1e-7
