@@ -247,6 +247,13 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
     order = np.argsort(frames, kind="stable")
     frames, shapes, blobs = frames[order], shapes[order], [blobs[i] for i in order]
     elongated = [elongated[i] for i in order]
+    container_s = container_s[order] if container_s is not None else None
+    keep = _not_repeats(blobs)
+    if not keep.all():  # frames that repeat the one before them: the earlier frame's image, at the earlier time
+        duplicates = sorted(duplicates + frames[~keep].tolist())
+        frames, shapes = frames[keep], shapes[keep]
+        blobs, elongated = [b for b, k in zip(blobs, keep) if k], [e for e, k in zip(elongated, keep) if k]
+        container_s = container_s[keep] if container_s is not None else None
     problem = None
     if frames.size == 0:
         problem = f"camera {cam.name!r}: no readable frame ({len(bad)} unreadable, e.g. {bad[0][1]}: {bad[0][2]})" \
@@ -266,7 +273,7 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
     if cam.kind == "video":
         time_source = "timestamps file" if cam.time_s is not None else "container" if stamped else None
     if cam.time_s is None and container_s is not None and frames.size:
-        time_s = container_s[order]
+        time_s = container_s
     if cam.time_s is not None and frames.size:
         if cam.kind == "images":
             time_s = cam.time_s[np.searchsorted(cam.frames, frames)]
@@ -280,6 +287,19 @@ def _merge(cam: CameraSource, chunks: list) -> dict:
     return {"frames": frames, "time_s": time_s, "blobs": blobs, "bad": bad, "problem": problem,
             "width": width, "height": height, "elongated": elongated, "duplicates": duplicates,
             "time_source": time_source}
+
+
+def _not_repeats(blobs: list) -> np.ndarray:
+    """(n,) bool: False for a frame whose blobs are those of the frame before it to the last bit (and
+    not none): a repeated image (a recorder that writes a frame twice; a new exposure's sensor noise
+    moves every centroid). Video repeats that a lossy codec re-encoded are found on the images
+    (:func:`wandcal.stages.detect_tasks.is_repeat`). Measured: no such pair on ci-small (seed 5),
+    the committed sample or the wide preset (150 frames, seed 1)."""
+    keep = np.ones(len(blobs), bool)
+    for k in range(1, len(blobs)):
+        a, b = blobs[k], blobs[k - 1]
+        keep[k] = not (a.shape[0] and a.shape == b.shape and np.array_equal(a, b))
+    return keep
 
 
 def _blobs_csv_writer(f):

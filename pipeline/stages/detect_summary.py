@@ -1,6 +1,7 @@
 """The detect stage's summary for the terminal: one line per camera (frames, unreadable frames,
 blobs, static blobs, wand frames; a 2-marker wand's labelling counts), the cameras left out, the
 warnings of cameras without any blob (all black, saturated: :mod:`wandcal.stages.detect_checks`),
+the repeated frames dropped,
 the coverage, and a line when an interrupted detection was resumed (:mod:`wandcal.stages.detect_pieces`).
 """
 
@@ -45,6 +46,8 @@ def format_detect_summary(report: dict) -> str:
     for n, why in report["problems"].items():
         lines.append(f"left out {n}: {why}")
     lines.extend(c["warning"] for c in report["cameras"].values() if c.get("warning"))
+    lines.extend(f"camera {n!r}: {c['n_duplicates']} frame(s) repeating the frame before them dropped (e.g. frame "
+                 f"{c['duplicates'][0]})" for n, c in report["cameras"].items() if c.get("n_duplicates"))
     from wandcal.stages.coverage_plan import coverage_words, pair_words
 
     lines.extend(coverage_words(report["cameras"], "coverage in detect_report.json and coverage_<camera>.png",

@@ -181,10 +181,11 @@ def test_a_codec_opencv_lacks_exits_2_naming_it(tmp_path, capsys):
     _refused(tmp_path, capsys, "cam0.mkv", "a Matroska file", "codec 'V_WANDCAL' could not be decoded")
 
 
-def test_the_renderers_duplicated_frames_in_mp4_are_found(tmp_path):
-    """ci-small rendered as mp4 (40 frames, seed 2) with 10 % of the frames repeated by the recorder
-    (wandcal.renders.footage): the frames dropped as repeats are exactly the ground truth's
-    duplicates.csv (measured: 6 of 6), numbered as the timestamps files number them."""
+@pytest.mark.parametrize("video", ["mp4", False], ids=["mp4", "png"])
+def test_the_renderers_duplicated_frames_are_found(tmp_path, video):
+    """ci-small rendered as mp4 or PNG (40 frames, seed 2) with 10 % of the frames repeated by the
+    recorder (wandcal.renders.footage): the frames dropped as repeats are exactly the ground truth's
+    duplicates.csv (measured: 6 of 6 both ways), numbered as the timestamps files number them."""
     import dataclasses
 
     from wandcal.render_cmd import run_render
@@ -192,11 +193,11 @@ def test_the_renderers_duplicated_frames_in_mp4_are_found(tmp_path):
     from wandcal.renders.presets import ci_small
 
     scene = dataclasses.replace(ci_small(), footage=FootageConfig(duplicate_rate=0.1))
-    run_render(scene, tmp_path / "s", seed=2, n_frames=40, progress=False, video="mp4")
+    run_render(scene, tmp_path / "s", seed=2, n_frames=40, progress=False, video=video)
     assert main(["detect", str(tmp_path / "s"), "-o", str(tmp_path / "w")]) == 0
     with open(tmp_path / "s" / "ground_truth" / "duplicates.csv", newline="") as f:
         truth = sorted((r["camera"], int(r["frame"])) for r in csv.DictReader(f))
     cams = json.loads((tmp_path / "w" / "detect_report.json").read_text())["cameras"]
     found = sorted((n, f) for n, c in cams.items() for f in c.get("duplicates", []))
     assert len(truth) >= 3 and found == truth
-    assert {c["time_source"] for c in cams.values()} == {"timestamps file"}
+    assert {c.get("time_source") for c in cams.values()} == {"timestamps file" if video else None}
