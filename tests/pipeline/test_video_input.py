@@ -201,3 +201,23 @@ def test_the_renderers_duplicated_frames_are_found(tmp_path, video):
     found = sorted((n, f) for n, c in cams.items() for f in c.get("duplicates", []))
     assert len(truth) >= 3 and found == truth
     assert {c.get("time_source") for c in cams.values()} == {"timestamps file" if video else None}
+
+
+def test_a_video_that_opens_but_decodes_no_frame_names_its_codec(tmp_path, capsys):
+    """An MPEG-4 file cut inside its index: OpenCV opens it, decodes no frame, and gives the codec's
+    fourcc, which the message names (the cut is searched for: where it falls is FFmpeg's business)."""
+    (tmp_path / "f").mkdir()
+    whole = tmp_path / "whole.mp4"
+    _mp4(whole, [_frame(k)[0] for k in range(N)])
+    data, path = whole.read_bytes(), tmp_path / "f" / "cam0.mp4"
+    for frac in np.linspace(0.90, 0.99, 19):
+        path.write_bytes(data[: int(frac * len(data))])
+        cap = cv2.VideoCapture(str(path))
+        if cap.isOpened() and not cap.read()[0]:
+            fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode("latin-1")
+            cap.release()
+            break
+        cap.release()
+    else:
+        pytest.skip("no cut of this file that OpenCV opens without decoding a frame")
+    _refused(tmp_path, capsys, "cam0.mp4", "opens but decodes no frame", f"codec {fourcc!r}")
