@@ -66,7 +66,7 @@ truth = rig_in_camera_frame(scene.rig, report["reference"])
 errs = compare_rigs(rig, truth)
 out = {"time_s": dt, "peak_rss_mb": peak, "n_views": int(sess.obs.seen().sum()), "model": report["bundle"]["model"],
        "n_rejected": len(report["rejected"]), "worst_focal_pct": max(e.focal_pct for e in errs),
-       "worst_position_mm": max(e.position_mm for e in errs),
+       "worst_position_mm": max(e.position_mm for e in errs), "worst_rotation_deg": max(e.rotation_deg for e in errs),
        "read_s": steps["input"] + steps["synchronize"], "start_s": steps["start"],
        "model_s": choice[0], "bundle_s": steps["bundle"] - choice[0],
        "report_s": dt - steps["input"] - steps["synchronize"] - steps["start"] - steps["bundle"]}
@@ -115,14 +115,16 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True) -> dic
         oracle_s = r.get("oracle_s", float("nan"))
         rows.append([n_cams, n_samples, r["n_views"], r["read_s"], r["start_s"], r["bundle_s"], r["model_s"],
                      r["report_s"], r["time_s"], oracle_s, r["time_s"] / oracle_s, r["peak_rss_mb"], r["model"],
-                     r["n_rejected"], r["worst_focal_pct"], r["worst_position_mm"], time.perf_counter() - t0])
+                     r["n_rejected"], r["worst_focal_pct"], r["worst_rotation_deg"], r["worst_position_mm"],
+                     time.perf_counter() - t0])
         logs.append((np.log(r["n_views"]), np.log(r["time_s"])))
     x, y = np.array(logs).T
     slope = float(np.polyfit(x, y, 1)[0]) if len(logs) >= 2 else float("nan")
     table = {
         "title": "calibration from observations (--method bundle) on rings aimed at one point, sigma 0.5 px",
         "columns": ["cameras", "samples", "views", "read_s", "start_s", "bundle_s", "model_s", "report_s", "time_s",
-                    "oracle_s", "ratio", "peak_MB", "model", "rejected", "worst_f_%", "worst_mm", "wall_s"],
+                    "oracle_s", "ratio", "peak_MB", "model", "rejected", "worst_f_%", "worst_deg", "worst_mm",
+                    "wall_s"],
         "rows": rows,
         "notes": [f"growth exponent (time ~ views^k): k = {slope:.2f}",
                   "time_s = run_calibrate alone = read_s (CSV read and synchronize) + start_s (the paper's start) + "

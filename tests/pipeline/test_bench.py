@@ -11,7 +11,7 @@ def test_scale_child_calibrates_a_small_ring_and_reports_memory():
     (noise 0.5 px; the two cameras face each other across the ring, so the bands are loose)."""
     r = _run_one(2, 120, oracle=True)
     assert r["n_views"] == 240 and r["time_s"] > 0 and 20 < r["peak_rss_mb"] < 4096
-    assert 0 < r["worst_focal_pct"] < 3 and 0 < r["worst_position_mm"] < 50
+    assert 0 < r["worst_focal_pct"] < 3 and 0 < r["worst_position_mm"] < 50 and 0 < r["worst_rotation_deg"] < 5
     assert isinstance(r["n_rejected"], int) and r["n_rejected"] >= 0
     stages = [r[k] for k in ("read_s", "start_s", "bundle_s", "model_s", "report_s")]
     assert min(stages) >= 0 and abs(sum(stages) - r["time_s"]) < 1e-9 * r["time_s"]  # the stages make the total
