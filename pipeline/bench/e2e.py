@@ -164,7 +164,10 @@ def _score(report: dict) -> float:
 
 
 def _worst(errors: dict, cameras) -> list:
-    """Worst focal %, rotation deg and position mm over ``cameras``."""
+    """Worst focal %, rotation deg and position mm over ``cameras`` (NaN when the runs calibrated no
+    camera in common)."""
+    if not cameras:
+        return [float("nan")] * 3
     return [max(errors[c][k] for c in cameras) for k in range(3)]
 
 
