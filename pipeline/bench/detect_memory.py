@@ -26,7 +26,8 @@ import numpy as np
 
 from wandcal.bench.tables import machine_description
 
-__all__ = ["B_FRACTION", "FRAME_SIZE", "SIZES", "memory_table", "run_detect_memory", "write_frames"]
+__all__ = ["B_FRACTION", "FRAME_SIZE", "LAMP_UV", "SIZES", "SPOT_SIGMA_PX", "memory_table", "run_detect_memory", "wand_points",
+           "write_frames"]
 
 SIZES = {False: ((1, 10_000), (1, 30_000), (1, 100_000), (4, 10_000)), True: ((1, 2_000), (1, 6_000), (2, 2_000))}
 """(cameras, frames per camera) of each session, per ``quick``: the last one's cameras show the
@@ -56,23 +57,39 @@ print(json.dumps({"base_mb": base, "peak_mb": resource.getrusage(resource.RUSAGE
 """
 
 
-def _wand_frame(k: int, spot: np.ndarray) -> np.ndarray:
-    """Frame ``k``: dark background, the wand's three markers and the static lamp."""
+SPOT_SIGMA_PX = 1.2
+"""The markers' Gaussian point-spread (px); their peak is 220 DN."""
+
+LAMP_UV = (20.0, 20.0)
+"""Where the static lamp is (px)."""
+
+
+def wand_points(k: int) -> np.ndarray:
+    """(4, 2) pixel centres (u, v) in frame ``k``: markers A, B, C, then the lamp. The wand drifts
+    and turns smoothly; odd frames move it a further 0.3 px in u, so that no frame repeats the one
+    before it (the detect stage drops such a frame as a repeated image)."""
     w, h = FRAME_SIZE
-    img = np.full((h, w), 10, np.uint8)  # a flat background: frames small and fast to write
     t = 0.01 * k
-    centre = np.array([w / 2 + 35 * np.sin(0.7 * t), h / 2 + 25 * np.sin(1.1 * t + 1.0)])
+    centre = np.array([w / 2 + 35 * np.sin(0.7 * t) + 0.3 * (k & 1), h / 2 + 25 * np.sin(1.1 * t + 1.0)])
     length, angle = 45 + 15 * np.sin(0.3 * t), 0.5 * t
     d = np.array([np.cos(angle), np.sin(angle)])
     a = centre - 0.5 * length * d
-    points = [a, a + B_FRACTION * length * d, a + length * d, np.array([20.0, 20.0])]
-    r = spot.shape[0] // 2
-    for p in points:
-        u, v = int(round(p[0])), int(round(p[1]))
-        if r <= u < w - r and r <= v < h - r:
-            patch = img[v - r:v + r + 1, u - r:u + r + 1]
-            np.maximum(patch, spot, out=patch)
-    return img
+    return np.array([a, a + B_FRACTION * length * d, a + length * d, LAMP_UV])
+
+
+def _wand_frame(k: int) -> np.ndarray:
+    """Frame ``k``: a flat 10 DN background (small and fast to write) and a Gaussian spot at each
+    of :func:`wand_points` (sub-pixel centres; every spot's 9 x 9 patch lies inside the frame: u
+    within 15-146 px, v within 5-115 px)."""
+    w, h = FRAME_SIZE
+    img = np.full((h, w), 10.0)
+    for u, v in wand_points(k).tolist():
+        u0, v0 = int(round(u)), int(round(v))
+        yy, xx = np.mgrid[v0 - 4:v0 + 5, u0 - 4:u0 + 5]
+        spot = 210.0 * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * SPOT_SIGMA_PX**2))
+        patch = img[v0 - 4:v0 + 5, u0 - 4:u0 + 5]
+        patch += spot
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
 
 
 def write_frames(folder: Path, n_frames: int) -> None:
@@ -81,11 +98,9 @@ def write_frames(folder: Path, n_frames: int) -> None:
 
     cam = Path(folder) / "cam0"
     cam.mkdir(parents=True, exist_ok=True)
-    yy, xx = np.mgrid[-3:4, -3:4]
-    spot = np.clip(220.0 * np.exp(-(xx**2 + yy**2) / (2 * 1.2**2)), 0, 255).astype(np.uint8)  # a 1.2 px PSF
     params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
     for k in range(n_frames):
-        if not cv2.imwrite(str(cam / f"{k:06d}.png"), _wand_frame(k, spot), params):
+        if not cv2.imwrite(str(cam / f"{k:06d}.png"), _wand_frame(k), params):
             raise OSError(f"{cam}: cannot write frame {k}")
 
 

@@ -3,35 +3,29 @@
 import cv2
 import numpy as np
 
-from wandcal.bench.detect_memory import B_FRACTION, FRAME_SIZE, memory_table, write_frames
+from wandcal.bench.detect_memory import B_FRACTION, FRAME_SIZE, memory_table, wand_points, write_frames
 from wandcal.detectors.blobs import detect_blobs
 
 
 def test_synthetic_frames_show_the_wand_and_the_lamp(tmp_path):
-    """Every frame: four blobs, the lamp at (20, 20) and three collinear markers with B at
-    B_FRACTION of A -> C (markers drawn at whole pixels: B off the ideal point by < 1 px, the
-    symmetric spots' centroids at whole pixels to 1e-6 px on the flat background)."""
+    """Every frame: four blobs, at the drawn centres (wand_points) within 0.05 px (measured 0.010 px
+    at worst: 8-bit Gaussian spots, sigma 1.2 px, on a flat background); B at B_FRACTION of A -> C;
+    no frame's blobs those of the frame before (the detect stage would drop it as a repeat)."""
     write_frames(tmp_path, 40)
     files = sorted((tmp_path / "cam0").glob("*.png"))
     assert [f.name for f in files[:2]] == ["000000.png", "000001.png"] and len(files) == 40
-    for f in files[::13]:
+    before = None
+    for k, f in enumerate(files):
         image = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
         assert image.shape == FRAME_SIZE[::-1] and image.dtype == np.uint8
         uv = detect_blobs(image)[:, :2]
-        assert uv.shape == (4, 2) and np.allclose(uv, np.round(uv), atol=1e-6), uv
-        lamp = np.all(np.abs(uv - 20.0) < 1e-6, axis=1)
-        assert lamp.sum() == 1
-        a, b, c = _ends_first(uv[~lamp])
-        assert np.linalg.norm(b - (a + B_FRACTION * (c - a))) < 1.0
-
-
-def _ends_first(points):
-    """The three markers as (A, B, C): A and C the farthest pair, A the one nearer B (B_FRACTION < 0.5)."""
-    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
-    i, j = np.unravel_index(np.argmax(d), d.shape)
-    k = 3 - i - j
-    a, c = (i, j) if d[i, k] < d[j, k] else (j, i)
-    return points[a], points[k], points[c]
+        truth = wand_points(k)
+        assert uv.shape == (4, 2), (k, uv)
+        assert np.max(np.min(np.linalg.norm(truth[:, None] - uv[None], axis=-1), axis=1)) < 0.05, (k, uv, truth)
+        assert before is None or not np.array_equal(np.sort(uv, axis=0), np.sort(before, axis=0)), k
+        before = uv
+    a, b, c = wand_points(7)[:3]
+    assert np.linalg.norm(b - (a + B_FRACTION * (c - a))) < 1e-9
 
 
 def test_memory_table_on_short_sessions():
