@@ -26,8 +26,8 @@ import numpy as np
 
 from wandcal.bench.tables import machine_description
 
-__all__ = ["B_FRACTION", "FRAME_SIZE", "LAMP_UV", "SIZES", "SPOT_SIGMA_PX", "memory_table", "run_detect_memory", "wand_points",
-           "write_frames"]
+__all__ = ["B_FRACTION", "FRAME_SIZE", "LAMP_UV", "SIZES", "SPOT_SIGMA_PX", "memory_table", "run_detect_memory",
+           "wand_points", "write_frames"]
 
 SIZES = {False: ((1, 10_000), (1, 30_000), (1, 100_000), (4, 10_000)), True: ((1, 2_000), (1, 6_000), (2, 2_000))}
 """(cameras, frames per camera) of each session, per ``quick``: the last one's cameras show the
