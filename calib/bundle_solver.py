@@ -141,13 +141,13 @@ HESSIAN_FLOOR = 0.5
 """The curvature weight of a residual is at least this fraction of its IRLS weight ``rho'``
 (Huber's, Cauchy's and arctan's second-order weights reach 0 or below)."""
 EXACT_ZONE = 1.0
-"""Joint solves: the second-order curvature weight where ``z = (r / f_scale)^2`` is at most this
-(the loss's near-quadratic zone), ``rho'`` beyond. Measured on the 24-camera x 5000 ring (sigma
-0.5 px, soft_l1): the final polish took 3 linearisations instead of 4, the model choice's fits 3
-instead of 4; with the second-order weight everywhere the first joint solve from the start rig
+"""The second-order curvature weight where ``z = (r / f_scale)^2`` is at most this (the loss's
+near-quadratic zone), ``rho'`` beyond. Measured on the 24-camera x 5000 ring (sigma 0.5 px,
+soft_l1): the final polish took 3 linearisations instead of 4, the model choice's fits 3
+instead of 4. With the second-order weight everywhere, the first joint solve from the start rig
 (residuals of 2 px, z up to 16) crept on in 15-37 steps instead of 5 (steps too long for the
-far residuals). Wand-only solves (every sample damped on its own) use it everywhere: the
-wand-only start took 7 linearisations instead of its limit of 11."""
+far residuals), and on an 8-camera wide-lens ring the held-out re-fits of the model choice ran
+into their 30-step limit, 0.2-0.3 % short of their minima (scores that decide between models)."""
 
 
 def _weights(loss: str, e: np.ndarray, f_scale: float, unit: bool, zone: float) -> tuple[np.ndarray, np.ndarray]:
@@ -381,7 +381,7 @@ def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: fl
     n_s = problem.sample_index.size
     lam, nu = np.full(n_s, LAMBDA0), np.full(n_s, 2.0)
     active = np.ones(n_s, dtype=bool)
-    ne = linearize(problem, x, loss, f_scale, exact_zone=np.inf)
+    ne = linearize(problem, x, loss, f_scale)
     per = _sample_costs(ne.err, ne.starts, loss, f_scale)
     costs = [float(per.sum())]
     nfev, n_iter = 1, 1
@@ -419,9 +419,9 @@ def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: fl
             if subsets:
                 idx = np.flatnonzero(active)
                 sub = _samples_subproblem(problem, idx)
-                ne = linearize(sub, np.concatenate([x[:c0], wx[idx].ravel()]), loss, f_scale, exact_zone=np.inf)
+                ne = linearize(sub, np.concatenate([x[:c0], wx[idx].ravel()]), loss, f_scale)
             else:
-                ne = linearize(problem, x, loss, f_scale, exact_zone=np.inf)
+                ne = linearize(problem, x, loss, f_scale)
         costs.append(float(per.sum()))
         n_iter += 1
     status = 0 if active.any() else 1
