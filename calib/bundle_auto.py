@@ -14,11 +14,11 @@ from dataclasses import replace
 import numpy as np
 
 from wandcal.calib.bundle_problem import MODELS, N_INTRINSICS, BundleState
-from wandcal.calib.bundle_rounds import LOOSE_FTOL, Setup, check_coverage, solve
+from wandcal.calib.bundle_rounds import Setup, check_coverage, solve
 from wandcal.calib.bundle_uncertainty import camera_covariance
 from wandcal.calib.errors import CalibrationError
 
-__all__ = ["choose_model"]
+__all__ = ["choose_again", "choose_model"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +33,17 @@ several mm (10.6 -> 7.9 mm); an over-fitted model's held-out errors are no bette
 
 AUTO_MIN_GAIN = 0.001
 """The least relative held-out improvement the paired test may accept (0.1 %)."""
+
+CHOICE_FTOL = 1e-3
+"""The model choice's fits (training and held-out) stop once a step lowers the cost by at most
+this fraction. Their scores are compared at 0.1 % of the held-out sigma at the finest
+(:data:`AUTO_MIN_GAIN`, 0.2 % of its cost); a fit stopped there is nearer its minimum than that
+by the convergence rate (each step's decrease was 1e-3 of the one before on the 24-camera x
+5000 ring: 1.2e-4 -> 1.3e-7 relative). Measured against the former 1e-6: on that ring a richer
+model's training fit takes one step from the simpler one's solution (was two), the scores move
+by at most 2e-5 of themselves; on the demo and ci-small seed 5 by at most 1.1e-4 (``full``'s)
+and 1.2e-5, the same choices; the rounds converge from the chosen fit to full tolerance anyway
+(the rigs move by at most 2.6e-7 and 1e-6 mm)."""
 
 REFIT_RATIO = 1.25
 """A simpler model is fitted again from the chosen model's solution (a better minimum might
@@ -49,6 +60,20 @@ Measured: on ci-small-led (4 cameras, 300 frames, true model ``f``) freeing pp r
 which the richer model absorbs), and the rig came out 56-100 mm off instead of 2.2 mm; on a
 6-camera ring whose lenses need it (k1 to -0.2, pp 5 px off, 0.5 px noise) ``f+pp+k2`` raised
 it 5.6-fold (0.052 -> 0.29 deg) and the held-out sigma fell 40 % (1.00 -> 0.60 px)."""
+
+
+CHOOSE_AGAIN_FRACTION = 0.001
+"""The choice is made again without the rejected views (outliers pull a richer model's training
+fit more) only if the rounds rejected more than this fraction of the views. The rejection
+threshold lets about ``reject_false_flags`` (0.5) good markers through per round, so clean data
+lose a view or two by chance, and re-choosing after them doubled the choice's time (the 6-camera
+x 400 ring: 1 view of 2400 rejected) for a choice they cannot move."""
+
+
+def choose_again(n_rejected: int, n_views: int) -> bool:
+    """Whether ``n_rejected`` rejected or repaired views of ``n_views`` call for the model choice
+    to be made again: more than :data:`CHOOSE_AGAIN_FRACTION` of them."""
+    return n_rejected > CHOOSE_AGAIN_FRACTION * n_views
 
 
 def paired_improvement_z(simple, rich) -> float:
@@ -124,7 +149,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     except CalibrationError as exc:
         log.warning("auto intrinsics: %s; using model %s", exc, MODELS[0])
         return MODELS[0], {}, state, sigma_px
-    loose = max(cfg.ftol, LOOSE_FTOL)
+    loose = max(cfg.ftol, CHOICE_FTOL)
 
     def reset(st: BundleState, model: str) -> BundleState:
         """``st`` with the intrinsics ``model`` does not free put back to the initial rig's."""

@@ -39,3 +39,13 @@ def test_mismatched_views_give_zero():
     e, samples = _noise(0)
     f, other = _noise(1, n_samples=500)
     assert paired_improvement_z(_heldout(e, samples), _heldout(f, other)) == 0.0
+
+
+def test_the_choice_is_made_again_only_after_more_than_chance_rejections():
+    """0.1 % of the views: the one view of 2400 that the 6-camera x 400 ring loses by chance does
+    not call for a second choice, 3 of 2400 (0.125 %) or 2 % of outliers do."""
+    from wandcal.calib.bundle_auto import choose_again
+
+    assert not choose_again(0, 2400) and not choose_again(1, 2400) and not choose_again(2, 2400)
+    assert choose_again(3, 2400) and choose_again(48, 2400)
+    assert not choose_again(120, 120_000) and choose_again(121, 120_000)
