@@ -64,7 +64,7 @@ import numpy as np
 
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
-from wandcal.calib.bundle_auto import choose_model
+from wandcal.calib.bundle_auto import choose_again, choose_model
 from wandcal.calib.bundle_family import choose_family
 from wandcal.calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, run_rounds,
                                  solve)
@@ -515,7 +515,8 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         model = "full" if config.intrinsics == "fisheye" else config.intrinsics
     result = run_rounds(setup, state, model, keep, sigma)
     lap("rounds")
-    if config.intrinsics == "auto" and result.rejected and not state.fisheye_mask.any():
+    if (config.intrinsics == "auto" and choose_again(len(result.rejected), int(result.keep.sum()))
+            and not state.fisheye_mask.any()):
         # outliers pull every model's training fit, and richer intrinsics absorb part of the
         # pull: choose again without them, and if the choice changes, redo the rounds (and
         # the rejections) with the new model from all the data

@@ -18,7 +18,7 @@ from wandcal.calib.bundle_rounds import Setup, check_coverage, solve
 from wandcal.calib.bundle_uncertainty import camera_covariance
 from wandcal.calib.errors import CalibrationError
 
-__all__ = ["choose_again", "choose_model"]
+__all__ = ["choose_again", "choose_model", "holdout_split"]
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +68,21 @@ fit more) only if the rounds rejected more than this fraction of the views. The 
 threshold lets about ``reject_false_flags`` (0.5) good markers through per round, so clean data
 lose a view or two by chance, and re-choosing after them doubled the choice's time (the 6-camera
 x 400 ring: 1 view of 2400 rejected) for a choice they cannot move."""
+
+
+def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(train, test)`` (n_cams, n_samples) bool: the ``"auto"`` rule's seeded split of ``keep``
+    (``cfg.holdout_fraction`` of the samples held out, at most ``cfg.auto_max_samples`` samples in
+    all; a held-out sample kept only with two views or more)."""
+    rng = np.random.default_rng(cfg.seed)
+    held = rng.random(keep.shape[1]) < cfg.holdout_fraction
+    used = np.flatnonzero(keep.any(axis=0))
+    if used.size > cfg.auto_max_samples:
+        keep = keep.copy()
+        keep[:, rng.permutation(used)[cfg.auto_max_samples:]] = False
+    train, test = keep & ~held, keep & held
+    test &= test.sum(axis=0) >= 2
+    return train, test
 
 
 def choose_again(n_rejected: int, n_views: int) -> bool:
@@ -136,14 +151,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     """
     cfg = setup.config
     margin = cfg.auto_margin
-    rng = np.random.default_rng(cfg.seed)
-    held = rng.random(keep.shape[1]) < cfg.holdout_fraction
-    used = np.flatnonzero(keep.any(axis=0))
-    if used.size > cfg.auto_max_samples:
-        keep = keep.copy()
-        keep[:, rng.permutation(used)[cfg.auto_max_samples:]] = False
-    train, test = keep & ~held, keep & held
-    test &= test.sum(axis=0) >= 2
+    train, test = holdout_split(cfg, keep)
     try:
         check_coverage(train, setup.names, cfg, "auto model choice (training samples)")
     except CalibrationError as exc:

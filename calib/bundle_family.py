@@ -23,12 +23,13 @@ from dataclasses import replace
 
 import numpy as np
 
+from wandcal.calib.bundle_auto import holdout_split
 from wandcal.calib.bundle_problem import BundleState
 from wandcal.calib.bundle_rounds import LOOSE_FTOL, Setup, solve
 from wandcal.calib.camera import Camera, Intrinsics, Pose
 from wandcal.calib.lens_models import fisheye_like
 
-__all__ = ["FAMILY_MODELS", "choose_family", "holdout_split"]
+__all__ = ["CLEAR_MARGIN", "FAMILY_MODELS", "choose_family"]
 
 log = logging.getLogger(__name__)
 
@@ -38,21 +39,6 @@ CLEAR_MARGIN = 0.05
 """A camera whose held-out RMS is this much lower in the all-fisheye fit has a fisheye lens
 (measured on a 4-camera ring, 118 deg fields, sigma 0.3 px: fisheye lenses 6-15 %, pinhole lenses
 among them 2 %; the wide preset's 140-170 deg lenses 70-78 %)."""
-
-
-def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(train, test)`` (n_cams, n_samples) bool: the ``"auto"`` rule's seeded split of ``keep``
-    (``cfg.holdout_fraction`` of the samples held out, at most ``cfg.auto_max_samples`` samples in
-    all; a held-out sample kept only with two views or more)."""
-    rng = np.random.default_rng(cfg.seed)
-    held = rng.random(keep.shape[1]) < cfg.holdout_fraction
-    used = np.flatnonzero(keep.any(axis=0))
-    if used.size > cfg.auto_max_samples:
-        keep = keep.copy()
-        keep[:, rng.permutation(used)[cfg.auto_max_samples:]] = False
-    train, test = keep & ~held, keep & held
-    test &= test.sum(axis=0) >= 2
-    return train, test
 
 
 def _as_fisheye(setup: Setup, state: BundleState) -> BundleState:
