@@ -146,9 +146,14 @@ def shape_moments(grey: np.ndarray, u: float, v: float, area: float, level: floa
             math.sqrt(12.0 * max(excess, 0.0)))
 
 
+_NO_ELONGATED = np.zeros((0, len(ELONGATED_COLUMNS)))
+_NO_ELONGATED.flags.writeable = False
+
+
 def no_elongated() -> np.ndarray:
-    """The (0, 6) array of a frame without an elongated blob."""
-    return np.zeros((0, len(ELONGATED_COLUMNS)))
+    """The (0, 6) array of a frame without an elongated blob: one read-only array, shared by every
+    such frame (a new one per frame costs ~150 bytes a frame, kept for the whole detection)."""
+    return _NO_ELONGATED
 
 
 def _rows_not_in(rows: np.ndarray, kept: np.ndarray) -> np.ndarray:

@@ -322,7 +322,7 @@ def detect_blobs(image, config: BlobConfig | None = None) -> np.ndarray:
     rows = _native.detect(grey, grey.shape[0], grey.shape[1], _DEPTHS[grey.dtype], level, g, _disk_offsets(g),
                           _disk_offsets(g + 1), config.min_area_px, config.max_area_px, config.min_peak,
                           config.min_circularity, config.drop_border_blobs, background)
-    return np.frombuffer(rows, np.float64).reshape(-1, 4)
+    return np.ndarray((len(rows) // 32, 4), np.float64, rows)  # one array object over the kernel's bytes
 
 
 def _threshold_level(grey: np.ndarray, config: BlobConfig) -> tuple[float, float]:

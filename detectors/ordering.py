@@ -231,11 +231,17 @@ def check_led_frames(blob_frames: dict, config=None) -> None:
                          "(median camera): a 2-marker wand; give --wand L (its length in mm)")
 
 
+def _found_enough(found) -> bool:
+    """True when some camera's identification (:class:`CameraIdentification`) found the wand in a
+    tenth of its frames or more: then the frames need no check for another object."""
+    return any(f.stats["n_wand_frames"] >= 0.1 * max(f.stats["n_frames"], 1) for f in found)
+
+
 def check_one_blob_frames(blob_frames: dict, found: dict, config=None) -> None:
     """ValueError when a wand's identification ``{camera: CameraIdentification}`` found almost
     nothing (under a tenth of every camera's frames) in frames that show one blob
     (:data:`ONE_BLOB_SHARE`): a single LED."""
-    if not found or any(f.stats["n_wand_frames"] >= 0.1 * max(f.stats["n_frames"], 1) for f in found.values()):
+    if not found or _found_enough(found.values()):
         return
     share = _median_one_blob_share(blob_frames, config)
     if share > ONE_BLOB_SHARE:
@@ -255,7 +261,7 @@ def check_three_marker_frames(found: dict) -> None:
 def check_two_marker_frames(blob_frames: dict, found: dict, config=None) -> None:
     """ValueError when a 3-marker wand's identification ``{camera: CameraIdentification}`` found
     almost nothing in frames that show two blobs (:data:`TWO_MARKER_SHARE`)."""
-    if not found or any(f.stats["n_wand_frames"] >= 0.1 * max(f.stats["n_frames"], 1) for f in found.values()):
+    if not found or _found_enough(found.values()):
         return
     from wandcal.detectors.two_marker import two_marker_share
 
@@ -278,9 +284,10 @@ class WandOrdering:
 
     def __init__(self, b_fraction: float | None, config=None, two_marker: bool = False, led: bool = False):
         self.b_fraction, self.config, self.two_marker, self.led = b_fraction, config, two_marker, led
-        self.blob_frames, self.estimates, self.found = {}, {}, {}
+        self.blob_frames, self.estimates, self.found, self.names = {}, {}, {}, []
 
     def add(self, bf: BlobFrames) -> None:
+        self.names.append(bf.camera)
         self.blob_frames[bf.camera] = bf
         if self.led:
             self.found[bf.camera] = identify_led_camera(bf, self.config)
@@ -290,10 +297,12 @@ class WandOrdering:
             self.found[bf.camera] = identify_camera(bf, self.b_fraction, self.config)
         else:
             self.estimates.update(estimate_cameras({bf.camera: bf}, self.config))
+        if not self.led and self.found and _found_enough(self.found.values()):
+            self.blob_frames = {}  # the frame checks of finish() pass on the found wand alone: no blobs kept
 
     def finish(self) -> OrderingResult:
         """Every camera added, in the order they were added; ValueError as :func:`choose_b_fraction`."""
-        names = list(self.blob_frames)
+        names = list(self.names)
         if self.led:
             check_led_frames(self.blob_frames, self.config)
             return self._result({n: self.found[n] for n in names}, math.nan, "given")

@@ -527,10 +527,10 @@ class _Identification:
             self.problems[cam.name] = d["problem"]
             log.warning("%s", d["problem"])
         else:
+            d["n_blobs"] = int(sum(b.shape[0] for b in d["blobs"]))
             self.per_cam[cam.name] = d
-        self._write_ready()
-        if not d["problem"]:
             self.ordering.add(BlobFrames(cam.name, d["frames"], d["time_s"], tuple(d["blobs"])))
+        self._write_ready()
 
     def _write_ready(self) -> None:
         """Hand the cameras that are in, from the first not yet written, to ``write_blobs``."""
@@ -539,6 +539,8 @@ class _Identification:
             name = cams[self.n_written].name
             if name in self.per_cam and self.write_blobs is not None:
                 self.n_blobs += self.write_blobs(name, self.per_cam[name])
+            if name in self.per_cam:
+                self.per_cam[name]["blobs"] = None  # written and identified: memory stays one camera's, not all
             self.n_written += 1
 
     def finish(self) -> OrderingResult:
@@ -606,7 +608,7 @@ def _finish(work: Path, settings: dict, wand, config: DetectConfig, ident: _Iden
                                 "n_unreadable": len(d["bad"]),
                                 "unreadable": [{"frame": f, "file": fl, "reason": w}
                                                for f, fl, w in d["bad"][:MAX_LISTED_BAD_FRAMES]],
-                                "n_blobs": int(sum(b.shape[0] for b in d["blobs"])), **stats[n]}
+                                "n_blobs": d["n_blobs"], **stats[n]}
         if d["time_source"] is not None:  # a video's frame times: its timestamps file's, the container's
             report["cameras"][n]["time_source"] = d["time_source"]
         if report["cameras"][n]["n_blobs"] == 0:  # say why, where the frames tell
