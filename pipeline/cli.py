@@ -146,7 +146,7 @@ def _cmd_bench(args) -> int:
     if args.seeds is not None and args.seeds <= 0:
         raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
     report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick, cases=args.cases, seed=args.seed,
-                             sizes=args.sizes, memory=args.memory)
+                             sizes=args.sizes, memory=args.memory, peers=args.peers)
     print(bench.format_bench_table(report))
     return 0
 
@@ -339,6 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--sizes", metavar="CAMSxSAMPLES,...", help="scale: these rings only, e.g. 24x5000,48x20000")
     bench.add_argument("--memory", action="store_true",
                        help="detect: the detect stage's peak memory on 10k, 30k and 100k frames of one camera instead")
+    bench.add_argument("--peers", action="store_true", help="scale: aniposelib's bundle adjustment on the same "
+                       "observations beside ours (pip install 'wandcal[bench]')")
     bench.set_defaults(handler=_cmd_bench)
 
     demo = sub.add_parser("demo", parents=[common], help="calibrate the committed sample session",

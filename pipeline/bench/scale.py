@@ -4,8 +4,8 @@ Each size runs in its own process (so that its peak resident memory is its own):
 cameras aimed at one point (1.5 m, every pair degenerate for Hartley), sigma 0.5 px, written as a
 work folder and calibrated by :func:`wandcal.stages.calibrate.run_calibrate` (``--method bundle``:
 reading the CSV, the paper's start, the bundle adjustment, the report). Each stage's time comes
-from ``report.json``'s ``timings_s``; the model choice (inside the bundle adjustment) is timed by
-wrapping :func:`wandcal.calib.bundle_auto.choose_model` in the child. The oracle is one bundle
+from ``report.json``'s ``timings_s``, the model choice (inside the bundle adjustment: the models'
+fits and the lens family) from its ``bundle_parts``. The oracle is one bundle
 adjustment (:func:`wandcal.calib.bundle.bundle_adjust`, the model the calibration chose, no
 choice) started from the true rig on the same observations: the time a perfect start would leave.
 The growth exponent is the least-squares slope of log(time) against log(number of camera views).
@@ -29,33 +29,19 @@ _CHILD = r"""
 import json, resource, sys, time
 from pathlib import Path
 import numpy as np
-import wandcal.calib.bundle as bundle_module
 from wandcal.calib.bundle import BundleConfig, bundle_adjust
 from wandcal.calib.evaluate import compare_rigs, rig_in_camera_frame
 from wandcal.formats.atomic import write_json_atomic
 from wandcal.stages.calibrate import CalibrateConfig, run_calibrate
 from wandcal.formats.json_io import read_rig_json, write_observations_csv
-from wandcal.renders.observations import generate_observations
-from wandcal.renders.scenes import ring_aimed
+from wandcal.bench.peers import ring_session
 
 n_cams, n_samples, folder, oracle = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3]), sys.argv[4] == "1"
-scene = ring_aimed(n_cams=n_cams, radius_mm=1500.0, height_mm=750.0)
-sess = generate_observations(scene, n_samples, 0.5, np.random.default_rng(n_cams))
+scene, sess = ring_session(n_cams, n_samples)
 work = folder / "work"
 work.mkdir(parents=True)
 write_json_atomic(work / "cameras.json", {c.name: {"width": c.width, "height": c.height} for c in scene.rig.cameras})
 write_observations_csv(work / "observations.csv", sess.obs)
-choice = [0.0]
-_choose = bundle_module.choose_model
-
-def timed_choose(*args, **kwargs):
-    t = time.perf_counter()
-    try:
-        return _choose(*args, **kwargs)
-    finally:
-        choice[0] += time.perf_counter() - t
-
-bundle_module.choose_model = timed_choose
 t0 = time.perf_counter()
 report = run_calibrate(work, folder / "out", CalibrateConfig(scene.wand)).report
 dt = time.perf_counter() - t0
@@ -65,10 +51,12 @@ rig, _ = read_rig_json(folder / "out" / "rig.json")
 truth = rig_in_camera_frame(scene.rig, report["reference"])
 errs = compare_rigs(rig, truth)
 out = {"time_s": dt, "peak_rss_mb": peak, "n_views": int(sess.obs.seen().sum()), "model": report["bundle"]["model"],
+       "reference": report["reference"],
        "n_rejected": len(report["rejected"]), "worst_focal_pct": max(e.focal_pct for e in errs),
        "worst_position_mm": max(e.position_mm for e in errs), "worst_rotation_deg": max(e.rotation_deg for e in errs),
        "read_s": steps["input"] + steps["synchronize"], "start_s": steps["start"],
-       "model_s": choice[0], "bundle_s": steps["bundle"] - choice[0],
+       "model_s": steps["bundle_parts"].get("model_choice", 0.0),
+       "bundle_s": steps["bundle"] - steps["bundle_parts"].get("model_choice", 0.0),
        "report_s": dt - steps["input"] - steps["synchronize"] - steps["start"] - steps["bundle"]}
 if oracle:
     t = time.perf_counter()
@@ -101,10 +89,23 @@ def parse_sizes(text: str) -> list[tuple[int, int]]:
     return sizes
 
 
-def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True) -> dict:
+PEER_TIMEOUT_S = 3600.0
+"""aniposelib's longest run per size (s): 24 x 5000 took 2070 s here (load 12), 48 x 20,000 would
+take hours."""
+
+
+def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True, peers: bool = False,
+                    peer_timeout_s: float | None = PEER_TIMEOUT_S) -> dict:
     """Calibrate rings of 2 .. 48 cameras (``quick``: up to 12; ``sizes``: these
     ``(cameras, samples)``, or their text for :func:`parse_sizes`, instead) and fit the growth
-    exponent; ``oracle``: time the oracle bundle adjustment of each size too."""
+    exponent; ``oracle``: time the oracle bundle adjustment of each size too; ``peers``:
+    aniposelib's bundle adjustment on the same observations beside ours
+    (:func:`wandcal.bench.peers.peer_row`, a second table)."""
+    if peers:
+        from wandcal.bench.peers import peer_row, require_aniposelib, ring_session
+
+        require_aniposelib()
+    peer_rows = []
     if isinstance(sizes, str):
         sizes = parse_sizes(sizes)
     sizes = sizes if sizes is not None else SIZES[:3] if quick else SIZES
@@ -118,6 +119,12 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True) -> dic
                      r["n_rejected"], r["worst_focal_pct"], r["worst_rotation_deg"], r["worst_position_mm"],
                      time.perf_counter() - t0])
         logs.append((np.log(r["n_views"]), np.log(r["time_s"])))
+        if peers:
+            scene, sess = ring_session(n_cams, n_samples)
+            p = peer_row(scene.rig, sess.obs, scene.wand, seed=0, reference=r["reference"], timeout_s=peer_timeout_s)
+            peer_rows.append([n_cams, n_samples, p["n_points"], p["n_views"], r["time_s"], p["time_s"], r["peak_rss_mb"],
+                              p["peak_rss_mb"], r["worst_focal_pct"], p["worst_focal_pct"], r["worst_rotation_deg"],
+                              p["worst_rotation_deg"], r["worst_position_mm"], p["worst_position_mm"]])
     x, y = np.array(logs).T
     slope = float(np.polyfit(x, y, 1)[0]) if len(logs) >= 2 else float("nan")
     table = {
@@ -136,4 +143,15 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True) -> dic
                   "rejected = entries of report.json 'rejected' (clean data: every one is a good view or marker "
                   "rejected by chance; the threshold aims at 0.5 good markers flagged per round)"],
     }
-    return {"title": "wandcal bench scale", "machine": machine_description(), "tables": [table]}
+    tables = [table]
+    if peers:
+        tables.append({
+            "title": "aniposelib (CameraGroup.bundle_adjust_iter) beside wandcal on the same observations",
+            "columns": ["cameras", "samples", "points", "views", "ours_s", "peer_s", "ours_MB", "peer_MB", "ours_f_%",
+                        "peer_f_%", "ours_deg", "peer_deg", "ours_mm", "peer_mm"],
+            "rows": peer_rows,
+            "notes": ["ours: from scratch, no truth (the table above); aniposelib: started from the truth perturbed "
+                      "(focal 1 %, 0.5 deg, 10 mm, seed 0), the true principal point, its model f + k1, every marker "
+                      "its own point (no wand constraint), the scale set afterwards from the wand's length",
+                      "peer_MB: its child's peak resident memory"]})
+    return {"title": "wandcal bench scale", "machine": machine_description(), "tables": tables}

@@ -16,10 +16,12 @@ def machine_description() -> str:
 
 
 def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: int | None = None,
-              seed: int | None = None, sizes: str | None = None, memory: bool = False) -> dict:
+              seed: int | None = None, sizes: str | None = None, memory: bool = False, peers: bool = False) -> dict:
     """Run benchmark ``kind``: ``paper``, ``detect`` (``memory``: its peak memory on long sessions
     instead), ``scale`` (``sizes``: its rings, e.g. ``"24x5000"``), ``e2e`` (its renders seeded
     ``seed``) or ``fuzz`` (``cases`` per reader under ``seed``)."""
+    if peers and kind != "scale":
+        raise ValueError(f"--peers is an option of `wandcal bench scale`, got bench {kind!r}")
     if memory and kind != "detect":
         raise ValueError(f"--memory is an option of `wandcal bench detect`, got bench {kind!r}")
     if memory:
@@ -41,7 +43,7 @@ def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: i
     if kind == "scale":
         from wandcal.bench.scale import run_bench_scale
 
-        return run_bench_scale(quick=quick, sizes=sizes)
+        return run_bench_scale(quick=quick, sizes=sizes, peers=peers)
     if kind == "lens":
         from wandcal.bench.lens import run_bench_lens
 

@@ -41,3 +41,28 @@ def test_aniposelib_on_three_aimed_cameras_comes_near_the_truth():
     assert 0.3 < row["median_error_px"] < 0.6, row  # sigma 0.5 px per axis, the mean over 3 views of its norm
     assert abs(row["scale"] - 1.0) < 0.03, row
     assert row["time_s"] > 0 and row["peak_rss_mb"] > row["base_rss_mb"] > 0, row
+
+
+def test_peers_is_an_option_of_bench_scale_only(capsys):
+    from wandcal.cli import main
+
+    assert main(["bench", "paper", "--peers"]) == 2
+    err = capsys.readouterr().err
+    assert "--peers is an option of `wandcal bench scale`" in err and err.count("\n") == 1, err
+
+
+def test_bench_scale_peers_without_aniposelib_exits_2_before_any_run(monkeypatch, capsys):
+    import builtins
+
+    from wandcal.cli import main
+
+    real_import = builtins.__import__
+
+    def no_aniposelib(name, *args, **kwargs):
+        if name == "aniposelib" or name.startswith("aniposelib."):
+            raise ImportError("no aniposelib")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_aniposelib)
+    assert main(["bench", "scale", "--peers", "--sizes", "2x40"]) == 2
+    assert "bench scale --peers needs aniposelib: pip install 'wandcal[bench]'" in capsys.readouterr().err
