@@ -52,8 +52,9 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
     ``known`` (camera -> Intrinsics) and ``refine_known``: known intrinsics start the pairs and
     ride on the start rig (:func:`wandcal.calib.paper.calibrate_paper`). ``central`` (a fisheye
     rig's start, ``--intrinsics fisheye``): the pairs are calibrated from the central views
-    (:func:`wandcal.calib.lens_models.central_views`), or from all where those cannot connect
-    the rig.
+    (:func:`wandcal.calib.lens_models.central_views`), or from all where those leave cameras out
+    that all views place (measured on the wide preset's own trajectory, seed 11, 600 frames: the
+    central views place 4 of 8 cameras, every view all 8).
 
     Raises
     ------
@@ -77,10 +78,18 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
     def compute():
         if central:
             try:
-                return paper.calibrate_paper(central_views(obs, specs), specs, wand, reference, config, **extra)
+                first = paper.calibrate_paper(central_views(obs, specs), specs, wand, reference, config, **extra)
             except CalibrationError as e:
                 log.info("start: the central views (within %.0f %% of the image's half side) do not connect the "
                          "rig (%s): started from every view", 100 * CENTRAL_RADIUS, e)
+            else:
+                if not first.graph.left_out:
+                    return first
+                every = paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
+                log.info("start: the central views place %d camera(s), every view %d: started from %s",
+                         len(first.rig.cameras), len(every.rig.cameras),
+                         "every view" if len(every.rig.cameras) > len(first.rig.cameras) else "the central views")
+                return every if len(every.rig.cameras) > len(first.rig.cameras) else first
         return paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
 
     result = stages.get_or_compute("start", key, compute)

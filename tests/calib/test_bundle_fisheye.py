@@ -201,3 +201,27 @@ def test_fisheye_distortion_derivatives_from_the_axis_to_85_degrees():
         xm, ym, _, _ = distortion(xn, yn, down, fish, False, 0)
         assert np.abs((xp - xm) / (2 * h) - dd[j][0]).max() < 1e-7
         assert np.abs((yp - ym) / (2 * h) - dd[j][1]).max() < 1e-7
+
+
+def test_a_fisheye_start_takes_every_view_where_the_central_ones_leave_cameras_out(tmp_path):
+    """The start of ``--intrinsics fisheye`` (stages.start, ``central``): cam3 sees the wand only
+    off centre (39 views of 300), so it has no central view and the central start leaves it out;
+    every view places all four cameras, and that start is taken."""
+    from wandcal.calib.lens_models import central_views
+    from wandcal.calib.observations import WandObservations
+    from wandcal.calib.paper import PaperConfig
+    from wandcal.stages.cache import StageCache
+    from wandcal.stages.start import run_start
+
+    scene = dataclasses.replace(fisheye_ring(focal_px=WIDE_FOCAL_PX), box_min_mm=np.full(3, -1000.0),
+                                box_max_mm=np.full(3, 1000.0))
+    obs = generate_observations(scene, 300, 0.0, np.random.default_rng(3)).obs
+    specs = [c.spec for c in scene.rig.cameras]
+    uv = np.array(obs.uv)
+    central = np.isfinite(central_views(obs, specs).uv[..., 0]).all(axis=-1)
+    uv[3][central[3]] = np.nan  # cam3: only its views off centre
+    obs = WandObservations(obs.camera_names, obs.frames, uv)
+    assert not np.isfinite(central_views(obs, specs).uv[3]).any() and np.isfinite(uv[3]).all(axis=(1, 2)).sum() >= 30
+    start = run_start(obs, specs, scene.wand, "cam0", "bundle", PaperConfig(), StageCache(tmp_path, enabled=False),
+                      central=True)
+    assert list(start.paper.rig.names) == ["cam0", "cam1", "cam2", "cam3"] and not start.paper.graph.left_out
