@@ -209,6 +209,14 @@ def _fisheye_sphere_images(cam: Camera, S: np.ndarray, radius_mm) -> SphereImage
     W = -np.einsum("...il,...lmn,...mj,...nk->...ijk", L, 0.5 * H / (f * f), L, L)
     tan_alpha = sin_alpha / np.sqrt(1.0 - sin_alpha**2)
     Q = eye / (f * tan_alpha)[..., None, None] ** 2
+    return _sphere_result(center, Q, L, W, ok)
+
+
+def _sphere_result(center, Q, L, W, ok) -> SphereImages:
+    """The :class:`SphereImages` of centres ``center``, ideal-pixel conics ``Q``, local inverse
+    distortion ``L`` and its second-order term ``W`` (NaN where not ``ok``): the semi-axes from the
+    pixel conic ``L^T Q L``."""
+    eye = np.broadcast_to(np.eye(2), L.shape)
     Q_px = np.swapaxes(L, -1, -2) @ Q @ L
     lam = np.linalg.eigvalsh(np.where(ok[..., None, None], Q_px, eye))  # ascending
     semi = 1.0 / np.sqrt(lam)
@@ -248,9 +256,4 @@ def _sphere_images(cam: Camera, S: np.ndarray, radius_mm) -> SphereImages:
         L, W = eye.copy(), np.zeros(A.shape[:-2] + (2, 2, 2))
     xy = distort_normalized(p0, dist, model)
     center = np.stack([intr.fx * xy[..., 0] + intr.cx, intr.fy * xy[..., 1] + intr.cy], axis=-1)
-    Q_px = np.swapaxes(L, -1, -2) @ Q @ L
-    lam = np.linalg.eigvalsh(np.where(ok[..., None, None], Q_px, eye))  # ascending
-    semi = 1.0 / np.sqrt(lam)
-    nan = np.where(ok, 0.0, np.nan)
-    return SphereImages(center + nan[..., None], Q + nan[..., None, None], L + nan[..., None, None],
-                        W + nan[..., None, None, None], semi + nan[..., None], ok)
+    return _sphere_result(center, Q, L, W, ok)
