@@ -103,7 +103,7 @@ def _cmd_calibrate(args) -> int:
 
 
 def _cmd_view(args) -> int:
-    from wandcal.viz.recording import run_view
+    from wandcal.viz.viewer import run_view
 
     return run_view(args.file, web=args.web, bind=args.bind)
 

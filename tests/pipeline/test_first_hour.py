@@ -103,7 +103,7 @@ def test_view_without_a_display_suggests_the_web_viewer(tmp_path, capsys, monkey
 
 
 def test_viewer_command_passes_web_and_bind():
-    from wandcal.viz.recording import has_display, viewer_command
+    from wandcal.viz.viewer import has_display, viewer_command
 
     cmd = viewer_command("r.rrd", web=True, bind="0.0.0.0")
     assert cmd[-4:] == ["--bind", "0.0.0.0", "--web-viewer", "r.rrd"]

@@ -23,6 +23,7 @@ import pytest
 from wandcal.calib.camera import Rig
 from wandcal.calib.observations import WandObservations
 from wandcal.viz import recording as viz
+from wandcal.viz import viewer
 from wandcal.stages.calibrate import CalibrateConfig, run_calibrate
 from wandcal.cli import main
 from wandcal.formats.json_io import read_rig_json
@@ -305,7 +306,7 @@ def test_view_runs_the_bundled_viewer(tmp_path, monkeypatch):
     path = tmp_path / "r.rrd"
     path.write_bytes(b"")
     calls = []
-    monkeypatch.setattr(viz.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    monkeypatch.setattr(viewer.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
     monkeypatch.setenv("DISPLAY", ":0")  # the native viewer needs a display (tests/pipeline/test_first_hour.py)
     assert main(["view", str(path), "--web"]) == 0 and main(["view", str(path)]) == 0
     assert calls[0][-2:] == ["--web-viewer", str(path)] and calls[1][-1] == str(path) and "--web-viewer" not in calls[1]
@@ -318,7 +319,7 @@ def test_view_web_serves_this_machine_only_unless_bind(tmp_path, monkeypatch, ca
     path = tmp_path / "r.rrd"
     path.write_bytes(b"")
     calls = []
-    monkeypatch.setattr(viz.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    monkeypatch.setattr(viewer.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
     assert main(["view", str(path), "--web"]) == 0
     assert calls[0][-4:] == ["--bind", "127.0.0.1", "--web-viewer", str(path)]
     url = "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
@@ -327,7 +328,7 @@ def test_view_web_serves_this_machine_only_unless_bind(tmp_path, monkeypatch, ca
     assert calls[1][-4:] == ["--bind", "0.0.0.0", "--web-viewer", str(path)]
     out = capsys.readouterr().out
     assert f"http://{socket.gethostname()}:9090/" in out and "127.0.0.1" not in out
-    assert viz.web_viewer_url("::1").startswith("http://[::1]:9090/?url=rerun%2Bhttp%3A%2F%2F%5B%3A%3A1%5D%3A9876")
+    assert viewer.web_viewer_url("::1").startswith("http://[::1]:9090/?url=rerun%2Bhttp%3A%2F%2F%5B%3A%3A1%5D%3A9876")
 
 
 def test_paper_method_recording(tmp_path):
