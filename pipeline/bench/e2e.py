@@ -18,7 +18,7 @@ else ``auto``; every run of a preset uses the same):
 - ``truth + detector noise``: the session's ground-truth observations (exact projections of
   the markers' centres, so calibrated with the markers as points) with
   Gaussian noise of the detector's own measured centroid error on that session (the RMS over
-  every marker it found, against the truth) — what the frames would give with a perfect
+  every marker it found within :data:`IDENTIFICATION_PX` of the truth) — what the frames would give with a perfect
   identification and the same centroid noise; the median of :data:`NOISE_SEEDS` noise draws
   (one draw's error is itself a random number);
 - ``truth, exact``: the ground-truth observations as they are (the geometry's floor, near 0);
@@ -84,6 +84,12 @@ acceptance target compares frames and truth under the true model); ``run_bench_e
 {"wide": "auto"})`` measures the model choice instead."""
 NOISE_SEEDS = 5
 """Noise draws of the ``truth + detector noise`` run; its row holds their medians."""
+IDENTIFICATION_PX = 1.0
+"""A detected marker this far or farther from its true projection is a marker mistaken (another
+marker's blob, A and C exchanged), not centroid noise: the ``truth + detector noise`` yardstick
+(a perfect identification with the detector's centroid noise) takes its noise from the markers
+within it. Measured: wide seed 11, 14 of 6311 markers 25-33 px off (A and C exchanged in one run
+of frames) made the RMS 1.48 px for a median of 0.034 px."""
 
 
 def _rows(path: Path) -> dict:
@@ -277,7 +283,11 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED, intri
     else:
         rms, n_markers = fr["rms"], fr["n_markers"]
         frame_errors = _camera_errors(tmp / f"{preset}-frames", truth)
-    sigma = rms / np.sqrt(2.0)  # per coordinate
+    centroid_rms = rms
+    if not refused and fr["errors"].size and np.any(fr["errors"] > IDENTIFICATION_PX):
+        e = fr["errors"][fr["errors"] <= IDENTIFICATION_PX]  # beyond: a marker mistaken, not a centroid's noise
+        centroid_rms = float(np.sqrt(np.mean(e * e))) if e.size else rms
+    sigma = centroid_rms / np.sqrt(2.0)  # per coordinate
     runs = []
     variants = [("truth + detector noise", sigma, range(NOISE_SEEDS), False), ("truth, exact", 0.0, [0], False)]
     if not json.loads((session / "ground_truth" / "faults.json").read_text())["synchronised"]:
@@ -336,7 +346,8 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED, intri
                 f"{rms:.3f} px ({sigma:.3f} px per coordinate) over {n_markers} markers")
     else:
         note = (f"render {render_s:.0f} s; frames model {fr['report']['bundle']['model']}; detector error RMS "
-                f"{rms:.3f} px (noise {sigma:.3f} px per coordinate) over {n_markers} markers")
+                f"{rms:.3f} px over {n_markers} markers (noise {sigma:.3f} px per coordinate, from the "
+                f"{centroid_rms:.3f} px RMS of those within {IDENTIFICATION_PX:g} px)")
         if fr["errors"].size:
             e = fr["errors"]
             note += (f" (median {np.median(e):.3f} px, 99th percentile {np.percentile(e, 99):.3f} px, "
