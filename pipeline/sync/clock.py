@@ -44,6 +44,9 @@ SEGMENT_FRAMES = 40
 """Least partner frames per stretch of the session whose best shifts check the session's."""
 MAX_SEGMENTS = 6
 """Most stretches."""
+LED_RATE_FRAMES = 160
+"""Partner frames from which a single LED's rate error is estimated (four stretches), below
+``min_rate_frames``."""
 SIGMAS = 3.0
 """A shift (or rate) is applied only when the stretches' best shifts put it this many standard
 errors from 0, and the session's best shift within this many of theirs (plus two fine steps)."""
@@ -321,7 +324,11 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
     shift, best, n = _best_shift(st, su, track, period_s, centre, 0.0, -span, span, config)
     if shift is None or before is None:
         return result(f"not refined: too few interpolated marker pairs with {partner}", before, int(n0[0]))
-    with_rate = rt.size >= max(config.min_rate_frames, 4 * SEGMENT_FRAMES)
+    # a rate from fewer frames only for a single LED (its stretches under the joint clock's
+    # geometry agree): a wand's own-geometry stretches confirmed a 451 ppm rate on a synchronised
+    # studio12-2m session (distorted lenses), its rig then 10 mm off
+    min_frames = min(config.min_rate_frames, LED_RATE_FRAMES) if len(shown) == 1 else config.min_rate_frames
+    with_rate = rt.size >= max(min_frames, 4 * SEGMENT_FRAMES)
     # A single LED's stretches give one point a frame: a stretch of its path alone lets each
     # shift's own geometry absorb the shift (biased stretch shifts, measured on synthetic
     # sessions), so its stretches are measured under the geometry of the session's best clock,

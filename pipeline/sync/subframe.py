@@ -97,11 +97,10 @@ class SubframeConfig:
         a true shift of 0.05 period by 27 % (median, 0.2 px noise; 96 % without noise), 0.1 period
         52 %, 0.3 period 82 %. The real two-camera recording: 51 % (a 5.2 ms shift at 40 Hz).
     min_rate_frames : int
-        Marker frames the partner must have over the camera's span for a rate error to be
-        estimated (the slope of the best shifts over stretches of the session, at least four
-        of ``SEGMENT_FRAMES``, :mod:`wandcal.sync.clock`). Default 160: on the 2-marker and LED
-        renders (``ci-small-2m``, ``ci-small-led``: clocks up to 50 ppm apart, 240-300 frames) a
-        rate moves the clock by as much as its shift does; it is applied only where significant.
+        Three-marker (or 2-marker) frames the partner must have over the camera's span for a rate
+        error to be estimated (the slope of the best shifts over stretches of the session, at
+        least four). Default 800. A single LED's from 160 (``LED_RATE_FRAMES``,
+        :mod:`wandcal.sync.clock`).
     refine_frames : int
         Partner frames used to score each shift (at most; every k-th). Default 800.
     threshold_px : float
@@ -121,7 +120,7 @@ class SubframeConfig:
     refine: str = "auto"
     max_shift_periods: float = 0.5
     min_improvement: float = 0.15
-    min_rate_frames: int = 160
+    min_rate_frames: int = 800
     refine_frames: int = 800
     threshold_px: float = 2.0
     keep_clocks: tuple = ()

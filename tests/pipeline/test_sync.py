@@ -560,10 +560,8 @@ def test_clock_rate_is_found_over_a_long_session():
     rate is the slope of the best shift over six stretches of the session, applied where over
     three standard errors; every camera's clock is then within 0.5 ms of the truth over the
     whole session (measured, seed 1: 0.05-0.35 ms; the shift alone leaves 2.1-5.2 ms at the
-    ends), rates within 15 ppm (measured 0.3-8.3 ppm off). Over 300 frames (10 s) a rate is
-    estimated from the same stretches but none is applied: their best shifts scatter by
-    milliseconds with 0.5 ms of jitter and 0.1 px of noise (standard errors of the slope
-    measured 75-140 ppm)."""
+    ends), rates within 15 ppm (measured 0.3-8.3 ppm off). 300 frames are too few: no rate is
+    estimated."""
     tracks, clocks = _clock_tracks(1, 1500, [0, 20.3, -30.45, 10.2], [0, 100, -80, 30])
     report = synchronize(tracks).report
     ref = report["reference"]
@@ -575,9 +573,8 @@ def test_clock_rate_is_found_over_a_long_session():
             true_ppm = rate[name] - rate[ref]
             assert clock["applied"] and abs(clock["rate_ppm"] - true_ppm) < 15, (name, true_ppm, clock)
     short, _ = _clock_tracks(1, 300, [0, 20.3, -30.45, 10.2], [0, 100, -80, 30])
-    cams = synchronize(short).report["subframe"]["cameras"]
-    assert all(c["clock"] is None or c["clock"]["rate_ppm"] == 0.0 for c in cams.values()), cams
-    assert any(c["clock"] and c["clock"]["estimate_rate_ppm"] is not None for c in cams.values()), cams
+    for c in synchronize(short).report["subframe"]["cameras"].values():
+        assert c["clock"] is None or (c["clock"]["estimate_rate_ppm"] is None and c["clock"]["rate_ppm"] == 0.0)
 
 
 def test_sub_frame_report_and_options():

@@ -68,17 +68,17 @@ def _clock_errors_ms(report: dict, tracks: dict, plan) -> dict:
     return out
 
 
-@pytest.mark.parametrize("kind,bound_ms,ratio", [("led", 0.12, 0.2), ("2m", 0.2, 0.5)])
+@pytest.mark.parametrize("kind,bound_ms,ratio", [("led", 0.12, 0.2), ("2m", 0.45, 1.05)])
 def test_clock_shift_and_rate_recovered(kind, bound_ms, ratio):
     """Seed 0 of each preset: every camera's clock is within ``bound_ms`` of the truth over the
     whole session, the worst camera within ``ratio`` of the worst with the whole-frame offsets
     alone. Measured: LED 0.042-0.072 ms (0.16-0.84 ms without the fraction: 0.09 of it; rates
-    -93 / -87 / -11 ppm found for -84 / -86 / -19, every one applied); 2-marker 0.041-0.148 ms
-    (0.08-0.40 ms without: 0.37 of it; cam3's -55 ppm found as -65, cam1's shift applied
-    without its -31 ppm, cam0's 0.08 ms drift not found significant and left as it is). Before
-    the finer search (a 0.167 ms floor on the stretches' standard error, rates only from 800
-    frames) none of these was applied. The lower bound (0.005 ms) checks that the truth is not
-    compared with itself."""
+    -93 / -87 / -11 ppm found for -84 / -86 / -19, every one applied). 2-marker (no rate under
+    ``min_rate_frames``): 0.083-0.402 ms, cam1's shift applied (0.232 -> 0.148 ms), the others
+    left as they are (the worst, cam3's -55 ppm drift, 0.402 ms either way). Before the finer
+    search (a 0.167 ms floor on the stretches' standard error, rates only from 800 frames) none
+    of these was applied. The lower bound (0.005 ms) checks that the truth is not compared with
+    itself."""
     tracks, plan = _session(kind, 0)
     report = synchronize(tracks).report
     errors = _clock_errors_ms(report, tracks, plan)
@@ -94,7 +94,9 @@ def test_distorted_lenses_get_no_invented_rate():
     camera's clock ends further from the truth than with the whole-frame offsets alone (measured:
     worst 0.348 ms either way, 1 of 11 applied), and no rate error over 200 ppm (the preset's
     clocks are within 50 ppm) is applied. Measured with a 2-marker wand's stretches under the
-    session's best clock (as an LED's): rates of 400-800 ppm applied, a clock 2.7 ms off."""
+    session's best clock (as an LED's): rates of 400-800 ppm applied, a clock 2.7 ms off; with
+    rates from 160 frames for a wand too, a 451 ppm rate on this session matched by its true
+    times (bench e2e's 'truth, exact': 10 mm instead of 0.02)."""
     tracks, plan = _session("studio12-2m", 0)
     report = synchronize(tracks).report
     errors = _clock_errors_ms(report, tracks, plan)
