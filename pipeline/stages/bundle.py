@@ -74,7 +74,7 @@ def check_clock_shifts(sync: SyncResult, fit: BundleResult, tracks: dict, sync_c
                        bundle_config: BundleConfig, reference: str, stages: StageCache, bundle_key: str,
                        **extra) -> tuple:
     """``(sync, fit, checks)``: the bundle adjustment's verdict on the clock shifts that the
-    epipolar check of :func:`wandcal.sync.subframe.refine_clock` applied.
+    epipolar check of :func:`wandcal.sync.clock.refine_clock` applied.
 
     That check scores a shift by the Sampson distance to a fundamental matrix, a model without
     lens distortion: with a strongly distorted lens a shift can lower it while the cameras are
