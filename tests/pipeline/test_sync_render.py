@@ -250,6 +250,9 @@ def test_a_wrong_clock_shift_is_undone_by_the_bundle_adjustment(unsynchronised, 
         checks = out["sync"]["clock_checks"]
         assert [(c["camera"], c["undone"]) for c in checks] == [(victim, True)], checks
         assert checks[0]["sigma_px_with"] > 5 * checks[0]["sigma_px_without"], checks
+        # the report still says why the model was chosen (the first fit's held-out scores)
+        scores = out["bundle"]["model_scores_px"]
+        assert set(scores) == set(oracle["bundle"]["model_scores_px"]) and len(scores) >= 4, scores
         clock = out["sync"]["subframe"]["cameras"][victim]["clock"]
         assert not clock["applied"] and clock["shift_s"] == 0.0 and clock["status"].startswith("undone"), clock
         summary = format_calibration_summary(out)
