@@ -508,8 +508,15 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     lap("wand_poses")
     scores, families = {}, {}
     if config.intrinsics == "auto":
-        model, scores, state, sigma = choose_model(setup, state, keep, sigma)
-        state, model, families = choose_family(setup, state, keep, sigma, model)
+        model, scores, chosen, sigma = choose_model(setup, state, keep, sigma)
+        chosen, model, families = choose_family(setup, chosen, keep, sigma, model)
+        # the rounds start from the wand-only fit of the start, not from the choice's training fit
+        # (stopped loosely, CHOICE_FTOL): measured on the wide radial rig (8 cameras, sigma 0.5 px,
+        # 1500 samples) the rounds took 72 + 101 LM steps from the choice's state, 23 + 4 from the
+        # start (auto 19.1 s -> 4.7 s, the rig the same as --intrinsics full's); a changed lens
+        # family starts from its own fit (the start has none)
+        if chosen.fisheye_mask.any():
+            state = chosen
         lap("model_choice")
     else:
         model = "full" if config.intrinsics == "fisheye" else config.intrinsics
