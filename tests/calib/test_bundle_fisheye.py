@@ -22,10 +22,6 @@ from .conftest import jacobian_column_error, relative_rig_errors, true_state_pro
 
 
 
-def _fisheye_ring(which=(0, 1, 2, 3)):
-    return fisheye_ring(which)
-
-
 def _worst_errors(rig, truth):
     from wandcal.calib.evaluate import compare_rigs
 
@@ -39,7 +35,7 @@ def test_jacobian_of_a_mixed_rig_matches_central_differences(radius_mm):
     held), off the optimum, markers as points and as 40 mm spheres: the analytic Jacobian matches
     central differences to 1e-5 of each column's largest entry (measured 1.5e-7 and 1.4e-7, the
     differences' truncation error), and a fisheye camera has no eighth intrinsic column."""
-    _, problem = true_state_problem(_fisheye_ring(which=(0, 2)), marker_radius_mm=radius_mm)
+    _, problem = true_state_problem(fisheye_ring(which=(0, 2)), marker_radius_mm=radius_mm)
     assert np.all(problem.cam_cols[[0, 2], 13] == -1) and np.all(problem.cam_cols[[1, 3], 13] >= 0)
     x = pack(problem) + np.random.default_rng(1).normal(0.0, 1e-2, problem.n_params)
     rel, _, _ = jacobian_column_error(problem, x)
@@ -49,7 +45,7 @@ def test_jacobian_of_a_mixed_rig_matches_central_differences(radius_mm):
 def test_residuals_are_opencv_fisheye_projections():
     """At the true state the residuals are the observations' noise: the problem's prediction is
     calib.projection's fisheye projection (exact to 1e-9 px; measured 1.1e-13)."""
-    scene = _fisheye_ring()
+    scene = fisheye_ring()
     sess, problem = true_state_problem(scene)
     predicted = problem.uv + reprojection_errors(problem, pack(problem)).reshape(problem.uv.shape)
     noise_free = generate_observations(scene, 20, 0.0, np.random.default_rng(0))
@@ -62,7 +58,7 @@ def test_noise_free_fisheye_round_trip_is_exact():
     distortion) converted by fisheye_like, ``intrinsics="fisheye"``: every camera's focal, pose,
     pp and k1..k4 come back to <= 1e-6 relative (measured 9.0e-9, where the solves stop: their
     tolerance, as the pinhole round trip's 1.4e-9)."""
-    scene = _fisheye_ring()
+    scene = fisheye_ring()
     sess = generate_observations(scene, 300, 0.0, np.random.default_rng(3))
     truth = rig_in_camera_frame(scene.rig, "cam0")
     res = bundle_adjust(sess.obs, perturbed_rig(truth, np.random.default_rng(4)), scene.wand,
@@ -77,7 +73,7 @@ def test_a_mixed_rig_keeps_each_cameras_model():
     """Known fisheye intrinsics on two cameras (the initial rig's), pinholes elsewhere, model
     "full", sigma 0 from the truth with the poses perturbed: each camera comes back in its own
     model to <= 1e-6 relative (measured 1.1e-8)."""
-    scene = _fisheye_ring(which=(1, 3))
+    scene = fisheye_ring(which=(1, 3))
     sess = generate_observations(scene, 300, 0.0, np.random.default_rng(5))
     truth = rig_in_camera_frame(scene.rig, "cam0")
     start = perturbed_rig(truth, np.random.default_rng(6), focal_sd=0.0)

@@ -99,6 +99,24 @@ def write_session(folder, scene: Scene) -> None:
     write_observations_csv(folder / "observations.csv", scene.obs)
 
 
+def copy_sample_frames(folder, n_frames: int, timestamps: bool = False) -> None:
+    """Copy the committed frames sample's first ``n_frames`` frames of each camera into
+    ``folder/<camera>/`` (``timestamps``: with their rows of its ``timestamps.csv``)."""
+    import shutil
+
+    from wandcal.renders.sample_session import FRAMES_DIR
+
+    for cam in ("cam0", "cam1", "cam2"):
+        (folder / cam).mkdir(parents=True)
+        for png in sorted((FRAMES_DIR / cam).glob("*.png")):
+            if int(png.stem) < n_frames:
+                shutil.copy2(png, folder / cam / png.name)
+        if timestamps:
+            lines = (FRAMES_DIR / cam / "timestamps.csv").read_text().splitlines()
+            kept = [lines[0]] + [row for row in lines[1:] if int(row.split(",")[0]) < n_frames]
+            (folder / cam / "timestamps.csv").write_text("\n".join(kept) + "\n")
+
+
 @pytest.fixture
 def scene() -> Scene:
     """Three noise-free cameras, 60 wand samples, seed 0."""

@@ -22,6 +22,7 @@ import pytest
 from wandcal.cli import main
 from wandcal.formats.lock import LOCK_NAME
 from wandcal.renders.sample_session import FRAMES_DIR
+from .conftest import copy_sample_frames
 
 N_FRAMES = 60
 """Frames kept per camera of the committed sample (150): enough to calibrate, and fast."""
@@ -33,14 +34,7 @@ def frames(tmp_path_factory) -> Path:
     """The committed frames sample cut to its first :data:`N_FRAMES` frames per camera (with their
     time stamps), and its origin triangle's capture."""
     folder = tmp_path_factory.mktemp("det") / "frames"
-    for cam in ("cam0", "cam1", "cam2"):
-        (folder / cam).mkdir(parents=True)
-        for png in sorted((FRAMES_DIR / cam).glob("*.png")):
-            if int(png.stem) < N_FRAMES:
-                shutil.copy2(png, folder / cam / png.name)
-        lines = (FRAMES_DIR / cam / "timestamps.csv").read_text().splitlines()
-        kept = [lines[0]] + [row for row in lines[1:] if int(row.split(",")[0]) < N_FRAMES]
-        (folder / cam / "timestamps.csv").write_text("\n".join(kept) + "\n")
+    copy_sample_frames(folder, N_FRAMES, timestamps=True)
     shutil.copytree(FRAMES_DIR / "origin", folder.parent / "origin")
     return folder
 

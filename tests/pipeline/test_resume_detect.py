@@ -30,6 +30,7 @@ from wandcal.cli import main
 from wandcal.detectors.blobs import BlobConfig
 from wandcal.formats.lock import LOCK_NAME
 from wandcal.renders.sample_session import FRAMES_DIR
+from .conftest import copy_sample_frames
 from wandcal.stages import detect_pieces
 from wandcal.stages.detect import DETECT_REPORT, DetectConfig, _ChunkResult, run_detect
 from wandcal.stages.detect_pieces import PIECES_DIR, PieceStore
@@ -148,11 +149,7 @@ N_KEPT = 40
 def small(tmp_path_factory) -> Path:
     """The committed sample's first :data:`N_KEPT` frames per camera."""
     folder = tmp_path_factory.mktemp("small") / "frames"
-    for cam in ("cam0", "cam1", "cam2"):
-        (folder / cam).mkdir(parents=True)
-        for png in sorted((FRAMES_DIR / cam).glob("*.png")):
-            if int(png.stem) < N_KEPT:
-                shutil.copy2(png, folder / cam / png.name)
+    copy_sample_frames(folder, N_KEPT)
     return folder
 
 
