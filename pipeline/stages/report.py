@@ -42,7 +42,7 @@ def bundle_report(result, config) -> dict:
                    "model_scores_px": {k: _finite(v) for k, v in result.model_scores.items()},  # NaN: none held out
                    **({"lens_family_px": {name: {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.items()}
                                           for name, d in result.lens_families.items()}}
-                      if result.lens_families else {}),
+                      if getattr(result, "lens_families", None) else {}),
                    "sigma_px": _finite(result.sigma_px), "n_samples_used": int(result.n_samples_used),
                    "n_observations": int(result.n_observations), "success": bool(result.success),
                    "message": result.message, "rounds": [dict(r) for r in result.rounds],
