@@ -276,7 +276,13 @@ def folder_lock(folder, command: str = ""):
     made = [p for p in (folder, *folder.parents) if not p.exists()]  # removed again if left empty
     try:
         try:
-            folder.mkdir(parents=True, exist_ok=True)
+            for attempt in range(5):  # another run may remove an empty parent it made between mkdir's steps
+                try:
+                    folder.mkdir(parents=True, exist_ok=True)
+                    break
+                except FileExistsError:
+                    if attempt == 4:
+                        raise
         except OSError as e:
             raise ValueError(f"{folder}: cannot create the output folder ({e.strerror or e})") from None
         _held_above(folder)
