@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wandcal.calib.observations import complete_views, markers_shown
-from wandcal.sync.offsets import MIN_PAIRS, epipolar_distances
+from wandcal.sync.epipolar import MIN_PAIRS, epipolar_distances
 from wandcal.sync.subframe import SubframeConfig, _interpolate, _links
 
 __all__ = ["ClockFit", "refine_clock"]
@@ -285,7 +285,7 @@ def refine_clock(name: str, partner: str, ref_time_s, ref_uv, time_s, uv, period
         and :data:`FINEST_STEP`, each about the best of the one before, and a parabola through
         the best three, kept if no worse) that minimises the median Sampson distance of the
         camera's markers interpolated at the partner's instants (robust epipolar fit,
-        :func:`wandcal.sync.offsets.epipolar_distances`). The same search over stretches of the
+        :func:`wandcal.sync.epipolar.epipolar_distances`). The same search over stretches of the
         session (at least three of :data:`SEGMENT_FRAMES`, each within :data:`RATE_SPAN` of the
         session's best) checks it: it is applied only when their median is :data:`SIGMAS`
         standard errors from 0 (from their scatter; at least half the finest step), the

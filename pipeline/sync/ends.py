@@ -5,7 +5,7 @@ frames into *segments* whose labelling is consistent within but arbitrary across
 cameras matched in time (whole-frame offsets found label-free,
 :func:`wandcal.sync.offsets.estimate_offsets` with ``label_free``), every pair of cameras is
 fitted one epipolar geometry over its shared frames, each frame's labelling free
-(:func:`wandcal.sync.offsets.fit_end_labels`). A shared frame then *votes*: its ends pair as
+(:func:`wandcal.sync.epipolar.fit_end_labels`). A shared frame then *votes*: its ends pair as
 labelled, or swapped, when one pairing fits the geometry and the other clearly does not
 (:data:`VOTE_PX`, :data:`VOTE_RATIO`); the wand lying along an epipolar line votes nothing.
 
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wandcal.calib.errors import CalibrationError
-from wandcal.sync.offsets import fit_end_labels
+from wandcal.sync.epipolar import fit_end_labels
 
 __all__ = ["EndLabels", "MIN_EDGE_VOTES", "MIN_PAIR_FRAMES", "PairVotes", "VOTE_PX", "VOTE_RATIO",
            "label_segments", "pair_votes"]

@@ -5,7 +5,7 @@ reference's frame ``s + d``. For each candidate whole-frame offset ``d`` the mar
 cameras are paired frame by frame; only at the true offset are the pairs images of the same 3-D
 points, so only there does one epipolar geometry fit (almost) all of them. The score of an offset is the number of
 marker pairs within ``threshold_px`` (Sampson distance) of the geometry fitted robustly to them
-(:func:`epipolar_inlier_counts`). The estimate is the best score; its confidence is
+(:func:`wandcal.sync.epipolar.epipolar_inlier_counts`). The estimate is the best score; its confidence is
 ``1 - rival / best``, the rival being the best score outside the peak around the best (a slowly
 moving wand makes the neighbours of the true offset nearly as good: at 40 Hz on the real session
 offsets +-1 score 90 % of the best, +-2 70 %; they are no rival).
@@ -40,24 +40,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from wandcal.calib.checks import check_array, check_frame_numbers, check_int, check_number, check_positive
-from wandcal.calib.fundamental import (epipolar_rows, fit_epipolar_batch, hartley_normalization, lift_points,
-                                       normalize_points, sampson_distance_batch)
 from wandcal.calib.observations import complete_views, markers_shown
+from wandcal.sync.epipolar import epipolar_inlier_counts, fit_end_labels, point_normalizer
 
-__all__ = ["OffsetConfig", "PairOffset", "CameraOffset", "end_distances", "epipolar_distances", "fit_end_labels",
-           "epipolar_inlier_counts", "estimate_pair_offset", "estimate_offsets"]
+__all__ = ["OffsetConfig", "PairOffset", "CameraOffset", "estimate_pair_offset", "estimate_offsets"]
 
 log = logging.getLogger(__name__)
 
-MIN_PAIRS = 16
-"""Marker pairs needed to fit the 16 entries of the lifted epipolar matrix."""
-TRIM_FRACTION = 0.5
-"""Fraction of each candidate's pairs (the closest to the least-squares fit) that the first refit keeps."""
-LIFT_RIDGE = 1e-3
-"""Ridge on the lifted entries of ``G`` (relative to the mean diagonal of the normal matrix). With
-little distortion the 16 entries have near-null directions away from the plain ``F``, and the
-fitted ``G`` then keeps none of the true offset's pairs once made rank 2 (paper6, cam2-cam1: 0 of
-565); 1e-3 keeps 562 there and still fits studio12's distortion (all 1649 pairs of cam0-cam10)."""
 PEAK_HALF_WIDTH = 2
 """Offsets either side of the coarse best that are rescored: the true offset is among them."""
 NONZERO_MIN_INLIER_FRACTION = 0.75
@@ -222,113 +211,6 @@ class CameraOffset:
         return d
 
 
-def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
-                           T_j=None) -> np.ndarray:
-    """Consistent pairs of each candidate correspondence set under its own robustly fitted geometry.
-
-    The geometry is a fundamental matrix ``x_j^T F x_i = 0``, then (``lifted``) the epipolar
-    constraint of two cameras with one-parameter division-model radial distortion,
-    ``lift(x_j)^T G lift(x_i) = 0`` with ``lift(x) = (x, y, 1, x^2 + y^2)`` and ``G`` a rank-2
-    (4, 4) matrix fitted linearly (16 unknowns) on the pairs that ``F`` kept. A plain ``F``
-    leaves residuals of several pixels on distorted lenses (``studio12``: k1 down to -0.23),
-    enough for an offset one frame wrong to fit better than the true one; ``G`` fits the true
-    offset's pairs to the detection noise.
-
-    Parameters
-    ----------
-    x_i, x_j : (K, n, 2) array_like
-        K candidate sets of n pixel pairs (any values where not ``valid``).
-    valid : (K, n) bool
-        Which pairs exist.
-    threshold_px : float
-        Sampson distance (px) of an inlier.
-    lifted : bool
-        Refit with the distortion-aware ``G`` after ``F`` (default True).
-    T_i, T_j : (3, 3), optional
-        Normalising similarities of the two images (:func:`wandcal.calib.fundamental.hartley_normalization`
-        of all their points); default: from the valid points given.
-
-    Returns
-    -------
-    (K,) int
-        Inliers of each set after a least-squares ``F``, a refit on the closest half and a refit
-        on the pairs within 4 times the threshold (counted under that ``F``); with ``lifted``, a
-        refit of ``F`` on the pairs within the threshold and ``G`` fitted on those it keeps
-        (counted under ``G``). 0 for a set with fewer than :data:`MIN_PAIRS` pairs.
-
-    References
-    ----------
-    Fitzgibbon, "Simultaneous linear estimation of multiple view geometry and lens distortion",
-    CVPR 2001 (the division model, whose undistorted point is linear in ``lift(x)``); Hartley &
-    Zisserman sec. 11.2 (normalisation), 11.4.3 (Sampson distance).
-    """
-    d, n_valid = _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j)
-    return np.where(n_valid >= MIN_PAIRS, (d < threshold_px).sum(axis=1), 0)
-
-
-def epipolar_distances(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
-                       T_j=None, fit=None) -> np.ndarray:
-    """Sampson distances (px) of every pair under its set's robustly fitted epipolar geometry.
-
-    The fit of :func:`epipolar_inlier_counts` (same arguments), whose inliers are the pairs
-    under ``threshold_px``; here every valid pair's distance is returned, e.g. for the median
-    distance as a measure of how well a set of correspondences fits one geometry. ``fit`` (K, n)
-    bool, optional: the pairs the geometry is fitted to (default every valid pair); the other
-    valid pairs are only measured under it.
-
-    Returns
-    -------
-    (K, n) float
-        Distances (px); ``inf`` where not ``valid`` and for every pair of a set with fewer than
-        :data:`MIN_PAIRS` valid pairs to fit.
-    """
-    d, n_valid = _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit)
-    return np.where((n_valid >= MIN_PAIRS)[:, None], d, np.inf)
-
-
-def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit=None) -> tuple:
-    """``(K, n)`` distances under the final fit of :func:`epipolar_inlier_counts` and ``(K,)`` valid pairs;
-    ``fit`` (K, n) bool, optional: the pairs the geometry is fitted to (default every valid one),
-    the others only measured under it."""
-    x_i, x_j = np.asarray(x_i, np.float64), np.asarray(x_j, np.float64)
-    valid = np.asarray(valid, bool)
-    if valid.ndim != 2:
-        raise ValueError(f"valid must be an array of shape (K, n), got shape {valid.shape}")
-    K, n = valid.shape
-    if x_i.shape != (K, n, 2) or x_j.shape != (K, n, 2):
-        raise ValueError(f"x_i and x_j must be arrays of shape (K, n, 2) = ({K}, {n}, 2), got shapes {x_i.shape} "
-                         f"and {x_j.shape}")
-    x_i = np.where(valid[..., None], x_i, 0.0)
-    x_j = np.where(valid[..., None], x_j, 0.0)
-    T_i = _normalizer(x_i[valid]) if T_i is None else np.asarray(T_i, np.float64)
-    T_j = _normalizer(x_j[valid]) if T_j is None else np.asarray(T_j, np.float64)
-    la = lift_points(normalize_points(x_i, T_i))
-    lb = lift_points(normalize_points(x_j, T_j))
-    rows = {3: epipolar_rows(la[..., :3], lb[..., :3])}
-    fit = valid if fit is None else valid & np.asarray(fit, bool)
-    n_valid = fit.sum(axis=1)
-
-    def distances(weight, m):
-        G = fit_epipolar_batch(rows[m], weight.astype(np.float64), ridge=LIFT_RIDGE if m == 4 else 0.0,
-                               solver="normal").G
-        return np.where(valid, sampson_distance_batch(G, la, lb, T_i[0, 0], T_j[0, 0]), np.inf)
-
-    def refit(weight, factor, m):
-        new = fit & (distances(weight, m) < factor * threshold_px)
-        return np.where((new.sum(axis=1) >= MIN_PAIRS)[:, None], new, weight)
-
-    d = distances(fit, 3)
-    d_fit = np.where(fit, d, np.inf)
-    kth = np.maximum(np.ceil(TRIM_FRACTION * n_valid).astype(int) - 1, 0)
-    cut = np.take_along_axis(np.partition(d_fit, kth, axis=1), kth[:, None], axis=1)
-    weight = refit(fit & (d <= cut), 4.0, 3)
-    m = 3
-    if lifted:
-        rows[4] = epipolar_rows(la, lb)
-        weight, m = refit(weight, 1.0, 3), 4
-    return distances(weight, m), n_valid
-
-
 def _paired_frames(slots_i, uv_i, slots_j, offsets) -> tuple:
     """Camera i's markers ``offsets`` frames after each of camera j's frames: (K, n, 3, 2), NaN-free
     only where ``hit`` (K, n)."""
@@ -342,7 +224,8 @@ def _paired_frames(slots_i, uv_i, slots_j, offsets) -> tuple:
 
 def _paired(slots_i, uv_i, slots_j, uv_j, offsets) -> tuple:
     """Marker pairs of camera j's frames with camera i's frames ``offsets`` later: (K, 3n, 2) x 2, (K, 3n).
-    ``uv_j`` (n, 3, 2), or (K, n, 3, 2): one labelling per candidate (:func:`end_distances`)."""
+    ``uv_j`` (n, 3, 2), or (K, n, 3, 2): one labelling per candidate
+    (:func:`wandcal.sync.epipolar.end_distances`)."""
     K, n = offsets.size, slots_j.size
     a, hit = _paired_frames(slots_i, uv_i, slots_j, offsets)
     b = np.broadcast_to(uv_j, (K, n, 3, 2))
@@ -350,81 +233,14 @@ def _paired(slots_i, uv_i, slots_j, uv_j, offsets) -> tuple:
     return a.reshape(K, 3 * n, 2), b.reshape(K, 3 * n, 2), valid.reshape(K, 3 * n)
 
 
-def end_distances(a, b, threshold_px: float, labels=None, T_i=None, T_j=None) -> tuple:
-    """Sampson distances (px) of a 2-marker wand's ends under both labellings, whatever the labels.
-
-    Parameters
-    ----------
-    a, b : (K, n, 3, 2) array_like
-        K candidate sets of n paired frames of two cameras (ends in slots 0 and 2; a frame
-        counts where all four ends are finite).
-    threshold_px : float
-        As :func:`epipolar_inlier_counts`.
-    labels : (K, n) bool, optional
-        The labelling to fit the geometry to: True where b's ends are swapped against a's. Default:
-        none known, the geometry is fitted to the ends' midpoints (label-free; under perspective
-        a midpoint's image is off the image midpoint by ``|ac| log(z_C / z_A) / 4``, a few px at
-        most for wands short against their distance, which the trimmed refit absorbs).
-    T_i, T_j : (3, 3), optional
-        Normalising similarities (default: from the points given).
-
-    Returns
-    -------
-    same, swapped : (K, n) float
-        Per frame the larger Sampson distance of its two end pairs as labelled and with b's ends
-        swapped, under the robust plain-F fit (:func:`epipolar_distances`, ``lifted`` False); inf
-        where the frame does not count or its set has too few frames.
-    """
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    K, n = a.shape[:2]
-    ok = np.all(np.isfinite(a[..., [0, 2], :]), axis=(-2, -1)) & np.all(np.isfinite(b[..., [0, 2], :]),
-                                                                       axis=(-2, -1))
-    a0, a2, b0, b2 = a[..., 0, :], a[..., 2, :], b[..., 0, :], b[..., 2, :]
-    if labels is None:
-        fit_i, fit_j = 0.5 * (a0 + a2), 0.5 * (b0 + b2)
-    else:
-        sw = np.asarray(labels, bool)[..., None]
-        fit_i, fit_j = np.concatenate([a0, a2], 1), np.concatenate([np.where(sw, b2, b0), np.where(sw, b0, b2)], 1)
-    m = fit_i.shape[1]
-    x_i = np.concatenate([fit_i, a0, a2, a0, a2], axis=1)
-    x_j = np.concatenate([fit_j, b0, b2, b2, b0], axis=1)
-    valid = np.concatenate([ok] * (m // n + 4), axis=1)
-    fit = np.zeros_like(valid)
-    fit[:, :m] = valid[:, :m]
-    T_i = _normalizer(a[..., [0, 2], :]) if T_i is None else T_i
-    T_j = _normalizer(b[..., [0, 2], :]) if T_j is None else T_j
-    d, n_fit = _robust_distances(x_i, x_j, valid, threshold_px, False, T_i, T_j, fit)
-    d = np.where((n_fit >= MIN_PAIRS)[:, None], d, np.inf)[:, m:].reshape(K, 4, n)
-    return np.maximum(d[:, 0], d[:, 1]), np.maximum(d[:, 2], d[:, 3])
-
-
 def _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j) -> np.ndarray:
     """(K, n, 3, 2): camera j's 2-marker frames labelled, per candidate offset and frame, as its
-    ends fit camera i's better (:func:`end_distances` from the midpoints, then refitted once on
-    that labelling)."""
+    ends fit camera i's better (:func:`wandcal.sync.epipolar.end_distances` from the midpoints, then refitted
+    until the labelling settles, :func:`wandcal.sync.epipolar.fit_end_labels`)."""
     a, _ = _paired_frames(slots_i, uv_i, slots_j, offsets)
     b = np.broadcast_to(uv_j, a.shape)
     same, swapped = fit_end_labels(a, b, threshold_px, T_i, T_j)
     return np.where((swapped < same)[..., None, None], b[..., ::-1, :], b)
-
-
-LABEL_ROUNDS = 8
-"""Refits of :func:`fit_end_labels` at most. From the midpoints' geometry the labelling settles
-in 5-6 refits on ci-small (3 % of the frames then differ from the truth, as many as under the
-geometry of the true labels: the wand along an epipolar line, distortion)."""
-
-
-def fit_end_labels(a, b, threshold_px: float, T_i=None, T_j=None, rounds: int = LABEL_ROUNDS) -> tuple:
-    """:func:`end_distances` of a 2-marker wand's paired frames, refitted until the labelling
-    they choose (swapped where ``swapped < same``) stops changing, ``rounds`` refits at most; the
-    first fit is the midpoints'. Returns the last ``(same, swapped)``."""
-    same, swapped = end_distances(a, b, threshold_px, None, T_i, T_j)
-    for _ in range(rounds):
-        labels = swapped < same
-        same, swapped = end_distances(a, b, threshold_px, labels, T_i, T_j)
-        if np.array_equal(swapped < same, labels):
-            break
-    return same, swapped
 
 
 def _subsample(slots, uv, n_max: int) -> tuple:
@@ -457,13 +273,6 @@ def _hill(score: np.ndarray, k: int) -> tuple[int, int]:
     return lo, hi
 
 
-def _normalizer(uv) -> np.ndarray:
-    """:func:`wandcal.calib.fundamental.hartley_normalization` of the finite points of (..., 2) ``uv``."""
-    pts = np.asarray(uv, np.float64).reshape(-1, 2)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
-    return hartley_normalization(pts) if pts.shape[0] else np.eye(3)
-
-
 def _check_track(slots, uv, name) -> tuple:
     """One camera's ``(slots, uv)``: strictly increasing int64 slots, (n, 3, 2) float64 markers (NaN allowed)."""
     slots = check_frame_numbers(slots, f"camera {name}: slots")
@@ -486,7 +295,7 @@ def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = Of
     label_free : bool
         A 2-marker wand whose ends are not yet labelled alike in both cameras: each candidate
         offset scores every frame of camera j under the labelling of its ends that fits camera
-        i's better (:func:`end_distances`). Default False.
+        i's better (:func:`wandcal.sync.epipolar.end_distances`). Default False.
 
     Returns
     -------
@@ -516,7 +325,7 @@ def _pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig, names: tupl
     slots_j, uv_j = _check_track(slots_j, uv_j, names[1])
     D, thr = config.max_offset_frames, config.threshold_px
     offsets = np.arange(-D, D + 1)
-    T_i, T_j = _normalizer(uv_i), _normalizer(uv_j)
+    T_i, T_j = point_normalizer(uv_i), point_normalizer(uv_j)
     cs, cuv = _subsample(slots_j, uv_j, config.coarse_frames)
     coarse, _ = _scores(slots_i, uv_i, cs, cuv, offsets, thr, False, T_i, T_j, label_free)
     k0 = int(np.argmax(coarse))

@@ -19,8 +19,8 @@ from wandcal.calib.camera import CameraSpec
 from wandcal.formats.json_io import read_observations_csv, write_observations_csv
 from wandcal.sync.match import common_period, frame_period, group_by_time, synchronize, time_slots
 from wandcal.sync.subframe import SubframeConfig
-from wandcal.sync.offsets import (OffsetConfig, _paired, epipolar_distances, epipolar_inlier_counts, estimate_offsets,
-                                  estimate_pair_offset)
+from wandcal.sync.epipolar import epipolar_distances, epipolar_inlier_counts
+from wandcal.sync.offsets import OffsetConfig, _paired, estimate_offsets, estimate_pair_offset
 from wandcal.renders.presets import ci_small, studio12
 from wandcal.renders.render import plan_session
 from wandcal.renders.timing import SyncConfig

@@ -22,7 +22,8 @@ from wandcal.calib.errors import CalibrationError
 from wandcal.cli import main
 from wandcal.detectors.ordering import BlobFrames, order_blob_frames
 from wandcal.stages.ends import run_ends
-from wandcal.sync.offsets import end_distances, estimate_offsets
+from wandcal.sync.epipolar import end_distances
+from wandcal.sync.offsets import estimate_offsets
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "detectors"))
 from test_two_marker import _plan, blob_frames  # noqa: E402
@@ -85,7 +86,7 @@ def test_end_distances_of_exact_pairs():
     fitted to their midpoints, then to the labelling that fits (fit_end_labels' first refit), the
     right pairing's Sampson distance is under 1e-6 px (measured 4e-13) and the wrong one's over
     1 px in 97 % of the frames or more (measured 98.4 %: the wand along an epipolar line is the rest)."""
-    from wandcal.sync.offsets import fit_end_labels
+    from wandcal.sync.epipolar import fit_end_labels
 
     obs = _plan(300)
     a = obs.uv[0][None].copy()
