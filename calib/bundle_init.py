@@ -12,7 +12,10 @@ For every sample, candidate poses (A->C midpoint and unit direction, world frame
   ``|C - A| = |AC|`` the scale.
 
 The candidate with the lowest robust reprojection cost over the cameras that see the sample
-wins. Triangulation alone fails where rays are nearly parallel (two cameras with a short
+wins. Scoring every candidate over every view costs the square of the views per sample, so the
+single-camera candidates are scored only for samples seen by few cameras
+(:data:`ALL_CANDIDATES_VIEWS`) and, beyond that, where the triangulation fits badly
+(:data:`RESCORE_FACTOR`): many views triangulate well unless one of them is off. Triangulation alone fails where rays are nearly parallel (two cameras with a short
 baseline, as cameras 1 and 2 of the paper's six-camera rig): there the DLT point can be
 hundreds of mm off, or behind a camera, and the solve would start in a wrong basin.
 
@@ -179,6 +182,30 @@ def _triangulated_point(rig: Rig, obs: WandObservations) -> tuple[np.ndarray, np
     return X, d
 
 
+ALL_CANDIDATES_VIEWS = 6
+"""Samples seen by at most this many cameras score every single-camera candidate (the cost grows
+with the square of the views: each candidate is scored over every view)."""
+RESCORE_FACTOR = 3.0
+"""Samples seen by more cameras score the single-camera candidates only where the triangulated
+candidate's largest marker error exceeds this many times the median of that error over those
+samples (a view off, e.g. with A and C exchanged, or a wrong basin); elsewhere the triangulation of
+that many views is the start. Measured on the 24-camera ring x 5000 samples from the paper's start
+(largest errors 8-12 px, median 8 px): a single-camera candidate had won 7 samples, by less than
+the triangulation's own spread, and none is rescored."""
+
+
+def _needs_single_camera_candidates(n_views: np.ndarray, worst_tri: np.ndarray) -> np.ndarray:
+    """(n_samples,) bool: the samples whose single-camera candidates are scored (see
+    :data:`ALL_CANDIDATES_VIEWS`, :data:`RESCORE_FACTOR`); ``worst_tri`` the triangulated
+    candidate's largest marker error (px, not finite where it has none or lies behind a camera)."""
+    few = n_views <= ALL_CANDIDATES_VIEWS
+    many = ~few & np.isfinite(worst_tri)
+    if not many.any():
+        return few | ~np.isfinite(worst_tri)
+    limit = RESCORE_FACTOR * float(np.median(worst_tri[many]))
+    return few | ~(worst_tri <= limit)
+
+
 def initial_wand_poses(rig: Rig, obs: WandObservations, wand: Wand, loss: str = "soft_l1",
                        f_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """The best of the candidate poses (module docstring) of every sample.
@@ -204,21 +231,23 @@ def initial_wand_poses(rig: Rig, obs: WandObservations, wand: Wand, loss: str = 
     index = list(wand.marker_index)
     seen = mine.seen()
     n = obs.n_samples
-    two = seen.sum(axis=0) >= 2
+    n_views = seen.sum(axis=0)
+    two = n_views >= 2
     c0, d0 = _triangulated_pose(rig, mine)
-    cand_c, cand_d = [c0], [d0]
+    cost0, worst0 = _candidate_costs(rig, uv, seen, two, [c0], [d0], wand, loss, f_scale)
+    rescore = two & _needs_single_camera_candidates(n_views, worst0[0])
+    cand_c, cand_d = [], []
     for k, cam in enumerate(rig.cameras):
         cc = np.full((n, 3), np.nan)
         dd = np.full((n, 3), np.nan)
         if wand.n_markers == 2:
-            m = seen[k] & (seen.sum(axis=0) >= 3)  # all the cameras but k
+            m = seen[k] & (n_views >= 3) & rescore  # all the cameras but k
             if m.any():
-                others = np.array(uv)
+                others = np.array(uv[:, m])
                 others[k] = np.nan
-                cc_k, dd_k = _triangulated_pose(rig, WandObservations(mine.camera_names, mine.frames, others,
-                                                                      mine.marker_names))
-                cc[m], dd[m] = cc_k[m], dd_k[m]
-            pair = seen[k] & (seen.sum(axis=0) == 2)
+                cc[m], dd[m] = _triangulated_pose(rig, WandObservations(mine.camera_names, mine.frames[m], others,
+                                                                        mine.marker_names))
+            pair = seen[k] & (n_views == 2) & rescore
             for j, partner in enumerate(rig.cameras):  # k's rays, as the one other camera sees them
                 m = pair & seen[j]
                 if j == k or not m.any():
@@ -230,31 +259,16 @@ def initial_wand_poses(rig: Rig, obs: WandObservations, wand: Wand, loss: str = 
                 cc[m] = (c_cam - cam.pose.t) @ cam.pose.R  # R^T (X - t), row-wise
                 dd[m] = d_cam @ cam.pose.R
         else:
-            m = seen[k] & two
+            m = seen[k] & rescore
             if m.any():
                 c_cam, d_cam = monocular_wand_poses(normalize_pixels(uv[k, m], cam.intrinsics), wand)
                 cc[m] = (c_cam - cam.pose.t) @ cam.pose.R  # R^T (X - t), row-wise
                 dd[m] = d_cam @ cam.pose.R
         cand_c.append(cc)
         cand_d.append(dd)
-    cost = np.full((len(cand_c), n), np.inf)
-    for j, (cc, dd) in enumerate(zip(cand_c, cand_d)):
-        ok = two & np.all(np.isfinite(cc), axis=1) & np.all(np.isfinite(dd), axis=1)
-        if not ok.any():
-            continue
-        X = wand.marker_points(cc[ok], dd[ok])[:, index]
-        total = np.zeros(int(ok.sum()))
-        for k, cam in enumerate(rig.cameras):
-            vis = seen[k, ok]
-            if not vis.any():
-                continue
-            proj, depth = project_points(X[vis], cam.intrinsics, cam.pose)
-            r = (proj - uv[k, ok][vis][:, index]).reshape(-1, 2 * len(index))
-            rho, _, _ = loss_rho(loss, (r / f_scale) ** 2)
-            per = 0.5 * f_scale**2 * rho.sum(axis=1)
-            per[np.any(depth <= 0, axis=1)] = np.inf
-            total[vis] += per
-        cost[j, ok] = total
+    cost_k, _ = _candidate_costs(rig, uv, seen, two, cand_c, cand_d, wand, loss, f_scale)
+    cost = np.concatenate([cost0, cost_k])
+    cand_c, cand_d = [c0] + cand_c, [d0] + cand_d
     best = np.argmin(cost, axis=0)
     centers = np.stack(cand_c)[best, np.arange(n)]
     directions = np.stack(cand_d)[best, np.arange(n)]
@@ -263,3 +277,39 @@ def initial_wand_poses(rig: Rig, obs: WandObservations, wand: Wand, loss: str = 
     directions[bad] = np.nan
     return centers, directions
 
+
+def _candidate_costs(rig: Rig, uv: np.ndarray, seen: np.ndarray, two: np.ndarray, cand_c: list, cand_d: list,
+                     wand: Wand, loss: str, f_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """(n_candidates, n_samples) robust reprojection cost of every candidate pose over the cameras
+    that see its sample (inf where the candidate is undefined, behind a camera, or the sample has
+    fewer than two views), and its largest marker error (px; inf where its cost is, NaN where undefined).
+
+    The defined candidates are gathered into one list and scored camera by camera: each camera
+    projects, at once, every candidate of every sample it sees (one projection per camera, not
+    one per candidate and camera; each candidate's terms are summed in camera order).
+    """
+    index = list(wand.marker_index)
+    n_cand, n = len(cand_c), two.shape[0]
+    cc, dd = np.stack(cand_c), np.stack(cand_d)  # (n_cand, n, 3)
+    ok = two[None, :] & np.all(np.isfinite(cc), axis=2) & np.all(np.isfinite(dd), axis=2)
+    j_of, s_of = np.nonzero(ok)  # candidate and sample of each defined candidate
+    X = wand.marker_points(cc[j_of, s_of], dd[j_of, s_of])[:, index]
+    total = np.zeros(j_of.size)
+    worst = np.zeros(j_of.size)
+    for k, cam in enumerate(rig.cameras):
+        vis = seen[k, s_of]
+        if not vis.any():
+            continue
+        proj, depth = project_points(X[vis], cam.intrinsics, cam.pose)
+        r = (proj - uv[k, s_of[vis]][:, index]).reshape(-1, 2 * len(index))
+        rho, _, _ = loss_rho(loss, (r / f_scale) ** 2)
+        per = 0.5 * f_scale**2 * rho.sum(axis=1)
+        per[np.any(depth <= 0, axis=1)] = np.inf
+        total[vis] += per
+        worst[vis] = np.maximum(worst[vis], np.sqrt(np.max(r[:, 0::2] ** 2 + r[:, 1::2] ** 2, axis=1)))
+    worst[~np.isfinite(total)] = np.inf
+    cost = np.full((n_cand, n), np.inf)
+    cost[j_of, s_of] = total
+    largest = np.full((n_cand, n), np.nan)
+    largest[j_of, s_of] = worst
+    return cost, largest
