@@ -20,7 +20,8 @@ from wandcal.calib.projection import normalize_pixels
 __all__ = ["CENTRAL_RADIUS", "central_views", "fisheye_like"]
 
 CENTRAL_RADIUS = 0.6
-"""A fisheye rig's start (``--intrinsics fisheye``) is made from the views whose markers all lie
+"""A pinhole start of a fisheye rig (``wandcal bench lens``; ``--intrinsics fisheye`` starts from
+:mod:`wandcal.calib.fisheye_start` instead) is made from the views whose markers all lie
 within this fraction of half the image's smaller side from its centre (:func:`central_views`),
 where a pinhole camera without distortion is nearest the lens. Measured on the ``wide`` preset
 (8 cameras, 140-170 deg, seed 0, 1500 samples, sigma 0.5 px; load 13 on 2 cores): 30-40 % of the

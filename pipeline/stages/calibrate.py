@@ -445,7 +445,7 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
         stages = StageCache(work, enabled=not config.overwrite)
         start = run_start(sync.obs, inputs.specs, config.wand, config.reference, config.method, config.paper, stages,
                           known=inputs.known, refine_known=inputs.intrinsics_mode == "free",
-                          central=config.method == "bundle" and config.bundle.intrinsics == "fisheye")
+                          fisheye=config.method == "bundle" and config.bundle.intrinsics == "fisheye")
         lap("start")
         result, rig, fit, clock_checks, used = start.paper, start.paper.rig, None, [], sync.obs
         if config.method == "paper" and inputs.points is not None:

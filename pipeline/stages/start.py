@@ -19,8 +19,7 @@ import logging
 
 from wandcal.calib import paper
 from wandcal.calib.camera import Wand
-from wandcal.calib.errors import CalibrationError
-from wandcal.calib.lens_models import CENTRAL_RADIUS, central_views
+from wandcal.calib.fisheye_start import FOV_HYPOTHESES_DEG, MAX_RAY_DEG, PINHOLE_BELOW_DEG, calibrate_fisheye_start
 from wandcal.calib.observations import WandObservations
 from wandcal.stages.cache import StageCache, fingerprint
 
@@ -45,16 +44,15 @@ class StartResult:
 
 def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, method: str,
               config: paper.PaperConfig, stages: StageCache, *, known: dict | None = None,
-              refine_known: bool = False, central: bool = False) -> StartResult:
+              refine_known: bool = False, fisheye: bool = False) -> StartResult:
     """The paper's calibration of ``obs`` (reused from ``stages`` when made from the same samples
     and settings).
 
     ``known`` (camera -> Intrinsics) and ``refine_known``: known intrinsics start the pairs and
-    ride on the start rig (:func:`wandcal.calib.paper.calibrate_paper`). ``central`` (a fisheye
-    rig's start, ``--intrinsics fisheye``): the pairs are calibrated from the central views
-    (:func:`wandcal.calib.lens_models.central_views`), or from all where those leave cameras out
-    that all views place (measured on the wide preset's own trajectory, seed 11, 600 frames: the
-    central views place 4 of 8 cameras, every view all 8).
+    ride on the start rig (:func:`wandcal.calib.paper.calibrate_paper`). ``fisheye`` (a fisheye
+    rig's start, ``--intrinsics fisheye`` without known intrinsics): the pairs run on each
+    camera's pixels undistorted by equidistant lens guesses, the best-reprojecting guess is the
+    start (:func:`wandcal.calib.fisheye_start.calibrate_fisheye_start`; its cameras fisheye).
 
     Raises
     ------
@@ -71,25 +69,13 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
     parts, extra = (obs.camera_names, obs.frames, obs.uv, specs, wand, reference, config), {}
     if known:  # absent otherwise: a calibration without known intrinsics keeps its key and its call
         parts, extra = parts + (known, refine_known), {"known": known, "refine_known": refine_known}
-    if central:
-        parts = parts + ("central", CENTRAL_RADIUS)
+    if fisheye:
+        parts = parts + ("fisheye-start", FOV_HYPOTHESES_DEG, MAX_RAY_DEG, PINHOLE_BELOW_DEG)
     key = fingerprint("start", *parts)
 
     def compute():
-        if central:
-            try:
-                first = paper.calibrate_paper(central_views(obs, specs), specs, wand, reference, config, **extra)
-            except CalibrationError as e:
-                log.info("start: the central views (within %.0f %% of the image's half side) do not connect the "
-                         "rig (%s): started from every view", 100 * CENTRAL_RADIUS, e)
-            else:
-                if not first.graph.left_out:
-                    return first
-                every = paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
-                log.info("start: the central views place %d camera(s), every view %d: started from %s",
-                         len(first.rig.cameras), len(every.rig.cameras),
-                         "every view" if len(every.rig.cameras) > len(first.rig.cameras) else "the central views")
-                return every if len(every.rig.cameras) > len(first.rig.cameras) else first
+        if fisheye:
+            return calibrate_fisheye_start(obs, specs, wand, reference, config, **extra).paper
         return paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
 
     result = stages.get_or_compute("start", key, compute)

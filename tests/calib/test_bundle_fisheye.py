@@ -199,10 +199,10 @@ def test_fisheye_distortion_derivatives_from_the_axis_to_85_degrees():
         assert np.abs((yp - ym) / (2 * h) - dd[j][1]).max() < 1e-7
 
 
-def test_a_fisheye_start_takes_every_view_where_the_central_ones_leave_cameras_out(tmp_path):
-    """The start of ``--intrinsics fisheye`` (stages.start, ``central``): cam3 sees the wand only
-    off centre (39 views of 300), so it has no central view and the central start leaves it out;
-    every view places all four cameras, and that start is taken."""
+def test_the_fisheye_start_places_a_camera_that_sees_the_wand_only_off_centre(tmp_path):
+    """The start of ``--intrinsics fisheye`` (stages.start ``fisheye``): cam3 sees the wand only
+    off centre (39 views of 300, none within 0.6 of half the image's smaller side: the earlier
+    central-views start left it out); the equidistant start places all four cameras, fisheye."""
     from wandcal.calib.lens_models import central_views
     from wandcal.calib.observations import WandObservations
     from wandcal.calib.paper import PaperConfig
@@ -219,5 +219,6 @@ def test_a_fisheye_start_takes_every_view_where_the_central_ones_leave_cameras_o
     obs = WandObservations(obs.camera_names, obs.frames, uv)
     assert not np.isfinite(central_views(obs, specs).uv[3]).any() and np.isfinite(uv[3]).all(axis=(1, 2)).sum() >= 30
     start = run_start(obs, specs, scene.wand, "cam0", "bundle", PaperConfig(), StageCache(tmp_path, enabled=False),
-                      central=True)
+                      fisheye=True)
     assert list(start.paper.rig.names) == ["cam0", "cam1", "cam2", "cam3"] and not start.paper.graph.left_out
+    assert all(cam.intrinsics.is_fisheye for cam in start.paper.rig.cameras)
