@@ -152,12 +152,30 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "
     return _fit_epipolar(rows, weight, ridge, solver)
 
 
+NORMAL_CHUNK_ENTRIES = 2**18
+"""Rows times unknowns squared of one matrix product of :func:`_normal_matrices`. OpenBLAS (the
+wheels' BLAS) runs a product of more multiply-adds than this on several threads; on a loaded
+machine those threads wait for each other: the 16-unknown normal matrices of 10 sets of 3750 rows
+took 0.035-0.9 s of CPU time in one product, 0.03 s in products of 1024 rows (2 shared cores)."""
+
+
+def _normal_matrices(rows: np.ndarray, weighted: np.ndarray) -> np.ndarray:
+    """(K, mm, mm) ``rows^T weighted`` of (K, n, mm) arrays, summed over products of at most
+    :data:`NORMAL_CHUNK_ENTRIES` / ``mm**2`` rows each (single-threaded BLAS calls)."""
+    K, n, mm = rows.shape
+    step = max(1, NORMAL_CHUNK_ENTRIES // (mm * mm))
+    M = np.matmul(rows[:, :step].transpose(0, 2, 1), weighted[:, :step])
+    for s in range(step, n, step):
+        M += np.matmul(rows[:, s:s + step].transpose(0, 2, 1), weighted[:, s:s + step])
+    return M
+
+
 def _fit_epipolar(rows: np.ndarray, weight, ridge: float, solver: str) -> EpipolarFit:
     """:func:`fit_epipolar_batch` on checked arguments."""
     K, _, mm = rows.shape
     m = {9: 3, 16: 4}[mm]
     if solver == "normal":
-        M = np.matmul(rows.transpose(0, 2, 1), rows if weight is None else rows * weight[..., None])
+        M = _normal_matrices(rows, rows if weight is None else rows * weight[..., None])
         if ridge:
             M[:, LIFTED_ENTRIES, LIFTED_ENTRIES] += ridge * np.trace(M, axis1=1, axis2=2)[:, None] / mm
         w, V = np.linalg.eigh(M)

@@ -24,7 +24,7 @@ from wandcal.calib.fundamental import (epipolar_rows, fit_epipolar_batch, hartle
                                        normalize_points, sampson_distance_batch)
 
 __all__ = ["LABEL_ROUNDS", "LIFT_RIDGE", "MIN_PAIRS", "TRIM_FRACTION", "end_distances", "epipolar_distances",
-           "epipolar_inlier_counts", "fit_end_labels", "point_normalizer"]
+           "epipolar_inlier_counts", "fit_end_labels", "lift_normalized", "lifted_inlier_counts", "point_normalizer"]
 
 
 MIN_PAIRS = 16
@@ -120,6 +120,47 @@ def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit=None)
     T_j = point_normalizer(x_j[valid]) if T_j is None else np.asarray(T_j, np.float64)
     la = lift_points(normalize_points(x_i, T_i))
     lb = lift_points(normalize_points(x_j, T_j))
+    return _robust_fit(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], fit)
+
+
+def lift_normalized(uv, T) -> np.ndarray:
+    """(..., 4) :func:`wandcal.calib.fundamental.lift_points` of (..., 2) pixel points moved by the
+    similarity ``T`` (:func:`point_normalizer`); a point with a non-finite coordinate is taken as
+    ``(0, 0)`` first, as :func:`epipolar_inlier_counts` does with pairs that are not valid (they
+    weigh 0 in every fit). Lifting each camera's points once serves every candidate pairing of
+    them (:func:`lifted_inlier_counts`)."""
+    x = np.asarray(uv, np.float64)
+    x = np.where(np.all(np.isfinite(x), axis=-1, keepdims=True), x, 0.0)
+    return lift_points(normalize_points(x, T))
+
+
+def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale_i: float,
+                         scale_j: float) -> np.ndarray:
+    """:func:`epipolar_inlier_counts` of pairs already normalised and lifted.
+
+    Parameters
+    ----------
+    la, lb : (K, n, 4) array_like
+        :func:`lift_normalized` points of images i and j (e.g. a gather of one camera's and a
+        broadcast of the other's); finite, any values where not ``valid``.
+    valid : (K, n) bool
+    threshold_px, lifted : as :func:`epipolar_inlier_counts`
+    scale_i, scale_j : float
+        ``T[0, 0]`` of the normalising similarities (units per pixel), for distances in pixels.
+
+    Returns
+    -------
+    (K,) int
+        What :func:`epipolar_inlier_counts` returns for the same pairs and similarities (the
+        same arithmetic on the same numbers: equal bit for bit).
+    """
+    valid = np.asarray(valid, bool)
+    d, n_valid = _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j)
+    return np.where(n_valid >= MIN_PAIRS, (d < threshold_px).sum(axis=1), 0)
+
+
+def _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j, fit=None) -> tuple:
+    """:func:`_robust_distances` of normalised, lifted points ``la``, ``lb`` (K, n, 4)."""
     rows = {3: epipolar_rows(la[..., :3], lb[..., :3])}
     fit = valid if fit is None else valid & np.asarray(fit, bool)
     n_valid = fit.sum(axis=1)
@@ -127,7 +168,7 @@ def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit=None)
     def distances(weight, m):
         G = fit_epipolar_batch(rows[m], weight.astype(np.float64), ridge=LIFT_RIDGE if m == 4 else 0.0,
                                solver="normal").G
-        return np.where(valid, sampson_distance_batch(G, la, lb, T_i[0, 0], T_j[0, 0]), np.inf)
+        return np.where(valid, sampson_distance_batch(G, la, lb, scale_i, scale_j), np.inf)
 
     def refit(weight, factor, m):
         new = fit & (distances(weight, m) < factor * threshold_px)

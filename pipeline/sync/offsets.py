@@ -41,7 +41,8 @@ import numpy as np
 
 from wandcal.calib.checks import check_array, check_frame_numbers, check_int, check_number, check_positive
 from wandcal.calib.observations import complete_views, markers_shown
-from wandcal.sync.epipolar import epipolar_inlier_counts, fit_end_labels, point_normalizer
+from wandcal.sync.epipolar import (epipolar_inlier_counts, fit_end_labels, lift_normalized, lifted_inlier_counts,
+                                   point_normalizer)
 
 __all__ = ["OffsetConfig", "PairOffset", "CameraOffset", "estimate_pair_offset", "estimate_offsets"]
 
@@ -211,13 +212,21 @@ class CameraOffset:
         return d
 
 
-def _paired_frames(slots_i, uv_i, slots_j, offsets) -> tuple:
-    """Camera i's markers ``offsets`` frames after each of camera j's frames: (K, n, 3, 2), NaN-free
-    only where ``hit`` (K, n)."""
+def _slot_index(slots_i, slots_j, offsets) -> tuple:
+    """``(idx, hit)`` (K, n): the index into camera i's slots of slot ``offsets`` after each of camera
+    j's slots, where ``hit``; clipped to a valid index (of a non-empty ``slots_i``) elsewhere."""
     K, n = offsets.size, slots_j.size
     target = slots_j[None, :] + offsets[:, None]
     idx = np.clip(np.searchsorted(slots_i, target), 0, max(slots_i.size - 1, 0))
     hit = slots_i[idx] == target if slots_i.size else np.zeros((K, n), bool)
+    return idx, hit
+
+
+def _paired_frames(slots_i, uv_i, slots_j, offsets) -> tuple:
+    """Camera i's markers ``offsets`` frames after each of camera j's frames: (K, n, 3, 2), NaN-free
+    only where ``hit`` (K, n)."""
+    K, n = offsets.size, slots_j.size
+    idx, hit = _slot_index(slots_i, slots_j, offsets)
     a = uv_i[idx] if slots_i.size else np.full((K, n, 3, 2), np.nan)
     return a, hit
 
@@ -250,10 +259,22 @@ def _subsample(slots, uv, n_max: int) -> tuple:
 
 
 def _scores(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, lifted, T_i, T_j, label_free=False) -> tuple:
-    if label_free:
-        uv_j = _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j)
-    a, b, valid = _paired(slots_i, uv_i, slots_j, uv_j, offsets)
-    return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j), valid.sum(axis=1)
+    """``(scores, n_matched)`` of each candidate offset: :func:`wandcal.sync.epipolar.epipolar_inlier_counts`
+    of its marker pairs (:func:`_paired`) and how many there are. Each camera's points are
+    normalised and lifted once and gathered per candidate (the same numbers, fitted alike), unless
+    camera j's labelling differs per candidate (``label_free``)."""
+    if label_free or slots_i.size == 0:
+        if label_free:
+            uv_j = _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j)
+        a, b, valid = _paired(slots_i, uv_i, slots_j, uv_j, offsets)
+        return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j), valid.sum(axis=1)
+    K, n = offsets.size, 3 * slots_j.size
+    idx, hit = _slot_index(slots_i, slots_j, offsets)
+    finite_i, finite_j = np.all(np.isfinite(uv_i), axis=-1), np.all(np.isfinite(uv_j), axis=-1)
+    valid = (hit[..., None] & finite_i[idx] & finite_j).reshape(K, n)
+    la = lift_normalized(uv_i, T_i)[idx].reshape(K, n, 4)
+    lb = np.broadcast_to(lift_normalized(uv_j, T_j).reshape(1, n, 4), (K, n, 4))
+    return lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0]), valid.sum(axis=1)
 
 
 def _hill(score: np.ndarray, k: int) -> tuple[int, int]:

@@ -415,6 +415,27 @@ def test_the_two_solvers_agree_on_well_conditioned_sets():
         assert np.abs(s.singular_values - e.singular_values).max() < 1e-8 * s.singular_values[:, 0].max()
 
 
+def test_normal_matrices_summed_in_chunks_are_the_one_product():
+    """The normal solver's ``rows^T W rows``, summed over products of at most 1024 lifted rows
+    (NORMAL_CHUNK_ENTRIES: single-threaded BLAS calls), against one product of all rows: 3 sets of
+    2500 lifted rows (three chunks), weights in [0, 1], equal to 1e-13 of the largest entry
+    (measured 1.5e-15: only the order of the sums differs); and the fitted G of those sets agrees
+    with the SVD solver's to 1e-8 as in the test above (measured 1.4e-13)."""
+    from wandcal.calib.fundamental import NORMAL_CHUNK_ENTRIES, _normal_matrices
+
+    a, b, _, _ = _normalised_sets(range(40, 43), 2500)
+    rows = epipolar_rows(lift_points(a[..., :2]), lift_points(b[..., :2]))
+    assert rows.shape[1] > 2 * NORMAL_CHUNK_ENTRIES // 256
+    weight = np.random.default_rng(2).uniform(0, 1, rows.shape[:2])
+    weighted = rows * weight[..., None]
+    one = np.einsum("kni,knj->kij", rows, weighted)
+    assert np.abs(_normal_matrices(rows, weighted) - one).max() <= 1e-13 * np.abs(one).max()
+    s = fit_epipolar_batch(rows, weight, ridge=1e-3, solver="svd")
+    e = fit_epipolar_batch(rows, weight, ridge=1e-3, solver="normal")
+    assert _same_up_to_sign(s.G, e.G) < 1e-8
+    assert _normal_matrices(rows[:, :0], weighted[:, :0]).tolist() == np.zeros((3, 16, 16)).tolist()
+
+
 def test_weight_zero_leaves_a_row_out_and_the_ridge_pulls_the_lifted_entries():
     """Weights 0/1 give the fit of the rows weighted 1 alone, to 1e-12 (measured 1.1e-15); a ridge
     of 1e-3 on the lifted rows of an undistorted pair shrinks the seven lifted entries to under a
