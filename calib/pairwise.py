@@ -343,7 +343,8 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
                    fov_range_deg: tuple = (30.0, 120.0), n_fov: int = 10, min_axis_gap_px: float | None = None,
                    rng: np.random.Generator | None = None, score_samples: int | None = None,
                    n_refine: int = 2, refine_tol: float = 1e-14, known_i: Intrinsics | None = None,
-                   known_j: Intrinsics | None = None, refine_known: bool = False) -> PairResult:
+                   known_j: Intrinsics | None = None, refine_known: bool = False,
+                   focal_hint: tuple | None = None) -> PairResult:
     """Calibrate cameras i and j from the wand samples both see.
 
     Parameters
@@ -383,6 +384,11 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         Refine a known camera's focal in cost (6) too (``--intrinsics free``); by default it is
         held. The returned focal is then that of the ideal camera (scale fx and fy by
         ``f / known.f_px``).
+    focal_hint : (f_i, f_j), optional
+        Focal lengths the cameras already have (from their other pairs): where the pair would
+        search the field-of-view grid (Hartley's focal degenerate or implausible), this one
+        start is refined instead, and the grid searched only if it does not fit the wand
+        (:func:`wand_misfit` above :data:`MAX_WAND_MISFIT`). A known camera keeps its focal.
 
     Returns
     -------
@@ -391,8 +397,10 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         pair not degenerate, so they alone started the refinement; ``"fov-search"`` when the pair
         was degenerate (optical axes nearly coplanar, f^2 < 0 or f outside the field-of-view
         range) and the start with the lowest refined cost (6) among the grid (and Hartley's, if
-        plausible) was kept; ``"known"`` when both cameras' intrinsics were known; ``"known+hartley"``
-        or ``"known+fov-search"`` when one was, and the other's focal came as named.
+        plausible) was kept; ``"other-pairs"`` when ``focal_hint`` started it instead of the
+        search; ``"known"`` when both cameras' intrinsics were known; ``"known+hartley"``,
+        ``"known+fov-search"`` or ``"known+other-pairs"`` when one was, and the other's focal
+        came as named.
     """
     uv_i = np.asarray(uv_i, dtype=np.float64)
     uv_j = np.asarray(uv_j, dtype=np.float64)
@@ -441,7 +449,13 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     hold = tuple(k and not refine_known for k in known)
     search = dict(F=F, c_i=c_i, c_j=c_j, wand=wand, rho1=rho1, rho2=rho2, score_samples=score_samples,
                   n_refine=n_refine, refine_tol=refine_tol, hold=hold)
-    best = _best_start(starts, **search)
+    best, hinted = None, False
+    if focal_hint is not None and len(starts) > 1:
+        hint = tuple(f_known[k] if known[k] else float(f) for k, f in enumerate(focal_hint))
+        best = _best_start([hint], **search)
+        hinted = best is not None and wand_misfit(best[3], c_i.shape[0], wand, rho1) <= MAX_WAND_MISFIT
+    if not hinted:
+        best = _best_start(starts, **search)
     if not all(known) and (best is None or wand_misfit(best[3], c_i.shape[0], wand, rho1) > MAX_WAND_MISFIT):
         # No start fits the wand (the refinement fell to the trivial solution, every length ~0, or
         # stopped far from L): the focal may lie beyond the field-of-view range (a long lens).
@@ -457,7 +471,7 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         if again is not None and (best is None or again[3] < best[3]):
             best, starts = again, starts + extra
     if best is not None:
-        source = "hartley" if len(starts) == 1 else "fov-search"
+        source = "other-pairs" if hinted else "hartley" if len(starts) == 1 else "fov-search"
         if any(known):
             source = "known" if all(known) else f"known+{source}"
         best = PairResult(*best, source, h, np.flatnonzero(keep))

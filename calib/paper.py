@@ -39,6 +39,11 @@ START_SCORE_FRACTION = 3
 """With ``max_pair_samples`` set, a pair's focal starts are scored on 1 / this of its samples."""
 START_REFINE_TOL = 1e-8
 """With ``max_pair_samples`` set, the tolerance of every cost (6) refinement."""
+START_PAIRS_PER_CAMERA = 2
+"""With ``max_pair_samples`` set, each camera nominates at most this many pairs (not
+``max_pairs_per_camera``) besides those on the Dijkstra paths: a start needs every camera placed
+and its focal roughly, not the paper's average over four pairs (bench-scale rings, 12 x 2000:
+21 pairs instead of 38, the bundle-adjusted rig the same to 4 digits)."""
 
 
 @dataclass(frozen=True)
@@ -57,10 +62,13 @@ class PaperConfig:
         needs far fewer samples; a pair's cost grows with its samples): each pair is calibrated
         from at most this many of its shared samples (a seeded random subset), a degenerate
         pair's field-of-view starts are scored on a third of those (``START_SCORE_FRACTION``),
-        only the best-scored start is refined fully, and cost (6) is refined to a relative
-        tolerance of ``START_REFINE_TOL`` (1e-8) rather than 1e-14. ``None`` (the paper) uses
-        every sample for everything, refines the best two starts, to 1e-14. On a 24-camera aimed
-        ring (5,000 samples, 86 pairs, every one degenerate) 600 gives the same start rig to 4
+        only the best-scored start is refined fully, cost (6) is refined to a relative
+        tolerance of ``START_REFINE_TOL`` (1e-8) rather than 1e-14, each camera nominates
+        at most ``START_PAIRS_PER_CAMERA`` pairs, and a degenerate pair whose cameras both have
+        focals from earlier pairs starts from those instead of the field-of-view search
+        (:func:`_focal_hint`). ``None`` (the paper) uses every sample for everything, refines
+        the best two starts, to 1e-14. On a 24-camera aimed
+        ring (5,000 samples, every pair degenerate) 600 gives the same start rig to 4
         digits and the same bundle-adjusted rig at a quarter of the time (``--method bundle``
         starts this way; ``wandcal bench scale`` times it).
     seed : seeds RANSAC.
@@ -202,6 +210,23 @@ def _focal_outliers(pair_focals: dict, failed: dict) -> list:
     return out
 
 
+def _focal_hint(pair_focals: dict, failed: dict, a: str, b: str) -> tuple | None:
+    """``(f_a, f_b)``: the median focal of each camera over its pairs calibrated so far (not in
+    ``failed``), or None unless both cameras have one. A start's degenerate pair begins from these
+    instead of the field-of-view search (:func:`wandcal.calib.pairwise.calibrate_pair`
+    ``focal_hint``)."""
+    mine = {a: [], b: []}
+    for (p, q), (fp, fq) in pair_focals.items():
+        if (p, q) in failed:
+            continue
+        for n, f in ((p, fp), (q, fq)):
+            if n in mine:
+                mine[n].append(f)
+    if not (mine[a] and mine[b]):
+        return None
+    return float(np.median(mine[a])), float(np.median(mine[b]))
+
+
 def _start_intrinsics(f_px: float, spec, known: Intrinsics | None, refine_known: bool) -> Intrinsics:
     """A camera of the start rig: the paper's (focal ``f_px``, principal point at the image
     centre, no distortion), or the known intrinsics, their focals scaled to ``f_px`` when refined."""
@@ -296,7 +321,8 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
         nodes = sorted(comp, key=natural_key)
         paths = shortest_paths(H, reference, nodes)
         needed = {tuple(sorted(p[k:k + 2], key=natural_key)) for p in paths.values() for k in range(len(p) - 1)}
-        needed |= well_supported_edges(H, nodes, config.support_fraction, config.max_pairs_per_camera)
+        needed |= well_supported_edges(H, nodes, config.support_fraction, min(
+            config.max_pairs_per_camera, START_PAIRS_PER_CAMERA) if start_only else config.max_pairs_per_camera)
         todo = sorted((e for e in needed if e not in edge_poses),
                       key=lambda e: (natural_key(e[0]), natural_key(e[1])))
         new_failure = False
@@ -312,7 +338,8 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
                                    fov_range_deg=tuple(config.fov_range_deg), rng=rng, score_samples=score_samples,
                                    n_refine=1 if start_only else 2,
                                    refine_tol=START_REFINE_TOL if start_only else 1e-14,
-                                   known_i=known.get(a), known_j=known.get(b), refine_known=refine_known)
+                                   known_i=known.get(a), known_j=known.get(b), refine_known=refine_known,
+                                   focal_hint=_focal_hint(pair_focals, failed, a, b) if start_only else None)
             except CalibrationError as e:
                 failed[(a, b)] = str(e)
                 new_failure = True

@@ -137,6 +137,57 @@ def test_degenerate_pair_is_labelled_fov_search():
     assert res.focal_source == "fov-search", f"degenerate pair labelled {res.focal_source!r}"
 
 
+def _ring_pair(n_poses, sigma_px, seed):
+    scene = ring_aimed(n_cams=2)
+    obs = generate_observations(scene, n_poses, sigma_px, np.random.default_rng(seed)).obs
+    shared = obs.shared(0, 1)
+    cam_i, cam_j = scene.rig.cameras
+    return scene, obs.uv[0][shared], obs.uv[1][shared], cam_i, cam_j
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_focal_hint_replaces_the_search_and_reaches_its_minimum(seed):
+    """A degenerate pair (ring_aimed, 300 poses, sigma 0.5 px) started from focals 10 % off the
+    truth (``focal_hint``, what a start's earlier pairs give) ends in the minimum the
+    field-of-view search finds: focals and pose the same to 1e-6 relative (both refinements stop
+    at tolerance 1e-14 in one basin; measured 2.5e-10 - 1.2e-8), labelled "other-pairs"."""
+    scene, uv_i, uv_j, cam_i, cam_j = _ring_pair(300, 0.5, seed)
+    searched = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(seed))
+    hint = (1.1 * cam_i.intrinsics.f_px, 0.9 * cam_j.intrinsics.f_px)
+    hinted = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(seed),
+                            focal_hint=hint)
+    assert searched.focal_source == "fov-search" and hinted.focal_source == "other-pairs"
+    assert hinted.f_i == pytest.approx(searched.f_i, rel=1e-6) and hinted.f_j == pytest.approx(searched.f_j, rel=1e-6)
+    np.testing.assert_allclose(hinted.j_from_i.R, searched.j_from_i.R, atol=1e-6)
+    np.testing.assert_allclose(hinted.j_from_i.t, searched.j_from_i.t, rtol=0, atol=1e-6 * np.linalg.norm(searched.j_from_i.t))
+
+
+def test_a_focal_hint_that_does_not_fit_the_wand_falls_back_to_the_search():
+    """A hint 30 times too short (a field of view far wider than the lens's) starts cost (6)
+    where it falls to the trivial solution or misfits the wand: the pair is then
+    searched as without a hint ("fov-search") and lands where the search alone does (1e-6)."""
+    scene, uv_i, uv_j, cam_i, cam_j = _ring_pair(300, 0.5, 0)
+    searched = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(0))
+    bad = (cam_i.intrinsics.f_px / 30.0, cam_j.intrinsics.f_px / 30.0)
+    res = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(0), focal_hint=bad)
+    assert res.focal_source == "fov-search"
+    assert res.f_i == pytest.approx(searched.f_i, rel=1e-6) and res.f_j == pytest.approx(searched.f_j, rel=1e-6)
+
+
+def test_a_focal_hint_leaves_a_hartley_pair_alone():
+    """Where Hartley's focal is usable (the paper's stereo rig) the hint is not used: the result
+    is the same object-for-object as without it (a hint only replaces the field-of-view search)."""
+    scene = stereo_paper()
+    obs = generate_observations(scene, 200, 0.5, np.random.default_rng(0)).obs
+    shared = obs.shared(0, 1)
+    cam_i, cam_j = scene.rig.cameras
+    args = (obs.uv[0][shared], obs.uv[1][shared], cam_i.spec, cam_j.spec, scene.wand)
+    plain = calibrate_pair(*args, rng=np.random.default_rng(0))
+    hinted = calibrate_pair(*args, rng=np.random.default_rng(0), focal_hint=(500.0, 3000.0))
+    assert plain.focal_source == hinted.focal_source == "hartley"
+    assert (plain.f_i, plain.f_j, plain.cost) == (hinted.f_i, hinted.f_j, hinted.cost)
+
+
 def test_bad_input():
     spec = CameraSpec("c0", 1024, 768)
     wand = Wand(70.0, 140.0)

@@ -221,3 +221,29 @@ def test_a_pair_that_cannot_be_calibrated_leaves_the_graph(ring4, monkeypatch):
     assert name == "cam3" and "could not be calibrated" in why and "cam0-cam3" in why
     # 120 poses at 0.2 px: the paper's method alone, loose bands (measured < 0.3 %, < 0.3 deg).
     assert max(e.focal_pct for e in errs) < 2.0 and max(e.rotation_deg for e in errs) < 2.0
+
+
+def test_a_bundle_start_takes_fewer_pairs_and_focals_from_earlier_pairs():
+    """The bundle start (max_pair_samples) on a 6-camera aimed ring (every pair degenerate, 400
+    samples, sigma 0.5 px): each camera nominates at most START_PAIRS_PER_CAMERA pairs, so it
+    calibrates fewer pairs than the paper (measured 9 vs 14 of 15), and a pair whose cameras
+    both have focals from earlier pairs starts from them ("other-pairs", measured 4 of 9);
+    the paper's own run never does. The start rig within the noisy-ring bands of this module
+    (measured worst 0.77 %, 0.38 deg, 26 mm; the paper's 0.61 %, 0.38 deg, 26 mm)."""
+    from wandcal.calib.paper import START_PAIRS_PER_CAMERA
+
+    scene = ring_aimed(n_cams=6, radius_mm=1500.0, height_mm=750.0)
+    o = generate_observations(scene, 400, 0.5, np.random.default_rng(0)).obs
+    full = calibrate_paper(o, _specs(scene), scene.wand)
+    start = calibrate_paper(o, _specs(scene), scene.wand, config=PaperConfig(max_pair_samples=600))
+    assert len(start.pairs) < len(full.pairs)
+    path_edges = {tuple(sorted(p[k:k + 2])) for p in start.graph.paths.values() for k in range(len(p) - 1)}
+    for cam in (c.name for c in scene.rig.cameras):
+        extra = [p for p in start.pairs if cam in (p.cam_i, p.cam_j) and (p.cam_i, p.cam_j) not in path_edges]
+        assert len(extra) <= 2 * START_PAIRS_PER_CAMERA  # its own nominations and at most as many of others'
+    sources = [p.focal_source for p in start.pairs]
+    assert "other-pairs" in sources and "fov-search" in sources
+    assert all(p.focal_source == "fov-search" for p in full.pairs)
+    errs = compare_rigs(start.rig, rig_in_camera_frame(scene.rig, start.reference))
+    assert 0.02 < max(e.focal_pct for e in errs) < 2.5 and 0.02 < max(e.rotation_deg for e in errs) < 1.6
+    assert 1.0 < max(e.position_mm for e in errs) < 80.0
