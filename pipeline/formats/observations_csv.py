@@ -1,8 +1,9 @@
 """``observations.csv``: ``camera,frame,marker,u,v[,time_s]``, one row per marker (DESIGN.md, Files).
 
 The reader validates every row and raises :class:`ValueError` whose one-line message names the
-file, the 1-based line number and the value at fault; it is a single pass of the ``csv`` module,
-the checks across rows are vectorised with NumPy. ``samples.csv`` (the synchronizer's output) is
+file, the 1-based line number and the value at fault. A well-formed file is parsed by the ``csv``
+module and converted a column at a time; any other is read again row by row, which finds the line
+at fault. The checks across rows are vectorised with NumPy. ``samples.csv`` (the synchronizer's output) is
 written here too.
 """
 
@@ -106,6 +107,36 @@ def read_observations_csv(path, specs) -> dict:
     cam_index = {s.name: i for i, s in enumerate(specs)}
     marker_index = {m: i for i, m in enumerate(MARKERS)}
     check_input_file(path, "a CSV file")
+    rows = _parse_columns(path, cam_index, marker_index)
+    if rows is None:  # anything unusual: the row-by-row reader, which names the line at fault
+        rows = _parse_rows(path, cam_index, marker_index)
+    cam, mk, frames, u, v, times, lines = rows
+    try:
+        frames = np.asarray(frames, np.int64)
+    except OverflowError:  # a frame number of 20 digits or more
+        i = next(k for k, f in enumerate(frames) if abs(f) > MAX_FRAME)
+        frame_number(f"{path}: line {lines[i]}", str(frames[i]))  # raises, naming the line
+    sample_frames, s_idx = np.unique(frames, return_inverse=True)
+    _check_in_image(path, specs, cam, u, v, lines)
+    _check_unique(path, specs, cam, s_idx, mk, sample_frames, lines)
+    uv = np.full((len(specs), sample_frames.size, 3, 2), np.nan)
+    uv[cam, s_idx, mk, 0] = u
+    uv[cam, s_idx, mk, 1] = v
+    log.debug("%s: %d rows, %d frames, %d cameras", path, cam.size, sample_frames.size, len(specs))
+    if len(times) == 0 or np.all(np.isnan(times)):
+        t = None
+    else:
+        t = np.asarray(times, np.float64)
+        if np.any(np.isnan(t)):
+            i = int(np.argmax(np.isnan(t)))
+            raise ValueError(f"{path}: line {lines[i]}: empty time_s (give every row a time, or none)")
+    return _camera_tracks(path, specs, cam, s_idx, sample_frames, uv, t, lines)
+
+
+def _parse_rows(path, cam_index, marker_index) -> tuple:
+    """``(cam, marker, frames, u, v, times, lines)`` of every row, read row by row: the first row
+    at fault raises :func:`_row_error`'s message (blank lines skipped); ``times`` a list (NaN for
+    an empty ``time_s``, empty without the column), ``frames`` a list of ints."""
     cams, frames, marks, us, vs, lines, times = [], [], [], [], [], [], []
     isfinite = math.isfinite
     with csv_reader(path) as reader:
@@ -135,29 +166,54 @@ def read_observations_csv(path, specs) -> dict:
             lines.append(reader.line_num)
     if not cams:
         raise ValueError(f"{path}: no observation rows after the header")
-    cam, mk = np.asarray(cams, np.intp), np.asarray(marks, np.intp)
-    u, v = np.asarray(us, np.float64), np.asarray(vs, np.float64)
-    try:
-        frames = np.asarray(frames, np.int64)
-    except OverflowError:  # a frame number of 20 digits or more
-        i = next(k for k, f in enumerate(frames) if abs(f) > MAX_FRAME)
-        frame_number(f"{path}: line {lines[i]}", str(frames[i]))  # raises, naming the line
-    sample_frames, s_idx = np.unique(frames, return_inverse=True)
-    _check_in_image(path, specs, cam, u, v, lines)
-    _check_unique(path, specs, cam, s_idx, mk, sample_frames, lines)
-    uv = np.full((len(specs), sample_frames.size, 3, 2), np.nan)
-    uv[cam, s_idx, mk, 0] = u
-    uv[cam, s_idx, mk, 1] = v
-    log.debug("%s: %d rows, %d frames, %d cameras", path, cam.size, sample_frames.size, len(specs))
-    if not times or np.all(np.isnan(times)):
-        t = None
-    else:
-        t = np.asarray(times, np.float64)
-        if np.any(np.isnan(t)):
-            i = int(np.argmax(np.isnan(t)))
-            raise ValueError(f"{path}: line {lines[i]}: empty time_s (give every row a time, or none)")
-    return _camera_tracks(path, specs, cam, s_idx, sample_frames, uv, t, lines)
+    return (np.asarray(cams, np.intp), np.asarray(marks, np.intp), frames, np.asarray(us, np.float64),
+            np.asarray(vs, np.float64), times, lines)
 
+
+def _parse_columns(path, cam_index, marker_index) -> tuple | None:
+    """What :func:`_parse_rows` returns, converted a column at a time (the same ``int`` and
+    ``float`` of each field), for a plain file: no quote, NUL or space after a comma, so that its
+    lines (ended by ``\\n``, ``\\r\\n`` or ``\\r``, as the ``csv`` module ends them) split at
+    commas are its rows; every line with the header's number of fields, every field valid and a
+    time on every row or the column absent. None for anything else (a blank line, a bad field, an
+    empty ``time_s``, quoting, text that is not UTF-8), which :func:`_parse_rows` reads (and
+    reports) instead. A bad header raises here as it does there. Measured on the 360,000 rows of
+    24 cameras x 5000 frames (CPU time, 2 loaded cores): 0.65 s, 0.79 s row by row (0.88 and 1.10
+    s with time_s); most of what is left is ``float`` itself (0.15 s a column)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        return None
+    if not text or any(c in text for c in ('"', "\0", ", ")):
+        return None
+    head, _, body = text.partition("\n")
+    header = next(csv.reader([head], skipinitialspace=True), None)
+    ic, iframe, im, iu, iv = column_indices(path, header)
+    body = body[:-1] if body.endswith("\n") else body
+    n_fields = len(header)
+    raw = np.frombuffer(body.encode(), np.uint8)
+    ends = np.flatnonzero(raw == ord("\n"))
+    n = ends.size + 1
+    if not body or raw[0] == ord(" ") or np.any(raw[np.minimum(ends + 1, raw.size - 1)] == ord(" ")):
+        return None  # no row, or a row whose first field starts with a space (csv would strip it)
+    commas = np.flatnonzero(raw == ord(","))
+    if np.any(np.diff(np.searchsorted(commas, np.r_[-1, ends, raw.size])) != n_fields - 1):
+        return None
+    fields = body.replace("\n", ",").split(",")
+    names = [h.strip() for h in header]
+    try:
+        cam = np.fromiter(map(cam_index.__getitem__, fields[ic::n_fields]), np.intp, n)
+        mk = np.fromiter(map(marker_index.__getitem__, fields[im::n_fields]), np.intp, n)
+        frames = list(map(int, fields[iframe::n_fields]))
+        u = np.fromiter(map(float, fields[iu::n_fields]), np.float64, n)
+        v = np.fromiter(map(float, fields[iv::n_fields]), np.float64, n)
+        times = (np.fromiter(map(float, fields[names.index("time_s")::n_fields]), np.float64, n)
+                 if "time_s" in names else [])
+    except (KeyError, ValueError):
+        return None
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v)) and np.all(np.isfinite(times))):
+        return None
+    return cam, mk, frames, u, v, times, np.arange(2, n + 2)
 
 def _camera_tracks(path, specs, cam, s_idx, sample_frames, uv, t, lines) -> dict:
     """Each camera's frames (its rows' frame numbers), with their times when ``t`` is given."""
@@ -279,8 +335,17 @@ def write_samples_csv(path, obs: WandObservations) -> None:
     s_idx, c_idx, m_idx = np.nonzero(finite.transpose(1, 0, 2))
     uv = obs.uv[c_idx, s_idx, m_idx]
     samples = np.asarray(obs.frames)[s_idx]
+    plain = all(name and not any(ch in name for ch in ',"\r\n') for name in obs.camera_names)
     with atomic_open(path, newline="") as f:
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow(SAMPLE_COLUMNS)
-        writer.writerows(zip(samples.tolist(), [obs.camera_names[c] for c in c_idx], [MARKERS[m] for m in m_idx],
-                             uv[:, 0].tolist(), uv[:, 1].tolist()))
+        if not plain:  # names the csv module quotes
+            writer.writerows(zip(samples.tolist(), [obs.camera_names[c] for c in c_idx], [MARKERS[m] for m in m_idx],
+                                 uv[:, 0].tolist(), uv[:, 1].tolist()))
+            return
+        # the csv module's bytes, joined a column at a time (0.6 s instead of 1.0 s for 360,000 rows)
+        pairs = np.array([f"{name},{m}" for name in obs.camera_names for m in MARKERS], dtype=object)
+        rows = zip(map(str, samples.tolist()), pairs[c_idx * len(MARKERS) + m_idx].tolist(),
+                   map(repr, uv[:, 0].tolist()), map(repr, uv[:, 1].tolist()))
+        if s_idx.size:
+            f.write("\n".join(map(",".join, rows)) + "\n")

@@ -214,6 +214,62 @@ def test_observations_bad_input(tmp_path, text, expected):
         assert part in msg, f"{part!r} not in {msg!r}"
 
 
+def test_observations_read_a_column_at_a_time_or_row_by_row_alike(tmp_path):
+    """A plain file (CRLF line ends too) is converted a column at a time; spaces after commas,
+    quoted fields or blank lines send it to the row-by-row reader instead. Every variant
+    of the same rows (with and without a time_s column) reads to identical tracks, and the two
+    parsers return equal columns on the plain file."""
+    from wandcal.formats.observations_csv import _parse_columns, _parse_rows
+
+    specs = _specs(tmp_path)
+    cams, markers = {"cam0": 0, "cam1": 1}, {"A": 0, "B": 1, "C": 2}
+    rows = ["cam0,1,A,10.25,20", "cam0,1,B,11,21.5", "cam1,1,A,13,23", "cam0,3,C,1e2,2.5e1", "cam1,2,B,7,8"]
+    for header, times in (("camera,frame,marker,u,v", [""] * 5), ("camera,frame,marker,u,v,time_s",
+                                                                 [",0.1", ",0.1", ",0.1", ",0.3", ",0.2"])):
+        plain = "\n".join([header] + [r + t for r, t in zip(rows, times)]) + "\n"
+        path = _write(tmp_path / "plain.csv", plain)
+        fast, slow = _parse_columns(path, cams, markers), _parse_rows(path, cams, markers)
+        assert fast is not None and all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(fast, slow))
+        want = read_observations_csv(path, specs)
+        variants = [plain.replace(",", ", "), plain.replace("\n", "\r\n"), plain.replace("cam1,", '"cam1",'),
+                    plain.replace("\n", "\n\n"), plain.rstrip("\n")]
+        for k, text in enumerate(variants):
+            path = _write(tmp_path / f"variant{k}.csv", text)
+            assert (_parse_columns(path, cams, markers) is None) == (k in (0, 2, 3)), k
+            got = read_observations_csv(path, specs)
+            for name in want:
+                for a, b in zip(got[name], want[name]):
+                    assert (a is None and b is None) or np.array_equal(a, b, equal_nan=True), (k, name)
+
+
+def test_samples_csv_bytes_are_the_csv_modules(tmp_path):
+    """write_samples_csv joins its rows a column at a time: the bytes are those of the csv
+    module's writer of the same rows (repr of every float), for plain camera names and, through
+    the writer itself, for names it quotes; an empty session writes the header alone."""
+    import csv
+    import io
+
+    from wandcal.formats.observations_csv import write_samples_csv
+
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(0, 640, (3, 7, 3, 2))
+    uv[rng.random((3, 7, 3)) < 0.3] = np.nan
+    for names in (("cam0", " cam 1", "c\u00e9"), ("cam0", "a,b", 'say "x"')):
+        obs = WandObservations(names, np.arange(10, 17), uv)
+        write_samples_csv(tmp_path / "samples.csv", obs)
+        want = io.StringIO()
+        writer = csv.writer(want, lineterminator="\n")
+        writer.writerow(["sample", "camera", "marker", "u", "v"])
+        for s in range(7):
+            for c in range(3):
+                for m in range(3):
+                    if np.all(np.isfinite(uv[c, s, m])):
+                        writer.writerow([10 + s, names[c], "ABC"[m], float(uv[c, s, m, 0]), float(uv[c, s, m, 1])])
+        assert (tmp_path / "samples.csv").read_bytes() == want.getvalue().encode()
+    write_samples_csv(tmp_path / "empty.csv", WandObservations(("cam0",), np.zeros(0, np.int64), np.zeros((1, 0, 3, 2))))
+    assert (tmp_path / "empty.csv").read_text() == "sample,camera,marker,u,v\n"
+
+
 def test_observations_missing_file(tmp_path):
     with pytest.raises(ValueError, match="observations.csv: file not found"):
         read_observations_csv(tmp_path / "observations.csv", _specs(tmp_path))
