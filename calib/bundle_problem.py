@@ -407,11 +407,12 @@ def shared_terms(problem: BundleProblem, x: np.ndarray) -> SharedTerms:
     return SharedTerms(slots, dR @ st.R, Jl, centers, d, dd, _points_of(problem, x))
 
 
-def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: int = 0, hi: int | None = None):
+def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: int = 0, hi: int | None = None,
+             width: int = N_CAM_SLOTS):
     """Predicted pixels (n, m, 2) of observations ``lo:hi`` and, optionally, their derivatives.
 
-    Returns ``uv, (J_cam (n, m, 2, 14), J_wand (n, m, 2, 5))``; ``J_cam`` is None when no camera
-    parameter is free.
+    Returns ``uv, (J_cam (n, m, 2, width), J_wand (n, m, 2, 5))``; ``J_cam`` is None when no camera
+    parameter is free, else its columns are the first ``width`` camera slots.
 
     With ``marker_radius_mm`` = rho > 0 a marker is a sphere, whose image is an ellipse centred
     not on the image of the sphere's centre ``(X, Y) / Z`` but at ``(X, Y) Z / (Z^2 - rho^2)``
@@ -422,7 +423,7 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
     o = problem.offsets_mm
     X = t.centers[s][:, None, :] + o[None, :, None] * t.d[s][:, None, :]  # (n_obs, m, 3)
-    out = _camera_projection(problem, t, k, X, problem.marker_radius_mm, with_jacobian)
+    out = _camera_projection(problem, t, k, X, problem.marker_radius_mm, with_jacobian, width)
     if not with_jacobian:
         return out
     uv, AR, Jc = out
@@ -434,12 +435,13 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
 
 
 def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X: np.ndarray, radius_mm: float,
-                       with_jacobian: bool):
+                       with_jacobian: bool, width: int = N_CAM_SLOTS):
     """Pixels (n, m, 2) of world points ``X`` (n, m, 3) in cameras ``k`` (n,) at ``t``.
 
     Returns ``uv, None`` without the Jacobian, else ``uv, AR, J_cam``: ``AR`` (n, m, 2, 3) the
-    derivative with respect to ``X``, ``J_cam`` (n, m, 2, 14) over the camera slots (None when
-    no camera parameter is free). ``radius_mm`` > 0: the points are the centres of spheres of
+    derivative with respect to ``X``, ``J_cam`` (n, m, 2, width) over the first ``width`` camera
+    slots (None when no camera parameter is free; the slots the model holds are zero, and only
+    the ones below ``width`` are computed). ``radius_mm`` > 0: the points are the centres of spheres of
     that radius, whose image centres are predicted (see :func:`_project`).
     """
     st = problem.state
@@ -460,7 +462,7 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
     f, cx, cy = (intr[:, i, None] for i in range(3))
     ax, ay = st.aspect[k, 0, None], st.aspect[k, 1, None]
     fx, fy = ax * f, ay * f
-    n_act = 6 + int(problem.n_intrinsics)
+    n_act = min(6 + int(problem.n_intrinsics), width)  # the slots computed
     n_dist = max(0, n_act - 9) if with_jacobian and problem.n_cam_params else 0
     xd, yd, D, dist_d = distortion(xn, yn, intr[:, 3:], st.fisheye_mask[k], with_jacobian, n_dist)
     uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
@@ -477,7 +479,9 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
     AR = np.matmul(A, Rk[:, None])  # d(u, v) / d X_world
     if problem.n_cam_params == 0:
         return uv, AR, None
-    Jc = np.zeros((n, m, 2, N_CAM_SLOTS)) if n_act < N_CAM_SLOTS else np.empty((n, m, 2, N_CAM_SLOTS))
+    Jc = np.empty((n, m, 2, width))
+    if n_act < width:
+        Jc[..., max(n_act, 7):] = 0.0
     # Xc = exp([delta]) R0 (X - C): dXc/d delta = -[Xc]x J_l(delta), dXc/dC = -R;
     # a row a of A gives -a^T [v]x = (v x a)^T
     v = Xc[:, :, None, :]
@@ -487,9 +491,10 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
     M[..., 2] = v[..., 0] * A[..., 1] - v[..., 1] * A[..., 0]
     Jc[..., 0:3] = np.matmul(M, t.Jl[k][:, None])
     Jc[..., 3:6] = -AR
-    Jc[:, :, 0, 6] = ax * xd
-    Jc[:, :, 1, 6] = ay * yd
-    if n_act > 7:  # slots the model holds fixed stay zero
+    if width > 6:  # (written even where the model holds f: its column is then unused)
+        Jc[:, :, 0, 6] = ax * xd
+        Jc[:, :, 1, 6] = ay * yd
+    if n_act > 8:  # slots the model holds fixed stay zero
         Jc[:, :, :, 7:9] = 0.0
         Jc[:, :, 0, 7] = 1.0
         Jc[:, :, 1, 8] = 1.0
@@ -524,20 +529,20 @@ def reprojection_errors(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
 
 
 def point_jacobian_blocks(problem: BundleProblem, x: np.ndarray, terms: SharedTerms | None = None,
-                          with_jacobian: bool = True):
+                          with_jacobian: bool = True, width: int = N_CAM_SLOTS):
     """Background-point errors and their Jacobian blocks (all point observations at once).
 
     Returns ``errors`` (n_point_obs, 2) (projected minus observed, px), ``J_cam`` (n_point_obs,
-    2, 14) over the camera slots (None when no camera parameter is free) and ``J_point``
+    2, width) over the first ``width`` camera slots (None when no camera parameter is free) and ``J_point``
     (n_point_obs, 2, 3) over the observation's point; the blocks are None without
     ``with_jacobian``. The points are points (no marker radius).
     """
     n = problem.n_point_obs
     if n == 0:
-        return np.zeros((0, 2)), np.zeros((0, 2, N_CAM_SLOTS)), np.zeros((0, 2, 3))
+        return np.zeros((0, 2)), np.zeros((0, 2, width)), np.zeros((0, 2, 3))
     t = shared_terms(problem, x) if terms is None else terms
     X = t.points[problem.pobs_point][:, None, :]
-    out = _camera_projection(problem, t, problem.pobs_cam, X, 0.0, with_jacobian)
+    out = _camera_projection(problem, t, problem.pobs_cam, X, 0.0, with_jacobian, width)
     err = out[0][:, 0] - problem.puv
     if not with_jacobian:
         return err, None, None
@@ -604,21 +609,22 @@ def _assemble(problem: BundleProblem, values: np.ndarray | None, point_values: n
 
 
 def jacobian_blocks(problem: BundleProblem, x: np.ndarray, lo: int = 0, hi: int | None = None,
-                    terms: SharedTerms | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+                    terms: SharedTerms | None = None, width: int = N_CAM_SLOTS
+                    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Reprojection errors and their Jacobian blocks, for observations ``lo:hi``.
 
     Returns ``errors`` (n, 2m) (projected minus observed, px; A u, A v, B u, ...),
-    ``J_cam`` (n, 2m, 14) over the camera slots (columns ``cam_cols[obs_cam]``, fixed slots
-    included; None when no camera parameter is free) and ``J_wand`` (n, 2m, 5) over the
+    ``J_cam`` (n, 2m, width) over the first ``width`` camera slots (columns ``cam_cols[obs_cam]``,
+    fixed slots included; None when no camera parameter is free) and ``J_wand`` (n, 2m, 5) over the
     observation's sample. ``terms`` (from ``shared_terms(problem, x)``) saves recomputing the
     per-camera and per-sample values when ``x`` is evaluated chunk by chunk. Rows of masked
     markers are zero (errors and derivatives).
     """
-    uv, (Jc, Jw) = _project(problem, shared_terms(problem, x) if terms is None else terms, True, lo, hi)
+    uv, (Jc, Jw) = _project(problem, shared_terms(problem, x) if terms is None else terms, True, lo, hi, width)
     n, n_rows = uv.shape[0], 2 * problem.markers_per_view
     hi = lo + n
     err = _masked_errors(problem, uv, lo, hi).reshape(n, n_rows)
-    Jc = None if Jc is None else Jc.reshape(n, n_rows, N_CAM_SLOTS)
+    Jc = None if Jc is None else Jc.reshape(n, n_rows, width)
     Jw = Jw.reshape(n, n_rows, N_WAND)
     if problem.marker_mask is not None:
         m6 = np.repeat(problem.marker_mask[lo:hi], 2, axis=1)[:, :, None]

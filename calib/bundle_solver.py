@@ -180,6 +180,10 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
     n_s = problem.sample_index.size
     n_cams = problem.cam_cols.shape[0]
     slots = np.flatnonzero((problem.cam_cols >= 0).any(axis=0))
+    # the Jacobian blocks are computed over the first ``width`` slots only; usually those are
+    # exactly the free ones (a prefix: delta, C, then the model's intrinsics)
+    width = int(slots[-1]) + 1 if slots.size else 0
+    prefix = slots.size == width
     cam_cols = problem.cam_cols[:, slots]
     cols = np.where(cam_cols >= 0, cam_cols, n_c)[problem.obs_cam]
     n_act = slots.size
@@ -210,7 +214,7 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
             gcam[cam] += Js[r * a:r * b].T @ wes[r * a:r * b]
 
     for lo, hi in obs_chunks(problem):
-        e, Jc, Jw = jacobian_blocks(problem, x, lo, hi, terms)
+        e, Jc, Jw = jacobian_blocks(problem, x, lo, hi, terms, max(width, 6))
         w, h = _weights(loss, e, f_scale, unit_weights, exact_zone)
         err[lo:hi], weights[lo:hi] = e, w
         WJw = Jw * h[..., None]
@@ -222,7 +226,8 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         g_w[s_lo:s_hi] = np.add.reduceat(np.matmul(JwT, (w * e)[..., None])[..., 0], st, axis=0)
         if n_c == 0:
             continue
-        Jc = Jc[:, :, slots]
+        if not prefix:
+            Jc = Jc[:, :, slots]
         WJc = Jc * h[..., None]
         B[lo:hi] = np.matmul(WJc.transpose(0, 2, 1), Jw)
         add_cameras(problem.obs_cam[lo:hi], Jc, WJc, w * e)  # camera blocks, summed per camera
@@ -235,13 +240,14 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
     pcols = np.where(cam_cols >= 0, cam_cols, n_c)[problem.pobs_cam]
     perr, pw = np.zeros((0, 2)), np.ones((0, 2))
     if n_po:  # background points: every observation at once (a few thousand at most)
-        perr, Jpc, Jp = point_jacobian_blocks(problem, x, terms)
+        perr, Jpc, Jp = point_jacobian_blocks(problem, x, terms, width=max(width, 6))
         pw, ph = _weights(loss, perr, f_scale, unit_weights, exact_zone)
         JpT = Jp.transpose(0, 2, 1)
         Vp = np.add.reduceat(np.matmul(JpT, Jp * ph[..., None]), pstarts, axis=0)
         g_p = np.add.reduceat(np.matmul(JpT, (pw * perr)[..., None])[..., 0], pstarts, axis=0)
         if n_c:
-            Jpc = Jpc[:, :, slots]
+            if not prefix:
+                Jpc = Jpc[:, :, slots]
             WJpc = Jpc * ph[..., None]
             Bp = np.matmul(WJpc.transpose(0, 2, 1), Jp)
             add_cameras(problem.pobs_cam, Jpc, WJpc, pw * perr)
