@@ -418,7 +418,9 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     not on the image of the sphere's centre ``(X, Y) / Z`` but at ``(X, Y) Z / (Z^2 - rho^2)``
     in normalised coordinates (the centre of the conic cut by the sphere's tangent cone; it
     lies farther out by ``rho^2 / Z^2``, ~50 ppm for 10 mm markers at 1.4 m), which is what a
-    blob detector's centroid measures. The lens distortion is then applied to that point.
+    blob detector's centroid measures. The lens distortion is then applied to that point. A
+    fisheye camera's blob is centred on the image of the sphere's centre itself (its lens maps
+    angles, and the sphere's cone is round about its axis; tests/calib/test_fisheye_spheres.py).
     """
     k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
     o = problem.offsets_mm
@@ -450,7 +452,7 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
     Xc = np.matmul(X - slots[k, None, 3:6], Rk.transpose(0, 2, 1))
     z = np.maximum(Xc[..., 2], 1e-6)
     if radius_mm > 0.0:  # the sphere image's centre (_project's docstring)
-        rho2 = radius_mm ** 2
+        rho2 = np.where(st.fisheye_mask[k], 0.0, radius_mm ** 2)[:, None]  # no offset behind a fisheye lens
         den = np.maximum(z * z - rho2, 1e-6 * z * z)
         iz = z / den  # d xn / d X
         dz = -(z * z + rho2) / (z * den)  # (d xn / d Z) / xn
