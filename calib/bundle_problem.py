@@ -407,6 +407,21 @@ def shared_terms(problem: BundleProblem, x: np.ndarray) -> SharedTerms:
     return SharedTerms(slots, dR @ st.R, Jl, centers, d, dd, _points_of(problem, x))
 
 
+def _small_matmul(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``a @ b`` for stacks of small matrices (..., p, q) and (..., q, r), broadcast over the
+    leading axes, as ``q r`` multiply-adds over whole arrays (into ``out`` if given): numpy's
+    stacked matmul calls one tiny product per matrix, 3-4x slower here (measured on (20000, 3, 2,
+    3) @ (20000, 1, 3, 3)). Equal to ``np.matmul`` up to rounding (1e-15 relative)."""
+    if out is None:
+        out = np.empty(np.broadcast_shapes(a.shape[:-2], b.shape[:-2]) + (a.shape[-2], b.shape[-1]))
+    for c in range(b.shape[-1]):
+        o = out[..., c]
+        np.multiply(a[..., 0], b[..., None, 0, c], out=o)
+        for j in range(1, a.shape[-1]):
+            o += a[..., j] * b[..., None, j, c]
+    return out
+
+
 def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: int = 0, hi: int | None = None,
              width: int = N_CAM_SLOTS):
     """Predicted pixels (n, m, 2) of observations ``lo:hi`` and, optionally, their derivatives.
@@ -432,7 +447,7 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     n, m = k.shape[0], o.shape[0]
     Jw = np.empty((n, m, 2, N_WAND))
     Jw[..., :3] = AR
-    Jw[..., 3:] = np.matmul(AR, t.dd[s][:, None]) * o[None, :, None, None]
+    _small_matmul(AR, t.dd[s][:, None] * o[None, :, None, None], out=Jw[..., 3:])
     return uv, (Jc, Jw)
 
 
@@ -449,7 +464,7 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
     st = problem.state
     slots = t.slots
     Rk = t.R[k]
-    Xc = np.matmul(X - slots[k, None, 3:6], Rk.transpose(0, 2, 1))
+    Xc = _small_matmul(X - slots[k, None, 3:6], Rk.transpose(0, 2, 1))
     z = np.maximum(Xc[..., 2], 1e-6)
     if radius_mm > 0.0:  # the sphere image's centre (_project's docstring)
         rho2 = np.where(st.fisheye_mask[k], 0.0, radius_mm ** 2)[:, None]  # no offset behind a fisheye lens
@@ -478,7 +493,7 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
     A = np.empty((n, m, 2, 3))
     A[:, :, 0, 0], A[:, :, 0, 1], A[:, :, 0, 2] = a00 * iz, a01 * iz, (a00 * xn + a01 * yn) * dz
     A[:, :, 1, 0], A[:, :, 1, 1], A[:, :, 1, 2] = a10 * iz, a11 * iz, (a10 * xn + a11 * yn) * dz
-    AR = np.matmul(A, Rk[:, None])  # d(u, v) / d X_world
+    AR = _small_matmul(A, Rk[:, None])  # d(u, v) / d X_world
     if problem.n_cam_params == 0:
         return uv, AR, None
     Jc = np.empty((n, m, 2, width))
@@ -491,7 +506,7 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
     M[..., 0] = v[..., 1] * A[..., 2] - v[..., 2] * A[..., 1]
     M[..., 1] = v[..., 2] * A[..., 0] - v[..., 0] * A[..., 2]
     M[..., 2] = v[..., 0] * A[..., 1] - v[..., 1] * A[..., 0]
-    Jc[..., 0:3] = np.matmul(M, t.Jl[k][:, None])
+    _small_matmul(M, t.Jl[k][:, None], out=Jc[..., 0:3])
     Jc[..., 3:6] = -AR
     if width > 6:  # (written even where the model holds f: its column is then unused)
         Jc[:, :, 0, 6] = ax * xd

@@ -62,9 +62,11 @@ def loss_rho(name: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     z = np.asarray(z, dtype=np.float64)
     if name == "linear":
         return z, np.ones_like(z), np.zeros_like(z)
-    if name == "soft_l1":
+    if name == "soft_l1":  # square roots and divisions: a power is several times slower
         t = 1.0 + z
-        return 2.0 * (np.sqrt(t) - 1.0), t**-0.5, -0.5 * t**-1.5
+        st = np.sqrt(t)
+        d1 = 1.0 / st
+        return 2.0 * (st - 1.0), d1, -0.5 * d1 / t
     if name == "huber":
         big = z > 1.0
         sz = np.sqrt(np.where(big, z, 1.0))
