@@ -3,7 +3,8 @@
 :func:`choose_model` fits the nested models of :data:`wandcal.calib.bundle_problem.MODELS` on
 training samples (with the background points and the known-intrinsics prior, when given, in
 every fit) and scores each by the noise of held-out wand samples re-fitted with its cameras
-fixed (:mod:`wandcal.calib.bundle_rounds` for the solves).
+fixed (:mod:`wandcal.calib.bundle_rounds` for the solves). Models a Wald test from ``f+pp+k2``'s
+fit puts far behind are not fitted (:data:`WALD_SKIP_RATIO`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from wandcal.calib.bundle_problem import MODELS, N_INTRINSICS, BundleState
 from wandcal.calib.bundle_rounds import Setup, check_coverage, solve
+from wandcal.calib.bundle_solver import linearize, reduced_system
 from wandcal.calib.bundle_uncertainty import camera_covariance
 from wandcal.calib.errors import CalibrationError
 
@@ -45,6 +47,29 @@ by at most 2e-5 of themselves; on the demo and ci-small seed 5 by at most 1.1e-4
 and 1.2e-5, the same choices; the rounds converge from the chosen fit to full tolerance anyway
 (the rigs move by at most 2.6e-7 and 1e-6 mm)."""
 
+CHOICE_TRAIN_PER_CAMERA = 75
+"""The model choice's training fits use at most this many samples per camera (a seeded random
+subset, drawn apart from the held-out split, so a smaller session's choice is as before; the
+held-out samples are not thinned, the paired test keeps its power). Each training fit's time is
+about proportional to its samples; a model's held-out sigma grows with its training noise by
+about ``n_params / n_obs`` (8 cameras x 8 intrinsics over 600 samples' ~9000 residuals: under
+1 %, the same for the compared models). Measured on ``wandcal bench lens``'s rigs (8 cameras,
+1500 samples, 1200 training -> 600): the same choices on every seed and the held-out sigmas
+within 0.4 % of the full training set's (radial seed 0: f+pp+k2 0.5053 -> 0.5055, full 0.4953
+-> 0.4971 px)."""
+
+WALD_SKIP_RATIO = 3.0
+"""``f`` and ``f+pp`` are not fitted when the Wald prediction from ``f+pp+k2``'s training fit
+(:func:`wald_costs`) puts their training sigma at least this many times its own: such a model is
+far behind (beyond :data:`REFIT_RATIO`), so the walk could neither choose nor refit it. The
+prediction is exact for a linear model; against the fitted training RMS on the distorted ring of
+tests/calib/test_bundle.py it was 2.4 % low for f+pp (1.891x vs 1.937x), 0.9 % for f. Against
+the held-out sigma ratio the walk compares it over-predicts, the more the larger the effect
+(measured, f+pp predicted / held-out: that ring 1.84-2.04x / 1.66-1.81x on seeds 0-4, the wide
+radial rig 11.0-16.0x / 9.9-10.2x, the wide fisheye rig 6.5-6.8x / 2.5-2.6x; ideal lenses, the
+12-camera ring, 1.000x / 0.999-1.000x): a model within REFIT_RATIO (1.25x) would need 2.4-fold
+over-prediction, seen only at effects of 2.5x and more."""
+
 REFIT_RATIO = 1.25
 """A simpler model is fitted again from the chosen model's solution (a better minimum might
 change the choice) only if its held-out sigma is within this factor of the chosen one's; one 25 %
@@ -73,7 +98,8 @@ x 400 ring: 1 view of 2400 rejected) for a choice they cannot move."""
 def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(train, test)`` (n_cams, n_samples) bool: the ``"auto"`` rule's seeded split of ``keep``
     (``cfg.holdout_fraction`` of the samples held out, at most ``cfg.auto_max_samples`` samples in
-    all; a held-out sample kept only with two views or more)."""
+    all; a held-out sample kept only with two views or more), the training samples then thinned
+    to :data:`CHOICE_TRAIN_PER_CAMERA` per camera (a random subset, seeded)."""
     rng = np.random.default_rng(cfg.seed)
     held = rng.random(keep.shape[1]) < cfg.holdout_fraction
     used = np.flatnonzero(keep.any(axis=0))
@@ -82,6 +108,10 @@ def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         keep[:, rng.permutation(used)[cfg.auto_max_samples:]] = False
     train, test = keep & ~held, keep & held
     test &= test.sum(axis=0) >= 2
+    n_train = CHOICE_TRAIN_PER_CAMERA * keep.shape[0]
+    trained = np.flatnonzero(train.any(axis=0))
+    if trained.size > n_train:
+        train[:, np.random.default_rng(cfg.seed + 1).permutation(trained)[n_train:]] = False
     return train, test
 
 
@@ -114,6 +144,30 @@ def paired_improvement_z(simple, rich) -> float:
     return float(per.mean() / (sd / np.sqrt(per.size))) if sd > 0 else (float("inf") if per.mean() > 0 else 0.0)
 
 
+def wald_costs(setup: Setup, fit, models) -> dict:
+    """The training cost (``0.5 sum r^2``) each of the nested ``models`` would reach from the
+    richer model's training ``fit``, linearised there (Wald): ``fit``'s cost plus ``0.5 d^T
+    (C_kk)^-1 d``, ``d`` the intrinsics the model holds minus their initial values and ``C`` the
+    inverse of the Schur-reduced normal matrix of ``fit``'s camera columns."""
+    p = fit.problem
+    ne = linearize(p, fit.x)
+    V = ne.V + 1e-12 * np.trace(ne.V, axis1=1, axis2=2)[:, None, None] * np.eye(ne.V.shape[1])
+    S, _, _, _ = reduced_system(p, ne, V, ne.U)
+    C = np.linalg.pinv(S, hermitian=True)
+    cost = 0.5 * float(np.sum(np.nan_to_num(ne.err) ** 2) + np.sum(ne.perr**2) + np.sum(ne.prior**2))
+    rich = N_INTRINSICS[fit.summary["model"]]
+    out = {}
+    for model in models:
+        n = N_INTRINSICS[model]
+        cols = p.cam_cols[:, 6 + n:6 + rich]
+        ok = cols >= 0
+        d = (fit.state.intrinsics[:, n:rich] - setup.intrinsics0[:, n:rich])[ok]
+        k = cols[ok]
+        out[model] = cost + 0.5 * float(d @ np.linalg.solve(C[np.ix_(k, k)], d))
+    out[fit.summary["model"]] = cost
+    return out
+
+
 def rotation_spread_deg(fit) -> float:
     """The worst camera's rotation standard deviation (deg, root of the rotation block's trace)
     from ``fit``'s camera covariance at its own noise estimate."""
@@ -130,8 +184,13 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     """The ``"auto"`` rule: the intrinsics model the held-out samples support.
 
     Samples (a random ``auto_max_samples`` of them at most) are split, ``holdout_fraction``
-    held out (seeded by ``config.seed``). The models ``f``, ``f+pp``, ``f+pp+k2``, ``full`` are
-    fitted in turn on the training samples, each from the previous one's solution; for each,
+    held out (seeded by ``config.seed``), the training samples thinned to
+    :data:`CHOICE_TRAIN_PER_CAMERA` per camera. The models ``f``, ``f+pp``, ``f+pp+k2``,
+    ``full`` are fitted on the training samples: ``f+pp+k2`` from ``state``, then ``f+pp`` and
+    ``f`` each from the next richer one's solution unless the Wald prediction from ``f+pp+k2``'s
+    fit puts it :data:`WALD_SKIP_RATIO` behind (then it is not fitted and has no score: the walk
+    starts from the simplest fitted model), then ``full`` from ``f+pp+k2``'s (a single LED:
+    ``f`` to ``full`` in turn, each from the previous one's solution, all fitted); for each,
     the held-out samples' wand poses are re-fitted with the cameras fixed and their noise sigma
     (``noise_sigma``: within 4 sigma, so outliers do not count) is its score. Walking the list,
     a model replaces the best so far if its score is below ``(1 - auto_margin)`` times the
@@ -181,9 +240,10 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         fs = fit.state
         log.info("auto intrinsics: %s training sigma %.4f px, held-out sigma %.4f px", model, fit.sigma_px,
                  ho.sigma_px)
-        return ho.sigma_px, replace(fs, centers=c, directions=d), fit.sigma_px
+        return ho.sigma_px, replace(fs, centers=c, directions=d), fit.sigma_px, fit
 
     heldout = {}  # model -> (held-out squared errors, their samples, held-out sigma)
+    skipped = {}  # model -> its Wald-predicted training sigma over f+pp+k2's: not fitted
 
     def better(model: str, best: str) -> bool:
         """``model`` fits the held-out samples better than ``best``: by ``auto_margin`` in sigma,
@@ -195,32 +255,57 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         return gain and (not spread or spread[model] <= LED_MAX_SPREAD_GROWTH * spread[best])
 
     def walk(scores: dict) -> str:
-        best = MODELS[0]
-        for model in MODELS[1:]:
+        fitted = [m for m in MODELS if m in scores]
+        best = fitted[0]
+        for model in fitted[1:]:
             if better(model, best):
                 best = model
         return best
 
     scores, states, sigmas = {}, {}, {}
-    st, sigma = state, sigma_px
-    for model in MODELS:
-        scores[model], states[model], sigmas[model] = fit_and_score(st, model, sigma)
-        st, sigma = states[model], sigmas[model]
+    if setup.wand.is_led:  # each model from the previous one's solution
+        st, sigma = state, sigma_px
+        for model in MODELS:
+            scores[model], states[model], sigmas[model], _ = fit_and_score(st, model, sigma)
+            st, sigma = states[model], sigmas[model]
+    else:
+        # f+pp+k2 first, from the start (measured: fewer steps than f's own fit on strongly
+        # distorted lenses, as many on ideal ones); the simpler models only where the Wald
+        # prediction from its fit does not put them far behind, each from the next richer one's
+        # solution; full from f+pp+k2's
+        mid = MODELS[2]
+        scores[mid], states[mid], sigmas[mid], fit_mid = fit_and_score(state, mid, sigma_px)
+        wald = wald_costs(setup, fit_mid, MODELS[:2])
+        st, sigma = states[mid], sigmas[mid]
+        predicted = {m: float(np.sqrt(wald[m] / wald[mid])) if wald[mid] > 0 else 1.0 for m in MODELS[:2]}
+        log.info("auto intrinsics: Wald-predicted training sigma over %s's: %s (not fitted at %.1fx or more)", mid,
+                 ", ".join(f"{m} {r:.3f}x" for m, r in predicted.items()), WALD_SKIP_RATIO)
+        for model in reversed(MODELS[:2]):
+            if predicted[model] >= WALD_SKIP_RATIO:
+                skipped[model] = predicted[model]
+                continue
+            scores[model], states[model], sigmas[model], _ = fit_and_score(st, model, sigma)
+            st, sigma = states[model], sigmas[model]
+        model = MODELS[3]
+        scores[model], states[model], sigmas[model], _ = fit_and_score(states[mid], model, sigmas[mid])
+        scores = {m: scores[m] for m in MODELS if m in scores}
     best = walk(scores)
     # a simpler model's fit may have stopped in a worse minimum than the richer ones (a far
     # start): fit the simpler models again from the chosen one's solution, keep the better score
     for model in MODELS[:MODELS.index(best)]:
-        if scores[model] > REFIT_RATIO * scores[best]:  # far behind: a better minimum would not close the gap
+        # not fitted or far behind: a better minimum would not close the gap
+        if model not in scores or scores[model] > REFIT_RATIO * scores[best]:
             continue
         kept = heldout[model]
-        score, st2, sig2 = fit_and_score(states[best], model, sigmas[best])
+        score, st2, sig2, _ = fit_and_score(states[best], model, sigmas[best])
         if score < scores[model]:
             scores[model], states[model], sigmas[model] = score, st2, sig2
         else:
             heldout[model] = kept
     best = walk(scores)
-    log.info("auto intrinsics: chose %s (held-out sigma %s)", best,
-             ", ".join(f"{m} {s:.4f}" for m, s in scores.items()))
+    log.info("auto intrinsics: chose %s (held-out sigma %s%s)", best,
+             ", ".join(f"{m} {s:.4f}" for m, s in scores.items()),
+             "".join(f"; {m} not fitted, predicted {r:.1f}x {MODELS[2]}'s training sigma" for m, r in skipped.items()))
     if spread:
         log.info("auto intrinsics (single LED): worst camera rotation sigma %s",
                  ", ".join(f"{m} {s:.4f} deg" for m, s in spread.items()))

@@ -4,8 +4,9 @@ The pinhole model's ``(k1, k2, p1, p2, k3)`` follow lenses to ~120 deg; past tha
 cameras, GoPro-class and Raspberry Pi wide lenses) only the fisheye model's ``theta_d(theta)``
 does. Once :func:`wandcal.calib.bundle_auto.choose_model` has chosen a model with distortion,
 :func:`choose_family` fits the same training samples with every camera as a fisheye (started
-from the chosen fit, :func:`wandcal.calib.lens_models.fisheye_like`), re-fits the held-out
-samples' poses under each family with the cameras fixed, and gives a camera the fisheye model
+from the chosen fit, :func:`wandcal.calib.lens_models.fisheye_like`; the pinhole side is the
+choice's own training fit, and every fit here stops at the choice's ``CHOICE_FTOL``), re-fits
+the held-out samples' poses under each family with the cameras fixed, and gives a camera the fisheye model
 where its own held-out views fit better: a lens both models follow stays a pinhole, the model
 every other tool reads.
 
@@ -23,9 +24,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from wandcal.calib.bundle_auto import holdout_split
+from wandcal.calib.bundle_auto import CHOICE_FTOL, holdout_split
 from wandcal.calib.bundle_problem import BundleState
-from wandcal.calib.bundle_rounds import LOOSE_FTOL, Setup, solve
+from wandcal.calib.bundle_rounds import Setup, solve
 from wandcal.calib.camera import Camera, Intrinsics, Pose
 from wandcal.calib.lens_models import fisheye_like
 
@@ -72,7 +73,8 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
 
     ``state`` is the choice's (its training fit). Returns ``(state, model, scores)``: the state to
     run the rounds from (unchanged when every camera stays a pinhole; else the fisheye fit's,
-    the pinhole cameras' intrinsics from the pinhole fit) and its model (``"full"`` once a camera
+    the pinhole cameras' intrinsics from the pinhole fit, and every sample of ``keep`` posed
+    under those cameras, the training fits having seen a subset) and its model (``"full"`` once a camera
     is a fisheye: the rounds free each camera's every term), and ``scores`` ``{camera:
     {"pinhole_px", "fisheye_px", "mixed_px", "model"}}`` (held-out RMS per camera in the all-pinhole,
     all-fisheye and, where fitted, mixed fits), empty when not tried.
@@ -81,29 +83,33 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     if model not in FAMILY_MODELS or setup.wand.is_led:
         return state, model, {}
     train, test = holdout_split(cfg, keep)
-    loose = max(cfg.ftol, LOOSE_FTOL)
-    pin = solve(setup, state, model, train, sigma_px, ftol=loose)
-    pin_ho = solve(setup, pin.state, model, test, pin.sigma_px, fix_cameras=True, ftol=loose)
-    fish = solve(setup, _as_fisheye(setup, pin.state), "full", train, pin.sigma_px, ftol=loose)
+    loose = max(cfg.ftol, CHOICE_FTOL)
+    # the pinhole side is the choice's own training fit (``state``, ``sigma_px``): its held-out
+    # samples' poses are already re-fitted under it, so their solve here is a step or two
+    pin_ho = solve(setup, state, model, test, sigma_px, fix_cameras=True, ftol=loose)
+    fish = solve(setup, _as_fisheye(setup, state), "full", train, sigma_px, ftol=loose)
     fish_ho = solve(setup, fish.state, "full", test, fish.sigma_px, fix_cameras=True, ftol=loose)
     rms_p, rms_f = _camera_rms(pin_ho), _camera_rms(fish_ho)
     chosen = np.isfinite(rms_f) & np.isfinite(rms_p) & (rms_f < (1.0 - CLEAR_MARGIN) * rms_p)
     chosen |= state.fisheye_mask  # a known fisheye lens stays one
-    base, base_rms = pin, rms_p
+    base, base_rms = state, rms_p
     if chosen.any() and not chosen.all():  # the rest against a fit whose fisheye lenses are fisheye
-        mixed = solve(setup, _mixed(fish.state, pin.state, chosen), "full", train, fish.sigma_px, ftol=loose)
+        mixed = solve(setup, _mixed(fish.state, state, chosen), "full", train, fish.sigma_px, ftol=loose)
         mixed_ho = solve(setup, mixed.state, "full", test, mixed.sigma_px, fix_cameras=True, ftol=loose)
-        base, base_rms = mixed, _camera_rms(mixed_ho)
+        base, base_rms = mixed.state, _camera_rms(mixed_ho)
         chosen |= np.isfinite(base_rms) & (rms_f < (1.0 - cfg.auto_margin) * base_rms)
     scores = {name: {"pinhole_px": float(rms_p[k]), "fisheye_px": float(rms_f[k]),
-                     **({"mixed_px": float(base_rms[k])} if base is not pin else {}),
+                     **({"mixed_px": float(base_rms[k])} if base is not state else {}),
                      "model": "fisheye" if chosen[k] else "pinhole"} for k, name in enumerate(setup.names)}
     log.info("auto lens family (held-out RMS pinhole / fisheye / mixed px): %s",
              ", ".join(f"{n} {s['pinhole_px']:.4f} / {s['fisheye_px']:.4f} / {s.get('mixed_px', float('nan')):.4f} -> "
                        f"{s['model']}" for n, s in scores.items()))
     if not (chosen & ~state.fisheye_mask).any():
         return state, model, scores
-    return _mixed(fish.state, base.state, chosen), "full", scores
+    # every sample's pose under the chosen lenses, cameras fixed: the training fits saw a subset
+    # (CHOICE_TRAIN_PER_CAMERA) and the rest still have their poses from the pinhole start
+    out = solve(setup, _mixed(fish.state, base, chosen), "full", keep, fish.sigma_px, fix_cameras=True, ftol=loose)
+    return out.state, "full", scores
 
 
 def _mixed(fish: BundleState, pin: BundleState, chosen: np.ndarray) -> BundleState:
