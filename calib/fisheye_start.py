@@ -41,7 +41,11 @@ __all__ = ["FOV_HYPOTHESES_DEG", "MAX_RAY_DEG", "PINHOLE_BELOW_DEG", "StartTrial
 log = logging.getLogger(__name__)
 
 FOV_HYPOTHESES_DEG = (60.0, 90.0, 120.0, 150.0, 180.0, 210.0)
-"""Horizontal fields of view (deg) of the equidistant guesses, the same for every camera. Measured on
+"""Horizontal fields of view (deg) of the equidistant guesses, the same for every camera, tried from
+the narrowest until two in a row each start worse than the one before (the reprojection RMS of
+the guesses has had one minimum over the fields on every rig measured: wide preset 101, 67, 35,
+22, 158, 315 px; a fisheye ring 39, 27, 21, 15, 5.0, 6.7 px; a 57-65 deg pinhole ring 3.3, 10,
+27 px, then stopped). Measured on
 the ``wide`` preset (8 cameras whose equidistant fields are 144-190 deg, seed 11, 600 frames,
 ground-truth observations + 0.051 px noise, draw 0): the guesses 140, 160 and 180 deg start the
 rig 19-36 % / 14-28 deg off, and the fisheye bundle adjustment from each reaches the same minimum
@@ -151,13 +155,18 @@ def calibrate_fisheye_start(obs: WandObservations, specs, wand, reference: str |
         consider("known intrinsics", lambda: paper.calibrate_paper(obs, specs, wand, reference, config, known=known,
                                                                    refine_known=refine_known))
         hypotheses_deg = ()
-    fov_of = {}
-    for hfov in hypotheses_deg:
+    fov_of, ranks = {}, []
+    for hfov in sorted(hypotheses_deg):
         guess = {n: known.get(n) or equidistant_guess(*size[n], hfov) for n in obs.camera_names}
         label = f"equidistant {hfov:g} deg"
         fov_of[label] = hfov
         consider(label, lambda: paper.calibrate_paper(views_within(obs, guess, max_ray_deg), specs, wand, reference,
                                                       config, known=guess, refine_known=refine_known))
+        t = trials[-1]
+        ranks.append((-t.n_cameras, t.reproj_rms_px if t.n_cameras else float("inf")))
+        if len(ranks) >= 3 and ranks[-3] < ranks[-2] < ranks[-1]:
+            log.info("start: wider guesses than %g deg not tried (the last two each worse than the one before)", hfov)
+            break
     if hypotheses_deg and (best is None or fov_of[best[1]] <= PINHOLE_BELOW_DEG):
         consider("pinhole", lambda: paper.calibrate_paper(obs, specs, wand, reference, config, known=known,
                                                           refine_known=refine_known), pinhole=True)

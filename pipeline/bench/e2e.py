@@ -20,7 +20,8 @@ else ``auto``; every run of a preset uses the same):
   Gaussian noise of the detector's own measured centroid error on that session (the RMS over
   every marker it found within :data:`IDENTIFICATION_PX` of the truth) — what the frames would give with a perfect
   identification and the same centroid noise; the median of :data:`NOISE_SEEDS` noise draws
-  (one draw's error is itself a random number);
+  (one draw's error is itself a random number; each draw's worst camera is in the notes, where a
+  draw in another minimum shows);
 - ``truth, exact``: the ground-truth observations as they are (the geometry's floor, near 0);
   a run the pipeline finds too weak (:class:`wandcal.calib.errors.CalibrationError`) is named in
   the notes, and its row is the median of the runs that calibrated (empty when none did);
@@ -367,6 +368,9 @@ def _bench_preset(preset: str, n_frames: int, tmp: Path, seed: int = SEED, intri
         note += "".join(f"; {c} calibrated from the frames only: {v[0]:.3f} %, {v[1]:.3f} deg, {v[2]:.1f} mm"
                         for c, v in extra.items())
     note += "".join(f"; {label} model {'/'.join(sorted(set(m)))}" for label, m in models.items())
+    note += "".join(f"; {label}, worst camera of each draw: " + ", ".join(
+        "{:.3f} % / {:.3f} deg / {:.2f} mm".format(*_worst(e, common)) for e in errs)
+        for label, errs, *_ in runs if len(errs) > 1)  # a median hides draws that land in another minimum
     rows[0].append("; ".join([note, *failures]))
     return rows
 

@@ -80,8 +80,9 @@ def test_fisheye_start_on_fisheye_lenses_starts_the_bundle_in_the_right_basin():
 
 def test_fisheye_start_on_pinhole_lenses_keeps_the_pinhole_start():
     """Four narrow pinhole cameras (800-950 px on 1024 x 768: 57-65 deg) with radial distortion, sigma
-    0.2 px: the best guess is narrow (60 deg, reprojection RMS 3.3 px), so the paper's pinhole start
-    is scored too (2.6 px) and chosen, and the fisheye bundle adjustment from it is the one from the
+    0.2 px: the guesses get worse from 60 deg on (reprojection RMS 3.3, 10, 27 px: the wider ones
+    are not tried), the best is narrow, so the paper's pinhole start is scored too (2.6 px) and
+    chosen, and the fisheye bundle adjustment from it is the one from the
     paper's own start, to 1e-9 relative (measured identical: worst camera 0.17 % / 0.043 deg / 2.9 mm
     off the truth)."""
     from wandcal.calib.paper import calibrate_paper
@@ -92,7 +93,8 @@ def test_fisheye_start_on_pinhole_lenses_keeps_the_pinhole_start():
     specs = [c.spec for c in scene.rig.cameras]
     config = PaperConfig(max_pair_samples=600)
     start = calibrate_fisheye_start(obs, specs, scene.wand, "cam0", config)
-    assert start.chosen == "pinhole" and [t.label for t in start.trials][-1] == "pinhole"
+    assert [t.label for t in start.trials] == ["equidistant 60 deg", "equidistant 90 deg", "equidistant 120 deg",
+                                               "pinhole"] and start.chosen == "pinhole"
     fit = BundleConfig(intrinsics="fisheye")
     res = bundle_adjust(obs, start.paper.rig, scene.wand, fit, reference="cam0")
     own = bundle_adjust(obs, calibrate_paper(obs, specs, scene.wand, "cam0", config).rig, scene.wand, fit,

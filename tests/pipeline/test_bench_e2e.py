@@ -32,6 +32,11 @@ def test_bench_e2e_small_session():
         assert 0 < r[6] < 0.5 and 0 < r[7] < 0.2 and 0 < r[8] < 10, r
     assert exact[8] < 1e-3
     assert frames[10] > 0 and frames[11] > 0 and np.isfinite(frames[12])
+    from wandcal.bench.e2e import NOISE_SEEDS
+
+    note = report["tables"][0]["notes"][0]
+    draws = note.split("truth + detector noise, worst camera of each draw: ")[1].split(";")[0].split(", ")
+    assert len(draws) == NOISE_SEEDS and all(d.endswith(" mm") for d in draws)  # each draw's worst camera
 
 
 def _write_obs(path, rows):
