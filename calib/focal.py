@@ -108,3 +108,54 @@ def focal_bougnoux(F) -> tuple[float, float]:
         return float(-num / den)
 
     return one(F, e_j), one(F.T, e_i)
+
+
+def focal_given_other(F, f_known: float, known: str, f_range: tuple, n_grid: int = 48) -> tuple[float, float]:
+    """The focal of one camera of a pair given the other's: the one that makes
+    ``E = K_j^T F K_i`` most nearly essential (its two non-zero singular values equal).
+
+    Where Hartley's formula is degenerate (optical axes coplanar, as in rings aimed at one
+    point) the two focals trade against each other along a curve, but with one of them fixed the
+    ratio ``s2 / s1`` of ``E``'s singular values still peaks sharply at the other's (measured on
+    aimed 24-camera rings, sigma 0.5 px: 0.999 at the true focal, 0.90-0.97 at 10 % off).
+
+    Parameters
+    ----------
+    F : (3, 3)
+        Fundamental matrix in principal-point-centred pixels, ``x_j^T F x_i = 0``.
+    f_known : float
+        The known camera's focal (px).
+    known : ``"i"`` or ``"j"``
+        Which camera ``f_known`` belongs to.
+    f_range : (f_min, f_max)
+        Where the other focal is searched (px): a log-spaced grid of ``n_grid`` values, then
+        a bounded scalar search about the best of them.
+
+    Returns
+    -------
+    (f, ratio) : the other camera's focal (px) and the singular-value ratio there (1 = exactly
+        essential).
+    """
+    from scipy.optimize import minimize_scalar
+
+    F = check_array(F, (3, 3), "F")
+    if known not in ("i", "j"):
+        raise ValueError(f"known must be 'i' or 'j', got {known!r} ({type(known).__name__})")
+    lo, hi = np.log(float(f_range[0])), np.log(float(f_range[1]))
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi) or not np.isfinite(np.log(f_known)):
+        raise ValueError(f"f_range must be 0 < f_min < f_max and f_known > 0, got {f_range!r} and {f_known!r}")
+    K = np.diag([f_known, f_known, 1.0])
+
+    def loss(log_f: float) -> float:
+        Ko = np.diag([np.exp(log_f), np.exp(log_f), 1.0])
+        E = Ko @ F @ K if known == "i" else K @ F @ Ko
+        s = np.linalg.svd(E, compute_uv=False)
+        return -s[1] / s[0] if s[0] > 0 else 0.0
+
+    grid = np.linspace(lo, hi, n_grid)
+    k = int(np.argmin([loss(g) for g in grid]))
+    step = grid[1] - grid[0]
+    res = minimize_scalar(loss, bounds=(max(lo, grid[k] - step), min(hi, grid[k] + step)), method="bounded",
+                          options={"xatol": 1e-6})
+    best = res.x if res.fun <= loss(grid[k]) else grid[k]
+    return float(np.exp(best)), float(-loss(best))

@@ -23,7 +23,7 @@ from wandcal.calib.camera import CameraSpec, Intrinsics, Pose, Wand, image_cente
 from wandcal.calib.checks import check_instance, check_int, check_number
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.essential import decompose_essential, essential_from_fundamental, wand_scale
-from wandcal.calib.focal import FocalEstimate, focal_hartley
+from wandcal.calib.focal import FocalEstimate, focal_given_other, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
 from wandcal.calib.rotations import cross_matrix, matrix_from_rotvec, rotvec_from_matrix
@@ -385,10 +385,13 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         held. The returned focal is then that of the ideal camera (scale fx and fy by
         ``f / known.f_px``).
     focal_hint : (f_i, f_j), optional
-        Focal lengths the cameras already have (from their other pairs): where the pair would
-        search the field-of-view grid (Hartley's focal degenerate or implausible), this one
-        start is refined instead, and the grid searched only if it does not fit the wand
-        (:func:`wand_misfit` above :data:`MAX_WAND_MISFIT`). A known camera keeps its focal.
+        Focal lengths the cameras already have (from their other pairs), either of them None
+        if that camera has none: where the pair would search the field-of-view grid (Hartley's
+        focal degenerate or implausible), this one start is refined instead, a missing focal
+        taken where ``E`` is most nearly essential given the other
+        (:func:`wandcal.calib.focal.focal_given_other`, within the field-of-view range), and the
+        grid searched only if it does not fit the wand (:func:`wand_misfit` above
+        :data:`MAX_WAND_MISFIT`). A known camera keeps its focal.
 
     Returns
     -------
@@ -451,9 +454,15 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
                   n_refine=n_refine, refine_tol=refine_tol, hold=hold)
     best, hinted = None, False
     if focal_hint is not None and len(starts) > 1:
-        hint = tuple(f_known[k] if known[k] else float(f) for k, f in enumerate(focal_hint))
-        best = _best_start([hint], **search)
-        hinted = best is not None and wand_misfit(best[3], c_i.shape[0], wand, rho1) <= MAX_WAND_MISFIT
+        hint = [f_known[k] if known[k] else None if f is None else float(f) for k, f in enumerate(focal_hint)]
+        if (hint[0] is None) != (hint[1] is None):  # one focal at hand: the other where E is most essential
+            side = 0 if hint[0] is not None else 1
+            other = (spec_i, spec_j)[1 - side]
+            hint[1 - side] = focal_given_other(F, hint[side], "ij"[side], (focal_from_fov(other.width, fov_range_deg[1]),
+                                                                           focal_from_fov(other.width, fov_range_deg[0])))[0]
+        if hint[0] is not None:
+            best = _best_start([tuple(hint)], **search)
+            hinted = best is not None and wand_misfit(best[3], c_i.shape[0], wand, rho1) <= MAX_WAND_MISFIT
     if not hinted:
         best = _best_start(starts, **search)
     if not all(known) and (best is None or wand_misfit(best[3], c_i.shape[0], wand, rho1) > MAX_WAND_MISFIT):

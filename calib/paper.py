@@ -212,9 +212,9 @@ def _focal_outliers(pair_focals: dict, failed: dict) -> list:
 
 def _focal_hint(pair_focals: dict, failed: dict, a: str, b: str) -> tuple | None:
     """``(f_a, f_b)``: the median focal of each camera over its pairs calibrated so far (not in
-    ``failed``), or None unless both cameras have one. A start's degenerate pair begins from these
-    instead of the field-of-view search (:func:`wandcal.calib.pairwise.calibrate_pair`
-    ``focal_hint``)."""
+    ``failed``), None for a camera without one, or None if neither has one. A start's degenerate
+    pair begins from these instead of the field-of-view search
+    (:func:`wandcal.calib.pairwise.calibrate_pair` ``focal_hint``)."""
     mine = {a: [], b: []}
     for (p, q), (fp, fq) in pair_focals.items():
         if (p, q) in failed:
@@ -222,9 +222,9 @@ def _focal_hint(pair_focals: dict, failed: dict, a: str, b: str) -> tuple | None
         for n, f in ((p, fp), (q, fq)):
             if n in mine:
                 mine[n].append(f)
-    if not (mine[a] and mine[b]):
+    if not (mine[a] or mine[b]):
         return None
-    return float(np.median(mine[a])), float(np.median(mine[b]))
+    return tuple(float(np.median(mine[n])) if mine[n] else None for n in (a, b))
 
 
 def _start_intrinsics(f_px: float, spec, known: Intrinsics | None, refine_known: bool) -> Intrinsics:

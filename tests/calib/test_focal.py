@@ -157,3 +157,30 @@ def test_exactly_degenerate_pair_is_detected_and_unusable(make, seed):
 def test_focal_estimate_properties():
     est = FocalEstimate(640000.0, -1.0, 3.0)
     assert est.f_i == 800.0 and np.isnan(est.f_j)
+
+
+def test_the_other_focal_from_one_known_even_where_hartley_is_degenerate():
+    """focal_given_other: exact F of 200 random configurations and of an aimed pair (optical axes
+    meeting: Hartley degenerate), one focal given, the other recovered to 1e-6 relative (the
+    bounded search stops at 1e-6 in log f; measured worst 4.1e-7), its E's singular values equal
+    to 1e-6; either camera may be the known one. Bad arguments raise ValueError."""
+    from wandcal.calib.focal import focal_given_other
+
+    cases = list(_random_configs(11, 200))
+    aimed_i = look_at_pose(np.array([3000.0, 0.0, 500.0]), np.zeros(3))  # both aimed at the origin
+    aimed_j = look_at_pose(np.array([0.0, 3000.0, 500.0]), np.zeros(3))
+    j_from_i = aimed_i.inverse().then(aimed_j)
+    cases.append((900.0, 1300.0, j_from_i.R, j_from_i.t))
+    assert axis_gap_px(_F(900.0, 1300.0, j_from_i.R, j_from_i.t)) < 1e-6 * 900.0
+    worst = 0.0
+    for f_i, f_j, R, t in cases:
+        F = _F(f_i, f_j, R, t)
+        g_j, ratio_j = focal_given_other(F, f_i, "i", (200.0, 4000.0))
+        g_i, ratio_i = focal_given_other(F, f_j, "j", (200.0, 4000.0))
+        worst = max(worst, abs(g_j / f_j - 1.0), abs(g_i / f_i - 1.0))
+        assert ratio_i > 1 - 1e-6 and ratio_j > 1 - 1e-6
+    assert worst < 1e-6, worst
+    with pytest.raises(ValueError, match="known"):
+        focal_given_other(F, 900.0, "k", (200.0, 4000.0))
+    with pytest.raises(ValueError, match="f_range"):
+        focal_given_other(F, 900.0, "i", (4000.0, 200.0))

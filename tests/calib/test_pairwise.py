@@ -145,15 +145,17 @@ def _ring_pair(n_poses, sigma_px, seed):
     return scene, obs.uv[0][shared], obs.uv[1][shared], cam_i, cam_j
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_a_focal_hint_replaces_the_search_and_reaches_its_minimum(seed):
-    """A degenerate pair (ring_aimed, 300 poses, sigma 0.5 px) started from focals 10 % off the
-    truth (``focal_hint``, what a start's earlier pairs give) ends in the minimum the
+@pytest.mark.parametrize("seed,hint", [(0, (1.1, 0.9)), (1, (1.1, 0.9)), (2, (1.1, 0.9)), (0, (1.05, None)),
+                                       (1, (None, 0.95))])
+def test_a_focal_hint_replaces_the_search_and_reaches_its_minimum(seed, hint):
+    """A degenerate pair (ring_aimed, 300 poses, sigma 0.5 px) started from focals 5-10 % off the
+    truth (``focal_hint``, what a start's earlier pairs give; one of them None: that camera's
+    focal from :func:`wandcal.calib.focal.focal_given_other`) ends in the minimum the
     field-of-view search finds: focals and pose the same to 1e-6 relative (both refinements stop
     at tolerance 1e-14 in one basin; measured 2.5e-10 - 1.2e-8), labelled "other-pairs"."""
     scene, uv_i, uv_j, cam_i, cam_j = _ring_pair(300, 0.5, seed)
     searched = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(seed))
-    hint = (1.1 * cam_i.intrinsics.f_px, 0.9 * cam_j.intrinsics.f_px)
+    hint = tuple(None if k is None else k * c.intrinsics.f_px for k, c in zip(hint, (cam_i, cam_j)))
     hinted = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(seed),
                             focal_hint=hint)
     assert searched.focal_source == "fov-search" and hinted.focal_source == "other-pairs"

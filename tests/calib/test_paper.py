@@ -226,8 +226,8 @@ def test_a_pair_that_cannot_be_calibrated_leaves_the_graph(ring4, monkeypatch):
 def test_a_bundle_start_takes_fewer_pairs_and_focals_from_earlier_pairs():
     """The bundle start (max_pair_samples) on a 6-camera aimed ring (every pair degenerate, 400
     samples, sigma 0.5 px): each camera nominates at most START_PAIRS_PER_CAMERA pairs, so it
-    calibrates fewer pairs than the paper (measured 9 vs 14 of 15), and a pair whose cameras
-    both have focals from earlier pairs starts from them ("other-pairs", measured 4 of 9);
+    calibrates fewer pairs than the paper (measured 9 vs 14 of 15), and a pair that
+    has a camera with a focal from earlier pairs starts from it ("other-pairs", measured 8 of 9);
     the paper's own run never does. The start rig within the noisy-ring bands of this module
     (measured worst 0.77 %, 0.38 deg, 26 mm; the paper's 0.61 %, 0.38 deg, 26 mm)."""
     from wandcal.calib.paper import START_PAIRS_PER_CAMERA
