@@ -23,8 +23,9 @@ import numpy as np
 from wandcal.calib.fundamental import (epipolar_rows, fit_epipolar_batch, hartley_normalization, lift_points,
                                        normalize_points, sampson_distance_batch)
 
-__all__ = ["LABEL_ROUNDS", "LIFT_RIDGE", "MIN_PAIRS", "TRIM_FRACTION", "end_distances", "epipolar_distances",
-           "epipolar_inlier_counts", "fit_end_labels", "lift_normalized", "lifted_inlier_counts", "point_normalizer"]
+__all__ = ["CHUNK_PAIRS", "LABEL_ROUNDS", "LIFT_RIDGE", "MIN_PAIRS", "TRIM_FRACTION", "end_distances",
+           "epipolar_distances", "epipolar_inlier_counts", "fit_end_labels", "lift_normalized", "lifted_inlier_counts",
+           "point_normalizer"]
 
 
 MIN_PAIRS = 16
@@ -36,6 +37,11 @@ LIFT_RIDGE = 1e-3
 little distortion the 16 entries have near-null directions away from the plain ``F``, and the
 fitted ``G`` then keeps none of the true offset's pairs once made rank 2 (paper6, cam2-cam1: 0 of
 565); 1e-3 keeps 562 there and still fits studio12's distortion (all 1649 pairs of cam0-cam10)."""
+
+CHUNK_PAIRS = 20000
+"""Pairs of the candidate sets that :func:`lifted_inlier_counts` fits at once: its temporaries then
+stay in the caches (measured: 201 sets of 600 pairs 48 ms at once, 37 ms in chunks of 32 sets,
+49 ms in chunks of 8; 2 loaded cores)."""
 
 
 def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
@@ -155,8 +161,14 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
         same arithmetic on the same numbers: equal bit for bit).
     """
     valid = np.asarray(valid, bool)
-    d, n_valid = _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j)
-    return np.where(n_valid >= MIN_PAIRS, (d < threshold_px).sum(axis=1), 0)
+    K, n = valid.shape
+    step = max(1, CHUNK_PAIRS // max(n, 1))
+    counts = []
+    for s in range(0, K, step):  # each set is fitted alone: chunks change no number
+        d, n_valid = _robust_fit(la[s:s + step], lb[s:s + step], valid[s:s + step], threshold_px, lifted, scale_i,
+                                 scale_j)
+        counts.append(np.where(n_valid >= MIN_PAIRS, (d < threshold_px).sum(axis=1), 0))
+    return np.concatenate(counts) if counts else np.zeros(0, np.int64)
 
 
 def _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j, fit=None) -> tuple:
