@@ -42,15 +42,15 @@ work = folder / "work"
 work.mkdir(parents=True)
 write_json_atomic(work / "cameras.json", {c.name: {"width": c.width, "height": c.height} for c in scene.rig.cameras})
 write_observations_csv(work / "observations.csv", sess.obs)
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 report = run_calibrate(work, folder / "out", CalibrateConfig(scene.wand)).report
-dt = time.perf_counter() - t0
+dt, cpu = time.perf_counter() - t0, time.process_time() - c0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 steps = report["timings_s"]
 rig, _ = read_rig_json(folder / "out" / "rig.json")
 truth = rig_in_camera_frame(scene.rig, report["reference"])
 errs = compare_rigs(rig, truth)
-out = {"time_s": dt, "peak_rss_mb": peak, "n_views": int(sess.obs.seen().sum()), "model": report["bundle"]["model"],
+out = {"time_s": dt, "cpu_s": cpu, "peak_rss_mb": peak, "n_views": int(sess.obs.seen().sum()), "model": report["bundle"]["model"],
        "reference": report["reference"],
        "n_rejected": len(report["rejected"]), "worst_focal_pct": max(e.focal_pct for e in errs),
        "worst_position_mm": max(e.position_mm for e in errs), "worst_rotation_deg": max(e.rotation_deg for e in errs),
@@ -59,10 +59,10 @@ out = {"time_s": dt, "peak_rss_mb": peak, "n_views": int(sess.obs.seen().sum()),
        "bundle_s": steps["bundle"] - steps["bundle_parts"].get("model_choice", 0.0),
        "report_s": dt - steps["input"] - steps["synchronize"] - steps["start"] - steps["bundle"]}
 if oracle:
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     fit = bundle_adjust(sess.obs, truth, scene.wand, BundleConfig(intrinsics=out["model"]),
                         reference=report["reference"])
-    out["oracle_s"] = time.perf_counter() - t
+    out["oracle_s"], out["oracle_cpu_s"] = time.perf_counter() - t, time.process_time() - c
     out["oracle_worst_mm"] = max(e.position_mm for e in compare_rigs(fit.rig, truth))
 print(json.dumps(out))
 """
@@ -113,9 +113,10 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True, peers:
     for n_cams, n_samples in sizes:
         t0 = time.perf_counter()
         r = _run_one(n_cams, n_samples, oracle)
-        oracle_s = r.get("oracle_s", float("nan"))
+        oracle_s, oracle_cpu_s = r.get("oracle_s", float("nan")), r.get("oracle_cpu_s", float("nan"))
         rows.append([n_cams, n_samples, r["n_views"], r["read_s"], r["start_s"], r["bundle_s"], r["model_s"],
-                     r["report_s"], r["time_s"], oracle_s, r["time_s"] / oracle_s, r["peak_rss_mb"], r["model"],
+                     r["report_s"], r["time_s"], oracle_s, r["time_s"] / oracle_s, r["cpu_s"] / oracle_cpu_s,
+                     r["peak_rss_mb"], r["model"],
                      r["n_rejected"], r["worst_focal_pct"], r["worst_rotation_deg"], r["worst_position_mm"],
                      time.perf_counter() - t0])
         logs.append((np.log(r["n_views"]), np.log(r["time_s"])))
@@ -130,7 +131,7 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True, peers:
     table = {
         "title": "calibration from observations (--method bundle) on rings aimed at one point, sigma 0.5 px",
         "columns": ["cameras", "samples", "views", "read_s", "start_s", "bundle_s", "model_s", "report_s", "time_s",
-                    "oracle_s", "ratio", "peak_MB", "model", "rejected", "worst_f_%", "worst_deg", "worst_mm",
+                    "oracle_s", "ratio", "cpu_ratio", "peak_MB", "model", "rejected", "worst_f_%", "worst_deg", "worst_mm",
                     "wall_s"],
         "rows": rows,
         "notes": [f"growth exponent (time ~ views^k): k = {slope:.2f}",
@@ -138,7 +139,8 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True, peers:
                   "bundle_s (the bundle adjustment but its model choice) + model_s (the intrinsics model choice) + "
                   "report_s (the report, writing); wall_s adds scene generation, the oracle and the child process",
                   "oracle_s = one bundle adjustment of the chosen model started from the true rig on the same "
-                  "observations; ratio = time_s / oracle_s (the figure to drive down, issue 17: <= 3)",
+                  "observations; ratio = time_s / oracle_s (the figure to drive down, issue 17: <= 3); "
+                  "cpu_ratio = the same in process CPU time (steadier than wall time on a shared machine)",
                   "peak_MB = the child's peak resident memory (the calibration's; the oracle runs after it)",
                   "rejected = entries of report.json 'rejected' (clean data: every one is a good view or marker "
                   "rejected by chance; the threshold aims at 0.5 good markers flagged per round)"],

@@ -17,6 +17,7 @@ def test_scale_child_calibrates_a_small_ring_and_reports_memory():
     assert min(stages) >= 0 and abs(sum(stages) - r["time_s"]) < 1e-9 * r["time_s"]  # the stages make the total
     # the oracle (the chosen model, started from the truth) runs and lands in the calibration's loose band
     assert r["oracle_s"] > 0 and 0 < r["oracle_worst_mm"] < 50
+    assert r["cpu_s"] > 0 and r["oracle_cpu_s"] > 0  # process CPU beside the wall times
 
 
 def test_scale_sizes_are_parsed_and_checked():
