@@ -35,8 +35,12 @@ MAD_TO_SIGMA = 1.4826  # sigma of a Gaussian = 1.4826 * median |r|
 # (nearly parallel rays) have converged to 1e-10, and those are within 1e-4 of their optimum.
 WAND_ONLY_ITERATIONS = 30
 # The wand-only start (cameras at the initial rig) only has to bring every sample near its
-# pose: the joint solve refines them all.
-PRE_SOLVE_ITERATIONS = 10
+# pose: the joint solve refines them all. Measured on the 24-camera x 5000 ring from the paper's
+# start (marker errors of 2-8 px, in soft_l1's IRLS zone, so each sample converges linearly):
+# every sample still active after 4 steps, 440 after 7; 3 steps instead of 10 cost 1.0 s of CPU
+# instead of 1.9, the joint solves took as many steps as after 10, and the rig moved by 5e-9 % in
+# focal and 1e-7 mm.
+PRE_SOLVE_ITERATIONS = 3
 # Relative cost decrease that ends a solve whose only use is a decision (model scores, which
 # observations to reject): the decisions do not change below it.
 LOOSE_FTOL = 1e-6
