@@ -48,15 +48,19 @@ and 1.2e-5, the same choices; the rounds converge from the chosen fit to full to
 (the rigs move by at most 2.6e-7 and 1e-6 mm)."""
 
 CHOICE_TRAIN_PER_CAMERA = 75
-"""The model choice's training fits use at most this many samples per camera (a seeded random
-subset, drawn apart from the held-out split, so a smaller session's choice is as before; the
+CHOICE_TRAIN_MIN = 600
+"""The model choice's training fits use at most ``max(CHOICE_TRAIN_MIN, CHOICE_TRAIN_PER_CAMERA x
+n_cams)`` samples (a seeded random subset, drawn apart from the held-out split, so a smaller
+session's choice is as before; the
 held-out samples are not thinned, the paired test keeps its power). Each training fit's time is
 about proportional to its samples; a model's held-out sigma grows with its training noise by
 about ``n_params / n_obs`` (8 cameras x 8 intrinsics over 600 samples' ~9000 residuals: under
 1 %, the same for the compared models). Measured on ``wandcal bench lens``'s rigs (8 cameras,
 1500 samples, 1200 training -> 600): the same choices on every seed and the held-out sigmas
 within 0.4 % of the full training set's (radial seed 0: f+pp+k2 0.5053 -> 0.5055, full 0.4953
--> 0.4971 px)."""
+-> 0.4971 px). The floor keeps a two-camera rig's fits at 600 samples: at 150 (MoCapRasp,
+2564 samples) it still chose f+pp, its richer models' held-out sigma 0.8 % worse (0.2452 ->
+0.2474 px) from their noisier training fits."""
 
 WALD_SKIP_RATIO = 3.0
 """``f`` and ``f+pp`` are not fitted when the Wald prediction from ``f+pp+k2``'s training fit
@@ -99,7 +103,8 @@ def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(train, test)`` (n_cams, n_samples) bool: the ``"auto"`` rule's seeded split of ``keep``
     (``cfg.holdout_fraction`` of the samples held out, at most ``cfg.auto_max_samples`` samples in
     all; a held-out sample kept only with two views or more), the training samples then thinned
-    to :data:`CHOICE_TRAIN_PER_CAMERA` per camera (a random subset, seeded)."""
+    to :data:`CHOICE_TRAIN_PER_CAMERA` per camera, at least :data:`CHOICE_TRAIN_MIN` (a random
+    subset, seeded)."""
     rng = np.random.default_rng(cfg.seed)
     held = rng.random(keep.shape[1]) < cfg.holdout_fraction
     used = np.flatnonzero(keep.any(axis=0))
@@ -108,7 +113,7 @@ def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         keep[:, rng.permutation(used)[cfg.auto_max_samples:]] = False
     train, test = keep & ~held, keep & held
     test &= test.sum(axis=0) >= 2
-    n_train = CHOICE_TRAIN_PER_CAMERA * keep.shape[0]
+    n_train = max(CHOICE_TRAIN_MIN, CHOICE_TRAIN_PER_CAMERA * keep.shape[0])
     trained = np.flatnonzero(train.any(axis=0))
     if trained.size > n_train:
         train[:, np.random.default_rng(cfg.seed + 1).permutation(trained)[n_train:]] = False
@@ -185,8 +190,9 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
 
     Samples (a random ``auto_max_samples`` of them at most) are split, ``holdout_fraction``
     held out (seeded by ``config.seed``), the training samples thinned to
-    :data:`CHOICE_TRAIN_PER_CAMERA` per camera. The models ``f``, ``f+pp``, ``f+pp+k2``,
-    ``full`` are fitted on the training samples: ``f+pp+k2`` from ``state``, then ``f+pp`` and
+    :data:`CHOICE_TRAIN_PER_CAMERA` per camera (at least :data:`CHOICE_TRAIN_MIN`). The models
+    ``f``, ``f+pp``, ``f+pp+k2``, ``full`` are fitted on the training samples: ``f+pp+k2`` from
+    ``state``, then ``f+pp`` and
     ``f`` each from the next richer one's solution unless the Wald prediction from ``f+pp+k2``'s
     fit puts it :data:`WALD_SKIP_RATIO` behind (then it is not fitted and has no score: the walk
     starts from the simplest fitted model), then ``full`` from ``f+pp+k2``'s (a single LED:

@@ -10,19 +10,21 @@ import wandcal.calib.bundle_auto as bundle_auto
 from wandcal.bench.bundle import distorted_ring, perturbed_rig
 from wandcal.bench.lens import wide_radial_scene
 from wandcal.calib.bundle import BundleConfig, bundle_adjust
-from wandcal.calib.bundle_auto import (CHOICE_FTOL, CHOICE_TRAIN_PER_CAMERA, MODELS, holdout_split, solve,
-                                       wald_costs)
+from wandcal.calib.bundle_auto import (CHOICE_FTOL, CHOICE_TRAIN_MIN, CHOICE_TRAIN_PER_CAMERA, MODELS,
+                                       holdout_split, solve, wald_costs)
 from wandcal.calib.evaluate import rig_in_camera_frame
 from wandcal.renders.observations import generate_observations
 
 
 def test_training_samples_are_thinned_per_camera_and_the_held_out_ones_kept():
-    """With more samples than CHOICE_TRAIN_PER_CAMERA per camera the training set is a subset of
-    the unthinned one of exactly that size; the held-out set is the same; below it nothing changes."""
+    """With more training samples than the cap (CHOICE_TRAIN_PER_CAMERA per camera, at least
+    CHOICE_TRAIN_MIN) the training set is a subset of the unthinned one of exactly that size; the
+    held-out set is the same; below it nothing changes."""
     cfg = BundleConfig()
     rng = np.random.default_rng(3)
-    n_cams = 4
-    for n_samples, thinned in ((2000, True), (CHOICE_TRAIN_PER_CAMERA * n_cams, False)):
+    n_cams = 12
+    cap = max(CHOICE_TRAIN_MIN, CHOICE_TRAIN_PER_CAMERA * n_cams)
+    for n_samples, thinned in ((3000, True), (cap, False)):
         keep = rng.random((n_cams, n_samples)) < 0.8
         keep[:, keep.sum(axis=0) < 2] = False
         train, test = holdout_split(cfg, keep)
@@ -32,7 +34,7 @@ def test_training_samples_are_thinned_per_camera_and_the_held_out_ones_kept():
         assert np.array_equal(test, full_test)
         assert not np.any(train & ~full_train) and not np.any(train & test)
         n = int(train.any(axis=0).sum())
-        assert n == (CHOICE_TRAIN_PER_CAMERA * n_cams if thinned else int(full_train.any(axis=0).sum()))
+        assert n == (cap if thinned else int(full_train.any(axis=0).sum()))
 
 
 def _captured_choice(monkeypatch, obs, start, wand):
