@@ -224,6 +224,27 @@ def normalize_pixels(uv, intrinsics: Intrinsics) -> np.ndarray:
     return undistort_normalized(xy_d, intrinsics.dist, model=intrinsics.model)
 
 
+def pixel_rays(uv, intrinsics: Intrinsics) -> np.ndarray:
+    """Pixels (..., 2) to unit viewing rays (..., 3) in the camera frame (z forward), by the
+    intrinsics' model: ``(x, y, 1) / |(x, y, 1)|`` of :func:`normalize_pixels`. NaN where the pixel
+    has no undistorted point (a fisheye pixel past the model's inverse limit)."""
+    xy = normalize_pixels(uv, intrinsics)
+    rays = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
+    return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+
+
+def image_border_px(width: int, height: int, per_side: int = 16) -> np.ndarray:
+    """(4 * per_side + 1, 2) pixels round the image's outer edge (the corners of the pixel
+    area, ``-0.5`` to ``w - 0.5``), clockwise from the top-left corner and back to it."""
+    lo_u, hi_u, lo_v, hi_v = -0.5, width - 0.5, -0.5, height - 0.5
+    s = np.linspace(0.0, 1.0, per_side, endpoint=False)
+    top = np.stack([lo_u + s * (hi_u - lo_u), np.full_like(s, lo_v)], axis=1)
+    right = np.stack([np.full_like(s, hi_u), lo_v + s * (hi_v - lo_v)], axis=1)
+    bottom = np.stack([hi_u - s * (hi_u - lo_u), np.full_like(s, hi_v)], axis=1)
+    left = np.stack([np.full_like(s, lo_u), hi_v - s * (hi_v - lo_v)], axis=1)
+    return np.vstack([top, right, bottom, left, [[lo_u, lo_v]]])
+
+
 def in_image(uv, width: int, height: int, margin_px: float = 0.0) -> np.ndarray:
     """Boolean mask of points inside ``[-0.5 + m, w - 0.5 - m] x [-0.5 + m, h - 0.5 - m]``."""
     uv = np.asarray(uv, dtype=np.float64)

@@ -13,6 +13,9 @@ frames are RDF: x right, y down, z forward; pixels are OpenCV ``(u, v)``)::
     world/<cam>                           Transform3D, camera to world (``cam2world``; static); a camera
                                           named axes, origin, wand or volume is ``world/<name> (camera)``
     world/<cam>/image                     Pinhole K, width, height, RDF (static)
+    world/<cam>/field                     a fisheye camera's field: its image border's rays, a bowl
+                                          frustum_mm deep, and the corners' rays (static; its
+                                          Pinhole frustum shows the image plane only)
     world/<cam>/name                      the camera's name, just above and behind its centre (static)
     world/<cam>/image/coverage            coverage heat-map, PNG (static)
     world/<cam>/image/observed            A, B, C (a 2-marker wand: A, C) as seen [frame]
@@ -280,6 +283,30 @@ def _log_world(lg: _Log, rig: Rig, scale_mm: float, axis_mm, origin_triangle) ->
                   rr.Points3D(tri, colors=ORIGIN_COLORS, labels=["O", "X", "Y"], radii=-6.0))
 
 
+def fisheye_field_strips(cam, depth_mm: float, per_side: int = 16) -> list:
+    """Line strips (camera frame, mm) of a camera's field: the rays of its image border at
+    ``depth_mm`` along each (one strip, broken where a pixel has no ray) and one strip from the
+    centre out along each corner's ray. A rerun Pinhole draws the pinhole's field, which for a
+    fisheye lens is far narrower than the lens's (a 170 deg lens of focal f: atan(w / 2f))."""
+    from wandcal.calib.projection import image_border_px, pixel_rays
+
+    border = depth_mm * pixel_rays(image_border_px(cam.width, cam.height, per_side), cam.intrinsics)
+    strips, run = [], []
+    for p in border:
+        if np.all(np.isfinite(p)):
+            run.append(p)
+        elif run:
+            strips.append(np.array(run))
+            run = []
+    if len(run) > 1:
+        strips.append(np.array(run))
+    for k in range(4):
+        corner = border[k * per_side]
+        if np.all(np.isfinite(corner)):
+            strips.append(np.array([np.zeros(3), corner]))
+    return strips
+
+
 def _log_cameras(lg: _Log, rig: Rig, frustum_mm: float, coverage: dict) -> None:
     import rerun as rr
 
@@ -291,6 +318,8 @@ def _log_cameras(lg: _Log, rig: Rig, frustum_mm: float, coverage: dict) -> None:
                                               camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=frustum_mm))
         lg.static(f"{base}/image/coverage", rr.EncodedImage(contents=coverage[cam.name], media_type="image/png",
                                                             opacity=0.45, draw_order=-10.0))
+        if cam.intrinsics.model == "fisheye":
+            lg.static(f"{base}/field", rr.LineStrips3D(fisheye_field_strips(cam, frustum_mm), colors=[CAMERA_COLOR]))
         lg.static(f"{base}/name", rr.Points3D(frustum_mm * np.array([NAME_OFFSET]), labels=[cam.name], radii=-4.0,
                                               colors=[NAME_COLOR], show_labels=True))
 

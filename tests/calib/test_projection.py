@@ -122,3 +122,37 @@ def test_in_image_pixel_edges(uv, inside):
 def test_in_image_margin():
     uv = np.array([[9.4, 100.0], [9.6, 100.0], [1013.4, 100.0], [1013.6, 100.0]])
     np.testing.assert_array_equal(in_image(uv, 1024, 768, margin_px=10.0), [False, True, True, False])
+
+
+@pytest.mark.parametrize("model, dist", [("pinhole", np.array([-0.25, 0.08, 0.001, -0.002, -0.01])),
+                                         ("fisheye", np.array([0.05, -0.01, 0.002, -0.0005]))])
+def test_pixel_rays_are_unit_rays_that_project_back_to_their_pixels(model, dist):
+    """pixel_rays round trip: the image border's and 200 random pixels' rays are unit vectors
+    and project back onto the pixels to 1e-9 px (measured ~1e-12; the fisheye inverse's Newton
+    steps stop at 1e-14 rad). A 1280 x 800 fisheye of focal 520 px: its corners' rays lie 78 deg
+    off axis (measured 77.8-78.2), far past the pinhole's atan(corner / f) = 55 deg."""
+    from wandcal.calib.projection import image_border_px, pixel_rays
+
+    intr = Intrinsics(520.0, 521.0, 641.0, 398.0, dist, model) if model == "fisheye" else \
+        Intrinsics(900.0, 905.0, 641.0, 398.0, dist)
+    rng = np.random.default_rng(4)
+    uv = np.vstack([image_border_px(1280, 800, 16), rng.uniform([0, 0], [1279, 799], (200, 2))])
+    rays = pixel_rays(uv, intr)
+    np.testing.assert_allclose(np.linalg.norm(rays, axis=1), 1.0, atol=1e-12)
+    back, depth = project_points(rays, intr, Pose(np.eye(3), np.zeros(3)))
+    assert np.all(depth > 0)
+    assert np.abs(back - uv).max() < 1e-9
+    if model == "fisheye":
+        corners = np.degrees(np.arccos(rays[[0, 16, 32, 48], 2]))
+        assert np.all((corners > 77.0) & (corners < 79.0)), corners
+
+
+def test_image_border_goes_round_the_pixel_area():
+    from wandcal.calib.projection import image_border_px
+
+    b = image_border_px(64, 48, 4)
+    assert b.shape == (17, 2)
+    np.testing.assert_array_equal(b[[0, 4, 8, 12, 16]], [[-0.5, -0.5], [63.5, -0.5], [63.5, 47.5], [-0.5, 47.5],
+                                                           [-0.5, -0.5]])
+    on_edge = np.isclose(b[:, 0], -0.5) | np.isclose(b[:, 0], 63.5) | np.isclose(b[:, 1], -0.5) | np.isclose(b[:, 1], 47.5)
+    assert on_edge.all()

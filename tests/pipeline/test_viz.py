@@ -405,3 +405,30 @@ def test_a_calibration_failing_after_detection_leaves_a_recording_of_what_was_fo
     (table,) = _column(data["/shared/table"], "TextDocument:text")
     assert "no pair of cameras saw the wand at the same time" in table[0]
     assert data["/cameras/cam0/blobs"]["frame"] > 0
+
+
+def test_a_fisheye_camera_gets_its_field_drawn_by_its_lens(tmp_path, scene):
+    """A fisheye camera's recording carries ``world/<cam>/field``: its border's rays at the frustum
+    depth, reaching the lens's corner angle (the scene's image at f 520 px with small k: 67 deg),
+    and its four corner rays from the centre; a pinhole camera has no field entity."""
+    import dataclasses
+
+    from wandcal.calib.camera import Intrinsics
+    from wandcal.calib.projection import image_border_px, pixel_rays
+
+    cam = scene.rig.cameras[1]
+    fish = Intrinsics(520.0, 521.0, cam.width / 2, cam.height / 2, np.array([0.05, -0.01, 0.002, -0.0005]), "fisheye")
+    fisheye_cam = dataclasses.replace(cam, intrinsics=fish)
+    scene = dataclasses.replace(scene, rig=Rig((scene.rig.cameras[0], fisheye_cam, scene.rig.cameras[2]),
+                                               scene.rig.world_frame))
+    path, _, rig = _direct(tmp_path, scene, frustum_mm=300.0)
+    data = _read(path)
+    assert "/world/cam0/field" not in data and data["/world/cam1/field"]["static"] == 1
+    strips = [np.array(s) for s in _column(data["/world/cam1/field"], "LineStrips3D:strips")[0]]
+    points = np.vstack(strips)
+    points = points[np.linalg.norm(points, axis=1) > 0]  # the corner strips start at the centre
+    np.testing.assert_allclose(np.linalg.norm(points, axis=1), 300.0, rtol=1e-6)
+    widest = np.degrees(np.arccos(points[:, 2] / 300.0)).max()
+    corner = np.degrees(np.arccos(pixel_rays(image_border_px(cam.width, cam.height), fish)[:, 2])).max()
+    assert widest == pytest.approx(corner, abs=0.01)
+    assert len(strips) == 5 and all(np.array_equal(s[0], np.zeros(3)) for s in strips[1:])
