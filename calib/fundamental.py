@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wandcal.calib.checks import check_array, check_choice, check_number, check_positive
+from wandcal.calib.checks import check_array, check_bool, check_choice, check_number, check_positive
 from wandcal.calib.errors import CalibrationError
 
 SOLVERS = ("svd", "normal")
@@ -99,7 +99,8 @@ class EpipolarFit:
     singular_values: np.ndarray
 
 
-def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "svd") -> EpipolarFit:
+def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "svd",
+                       chunked: bool = False) -> EpipolarFit:
     """Weighted linear least-squares epipolar matrices of K correspondence sets, rank 2 enforced.
 
     Each set's ``g`` (the matrix, row-major) minimises ``sum_n w_n (rows_n . g)^2`` with
@@ -124,6 +125,12 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "
         its ``(n, m*m)`` rows but squares their condition number; the singular values are the
         square roots of its eigenvalues. For scoring many candidate sets
         (:mod:`wandcal.sync.offsets`).
+    chunked : bool
+        With ``"normal"``: each normal matrix summed over products of at most
+        :data:`NORMAL_CHUNK_ENTRIES` / ``(m*m)**2`` rows (:func:`_normal_matrices`), which OpenBLAS
+        runs on one thread each: several times faster on a loaded machine for sets of thousands
+        of rows, equal to rounding but not bit for bit (the sums are taken in another order).
+        Default False: one product per set.
 
     Returns
     -------
@@ -149,7 +156,7 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "
         raise ValueError(f"ridge must be 0 for rows of 3 x 3 matrices (it pulls the entries of lifted 4 x 4 ones), "
                          f"got {ridge:g}")
     check_choice(solver, "solver", SOLVERS)
-    return _fit_epipolar(rows, weight, ridge, solver)
+    return _fit_epipolar(rows, weight, ridge, solver, check_bool(chunked, "chunked"))
 
 
 NORMAL_CHUNK_ENTRIES = 2**18
@@ -170,12 +177,13 @@ def _normal_matrices(rows: np.ndarray, weighted: np.ndarray) -> np.ndarray:
     return M
 
 
-def _fit_epipolar(rows: np.ndarray, weight, ridge: float, solver: str) -> EpipolarFit:
+def _fit_epipolar(rows: np.ndarray, weight, ridge: float, solver: str, chunked: bool = False) -> EpipolarFit:
     """:func:`fit_epipolar_batch` on checked arguments."""
     K, _, mm = rows.shape
     m = {9: 3, 16: 4}[mm]
     if solver == "normal":
-        M = _normal_matrices(rows, rows if weight is None else rows * weight[..., None])
+        weighted = rows if weight is None else rows * weight[..., None]
+        M = _normal_matrices(rows, weighted) if chunked else np.matmul(rows.transpose(0, 2, 1), weighted)
         if ridge:
             M[:, LIFTED_ENTRIES, LIFTED_ENTRIES] += ridge * np.trace(M, axis1=1, axis2=2)[:, None] / mm
         w, V = np.linalg.eigh(M)

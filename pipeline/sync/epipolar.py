@@ -157,8 +157,12 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
     Returns
     -------
     (K,) int
-        What :func:`epipolar_inlier_counts` returns for the same pairs and similarities (the
-        same arithmetic on the same numbers: equal bit for bit).
+        What :func:`epipolar_inlier_counts` returns for the same pairs and similarities: the same
+        fits of the same numbers, but with the normal matrices of sets of more than about a
+        thousand pairs summed in chunks (``chunked`` of
+        :func:`wandcal.calib.fundamental.fit_epipolar_batch`: one BLAS thread, equal to rounding),
+        so that a count could differ only for a pair within rounding of the threshold (none did
+        in the sync tests, the bench scale ring or the demo).
     """
     valid = np.asarray(valid, bool)
     K, n = valid.shape
@@ -166,20 +170,21 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
     counts = []
     for s in range(0, K, step):  # each set is fitted alone: chunks change no number
         d, n_valid = _robust_fit(la[s:s + step], lb[s:s + step], valid[s:s + step], threshold_px, lifted, scale_i,
-                                 scale_j)
+                                 scale_j, chunked=True)
         counts.append(np.where(n_valid >= MIN_PAIRS, (d < threshold_px).sum(axis=1), 0))
     return np.concatenate(counts) if counts else np.zeros(0, np.int64)
 
 
-def _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j, fit=None) -> tuple:
-    """:func:`_robust_distances` of normalised, lifted points ``la``, ``lb`` (K, n, 4)."""
+def _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j, fit=None, chunked=False) -> tuple:
+    """:func:`_robust_distances` of normalised, lifted points ``la``, ``lb`` (K, n, 4); ``chunked``: the
+    normal matrices summed in chunks (:func:`wandcal.calib.fundamental.fit_epipolar_batch`)."""
     rows = {3: epipolar_rows(la[..., :3], lb[..., :3])}
     fit = valid if fit is None else valid & np.asarray(fit, bool)
     n_valid = fit.sum(axis=1)
 
     def distances(weight, m):
         G = fit_epipolar_batch(rows[m], weight.astype(np.float64), ridge=LIFT_RIDGE if m == 4 else 0.0,
-                               solver="normal").G
+                               solver="normal", chunked=chunked).G
         return np.where(valid, sampson_distance_batch(G, la, lb, scale_i, scale_j), np.inf)
 
     def refit(weight, factor, m):

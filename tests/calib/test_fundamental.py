@@ -416,11 +416,11 @@ def test_the_two_solvers_agree_on_well_conditioned_sets():
 
 
 def test_normal_matrices_summed_in_chunks_are_the_one_product():
-    """The normal solver's ``rows^T W rows``, summed over products of at most 1024 lifted rows
-    (NORMAL_CHUNK_ENTRIES: single-threaded BLAS calls), against one product of all rows: 3 sets of
+    """The normal solver's ``rows^T W rows`` (``chunked``), summed over products of at most 1024
+    lifted rows (NORMAL_CHUNK_ENTRIES: single-threaded BLAS calls), against one product: 3 sets of
     2500 lifted rows (three chunks), weights in [0, 1], equal to 1e-13 of the largest entry
     (measured 1.5e-15: only the order of the sums differs); and the fitted G of those sets agrees
-    with the SVD solver's to 1e-8 as in the test above (measured 1.4e-13)."""
+    with the SVD solver's to 1e-8 as in the test above, chunked or not (measured 1.4e-13)."""
     from wandcal.calib.fundamental import NORMAL_CHUNK_ENTRIES, _normal_matrices
 
     a, b, _, _ = _normalised_sets(range(40, 43), 2500)
@@ -431,9 +431,12 @@ def test_normal_matrices_summed_in_chunks_are_the_one_product():
     one = np.einsum("kni,knj->kij", rows, weighted)
     assert np.abs(_normal_matrices(rows, weighted) - one).max() <= 1e-13 * np.abs(one).max()
     s = fit_epipolar_batch(rows, weight, ridge=1e-3, solver="svd")
-    e = fit_epipolar_batch(rows, weight, ridge=1e-3, solver="normal")
-    assert _same_up_to_sign(s.G, e.G) < 1e-8
+    for chunked in (False, True):
+        e = fit_epipolar_batch(rows, weight, ridge=1e-3, solver="normal", chunked=chunked)
+        assert _same_up_to_sign(s.G, e.G) < 1e-8
     assert _normal_matrices(rows[:, :0], weighted[:, :0]).tolist() == np.zeros((3, 16, 16)).tolist()
+    with pytest.raises(ValueError, match="chunked must be True or False"):
+        fit_epipolar_batch(rows, weight, solver="normal", chunked=1)
 
 
 def test_weight_zero_leaves_a_row_out_and_the_ridge_pulls_the_lifted_entries():
