@@ -106,9 +106,11 @@ class Pointing:
     cameras: tuple
 
     def turn(self, times_s: np.ndarray, center_mm: np.ndarray, direction: np.ndarray) -> np.ndarray:
-        """The (n, 3) unit directions blended towards each event's line of sight (module docstring);
-        the sign of the line is the one nearer the wave's direction, so the blend never passes
-        through zero."""
+        """The (n, 3) unit directions blended towards each event's line of sight (module docstring).
+        The line's sign is chosen once per event, the one nearer the wave's direction over the
+        event (weighted by the blend): chosen frame by frame it flipped where the wave turned
+        across the line of sight, and the wand turned end for end between two frames (the wide
+        preset, seed 11: 174 deg in one frame)."""
         d = np.array(direction, dtype=np.float64)
         t = np.asarray(times_s, dtype=np.float64).reshape(-1)
         for tc, target in zip(self.times_s, self.targets_mm):
@@ -118,7 +120,7 @@ class Pointing:
             w = np.cos(0.5 * np.pi * (t[active] - tc) / self.half_s)[:, None] ** 2
             sight = target - center_mm[active]
             sight /= np.linalg.norm(sight, axis=1, keepdims=True)
-            sight *= np.where(np.sum(sight * d[active], axis=1) < 0.0, -1.0, 1.0)[:, None]
+            sight *= -1.0 if np.sum(w[:, 0] * np.sum(sight * d[active], axis=1)) < 0.0 else 1.0
             blend = (1.0 - w) * d[active] + w * sight
             d[active] = blend / np.linalg.norm(blend, axis=1, keepdims=True)
         return d

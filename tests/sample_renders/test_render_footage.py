@@ -183,3 +183,16 @@ def test_wide_preset_is_a_fisheye_rig_seen_into_the_periphery():
         xy = normalize_pixels(cp.uv[cp.observed], cp.camera.intrinsics)
         assert np.degrees(np.arctan(np.linalg.norm(xy, axis=1))).max() > 45.0, cp.camera.name
     assert sum(int(cp.fused.any(axis=1).sum()) for cp in plan.cameras) > 0
+
+
+@pytest.mark.parametrize("seed", [5, 11])
+def test_pointing_never_turns_the_wand_end_for_end(seed):
+    """The wide preset, 600 frames (seeds 5 and 11): the wand's direction turns at most 30 deg
+    from one frame to the next (measured 12.7 and 13.7 deg; the waving alone reaches ~11 deg).
+    With the line of sight's sign chosen frame by frame it turned 72 and 174 deg in one frame
+    where the wave crossed the line of sight during a pointing, so a camera's frames came out
+    with A and C exchanged against the wand's motion."""
+    plan = plan_session(wide(), 600, np.random.default_rng(seed))
+    d = plan.trajectory.motion.direction_at(plan.trajectory.times_s)
+    turn = np.degrees(np.arccos(np.clip(np.sum(d[1:] * d[:-1], axis=1), -1.0, 1.0)))
+    assert turn.max() < 30.0, (turn.max(), int(np.argmax(turn)) + 1)
