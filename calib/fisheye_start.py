@@ -24,6 +24,7 @@ had.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
@@ -35,22 +36,28 @@ from wandcal.calib.evaluate import evaluate_rig
 from wandcal.calib.lens_models import fisheye_like
 from wandcal.calib.observations import WandObservations
 
-__all__ = ["FOV_HYPOTHESES_DEG", "MAX_RAY_DEG", "PINHOLE_BELOW_DEG", "StartTrial", "FisheyeStart",
+__all__ = ["FOV_HYPOTHESES_DEG", "TRIAL_PAIR_SAMPLES", "MAX_RAY_DEG", "PINHOLE_BELOW_DEG", "StartTrial", "FisheyeStart",
            "equidistant_guess", "views_within", "calibrate_fisheye_start"]
 
 log = logging.getLogger(__name__)
 
 FOV_HYPOTHESES_DEG = (60.0, 90.0, 120.0, 150.0, 180.0, 210.0)
-"""Horizontal fields of view (deg) of the equidistant guesses, the same for every camera, tried from
-the narrowest until two in a row each start worse than the one before (the reprojection RMS of
-the guesses has had one minimum over the fields on every rig measured: wide preset 101, 67, 35,
-22, 158, 315 px; a fisheye ring 39, 27, 21, 15, 5.0, 6.7 px; a 57-65 deg pinhole ring 3.3, 10,
-27 px, then stopped). Measured on
+"""Horizontal fields of view (deg) of the equidistant guesses, the same for every camera, searched
+from the two middle ones towards the better, while the next field is better still (the
+reprojection RMS of the guesses has had one minimum over the fields on every rig measured: wide
+preset 101, 67, 35, 22, 158, 315 px; a fisheye ring 39, 27, 21, 15, 5.0, 6.7 px; a 57-65 deg
+pinhole ring 3.3, 10, 27, 161 px). Measured on
 the ``wide`` preset (8 cameras whose equidistant fields are 144-190 deg, seed 11, 600 frames,
 ground-truth observations + 0.051 px noise, draw 0): the guesses 140, 160 and 180 deg start the
 rig 19-36 % / 14-28 deg off, and the fisheye bundle adjustment from each reaches the same minimum
 (0.103 % / 0.032 deg / 1.00 mm) where the pinhole start (37 % / 49 deg after the adjustment) did
 not; a 30 deg step is therefore fine enough."""
+TRIAL_PAIR_SAMPLES = 200
+"""Shared samples per pair (a seeded subset, :class:`wandcal.calib.paper.PaperConfig`
+``max_pair_samples``) of each equidistant guess's pairs: a start only has to reach the bundle
+adjustment's basin. Measured on the ``wide`` rig (1500 samples drawn in its volume, sigma 0.5 px):
+a guess's pairs 1.6-3.4 s CPU instead of 5.5-8.7 s with 600, the guesses' RMS within 20 % of
+theirs (150 deg best either way)."""
 MAX_RAY_DEG = 75.0
 """Views with a marker farther off axis than this under a guess are left out of its pairs (an
 ideal pinhole's coordinates are ``tan(theta)``: 3.7 at 75 deg, unbounded at 90)."""
@@ -155,18 +162,32 @@ def calibrate_fisheye_start(obs: WandObservations, specs, wand, reference: str |
         consider("known intrinsics", lambda: paper.calibrate_paper(obs, specs, wand, reference, config, known=known,
                                                                    refine_known=refine_known))
         hypotheses_deg = ()
-    fov_of, ranks = {}, []
-    for hfov in sorted(hypotheses_deg):
-        guess = {n: known.get(n) or equidistant_guess(*size[n], hfov) for n in obs.camera_names}
-        label = f"equidistant {hfov:g} deg"
-        fov_of[label] = hfov
-        consider(label, lambda: paper.calibrate_paper(views_within(obs, guess, max_ray_deg), specs, wand, reference,
-                                                      config, known=guess, refine_known=refine_known))
-        t = trials[-1]
-        ranks.append((-t.n_cameras, t.reproj_rms_px if t.n_cameras else float("inf")))
-        if len(ranks) >= 3 and ranks[-3] < ranks[-2] < ranks[-1]:
-            log.info("start: wider guesses than %g deg not tried (the last two each worse than the one before)", hfov)
-            break
+    grid = sorted(float(h) for h in hypotheses_deg)
+    trial_config = config
+    if grid and (config.max_pair_samples is None or config.max_pair_samples > TRIAL_PAIR_SAMPLES):
+        trial_config = dataclasses.replace(config, max_pair_samples=TRIAL_PAIR_SAMPLES)
+    fov_of, rank_of = {}, {}
+
+    def guess_rank(i: int) -> tuple:  # tries grid[i] (once) and returns its rank
+        if i not in rank_of:
+            hfov = grid[i]
+            guess = {n: known.get(n) or equidistant_guess(*size[n], hfov) for n in obs.camera_names}
+            label = f"equidistant {hfov:g} deg"
+            fov_of[label] = hfov
+            consider(label, lambda: paper.calibrate_paper(views_within(obs, guess, max_ray_deg), specs, wand,
+                                                          reference, trial_config, known=guess,
+                                                          refine_known=refine_known))
+            t = trials[-1]
+            rank_of[i] = (-t.n_cameras, t.reproj_rms_px if t.n_cameras else float("inf"))
+        return rank_of[i]
+
+    if grid:  # from the two middle fields on, towards the better one while the next is better still
+        i = max(0, (len(grid) - 1) // 2)
+        j = min(i + 1, len(grid) - 1)
+        step = 1 if guess_rank(j) < guess_rank(i) else -1
+        k = j if step == 1 else i
+        while 0 <= k + step < len(grid) and guess_rank(k + step) < guess_rank(k):
+            k += step
     if hypotheses_deg and (best is None or fov_of[best[1]] <= PINHOLE_BELOW_DEG):
         consider("pinhole", lambda: paper.calibrate_paper(obs, specs, wand, reference, config, known=known,
                                                           refine_known=refine_known), pinhole=True)

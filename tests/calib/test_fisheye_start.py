@@ -61,16 +61,16 @@ def _wide_ring(focal_px=(300.0, 310.0, 290.0, 305.0)):
 
 
 def test_fisheye_start_on_fisheye_lenses_starts_the_bundle_in_the_right_basin():
-    """Four fisheye cameras, noise-free: every equidistant guess is tried and places all four
-    cameras; the chosen one (180 deg: these 290-310 px lenses are 190-200 deg equidistant fields;
-    measured start 12 % / 2.9 deg / 348 mm off, reprojection RMS 5.0 px against 6.7-39 px for the
-    other guesses) gives fisheye cameras, and the fisheye bundle adjustment from it reaches the
+    """Four fisheye cameras, noise-free: the guesses are searched from the middle (150 deg, 15 px
+    reprojection RMS, then 120: 22 px) towards the wider (180: 5.0 px, 210: 6.7 px), each placing
+    all four cameras; the chosen one (180 deg: these 290-310 px lenses are 190-200 deg equidistant
+    fields; measured start 12 % / 2.8 deg / 348 mm off) gives fisheye cameras, and the fisheye bundle adjustment from it reaches the
     truth (measured 2e-10 % / 2e-10 deg / 5e-9 mm; bounded at 1e-6 of each)."""
     scene = _wide_ring()
     obs = generate_observations(scene, 300, 0.0, np.random.default_rng(3)).obs
     specs = [c.spec for c in scene.rig.cameras]
     start = calibrate_fisheye_start(obs, specs, scene.wand, "cam0", PaperConfig(max_pair_samples=600))
-    assert [t.label for t in start.trials] == [f"equidistant {h} deg" for h in (60, 90, 120, 150, 180, 210)]
+    assert [t.label for t in start.trials] == [f"equidistant {h} deg" for h in (150, 120, 180, 210)]
     assert all(t.n_cameras == 4 for t in start.trials) and start.chosen == "equidistant 180 deg"
     assert list(start.paper.rig.names) == ["cam0", "cam1", "cam2", "cam3"]
     assert all(c.intrinsics.is_fisheye and not np.any(c.intrinsics.dist) for c in start.paper.rig.cameras)
@@ -80,9 +80,9 @@ def test_fisheye_start_on_fisheye_lenses_starts_the_bundle_in_the_right_basin():
 
 def test_fisheye_start_on_pinhole_lenses_keeps_the_pinhole_start():
     """Four narrow pinhole cameras (800-950 px on 1024 x 768: 57-65 deg) with radial distortion, sigma
-    0.2 px: the guesses get worse from 60 deg on (reprojection RMS 3.3, 10, 27 px: the wider ones
-    are not tried), the best is narrow, so the paper's pinhole start is scored too (2.6 px) and
-    chosen, and the fisheye bundle adjustment from it is the one from the
+    0.2 px: the guesses are better towards the narrow end (reprojection RMS 150 deg 134 px, 120 deg
+    25 px, 90 deg 9.1 px, 60 deg 3.1 px: the wider ones not tried), the best is narrow, so the
+    paper's pinhole start is scored too (2.6 px) and chosen, and the fisheye bundle adjustment from it is the one from the
     paper's own start, to 1e-9 relative (measured identical: worst camera 0.17 % / 0.043 deg / 2.9 mm
     off the truth)."""
     from wandcal.calib.paper import calibrate_paper
@@ -93,8 +93,8 @@ def test_fisheye_start_on_pinhole_lenses_keeps_the_pinhole_start():
     specs = [c.spec for c in scene.rig.cameras]
     config = PaperConfig(max_pair_samples=600)
     start = calibrate_fisheye_start(obs, specs, scene.wand, "cam0", config)
-    assert [t.label for t in start.trials] == ["equidistant 60 deg", "equidistant 90 deg", "equidistant 120 deg",
-                                               "pinhole"] and start.chosen == "pinhole"
+    assert [t.label for t in start.trials] == [f"equidistant {h} deg" for h in (150, 120, 90, 60)] + ["pinhole"]
+    assert start.chosen == "pinhole"
     fit = BundleConfig(intrinsics="fisheye")
     res = bundle_adjust(obs, start.paper.rig, scene.wand, fit, reference="cam0")
     own = bundle_adjust(obs, calibrate_paper(obs, specs, scene.wand, "cam0", config).rig, scene.wand, fit,
