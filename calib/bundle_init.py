@@ -15,7 +15,9 @@ The candidate with the lowest robust reprojection cost over the cameras that see
 wins. Scoring every candidate over every view costs the square of the views per sample, so the
 single-camera candidates are scored only for samples seen by few cameras
 (:data:`ALL_CANDIDATES_VIEWS`) and, beyond that, where the triangulation fits badly
-(:data:`RESCORE_FACTOR`): many views triangulate well unless one of them is off. Triangulation alone fails where rays are nearly parallel (two cameras with a short
+(:data:`RESCORE_FACTOR`): many views triangulate well unless one of them is off.
+
+Triangulation alone fails where rays are nearly parallel (two cameras with a short
 baseline, as cameras 1 and 2 of the paper's six-camera rig): there the DLT point can be
 hundreds of mm off, or behind a camera, and the solve would start in a wrong basin.
 
