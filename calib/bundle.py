@@ -500,11 +500,10 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     check_coverage(keep, names, config, "bundle adjustment")
 
     sigma = config.loss_scale_px
-    # wand poses alone first (cameras fixed at the initial rig): cheap, block diagonal, and it
-    # moves every sample to its best pose before the cameras are freed
-    pre = solve(setup, state, MODELS[0], keep, sigma, fix_cameras=True, ftol=max(config.ftol, LOOSE_FTOL),
-                max_iterations=PRE_SOLVE_ITERATIONS)
-    state = pre.state
+    # wand poses alone first (cameras fixed at the initial rig), if PRE_SOLVE_ITERATIONS asks for it
+    if PRE_SOLVE_ITERATIONS:
+        state = solve(setup, state, MODELS[0], keep, sigma, fix_cameras=True, ftol=max(config.ftol, LOOSE_FTOL),
+                      max_iterations=PRE_SOLVE_ITERATIONS).state
     lap("wand_poses")
     scores, families = {}, {}
     if config.intrinsics == "auto":
