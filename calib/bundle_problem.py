@@ -38,7 +38,7 @@ References
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -284,6 +284,20 @@ def build_problem(state: BundleState, model: str, reference: int, keep: np.ndarr
         point_index=point_index, pobs_cam=points.cam[pobs] if pobs.size else pobs, pobs_point=p_local,
         pobs_index=pobs, puv=points.uv[pobs] if pobs.size else np.zeros((0, 2)), n_intrinsics=n_intr,
         marker_mask=mask, marker_radius_mm=float(marker_radius_mm))
+
+
+def rebased(problem: BundleProblem, state: BundleState) -> BundleProblem:
+    """``problem`` about a new base ``state`` (the same cameras, samples, points and priors; the
+    direction updates' bases re-taken at its directions): what :func:`build_problem` gives for
+    ``state`` with the same arguments, without laying the observations out again."""
+    d0 = state.directions[problem.sample_index]
+    if not np.all(np.isfinite(d0)) or not np.all(np.isfinite(state.centers[problem.sample_index])):
+        raise ValueError("rebased: a kept sample has no finite wand pose in the state")
+    points = state.points
+    if problem.point_index.size and (points is None or not np.all(np.isfinite(points[problem.point_index]))):
+        raise ValueError("rebased: a kept background point has no finite position in the state")
+    e1, e2 = _tangent_basis(d0)
+    return replace(problem, state=state, e1=e1, e2=e2)
 
 
 def pack(problem: BundleProblem) -> np.ndarray:

@@ -17,7 +17,7 @@ from scipy.optimize import least_squares
 
 from wandcal.calib.bundle_problem import (MODELS, N_WAND, BundleProblem, BundleState, build_problem,
                                   counted_errors, jacobian, jacobian_blocks, jacobian_sparsity, pack, point_errors,
-                                  reprojection_errors, residuals, state_from_x)
+                                  rebased, reprojection_errors, residuals, state_from_x)
 from wandcal.calib.bundle_solver import levenberg_marquardt, loss_rho, robust_cost
 from wandcal.calib.camera import Wand
 from wandcal.calib.errors import CalibrationError
@@ -196,12 +196,7 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
         n_it = int(res.nfev)
     new_state = state_from_x(problem, res.x)
     # re-base at the solution (updates zero) for the error and covariance evaluations
-    problem = build_problem(new_state, model, setup.reference, keep, setup.uv, setup.wand,
-                            fix_cameras=fix_cameras, image_centers=setup.image_centers,
-                            prior_weight=problem.prior_weight, marker_mask=setup.marker_mask,
-                            marker_radius_mm=0.5 * setup.config.marker_diameter_mm,
-                            intrinsics_prior=setup.intrinsics_prior, prior_noise_px=sigma_px,
-                            points=setup.points, point_keep=setup.point_keep, scale_hold=setup.scale_hold)
+    problem = rebased(problem, new_state)
     x = pack(problem)
     err = reprojection_errors(problem, x)
     perr = point_errors(problem, x)
