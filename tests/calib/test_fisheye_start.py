@@ -82,9 +82,11 @@ def test_fisheye_start_on_pinhole_lenses_keeps_the_pinhole_start():
     """Four narrow pinhole cameras (800-950 px on 1024 x 768: 57-65 deg) with radial distortion, sigma
     0.2 px: the guesses are better towards the narrow end (reprojection RMS 150 deg 134 px, 120 deg
     25 px, 90 deg 9.1 px, 60 deg 3.1 px: the wider ones not tried), the best is narrow, so the
-    paper's pinhole start is scored too (2.6 px) and chosen, and the fisheye bundle adjustment from it is the one from the
-    paper's own start, to 1e-9 relative (measured identical: worst camera 0.17 % / 0.043 deg / 2.9 mm
-    off the truth)."""
+    paper's pinhole start on the central views is scored too (2.5 px) and chosen: the start
+    ``--intrinsics fisheye`` had before, and the fisheye bundle adjustment from it is the one from
+    that start, to 1e-9 relative (measured identical: worst camera 0.17 % / 0.043 deg / 2.9 mm off
+    the truth)."""
+    from wandcal.calib.lens_models import central_views
     from wandcal.calib.paper import calibrate_paper
 
     scene = ring_aimed(4, 1500.0, 750.0, focal_px=[800.0, 850.0, 900.0, 950.0], pp_offset_px=[6.0, -4.0],
@@ -97,8 +99,8 @@ def test_fisheye_start_on_pinhole_lenses_keeps_the_pinhole_start():
     assert start.chosen == "pinhole"
     fit = BundleConfig(intrinsics="fisheye")
     res = bundle_adjust(obs, start.paper.rig, scene.wand, fit, reference="cam0")
-    own = bundle_adjust(obs, calibrate_paper(obs, specs, scene.wand, "cam0", config).rig, scene.wand, fit,
-                        reference="cam0")
+    before = calibrate_paper(central_views(obs, specs), specs, scene.wand, "cam0", config).rig
+    own = bundle_adjust(obs, before, scene.wand, fit, reference="cam0")
     got, want = np.array(_worst(res.rig, scene.rig)), np.array(_worst(own.rig, scene.rig))
     assert np.all(np.abs(got - want) <= 1e-9 * want) and np.all(got < [0.5, 0.2, 6.0])
 
