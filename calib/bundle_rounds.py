@@ -18,7 +18,7 @@ from scipy.optimize import least_squares
 from wandcal.calib.bundle_problem import (MODELS, N_WAND, BundleProblem, BundleState, build_problem,
                                   counted_errors, jacobian, jacobian_blocks, jacobian_sparsity, pack, point_errors,
                                   rebased, reprojection_errors, residuals, state_from_x)
-from wandcal.calib.bundle_solver import levenberg_marquardt, loss_rho, robust_cost
+from wandcal.calib.bundle_solver import _samples_subproblem, levenberg_marquardt, loss_rho, robust_cost
 from wandcal.calib.camera import Wand
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import MARKERS
@@ -232,6 +232,15 @@ def depth_flip(directions: np.ndarray, centers: np.ndarray, keep: np.ndarray, ca
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
+FIT_QUIET_STEPS = 3
+"""Steps in a row without a gain that end one sample's fit in :func:`fit_wand_masked`."""
+FIT_QUIET_GAIN = 1e-12
+"""Relative cost decrease below which a step of :func:`fit_wand_masked` counts as no gain.
+Measured on a 24-camera ring x 1000 samples with 20 corrupted views (one marker 15 px off, or A
+and C exchanged): the diagnoses and the rig were the same as with all 30 steps for every
+hypothesis, and the fits took 8.7 s of CPU instead of 19.9 s (2 steps: 6.4 s, the same again)."""
+
+
 def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.ndarray, marker_mask: np.ndarray,
                     centers: np.ndarray, directions: np.ndarray,
                     n_iterations: int = WAND_ONLY_ITERATIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -259,39 +268,52 @@ def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.n
 
     Notes
     -----
-    ``n_iterations`` Levenberg-Marquardt steps with one 5x5 system per sample, each kept only
-    where it lowers that sample's cost (plain least squares: each sample is one hypothesis
-    about which data are sound, so what remains should be noise; a few dozen small systems per
-    badly fitted sample, so a fixed number of steps costs little).
+    Up to ``n_iterations`` Levenberg-Marquardt steps with one 5x5 system per sample, each kept
+    only where it lowers that sample's cost (plain least squares: each sample is one hypothesis
+    about which data are sound, so what remains should be noise). A sample whose cost has not
+    fallen by more than :data:`FIT_QUIET_GAIN` (relative) in :data:`FIT_QUIET_STEPS` steps in a
+    row is done: the steps after that only linearise the samples still moving.
     """
     st = BundleState(state.R, state.C, state.intrinsics, state.aspect, centers, directions, fisheye=state.fisheye)
     p = build_problem(st, MODELS[0], setup.reference, keep, uv, setup.wand, fix_cameras=True,
                       marker_mask=marker_mask, marker_radius_mm=0.5 * setup.config.marker_diameter_mm)
-    starts = np.flatnonzero(np.r_[True, p.obs_sample[1:] != p.obs_sample[:-1]])
     n_h = p.sample_index.size
 
-    def cost_of(x):  # masked markers have zero errors and zero derivatives
-        err = reprojection_errors(p, x).reshape(-1, 2 * p.markers_per_view)
+    def starts_of(q):
+        return np.flatnonzero(np.r_[True, q.obs_sample[1:] != q.obs_sample[:-1]])
+
+    def cost_of(q, x, starts):  # masked markers have zero errors and zero derivatives
+        err = reprojection_errors(q, x).reshape(-1, 2 * q.markers_per_view)
         return np.add.reduceat(np.sum(err**2, axis=1), starts)
 
-    x = pack(p)
-    cost = cost_of(x)
+    starts = starts_of(p)
+    x = pack(p)  # the samples' five columns each (no camera is free)
+    xw = x.reshape(-1, N_WAND)
+    cost = cost_of(p, x, starts)
     lam = np.full(n_h, 1e-3)
+    quiet = np.zeros(n_h, dtype=np.int64)
     for _ in range(n_iterations):
-        err, _, Jw = jacobian_blocks(p, x)
-        H = np.add.reduceat(np.einsum("nri,nrj->nij", Jw, Jw), starts, axis=0)
-        g = np.add.reduceat(np.einsum("nri,nr->ni", Jw, err), starts, axis=0)
+        idx = np.flatnonzero(quiet < FIT_QUIET_STEPS)  # the hypotheses still moving
+        if idx.size == 0:
+            break
+        sub = p if idx.size == n_h else _samples_subproblem(p, idx)
+        st_s = starts if idx.size == n_h else starts_of(sub)
+        xs = xw[idx].ravel()
+        err, _, Jw = jacobian_blocks(sub, xs)
+        H = np.add.reduceat(np.einsum("nri,nrj->nij", Jw, Jw), st_s, axis=0)
+        g = np.add.reduceat(np.einsum("nri,nr->ni", Jw, err), st_s, axis=0)
         diag = np.einsum("nii->ni", H)
-        A = H + (lam[:, None] * diag + 1e-12 * (1.0 + diag))[:, :, None] * np.eye(N_WAND)
+        A = H + (lam[idx, None] * diag + 1e-12 * (1.0 + diag))[:, :, None] * np.eye(N_WAND)
         step = -np.linalg.solve(A, g[:, :, None])[:, :, 0]
-        x_new = x.copy()
-        x_new[p.wand_col0:] += step.ravel()
-        new = cost_of(x_new)
-        ok = new < cost
-        xw = x[p.wand_col0:].reshape(-1, N_WAND)
-        xw[ok] = x_new[p.wand_col0:].reshape(-1, N_WAND)[ok]
-        cost = np.where(ok, new, cost)
-        lam = np.where(ok, lam * 0.3, lam * 10.0)
+        x_new = xs + step.ravel()
+        new = cost_of(sub, x_new, st_s)
+        old = cost[idx]
+        ok = new < old
+        xw[idx[ok]] = x_new.reshape(-1, N_WAND)[ok]
+        cost[idx] = np.where(ok, new, old)
+        lam[idx] = np.where(ok, lam[idx] * 0.3, lam[idx] * 10.0)
+        still = np.where(ok, old - new, 0.0) <= FIT_QUIET_GAIN * cost[idx]
+        quiet[idx] = np.where(still, quiet[idx] + 1, 0)
     fitted = state_from_x(p, x)
     e = np.linalg.norm(reprojection_errors(p, x), axis=2)
     worst = np.maximum.reduceat(e.max(axis=1), starts)
