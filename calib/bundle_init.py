@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wandcal.calib.bundle_solver import loss_rho
+from wandcal.calib.bundle_solver import loss_value
 from wandcal.calib.camera import Camera, Rig, Wand
 from wandcal.calib.evaluate import triangulate_samples
 from wandcal.calib.observations import WandObservations
@@ -304,7 +304,7 @@ def _candidate_costs(rig: Rig, uv: np.ndarray, seen: np.ndarray, two: np.ndarray
             continue
         proj, depth = project_points(X[vis], cam.intrinsics, cam.pose)
         r = (proj - uv[k, s_of[vis]][:, index]).reshape(-1, 2 * len(index))
-        rho, _, _ = loss_rho(loss, (r / f_scale) ** 2)
+        rho = loss_value(loss, (r / f_scale) ** 2)
         per = 0.5 * f_scale**2 * rho.sum(axis=1)
         per[np.any(depth <= 0, axis=1)] = np.inf
         total[vis] += per

@@ -18,7 +18,7 @@ from scipy.optimize import least_squares
 from wandcal.calib.bundle_problem import (MODELS, N_WAND, BundleProblem, BundleState, build_problem,
                                   counted_errors, jacobian, jacobian_blocks, jacobian_sparsity, pack, point_errors,
                                   rebased, reprojection_errors, residuals, state_from_x)
-from wandcal.calib.bundle_solver import _samples_subproblem, levenberg_marquardt, loss_rho, robust_cost
+from wandcal.calib.bundle_solver import _samples_subproblem, levenberg_marquardt, loss_value, robust_cost
 from wandcal.calib.camera import Wand
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import MARKERS
@@ -552,7 +552,7 @@ def reseed_flipped(setup: Setup, fit: Fit, keep: np.ndarray, model: str, tried: 
 
     def per_sample_cost(err, obs_sample, n):
         c = cfg.loss_scale_px
-        rho, _, _ = loss_rho(cfg.loss, (err.reshape(err.shape[0], -1) / c) ** 2)
+        rho = loss_value(cfg.loss, (err.reshape(err.shape[0], -1) / c) ** 2)
         return np.bincount(obs_sample, weights=0.5 * c**2 * rho.sum(axis=1), minlength=n)
 
     old_cost = per_sample_cost(fit.errors, p.obs_sample, p.sample_index.size)[bad_local]

@@ -79,9 +79,26 @@ def loss_rho(name: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return np.arctan(z), 1.0 / t, -2.0 * z / t**2
 
 
+def loss_value(name: str, z: np.ndarray) -> np.ndarray:
+    """``rho(z)`` alone (:func:`loss_rho`'s first value, computed alike), for the costs: half the
+    passes of the three values on soft_l1."""
+    check_choice(name, "loss", LOSSES)
+    z = np.asarray(z, dtype=np.float64)
+    if name == "linear":
+        return z
+    if name == "soft_l1":
+        return 2.0 * (np.sqrt(1.0 + z) - 1.0)
+    if name == "huber":
+        big = z > 1.0
+        return np.where(big, 2.0 * np.sqrt(np.where(big, z, 1.0)) - 1.0, z)
+    if name == "cauchy":
+        return np.log1p(z)
+    return np.arctan(z)
+
+
 def robust_cost(name: str, r: np.ndarray, f_scale: float) -> float:
     """``0.5 sum f_scale^2 rho((r / f_scale)^2)`` (least_squares' ``cost``)."""
-    rho, _, _ = loss_rho(name, (np.asarray(r) / f_scale) ** 2)
+    rho = loss_value(name, (np.asarray(r) / f_scale) ** 2)
     return float(0.5 * f_scale**2 * rho.sum())
 
 
@@ -121,9 +138,9 @@ class NormalEquations:
 
 
 def _cost(err: np.ndarray, prior: np.ndarray, loss: str, f_scale: float, perr: np.ndarray | None = None) -> float:
-    rho, _, _ = loss_rho(loss, (err / f_scale) ** 2)
+    rho = loss_value(loss, (err / f_scale) ** 2)
     if perr is not None and perr.size:  # the background points' errors, under the same loss
-        rho_p, _, _ = loss_rho(loss, (perr / f_scale) ** 2)
+        rho_p = loss_value(loss, (perr / f_scale) ** 2)
         return float(0.5 * f_scale**2 * (rho.sum() + rho_p.sum()) + 0.5 * np.sum(prior**2))
     return float(0.5 * f_scale**2 * rho.sum() + 0.5 * np.sum(prior**2))
 
@@ -361,7 +378,7 @@ class SolveResult:
 
 
 def _sample_costs(err: np.ndarray, starts: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
-    rho, _, _ = loss_rho(loss, (err / f_scale) ** 2)
+    rho = loss_value(loss, (err / f_scale) ** 2)
     return np.add.reduceat(0.5 * f_scale**2 * rho.sum(axis=1), starts)
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from wandcal.calib.bundle_problem import build_problem, jacobian, pack
-from wandcal.calib.bundle_solver import HESSIAN_FLOOR, LOSSES, _weights, linearize, loss_rho, reduced_system
+from wandcal.calib.bundle_solver import (HESSIAN_FLOOR, LOSSES, _weights, linearize, loss_rho, loss_value,
+                                         reduced_system)
 from wandcal.renders.scenes import ring_aimed
 
 from .conftest import true_state_problem
@@ -69,3 +70,9 @@ def test_reduced_system_is_the_dense_schur_complement(model):
     assert np.abs(S - dense).max() < 1e-9 * np.abs(dense).max()
     dense_proj = Hcw @ np.linalg.solve(Hww, ne.g_w.ravel())
     assert np.abs(proj - dense_proj).max() < 1e-9 * np.abs(dense_proj).max()
+
+
+def test_loss_value_is_loss_rhos_first_value_exactly():
+    z = np.concatenate([[0.0, 1.0], np.random.default_rng(0).exponential(3.0, 1000)])
+    for name in LOSSES:
+        np.testing.assert_array_equal(loss_value(name, z), loss_rho(name, z)[0], err_msg=name)
