@@ -12,7 +12,8 @@ every other tool reads.
 
 A camera's held-out views are fitted better in the all-fisheye fit as soon as the other cameras'
 are, their wand poses being better (measured: pinhole lenses among fisheye ones improved by 2 %):
-so the fisheye lenses are those that improve by :data:`CLEAR_MARGIN`; where they are some of the
+so the fisheye lenses are those that improve by :data:`CLEAR_MARGIN` (and by
+:data:`FAMILY_FLOOR_PX`); where they are some of the
 cameras, the rig is fitted again with them fisheye and the rest pinhole, and each of the rest is a
 fisheye only if the all-fisheye fit beats that mixed one on its views by ``auto_margin``.
 """
@@ -30,7 +31,7 @@ from wandcal.calib.bundle_rounds import Setup, solve
 from wandcal.calib.camera import Camera, Intrinsics, Pose
 from wandcal.calib.lens_models import fisheye_like
 
-__all__ = ["CLEAR_MARGIN", "FAMILY_MODELS", "choose_family"]
+__all__ = ["CLEAR_MARGIN", "FAMILY_FLOOR_PX", "FAMILY_MODELS", "choose_family"]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,22 @@ CLEAR_MARGIN = 0.05
 """A camera whose held-out RMS is this much lower in the all-fisheye fit has a fisheye lens
 (measured on a 4-camera ring, 118 deg fields, sigma 0.3 px: fisheye lenses 6-15 %, pinhole lenses
 among them 2 %; the wide preset's 140-170 deg lenses 70-78 %)."""
+
+
+FAMILY_FLOOR_PX = 1e-3
+"""A held-out RMS gain below this (px) never makes a lens a fisheye, whatever its fraction: on
+noise-free data both families fit to the solvers' stopping level (1e-9-1e-6 px), where 5 % is
+no evidence (measured: a noise-free pinhole rig whose markers' centres were observed but modelled
+as 14 mm spheres, pinhole 2.3e-6 px vs fisheye 1e-9 px, the fisheye model having no sphere
+offset). Real lens-family gains are 6-78 % of 0.05-1 px noise, 3e-3 px and up."""
+
+
+def _better(rms_f: np.ndarray, rms_p: np.ndarray, margin: float) -> np.ndarray:
+    """Where the fisheye RMS ``rms_f`` beats ``rms_p`` by the fraction ``margin`` and by
+    :data:`FAMILY_FLOOR_PX` (False where either is NaN)."""
+    with np.errstate(invalid="ignore"):
+        return (np.isfinite(rms_f) & np.isfinite(rms_p) & (rms_f < (1.0 - margin) * rms_p)
+                & (rms_p - rms_f > FAMILY_FLOOR_PX))
 
 
 def _as_fisheye(setup: Setup, state: BundleState) -> BundleState:
@@ -90,14 +107,14 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     fish = solve(setup, _as_fisheye(setup, state), "full", train, sigma_px, ftol=loose)
     fish_ho = solve(setup, fish.state, "full", test, fish.sigma_px, fix_cameras=True, ftol=loose)
     rms_p, rms_f = _camera_rms(pin_ho), _camera_rms(fish_ho)
-    chosen = np.isfinite(rms_f) & np.isfinite(rms_p) & (rms_f < (1.0 - CLEAR_MARGIN) * rms_p)
+    chosen = _better(rms_f, rms_p, CLEAR_MARGIN)
     chosen |= state.fisheye_mask  # a known fisheye lens stays one
     base, base_rms = state, rms_p
     if chosen.any() and not chosen.all():  # the rest against a fit whose fisheye lenses are fisheye
         mixed = solve(setup, _mixed(fish.state, state, chosen), "full", train, fish.sigma_px, ftol=loose)
         mixed_ho = solve(setup, mixed.state, "full", test, mixed.sigma_px, fix_cameras=True, ftol=loose)
         base, base_rms = mixed.state, _camera_rms(mixed_ho)
-        chosen |= np.isfinite(base_rms) & (rms_f < (1.0 - cfg.auto_margin) * base_rms)
+        chosen |= _better(rms_f, base_rms, cfg.auto_margin)
     scores = {name: {"pinhole_px": float(rms_p[k]), "fisheye_px": float(rms_f[k]),
                      **({"mixed_px": float(base_rms[k])} if base is not state else {}),
                      "model": "fisheye" if chosen[k] else "pinhole"} for k, name in enumerate(setup.names)}

@@ -222,3 +222,15 @@ def test_the_fisheye_start_places_a_camera_that_sees_the_wand_only_off_centre(tm
                       fisheye=True)
     assert list(start.paper.rig.names) == ["cam0", "cam1", "cam2", "cam3"] and not start.paper.graph.left_out
     assert all(cam.intrinsics.is_fisheye for cam in start.paper.rig.cameras)
+
+
+def test_the_lens_family_needs_a_gain_above_the_solvers_floor():
+    """bundle_family._better: a fisheye RMS 5 % or more below the pinhole's wins only where the
+    gain also exceeds FAMILY_FLOOR_PX (1e-3 px): noise-free fits' 2.3e-6 vs 1e-9 px is no
+    evidence; 0.30 vs 0.28 px is; NaN never wins."""
+    from wandcal.calib.bundle_family import FAMILY_FLOOR_PX, _better
+
+    rms_p = np.array([2.3e-6, 0.30, 0.30, np.nan, 0.02])
+    rms_f = np.array([1.0e-9, 0.28, 0.29, 0.1, 0.0185])
+    np.testing.assert_array_equal(_better(rms_f, rms_p, 0.05), [False, True, False, False, True])
+    assert FAMILY_FLOOR_PX == 1e-3
