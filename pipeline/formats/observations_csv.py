@@ -170,6 +170,10 @@ def _parse_rows(path, cam_index, marker_index) -> tuple:
             np.asarray(vs, np.float64), times, lines)
 
 
+PARSE_CHUNK_LINES = 200_000
+"""Lines converted at a time by :func:`_parse_columns` (its memory: ~60 bytes a field)."""
+
+
 def _parse_columns(path, cam_index, marker_index) -> tuple | None:
     """What :func:`_parse_rows` returns, converted a column at a time (the same ``int`` and
     ``float`` of each field), for a plain file: no quote, NUL or space after a comma, so that its
@@ -191,7 +195,8 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
     ic, iframe, im, iu, iv = column_indices(path, header)
     body = body[:-1] if body.endswith("\n") else body
     n_fields = len(header)
-    raw = np.frombuffer(body.encode(), np.uint8)
+    data = body.encode()
+    raw = np.frombuffer(data, np.uint8)
     ends = np.flatnonzero(raw == ord("\n"))
     n = ends.size + 1
     if not body or raw[0] == ord(" ") or np.any(raw[np.minimum(ends + 1, raw.size - 1)] == ord(" ")):
@@ -199,18 +204,27 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
     commas = np.flatnonzero(raw == ord(","))
     if np.any(np.diff(np.searchsorted(commas, np.r_[-1, ends, raw.size])) != n_fields - 1):
         return None
-    fields = body.replace("\n", ",").split(",")
     names = [h.strip() for h in header]
-    try:
-        cam = np.fromiter(map(cam_index.__getitem__, fields[ic::n_fields]), np.intp, n)
-        mk = np.fromiter(map(marker_index.__getitem__, fields[im::n_fields]), np.intp, n)
-        frames = list(map(int, fields[iframe::n_fields]))
-        u = np.fromiter(map(float, fields[iu::n_fields]), np.float64, n)
-        v = np.fromiter(map(float, fields[iv::n_fields]), np.float64, n)
-        times = (np.fromiter(map(float, fields[names.index("time_s")::n_fields]), np.float64, n)
-                 if "time_s" in names else [])
-    except (KeyError, ValueError):
-        return None
+    it = names.index("time_s") if "time_s" in names else None
+    starts = np.r_[0, ends + 1]  # each line's first byte
+    del body, text
+    parts = []
+    for a in range(0, n, PARSE_CHUNK_LINES):  # a chunk's fields at a time: one Python str per field
+        b = min(a + PARSE_CHUNK_LINES, n)  # of 14 million (48 cameras x 20,000 frames) took 0.9 GB
+        fields = data[starts[a]:(starts[b] - 1 if b < n else raw.size)].decode().replace("\n", ",").split(",")
+        k = b - a
+        try:
+            parts.append((np.fromiter(map(cam_index.__getitem__, fields[ic::n_fields]), np.intp, k),
+                          np.fromiter(map(marker_index.__getitem__, fields[im::n_fields]), np.intp, k),
+                          np.fromiter(map(int, fields[iframe::n_fields]), np.int64, k),
+                          np.fromiter(map(float, fields[iu::n_fields]), np.float64, k),
+                          np.fromiter(map(float, fields[iv::n_fields]), np.float64, k),
+                          np.fromiter(map(float, fields[it::n_fields]), np.float64, k) if it is not None else None))
+        except (KeyError, ValueError, OverflowError):  # OverflowError: a frame past int64, named row by row
+            return None
+        del fields
+    cam, mk, frames, u, v = (np.concatenate([p[i] for p in parts]) for i in range(5))
+    times = np.concatenate([p[5] for p in parts]) if it is not None else []
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v)) and np.all(np.isfinite(times))):
         return None
     return cam, mk, frames, u, v, times, np.arange(2, n + 2)

@@ -242,6 +242,24 @@ def test_observations_read_a_column_at_a_time_or_row_by_row_alike(tmp_path):
                     assert (a is None and b is None) or np.array_equal(a, b, equal_nan=True), (k, name)
 
 
+def test_observations_converted_in_chunks_alike(tmp_path, monkeypatch):
+    """The column-at-a-time reader converts PARSE_CHUNK_LINES lines at a time (its memory): chunks of
+    1, 2 and 3 lines, and one for all, give the row-by-row reader's columns, with a camera name of
+    multi-byte UTF-8 characters (the chunks are cut at byte offsets) and a time_s column."""
+    from wandcal.formats import observations_csv as oc
+
+    cams, markers = {"kamera_ä": 0, "cam1": 1}, {"A": 0, "B": 1, "C": 2}
+    rows = ["kamera_ä,1,A,10.25,20,0.1", "kamera_ä,1,B,11,21.5,0.1", "cam1,1,A,13,23,0.1", "kamera_ä,3,C,1e2,2.5e1,0.3",
+            "cam1,2,B,7,8,0.2", "cam1,2,C,7.5,8.5,0.2", "kamera_ä,4,A,0.125,0.5,0.4"]
+    path = tmp_path / "o.csv"
+    path.write_text("\n".join(["camera,frame,marker,u,v,time_s"] + rows) + "\n", encoding="utf-8")
+    slow = oc._parse_rows(path, cams, markers)
+    for chunk in (1, 2, 3, 10_000):
+        monkeypatch.setattr(oc, "PARSE_CHUNK_LINES", chunk)
+        fast = oc._parse_columns(path, cams, markers)
+        assert fast is not None and all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(fast, slow)), chunk
+
+
 def test_samples_csv_bytes_are_the_csv_modules(tmp_path):
     """write_samples_csv joins its rows a column at a time: the bytes are those of the csv
     module's writer of the same rows (repr of every float), for plain camera names and, through
