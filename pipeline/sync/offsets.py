@@ -22,13 +22,7 @@ pair with the reference is not reliable (too few shared frames, an ambiguous or 
 through a camera placed before it instead; one that stays unreliable keeps offset 0 and is reported
 so (:class:`CameraOffset`).
 
-References
-----------
-Hartley & Zisserman, *Multiple View Geometry*, 2nd ed., sec. 11.1-11.2 (normalised 8-point),
-11.4.3 (Sampson distance). Fitzgibbon, "Simultaneous linear estimation of multiple view geometry
-and lens distortion", CVPR 2001 (division model). Robust fit: least squares followed by trimmed
-refits (the "concentration steps" of Rousseeuw & Van Driessen, "Computing LTS regression for large
-data sets", 2006).
+The scoring's references are :mod:`wandcal.sync.epipolar`'s.
 """
 
 from __future__ import annotations
