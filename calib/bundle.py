@@ -65,7 +65,7 @@ import numpy as np
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
 from wandcal.calib.bundle_auto import choose_again, choose_model
-from wandcal.calib.bundle_family import choose_family
+from wandcal.calib.bundle_family import choose_family, clearly_fisheye, fisheye_fit
 from wandcal.calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, run_rounds,
                                  solve)
 from wandcal.calib.bundle_solver import LOSSES
@@ -507,8 +507,14 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     lap("wand_poses")
     scores, families = {}, {}
     if config.intrinsics == "auto":
-        model, scores, chosen, sigma = choose_model(setup, state, keep, sigma)
-        chosen, model, families = choose_family(setup, chosen, keep, sigma, model)
+        probe = {}  # the all-fisheye fit made after f+pp+k2, where the lenses need distortion
+
+        def after_mid(st, sig):
+            probe["fit"] = fisheye_fit(setup, st, keep, sig)
+            return clearly_fisheye(setup, st, keep, sig, MODELS[2], probe["fit"])
+
+        model, scores, chosen, sigma = choose_model(setup, state, keep, sigma, after_mid=after_mid)
+        chosen, model, families = choose_family(setup, chosen, keep, sigma, model, fish_fit=probe.get("fit"))
         # the rounds start from the wand-only fit of the start, not from the choice's training fit
         # (stopped loosely, CHOICE_FTOL): measured on the wide radial rig (8 cameras, sigma 0.5 px,
         # 1500 samples) the rounds took 72 + 101 LM steps from the choice's state, 23 + 4 from the

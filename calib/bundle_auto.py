@@ -185,7 +185,7 @@ def rotation_spread_deg(fit) -> float:
     return float(np.degrees(worst))
 
 
-def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float):
+def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, after_mid=None):
     """The ``"auto"`` rule: the intrinsics model the held-out samples support.
 
     Samples (a random ``auto_max_samples`` of them at most) are split, ``holdout_fraction``
@@ -208,6 +208,11 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     minimum than a richer one's (from a far start), the models simpler than the chosen one are
     fitted again from its solution, each keeping its better score, and the rule is applied
     again.
+
+    ``after_mid(state, sigma_px) -> bool``: called with ``f+pp+k2``'s fit where the Wald
+    prediction puts ``f+pp`` :data:`WALD_SKIP_RATIO` behind it (the lenses need distortion); True
+    stops the choice there with ``f+pp+k2`` (the lens family decides the rest:
+    :func:`wandcal.calib.bundle_family.clearly_fisheye`), ``full`` and the simpler models unfitted.
 
     If the training samples leave a camera with fewer than ``min_samples_per_camera``, the
     choice is ``"f"`` (with a warning). Returns ``(model, scores, state, sigma_px)``: the state
@@ -286,6 +291,10 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         predicted = {m: float(np.sqrt(wald[m] / wald[mid])) if wald[mid] > 0 else 1.0 for m in MODELS[:2]}
         log.info("auto intrinsics: Wald-predicted training sigma over %s's: %s (not fitted at %.1fx or more)", mid,
                  ", ".join(f"{m} {r:.3f}x" for m, r in predicted.items()), WALD_SKIP_RATIO)
+        if after_mid is not None and predicted[MODELS[1]] >= WALD_SKIP_RATIO and after_mid(st, sigma):
+            log.info("auto intrinsics: %s's fit settles the lens family; %s and the simpler models not fitted",
+                     mid, MODELS[3])
+            return mid, dict(scores), states[mid], sigmas[mid]
         for model in reversed(MODELS[:2]):
             if predicted[model] >= WALD_SKIP_RATIO:
                 skipped[model] = predicted[model]

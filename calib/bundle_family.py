@@ -31,7 +31,8 @@ from wandcal.calib.bundle_rounds import Setup, solve
 from wandcal.calib.camera import Camera, Intrinsics, Pose
 from wandcal.calib.lens_models import fisheye_like
 
-__all__ = ["CLEAR_MARGIN", "FAMILY_FLOOR_PX", "FAMILY_MODELS", "choose_family"]
+__all__ = ["CLEAR_MARGIN", "EARLY_RATIO", "FAMILY_FLOOR_PX", "FAMILY_MODELS", "choose_family", "clearly_fisheye",
+           "fisheye_fit"]
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +86,42 @@ def _camera_rms(ho) -> np.ndarray:
         return np.sqrt(num / den)
 
 
-def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str):
+EARLY_RATIO = 0.5
+"""Where every camera's held-out RMS in the all-fisheye fit is below this fraction of its RMS
+under ``f+pp+k2`` (:func:`clearly_fisheye`), the model choice stops there: no pinhole model can
+close such a gap (``full``'s tangential terms and k3 gave 1-3 % over ``f+pp+k2`` on the wide
+radial rig), and the rig is a fisheye rig. Measured (``wandcal bench lens``'s rigs, sigma 0.5 px,
+1500 samples, seeds 0-2): the wide preset's 140-170 deg lenses 0.105-0.177 of ``f+pp+k2``'s RMS
+on every camera; the 99-116 deg wide radial rig's 1.02-1.17."""
+
+
+def fisheye_fit(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float):
+    """The all-fisheye training fit from the pinhole fit ``state`` and its held-out re-fit:
+    ``(fish, fish_ho)`` (:func:`choose_family` takes it as ``fish_fit``)."""
+    cfg = setup.config
+    train, test = holdout_split(cfg, keep)
+    loose = max(cfg.ftol, CHOICE_FTOL)
+    fish = solve(setup, _as_fisheye(setup, state), "full", train, sigma_px, ftol=loose)
+    fish_ho = solve(setup, fish.state, "full", test, fish.sigma_px, fix_cameras=True, ftol=loose)
+    return fish, fish_ho
+
+
+def clearly_fisheye(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str, fish_fit):
+    """True where every camera's held-out RMS in ``fish_fit`` (:func:`fisheye_fit`) is below
+    :data:`EARLY_RATIO` times its RMS under the pinhole fit ``state`` of ``model`` (and by
+    :data:`FAMILY_FLOOR_PX`)."""
+    cfg = setup.config
+    _, test = holdout_split(cfg, keep)
+    pin_ho = solve(setup, state, model, test, sigma_px, fix_cameras=True, ftol=max(cfg.ftol, CHOICE_FTOL))
+    rms_p, rms_f = _camera_rms(pin_ho), _camera_rms(fish_fit[1])
+    clear = _better(rms_f, rms_p, 1.0 - EARLY_RATIO)
+    log.info("auto lens family after %s (held-out RMS fisheye / pinhole): %s", model,
+             ", ".join(f"{n} {f:.3f}" for n, f in zip(setup.names, rms_f / rms_p)))
+    return bool(clear.all())
+
+
+def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str,
+                  fish_fit=None):
     """Each camera's lens family under the model ``model`` chosen by ``"auto"`` (module docstring).
 
     ``state`` is the choice's (its training fit). Returns ``(state, model, scores)``: the state to
@@ -94,7 +130,8 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     under those cameras, the training fits having seen a subset) and its model (``"full"`` once a camera
     is a fisheye: the rounds free each camera's every term), and ``scores`` ``{camera:
     {"pinhole_px", "fisheye_px", "mixed_px", "model"}}`` (held-out RMS per camera in the all-pinhole,
-    all-fisheye and, where fitted, mixed fits), empty when not tried.
+    all-fisheye and, where fitted, mixed fits), empty when not tried. ``fish_fit``: the all-fisheye
+    fit already made (:func:`fisheye_fit`, from another pinhole model's fit), else it is made here.
     """
     cfg = setup.config
     if model not in FAMILY_MODELS or setup.wand.is_led:
@@ -104,8 +141,7 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     # the pinhole side is the choice's own training fit (``state``, ``sigma_px``): its held-out
     # samples' poses are already re-fitted under it, so their solve here is a step or two
     pin_ho = solve(setup, state, model, test, sigma_px, fix_cameras=True, ftol=loose)
-    fish = solve(setup, _as_fisheye(setup, state), "full", train, sigma_px, ftol=loose)
-    fish_ho = solve(setup, fish.state, "full", test, fish.sigma_px, fix_cameras=True, ftol=loose)
+    fish, fish_ho = fisheye_fit(setup, state, keep, sigma_px) if fish_fit is None else fish_fit
     rms_p, rms_f = _camera_rms(pin_ho), _camera_rms(fish_ho)
     chosen = _better(rms_f, rms_p, CLEAR_MARGIN)
     chosen |= state.fisheye_mask  # a known fisheye lens stays one

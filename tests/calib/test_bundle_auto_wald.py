@@ -42,9 +42,9 @@ def _captured_choice(monkeypatch, obs, start, wand):
     seen = []
     real = bundle_module.choose_model
 
-    def spy(setup, state, keep, sigma):
+    def spy(setup, state, keep, sigma, **kw):
         seen.append((setup, state, keep, sigma))
-        return real(setup, state, keep, sigma)
+        return real(setup, state, keep, sigma, **kw)
 
     monkeypatch.setattr(bundle_module, "choose_model", spy)
     res = bundle_adjust(obs, start, wand, BundleConfig(intrinsics="auto"))

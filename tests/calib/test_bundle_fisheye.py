@@ -149,6 +149,7 @@ def test_auto_gives_the_fisheye_lenses_the_fisheye_model(which):
     models = [c.intrinsics.model for c in res.rig.cameras]
     assert models == ["fisheye" if k in which else "pinhole" for k in range(4)], (models, res.lens_families)
     assert res.model == ("fisheye" if len(which) == 4 else "full")
+    assert "full" in res.model_scores  # fisheye here only 0.86 of the pinhole's RMS: no early stop (EARLY_RATIO)
     for k, name in enumerate(truth.names):
         fam = res.lens_families[name]
         assert fam["model"] == models[k] and ("mixed_px" in fam) == (len(which) < 4), fam
@@ -234,3 +235,26 @@ def test_the_lens_family_needs_a_gain_above_the_solvers_floor():
     rms_f = np.array([1.0e-9, 0.28, 0.29, 0.1, 0.0185])
     np.testing.assert_array_equal(_better(rms_f, rms_p, 0.05), [False, True, False, False, True])
     assert FAMILY_FLOOR_PX == 1e-3
+
+
+def test_auto_stops_after_f_pp_k2_on_a_clearly_fisheye_rig():
+    """The wide preset's rig (8 fisheye lenses, 140-170 deg), 600 samples at sigma 0.5 px, from a
+    pinhole start (the truth's poses and focals perturbed, pp at the centre, no distortion):
+    ``f+pp+k2``'s fit leaves every camera's held-out RMS under the fisheye fit below EARLY_RATIO
+    of its own (measured 0.11-0.18 on bench lens's seeds), so the choice stops there (model_scores
+    holds f+pp+k2 alone: full, f+pp and f unfitted) and every camera is fisheye; the rig is
+    within 1.25x of ``--intrinsics fisheye``'s from the same start (measured 1.000x)."""
+    from wandcal.renders.preset_wide import wide
+
+    scene = wide().scene
+    sess = generate_observations(scene, 600, 0.5, np.random.default_rng(3))
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    moved = perturbed_rig(truth, np.random.default_rng(4), focal_sd=0.02, rot_sd_deg=0.3, pos_sd_mm=10.0)
+    start = Rig(tuple(Camera(c.name, c.width, c.height, Intrinsics.from_focal(c.intrinsics.f_px, c.width, c.height),
+                             c.pose) for c in moved.cameras), moved.world_frame)
+    res = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="auto"))
+    assert set(res.model_scores) == {"f+pp+k2"}, res.model_scores
+    assert all(c.intrinsics.model == "fisheye" for c in res.rig.cameras)
+    ref = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="fisheye"))
+    e_auto, e_true = np.array(_worst_errors(res.rig, truth)), np.array(_worst_errors(ref.rig, truth))
+    assert np.all(e_auto <= 1.25 * e_true), (e_auto, e_true)
