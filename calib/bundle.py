@@ -129,9 +129,12 @@ class BundleConfig:
         sphere's image lies ``rho^2 / Z^2`` farther from the principal point than the image of
         its centre (rho its radius, Z its depth; :func:`wandcal.calib.bundle_problem._project`), which a
         blob centroid measures: ignored, it shrinks the rig by about that much (-49 ppm for 14 mm
-        markers at 1.4-3.8 m on ci-small renders: 0.18-0.20 mm at the farthest camera). 0
-        (default) treats the markers as points: right for observations that are projections
-        of the markers' centres (e.g. a renderer's ground truth).
+        markers at 1.4-3.8 m on ci-small renders: 0.18-0.20 mm at the farthest camera). That is
+        a pinhole camera's; behind a fisheye lens (which maps angles, and the sphere's cone is
+        round about its axis) the blob is centred on the image of the sphere's centre, and no
+        offset is predicted there (tests/calib/test_fisheye_spheres.py). 0 (default) treats
+        the markers as points: right for observations that are projections of the markers'
+        centres (e.g. a renderer's ground truth).
     """
 
     intrinsics: str = "auto"
