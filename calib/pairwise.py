@@ -389,7 +389,8 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         if that camera has none: where the pair would search the field-of-view grid (Hartley's
         focal degenerate or implausible), this one start is refined instead, a missing focal
         taken where ``E`` is most nearly essential given the other
-        (:func:`wandcal.calib.focal.focal_given_other`, within the field-of-view range), and the
+        (:func:`wandcal.calib.focal.focal_given_other`, within the field-of-view range; a hint
+        outside that range counts as missing), and the
         grid searched only if it does not fit the wand (:func:`wand_misfit` above
         :data:`MAX_WAND_MISFIT`). A known camera keeps its focal.
 
@@ -454,7 +455,10 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
                   n_refine=n_refine, refine_tol=refine_tol, hold=hold)
     best, hinted = None, False
     if focal_hint is not None and len(starts) > 1:
-        hint = [f_known[k] if known[k] else None if f is None else float(f) for k, f in enumerate(focal_hint)]
+        # a hint outside the field-of-view range is not used (a long lens's pairs, or one that ran off
+        # along its focal: those search as without a hint, the narrow fields of view included)
+        hint = [f_known[k] if known[k] else None if f is None or not fmin <= f <= fmax else float(f)
+                for k, f in enumerate(focal_hint)]
         if (hint[0] is None) != (hint[1] is None):  # one focal at hand: the other where E is most essential
             side = 0 if hint[0] is not None else 1
             other = (spec_i, spec_j)[1 - side]

@@ -176,6 +176,23 @@ def test_a_focal_hint_that_does_not_fit_the_wand_falls_back_to_the_search():
     assert res.f_i == pytest.approx(searched.f_i, rel=1e-6) and res.f_j == pytest.approx(searched.f_j, rel=1e-6)
 
 
+def test_a_focal_hint_outside_the_field_of_view_range_is_not_used():
+    """Hints beyond the range's focal lengths (30-120 deg: a long lens's pairs, or a pair that ran
+    off along its focal) count as missing: with both out the pair is searched as without a hint
+    ("fov-search", the search's own minimum to 1e-6); with one out, the other's hint and the
+    essential-matrix focal start it ("other-pairs")."""
+    scene, uv_i, uv_j, cam_i, cam_j = _ring_pair(300, 0.5, 0)
+    searched = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(0))
+    out = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(0),
+                         focal_hint=(2.0e6, 1.0))
+    assert out.focal_source == "fov-search"
+    assert out.f_i == pytest.approx(searched.f_i, rel=1e-6) and out.f_j == pytest.approx(searched.f_j, rel=1e-6)
+    one = calibrate_pair(uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand, rng=np.random.default_rng(0),
+                         focal_hint=(2.0e6, cam_j.intrinsics.f_px))
+    assert one.focal_source == "other-pairs"
+    assert one.f_i == pytest.approx(searched.f_i, rel=1e-6) and one.f_j == pytest.approx(searched.f_j, rel=1e-6)
+
+
 def test_a_focal_hint_leaves_a_hartley_pair_alone():
     """Where Hartley's focal is usable (the paper's stereo rig) the hint is not used: the result
     is the same object-for-object as without it (a hint only replaces the field-of-view search)."""
