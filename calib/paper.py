@@ -64,8 +64,8 @@ class PaperConfig:
         pair's field-of-view starts are scored on a third of those (``START_SCORE_FRACTION``),
         only the best-scored start is refined fully, cost (6) is refined to a relative
         tolerance of ``START_REFINE_TOL`` (1e-8) rather than 1e-14, each camera nominates
-        at most ``START_PAIRS_PER_CAMERA`` pairs, and a degenerate pair whose cameras both have
-        focals from earlier pairs starts from those instead of the field-of-view search
+        at most ``START_PAIRS_PER_CAMERA`` pairs, and a degenerate pair with a camera that has
+        a focal from earlier pairs starts from it instead of the field-of-view search
         (:func:`_focal_hint`). ``None`` (the paper) uses every sample for everything, refines
         the best two starts, to 1e-14. On a 24-camera aimed
         ring (5,000 samples, every pair degenerate) 600 gives the same start rig to 4
@@ -193,10 +193,7 @@ def _focal_outliers(pair_focals: dict, failed: dict) -> list:
     the pair leaves the graph rather than only the average. A camera with fewer than three pairs
     has no median to judge by."""
     live = {e: f for e, f in pair_focals.items() if e not in failed}
-    mine = {}
-    for (a, b), (fa, fb) in live.items():
-        mine.setdefault(a, []).append(fa)
-        mine.setdefault(b, []).append(fb)
+    mine = _focals_by_camera(live)
     out = []
     for (a, b), (fa, fb) in sorted(live.items(), key=lambda e: (natural_key(e[0][0]), natural_key(e[0][1]))):
         for n, f in ((a, fa), (b, fb)):
@@ -210,21 +207,24 @@ def _focal_outliers(pair_focals: dict, failed: dict) -> list:
     return out
 
 
+def _focals_by_camera(pair_focals: dict) -> dict:
+    """``{camera: [its focal in each pair]}`` of ``pair_focals`` ((a, b) -> (f_a, f_b))."""
+    mine = {}
+    for (a, b), (fa, fb) in pair_focals.items():
+        mine.setdefault(a, []).append(fa)
+        mine.setdefault(b, []).append(fb)
+    return mine
+
+
 def _focal_hint(pair_focals: dict, failed: dict, a: str, b: str) -> tuple | None:
     """``(f_a, f_b)``: the median focal of each camera over its pairs calibrated so far (not in
     ``failed``), None for a camera without one, or None if neither has one. A start's degenerate
     pair begins from these instead of the field-of-view search
     (:func:`wandcal.calib.pairwise.calibrate_pair` ``focal_hint``)."""
-    mine = {a: [], b: []}
-    for (p, q), (fp, fq) in pair_focals.items():
-        if (p, q) in failed:
-            continue
-        for n, f in ((p, fp), (q, fq)):
-            if n in mine:
-                mine[n].append(f)
-    if not (mine[a] or mine[b]):
+    mine = _focals_by_camera({e: f for e, f in pair_focals.items() if e not in failed})
+    if a not in mine and b not in mine:
         return None
-    return tuple(float(np.median(mine[n])) if mine[n] else None for n in (a, b))
+    return tuple(float(np.median(mine[n])) if n in mine else None for n in (a, b))
 
 
 def _start_intrinsics(f_px: float, spec, known: Intrinsics | None, refine_known: bool) -> Intrinsics:

@@ -231,10 +231,11 @@ def test_the_lens_family_needs_a_gain_above_the_solvers_floor():
     evidence; 0.30 vs 0.28 px is; NaN never wins."""
     from wandcal.calib.bundle_family import FAMILY_FLOOR_PX, _better
 
-    rms_p = np.array([2.3e-6, 0.30, 0.30, np.nan, 0.02])
-    rms_f = np.array([1.0e-9, 0.28, 0.29, 0.1, 0.0185])
-    np.testing.assert_array_equal(_better(rms_f, rms_p, 0.05), [False, True, False, False, True])
-    assert FAMILY_FLOOR_PX == 1e-3
+    floor = FAMILY_FLOOR_PX
+    rms_p = np.array([2.3e-6, 0.30, 0.30, np.nan, 0.02, 0.02])
+    rms_f = np.array([1.0e-9, 0.28, 0.29, 0.1, 0.02 - 1.5 * floor, 0.02 - 0.9 * floor])  # last: 4.5 % and under the floor
+    np.testing.assert_array_equal(_better(rms_f, rms_p, 0.05), [False, True, False, False, True, False])
+    np.testing.assert_array_equal(_better(rms_f, rms_p, 0.04), [False, True, False, False, True, False])
 
 
 def test_auto_stops_after_f_pp_k2_on_a_clearly_fisheye_rig():
