@@ -34,11 +34,11 @@ import numpy as np
 from wandcal.calib.camera import Intrinsics, Rig, image_center_px
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.evaluate import evaluate_rig
-from wandcal.calib.lens_models import central_views, fisheye_like
+from wandcal.calib.lens_models import central_views, fisheye_like, views_within
 from wandcal.calib.observations import WandObservations
 
 __all__ = ["FOV_HYPOTHESES_DEG", "TRIAL_PAIR_SAMPLES", "MAX_RAY_DEG", "PINHOLE_BELOW_DEG", "StartTrial", "FisheyeStart",
-           "equidistant_guess", "views_within", "calibrate_fisheye_start"]
+           "equidistant_guess", "calibrate_fisheye_start"]
 
 log = logging.getLogger(__name__)
 
@@ -95,20 +95,6 @@ def equidistant_guess(width: int, height: int, hfov_deg: float) -> Intrinsics:
     return Intrinsics(f, f, *image_center_px(width, height), (0.0, 0.0, 0.0, 0.0), "fisheye")
 
 
-def views_within(obs: WandObservations, intrinsics: dict, max_deg: float) -> WandObservations:
-    """``obs`` with every view left out (NaN) that has a marker more than ``max_deg`` off the axis
-    of its camera's equidistant ``intrinsics`` (``{camera: Intrinsics}``, ``theta = |uv - c| / f``)."""
-    uv = np.array(obs.uv, dtype=np.float64)
-    limit = np.radians(max_deg)
-    for k, name in enumerate(obs.camera_names):
-        intr = intrinsics[name]
-        theta = np.hypot((uv[k, ..., 0] - intr.cx) / intr.fx, (uv[k, ..., 1] - intr.cy) / intr.fy)
-        with np.errstate(invalid="ignore"):
-            far = theta > limit
-        uv[k][np.any(far, axis=-1)] = np.nan
-    return WandObservations(obs.camera_names, obs.frames, uv)
-
-
 def _score(rig: Rig, obs: WandObservations) -> float:
     rms = evaluate_rig(rig, obs).overall_reproj_rms_px
     return float(rms) if np.isfinite(rms) else float("inf")
@@ -124,7 +110,7 @@ def calibrate_fisheye_start(obs: WandObservations, specs, wand, reference: str |
     ``config``: the paper's settings (:class:`wandcal.calib.paper.PaperConfig`). ``known``
     (camera -> Intrinsics) and ``refine_known``: as :func:`wandcal.calib.paper.calibrate_paper`'s;
     a known camera keeps its intrinsics in every trial (its views cut at ``max_ray_deg`` by its
-    focal) and only the others are guessed; with every camera known there is one trial, the
+    own model, :func:`wandcal.calib.lens_models.views_within`) and only the others are guessed; with every camera known there is one trial, the
     paper's on every view.
 
     Raises

@@ -15,9 +15,9 @@ import numpy as np
 
 from wandcal.calib.camera import Camera, Intrinsics, image_center_px
 from wandcal.calib.observations import WandObservations
-from wandcal.calib.projection import normalize_pixels
+from wandcal.calib.projection import normalize_pixels, pixel_rays
 
-__all__ = ["CENTRAL_RADIUS", "central_views", "fisheye_like"]
+__all__ = ["CENTRAL_RADIUS", "central_views", "fisheye_like", "views_where", "views_within"]
 
 CENTRAL_RADIUS = 0.6
 """A pinhole start of a fisheye rig (``wandcal bench lens``; ``--intrinsics fisheye`` starts from
@@ -46,19 +46,36 @@ def _corner_theta(intr: Intrinsics, width: int, height: int) -> float:
     return min(max(theta, np.radians(5.0)), MAX_THETA)
 
 
+def views_where(obs: WandObservations, inside) -> WandObservations:
+    """``obs`` with every view left out (NaN) that shows a marker for which ``inside(camera,
+    uv)`` (a camera's (n, m, 2) pixels -> (n, m) bool) is False; markers not shown do not count."""
+    uv = np.array(obs.uv, dtype=np.float64)
+    for k, name in enumerate(obs.camera_names):
+        with np.errstate(invalid="ignore"):
+            far = ~inside(name, uv[k]) & np.isfinite(uv[k, ..., 0])
+        uv[k][np.any(far, axis=-1)] = np.nan
+    return WandObservations(obs.camera_names, obs.frames, uv)
+
+
 def central_views(obs: WandObservations, specs, radius: float = CENTRAL_RADIUS) -> WandObservations:
     """``obs`` with every view left out (NaN) but those whose markers all lie within ``radius``
     times half the smaller image side of the image centre (``specs``: the cameras' sizes, by
     name)."""
     size = {s.name: (s.width, s.height) for s in specs}
-    uv = np.array(obs.uv, dtype=np.float64)
-    for k, name in enumerate(obs.camera_names):
+
+    def inside(name, uv):
         w, h = size[name]
-        with np.errstate(invalid="ignore"):
-            far = ~(np.linalg.norm(uv[k] - image_center_px(w, h), axis=-1) <= radius * 0.5 * min(w, h))
-        shown = np.isfinite(uv[k, ..., 0])
-        uv[k][np.any(far & shown, axis=-1)] = np.nan
-    return WandObservations(obs.camera_names, obs.frames, uv)
+        return np.linalg.norm(uv - image_center_px(w, h), axis=-1) <= radius * 0.5 * min(w, h)
+
+    return views_where(obs, inside)
+
+
+def views_within(obs: WandObservations, intrinsics: dict, max_deg: float) -> WandObservations:
+    """``obs`` with every view left out (NaN) that has a marker whose ray lies more than
+    ``max_deg`` off its camera's axis under that camera's ``intrinsics`` (``{camera: Intrinsics}``,
+    either model; a pixel with no ray, past a fisheye model's inverse, is beyond)."""
+    cos_limit = np.cos(np.radians(max_deg))
+    return views_where(obs, lambda name, uv: pixel_rays(uv, intrinsics[name])[..., 2] >= cos_limit)
 
 
 def fisheye_like(camera: Camera) -> Camera:

@@ -12,7 +12,8 @@ import pytest
 from wandcal.bench.bundle import fisheye_ring
 from wandcal.calib.bundle import BundleConfig, bundle_adjust
 from wandcal.calib.evaluate import compare_rigs, rig_in_camera_frame
-from wandcal.calib.fisheye_start import calibrate_fisheye_start, equidistant_guess, views_within
+from wandcal.calib.fisheye_start import calibrate_fisheye_start, equidistant_guess
+from wandcal.calib.lens_models import views_within
 from wandcal.calib.observations import WandObservations
 from wandcal.calib.paper import PaperConfig
 from wandcal.calib.projection import normalize_pixels
@@ -38,8 +39,10 @@ def test_equidistant_guess_puts_the_side_edges_at_half_the_field(hfov):
 
 
 def test_views_within_drops_each_view_with_a_marker_past_the_angle():
-    """A view stays only if every marker it shows lies within ``max_deg`` of the axis (``|uv - c| / f``);
-    a view with one marker beyond goes whole; a marker not shown (B of a 2-marker layout) does not count."""
+    """A view stays only if every marker it shows lies within ``max_deg`` of the axis (for the
+    equidistant guess ``theta = |uv - c| / f``; markers 0.01 px either side of 50 deg); a view with
+    one marker beyond goes whole; a marker not shown (B of a 2-marker layout) does not count. A
+    pixel past the model's inverse (here beyond 90 deg) counts as beyond."""
     intr = equidistant_guess(640, 480, 120.0)  # f = 320 / (pi / 3)
     c = np.array([intr.cx, intr.cy])
     r = np.radians(50.0) * intr.fx  # 50 deg off axis
@@ -51,6 +54,10 @@ def test_views_within_drops_each_view_with_a_marker_past_the_angle():
     out = views_within(WandObservations(("cam0",), np.arange(3), uv), {"cam0": intr}, 50.0)
     assert np.array_equal(np.isfinite(out.uv[0, :, :, 0]), [[True] * 3, [False] * 3, [True, False, True]])
     assert np.array_equal(out.uv[0, 0], uv[0, 0])
+    past = uv.copy()
+    past[0, 0, 1] = c + [np.radians(95.0) * intr.fx, 0.0]  # no ray: the equidistant inverse stops at 90 deg
+    out = views_within(WandObservations(("cam0",), np.arange(3), past), {"cam0": intr}, 89.0)
+    assert np.array_equal(np.isfinite(out.uv[0, :, 0, 0]), [False, True, True])
 
 
 def _wide_ring(focal_px=(300.0, 310.0, 290.0, 305.0)):
