@@ -95,6 +95,14 @@ radial rig), and the rig is a fisheye rig. Measured (``wandcal bench lens``'s ri
 on every camera; the 99-116 deg wide radial rig's 1.02-1.17."""
 
 
+def _heldout_rms(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_px: float) -> np.ndarray:
+    """(n_cams,) held-out RMS (px) per camera of the fit ``state`` of ``model``: the held-out
+    samples' poses re-fitted with its cameras fixed (:func:`_camera_rms`)."""
+    _, test = holdout_split(setup.config, keep)
+    ho = solve(setup, state, model, test, sigma_px, fix_cameras=True, ftol=max(setup.config.ftol, CHOICE_FTOL))
+    return _camera_rms(ho)
+
+
 def fisheye_fit(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float):
     """The all-fisheye training fit from the pinhole fit ``state`` and its held-out re-fit:
     ``(fish, fish_ho)`` (:func:`choose_family` takes it as ``fish_fit``)."""
@@ -110,10 +118,7 @@ def clearly_fisheye(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px
     """True where every camera's held-out RMS in ``fish_fit`` (:func:`fisheye_fit`) is below
     :data:`EARLY_RATIO` times its RMS under the pinhole fit ``state`` of ``model`` (and by
     :data:`FAMILY_FLOOR_PX`)."""
-    cfg = setup.config
-    _, test = holdout_split(cfg, keep)
-    pin_ho = solve(setup, state, model, test, sigma_px, fix_cameras=True, ftol=max(cfg.ftol, CHOICE_FTOL))
-    rms_p, rms_f = _camera_rms(pin_ho), _camera_rms(fish_fit[1])
+    rms_p, rms_f = _heldout_rms(setup, state, model, keep, sigma_px), _camera_rms(fish_fit[1])
     clear = _better(rms_f, rms_p, 1.0 - EARLY_RATIO)
     log.info("auto lens family after %s (held-out RMS fisheye / pinhole): %s", model,
              ", ".join(f"{n} {f:.3f}" for n, f in zip(setup.names, rms_f / rms_p)))
@@ -140,9 +145,9 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     loose = max(cfg.ftol, CHOICE_FTOL)
     # the pinhole side is the choice's own training fit (``state``, ``sigma_px``): its held-out
     # samples' poses are already re-fitted under it, so their solve here is a step or two
-    pin_ho = solve(setup, state, model, test, sigma_px, fix_cameras=True, ftol=loose)
+    rms_p = _heldout_rms(setup, state, model, keep, sigma_px)
     fish, fish_ho = fisheye_fit(setup, state, keep, sigma_px) if fish_fit is None else fish_fit
-    rms_p, rms_f = _camera_rms(pin_ho), _camera_rms(fish_ho)
+    rms_f = _camera_rms(fish_ho)
     chosen = _better(rms_f, rms_p, CLEAR_MARGIN)
     chosen |= state.fisheye_mask  # a known fisheye lens stays one
     base, base_rms = state, rms_p
