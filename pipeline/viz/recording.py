@@ -292,14 +292,13 @@ def fisheye_field_strips(cam, depth_mm: float, per_side: int = 16) -> list:
 
     border = depth_mm * pixel_rays(image_border_px(cam.width, cam.height, per_side), cam.intrinsics)
     strips, run = [], []
-    for p in border:
+    for p in list(border) + [np.full(3, np.nan)]:  # a strip is a run of two or more points with rays
         if np.all(np.isfinite(p)):
             run.append(p)
-        elif run:
+            continue
+        if len(run) > 1:
             strips.append(np.array(run))
-            run = []
-    if len(run) > 1:
-        strips.append(np.array(run))
+        run = []
     for k in range(4):
         corner = border[k * per_side]
         if np.all(np.isfinite(corner)):
