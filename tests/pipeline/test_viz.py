@@ -432,3 +432,20 @@ def test_a_fisheye_camera_gets_its_field_drawn_by_its_lens(tmp_path, scene):
     corner = np.degrees(np.arccos(pixel_rays(image_border_px(cam.width, cam.height), fish)[:, 2])).max()
     assert widest == pytest.approx(corner, abs=0.01)
     assert len(strips) == 5 and all(np.array_equal(s[0], np.zeros(3)) for s in strips[1:])
+
+
+def test_a_fisheye_field_whose_corners_have_no_ray_is_drawn_in_pieces():
+    """A 1280 x 800 fisheye of focal 400 px with k1 0.05: its corners lie past the model's
+    inverse (no ray), so the border breaks into strips of two or more finite points at depth 300
+    mm, and only corners with a ray get a spoke from the centre (here none)."""
+    from wandcal.calib.camera import Camera, Intrinsics, Pose
+    from wandcal.calib.projection import image_border_px, pixel_rays
+
+    intr = Intrinsics(400.0, 401.0, 641.0, 398.0, np.array([0.05, -0.01, 0.002, -0.0005]), "fisheye")
+    cam = Camera("c", 1280, 800, intr, Pose.identity())
+    rays = pixel_rays(image_border_px(1280, 800, 16), intr)
+    assert np.isnan(rays[[0, 16, 32, 48]]).all() and np.isfinite(rays).all(axis=1).sum() > 8
+    strips = viz.fisheye_field_strips(cam, 300.0)
+    assert len(strips) >= 4 and all(len(s) >= 2 and np.isfinite(s).all() for s in strips)
+    assert not any(np.array_equal(s[0], np.zeros(3)) for s in strips)  # no corner spoke
+    np.testing.assert_allclose(np.linalg.norm(np.vstack(strips), axis=1), 300.0, rtol=1e-9)
