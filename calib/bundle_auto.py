@@ -16,8 +16,8 @@ import numpy as np
 
 from wandcal.calib.bundle_problem import MODELS, N_INTRINSICS, BundleState
 from wandcal.calib.bundle_rounds import Setup, check_coverage, solve
-from wandcal.calib.bundle_solver import linearize, reduced_system
-from wandcal.calib.bundle_uncertainty import camera_covariance
+from wandcal.calib.bundle_solver import linearize
+from wandcal.calib.bundle_uncertainty import camera_covariance, reduced_inverse
 from wandcal.calib.errors import CalibrationError
 
 __all__ = ["choose_again", "choose_model", "holdout_split"]
@@ -156,9 +156,7 @@ def wald_costs(setup: Setup, fit, models) -> dict:
     inverse of the Schur-reduced normal matrix of ``fit``'s camera columns."""
     p = fit.problem
     ne = linearize(p, fit.x)
-    V = ne.V + 1e-12 * np.trace(ne.V, axis1=1, axis2=2)[:, None, None] * np.eye(ne.V.shape[1])
-    S, _, _, _ = reduced_system(p, ne, V, ne.U)
-    C = np.linalg.pinv(S, hermitian=True)
+    C, _ = reduced_inverse(p, ne)
     cost = 0.5 * float(np.sum(np.nan_to_num(ne.err) ** 2) + np.sum(ne.perr**2) + np.sum(ne.prior**2))
     rich = N_INTRINSICS[fit.summary["model"]]
     out = {}

@@ -45,6 +45,19 @@ def residual_variance(name: str, r: np.ndarray, f_scale: float, n_params: int) -
     return float(np.sum(psi**2) / dof / np.mean(dpsi) ** 2)
 
 
+def reduced_inverse(problem: BundleProblem, ne) -> tuple[np.ndarray, bool]:
+    """``(S^-1, singular)``: the inverse of the camera columns' Schur-reduced normal matrix of the
+    linearisation ``ne`` (the wand and point blocks regularised by 1e-12 of their trace), by
+    Cholesky, or pseudo-inverted where ``S`` is singular (``singular`` True)."""
+    V = ne.V + 1e-12 * np.trace(ne.V, axis1=1, axis2=2)[:, None, None] * np.eye(ne.V.shape[1])
+    Vp = ne.Vp + 1e-12 * np.trace(ne.Vp, axis1=1, axis2=2)[:, None, None] * np.eye(3)
+    S, _, _, _ = reduced_system(problem, ne, V, ne.U, Vp=Vp)
+    try:
+        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), np.eye(S.shape[0])), False
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(S, hermitian=True), True
+
+
 def camera_covariance(problem: BundleProblem, x: np.ndarray, s2: float) -> np.ndarray:
     """Covariance (n_cam_params, n_cam_params) of the camera columns of ``x``.
 
@@ -52,16 +65,10 @@ def camera_covariance(problem: BundleProblem, x: np.ndarray, s2: float) -> np.nd
     parameter the data do not determine) is pseudo-inverted with a warning: the standard
     deviations of the undetermined directions are then meaningless.
     """
-    n_c = problem.n_cam_params
-    if n_c == 0:
+    if problem.n_cam_params == 0:
         return np.zeros((0, 0))
-    ne = linearize(problem, x, unit_weights=True)
-    V = ne.V + 1e-12 * np.trace(ne.V, axis1=1, axis2=2)[:, None, None] * np.eye(ne.V.shape[1])
-    Vp = ne.Vp + 1e-12 * np.trace(ne.Vp, axis1=1, axis2=2)[:, None, None] * np.eye(3)
-    S, _, _, _ = reduced_system(problem, ne, V, ne.U, Vp=Vp)
-    try:
-        return s2 * scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), np.eye(n_c))
-    except np.linalg.LinAlgError:
+    C, singular = reduced_inverse(problem, linearize(problem, x, unit_weights=True))
+    if singular:
         log.warning("bundle covariance: the camera parameters are not all determined by the data "
                     "(singular normal matrix); their standard deviations are unreliable")
-        return s2 * np.linalg.pinv(S, hermitian=True)
+    return s2 * C
