@@ -262,18 +262,22 @@ def test_observations_converted_in_chunks_alike(tmp_path, monkeypatch):
 
 def test_samples_csv_bytes_are_the_csv_modules(tmp_path):
     """write_samples_csv joins its rows a column at a time: the bytes are those of the csv
-    module's writer of the same rows (repr of every float), for plain camera names and, through
-    the writer itself, for names it quotes; an empty session writes the header alone."""
+    module's writer of the same rows with every pixel as '%.6f' (quoting the names it quotes),
+    and negative and integral pixels and a large sample number come out alike; an empty session
+    writes the header alone."""
     import csv
     import io
 
     from wandcal.formats.observations_csv import write_samples_csv
 
     rng = np.random.default_rng(3)
-    uv = rng.uniform(0, 640, (3, 7, 3, 2))
+    uv = rng.uniform(-1, 640, (3, 7, 3, 2))
     uv[rng.random((3, 7, 3)) < 0.3] = np.nan
+    uv[0, 0, 0] = (-0.0000004, 2.0)  # rounds to -0.000000, as '%.6f' writes it
+    frames = np.arange(10, 17)
+    frames[-1] = 10**12
     for names in (("cam0", " cam 1", "c\u00e9"), ("cam0", "a,b", 'say "x"')):
-        obs = WandObservations(names, np.arange(10, 17), uv)
+        obs = WandObservations(names, frames, uv)
         write_samples_csv(tmp_path / "samples.csv", obs)
         want = io.StringIO()
         writer = csv.writer(want, lineterminator="\n")
@@ -282,7 +286,8 @@ def test_samples_csv_bytes_are_the_csv_modules(tmp_path):
             for c in range(3):
                 for m in range(3):
                     if np.all(np.isfinite(uv[c, s, m])):
-                        writer.writerow([10 + s, names[c], "ABC"[m], float(uv[c, s, m, 0]), float(uv[c, s, m, 1])])
+                        writer.writerow([int(frames[s]), names[c], "ABC"[m], "%.6f" % uv[c, s, m, 0],
+                                         "%.6f" % uv[c, s, m, 1]])
         assert (tmp_path / "samples.csv").read_bytes() == want.getvalue().encode()
     write_samples_csv(tmp_path / "empty.csv", WandObservations(("cam0",), np.zeros(0, np.int64), np.zeros((1, 0, 3, 2))))
     assert (tmp_path / "empty.csv").read_text() == "sample,camera,marker,u,v\n"
