@@ -16,8 +16,9 @@ __all__ = ["FISHEYE_SERIES_R", "distortion"]
 
 def distortion(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray, fisheye: np.ndarray, with_jacobian: bool,
                 n_dist: int):
-    """Distorted normalised coordinates of ``(xn, yn)`` (n, m) by each row's ``dist`` (n, 5) under
-    its camera's model (``fisheye`` (n,) bool: OpenCV's fisheye, else the pinhole's).
+    """Distorted normalised coordinates of ``(xn, yn)`` (m, n) by each column's ``dist`` (5, n) under
+    its camera's model (``fisheye`` (n,) bool: OpenCV's fisheye, else the pinhole's): the planar
+    layout of :mod:`wandcal.calib.bundle_planar`, one column per observation.
 
     Returns ``xd, yd, D, dist_d``: with the Jacobian, ``D = (dxd/dxn, dxd/dyn = dyd/dxn, dyd/dyn)``
     and ``dist_d`` the derivatives ``(dxd, dyd)`` by the first ``n_dist`` distortion slots (zero
@@ -31,19 +32,19 @@ def distortion(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray, fisheye: np.nda
     D = [np.empty_like(xn) for _ in range(3)] if with_jacobian else None
     dist_d = [(np.empty_like(xn), np.empty_like(xn)) for _ in range(n_dist)] if with_jacobian else None
     for rows, fn in ((~fisheye, _pinhole_distortion), (fisheye, _fisheye_distortion)):
-        xd, yd, Dr, dr = fn(xn[rows], yn[rows], dist[rows], with_jacobian, n_dist)
-        out[0][rows], out[1][rows] = xd, yd
+        xd, yd, Dr, dr = fn(xn[:, rows], yn[:, rows], dist[:, rows], with_jacobian, n_dist)
+        out[0][:, rows], out[1][:, rows] = xd, yd
         if with_jacobian:
             for a, b in zip(D, Dr):
-                a[rows] = b
+                a[:, rows] = b
             for (a, b), (c, d) in zip(dist_d, dr):
-                a[rows], b[rows] = c, d
+                a[:, rows], b[:, rows] = c, d
     return out[0], out[1], D, dist_d
 
 
 def _pinhole_distortion(xn, yn, dist, with_jacobian, n_dist):
     """:func:`distortion` for OpenCV's ``(k1, k2, p1, p2, k3)``."""
-    k1, k2, p1, p2, k3 = (dist[:, i, None] for i in range(5))
+    k1, k2, p1, p2, k3 = dist[:5]
     xx, yy, xy = xn * xn, yn * yn, xn * yn
     r2 = xx + yy
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
@@ -75,7 +76,7 @@ def _fisheye_distortion(xn, yn, dist, with_jacobian, n_dist):
     yn)`` with ``s = theta_d / r`` (1 at r = 0). Its Jacobian: ``D = s I + q (xn, yn)(xn, yn)^T``
     with ``q = (ds/dr) / r = (theta_d'(theta) / (1 + r^2) - s) / r^2``; ``d(xd, yd)/dk_i = (xn, yn)
     (theta / r) theta^(2i)``."""
-    k1, k2, k3, k4 = (dist[:, i, None] for i in range(4))
+    k1, k2, k3, k4 = dist[:4]
     r2 = xn * xn + yn * yn
     r = np.sqrt(r2)
     theta = np.arctan(r)

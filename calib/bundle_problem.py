@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.sparse as sp
 
-from wandcal.calib.bundle_lens import distortion
+from wandcal.calib.bundle_planar import N_GEOM, planar_projection
 from wandcal.calib.camera import Wand
 from wandcal.calib.priors import PRIOR_SLOTS, IntrinsicsPrior
 from wandcal.calib.rotations import cross_matrix
@@ -421,19 +421,47 @@ def shared_terms(problem: BundleProblem, x: np.ndarray) -> SharedTerms:
     return SharedTerms(slots, dR @ st.R, Jl, centers, d, dd, _points_of(problem, x))
 
 
-def _small_matmul(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """``a @ b`` for stacks of small matrices (..., p, q) and (..., q, r), broadcast over the
-    leading axes, as ``q r`` multiply-adds over whole arrays (into ``out`` if given): numpy's
-    stacked matmul calls one tiny product per matrix, 3-4x slower here (measured on (20000, 3, 2,
-    3) @ (20000, 1, 3, 3)). Equal to ``np.matmul`` up to rounding (1e-15 relative)."""
-    if out is None:
-        out = np.empty(np.broadcast_shapes(a.shape[:-2], b.shape[:-2]) + (a.shape[-2], b.shape[-1]))
-    for c in range(b.shape[-1]):
-        o = out[..., c]
-        np.multiply(a[..., 0], b[..., None, 0, c], out=o)
-        for j in range(1, a.shape[-1]):
-            o += a[..., j] * b[..., None, j, c]
-    return out
+def wand_planar(problem: BundleProblem, t: SharedTerms, lo: int, hi: int, n_intr: int | None):
+    """Planar projection of observations ``lo:hi`` (:func:`wandcal.calib.bundle_planar.planar_projection`).
+
+    Returns ``u, v`` (m, n) and, unless ``n_intr`` is None, ``J`` (8 + n_intr, 2, m, n): columns
+    0-2 d/dX_world (d/d wand centre; minus d/d camera centre), 3-5 d/d delta, 6-7 d/d the wand's
+    direction update, then the first ``n_intr`` intrinsic slots (``f, cx, ...``). Rows of masked
+    markers are not zeroed here.
+    """
+    k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
+    o = problem.offsets_mm[:, None]
+    c, d = t.centers.T[:, s], t.d.T[:, s]  # (3, n)
+    X = np.stack([c[i] + o * d[i] for i in range(3)])  # (3, m, n)
+    u, v, J = planar_projection(problem, t, k, X, problem.marker_radius_mm, n_intr, spare=2)
+    if J is None:
+        return u, v, None
+    dd = t.dd.reshape(-1, 6).T[:, s]  # (6, n): dd[2 c + q] = d d_c / d w_q
+    for q in range(2):  # d / d w = (d / d X_world) (d d / d w) o_j
+        wq = J[N_GEOM + q]
+        for c in range(3):
+            term = J[c] * (dd[2 * c + q] * o)
+            if c == 0:
+                wq[...] = term
+            else:
+                wq += term
+    return u, v, J
+
+
+def _blocked_camera(J: np.ndarray, cols: slice, n_intr: int, width: int) -> np.ndarray:
+    """The blocked camera Jacobian (n, m, 2, width) of planar ``J``: slots 0-2 d/d delta, 3-5
+    minus d/dX_world, then the ``n_intr`` intrinsic columns ``cols``, zero beyond."""
+    n, m = J.shape[3], J.shape[2]
+    Jc = np.zeros((n, m, 2, width))
+    Jc[..., 0:3] = J[3:6].transpose(3, 2, 1, 0)
+    Jc[..., 3:6] = -J[0:3].transpose(3, 2, 1, 0)
+    Jc[..., 6:6 + n_intr] = J[cols].transpose(3, 2, 1, 0)
+    return Jc
+
+
+def _n_intr(problem: BundleProblem, width: int) -> int:
+    """Intrinsic slots computed for a camera Jacobian over the first ``width`` slots."""
+    return max(0, min(6 + int(problem.n_intrinsics), width) - 6)
 
 
 def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: int = 0, hi: int | None = None,
@@ -441,7 +469,8 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     """Predicted pixels (n, m, 2) of observations ``lo:hi`` and, optionally, their derivatives.
 
     Returns ``uv, (J_cam (n, m, 2, width), J_wand (n, m, 2, 5))``; ``J_cam`` is None when no camera
-    parameter is free, else its columns are the first ``width`` camera slots.
+    parameter is free, else its columns are the first ``width`` camera slots (those the model holds
+    zero). The blocked layout of :func:`wand_planar`'s values.
 
     With ``marker_radius_mm`` = rho > 0 a marker is a sphere, whose image is an ellipse centred
     not on the image of the sphere's centre ``(X, Y) / Z`` but at ``(X, Y) Z / (Z^2 - rho^2)``
@@ -451,17 +480,14 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     fisheye camera's blob is centred on the image of the sphere's centre itself (its lens maps
     angles, and the sphere's cone is round about its axis; tests/calib/test_fisheye_spheres.py).
     """
-    k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
-    o = problem.offsets_mm
-    X = t.centers[s][:, None, :] + o[None, :, None] * t.d[s][:, None, :]  # (n_obs, m, 3)
-    out = _camera_projection(problem, t, k, X, problem.marker_radius_mm, with_jacobian, width)
+    hi = problem.n_obs if hi is None else hi
+    n_intr = _n_intr(problem, width) if problem.n_cam_params else 0
+    u, v, J = wand_planar(problem, t, lo, hi, n_intr if with_jacobian else None)
+    uv = np.stack([u.T, v.T], axis=-1)
     if not with_jacobian:
-        return out
-    uv, AR, Jc = out
-    n, m = k.shape[0], o.shape[0]
-    Jw = np.empty((n, m, 2, N_WAND))
-    Jw[..., :3] = AR
-    _small_matmul(AR, t.dd[s][:, None] * o[None, :, None, None], out=Jw[..., 3:])
+        return uv, None
+    Jw = np.ascontiguousarray(J[[0, 1, 2, 6, 7]].transpose(3, 2, 1, 0))
+    Jc = _blocked_camera(J, slice(8, 8 + n_intr), n_intr, width) if problem.n_cam_params else None
     return uv, (Jc, Jw)
 
 
@@ -471,68 +497,19 @@ def _camera_projection(problem: BundleProblem, t: SharedTerms, k: np.ndarray, X:
 
     Returns ``uv, None`` without the Jacobian, else ``uv, AR, J_cam``: ``AR`` (n, m, 2, 3) the
     derivative with respect to ``X``, ``J_cam`` (n, m, 2, width) over the first ``width`` camera
-    slots (None when no camera parameter is free; the slots the model holds are zero, and only
-    the ones below ``width`` are computed). ``radius_mm`` > 0: the points are the centres of spheres of
-    that radius, whose image centres are predicted (see :func:`_project`).
+    slots (None when no camera parameter is free; the slots the model holds are zero). The
+    blocked layout of :func:`wandcal.calib.bundle_planar.planar_projection`'s values.
     """
-    st = problem.state
-    slots = t.slots
-    Rk = t.R[k]
-    Xc = _small_matmul(X - slots[k, None, 3:6], Rk.transpose(0, 2, 1))
-    z = np.maximum(Xc[..., 2], 1e-6)
-    if radius_mm > 0.0:  # the sphere image's centre (_project's docstring)
-        rho2 = np.where(st.fisheye_mask[k], 0.0, radius_mm ** 2)[:, None]  # no offset behind a fisheye lens
-        den = np.maximum(z * z - rho2, 1e-6 * z * z)
-        iz = z / den  # d xn / d X
-        dz = -(z * z + rho2) / (z * den)  # (d xn / d Z) / xn
-    else:
-        iz = 1.0 / z
-        dz = -iz
-    xn, yn = Xc[..., 0] * iz, Xc[..., 1] * iz
-    intr = slots[k, 6:]
-    f, cx, cy = (intr[:, i, None] for i in range(3))
-    ax, ay = st.aspect[k, 0, None], st.aspect[k, 1, None]
-    fx, fy = ax * f, ay * f
-    n_act = min(6 + int(problem.n_intrinsics), width)  # the slots computed
-    n_dist = max(0, n_act - 9) if with_jacobian and problem.n_cam_params else 0
-    xd, yd, D, dist_d = distortion(xn, yn, intr[:, 3:], st.fisheye_mask[k], with_jacobian, n_dist)
-    uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
+    n_intr = _n_intr(problem, width) if problem.n_cam_params else 0
+    u, v, J = planar_projection(problem, t, k, np.ascontiguousarray(X.transpose(2, 1, 0)), radius_mm,
+                                n_intr if with_jacobian else None)
+    uv = np.stack([u.T, v.T], axis=-1)
     if not with_jacobian:
         return uv, None
-    n, m = X.shape[0], X.shape[1]
-    # d(u, v) / d(x, y): diag(fx, fy) times the distortion's Jacobian
-    a00, a01, a10, a11 = fx * D[0], fx * D[1], fy * D[1], fy * D[2]
-    # d(u, v) / d Xc (n, m, 2, 3), with dx/dXc = (iz, 0, x dz), dy/dXc = (0, iz, y dz) (points:
-    # iz = 1/z, dz = -1/z)
-    A = np.empty((n, m, 2, 3))
-    A[:, :, 0, 0], A[:, :, 0, 1], A[:, :, 0, 2] = a00 * iz, a01 * iz, (a00 * xn + a01 * yn) * dz
-    A[:, :, 1, 0], A[:, :, 1, 1], A[:, :, 1, 2] = a10 * iz, a11 * iz, (a10 * xn + a11 * yn) * dz
-    AR = _small_matmul(A, Rk[:, None])  # d(u, v) / d X_world
+    AR = np.ascontiguousarray(J[0:3].transpose(3, 2, 1, 0))
     if problem.n_cam_params == 0:
         return uv, AR, None
-    Jc = np.empty((n, m, 2, width))
-    if n_act < width:
-        Jc[..., max(n_act, 7):] = 0.0
-    # Xc = exp([delta]) R0 (X - C): dXc/d delta = -[Xc]x J_l(delta), dXc/dC = -R;
-    # a row a of A gives -a^T [v]x = (v x a)^T
-    v = Xc[:, :, None, :]
-    M = np.empty((n, m, 2, 3))
-    M[..., 0] = v[..., 1] * A[..., 2] - v[..., 2] * A[..., 1]
-    M[..., 1] = v[..., 2] * A[..., 0] - v[..., 0] * A[..., 2]
-    M[..., 2] = v[..., 0] * A[..., 1] - v[..., 1] * A[..., 0]
-    _small_matmul(M, t.Jl[k][:, None], out=Jc[..., 0:3])
-    Jc[..., 3:6] = -AR
-    if width > 6:  # (written even where the model holds f: its column is then unused)
-        Jc[:, :, 0, 6] = ax * xd
-        Jc[:, :, 1, 6] = ay * yd
-    if n_act > 8:  # slots the model holds fixed stay zero
-        Jc[:, :, :, 7:9] = 0.0
-        Jc[:, :, 0, 7] = 1.0
-        Jc[:, :, 1, 8] = 1.0
-    for slot, (du, dv) in zip(range(9, n_act), dist_d):
-        Jc[:, :, 0, slot] = fx * du
-        Jc[:, :, 1, slot] = fy * dv
-    return uv, AR, Jc
+    return uv, AR, _blocked_camera(J, slice(N_GEOM, N_GEOM + n_intr), n_intr, width)
 
 
 def _prior_residuals(problem: BundleProblem, slots: np.ndarray) -> np.ndarray:
@@ -554,8 +531,11 @@ def reprojection_errors(problem: BundleProblem, x: np.ndarray) -> np.ndarray:
     out = np.empty((problem.n_obs, problem.markers_per_view, 2))
     t = shared_terms(problem, x)
     for lo, hi in obs_chunks(problem):
-        uv, _ = _project(problem, t, False, lo, hi)
-        out[lo:hi] = _masked_errors(problem, uv, lo, hi)
+        u, v, _ = wand_planar(problem, t, lo, hi, None)
+        np.subtract(u.T, problem.uv[lo:hi, :, 0], out=out[lo:hi, :, 0])
+        np.subtract(v.T, problem.uv[lo:hi, :, 1], out=out[lo:hi, :, 1])
+        if problem.marker_mask is not None:
+            out[lo:hi][~problem.marker_mask[lo:hi]] = 0.0
     return out
 
 

@@ -38,11 +38,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.linalg
 
-from wandcal.calib.bundle_problem import (N_WAND, BundleProblem, jacobian_blocks, obs_chunks, point_errors,
-                                  point_jacobian_blocks, prior_residuals, reprojection_errors, shared_terms)
+from wandcal.calib.bundle_planar import WAND_COLS, gram_plan, gram_upper
+from wandcal.calib.bundle_problem import (N_WAND, BundleProblem, obs_chunks, point_errors, point_jacobian_blocks,
+                                  prior_residuals, reprojection_errors, shared_terms, wand_planar)
 from wandcal.calib.checks import check_choice
 
 _CHUNK_ENTRIES = 4_000_000  # entries of one dense chunk of A (32 MB)
+# Observations of one chunk of :func:`linearize`: its planar arrays (rows x chunk, 48 kB a plane
+# at 6 rows) stay in cache; measured on the 24-camera x 5000 ring, 8000 was faster than 20,000.
+LINEARIZE_CHUNK = 8000
 # Starting damping (Marquardt's, relative to the diagonal). Small: starts are usually close,
 # and a large lambda creeps along the ill-conditioned directions (the depth of a wand seen by
 # two nearly parallel rays) at most 3x less damped per step (Nielsen); measured on the paper's
@@ -232,24 +236,38 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
             Ucam[cam] += WJs[r * a:r * b].T @ Js[r * a:r * b]
             gcam[cam] += Js[r * a:r * b].T @ wes[r * a:r * b]
 
-    for lo, hi in obs_chunks(problem):
-        e, Jc, Jw = jacobian_blocks(problem, x, lo, hi, terms, max(width, 6))
-        w, h = _weights(loss, e, f_scale, unit_weights, exact_zone)
-        err[lo:hi], weights[lo:hi] = e, w
-        WJw = Jw * h[..., None]
-        JwT = Jw.transpose(0, 2, 1)
+    plan = gram_plan(slots, width) if n_c else gram_plan(slots[:0], 0)
+    n_w = len(WAND_COLS)
+    for lo, hi in obs_chunks(problem, LINEARIZE_CHUNK):
+        n = hi - lo
+        u, v, J = wand_planar(problem, terms, lo, hi, plan.n_intr)
+        E = np.stack([u - problem.uv[lo:hi, :, 0].T, v - problem.uv[lo:hi, :, 1].T])  # (2, m, n)
+        if problem.marker_mask is not None:
+            E[:, ~problem.marker_mask[lo:hi].T] = 0.0
+        w, h = _weights(loss, E, f_scale, unit_weights, exact_zone)
+        if problem.marker_mask is not None:  # a masked marker's rows count for nothing
+            h = h * problem.marker_mask[lo:hi].T
+        err[lo:hi].reshape(n, -1, 2)[...] = E.T
+        weights[lo:hi].reshape(n, -1, 2)[...] = w.T
+        J = J.reshape(J.shape[0], n_rows, n)
+        G = gram_upper(J * h.reshape(1, n_rows, n), J, plan.pairs, plan.negate)  # (n_pairs, n)
+        ge = gram_upper(J, (w * E).reshape(1, n_rows, n), plan.grad_pairs, plan.grad_negate)
         # wand blocks: the chunk holds whole samples, in order
         s_lo, s_hi = problem.obs_sample[lo], problem.obs_sample[hi - 1] + 1
         st = starts[s_lo:s_hi] - lo
-        V[s_lo:s_hi] = np.add.reduceat(np.matmul(JwT, WJw), st, axis=0)
-        g_w[s_lo:s_hi] = np.add.reduceat(np.matmul(JwT, (w * e)[..., None])[..., 0], st, axis=0)
+        V[s_lo:s_hi] = np.add.reduceat(G[:plan.b_rows.start], st, axis=1).T[:, plan.v_full].reshape(-1, n_w, n_w)
+        g_w[s_lo:s_hi] = np.add.reduceat(ge[:n_w], st, axis=1).T
         if n_c == 0:
             continue
-        if not prefix:
-            Jc = Jc[:, :, slots]
-        WJc = Jc * h[..., None]
-        B[lo:hi] = np.matmul(WJc.transpose(0, 2, 1), Jw)
-        add_cameras(problem.obs_cam[lo:hi], Jc, WJc, w * e)  # camera blocks, summed per camera
+        B[lo:hi].reshape(n, -1)[...] = G[plan.b_rows].T
+        k = problem.obs_cam[lo:hi]  # camera blocks and gradients, summed per camera
+        Gu = G[plan.u_rows]
+        tri = np.empty((Gu.shape[0], n_cams))
+        for i in range(Gu.shape[0]):
+            tri[i] = np.bincount(k, weights=Gu[i], minlength=n_cams)
+        Ucam += tri.T[:, plan.u_full].reshape(n_cams, n_act, n_act)
+        for i in range(n_act):
+            gcam[:, i] += np.bincount(k, weights=ge[n_w + i], minlength=n_cams)
     if problem.markers_per_view == 1:  # a single point: its direction update moves nothing (zero
         V[:, 3:, 3:] += np.eye(N_WAND - 3)  # Jacobian); a unit prior holds it at 0, each block invertible
     n_p, n_po = problem.point_index.size, problem.n_point_obs

@@ -178,12 +178,12 @@ def test_fisheye_distortion_derivatives_from_the_axis_to_85_degrees():
     theta = np.radians(np.concatenate([[1e-7, 1e-6, 3e-5], np.linspace(0.01, 85.0, 47)]))
     phi = rng.uniform(0.0, 2.0 * np.pi, theta.size)
     r = np.tan(theta)
-    xn, yn = (r * np.cos(phi))[:, None], (r * np.sin(phi))[:, None]
-    dist = np.tile([0.05, -0.01, 0.002, -0.0005, 0.0], (theta.size, 1))
+    xn, yn = (r * np.cos(phi))[None, :], (r * np.sin(phi))[None, :]  # planar layout: one column a point
+    dist = np.tile([0.05, -0.01, 0.002, -0.0005, 0.0], (theta.size, 1)).T
     fish = np.ones(theta.size, dtype=bool)
     xd, yd, D, dd = distortion(xn, yn, dist, fish, True, 4)
-    ref = distort_normalized(np.stack([xn[:, 0], yn[:, 0]], axis=1), dist[0, :4], "fisheye")
-    assert np.abs(np.stack([xd[:, 0], yd[:, 0]], axis=1) - ref).max() < 1e-12
+    ref = distort_normalized(np.stack([xn[0], yn[0]], axis=1), dist[:4, 0], "fisheye")
+    assert np.abs(np.stack([xd[0], yd[0]], axis=1) - ref).max() < 1e-12
     h = 1e-7
     for i, (dx, dy) in enumerate([(h, 0.0), (0.0, h)]):
         xp, yp, _, _ = distortion(xn + dx, yn + dy, dist, fish, False, 0)
@@ -192,8 +192,8 @@ def test_fisheye_distortion_derivatives_from_the_axis_to_85_degrees():
         assert np.abs((yp - ym) / (2 * h) - D[i + 1]).max() < 1e-7
     for j in range(4):
         up, down = dist.copy(), dist.copy()
-        up[:, j] += h
-        down[:, j] -= h
+        up[j] += h
+        down[j] -= h
         xp, yp, _, _ = distortion(xn, yn, up, fish, False, 0)
         xm, ym, _, _ = distortion(xn, yn, down, fish, False, 0)
         assert np.abs((xp - xm) / (2 * h) - dd[j][0]).max() < 1e-7
