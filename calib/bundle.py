@@ -64,7 +64,7 @@ import numpy as np
 
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
-from wandcal.calib.bundle_auto import choose_again, choose_model
+from wandcal.calib.bundle_auto import choose_again, choose_model, posed_afresh
 from wandcal.calib.bundle_family import choose_family, clearly_fisheye, fisheye_fit
 from wandcal.calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, run_rounds,
                                  solve)
@@ -512,19 +512,19 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     if config.intrinsics == "auto":
         probe = {}  # the all-fisheye fit made after f+pp+k2, where the lenses need distortion
 
-        def after_mid(st, sig):
+        def after_mid(st, sig, rms):
             probe["fit"] = fisheye_fit(setup, st, keep, sig)
-            return clearly_fisheye(setup, st, keep, sig, MODELS[2], probe["fit"])
+            return clearly_fisheye(setup, st, keep, sig, MODELS[2], probe["fit"], rms)
 
-        model, scores, chosen, sigma = choose_model(setup, state, keep, sigma, after_mid=after_mid)
-        chosen, model, families = choose_family(setup, chosen, keep, sigma, model, fish_fit=probe.get("fit"))
-        # the rounds start from the wand-only fit of the start, not from the choice's training fit
-        # (stopped loosely, CHOICE_FTOL): measured on the wide radial rig (8 cameras, sigma 0.5 px,
-        # 1500 samples) the rounds took 72 + 101 LM steps from the choice's state, 23 + 4 from the
-        # start (auto 19.1 s -> 4.7 s, the rig the same as --intrinsics full's); a changed lens
-        # family starts from its own fit (the start has none)
+        model, scores, chosen, sigma, rms = choose_model(setup, state, keep, sigma, after_mid=after_mid)
+        chosen, model, families = choose_family(setup, chosen, keep, sigma, model, fish_fit=probe.get("fit"),
+                                                rms=rms)
+        # the rounds start from the choice's cameras, every sample posed afresh under them
+        # (posed_afresh); a changed lens family from its own fit, every sample re-posed there
         if chosen.fisheye_mask.any():
             state = chosen
+        elif np.all(chosen.intrinsics[:, 0] > 0):  # (a focal lost there: the rounds from the start say so)
+            state = posed_afresh(_rig_from_state(initial, chosen, ref), obs, wand, config, chosen, state)
         lap("model_choice")
     else:
         model = "full" if config.intrinsics == "fisheye" else config.intrinsics
@@ -535,9 +535,9 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         # outliers pull every model's training fit, and richer intrinsics absorb part of the
         # pull: choose again without them, and if the choice changes, redo the rounds (and
         # the rejections) with the new model from all the data
-        model2, scores, state2, sigma2 = choose_model(replace(setup, uv=result.uv, marker_mask=result.marker_mask,
-                                                              point_keep=result.point_keep),
-                                                      result.state, result.keep, result.sigma_px)
+        model2, scores, state2, sigma2, _ = choose_model(replace(setup, uv=result.uv, marker_mask=result.marker_mask,
+                                                                 point_keep=result.point_keep),
+                                                         result.state, result.keep, result.sigma_px)
         lap("model_choice")
         if model2 != model:
             log.info("auto intrinsics: without the rejected views the choice is %s, not %s: rounds again",

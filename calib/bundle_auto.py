@@ -14,13 +14,14 @@ from dataclasses import replace
 
 import numpy as np
 
+from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, N_INTRINSICS, BundleState
 from wandcal.calib.bundle_rounds import Setup, check_coverage, solve
 from wandcal.calib.bundle_solver import linearize
 from wandcal.calib.bundle_uncertainty import camera_covariance, reduced_inverse
 from wandcal.calib.errors import CalibrationError
 
-__all__ = ["choose_again", "choose_model", "holdout_split"]
+__all__ = ["camera_rms", "choose_again", "choose_model", "holdout_split", "posed_afresh"]
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +81,17 @@ change the choice) only if its held-out sigma is within this factor of the chose
 worse is a model that cannot fit (e.g. no distortion on a wide lens), and a refit from a far
 richer solution is the slowest fit of all (measured 17-19 s of a 58 s choice on the wide rig)."""
 
+REFIT_WALD_TOL = 0.01
+"""A simpler model is fitted again from the chosen model's solution (:data:`REFIT_RATIO`) only
+where its own training fit stopped more than this fraction above the training cost the Wald
+prediction from the chosen model's fit puts it at (:func:`wald_costs`, linearised there): a fit
+in a worse minimum than the one beside the chosen model's solution is the case the refit is
+for. Measured on ``wandcal bench lens``'s wide radial rig (sigma 0.5 px, seeds 0-4),
+``f+pp+k2``'s cost over the prediction from ``full``'s fit: 0.9999-1.0028, and the refits the
+rule skips gave the same held-out sigma to 4 digits (they had cost 0.08-0.1 s of a 0.45 s
+choice); a model fitted from the chosen model's own solution is not fitted again (the same
+solve)."""
+
 LED_MAX_SPREAD_GROWTH = 10.0
 """A single LED: a richer model is taken only if its worst camera rotation sigma (training fit's
 covariance) is at most this many times the current choice's. With no length in the data a
@@ -120,6 +132,38 @@ def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return train, test
 
 
+def camera_rms(ho) -> np.ndarray:
+    """(n_cams,) RMS held-out marker error (px) per camera of the held-out fit ``ho``, markers
+    beyond 4 sigma left out; NaN for a camera without held-out views."""
+    d2 = np.sum(ho.errors**2, axis=-1)  # (n_obs, m)
+    ok = d2 <= (4.0 * ho.sigma_px) ** 2
+    n = ho.problem.state.R.shape[0]
+    cams = np.repeat(ho.problem.obs_cam, d2.shape[1])
+    num = np.bincount(cams, weights=np.where(ok, d2, 0.0).ravel(), minlength=n)
+    den = np.bincount(cams, weights=ok.ravel().astype(float), minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(num / den)
+
+
+def posed_afresh(rig, obs, wand, config, chosen: BundleState, start: BundleState) -> BundleState:
+    """The rounds' start after the choice: ``chosen``'s cameras (``rig``, the same cameras as a
+    :class:`~wandcal.calib.camera.Rig`) with every sample's wand pose taken afresh from the
+    candidates under them (:func:`wandcal.calib.bundle_init.initial_wand_poses`); a sample none of
+    them poses keeps its pose in ``start``.
+
+    Measured on ``wandcal bench lens``'s wide radial rig (8 cameras, sigma 0.5 px, 1500 samples,
+    seeds 0-4): the rounds reached the minimum the start's own rounds reach (the rig within 2e-5
+    mm and 1e-6 % focal) in 5 + 4-6 LM steps and 0.47-0.56 s of CPU, instead of 10-23 + 2-6
+    steps and 0.77-1.69 s from the start; the candidates cost 0.12 s. The training and held-out
+    samples' fitted poses alone are no start: the rest, re-fitted from the start's poses with the
+    cameras fixed, kept poses in wrong basins (the first solve stopped at cost 6500 where the
+    start's reaches 4910) and the rounds then took 101 + 5-53 steps, 7-10 s."""
+    centers, directions = initial_wand_poses(rig, obs, wand, config.loss, config.loss_scale_px)
+    lost = ~np.all(np.isfinite(centers), axis=1)
+    centers[lost], directions[lost] = start.centers[lost], start.directions[lost]
+    return replace(chosen, centers=centers, directions=directions)
+
+
 def choose_again(n_rejected: int, n_views: int) -> bool:
     """Whether ``n_rejected`` rejected or repaired views of ``n_views`` call for the model choice
     to be made again: more than :data:`CHOOSE_AGAIN_FRACTION` of them."""
@@ -156,7 +200,7 @@ def wald_costs(setup: Setup, fit, models) -> dict:
     inverse of the Schur-reduced normal matrix of ``fit``'s camera columns."""
     p = fit.problem
     ne = linearize(p, fit.x)
-    C, _ = reduced_inverse(p, ne)
+    C = reduced_inverse(p, ne)[0] if len(models) else None
     cost = 0.5 * float(np.sum(np.nan_to_num(ne.err) ** 2) + np.sum(ne.perr**2) + np.sum(ne.prior**2))
     rich = N_INTRINSICS[fit.summary["model"]]
     out = {}
@@ -207,15 +251,17 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     fitted again from its solution, each keeping its better score, and the rule is applied
     again.
 
-    ``after_mid(state, sigma_px) -> bool``: called with ``f+pp+k2``'s fit where the Wald
+    ``after_mid(state, sigma_px, rms) -> bool``: called with ``f+pp+k2``'s fit (and its held-out
+    RMS per camera, :func:`camera_rms`) where the Wald
     prediction puts ``f+pp`` :data:`WALD_SKIP_RATIO` behind it (the lenses need distortion); True
     stops the choice there with ``f+pp+k2`` (the lens family decides the rest:
     :func:`wandcal.calib.bundle_family.clearly_fisheye`), ``full`` and the simpler models unfitted.
 
     If the training samples leave a camera with fewer than ``min_samples_per_camera``, the
-    choice is ``"f"`` (with a warning). Returns ``(model, scores, state, sigma_px)``: the state
-    has the chosen model's cameras, the training samples' poses from its fit and the held-out
-    samples' from its re-fit; ``sigma_px`` is its training noise estimate.
+    choice is ``"f"`` (with a warning). Returns ``(model, scores, state, sigma_px, rms)``: the
+    state has the chosen model's cameras, the training samples' poses from its fit and the
+    held-out samples' from its re-fit; ``sigma_px`` is its training noise estimate, ``rms`` its
+    held-out RMS per camera (:func:`camera_rms`; None when nothing was fitted).
     """
     cfg = setup.config
     margin = cfg.auto_margin
@@ -224,7 +270,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         check_coverage(train, setup.names, cfg, "auto model choice (training samples)")
     except CalibrationError as exc:
         log.warning("auto intrinsics: %s; using model %s", exc, MODELS[0])
-        return MODELS[0], {}, state, sigma_px
+        return MODELS[0], {}, state, sigma_px, None
     loose = max(cfg.ftol, CHOICE_FTOL)
 
     def reset(st: BundleState, model: str) -> BundleState:
@@ -243,6 +289,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         ho = solve(setup, fit.state, model, test, fit.sigma_px, fix_cameras=True, ftol=loose)
         sq = np.sum(ho.errors**2, axis=-1)  # (n_obs, m) px^2, the held-out views in one order for every model
         heldout[model] = (sq, ho.problem.obs_sample, ho.sigma_px)
+        rms[model], fits[model] = camera_rms(ho), fit
         c, d = fit.state.centers.copy(), fit.state.directions.copy()
         idx = ho.problem.sample_index
         c[idx], d[idx] = ho.state.centers[idx], ho.state.directions[idx]
@@ -252,6 +299,9 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         return ho.sigma_px, replace(fs, centers=c, directions=d), fit.sigma_px, fit
 
     heldout = {}  # model -> (held-out squared errors, their samples, held-out sigma)
+    rms, fits = {}, {}  # model -> its held-out RMS per camera; its training fit
+    origin = {}  # model -> the model from whose solution its fit started (None: from ``state``)
+    cost = {}  # model -> its training fit's cost, as wald_costs counts it
     skipped = {}  # model -> its Wald-predicted training sigma over f+pp+k2's: not fitted
 
     def better(model: str, best: str) -> bool:
@@ -274,8 +324,9 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     scores, states, sigmas = {}, {}, {}
     if setup.wand.is_led:  # each model from the previous one's solution
         st, sigma = state, sigma_px
-        for model in MODELS:
+        for k, model in enumerate(MODELS):
             scores[model], states[model], sigmas[model], _ = fit_and_score(st, model, sigma)
+            origin[model] = MODELS[k - 1] if k else None
             st, sigma = states[model], sigmas[model]
     else:
         # f+pp+k2 first, from the start (measured: fewer steps than f's own fit on strongly
@@ -284,37 +335,52 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         # solution; full from f+pp+k2's
         mid = MODELS[2]
         scores[mid], states[mid], sigmas[mid], fit_mid = fit_and_score(state, mid, sigma_px)
+        origin[mid] = None
         wald = wald_costs(setup, fit_mid, MODELS[:2])
+        cost[mid] = wald[mid]
         st, sigma = states[mid], sigmas[mid]
         predicted = {m: float(np.sqrt(wald[m] / wald[mid])) if wald[mid] > 0 else 1.0 for m in MODELS[:2]}
         log.info("auto intrinsics: Wald-predicted training sigma over %s's: %s (not fitted at %.1fx or more)", mid,
                  ", ".join(f"{m} {r:.3f}x" for m, r in predicted.items()), WALD_SKIP_RATIO)
-        if after_mid is not None and predicted[MODELS[1]] >= WALD_SKIP_RATIO and after_mid(st, sigma):
+        if after_mid is not None and predicted[MODELS[1]] >= WALD_SKIP_RATIO and after_mid(st, sigma, rms[mid]):
             log.info("auto intrinsics: %s's fit settles the lens family; %s and the simpler models not fitted",
                      mid, MODELS[3])
-            return mid, dict(scores), states[mid], sigmas[mid]
+            return mid, dict(scores), states[mid], sigmas[mid], rms[mid]
+        last = mid
         for model in reversed(MODELS[:2]):
             if predicted[model] >= WALD_SKIP_RATIO:
                 skipped[model] = predicted[model]
                 continue
             scores[model], states[model], sigmas[model], _ = fit_and_score(st, model, sigma)
+            origin[model], last = last, model
             st, sigma = states[model], sigmas[model]
         model = MODELS[3]
         scores[model], states[model], sigmas[model], _ = fit_and_score(states[mid], model, sigmas[mid])
+        origin[model] = mid
         scores = {m: scores[m] for m in MODELS if m in scores}
     best = walk(scores)
     # a simpler model's fit may have stopped in a worse minimum than the richer ones (a far
     # start): fit the simpler models again from the chosen one's solution, keep the better score
+    predicted_from_best = None
     for model in MODELS[:MODELS.index(best)]:
-        # not fitted or far behind: a better minimum would not close the gap
-        if model not in scores or scores[model] > REFIT_RATIO * scores[best]:
+        # not fitted, far behind (a better minimum would not close the gap), or fitted from the
+        # chosen model's solution already (the refit would repeat it)
+        if model not in scores or scores[model] > REFIT_RATIO * scores[best] or origin[model] == best:
             continue
-        kept = heldout[model]
+        if predicted_from_best is None:
+            predicted_from_best = wald_costs(setup, fits[best], [m for m in MODELS[:MODELS.index(best)] if m in fits])
+        if model not in cost:
+            cost[model] = wald_costs(setup, fits[model], [])[model]
+        if cost[model] <= (1.0 + REFIT_WALD_TOL) * predicted_from_best[model]:
+            log.info("auto intrinsics: %s not fitted again from %s's solution (its cost %.6g, %.6g predicted there)",
+                     model, best, cost[model], predicted_from_best[model])
+            continue
+        kept = heldout[model], rms[model], fits[model]
         score, st2, sig2, _ = fit_and_score(states[best], model, sigmas[best])
         if score < scores[model]:
             scores[model], states[model], sigmas[model] = score, st2, sig2
         else:
-            heldout[model] = kept
+            heldout[model], rms[model], fits[model] = kept
     best = walk(scores)
     log.info("auto intrinsics: chose %s (held-out sigma %s%s)", best,
              ", ".join(f"{m} {s:.4f}" for m, s in scores.items()),
@@ -322,4 +388,4 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     if spread:
         log.info("auto intrinsics (single LED): worst camera rotation sigma %s",
                  ", ".join(f"{m} {s:.4f} deg" for m, s in spread.items()))
-    return best, scores, states[best], sigmas[best]
+    return best, scores, states[best], sigmas[best], rms[best]

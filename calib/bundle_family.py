@@ -25,7 +25,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from wandcal.calib.bundle_auto import CHOICE_FTOL, holdout_split
+from wandcal.calib.bundle_auto import CHOICE_FTOL, camera_rms, holdout_split
 from wandcal.calib.bundle_problem import BundleState
 from wandcal.calib.bundle_rounds import Setup, solve
 from wandcal.calib.camera import Camera, Intrinsics, Pose
@@ -73,19 +73,6 @@ def _as_fisheye(setup: Setup, state: BundleState) -> BundleState:
     return replace(state, intrinsics=intr, fisheye=fisheye)
 
 
-def _camera_rms(ho) -> np.ndarray:
-    """(n_cams,) RMS held-out marker error (px) per camera of the held-out fit ``ho``, markers
-    beyond 4 sigma left out; NaN for a camera without held-out views."""
-    d2 = np.sum(ho.errors**2, axis=-1)  # (n_obs, m)
-    ok = d2 <= (4.0 * ho.sigma_px) ** 2
-    n = ho.problem.state.R.shape[0]
-    cams = np.repeat(ho.problem.obs_cam, d2.shape[1])
-    num = np.bincount(cams, weights=np.where(ok, d2, 0.0).ravel(), minlength=n)
-    den = np.bincount(cams, weights=ok.ravel().astype(float), minlength=n)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.sqrt(num / den)
-
-
 EARLY_RATIO = 0.5
 """Where every camera's held-out RMS in the all-fisheye fit is below this fraction of its RMS
 under ``f+pp+k2`` (:func:`clearly_fisheye`), the model choice stops there: no pinhole model can
@@ -95,12 +82,16 @@ radial rig), and the rig is a fisheye rig. Measured (``wandcal bench lens``'s ri
 on every camera; the 99-116 deg wide radial rig's 1.02-1.17."""
 
 
-def _heldout_rms(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_px: float) -> np.ndarray:
-    """(n_cams,) held-out RMS (px) per camera of the fit ``state`` of ``model``: the held-out
-    samples' poses re-fitted with its cameras fixed (:func:`_camera_rms`)."""
+def _heldout_rms(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_px: float,
+                 rms=None) -> np.ndarray:
+    """(n_cams,) held-out RMS (px) per camera of the fit ``state`` of ``model``: ``rms`` where
+    the choice gave it (its own held-out re-fit of that fit), else the held-out samples' poses
+    re-fitted with its cameras fixed (:func:`camera_rms`)."""
+    if rms is not None:
+        return rms
     _, test = holdout_split(setup.config, keep)
     ho = solve(setup, state, model, test, sigma_px, fix_cameras=True, ftol=max(setup.config.ftol, CHOICE_FTOL))
-    return _camera_rms(ho)
+    return camera_rms(ho)
 
 
 def fisheye_fit(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float):
@@ -114,11 +105,12 @@ def fisheye_fit(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: fl
     return fish, fish_ho
 
 
-def clearly_fisheye(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str, fish_fit):
+def clearly_fisheye(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str, fish_fit,
+                    rms=None):
     """True where every camera's held-out RMS in ``fish_fit`` (:func:`fisheye_fit`) is below
-    :data:`EARLY_RATIO` times its RMS under the pinhole fit ``state`` of ``model`` (and by
-    :data:`FAMILY_FLOOR_PX`)."""
-    rms_p, rms_f = _heldout_rms(setup, state, model, keep, sigma_px), _camera_rms(fish_fit[1])
+    :data:`EARLY_RATIO` times its RMS under the pinhole fit ``state`` of ``model`` (``rms``, the
+    choice's held-out RMS per camera of that fit, where given) and by :data:`FAMILY_FLOOR_PX`."""
+    rms_p, rms_f = _heldout_rms(setup, state, model, keep, sigma_px, rms), camera_rms(fish_fit[1])
     clear = _better(rms_f, rms_p, 1.0 - EARLY_RATIO)
     log.info("auto lens family after %s (held-out RMS fisheye / pinhole): %s", model,
              ", ".join(f"{n} {f:.3f}" for n, f in zip(setup.names, rms_f / rms_p)))
@@ -126,7 +118,7 @@ def clearly_fisheye(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px
 
 
 def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str,
-                  fish_fit=None):
+                  fish_fit=None, rms=None):
     """Each camera's lens family under the model ``model`` chosen by ``"auto"`` (module docstring).
 
     ``state`` is the choice's (its training fit). Returns ``(state, model, scores)``: the state to
@@ -136,25 +128,26 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     is a fisheye: the rounds free each camera's every term), and ``scores`` ``{camera:
     {"pinhole_px", "fisheye_px", "mixed_px", "model"}}`` (held-out RMS per camera in the all-pinhole,
     all-fisheye and, where fitted, mixed fits), empty when not tried. ``fish_fit``: the all-fisheye
-    fit already made (:func:`fisheye_fit`, from another pinhole model's fit), else it is made here.
+    fit already made (:func:`fisheye_fit`, from another pinhole model's fit), else it is made here;
+    ``rms``: the choice's held-out RMS per camera of ``state`` (else its held-out samples are
+    re-fitted here).
     """
     cfg = setup.config
     if model not in FAMILY_MODELS or setup.wand.is_led:
         return state, model, {}
     train, test = holdout_split(cfg, keep)
     loose = max(cfg.ftol, CHOICE_FTOL)
-    # the pinhole side is the choice's own training fit (``state``, ``sigma_px``): its held-out
-    # samples' poses are already re-fitted under it, so their solve here is a step or two
-    rms_p = _heldout_rms(setup, state, model, keep, sigma_px)
+    # the pinhole side is the choice's own training fit (``state``, ``sigma_px``) and its held-out re-fit
+    rms_p = _heldout_rms(setup, state, model, keep, sigma_px, rms)
     fish, fish_ho = fisheye_fit(setup, state, keep, sigma_px) if fish_fit is None else fish_fit
-    rms_f = _camera_rms(fish_ho)
+    rms_f = camera_rms(fish_ho)
     chosen = _better(rms_f, rms_p, CLEAR_MARGIN)
     chosen |= state.fisheye_mask  # a known fisheye lens stays one
     base, base_rms = state, rms_p
     if chosen.any() and not chosen.all():  # the rest against a fit whose fisheye lenses are fisheye
         mixed = solve(setup, _mixed(fish.state, state, chosen), "full", train, fish.sigma_px, ftol=loose)
         mixed_ho = solve(setup, mixed.state, "full", test, mixed.sigma_px, fix_cameras=True, ftol=loose)
-        base, base_rms = mixed.state, _camera_rms(mixed_ho)
+        base, base_rms = mixed.state, camera_rms(mixed_ho)
         chosen |= _better(rms_f, base_rms, cfg.auto_margin)
     scores = {name: {"pinhole_px": float(rms_p[k]), "fisheye_px": float(rms_f[k]),
                      **({"mixed_px": float(base_rms[k])} if base is not state else {}),
