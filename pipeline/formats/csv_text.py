@@ -1,5 +1,5 @@
-"""Numbers of CSV columns as text, a column at a time with NumPy: the bytes Python's own
-formatting gives, without one Python object per field.
+"""Numbers of CSV columns as text and back, a column at a time with NumPy: the bytes Python's own
+formatting gives and the values ``int`` and ``float`` read, without one Python object per field.
 
 A column's text is a pair ``(chars, used)``: ``chars`` (n, w) uint8, one row per field, and
 ``used`` (n, w) bool, which of its bytes the field has (in order). :func:`join_rows` lays such
@@ -7,14 +7,16 @@ pieces side by side and keeps the bytes used, row after row: a CSV body.
 
 Measured on 5.76 million floats (48 cameras x 20,000 samples x 3 markers, u and v; 2 loaded
 cores, CPU time): ``repr`` of each 3.9 s, ``'%.6f' %`` of each 2.7 s, :func:`fixed_text` and
-:func:`join_rows` ~0.4 s.
+:func:`join_rows` ~0.4 s. Read back (:func:`field_chars`, :func:`parse_ints`, :func:`parse_floats`):
+the fields' bytes are gathered into fixed-width rows; a field of an unusual form is left to
+``int`` or ``float`` of its text by the caller.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FIXED_LIMIT", "bytes_text", "fixed_text", "int_text", "join_rows"]
+__all__ = ["FIXED_LIMIT", "bytes_text", "field_chars", "fixed_text", "int_text", "join_rows", "parse_ints"]
 
 FIXED_LIMIT = 2.0 ** 52
 """Largest ``|x| * 10**decimals`` that :func:`fixed_text` rounds itself (below it a double's
@@ -126,3 +128,121 @@ def join_rows(pieces, sep: bytes = b",", end: bytes = b"\n") -> bytes:
         used.append(np.ones((n, len(glue)), bool))
     return np.concatenate(chars, axis=1)[np.concatenate(used, axis=1)].tobytes()
 
+
+def field_chars(raw: np.ndarray, starts, lengths, width: int) -> np.ndarray:
+    """(n, width) uint8: the bytes ``raw[starts[i]:starts[i] + lengths[i]]`` of each field,
+    zero-padded (``lengths`` <= ``width``): rows of a sliding window over ``raw`` (padded with
+    zeros when a window would run past its end)."""
+    starts, lengths = np.asarray(starts, np.int64), np.asarray(lengths, np.int64)
+    if starts.size == 0 or width == 0:
+        return np.zeros((starts.size, width), np.uint8)
+    raw = np.asarray(raw, np.uint8)
+    if int(starts.max()) + width > raw.size:
+        raw = np.concatenate([raw, np.zeros(width, np.uint8)])
+    chars = np.lib.stride_tricks.sliding_window_view(raw, width)[starts]
+    chars[np.arange(width) >= lengths[:, None]] = 0
+    return chars
+
+
+def parse_ints(chars: np.ndarray, lengths) -> tuple:
+    """``(values, ok)`` of integer fields (:func:`field_chars`): int64 values where ``ok``, the
+    fields of the plain form ``-?[0-9]{1,18}``, which are ``int(text)`` exactly; others (a plus
+    sign, spaces, underscores, more digits) are for the caller to read with ``int``."""
+    lengths = np.asarray(lengths, np.int64)
+    n, width = chars.shape
+    col = np.arange(width)
+    neg = chars[:, 0] == ord("-") if width else np.zeros(n, bool)
+    body = (col < lengths[:, None]) & ~((col == 0) & neg[:, None])
+    digit = (chars >= 48) & (chars <= 57)
+    n_dig = body.sum(axis=1)
+    ok = np.all(digit | ~body, axis=1) & (n_dig >= 1) & (n_dig <= 18)
+    value = np.zeros(n, np.int64)
+    for j in range(width):
+        value = np.where(body[:, j], value * 10 + (chars[:, j].astype(np.int64) - 48), value)
+    return np.where(neg, -value, value), ok
+
+
+
+
+_LONG_EXACT = bool(np.finfo(np.longdouble).nmant == 63 and
+                   (np.longdouble(2.0 ** 63) + np.longdouble(1.0)) - np.longdouble(2.0 ** 63) == 1)
+"""NumPy's long double is x87's 64-bit-mantissa format and computes in it (x86 Linux, macOS on
+Intel), which :func:`parse_floats` relies on; elsewhere it reads no field (``float`` does)."""
+MAX_FLOAT_DIGITS = 19
+"""Most digits of a float field that :func:`parse_floats` reads itself (their integer < 2**64)."""
+_POW10_LD = np.cumprod(np.r_[np.longdouble(1.0), np.full(MAX_FLOAT_DIGITS, 10.0, np.longdouble)])  # exact
+_POW10_U64 = 10 ** np.arange(MAX_FLOAT_DIGITS + 1, dtype=np.uint64)
+_WIDTH = 24
+"""Bytes of a digit window: three 8-byte words, the first with at most 3 of the 19 digits."""
+
+
+def _windows(raw: np.ndarray, ends) -> np.ndarray:
+    """(n, 3) little-endian uint64: the :data:`_WIDTH` bytes of ``raw`` just before each of
+    ``ends`` (zeros before its start), gathered as one fixed-size item each."""
+    padded = np.concatenate([np.zeros(_WIDTH, np.uint8), raw])
+    items = np.ndarray((raw.size + 1,), dtype=f"V{_WIDTH}", buffer=padded, strides=(1,))
+    return items[np.asarray(ends, np.int64)].view("<u8").reshape(-1, _WIDTH // 8)
+
+
+_KEEP = np.array([0] + [(2 ** 64 - 1) ^ (2 ** (8 * (8 - k)) - 1) for k in range(1, 9)], np.uint64)
+"""A word's mask of its last k bytes (the high ones, little-endian)."""
+_ZEROS, _LOW7, _BIAS, _HIGH = (np.uint64(int(b * 8, 16)) for b in ("30", "7f", "76", "80"))
+
+
+def _digits_value(words: np.ndarray, n_digits) -> tuple:
+    """``(value, ok)``: the last ``n_digits`` (<= 19) bytes of each row of (n, 3) ``words``
+    (:func:`_windows`) read as a decimal integer (uint64), ``ok`` where they are all digits.
+    The bytes before them become ``'0'``; then each word is checked and read at once: a byte
+    ``b - '0'`` is a digit iff neither it nor ``(b - '0') & 0x7f) + 0x76`` has its high bit (no
+    carry between bytes), and 8 digits are combined in three multiply-shift-mask steps with no
+    carry crossing a lane (9 * 10 + 9 < 2**8, 99 * 100 + 99 < 2**16, 9999 * 10**4 + 9999 < 2**32)."""
+    n_digits = np.asarray(n_digits, np.int64)
+    keep = _KEEP[np.clip(n_digits[:, None] - 8 * np.arange(2, -1, -1), 0, 8)]
+    v = ((words & keep) | (_ZEROS & ~keep)) - _ZEROS  # a byte under '0' borrows, but is itself caught
+    ok = ~np.any((v | ((v & _LOW7) + _BIAS)) & _HIGH, axis=1)
+    v = (v * np.uint64(10) + (v >> np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
+    v = (v * np.uint64(100) + (v >> np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
+    v = (v * np.uint64(10000) + (v >> np.uint64(32))) & np.uint64(0xFFFFFFFF)
+    value = v[:, 0] * np.uint64(10 ** 16) + v[:, 1] * np.uint64(10 ** 8) + v[:, 2]
+    return np.where(ok, value, np.uint64(0)), ok
+
+
+def parse_floats(raw: np.ndarray, starts, ends, dots=None) -> tuple:
+    """``(values, ok)`` of the decimal fields ``raw[starts[i]:ends[i]]``: float64 values where
+    ``ok``, each ``float(text)`` exactly; the rest (exponents, ``inf``/``nan``, a plus sign, more
+    than :data:`MAX_FLOAT_DIGITS` digits, anything else) is for the caller to read with ``float``.
+    ``dots``: the sorted positions of ``.`` in ``raw``, when known.
+
+    A plain field ``-?[0-9]*(.[0-9]*)?`` (one digit at least) is the integer ``m`` of its digits
+    over ``10**k``, ``k`` the digits after the point. ``m`` (< 2**64) and ``10**k`` (k <= 19) are
+    exact in x87's 64-bit mantissa and their quotient ``q`` is rounded once there, to within
+    2**-11 of a double's half-spacing ``h`` of the true value; rounding ``q`` to the double ``d``
+    is then the correct rounding of ``m / 10**k`` unless ``|q - d|`` comes that close to ``h``
+    (a half-way point between doubles may then lie between ``q`` and the true value) or ``d`` is
+    a power of two (its spacing differs on either side). Such fields, ``|q - d| >= h (1 - 2**-8)``
+    (about 1 in 250 of random doubles' ``repr``), and zeros (their sign), are left to ``float``.
+    """
+    starts, ends = np.asarray(starts, np.int64), np.asarray(ends, np.int64)
+    n, w = starts.size, MAX_FLOAT_DIGITS
+    if not _LONG_EXACT or n == 0:
+        return np.zeros(n), np.zeros(n, bool)
+    raw = np.asarray(raw, np.uint8)
+    dots = np.flatnonzero(raw == ord(".")) if dots is None else np.asarray(dots, np.int64)
+    j = np.searchsorted(dots, starts)
+    dot = dots[np.minimum(j, max(dots.size - 1, 0))] if dots.size else np.zeros(n, np.int64)
+    has = (j < dots.size) & (dot < ends)
+    dot = np.where(has, dot, ends)
+    neg = raw[np.minimum(starts, max(raw.size - 1, 0))] == ord("-")
+    n_int = dot - starts - neg
+    n_frac = np.where(has, ends - dot - 1, 0)
+    ok = (n_int >= 0) & (n_int + n_frac >= 1) & (n_int + n_frac <= w)
+    n_int, n_frac = np.where(ok, n_int, 0), np.where(ok, n_frac, 0)
+    whole, ok_whole = _digits_value(_windows(raw, dot), n_int)  # the digits before the point
+    frac, ok_frac = _digits_value(_windows(raw, ends), n_frac)  # and after it
+    ok &= ok_whole & ok_frac
+    m = whole * _POW10_U64[n_frac] + frac
+    q = m.astype(np.longdouble) / _POW10_LD[n_frac]
+    d = q.astype(np.float64)
+    slack = np.abs(q - d.astype(np.longdouble)).astype(np.float64)
+    ok &= (slack < 0.5 * np.spacing(d) * (1.0 - 2.0 ** -8)) & (np.abs(np.frexp(d)[0]) != 0.5) & (m != 0)
+    return np.where(neg, -d, d), ok

@@ -1,14 +1,15 @@
 """``observations.csv``: ``camera,frame,marker,u,v[,time_s]``, one row per marker (DESIGN.md, Files).
 
 The reader validates every row and raises :class:`ValueError` whose one-line message names the
-file, the 1-based line number and the value at fault. A well-formed file is parsed by the ``csv``
-module and converted a column at a time; any other is read again row by row, which finds the line
-at fault. The checks across rows are vectorised with NumPy. ``samples.csv`` (the synchronizer's output) is
+file, the 1-based line number and the value at fault. A well-formed file is read from its bytes a
+column at a time with NumPy (:mod:`wandcal.formats.csv_text`); any other is read again row by row
+by the ``csv`` module, which finds the line at fault. The checks across rows are vectorised with NumPy. ``samples.csv`` (the synchronizer's output) is
 written here too.
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
 import io
 import logging
@@ -19,7 +20,8 @@ import numpy as np
 
 from wandcal.calib.observations import MARKERS, CameraTrack, WandObservations
 from wandcal.formats.atomic import atomic_open, atomic_path
-from wandcal.formats.csv_text import bytes_text, fixed_text, int_text, join_rows
+from wandcal.formats.csv_text import (bytes_text, field_chars, fixed_text, int_text, join_rows, parse_floats,
+                                      parse_ints)
 from wandcal.formats.files import MAX_FRAME, check_input_file, csv_reader, frame_number
 
 __all__ = ["OBSERVATION_COLUMNS", "BOUNDS_MARGIN_PX", "SAMPLE_COLUMNS", "read_observations_csv",
@@ -183,53 +185,117 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
     commas are its rows; every line with the header's number of fields, every field valid and a
     time on every row or the column absent. None for anything else (a blank line, a bad field, an
     empty ``time_s``, quoting, text that is not UTF-8), which :func:`_parse_rows` reads (and
-    reports) instead. A bad header raises here as it does there. Measured on the 360,000 rows of
-    24 cameras x 5000 frames (CPU time, 2 loaded cores): 0.65 s, 0.79 s row by row (0.88 and 1.10
-    s with time_s); most of what is left is ``float`` itself (0.15 s a column)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
+    reports) instead. A bad header raises here as it does there.
+
+    Every column is read from the file's bytes with NumPy (:mod:`wandcal.formats.csv_text`: the
+    same ints and doubles); a field that is not plain digits (a frame) or a plain decimal (a
+    float), or whose double NumPy cannot be sure of, goes to ``int`` or ``float`` of its text.
+    Measured on 48 cameras x 20,000 frames (2.9 million rows, CPU time, 2 loaded cores): 5.5 s
+    with a ``str`` and a dict look-up, ``int`` or ``float`` per field, 3.5 s here (the same tracks)."""
+    data = Path(path).read_bytes()
+    data = data[len(codecs.BOM_UTF8):] if data.startswith(codecs.BOM_UTF8) else data
+    if not data.isascii():
+        try:
+            data.decode("utf-8")
+        except UnicodeDecodeError:
+            return None
+    if b"\r" in data:  # the line ends that reading as text would have made "\n"
+        data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+    if not data or any(c in data for c in (b'"', b"\0", b", ")):
         return None
-    if not text or any(c in text for c in ('"', "\0", ", ")):
-        return None
-    head, _, body = text.partition("\n")
-    header = next(csv.reader([head], skipinitialspace=True), None)
+    head, _, data = data.partition(b"\n")
+    header = next(csv.reader([head.decode()], skipinitialspace=True), None)
     ic, iframe, im, iu, iv = column_indices(path, header)
-    body = body[:-1] if body.endswith("\n") else body
+    data = data[:-1] if data.endswith(b"\n") else data
     n_fields = len(header)
-    data = body.encode()
     raw = np.frombuffer(data, np.uint8)
     ends = np.flatnonzero(raw == ord("\n"))
     n = ends.size + 1
-    if not body or raw[0] == ord(" ") or np.any(raw[np.minimum(ends + 1, raw.size - 1)] == ord(" ")):
+    if not data or raw[0] == ord(" ") or np.any(raw[np.minimum(ends + 1, raw.size - 1)] == ord(" ")):
         return None  # no row, or a row whose first field starts with a space (csv would strip it)
     commas = np.flatnonzero(raw == ord(","))
     if np.any(np.diff(np.searchsorted(commas, np.r_[-1, ends, raw.size])) != n_fields - 1):
         return None
     names = [h.strip() for h in header]
     it = names.index("time_s") if "time_s" in names else None
-    starts = np.r_[0, ends + 1]  # each line's first byte
-    del body, text
+    line_start, line_end = np.r_[0, ends + 1], np.r_[ends, raw.size]
+    commas = commas.reshape(n, n_fields - 1)  # each line's commas
+    cameras = _name_table(cam_index)
+    markers = np.full(256, -1, np.intp)
+    for m, k in marker_index.items():
+        if len(m) == 1 and ord(m) < 128:
+            markers[ord(m)] = k
     parts = []
-    for a in range(0, n, PARSE_CHUNK_LINES):  # a chunk's fields at a time: one Python str per field
-        b = min(a + PARSE_CHUNK_LINES, n)  # of 14 million (48 cameras x 20,000 frames) took 0.9 GB
-        fields = data[starts[a]:(starts[b] - 1 if b < n else raw.size)].decode().replace("\n", ",").split(",")
-        k = b - a
-        try:
-            parts.append((np.fromiter(map(cam_index.__getitem__, fields[ic::n_fields]), np.intp, k),
-                          np.fromiter(map(marker_index.__getitem__, fields[im::n_fields]), np.intp, k),
-                          np.fromiter(map(int, fields[iframe::n_fields]), np.int64, k),
-                          np.fromiter(map(float, fields[iu::n_fields]), np.float64, k),
-                          np.fromiter(map(float, fields[iv::n_fields]), np.float64, k),
-                          np.fromiter(map(float, fields[it::n_fields]), np.float64, k) if it is not None else None))
-        except (KeyError, ValueError, OverflowError):  # OverflowError: a frame past int64, named row by row
+    for a in range(0, n, PARSE_CHUNK_LINES):
+        b = min(a + PARSE_CHUNK_LINES, n)
+        lo, hi = int(line_start[a]), int(line_end[b - 1])
+        chunk = np.concatenate([raw[lo:hi], np.zeros(32, np.uint8)])  # padded for the fields' windows
+        bounds = np.concatenate([line_start[a:b, None], commas[a:b], line_end[a:b, None]], axis=1) - lo
+        field = {f: (bounds[:, f] + (f > 0), bounds[:, f + 1]) for f in (ic, im, iframe)}
+        cam = _camera_column(chunk, *field[ic], cameras)
+        mk = markers[chunk[field[im][0]]]
+        if cam is None or np.any(mk < 0) or np.any(field[im][1] - field[im][0] != 1):
             return None
-        del fields
+        text = data[lo:hi]
+        dots = np.flatnonzero(chunk == ord("."))
+        try:
+            floats = [_float_column(chunk, text, bounds[:, f] + (f > 0), bounds[:, f + 1], dots)
+                      for f in ((iu, iv) if it is None else (iu, iv, it))]
+            parts.append((cam, mk, _frame_column(chunk, text, *field[iframe]), *floats[:2],
+                          floats[2] if it is not None else None))
+        except (ValueError, OverflowError):  # OverflowError: a frame past int64, named row by row
+            return None
     cam, mk, frames, u, v = (np.concatenate([p[i] for p in parts]) for i in range(5))
     times = np.concatenate([p[5] for p in parts]) if it is not None else []
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v)) and np.all(np.isfinite(times))):
         return None
     return cam, mk, frames, u, v, times, np.arange(2, n + 2)
+
+
+def _name_table(cam_index) -> tuple:
+    """``(sorted names as bytes, their camera indices)`` of the names a field can equal (one with
+    a NUL cannot: the file has none, and NumPy's bytes drop trailing NULs)."""
+    items = sorted((name.encode(), k) for name, k in cam_index.items() if "\0" not in name)
+    width = max([len(b) for b, _ in items] + [1])
+    return np.array([b for b, _ in items], f"S{width}"), np.array([k for _, k in items], np.intp)
+
+
+def _camera_column(chunk, start, end, cameras) -> np.ndarray | None:
+    """Camera indices of the fields ``chunk[start:end]``, or None if one names no camera."""
+    names, index = cameras
+    width = names.dtype.itemsize
+    length = end - start
+    if names.size == 0 or np.any(length > width):
+        return None
+    text = field_chars(chunk, start, length, width).view(f"S{width}").ravel()
+    k = np.minimum(np.searchsorted(names, text), names.size - 1)
+    return index[k] if np.all(names[k] == text) else None
+
+
+def _frame_column(chunk, text: bytes, start, end) -> np.ndarray:
+    """Frame numbers of the fields ``text[start:end]`` (``chunk``: its bytes as an array): plain
+    digits read with NumPy, any other field by ``int`` of its text (which raises ValueError or,
+    through int64, OverflowError, as the row reader would)."""
+    length = end - start
+    width = int(min(max(length.max(initial=1), 1), 19))
+    value, ok = parse_ints(field_chars(chunk, start, np.minimum(length, width), width), length)
+    ok &= length <= width
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        value[bad] = np.fromiter((int(text[start[i]:end[i]].decode()) for i in bad.tolist()), np.int64, bad.size)
+    return value
+
+
+def _float_column(chunk, text: bytes, start, end, dots) -> np.ndarray:
+    """Floats of the fields ``text[start:end]``: plain decimals read with NumPy
+    (:func:`wandcal.formats.csv_text.parse_floats`, the same doubles), any other field by
+    ``float`` of its text (which raises ValueError as the row reader would)."""
+    value, ok = parse_floats(chunk, start, end, dots)
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        value[bad] = np.fromiter((float(text[start[i]:end[i]].decode()) for i in bad.tolist()), np.float64, bad.size)
+    return value
+
 
 def _camera_tracks(path, specs, cam, s_idx, sample_frames, uv, t, lines) -> dict:
     """Each camera's frames (its rows' frame numbers), with their times when ``t`` is given."""

@@ -44,3 +44,46 @@ def test_int_text_and_join_rows():
     assert join_rows([int_text(np.zeros(0, np.int64))]) == b""
     with pytest.raises(ValueError, match="int64"):
         int_text(np.array([np.iinfo(np.int64).min]))
+
+
+def _fields(strs) -> tuple:
+    data = ",".join(strs).encode()
+    raw = np.frombuffer(data, np.uint8)
+    commas = np.flatnonzero(raw == ord(","))
+    return raw, np.r_[0, commas + 1], np.r_[commas, raw.size]
+
+
+def test_parse_floats_is_float_bit_for_bit():
+    """Every field parse_floats reads is float(text) to the bit: repr of uniform pixels, of
+    random doubles of every exponent, '%.6f' / '%.12f' / '%.19f' texts, 17-digit texts next to
+    half-way points and 19-digit texts of the half-way points themselves (the double rounding
+    its long-double quotient must not fall for); the fields it leaves to float are only the
+    rare ones it cannot be sure of (measured: 0.1 % of the pixels' repr; asserted < 1 %) and the
+    non-plain forms, and a plain field's sign, leading zeros and missing digits before or after
+    the point are read right."""
+    from wandcal.formats.csv_text import _LONG_EXACT, parse_floats
+
+    rng = np.random.default_rng(6)
+    px = rng.uniform(-1, 4000, 100000)
+    anything = np.frombuffer(rng.bytes(8 * 20000), np.float64)
+    near = rng.uniform(1, 2000, 20000)
+    halfway = np.longdouble(near) + np.longdouble(np.spacing(near)) / 2
+    strs = ([repr(v) for v in px.tolist()] + [repr(v) for v in anything.tolist()]
+            + ["%.6f" % v for v in px[:20000].tolist()] + ["%.12f" % v for v in px[:20000].tolist()]
+            + ["%.19f" % v for v in rng.uniform(0, 1, 20000).tolist()] + ["%.17g" % v for v in near.tolist()]
+            + [format(h, ".19g") for h in halfway] + [str(v) for v in rng.integers(0, 10**6, 2000).tolist()])
+    plain = ["5.", "-.5", ".25", "-7", "00012.5000", "1234567890.123456789", "-0.000123", "3"]
+    other = ["", ".", "-", "--1", "+1", "1e5", "nan", "inf", "1_0", " 1", "1.5 ", "1.2.3", "12-3",
+             "0.1234567890123456789", "18446744073709551616"]
+    raw, starts, ends = _fields(strs + plain + other)
+    value, ok = parse_floats(raw, starts, ends)
+    if not _LONG_EXACT:
+        assert not ok.any()
+        pytest.skip("no x87 long double: every field is left to float")
+    for text, v, o in zip(strs + plain + other, value.tolist(), ok.tolist()):
+        if o:
+            assert np.float64(v).tobytes() == np.float64(float(text)).tobytes(), text
+    assert 1 - ok[:100000].mean() < 0.01
+    left = [t for t, o in zip(plain, ok[len(strs):len(strs) + len(plain)]) if not o]
+    assert left == ["-.5", ".25"]  # powers of two, whose spacing differs either side: float reads them
+    assert not ok[len(strs) + len(plain):].any()

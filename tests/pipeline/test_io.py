@@ -242,6 +242,28 @@ def test_observations_read_a_column_at_a_time_or_row_by_row_alike(tmp_path):
                     assert (a is None and b is None) or np.array_equal(a, b, equal_nan=True), (k, name)
 
 
+def test_observations_odd_fields_read_as_row_by_row(tmp_path, monkeypatch):
+    """Fields that the column reader leaves to int and float (a frame with a plus sign, leading
+    zeros or a trailing space, floats in exponent form, with a plus sign, underscores, non-ASCII
+    digits, too many digits, a zero's sign, a power of two) give the row-by-row reader's
+    values, in chunks of one line and of all; a carriage-return file too."""
+    from wandcal.formats import observations_csv as oc
+
+    cams, markers = {"cam0": 0, "c\u00e9": 1}, {"A": 0, "B": 1, "C": 2}
+    rows = ["cam0,+1,A,1e2,2.5E1", "cam0,007,B,+3.5,1_000.25", "c\u00e9,2 ,A,\u0661\u0662.5,0.1234567890123456789012",
+            "cam0,2,C,-0.0,0", "c\u00e9,-3,B,0.5,.25", "c\u00e9,9,C,12345678901234567890.5,7.", "cam0,10,A,12.5 ,-1.5"]
+    for end in ("\n", "\r"):
+        path = tmp_path / "o.csv"
+        path.write_bytes(end.join(["camera,frame,marker,u,v"] + rows).encode() + end.encode())
+        slow = oc._parse_rows(path, cams, markers)
+        for chunk in (1, 10_000):
+            monkeypatch.setattr(oc, "PARSE_CHUNK_LINES", chunk)
+            fast = oc._parse_columns(path, cams, markers)
+            assert fast is not None
+            for a, b in zip(fast, slow):
+                assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), chunk
+
+
 def test_observations_converted_in_chunks_alike(tmp_path, monkeypatch):
     """The column-at-a-time reader converts PARSE_CHUNK_LINES lines at a time (its memory): chunks of
     1, 2 and 3 lines, and one for all, give the row-by-row reader's columns, with a camera name of
