@@ -43,7 +43,11 @@ def distortion(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray, fisheye: np.nda
 
 
 def _pinhole_distortion(xn, yn, dist, with_jacobian, n_dist):
-    """:func:`distortion` for OpenCV's ``(k1, k2, p1, p2, k3)``."""
+    """:func:`distortion` for OpenCV's ``(k1, k2, p1, p2, k3)``. Without distortion terms (all
+    zero, none differentiated: a model that holds them at 0) the map is the identity, returned as
+    such (the same values as the polynomials': ``1 + r2 0 = 1``, ``xn 1 + 0 = xn``)."""
+    if n_dist == 0 and not dist[:5].any():
+        return xn, yn, ((1.0, 0.0, 1.0) if with_jacobian else None), ([] if with_jacobian else None)
     k1, k2, p1, p2, k3 = dist[:5]
     xx, yy, xy = xn * xn, yn * yn, xn * yn
     r2 = xx + yy

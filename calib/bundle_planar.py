@@ -25,14 +25,16 @@ N_GEOM = 6  # planar columns d/dX_world (3) then d/d delta (3), before the intri
 
 
 def planar_projection(problem, t, k: np.ndarray, X: np.ndarray, radius_mm: float, n_intr: int | None,
-                      spare: int = 0):
-    """Pixels of world points ``X`` (3, m, n) in cameras ``k`` (n,) at the shared terms ``t``.
+                      spare: int = 0, rotations: bool = True):
+    """Pixels of world points ``X`` (3, m, n) in cameras ``k`` (n,) at the shared terms ``t``; ``X``
+    may be given as ``(c, d, o)``, the points ``c + o d`` of lines (``c, d`` (3, n), ``o`` (m, 1)).
 
     Returns ``u, v`` (m, n) each and, unless ``n_intr`` is None (no Jacobian), ``J`` (6 + spare +
     n_intr, 2, m, n): columns 0-2 d(u, v)/dX_world (the derivative by the camera centre is its
     negative), 3-5 d(u, v)/d delta (the camera's rotation update), ``spare`` columns left for the
     caller (uninitialised), then d(u, v)/d intrinsic slot ``6 + i`` for ``i < n_intr`` (``f, cx,
-    cy, k1, ...``; zero for a slot a camera's model does not have). ``radius_mm`` > 0: the points
+    cy, k1, ...``; zero for a slot a camera's model does not have); without ``rotations`` columns
+    3-5 are left uninitialised (no camera is free). ``radius_mm`` > 0: the points
     are the centres of spheres of that radius, whose image centres are predicted
     (:func:`wandcal.calib.bundle_problem._project`).
     """
@@ -41,8 +43,14 @@ def planar_projection(problem, t, k: np.ndarray, X: np.ndarray, radius_mm: float
     R = t.R.reshape(-1, 9).T[:, k]  # (9, n): R[3 i + j] = R_ij of each observation's camera
     C = t.slots[:, 3:6].T[:, k]  # (3, n)
     intr = t.slots[:, 6:].T[:, k]  # (8, n)
-    Y = [X[j] - C[j] for j in range(3)]
-    Xc = [R[3 * i] * Y[0] + R[3 * i + 1] * Y[1] + R[3 * i + 2] * Y[2] for i in range(3)]
+    if isinstance(X, tuple):  # X = c + o d: rotate c - C and d once per observation
+        c, d, o = X
+        Y = [c[j] - C[j] for j in range(3)]
+        Xc = [(R[3 * i] * Y[0] + R[3 * i + 1] * Y[1] + R[3 * i + 2] * Y[2])
+              + o * (R[3 * i] * d[0] + R[3 * i + 1] * d[1] + R[3 * i + 2] * d[2]) for i in range(3)]
+    else:
+        Y = [X[j] - C[j] for j in range(3)]
+        Xc = [R[3 * i] * Y[0] + R[3 * i + 1] * Y[1] + R[3 * i + 2] * Y[2] for i in range(3)]
     z = np.maximum(Xc[2], 1e-6)
     fish = st.fisheye_mask[k]
     if radius_mm > 0.0:  # the sphere image's centre (_project's docstring)
@@ -70,12 +78,14 @@ def planar_projection(problem, t, k: np.ndarray, X: np.ndarray, radius_mm: float
     # (iz, 0, x dz), dy/dXc = (0, iz, y dz))
     a00, a01, a10, a11 = fx * D[0], fx * D[1], fy * D[1], fy * D[2]
     A = [(a00 * iz, a01 * iz, (a00 * xn + a01 * yn) * dz), (a10 * iz, a11 * iz, (a10 * xn + a11 * yn) * dz)]
-    Jl = t.Jl.reshape(-1, 9).T[:, k]
+    Jl = t.Jl.reshape(-1, 9).T[:, k] if rotations else None
     for r, Ar in enumerate(A):
         for c in range(3):  # d / d X_world = A R
             np.multiply(Ar[0], R[c], out=J[c, r])
             J[c, r] += Ar[1] * R[3 + c]
             J[c, r] += Ar[2] * R[6 + c]
+        if not rotations:
+            continue
         # Xc = exp([delta]) R0 (X - C): dXc/d delta = -[Xc]x J_l(delta); a row a of A gives
         # -a^T [Xc]x = (Xc x a)^T
         M = (Xc[1] * Ar[2] - Xc[2] * Ar[1], Xc[2] * Ar[0] - Xc[0] * Ar[2], Xc[0] * Ar[1] - Xc[1] * Ar[0])
@@ -98,17 +108,13 @@ def planar_projection(problem, t, k: np.ndarray, X: np.ndarray, radius_mm: float
     return u, v, J
 
 
-def gram_upper(hJ: np.ndarray, J: np.ndarray, pairs, negate=()) -> np.ndarray:
+def gram_upper(hJ: np.ndarray, J: np.ndarray, pairs) -> np.ndarray:
     """``sum_r hJ[a, r] J[b, r]`` (len(pairs), n) for the column pairs ``(a, b)`` of the row-weighted
-    Jacobian ``hJ`` and ``J`` (n_cols, rows, n): per observation, summed over its rows; negated
-    for the pairs whose ``negate`` (bool, one per pair; default none) is True."""
+    Jacobian ``hJ`` and ``J`` (n_cols, rows, n): per observation, summed over its rows (one
+    ``einsum`` a pair: 1.6x faster than a product and a reduction, measured on 8000 views)."""
     out = np.empty((len(pairs), J.shape[-1]))
-    tmp = np.empty(J.shape[1:])
     for i, (a, b) in enumerate(pairs):
-        np.multiply(hJ[a], J[b], out=tmp)
-        np.add.reduce(tmp, axis=0, out=out[i])
-        if len(negate) and negate[i]:
-            np.negative(out[i], out=out[i])
+        np.einsum("rn,rn->n", hJ[a], J[b], out=out[i])
     return out
 
 
@@ -120,32 +126,27 @@ class GramPlan:
     """Which products of :func:`wandcal.calib.bundle_problem.wand_planar`'s columns make the
     normal equations' blocks, for the free camera ``slots`` (of 14).
 
-    pairs, negate : the column pairs ``(a, b)`` whose per-observation products (:func:`gram_upper`)
-    are formed, and which are negated (a camera centre's column is minus d/dX_world): first the
-    wand block's upper triangle (15, row-major), then the coupling (n_act x 5, row-major), then
-    the camera block's upper triangle (n_act (n_act + 1) / 2, row-major). v_full (25,) and u_full
-    (n_act^2,): the full blocks' entries, row-major, as positions in their triangle. grad_pairs,
-    grad_negate : the gradient's products, ``(a, 0)`` with the weighted errors, of the 5 wand
-    columns then each slot's column. n_intr : intrinsic columns computed.
+    pairs : the column pairs ``(a, b)``, ``a <= b``, whose per-observation products
+    (:func:`gram_upper`) are formed, each once. v_index (25,): the 5 x 5 wand block's entries
+    (row-major) as positions in ``pairs``; b_index, b_sign (n_act * 5,): the coupling's (slot,
+    wand column), with their signs (a camera centre's column is minus d/dX_world); u_index,
+    u_sign (n_tri,): the camera block's upper triangle (row-major) and u_full (n_act^2,) each full
+    block entry's position in that triangle. grad_pairs : ``(a, 0)`` for the 5 wand columns, then
+    each slot's column (the gradient's products with the weighted errors); cam_sign : the slots'
+    signs. n_intr : intrinsic columns computed.
     """
 
     n_act: int
     n_intr: int
     pairs: tuple
-    negate: np.ndarray
-    v_full: np.ndarray
+    v_index: np.ndarray
+    b_index: np.ndarray
+    b_sign: np.ndarray
+    u_index: np.ndarray
+    u_sign: np.ndarray
     u_full: np.ndarray
     grad_pairs: tuple
-    grad_negate: np.ndarray
-
-    @property
-    def b_rows(self) -> slice:
-        n_v = len(WAND_COLS) * (len(WAND_COLS) + 1) // 2
-        return slice(n_v, n_v + self.n_act * len(WAND_COLS))
-
-    @property
-    def u_rows(self) -> slice:
-        return slice(self.b_rows.stop, len(self.pairs))
+    cam_sign: np.ndarray
 
 
 def _triangle(n: int) -> tuple[list, np.ndarray]:
@@ -161,17 +162,21 @@ def gram_plan(slots: np.ndarray, width: int) -> GramPlan:
     the first ``width`` slots (no camera slot: the wand blocks alone)."""
     n_intr = max(0, width - N_GEOM)
     cols = [3 + p if p < 3 else (p - 3 if p < 6 else N_GEOM + 2 + p - 6) for p in slots]
-    neg = [3 <= p < 6 for p in slots]
-    n_w = len(WAND_COLS)
-    v_tri, v_full = _triangle(n_w)
+    sign = np.array([-1.0 if 3 <= p < 6 else 1.0 for p in slots])
+    pairs, where = [], {}
+
+    def index(a, b):
+        key = (min(a, b), max(a, b))
+        if key not in where:
+            where[key] = len(pairs)
+            pairs.append(key)
+        return where[key]
+
+    v_index = np.array([index(a, b) for a in WAND_COLS for b in WAND_COLS], dtype=np.int64)
+    b_index = np.array([index(c, b) for c in cols for b in WAND_COLS], dtype=np.int64)
     u_tri, u_full = _triangle(len(cols))
-    pairs = [(WAND_COLS[i], WAND_COLS[j]) for i, j in v_tri]
-    negate = [False] * len(v_tri)
-    pairs += [(c, b) for c in cols for b in WAND_COLS]
-    negate += [g for g in neg for _ in WAND_COLS]
-    pairs += [(cols[i], cols[j]) for i, j in u_tri]
-    negate += [neg[i] != neg[j] for i, j in u_tri]
+    u_index = np.array([index(cols[i], cols[j]) for i, j in u_tri], dtype=np.int64)
+    u_sign = np.array([sign[i] * sign[j] for i, j in u_tri])
     grad_pairs = tuple((c, 0) for c in (*WAND_COLS, *cols))
-    grad_negate = np.array([False] * n_w + neg, dtype=bool)
-    return GramPlan(len(cols), n_intr, tuple(pairs), np.array(negate, dtype=bool), v_full, u_full, grad_pairs,
-                    grad_negate)
+    return GramPlan(len(cols), n_intr, tuple(pairs), v_index, b_index, np.repeat(sign, len(WAND_COLS)), u_index,
+                    u_sign, u_full, grad_pairs, sign)

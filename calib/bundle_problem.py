@@ -425,26 +425,24 @@ def wand_planar(problem: BundleProblem, t: SharedTerms, lo: int, hi: int, n_intr
     """Planar projection of observations ``lo:hi`` (:func:`wandcal.calib.bundle_planar.planar_projection`).
 
     Returns ``u, v`` (m, n) and, unless ``n_intr`` is None, ``J`` (8 + n_intr, 2, m, n): columns
-    0-2 d/dX_world (d/d wand centre; minus d/d camera centre), 3-5 d/d delta, 6-7 d/d the wand's
-    direction update, then the first ``n_intr`` intrinsic slots (``f, cx, ...``). Rows of masked
-    markers are not zeroed here.
+    0-2 d/dX_world (d/d wand centre; minus d/d camera centre), 3-5 d/d delta (uninitialised when no
+    camera parameter is free), 6-7 d/d the wand's direction update, then the first ``n_intr``
+    intrinsic slots (``f, cx, ...``). Rows of masked markers are not zeroed here.
     """
     k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
     o = problem.offsets_mm[:, None]
-    c, d = t.centers.T[:, s], t.d.T[:, s]  # (3, n)
-    X = np.stack([c[i] + o * d[i] for i in range(3)])  # (3, m, n)
-    u, v, J = planar_projection(problem, t, k, X, problem.marker_radius_mm, n_intr, spare=2)
+    X = (t.centers.T[:, s], t.d.T[:, s], o)  # the markers c + o d, c and d (3, n)
+    u, v, J = planar_projection(problem, t, k, X, problem.marker_radius_mm, n_intr, spare=2,
+                                rotations=problem.n_cam_params > 0)
     if J is None:
         return u, v, None
     dd = t.dd.reshape(-1, 6).T[:, s]  # (6, n): dd[2 c + q] = d d_c / d w_q
     for q in range(2):  # d / d w = (d / d X_world) (d d / d w) o_j
         wq = J[N_GEOM + q]
-        for c in range(3):
-            term = J[c] * (dd[2 * c + q] * o)
-            if c == 0:
-                wq[...] = term
-            else:
-                wq += term
+        np.multiply(J[0], dd[q], out=wq)
+        wq += J[1] * dd[2 + q]
+        wq += J[2] * dd[4 + q]
+        wq *= o
     return u, v, J
 
 

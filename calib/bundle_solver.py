@@ -250,24 +250,23 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         err[lo:hi].reshape(n, -1, 2)[...] = E.T
         weights[lo:hi].reshape(n, -1, 2)[...] = w.T
         J = J.reshape(J.shape[0], n_rows, n)
-        G = gram_upper(J * h.reshape(1, n_rows, n), J, plan.pairs, plan.negate)  # (n_pairs, n)
-        ge = gram_upper(J, (w * E).reshape(1, n_rows, n), plan.grad_pairs, plan.grad_negate)
+        G = gram_upper(J * h.reshape(1, n_rows, n), J, plan.pairs)  # (n_pairs, n)
+        ge = gram_upper(J, (w * E).reshape(1, n_rows, n), plan.grad_pairs)
         # wand blocks: the chunk holds whole samples, in order
         s_lo, s_hi = problem.obs_sample[lo], problem.obs_sample[hi - 1] + 1
         st = starts[s_lo:s_hi] - lo
-        V[s_lo:s_hi] = np.add.reduceat(G[:plan.b_rows.start], st, axis=1).T[:, plan.v_full].reshape(-1, n_w, n_w)
+        V[s_lo:s_hi] = np.add.reduceat(G[plan.v_index], st, axis=1).T.reshape(-1, n_w, n_w)
         g_w[s_lo:s_hi] = np.add.reduceat(ge[:n_w], st, axis=1).T
         if n_c == 0:
             continue
-        B[lo:hi].reshape(n, -1)[...] = G[plan.b_rows].T
+        B[lo:hi].reshape(n, -1)[...] = (G[plan.b_index] * plan.b_sign[:, None]).T
         k = problem.obs_cam[lo:hi]  # camera blocks and gradients, summed per camera
-        Gu = G[plan.u_rows]
-        tri = np.empty((Gu.shape[0], n_cams))
-        for i in range(Gu.shape[0]):
-            tri[i] = np.bincount(k, weights=Gu[i], minlength=n_cams)
+        tri = np.empty((plan.u_index.size, n_cams))
+        for i, (j, sgn) in enumerate(zip(plan.u_index, plan.u_sign)):
+            tri[i] = np.bincount(k, weights=G[j], minlength=n_cams) * sgn
         Ucam += tri.T[:, plan.u_full].reshape(n_cams, n_act, n_act)
         for i in range(n_act):
-            gcam[:, i] += np.bincount(k, weights=ge[n_w + i], minlength=n_cams)
+            gcam[:, i] += np.bincount(k, weights=ge[n_w + i], minlength=n_cams) * plan.cam_sign[i]
     if problem.markers_per_view == 1:  # a single point: its direction update moves nothing (zero
         V[:, 3:, 3:] += np.eye(N_WAND - 3)  # Jacobian); a unit prior holds it at 0, each block invertible
     n_p, n_po = problem.point_index.size, problem.n_point_obs
@@ -315,29 +314,30 @@ def _eliminate(S: np.ndarray, proj: np.ndarray | None, B: np.ndarray, Linv: np.n
     fixed); ``y`` (n_blocks, b) ``L^-1 rhs`` or None.
 
     Each observation's ``B_o L_s^-T`` (n_act x b) goes whole into a dense ``A`` laid out
-    (camera, slot) x (block, b): one block copy per observation, no element-wise scatter. The
-    rows of fixed slots are dropped (numpy forms ``A @ A.T`` by BLAS ``syrk``: one triangle).
-    Chunks of blocks keep ``A`` within ``_CHUNK_ENTRIES``.
+    (free column) x (block, b), one row per free camera column (a fixed slot's row goes to a
+    spare last row, dropped): one block copy per observation, no element-wise scatter (numpy
+    forms ``A @ A.T`` by BLAS ``syrk``: one triangle). Chunks of blocks keep ``A`` within
+    ``_CHUNK_ENTRIES``; one buffer serves every chunk.
     """
     size = Linv.shape[1]
     n_b = Linv.shape[0]
     n_cams, n_act = table.shape
     n_c = S.shape[0]
-    rows = np.flatnonzero(table.ravel() < n_c)  # (camera, slot) rows of A that are free columns
-    c = table.ravel()[rows]
-    chunk = max(1, _CHUNK_ENTRIES // (size * n_cams * n_act))
+    chunk = max(1, _CHUNK_ENTRIES // (size * (n_c + 1)))
+    buf = np.empty((n_c + 1) * min(chunk, n_b) * size)
     G = 0.0
     for s0 in range(0, n_b, chunk):
         s1 = min(n_b, s0 + chunk)
         o0, o1 = bounds[s0], bounds[s1]
         Wt = np.matmul(B[o0:o1], Linv[owner[o0:o1]].transpose(0, 2, 1))  # B_o L_s^-T
-        M = np.zeros((n_cams, n_act, s1 - s0, size))
-        M[cam[o0:o1], :, owner[o0:o1] - s0, :] = Wt
-        A = M.reshape(n_cams * n_act, (s1 - s0) * size)[rows]
+        M = buf[:(n_c + 1) * (s1 - s0) * size].reshape(n_c + 1, s1 - s0, size)
+        M.fill(0.0)
+        M[table[cam[o0:o1]], (owner[o0:o1] - s0)[:, None], :] = Wt
+        A = M[:n_c].reshape(n_c, (s1 - s0) * size)
         G = G + A @ A.T
         if y is not None:
-            proj[c] += A @ y[s0:s1].ravel()
-    S[np.ix_(c, c)] -= G
+            proj += A @ y[s0:s1].ravel()
+    S -= G
 
 
 def reduced_system(problem: BundleProblem, ne: NormalEquations, V: np.ndarray, U: np.ndarray,
