@@ -65,7 +65,7 @@ import numpy as np
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
 from wandcal.calib.bundle_auto import choose_again, choose_model, posed_afresh
-from wandcal.calib.bundle_family import choose_family, clearly_fisheye, fisheye_fit
+from wandcal.calib.bundle_family import FAMILY_MODELS, choose_family, clearly_fisheye, fisheye_fit
 from wandcal.calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, run_rounds,
                                  solve)
 from wandcal.calib.bundle_solver import LOSSES
@@ -519,11 +519,11 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         model, scores, chosen, sigma, rms = choose_model(setup, state, keep, sigma, after_mid=after_mid)
         chosen, model, families = choose_family(setup, chosen, keep, sigma, model, fish_fit=probe.get("fit"),
                                                 rms=rms)
-        # the rounds start from the choice's cameras, every sample posed afresh under them
-        # (posed_afresh); a changed lens family from its own fit, every sample re-posed there
+        # a changed lens family starts the rounds from its own fit, every sample re-posed there; lenses
+        # that need distortion from the choice's cameras, every sample posed afresh (posed_afresh)
         if chosen.fisheye_mask.any():
             state = chosen
-        elif np.all(chosen.intrinsics[:, 0] > 0):  # (a focal lost there: the rounds from the start say so)
+        elif model in FAMILY_MODELS and np.all(chosen.intrinsics[:, 0] > 0):  # (a lost focal: the rounds say so)
             state = posed_afresh(_rig_from_state(initial, chosen, ref), obs, wand, config, chosen, state)
         lap("model_choice")
     else:

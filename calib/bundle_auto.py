@@ -157,7 +157,11 @@ def posed_afresh(rig, obs, wand, config, chosen: BundleState, start: BundleState
     steps and 0.77-1.69 s from the start; the candidates cost 0.12 s. The training and held-out
     samples' fitted poses alone are no start: the rest, re-fitted from the start's poses with the
     cameras fixed, kept poses in wrong basins (the first solve stopped at cost 6500 where the
-    start's reaches 4910) and the rounds then took 101 + 5-53 steps, 7-10 s."""
+    start's reaches 4910) and the rounds then took 101 + 5-53 steps, 7-10 s; so did those
+    samples' poses kept and only the rest posed afresh on seeds 0 and 2 (101 and 94 + 91 steps).
+    Used where the chosen lenses need distortion (the start has none): on ``wandcal bench
+    scale``'s rings of ideal lenses (model ``f``) the rounds from the start took the same time
+    and the candidates added 0.1 s at 12 x 2000."""
     centers, directions = initial_wand_poses(rig, obs, wand, config.loss, config.loss_scale_px)
     lost = ~np.all(np.isfinite(centers), axis=1)
     centers[lost], directions[lost] = start.centers[lost], start.directions[lost]
