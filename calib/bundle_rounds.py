@@ -195,11 +195,13 @@ def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_
         res, costs, initial_cost = solve_scipy(problem, x0, cfg, cfg.ftol if ftol is None else ftol)
         n_it = int(res.nfev)
     new_state = state_from_x(problem, res.x)
-    # re-base at the solution (updates zero) for the error and covariance evaluations
+    # re-base at the solution (updates zero) for the error and covariance evaluations; the
+    # solver's own errors at its solution are those of the re-based state (to rounding)
     problem = rebased(problem, new_state)
     x = pack(problem)
-    err = reprojection_errors(problem, x)
-    perr = point_errors(problem, x)
+    kept = getattr(res, "errors", None)
+    err = reprojection_errors(problem, x) if kept is None else kept
+    perr = point_errors(problem, x) if kept is None else res.point_errors
     counted = counted_errors(problem, err)
     # one pixel-noise model for the wand markers and the background points
     sigma = noise_sigma(np.concatenate([counted, perr]) if perr.size else counted, problem.n_params)

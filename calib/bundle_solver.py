@@ -141,12 +141,25 @@ class NormalEquations:
     pweights: np.ndarray
 
 
+_COST_CHUNK = 1 << 16  # residuals per pass of _loss_sum: its temporaries stay in cache
+
+
+def _loss_sum(loss: str, r: np.ndarray, f_scale: float) -> float:
+    """``sum rho((r / f_scale)^2)`` over ``r``, a cache-sized run of residuals at a time."""
+    r = np.ravel(r)
+    total = 0.0
+    for i in range(0, r.size, _COST_CHUNK):
+        z = r[i:i + _COST_CHUNK] / f_scale
+        z *= z
+        total += float(loss_value(loss, z).sum())
+    return total
+
+
 def _cost(err: np.ndarray, prior: np.ndarray, loss: str, f_scale: float, perr: np.ndarray | None = None) -> float:
-    rho = loss_value(loss, (err / f_scale) ** 2)
+    rho = _loss_sum(loss, err, f_scale)
     if perr is not None and perr.size:  # the background points' errors, under the same loss
-        rho_p = loss_value(loss, (perr / f_scale) ** 2)
-        return float(0.5 * f_scale**2 * (rho.sum() + rho_p.sum()) + 0.5 * np.sum(prior**2))
-    return float(0.5 * f_scale**2 * rho.sum() + 0.5 * np.sum(prior**2))
+        rho += _loss_sum(loss, perr, f_scale)
+    return float(0.5 * f_scale**2 * rho + 0.5 * np.sum(prior**2))
 
 
 def _starts(owner: np.ndarray) -> np.ndarray:
@@ -379,7 +392,9 @@ class SolveResult:
     initial cost). n_iterations : linearisations. nfev : cost evaluations.
     status : 1 relative cost decrease below ``ftol`` (wand-only: every sample converged),
     2 step below ``xtol``, 3 no decrease possible (rounding floor), 0 ``max_iterations``
-    reached. success : status > 0.
+    reached. success : status > 0. errors, point_errors : the reprojection errors at ``x``
+    (:func:`reprojection_errors`, :func:`point_errors`), as the solver last evaluated them, or
+    None where it did not keep them.
     """
 
     x: np.ndarray
@@ -389,6 +404,8 @@ class SolveResult:
     nfev: int
     status: int
     message: str
+    errors: np.ndarray | None = None
+    point_errors: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -489,6 +506,7 @@ def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "lin
     ne = linearize(problem, x, loss, f_scale)
     cost = _cost(ne.err, ne.prior, loss, f_scale, ne.perr)
     costs = [cost]
+    err_x, perr_x = ne.err.reshape(problem.n_obs, problem.markers_per_view, 2), ne.perr
     nfev, n_iter, status = 1, 1, 0
     message = "maximum number of iterations reached"
     fresh = True
@@ -525,13 +543,13 @@ def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "lin
             pred -= np.sum(ne.g_p * dp) + 0.5 * (2.0 * np.sum(pt_dc * dp) + np.einsum("sa,sab,sb->", dp, ne.Vp, dp))
         dx = np.concatenate([dc, dw.ravel(), dp.ravel()])
         x_new = x + dx
-        cost_new = _cost(reprojection_errors(problem, x_new), prior_residuals(problem, x_new), loss, f_scale,
-                         point_errors(problem, x_new))
+        err_new, perr_new = reprojection_errors(problem, x_new), point_errors(problem, x_new)
+        cost_new = _cost(err_new, prior_residuals(problem, x_new), loss, f_scale, perr_new)
         nfev += 1
         gain = (cost - cost_new) / pred if pred > 0 else -1.0
         if np.isfinite(cost_new) and cost_new < cost and gain > 0:
             decrease = cost - cost_new
-            x, cost = x_new, cost_new
+            x, cost, err_x, perr_x = x_new, cost_new, err_new, perr_new
             costs.append(cost)
             n_iter += 1
             lam *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
@@ -549,4 +567,4 @@ def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "lin
             if lam > 1e16:
                 status, message = 3, "no further decrease possible"
                 break
-    return SolveResult(x, cost, tuple(costs), n_iter, nfev, status, message)
+    return SolveResult(x, cost, tuple(costs), n_iter, nfev, status, message, err_x, perr_x)
