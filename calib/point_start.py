@@ -228,10 +228,12 @@ def _dlt_focal(X: np.ndarray, xc: np.ndarray, rng: np.random.Generator, threshol
         r2 = np.concatenate([Z, A, -v * A], axis=-1)
         return np.concatenate([r1, r2], axis=-2)
 
+    Xt = np.ascontiguousarray(Xh.T)
+
     def errors(P):  # (k, 3, 4) -> (k, n) px
-        q = np.einsum("kij,nj->kni", P, Xh)
+        q = P @ Xt  # (k, 3, n): one matrix product per hypothesis
         with np.errstate(divide="ignore", invalid="ignore"):
-            e = np.linalg.norm(q[..., :2] / q[..., 2:] - x[None], axis=2) * sx
+            e = np.hypot(q[:, 0] / q[:, 2] - x[:, 0], q[:, 1] / q[:, 2] - x[:, 1]) * sx
         return np.where(np.isfinite(e), e, np.inf)
 
     sets = np.stack([rng.choice(n, 6, replace=False) for _ in range(n_sets)])
@@ -241,7 +243,7 @@ def _dlt_focal(X: np.ndarray, xc: np.ndarray, rng: np.random.Generator, threshol
     if best.sum() < 6:
         return float("nan")
     for _ in range(3):
-        P = np.linalg.svd(rows(np.flatnonzero(best)[None]))[2][0, -1].reshape(1, 3, 4)
+        P = np.linalg.svd(rows(np.flatnonzero(best)), full_matrices=False)[2][-1].reshape(1, 3, 4)
         best = errors(P)[0] < threshold_px
         if best.sum() < 6:
             return float("nan")
