@@ -46,8 +46,7 @@ from wandcal.calib.observations import ONE_MARKER, WandObservations, natural_key
 from wandcal.calib.pairwise import focal_from_fov
 from wandcal.calib.paper import PaperCalibration, PairCalibration, ViewGraphSummary, specs_by_name
 from wandcal.calib.projection import normalize_pixels
-from wandcal.calib.rotations import matrix_from_rotvec
-from wandcal.calib.triangulation import triangulate_dlt
+from wandcal.calib.resection import dlt_focal, resect_camera, triangulate_placed
 from wandcal.calib.viewgraph import build_view_graph
 
 __all__ = ["NOMINAL_SPREAD", "PointStartConfig", "calibrate_points"]
@@ -175,136 +174,6 @@ def _pair_focals(pairs, names, known) -> tuple[dict, dict]:
     return focal, source
 
 
-def _triangulate(poses: dict, focal: dict, c: np.ndarray, index: dict, usable: np.ndarray,
-                 threshold_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points (n_samples, 3) from every placed camera's usable views; views reprojecting farther
-    than ``threshold_px`` (or behind their camera) are set aside and the points triangulated
-    again. Returns the points (NaN where fewer than two views) and the views used (n_cams, n)."""
-    names = list(poses)
-    P = np.stack([np.hstack([poses[n].R, poses[n].t[:, None]]) for n in names])
-    use = np.stack([usable[index[n]] for n in names])
-    for _ in range(3):
-        xy = np.stack([np.where(use[k, :, None], c[index[n]] / focal[n], np.nan) for k, n in enumerate(names)])
-        X = triangulate_dlt(P, xy)
-        ok = np.isfinite(X).all(axis=1)
-        bad = np.zeros_like(use)
-        for k, n in enumerate(names):
-            Xc = X[ok] @ poses[n].R.T + poses[n].t
-            with np.errstate(divide="ignore", invalid="ignore"):
-                err = focal[n] * np.linalg.norm(Xc[:, :2] / Xc[:, 2:] - c[index[n], ok] / focal[n], axis=1)
-            b = np.zeros(X.shape[0], dtype=bool)
-            b[ok] = use[k, ok] & ~((Xc[:, 2] > 0) & (err <= threshold_px))
-            bad[k] = b
-        if not bad.any():
-            break
-        use &= ~bad
-    views = np.zeros((len(index), c.shape[1]), dtype=bool)
-    for k, n in enumerate(names):
-        views[index[n]] = use[k]
-    X[use.sum(axis=0) < 2] = np.nan
-    return X, views
-
-
-def _dlt_focal(X: np.ndarray, xc: np.ndarray, rng: np.random.Generator, threshold_px: float,
-               n_sets: int = 200) -> float:
-    """A camera's focal from 2-D/3-D correspondences alone: RANSAC over 6-point DLT resections
-    (H&Z sec. 7.1; points ``X`` (n, 3) in general position, pixels ``xc`` (n, 2) about the
-    principal point), the best refitted on its inliers and RQ-decomposed; the mean of
-    ``K[0, 0]`` and ``K[1, 1]``. NaN when it fails (too few points, a degenerate fit)."""
-    n = X.shape[0]
-    if n < 6:
-        return float("nan")
-    m = X.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((X - m) ** 2, axis=1)))) or 1.0
-    Xh = np.hstack([(X - m) / scale, np.ones((n, 1))])  # conditioned world (H&Z 4.4.4)
-    sx = float(np.sqrt(np.mean(np.sum(xc**2, axis=1)))) or 1.0
-    x = xc / sx
-
-    def rows(idx):
-        Z = np.zeros(idx.shape + (4,))
-        A = Xh[idx]
-        u, v = x[idx, 0:1], x[idx, 1:2]
-        r1 = np.concatenate([A, Z, -u * A], axis=-1)
-        r2 = np.concatenate([Z, A, -v * A], axis=-1)
-        return np.concatenate([r1, r2], axis=-2)
-
-    Xt = np.ascontiguousarray(Xh.T)
-
-    def errors(P):  # (k, 3, 4) -> (k, n) px
-        q = P @ Xt  # (k, 3, n): one matrix product per hypothesis
-        with np.errstate(divide="ignore", invalid="ignore"):
-            e = np.hypot(q[:, 0] / q[:, 2] - x[:, 0], q[:, 1] / q[:, 2] - x[:, 1]) * sx
-        return np.where(np.isfinite(e), e, np.inf)
-
-    sets = np.stack([rng.choice(n, 6, replace=False) for _ in range(n_sets)])
-    P = np.linalg.svd(rows(sets))[2][:, -1].reshape(-1, 3, 4)
-    inl = errors(P) < threshold_px
-    best = inl[int(np.argmax(inl.sum(axis=1)))]
-    if best.sum() < 6:
-        return float("nan")
-    for _ in range(3):
-        P = np.linalg.svd(rows(np.flatnonzero(best)), full_matrices=False)[2][-1].reshape(1, 3, 4)
-        best = errors(P)[0] < threshold_px
-        if best.sum() < 6:
-            return float("nan")
-    M = P[0, :, :3]
-    import scipy.linalg
-
-    K, _ = scipy.linalg.rq(M)
-    K = K / K[2, 2]
-    f = 0.5 * (abs(K[0, 0]) + abs(K[1, 1])) * sx
-    return float(f) if np.isfinite(f) and f > 0 else float("nan")
-
-
-def _resect(X: np.ndarray, xc: np.ndarray, focals, threshold_px: float, refine_focal: bool):
-    """``(pose, focal, n_inliers, inliers)`` of a camera from points ``X`` (n, 3) and its centred
-    pixels ``xc`` (n, 2): PnP RANSAC at each focal of ``focals``, the one with most inliers (then
-    the least error) refined, its focal too when ``refine_focal``. None if none works."""
-    import cv2
-    from scipy.optimize import least_squares
-
-    best = None
-    obj = np.ascontiguousarray(X, dtype=np.float64)
-    img = np.ascontiguousarray(xc, dtype=np.float64)
-    for f in focals:
-        K = np.array([[f, 0.0, 0.0], [0.0, f, 0.0], [0.0, 0.0, 1.0]])
-        try:
-            ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, K, None, reprojectionError=threshold_px,
-                                                     iterationsCount=100, confidence=0.999,
-                                                     flags=cv2.SOLVEPNP_EPNP)
-        except cv2.error:
-            continue
-        if not ok or inl is None or len(inl) < 6:
-            continue
-        inl = np.sort(inl.ravel())
-        Xc = obj[inl] @ matrix_from_rotvec(rvec.ravel()).T + tvec.ravel()
-        if np.any(Xc[:, 2] <= 0):
-            continue
-        err = float(np.median(np.linalg.norm(f * Xc[:, :2] / Xc[:, 2:] - img[inl], axis=1)))
-        key = (len(inl), -err)
-        if best is None or key > best[0]:
-            best = (key, f, rvec.ravel(), tvec.ravel(), inl)
-    if best is None:
-        return None
-    _, f, rvec, tvec, inl = best
-
-    def residuals(p):
-        ff = np.exp(p[6]) if refine_focal else f
-        Xc = obj[inl] @ matrix_from_rotvec(p[:3]).T + p[3:6]
-        return (ff * Xc[:, :2] / Xc[:, 2:] - img[inl]).ravel()
-
-    p0 = np.concatenate([rvec, tvec, [np.log(f)] if refine_focal else []])
-    sol = least_squares(residuals, p0, loss="soft_l1", f_scale=threshold_px / 3.0, x_scale="jac")
-    p = sol.x if np.all(np.isfinite(sol.x)) else p0
-    f_out = float(np.exp(p[6])) if refine_focal else float(f)
-    R = matrix_from_rotvec(p[:3])
-    Xc = obj @ R.T + p[3:6]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        err = np.linalg.norm(f_out * Xc[:, :2] / Xc[:, 2:] - img, axis=1)
-    inliers = (Xc[:, 2] > 0) & (err <= threshold_px)
-    return Pose(R, p[3:6]), f_out, int(inliers.sum()), inliers
-
-
 @dataclass(frozen=True, eq=False)
 class _Reconstruction:
     poses: dict
@@ -335,7 +204,7 @@ def _reconstruct(first: _Pair, focal: dict, source: dict, c, usable, index: dict
     pair_records = [PairCalibration(first.a, first.b, int(first.idx.size), int(first.inliers.sum()), focal[first.a],
                                     focal[first.b], b_from_a, f"{source[first.a]}/{source[first.b]}", float("nan"),
                                     first.axis_gap_px)]
-    X, views = _triangulate(poses, focal, c, index, usable, config.place_threshold_px)
+    X, views = triangulate_placed(poses, focal, c, index, usable, config.place_threshold_px)
     lo, hi = config.fov_range_deg
     left_out = []
     pending = [n for n in names if n not in poses]
@@ -351,10 +220,10 @@ def _reconstruct(first: _Pair, focal: dict, source: dict, c, usable, index: dict
         else:  # the DLT's focal, the pairs', and a coarse grid for when both mislead
             w = spec_of[n].width
             grid = list(np.geomspace(focal_from_fov(w, hi), focal_from_fov(w, lo), config.n_fov))
-            f_dlt = _dlt_focal(X[pts], c[index[n], pts], rng, config.place_threshold_px)
+            f_dlt = dlt_focal(X[pts], c[index[n], pts], rng, config.place_threshold_px)
             grid += [f for f in (f_dlt, focal.get(n, float("nan"))) if _credible(f, w, lo, hi)]
             refine = True
-        got = _resect(X[pts], c[index[n], pts], grid, config.place_threshold_px, refine)
+        got = resect_camera(X[pts], c[index[n], pts], grid, config.place_threshold_px, refine)
         if got is None or got[2] < config.min_shared:
             left_out.append((n, f"its {counts[n]} LED samples seen by placed cameras fit no camera pose "
                                 f"(perspective-n-point at {config.place_threshold_px:g} px)"))
@@ -373,7 +242,7 @@ def _reconstruct(first: _Pair, focal: dict, source: dict, c, usable, index: dict
                                             f"resection/{source[n]}", float("nan"), float("nan")))
         log.debug("point start: %s placed from %d of %d points, f %.1f px (%s)", n, n_in, pts.size, f, source[n])
         pending.remove(n)
-        X, views = _triangulate(poses, focal, c, index, usable, config.place_threshold_px)
+        X, views = triangulate_placed(poses, focal, c, index, usable, config.place_threshold_px)
     for n in pending:
         have = np.isfinite(X).all(axis=1)
         left_out.append((n, f"sees {int(np.sum(have & usable[index[n]]))} LED samples that placed cameras also see "
