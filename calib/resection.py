@@ -53,7 +53,10 @@ def dlt_focal(X: np.ndarray, xc: np.ndarray, rng: np.random.Generator, threshold
     """A camera's focal from 2-D/3-D correspondences alone: RANSAC over 6-point DLT resections
     (H&Z sec. 7.1; points ``X`` (n, 3) in general position, pixels ``xc`` (n, 2) about the
     principal point), the best refitted on its inliers and RQ-decomposed; the mean of
-    ``K[0, 0]`` and ``K[1, 1]``. NaN when it fails (too few points, a degenerate fit)."""
+    ``K[0, 0]`` and ``K[1, 1]``. NaN when it fails (too few points, a degenerate fit).
+
+    ``n_sets``: the RANSAC's 6-point sets; 0 fits every point first (no RANSAC: for points with
+    few outliers, which the refits within ``threshold_px`` then drop)."""
     n = X.shape[0]
     if n < 6:
         return float("nan")
@@ -79,12 +82,15 @@ def dlt_focal(X: np.ndarray, xc: np.ndarray, rng: np.random.Generator, threshold
             e = np.hypot(q[:, 0] / q[:, 2] - x[:, 0], q[:, 1] / q[:, 2] - x[:, 1]) * sx
         return np.where(np.isfinite(e), e, np.inf)
 
-    sets = np.stack([rng.choice(n, 6, replace=False) for _ in range(n_sets)])
-    P = np.linalg.svd(rows(sets))[2][:, -1].reshape(-1, 3, 4)
-    inl = errors(P) < threshold_px
-    best = inl[int(np.argmax(inl.sum(axis=1)))]
-    if best.sum() < 6:
-        return float("nan")
+    if n_sets:
+        sets = np.stack([rng.choice(n, 6, replace=False) for _ in range(n_sets)])
+        P = np.linalg.svd(rows(sets))[2][:, -1].reshape(-1, 3, 4)
+        inl = errors(P) < threshold_px
+        best = inl[int(np.argmax(inl.sum(axis=1)))]
+        if best.sum() < 6:
+            return float("nan")
+    else:
+        best = np.ones(n, dtype=bool)
     for _ in range(3):
         P = np.linalg.svd(rows(np.flatnonzero(best)), full_matrices=False)[2][-1].reshape(1, 3, 4)
         best = errors(P)[0] < threshold_px

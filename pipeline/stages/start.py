@@ -1,8 +1,11 @@
 """The start stage: the samples in; the paper's rig (Fu, Quan and Cai) out, cached in the work folder.
 
 ``run_start`` calibrates every camera pair with the paper's method and chains the pairs over the
-view graph (:func:`wandcal.calib.paper.calibrate_paper`). For ``--method bundle`` each pair uses
-a seeded subset of its shared samples: the start only has to reach the bundle adjustment's basin.
+view graph (:func:`wandcal.calib.paper.calibrate_paper`). For ``--method bundle`` the start only
+has to reach the bundle adjustment's basin: one pair by the paper's method and every other camera
+resected on the wand markers it triangulates (:func:`wandcal.calib.resection_start.calibrate_resection`),
+or, where that cannot place every camera, the paper's pairs, each on a seeded subset of its
+shared samples.
 
 With a 2-marker wand ``--method paper`` runs the same steps, its pairs refined on the terms of
 cost (6) that exist without B (:data:`wandcal.calib.paper.PAIR_COSTS`, also in ``report.json``
@@ -21,6 +24,7 @@ from wandcal.calib import paper
 from wandcal.calib.camera import Wand
 from wandcal.calib.fisheye_start import FOV_HYPOTHESES_DEG, MAX_RAY_DEG, PINHOLE_BELOW_DEG, calibrate_fisheye_start
 from wandcal.calib.observations import WandObservations
+from wandcal.calib.resection_start import MIN_INLIER_FRACTION, PLACE_THRESHOLD_PX, calibrate_resection
 from wandcal.stages.cache import StageCache, fingerprint
 
 __all__ = ["BUNDLE_START_PAIR_SAMPLES", "StartResult", "run_start"]
@@ -71,11 +75,17 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
         parts, extra = parts + (known, refine_known), {"known": known, "refine_known": refine_known}
     if fisheye:
         parts = parts + ("fisheye-start", FOV_HYPOTHESES_DEG, MAX_RAY_DEG, PINHOLE_BELOW_DEG)
+    elif method == "bundle":
+        parts = parts + ("resection-start", PLACE_THRESHOLD_PX, MIN_INLIER_FRACTION)
     key = fingerprint("start", *parts)
 
     def compute():
         if fisheye:
             return calibrate_fisheye_start(obs, specs, wand, reference, config, **extra).paper
+        if method == "bundle":
+            got = calibrate_resection(obs, specs, wand, reference, config, **extra)
+            if got is not None:
+                return got
         return paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
 
     result = stages.get_or_compute("start", key, compute)
