@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import wandcal.calib.paper
+import wandcal.stages.start
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.paper import PairCalibration, PaperCalibration, PaperConfig, ViewGraphSummary
 from wandcal.stages.calibrate import CalibrateConfig, run_calibrate
@@ -226,6 +227,7 @@ def test_calibration_error_exits_1_and_writes_no_rig(session, capsys, monkeypatc
         raise CalibrationError("cameras cam2 share no wand frames with the rest: wave the wand where they overlap")
 
     monkeypatch.setattr(wandcal.calib.paper, "calibrate_paper", weak)
+    monkeypatch.setattr(wandcal.stages.start, "calibrate_resection", lambda *a, **k: None)  # falls back to the paper's
     out = work.parent / "out"
     rc = main(["calibrate", str(work), "-o", str(out), "--wand", "70,140"])
     err = capsys.readouterr().err
@@ -238,6 +240,7 @@ def test_calibration_error_exits_1_and_writes_no_rig(session, capsys, monkeypatc
 def test_failed_rerun_keeps_previous_outputs(session, capsys, monkeypatch):
     work, scene = session
     monkeypatch.setattr(wandcal.calib.paper, "calibrate_paper", _fake_paper(scene))
+    monkeypatch.setattr(wandcal.stages.start, "calibrate_resection", lambda *a, **k: None)  # the fake start runs
     out = work.parent / "out"
     assert main(["calibrate", str(work), "-o", str(out), "--wand", "70,140"]) == 0
     before = {n: (out / n).read_text() for n in ("rig.json", "report.json")}

@@ -14,6 +14,7 @@ import pytest
 
 import wandcal.stages.bundle
 import wandcal.calib.paper
+import wandcal.stages.start
 from wandcal.calib.bundle import BundleConfig
 from wandcal.calib.camera import Wand
 from wandcal.stages.calibrate import CalibrateConfig, run_calibrate
@@ -24,8 +25,8 @@ from wandcal.renders.sample_session import SAMPLE_DIR
 WAND = Wand(70.0, 140.0)
 
 
-def _counting(monkeypatch, module, name):
-    calls = []
+def _counting(monkeypatch, module, name, calls=None):
+    calls = [] if calls is None else calls
     original = getattr(module, name)
 
     def wrapped(*args, **kwargs):
@@ -34,6 +35,12 @@ def _counting(monkeypatch, module, name):
 
     monkeypatch.setattr(module, name, wrapped)
     return calls
+
+
+def _start_calls(monkeypatch):
+    """Calls of either start (--method bundle's resection start, the paper's) in one list."""
+    calls = _counting(monkeypatch, wandcal.calib.paper, "calibrate_paper")
+    return _counting(monkeypatch, wandcal.stages.start, "calibrate_resection", calls)
 
 
 def test_fingerprint_is_exact_and_order_stable():
@@ -53,7 +60,7 @@ def test_rerun_reuses_every_stage_and_gives_the_same_rig(tmp_path, monkeypatch):
     first = run_calibrate(SAMPLE_DIR, out, CalibrateConfig(WAND)).report
     assert first["stages"] == {"detect": None, "start": "computed", "bundle": "computed"}
     rig_before = (out / "rig.json").read_text()
-    start_calls = _counting(monkeypatch, wandcal.calib.paper, "calibrate_paper")
+    start_calls = _start_calls(monkeypatch)
     bundle_calls = _counting(monkeypatch, wandcal.stages.bundle, "bundle_adjust")
     second = run_calibrate(SAMPLE_DIR, out, CalibrateConfig(WAND)).report
     assert second["stages"] == {"detect": None, "start": "reused", "bundle": "reused"}
@@ -66,7 +73,7 @@ def test_rerun_reuses_every_stage_and_gives_the_same_rig(tmp_path, monkeypatch):
 def test_changed_option_redoes_only_later_stages(tmp_path, monkeypatch):
     out = tmp_path / "out"
     run_calibrate(SAMPLE_DIR, out, CalibrateConfig(WAND)).report
-    start_calls = _counting(monkeypatch, wandcal.calib.paper, "calibrate_paper")
+    start_calls = _start_calls(monkeypatch)
     changed = run_calibrate(SAMPLE_DIR, out, CalibrateConfig(WAND, bundle=BundleConfig(intrinsics="f+pp"))).report
     assert changed["stages"] == {"detect": None, "start": "reused", "bundle": "computed"}
     assert start_calls == [] and changed["bundle"]["model"] == "f+pp"
@@ -96,7 +103,7 @@ def test_interrupted_run_resumes_from_the_last_finished_stage(tmp_path, monkeypa
     assert sorted(os.listdir(out)) == ["work"]
     assert sorted(os.listdir(out / "work")) == ["samples.csv", "start.stage.npz", "sync.json"]  # no temporary file left
     monkeypatch.undo()
-    start_calls = _counting(monkeypatch, wandcal.calib.paper, "calibrate_paper")
+    start_calls = _start_calls(monkeypatch)
     resumed = run_calibrate(SAMPLE_DIR, out, CalibrateConfig(WAND)).report
     assert resumed["stages"] == {"detect": None, "start": "reused", "bundle": "computed"}
     assert start_calls == []
