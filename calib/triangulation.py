@@ -42,17 +42,21 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
     P = P @ H
     seen = np.all(np.isfinite(x), axis=2)  # (k, n)
     xs = np.where(seen[..., None], x, 0.0)
-    # rows (k, n, 2, 4)
-    r1 = xs[..., 0, None] * P[:, None, 2, :] - P[:, None, 0, :]
-    r2 = xs[..., 1, None] * P[:, None, 2, :] - P[:, None, 1, :]
-    A = np.stack([r1, r2], axis=2)  # (k, n, 2, 4)
-    A = A / np.maximum(np.linalg.norm(A, axis=-1, keepdims=True), 1e-300)
-    A = A * seen[..., None, None]
+    # rows (n, 2k, 4), point-major: each point's rows are one contiguous block, so that M4 = A^T A
+    # below is one batched matrix product (written view-major, the rows' outer products summed
+    # over the views were 2-3x slower and took several copies of this array)
+    A = np.empty((n, k, 2, 4))
+    for v in range(k):
+        for r in range(2):
+            np.subtract(xs[v, :, r, None] * P[v, 2], P[v, r], out=A[:, v, r])
+    A = A.reshape(n, 2 * k, 4)
+    A /= np.maximum(np.sqrt(np.einsum("nri,nri->nr", A, A)), 1e-300)[..., None]
+    A *= np.repeat(seen.T, 2, axis=1)[..., None]
     # Homogeneous DLT: X = smallest eigenvector of M4 = A^T A, by three steps of inverse
     # iteration from e4, each a product with the adjugate (adj M = det(M) M^-1: no division, so
     # the singular M4 of exact data is fine). As lambda_min / lambda_2 is tiny, this reaches the
     # SVD's answer to ~1e-12 at about half its cost.
-    M4 = np.einsum("knri,knrj->nij", A, A)
+    M4 = np.matmul(A.transpose(0, 2, 1), A)
     few = seen.sum(axis=0) < 2
     M4[few] = np.eye(4)
     adj = _adjugate4(M4)
@@ -62,7 +66,7 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
     ok = (det3 > 1e-12 * tr**3) & ~few  # rays not parallel
     v = adj[:, :, 3].copy()
     for _ in range(3):
-        v = np.einsum("nij,nj->ni", adj, v)
+        v = np.matmul(adj, v[:, :, None])[:, :, 0]
         v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
     with np.errstate(divide="ignore", invalid="ignore"):
         X = v[:, :3] / v[:, 3:4]
