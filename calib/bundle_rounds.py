@@ -46,6 +46,12 @@ PRE_SOLVE_ITERATIONS = 0
 # Relative cost decrease that ends a solve whose only use is a decision (model scores, which
 # observations to reject): the decisions do not change below it.
 LOOSE_FTOL = 1e-6
+# A round whose flips, repairs and rejections touched at most this fraction of the views it
+# solved (e.g. 1 view of 960,000 rejected by chance on the 48-camera ring) is followed by a solve
+# to the full tolerance at once: so little moves that the next decisions are nearly always
+# "nothing", and that solve is then the last (no separate polish). Measured on the 48 x 20,000
+# ring from the paper's start: rounds of 4 + 1 + 1 joint steps became 4 + 2, the same minimum.
+SMALL_CHANGE = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -600,7 +606,9 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
     """Solve, re-seed depth-flipped samples, reject, re-solve, until nothing changes; then polish.
 
     Rounds that only prepare a decision (flip, reject, re-weight the pp prior) stop at
-    ``LOOSE_FTOL``; the last one, after which nothing changed, converges to ``config.ftol``.
+    ``LOOSE_FTOL``; the last one, after which nothing changed, converges to ``config.ftol``. After
+    a round that changed at most ``SMALL_CHANGE`` of its views the next solve converges to
+    ``config.ftol`` at once, and if nothing changes after it, it is the last.
     Views repaired by :func:`flag_outliers` are solved with their repaired pixels from then on
     (``Rounds.uv``), markers it masks stay out (``Rounds.marker_mask``); ``setup`` itself is
     not changed.
@@ -609,11 +617,12 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
     rounds, costs, rejected, rejected_points = [], [], [], []
     converged = True
     tried = np.zeros(keep.shape[1], dtype=bool)
-    round_no, polish = 0, False
+    round_no, polish, tight = 0, False, False
     while True:
         round_no += 1
         last = polish or round_no >= config.max_rounds
-        fit = solve(setup, state, model, keep, sigma, ftol=config.ftol if last else max(config.ftol, LOOSE_FTOL))
+        tight = tight or last  # this solve converges to config.ftol
+        fit = solve(setup, state, model, keep, sigma, ftol=config.ftol if tight else max(config.ftol, LOOSE_FTOL))
         # the priors' weights came from the previous noise estimate: re-solve if it was stale
         stale = (fit.problem.n_prior_rows > 0
                  and not 0.5 <= sigma / max(fit.sigma_px, 1e-12 * config.loss_scale_px) <= 2.0)
@@ -629,6 +638,7 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
         state, n_flipped, tried = reseed_flipped(setup, fit, keep, model, tried)
         summary["n_flipped"] = n_flipped
         if n_flipped:
+            tight = n_flipped <= SMALL_CHANGE * fit.problem.sample_index.size
             continue  # re-solve with the new poses before judging the samples
         if config.reject:
             keep, new, uv, markers, state = flag_outliers(setup, fit, keep, round_no)
@@ -645,7 +655,10 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
                          len(new), new[0]["threshold_px"])
                 check_coverage(keep, setup.names, config, f"bundle adjustment after rejection round {round_no}")
             if new or new_points:
+                tight = len(new) + len(new_points) <= SMALL_CHANGE * (fit.problem.n_obs + fit.problem.n_point_obs)
                 continue
+        if tight and not stale:
+            break  # converged to config.ftol, and nothing changed after it
         polish = not stale
     return Rounds(fit, state, sigma, keep, rejected, rounds, costs, converged, setup.uv, setup.marker_mask,
                   setup.point_keep, rejected_points)
