@@ -21,6 +21,7 @@ def distortion(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray, fisheye: np.nda
     layout of :mod:`wandcal.calib.bundle_planar`, one column per observation.
 
     Returns ``xd, yd, D, dist_d``: with the Jacobian, ``D = (dxd/dxn, dxd/dyn = dyd/dxn, dyd/dyn)``
+    (arrays or scalars; the cross term None where it is zero by structure)
     and ``dist_d`` the derivatives ``(dxd, dyd)`` by the first ``n_dist`` distortion slots (zero
     for a slot the row's model does not have); else ``D`` and ``dist_d`` are None.
     """
@@ -36,7 +37,7 @@ def distortion(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray, fisheye: np.nda
         out[0][:, rows], out[1][:, rows] = xd, yd
         if with_jacobian:
             for a, b in zip(D, Dr):
-                a[:, rows] = b
+                a[:, rows] = 0.0 if b is None else b
             for (a, b), (c, d) in zip(dist_d, dr):
                 a[:, rows], b[:, rows] = c, d
     return out[0], out[1], D, dist_d
@@ -45,9 +46,10 @@ def distortion(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray, fisheye: np.nda
 def _pinhole_distortion(xn, yn, dist, with_jacobian, n_dist):
     """:func:`distortion` for OpenCV's ``(k1, k2, p1, p2, k3)``. Without distortion terms (all
     zero, none differentiated: a model that holds them at 0) the map is the identity, returned as
-    such (the same values as the polynomials': ``1 + r2 0 = 1``, ``xn 1 + 0 = xn``)."""
+    such (the same values as the polynomials': ``1 + r2 0 = 1``, ``xn 1 + 0 = xn``), its Jacobian
+    ``D = (1, None, 1)`` (None: the cross term is a structural zero)."""
     if n_dist == 0 and not dist[:5].any():
-        return xn, yn, ((1.0, 0.0, 1.0) if with_jacobian else None), ([] if with_jacobian else None)
+        return xn, yn, ((1.0, None, 1.0) if with_jacobian else None), ([] if with_jacobian else None)
     k1, k2, p1, p2, k3 = dist[:5]
     xx, yy, xy = xn * xn, yn * yn, xn * yn
     r2 = xx + yy

@@ -76,19 +76,23 @@ def planar_projection(problem, t, k: np.ndarray, X: np.ndarray, radius_mm: float
     J = np.empty((N_GEOM + spare + n_intr, 2, m, n))
     # d(u, v) / d(x, y): diag(fx, fy) times the distortion's Jacobian; then d(u, v) / d Xc (dx/dXc =
     # (iz, 0, x dz), dy/dXc = (0, iz, y dz))
-    a00, a01, a10, a11 = fx * D[0], fx * D[1], fy * D[1], fy * D[2]
-    A = [(a00 * iz, a01 * iz, (a00 * xn + a01 * yn) * dz), (a10 * iz, a11 * iz, (a10 * xn + a11 * yn) * dz)]
+    # (without distortion, D = (1, None, 1): the cross terms are structural zeros, left out of
+    # every sum below, which gives the same values as adding them)
+    a00, a11 = fx * D[0], fy * D[2]
+    if D[1] is None:
+        A = [(a00 * iz, None, (a00 * xn) * dz), (None, a11 * iz, (a11 * yn) * dz)]
+    else:
+        a01, a10 = fx * D[1], fy * D[1]
+        A = [(a00 * iz, a01 * iz, (a00 * xn + a01 * yn) * dz), (a10 * iz, a11 * iz, (a10 * xn + a11 * yn) * dz)]
     Jl = t.Jl.reshape(-1, 9).T[:, k] if rotations else None
     for r, Ar in enumerate(A):
         for c in range(3):  # d / d X_world = A R
-            np.multiply(Ar[0], R[c], out=J[c, r])
-            J[c, r] += Ar[1] * R[3 + c]
-            J[c, r] += Ar[2] * R[6 + c]
+            _sum_of_products(((Ar[j], R[3 * j + c]) for j in range(3)), J[c, r])
         if not rotations:
             continue
         # Xc = exp([delta]) R0 (X - C): dXc/d delta = -[Xc]x J_l(delta); a row a of A gives
         # -a^T [Xc]x = (Xc x a)^T
-        M = (Xc[1] * Ar[2] - Xc[2] * Ar[1], Xc[2] * Ar[0] - Xc[0] * Ar[2], Xc[0] * Ar[1] - Xc[1] * Ar[0])
+        M = tuple(_cross_term(Xc[i], Ar[j], Xc[j], Ar[i]) for i, j in ((1, 2), (2, 0), (0, 1)))
         for c in range(3):
             o = J[3 + c, r]
             np.multiply(M[0], Jl[c], out=o)
@@ -106,6 +110,30 @@ def planar_projection(problem, t, k: np.ndarray, X: np.ndarray, radius_mm: float
         np.multiply(fx, du, out=J[i0 + 3 + i, 0])
         np.multiply(fy, dv, out=J[i0 + 3 + i, 1])
     return u, v, J
+
+
+def _sum_of_products(terms, out: np.ndarray) -> None:
+    """``out = sum a b`` over the pairs ``(a, b)`` of ``terms`` in order, a None ``a`` a zero term."""
+    first = True
+    for a, b in terms:
+        if a is None:
+            continue
+        if first:
+            np.multiply(a, b, out=out)
+            first = False
+        else:
+            out += a * b
+    if first:
+        out[...] = 0.0
+
+
+def _cross_term(x1: np.ndarray, a2, x2: np.ndarray, a1):
+    """``x1 a2 - x2 a1``, a None ``a`` a zero (the same values: ``p - 0 = p``, ``0 - q = -q``)."""
+    if a1 is None:
+        return x1 * a2
+    if a2 is None:
+        return -(x2 * a1)
+    return x1 * a2 - x2 * a1
 
 
 def gram_upper(hJ: np.ndarray, J: np.ndarray, pairs) -> np.ndarray:
