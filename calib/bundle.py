@@ -65,7 +65,8 @@ import numpy as np
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
 from wandcal.calib.bundle_auto import choose_again, choose_model, posed_afresh
-from wandcal.calib.bundle_family import FAMILY_MODELS, choose_family, clearly_fisheye, fisheye_fit
+from wandcal.calib.bundle_family import (FAMILY_MODELS, RADIAL_HINT, choose_family, clearly_fisheye, fisheye_fit,
+                                         radial_gain)
 from wandcal.calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, run_rounds,
                                  solve)
 from wandcal.calib.bundle_solver import LOSSES
@@ -232,7 +233,8 @@ class BundleResult:
         nowhere or behind a camera that sees it, round 0), ``threshold_px`` and ``round``
         (:func:`wandcal.calib.points.without_rejected_points` applies them).
     lens_families : ``"auto"``'s lens family per camera (:func:`wandcal.calib.bundle_family.choose_family`:
-        ``{camera: {"pinhole_px", "fisheye_px", "mixed_px", "model"}}``, held-out RMS), empty when
+        ``{camera: {"pinhole_px", "fisheye_px", "mixed_px", "model"}}``, held-out RMS; ``"radial_gain"``
+        instead of the fisheye fit's where no camera's residuals hold a radial pattern), empty when
         not tried (the model needs no distortion, a single LED, or ``intrinsics`` not ``"auto"``).
     timings_s : seconds spent on each part: ``wand_poses`` (the starting wand poses and their
         fit with the cameras fixed), ``model_choice`` (``"auto"``'s fits, 0 otherwise), ``rounds``
@@ -512,13 +514,16 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     if config.intrinsics == "auto":
         probe = {}  # the all-fisheye fit made after f+pp+k2, where the lenses need distortion
 
-        def after_mid(st, sig, rms):
+        def after_mid(st, sig, rms, fit):
+            probe["gain"] = radial_gain(fit)
+            if np.all(probe["gain"] < RADIAL_HINT):  # no pattern a fisheye lens could take up: no probe
+                return False
             probe["fit"] = fisheye_fit(setup, st, keep, sig)
             return clearly_fisheye(setup, st, keep, sig, MODELS[2], probe["fit"], rms)
 
         model, scores, chosen, sigma, rms = choose_model(setup, state, keep, sigma, after_mid=after_mid)
         chosen, model, families = choose_family(setup, chosen, keep, sigma, model, fish_fit=probe.get("fit"),
-                                                rms=rms)
+                                                rms=rms, gain=probe.get("gain"))
         # a changed lens family starts the rounds from its own fit, every sample re-posed there; lenses
         # that need distortion from the choice's cameras, every sample posed afresh (posed_afresh)
         if chosen.fisheye_mask.any():

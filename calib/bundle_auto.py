@@ -255,8 +255,8 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     fitted again from its solution, each keeping its better score, and the rule is applied
     again.
 
-    ``after_mid(state, sigma_px, rms) -> bool``: called with ``f+pp+k2``'s fit (and its held-out
-    RMS per camera, :func:`camera_rms`) where the Wald
+    ``after_mid(state, sigma_px, rms, fit) -> bool``: called with ``f+pp+k2``'s fit (its state,
+    noise, held-out RMS per camera, :func:`camera_rms`, and the training fit) where the Wald
     prediction puts ``f+pp`` :data:`WALD_SKIP_RATIO` behind it (the lenses need distortion); True
     stops the choice there with ``f+pp+k2`` (the lens family decides the rest:
     :func:`wandcal.calib.bundle_family.clearly_fisheye`), ``full`` and the simpler models unfitted.
@@ -346,7 +346,8 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         predicted = {m: float(np.sqrt(wald[m] / wald[mid])) if wald[mid] > 0 else 1.0 for m in MODELS[:2]}
         log.info("auto intrinsics: Wald-predicted training sigma over %s's: %s (not fitted at %.1fx or more)", mid,
                  ", ".join(f"{m} {r:.3f}x" for m, r in predicted.items()), WALD_SKIP_RATIO)
-        if after_mid is not None and predicted[MODELS[1]] >= WALD_SKIP_RATIO and after_mid(st, sigma, rms[mid]):
+        if (after_mid is not None and predicted[MODELS[1]] >= WALD_SKIP_RATIO
+                and after_mid(st, sigma, rms[mid], fits[mid])):
             log.info("auto intrinsics: %s's fit settles the lens family; %s and the simpler models not fitted",
                      mid, MODELS[3])
             return mid, dict(scores), states[mid], sigmas[mid], rms[mid]

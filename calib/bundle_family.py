@@ -16,6 +16,9 @@ so the fisheye lenses are those that improve by :data:`CLEAR_MARGIN` (and by
 :data:`FAMILY_FLOOR_PX`); where they are some of the
 cameras, the rig is fitted again with them fisheye and the rest pinhole, and each of the rest is a
 fisheye only if the all-fisheye fit beats that mixed one on its views by ``auto_margin``.
+
+Where ``f+pp+k2``'s training residuals hold no radial pattern on any camera (:func:`radial_gain`
+under :data:`RADIAL_HINT`), the all-fisheye fit is not made: every camera stays a pinhole.
 """
 
 from __future__ import annotations
@@ -31,8 +34,8 @@ from wandcal.calib.bundle_rounds import Setup, solve
 from wandcal.calib.camera import Camera, Intrinsics, Pose
 from wandcal.calib.lens_models import fisheye_like
 
-__all__ = ["CLEAR_MARGIN", "EARLY_RATIO", "FAMILY_FLOOR_PX", "FAMILY_MODELS", "choose_family", "clearly_fisheye",
-           "fisheye_fit"]
+__all__ = ["CLEAR_MARGIN", "EARLY_RATIO", "FAMILY_FLOOR_PX", "FAMILY_MODELS", "RADIAL_HINT", "choose_family",
+           "clearly_fisheye", "fisheye_fit", "radial_gain"]
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +85,63 @@ radial rig), and the rig is a fisheye rig. Measured (``wandcal bench lens``'s ri
 on every camera; the 99-116 deg wide radial rig's 1.02-1.17."""
 
 
+RADIAL_HINT = 0.01
+"""Where no camera's :func:`radial_gain` under ``f+pp+k2``'s training fit reaches this fraction of
+its RMS, the all-fisheye fit is not made and every camera stays a pinhole: its residuals hold no
+radial pattern a fisheye mapping could take up. The gain is a linear, fixed-pose estimate and
+falls short of the joint fit's where the pinhole model fails badly (the wide preset's 140-170 deg
+lenses: 8-14 % against 82-90 %), so it only says where the family is worth trying. Measured at
+sigma 0.3-0.5 px: the wide radial rig (99-116 deg, ``wandcal bench lens``, seeds 0-4) 0.02-0.31 %
+on every camera (the all-fisheye fit 2-17 % worse there); the 118 deg ring of
+tests/calib/test_bundle_fisheye.py with radial-tangential lenses 0.16-2.0 %, its fisheye lenses
+3.2-8.7 % (all fisheye) and 21 % (two of four; the fisheye fit 14 % better on each), the wide
+preset 8-14 %."""
+
+RADIAL_MIN_VIEWS = 50
+"""A camera with fewer training views in :func:`radial_gain` has no estimate (infinite: the
+all-fisheye fit decides)."""
+
+
+def radial_gain(fit) -> np.ndarray:
+    """(n_cams,) the fraction of each camera's RMS training marker error in the pinhole ``fit``
+    that a change of its radial mapping alone could remove, poses and wand samples held: the
+    radial component of its residuals (markers beyond 4 sigma left out) fitted, by linear least
+    squares, with the fisheye model's ``f theta^(2i+1)`` (i = 0..4) and the pinhole's ``f r^(2i+1)``
+    (i = 0..2) of each marker's ray (``theta`` its angle off axis, ``r = tan theta``), the gain
+    ``1 - sqrt(1 - removed / total)`` of its squared residuals. Infinite for a fisheye camera, and
+    for a camera with fewer than :data:`RADIAL_MIN_VIEWS` views."""
+    p, st = fit.problem, fit.state
+    n_cams = st.R.shape[0]
+    out = np.full(n_cams, np.inf)
+    if p.n_obs == 0:
+        return out
+    samples = p.sample_index[p.obs_sample]
+    X = (st.centers[samples][:, None, :]
+         + p.offsets_mm[None, :, None] * st.directions[samples][:, None, :])  # (n_obs, m, 3) mm
+    Xc = np.einsum("nij,nmj->nmi", st.R[p.obs_cam], X - st.C[p.obs_cam][:, None, :])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xy = Xc[..., :2] / Xc[..., 2:3]
+        r = np.hypot(xy[..., 0], xy[..., 1])
+        radial = np.sum(fit.errors * xy, axis=-1) / r  # (n_obs, m) px along the ray's image direction
+    d2 = np.sum(fit.errors**2, axis=-1)
+    ok = (Xc[..., 2] > 0) & (r > 0) & np.isfinite(radial) & (d2 <= (4.0 * fit.sigma_px) ** 2)
+    if p.marker_mask is not None:
+        ok &= p.marker_mask
+    theta = np.arctan(np.where(ok, r, 0.0))
+    basis = np.stack([theta ** (2 * i + 1) for i in range(5)] + [r ** (2 * i + 1) for i in range(3)], axis=-1)
+    for k in np.flatnonzero(~st.fisheye_mask):
+        m = ok & (p.obs_cam == k)[:, None]
+        total = float(d2[m].sum())
+        if int((p.obs_cam == k).sum()) < RADIAL_MIN_VIEWS or total <= 0.0:
+            continue
+        A, y = basis[m], radial[m]
+        A = A / np.abs(A).max(axis=0)
+        coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+        removed = float(y @ y - np.sum((y - A @ coef) ** 2))
+        out[k] = 1.0 - np.sqrt(max(1.0 - removed / total, 0.0))
+    return out
+
+
 def _heldout_rms(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_px: float,
                  rms=None) -> np.ndarray:
     """(n_cams,) held-out RMS (px) per camera of the fit ``state`` of ``model``: ``rms`` where
@@ -118,7 +178,7 @@ def clearly_fisheye(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px
 
 
 def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str,
-                  fish_fit=None, rms=None):
+                  fish_fit=None, rms=None, gain=None):
     """Each camera's lens family under the model ``model`` chosen by ``"auto"`` (module docstring).
 
     ``state`` is the choice's (its training fit). Returns ``(state, model, scores)``: the state to
@@ -130,7 +190,10 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     all-fisheye and, where fitted, mixed fits), empty when not tried. ``fish_fit``: the all-fisheye
     fit already made (:func:`fisheye_fit`, from another pinhole model's fit), else it is made here;
     ``rms``: the choice's held-out RMS per camera of ``state`` (else its held-out samples are
-    re-fitted here).
+    re-fitted here). ``gain``: :func:`radial_gain` per camera of ``f+pp+k2``'s training fit; where
+    no camera's reaches :data:`RADIAL_HINT` (and none is a known fisheye) and no all-fisheye fit
+    is given, every camera stays a pinhole unfitted (``scores``: ``{"pinhole_px",
+    "radial_gain", "model"}``).
     """
     cfg = setup.config
     if model not in FAMILY_MODELS or setup.wand.is_led:
@@ -139,6 +202,11 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     loose = max(cfg.ftol, CHOICE_FTOL)
     # the pinhole side is the choice's own training fit (``state``, ``sigma_px``) and its held-out re-fit
     rms_p = _heldout_rms(setup, state, model, keep, sigma_px, rms)
+    if fish_fit is None and gain is not None and np.all(gain < RADIAL_HINT) and not state.fisheye_mask.any():
+        log.info("auto lens family: no camera's radial gain reaches %.3g (%s): every camera a pinhole", RADIAL_HINT,
+                 ", ".join(f"{n} {g:.4f}" for n, g in zip(setup.names, gain)))
+        return state, model, {name: {"pinhole_px": float(rms_p[k]), "radial_gain": float(gain[k]), "model": "pinhole"}
+                              for k, name in enumerate(setup.names)}
     fish, fish_ho = fisheye_fit(setup, state, keep, sigma_px) if fish_fit is None else fish_fit
     rms_f = camera_rms(fish_ho)
     chosen = _better(rms_f, rms_p, CLEAR_MARGIN)

@@ -2,6 +2,8 @@
 sample posed afresh, and the refits the Wald prediction leaves out (seeded synthetic rigs; measured
 values in each docstring)."""
 
+import dataclasses
+
 import numpy as np
 
 import wandcal.calib.bundle as bundle_module
@@ -88,3 +90,53 @@ def test_a_refit_the_wald_prediction_leaves_out_would_not_change_the_choice(monk
     assert set(res.model_scores) == set(every.model_scores) == {"f+pp+k2", "full"}
     for m, s in res.model_scores.items():
         assert abs(s / every.model_scores[m] - 1.0) < 1e-4, (m, s, every.model_scores[m])
+
+
+def _ray_directions(fit):
+    """(n_obs, m, 2) unit image directions of each marker's ray off its camera's axis, and its
+    angle off axis (rad), from ``fit``'s cameras and wand poses."""
+    p, st = fit.problem, fit.state
+    s = p.sample_index[p.obs_sample]
+    X = st.centers[s][:, None, :] + p.offsets_mm[None, :, None] * st.directions[s][:, None, :]
+    Xc = np.einsum("nij,nmj->nmi", st.R[p.obs_cam], X - st.C[p.obs_cam][:, None, :])
+    xy = Xc[..., :2] / Xc[..., 2:3]
+    r = np.linalg.norm(xy, axis=-1)
+    return xy / r[..., None], np.arctan(r)
+
+
+def test_radial_gain_sees_radial_patterns_only_and_leaves_the_radial_rig_pinhole(monkeypatch, caplog):
+    """``radial_gain`` of ``f+pp+k2``'s training fit on the wide radial rig: under RADIAL_HINT on
+    every camera (measured 0.03-0.29 %), so the all-fisheye fit is not made and every camera stays
+    a pinhole, as when it is made (RADIAL_HINT 0: that fit worse on every camera). On the same
+    fit's geometry, residuals that are a radial function of the ray angle (0.5 theta + 0.3 theta^3
+    px) are taken up whole (gain 1 to 1e-8, the square root of rounding), the same pattern turned 90
+    degrees not at all (0), and the two together as the radial one's share (gain ``1 - sqrt(1/2)``
+    to 1e-9)."""
+    import wandcal.calib.bundle_family as bundle_family
+
+    fits = []
+    real = bundle_module.radial_gain
+    monkeypatch.setattr(bundle_module, "radial_gain", lambda fit: fits.append(fit) or real(fit))
+    scene, sess, start = _radial_session()
+    with caplog.at_level("INFO", logger="wandcal.calib.bundle_family"):
+        res = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="auto"))
+    assert "no camera's radial gain reaches" in caplog.text
+    gain = real(fits[0])
+    assert np.all(gain < bundle_family.RADIAL_HINT), gain
+    assert all(v["model"] == "pinhole" and "radial_gain" in v and "fisheye_px" not in v
+               for v in res.lens_families.values()), res.lens_families
+    monkeypatch.setattr(bundle_family, "RADIAL_HINT", 0.0)
+    monkeypatch.setattr(bundle_module, "RADIAL_HINT", 0.0)
+    probed = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="auto"))
+    assert all(v["model"] == "pinhole" and v["fisheye_px"] > v["pinhole_px"] for v in probed.lens_families.values())
+    assert probed.model == res.model == "full"
+
+    fit = fits[0]
+    u, theta = _ray_directions(fit)
+    pattern = (0.5 * theta + 0.3 * theta**3)[..., None] * u
+    turned = np.stack([-pattern[..., 1], pattern[..., 0]], axis=-1)
+    for errors, lo, hi in ((pattern, 1.0 - 1e-6, 1.0 + 1e-9), (turned, 0.0, 1e-6),
+                           (pattern + turned, 1 - np.sqrt(0.5) - 1e-9, 1 - np.sqrt(0.5) + 1e-9)):
+        wide = dataclasses.replace(fit, errors=errors, sigma_px=10.0)  # no 4-sigma cut
+        g = real(wide)
+        assert np.all((lo <= g) & (g <= hi)), (g, lo, hi)
