@@ -76,3 +76,47 @@ def test_loss_value_is_loss_rhos_first_value_exactly():
     z = np.concatenate([[0.0, 1.0], np.random.default_rng(0).exponential(3.0, 1000)])
     for name in LOSSES:
         np.testing.assert_array_equal(loss_value(name, z), loss_rho(name, z)[0], err_msg=name)
+
+
+@pytest.mark.parametrize("model", ["f", "f+pp+k2", "full"])
+def test_robust_masked_linearisation_is_the_dense_normal_equations(model):
+    """linearize's blocks (its per-view products of the planar Jacobian's columns, the camera
+    centre's column signed) against the dense ``J^T W J`` and ``J^T w e`` of the CSR Jacobian
+    and residuals, soft_l1 weights (scale 0.3 px, so some residuals are past the loss's zone),
+    two markers masked, spheres of 7 mm: the wand blocks ``V``, the couplings ``B`` (each view's,
+    scattered to its columns), the camera block ``U`` and the gradient to 1e-9 of the largest
+    entry (measured 1e-15, rounding); the errors and weights themselves exactly."""
+    from wandcal.calib.bundle_problem import residuals
+    from wandcal.calib.bundle_solver import N_WAND
+
+    p, x = _sparse_ring_problem(model, 5)
+    mask = np.ones((p.n_obs, p.markers_per_view), dtype=bool)
+    mask[[2, 7], [1, 2]] = False
+    from dataclasses import replace
+    p = replace(p, marker_mask=mask, marker_radius_mm=3.5)
+    ne = linearize(p, x, "soft_l1", 0.3)
+    r = residuals(p, x)
+    n_w = 2 * p.markers_per_view * p.n_obs
+    w, h = _weights("soft_l1", r[:n_w], 0.3, False, 1.0)
+    np.testing.assert_array_equal(ne.err.ravel(), r[:n_w])
+    np.testing.assert_array_equal(ne.weights.ravel(), w)
+    hw = np.concatenate([h * np.repeat(mask.ravel(), 2), np.ones(r.size - n_w)])  # prior rows unweighted
+    gw = np.concatenate([w, np.ones(r.size - n_w)])
+    J = jacobian(p, x).toarray()
+    H, g = J.T @ (hw[:, None] * J), J.T @ (gw * r)
+    n_c = p.n_cam_params
+
+    def close(a, b):
+        assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max(), np.abs(a - b).max() / np.abs(b).max()
+
+    close(ne.U, H[:n_c, :n_c])
+    close(ne.g_c, g[:n_c])
+    Vd = np.stack([H[n_c + N_WAND * s:n_c + N_WAND * (s + 1), n_c + N_WAND * s:n_c + N_WAND * (s + 1)]
+                   for s in range(p.sample_index.size)])
+    close(ne.V, Vd)
+    close(ne.g_w.ravel(), g[n_c:])
+    W = np.zeros((n_c + 1, H.shape[0] - n_c))
+    for o in range(p.n_obs):
+        s = p.obs_sample[o]
+        W[ne.cols[o], N_WAND * s:N_WAND * (s + 1)] += ne.B[o]
+    close(W[:n_c], H[:n_c, n_c:])
