@@ -4,8 +4,9 @@ Every per-marker quantity is an array ``(m, n)`` over the ``m`` markers of ``n``
 (one plane per coordinate or Jacobian entry), so every elementwise operation runs over one
 contiguous array: the blocked layout ``(n, m, 2, k)`` of
 :func:`wandcal.calib.bundle_problem.jacobian_blocks` touches a whole cache line for each
-strided entry it writes or reads. Measured on the 24-camera x 5000 ring (120,000 views, model
-``f+pp``): :func:`wandcal.calib.bundle_solver.linearize` took 0.33 s of CPU in blocked layout.
+strided entry it writes or reads. Measured (CPU, one thread) for
+:func:`wandcal.calib.bundle_solver.linearize`: 24-camera x 5000 ring (120,000 views, model
+``f+pp``) 0.33 s blocked, 0.21 s planar; 48 x 5000 (model ``f``) 0.62 s and 0.29 s.
 
 The Jacobian of an observation's ``2m`` rows is a stack ``J`` (n_cols, 2, m, n): column
 ``c``, then u and v, then marker, then observation. :func:`planar_projection` fills the

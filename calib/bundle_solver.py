@@ -251,6 +251,7 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
 
     plan = gram_plan(slots, width) if n_c else gram_plan(slots[:0], 0)
     n_w = len(WAND_COLS)
+    unit_h = (unit_weights or loss == "linear") and problem.marker_mask is None  # every curvature weight 1
     for lo, hi in obs_chunks(problem, LINEARIZE_CHUNK):
         n = hi - lo
         u, v, J = wand_planar(problem, terms, lo, hi, plan.n_intr)
@@ -263,7 +264,8 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         err[lo:hi].reshape(n, -1, 2)[...] = E.T
         weights[lo:hi].reshape(n, -1, 2)[...] = w.T
         J = J.reshape(J.shape[0], n_rows, n)
-        G = gram_upper(J * h.reshape(1, n_rows, n), J, plan.pairs)  # (n_pairs, n)
+        hJ = J if unit_h else J * h.reshape(1, n_rows, n)
+        G = gram_upper(hJ, J, plan.pairs)  # (n_pairs, n)
         ge = gram_upper(J, (w * E).reshape(1, n_rows, n), plan.grad_pairs)
         # wand blocks: the chunk holds whole samples, in order
         s_lo, s_hi = problem.obs_sample[lo], problem.obs_sample[hi - 1] + 1
