@@ -4,7 +4,9 @@
 training samples (with the background points and the known-intrinsics prior, when given, in
 every fit) and scores each by the noise of held-out wand samples re-fitted with its cameras
 fixed (:mod:`wandcal.calib.bundle_rounds` for the solves). Models a Wald test from ``f+pp+k2``'s
-fit puts far behind are not fitted (:data:`WALD_SKIP_RATIO`).
+fit puts far behind are not fitted (:data:`WALD_SKIP_RATIO`). Where the chosen lenses need
+distortion, the rounds start from the chosen cameras with every sample posed afresh under them
+(:func:`posed_afresh`).
 """
 
 from __future__ import annotations
@@ -253,7 +255,9 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     not free at the initial rig's values. As a simpler model's fit may have stopped in a worse
     minimum than a richer one's (from a far start), the models simpler than the chosen one are
     fitted again from its solution, each keeping its better score, and the rule is applied
-    again.
+    again; not those fitted from that solution already, nor those whose training cost lies
+    within :data:`REFIT_WALD_TOL` of the Wald prediction from the chosen model's fit (already in
+    the minimum beside it).
 
     ``after_mid(state, sigma_px, rms, fit) -> bool``: called with ``f+pp+k2``'s fit (its state,
     noise, held-out RMS per camera, :func:`camera_rms`, and the training fit) where the Wald
