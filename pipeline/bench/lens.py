@@ -89,16 +89,17 @@ def run_bench_lens(seeds: int | None = None, quick: bool = False) -> dict:
                 t0, c0 = time.perf_counter(), time.process_time()
                 res = bundle_adjust(obs, start, scene.wand, BundleConfig(intrinsics=model))
                 out[model] = (time.perf_counter() - t0, time.process_time() - c0, _worst(res.rig, truth),
-                              _families(res))
-            (t_true, c_true, e_true, _), (t_auto, c_auto, e_auto, chosen) = out[true_model], out["auto"]
-            rows.append([scene.name, seed, true_model, *e_true, t_true, chosen, *e_auto, t_auto,
+                              _families(res), res.timings_s["model_choice"])
+            (t_true, c_true, e_true, _, _), (t_auto, c_auto, e_auto, chosen, t_choice) = out[true_model], out["auto"]
+            rows.append([scene.name, seed, true_model, *e_true, t_true, chosen, *e_auto, t_auto, t_choice,
                          max(a / b for a, b in zip(e_auto, e_true)), t_auto / t_true, c_auto / c_true])
     table = {"title": f"auto vs the true lens family ({n_samples} samples, sigma {NOISE_PX} px, worst camera)",
              "columns": ["rig", "seed", "true", "focal %", "rot deg", "pos mm", "s", "auto chose", "focal %",
-                         "rot deg", "pos mm", "s", "worst ratio", "time ratio", "cpu ratio"],
+                         "rot deg", "pos mm", "s", "choice s", "worst ratio", "time ratio", "cpu ratio"],
              "rows": rows,
              "notes": ["worst ratio: the largest of auto's focal, rotation and position errors over the true "
-                       "family's (issue 16: <= 1.25 on every seed); time ratio: the bundle adjustments' wall "
+                       "family's (issue 16: <= 1.25 on every seed); choice s: auto's model choice (wall, within "
+                       "its s); time ratio: the bundle adjustments' wall "
                        "times (<= 1.5), cpu ratio: their process CPU times (the same on a quiet machine; "
                        "steadier on a shared one)",
                        "one start (the paper's, central views) for both; truth in cam0's frame"]}
