@@ -102,9 +102,19 @@ class OffsetConfig:
         Least number of whole-wand frames' worth of consistent pairs (``score / 3``, a 2-marker
         wand's ``score / 2``) for an estimate to be applied. Default 30 (90 pairs for the lifted model's 16 entries).
     coarse_frames : int
-        Frames of the second camera used to score every candidate (>= 1). Default 200.
+        Frames of the second camera used to score every candidate (>= 1). Default 200 (measured
+        on the pairs of ``fine_frames``: with 100, 9 verdicts of short LED and slow-wand pairs
+        change, the rivals found differ).
     fine_frames : int
-        Frames used to rescore the short list (>= 1). Default 1500.
+        Frames used to rescore the short list (>= 1), every k-th frame of a longer session.
+        Default 600. Measured on the 414 camera pairs scored in the sync, LED, two-marker and
+        real-data tests (MoCapRasp, the LED and two-ball recordings among them) and on bench
+        scale's rings (2 x 400 to 48 x 20,000) and the sample session: every offset and verdict
+        is the same with 1500, 1000, 600, 400 and 300 frames; with 200 the first change (6 pairs
+        of 229-300 frames, none of them reliable before, move their best offset); on the 94 pairs
+        of 400 frames or more the first verdict changes at 150 frames and the first offset at 100
+        (31 -> 30). 600 keeps a factor of 3 over the first change; confidences of reliable pairs
+        then move by at most -0.03 from 1500's.
     n_rivals : int
         Best candidates outside the peak that are rescored (>= 1). Default 4.
     """
@@ -115,7 +125,7 @@ class OffsetConfig:
     min_inlier_fraction: float = 0.5
     min_inlier_frames: int = 30
     coarse_frames: int = 200
-    fine_frames: int = 1500
+    fine_frames: int = 600
     n_rivals: int = 4
 
     def __post_init__(self):
