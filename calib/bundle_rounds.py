@@ -622,6 +622,7 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
         round_no += 1
         last = polish or round_no >= config.max_rounds
         tight = tight or last  # this solve converges to config.ftol
+        fit = None  # the previous round's problem and errors go before this solve (~150 MB at 960,000 views)
         fit = solve(setup, state, model, keep, sigma, ftol=config.ftol if tight else max(config.ftol, LOOSE_FTOL))
         # the priors' weights came from the previous noise estimate: re-solve if it was stale
         stale = (fit.problem.n_prior_rows > 0

@@ -562,6 +562,7 @@ def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "lin
             if np.linalg.norm(dx) <= xtol * (xtol + np.linalg.norm(x)):
                 status, message = 2, "step below xtol"
                 break
+            ne = None  # the old blocks go before the new ones are made (~400 MB at 960,000 views)
             ne = linearize(problem, x, loss, f_scale)
             fresh = True
         else:
