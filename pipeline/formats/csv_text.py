@@ -144,26 +144,6 @@ def field_chars(raw: np.ndarray, starts, lengths, width: int) -> np.ndarray:
     return chars
 
 
-def parse_ints(chars: np.ndarray, lengths) -> tuple:
-    """``(values, ok)`` of integer fields (:func:`field_chars`): int64 values where ``ok``, the
-    fields of the plain form ``-?[0-9]{1,18}``, which are ``int(text)`` exactly; others (a plus
-    sign, spaces, underscores, more digits) are for the caller to read with ``int``."""
-    lengths = np.asarray(lengths, np.int64)
-    n, width = chars.shape
-    col = np.arange(width)
-    neg = chars[:, 0] == ord("-") if width else np.zeros(n, bool)
-    body = (col < lengths[:, None]) & ~((col == 0) & neg[:, None])
-    digit = (chars >= 48) & (chars <= 57)
-    n_dig = body.sum(axis=1)
-    ok = np.all(digit | ~body, axis=1) & (n_dig >= 1) & (n_dig <= 18)
-    value = np.zeros(n, np.int64)
-    for j in range(width):
-        value = np.where(body[:, j], value * 10 + (chars[:, j].astype(np.int64) - 48), value)
-    return np.where(neg, -value, value), ok
-
-
-
-
 _LONG_EXACT = bool(np.finfo(np.longdouble).nmant == 63 and
                    (np.longdouble(2.0 ** 63) + np.longdouble(1.0)) - np.longdouble(2.0 ** 63) == 1)
 """NumPy's long double is x87's 64-bit-mantissa format and computes in it (x86 Linux, macOS on
@@ -246,3 +226,20 @@ def parse_floats(raw: np.ndarray, starts, ends, dots=None) -> tuple:
     slack = np.abs(q - d.astype(np.longdouble)).astype(np.float64)
     ok &= (slack < 0.5 * np.spacing(d) * (1.0 - 2.0 ** -8)) & (np.abs(np.frexp(d)[0]) != 0.5) & (m != 0)
     return np.where(neg, -d, d), ok
+
+
+def parse_ints(raw: np.ndarray, starts, ends) -> tuple:
+    """``(values, ok)`` of the integer fields ``raw[starts[i]:ends[i]]``: int64 values where
+    ``ok``, the fields of the plain form ``-?[0-9]{1,18}``, which are ``int(text)`` exactly;
+    others (a plus sign, spaces, underscores, more digits) are for the caller to read with
+    ``int``."""
+    starts, ends = np.asarray(starts, np.int64), np.asarray(ends, np.int64)
+    raw = np.asarray(raw, np.uint8)
+    if starts.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, bool)
+    neg = raw[np.minimum(starts, max(raw.size - 1, 0))] == ord("-")
+    n_digits = ends - starts - neg
+    ok = (n_digits >= 1) & (n_digits <= 18)
+    value, ok_digits = _digits_value(_windows(raw, ends), np.where(ok, n_digits, 0))
+    value = value.astype(np.int64)
+    return np.where(neg, -value, value), ok & ok_digits

@@ -276,10 +276,7 @@ def _frame_column(chunk, text: bytes, start, end) -> np.ndarray:
     """Frame numbers of the fields ``text[start:end]`` (``chunk``: its bytes as an array): plain
     digits read with NumPy, any other field by ``int`` of its text (which raises ValueError or,
     through int64, OverflowError, as the row reader would)."""
-    length = end - start
-    width = int(min(max(length.max(initial=1), 1), 19))
-    value, ok = parse_ints(field_chars(chunk, start, np.minimum(length, width), width), length)
-    ok &= length <= width
+    value, ok = parse_ints(chunk, start, end)
     if not ok.all():
         bad = np.flatnonzero(~ok)
         value[bad] = np.fromiter((int(text[start[i]:end[i]].decode()) for i in bad.tolist()), np.int64, bad.size)

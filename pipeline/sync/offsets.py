@@ -103,8 +103,8 @@ class OffsetConfig:
         wand's ``score / 2``) for an estimate to be applied. Default 30 (90 pairs for the lifted model's 16 entries).
     coarse_frames : int
         Frames of the second camera used to score every candidate (>= 1). Default 200 (measured
-        on the pairs of ``fine_frames``: with 100, 9 verdicts of short LED and slow-wand pairs
-        change, the rivals found differ).
+        on the pairs named under ``fine_frames``: with 100 the rivals found differ, and 9
+        verdicts of short LED and slow-wand pairs change, 4 of them reliable ones).
     fine_frames : int
         Frames used to rescore the short list (>= 1), every k-th frame of a longer session.
         Default 600. Measured on the 414 camera pairs scored in the sync, LED, two-marker and

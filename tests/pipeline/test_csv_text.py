@@ -46,6 +46,20 @@ def test_int_text_and_join_rows():
         int_text(np.array([np.iinfo(np.int64).min]))
 
 
+def test_parse_ints_is_int():
+    """parse_ints reads the plain fields -?[0-9]{1,18} as int does (up to 18 digits, leading
+    zeros, -0) and leaves every other form to int."""
+    from wandcal.formats.csv_text import parse_ints
+
+    rng = np.random.default_rng(7)
+    plain = [str(v) for v in rng.integers(-10**18 + 1, 10**18, 2000).tolist()] + ["0", "-0", "007", "9" * 18, "-" + "9" * 18]
+    other = ["", "-", "+5", "5_0", " 5", "5 ", "1" * 19, "12a", "1.0", "--1", "\u0665"]
+    raw, starts, ends = _fields(plain + other)
+    value, ok = parse_ints(raw, starts, ends)
+    assert ok[:len(plain)].all() and not ok[len(plain):].any()
+    assert value[:len(plain)].tolist() == [int(t) for t in plain]
+
+
 def _fields(strs) -> tuple:
     data = ",".join(strs).encode()
     raw = np.frombuffer(data, np.uint8)
