@@ -205,8 +205,13 @@ def _weights(loss: str, e: np.ndarray, f_scale: float, unit: bool, zone: float) 
 
 
 def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_scale: float = 1.0,
-              unit_weights: bool = False, exact_zone: float = EXACT_ZONE) -> NormalEquations:
+              unit_weights: bool = False, exact_zone: float = EXACT_ZONE,
+              reuse: NormalEquations | None = None) -> NormalEquations:
     """Assemble :class:`NormalEquations` at ``x``, chunk by chunk (bounded memory).
+
+    ``reuse``: an earlier linearisation of ``problem`` whose per-observation arrays (``B``,
+    ``err``, ``weights``) are overwritten with the new values (it must not be used afterwards):
+    a fresh 269 MB ``B`` (960,000 views, model f) costs ~65,000 page faults, ~0.3 s here.
 
     The gradient's weights are the IRLS weights ``rho'((r / f_scale)^2)`` of the loss, the
     blocks' the curvature weights of :func:`_weights` (second order up to ``z = exact_zone``),
@@ -225,9 +230,12 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
     n_act = slots.size
     starts = _sample_starts(problem)
     n_rows = 2 * problem.markers_per_view
-    err = np.empty((problem.n_obs, n_rows))
-    weights = np.empty((problem.n_obs, n_rows))
-    B = np.empty((problem.n_obs, n_act, N_WAND))
+    if reuse is not None and reuse.B.shape == (problem.n_obs, n_act, N_WAND) and reuse.err.shape == (problem.n_obs,
+                                                                                                     n_rows):
+        err, weights, B = reuse.err, reuse.weights, reuse.B
+    else:
+        err, weights = np.empty((problem.n_obs, n_rows)), np.empty((problem.n_obs, n_rows))
+        B = np.empty((problem.n_obs, n_act, N_WAND))
     V = np.zeros((n_s, N_WAND, N_WAND))
     g_w = np.zeros((n_s, N_WAND))
     Ucam = np.zeros((n_cams, n_act, n_act))
@@ -261,8 +269,10 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         w, h = _weights(loss, E, f_scale, unit_weights, exact_zone)
         if problem.marker_mask is not None:  # a masked marker's rows count for nothing
             h = h * problem.marker_mask[lo:hi].T
-        err[lo:hi].reshape(n, -1, 2)[...] = E.T
-        weights[lo:hi].reshape(n, -1, 2)[...] = w.T
+        e_out, w_out = err[lo:hi].reshape(n, -1, 2), weights[lo:hi].reshape(n, -1, 2)
+        for a in range(2):  # a column at a time: 3x faster than assigning the transposed planes
+            for j in range(E.shape[1]):
+                e_out[:, j, a], w_out[:, j, a] = E[a, j], w[a, j]
         J = J.reshape(J.shape[0], n_rows, n)
         hJ = J if unit_h else J * h.reshape(1, n_rows, n)
         G = gram_upper(hJ, J, plan.pairs)  # (n_pairs, n)
@@ -274,7 +284,8 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         g_w[s_lo:s_hi] = np.add.reduceat(ge[:n_w], st, axis=1).T
         if n_c == 0:
             continue
-        B[lo:hi].reshape(n, -1)[...] = (G[plan.b_index] * plan.b_sign[:, None]).T
+        # (a ufunc writing the transposed product: assigning a transposed array was 8x slower)
+        np.multiply(G[plan.b_index].T, plan.b_sign, out=B[lo:hi].reshape(n, -1))
         k = problem.obs_cam[lo:hi]  # camera blocks and gradients, summed per camera
         tri = np.empty((plan.u_index.size, n_cams))
         for i, (j, sgn) in enumerate(zip(plan.u_index, plan.u_sign)):
@@ -340,11 +351,17 @@ def _eliminate(S: np.ndarray, proj: np.ndarray | None, B: np.ndarray, Linv: np.n
     n_c = S.shape[0]
     chunk = max(1, _CHUNK_ENTRIES // (size * (n_c + 1)))
     buf = np.empty((n_c + 1) * min(chunk, n_b) * size)
+    # the chunks' per-observation temporaries in buffers of the largest chunk (fresh arrays of
+    # tens of MB a chunk cost page faults: 0.3 s a call on the 48 x 20,000 ring)
+    most = int(np.max(bounds[np.minimum(np.arange(chunk, n_b + chunk, chunk), n_b)]
+                      - bounds[np.arange(0, n_b, chunk)]))
+    Lo_buf, Wt_buf = np.empty((most, size, size)), np.empty((most,) + B.shape[1:2] + (size,))
     G = 0.0
     for s0 in range(0, n_b, chunk):
         s1 = min(n_b, s0 + chunk)
         o0, o1 = bounds[s0], bounds[s1]
-        Wt = np.matmul(B[o0:o1], Linv[owner[o0:o1]].transpose(0, 2, 1))  # B_o L_s^-T
+        Lo = np.take(Linv, owner[o0:o1], axis=0, out=Lo_buf[:o1 - o0])
+        Wt = np.matmul(B[o0:o1], Lo.transpose(0, 2, 1), out=Wt_buf[:o1 - o0])  # B_o L_s^-T
         M = buf[:(n_c + 1) * (s1 - s0) * size].reshape(n_c + 1, s1 - s0, size)
         M.fill(0.0)
         M[table[cam[o0:o1]], (owner[o0:o1] - s0)[:, None], :] = Wt
@@ -562,8 +579,7 @@ def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "lin
             if np.linalg.norm(dx) <= xtol * (xtol + np.linalg.norm(x)):
                 status, message = 2, "step below xtol"
                 break
-            ne = None  # the old blocks go before the new ones are made (~400 MB at 960,000 views)
-            ne = linearize(problem, x, loss, f_scale)
+            ne = linearize(problem, x, loss, f_scale, reuse=ne)  # into the old blocks' memory
             fresh = True
         else:
             lam, nu = lam * nu, nu * 2.0
