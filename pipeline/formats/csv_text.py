@@ -152,16 +152,16 @@ MAX_FLOAT_DIGITS = 19
 """Most digits of a float field that :func:`parse_floats` reads itself (their integer < 2**64)."""
 _POW10_LD = np.cumprod(np.r_[np.longdouble(1.0), np.full(MAX_FLOAT_DIGITS, 10.0, np.longdouble)])  # exact
 _POW10_U64 = 10 ** np.arange(MAX_FLOAT_DIGITS + 1, dtype=np.uint64)
-_WIDTH = 24
-"""Bytes of a digit window: three 8-byte words, the first with at most 3 of the 19 digits."""
 
 
-def _windows(raw: np.ndarray, ends) -> np.ndarray:
-    """(n, 3) little-endian uint64: the :data:`_WIDTH` bytes of ``raw`` just before each of
-    ``ends`` (zeros before its start), gathered as one fixed-size item each."""
-    padded = np.concatenate([np.zeros(_WIDTH, np.uint8), raw])
-    items = np.ndarray((raw.size + 1,), dtype=f"V{_WIDTH}", buffer=padded, strides=(1,))
-    return items[np.asarray(ends, np.int64)].view("<u8").reshape(-1, _WIDTH // 8)
+def _windows(raw: np.ndarray, ends, n_digits) -> np.ndarray:
+    """(n, k) little-endian uint64: the ``8 k`` bytes of ``raw`` just before each of ``ends``
+    (zeros before its start), gathered as one fixed-size item each; ``k`` words (1 to 3) hold
+    the most of ``n_digits`` (<= 19)."""
+    k = max(1, -(-int(np.max(n_digits, initial=1)) // 8))
+    padded = np.concatenate([np.zeros(8 * k, np.uint8), raw])
+    items = np.ndarray((raw.size + 1,), dtype=f"V{8 * k}", buffer=padded, strides=(1,))
+    return items[np.asarray(ends, np.int64)].view("<u8").reshape(-1, k)
 
 
 _KEEP = np.array([0] + [(2 ** 64 - 1) ^ (2 ** (8 * (8 - k)) - 1) for k in range(1, 9)], np.uint64)
@@ -170,20 +170,23 @@ _ZEROS, _LOW7, _BIAS, _HIGH = (np.uint64(int(b * 8, 16)) for b in ("30", "7f", "
 
 
 def _digits_value(words: np.ndarray, n_digits) -> tuple:
-    """``(value, ok)``: the last ``n_digits`` (<= 19) bytes of each row of (n, 3) ``words``
+    """``(value, ok)``: the last ``n_digits`` (<= 19) bytes of each row of (n, k) ``words``
     (:func:`_windows`) read as a decimal integer (uint64), ``ok`` where they are all digits.
     The bytes before them become ``'0'``; then each word is checked and read at once: a byte
     ``b - '0'`` is a digit iff neither it nor ``(b - '0') & 0x7f) + 0x76`` has its high bit (no
     carry between bytes), and 8 digits are combined in three multiply-shift-mask steps with no
     carry crossing a lane (9 * 10 + 9 < 2**8, 99 * 100 + 99 < 2**16, 9999 * 10**4 + 9999 < 2**32)."""
     n_digits = np.asarray(n_digits, np.int64)
-    keep = _KEEP[np.clip(n_digits[:, None] - 8 * np.arange(2, -1, -1), 0, 8)]
+    k = words.shape[1]
+    keep = _KEEP[np.clip(n_digits[:, None] - 8 * np.arange(k - 1, -1, -1), 0, 8)]
     v = ((words & keep) | (_ZEROS & ~keep)) - _ZEROS  # a byte under '0' borrows, but is itself caught
     ok = ~np.any((v | ((v & _LOW7) + _BIAS)) & _HIGH, axis=1)
     v = (v * np.uint64(10) + (v >> np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
     v = (v * np.uint64(100) + (v >> np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
     v = (v * np.uint64(10000) + (v >> np.uint64(32))) & np.uint64(0xFFFFFFFF)
-    value = v[:, 0] * np.uint64(10 ** 16) + v[:, 1] * np.uint64(10 ** 8) + v[:, 2]
+    value = v[:, 0]
+    for j in range(1, k):
+        value = value * np.uint64(10 ** 8) + v[:, j]
     return np.where(ok, value, np.uint64(0)), ok
 
 
@@ -217,8 +220,8 @@ def parse_floats(raw: np.ndarray, starts, ends, dots=None) -> tuple:
     n_frac = np.where(has, ends - dot - 1, 0)
     ok = (n_int >= 0) & (n_int + n_frac >= 1) & (n_int + n_frac <= w)
     n_int, n_frac = np.where(ok, n_int, 0), np.where(ok, n_frac, 0)
-    whole, ok_whole = _digits_value(_windows(raw, dot), n_int)  # the digits before the point
-    frac, ok_frac = _digits_value(_windows(raw, ends), n_frac)  # and after it
+    whole, ok_whole = _digits_value(_windows(raw, dot, n_int), n_int)  # the digits before the point
+    frac, ok_frac = _digits_value(_windows(raw, ends, n_frac), n_frac)  # and after it
     ok &= ok_whole & ok_frac
     m = whole * _POW10_U64[n_frac] + frac
     q = m.astype(np.longdouble) / _POW10_LD[n_frac]
@@ -240,6 +243,7 @@ def parse_ints(raw: np.ndarray, starts, ends) -> tuple:
     neg = raw[np.minimum(starts, max(raw.size - 1, 0))] == ord("-")
     n_digits = ends - starts - neg
     ok = (n_digits >= 1) & (n_digits <= 18)
-    value, ok_digits = _digits_value(_windows(raw, ends), np.where(ok, n_digits, 0))
+    n_digits = np.where(ok, n_digits, 0)
+    value, ok_digits = _digits_value(_windows(raw, ends, n_digits), n_digits)
     value = value.astype(np.int64)
     return np.where(neg, -value, value), ok & ok_digits
