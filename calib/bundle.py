@@ -514,10 +514,11 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     if config.intrinsics == "auto":
         probe = {}  # the all-fisheye fit made after f+pp+k2, where the lenses need distortion
 
-        def after_mid(st, sig, rms, fit):
+        def after_mid(fit, heldout):
             probe["gain"] = radial_gain(fit)
             if np.all(probe["gain"] < RADIAL_HINT):  # no pattern a fisheye lens could take up: no probe
                 return False
+            st, sig, rms = heldout()
             probe["fit"] = fisheye_fit(setup, st, keep, sig)
             return clearly_fisheye(setup, st, keep, sig, MODELS[2], probe["fit"], rms)
 

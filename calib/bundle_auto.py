@@ -77,6 +77,16 @@ radial rig 11.0-16.0x / 9.9-10.2x, the wide fisheye rig 6.5-6.8x / 2.5-2.6x; ide
 12-camera ring, 1.000x / 0.999-1.000x): a model within REFIT_RATIO (1.25x) would need 2.4-fold
 over-prediction, seen only at effects of 2.5x and more."""
 
+EARLY_FTOL = 1e-2
+"""``f+pp+k2``'s training fit, the choice's first, stops first where a step lowers its cost by at
+most this fraction; where the lens family does not settle the choice there (the early stop on a
+fisheye rig, :func:`wandcal.calib.bundle_family.clearly_fisheye`) it goes on to
+:data:`CHOICE_FTOL` (not where its last step already gained no more than that: the fit is the
+same). A pinhole fit of fisheye lenses converges slowly: measured on ``wandcal bench lens``'s
+wide rig (140-170 deg, seeds 0-4) 9-13 steps to here instead of 13-17, the all-fisheye fit's
+held-out RMS 0.107-0.178 of its own (0.105-0.177 at CHOICE_FTOL); the wide radial rig 7-9 steps
+instead of 7-10, :func:`wandcal.calib.bundle_family.radial_gain` the same to 4 digits."""
+
 REFIT_RATIO = 1.25
 """A simpler model is fitted again from the chosen model's solution (a better minimum might
 change the choice) only if its held-out sigma is within this factor of the chosen one's; one 25 %
@@ -132,6 +142,12 @@ def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if trained.size > n_train:
         train[:, np.random.default_rng(cfg.seed + 1).permutation(trained)[n_train:]] = False
     return train, test
+
+
+def _last_gain(fit) -> float:
+    """The relative cost decrease of ``fit``'s last step (0 when it took none)."""
+    c = fit.costs
+    return float((c[-2] - c[-1]) / c[-1]) if len(c) > 1 and c[-1] > 0 else 0.0
 
 
 def camera_rms(ho) -> np.ndarray:
@@ -259,8 +275,10 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     within :data:`REFIT_WALD_TOL` of the Wald prediction from the chosen model's fit (already in
     the minimum beside it).
 
-    ``after_mid(state, sigma_px, rms, fit) -> bool``: called with ``f+pp+k2``'s fit (its state,
-    noise, held-out RMS per camera, :func:`camera_rms`, and the training fit) where the Wald
+    ``after_mid(fit, heldout) -> bool``: called with ``f+pp+k2``'s training fit, stopped at
+    :data:`EARLY_FTOL`, and ``heldout() -> (state, sigma_px, rms)`` (its held-out re-fit: the
+    state with the held-out samples' poses, the noise, the held-out RMS per camera,
+    :func:`camera_rms`) where the Wald
     prediction puts ``f+pp`` :data:`WALD_SKIP_RATIO` behind it (the lenses need distortion); True
     stops the choice there with ``f+pp+k2`` (the lens family decides the rest:
     :func:`wandcal.calib.bundle_family.clearly_fisheye`), ``full`` and the simpler models unfitted.
@@ -290,8 +308,10 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
 
     spread = {}  # a single LED: each model's worst camera rotation sigma (deg) at its training fit
 
-    def fit_and_score(st: BundleState, model: str, sigma: float):
-        fit = solve(setup, reset(st, model), model, train, sigma, ftol=loose)
+    def fit_and_score(st: BundleState, model: str, sigma: float, fit=None):
+        """The training fit of ``model`` from ``st`` (``fit``: made already) and its held-out re-fit."""
+        if fit is None:
+            fit = solve(setup, reset(st, model), model, train, sigma, ftol=loose)
         if setup.wand.is_led:
             spread[model] = rotation_spread_deg(fit)
         ho = solve(setup, fit.state, model, test, fit.sigma_px, fix_cameras=True, ftol=loose)
@@ -342,19 +362,32 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         # prediction from its fit does not put them far behind, each from the next richer one's
         # solution; full from f+pp+k2's
         mid = MODELS[2]
-        scores[mid], states[mid], sigmas[mid], fit_mid = fit_and_score(state, mid, sigma_px)
         origin[mid] = None
+        # stopped first at EARLY_FTOL, continued to CHOICE_FTOL unless the lens family settles it
+        fit_mid = solve(setup, reset(state, mid), mid, train, sigma_px, ftol=max(cfg.ftol, EARLY_FTOL))
         wald = wald_costs(setup, fit_mid, MODELS[:2])
         cost[mid] = wald[mid]
-        st, sigma = states[mid], sigmas[mid]
         predicted = {m: float(np.sqrt(wald[m] / wald[mid])) if wald[mid] > 0 else 1.0 for m in MODELS[:2]}
         log.info("auto intrinsics: Wald-predicted training sigma over %s's: %s (not fitted at %.1fx or more)", mid,
                  ", ".join(f"{m} {r:.3f}x" for m, r in predicted.items()), WALD_SKIP_RATIO)
+
+        def heldout_mid():
+            scores[mid], states[mid], sigmas[mid], _ = fit_and_score(state, mid, sigma_px, fit=fit_mid)
+            return states[mid], sigmas[mid], rms[mid]
+
         if (after_mid is not None and predicted[MODELS[1]] >= WALD_SKIP_RATIO
-                and after_mid(st, sigma, rms[mid], fits[mid])):
+                and after_mid(fit_mid, heldout_mid)):
             log.info("auto intrinsics: %s's fit settles the lens family; %s and the simpler models not fitted",
                      mid, MODELS[3])
+            if mid not in scores:
+                heldout_mid()
             return mid, dict(scores), states[mid], sigmas[mid], rms[mid]
+        if _last_gain(fit_mid) > loose:  # not where CHOICE_FTOL stops it: on to there
+            scores[mid], states[mid], sigmas[mid], fit_mid = fit_and_score(fit_mid.state, mid, fit_mid.sigma_px)
+            cost[mid] = wald_costs(setup, fit_mid, [])[mid]
+        elif mid not in scores:
+            heldout_mid()
+        st, sigma = states[mid], sigmas[mid]
         last = mid
         for model in reversed(MODELS[:2]):
             if predicted[model] >= WALD_SKIP_RATIO:
