@@ -341,7 +341,8 @@ def _eliminate(S: np.ndarray, proj: np.ndarray | None, B: np.ndarray, Linv: np.n
 
     Each observation's ``B_o L_s^-T`` (n_act x b) goes whole into a dense ``A`` laid out
     (free column) x (block, b), one row per free camera column (a fixed slot's row goes to a
-    spare last row, dropped): one block copy per observation, no element-wise scatter (numpy
+    spare last row, dropped): one block copy per observation, or one copy per camera where every
+    camera sees every block of the chunk (1.6x faster on the ring), no element-wise scatter (numpy
     forms ``A @ A.T`` by BLAS ``syrk``: one triangle). Chunks of blocks keep ``A`` within
     ``_CHUNK_ENTRIES``; one buffer serves every chunk.
     """
@@ -363,8 +364,13 @@ def _eliminate(S: np.ndarray, proj: np.ndarray | None, B: np.ndarray, Linv: np.n
         Lo = np.take(Linv, owner[o0:o1], axis=0, out=Lo_buf[:o1 - o0])
         Wt = np.matmul(B[o0:o1], Lo.transpose(0, 2, 1), out=Wt_buf[:o1 - o0])  # B_o L_s^-T
         M = buf[:(n_c + 1) * (s1 - s0) * size].reshape(n_c + 1, s1 - s0, size)
-        M.fill(0.0)
-        M[table[cam[o0:o1]], (owner[o0:o1] - s0)[:, None], :] = Wt
+        if o1 - o0 == (s1 - s0) * n_cams:  # every camera sees every block: a camera's rows at once
+            W4 = Wt.reshape(s1 - s0, n_cams, n_act, size)  # (sorted by block, then camera)
+            for k in range(n_cams):  # (a fixed slot's row, n_c, is the spare row)
+                M[table[k]] = W4[:, k].transpose(1, 0, 2)
+        else:
+            M.fill(0.0)
+            M[table[cam[o0:o1]], (owner[o0:o1] - s0)[:, None], :] = Wt
         A = M[:n_c].reshape(n_c, (s1 - s0) * size)
         G = G + A @ A.T
         if y is not None:

@@ -40,26 +40,28 @@ def test_curvature_weights_are_the_robust_costs_second_derivative(loss):
     assert all(np.all(a == 1.0) for a in _weights(loss, r, f, True, 1.0))
 
 
-def _sparse_ring_problem(model: str, seed: int):
-    """Four distorted cameras, 20 samples, a quarter of the views dropped (each sample keeps two
-    or more), the state perturbed: cameras that do not share every sample."""
+def _sparse_ring_problem(model: str, seed: int, drop: float = 0.25):
+    """Four distorted cameras, 20 samples, a fraction ``drop`` of the views dropped (each sample
+    keeps two or more), the state perturbed: cameras that do not share every sample."""
     sess, p0 = true_state_problem(ring_aimed(4, 1500.0, 750.0, pp_offset_px=[10.0, -5.0],
                                              dist=[0.1, -0.05, 0.001, -0.002, 0.01]))
     rng = np.random.default_rng(seed)
-    keep = sess.obs.seen() & (rng.random(sess.obs.seen().shape) > 0.25)
+    keep = sess.obs.seen() & (rng.random(sess.obs.seen().shape) >= drop)
     keep[:, keep.sum(axis=0) < 2] = sess.obs.seen()[:, keep.sum(axis=0) < 2]
     p = build_problem(p0.state, model, 1, keep, sess.obs.uv, sess.scene.wand,
                       image_centers=np.tile([511.5, 383.5], (4, 1)), prior_weight=0.01)
     return p, pack(p) + rng.normal(0.0, 1e-3, p.n_params)
 
 
-@pytest.mark.parametrize("model", ["f", "full"])
-def test_reduced_system_is_the_dense_schur_complement(model):
+@pytest.mark.parametrize("model, drop", [("f", 0.25), ("full", 0.25), ("f", 0.0), ("full", 0.0)])
+def test_reduced_system_is_the_dense_schur_complement(model, drop):
     """With unit weights the reduced camera system is ``H_cc - H_cw H_ww^-1 H_wc`` of the dense
     ``H = J^T J`` (prior rows included in ``U``), and its right-hand side ``W V^-1 g_w`` is
     ``H_cw H_ww^-1 g_w``: equal to 1e-9 of the largest entry (measured 1e-14, rounding), on a rig
-    whose cameras do not all see every sample (the reference camera's pose fixed)."""
-    p, x = _sparse_ring_problem(model, 3)
+    whose cameras do not all see every sample (the reference camera's pose fixed), and on one
+    where they do (the elimination's per-camera copies)."""
+    p, x = _sparse_ring_problem(model, 3, drop)
+    assert (p.n_obs == 4 * p.sample_index.size) == (drop == 0.0)
     ne = linearize(p, x, unit_weights=True)
     S, proj, _, _ = reduced_system(p, ne, ne.V, ne.U, rhs_w=ne.g_w, Vp=ne.Vp, rhs_p=ne.g_p)
     J = jacobian(p, x).toarray()
