@@ -19,10 +19,12 @@ and chains them over the view graph; this one refines a single pair:
    are triangulated (each marker once: its first views place it).
 
 A camera costs one resection (a few tens of ms at 1,800 markers) where the paper's start spent
-two cost (6) refinements on it. Where a step fails -- a camera outside the view graph's
-component, the pair's calibration, or a camera whose markers fit no pose (fewer than
+two cost (6) refinements on it. Cameras outside the view graph's component
+(:func:`wandcal.calib.viewgraph.choose_component`) are left out with the paper's start's reasons.
+Where a step fails -- the pair's calibration, a camera that sees too few triangulated markers
+(cameras that share samples only along a chain) or whose markers fit no pose (fewer than
 :data:`MIN_INLIER_FRACTION` of them within :data:`PLACE_THRESHOLD_PX`) -- :func:`calibrate_resection`
-returns None and the caller takes the paper's start, which says why a camera is left out.
+returns None and the caller takes the paper's start.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import WandObservations, natural_key
 from wandcal.calib.pairwise import MAX_WAND_MISFIT, _centred, calibrate_pair, focal_from_fov, wand_misfit
 from wandcal.calib.paper import (START_REFINE_TOL, START_SCORE_FRACTION, PairCalibration, PaperCalibration,
-                                 PaperConfig, ViewGraphSummary, _start_intrinsics, specs_by_name)
+                                 PaperConfig, ViewGraphSummary, _left_out_reasons, _start_intrinsics, specs_by_name)
 from wandcal.calib.resection import dlt_focal, resect_camera, triangulate_placed
 from wandcal.calib.viewgraph import build_view_graph, choose_component
 
@@ -72,7 +74,8 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
         ``pairs``: the first pair (its cost (6) and focal source), then each resected camera
         beside the placed camera it shares most samples with (``focal_source`` ``"resection"``,
         or ``"known"`` for a held known focal; cost NaN); ``graph.paths``: the chain of cameras
-        each was placed from, to the reference.
+        each was placed from, to the reference; ``graph.left_out``: the cameras outside the
+        view graph's component, and why (as :func:`wandcal.calib.paper.calibrate_paper`).
     """
     config = config or PaperConfig()
     known = {} if known is None else dict(known)
@@ -80,15 +83,19 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
     check_instance(obs, WandObservations, "obs")
     check_wand_markers(check_instance(wand, Wand, "wand"), obs.marker_names)
     spec_of = specs_by_name(obs, specs, reference)
-    names = list(obs.camera_names)
     G = build_view_graph(obs, config.min_shared)
-    if G.number_of_edges() == 0 or len(choose_component(G, reference)) != len(names):
-        return None  # a camera left out: the paper's start says why
-    index = {n: k for k, n in enumerate(names)}
+    if G.number_of_edges() == 0:
+        return None  # the paper's start says why
+    comp = choose_component(G, reference)
+    if len(comp) < 2:
+        return None
+    index = {n: k for k, n in enumerate(obs.camera_names)}
+    names = [n for n in obs.camera_names if n in comp]  # the cameras the view graph can calibrate
     cap = config.max_pair_samples or 600
     rng = np.random.default_rng(config.seed)
     seen = obs.seen()
-    a, b, n_shared = min(((*sorted(e, key=natural_key), d["n_shared"]) for *e, d in G.edges(data=True)),
+    a, b, n_shared = min(((*sorted(e, key=natural_key), d["n_shared"])
+                          for *e, d in G.subgraph(comp).edges(data=True)),
                          key=lambda e: (-e[2], natural_key(e[0]), natural_key(e[1])))
     ia, ib = index[a], index[b]
     idx = np.flatnonzero(seen[ia] & seen[ib])
@@ -108,9 +115,10 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
         return None
     m = wand.n_markers
     markers = list(wand.marker_index)
-    c = np.stack([_centred(obs.uv[index[n]][:, markers], spec_of[n], known.get(n)) for n in names])
-    c = c.reshape(len(names), -1, 2)  # (camera, sample * marker, 2), about the principal point
+    c = np.stack([_centred(obs.uv[index[n]][:, markers], spec_of[n], known.get(n)) for n in obs.camera_names])
+    c = c.reshape(obs.n_cams, -1, 2)  # (camera, sample * marker, 2), about the principal point
     usable = np.repeat(seen, m, axis=1) & np.isfinite(c).all(axis=2)
+    usable[[index[n] for n in obs.camera_names if n not in comp]] = False
     poses = {a: Pose(np.eye(3), np.zeros(3)), b: r.j_from_i}
     focal = {a: r.f_i, b: r.f_j}
     records = [PairCalibration(a, b, n_shared, len(r.inlier_samples), r.f_i, r.f_j, r.j_from_i, r.focal_source,
@@ -178,7 +186,11 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
                          key=lambda e: (natural_key(e[0]), natural_key(e[1]))))
     log.info("resection start: %s-%s by the paper's method (%s), %d cameras resected", a, b, r.focal_source,
              len(parents))
-    return PaperCalibration(Rig(cams, f"camera:{ref}"), ref, tuple(records), ViewGraphSummary(edges, paths, ()))
+    left_out = _left_out_reasons(obs, G, comp, ref, config.min_shared)
+    for n, why in left_out:
+        log.warning("camera %s left out: %s", n, why)
+    return PaperCalibration(Rig(cams, f"camera:{ref}"), ref, tuple(records),
+                            ViewGraphSummary(edges, paths, tuple(left_out)))
 
 
 def _triangulate_new(X: np.ndarray, poses: dict, focal: dict, c: np.ndarray, index: dict,

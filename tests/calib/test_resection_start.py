@@ -109,12 +109,23 @@ def _with_camera(obs: WandObservations, name: str, uv) -> WandObservations:
     return WandObservations(obs.camera_names, obs.frames, all_uv)
 
 
-def test_a_camera_that_sees_no_wand_gives_none(six):
-    """A camera outside the view graph: None (the paper's start names why it is left out)."""
-    scene, sess = six
+def test_cameras_outside_the_view_graph_are_left_out_as_the_papers_start_says():
+    """Aimed 8-camera ring: a camera that never sees the wand and one that shares only 5 samples
+    (min_shared 8) are left out with the paper's start's reasons, word for word; the others
+    placed within the bands above."""
+    scene = _ring8()
+    sess = generate_observations(scene, 300, 0.3, np.random.default_rng(4))
     obs = _with_camera(sess.obs, "cam4", np.nan)
-    assert calibrate_resection(obs, _specs(scene), scene.wand, None, START) is None
-    assert [n for n, _ in calibrate_paper(obs, _specs(scene), scene.wand, None, START).graph.left_out] == ["cam4"]
+    few = np.full_like(obs.uv[0], np.nan)
+    few[:5] = obs.uv[obs.index("cam1"), :5]
+    obs = _with_camera(obs, "cam1", few)
+    res = calibrate_resection(obs, _specs(scene), scene.wand, None, START)
+    paper = calibrate_paper(obs, _specs(scene), scene.wand, None, START)
+    assert [n for n, _ in res.graph.left_out] == ["cam1", "cam4"]
+    assert res.graph.left_out == paper.graph.left_out
+    assert sorted(res.rig.names) == ["cam0", "cam2", "cam3", "cam5", "cam6", "cam7"] and res.reference == "cam0"
+    f, r, c = _worst(res.rig, scene, "cam0")
+    assert 0.01 < f < 2.5 and 0.01 < r < 1.6 and 0.5 < c < 40.0, (f, r, c)
 
 
 def test_a_camera_whose_markers_fit_no_pose_gives_none(six, caplog):
