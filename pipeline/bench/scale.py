@@ -3,7 +3,7 @@
 Each size runs in its own process (so that its peak resident memory is its own): a ring of
 cameras aimed at one point (1.5 m, every pair degenerate for Hartley), sigma 0.5 px, written as a
 work folder and calibrated by :func:`wandcal.stages.calibrate.run_calibrate` (``--method bundle``:
-reading the CSV, the paper's start, the bundle adjustment, the report). Each stage's time comes
+reading the CSV, the start (calib.resection_start), the bundle adjustment, the report). Each stage's time comes
 from ``report.json``'s ``timings_s``, the model choice (inside the bundle adjustment: the models'
 fits and the lens family) from its ``bundle_parts``. The oracle is one bundle
 adjustment (:func:`wandcal.calib.bundle.bundle_adjust`, the model the calibration chose, no
@@ -134,8 +134,10 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True, peers:
                     "oracle_s", "ratio", "cpu_ratio", "peak_MB", "model", "rejected", "worst_f_%", "worst_deg", "worst_mm",
                     "wall_s"],
         "rows": rows,
-        "notes": [f"growth exponent (time ~ views^k): k = {slope:.2f}",
-                  "time_s = run_calibrate alone = read_s (CSV read and synchronize) + start_s (the paper's start) + "
+        "notes": [f"growth exponent (time ~ views^k): k = {slope:.2f}" if len(logs) >= 2 else
+                  "growth exponent: needs two sizes or more",
+                  "time_s = run_calibrate alone = read_s (CSV read and synchronize) + start_s (the start: one pair by "
+                  "the paper's method, the other cameras resected) + "
                   "bundle_s (the bundle adjustment but its model choice) + model_s (the intrinsics model choice) + "
                   "report_s (the report, writing); wall_s adds scene generation, the oracle and the child process",
                   "oracle_s = one bundle adjustment of the chosen model started from the true rig on the same "
