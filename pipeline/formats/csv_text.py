@@ -7,9 +7,11 @@ pieces side by side and keeps the bytes used, row after row: a CSV body.
 
 Measured on 5.76 million floats (48 cameras x 20,000 samples x 3 markers, u and v; 2 loaded
 cores, CPU time): ``repr`` of each 3.9 s, ``'%.6f' %`` of each 2.7 s, :func:`fixed_text` and
-:func:`join_rows` ~0.4 s. Read back (:func:`field_chars`, :func:`parse_ints`, :func:`parse_floats`):
-the fields' bytes are gathered into fixed-width rows; a field of an unusual form is left to
-``int`` or ``float`` of its text by the caller.
+:func:`join_rows` 1.3 s (in chunks of 200,000 rows).
+
+Read back (:func:`field_chars`, :func:`parse_ints`, :func:`parse_floats`), each field's bytes are
+gathered from the file's as one fixed-size item; a field of an unusual form is left to ``int``
+or ``float`` of its text by the caller.
 """
 
 from __future__ import annotations

@@ -3,8 +3,8 @@
 The reader validates every row and raises :class:`ValueError` whose one-line message names the
 file, the 1-based line number and the value at fault. A well-formed file is read from its bytes a
 column at a time with NumPy (:mod:`wandcal.formats.csv_text`); any other is read again row by row
-by the ``csv`` module, which finds the line at fault. The checks across rows are vectorised with NumPy. ``samples.csv`` (the synchronizer's output) is
-written here too.
+by the ``csv`` module, which finds the line at fault. The checks across rows are vectorised with
+NumPy. ``samples.csv`` (the synchronizer's output) is written here too.
 """
 
 from __future__ import annotations
@@ -418,7 +418,8 @@ def write_samples_csv(path, obs: WandObservations) -> None:
     ``obs`` order), then marker; missing markers have no row. ``u`` and ``v`` are written with
     :data:`SAMPLE_DECIMALS` decimals (``'%.6f'``); the rows are the ``csv`` module's (a camera
     name with a comma, a quote or a line break quoted). Measured on 48 cameras x 20,000 samples
-    (2.9 million rows, CPU time): 6.0 s with ``repr`` and the csv module's writer, 0.6 s here.
+    (2.9 million rows, CPU time, 2 loaded cores): 5.1-6.0 s with ``repr`` and the csv module's
+    writer, 1.4 s here.
     """
     finite = np.all(np.isfinite(obs.uv), axis=-1)  # (n_cams, n_samples, 3)
     s_idx, c_idx, m_idx = np.nonzero(finite.transpose(1, 0, 2))

@@ -362,10 +362,10 @@ def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = Of
 
 
 def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tuple, label_free: bool) -> tuple:
-    """``(PairOffset, confirmable)`` of :func:`estimate_pair_offset` (of two :class:`_Track`): ``confirmable`` True for a
-    single LED's pair that is not reliable only for its confidence, or only for the share of its
-    pairs needed to move a camera off equal frame numbers (a fraction of a frame between the
-    cameras: neither whole offset fits all): a consistent triangle of cameras may confirm it
+    """``(PairOffset, confirmable)`` of :func:`estimate_pair_offset` (of two :class:`_Track`):
+    ``confirmable`` True for a single LED's pair that is not reliable only for its confidence, or
+    only for the share of its pairs needed to move a camera off equal frame numbers (a fraction of
+    a frame between the cameras: neither whole offset fits all): a consistent triangle of cameras may confirm it
     (:func:`_confirm_by_triangles`). With both failings, or a pair that fails otherwise, it is
     not: unrelated sessions' triangles of such pairs agreed (2 of 40)."""
     D, thr = config.max_offset_frames, config.threshold_px

@@ -52,7 +52,8 @@ def test_parse_ints_is_int():
     from wandcal.formats.csv_text import parse_ints
 
     rng = np.random.default_rng(7)
-    plain = [str(v) for v in rng.integers(-10**18 + 1, 10**18, 2000).tolist()] + ["0", "-0", "007", "9" * 18, "-" + "9" * 18]
+    plain = [str(v) for v in rng.integers(-10**18 + 1, 10**18, 2000).tolist()]
+    plain += ["0", "-0", "007", "9" * 18, "-" + "9" * 18]
     other = ["", "-", "+5", "5_0", " 5", "5 ", "1" * 19, "12a", "1.0", "--1", "\u0665"]
     raw, starts, ends = _fields(plain + other)
     value, ok = parse_ints(raw, starts, ends)
