@@ -264,6 +264,25 @@ def test_observations_odd_fields_read_as_row_by_row(tmp_path, monkeypatch):
                 assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), chunk
 
 
+def test_observations_read_alike_without_x87_long_double(tmp_path, monkeypatch):
+    """Where NumPy's long double is not x87's (parse_floats then reads no field), every float
+    goes to float of its text: the same columns as the row-by-row reader."""
+    from wandcal.formats import csv_text
+    from wandcal.formats import observations_csv as oc
+
+    monkeypatch.setattr(csv_text, "_LONG_EXACT", False)
+    cams, markers = {"cam0": 0, "cam1": 1}, {"A": 0, "B": 1, "C": 2}
+    rng = np.random.default_rng(8)
+    rows = [f"cam{k % 2},{k // 6},{'ABC'[k % 3]},{rng.uniform(0, 640)!r},{rng.uniform(0, 480)!r}" for k in range(60)]
+    path = tmp_path / "o.csv"
+    path.write_text("\n".join(["camera,frame,marker,u,v"] + rows) + "\n", encoding="utf-8")
+    assert not csv_text.parse_floats(np.frombuffer(b"1.5", np.uint8), [0], [3])[1].any()
+    fast, slow = oc._parse_columns(path, cams, markers), oc._parse_rows(path, cams, markers)
+    assert fast is not None
+    for a, b in zip(fast, slow):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+
+
 def test_observations_converted_in_chunks_alike(tmp_path, monkeypatch):
     """The column-at-a-time reader converts PARSE_CHUNK_LINES lines at a time (its memory): chunks of
     1, 2 and 3 lines, and one for all, give the row-by-row reader's columns, with a camera name of
