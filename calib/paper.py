@@ -250,6 +250,22 @@ def specs_by_name(obs: WandObservations, specs, reference: str | None) -> dict:
     return spec_of
 
 
+def checked_start_inputs(obs: WandObservations, specs, wand: Wand, reference: str | None, config: PaperConfig | None,
+                         known: dict | None, refine_known: bool) -> tuple:
+    """A wand start's arguments checked (those of :func:`calibrate_paper`): ``(config, known,
+    spec_of, G)``, the defaults filled in, ``{camera: CameraSpec}`` and the view graph
+    (:func:`wandcal.calib.viewgraph.build_view_graph` at ``config.min_shared``)."""
+    config = config or PaperConfig()
+    known = {} if known is None else dict(known)
+    for name, intr in known.items():
+        check_instance(intr, Intrinsics, f"known intrinsics of camera {name}")
+    check_bool(refine_known, "refine_known")
+    check_instance(obs, WandObservations, "obs")
+    check_wand_markers(check_instance(wand, Wand, "wand"), obs.marker_names)
+    spec_of = specs_by_name(obs, specs, reference)
+    return config, known, spec_of, build_view_graph(obs, config.min_shared)
+
+
 def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | None = None,
                     config: PaperConfig | None = None, known: dict | None = None,
                     refine_known: bool = False) -> PaperCalibration:
@@ -290,15 +306,7 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
         No pair of cameras shares ``min_shared`` samples, or the reference's cameras are all
         too weakly connected.
     """
-    config = config or PaperConfig()
-    known = {} if known is None else dict(known)
-    for name, intr in known.items():
-        check_instance(intr, Intrinsics, f"known intrinsics of camera {name}")
-    check_bool(refine_known, "refine_known")
-    check_instance(obs, WandObservations, "obs")
-    check_wand_markers(check_instance(wand, Wand, "wand"), obs.marker_names)
-    spec_of = specs_by_name(obs, specs, reference)
-    G = build_view_graph(obs, config.min_shared)
+    config, known, spec_of, G = checked_start_inputs(obs, specs, wand, reference, config, known, refine_known)
     if G.number_of_edges() == 0:
         raise CalibrationError(f"no pair of cameras shares {config.min_shared} or more wand samples: "
                                "wave the wand where the cameras' views overlap")

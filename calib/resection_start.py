@@ -35,14 +35,14 @@ import networkx as nx
 import numpy as np
 
 from wandcal.calib.camera import Camera, Pose, Rig, Wand
-from wandcal.calib.checks import check_bool, check_instance, check_wand_markers
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import WandObservations, natural_key
 from wandcal.calib.pairwise import MAX_WAND_MISFIT, _centred, calibrate_pair, focal_from_fov, wand_misfit
 from wandcal.calib.paper import (START_REFINE_TOL, START_SCORE_FRACTION, PairCalibration, PaperCalibration,
-                                 PaperConfig, ViewGraphSummary, _left_out_reasons, _start_intrinsics, specs_by_name)
+                                 PaperConfig, ViewGraphSummary, _left_out_reasons, _start_intrinsics,
+                                 checked_start_inputs)
 from wandcal.calib.resection import dlt_focal, resect_camera, triangulate_placed
-from wandcal.calib.viewgraph import build_view_graph, choose_component
+from wandcal.calib.viewgraph import choose_component
 
 __all__ = ["MIN_INLIER_FRACTION", "PLACE_THRESHOLD_PX", "calibrate_resection"]
 
@@ -77,13 +77,7 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
         each was placed from, to the reference; ``graph.left_out``: the cameras outside the
         view graph's component, and why (as :func:`wandcal.calib.paper.calibrate_paper`).
     """
-    config = config or PaperConfig()
-    known = {} if known is None else dict(known)
-    check_bool(refine_known, "refine_known")
-    check_instance(obs, WandObservations, "obs")
-    check_wand_markers(check_instance(wand, Wand, "wand"), obs.marker_names)
-    spec_of = specs_by_name(obs, specs, reference)
-    G = build_view_graph(obs, config.min_shared)
+    config, known, spec_of, G = checked_start_inputs(obs, specs, wand, reference, config, known, refine_known)
     if G.number_of_edges() == 0:
         return None  # the paper's start says why
     comp = choose_component(G, reference)
