@@ -147,7 +147,7 @@ class PaperCalibration:
     graph: ViewGraphSummary
 
 
-def _left_out_reasons(obs: WandObservations, G, comp: set, reference: str, min_shared: int,
+def left_out_reasons(obs: WandObservations, G, comp: set, reference: str, min_shared: int,
                       failed: dict | None = None) -> list:
     """``(camera, reason)`` for every camera outside the calibrated component, natural order.
 
@@ -365,7 +365,7 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
             log.warning("pair %s-%s dropped from the view graph: %s", a, b, why)
         if not new_failure:
             break
-    left_out = _left_out_reasons(obs, H, comp, reference, config.min_shared, failed)
+    left_out = left_out_reasons(obs, H, comp, reference, config.min_shared, failed)
     for n, why in left_out:
         log.warning("camera %s left out: %s", n, why)
     pairs = [p for p in pairs if (p.cam_i, p.cam_j) in needed]

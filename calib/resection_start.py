@@ -39,7 +39,7 @@ from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import WandObservations, natural_key
 from wandcal.calib.pairwise import MAX_WAND_MISFIT, _centred, calibrate_pair, focal_from_fov, wand_misfit
 from wandcal.calib.paper import (START_REFINE_TOL, START_SCORE_FRACTION, PairCalibration, PaperCalibration,
-                                 PaperConfig, ViewGraphSummary, _left_out_reasons, _start_intrinsics,
+                                 PaperConfig, ViewGraphSummary, left_out_reasons, _start_intrinsics,
                                  checked_start_inputs)
 from wandcal.calib.resection import dlt_focal, resect_camera, triangulate_placed
 from wandcal.calib.viewgraph import choose_component
@@ -180,7 +180,7 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
                          key=lambda e: (natural_key(e[0]), natural_key(e[1]))))
     log.info("resection start: %s-%s by the paper's method (%s), %d cameras resected", a, b, r.focal_source,
              len(parents))
-    left_out = _left_out_reasons(obs, G, comp, ref, config.min_shared)
+    left_out = left_out_reasons(obs, G, comp, ref, config.min_shared)
     for n, why in left_out:
         log.warning("camera %s left out: %s", n, why)
     return PaperCalibration(Rig(cams, f"camera:{ref}"), ref, tuple(records),
