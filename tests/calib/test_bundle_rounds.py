@@ -23,18 +23,20 @@ def test_fits_that_stop_early_diagnose_as_the_full_fits(monkeypatch):
             uv[k, s, rng.integers(3)] += 15.0
     obs = WandObservations(sess.obs.camera_names, sess.obs.frames, uv, sess.obs.marker_names)
     config = BundleConfig(intrinsics="f")
-    steps = []
-    fit = bundle_rounds.fit_wand_masked
+    views = []  # views linearised by each step of the diagnosis fits (fit_wand_masked)
+    blocks = bundle_rounds.jacobian_blocks
 
-    def counted(*args, **kwargs):
-        steps.append(0)
-        return fit(*args, **kwargs)
+    def counted(problem, *args, **kwargs):
+        views.append(problem.n_obs)
+        return blocks(problem, *args, **kwargs)
 
-    monkeypatch.setattr(bundle_rounds, "fit_wand_masked", counted)
+    monkeypatch.setattr(bundle_rounds, "jacobian_blocks", counted)
     early = bundle_adjust(obs, scene.rig, scene.wand, config)
-    assert steps  # the corrupted samples were diagnosed
+    early_views, views[:] = sum(views), []
+    assert early_views > 0  # the corrupted samples were diagnosed
     monkeypatch.setattr(bundle_rounds, "FIT_QUIET_STEPS", 10**9)  # every hypothesis takes all its steps
     full = bundle_adjust(obs, scene.rig, scene.wand, config)
+    assert early_views < sum(views)  # the settled hypotheses stopped being linearised
     key = [(r["camera"], r["frame"], r["reason"]) for r in early.rejected]
     assert key == [(r["camera"], r["frame"], r["reason"]) for r in full.rejected]
     assert {r["reason"] for r in early.rejected} >= {"swapped", "marker"}
