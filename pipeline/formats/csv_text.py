@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FIXED_LIMIT", "bytes_text", "field_chars", "fixed_text", "int_text", "join_rows", "parse_ints"]
+__all__ = ["FIXED_LIMIT", "MAX_FLOAT_DIGITS", "bytes_text", "field_chars", "fixed_text", "int_text", "join_rows",
+           "parse_floats", "parse_ints"]
 
 FIXED_LIMIT = 2.0 ** 52
 """Largest ``|x| * 10**decimals`` that :func:`fixed_text` rounds itself (below it a double's

@@ -231,7 +231,7 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
         lo, hi = int(line_start[a]), int(line_end[b - 1])
         chunk = np.concatenate([raw[lo:hi], np.zeros(32, np.uint8)])  # padded for the fields' windows
         bounds = np.concatenate([line_start[a:b, None], commas[a:b], line_end[a:b, None]], axis=1) - lo
-        field = {f: (bounds[:, f] + (f > 0), bounds[:, f + 1]) for f in (ic, im, iframe)}
+        field = {f: (bounds[:, f] + (f > 0), bounds[:, f + 1]) for f in range(n_fields)}
         cam = _camera_column(chunk, *field[ic], cameras)
         mk = markers[chunk[field[im][0]]]
         if cam is None or np.any(mk < 0) or np.any(field[im][1] - field[im][0] != 1):
@@ -239,10 +239,10 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
         text = data[lo:hi]
         dots = np.flatnonzero(chunk == ord("."))
         try:
-            floats = [_float_column(chunk, text, bounds[:, f] + (f > 0), bounds[:, f + 1], dots)
+            floats = [_column(parse_floats(chunk, *field[f], dots), text, *field[f], float, np.float64)
                       for f in ((iu, iv) if it is None else (iu, iv, it))]
-            parts.append((cam, mk, _frame_column(chunk, text, *field[iframe]), *floats[:2],
-                          floats[2] if it is not None else None))
+            frames = _column(parse_ints(chunk, *field[iframe]), text, *field[iframe], int, np.int64)
+            parts.append((cam, mk, frames, *floats[:2], floats[2] if it is not None else None))
         except (ValueError, OverflowError):  # OverflowError: a frame past int64, named row by row
             return None
     cam, mk, frames, u, v = (np.concatenate([p[i] for p in parts]) for i in range(5))
@@ -272,25 +272,15 @@ def _camera_column(chunk, start, end, cameras) -> np.ndarray | None:
     return index[k] if np.all(names[k] == text) else None
 
 
-def _frame_column(chunk, text: bytes, start, end) -> np.ndarray:
-    """Frame numbers of the fields ``text[start:end]`` (``chunk``: its bytes as an array): plain
-    digits read with NumPy, any other field by ``int`` of its text (which raises ValueError or,
-    through int64, OverflowError, as the row reader would)."""
-    value, ok = parse_ints(chunk, start, end)
+def _column(parsed, text: bytes, start, end, convert, dtype) -> np.ndarray:
+    """The values of ``parsed`` (``(values, ok)`` of :func:`wandcal.formats.csv_text.parse_ints` or
+    :func:`~wandcal.formats.csv_text.parse_floats` of the fields ``text[start:end]``), each field
+    not ``ok`` read by ``convert`` (``int`` or ``float``) of its text, which raises ValueError (or,
+    an int past int64, OverflowError) as the row reader would."""
+    value, ok = parsed
     if not ok.all():
         bad = np.flatnonzero(~ok)
-        value[bad] = np.fromiter((int(text[start[i]:end[i]].decode()) for i in bad.tolist()), np.int64, bad.size)
-    return value
-
-
-def _float_column(chunk, text: bytes, start, end, dots) -> np.ndarray:
-    """Floats of the fields ``text[start:end]``: plain decimals read with NumPy
-    (:func:`wandcal.formats.csv_text.parse_floats`, the same doubles), any other field by
-    ``float`` of its text (which raises ValueError as the row reader would)."""
-    value, ok = parse_floats(chunk, start, end, dots)
-    if not ok.all():
-        bad = np.flatnonzero(~ok)
-        value[bad] = np.fromiter((float(text[start[i]:end[i]].decode()) for i in bad.tolist()), np.float64, bad.size)
+        value[bad] = np.fromiter((convert(text[start[i]:end[i]].decode()) for i in bad.tolist()), dtype, bad.size)
     return value
 
 
@@ -444,4 +434,3 @@ def write_samples_csv(path, obs: WandObservations) -> None:
             sample = int_text(samples[a:b]) if integral else bytes_text(str(x).encode() for x in samples[a:b].tolist())
             f.write(join_rows([sample, (table[0][k], table[1][k]), fixed_text(uv[a:b, 0], SAMPLE_DECIMALS),
                                fixed_text(uv[a:b, 1], SAMPLE_DECIMALS)]))
-        f.flush()
