@@ -110,8 +110,8 @@ def calibrate_fisheye_start(obs: WandObservations, specs, wand, reference: str |
     ``config``: the paper's settings (:class:`wandcal.calib.paper.PaperConfig`). ``known``
     (camera -> Intrinsics) and ``refine_known``: as :func:`wandcal.calib.paper.calibrate_paper`'s;
     a known camera keeps its intrinsics in every trial (its views cut at ``max_ray_deg`` by its
-    own model, :func:`wandcal.calib.lens_models.views_within`) and only the others are guessed; with every camera known there is one trial, the
-    paper's on every view.
+    own model, :func:`wandcal.calib.lens_models.views_within`) and only the others are guessed;
+    with every camera known there is one trial, the paper's on every view.
 
     Raises
     ------
