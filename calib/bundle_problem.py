@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.sparse as sp
 
-from wandcal.calib.bundle_planar import N_GEOM, planar_projection
+from wandcal.calib.bundle_planar import N_GEOM, WAND_COLS, planar_projection
 from wandcal.calib.camera import Wand
 from wandcal.calib.priors import PRIOR_SLOTS, IntrinsicsPrior
 from wandcal.calib.rotations import cross_matrix
@@ -484,8 +484,9 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     uv = np.stack([u.T, v.T], axis=-1)
     if not with_jacobian:
         return uv, None
-    Jw = np.ascontiguousarray(J[[0, 1, 2, 6, 7]].transpose(3, 2, 1, 0))
-    Jc = _blocked_camera(J, slice(8, 8 + n_intr), n_intr, width) if problem.n_cam_params else None
+    Jw = np.ascontiguousarray(J[list(WAND_COLS)].transpose(3, 2, 1, 0))
+    i0 = N_GEOM + 2  # wand_planar's intrinsic columns follow its two direction columns
+    Jc = _blocked_camera(J, slice(i0, i0 + n_intr), n_intr, width) if problem.n_cam_params else None
     return uv, (Jc, Jw)
 
 
