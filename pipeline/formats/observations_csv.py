@@ -236,12 +236,11 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
         mk = markers[chunk[field[im][0]]]
         if cam is None or np.any(mk < 0) or np.any(field[im][1] - field[im][0] != 1):
             return None
-        text = data[lo:hi]
         dots = np.flatnonzero(chunk == ord("."))
         try:
-            floats = [_column(parse_floats(chunk, *field[f], dots), text, *field[f], float, np.float64)
+            floats = [_column(parse_floats(chunk, *field[f], dots), chunk, *field[f], float, np.float64)
                       for f in ((iu, iv) if it is None else (iu, iv, it))]
-            frames = _column(parse_ints(chunk, *field[iframe]), text, *field[iframe], int, np.int64)
+            frames = _column(parse_ints(chunk, *field[iframe]), chunk, *field[iframe], int, np.int64)
             parts.append((cam, mk, frames, *floats[:2], floats[2] if it is not None else None))
         except (ValueError, OverflowError):  # OverflowError: a frame past int64, named row by row
             return None
@@ -272,15 +271,15 @@ def _camera_column(chunk, start, end, cameras) -> np.ndarray | None:
     return index[k] if np.all(names[k] == text) else None
 
 
-def _column(parsed, text: bytes, start, end, convert, dtype) -> np.ndarray:
+def _column(parsed, chunk: np.ndarray, start, end, convert, dtype) -> np.ndarray:
     """The values of ``parsed`` (``(values, ok)`` of :func:`wandcal.formats.csv_text.parse_ints` or
-    :func:`~wandcal.formats.csv_text.parse_floats` of the fields ``text[start:end]``), each field
+    :func:`~wandcal.formats.csv_text.parse_floats` of the fields ``chunk[start:end]``), each field
     not ``ok`` read by ``convert`` (``int`` or ``float``) of its text, which raises ValueError (or,
     an int past int64, OverflowError) as the row reader would."""
     value, ok = parsed
     if not ok.all():
         bad = np.flatnonzero(~ok)
-        value[bad] = np.fromiter((convert(text[start[i]:end[i]].decode()) for i in bad.tolist()), dtype, bad.size)
+        value[bad] = np.fromiter((convert(chunk[start[i]:end[i]].tobytes().decode()) for i in bad.tolist()), dtype, bad.size)
     return value
 
 
