@@ -23,7 +23,7 @@ from wandcal.calib.checks import (check_bool, check_instance, check_int, check_i
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import WandObservations, natural_key
 from wandcal.calib.pairwise import calibrate_pair
-from wandcal.calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component,
+from wandcal.calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component, graph_edges,
                              shared_counts, shortest_paths, well_supported_edges)
 
 log = logging.getLogger(__name__)
@@ -376,8 +376,5 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
     focals = average_focals(pair_focals, G, nodes, config.support_fraction)
     cams = tuple(Camera(n, spec_of[n].width, spec_of[n].height, _start_intrinsics(
         focals[n], spec_of[n], known.get(n), refine_known), poses[n]) for n in nodes)
-    edges = tuple((a, b, d["n_shared"]) for a, b, d in
-                  sorted(((*sorted((a, b), key=natural_key), d) for a, b, d in G.edges(data=True)),
-                         key=lambda e: (natural_key(e[0]), natural_key(e[1]))))
-    summary = ViewGraphSummary(edges, {n: tuple(p) for n, p in paths.items()}, tuple(left_out))
+    summary = ViewGraphSummary(graph_edges(G), {n: tuple(p) for n, p in paths.items()}, tuple(left_out))
     return PaperCalibration(Rig(cams, f"camera:{reference}"), reference, tuple(pairs), summary)

@@ -42,7 +42,7 @@ from wandcal.calib.paper import (START_REFINE_TOL, START_SCORE_FRACTION, PairCal
                                  PaperConfig, ViewGraphSummary, left_out_reasons, _start_intrinsics,
                                  checked_start_inputs)
 from wandcal.calib.resection import dlt_focal, resect_camera, triangulate_placed
-from wandcal.calib.viewgraph import choose_component
+from wandcal.calib.viewgraph import choose_component, graph_edges
 
 __all__ = ["MIN_INLIER_FRACTION", "PLACE_THRESHOLD_PX", "calibrate_resection"]
 
@@ -139,11 +139,11 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
         if pts.size > cap * m:
             pts = np.sort(rng.choice(pts, cap * m, replace=False))
         hold = n in known and not refine_known
-        w = spec_of[n].width
-        grid = list(np.geomspace(focal_from_fov(w, hi), focal_from_fov(w, lo), N_FOV))
-        if hold:
-            tries = [[focal.get(n, known[n].f_px)]]
+        if hold:  # its known focal, held (resect_camera returns it as given)
+            tries = [[known[n].f_px]]
         else:
+            w = spec_of[n].width
+            grid = list(np.geomspace(focal_from_fov(w, hi), focal_from_fov(w, lo), N_FOV))
             f_dlt = dlt_focal(X[pts], c[index[n], pts], rng, PLACE_THRESHOLD_PX, n_sets=0)
             tries = [[f_dlt], grid] if np.isfinite(f_dlt) else [grid]
         got = None
@@ -156,7 +156,7 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
             log.info("resection start: camera %s fits no pose on %d markers: the paper's pairs instead", n, pts.size)
             return None
         pose, f, n_in, _ = got
-        poses[n], focal[n] = pose, (known[n].f_px if hold else f)
+        poses[n], focal[n] = pose, f
         parent = max((p for p in poses if p != n), key=lambda p: (shared(p, n), -names.index(p)))
         parents[n] = parent
         q = poses[parent]
@@ -176,15 +176,13 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
                  for n in order)
     tree = nx.Graph([(a, b)] + list(parents.items()))
     paths = {n: tuple(nx.shortest_path(tree, n, ref)) for n in order}
-    edges = tuple(sorted(((*sorted(e, key=natural_key), d["n_shared"]) for *e, d in G.edges(data=True)),
-                         key=lambda e: (natural_key(e[0]), natural_key(e[1]))))
     log.info("resection start: %s-%s by the paper's method (%s), %d cameras resected", a, b, r.focal_source,
              len(parents))
     left_out = left_out_reasons(obs, G, comp, ref, config.min_shared)
     for n, why in left_out:
         log.warning("camera %s left out: %s", n, why)
     return PaperCalibration(Rig(cams, f"camera:{ref}"), ref, tuple(records),
-                            ViewGraphSummary(edges, paths, tuple(left_out)))
+                            ViewGraphSummary(graph_edges(G), paths, tuple(left_out)))
 
 
 def _triangulate_new(X: np.ndarray, poses: dict, focal: dict, c: np.ndarray, index: dict,

@@ -32,6 +32,13 @@ def build_view_graph(obs: WandObservations, min_shared: int = 8) -> nx.Graph:
     return G
 
 
+def graph_edges(G: nx.Graph) -> tuple:
+    """``(a, b, n_shared)`` for every edge of ``G``, each pair's names and the pairs in natural order
+    (:class:`wandcal.calib.paper.ViewGraphSummary` ``edges``)."""
+    return tuple(sorted(((*sorted((a, b), key=natural_key), d["n_shared"]) for a, b, d in G.edges(data=True)),
+                        key=lambda e: (natural_key(e[0]), natural_key(e[1]))))
+
+
 def choose_component(G: nx.Graph, reference: str | None = None) -> set:
     """The connected component to calibrate.
 

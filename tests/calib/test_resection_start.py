@@ -98,7 +98,7 @@ def test_reference_and_known_intrinsics(six):
     assert res.reference == "cam2" and res.rig.world_frame == "camera:cam2"
     assert np.abs(res.rig["cam2"].pose.R - np.eye(3)).max() < 1e-12 and np.abs(res.rig["cam2"].pose.t).max() < 1e-9
     assert res.rig["cam3"].intrinsics == known["cam3"]
-    assert {p.cam_j: p.focal_source for p in res.pairs[1:]}.get("cam3", "known") == "known"
+    assert [p.focal_source for p in res.pairs[1:] if p.cam_j == "cam3"] == ["known"]  # resected at its focal
     f, r, c = _worst(res.rig, scene, "cam2")
     assert 0.01 < f < 2.5 and 0.01 < r < 1.6 and 0.5 < c < 40.0, (f, r, c)
 
