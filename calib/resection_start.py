@@ -18,8 +18,8 @@ and chains them over the view graph; this one refines a single pair:
    (a known camera keeps its own unless refined); the markers that then have two placed views
    are triangulated (each marker once: its first views place it).
 
-A camera costs one resection (a few tens of ms at 1,800 markers) where the paper's start spent
-two cost (6) refinements on it. Cameras outside the view graph's component
+A camera costs one resection where the paper's start spent about two cost (6) refinements on it
+(``wandcal bench scale`` times both). Cameras outside the view graph's component
 (:func:`wandcal.calib.viewgraph.choose_component`) are left out with the paper's start's reasons.
 Where a step fails -- the pair's calibration, a camera that sees too few triangulated markers
 (cameras that share samples only along a chain) or whose markers fit no pose (fewer than

@@ -43,8 +43,8 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
     seen = np.all(np.isfinite(x), axis=2)  # (k, n)
     xs = np.where(seen[..., None], x, 0.0)
     # rows (n, 2k, 4), point-major: each point's rows are one contiguous block, so that M4 = A^T A
-    # below is one batched matrix product (written view-major, the rows' outer products summed
-    # over the views were 2-3x slower and took several copies of this array)
+    # below is one batched matrix product (view-major rows summed over the views were slower and
+    # took several copies of this array)
     A = np.empty((n, k, 2, 4))
     for v in range(k):
         for r in range(2):

@@ -104,11 +104,10 @@ def _central_start(obs: WandObservations, specs, wand: Wand, reference: str | No
     None where it does not place every camera the view graph of all views can.
 
     The bundle adjustment's start where the resection start could not place every camera: on a
-    wide lens (99-170 deg) no pinhole fits the outer views within its 10 px, and the paper's
-    pairs on every view search the field of view pair after pair (16-41 s CPU a start on
-    ``wandcal bench lens``'s 8-camera rigs at 1500 samples, seeds 0-1) where on the central views
-    they take 0.4-1.2 s, and the bundle adjustment from either start ends on the same rig. The
-    cameras left out, and why, are those of all the views."""
+    wide lens no pinhole fits the outer views within its 10 px, and the paper's pairs on every
+    view search the field of view pair after pair, many times longer than on the central views
+    (README: measured on ``wandcal bench lens``'s rigs); the bundle adjustment from either start
+    ends on the same rig. The cameras left out, and why, are those of all the views."""
     G = build_view_graph(obs, config.min_shared)
     if G.number_of_edges() == 0:
         return None
