@@ -11,7 +11,7 @@ reference camera's pose is held fixed: it is the world gauge. A 2-marker wand is
 Pipeline of :func:`bundle_adjust`:
 
 1. Wand poses from the initial rig (:mod:`wandcal.calib.bundle_init`: the best of the DLT
-   triangulation and each camera's own 1-D-object pose), then refined with the cameras fixed.
+   triangulation and each camera's own 1-D-object pose); the joint solves start from them.
 2. Intrinsics model (``config.intrinsics``): ``"f"`` (one focal, the rest as in the initial
    rig: the paper's model), ``"f+pp"``, ``"f+pp+k2"`` (radial k1, k2), ``"full"`` (+ p1, p2,
    k3), or ``"auto"``: fit them in that order on 80 % of the samples, each from the previous
@@ -67,8 +67,7 @@ from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
 from wandcal.calib.bundle_auto import choose_again, choose_model, posed_afresh
 from wandcal.calib.bundle_family import (FAMILY_MODELS, RADIAL_HINT, choose_family, clearly_fisheye, fisheye_fit,
                                          radial_gain)
-from wandcal.calib.bundle_rounds import (LOOSE_FTOL, PRE_SOLVE_ITERATIONS, Fit, Setup, check_coverage, run_rounds,
-                                 solve)
+from wandcal.calib.bundle_rounds import Fit, Setup, check_coverage, run_rounds
 from wandcal.calib.bundle_solver import LOSSES
 from wandcal.calib.bundle_uncertainty import camera_covariance, residual_variance
 from wandcal.calib.camera import SLOT_NAMES, Camera, Intrinsics, Pose, Rig, Wand, image_center_px
@@ -236,8 +235,7 @@ class BundleResult:
         ``{camera: {"pinhole_px", "fisheye_px", "mixed_px", "model"}}``, held-out RMS; ``"radial_gain"``
         instead of the fisheye fit's where no camera's residuals hold a radial pattern), empty when
         not tried (the model needs no distortion, a single LED, or ``intrinsics`` not ``"auto"``).
-    timings_s : seconds spent on each part: ``wand_poses`` (the starting wand poses and their
-        fit with the cameras fixed), ``model_choice`` (``"auto"``'s fits, 0 otherwise), ``rounds``
+    timings_s : seconds spent on each part: ``wand_poses`` (the starting wand poses), ``model_choice`` (``"auto"``'s fits, 0 otherwise), ``rounds``
         (the solves and rejections), ``uncertainty``.
     """
 
@@ -505,10 +503,9 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     check_coverage(keep, names, config, "bundle adjustment")
 
     sigma = config.loss_scale_px
-    # wand poses alone first (cameras fixed at the initial rig), if PRE_SOLVE_ITERATIONS asks for it
-    if PRE_SOLVE_ITERATIONS:
-        state = solve(setup, state, MODELS[0], keep, sigma, fix_cameras=True, ftol=max(config.ftol, LOOSE_FTOL),
-                      max_iterations=PRE_SOLVE_ITERATIONS).state
+    # no wand-only solve before the cameras are freed: the joint solves start from the candidates
+    # (measured on the 24-camera x 5000 ring from the paper's start: with 10, 3 or 0 wand-only
+    # steps the joint solves took the same 5 + 3 steps, the rig within 1.3e-8 % focal, 2.4e-7 mm)
     lap("wand_poses")
     scores, families = {}, {}
     if config.intrinsics == "auto":

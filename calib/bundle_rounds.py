@@ -34,15 +34,6 @@ MAD_TO_SIGMA = 1.4826  # sigma of a Gaussian = 1.4826 * median |r|
 # Wand-only solves (cameras fixed) stop here: by then all but a few ill-conditioned samples
 # (nearly parallel rays) have converged to 1e-10, and those are within 1e-4 of their optimum.
 WAND_ONLY_ITERATIONS = 30
-# Steps of the wand-only solve (cameras at the initial rig) before the cameras are freed; 0: none,
-# the joint solves start from the candidates of wandcal.calib.bundle_init. Measured on the
-# 24-camera x 5000 ring from the paper's start (marker errors of 2-8 px, in soft_l1's IRLS zone, so
-# each sample converges linearly: every sample still active after 4 steps): with 10, 3 or 0 steps
-# the joint solves took the same 5 + 3 steps, and the rig moved by at most 1.3e-8 % in focal,
-# 2e-9 deg, 2.4e-7 mm; the pre-solve had cost 1.9 s of CPU (10 steps), 1.0 s (3). The calib
-# bundle tests (tests/calib -k "bundle or two_marker or rejections or long_lens or fisheye or
-# known", 126) pass without it.
-PRE_SOLVE_ITERATIONS = 0
 # Relative cost decrease that ends a solve whose only use is a decision (model scores, which
 # observations to reject): the decisions do not change below it.
 LOOSE_FTOL = 1e-6
