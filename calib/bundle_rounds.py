@@ -18,7 +18,7 @@ from scipy.optimize import least_squares
 from wandcal.calib.bundle_problem import (MODELS, N_WAND, BundleProblem, BundleState, build_problem,
                                   counted_errors, jacobian, jacobian_blocks, jacobian_sparsity, pack, point_errors,
                                   rebased, reprojection_errors, residuals, state_from_x)
-from wandcal.calib.bundle_solver import _samples_subproblem, levenberg_marquardt, loss_value, robust_cost
+from wandcal.calib.bundle_solver import levenberg_marquardt, loss_value, robust_cost, samples_subproblem
 from wandcal.calib.camera import Wand
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import MARKERS
@@ -295,7 +295,7 @@ def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.n
         idx = np.flatnonzero(quiet < FIT_QUIET_STEPS)  # the hypotheses still moving
         if idx.size == 0:
             break
-        sub = p if idx.size == n_h else _samples_subproblem(p, idx)
+        sub = p if idx.size == n_h else samples_subproblem(p, idx)
         st_s = starts if idx.size == n_h else starts_of(sub)
         xs = xw[idx].ravel()
         err, _, Jw = jacobian_blocks(sub, xs)

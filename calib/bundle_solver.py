@@ -442,7 +442,7 @@ def _sample_costs(err: np.ndarray, starts: np.ndarray, loss: str, f_scale: float
     return np.add.reduceat(0.5 * f_scale**2 * rho.sum(axis=1), starts)
 
 
-def _samples_subproblem(problem: BundleProblem, idx: np.ndarray) -> BundleProblem:
+def samples_subproblem(problem: BundleProblem, idx: np.ndarray) -> BundleProblem:
     """``problem`` (cameras fixed, no background points, no prior rows) restricted to its samples
     ``idx`` (positions in ``sample_index``, increasing), observations and all; its ``x`` is the
     samples' five columns each, in that order."""
@@ -460,7 +460,7 @@ def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: fl
     """Levenberg-Marquardt with the cameras fixed: every sample is its own 5-parameter problem,
     with its own damping and its own acceptance (one shared damping would let the worst sample
     hold back all the others). Each iteration linearises and evaluates only the samples still
-    active (:func:`_samples_subproblem`): each sample's arithmetic is what it would be among all
+    active (:func:`samples_subproblem`): each sample's arithmetic is what it would be among all
     of them, and converged samples (most of them after two or three steps) cost nothing more."""
     x = np.array(x0, dtype=np.float64)
     n_s = problem.sample_index.size
@@ -503,7 +503,7 @@ def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: fl
         if active.any():
             if subsets:
                 idx = np.flatnonzero(active)
-                sub = _samples_subproblem(problem, idx)
+                sub = samples_subproblem(problem, idx)
                 ne = linearize(sub, np.concatenate([x[:c0], wx[idx].ravel()]), loss, f_scale)
             else:
                 ne = linearize(problem, x, loss, f_scale)
