@@ -159,9 +159,8 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
         poses[n], focal[n] = pose, f
         parent = max((p for p in poses if p != n), key=lambda p: (shared(p, n), -names.index(p)))
         parents[n] = parent
-        q = poses[parent]
         records.append(PairCalibration(parent, n, shared(parent, n), n_in, focal[parent], focal[n],
-                                       Pose(pose.R @ q.R.T, pose.t - pose.R @ q.R.T @ q.t),
+                                       poses[parent].inverse().then(pose),
                                        "known" if hold else "resection", float("nan"), float("nan")))
         log.debug("resection start: %s placed from %d of %d markers, f %.1f px", n, n_in, pts.size, focal[n])
         pending.remove(n)
@@ -172,7 +171,7 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
     order = sorted(names, key=natural_key)
     cams = tuple(Camera(n, spec_of[n].width, spec_of[n].height,
                         _start_intrinsics(focal[n], spec_of[n], known.get(n), refine_known),
-                        Pose(poses[n].R @ ref_pose.R.T, poses[n].t - poses[n].R @ ref_pose.R.T @ ref_pose.t))
+                        ref_pose.inverse().then(poses[n]))
                  for n in order)
     tree = nx.Graph([(a, b)] + list(parents.items()))
     paths = {n: tuple(nx.shortest_path(tree, n, ref)) for n in order}
