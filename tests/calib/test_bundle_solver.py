@@ -2,10 +2,12 @@
 the robust cost's second derivative, the reduced camera system against the dense Schur
 complement of ``J^T W J``."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from wandcal.calib.bundle_problem import build_problem, jacobian, pack
+from wandcal.calib.bundle_problem import N_WAND, build_problem, jacobian, pack, residuals
 from wandcal.calib.bundle_solver import (HESSIAN_FLOOR, LOSSES, _weights, linearize, loss_rho, loss_value,
                                          reduced_system)
 from wandcal.renders.scenes import ring_aimed
@@ -88,13 +90,9 @@ def test_robust_masked_linearisation_is_the_dense_normal_equations(model):
     two markers masked, spheres of 7 mm: the wand blocks ``V``, the couplings ``B`` (each view's,
     scattered to its columns), the camera block ``U`` and the gradient to 1e-9 of the largest
     entry (measured 1e-15, rounding); the errors and weights themselves exactly."""
-    from wandcal.calib.bundle_problem import residuals
-    from wandcal.calib.bundle_solver import N_WAND
-
     p, x = _sparse_ring_problem(model, 5)
     mask = np.ones((p.n_obs, p.markers_per_view), dtype=bool)
     mask[[2, 7], [1, 2]] = False
-    from dataclasses import replace
     p = replace(p, marker_mask=mask, marker_radius_mm=3.5)
     ne = linearize(p, x, "soft_l1", 0.3)
     r = residuals(p, x)
