@@ -17,8 +17,8 @@ places: more first) is the start; the bundle adjustment frees each camera's foca
 
 Where the best guess is a narrow field (at most :data:`PINHOLE_BELOW_DEG`: lenses a pinhole with
 radial distortion follows), the paper's own pinhole start (its focal search on the raw pixels of
-the central views, :func:`wandcal.calib.lens_models.central_views`, or of every view where those
-leave cameras out: the start ``--intrinsics fisheye`` had before) is scored too, as the fisheye
+the central views, or of every view where those leave cameras out:
+:func:`wandcal.calib.paper.calibrate_paper_central_first`) is scored too, as the fisheye
 camera nearest it (:func:`wandcal.calib.lens_models.fisheye_like`), and the better of the two is
 the start: ``--intrinsics fisheye`` on a pinhole rig keeps the start it had.
 """
@@ -34,7 +34,7 @@ import numpy as np
 from wandcal.calib.camera import Intrinsics, Rig, image_center_px
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.evaluate import evaluate_rig
-from wandcal.calib.lens_models import central_views, fisheye_like, views_within
+from wandcal.calib.lens_models import fisheye_like, views_within
 from wandcal.calib.observations import WandObservations
 
 __all__ = ["FOV_HYPOTHESES_DEG", "TRIAL_PAIR_SAMPLES", "MAX_RAY_DEG", "PINHOLE_BELOW_DEG", "StartTrial", "FisheyeStart",
@@ -176,18 +176,9 @@ def calibrate_fisheye_start(obs: WandObservations, specs, wand, reference: str |
         while 0 <= k + step < len(grid) and guess_rank(k + step) < guess_rank(k):
             k += step
     if hypotheses_deg and (best is None or fov_of[best[1]] <= PINHOLE_BELOW_DEG):
-        def pinhole_start():  # the central views, else every view where those leave cameras out
-            extra = dict(known=known, refine_known=refine_known)
-            try:
-                central = paper.calibrate_paper(central_views(obs, specs), specs, wand, reference, config, **extra)
-            except CalibrationError:
-                return paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
-            if not central.graph.left_out:
-                return central
-            every = paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
-            return every if len(every.rig.cameras) > len(central.rig.cameras) else central
-
-        consider("pinhole", pinhole_start, pinhole=True)
+        consider("pinhole", lambda: paper.calibrate_paper_central_first(obs, specs, wand, reference, config,
+                                                                        known=known, refine_known=refine_known),
+                 pinhole=True)
     if best is None:
         raise last_error
     log.info("start: %s chosen (%d camera(s), reprojection RMS %.3g px)", best[1], best[3].n_cameras,

@@ -13,7 +13,7 @@ pair refined on the terms of cost (6) that exist without B (:mod:`wandcal.calib.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,6 +21,7 @@ from wandcal.calib.camera import Camera, Intrinsics, Rig, Wand
 from wandcal.calib.checks import (check_bool, check_instance, check_int, check_interval, check_number, check_positive,
                                  check_wand_markers)
 from wandcal.calib.errors import CalibrationError
+from wandcal.calib.lens_models import central_views
 from wandcal.calib.observations import WandObservations, natural_key
 from wandcal.calib.pairwise import calibrate_pair
 from wandcal.calib.viewgraph import (average_focals, build_view_graph, chain_poses, choose_component, graph_edges,
@@ -378,3 +379,29 @@ def calibrate_paper(obs: WandObservations, specs, wand: Wand, reference: str | N
         focals[n], spec_of[n], known.get(n), refine_known), poses[n]) for n in nodes)
     summary = ViewGraphSummary(graph_edges(G), {n: tuple(p) for n, p in paths.items()}, tuple(left_out))
     return PaperCalibration(Rig(cams, f"camera:{reference}"), reference, tuple(pairs), summary)
+
+
+def calibrate_paper_central_first(obs: WandObservations, specs, wand: Wand, reference: str | None = None,
+                                  config: PaperConfig | None = None, known: dict | None = None,
+                                  refine_known: bool = False) -> PaperCalibration:
+    """:func:`calibrate_paper` on the central views (:func:`wandcal.calib.lens_models.central_views`)
+    where it places every camera the view graph of all the views can (the cameras left out, and
+    why, are then those of all the views), else on every view.
+
+    A pinhole start of a wide lens: no pinhole fits its outer views, and the pairs on them search
+    the field of view pair after pair, where the central views are nearly a pinhole's."""
+    config, known, _, G = checked_start_inputs(obs, specs, wand, reference, config, known, refine_known)
+    extra = dict(known=known, refine_known=refine_known)
+    if G.number_of_edges():
+        comp = choose_component(G, reference)
+        try:
+            got = calibrate_paper(central_views(obs, specs), specs, wand, reference, config, **extra)
+        except CalibrationError as e:
+            log.info("start on the central views failed (%s): the paper's pairs on every view", e)
+        else:
+            if set(got.rig.names) == comp:
+                left = left_out_reasons(obs, G, comp, got.reference, config.min_shared)
+                return replace(got, graph=replace(got.graph, left_out=tuple(left)))
+            log.info("start on the central views placed %d of %d cameras: the paper's pairs on every view",
+                     len(got.rig.names), len(comp))
+    return calibrate_paper(obs, specs, wand, reference, config, **extra)

@@ -6,7 +6,7 @@ has to reach the bundle adjustment's basin: one pair by the paper's method and e
 resected on the wand markers it triangulates (:func:`wandcal.calib.resection_start.calibrate_resection`),
 or, where that cannot place every camera, the paper's pairs, each on a seeded subset of its
 shared samples: first on the central views (a wide lens's outer views fit no pinhole; the pairs
-on them are slow, :func:`_central_start`), then, where those leave a camera out, on every view.
+on them are slow, :func:`wandcal.calib.paper.calibrate_paper_central_first`), then, where those leave a camera out, on every view.
 
 With a 2-marker wand ``--method paper`` runs the same steps, its pairs refined on the terms of
 cost (6) that exist without B (:data:`wandcal.calib.paper.PAIR_COSTS`, also in ``report.json``
@@ -23,12 +23,10 @@ import logging
 
 from wandcal.calib import paper
 from wandcal.calib.camera import Wand
-from wandcal.calib.errors import CalibrationError
 from wandcal.calib.fisheye_start import FOV_HYPOTHESES_DEG, MAX_RAY_DEG, PINHOLE_BELOW_DEG, calibrate_fisheye_start
-from wandcal.calib.lens_models import CENTRAL_RADIUS, central_views
+from wandcal.calib.lens_models import CENTRAL_RADIUS
 from wandcal.calib.observations import WandObservations
 from wandcal.calib.resection_start import MIN_INLIER_FRACTION, PLACE_THRESHOLD_PX, calibrate_resection
-from wandcal.calib.viewgraph import build_view_graph, choose_component
 from wandcal.stages.cache import StageCache, fingerprint
 
 __all__ = ["BUNDLE_START_PAIR_SAMPLES", "StartResult", "run_start"]
@@ -88,42 +86,13 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
             return calibrate_fisheye_start(obs, specs, wand, reference, config, **extra).paper
         if method == "bundle":
             got = calibrate_resection(obs, specs, wand, reference, config, **extra)
-            if got is None:
-                got = _central_start(obs, specs, wand, reference, config, extra)
             if got is not None:
                 return got
+            return paper.calibrate_paper_central_first(obs, specs, wand, reference, config, **extra)
         return paper.calibrate_paper(obs, specs, wand, reference, config, **extra)
 
     result = stages.get_or_compute("start", key, compute)
     return StartResult(result, config, key)
-
-
-def _central_start(obs: WandObservations, specs, wand: Wand, reference: str | None, config: paper.PaperConfig,
-                   extra: dict) -> paper.PaperCalibration | None:
-    """The paper's start on the central views (:func:`wandcal.calib.lens_models.central_views`), or
-    None where it does not place every camera the view graph of all views can.
-
-    The bundle adjustment's start where the resection start could not place every camera: on a
-    wide lens no pinhole fits the outer views within its 10 px, and the paper's pairs on every
-    view search the field of view pair after pair, many times longer than on the central views
-    (README: measured on ``wandcal bench lens``'s rigs); the bundle adjustment from either start
-    ends on the same rig. The cameras left out, and why, are those of all the views."""
-    G = build_view_graph(obs, config.min_shared)
-    if G.number_of_edges() == 0:
-        return None
-    comp = choose_component(G, reference)
-    try:
-        got = paper.calibrate_paper(central_views(obs, specs), specs, wand, reference, config, **extra)
-    except CalibrationError as e:
-        log.info("start on the central views failed (%s): the paper's pairs on every view", e)
-        return None
-    if set(got.rig.names) != comp:
-        log.info("start on the central views placed %d of %d cameras: the paper's pairs on every view",
-                 len(got.rig.names), len(comp))
-        return None
-    log.info("start: the paper's pairs on the central views (the resection start could not place every camera)")
-    left = paper.left_out_reasons(obs, G, comp, got.reference, config.min_shared)
-    return dataclasses.replace(got, graph=dataclasses.replace(got.graph, left_out=tuple(left)))
 
 
 def _run_point_start(obs: WandObservations, specs, reference: str | None, config: paper.PaperConfig,

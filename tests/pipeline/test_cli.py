@@ -151,7 +151,7 @@ def _truth_in(scene, ref):
 
 def _fake_paper(scene, left_out=()):
     """A stand-in for ``calibrate_paper`` that returns the true rig, minus the cameras ``left_out``."""
-    def fake(obs, specs, wand, reference=None, config=PaperConfig()):
+    def fake(obs, specs, wand, reference=None, config=PaperConfig(), known=None, refine_known=False):
         ref = reference or "cam0"
         rig = _truth_in(scene, ref)
         kept = tuple(c for c in rig.cameras if c.name not in left_out)
