@@ -100,8 +100,7 @@ prediction from the chosen model's fit puts it at (:func:`wald_costs`, linearise
 in a worse minimum than the one beside the chosen model's solution is the case the refit is
 for. Measured on ``wandcal bench lens``'s wide radial rig (sigma 0.5 px, seeds 0-4),
 ``f+pp+k2``'s cost over the prediction from ``full``'s fit: 0.9999-1.0028, and the refits the
-rule skips gave the same held-out sigma to 4 digits (they had cost 0.08-0.1 s of a 0.45 s
-choice); a model fitted from the chosen model's own solution is not fitted again (the same
+rule skips gave the same held-out sigma to 4 digits; a model fitted from the chosen model's own solution is not fitted again (the same
 solve)."""
 
 LED_MAX_SPREAD_GROWTH = 10.0
@@ -171,15 +170,15 @@ def posed_afresh(rig, obs, wand, config, chosen: BundleState, start: BundleState
 
     Measured on ``wandcal bench lens``'s wide radial rig (8 cameras, sigma 0.5 px, 1500 samples,
     seeds 0-4): the rounds reached the minimum the start's own rounds reach (the rig within 2e-5
-    mm and 1e-6 % focal) in 5 + 4-6 LM steps and 0.47-0.56 s of CPU, instead of 10-23 + 2-6
-    steps and 0.77-1.69 s from the start; the candidates cost 0.12 s. The training and held-out
+    mm and 1e-6 % focal) in 5 + 4-6 LM steps, instead of 10-23 + 2-6 steps from the start
+    (``wandcal bench lens`` times both). The training and held-out
     samples' fitted poses alone are no start: the rest, re-fitted from the start's poses with the
     cameras fixed, kept poses in wrong basins (the first solve stopped at cost 6500 where the
-    start's reaches 4910) and the rounds then took 101 + 5-53 steps, 7-10 s; so did those
+    start's reaches 4910) and the rounds then took 101 + 5-53 steps; so did those
     samples' poses kept and only the rest posed afresh on seeds 0 and 2 (101 and 94 + 91 steps).
     Used where the chosen lenses need distortion (the start has none): on ``wandcal bench
-    scale``'s rings of ideal lenses (model ``f``) the rounds from the start took the same time
-    and the candidates added 0.1 s at 12 x 2000."""
+    scale``'s rings of ideal lenses (model ``f``) the rounds from the start took as many steps,
+    and the candidates were time added."""
     centers, directions = initial_wand_poses(rig, obs, wand, config.loss, config.loss_scale_px)
     lost = ~np.all(np.isfinite(centers), axis=1)
     centers[lost], directions[lost] = start.centers[lost], start.directions[lost]

@@ -4,9 +4,8 @@ Every per-marker quantity is an array ``(m, n)`` over the ``m`` markers of ``n``
 (one plane per coordinate or Jacobian entry), so every elementwise operation runs over one
 contiguous array: the blocked layout ``(n, m, 2, k)`` of
 :func:`wandcal.calib.bundle_problem.jacobian_blocks` touches a whole cache line for each
-strided entry it writes or reads. Measured (CPU, one thread) for
-:func:`wandcal.calib.bundle_solver.linearize`: 24-camera x 5000 ring (120,000 views, model
-``f+pp``) 0.33 s blocked, 0.21 s planar; 48 x 5000 (model ``f``) 0.62 s and 0.29 s.
+strided entry it writes or reads (:func:`wandcal.calib.bundle_solver.linearize` is timed by
+``wandcal bench scale``).
 
 The Jacobian of an observation's ``2m`` rows is a stack ``J`` (n_cols, 2, m, n): column
 ``c``, then u and v, then marker, then observation. :func:`planar_projection` fills the
@@ -140,7 +139,7 @@ def _cross_term(x1: np.ndarray, a2, x2: np.ndarray, a1):
 def gram_upper(hJ: np.ndarray, J: np.ndarray, pairs) -> np.ndarray:
     """``sum_r hJ[a, r] J[b, r]`` (len(pairs), n) for the column pairs ``(a, b)`` of the row-weighted
     Jacobian ``hJ`` and ``J`` (n_cols, rows, n): per observation, summed over its rows (one
-    ``einsum`` a pair: 1.6x faster than a product and a reduction, measured on 8000 views)."""
+    ``einsum`` a pair: faster than a product and a reduction)."""
     out = np.empty((len(pairs), J.shape[-1]))
     for i, (a, b) in enumerate(pairs):
         np.einsum("rn,rn->n", hJ[a], J[b], out=out[i])

@@ -237,7 +237,7 @@ FIT_QUIET_GAIN = 1e-12
 """Relative cost decrease below which a step of :func:`fit_wand_masked` counts as no gain.
 Measured on a 24-camera ring x 1000 samples with 20 corrupted views (one marker 15 px off, or A
 and C exchanged): the diagnoses and the rig were the same as with all 30 steps for every
-hypothesis, and the fits took 8.7 s of CPU instead of 19.9 s (2 steps: 6.4 s, the same again)."""
+hypothesis, in well under half the fits' time."""
 
 
 def fit_wand_masked(setup: Setup, state: BundleState, keep: np.ndarray, uv: np.ndarray, marker_mask: np.ndarray,

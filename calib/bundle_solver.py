@@ -211,7 +211,7 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
 
     ``reuse``: an earlier linearisation of ``problem`` whose per-observation arrays (``B``,
     ``err``, ``weights``) are overwritten with the new values (it must not be used afterwards):
-    a fresh 269 MB ``B`` (960,000 views, model f) costs ~65,000 page faults, ~0.3 s here.
+    a fresh ``B`` of hundreds of MB (960,000 views) costs tens of thousands of page faults.
 
     The gradient's weights are the IRLS weights ``rho'((r / f_scale)^2)`` of the loss, the
     blocks' the curvature weights of :func:`_weights` (second order up to ``z = exact_zone``),
@@ -270,7 +270,7 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         if problem.marker_mask is not None:  # a masked marker's rows count for nothing
             h = h * problem.marker_mask[lo:hi].T
         e_out, w_out = err[lo:hi].reshape(n, -1, 2), weights[lo:hi].reshape(n, -1, 2)
-        for a in range(2):  # a column at a time: 3x faster than assigning the transposed planes
+        for a in range(2):  # a column at a time: faster than assigning the transposed planes
             for j in range(E.shape[1]):
                 e_out[:, j, a], w_out[:, j, a] = E[a, j], w[a, j]
         J = J.reshape(J.shape[0], n_rows, n)
@@ -284,7 +284,7 @@ def linearize(problem: BundleProblem, x: np.ndarray, loss: str = "linear", f_sca
         g_w[s_lo:s_hi] = np.add.reduceat(ge[:n_w], st, axis=1).T
         if n_c == 0:
             continue
-        # (a ufunc writing the transposed product: assigning a transposed array was 8x slower)
+        # (a ufunc writing the transposed product: assigning a transposed array was slower)
         np.multiply(G[plan.b_index].T, plan.b_sign, out=B[lo:hi].reshape(n, -1))
         k = problem.obs_cam[lo:hi]  # camera blocks and gradients, summed per camera
         tri = np.empty((plan.u_index.size, n_cams))
@@ -342,7 +342,7 @@ def _eliminate(S: np.ndarray, proj: np.ndarray | None, B: np.ndarray, Linv: np.n
     Each observation's ``B_o L_s^-T`` (n_act x b) goes whole into a dense ``A`` laid out
     (free column) x (block, b), one row per free camera column (a fixed slot's row goes to a
     spare last row, dropped): one block copy per observation, or one copy per camera where every
-    camera sees every block of the chunk (1.6x faster on the ring), no element-wise scatter (numpy
+    camera sees every block of the chunk (the bench rings), no element-wise scatter (numpy
     forms ``A @ A.T`` by BLAS ``syrk``: one triangle). Chunks of blocks keep ``A`` within
     ``_CHUNK_ENTRIES``; one buffer serves every chunk.
     """
@@ -353,7 +353,7 @@ def _eliminate(S: np.ndarray, proj: np.ndarray | None, B: np.ndarray, Linv: np.n
     chunk = max(1, _CHUNK_ENTRIES // (size * (n_c + 1)))
     buf = np.empty((n_c + 1) * min(chunk, n_b) * size)
     # the chunks' per-observation temporaries in buffers of the largest chunk (fresh arrays of
-    # tens of MB a chunk cost page faults: 0.3 s a call on the 48 x 20,000 ring)
+    # tens of MB a chunk cost page faults)
     most = int(np.max(bounds[np.minimum(np.arange(chunk, n_b + chunk, chunk), n_b)]
                       - bounds[np.arange(0, n_b, chunk)]))
     Lo_buf, Wt_buf = np.empty((most, size, size)), np.empty((most,) + B.shape[1:2] + (size,))

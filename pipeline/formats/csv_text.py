@@ -5,9 +5,8 @@ A column's text is a pair ``(chars, used)``: ``chars`` (n, w) uint8, one row per
 ``used`` (n, w) bool, which of its bytes the field has (in order). :func:`join_rows` lays such
 pieces side by side and keeps the bytes used, row after row: a CSV body.
 
-Measured on 5.76 million floats (48 cameras x 20,000 samples x 3 markers, u and v; 2 loaded
-cores, CPU time): ``repr`` of each 3.9 s, ``'%.6f' %`` of each 2.7 s, :func:`fixed_text` and
-:func:`join_rows` 1.3 s (in chunks of 200,000 rows).
+A column at a time is several times faster than ``repr`` or ``'%.6f' %`` of each float
+(``wandcal bench scale`` times the read and the write).
 
 Read back (:func:`field_chars`, :func:`parse_ints`, :func:`parse_floats`), each field's bytes are
 gathered from the file's as one fixed-size item; a field of an unusual form is left to ``int``

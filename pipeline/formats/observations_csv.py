@@ -190,8 +190,8 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
     Every column is read from the file's bytes with NumPy (:mod:`wandcal.formats.csv_text`: the
     same ints and doubles); a field that is not plain digits (a frame) or a plain decimal (a
     float), or whose double NumPy cannot be sure of, goes to ``int`` or ``float`` of its text.
-    Measured on 48 cameras x 20,000 frames (2.9 million rows, CPU time, 2 loaded cores): 5.5 s
-    with a ``str`` and a dict look-up, ``int`` or ``float`` per field, 3.5 s here (the same tracks)."""
+    It is faster than a ``str``, a dict look-up and ``int`` or ``float`` per field, and gives the
+    same tracks (``wandcal bench scale``'s read_s times it)."""
     data = Path(path).read_bytes()
     data = data[len(codecs.BOM_UTF8):] if data.startswith(codecs.BOM_UTF8) else data
     if not data.isascii():
@@ -406,9 +406,8 @@ def write_samples_csv(path, obs: WandObservations) -> None:
     time order when cameras were matched by time); rows are grouped by sample, then camera (in
     ``obs`` order), then marker; missing markers have no row. ``u`` and ``v`` are written with
     :data:`SAMPLE_DECIMALS` decimals (``'%.6f'``); the rows are the ``csv`` module's (a camera
-    name with a comma, a quote or a line break quoted). Measured on 48 cameras x 20,000 samples
-    (2.9 million rows, CPU time, 2 loaded cores): 5.1-6.0 s with ``repr`` and the csv module's
-    writer, 1.4 s here.
+    name with a comma, a quote or a line break quoted), formatted a column at a time rather than
+    by ``repr`` and the csv module's writer (``wandcal bench scale``'s read_s times it).
     """
     finite = np.all(np.isfinite(obs.uv), axis=-1)  # (n_cams, n_samples, 3)
     s_idx, c_idx, m_idx = np.nonzero(finite.transpose(1, 0, 2))

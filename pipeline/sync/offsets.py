@@ -306,8 +306,7 @@ class _Track:
     share them): ``slots`` (n,) int64 strictly increasing, ``uv`` (n, 3, 2) px (NaN allowed),
     ``T`` its :func:`wandcal.sync.epipolar.point_normalizer`, ``lifted`` (n, 3, 4) its
     :func:`wandcal.sync.epipolar.lift_normalized` points, ``finite`` (n, 3) which markers are
-    seen. Measured on the 48 x 20,000 ring: preparing each camera once instead of in each of its
-    pairs takes the offset search from 3.3 to 2.8 s (CPU), with the same results."""
+    seen, prepared once per camera instead of in each of its pairs (the same results)."""
 
     slots: np.ndarray
     uv: np.ndarray
