@@ -100,8 +100,8 @@ prediction from the chosen model's fit puts it at (:func:`wald_costs`, linearise
 in a worse minimum than the one beside the chosen model's solution is the case the refit is
 for. Measured on ``wandcal bench lens``'s wide radial rig (sigma 0.5 px, seeds 0-4),
 ``f+pp+k2``'s cost over the prediction from ``full``'s fit: 0.9999-1.0028, and the refits the
-rule skips gave the same held-out sigma to 4 digits; a model fitted from the chosen model's own solution is not fitted again (the same
-solve)."""
+rule skips gave the same held-out sigma to 4 digits; a model fitted from the chosen model's own
+solution is not fitted again (the same solve)."""
 
 LED_MAX_SPREAD_GROWTH = 10.0
 """A single LED: a richer model is taken only if its worst camera rotation sigma (training fit's
