@@ -170,16 +170,23 @@ def solve_scipy(problem: BundleProblem, x0: np.ndarray, cfg: BundleConfig, ftol:
     return res, costs, initial_cost
 
 
+def setup_problem(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_px: float,
+                  fix_cameras: bool = False) -> BundleProblem:
+    """The problem :func:`solve` solves: the observations ``keep`` of ``setup`` at ``state``, the
+    cameras' ``model`` free (none with ``fix_cameras``), the priors weighted for ``sigma_px``."""
+    return build_problem(state, model, setup.reference, keep, setup.uv, setup.wand,
+                         fix_cameras=fix_cameras, image_centers=setup.image_centers,
+                         prior_weight=prior_weight(setup, sigma_px), marker_mask=setup.marker_mask,
+                         marker_radius_mm=0.5 * setup.config.marker_diameter_mm,
+                         intrinsics_prior=setup.intrinsics_prior, prior_noise_px=sigma_px,
+                         points=setup.points, point_keep=setup.point_keep, scale_hold=setup.scale_hold)
+
+
 def solve(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_px: float, *,
            fix_cameras: bool = False, ftol: float | None = None, max_iterations: int | None = None) -> Fit:
     """One least-squares solve of the observations ``keep`` from ``state``."""
     cfg = setup.config
-    problem = build_problem(state, model, setup.reference, keep, setup.uv, setup.wand,
-                            fix_cameras=fix_cameras, image_centers=setup.image_centers,
-                            prior_weight=prior_weight(setup, sigma_px), marker_mask=setup.marker_mask,
-                            marker_radius_mm=0.5 * setup.config.marker_diameter_mm,
-                            intrinsics_prior=setup.intrinsics_prior, prior_noise_px=sigma_px,
-                            points=setup.points, point_keep=setup.point_keep, scale_hold=setup.scale_hold)
+    problem = setup_problem(setup, state, model, keep, sigma_px, fix_cameras)
     x0 = pack(problem)
     if cfg.solver == "schur" or fix_cameras:
         n_max = min(cfg.max_iterations, WAND_ONLY_ITERATIONS) if fix_cameras else cfg.max_iterations
