@@ -97,16 +97,23 @@ def hash_sources(roots) -> str:
     for k, root in enumerate(Path(r) for r in roots):
         for folder, dirs, files in os.walk(root):
             dirs[:] = sorted(d for d in dirs if d != "__pycache__" and not d.startswith("."))
+            real = os.path.realpath(folder)  # once a folder: its files' real paths are below it
+            below = Path(folder).relative_to(root).as_posix()
+            below = "" if below == "." else below + "/"
             for name in sorted(files):
-                path = Path(folder, name)
-                if not name.endswith(SOURCE_SUFFIXES) or path.resolve() in seen:
+                if not name.endswith(SOURCE_SUFFIXES):
                     continue
-                seen.add(path.resolve())
+                path = os.path.join(folder, name)
+                key = os.path.realpath(path) if os.path.islink(path) else os.path.join(real, name)
+                if key in seen:
+                    continue
+                seen.add(key)
                 try:
-                    data = path.read_bytes()
+                    with open(path, "rb") as fh:
+                        data = fh.read()
                 except OSError:  # vanished while listed: count the name alone
                     data = b""
-                h.update(f"{k}:{path.relative_to(root).as_posix()}:{len(data)}\0".encode())
+                h.update(f"{k}:{below}{name}:{len(data)}\0".encode())
                 h.update(data)
     return h.hexdigest()
 
