@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from wandcal.calib.camera import Pose
-from wandcal.calib.rotations import matrix_from_rotvec
+from wandcal.calib.bundle_problem import _so3_exp_and_left_jacobian
+from wandcal.calib.rotations import cross_matrix, matrix_from_rotvec
 from wandcal.calib.triangulation import triangulate_dlt
 
 __all__ = ["dlt_focal", "resect_camera", "triangulate_placed"]
@@ -105,6 +106,35 @@ def dlt_focal(X: np.ndarray, xc: np.ndarray, rng: np.random.Generator, threshold
     return float(f) if np.isfinite(f) and f > 0 else float("nan")
 
 
+def pose_residuals(p: np.ndarray, X: np.ndarray, xc: np.ndarray, f: float | None) -> np.ndarray:
+    """(2n,) reprojection residuals (px) of points ``X`` (n, 3) against centred pixels ``xc`` (n,
+    2) of a camera of pose ``p[:6]`` (rotation vector, translation: ``X_cam = R X + t``) and
+    focal ``f``, or ``exp(p[6])`` where ``f`` is None."""
+    ff = np.exp(p[6]) if f is None else f
+    Xc = X @ matrix_from_rotvec(p[:3]).T + p[3:6]
+    return (ff * Xc[:, :2] / Xc[:, 2:] - xc).ravel()
+
+
+def pose_jacobian(p: np.ndarray, X: np.ndarray, xc: np.ndarray, f: float | None) -> np.ndarray:
+    """(2n, p.size) Jacobian of :func:`pose_residuals`: with ``u = ff (x, y) / z`` of ``Xc = R X +
+    t``, ``d Xc = -[R X]x J_l d rvec + d t`` (``J_l`` the left Jacobian of ``R = exp([rvec]x)``)
+    and ``d u / d log ff = u``."""
+    ff = np.exp(p[6]) if f is None else f
+    R, Jl = (a[0] for a in _so3_exp_and_left_jacobian(np.asarray(p[None, :3], np.float64)))
+    Y = X @ R.T
+    Xc = Y + p[3:6]
+    iz = 1.0 / Xc[:, 2]
+    dXc = np.zeros((len(Xc), 3, 6))  # d Xc / d (rvec, t)
+    dXc[:, :, :3] = -cross_matrix(Y) @ Jl
+    dXc[:, :, 3:] = np.eye(3)
+    J = np.empty((len(Xc), 2, p.size))
+    for k in range(2):  # d (ff Xc_k / z) = ff (d Xc_k - Xc_k / z d z) / z
+        J[:, k, :6] = (ff * iz)[:, None] * (dXc[:, k] - (Xc[:, k] * iz)[:, None] * dXc[:, 2])
+    if f is None:
+        J[:, :, 6] = ff * Xc[:, :2] * iz[:, None]
+    return J.reshape(-1, p.size)
+
+
 def resect_camera(X: np.ndarray, xc: np.ndarray, focals, threshold_px: float, refine_focal: bool):
     """``(pose, focal, n_inliers, inliers)`` of a camera from points ``X`` (n, 3) and its centred
     pixels ``xc`` (n, 2): PnP RANSAC at each focal of ``focals``, the one with most inliers (then
@@ -137,13 +167,10 @@ def resect_camera(X: np.ndarray, xc: np.ndarray, focals, threshold_px: float, re
         return None
     _, f, rvec, tvec, inl = best
 
-    def residuals(p):
-        ff = np.exp(p[6]) if refine_focal else f
-        Xc = obj[inl] @ matrix_from_rotvec(p[:3]).T + p[3:6]
-        return (ff * Xc[:, :2] / Xc[:, 2:] - img[inl]).ravel()
-
+    X_in, x_in = obj[inl], img[inl]
     p0 = np.concatenate([rvec, tvec, [np.log(f)] if refine_focal else []])
-    sol = least_squares(residuals, p0, loss="soft_l1", f_scale=threshold_px / 3.0, x_scale="jac")
+    sol = least_squares(pose_residuals, p0, jac=pose_jacobian, loss="soft_l1", f_scale=threshold_px / 3.0,
+                        x_scale="jac", args=(X_in, x_in, None if refine_focal else f))
     p = sol.x if np.all(np.isfinite(sol.x)) else p0
     f_out = float(np.exp(p[6])) if refine_focal else float(f)
     R = matrix_from_rotvec(p[:3])
