@@ -304,11 +304,11 @@ def wand_misfit(cost: float, n_samples: int, wand: Wand, rho1: float) -> float:
 
 
 def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refine, refine_tol, hold,
-                agree_stop=True):
+                n_agree=3):
     """``(f_i, f_j, pose, cost)`` of the lowest cost (6) from the focal ``starts``, or None if none
     refines: each scored by a short refinement (on ``score_samples`` of the samples) if there are
-    several, the ``n_refine`` best refined fully. ``agree_stop``: stop scoring once three starts
-    agree on the lowest minimum so far."""
+    several, the ``n_refine`` best refined fully, scoring stopped once ``n_agree`` starts agree on
+    the lowest minimum so far."""
     s_i, s_j = c_i, c_j
     if len(starts) > 1 and score_samples is not None and c_i.shape[0] > score_samples:
         sub = np.unique(np.linspace(0, c_i.shape[0] - 1, score_samples).round().astype(int))
@@ -323,8 +323,8 @@ def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refin
             continue
         scored.append((quick[3], quick))
         best_cost = min(e[0] for e in scored)
-        if agree_stop and sum(e[0] <= best_cost * (1 + 1e-6) for e in scored) >= 3:
-            break  # three starts agree on the lowest minimum so far: stop (a heuristic; the ends of
+        if sum(e[0] <= best_cost * (1 + 1e-6) for e in scored) >= n_agree:
+            break  # n_agree starts agree on the lowest minimum so far: stop (a heuristic; the ends of
             # the field-of-view range are tried last and rarely win)
     scored.sort(key=lambda e: e[0])
     best = None
@@ -344,7 +344,7 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
                    rng: np.random.Generator | None = None, score_samples: int | None = None,
                    n_refine: int = 2, refine_tol: float = 1e-14, known_i: Intrinsics | None = None,
                    known_j: Intrinsics | None = None, refine_known: bool = False,
-                   focal_hint: tuple | None = None) -> PairResult:
+                   focal_hint: tuple | None = None, n_agree: int = 3) -> PairResult:
     """Calibrate cameras i and j from the wand samples both see.
 
     Parameters
@@ -371,6 +371,8 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     n_refine : how many of the best-scored starts are refined fully on all the samples (the
         lowest cost (6) wins).
     refine_tol : tolerance of every cost (6) refinement (:func:`refine_cost6` ``tol``).
+    n_agree : the scoring of focal starts stops once this many of them reach the lowest cost (6)
+        so far (within 1e-6 of it; the middle of the field-of-view range is tried first). Default 3.
     known_i, known_j : Intrinsics, optional
         A camera's known intrinsics (K and distortion): its pixels are undistorted with them
         (:func:`wandcal.calib.projection.normalize_pixels`) into an ideal camera of focal
@@ -414,6 +416,7 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     score_samples = check_int(score_samples, "score_samples", ge=3, allow_none=True)
     check_instance(wand, Wand, "wand")
     n_refine = check_int(n_refine, "n_refine", ge=1)
+    n_agree = check_int(n_agree, "n_agree", ge=1)
     refine_tol = check_number(refine_tol, "refine_tol", gt=0, lt=1)
     n, m = uv_i.shape[0], wand.n_markers
     need = -(-8 // m)  # samples for 8 points
@@ -452,7 +455,7 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         starts += [tuple(f_known[k] if known[k] else f for k, f in enumerate(g)) for g in grid]
     hold = tuple(k and not refine_known for k in known)
     search = dict(F=F, c_i=c_i, c_j=c_j, wand=wand, rho1=rho1, rho2=rho2, score_samples=score_samples,
-                  n_refine=n_refine, refine_tol=refine_tol, hold=hold)
+                  n_refine=n_refine, refine_tol=refine_tol, hold=hold, n_agree=n_agree)
     best, hinted = None, False
     if focal_hint is not None and len(starts) > 1:
         # a hint outside the field-of-view range is not used (a long lens's pairs, or one that ran off

@@ -38,7 +38,7 @@ from wandcal.calib.camera import Camera, Pose, Rig, Wand
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.observations import WandObservations, natural_key
 from wandcal.calib.pairwise import MAX_WAND_MISFIT, _centred, calibrate_pair, focal_from_fov, wand_misfit
-from wandcal.calib.paper import (START_REFINE_TOL, START_SCORE_FRACTION, PairCalibration, PaperCalibration,
+from wandcal.calib.paper import (START_REFINE_TOL, PairCalibration, PaperCalibration,
                                  PaperConfig, ViewGraphSummary, left_out_reasons, _start_intrinsics,
                                  checked_start_inputs)
 from wandcal.calib.resection import dlt_focal, resect_camera, triangulate_placed
@@ -56,6 +56,12 @@ MIN_INLIER_FRACTION = 0.8
 """A resected camera must fit at least this fraction of its markers within
 :data:`PLACE_THRESHOLD_PX` (a placed camera at 0.5 px noise fits all of them); fewer, and the
 start falls back to the paper's pairs."""
+FIRST_SCORE_SAMPLES = 60
+"""The first pair's focal starts (its field-of-view search) are scored on this many of its samples
+(at least ``config.min_shared``; the paper's start scores on a third of them)."""
+FIRST_AGREE = 2
+"""The first pair's scoring of focal starts stops once this many agree on the lowest cost (6)
+(the paper's pairs: 3)."""
 N_FOV = 6
 """Focals of the resection's field-of-view grid, tried where the DLT focal fails or misfits."""
 
@@ -98,7 +104,7 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
     try:
         r = calibrate_pair(obs.uv[ia, idx], obs.uv[ib, idx], spec_of[a], spec_of[b], wand, rho1=config.rho1,
                            rho2=config.rho2, robust=config.robust, fov_range_deg=tuple(config.fov_range_deg), rng=rng,
-                           score_samples=max(config.min_shared, cap // START_SCORE_FRACTION), n_refine=1,
+                           score_samples=max(config.min_shared, FIRST_SCORE_SAMPLES), n_refine=1, n_agree=FIRST_AGREE,
                            refine_tol=START_REFINE_TOL, known_i=known.get(a), known_j=known.get(b),
                            refine_known=refine_known)
     except CalibrationError as e:
