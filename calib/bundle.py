@@ -207,6 +207,10 @@ class BundleResult:
         ``n_observations``, ``sigma_px``, ``n_rejected``, ``n_flipped`` (samples moved to their
         depth-flipped pose, see ``reseed_flipped``), ``status``.
     model_scores : ``{model: held-out sigma px}`` when ``"auto"`` chose (else empty).
+    model_tests : ``"auto"``'s score test at ``f``'s training fit, ``{model: {"chi2", "dof",
+        "limit", "camera", "camera_chi2", "camera_dof", "camera_limit"}}``
+        (:meth:`wandcal.calib.bundle_score.ScoreTest.summary`): where every statistic is within
+        its limit only ``f`` is fitted (empty: not tested, e.g. a single LED).
     n_samples_used : samples in the final solve. n_observations : camera views in it (a view
         with a masked marker counts).
     wand_points : (n_samples, 3, 3) A, B, C (mm, world) per sample of ``obs``, NaN if unused
@@ -261,6 +265,7 @@ class BundleResult:
     rejected_points: tuple = ()
     timings_s: dict = field(default_factory=dict)
     lens_families: dict = field(default_factory=dict)
+    model_tests: dict = field(default_factory=dict)
 
 
 def _intrinsics_of(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
@@ -507,7 +512,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
     # (measured on the 24-camera x 5000 ring from the paper's start: with 10, 3 or 0 wand-only
     # steps the joint solves took the same 5 + 3 steps, the rig within 1.3e-8 % focal, 2.4e-7 mm)
     lap("wand_poses")
-    scores, families = {}, {}
+    scores, families, tests = {}, {}, {}
     if config.intrinsics == "auto":
         probe = {}  # the all-fisheye fit made after f+pp+k2, where the lenses need distortion
 
@@ -519,7 +524,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
             probe["fit"] = fisheye_fit(setup, st, keep, sig)
             return clearly_fisheye(setup, st, keep, sig, MODELS[2], probe["fit"], rms)
 
-        model, scores, chosen, sigma, rms = choose_model(setup, state, keep, sigma, after_mid=after_mid)
+        model, scores, chosen, sigma, rms, tests = choose_model(setup, state, keep, sigma, after_mid=after_mid)
         chosen, model, families = choose_family(setup, chosen, keep, sigma, model, fish_fit=probe.get("fit"),
                                                 rms=rms, gain=probe.get("gain"))
         # a changed lens family starts the rounds from its own fit, every sample re-posed there; lenses
@@ -538,7 +543,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         # outliers pull every model's training fit, and richer intrinsics absorb part of the
         # pull: choose again without them, and if the choice changes, redo the rounds (and
         # the rejections) with the new model from all the data
-        model2, scores, state2, sigma2, _ = choose_model(replace(setup, uv=result.uv, marker_mask=result.marker_mask,
+        model2, scores, state2, sigma2, _, tests = choose_model(replace(setup, uv=result.uv, marker_mask=result.marker_mask,
                                                                  point_keep=result.point_keep),
                                                          result.state, result.keep, result.sigma_px)
         lap("model_choice")
@@ -591,4 +596,4 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
                         intrinsics_prior=prior_summary, points_mm=points_mm, n_points_used=int(p.point_index.size),
                         n_points_unused=int(bg.n_points - p.point_index.size) if bg is not None else 0,
                         point_stats=point_stats, rejected_points=tuple(rejected_points + list(result.rejected_points)),
-                        timings_s=timings, lens_families=families)
+                        timings_s=timings, lens_families=families, model_tests=tests)

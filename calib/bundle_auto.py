@@ -3,8 +3,10 @@
 :func:`choose_model` fits the nested models of :data:`wandcal.calib.bundle_problem.MODELS` on
 training samples (with the background points and the known-intrinsics prior, when given, in
 every fit) and scores each by the noise of held-out wand samples re-fitted with its cameras
-fixed (:mod:`wandcal.calib.bundle_rounds` for the solves). Models a Wald test from ``f+pp+k2``'s
-fit puts far behind are not fitted (:data:`WALD_SKIP_RATIO`). Where the chosen lenses need
+fixed (:mod:`wandcal.calib.bundle_rounds` for the solves). ``f`` is fitted first; where the score
+test at its minimum (:mod:`wandcal.calib.bundle_score`) leaves no richer model able to clear the
+walk's bar, ``f`` is the choice and nothing else is fitted (:data:`SCORE_K`). Models a Wald test
+from ``f+pp+k2``'s fit puts far behind are not fitted (:data:`WALD_SKIP_RATIO`). Where the chosen lenses need
 distortion, the rounds start from the chosen cameras with every sample posed afresh under them
 (:func:`posed_afresh`).
 """
@@ -19,6 +21,7 @@ import numpy as np
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, N_INTRINSICS, BundleState
 from wandcal.calib.bundle_rounds import Setup, check_coverage, solve
+from wandcal.calib.bundle_score import score_test
 from wandcal.calib.bundle_solver import linearize
 from wandcal.calib.bundle_uncertainty import camera_covariance, reduced_inverse
 from wandcal.calib.errors import CalibrationError
@@ -102,6 +105,37 @@ for. Measured on ``wandcal bench lens``'s wide radial rig (sigma 0.5 px, seeds 0
 ``f+pp+k2``'s cost over the prediction from ``full``'s fit: 0.9999-1.0028, and the refits the
 rule skips gave the same held-out sigma to 4 digits; a model fitted from the chosen model's own
 solution is not fitted again (the same solve)."""
+
+SCORE_K = 4.0
+"""The score test at ``f``'s training fit (:func:`wandcal.calib.bundle_score.score_test`) lets
+pure noise's statistic reach its chi-square mean plus this many standard deviations
+(``p + SCORE_K sqrt(2 p)``) beyond the bar a richer model must clear to be chosen
+(:data:`AUTO_MIN_GAIN` of the held-out sigma: a training sum of squares lower by ``2
+AUTO_MIN_GAIN`` of itself, :meth:`wandcal.calib.bundle_score.ScoreTest.limit`); the test is made
+for each model over all cameras and for each camera's own extra intrinsics (one camera's effect
+is not diluted among the others' noise). One statistic of pure noise lies beyond ``p + 4
+sqrt(2 p)`` with probability at most e^-5 = 0.7 % (p = 2; less for larger p), the bar on top makes
+it rarer (adding 4.5 at 2 x 400 samples, 500 at 24 x 5000), and a failed test costs only time
+(the choice as without the test). Measured, ideal lenses at sigma 0.5 px: on a
+6-camera ring (300 samples, seeds 0-7) each model's (chi2 - p) / sqrt(2 p) -1.2 ... 1.6, the
+worst camera's up to 3.95, every chi2 at most 0.55 of its limit; on ``wandcal bench scale``'s
+rings at most 0.53 (2 x 400) and 0.24 (24 x 5000). Lenses that need more fail it far: one
+camera of 12 with its pp 10 px off, that camera's f+pp chi2 151.5 (limit 52.6, and the walk still
+chose ``f``); k1 = -0.05 on 12 cameras 544 (limit 130; chose f+pp+k2); the MoCapRasp pair 338
+(limit 24; chose f+pp); bench lens's wide rigs 15,000-39,000 (limits 71-146, at
+:data:`SCORE_FIT_STEPS`). The test's
+predicted training-cost decrease was 0.975-1.0 of the richer fits' real one
+(tests/calib/test_bundle_auto_score.py)."""
+
+SCORE_FIT_STEPS = 4
+"""``f``'s training fit for the score test takes at most this many steps first; where it has not
+converged by then and the test (linearised there: the statistic allows for ``f``'s own remaining
+gradient) does not pass, the choice goes on as without the test, ``f``'s fit unused. Measured:
+``f``'s fit converged in 2-3 steps on ``wandcal bench scale``'s rings and the demo; on ``wandcal
+bench lens``'s wide rigs (a pinhole fit of wide lenses) it takes 12-14 steps, and the test at 4
+fails there 110-270-fold, so the test costs those rigs 4 steps and one linearisation (their
+bundle adjustments' CPU time over seeds 0-4: 8.6 s fisheye, 6.5 s radial, 8.8 and 6.7 s without
+the test; 0.15-0.19 s more with the test after 6 steps, 0.35-0.4 s after f's whole fit)."""
 
 LED_MAX_SPREAD_GROWTH = 10.0
 """A single LED: a richer model is taken only if its worst camera rotation sigma (training fit's
@@ -251,6 +285,11 @@ def rotation_spread_deg(fit) -> float:
 def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, after_mid=None):
     """The ``"auto"`` rule: the intrinsics model the held-out samples support.
 
+    First (not for a single LED) ``f``'s training fit from ``state`` and the score test at its
+    minimum (:func:`wandcal.calib.bundle_score.score_test`, :data:`SCORE_K`): where every richer
+    model's and every camera's statistic is within its limit, ``f`` is chosen with only its
+    held-out re-fit; otherwise the walk below, ``f``'s score from that fit.
+
     Samples (a random ``auto_max_samples`` of them at most) are split, ``holdout_fraction``
     held out (seeded by ``config.seed``), the training samples thinned to
     :data:`CHOICE_TRAIN_PER_CAMERA` per camera (at least :data:`CHOICE_TRAIN_MIN`). The models
@@ -283,10 +322,11 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     :func:`wandcal.calib.bundle_family.clearly_fisheye`), ``full`` and the simpler models unfitted.
 
     If the training samples leave a camera with fewer than ``min_samples_per_camera``, the
-    choice is ``"f"`` (with a warning). Returns ``(model, scores, state, sigma_px, rms)``: the
+    choice is ``"f"`` (with a warning). Returns ``(model, scores, state, sigma_px, rms, tests)``: the
     state has the chosen model's cameras, the training samples' poses from its fit and the
     held-out samples' from its re-fit; ``sigma_px`` is its training noise estimate, ``rms`` its
-    held-out RMS per camera (:func:`camera_rms`; None when nothing was fitted).
+    held-out RMS per camera (:func:`camera_rms`; None when nothing was fitted); ``tests`` the
+    score test's :meth:`~wandcal.calib.bundle_score.ScoreTest.summary` (empty where not made).
     """
     cfg = setup.config
     margin = cfg.auto_margin
@@ -295,7 +335,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         check_coverage(train, setup.names, cfg, "auto model choice (training samples)")
     except CalibrationError as exc:
         log.warning("auto intrinsics: %s; using model %s", exc, MODELS[0])
-        return MODELS[0], {}, state, sigma_px, None
+        return MODELS[0], {}, state, sigma_px, None, {}
     loose = max(cfg.ftol, CHOICE_FTOL)
 
     def reset(st: BundleState, model: str) -> BundleState:
@@ -349,6 +389,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         return best
 
     scores, states, sigmas = {}, {}, {}
+    tests = {}  # the score test's statistics at f's training fit (not for a single LED)
     if setup.wand.is_led:  # each model from the previous one's solution
         st, sigma = state, sigma_px
         for k, model in enumerate(MODELS):
@@ -356,7 +397,28 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
             origin[model] = MODELS[k - 1] if k else None
             st, sigma = states[model], sigmas[model]
     else:
-        # f+pp+k2 first, from the start (measured: fewer steps than f's own fit on strongly
+        # f first, from the start, and the score test at its minimum: where no richer model could
+        # lower the held-out sigma enough to be chosen, f is the choice and nothing else is fitted
+        simple = MODELS[0]
+        fit_simple = solve(setup, reset(state, simple), simple, train, sigma_px, ftol=loose,
+                           max_iterations=SCORE_FIT_STEPS)
+        gate = score_test(setup, fit_simple, train)
+        if not fit_simple.converged:  # far from f's minimum: tested again there, unless already far off
+            if gate.passes(SCORE_K, AUTO_MIN_GAIN):
+                fit_simple = solve(setup, fit_simple.state, simple, train, fit_simple.sigma_px, ftol=loose)
+                gate = score_test(setup, fit_simple, train)
+            else:
+                fit_simple = None  # the flow without the test: f, if fitted, from f+pp's solution
+        tests = gate.summary(setup.names, SCORE_K, AUTO_MIN_GAIN) if not gate.singular else {}
+        log.info("auto intrinsics: score test at %s's training fit: %s", simple,
+                 ", ".join(f"{m} chi2 {v['chi2']:.1f} (limit {v['limit']:.1f}; {v['camera']} {v['camera_chi2']:.1f}, "
+                           f"limit {v['camera_limit']:.1f})" for m, v in tests.items()) or "singular")
+        if fit_simple is not None and gate.passes(SCORE_K, AUTO_MIN_GAIN):
+            scores[simple], states[simple], sigmas[simple], _ = fit_and_score(state, simple, sigma_px, fit=fit_simple)
+            log.info("auto intrinsics: chose %s (held-out sigma %.4f px): the score test leaves every richer model "
+                     "below the bar, none fitted", simple, scores[simple])
+            return simple, dict(scores), states[simple], sigmas[simple], rms[simple], tests
+        # else f+pp+k2 first, from the start (measured: fewer steps than f's own fit on strongly
         # distorted lenses, as many on ideal ones); the simpler models only where the Wald
         # prediction from its fit does not put them far behind, each from the next richer one's
         # solution; full from f+pp+k2's
@@ -380,7 +442,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
                      mid, MODELS[3])
             if mid not in scores:
                 heldout_mid()
-            return mid, dict(scores), states[mid], sigmas[mid], rms[mid]
+            return mid, dict(scores), states[mid], sigmas[mid], rms[mid], tests
         if _last_gain(fit_mid) > loose:  # not where CHOICE_FTOL stops it: on to there
             scores[mid], states[mid], sigmas[mid], fit_mid = fit_and_score(fit_mid.state, mid, fit_mid.sigma_px)
             cost[mid] = wald_costs(setup, fit_mid, [])[mid]
@@ -391,6 +453,10 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         for model in reversed(MODELS[:2]):
             if predicted[model] >= WALD_SKIP_RATIO:
                 skipped[model] = predicted[model]
+                continue
+            if model == simple and fit_simple is not None:  # the score test's fit, from the start
+                scores[model], states[model], sigmas[model], _ = fit_and_score(state, model, sigma_px, fit=fit_simple)
+                origin[model] = None
                 continue
             scores[model], states[model], sigmas[model], _ = fit_and_score(st, model, sigma)
             origin[model], last = last, model
@@ -429,4 +495,4 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     if spread:
         log.info("auto intrinsics (single LED): worst camera rotation sigma %s",
                  ", ".join(f"{m} {s:.4f} deg" for m, s in spread.items()))
-    return best, scores, states[best], sigmas[best], rms[best]
+    return best, scores, states[best], sigmas[best], rms[best], tests

@@ -45,13 +45,24 @@ def residual_variance(name: str, r: np.ndarray, f_scale: float, n_params: int) -
     return float(np.sum(psi**2) / dof / np.mean(dpsi) ** 2)
 
 
-def reduced_inverse(problem: BundleProblem, ne) -> tuple[np.ndarray, bool]:
-    """``(S^-1, singular)``: the inverse of the camera columns' Schur-reduced normal matrix of the
-    linearisation ``ne`` (the wand and point blocks regularised by 1e-12 of their trace), by
-    Cholesky, or pseudo-inverted where ``S`` is singular (``singular`` True)."""
+def reduced_normal(problem: BundleProblem, ne, gradient: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(S, g)``: the camera columns' Schur-reduced normal matrix of the linearisation ``ne``
+    (the wand and point blocks regularised by 1e-12 of their trace) and, with ``gradient``, the
+    reduced gradient ``g_c - W V^-1 g_w`` (the camera gradient once the wand poses and points
+    follow, to first order; else None)."""
     V = ne.V + 1e-12 * np.trace(ne.V, axis1=1, axis2=2)[:, None, None] * np.eye(ne.V.shape[1])
     Vp = ne.Vp + 1e-12 * np.trace(ne.Vp, axis1=1, axis2=2)[:, None, None] * np.eye(3)
-    S, _, _, _ = reduced_system(problem, ne, V, ne.U, Vp=Vp)
+    if not gradient:
+        return reduced_system(problem, ne, V, ne.U, Vp=Vp)[0], None
+    S, proj, _, _ = reduced_system(problem, ne, V, ne.U, rhs_w=ne.g_w, Vp=Vp, rhs_p=ne.g_p)
+    return S, ne.g_c - proj
+
+
+def reduced_inverse(problem: BundleProblem, ne) -> tuple[np.ndarray, bool]:
+    """``(S^-1, singular)``: the inverse of the camera columns' Schur-reduced normal matrix of the
+    linearisation ``ne`` (:func:`reduced_normal`), by Cholesky, or pseudo-inverted where ``S`` is
+    singular (``singular`` True)."""
+    S, _ = reduced_normal(problem, ne)
     try:
         return scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), np.eye(S.shape[0])), False
     except np.linalg.LinAlgError:

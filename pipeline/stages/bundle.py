@@ -108,7 +108,7 @@ def check_clock_shifts(sync: SyncResult, fit: BundleResult, tracks: dict, sync_c
                 # the re-fit keeps the model its first fit chose, and the numbers that chose it; cached: no clock
                 alt = dataclasses.replace(bundle_adjust(trial_sync.obs, best.rig, wand, same_model, reference=reference,
                                                         **extra), timings_s={}, model_scores=best.model_scores,
-                                          lens_families=best.lens_families)
+                                          lens_families=best.lens_families, model_tests=best.model_tests)
             except (CalibrationError, ValueError) as e:  # e.g. without the shift no view of the camera matches
                 log.info("camera %s: clock shift kept (without it the bundle adjustment fails: %s)", name, e)
                 continue

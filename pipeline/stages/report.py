@@ -43,6 +43,10 @@ def bundle_report(result, config) -> dict:
                    **({"lens_family_px": {name: {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.items()}
                                           for name, d in result.lens_families.items()}}
                       if getattr(result, "lens_families", None) else {}),
+                   # the score test at f's training fit (why richer models were not fitted)
+                   **({"model_tests": {m: {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.items()}
+                                       for m, d in result.model_tests.items()}}
+                      if getattr(result, "model_tests", None) else {}),
                    "sigma_px": _finite(result.sigma_px), "n_samples_used": int(result.n_samples_used),
                    "n_observations": int(result.n_observations), "success": bool(result.success),
                    "message": result.message, "rounds": [dict(r) for r in result.rounds],

@@ -213,12 +213,16 @@ def test_paper6_reaches_the_data_floor(paper6):
     1.03 %, 0.84 deg, 32.9 mm. Bounds: the issue's 0.15 %, 0.07 deg, 2 mm (the worst of seeds
     0-7 was 0.135 %, 0.050 deg, 1.43 mm), within 1.25x of the oracle, >= 3x better than the
     paper on rotation and position (measured >= 14x over seeds 0-7). Auto picks "f": the
-    cameras are ideal, and every richer model raised the held-out sigma (0.4910 px for f,
-    0.4921-0.4976 px for the others)."""
+    cameras are ideal, and the score test at f's training fit leaves every richer model within
+    its limit (seed 0: chi2 17.4 / 32.9 / 51.7 for f+pp / f+pp+k2 / full, limits 39.3 / 59.4 /
+    86.3; the worst camera 16.0 of 29.6), so none is fitted (fitted, before the test, every
+    richer model raised the held-out sigma: 0.4910 px for f, 0.4921-0.4976 px for the others;
+    the rig is the same)."""
     ba, oracle, truth = paper6["ba"], paper6["oracle"], paper6["truth"]
     w, wo, wp = worst_errors(ba.rig, truth), worst_errors(oracle.rig, truth), worst_errors(paper6["paper"].rig, truth)
     assert ba.model == "f" and oracle.model == "f", (ba.model_scores, oracle.model_scores)
-    assert set(ba.model_scores) == {"f", "f+pp", "f+pp+k2", "full"}
+    assert set(ba.model_scores) == {"f"} and set(ba.model_tests) == {"f+pp", "f+pp+k2", "full"}, ba.model_tests
+    assert all(t["chi2"] <= t["limit"] and t["camera_chi2"] <= t["camera_limit"] for t in ba.model_tests.values())
     assert w[0] < 0.15, f"worst focal error {w[0]:.3f} %"
     assert w[1] < 0.07, f"worst rotation error {w[1]:.3f} deg"
     assert w[2] < 2.0, f"worst position error {w[2]:.2f} mm"

@@ -209,8 +209,11 @@ def test_a_prior_at_the_truth_helps_few_samples():
     200-211: 0.76), with the focal sigma tightened to 0.5 % 0.165 % (ratio 0.35; 0.31). The
     default focal sigma is 4x the data's focal error here, so most of its help comes through the
     pp and distortion slots. Bounds: ratio 0.6-0.95 (default) and 0.2-0.5 (0.5 % focal): the prior
-    helps, and the 30 samples still count. The auto choice runs with the prior too and scores
-    every model."""
+    helps, and the 30 samples still count. The auto choice runs with the prior too: the
+    intrinsics f holds are the prior's (the truth), and the score test at f's training fit (the
+    prior in its linearisation) leaves every richer model within its limit (seed 111: chi2 6.4 /
+    8.6 / 9.4 of limits 24.8 / 39.5 / 58.8; seeds 100-111 at most 18.6 for full), so only f is
+    fitted; fitting every model chose f as well on those seeds (the rigs within 1e-7 % focal)."""
     scene = _scene()
     truth = rig_in_camera_frame(scene.rig, "cam0")
     default = IntrinsicsPrior.from_cameras(truth.cameras)
@@ -230,7 +233,9 @@ def test_a_prior_at_the_truth_helps_few_samples():
     assert 0.6 < rms["default"] / rms["none"] < 0.95, f"RMS focal error: {text}"
     assert 0.2 < rms["f 0.5 %"] / rms["none"] < 0.5, f"RMS focal error: {text}"
     res = bundle_adjust(sess.obs, start, scene.wand, intrinsics_prior=default)
-    assert set(res.model_scores) == {"f", "f+pp", "f+pp+k2", "full"} and res.model in res.model_scores
+    assert res.model == "f" and set(res.model_scores) == {"f"}, (res.model_scores, res.model_tests)
+    assert set(res.model_tests) == {"f+pp", "f+pp+k2", "full"}
+    assert all(t["chi2"] <= t["limit"] and t["camera_chi2"] <= t["camera_limit"] for t in res.model_tests.values())
 
 
 def test_a_prior_for_other_cameras_is_refused():

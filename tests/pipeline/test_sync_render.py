@@ -250,9 +250,14 @@ def test_a_wrong_clock_shift_is_undone_by_the_bundle_adjustment(unsynchronised, 
         checks = out["sync"]["clock_checks"]
         assert [(c["camera"], c["undone"]) for c in checks] == [(victim, True)], checks
         assert checks[0]["sigma_px_with"] > 5 * checks[0]["sigma_px_without"], checks
-        # the report still says why the model was chosen (the first fit's held-out scores)
-        scores = out["bundle"]["model_scores_px"]
-        assert set(scores) == set(oracle["bundle"]["model_scores_px"]) and len(scores) >= 4, scores
+        # the report still says why the model was chosen (the first fit's score test and held-out
+        # scores): with the wrong shift the score test at f's fit does not pass, so every model is
+        # fitted; the same choice as without the fault, where the test passes and only f is fitted
+        scores, tests = out["bundle"]["model_scores_px"], out["bundle"]["model_tests"]
+        assert len(scores) >= 4 and any(t["chi2"] > t["limit"] or t["camera_chi2"] > t["camera_limit"]
+                                        for t in tests.values()), (scores, tests)
+        assert out["bundle"]["model"] == oracle["bundle"]["model"] == "f", (out["bundle"]["model"], scores)
+        assert set(oracle["bundle"]["model_scores_px"]) == {"f"}, oracle["bundle"]["model_tests"]
         clock = out["sync"]["subframe"]["cameras"][victim]["clock"]
         assert not clock["applied"] and clock["shift_s"] == 0.0 and clock["status"].startswith("undone"), clock
         summary = format_calibration_summary(out)
