@@ -8,7 +8,10 @@ rank 2 enforced) and :func:`sampson_distance_batch`. Both take homogeneous point
 (a fundamental matrix, 3 x 3) or points lifted to ``(x, y, 1, x^2 + y^2)`` (:func:`lift_points`:
 the epipolar constraint of two cameras with one-parameter division-model distortion, a 4 x 4
 matrix; Fitzgibbon 2001). :func:`fundamental_8point` and :func:`sampson_distance` are the
-single-set calls; :mod:`wandcal.sync.offsets` scores hundreds of candidate sets at once.
+single-set calls; :mod:`wandcal.sync.offsets` scores hundreds of candidate sets at once, with the
+same fit and distance laid out for that (:func:`fit_epipolar_products`, the normal matrices from
+the points' symmetric products; :func:`sampson_squared_planes`, coordinate planes), equal to
+them to rounding.
 
 References
 ----------
@@ -184,10 +187,7 @@ def _fit_epipolar(rows: np.ndarray, weight, ridge: float, solver: str, chunked: 
     if solver == "normal":
         weighted = rows if weight is None else rows * weight[..., None]
         M = _normal_matrices(rows, weighted) if chunked else np.matmul(rows.transpose(0, 2, 1), weighted)
-        if ridge:
-            M[:, LIFTED_ENTRIES, LIFTED_ENTRIES] += ridge * np.trace(M, axis1=1, axis2=2)[:, None] / mm
-        w, V = np.linalg.eigh(M)
-        g, s = V[:, :, 0], np.sqrt(np.maximum(w[:, ::-1], 0.0))
+        return _solve_normal(M, ridge, m)
     else:
         A = rows if weight is None else rows * np.sqrt(weight)[..., None]
         if ridge:
@@ -198,10 +198,96 @@ def _fit_epipolar(rows: np.ndarray, weight, ridge: float, solver: str, chunked: 
         if A.shape[1] < mm:  # keep mm right singular vectors: with fewer rows the null vector is not returned
             A = np.concatenate([A, np.zeros((K, mm - A.shape[1], mm))], axis=1)
         _, s, Vt = np.linalg.svd(A, full_matrices=False)
-        g = Vt[:, -1]
+        return _rank2(Vt[:, -1], s, m)
+
+
+def _solve_normal(M: np.ndarray, ridge: float, m: int) -> EpipolarFit:
+    """The ``"normal"`` solver of :func:`fit_epipolar_batch` on (K, m*m, m*m) normal matrices ``M``
+    (changed in place by the ridge)."""
+    if ridge:
+        M[:, LIFTED_ENTRIES, LIFTED_ENTRIES] += ridge * np.trace(M, axis1=1, axis2=2)[:, None] / (m * m)
+    w, V = np.linalg.eigh(M)
+    return _rank2(V[:, :, 0], np.sqrt(np.maximum(w[:, ::-1], 0.0)), m)
+
+
+def _rank2(g: np.ndarray, s: np.ndarray, m: int) -> EpipolarFit:
+    """:class:`EpipolarFit` of (K, m*m) unit vectors ``g`` projected to rank 2, singular values ``s``."""
     U, sg, Vt = np.linalg.svd(g.reshape(-1, m, m))
     sg[:, 2:] = 0.0
     return EpipolarFit((U * sg[:, None, :]) @ Vt, s)
+
+
+PRODUCT_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2), (0, 3), (1, 3), (2, 3), (3, 3))
+"""Coordinate pairs ``(p, r)``, ``p <= r``, of :func:`symmetric_products`: the six of a homogeneous
+point first, so that a lifted point's first six products are its homogeneous point's."""
+
+
+def _product_index(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(IA, IB)`` (m*m, m*m): entry ``[(p, q), (r, u)]`` of the normal matrix of :func:`epipolar_rows`
+    (row ``(p, q)`` = ``b_p a_q``) is ``C[IA, IB]`` of the products' cross sums ``C[alpha, beta] = sum w
+    b_alpha a_beta`` (:func:`fit_epipolar_products`), ``alpha`` the product ``b_p b_r``, ``beta``
+    ``a_q a_u``."""
+    pair = {}
+    for k, (p, r) in enumerate(PRODUCT_PAIRS[:m * (m + 1) // 2]):
+        pair[p, r] = pair[r, p] = k
+    rows = [(p, q) for p in range(m) for q in range(m)]
+    IA = np.array([[pair[p, r] for (r, _) in rows] for (p, _) in rows])
+    IB = np.array([[pair[q, u] for (_, u) in rows] for (_, q) in rows])
+    return IA, IB
+
+
+_PRODUCT_INDEX = {m: _product_index(m) for m in (3, 4)}
+
+
+def symmetric_products(x: np.ndarray, m: int) -> np.ndarray:
+    """(K, m(m+1)/2, n) products ``x_p x_r`` (:data:`PRODUCT_PAIRS`) of the first ``m`` (3 or 4)
+    coordinates of (K, k, n) points given coordinate by coordinate: what :func:`fit_epipolar_products`
+    takes."""
+    return np.stack([x[:, p] * x[:, r] for p, r in PRODUCT_PAIRS[:m * (m + 1) // 2]], axis=1)
+
+
+def fit_epipolar_products(qa, qb, weight, *, ridge: float = 0.0) -> EpipolarFit:
+    """:func:`fit_epipolar_batch` of ``epipolar_rows(a, b)`` with ``solver="normal"``, from the
+    points' :func:`symmetric_products` instead of the rows.
+
+    The normal matrix ``sum w kron(b, a) kron(b, a)^T`` has the entries ``sum w (b_p b_r)(a_q a_u)``:
+    the cross sums of the two points' symmetric products (6 for homogeneous points, 10 lifted)
+    hold all of them, so one (6 x n) by (n x 6) product per set replaces the (9 x n) by (n x 9) one
+    of the rows (16 x 16: 10 x 10), and no rows are formed. Equal to the rows' fit to rounding (the
+    products are summed in another order), not bit for bit; summed over products of at most
+    :data:`NORMAL_CHUNK_ENTRIES` / ``t**2`` pairs (single-threaded BLAS calls, as ``chunked``).
+
+    Parameters
+    ----------
+    qa, qb : (K, t, n) array_like
+        :func:`symmetric_products` of the normalised points of images i and j, ``t`` 6 or 10
+        (``m`` 3 or 4); ``qb`` may have a leading 1, broadcast over the K sets.
+    weight : (K, n) array_like
+        Weight (>= 0) of each pair.
+    ridge : float
+        As :func:`fit_epipolar_batch` (lifted points only).
+
+    Returns
+    -------
+    EpipolarFit
+    """
+    qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
+    weight = np.asarray(weight, np.float64)
+    if qa.ndim != 3 or qa.shape[1] not in (6, 10) or qb.ndim != 3 or qb.shape[1:] != qa.shape[1:] \
+            or qb.shape[0] not in (1, qa.shape[0]) or weight.shape != (qa.shape[0], qa.shape[2]):
+        raise ValueError(f"qa and qb must be arrays of shape (K, 6 or 10, n) (qb's K may be 1) and weight (K, n), got "
+                         f"shapes {qa.shape}, {qb.shape} and {weight.shape}")
+    K, t, n = qa.shape
+    m = {6: 3, 10: 4}[t]
+    ridge = check_number(ridge, "ridge", ge=0)
+    if ridge and m != 4:
+        raise ValueError(f"ridge must be 0 for products of homogeneous points, got {ridge:g}")
+    step = max(1, NORMAL_CHUNK_ENTRIES // (t * t))
+    C = np.zeros((K, t, t))
+    for s in range(0, max(n, 1), step):
+        C += np.matmul(qb[:, :, s:s + step] * weight[:, None, s:s + step], qa[:, :, s:s + step].transpose(0, 2, 1))
+    IA, IB = _PRODUCT_INDEX[m]
+    return _solve_normal(C[:, IA, IB], ridge, m)
 
 
 def sampson_distance_batch(G, a, b, scale_a: float = 1.0, scale_b: float = 1.0) -> np.ndarray:
@@ -255,6 +341,49 @@ def _sampson(G: np.ndarray, a: np.ndarray, b: np.ndarray, scale_a: float, scale_
         gby = gby + 2.0 * b[..., 1] * Ga[..., 3]
     den = scale_a**2 * (gax**2 + gay**2) + scale_b**2 * (gbx**2 + gby**2)
     return np.abs(r) / np.sqrt(np.maximum(den, 1e-300))
+
+
+def sampson_squared_planes(G: np.ndarray, A: np.ndarray, B: np.ndarray, scale_a: float = 1.0,
+                           scale_b: float = 1.0) -> np.ndarray:
+    """(K, n) squared :func:`sampson_distance_batch` (px^2) of points given coordinate by coordinate.
+
+    Parameters
+    ----------
+    G : (K, m, m) float64
+        ``b^T G a = 0``; ``m`` 3 or 4.
+    A : (K, k, n) float64
+        Image i's points, coordinate planes (``k >= m``: the first ``m`` are used), e.g. a
+        transposed view; each set's ``(m, n)`` block one matrix product.
+    B : (K, k, n) or (1, k, n) float64
+        Image j's (a leading 1: the same points for every set).
+    scale_a, scale_b : float
+        As :func:`sampson_distance_batch`.
+
+    Notes
+    -----
+    The offset search's distances (:mod:`wandcal.sync.epipolar`): the same formula as
+    :func:`sampson_distance_batch`, equal to its square to rounding, laid out for its many sets
+    (each set's ``G a`` one product of (m, m) by (m, n), every other step on contiguous planes) and
+    squared for comparison with squared thresholds (no square root). The point-major one stays
+    for the single-set callers (RANSAC, the paper method's start), whose recorded results depend
+    on its rounding. Unchecked arguments (the callers check them).
+    """
+    m = G.shape[-1]
+    Ga = np.matmul(G, A[:, :m])  # (K, m, n): G a
+    Gtb = np.matmul(G.transpose(0, 2, 1)[:, [0, 1, 3][:m - 1]], B[:, :m])  # G^T b's rows 0, 1 (and 3)
+    r = B[:, 0] * Ga[:, 0]
+    for k in range(1, m):
+        r += B[:, k] * Ga[:, k]
+    gax, gay, gbx, gby = Gtb[:, 0], Gtb[:, 1], Ga[:, 0], Ga[:, 1]
+    if m == 4:
+        gax = gax + 2.0 * A[:, 0] * Gtb[:, 2]
+        gay = gay + 2.0 * A[:, 1] * Gtb[:, 2]
+        gbx = gbx + 2.0 * B[:, 0] * Ga[:, 3]
+        gby = gby + 2.0 * B[:, 1] * Ga[:, 3]
+    den = scale_a**2 * (gax * gax + gay * gay) + scale_b**2 * (gbx * gbx + gby * gby)
+    r *= r
+    r /= np.maximum(den, 1e-300)
+    return r
 
 
 def fundamental_8point(x_i, x_j) -> np.ndarray:

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from wandcal.calib.fundamental import (epipolar_rows, fit_epipolar_batch, hartley_normalization, lift_points,
-                                       normalize_points, sampson_distance_batch)
+from wandcal.calib.fundamental import (fit_epipolar_products, hartley_normalization, lift_points, normalize_points,
+                                       sampson_squared_planes, symmetric_products)
 
 __all__ = ["CHUNK_PAIRS", "LABEL_ROUNDS", "LIFT_RIDGE", "MIN_PAIRS", "TRIM_FRACTION", "end_distances",
            "epipolar_distances", "epipolar_inlier_counts", "fit_end_labels", "lift_normalized", "lifted_inlier_counts",
@@ -124,9 +124,10 @@ def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit=None)
     x_j = np.where(valid[..., None], x_j, 0.0)
     T_i = point_normalizer(x_i[valid]) if T_i is None else np.asarray(T_i, np.float64)
     T_j = point_normalizer(x_j[valid]) if T_j is None else np.asarray(T_j, np.float64)
-    la = lift_points(normalize_points(x_i, T_i))
-    lb = lift_points(normalize_points(x_j, T_j))
-    return _robust_fit(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], fit)
+    la = np.ascontiguousarray(lift_points(normalize_points(x_i, T_i)).transpose(2, 0, 1))
+    lb = np.ascontiguousarray(lift_points(normalize_points(x_j, T_j)).transpose(2, 0, 1))
+    d2, n_valid = _robust_fit(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], fit)
+    return np.sqrt(d2), n_valid
 
 
 def lift_normalized(uv, T) -> np.ndarray:
@@ -142,13 +143,16 @@ def lift_normalized(uv, T) -> np.ndarray:
 
 def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale_i: float,
                          scale_j: float) -> np.ndarray:
-    """:func:`epipolar_inlier_counts` of pairs already normalised and lifted.
+    """:func:`epipolar_inlier_counts` of pairs already normalised and lifted, coordinates first.
 
     Parameters
     ----------
-    la, lb : (K, n, 4) array_like
-        :func:`lift_normalized` points of images i and j (e.g. a gather of one camera's and a
-        broadcast of the other's); finite, any values where not ``valid``.
+    la : (4, K, n) array_like
+        :func:`lift_normalized` points of image i, coordinate by coordinate (e.g. a gather of one
+        camera's points; without ``lifted`` the first three coordinates suffice); finite, any
+        values where not ``valid``.
+    lb : (4, K, n) or (4, 1, n) array_like
+        Those of image j (a leading 1: the same points in every set, e.g. the other camera's).
     valid : (K, n) bool
     threshold_px, lifted : as :func:`epipolar_inlier_counts`
     scale_i, scale_j : float
@@ -157,50 +161,60 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
     Returns
     -------
     (K,) int
-        What :func:`epipolar_inlier_counts` returns for the same pairs and similarities: the same
-        fits of the same numbers, but with the normal matrices of sets of more than about a
-        thousand pairs summed in chunks (``chunked`` of
-        :func:`wandcal.calib.fundamental.fit_epipolar_batch`: one BLAS thread, equal to rounding),
-        so that a count could differ only for a pair within rounding of the threshold (none did
-        in the sync tests, the bench scale ring or the demo).
+        What :func:`epipolar_inlier_counts` returns for the same pairs and similarities (the same
+        fits, computed alike), here with the sets fitted in chunks of about :data:`CHUNK_PAIRS`
+        pairs so that the temporaries stay in the caches (each set is fitted alone: chunks change
+        no number).
     """
+    la, lb = np.asarray(la, np.float64), np.asarray(lb, np.float64)
     valid = np.asarray(valid, bool)
     K, n = valid.shape
     step = max(1, CHUNK_PAIRS // max(n, 1))
     counts = []
-    for s in range(0, K, step):  # each set is fitted alone: chunks change no number
-        d, n_valid = _robust_fit(la[s:s + step], lb[s:s + step], valid[s:s + step], threshold_px, lifted, scale_i,
-                                 scale_j, chunked=True)
-        counts.append(np.where(n_valid >= MIN_PAIRS, (d < threshold_px).sum(axis=1), 0))
+    for s in range(0, K, step):
+        b = lb if lb.shape[1] == 1 else lb[:, s:s + step]
+        d2, n_valid = _robust_fit(la[:, s:s + step], b, valid[s:s + step], threshold_px, lifted, scale_i, scale_j)
+        counts.append(np.where(n_valid >= MIN_PAIRS, (d2 < threshold_px**2).sum(axis=1), 0))
     return np.concatenate(counts) if counts else np.zeros(0, np.int64)
 
 
-def _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j, fit=None, chunked=False) -> tuple:
-    """:func:`_robust_distances` of normalised, lifted points ``la``, ``lb`` (K, n, 4); ``chunked``: the
-    normal matrices summed in chunks (:func:`wandcal.calib.fundamental.fit_epipolar_batch`)."""
-    rows = {3: epipolar_rows(la[..., :3], lb[..., :3])}
+def _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j, fit=None) -> tuple:
+    """``(d2, n_valid)``: (K, n) squared Sampson distances (px^2; inf where not ``valid``) under the
+    final fit of :func:`epipolar_inlier_counts` and (K,) pairs fitted, of normalised, lifted points
+    ``la`` (4, K, n) and ``lb`` (4, K or 1, n), coordinates first; ``fit``: as
+    :func:`_robust_distances`.
+
+    The normal matrices come from the points' symmetric products
+    (:func:`wandcal.calib.fundamental.fit_epipolar_products`, no rows formed) and the distances
+    on coordinate planes, compared squared (:func:`wandcal.calib.fundamental.sampson_squared_planes`):
+    the fits of the rows and the distances of :func:`wandcal.calib.fundamental.sampson_distance_batch`,
+    equal to rounding."""
     fit = valid if fit is None else valid & np.asarray(fit, bool)
     n_valid = fit.sum(axis=1)
+    A = la.transpose(1, 0, 2)  # (K, 4, n) views: each set's coordinates a BLAS operand
+    B = lb.transpose(1, 0, 2)
+    qa, qb = symmetric_products(A, 4 if lifted else 3), symmetric_products(B, 4 if lifted else 3)
 
-    def distances(weight, m):
-        G = fit_epipolar_batch(rows[m], weight.astype(np.float64), ridge=LIFT_RIDGE if m == 4 else 0.0,
-                               solver="normal", chunked=chunked).G
-        return np.where(valid, sampson_distance_batch(G, la, lb, scale_i, scale_j), np.inf)
+    def distances2(weight, m):
+        t = m * (m + 1) // 2
+        G = fit_epipolar_products(qa[:, :t], qb[:, :t], weight, ridge=LIFT_RIDGE if m == 4 else 0.0).G
+        r = sampson_squared_planes(G, A, B, scale_i, scale_j)
+        r[~valid] = np.inf
+        return r
 
     def refit(weight, factor, m):
-        new = fit & (distances(weight, m) < factor * threshold_px)
+        new = fit & (distances2(weight, m) < (factor * threshold_px)**2)
         return np.where((new.sum(axis=1) >= MIN_PAIRS)[:, None], new, weight)
 
-    d = distances(fit, 3)
-    d_fit = np.where(fit, d, np.inf)
+    d2 = distances2(fit, 3)
+    d_fit = np.where(fit, d2, np.inf)
     kth = np.maximum(np.ceil(TRIM_FRACTION * n_valid).astype(int) - 1, 0)
     cut = np.take_along_axis(np.partition(d_fit, kth, axis=1), kth[:, None], axis=1)
-    weight = refit(fit & (d <= cut), 4.0, 3)
+    weight = refit(fit & (d2 <= cut), 4.0, 3)
     m = 3
     if lifted:
-        rows[4] = epipolar_rows(la, lb)
         weight, m = refit(weight, 1.0, 3), 4
-    return distances(weight, m), n_valid
+    return distances2(weight, m), n_valid
 
 
 def end_distances(a, b, threshold_px: float, labels=None, T_i=None, T_j=None) -> tuple:

@@ -259,7 +259,7 @@ def _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j) -
 def _subsample(track, n_max: int) -> "_Track":
     """Every k-th frame of a :class:`_Track`, so that at most ``n_max`` remain (deterministic)."""
     step = max(1, int(np.ceil(track.slots.size / n_max)))
-    return _Track(track.slots[::step], track.uv[::step], track.T, track.lifted[::step], track.finite[::step])
+    return _Track(track.slots[::step], track.uv[::step], track.T, track.lifted[:, ::step], track.finite[::step])
 
 
 def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False) -> tuple:
@@ -277,9 +277,11 @@ def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False) -> tu
         return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j), valid.sum(axis=1)
     K, n = offsets.size, 3 * slots_j.size
     idx, hit = _slot_index(slots_i, slots_j, offsets)
-    valid = (hit[..., None] & cam_i.finite[idx] & cam_j.finite).reshape(K, n)
-    la = cam_i.lifted[idx].reshape(K, n, 4)
-    lb = np.broadcast_to(cam_j.lifted.reshape(1, n, 4), (K, n, 4))
+    marker = (idx[..., None] * 3 + np.arange(3)).reshape(K, n)  # into camera i's markers, frame by frame
+    valid = np.repeat(hit, 3, axis=1) & cam_i.finite.reshape(-1)[marker] & cam_j.finite.reshape(1, n)
+    c = 4 if lifted else 3  # the coordinates the fits use
+    la = np.take(cam_i.lifted.reshape(4, -1)[:c], marker, axis=1)
+    lb = cam_j.lifted.reshape(4, 1, n)[:c]
     return lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0]), valid.sum(axis=1)
 
 
@@ -304,8 +306,9 @@ def _hill(score: np.ndarray, k: int) -> tuple[int, int]:
 class _Track:
     """One camera's frames as the offset search uses them, prepared once per camera (its pairs
     share them): ``slots`` (n,) int64 strictly increasing, ``uv`` (n, 3, 2) px (NaN allowed),
-    ``T`` its :func:`wandcal.sync.epipolar.point_normalizer`, ``lifted`` (n, 3, 4) its
-    :func:`wandcal.sync.epipolar.lift_normalized` points, ``finite`` (n, 3) which markers are
+    ``T`` its :func:`wandcal.sync.epipolar.point_normalizer`, ``lifted`` (4, n, 3) its
+    :func:`wandcal.sync.epipolar.lift_normalized` points coordinate by coordinate (each
+    coordinate's gather contiguous), ``finite`` (n, 3) which markers are
     seen, prepared once per camera instead of in each of its pairs (the same results)."""
 
     slots: np.ndarray
@@ -321,7 +324,8 @@ def _check_track(slots, uv, name) -> _Track:
     slots = check_frame_numbers(slots, f"camera {name}: slots")
     uv = check_array(uv, (slots.size, 3, 2), f"camera {name}: uv", finite=False)
     T = point_normalizer(uv)
-    return _Track(slots, uv, T, lift_normalized(uv, T), np.all(np.isfinite(uv), axis=-1))
+    return _Track(slots, uv, T, np.ascontiguousarray(lift_normalized(uv, T).transpose(2, 0, 1)),
+                  np.all(np.isfinite(uv), axis=-1))
 
 
 def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = OffsetConfig(),

@@ -252,7 +252,7 @@ def _assert_summaries_equal(got, want, what):
     for g, w in zip(got, want, strict=True):
         assert g[0] == w[0], f"{what}: {g[0]} finite distances, recorded {w[0]}"
         for x, y in zip(g[1:], w[1:]):
-            assert (x is None and y is None) or abs(x - y) <= 1e-12 * abs(y), f"{what}: {x!r}, recorded {y!r}"
+            assert (x is None and y is None) or abs(x - y) <= 1e-8 * abs(y) + 1e-11, f"{what}: {x!r}, recorded {y!r}"
 
 
 def test_offsets_unchanged_by_the_shared_fit():
@@ -262,9 +262,12 @@ def test_offsets_unchanged_by_the_shared_fit():
     estimate_pair_offset, epipolar_inlier_counts and epipolar_distances on three studio12 pairs
     (strong distortion: the lifted fit and its ridge) and on ci-small candidate sets, plain and
     lifted. Counts, offsets and confidences are asserted equal; distances (their sum and median
-    per candidate set) to 1e-12 relative. Measured on the recording machine: every output
-    bit-identical (the same normal matrices, ridge, eigenvectors and rank-2 products, in the same
-    order); the 1e-12 band leaves room for another BLAS."""
+    per candidate set) to 1e-8 relative plus 1e-11 px. Measured on the recording machine: every
+    output bit-identical until the normal matrices came from the points' symmetric products
+    (fit_epipolar_products, the sums in another order); since then counts, offsets and
+    confidences still equal, distances within 4.0e-10 relative, and the median distances of
+    noise-free sets (~1e-12 px) within 1.3e-13 px: rounding magnified by the lifted normal
+    matrices' squared condition."""
     want = json.loads((Path(__file__).parent / "data" / "sync_offsets_before_shared_fit.json").read_text())
     plan = _plan()
     rng = np.random.default_rng(1)

@@ -1,0 +1,71 @@
+"""wandcal.calib.fundamental.fit_epipolar_products (the offset search's fit from the points'
+symmetric products) against fit_epipolar_batch's normal solver on the rows."""
+
+import numpy as np
+import pytest
+
+from wandcal.calib.fundamental import (NORMAL_CHUNK_ENTRIES, PRODUCT_PAIRS, epipolar_rows, fit_epipolar_batch,
+                                       fit_epipolar_products, lift_points, symmetric_products)
+from tests.calib.test_fundamental import _normalised_sets, _same_up_to_sign
+
+
+def _planes(x):
+    """(K, n, k) points -> (K, k, n) coordinate planes."""
+    return np.ascontiguousarray(x.transpose(0, 2, 1))
+
+
+def test_products_give_the_rows_normal_fit():
+    """Homogeneous points (6 products) and lifted ones (10, ridge 1e-3), weights 0/1 and in [0, 1],
+    on four noisy seeded pairs of 300 points and on three of 3000 lifted points (two chunks of
+    NORMAL_CHUNK_ENTRIES / 100 pairs), camera j's points given once (a leading 1) too: the same G
+    as the rows' normal solver to 1e-9 and the same singular values to 1e-12 of the largest
+    (measured 2.0e-11 and 9.0e-14: only the order of the sums differs, magnified in G by the
+    normal matrix's squared condition, s_0^2 / s_14^2 up to 3.6e6 on the lifted sets; the bounds
+    are that rounding times the condition, with room)."""
+    rng = np.random.default_rng(5)
+    for seeds, n in ((range(50, 54), 300), (range(60, 63), 3000)):
+        a, b, _, _ = _normalised_sets(seeds, n)
+        la, lb = lift_points(a[..., :2]), lift_points(b[..., :2])
+        for m, ridge in ((3, 0.0), (4, 1e-3)):
+            if n > NORMAL_CHUNK_ENTRIES // (m * (m + 1) // 2) ** 2:
+                assert m == 4  # the lifted products of the long sets are summed in two chunks
+            for weight in ((rng.random(a.shape[:2]) < 0.7).astype(float), rng.uniform(0, 1, a.shape[:2])):
+                rows = fit_epipolar_batch(epipolar_rows(la[..., :m], lb[..., :m]), weight, ridge=ridge,
+                                          solver="normal")
+                prod = fit_epipolar_products(symmetric_products(_planes(la), m), symmetric_products(_planes(lb), m),
+                                             weight, ridge=ridge)
+                assert _same_up_to_sign(rows.G, prod.G) < 1e-9
+                top = rows.singular_values[:, 0].max()
+                assert np.abs(rows.singular_values - prod.singular_values).max() < 1e-12 * top
+    # one set of camera j's points for every set: the same as given per set (bit for bit: the same sums)
+    lb1 = np.broadcast_to(lb[:1], lb.shape)
+    w = rng.uniform(0, 1, la.shape[:2])
+    qa = symmetric_products(_planes(la), 4)
+    one = fit_epipolar_products(qa, symmetric_products(_planes(lb[:1]), 4), w, ridge=1e-3)
+    each = fit_epipolar_products(qa, symmetric_products(_planes(np.ascontiguousarray(lb1)), 4), w, ridge=1e-3)
+    np.testing.assert_array_equal(one.G, each.G)
+
+
+def test_products_are_the_pairs_of_coordinates_homogeneous_first():
+    """symmetric_products: the products of PRODUCT_PAIRS, the homogeneous point's six first (a
+    lifted point's first six products are its homogeneous point's, bit for bit)."""
+    x = _planes(lift_points(np.random.default_rng(3).normal(size=(2, 7, 2))))
+    q4, q3 = symmetric_products(x, 4), symmetric_products(x, 3)
+    assert q4.shape == (2, 10, 7) and q3.shape == (2, 6, 7)
+    np.testing.assert_array_equal(q4[:, :6], q3)
+    for k, (p, r) in enumerate(PRODUCT_PAIRS):
+        np.testing.assert_array_equal(q4[:, k], x[:, p] * x[:, r])
+
+
+def test_products_reject_bad_shapes_and_a_ridge_on_homogeneous_points():
+    q6, q10 = np.ones((2, 6, 20)), np.ones((2, 10, 20))
+    with pytest.raises(ValueError, match="shape"):
+        fit_epipolar_products(np.ones((2, 9, 20)), np.ones((2, 9, 20)), np.ones((2, 20)))
+    with pytest.raises(ValueError, match="shape"):
+        fit_epipolar_products(q6, q10, np.ones((2, 20)))
+    with pytest.raises(ValueError, match="shape"):
+        fit_epipolar_products(q6, q6, np.ones((2, 19)))
+    with pytest.raises(ValueError, match="shape"):
+        fit_epipolar_products(q6, np.ones((3, 6, 20)), np.ones((2, 20)))
+    with pytest.raises(ValueError, match="ridge must be 0"):
+        fit_epipolar_products(q6, q6, np.ones((2, 20)), ridge=1e-3)
