@@ -127,10 +127,17 @@ chose ``f``); k1 = -0.05 on 12 cameras 544 (limit 130; chose f+pp+k2); the MoCap
 predicted training-cost decrease was 0.975-1.0 of the richer fits' real one
 (tests/calib/test_bundle_auto_score.py)."""
 
+SCORE_FTOL = 0.1
 SCORE_FIT_STEPS = 4
-"""``f``'s training fit for the score test takes at most this many steps first; where it has not
-converged by then and the test (linearised there: the statistic allows for ``f``'s own remaining
-gradient) does not pass, the choice goes on as without the test, ``f``'s fit unused. Measured:
+"""``f``'s training fit for the score test stops first where a step lowers its cost by at most
+:data:`SCORE_FTOL`, or after this many steps. The test linearised there allows for ``f``'s own
+remaining gradient (:class:`wandcal.calib.bundle_score.ScoreTest`) and predicts the decrease
+left to ``f`` (``own_decrease``); where that is at most :data:`CHOICE_FTOL` of the cost, the fit
+counts as converged to it (the test its own last step: measured on the 24 x 5000 ring, 2 steps
+instead of 3, the cost 2e-5 above the converged fit's, the statistics the same to 0.01, f's
+held-out sigma the same to 6 digits; 2 x 400: to 3e-5). Where not, and the test passes, the fit
+goes on to :data:`CHOICE_FTOL` and is tested again; where it fails, the choice goes on as
+without the test, ``f``'s fit unused. Measured:
 ``f``'s fit converged in 2-3 steps on ``wandcal bench scale``'s rings and the demo; on ``wandcal
 bench lens``'s wide rigs (a pinhole fit of wide lenses) it takes 12-14 steps, and the test at 4
 fails there 110-270-fold, so the test costs those rigs 4 steps and one linearisation (their
@@ -400,11 +407,12 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
         # f first, from the start, and the score test at its minimum: where no richer model could
         # lower the held-out sigma enough to be chosen, f is the choice and nothing else is fitted
         simple = MODELS[0]
-        fit_simple = solve(setup, reset(state, simple), simple, train, sigma_px, ftol=loose,
+        fit_simple = solve(setup, reset(state, simple), simple, train, sigma_px, ftol=max(loose, SCORE_FTOL),
                            max_iterations=SCORE_FIT_STEPS)
         gate = score_test(setup, fit_simple, train)
-        if not fit_simple.converged:  # far from f's minimum: tested again there, unless already far off
-            if gate.passes(SCORE_K, AUTO_MIN_GAIN):
+        # as near f's minimum as CHOICE_FTOL asks: the decrease a further step would make, predicted
+        if not gate.own_decrease <= loose * fit_simple.summary["cost"]:
+            if gate.passes(SCORE_K, AUTO_MIN_GAIN):  # on to there, and tested again
                 fit_simple = solve(setup, fit_simple.state, simple, train, fit_simple.sigma_px, ftol=loose)
                 gate = score_test(setup, fit_simple, train)
             else:

@@ -40,13 +40,16 @@ class ScoreTest:
     stats : ``{model: (T, p)}`` over every camera's extra intrinsics together; cameras :
     ``{model: (n_cams, 2)}`` each camera's own ``(T, p)`` (only its extra intrinsics freed, the
     others held; ``p`` 0 where the camera frees none); n_dof : the residuals less the parameters
-    of ``f``'s fit; singular : the linearisation left an extra intrinsic undetermined (no test).
+    of ``f``'s fit; singular : the linearisation left an extra intrinsic undetermined (no test);
+    own_decrease : the Gauss-Newton decrease left to ``f``'s own fit there, ``0.5 g_f^T S_ff^-1
+    g_f`` (0 at its minimum; NaN where singular).
     """
 
     stats: dict
     cameras: dict
     n_dof: int
     singular: bool
+    own_decrease: float = float("nan")
 
     def limit(self, p: int, k_sigma: float, min_gain: float) -> float:
         """The largest ``T`` of ``p`` extra parameters for which the richer model cannot lower
@@ -111,6 +114,7 @@ def score_test(setup, fit, keep: np.ndarray) -> ScoreTest:
         X = scipy.linalg.cho_solve(L, S[np.ix_(own, ex)])
         T = S[np.ix_(ex, ex)] - S[np.ix_(ex, own)] @ X  # S_ee|f
         h = g[ex] - X.T @ g[own]
+        own_decrease = 0.5 * float(g[own] @ scipy.linalg.cho_solve(L, g[own]))
 
         def stat(sel: np.ndarray) -> float:
             i = where[sel]
@@ -126,4 +130,4 @@ def score_test(setup, fit, keep: np.ndarray) -> ScoreTest:
             cameras[model] = np.array([(stat(row[row >= 0]), int(np.sum(row >= 0))) for row in sub])
     except (np.linalg.LinAlgError, ValueError):
         return ScoreTest({}, {}, n_dof, True)
-    return ScoreTest(stats, cameras, n_dof, False)
+    return ScoreTest(stats, cameras, n_dof, False, own_decrease)
