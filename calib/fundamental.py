@@ -283,9 +283,15 @@ def fit_epipolar_products(qa, qb, weight, *, ridge: float = 0.0) -> EpipolarFit:
     if ridge and m != 4:
         raise ValueError(f"ridge must be 0 for products of homogeneous points, got {ridge:g}")
     step = max(1, NORMAL_CHUNK_ENTRIES // (t * t))
-    C = np.zeros((K, t, t))
-    for s in range(0, max(n, 1), step):
-        C += np.matmul(qb[:, :, s:s + step] * weight[:, None, s:s + step], qa[:, :, s:s + step].transpose(0, 2, 1))
+    if K and qb.shape[0] == 1 and n <= step:  # one set of image j's points: sets stacked into one product
+        wa = (qa * weight[:, None, :]).reshape(K * t, n)
+        per = max(1, NORMAL_CHUNK_ENTRIES // (t * t * max(n, 1)))  # sets per product
+        C = np.concatenate([wa[s * t:(s + per) * t] @ qb[0].T for s in range(0, K, per)]).reshape(K, t, t)
+        C = C.transpose(0, 2, 1)  # [k, beta, alpha] -> [k, alpha, beta]
+    else:
+        C = np.zeros((K, t, t))
+        for s in range(0, max(n, 1), step):
+            C += np.matmul(qb[:, :, s:s + step] * weight[:, None, s:s + step], qa[:, :, s:s + step].transpose(0, 2, 1))
     IA, IB = _PRODUCT_INDEX[m]
     return _solve_normal(C[:, IA, IB], ridge, m)
 
