@@ -22,7 +22,7 @@ def test_gathered_scores_are_the_general_counts_and_peak_at_the_true_offset():
     frame of camera j (the coarse scan's subsampling): the gathered path gives the same counts as
     epipolar_inlier_counts of the paired markers, exactly (the same fits; measured: equal), and
     both peak at the true offset with over 85 % of its pairs consistent (measured 93 %, plain and
-    lifted: the swapped frames and blanked markers' neighbours are the rest) and the best
+    lifted) and the best
     candidate 3 or more frames away under half of it (measured 0.21 plain, 0.25 lifted)."""
     (fi, ui), (fj, uj) = _pair()
     ti, tj = _check_track(fi, ui, "i"), _check_track(fj, uj, "j")
