@@ -131,3 +131,26 @@ def test_a_singular_linearisation_is_no_test():
     # one camera beyond p + 4 sqrt(2p) + 2 min_gain n_dof = 2 + 8 + 2 = 12
     far = dataclasses.replace(ok, cameras={"f+pp": np.array([[1.0, 2], [12.5, 2]])})
     assert not far.passes(4.0, 0.001) and far.summary(("a", "b"), 4.0, 0.001)["f+pp"]["camera"] == "b"
+
+
+@pytest.mark.parametrize("distorted", [False, True])
+def test_background_points_count_in_the_score_test(distorted):
+    """Four cameras, 200 samples and 300 background points (both at sigma 0.5 px), the points in
+    f's fit and in the test's linearisation: ideal lenses pass (measured chi2 13.4 / 20.6 / 33.5 of
+    limits 32.0 / 46.7 / 66.0), so only f is fitted; test_bundle_points' lenses (pp 10 px off,
+    k1 0.1, -0.05) fail far (f+pp+k2 1847, limit 46.6), and the walk chooses f+pp+k2 as it did
+    before the test (held-out f 0.555, f+pp+k2 0.503 px)."""
+    from .test_bundle_points import _points, _scene
+
+    scene = _scene() if distorted else ring_aimed(4, 1500.0, 750.0, focal_px=[800.0, 900.0, 1000.0, 850.0])
+    rng = np.random.default_rng(0)
+    sess = generate_observations(scene, 200, 0.5, rng)
+    pts, _ = _points(scene, 300, 0.5, rng)
+    truth = rig_in_camera_frame(scene.rig, "cam0")
+    start = perturbed_rig(truth, np.random.default_rng(100), focal_sd=0.01, rot_sd_deg=0.3, pos_sd_mm=5.0)
+    res = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="auto"), points=pts)
+    if distorted:
+        assert res.model_tests["f+pp+k2"]["chi2"] > 10 * res.model_tests["f+pp+k2"]["limit"], res.model_tests
+        assert res.model == "f+pp+k2" and len(res.model_scores) == 4, res.model_scores
+    else:
+        assert res.model == "f" and set(res.model_scores) == {"f"} and _within(res.model_tests), res.model_tests
