@@ -126,8 +126,9 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "
         test of 1e-10) apart. ``"normal"``: the eigenvector of the smallest eigenvalue of the
         ``(m*m, m*m)`` normal matrix, which costs one matrix product per set instead of an SVD of
         its ``(n, m*m)`` rows but squares their condition number; the singular values are the
-        square roots of its eigenvalues. For scoring many candidate sets
-        (:mod:`wandcal.sync.offsets`).
+        square roots of its eigenvalues. The offset search (:mod:`wandcal.sync.offsets`)
+        solves the same normal equations formed from the points' products instead
+        (:func:`fit_epipolar_products`, tested against this).
     chunked : bool
         With ``"normal"``: each normal matrix summed over products of at most
         :data:`NORMAL_CHUNK_ENTRIES` / ``(m*m)**2`` rows (:func:`_normal_matrices`), which OpenBLAS

@@ -40,8 +40,9 @@ fitted ``G`` then keeps none of the true offset's pairs once made rank 2 (paper6
 
 CHUNK_PAIRS = 20000
 """Pairs of the candidate sets that :func:`lifted_inlier_counts` fits at once: its temporaries then
-stay in the caches (measured: 201 sets of 600 pairs 48 ms at once, 37 ms in chunks of 32 sets,
-49 ms in chunks of 8; 2 loaded cores)."""
+stay in the caches (measured on the coarse scan's 201 sets of 600 pairs, CPU time: chunks of
+20,000 and 40,000 pairs equally fast, all at once about a fifth slower, chunks of 10,000 and 5,000
+a tenth and two fifths slower)."""
 
 
 def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
@@ -161,10 +162,13 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
     Returns
     -------
     (K,) int
-        What :func:`epipolar_inlier_counts` returns for the same pairs and similarities (the same
-        fits, computed alike), here with the sets fitted in chunks of about :data:`CHUNK_PAIRS`
-        pairs so that the temporaries stay in the caches (each set is fitted alone: chunks change
-        no number).
+        What :func:`epipolar_inlier_counts` returns for the same pairs and similarities: the same
+        fits, equal to rounding where ``lb`` is given once (the sets' normal matrices then come
+        from one stacked product, :func:`wandcal.calib.fundamental.fit_epipolar_products`), so
+        that a count could differ only for a pair within rounding of the threshold (none did in
+        the sync, LED and two-marker tests, bench scale's rings and the demo). The sets are
+        fitted in chunks of about :data:`CHUNK_PAIRS` pairs so that the temporaries stay in the
+        caches (each set is fitted alone: chunks change no number).
     """
     la, lb = np.asarray(la, np.float64), np.asarray(lb, np.float64)
     valid = np.asarray(valid, bool)

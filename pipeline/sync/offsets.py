@@ -10,8 +10,8 @@ marker pairs within ``threshold_px`` (Sampson distance) of the geometry fitted r
 moving wand makes the neighbours of the true offset nearly as good: at 40 Hz on the real session
 offsets +-1 score 90 % of the best, +-2 70 %; they are no rival).
 
-Cost: every candidate is scored at once (batched normal equations,
-:func:`wandcal.calib.fundamental.fit_epipolar_batch`) on every k-th frame, at most
+Cost: every candidate is scored at once (batched normal equations from the points' products,
+:func:`wandcal.calib.fundamental.fit_epipolar_products`) on every k-th frame, at most
 ``coarse_frames``; a short list (the peak's top five, the best rivals) is rescored on at most
 ``fine_frames`` frames with the distortion-aware model. The work per camera pair grows with
 those two counts and the search range rather than with the session's length.
