@@ -123,7 +123,11 @@ rings at most 0.53 (2 x 400) and 0.24 (24 x 5000). Lenses that need more fail it
 camera of 12 with its pp 10 px off, that camera's f+pp chi2 151.5 (limit 52.6, and the walk still
 chose ``f``); k1 = -0.05 on 12 cameras 544 (limit 130; chose f+pp+k2); the MoCapRasp pair 338
 (limit 24; chose f+pp); bench lens's wide rigs 15,000-39,000 (limits 71-146, at
-:data:`SCORE_FIT_STEPS`). The test's
+:data:`SCORE_FIT_STEPS`). Where the held-out samples are few the test is the steadier judge: on
+``wandcal bench e2e``'s ci-small frames run (ideal lenses, 60 samples, 0.009 px noise) the walk
+alone took f+pp+k2 for a 3.8 % lower held-out sigma (0.00832 px against f's 0.00865; ``full``
+0.00867) and the worst camera came out 3.3 mm off; the test's f+pp+k2 chi2 was 10.5 of 16
+degrees of freedom (no training gain at all), ``f`` chosen, 0.84 mm. The test's
 predicted training-cost decrease was 0.975-1.0 of the richer fits' real one
 (tests/calib/test_bundle_auto_score.py)."""
 
@@ -141,8 +145,8 @@ without the test, ``f``'s fit unused. Measured:
 ``f``'s fit converged in 2-3 steps on ``wandcal bench scale``'s rings and the demo; on ``wandcal
 bench lens``'s wide rigs (a pinhole fit of wide lenses) it takes 12-14 steps, and the test at 4
 fails there 110-270-fold, so the test costs those rigs 4 steps and one linearisation (their
-bundle adjustments' CPU time over seeds 0-4: 8.6 s fisheye, 6.5 s radial, 8.8 and 6.7 s without
-the test; 0.15-0.19 s more with the test after 6 steps, 0.35-0.4 s after f's whole fit)."""
+bundle adjustments' CPU time summed over seeds 0-4, back to back: 7.3 s fisheye, 4.4 s radial,
+the same without the test; the test after f's whole fit cost 0.35-0.4 s a run)."""
 
 LED_MAX_SPREAD_GROWTH = 10.0
 """A single LED: a richer model is taken only if its worst camera rotation sigma (training fit's
