@@ -333,21 +333,9 @@ def sampson_distance_batch(G, a, b, scale_a: float = 1.0, scale_b: float = 1.0) 
 
 
 def _sampson(G: np.ndarray, a: np.ndarray, b: np.ndarray, scale_a: float, scale_b: float) -> np.ndarray:
-    """:func:`sampson_distance_batch` on checked arguments."""
-    m = G.shape[-1]
-    Ga = np.matmul(a[..., :m], G.transpose(0, 2, 1))
-    Gtb = np.matmul(b[..., :m], G)
-    r = b[..., 0] * Ga[..., 0]  # the terms added in order, as np.sum over the last axis adds them, 5x faster
-    for k in range(1, m):
-        r = r + b[..., k] * Ga[..., k]
-    gax, gay, gbx, gby = Gtb[..., 0], Gtb[..., 1], Ga[..., 0], Ga[..., 1]
-    if m == 4:
-        gax = gax + 2.0 * a[..., 0] * Gtb[..., 3]
-        gay = gay + 2.0 * a[..., 1] * Gtb[..., 3]
-        gbx = gbx + 2.0 * b[..., 0] * Ga[..., 3]
-        gby = gby + 2.0 * b[..., 1] * Ga[..., 3]
-    den = scale_a**2 * (gax**2 + gay**2) + scale_b**2 * (gbx**2 + gby**2)
-    return np.abs(r) / np.sqrt(np.maximum(den, 1e-300))
+    """:func:`sampson_distance_batch` on checked arguments: the square root of
+    :func:`sampson_squared_planes` of the points' coordinate planes."""
+    return np.sqrt(sampson_squared_planes(G, a.transpose(0, 2, 1), b.transpose(0, 2, 1), scale_a, scale_b))
 
 
 def sampson_squared_planes(G: np.ndarray, A: np.ndarray, B: np.ndarray, scale_a: float = 1.0,
@@ -371,9 +359,8 @@ def sampson_squared_planes(G: np.ndarray, A: np.ndarray, B: np.ndarray, scale_a:
     The offset search's distances (:mod:`wandcal.sync.epipolar`): the same formula as
     :func:`sampson_distance_batch`, equal to its square to rounding, laid out for its many sets
     (each set's ``G a`` one product of (m, m) by (m, n), every other step on contiguous planes) and
-    squared for comparison with squared thresholds (no square root). The point-major one stays
-    for the single-set callers (RANSAC, the paper method's start), whose recorded results depend
-    on its rounding. Unchecked arguments (the callers check them).
+    squared for comparison with squared thresholds (no square root); every Sampson distance of
+    this module is its square root. Unchecked arguments (the callers check them).
     """
     m = G.shape[-1]
     Ga = np.matmul(G, A[:, :m])  # (K, m, n): G a
