@@ -6,12 +6,12 @@ start (:func:`wandcal.calib.paper.calibrate_paper`) refines cost (6) on about tw
 and chains them over the view graph; this one refines a single pair:
 
 1. the pair of cameras sharing most wand samples (ties: natural order), by the paper's method
-   (:func:`wandcal.calib.pairwise.calibrate_pair`, on at most :data:`START_SAMPLES` of them, its
-   field-of-view starts scored on :data:`FIRST_SCORE_SAMPLES`): two focals and a pose in mm, the
-   wand's lengths setting the scale;
+   (:func:`wandcal.calib.pairwise.calibrate_pair`, on at most ``max_pair_samples`` of them, as
+   the paper's start for the bundle adjustment does, its field-of-view starts scored on
+   :data:`FIRST_SCORE_SAMPLES`): two focals and a pose in mm, the wand's lengths setting the scale;
 2. every wand marker both cameras see, triangulated;
 3. every other camera, most triangulated markers first, resected from at most
-   :data:`START_SAMPLES` samples' worth of them (:mod:`wandcal.calib.resection`): a DLT
+   :data:`RESECTION_SAMPLES` samples' worth of them (:mod:`wandcal.calib.resection`): a DLT
    resection's focal (fitted on every marker, then refitted on those within the threshold: the
    markers come from a pair that fits the wand, so few are outliers, and the pose's
    perspective-n-point RANSAC stands behind it), then perspective-n-point and Levenberg-Marquardt with the focal
@@ -62,13 +62,14 @@ FIRST_SCORE_SAMPLES = 60
 FIRST_AGREE = 2
 """The first pair's scoring of focal starts stops once this many agree on the lowest cost (6)
 (the paper's pairs: 3)."""
-START_SAMPLES = 300
-"""The first pair is calibrated on at most this many of its samples, and each camera resected on
-at most this many samples' worth of markers (``config.max_pair_samples`` if lower). Measured on
+RESECTION_SAMPLES = 300
+"""Each camera is resected on at most this many samples' worth of triangulated markers
+(``config.max_pair_samples`` if lower; the first pair keeps ``max_pair_samples``). Measured on
 bench scale's rings (sigma 0.5 px) against 600: the start's worst camera as close to the truth
-(2 x 400: 0.31 % / 0.08 deg / 1.7 mm against 0.57 % / 0.14 deg / 7.2 mm; 12 x 2000: 1.2 % / 0.43
-deg / 17 mm against 1.4 % / 0.26 deg / 19 mm), the bundle adjustment from it as many steps to the
-same rig (within 1e-5 mm); at 150 the 12-camera start's worst rotation grew to 1.4 deg."""
+(12 x 2000: 1.7 % / 0.27 deg / 25 mm against 1.4 % / 0.26 deg / 19 mm; 24 x 5000: 2.1 % / 0.55
+deg / 35 mm against 2.4 % / 0.52 deg / 34 mm) and the bundle adjustment from it as many steps;
+the first pair on 300 samples instead put the 24-camera start's worst camera at 1.1 deg / 63 mm
+and cost the bundle adjustment a step."""
 N_FOV = 6
 """Focals of the resection's field-of-view grid, tried where the DLT focal fails or misfits."""
 
@@ -79,7 +80,8 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
     """The start of the module docstring, or None where it cannot place every camera.
 
     Parameters are those of :func:`wandcal.calib.paper.calibrate_paper`; ``config.max_pair_samples``
-    lowers :data:`START_SAMPLES` (the first pair's samples and each resection's) where it is lower.
+    (default 600 here when unset) bounds the first pair's samples, and each resection's with
+    :data:`RESECTION_SAMPLES`.
 
     Returns
     -------
@@ -98,7 +100,8 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
         return None
     index = {n: k for k, n in enumerate(obs.camera_names)}
     names = [n for n in obs.camera_names if n in comp]  # the cameras the view graph can calibrate
-    cap = min(config.max_pair_samples or START_SAMPLES, START_SAMPLES)
+    cap = config.max_pair_samples or 600
+    cap_resect = min(cap, RESECTION_SAMPLES)
     rng = np.random.default_rng(config.seed)
     seen = obs.seen()
     a, b, n_shared = min(((*sorted(e, key=natural_key), d["n_shared"])
@@ -149,8 +152,8 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
         if pts.size < config.min_shared * m:
             log.info("resection start: camera %s sees %d triangulated markers: the paper's pairs instead", n, pts.size)
             return None
-        if pts.size > cap * m:
-            pts = np.sort(rng.choice(pts, cap * m, replace=False))
+        if pts.size > cap_resect * m:
+            pts = np.sort(rng.choice(pts, cap_resect * m, replace=False))
         hold = n in known and not refine_known
         if hold:  # its known focal, held (resect_camera returns it as given)
             tries = [[known[n].f_px]]
