@@ -28,11 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wandcal.calib.checks import check_array, check_bool, check_choice, check_number, check_positive
+from wandcal.calib.checks import check_array, check_number, check_positive
 from wandcal.calib.errors import CalibrationError
 
-SOLVERS = ("svd", "normal")
-"""How :func:`fit_epipolar_batch` solves the least squares (its ``solver``)."""
 LIFTED_ENTRIES = np.array([4 * p + q for p in range(4) for q in range(4) if p == 3 or q == 3])
 """Entries of a (4, 4) lifted matrix (row-major) that a plain fundamental matrix does not have."""
 
@@ -102,8 +100,7 @@ class EpipolarFit:
     singular_values: np.ndarray
 
 
-def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "svd",
-                       chunked: bool = False) -> EpipolarFit:
+def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0) -> EpipolarFit:
     """Weighted linear least-squares epipolar matrices of K correspondence sets, rank 2 enforced.
 
     Each set's ``g`` (the matrix, row-major) minimises ``sum_n w_n (rows_n . g)^2`` with
@@ -120,21 +117,13 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "
         With ``m = 4``, pulls the lifted entries (:data:`LIFTED_ENTRIES`) towards 0 by adding
         ``ridge`` times the mean diagonal of the normal matrix ``rows^T W rows`` to their diagonal
         (>= 0, default 0).
-    solver : {"svd", "normal"}
-        ``"svd"`` (default): the last right singular vector of the weighted rows, accurate to
-        their rounding; its singular values tell a degenerate set (:func:`fundamental_8point`'s
-        test of 1e-10) apart. ``"normal"``: the eigenvector of the smallest eigenvalue of the
-        ``(m*m, m*m)`` normal matrix, which costs one matrix product per set instead of an SVD of
-        its ``(n, m*m)`` rows but squares their condition number; the singular values are the
-        square roots of its eigenvalues. The offset search (:mod:`wandcal.sync.offsets`)
-        solves the same normal equations formed from the points' products instead
-        (:func:`fit_epipolar_products`, tested against this).
-    chunked : bool
-        With ``"normal"``: each normal matrix summed over products of at most
-        :data:`NORMAL_CHUNK_ENTRIES` / ``(m*m)**2`` rows (:func:`_normal_matrices`), which OpenBLAS
-        runs on one thread each: several times faster on a loaded machine for sets of thousands
-        of rows, equal to rounding but not bit for bit (the sums are taken in another order).
-        Default False: one product per set.
+    Notes
+    -----
+    The last right singular vector of the weighted rows, accurate to their rounding; its singular
+    values tell a degenerate set (:func:`fundamental_8point`'s test of 1e-10) apart. The offset
+    search (:mod:`wandcal.sync.offsets`) solves the normal equations of the same least squares,
+    formed from the points' products (:func:`fit_epipolar_products`: one small matrix product per
+    set instead of an SVD of its rows, the condition number squared; tested against this).
 
     Returns
     -------
@@ -143,8 +132,8 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "
     Raises
     ------
     ValueError
-        ``rows`` not (K, n, 9) or (K, n, 16), ``weight`` not (K, n) finite and >= 0, a bad
-        ``ridge`` or ``solver``.
+        ``rows`` not (K, n, 9) or (K, n, 16), ``weight`` not (K, n) finite and >= 0, or a bad
+        ``ridge``.
     """
     rows = check_array(rows, (-1, -1, -1), "rows", finite=False)
     K, n, mm = rows.shape
@@ -159,52 +148,36 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0, solver: str = "
     if ridge and m != 4:
         raise ValueError(f"ridge must be 0 for rows of 3 x 3 matrices (it pulls the entries of lifted 4 x 4 ones), "
                          f"got {ridge:g}")
-    check_choice(solver, "solver", SOLVERS)
-    return _fit_epipolar(rows, weight, ridge, solver, check_bool(chunked, "chunked"))
+    return _fit_epipolar(rows, weight, ridge)
 
 
 NORMAL_CHUNK_ENTRIES = 2**18
-"""Rows times unknowns squared of one matrix product of :func:`_normal_matrices`. OpenBLAS (the
+"""Pairs times unknowns squared of one matrix product of :func:`fit_epipolar_products`. OpenBLAS (the
 wheels' BLAS) runs a product of more multiply-adds than this on several threads; on a loaded
 machine those threads wait for each other: the 16-unknown normal matrices of 10 sets of 3750 rows
 took 0.035-0.9 s of CPU time in one product, 0.03 s in products of 1024 rows (2 shared cores)."""
 
 
-def _normal_matrices(rows: np.ndarray, weighted: np.ndarray) -> np.ndarray:
-    """(K, mm, mm) ``rows^T weighted`` of (K, n, mm) arrays, summed over products of at most
-    :data:`NORMAL_CHUNK_ENTRIES` / ``mm**2`` rows each (single-threaded BLAS calls)."""
-    K, n, mm = rows.shape
-    step = max(1, NORMAL_CHUNK_ENTRIES // (mm * mm))
-    M = np.matmul(rows[:, :step].transpose(0, 2, 1), weighted[:, :step])
-    for s in range(step, n, step):
-        M += np.matmul(rows[:, s:s + step].transpose(0, 2, 1), weighted[:, s:s + step])
-    return M
-
-
-def _fit_epipolar(rows: np.ndarray, weight, ridge: float, solver: str, chunked: bool = False) -> EpipolarFit:
+def _fit_epipolar(rows: np.ndarray, weight, ridge: float) -> EpipolarFit:
     """:func:`fit_epipolar_batch` on checked arguments."""
     K, _, mm = rows.shape
     m = {9: 3, 16: 4}[mm]
-    if solver == "normal":
-        weighted = rows if weight is None else rows * weight[..., None]
-        M = _normal_matrices(rows, weighted) if chunked else np.matmul(rows.transpose(0, 2, 1), weighted)
-        return _solve_normal(M, ridge, m)
-    else:
-        A = rows if weight is None else rows * np.sqrt(weight)[..., None]
-        if ridge:
-            lam = ridge * np.sum(A * A, axis=(1, 2)) / mm
-            extra = np.zeros((K, LIFTED_ENTRIES.size, mm))
-            extra[:, np.arange(LIFTED_ENTRIES.size), LIFTED_ENTRIES] = np.sqrt(lam)[:, None]
-            A = np.concatenate([A, extra], axis=1)
-        if A.shape[1] < mm:  # keep mm right singular vectors: with fewer rows the null vector is not returned
-            A = np.concatenate([A, np.zeros((K, mm - A.shape[1], mm))], axis=1)
-        _, s, Vt = np.linalg.svd(A, full_matrices=False)
-        return _rank2(Vt[:, -1], s, m)
+    A = rows if weight is None else rows * np.sqrt(weight)[..., None]
+    if ridge:
+        lam = ridge * np.sum(A * A, axis=(1, 2)) / mm
+        extra = np.zeros((K, LIFTED_ENTRIES.size, mm))
+        extra[:, np.arange(LIFTED_ENTRIES.size), LIFTED_ENTRIES] = np.sqrt(lam)[:, None]
+        A = np.concatenate([A, extra], axis=1)
+    if A.shape[1] < mm:  # keep mm right singular vectors: with fewer rows the null vector is not returned
+        A = np.concatenate([A, np.zeros((K, mm - A.shape[1], mm))], axis=1)
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    return _rank2(Vt[:, -1], s, m)
 
 
 def _solve_normal(M: np.ndarray, ridge: float, m: int) -> EpipolarFit:
-    """The ``"normal"`` solver of :func:`fit_epipolar_batch` on (K, m*m, m*m) normal matrices ``M``
-    (changed in place by the ridge)."""
+    """:func:`fit_epipolar_batch`'s least squares from its (K, m*m, m*m) normal matrices ``M``
+    (changed in place by the ridge): the eigenvector of the smallest eigenvalue, the singular
+    values the square roots of the eigenvalues."""
     if ridge:
         M[:, LIFTED_ENTRIES, LIFTED_ENTRIES] += ridge * np.trace(M, axis1=1, axis2=2)[:, None] / (m * m)
     w, V = np.linalg.eigh(M)
@@ -248,15 +221,16 @@ def symmetric_products(x: np.ndarray, m: int) -> np.ndarray:
 
 
 def fit_epipolar_products(qa, qb, weight, *, ridge: float = 0.0) -> EpipolarFit:
-    """:func:`fit_epipolar_batch` of ``epipolar_rows(a, b)`` with ``solver="normal"``, from the
-    points' :func:`symmetric_products` instead of the rows.
+    """:func:`fit_epipolar_batch`'s least squares of ``epipolar_rows(a, b)`` by its normal
+    equations, formed from the points' :func:`symmetric_products` instead of the rows.
 
     The normal matrix ``sum w kron(b, a) kron(b, a)^T`` has the entries ``sum w (b_p b_r)(a_q a_u)``:
     the cross sums of the two points' symmetric products (6 for homogeneous points, 10 lifted)
     hold all of them, so one (6 x n) by (n x 6) product per set replaces the (9 x n) by (n x 9) one
-    of the rows (16 x 16: 10 x 10), and no rows are formed. Equal to the rows' fit to rounding (the
-    products are summed in another order), not bit for bit; summed over products of at most
-    :data:`NORMAL_CHUNK_ENTRIES` / ``t**2`` pairs (single-threaded BLAS calls, as ``chunked``).
+    of the rows (16 x 16: 10 x 10), and no rows are formed; summed over products of at most
+    :data:`NORMAL_CHUNK_ENTRIES` / ``t**2`` pairs (single-threaded BLAS calls). The normal
+    equations square the rows' condition number: equal to :func:`fit_epipolar_batch` to that
+    rounding (tested), not bit for bit.
 
     Parameters
     ----------
@@ -407,7 +381,7 @@ def fundamental_8point(x_i, x_j) -> np.ndarray:
                                "record more frames where both cameras see the wand")
     T_i, T_j = hartley_normalization(x_i), hartley_normalization(x_j)
     a, b = homogeneous(normalize_points(x_i, T_i)), homogeneous(normalize_points(x_j, T_j))
-    fit = _fit_epipolar(epipolar_rows(a[None], b[None]), None, 0.0, "svd")
+    fit = _fit_epipolar(epipolar_rows(a[None], b[None]), None, 0.0)
     s = fit.singular_values[0]
     if s[7] < 1e-10 * s[0]:
         raise CalibrationError(

@@ -398,47 +398,6 @@ def test_batched_fit_is_each_sets_own_fit():
         assert np.linalg.svd(batch.G[k], compute_uv=False)[2] < 1e-12 * np.linalg.norm(batch.G[k])
 
 
-def test_the_two_solvers_agree_on_well_conditioned_sets():
-    """``solver="normal"`` (normal equations) against ``"svd"`` on six noisy pairs of 60 points:
-    the same F to 1e-8 and the same singular values to 1e-8 relative to the largest; with weights
-    in [0, 1] and, on lifted rows, with a ridge of 1e-3 too. Measured: F within 1.2e-14 for the
-    plain rows (condition s_0 / s_7 <= 26), 5.1e-11 for the lifted ones (<= 1.5e3: the normal
-    matrix squares it); singular values within 3.1e-14."""
-    a, b, _, _ = _normalised_sets(range(30, 36), 60)
-    weight = np.random.default_rng(1).uniform(0, 1, a.shape[:2])
-    la, lb = lift_points(a[..., :2]), lift_points(b[..., :2])
-    for rows, w, ridge in ((epipolar_rows(a, b), None, 0.0), (epipolar_rows(a, b), weight, 0.0),
-                           (epipolar_rows(la, lb), weight, 1e-3)):
-        s = fit_epipolar_batch(rows, w, ridge=ridge, solver="svd")
-        e = fit_epipolar_batch(rows, w, ridge=ridge, solver="normal")
-        assert _same_up_to_sign(s.G, e.G) < 1e-8
-        assert np.abs(s.singular_values - e.singular_values).max() < 1e-8 * s.singular_values[:, 0].max()
-
-
-def test_normal_matrices_summed_in_chunks_are_the_one_product():
-    """The normal solver's ``rows^T W rows`` (``chunked``), summed over products of at most 1024
-    lifted rows (NORMAL_CHUNK_ENTRIES: single-threaded BLAS calls), against one product: 3 sets of
-    2500 lifted rows (three chunks), weights in [0, 1], equal to 1e-13 of the largest entry
-    (measured 1.5e-15: only the order of the sums differs); and the fitted G of those sets agrees
-    with the SVD solver's to 1e-8 as in the test above, chunked or not (measured 1.4e-13)."""
-    from wandcal.calib.fundamental import NORMAL_CHUNK_ENTRIES, _normal_matrices
-
-    a, b, _, _ = _normalised_sets(range(40, 43), 2500)
-    rows = epipolar_rows(lift_points(a[..., :2]), lift_points(b[..., :2]))
-    assert rows.shape[1] > 2 * NORMAL_CHUNK_ENTRIES // 256
-    weight = np.random.default_rng(2).uniform(0, 1, rows.shape[:2])
-    weighted = rows * weight[..., None]
-    one = np.einsum("kni,knj->kij", rows, weighted)
-    assert np.abs(_normal_matrices(rows, weighted) - one).max() <= 1e-13 * np.abs(one).max()
-    s = fit_epipolar_batch(rows, weight, ridge=1e-3, solver="svd")
-    for chunked in (False, True):
-        e = fit_epipolar_batch(rows, weight, ridge=1e-3, solver="normal", chunked=chunked)
-        assert _same_up_to_sign(s.G, e.G) < 1e-8
-    assert _normal_matrices(rows[:, :0], weighted[:, :0]).tolist() == np.zeros((3, 16, 16)).tolist()
-    with pytest.raises(ValueError, match="chunked must be True or False"):
-        fit_epipolar_batch(rows, weight, solver="normal", chunked=1)
-
-
 def test_weight_zero_leaves_a_row_out_and_the_ridge_pulls_the_lifted_entries():
     """Weights 0/1 give the fit of the rows weighted 1 alone, to 1e-12 (measured 1.1e-15); a ridge
     of 1e-3 on the lifted rows of an undistorted pair shrinks the seven lifted entries to under a
@@ -504,8 +463,6 @@ def test_batched_functions_reject_bad_arguments():
         fit_epipolar_batch(rows, -np.ones((2, 10)))
     with pytest.raises(ValueError, match=r"ridge must be 0 for rows of 3 x 3 matrices .*, got 0\.001"):
         fit_epipolar_batch(rows, ridge=1e-3)
-    with pytest.raises(ValueError, match=r"solver must be one of svd, normal, got 'qr' \(str\)"):
-        fit_epipolar_batch(rows, solver="qr")
     with pytest.raises(ValueError, match=r"G must be an array of shape \(K, 3, 3\) or \(K, 4, 4\)"):
         sampson_distance_batch(np.zeros((1, 2, 2)), np.zeros((1, 5, 3)), np.zeros((1, 5, 3)))
     with pytest.raises(ValueError, match=r"a and b must be arrays of the same shape \(K, n, >= 4\)"):

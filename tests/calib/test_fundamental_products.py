@@ -1,5 +1,5 @@
 """wandcal.calib.fundamental.fit_epipolar_products (the offset search's fit from the points'
-symmetric products) against fit_epipolar_batch's normal solver on the rows."""
+symmetric products, by the normal equations) against fit_epipolar_batch (the SVD of the rows)."""
 
 import numpy as np
 import pytest
@@ -14,14 +14,14 @@ def _planes(x):
     return np.ascontiguousarray(x.transpose(0, 2, 1))
 
 
-def test_products_give_the_rows_normal_fit():
+def test_products_give_the_rows_least_squares_fit():
     """Homogeneous points (6 products) and lifted ones (10, ridge 1e-3), weights 0/1 and in [0, 1],
-    on four noisy seeded pairs of 300 points and on three of 3000 lifted points (two chunks of
-    NORMAL_CHUNK_ENTRIES / 100 pairs), camera j's points given once (a leading 1) too: the same G
-    as the rows' normal solver to 1e-9 and the same singular values to 1e-12 of the largest
-    (measured 2.0e-11 and 9.0e-14: only the order of the sums differs, magnified in G by the
-    normal matrix's squared condition, s_0^2 / s_14^2 up to 3.6e6 on the lifted sets; the bounds
-    are that rounding times the condition, with room)."""
+    on four noisy seeded pairs of 300 points and on three of 3000 lifted points (summed in two
+    chunks of NORMAL_CHUNK_ENTRIES / 100 pairs): the same G as the SVD of the weighted rows to 1e-9
+    and the same singular values to 1e-12 of the largest. The normal equations square the rows'
+    condition (s_0 / s_14 up to 1.9e3 on the lifted sets, s_0 / s_7 <= 36 on the plain ones), so
+    their solution carries rounding of about 1e-16 times its square (3.6e-10 here): measured
+    1.4e-11 (G, the lifted 3000-point sets; 2.3e-14 plain) and 6.4e-14 (singular values)."""
     rng = np.random.default_rng(5)
     for seeds, n in ((range(50, 54), 300), (range(60, 63), 3000)):
         a, b, _, _ = _normalised_sets(seeds, n)
@@ -30,8 +30,7 @@ def test_products_give_the_rows_normal_fit():
             if n > NORMAL_CHUNK_ENTRIES // (m * (m + 1) // 2) ** 2:
                 assert m == 4  # the lifted products of the long sets are summed in two chunks
             for weight in ((rng.random(a.shape[:2]) < 0.7).astype(float), rng.uniform(0, 1, a.shape[:2])):
-                rows = fit_epipolar_batch(epipolar_rows(la[..., :m], lb[..., :m]), weight, ridge=ridge,
-                                          solver="normal")
+                rows = fit_epipolar_batch(epipolar_rows(la[..., :m], lb[..., :m]), weight, ridge=ridge)
                 prod = fit_epipolar_products(symmetric_products(_planes(la), m), symmetric_products(_planes(lb), m),
                                              weight, ridge=ridge)
                 assert _same_up_to_sign(rows.G, prod.G) < 1e-9
