@@ -304,11 +304,11 @@ def wand_misfit(cost: float, n_samples: int, wand: Wand, rho1: float) -> float:
 
 
 def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refine, refine_tol, hold,
-                n_agree=3):
+                n_agree=3, final_tol=None):
     """``(f_i, f_j, pose, cost)`` of the lowest cost (6) from the focal ``starts``, or None if none
     refines: each scored by a short refinement (on ``score_samples`` of the samples) if there are
-    several, the ``n_refine`` best refined fully, scoring stopped once ``n_agree`` starts agree on
-    the lowest minimum so far."""
+    several, the ``n_refine`` best refined fully (to ``final_tol``, default ``refine_tol``), scoring
+    stopped once ``n_agree`` starts agree on the lowest minimum so far."""
     s_i, s_j = c_i, c_j
     if len(starts) > 1 and score_samples is not None and c_i.shape[0] > score_samples:
         sub = np.unique(np.linspace(0, c_i.shape[0] - 1, score_samples).round().astype(int))
@@ -330,7 +330,8 @@ def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refin
     best = None
     for _, (f_i0, f_j0, pose0, _) in scored[:n_refine]:
         try:
-            r = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2, tol=refine_tol, hold=hold)
+            r = refine_cost6(f_i0, f_j0, pose0, c_i, c_j, wand, rho1, rho2, hold=hold,
+                             tol=refine_tol if final_tol is None else final_tol)
         except CalibrationError:
             continue
         if best is None or r[3] < best[3]:
@@ -344,7 +345,8 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
                    rng: np.random.Generator | None = None, score_samples: int | None = None,
                    n_refine: int = 2, refine_tol: float = 1e-14, known_i: Intrinsics | None = None,
                    known_j: Intrinsics | None = None, refine_known: bool = False,
-                   focal_hint: tuple | None = None, n_agree: int = 3) -> PairResult:
+                   focal_hint: tuple | None = None, n_agree: int = 3,
+                   final_tol: float | None = None) -> PairResult:
     """Calibrate cameras i and j from the wand samples both see.
 
     Parameters
@@ -373,6 +375,8 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     refine_tol : tolerance of every cost (6) refinement (:func:`refine_cost6` ``tol``).
     n_agree : the scoring of focal starts stops once this many of them reach the lowest cost (6)
         so far (within 1e-6 of it; the middle of the field-of-view range is tried first). Default 3.
+    final_tol : tolerance of the full refinements of the best-scored starts (default
+        ``refine_tol``; the scoring's stays ``refine_tol``, which its agreement test needs).
     known_i, known_j : Intrinsics, optional
         A camera's known intrinsics (K and distortion): its pixels are undistorted with them
         (:func:`wandcal.calib.projection.normalize_pixels`) into an ideal camera of focal
@@ -417,6 +421,7 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
     check_instance(wand, Wand, "wand")
     n_refine = check_int(n_refine, "n_refine", ge=1)
     n_agree = check_int(n_agree, "n_agree", ge=1)
+    final_tol = check_number(final_tol, "final_tol", gt=0, lt=1, allow_none=True)
     refine_tol = check_number(refine_tol, "refine_tol", gt=0, lt=1)
     n, m = uv_i.shape[0], wand.n_markers
     need = -(-8 // m)  # samples for 8 points
@@ -455,7 +460,7 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         starts += [tuple(f_known[k] if known[k] else f for k, f in enumerate(g)) for g in grid]
     hold = tuple(k and not refine_known for k in known)
     search = dict(F=F, c_i=c_i, c_j=c_j, wand=wand, rho1=rho1, rho2=rho2, score_samples=score_samples,
-                  n_refine=n_refine, refine_tol=refine_tol, hold=hold, n_agree=n_agree)
+                  n_refine=n_refine, refine_tol=refine_tol, hold=hold, n_agree=n_agree, final_tol=final_tol)
     best, hinted = None, False
     if focal_hint is not None and len(starts) > 1:
         # a hint outside the field-of-view range is not used (a long lens's pairs, or one that ran off

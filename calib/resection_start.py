@@ -70,6 +70,10 @@ bench scale's rings (sigma 0.5 px) against 600: the start's worst camera as clos
 deg / 35 mm against 2.4 % / 0.52 deg / 34 mm) and the bundle adjustment from it as many steps;
 the first pair on 300 samples instead put the 24-camera start's worst camera at 1.1 deg / 63 mm
 and cost the bundle adjustment a step."""
+FIRST_FINAL_TOL = 1e-5
+"""Tolerance of the first pair's full refinement (its scoring keeps ``START_REFINE_TOL``, 1e-8,
+which the agreement of starts needs): the start's rig the same to 0.01 mm on bench scale's rings
+(2 x 400 to 24 x 5000), one Jacobian fewer."""
 N_FOV = 6
 """Focals of the resection's field-of-view grid, tried where the DLT focal fails or misfits."""
 
@@ -115,6 +119,7 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
         r = calibrate_pair(obs.uv[ia, idx], obs.uv[ib, idx], spec_of[a], spec_of[b], wand, rho1=config.rho1,
                            rho2=config.rho2, robust=config.robust, fov_range_deg=tuple(config.fov_range_deg), rng=rng,
                            score_samples=max(config.min_shared, FIRST_SCORE_SAMPLES), n_refine=1, n_agree=FIRST_AGREE,
+                           final_tol=FIRST_FINAL_TOL,
                            refine_tol=START_REFINE_TOL, known_i=known.get(a), known_j=known.get(b),
                            refine_known=refine_known)
     except CalibrationError as e:
