@@ -5,7 +5,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-import wandcal.calib.bundle as bundle_module
 from wandcal.bench.bundle import perturbed_rig
 from wandcal.calib import bundle_auto
 from wandcal.calib.bundle import BundleConfig, bundle_adjust
@@ -16,6 +15,7 @@ from wandcal.calib.bundle_score import noise_factor, score_test
 from wandcal.calib.evaluate import rig_in_camera_frame
 from wandcal.renders.observations import generate_observations
 from wandcal.renders.scenes import ring_aimed
+from tests.calib.test_bundle_auto_wald import _captured_choice
 
 
 def _ring(n_cams, n_samples, seed, pp=None, dist=None):
@@ -26,19 +26,6 @@ def _ring(n_cams, n_samples, seed, pp=None, dist=None):
     truth = rig_in_camera_frame(scene.rig, "cam0")
     start = perturbed_rig(truth, np.random.default_rng(100 + seed), focal_sd=0.01, rot_sd_deg=0.3, pos_sd_mm=5.0)
     return scene, sess.obs, start
-
-
-def _captured(monkeypatch, obs, start, wand):
-    """``bundle_adjust`` with ``"auto"`` and the arguments of its first ``choose_model`` call."""
-    seen = []
-    real = bundle_module.choose_model
-
-    def spy(setup, state, keep, sigma, **kw):
-        seen.append((setup, state, keep, sigma))
-        return real(setup, state, keep, sigma, **kw)
-
-    monkeypatch.setattr(bundle_module, "choose_model", spy)
-    return bundle_adjust(obs, start, wand, BundleConfig(intrinsics="auto")), seen[0]
 
 
 def _within(tests) -> bool:
@@ -105,7 +92,7 @@ def test_the_predicted_decrease_is_the_richer_fits(monkeypatch):
     ring with cam6's pp 10 px off, 400 samples: predicted / actual 0.995 (f+pp), 0.992, 0.986
     (full); on ideal lenses 0.975-0.980, with k1 -0.05 0.978-0.995. Bound 0.95-1.02."""
     scene, obs, start = _ring(12, 400, 0, pp=[[0.0, 0.0]] * 6 + [[10.0, 0.0]] + [[0.0, 0.0]] * 5)
-    _, (setup, state, keep, sigma) = _captured(monkeypatch, obs, start, scene.wand)
+    _, (setup, state, keep, sigma) = _captured_choice(monkeypatch, obs, start, scene.wand)
     train, _ = holdout_split(setup.config, keep)
     f_fit = solve(setup, state, "f", train, sigma, ftol=1e-10)
     test = score_test(setup, f_fit, train)
