@@ -204,8 +204,11 @@ def format_calibration_summary(report: dict) -> str:
     lines.extend(_coverage_words(cams, "the LED" if report.get("object") == "led" else "the wand"))
     if "bundle" in report:
         b = report["bundle"]
+        tested = b.get("model_tests") and list(b.get("model_scores_px", {})) == [b["model"]]
         lines.append(f"bundle adjustment: model {b['model']}, pixel noise {_fmt(b['sigma_px'], '.3f')} px, "
-                     f"{b['n_samples_used']} samples used")
+                     f"{b['n_samples_used']} samples used"
+                     + ("; auto: the score test at its fit leaves no richer model able to fit better, none fitted "
+                        "(report.json bundle.model_tests)" if tested else ""))
     lines.extend(_known_words(report))
     lines.extend(_ends_words(report))
     if report["rejected"]:

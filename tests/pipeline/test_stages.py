@@ -170,3 +170,20 @@ def test_summary_names_rejections_offsets_and_reused_stages():
     assert "cam2 (not applied, offset 0 kept: ambiguous)" in text
     assert "reused from the work folder: start" in text
     assert "40 views interpolated (cubic), 2 left out; clock shifts applied: cam1 +5.25 ms" in text
+
+
+def test_summary_says_when_the_score_test_chose_f_alone():
+    """The bundle line names the score test only where it left f the one model fitted."""
+    from wandcal.stages.report import format_calibration_summary
+
+    tests = {"f+pp": {"chi2": 3.0, "dof": 4, "limit": 20.0, "camera": "cam0", "camera_chi2": 2.0, "camera_dof": 2,
+                      "camera_limit": 14.0}}
+    base = {"cameras": {"cam0": {"n_frames": 10, "reproj_rms_px": 0.1, "focal_px": 800.0}}, "method": "bundle",
+            "reference": "cam0", "n_samples": 10, "reproj_rms_px": 0.1, "wand_score_pct": 0.5, "wand_mean_mm": 210.0,
+            "rejected": [], "left_out": [], "stages": {}}
+    bundle = {"model": "f", "sigma_px": 0.5, "n_samples_used": 10}
+    alone = format_calibration_summary({**base, "bundle": {**bundle, "model_scores_px": {"f": 0.5}, "model_tests": tests}})
+    walked = format_calibration_summary({**base, "bundle": {**bundle, "model_scores_px": {"f": 0.5, "f+pp": 0.51},
+                                                             "model_tests": tests}})
+    assert "auto: the score test at its fit leaves no richer model able to fit better" in alone
+    assert "score test" not in walked and "bundle adjustment: model f, pixel noise 0.500 px" in walked
