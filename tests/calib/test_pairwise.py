@@ -214,3 +214,28 @@ def test_bad_input():
         calibrate_pair(np.zeros((10, 3, 2)), np.zeros((9, 3, 2)), spec, spec, wand)
     with pytest.raises(CalibrationError, match="share 2 wand samples, need at least 3"):
         calibrate_pair(np.zeros((2, 3, 2)), np.zeros((2, 3, 2)), spec, spec, wand)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_fewer_agreeing_starts_and_a_looser_final_refinement_reach_the_same_minimum(seed, monkeypatch):
+    """The resection start's settings (n_agree=2, final_tol=1e-5) against the defaults (3, the
+    scoring's 1e-14), both scoring on 60 samples and refining the best start, on a degenerate ring pair (300 poses, sigma 0.5 px): one short refinement fewer
+    (measured 2 + 1 against 3 + 1) and the same pair to 1e-4 relative in focal, 1e-3 deg and
+    0.05 mm of the 6 m baseline (measured on seeds 0-5: at most 5.4e-6 relative, 1.9e-4 deg,
+    0.024 mm; the looser final tolerance stops a converging refinement a step early)."""
+    import wandcal.calib.pairwise as pairwise
+
+    scene, uv_i, uv_j, cam_i, cam_j = _ring_pair(300, 0.5, seed)
+    calls = []
+    real = pairwise.refine_cost6
+    monkeypatch.setattr(pairwise, "refine_cost6", lambda *a, **k: calls.append(k.get("max_nfev")) or real(*a, **k))
+    args = (uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand)
+    ref = calibrate_pair(*args, rng=np.random.default_rng(0), score_samples=60, n_refine=1)
+    n_ref, calls[:] = len(calls), []
+    fast = calibrate_pair(*args, rng=np.random.default_rng(0), score_samples=60, n_refine=1, n_agree=2,
+                          final_tol=1e-5)
+    assert ref.focal_source == fast.focal_source == "fov-search"
+    assert len(calls) == n_ref - 1 and calls.count(None) == 1  # one full refinement, one short one fewer
+    assert abs(fast.f_i / ref.f_i - 1) < 1e-4 and abs(fast.f_j / ref.f_j - 1) < 1e-4
+    assert rotation_angle_deg(fast.j_from_i.R, ref.j_from_i.R) < 1e-3
+    assert np.linalg.norm(fast.j_from_i.t - ref.j_from_i.t) < 0.05
