@@ -210,7 +210,9 @@ class BundleResult:
     model_tests : ``"auto"``'s score test at ``f``'s training fit, ``{model: {"chi2", "dof",
         "limit", "camera", "camera_chi2", "camera_dof", "camera_limit"}}``
         (:meth:`wandcal.calib.bundle_score.ScoreTest.summary`): where every statistic is within
-        its limit only ``f`` is fitted (empty: not tested, e.g. a single LED).
+        its limit only ``f`` is fitted (empty: not tested, e.g. a single LED). Where the test
+        failed before ``f``'s fit had converged (its first few steps), the statistics are those
+        of that fit.
     n_samples_used : samples in the final solve. n_observations : camera views in it (a view
         with a masked marker counts).
     wand_points : (n_samples, 3, 3) A, B, C (mm, world) per sample of ``obs``, NaN if unused

@@ -113,15 +113,18 @@ pure noise's statistic reach its chi-square mean plus this many standard deviati
 (:data:`AUTO_MIN_GAIN` of the held-out sigma: a training sum of squares lower by ``2
 AUTO_MIN_GAIN`` of itself, :meth:`wandcal.calib.bundle_score.ScoreTest.limit`); the test is made
 for each model over all cameras and for each camera's own extra intrinsics (one camera's effect
-is not diluted among the others' noise). One statistic of pure noise lies beyond ``p + 4
+is not diluted among the others' noise; its limit still adds the whole training set's bar, as the
+walk compares held-out sigmas over every camera). One statistic of pure noise lies beyond ``p + 4
 sqrt(2 p)`` with probability at most e^-5 = 0.7 % (p = 2; less for larger p), the bar on top makes
 it rarer (adding 4.5 at 2 x 400 samples, 500 at 24 x 5000), and a failed test costs only time
-(the choice as without the test). Measured, ideal lenses at sigma 0.5 px: on a
-6-camera ring (300 samples, seeds 0-7) each model's (chi2 - p) / sqrt(2 p) -1.2 ... 1.6, the
-worst camera's up to 3.95, every chi2 at most 0.55 of its limit; on ``wandcal bench scale``'s
+(the walk as without the test; ``f``'s score then comes from the test's fit, made from the
+start, not from ``f+pp``'s solution: the same minimum to the fits' tolerance, f's held-out sigma
+within 2e-5 of itself where measured). Measured, ideal lenses at sigma 0.5 px: on a 6-camera ring
+(300 samples, seeds 0-7) each model's (chi2 - p) / sqrt(2 p) -1.2 ... 1.6, the worst camera's up
+to 4.0, every chi2 at most 0.56 of its limit; on ``wandcal bench scale``'s
 rings at most 0.53 (2 x 400) and 0.24 (24 x 5000). Lenses that need more fail it far: one
-camera of 12 with its pp 10 px off, that camera's f+pp chi2 151.5 (limit 52.6, and the walk still
-chose ``f``); k1 = -0.05 on 12 cameras 544 (limit 130; chose f+pp+k2); the MoCapRasp pair 338
+camera of 12 with its pp 10 px off, that camera's f+pp chi2 155 (limit 52.6, and the walk still
+chose ``f``); k1 = -0.05 on 12 cameras 555 (limit 130; chose f+pp+k2); the MoCapRasp pair 338
 (limit 24; chose f+pp); bench lens's wide rigs 15,000-39,000 (limits 71-146, at
 :data:`SCORE_FIT_STEPS`). Where the held-out samples are few the test is the steadier judge: on
 ``wandcal bench e2e``'s ci-small frames run (ideal lenses, 60 samples, 0.009 px noise) the walk
@@ -145,8 +148,8 @@ without the test, ``f``'s fit unused. Measured:
 ``f``'s fit converged in 2-3 steps on ``wandcal bench scale``'s rings and the demo; on ``wandcal
 bench lens``'s wide rigs (a pinhole fit of wide lenses) it takes 12-14 steps, and the test at 4
 fails there 110-270-fold, so the test costs those rigs 4 steps and one linearisation (their
-bundle adjustments' CPU time summed over seeds 0-4, back to back: 7.3 s fisheye, 4.4 s radial,
-the same without the test; the test after f's whole fit cost 0.35-0.4 s a run)."""
+bundle adjustments' CPU time summed over seeds 0-4 was the same with and without the test, back
+to back: the 4 steps are reused as f's fit's start)."""
 
 LED_MAX_SPREAD_GROWTH = 10.0
 """A single LED: a richer model is taken only if its worst camera rotation sigma (training fit's
@@ -306,7 +309,8 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
     :data:`CHOICE_TRAIN_PER_CAMERA` per camera (at least :data:`CHOICE_TRAIN_MIN`). The models
     ``f``, ``f+pp``, ``f+pp+k2``, ``full`` are fitted on the training samples: ``f+pp+k2`` from
     ``state``, then ``f+pp`` and
-    ``f`` each from the next richer one's solution unless the Wald prediction from ``f+pp+k2``'s
+    ``f`` each from the next richer one's solution (``f``: the score test's fit from ``state``
+    where that fit was kept) unless the Wald prediction from ``f+pp+k2``'s
     fit puts it :data:`WALD_SKIP_RATIO` behind (then it is not fitted and has no score: the walk
     starts from the simplest fitted model), then ``full`` from ``f+pp+k2``'s (a single LED:
     ``f`` to ``full`` in turn, each from the previous one's solution, all fitted); for each,

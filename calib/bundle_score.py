@@ -27,7 +27,7 @@ import scipy.linalg
 
 from wandcal.calib.bundle_problem import MODELS, N_INTRINSICS, counted_errors, pack
 from wandcal.calib.bundle_rounds import setup_problem
-from wandcal.calib.bundle_solver import linearize, loss_rho
+from wandcal.calib.bundle_solver import curvature_weights, linearize
 from wandcal.calib.bundle_uncertainty import reduced_normal
 
 __all__ = ["ScoreTest", "noise_factor", "score_test"]
@@ -80,15 +80,16 @@ class ScoreTest:
 
 
 def noise_factor(loss: str, r: np.ndarray, f_scale: float, n_params: int) -> float:
-    """``a = E[psi^2] / E[psi']`` of the loss over the residuals ``r`` of a fit with ``n_params``
-    parameters (``sum psi^2 / (m - n)`` over ``mean psi'``): the score ``g = J^T psi`` has
-    covariance ``E[psi^2] J^T J`` and the curvature is ``E[psi'] J^T J``, so ``g^T H^-1 g / a`` is
-    chi-square; ``sigma^2`` (``sum r^2 / (m - n)``) for the linear loss."""
+    """``a = E[psi^2] / E[h]`` of the loss over the residuals ``r`` of a fit with ``n_params``
+    parameters (``sum psi^2 / (m - n)`` over ``mean h``): the score ``g = J^T psi`` (``psi`` the
+    gradient weights times the residuals) has covariance ``E[psi^2] J^T J`` and the normal matrix
+    the linearisation builds is ``J^T diag(h) J ~ E[h] J^T J`` (``h`` its curvature weights,
+    :func:`wandcal.calib.bundle_solver.curvature_weights`), so ``g^T S^-1 g / a`` is chi-square;
+    ``sigma^2`` (``sum r^2 / (m - n)``) for the linear loss."""
     r = np.asarray(r, dtype=np.float64).ravel()
     dof = max(r.size - n_params, 1)
-    z = (r / f_scale) ** 2
-    _, d1, d2 = loss_rho(loss, z)
-    return float(np.sum((d1 * r) ** 2) / dof / np.mean(d1 + 2.0 * z * d2))
+    w, h = curvature_weights(loss, r, f_scale)
+    return float(np.sum((w * r) ** 2) / dof / np.mean(h))
 
 
 def score_test(setup, fit, keep: np.ndarray) -> ScoreTest:

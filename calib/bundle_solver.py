@@ -186,6 +186,12 @@ far residuals), and on an 8-camera wide-lens ring the held-out re-fits of the mo
 into their 30-step limit, 0.2-0.3 % short of their minima (scores that decide between models)."""
 
 
+def curvature_weights(loss: str, e: np.ndarray, f_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The gradient and curvature weights :func:`linearize` gives residuals ``e`` (px) under the
+    loss (:func:`_weights` at :data:`EXACT_ZONE`)."""
+    return _weights(loss, np.asarray(e, dtype=np.float64), f_scale, False, EXACT_ZONE)
+
+
 def _weights(loss: str, e: np.ndarray, f_scale: float, unit: bool, zone: float) -> tuple[np.ndarray, np.ndarray]:
     """Gradient and curvature weights (both ``e``'s shape) of residuals ``e`` (px): ``rho'(z)``,
     and ``max(rho' + 2 z rho'', HESSIAN_FLOOR rho')`` where ``z <= zone``, ``rho'`` elsewhere

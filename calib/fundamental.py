@@ -154,8 +154,8 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0) -> EpipolarFit:
 NORMAL_CHUNK_ENTRIES = 2**18
 """Pairs times unknowns squared of one matrix product of :func:`fit_epipolar_products`. OpenBLAS (the
 wheels' BLAS) runs a product of more multiply-adds than this on several threads; on a loaded
-machine those threads wait for each other: the 16-unknown normal matrices of 10 sets of 3750 rows
-took 0.035-0.9 s of CPU time in one product, 0.03 s in products of 1024 rows (2 shared cores)."""
+machine those threads wait for each other (one product of thousands of rows took many times the
+CPU time of the same sums in products of this size, on 2 shared cores)."""
 
 
 def _fit_epipolar(rows: np.ndarray, weight, ridge: float) -> EpipolarFit:

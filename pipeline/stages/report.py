@@ -43,7 +43,7 @@ def bundle_report(result, config) -> dict:
                    **({"lens_family_px": {name: {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.items()}
                                           for name, d in result.lens_families.items()}}
                       if getattr(result, "lens_families", None) else {}),
-                   # the score test at f's training fit (why richer models were not fitted)
+                   # the score test at f's training fit (why richer models were, or were not, fitted)
                    **({"model_tests": {m: {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.items()}
                                        for m, d in result.model_tests.items()}}
                       if getattr(result, "model_tests", None) else {}),
@@ -207,8 +207,8 @@ def format_calibration_summary(report: dict) -> str:
         tested = b.get("model_tests") and list(b.get("model_scores_px", {})) == [b["model"]]
         lines.append(f"bundle adjustment: model {b['model']}, pixel noise {_fmt(b['sigma_px'], '.3f')} px, "
                      f"{b['n_samples_used']} samples used"
-                     + ("; auto: the score test at its fit leaves no richer model able to fit better, none fitted "
-                        "(report.json bundle.model_tests)" if tested else ""))
+                     + ("; auto: the score test at its fit leaves no richer model able to fit better by the "
+                        "least gain the choice accepts, none fitted (report.json bundle.model_tests)" if tested else ""))
     lines.extend(_known_words(report))
     lines.extend(_ends_words(report))
     if report["rejected"]:

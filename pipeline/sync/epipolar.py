@@ -40,9 +40,8 @@ fitted ``G`` then keeps none of the true offset's pairs once made rank 2 (paper6
 
 CHUNK_PAIRS = 20000
 """Pairs of the candidate sets that :func:`lifted_inlier_counts` fits at once: its temporaries then
-stay in the caches (measured on the coarse scan's 201 sets of 600 pairs, CPU time: chunks of
-20,000 and 40,000 pairs equally fast, all at once about a fifth slower, chunks of 10,000 and 5,000
-a tenth and two fifths slower)."""
+stay in the caches (chosen by timing the coarse scan's 201 sets of 600 pairs in chunks of 5,000 to
+40,000 pairs and all at once: 20,000 and 40,000 were the fastest)."""
 
 
 def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,

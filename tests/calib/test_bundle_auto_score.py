@@ -35,18 +35,39 @@ def _within(tests) -> bool:
 def test_the_noise_factor_is_the_variance_for_the_linear_loss():
     r = np.random.default_rng(0).normal(0.0, 0.5, 10000)
     assert noise_factor("linear", r, 1.0, 100) == pytest.approx(np.sum(r**2) / 9900, rel=1e-12)
-    # soft_l1 at 1 px: psi = r / sqrt(1 + r^2), psi' = (1 + r^2)^-1.5 written out; on 0.5 px
-    # noise 0.2025, 0.80 of the variance (the robust loss's score varies less than its curvature)
-    z = r**2
-    expected = np.sum(z / (1 + z)) / 9900 / np.mean((1 + z) ** -1.5)
-    assert noise_factor("soft_l1", r, 1.0, 100) == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("loss,sigma", [("soft_l1", 0.5), ("soft_l1", 1.0), ("soft_l1", 1.5), ("huber", 1.0),
+                                        ("cauchy", 1.0), ("arctan", 1.0)])
+def test_the_noise_factor_makes_the_statistic_chi_square_under_a_robust_loss(loss, sigma):
+    """The statistic as the score test forms it -- the score ``g = J^T (w r)`` (gradient weights),
+    the normal matrix ``J^T diag(h) J`` (curvature weights, as the linearisation builds it), ``T
+    = g^T S^-1 g / a`` -- on Gaussian residuals (loss scale 1 px) and random columns: the mean of T
+    over 400 seeded draws is its degrees of freedom p = 8 to 10 % (measured 0.95-0.97 p; the
+    mean's own spread is sqrt(2 p / 400) / p = 2.5 %). A noise factor from the exact curvature
+    instead (``rho' + 2 z rho''`` everywhere, which the linearisation clips to ``rho'`` beyond ``z =
+    1``) put it at 0.95 p (soft_l1 at 0.5 px), 0.79 p (soft_l1 at 1 px), 0.68 p (1.5 px), 0.72 p
+    (huber), 0.64 p (cauchy), 0.46 p (arctan): a test looser than its limits say."""
+    from wandcal.calib.bundle_solver import curvature_weights
+
+    rng = np.random.default_rng(7)
+    p, n = 8, 1500
+    stats = []
+    for _ in range(400):
+        J = rng.normal(size=(n, p))
+        r = rng.normal(0.0, sigma, n)
+        w, h = curvature_weights(loss, r, 1.0)
+        g = J.T @ (w * r)
+        S = J.T @ (h[:, None] * J)
+        stats.append(g @ np.linalg.solve(S, g) / noise_factor(loss, r, 1.0, 0))
+    assert 0.9 * p < np.mean(stats) < 1.1 * p
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_ideal_lenses_pass_the_score_test_and_only_f_is_fitted(seed):
     """Six ideal cameras, 300 samples, sigma 0.5 px: the extra intrinsics are pure noise, so
     each model's statistic is chi-square (measured over seeds 0-7: (chi2 - dof) / sqrt(2 dof)
-    -1.19 ... 1.57, the worst camera's up to 3.95 for f+pp, every chi2 at most 0.55 of its
+    -1.15 ... 1.63, the worst camera's up to 4.02 for f+pp, every chi2 at most 0.56 of its
     limit). Bounds: -2.5 ... 3 (a two-sided band on a chi-square's z), 0.75 of the limit."""
     scene, obs, start = _ring(6, 300, seed)
     res = bundle_adjust(obs, start, scene.wand, BundleConfig(intrinsics="auto"))
@@ -59,9 +80,10 @@ def test_ideal_lenses_pass_the_score_test_and_only_f_is_fitted(seed):
 
 def test_a_principal_point_off_in_one_camera_fails_the_test(monkeypatch):
     """Twelve ideal cameras, cam6's principal point 10 px off, 400 samples: that camera's f+pp
-    statistic is far beyond its limit (measured 151.5, limit 52.6; the whole model's 182 of
+    statistic is far beyond its limit (measured 154.5, limit 52.6; the whole model's 185.6 of
     94.3), so every model is fitted and the walk decides: f, as it chose before the test (held-out
-    f 0.4974, f+pp 0.4969 px: 0.1 %, not consistent enough), and as with the test switched off."""
+    f 0.4974, f+pp 0.4969 px: 0.1 %, not consistent enough), and as with no model ever within its
+    limit (SCORE_K -inf: the same path, every model fitted, f's score from the test's fit)."""
     scene, obs, start = _ring(12, 400, 0, pp=[[0.0, 0.0]] * 6 + [[10.0, 0.0]] + [[0.0, 0.0]] * 5)
     res = bundle_adjust(obs, start, scene.wand, BundleConfig(intrinsics="auto"))
     t = res.model_tests["f+pp"]
@@ -74,7 +96,7 @@ def test_a_principal_point_off_in_one_camera_fails_the_test(monkeypatch):
 
 def test_radial_distortion_fails_the_test():
     """Twelve cameras with k1 = -0.05, 400 samples: f+pp+k2's statistic is beyond its limit
-    (measured 544, limit 130), so the models are fitted, and the walk chooses f+pp+k2, as before
+    (measured 555, limit 130), so the models are fitted, and the walk chooses f+pp+k2, as before
     the test (held-out f 0.5017, f+pp+k2 0.4969 px)."""
     dist = np.zeros((12, 5))
     dist[:, 0] = -0.05
@@ -106,9 +128,11 @@ def test_the_predicted_decrease_is_the_richer_fits(monkeypatch):
         assert 0.95 * actual <= predicted <= 1.02 * actual, (model, predicted, actual)
 
 
-def test_a_singular_linearisation_is_no_test():
-    """A camera whose extra intrinsics the data cannot determine leaves no test: ``passes`` is
-    False (the models are fitted, as before the test)."""
+def test_passes_and_summary_of_a_score_test():
+    """A singular linearisation (a camera whose extra intrinsics the data cannot determine) is no
+    test: ``passes`` is False (the models are fitted, as before the test); otherwise every model's
+    and every camera's statistic must be within its limit, and the summary names the camera
+    nearest its limit."""
     from wandcal.calib.bundle_score import ScoreTest
 
     t = ScoreTest({}, {}, 1000, True)

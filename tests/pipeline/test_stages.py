@@ -185,5 +185,5 @@ def test_summary_says_when_the_score_test_chose_f_alone():
     alone = format_calibration_summary({**base, "bundle": {**bundle, "model_scores_px": {"f": 0.5}, "model_tests": tests}})
     walked = format_calibration_summary({**base, "bundle": {**bundle, "model_scores_px": {"f": 0.5, "f+pp": 0.51},
                                                              "model_tests": tests}})
-    assert "auto: the score test at its fit leaves no richer model able to fit better" in alone
+    assert "auto: the score test at its fit leaves no richer model able to fit better by the least gain" in alone
     assert "score test" not in walked and "bundle adjustment: model f, pixel noise 0.500 px" in walked
