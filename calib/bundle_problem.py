@@ -46,7 +46,7 @@ import scipy.sparse as sp
 from wandcal.calib.bundle_planar import N_GEOM, WAND_COLS, planar_projection
 from wandcal.calib.camera import Wand
 from wandcal.calib.priors import PRIOR_SLOTS, IntrinsicsPrior
-from wandcal.calib.rotations import cross_matrix
+from wandcal.calib.rotations import exp_and_left_jacobian
 
 MODELS = ("f", "f+pp", "f+pp+k2", "full")  # the nested models "auto" chooses among, simplest first
 INTRINSIC_NAMES = PRIOR_SLOTS  # ("f", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -314,22 +314,6 @@ def pack(problem: BundleProblem) -> np.ndarray:
     return x
 
 
-def _so3_exp_and_left_jacobian(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``exp([delta]x)`` and the left Jacobian ``J_l(delta)`` for (n, 3) rotation vectors."""
-    th = np.linalg.norm(delta, axis=1)
-    K = cross_matrix(delta)
-    K2 = K @ K
-    small = th < 1e-5
-    ts = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th**2 / 6.0, np.sin(ts) / ts)  # sin t / t
-    b = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)  # (1 - cos t) / t^2
-    c = np.where(small, 1.0 / 6.0 - th**2 / 120.0, (ts - np.sin(ts)) / ts**3)  # (t - sin t) / t^3
-    eye = np.eye(3)
-    R = eye + a[:, None, None] * K + b[:, None, None] * K2
-    Jl = eye + b[:, None, None] * K + c[:, None, None] * K2
-    return R, Jl
-
-
 def _sphere_exp(d0, e1, e2, w) -> tuple[np.ndarray, np.ndarray]:
     """Unit directions (n, 3) at updates ``w`` (n, 2) and their derivative (n, 3, 2)."""
     v = w[:, :1] * e1 + w[:, 1:] * e2
@@ -364,7 +348,7 @@ def state_from_x(problem: BundleProblem, x: np.ndarray) -> BundleState:
     """The state at ``x``: rotation and direction updates applied (the new base state)."""
     st = problem.state
     slots, centers, wd = _unpack(problem, x)
-    dR, _ = _so3_exp_and_left_jacobian(slots[:, :3])
+    dR, _ = exp_and_left_jacobian(slots[:, :3])
     R = dR @ st.R
     # re-orthonormalise against rounding drift over many rounds
     U, _, Vt = np.linalg.svd(R)
@@ -416,7 +400,7 @@ def shared_terms(problem: BundleProblem, x: np.ndarray) -> SharedTerms:
     """Per-camera and per-sample values at ``x`` (rotations, left Jacobians, wand directions)."""
     st = problem.state
     slots, centers, wd = _unpack(problem, x)
-    dR, Jl = _so3_exp_and_left_jacobian(slots[:, :3])
+    dR, Jl = exp_and_left_jacobian(slots[:, :3])
     d, dd = _sphere_exp(st.directions[problem.sample_index], problem.e1, problem.e2, wd)
     return SharedTerms(slots, dR @ st.R, Jl, centers, d, dd, _points_of(problem, x))
 

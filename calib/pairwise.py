@@ -18,7 +18,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from wandcal.calib.bundle_problem import _so3_exp_and_left_jacobian
 from wandcal.calib.camera import CameraSpec, Intrinsics, Pose, Wand, image_center_px
 from wandcal.calib.checks import check_instance, check_int, check_number
 from wandcal.calib.errors import CalibrationError
@@ -26,7 +25,7 @@ from wandcal.calib.essential import decompose_essential, essential_from_fundamen
 from wandcal.calib.focal import FocalEstimate, focal_given_other, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
-from wandcal.calib.rotations import cross_matrix, matrix_from_rotvec, rotvec_from_matrix
+from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian, matrix_from_rotvec, rotvec_from_matrix
 from wandcal.calib.triangulation import _adjugate4, triangulate_dlt
 
 
@@ -111,7 +110,7 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     X = _cost6(x, c_i, c_j, wand, rho1, rho2)[1] if points is None else points  # (N, 3)
     N = X.shape[0]
     s, mid = 0.5 * np.linalg.norm(t), -0.5 * (R.T @ t)
-    Jl = _so3_exp_and_left_jacobian(x[None, 2:5])[1][0]
+    Jl = exp_and_left_jacobian(x[None, 2:5])[1][0]
     omega, dt = np.zeros((8, 3)), np.zeros((8, 3))  # per column q of x: dR = [omega_q]x R, dt_q
     omega[2:5], dt[5:8] = Jl.T, np.eye(3)
     ds = dt @ t / (4.0 * s)

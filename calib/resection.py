@@ -12,8 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from wandcal.calib.camera import Pose
-from wandcal.calib.bundle_problem import _so3_exp_and_left_jacobian
-from wandcal.calib.rotations import cross_matrix, matrix_from_rotvec
+from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian, matrix_from_rotvec
 from wandcal.calib.triangulation import triangulate_dlt
 
 __all__ = ["dlt_focal", "resect_camera", "triangulate_placed"]
@@ -120,7 +119,7 @@ def pose_jacobian(p: np.ndarray, X: np.ndarray, xc: np.ndarray, f: float | None)
     t``, ``d Xc = -[R X]x J_l d rvec + d t`` (``J_l`` the left Jacobian of ``R = exp([rvec]x)``)
     and ``d u / d log ff = u``."""
     ff = np.exp(p[6]) if f is None else f
-    R, Jl = (a[0] for a in _so3_exp_and_left_jacobian(np.asarray(p[None, :3], np.float64)))
+    R, Jl = (a[0] for a in exp_and_left_jacobian(np.asarray(p[None, :3], np.float64)))
     Y = X @ R.T
     Xc = Y + p[3:6]
     iz = 1.0 / Xc[:, 2]

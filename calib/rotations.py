@@ -37,6 +37,24 @@ def cross_matrix(v) -> np.ndarray:
     return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)
 
 
+def exp_and_left_jacobian(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``exp([delta]x)`` and the left Jacobian ``J_l(delta)`` for (n, 3) rotation vectors (``exp([delta +
+    d]x) ~ exp([J_l d]x) exp([delta]x)``), series near 0: the updates of the bundle adjustment's
+    and the pairs' Jacobians."""
+    th = np.linalg.norm(delta, axis=1)
+    K = cross_matrix(delta)
+    K2 = K @ K
+    small = th < 1e-5
+    ts = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th**2 / 6.0, np.sin(ts) / ts)  # sin t / t
+    b = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)  # (1 - cos t) / t^2
+    c = np.where(small, 1.0 / 6.0 - th**2 / 120.0, (ts - np.sin(ts)) / ts**3)  # (t - sin t) / t^3
+    eye = np.eye(3)
+    R = eye + a[:, None, None] * K + b[:, None, None] * K2
+    Jl = eye + b[:, None, None] * K + c[:, None, None] * K2
+    return R, Jl
+
+
 def matrix_from_rotvec(rvec) -> np.ndarray:
     """Rotation matrix from a Rodrigues vector (axis * angle in radians)."""
     r = check_array(rvec, (3,), "rvec")

@@ -11,6 +11,7 @@ from wandcal.calib.rotations import (
     check_matrix,
     cross_matrix,
     euler_paper_from_matrix,
+    exp_and_left_jacobian,
     matrix_from_euler_paper,
     matrix_from_rotvec,
     rotation_angle_deg,
@@ -223,3 +224,20 @@ def test_cross_matrix_batched_equals_one_at_a_time():
     for k in range(7):
         assert np.array_equal(K[k], cross_matrix(v[k]))
     assert np.abs(np.einsum("nij,nj->ni", K, w) - np.cross(v, w)).max() < 1e-12
+
+
+def test_exp_and_left_jacobian():
+    """exp is matrix_from_rotvec (1e-12, also in the small-angle series below 1e-5 rad), and
+    J_l is the left Jacobian: exp(d + h) = exp(J_l h) exp(d) to first order, checked by central
+    differences (step 1e-6: truncation ~1e-12, rounding ~1e-10)."""
+    rng = np.random.default_rng(11)
+    d = np.vstack([rng.normal(size=(5, 3)), 1e-7 * rng.normal(size=(2, 3)), np.zeros((1, 3))])
+    R, Jl = exp_and_left_jacobian(d)
+    for k in range(d.shape[0]):
+        assert np.abs(R[k] - matrix_from_rotvec(d[k])).max() < 1e-12
+        for j in range(3):
+            h = np.zeros(3)
+            h[j] = 1e-6
+            dR = (matrix_from_rotvec(d[k] + h) - matrix_from_rotvec(d[k] - h)) / 2e-6
+            # exp([J_l h]x) R ~ (I + [J_l h]x) R: d R / d h_j = [J_l e_j]x R
+            assert np.abs(dR - cross_matrix(Jl[k][:, j]) @ R[k]).max() < 1e-8
