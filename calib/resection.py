@@ -10,12 +10,21 @@ cameras are ideal pinholes of one focal each (a known camera's pixels undistorte
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from wandcal.calib.camera import Pose
 from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian, matrix_from_rotvec
 from wandcal.calib.triangulation import triangulate_dlt
 
 __all__ = ["dlt_focal", "resect_camera", "triangulate_placed"]
+
+
+def _view_errors(R: np.ndarray, t: np.ndarray, f: float, X: np.ndarray, xc: np.ndarray) -> tuple:
+    """``(depth, error px)`` (n,) of points ``X`` (n, 3) in a camera ``X_cam = R X + t`` of focal
+    ``f`` against its centred pixels ``xc`` (n, 2); the error is NaN or inf behind the camera."""
+    Xc = X @ R.T + t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return Xc[:, 2], np.linalg.norm(f * Xc[:, :2] / Xc[:, 2:] - xc, axis=1)
 
 
 def triangulate_placed(poses: dict, focal: dict, c: np.ndarray, index: dict, usable: np.ndarray,
@@ -32,11 +41,9 @@ def triangulate_placed(poses: dict, focal: dict, c: np.ndarray, index: dict, usa
         ok = np.isfinite(X).all(axis=1)
         bad = np.zeros_like(use)
         for k, n in enumerate(names):
-            Xc = X[ok] @ poses[n].R.T + poses[n].t
-            with np.errstate(divide="ignore", invalid="ignore"):
-                err = focal[n] * np.linalg.norm(Xc[:, :2] / Xc[:, 2:] - c[index[n], ok] / focal[n], axis=1)
+            depth, err = _view_errors(poses[n].R, poses[n].t, focal[n], X[ok], c[index[n], ok])
             b = np.zeros(X.shape[0], dtype=bool)
-            b[ok] = use[k, ok] & ~((Xc[:, 2] > 0) & (err <= threshold_px))
+            b[ok] = use[k, ok] & ~((depth > 0) & (err <= threshold_px))
             bad[k] = b
         if not bad.any():
             break
@@ -96,10 +103,7 @@ def dlt_focal(X: np.ndarray, xc: np.ndarray, rng: np.random.Generator, threshold
         best = errors(P)[0] < threshold_px
         if best.sum() < 6:
             return float("nan")
-    M = P[0, :, :3]
-    import scipy.linalg
-
-    K, _ = scipy.linalg.rq(M)
+    K, _ = scipy.linalg.rq(P[0, :, :3])
     K = K / K[2, 2]
     f = 0.5 * (abs(K[0, 0]) + abs(K[1, 1])) * sx
     return float(f) if np.isfinite(f) and f > 0 else float("nan")
@@ -155,10 +159,10 @@ def resect_camera(X: np.ndarray, xc: np.ndarray, focals, threshold_px: float, re
         if not ok or inl is None or len(inl) < 6:
             continue
         inl = np.sort(inl.ravel())
-        Xc = obj[inl] @ matrix_from_rotvec(rvec.ravel()).T + tvec.ravel()
-        if np.any(Xc[:, 2] <= 0):
+        depth, err = _view_errors(matrix_from_rotvec(rvec.ravel()), tvec.ravel(), f, obj[inl], img[inl])
+        if np.any(depth <= 0):
             continue
-        err = float(np.median(np.linalg.norm(f * Xc[:, :2] / Xc[:, 2:] - img[inl], axis=1)))
+        err = float(np.median(err))
         key = (len(inl), -err)
         if best is None or key > best[0]:
             best = (key, f, rvec.ravel(), tvec.ravel(), inl)
@@ -173,8 +177,6 @@ def resect_camera(X: np.ndarray, xc: np.ndarray, focals, threshold_px: float, re
     p = sol.x if np.all(np.isfinite(sol.x)) else p0
     f_out = float(np.exp(p[6])) if refine_focal else float(f)
     R = matrix_from_rotvec(p[:3])
-    Xc = obj @ R.T + p[3:6]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        err = np.linalg.norm(f_out * Xc[:, :2] / Xc[:, 2:] - img, axis=1)
-    inliers = (Xc[:, 2] > 0) & (err <= threshold_px)
+    depth, err = _view_errors(R, p[3:6], f_out, obj, img)
+    inliers = (depth > 0) & (err <= threshold_px)
     return Pose(R, p[3:6]), f_out, int(inliers.sum()), inliers
