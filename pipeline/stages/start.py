@@ -23,10 +23,9 @@ import logging
 
 from wandcal.calib import paper
 from wandcal.calib.camera import Wand
-from wandcal.calib.fisheye_start import FOV_HYPOTHESES_DEG, MAX_RAY_DEG, PINHOLE_BELOW_DEG, calibrate_fisheye_start
-from wandcal.calib.lens_models import CENTRAL_RADIUS
+from wandcal.calib.fisheye_start import calibrate_fisheye_start
 from wandcal.calib.observations import WandObservations
-from wandcal.calib.resection_start import MIN_INLIER_FRACTION, PLACE_THRESHOLD_PX, calibrate_resection
+from wandcal.calib.resection_start import calibrate_resection
 from wandcal.stages.cache import StageCache, fingerprint
 
 __all__ = ["BUNDLE_START_PAIR_SAMPLES", "StartResult", "run_start"]
@@ -75,10 +74,10 @@ def run_start(obs: WandObservations, specs, wand: Wand, reference: str | None, m
     parts, extra = (obs.camera_names, obs.frames, obs.uv, specs, wand, reference, config), {}
     if known:  # absent otherwise: a calibration without known intrinsics keeps its key and its call
         parts, extra = parts + (known, refine_known), {"known": known, "refine_known": refine_known}
-    if fisheye:
-        parts = parts + ("fisheye-start", FOV_HYPOTHESES_DEG, MAX_RAY_DEG, PINHOLE_BELOW_DEG)
+    if fisheye:  # which start made it (the code that did is in every fingerprint)
+        parts = parts + ("fisheye-start",)
     elif method == "bundle":
-        parts = parts + ("resection-start", PLACE_THRESHOLD_PX, MIN_INLIER_FRACTION, "central", CENTRAL_RADIUS)
+        parts = parts + ("resection-start",)
     key = fingerprint("start", *parts)
 
     def compute():
