@@ -43,7 +43,7 @@ from wandcal.stages.axis import AXIS_FILE
 from wandcal.stages.cache import StageCache
 from wandcal.stages.ingest import discover_session
 from wandcal.calib.rejections import without_rejected
-from wandcal.stages.report import build_report, bundle_report
+from wandcal.stages.report import build_report, bundle_report, finite, finite_floats
 from wandcal.stages.scale import rescale_report, run_scale
 from wandcal.stages.start import run_start
 from wandcal.stages.synchronize import SyncConfig, run_synchronize, write_sync
@@ -632,17 +632,11 @@ def points_report(inputs: InputResult, fit) -> dict:
         n = sum(c["n_observations"] for c in stats.values())
         sq = sum(c["n_observations"] * c["reproj_rms_px"] ** 2 for c in stats.values() if c["n_observations"])
         out.update(n_points_used=int(fit.n_points_used), n_points_unused=int(fit.n_points_unused),
-                   n_views_used=int(n), reproj_rms_px=_finite(math.sqrt(sq / n)) if n else None,
+                   n_views_used=int(n), reproj_rms_px=finite(math.sqrt(sq / n)) if n else None,
                    cameras={name: {"n_observations": int(c["n_observations"]),
-                                   "reproj_rms_px": _finite(c["reproj_rms_px"])} for name, c in stats.items()},
-                   rejected=[{k: (_finite(v) if isinstance(v, float) else v) for k, v in r.items()}
-                             for r in fit.rejected_points])
+                                   "reproj_rms_px": finite(c["reproj_rms_px"])} for name, c in stats.items()},
+                   rejected=[finite_floats(r) for r in fit.rejected_points])
     return out
-
-
-def _finite(x):
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def _report(inputs: InputResult, sync, names, config: CalibrateConfig, start, rig, used, fit, clock_checks,

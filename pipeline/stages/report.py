@@ -22,10 +22,15 @@ __all__ = ["REPORT_FORMAT", "build_report", "bundle_report", "format_calibration
 REPORT_FORMAT = "wandcal-report/1"
 
 
-def _finite(x):
+def finite(x):
     """``float(x)``, or ``None`` for NaN/inf so that the report stays strict JSON."""
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def finite_floats(d: dict) -> dict:
+    """``d`` with its float values through :func:`finite` (the others as they are)."""
+    return {k: (finite(v) if isinstance(v, float) else v) for k, v in d.items()}
 
 
 def _left_out(obs: WandObservations, result) -> list[dict]:
@@ -39,22 +44,19 @@ def bundle_report(result, config) -> dict:
     """The bundle adjustment's part of ``report.json``: model, rejections, uncertainties, costs."""
     return {
         "bundle": {"model": result.model,
-                   "model_scores_px": {k: _finite(v) for k, v in result.model_scores.items()},  # NaN: none held out
-                   **({"lens_family_px": {name: {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.items()}
-                                          for name, d in result.lens_families.items()}}
+                   "model_scores_px": {k: finite(v) for k, v in result.model_scores.items()},  # NaN: none held out
+                   **({"lens_family_px": {name: finite_floats(d) for name, d in result.lens_families.items()}}
                       if getattr(result, "lens_families", None) else {}),
                    # the score test at f's training fit (why richer models were, or were not, fitted)
-                   **({"model_tests": {m: {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.items()}
-                                       for m, d in result.model_tests.items()}}
+                   **({"model_tests": {m: finite_floats(d) for m, d in result.model_tests.items()}}
                       if getattr(result, "model_tests", None) else {}),
-                   "sigma_px": _finite(result.sigma_px), "n_samples_used": int(result.n_samples_used),
+                   "sigma_px": finite(result.sigma_px), "n_samples_used": int(result.n_samples_used),
                    "n_observations": int(result.n_observations), "success": bool(result.success),
                    "message": result.message, "rounds": [dict(r) for r in result.rounds],
-                   "costs": [_finite(c) for c in result.costs], "config": dataclasses.asdict(config)},
-        "uncertainties": {name: {k: (_finite(v) if np.isscalar(v) else [_finite(x) for x in v])
+                   "costs": [finite(c) for c in result.costs], "config": dataclasses.asdict(config)},
+        "uncertainties": {name: {k: (finite(v) if np.isscalar(v) else [finite(x) for x in v])
                                  for k, v in u.items()} for name, u in result.uncertainties.items()},
-        "rejected": [{k: (_finite(v) if isinstance(v, float) else v) for k, v in r.items()}
-                     for r in result.rejected],
+        "rejected": [finite_floats(r) for r in result.rejected],
     }
 
 
@@ -100,14 +102,14 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
     cameras = {}
     for cam, n_frames, rms in zip(rig.cameras, evaluation.n_frames, evaluation.reproj_rms_px):
         intr = cam.intrinsics
-        cameras[cam.name] = {"n_frames": int(n_frames), "reproj_rms_px": _finite(rms), "focal_px": intr.f_px,
+        cameras[cam.name] = {"n_frames": int(n_frames), "reproj_rms_px": finite(rms), "focal_px": intr.f_px,
                              "principal_point_px": [intr.cx, intr.cy], "width": cam.width,
                              "height": cam.height,
                              "coverage": image_coverage(obs.uv[obs.index(cam.name)], cam.width, cam.height).to_dict()}
     graph = result.graph
     pairs = [{"cameras": [p.cam_i, p.cam_j], "n_shared": int(p.n_shared),
-              "focal_px": {p.cam_i: _finite(p.f_i), p.cam_j: _finite(p.f_j)},
-              "focal_source": p.focal_source, "cost": _finite(p.cost)} for p in result.pairs]
+              "focal_px": {p.cam_i: finite(p.f_i), p.cam_j: finite(p.f_j)},
+              "focal_source": p.focal_source, "cost": finite(p.cost)} for p in result.pairs]
     return {
         "format": REPORT_FORMAT,
         "method": method,
@@ -119,10 +121,10 @@ def build_report(obs: WandObservations, names, wand: Wand, result, evaluation, m
         "inputs": dict(inputs),
         "n_samples": int(evaluation.n_samples),
         "n_samples_read": obs.n_samples,
-        "reproj_rms_px": _finite(evaluation.overall_reproj_rms_px),
-        "reproj_mean_px": _finite(evaluation.overall_reproj_mean_px),
-        "wand_score_pct": _finite(evaluation.wand_score_pct),
-        "wand_mean_mm": _finite(evaluation.wand_mean_mm),
+        "reproj_rms_px": finite(evaluation.overall_reproj_rms_px),
+        "reproj_mean_px": finite(evaluation.overall_reproj_mean_px),
+        "wand_score_pct": finite(evaluation.wand_score_pct),
+        "wand_mean_mm": finite(evaluation.wand_mean_mm),
         "cameras": cameras,
         "left_out": _left_out(obs, result),
         "graph": {"edges": [{"cameras": [a, b], "n_shared": int(n)} for a, b, n in graph.edges],
