@@ -82,16 +82,21 @@ def test_a_principal_point_off_in_one_camera_fails_the_test(monkeypatch):
     """Twelve ideal cameras, cam6's principal point 10 px off, 400 samples: that camera's f+pp
     statistic is far beyond its limit (measured 154.5, limit 52.6; the whole model's 185.6 of
     94.3), so every model is fitted and the walk decides: f, as it chose before the test (held-out
-    f 0.4974, f+pp 0.4969 px: 0.1 %, not consistent enough), and as with no model ever within its
-    limit (SCORE_K -inf: the same path, every model fitted, f's score from the test's fit)."""
+    f 0.4974, f+pp 0.4969 px: 0.1 %, not consistent enough), and as with no test at all (f then
+    fitted from f+pp's solution: its held-out sigma 1.8e-5 of itself away; bound 1e-4)."""
     scene, obs, start = _ring(12, 400, 0, pp=[[0.0, 0.0]] * 6 + [[10.0, 0.0]] + [[0.0, 0.0]] * 5)
     res = bundle_adjust(obs, start, scene.wand, BundleConfig(intrinsics="auto"))
     t = res.model_tests["f+pp"]
     assert t["camera"] == "cam6" and t["camera_chi2"] > 2.0 * t["camera_limit"], res.model_tests
     assert set(res.model_scores) == {"f", "f+pp", "f+pp+k2", "full"} and res.model == "f", res.model_scores
-    monkeypatch.setattr(bundle_auto, "SCORE_K", -np.inf)  # no model ever within its limit: the walk alone
+    # no test at all (a singular one: f fitted from f+pp's solution, as before the test): the same choice
+    from wandcal.calib.bundle_score import ScoreTest
+
+    monkeypatch.setattr(bundle_auto, "score_test", lambda *a: ScoreTest({}, {}, 0, True))
     off = bundle_adjust(obs, start, scene.wand, BundleConfig(intrinsics="auto"))
-    assert off.model == res.model and off.model_scores == res.model_scores
+    assert off.model == res.model and set(off.model_scores) == set(res.model_scores)
+    for model, score in res.model_scores.items():  # f's fit from the start instead: measured 1.8e-5 relative
+        assert abs(off.model_scores[model] / score - 1.0) < 1e-4, (model, score, off.model_scores[model])
 
 
 def test_radial_distortion_fails_the_test():
