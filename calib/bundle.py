@@ -524,11 +524,11 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
                 return False
             st, sig, rms = heldout()
             probe["fit"] = fisheye_fit(setup, st, keep, sig)
-            return clearly_fisheye(setup, st, keep, sig, MODELS[2], probe["fit"], rms)
+            return clearly_fisheye(setup, MODELS[2], probe["fit"], rms)
 
         model, scores, chosen, sigma, rms, tests = choose_model(setup, state, keep, sigma, after_mid=after_mid)
-        chosen, model, families = choose_family(setup, chosen, keep, sigma, model, fish_fit=probe.get("fit"),
-                                                rms=rms, gain=probe.get("gain"))
+        chosen, model, families = choose_family(setup, chosen, keep, sigma, model, rms, fish_fit=probe.get("fit"),
+                                                gain=probe.get("gain"))
         # a changed lens family starts the rounds from its own fit, every sample re-posed there; lenses
         # that need distortion from the choice's cameras, every sample posed afresh (posed_afresh)
         if chosen.fisheye_mask.any():

@@ -142,18 +142,6 @@ def radial_gain(fit) -> np.ndarray:
     return out
 
 
-def _heldout_rms(setup: Setup, state: BundleState, model: str, keep: np.ndarray, sigma_px: float,
-                 rms=None) -> np.ndarray:
-    """(n_cams,) held-out RMS (px) per camera of the fit ``state`` of ``model``: ``rms`` where
-    the choice gave it (its own held-out re-fit of that fit), else the held-out samples' poses
-    re-fitted with its cameras fixed (:func:`camera_rms`)."""
-    if rms is not None:
-        return rms
-    _, test = holdout_split(setup.config, keep)
-    ho = solve(setup, state, model, test, sigma_px, fix_cameras=True, ftol=max(setup.config.ftol, CHOICE_FTOL))
-    return camera_rms(ho)
-
-
 def fisheye_fit(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float):
     """The all-fisheye training fit from the pinhole fit ``state`` and its held-out re-fit:
     ``(fish, fish_ho)`` (:func:`choose_family` takes it as ``fish_fit``)."""
@@ -165,20 +153,19 @@ def fisheye_fit(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: fl
     return fish, fish_ho
 
 
-def clearly_fisheye(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str, fish_fit,
-                    rms=None):
+def clearly_fisheye(setup: Setup, model: str, fish_fit, rms: np.ndarray):
     """True where every camera's held-out RMS in ``fish_fit`` (:func:`fisheye_fit`) is below
-    :data:`EARLY_RATIO` times its RMS under the pinhole fit ``state`` of ``model`` (``rms``, the
-    choice's held-out RMS per camera of that fit, where given) and by :data:`FAMILY_FLOOR_PX`."""
-    rms_p, rms_f = _heldout_rms(setup, state, model, keep, sigma_px, rms), camera_rms(fish_fit[1])
+    :data:`EARLY_RATIO` times ``rms``, its held-out RMS under the pinhole fit of ``model`` (the
+    choice's, :func:`wandcal.calib.bundle_auto.camera_rms`), and by :data:`FAMILY_FLOOR_PX`."""
+    rms_p, rms_f = rms, camera_rms(fish_fit[1])
     clear = _better(rms_f, rms_p, 1.0 - EARLY_RATIO)
     log.info("auto lens family after %s (held-out RMS fisheye / pinhole): %s", model,
              ", ".join(f"{n} {f:.3f}" for n, f in zip(setup.names, rms_f / rms_p)))
     return bool(clear.all())
 
 
-def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str,
-                  fish_fit=None, rms=None, gain=None):
+def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float, model: str, rms: np.ndarray,
+                  fish_fit=None, gain=None):
     """Each camera's lens family under the model ``model`` chosen by ``"auto"`` (module docstring).
 
     ``state`` is the choice's (its training fit). Returns ``(state, model, scores)``: the state to
@@ -189,8 +176,7 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     {"pinhole_px", "fisheye_px", "mixed_px", "model"}}`` (held-out RMS per camera in the all-pinhole,
     all-fisheye and, where fitted, mixed fits), empty when not tried. ``fish_fit``: the all-fisheye
     fit already made (:func:`fisheye_fit`, from another pinhole model's fit), else it is made here;
-    ``rms``: the choice's held-out RMS per camera of ``state`` (else its held-out samples are
-    re-fitted here). ``gain``: :func:`radial_gain` per camera of ``f+pp+k2``'s training fit; where
+    ``rms``: the choice's held-out RMS per camera of ``state``. ``gain``: :func:`radial_gain` per camera of ``f+pp+k2``'s training fit; where
     no camera's reaches :data:`RADIAL_HINT` (and none is a known fisheye) and no all-fisheye fit
     is given, every camera stays a pinhole unfitted (``scores``: ``{"pinhole_px",
     "radial_gain", "model"}``).
@@ -201,7 +187,7 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     train, test = holdout_split(cfg, keep)
     loose = max(cfg.ftol, CHOICE_FTOL)
     # the pinhole side is the choice's own training fit (``state``, ``sigma_px``) and its held-out re-fit
-    rms_p = _heldout_rms(setup, state, model, keep, sigma_px, rms)
+    rms_p = rms
     if fish_fit is None and gain is not None and np.all(gain < RADIAL_HINT) and not state.fisheye_mask.any():
         log.info("auto lens family: no camera's radial gain reaches %.3g (%s): every camera a pinhole", RADIAL_HINT,
                  ", ".join(f"{n} {g:.4f}" for n, g in zip(setup.names, gain)))
