@@ -102,8 +102,7 @@ def loss_value(name: str, z: np.ndarray) -> np.ndarray:
 
 def robust_cost(name: str, r: np.ndarray, f_scale: float) -> float:
     """``0.5 sum f_scale^2 rho((r / f_scale)^2)`` (least_squares' ``cost``)."""
-    rho = loss_value(name, (np.asarray(r) / f_scale) ** 2)
-    return float(0.5 * f_scale**2 * rho.sum())
+    return float(0.5 * f_scale**2 * _loss_sum(name, np.asarray(r, dtype=np.float64), f_scale))
 
 
 @dataclass(frozen=True, eq=False)

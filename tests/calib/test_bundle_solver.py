@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from wandcal.calib.bundle_problem import N_WAND, build_problem, jacobian, pack, residuals
-from wandcal.calib.bundle_solver import (HESSIAN_FLOOR, LOSSES, _weights, linearize, loss_rho, loss_value,
-                                         reduced_system)
+from wandcal.calib.bundle_solver import (HESSIAN_FLOOR, LOSSES, _weights, curvature_weights, linearize, loss_rho,
+                                         loss_value, reduced_system)
 from wandcal.renders.scenes import ring_aimed
 
 from .conftest import true_state_problem
@@ -97,7 +97,7 @@ def test_robust_masked_linearisation_is_the_dense_normal_equations(model):
     ne = linearize(p, x, "soft_l1", 0.3)
     r = residuals(p, x)
     n_w = 2 * p.markers_per_view * p.n_obs
-    w, h = _weights("soft_l1", r[:n_w], 0.3, False, 1.0)
+    w, h = curvature_weights("soft_l1", r[:n_w], 0.3)  # the weights linearize gives (its zone)
     np.testing.assert_array_equal(ne.err.ravel(), r[:n_w])
     np.testing.assert_array_equal(ne.weights.ravel(), w)
     hw = np.concatenate([h * np.repeat(mask.ravel(), 2), np.ones(r.size - n_w)])  # prior rows unweighted
