@@ -70,10 +70,11 @@ def _fields(strs) -> tuple:
 
 def test_parse_floats_is_float_bit_for_bit():
     """Every field parse_floats reads is float(text) to the bit: repr of uniform pixels, of
-    random doubles of every exponent, '%.6f' / '%.12f' / '%.19f' texts, 17-digit texts next to
-    half-way points and 19-digit texts of the half-way points themselves (the double rounding
-    its long-double quotient must not fall for); the fields it leaves to float are only the
-    rare ones it cannot be sure of (measured: 0.1 % of the pixels' repr; asserted < 1 %) and the
+    random doubles of every exponent, '%.6f' / '%.12f' / '%.19f' texts, 17-digit texts of doubles
+    and 19-digit texts of the half-way points between neighbouring doubles (the double rounding
+    its long-double quotient must not fall for: it must leave nearly all of those to float,
+    measured 98.8 %, asserted > 95 %); the fields it leaves to float are otherwise only the rare
+    ones it cannot be sure of (measured: 0.2 % of the pixels' repr; asserted < 1 %) and the
     non-plain forms, and a plain field's sign, leading zeros and missing digits before or after
     the point are read right."""
     from wandcal.formats.csv_text import _LONG_EXACT, parse_floats
@@ -86,7 +87,8 @@ def test_parse_floats_is_float_bit_for_bit():
     strs = ([repr(v) for v in px.tolist()] + [repr(v) for v in anything.tolist()]
             + ["%.6f" % v for v in px[:20000].tolist()] + ["%.12f" % v for v in px[:20000].tolist()]
             + ["%.19f" % v for v in rng.uniform(0, 1, 20000).tolist()] + ["%.17g" % v for v in near.tolist()]
-            + [format(h, ".19g") for h in halfway] + [str(v) for v in rng.integers(0, 10**6, 2000).tolist()])
+            + [np.format_float_positional(h, precision=19, unique=False, fractional=False) for h in halfway]
+            + [str(v) for v in rng.integers(0, 10**6, 2000).tolist()])
     plain = ["5.", "-.5", ".25", "-7", "00012.5000", "1234567890.123456789", "-0.000123", "3"]
     other = ["", ".", "-", "--1", "+1", "1e5", "nan", "inf", "1_0", " 1", "1.5 ", "1.2.3", "12-3",
              "0.1234567890123456789", "18446744073709551616"]
@@ -99,6 +101,8 @@ def test_parse_floats_is_float_bit_for_bit():
         if o:
             assert np.float64(v).tobytes() == np.float64(float(text)).tobytes(), text
     assert 1 - ok[:100000].mean() < 0.01
+    i0 = 100000 + 20000 + 4 * 20000  # the half-way points' texts (after the pixels, anything, four 20000s)
+    assert ok[i0:i0 + 20000].mean() < 0.05
     left = [t for t, o in zip(plain, ok[len(strs):len(strs) + len(plain)]) if not o]
     assert left == ["-.5", ".25"]  # powers of two, whose spacing differs either side: float reads them
     assert not ok[len(strs) + len(plain):].any()
