@@ -37,26 +37,19 @@ def test_products_give_the_rows_least_squares_fit():
                 top = rows.singular_values[:, 0].max()
                 assert np.abs(rows.singular_values - prod.singular_values).max() < 1e-12 * top
     # one set of camera j's points for every set (the offset search's case): short sets take the
-    # stacked product, the same least squares as the SVD fit of the rows (measured: G to 2.9e-13
-    # lifted, 2.2e-14 plain); long sets the chunked sums, the same as given per set, bit for bit
-    a, b, _, _ = _normalised_sets(range(70, 74), 300)
-    la, lb = lift_points(a[..., :2]), lift_points(b[..., :2])
-    lb1 = np.ascontiguousarray(np.broadcast_to(lb[:1], lb.shape))
-    w = rng.uniform(0, 1, la.shape[:2])
-    for m, ridge in ((3, 0.0), (4, 1e-3)):
-        assert la.shape[1] <= NORMAL_CHUNK_ENTRIES // (m * (m + 1) // 2) ** 2  # the stacked branch
-        one = fit_epipolar_products(symmetric_products(_planes(la), m), symmetric_products(_planes(lb[:1]), m), w,
-                                    ridge=ridge)
-        rows = fit_epipolar_batch(epipolar_rows(la[..., :m], lb1[..., :m]), w, ridge=ridge)
-        assert _same_up_to_sign(rows.G, one.G) < 1e-9
-    a, b, _, _ = _normalised_sets(range(60, 63), 3000)
-    la, lb = lift_points(a[..., :2]), lift_points(b[..., :2])
-    lb1 = np.broadcast_to(lb[:1], lb.shape)
-    w = rng.uniform(0, 1, la.shape[:2])
-    qa = symmetric_products(_planes(la), 4)
-    one = fit_epipolar_products(qa, symmetric_products(_planes(lb[:1]), 4), w, ridge=1e-3)
-    each = fit_epipolar_products(qa, symmetric_products(_planes(np.ascontiguousarray(lb1)), 4), w, ridge=1e-3)
-    np.testing.assert_array_equal(one.G, each.G)
+    # stacked product, long ones the chunked sums; both the least squares of the SVD fit of the
+    # rows (measured: G to 2.9e-13 short and 6.4e-13 long lifted, 2.2e-14 plain)
+    for seeds, n in ((range(70, 74), 300), (range(60, 63), 3000)):
+        a, b, _, _ = _normalised_sets(seeds, n)
+        la, lb = lift_points(a[..., :2]), lift_points(b[..., :2])
+        lb1 = np.ascontiguousarray(np.broadcast_to(lb[:1], lb.shape))
+        w = rng.uniform(0, 1, la.shape[:2])
+        for m, ridge in ((3, 0.0), (4, 1e-3)):
+            one = fit_epipolar_products(symmetric_products(_planes(la), m), symmetric_products(_planes(lb[:1]), m), w,
+                                        ridge=ridge)
+            rows = fit_epipolar_batch(epipolar_rows(la[..., :m], lb1[..., :m]), w, ridge=ridge)
+            assert _same_up_to_sign(rows.G, one.G) < 1e-9
+    assert 300 <= NORMAL_CHUNK_ENTRIES // 100 < 3000  # the two branches, for the lifted sets
 
 
 def test_products_are_the_pairs_of_coordinates_homogeneous_first():
