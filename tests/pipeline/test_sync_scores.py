@@ -5,7 +5,7 @@ a known offset, dropped frames, blanked markers and A/C swapped in some frames."
 
 import numpy as np
 
-from wandcal.sync.epipolar import epipolar_inlier_counts, lifted_inlier_counts
+from wandcal.sync.epipolar import epipolar_inlier_counts
 from wandcal.sync.offsets import _check_track, _paired, _scores, _subsample
 from tests.pipeline.test_sync import _plan, _spoil, _windows
 
@@ -22,8 +22,9 @@ def test_gathered_scores_are_the_general_counts_and_peak_at_the_true_offset():
     frame of camera j (the coarse scan's subsampling): the gathered path gives the same counts as
     epipolar_inlier_counts of the paired markers, exactly (the same fits; measured: equal), and
     both peak at the true offset with over 85 % of its pairs consistent (measured 93 %, plain and
-    lifted) and the best
-    candidate 3 or more frames away under half of it (measured 0.21 plain, 0.25 lifted)."""
+    lifted) and the best candidate 3 or more frames away under half of it (measured 0.21 plain,
+    0.25 lifted). The gathered path gives camera j's points once for every set (the stacked
+    product of fit_epipolar_products), the general one per set."""
     (fi, ui), (fj, uj) = _pair()
     ti, tj = _check_track(fi, ui, "i"), _check_track(fj, uj, "j")
     sub = _subsample(tj, tj.slots.size // 2)
@@ -40,23 +41,3 @@ def test_gathered_scores_are_the_general_counts_and_peak_at_the_true_offset():
         far = np.abs(offsets - offsets[k]) >= 3
         assert got[far].max() < 0.5 * got[k], (got[far].max(), got[k])
 
-
-def test_one_set_of_camera_j_points_is_every_sets():
-    """lifted_inlier_counts with camera j's points given once (a leading 1, the stacked product of
-    fit_epipolar_products) and repeated per set (one product per set): the same counts (measured
-    equal: the normal matrices differ only in the order of their sums)."""
-    (fi, ui), (fj, uj) = _pair(seed=2)
-    ti, tj = _check_track(fi, ui, "i"), _check_track(fj, uj, "j")
-    offsets = np.arange(27, 48)
-    K, n = offsets.size, 3 * tj.slots.size
-    idx = np.clip(np.searchsorted(ti.slots, tj.slots[None, :] + offsets[:, None]), 0, ti.slots.size - 1)
-    hit = ti.slots[idx] == tj.slots[None, :] + offsets[:, None]
-    marker = (idx[..., None] * 3 + np.arange(3)).reshape(K, n)
-    valid = np.repeat(hit, 3, axis=1) & ti.finite.reshape(-1)[marker] & tj.finite.reshape(1, n)
-    la = np.take(ti.lifted.reshape(4, -1), marker, axis=1)
-    lb = tj.lifted.reshape(4, 1, n)
-    for lifted in (False, True):
-        once = lifted_inlier_counts(la, lb, valid, 2.0, lifted, ti.T[0, 0], tj.T[0, 0])
-        each = lifted_inlier_counts(la, np.repeat(lb, K, axis=1), valid, 2.0, lifted, ti.T[0, 0], tj.T[0, 0])
-        np.testing.assert_array_equal(once, each)
-        assert once.max() > 0.9 * valid.sum(axis=1).max()
