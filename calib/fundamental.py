@@ -2,16 +2,17 @@
 
 Convention (METHOD.md): ``x_j^T F x_i = 0``, ``F e_i = 0``, ``F^T e_j = 0``.
 
-One linear fit and one Sampson distance serve every caller, batched over ``K`` correspondence
-sets: :func:`fit_epipolar_batch` (weighted least squares on the rows of :func:`epipolar_rows`,
-rank 2 enforced) and :func:`sampson_distance_batch`. Both take homogeneous points ``(x, y, 1)``
-(a fundamental matrix, 3 x 3) or points lifted to ``(x, y, 1, x^2 + y^2)`` (:func:`lift_points`:
-the epipolar constraint of two cameras with one-parameter division-model distortion, a 4 x 4
-matrix; Fitzgibbon 2001). :func:`fundamental_8point` and :func:`sampson_distance` are the
-single-set calls; :mod:`wandcal.sync.offsets` scores hundreds of candidate sets at once, with the
-same fit and distance laid out for that (:func:`fit_epipolar_products`, the normal matrices from
-the points' symmetric products; :func:`sampson_squared_planes`, coordinate planes), equal to
-them to rounding.
+One linear least squares and one Sampson distance, batched over ``K`` correspondence sets, on
+homogeneous points ``(x, y, 1)`` (a fundamental matrix, 3 x 3) or points lifted to ``(x, y, 1,
+x^2 + y^2)`` (:func:`lift_points`: the epipolar constraint of two cameras with one-parameter
+division-model distortion, a 4 x 4 matrix; Fitzgibbon 2001), rank 2 enforced. The least squares
+is solved two ways: by the SVD of the weighted rows of :func:`epipolar_rows`
+(:func:`fit_epipolar_batch`, accurate to their rounding; :func:`fundamental_8point`'s), and by
+its normal equations formed from the points' symmetric products (:func:`fit_epipolar_products`,
+for :mod:`wandcal.sync.offsets`, which scores hundreds of candidate sets at once; tested against
+the SVD). Every Sampson distance is :func:`sampson_squared_planes`' (coordinate planes, squared);
+:func:`sampson_distance_batch` and :func:`sampson_distance` are its square root for points
+given point by point.
 
 References
 ----------
@@ -141,9 +142,7 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0) -> EpipolarFit:
         raise ValueError(f"rows must be an array of shape (K, n, 9) or (K, n, 16), got shape {rows.shape}")
     m = {9: 3, 16: 4}[mm]
     if weight is not None:
-        weight = check_array(weight, (K, n), "weight")
-        if np.any(weight < 0):
-            raise ValueError(f"weight must be >= 0, got {np.count_nonzero(weight < 0)} negative entries")
+        weight = _check_weight(weight, K, n)
     ridge = check_number(ridge, "ridge", ge=0)
     if ridge and m != 4:
         raise ValueError(f"ridge must be 0 for rows of 3 x 3 matrices (it pulls the entries of lifted 4 x 4 ones), "
@@ -156,6 +155,14 @@ NORMAL_CHUNK_ENTRIES = 2**18
 wheels' BLAS) runs a product of more multiply-adds than this on several threads; on a loaded
 machine those threads wait for each other (one product of thousands of rows took many times the
 CPU time of the same sums in products of this size, on 2 shared cores)."""
+
+
+def _check_weight(weight, K: int, n: int) -> np.ndarray:
+    """(K, n) float64 pair weights, finite and >= 0 (0/1 masks given as bool too), or a ValueError."""
+    weight = check_array(np.asarray(weight, dtype=np.float64), (K, n), "weight")
+    if np.any(weight < 0):
+        raise ValueError(f"weight must be >= 0, got {np.count_nonzero(weight < 0)} negative entries")
+    return weight
 
 
 def _fit_epipolar(rows: np.ndarray, weight, ridge: float) -> EpipolarFit:
@@ -247,12 +254,12 @@ def fit_epipolar_products(qa, qb, weight, *, ridge: float = 0.0) -> EpipolarFit:
     EpipolarFit
     """
     qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
-    weight = np.asarray(weight, np.float64)
     if qa.ndim != 3 or qa.shape[1] not in (6, 10) or qb.ndim != 3 or qb.shape[1:] != qa.shape[1:] \
-            or qb.shape[0] not in (1, qa.shape[0]) or weight.shape != (qa.shape[0], qa.shape[2]):
-        raise ValueError(f"qa and qb must be arrays of shape (K, 6 or 10, n) (qb's K may be 1) and weight (K, n), got "
-                         f"shapes {qa.shape}, {qb.shape} and {weight.shape}")
+            or qb.shape[0] not in (1, qa.shape[0]):
+        raise ValueError(f"qa and qb must be arrays of shape (K, 6 or 10, n) (qb's K may be 1), got shapes {qa.shape} "
+                         f"and {qb.shape}")
     K, t, n = qa.shape
+    weight = _check_weight(weight, K, n)
     m = {6: 3, 10: 4}[t]
     ridge = check_number(ridge, "ridge", ge=0)
     if ridge and m != 4:

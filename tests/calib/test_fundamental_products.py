@@ -75,3 +75,7 @@ def test_products_reject_bad_shapes_and_a_ridge_on_homogeneous_points():
         fit_epipolar_products(q6, np.ones((3, 6, 20)), np.ones((2, 20)))
     with pytest.raises(ValueError, match="ridge must be 0"):
         fit_epipolar_products(q6, q6, np.ones((2, 20)), ridge=1e-3)
+    with pytest.raises(ValueError, match="weight must be >= 0"):
+        fit_epipolar_products(q6, q6, -np.ones((2, 20)))
+    with pytest.raises(ValueError, match="weight must be"):
+        fit_epipolar_products(q6, q6, np.full((2, 20), np.nan))
