@@ -175,7 +175,7 @@ def _parse_rows(path, cam_index, marker_index) -> tuple:
 
 
 PARSE_CHUNK_LINES = 200_000
-"""Lines converted at a time by :func:`_parse_columns` (its memory: ~60 bytes a field)."""
+"""Lines converted at a time by :func:`_parse_columns` (its memory grows with them)."""
 
 
 def _parse_columns(path, cam_index, marker_index) -> tuple | None:
@@ -229,7 +229,7 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
     for a in range(0, n, PARSE_CHUNK_LINES):
         b = min(a + PARSE_CHUNK_LINES, n)
         lo, hi = int(line_start[a]), int(line_end[b - 1])
-        chunk = np.concatenate([raw[lo:hi], np.zeros(32, np.uint8)])  # padded for the fields' windows
+        chunk = raw[lo:hi]  # (csv_text's field windows pad their own ends)
         bounds = np.concatenate([line_start[a:b, None], commas[a:b], line_end[a:b, None]], axis=1) - lo
         field = {f: (bounds[:, f] + (f > 0), bounds[:, f + 1]) for f in range(n_fields)}
         cam = _camera_column(chunk, *field[ic], cameras)
@@ -279,7 +279,9 @@ def _column(parsed, chunk: np.ndarray, start, end, convert, dtype) -> np.ndarray
     value, ok = parsed
     if not ok.all():
         bad = np.flatnonzero(~ok)
-        value[bad] = np.fromiter((convert(chunk[start[i]:end[i]].tobytes().decode()) for i in bad.tolist()), dtype, bad.size)
+        view = memoryview(chunk)  # a field's bytes without a NumPy slice each
+        value[bad] = np.fromiter((convert(bytes(view[s:e]).decode()) for s, e in zip(start[bad].tolist(),
+                                                                                   end[bad].tolist())), dtype, bad.size)
     return value
 
 
