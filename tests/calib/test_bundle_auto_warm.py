@@ -109,9 +109,10 @@ def test_radial_gain_sees_radial_patterns_only_and_leaves_the_radial_rig_pinhole
     every camera (measured 0.03-0.29 %), so the all-fisheye fit is not made and every camera stays
     a pinhole, as when it is made (RADIAL_HINT 0: that fit worse on every camera). On the same
     fit's geometry, residuals that are a radial function of the ray angle (0.5 theta + 0.3 theta^3
-    px) are taken up whole (gain 1 to 1e-8, the square root of rounding), the same pattern turned 90
-    degrees not at all (0), and the two together as the radial one's share (gain ``1 - sqrt(1/2)``
-    to 1e-9)."""
+    px) are taken up whole (gain 1 within 1e-7: measured 1.5e-8 below, the gain being the square
+    root of a difference that rounding sets near 1e-16 of itself), the same pattern turned 90
+    degrees not at all (measured 0, bound 1e-6), and the two together as the radial one's share
+    (gain ``1 - sqrt(1/2)`` to 1e-9, measured 1e-16)."""
     import wandcal.calib.bundle_family as bundle_family
 
     fits = []
@@ -135,7 +136,7 @@ def test_radial_gain_sees_radial_patterns_only_and_leaves_the_radial_rig_pinhole
     u, theta = _ray_directions(fit)
     pattern = (0.5 * theta + 0.3 * theta**3)[..., None] * u
     turned = np.stack([-pattern[..., 1], pattern[..., 0]], axis=-1)
-    for errors, lo, hi in ((pattern, 1.0 - 1e-6, 1.0 + 1e-9), (turned, 0.0, 1e-6),
+    for errors, lo, hi in ((pattern, 1.0 - 1e-7, 1.0 + 1e-9), (turned, 0.0, 1e-6),
                            (pattern + turned, 1 - np.sqrt(0.5) - 1e-9, 1 - np.sqrt(0.5) + 1e-9)):
         wide = dataclasses.replace(fit, errors=errors, sigma_px=10.0)  # no 4-sigma cut
         g = real(wide)
