@@ -94,7 +94,7 @@ REFIT_RATIO = 1.25
 """A simpler model is fitted again from the chosen model's solution (a better minimum might
 change the choice) only if its held-out sigma is within this factor of the chosen one's; one 25 %
 worse is a model that cannot fit (e.g. no distortion on a wide lens), and a refit from a far
-richer solution is the slowest fit of all (measured 17-19 s of a 58 s choice on the wide rig)."""
+richer solution is the choice's slowest fit on the wide rig (``wandcal bench lens`` times it)."""
 
 REFIT_WALD_TOL = 0.01
 """A simpler model is fitted again from the chosen model's solution (:data:`REFIT_RATIO`) only
@@ -147,9 +147,8 @@ goes on to :data:`CHOICE_FTOL` and is tested again; where it fails, the choice g
 without the test, ``f``'s fit unused. Measured:
 ``f``'s fit converged in 2-3 steps on ``wandcal bench scale``'s rings and the demo; on ``wandcal
 bench lens``'s wide rigs (a pinhole fit of wide lenses) it takes 12-14 steps, and the test at 4
-fails there 110-270-fold, so the test costs those rigs 4 steps and one linearisation (their
-bundle adjustments' CPU time summed over seeds 0-4 was the same with and without the test, back
-to back: the 4 steps are reused as f's fit's start)."""
+fails there 110-270-fold, so the test costs those rigs 4 steps and one linearisation (``wandcal
+bench lens`` times them; the 4 steps are reused as f's fit's start)."""
 
 LED_MAX_SPREAD_GROWTH = 10.0
 """A single LED: a richer model is taken only if its worst camera rotation sigma (training fit's

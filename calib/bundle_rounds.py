@@ -37,8 +37,9 @@ WAND_ONLY_ITERATIONS = 30
 # Relative cost decrease that ends a solve whose only use is a decision (model scores, which
 # observations to reject): the decisions do not change below it.
 LOOSE_FTOL = 1e-6
-# A round whose flips, repairs and rejections touched at most this fraction of the views it
-# solved (e.g. 1 view of 960,000 rejected by chance on the 48-camera ring) is followed by a solve
+# A round whose flips touched at most this fraction of its samples, or whose repairs and
+# rejections this fraction of its views (e.g. 1 view of 960,000 rejected by chance on the
+# 48-camera ring), is followed by a solve
 # to the full tolerance at once: so little moves that the next decisions are nearly always
 # "nothing", and that solve is then the last (no separate polish). Measured on the 48 x 20,000
 # ring from the paper's start: rounds of 4 + 1 + 1 joint steps became 4 + 2, the same minimum.
@@ -605,7 +606,7 @@ def run_rounds(setup: Setup, state: BundleState, model: str, keep: np.ndarray, s
 
     Rounds that only prepare a decision (flip, reject, re-weight the pp prior) stop at
     ``LOOSE_FTOL``; the last one, after which nothing changed, converges to ``config.ftol``. After
-    a round that changed at most ``SMALL_CHANGE`` of its views the next solve converges to
+    a round that changed at most ``SMALL_CHANGE`` of its samples (flips) or views the next solve converges to
     ``config.ftol`` at once, and if nothing changes after it, it is the last.
     Views repaired by :func:`flag_outliers` are solved with their repaired pixels from then on
     (``Rounds.uv``), markers it masks stay out (``Rounds.marker_mask``); ``setup`` itself is

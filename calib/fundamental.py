@@ -153,8 +153,7 @@ def fit_epipolar_batch(rows, weight=None, *, ridge: float = 0.0) -> EpipolarFit:
 NORMAL_CHUNK_ENTRIES = 2**18
 """Pairs times unknowns squared of one matrix product of :func:`fit_epipolar_products`. OpenBLAS (the
 wheels' BLAS) runs a product of more multiply-adds than this on several threads; on a loaded
-machine those threads wait for each other (one product of thousands of rows took many times the
-CPU time of the same sums in products of this size, on 2 shared cores)."""
+machine those threads wait for each other, where products of this size each run on one."""
 
 
 def _check_weight(weight, K: int, n: int) -> np.ndarray:
