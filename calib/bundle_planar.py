@@ -22,6 +22,7 @@ import numpy as np
 from wandcal.calib.bundle_lens import distortion
 
 N_GEOM = 6  # planar columns d/dX_world (3) then d/d delta (3), before the intrinsics
+N_DIR = 2  # the wand's direction-update columns, after N_GEOM in wand_planar's layout
 
 
 def planar_projection(problem, t, k: np.ndarray, X: np.ndarray, radius_mm: float, n_intr: int | None,
@@ -146,7 +147,7 @@ def gram_upper(hJ: np.ndarray, J: np.ndarray, pairs) -> np.ndarray:
     return out
 
 
-WAND_COLS = (0, 1, 2, 6, 7)  # :func:`wandcal.calib.bundle_problem.wand_planar`'s wand columns (centre, direction)
+WAND_COLS = (0, 1, 2, *range(N_GEOM, N_GEOM + N_DIR))  # :func:`wandcal.calib.bundle_problem.wand_planar`'s wand columns (centre, direction)
 
 
 @dataclass(frozen=True, eq=False)
@@ -189,7 +190,7 @@ def gram_plan(slots: np.ndarray, width: int) -> GramPlan:
     """The :class:`GramPlan` of the free camera ``slots`` (increasing), the Jacobian computed over
     the first ``width`` slots (no camera slot: the wand blocks alone)."""
     n_intr = max(0, width - N_GEOM)
-    cols = [3 + p if p < 3 else (p - 3 if p < 6 else N_GEOM + 2 + p - 6) for p in slots]
+    cols = [3 + p if p < 3 else (p - 3 if p < 6 else N_GEOM + N_DIR + p - 6) for p in slots]
     sign = np.array([-1.0 if 3 <= p < 6 else 1.0 for p in slots])
     pairs, where = [], {}
 

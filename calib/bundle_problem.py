@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.sparse as sp
 
-from wandcal.calib.bundle_planar import N_GEOM, WAND_COLS, planar_projection
+from wandcal.calib.bundle_planar import N_DIR, N_GEOM, WAND_COLS, planar_projection
 from wandcal.calib.camera import Wand
 from wandcal.calib.priors import PRIOR_SLOTS, IntrinsicsPrior
 from wandcal.calib.rotations import exp_and_left_jacobian
@@ -416,7 +416,7 @@ def wand_planar(problem: BundleProblem, t: SharedTerms, lo: int, hi: int, n_intr
     k, s = problem.obs_cam[lo:hi], problem.obs_sample[lo:hi]
     o = problem.offsets_mm[:, None]
     X = (t.centers.T[:, s], t.d.T[:, s], o)  # the markers c + o d, c and d (3, n)
-    u, v, J = planar_projection(problem, t, k, X, problem.marker_radius_mm, n_intr, spare=2,
+    u, v, J = planar_projection(problem, t, k, X, problem.marker_radius_mm, n_intr, spare=N_DIR,
                                 rotations=problem.n_cam_params > 0)
     if J is None:
         return u, v, None
@@ -469,7 +469,7 @@ def _project(problem: BundleProblem, t: SharedTerms, with_jacobian: bool, lo: in
     if not with_jacobian:
         return uv, None
     Jw = np.ascontiguousarray(J[list(WAND_COLS)].transpose(3, 2, 1, 0))
-    i0 = N_GEOM + 2  # wand_planar's intrinsic columns follow its two direction columns
+    i0 = N_GEOM + N_DIR  # wand_planar's intrinsic columns follow its direction columns
     Jc = _blocked_camera(J, slice(i0, i0 + n_intr), n_intr, width) if problem.n_cam_params else None
     return uv, (Jc, Jw)
 
