@@ -361,10 +361,13 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
 
     spread = {}  # a single LED: each model's worst camera rotation sigma (deg) at its training fit
 
-    def fit_and_score(st: BundleState, model: str, sigma: float, fit=None):
-        """The training fit of ``model`` from ``st`` (``fit``: made already) and its held-out re-fit."""
-        if fit is None:
-            fit = solve(setup, reset(st, model), model, train, sigma, ftol=loose)
+    def fit_and_score(st: BundleState, model: str, sigma: float):
+        """The training fit of ``model`` from ``st`` and its held-out re-fit (:func:`score_fit`)."""
+        return score_fit(solve(setup, reset(st, model), model, train, sigma, ftol=loose), model)
+
+    def score_fit(fit, model: str):
+        """The held-out re-fit of ``model``'s training ``fit``: ``(held-out sigma, the state with the
+        held-out samples' poses, the training sigma, fit)``, its errors and RMS kept for the walk."""
         if setup.wand.is_led:
             spread[model] = rotation_spread_deg(fit)
         ho = solve(setup, fit.state, model, test, fit.sigma_px, fix_cameras=True, ftol=loose)
@@ -429,7 +432,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
                  ", ".join(f"{m} chi2 {v['chi2']:.1f} (limit {v['limit']:.1f}; {v['camera']} {v['camera_chi2']:.1f}, "
                            f"limit {v['camera_limit']:.1f})" for m, v in tests.items()) or "singular")
         if fit_simple is not None and gate.passes(SCORE_K, AUTO_MIN_GAIN):
-            scores[simple], states[simple], sigmas[simple], _ = fit_and_score(state, simple, sigma_px, fit=fit_simple)
+            scores[simple], states[simple], sigmas[simple], _ = score_fit(fit_simple, simple)
             log.info("auto intrinsics: chose %s (held-out sigma %.4f px): the score test leaves every richer model "
                      "below the bar, none fitted", simple, scores[simple])
             return simple, dict(scores), states[simple], sigmas[simple], rms[simple], tests
@@ -448,7 +451,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
                  ", ".join(f"{m} {r:.3f}x" for m, r in predicted.items()), WALD_SKIP_RATIO)
 
         def heldout_mid():
-            scores[mid], states[mid], sigmas[mid], _ = fit_and_score(state, mid, sigma_px, fit=fit_mid)
+            scores[mid], states[mid], sigmas[mid], _ = score_fit(fit_mid, mid)
             return states[mid], sigmas[mid], rms[mid]
 
         if (after_mid is not None and predicted[MODELS[1]] >= WALD_SKIP_RATIO
@@ -470,7 +473,7 @@ def choose_model(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: f
                 skipped[model] = predicted[model]
                 continue
             if model == simple and fit_simple is not None:  # the score test's fit, from the start
-                scores[model], states[model], sigmas[model], _ = fit_and_score(state, model, sigma_px, fit=fit_simple)
+                scores[model], states[model], sigmas[model], _ = score_fit(fit_simple, model)
                 origin[model] = None
                 continue
             scores[model], states[model], sigmas[model], _ = fit_and_score(st, model, sigma)
