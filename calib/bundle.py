@@ -65,7 +65,7 @@ import numpy as np
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
 from wandcal.calib.bundle_auto import choose_again, choose_model, posed_afresh
-from wandcal.calib.bundle_family import (FAMILY_MODELS, RADIAL_HINT, choose_family, clearly_fisheye, fisheye_fit,
+from wandcal.calib.bundle_family import (FAMILY_MODELS, choose_family, clearly_fisheye, fisheye_fit, no_radial_pattern,
                                          radial_gain)
 from wandcal.calib.bundle_rounds import Fit, Setup, check_coverage, run_rounds
 from wandcal.calib.bundle_solver import LOSSES
@@ -520,7 +520,7 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
 
         def after_mid(fit, heldout):
             probe["gain"] = radial_gain(fit)
-            if np.all(probe["gain"] < RADIAL_HINT):  # no pattern a fisheye lens could take up: no probe
+            if no_radial_pattern(probe["gain"]):  # no pattern a fisheye lens could take up: no probe
                 return False
             st, sig, rms = heldout()
             probe["fit"] = fisheye_fit(setup, st, keep, sig)

@@ -35,7 +35,7 @@ from wandcal.calib.camera import Camera, Intrinsics, Pose
 from wandcal.calib.lens_models import fisheye_like
 
 __all__ = ["CLEAR_MARGIN", "EARLY_RATIO", "FAMILY_FLOOR_PX", "FAMILY_MODELS", "RADIAL_HINT", "choose_family",
-           "clearly_fisheye", "fisheye_fit", "radial_gain"]
+           "clearly_fisheye", "fisheye_fit", "no_radial_pattern", "radial_gain"]
 
 log = logging.getLogger(__name__)
 
@@ -142,6 +142,12 @@ def radial_gain(fit) -> np.ndarray:
     return out
 
 
+def no_radial_pattern(gain) -> bool:
+    """No camera's :func:`radial_gain` reaches :data:`RADIAL_HINT` (``gain`` None: not measured,
+    False): no fisheye lens could take up the residuals, and the all-fisheye fit is not made."""
+    return gain is not None and bool(np.all(np.asarray(gain) < RADIAL_HINT))
+
+
 def fisheye_fit(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: float):
     """The all-fisheye training fit from the pinhole fit ``state`` and its held-out re-fit:
     ``(fish, fish_ho)`` (:func:`choose_family` takes it as ``fish_fit``)."""
@@ -188,7 +194,7 @@ def choose_family(setup: Setup, state: BundleState, keep: np.ndarray, sigma_px: 
     loose = max(cfg.ftol, CHOICE_FTOL)
     # the pinhole side is the choice's own training fit (``state``, ``sigma_px``) and its held-out re-fit
     rms_p = rms
-    if fish_fit is None and gain is not None and np.all(gain < RADIAL_HINT) and not state.fisheye_mask.any():
+    if fish_fit is None and no_radial_pattern(gain) and not state.fisheye_mask.any():
         log.info("auto lens family: no camera's radial gain reaches %.3g (%s): every camera a pinhole", RADIAL_HINT,
                  ", ".join(f"{n} {g:.4f}" for n, g in zip(setup.names, gain)))
         return state, model, {name: {"pinhole_px": float(rms_p[k]), "radial_gain": float(gain[k]), "model": "pinhole"}

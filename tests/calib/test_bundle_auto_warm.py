@@ -127,7 +127,6 @@ def test_radial_gain_sees_radial_patterns_only_and_leaves_the_radial_rig_pinhole
     assert all(v["model"] == "pinhole" and "radial_gain" in v and "fisheye_px" not in v
                for v in res.lens_families.values()), res.lens_families
     monkeypatch.setattr(bundle_family, "RADIAL_HINT", 0.0)
-    monkeypatch.setattr(bundle_module, "RADIAL_HINT", 0.0)
     probed = bundle_adjust(sess.obs, start, scene.wand, BundleConfig(intrinsics="auto"))
     assert all(v["model"] == "pinhole" and v["fisheye_px"] > v["pinhole_px"] for v in probed.lens_families.values())
     assert probed.model == res.model == "full"
