@@ -84,8 +84,8 @@ def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = 
     CVPR 2001 (the division model, whose undistorted point is linear in ``lift(x)``); Hartley &
     Zisserman sec. 11.2 (normalisation), 11.4.3 (Sampson distance).
     """
-    d, n_valid = _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j)
-    return np.where(n_valid >= MIN_PAIRS, (d < threshold_px).sum(axis=1), 0)
+    la, lb, valid, T_i, T_j = _lifted_planes(x_i, x_j, valid, T_i, T_j)
+    return lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0])
 
 
 def epipolar_distances(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
@@ -112,6 +112,14 @@ def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit=None)
     """``(K, n)`` distances under the final fit of :func:`epipolar_inlier_counts` and ``(K,)`` valid pairs;
     ``fit`` (K, n) bool, optional: the pairs the geometry is fitted to (default every valid one),
     the others only measured under it."""
+    la, lb, valid, T_i, T_j = _lifted_planes(x_i, x_j, valid, T_i, T_j)
+    d2, n_valid = _robust_fit(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], fit)
+    return np.sqrt(d2), n_valid
+
+
+def _lifted_planes(x_i, x_j, valid, T_i, T_j) -> tuple:
+    """``(la, lb, valid, T_i, T_j)``: pixel pairs (K, n, 2) checked, normalised (by ``T``, from the
+    valid points where None) and lifted, coordinates first (4, K, n); pairs not valid at 0."""
     x_i, x_j = np.asarray(x_i, np.float64), np.asarray(x_j, np.float64)
     valid = np.asarray(valid, bool)
     if valid.ndim != 2:
@@ -126,8 +134,7 @@ def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit=None)
     T_j = point_normalizer(x_j[valid]) if T_j is None else np.asarray(T_j, np.float64)
     la = np.ascontiguousarray(lift_points(normalize_points(x_i, T_i)).transpose(2, 0, 1))
     lb = np.ascontiguousarray(lift_points(normalize_points(x_j, T_j)).transpose(2, 0, 1))
-    d2, n_valid = _robust_fit(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], fit)
-    return np.sqrt(d2), n_valid
+    return la, lb, valid, T_i, T_j
 
 
 def lift_normalized(uv, T) -> np.ndarray:
@@ -161,11 +168,11 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
     Returns
     -------
     (K,) int
-        What :func:`epipolar_inlier_counts` returns for the same pairs and similarities: the same
-        fits, equal to rounding where ``lb`` is given once (the sets' normal matrices then come
-        from one stacked product, :func:`wandcal.calib.fundamental.fit_epipolar_products`), so
-        that a count could differ only for a pair within rounding of the threshold (none did in
-        the sync, LED and two-marker tests, bench scale's rings and the demo). The sets are
+        What :func:`epipolar_inlier_counts` counts (which normalises, lifts and calls this), to
+        rounding where ``lb`` is given once (the sets' normal matrices then come from one stacked
+        product, :func:`wandcal.calib.fundamental.fit_epipolar_products`), so that a count could
+        differ only for a pair within rounding of the threshold (none did in the sync, LED and
+        two-marker tests, bench scale's rings and the demo). The sets are
         fitted in chunks of about :data:`CHUNK_PAIRS` pairs so that the temporaries stay in the
         caches (each set is fitted alone: chunks change no number).
     """
