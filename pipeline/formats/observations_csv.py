@@ -201,25 +201,29 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
             return None
     if b"\r" in data:  # the line ends that reading as text would have made "\n"
         data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
-    if not data or any(c in data for c in (b'"', b"\0", b", ")):
+    spaced = b" " in data  # (one byte is found faster than the two of ", ")
+    if not data or b'"' in data or b"\0" in data or (spaced and b", " in data):
         return None
-    head, _, data = data.partition(b"\n")
-    header = next(csv.reader([head.decode()], skipinitialspace=True), None)
+    head_end = data.find(b"\n")  # the header; the rows are a view of the bytes after it, not a copy
+    header = next(csv.reader([(data if head_end < 0 else data[:head_end]).decode()], skipinitialspace=True), None)
     ic, iframe, im, iu, iv = column_indices(path, header)
-    data = data[:-1] if data.endswith(b"\n") else data
+    first = len(data) if head_end < 0 else head_end + 1
+    last = len(data) - 1 if len(data) > first and data.endswith(b"\n") else len(data)
     n_fields = len(header)
-    raw = np.frombuffer(data, np.uint8)
+    raw = np.frombuffer(data, np.uint8)[first:last]
     ends = np.flatnonzero(raw == ord("\n"))
     n = ends.size + 1
-    if not data or raw[0] == ord(" ") or np.any(raw[np.minimum(ends + 1, raw.size - 1)] == ord(" ")):
+    if not raw.size or (spaced and (raw[0] == ord(" ") or np.any(raw[np.minimum(ends + 1, raw.size - 1)] == ord(" ")))):
         return None  # no row, or a row whose first field starts with a space (csv would strip it)
     commas = np.flatnonzero(raw == ord(","))
-    if np.any(np.diff(np.searchsorted(commas, np.r_[-1, ends, raw.size])) != n_fields - 1):
+    line_start, line_end = np.r_[0, ends + 1], np.r_[ends, raw.size]
+    if commas.size != n * (n_fields - 1):
+        return None
+    commas = commas.reshape(n, n_fields - 1)  # each line's commas, if every line has n_fields - 1:
+    if np.any(commas[:, 0] < line_start) or np.any(commas[:, -1] > line_end):  # (sorted: each group in its line)
         return None
     names = [h.strip() for h in header]
     it = names.index("time_s") if "time_s" in names else None
-    line_start, line_end = np.r_[0, ends + 1], np.r_[ends, raw.size]
-    commas = commas.reshape(n, n_fields - 1)  # each line's commas
     cameras = _name_table(cam_index)
     markers = np.full(256, -1, np.intp)
     for m, k in marker_index.items():

@@ -28,6 +28,7 @@ import functools
 import hashlib
 import importlib
 import importlib.machinery
+import importlib.util
 import io
 import json
 import logging
@@ -71,7 +72,9 @@ _ENTRY = "entry"
 
 # ------------------------------------------------------------------------------------ fingerprints
 
+@functools.cache
 def _version() -> str:
+    """The installed wandcal version, read once per process (as :func:`code_fingerprint` is)."""
     try:
         return metadata.version("wandcal")
     except metadata.PackageNotFoundError:
@@ -79,10 +82,13 @@ def _version() -> str:
 
 
 def source_roots() -> list[Path]:
-    """The folders of :data:`SOURCE_PACKAGES` as imported (editable or installed)."""
+    """The folders of :data:`SOURCE_PACKAGES` as imported (editable or installed), found without
+    importing a package that is not imported yet (``wandcal.detectors`` for a calibration)."""
     roots = []
     for name in SOURCE_PACKAGES:
-        roots.extend(Path(p) for p in importlib.import_module(name).__path__)
+        spec = importlib.util.find_spec(name)
+        paths = None if spec is None else spec.submodule_search_locations
+        roots.extend(Path(p) for p in (importlib.import_module(name).__path__ if paths is None else paths))
     return roots
 
 
@@ -91,31 +97,60 @@ def hash_sources(roots) -> str:
 
     Each file counts by its root's position in ``roots``, its path below the root and its bytes;
     ``__pycache__`` and hidden folders are skipped, symbolic links to folders are not followed,
-    and a file under two roots (a sub-package inside its parent's folder) counts once.
+    and a file under two roots (a sub-package inside its parent's folder) counts once. A folder's
+    files come in name order, then its sub-folders, each in name order (the order of a sorted
+    ``os.walk``).
     """
     h, seen = hashlib.sha256(), set()
     for k, root in enumerate(Path(r) for r in roots):
-        for folder, dirs, files in os.walk(root):
-            dirs[:] = sorted(d for d in dirs if d != "__pycache__" and not d.startswith("."))
+        folders = [(os.fspath(root), "")]  # (folder, its path below the root), the next one last
+        while folders:
+            folder, below = folders.pop()
+            try:
+                entries = sorted(os.scandir(folder), key=lambda e: e.name)
+            except OSError:  # vanished, or not a folder
+                continue
             real = os.path.realpath(folder)  # once a folder: its files' real paths are below it
-            below = Path(folder).relative_to(root).as_posix()
-            below = "" if below == "." else below + "/"
-            for name in sorted(files):
+            subfolders = []
+            for entry in entries:
+                name = entry.name
+                try:
+                    is_dir = entry.is_dir()
+                except OSError:
+                    is_dir = False
+                if is_dir:
+                    if name != "__pycache__" and not name.startswith(".") and not entry.is_symlink():
+                        subfolders.append((entry.path, f"{below}{name}/"))
+                    continue
                 if not name.endswith(SOURCE_SUFFIXES):
                     continue
-                path = os.path.join(folder, name)
-                key = os.path.realpath(path) if os.path.islink(path) else os.path.join(real, name)
+                key = os.path.realpath(entry.path) if entry.is_symlink() else os.path.join(real, name)
                 if key in seen:
                     continue
                 seen.add(key)
-                try:
-                    with open(path, "rb") as fh:
-                        data = fh.read()
-                except OSError:  # vanished while listed: count the name alone
-                    data = b""
+                data = _read_bytes(entry.path)
                 h.update(f"{k}:{below}{name}:{len(data)}\0".encode())
                 h.update(data)
+            folders.extend(reversed(subfolders))
     return h.hexdigest()
+
+
+def _read_bytes(path: str) -> bytes:
+    """The bytes of file ``path`` (through ``os.read``, without a file object: hashing the sources
+    opens every one); empty when it cannot be read (vanished while listed: the name counts alone)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return b""
+    try:
+        chunks = []
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+        return b"".join(chunks)
+    except OSError:
+        return b""
+    finally:
+        os.close(fd)
 
 
 @functools.cache

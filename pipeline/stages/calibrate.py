@@ -344,9 +344,9 @@ def _known_intrinsics(config: CalibrateConfig, specs, given, work_dir: Path | No
         Besides the reader's (:mod:`wandcal.formats.intrinsics`): ``fixed``/``prior``/``free``
         without known intrinsics, ``fixed`` with some cameras unknown.
     """
-    from wandcal.formats.intrinsics import match_intrinsics, read_intrinsics
-
     if given is None and work_dir is not None and (work_dir / "intrinsics.json").is_file():
+        from wandcal.formats.intrinsics import read_intrinsics
+
         given = read_intrinsics(work_dir / "intrinsics.json")
     if given is None:
         if config.known_intrinsics is not None:
@@ -354,6 +354,8 @@ def _known_intrinsics(config: CalibrateConfig, specs, given, work_dir: Path | No
                              "FILE (an easyWand profile, calibration.toml, calibration.yml, rig.json or "
                              "intrinsics.json), or a work folder holding intrinsics.json")
         return {}
+    from wandcal.formats.intrinsics import match_intrinsics  # imported only with known intrinsics
+
     known_file, path = given, given.path
     known = match_intrinsics(known_file, specs)
     mode = config.known_intrinsics or "prior"
