@@ -22,6 +22,7 @@ import numpy as np
 
 from wandcal.calib.fundamental import (fit_epipolar_products, hartley_normalization, lift_points, normalize_points,
                                        sampson_squared_planes, symmetric_products)
+from wandcal.sync.threads import thread_map
 
 __all__ = ["CHUNK_PAIRS", "LABEL_ROUNDS", "LIFT_RIDGE", "MIN_PAIRS", "TRIM_FRACTION", "end_distances",
            "epipolar_distances", "epipolar_inlier_counts", "fit_end_labels", "lift_normalized", "lifted_inlier_counts",
@@ -41,11 +42,12 @@ fitted ``G`` then keeps none of the true offset's pairs once made rank 2 (paper6
 CHUNK_PAIRS = 20000
 """Pairs of the candidate sets that :func:`lifted_inlier_counts` fits at once: its temporaries then
 stay in the caches (chosen by timing the coarse scan's 201 sets of 600 pairs in chunks of 5,000 to
-40,000 pairs and all at once: 20,000 and 40,000 were the fastest)."""
+40,000 pairs and all at once: 20,000 and 40,000 were the fastest). The chunks are also what
+several threads share out (``threads``): their bounds depend on the sets' sizes alone."""
 
 
 def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
-                           T_j=None) -> np.ndarray:
+                           T_j=None, threads: int = 1) -> np.ndarray:
     """Consistent pairs of each candidate correspondence set under its own robustly fitted geometry.
 
     The geometry is a fundamental matrix ``x_j^T F x_i = 0``, then (``lifted``) the epipolar
@@ -69,6 +71,8 @@ def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = 
     T_i, T_j : (3, 3), optional
         Normalising similarities of the two images (:func:`wandcal.calib.fundamental.hartley_normalization`
         of all their points); default: from the valid points given.
+    threads : int
+        Threads that fit the chunks of sets (:func:`lifted_inlier_counts`); default 1.
 
     Returns
     -------
@@ -85,7 +89,7 @@ def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = 
     Zisserman sec. 11.2 (normalisation), 11.4.3 (Sampson distance).
     """
     la, lb, valid, T_i, T_j = _lifted_planes(x_i, x_j, valid, T_i, T_j)
-    return lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0])
+    return lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], threads)
 
 
 def epipolar_distances(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
@@ -149,7 +153,7 @@ def lift_normalized(uv, T) -> np.ndarray:
 
 
 def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale_i: float,
-                         scale_j: float) -> np.ndarray:
+                         scale_j: float, threads: int = 1) -> np.ndarray:
     """:func:`epipolar_inlier_counts` of pairs already normalised and lifted, coordinates first.
 
     Parameters
@@ -164,6 +168,10 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
     threshold_px, lifted : as :func:`epipolar_inlier_counts`
     scale_i, scale_j : float
         ``T[0, 0]`` of the normalising similarities (units per pixel), for distances in pixels.
+    threads : int
+        Threads that fit the chunks (>= 1, at most one per chunk; default 1: in the caller's
+        thread). Each chunk is fitted as it would be alone and the counts are joined in order,
+        so the result is the same for any number (:func:`wandcal.sync.threads.thread_map`).
 
     Returns
     -------
@@ -180,11 +188,13 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
     valid = np.asarray(valid, bool)
     K, n = valid.shape
     step = max(1, CHUNK_PAIRS // max(n, 1))
-    counts = []
-    for s in range(0, K, step):
+
+    def count(s):
         b = lb if lb.shape[1] == 1 else lb[:, s:s + step]
         d2, n_valid = _robust_fit(la[:, s:s + step], b, valid[s:s + step], threshold_px, lifted, scale_i, scale_j)
-        counts.append(np.where(n_valid >= MIN_PAIRS, (d2 < threshold_px**2).sum(axis=1), 0))
+        return np.where(n_valid >= MIN_PAIRS, (d2 < threshold_px**2).sum(axis=1), 0)
+
+    counts = thread_map(count, range(0, K, step), threads)
     return np.concatenate(counts) if counts else np.zeros(0, np.int64)
 
 

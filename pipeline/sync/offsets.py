@@ -14,7 +14,10 @@ Cost: every candidate is scored at once (batched normal equations from the point
 :func:`wandcal.calib.fundamental.fit_epipolar_products`) on every k-th frame, at most
 ``coarse_frames``; a short list (the peak's top five, the best rivals) is rescored on at most
 ``fine_frames`` frames with the distortion-aware model. The work per camera pair grows with
-those two counts and the search range rather than with the session's length.
+those two counts and the search range rather than with the session's length. It runs on the
+cores available (``OffsetConfig.threads``): the pairs of a round of :func:`estimate_offsets` at
+once, and a pair alone (a 2-camera rig) with its candidates' chunks at once; the results do not
+depend on the number of threads (:mod:`wandcal.sync.threads`).
 
 Cameras are linked to a reference (the camera with the most whole-wand frames: A, B, C, or a 2-marker
 wand's A and C); a camera whose
@@ -37,6 +40,7 @@ from wandcal.calib.checks import check_array, check_frame_numbers, check_int, ch
 from wandcal.calib.observations import complete_views, markers_shown
 from wandcal.sync.epipolar import (epipolar_inlier_counts, fit_end_labels, lift_normalized, lifted_inlier_counts,
                                    point_normalizer)
+from wandcal.sync.threads import available_cores, thread_map
 
 __all__ = ["OffsetConfig", "PairOffset", "CameraOffset", "estimate_pair_offset", "estimate_offsets"]
 
@@ -117,6 +121,11 @@ class OffsetConfig:
         then move by at most -0.03 from 1500's.
     n_rivals : int
         Best candidates outside the peak that are rescored (>= 1). Default 4.
+    threads : int
+        Threads the search runs on (>= 0): the camera pairs of a round at once, and the
+        candidates' chunks of a pair scored alone (:func:`estimate_offsets`). Default 0: the
+        cores this process may use (:func:`wandcal.sync.threads.available_cores`); 1: in the
+        caller's thread. Every result is the same for any number.
     """
 
     max_offset_frames: int = 100
@@ -127,10 +136,11 @@ class OffsetConfig:
     coarse_frames: int = 200
     fine_frames: int = 600
     n_rivals: int = 4
+    threads: int = 0
 
     def __post_init__(self):
         for name, low in (("max_offset_frames", 0), ("min_inlier_frames", 0), ("coarse_frames", 1),
-                          ("fine_frames", 1), ("n_rivals", 1)):
+                          ("fine_frames", 1), ("n_rivals", 1), ("threads", 0)):
             object.__setattr__(self, name, check_int(getattr(self, name), name, ge=low))
         object.__setattr__(self, "threshold_px", check_positive(self.threshold_px, "threshold_px"))
         object.__setattr__(self, "min_confidence", check_number(self.min_confidence, "min_confidence", ge=0, lt=1))
@@ -262,19 +272,19 @@ def _subsample(track, n_max: int) -> "_Track":
     return _Track(track.slots[::step], track.uv[::step], track.T, track.lifted[:, ::step], track.finite[::step])
 
 
-def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False) -> tuple:
+def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False, threads=1) -> tuple:
     """``(scores, n_matched)`` of each candidate offset of two :class:`_Track`:
     :func:`wandcal.sync.epipolar.epipolar_inlier_counts` of its marker pairs (:func:`_paired`)
     and how many there are. Each camera's points, normalised and lifted once, are gathered per
     candidate (the same numbers, fitted alike), unless camera j's labelling differs per
-    candidate (``label_free``)."""
+    candidate (``label_free``). ``threads``: of the fits' chunks."""
     slots_i, uv_i, T_i = cam_i.slots, cam_i.uv, cam_i.T
     slots_j, uv_j, T_j = cam_j.slots, cam_j.uv, cam_j.T
     if label_free or slots_i.size == 0:
         if label_free:
             uv_j = _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j)
         a, b, valid = _paired(slots_i, uv_i, slots_j, uv_j, offsets)
-        return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j), valid.sum(axis=1)
+        return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j, threads), valid.sum(axis=1)
     K, n = offsets.size, 3 * slots_j.size
     idx, hit = _slot_index(slots_i, slots_j, offsets)
     marker = (idx[..., None] * 3 + np.arange(3)).reshape(K, n)  # into camera i's markers, frame by frame
@@ -282,7 +292,8 @@ def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False) -> tu
     c = 4 if lifted else 3  # the coordinates the fits use
     la = np.take(cam_i.lifted.reshape(4, -1)[:c], marker, axis=1)
     lb = cam_j.lifted.reshape(4, 1, n)[:c]
-    return lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0]), valid.sum(axis=1)
+    return (lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], threads),
+            valid.sum(axis=1))
 
 
 def _hill(score: np.ndarray, k: int) -> tuple[int, int]:
@@ -361,19 +372,40 @@ def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = Of
         Slots not strictly increasing integers, or ``uv`` of the wrong shape.
     """
     return _pair_offset(_check_track(slots_i, uv_i, names[0]), _check_track(slots_j, uv_j, names[1]), config,
-                        names, label_free)[0]
+                        names, label_free, _threads(config))[0]
 
 
-def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tuple, label_free: bool) -> tuple:
+def _threads(config: OffsetConfig) -> int:
+    """The threads ``config`` asks for (its ``threads``; 0: the cores available)."""
+    return config.threads or available_cores()
+
+
+def _pair_offsets(jobs: list, config: OffsetConfig, label_free: bool, threads: int) -> list:
+    """``[_pair_offset(cam_i, cam_j, config, names, label_free) for cam_i, cam_j, names in jobs]``
+    on ``threads`` threads, never more at once: whole pairs on each while there are ``threads``
+    of them or more to run, and the last ``r`` pairs (fewer than ``threads``, all of them for a
+    short list) on ``r`` threads, each fitting its chunks on ``threads // r`` (a 2-camera rig's
+    one pair: on all of them). The same results as one thread, in the order of ``jobs``."""
+    def run(chunk_threads):
+        return lambda job: _pair_offset(job[0], job[1], config, job[2], label_free, chunk_threads)
+
+    head = len(jobs) - len(jobs) % threads
+    tail = len(jobs) - head
+    return thread_map(run(1), jobs[:head], threads) + thread_map(run(threads // max(tail, 1)), jobs[head:], tail)
+
+
+def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tuple, label_free: bool,
+                 threads: int = 1) -> tuple:
     """``(PairOffset, confirmable)`` of :func:`estimate_pair_offset` (of two :class:`_Track`):
     ``confirmable`` True for a single LED's pair that is not reliable only for its confidence, or
     only for the share of its pairs needed to move a camera off equal frame numbers (a fraction of
     a frame between the cameras: neither whole offset fits all): a consistent triangle of cameras may confirm it
     (:func:`_confirm_by_triangles`). With both failings, or a pair that fails otherwise, it is
-    not: unrelated sessions' triangles of such pairs agreed (2 of 40)."""
+    not: unrelated sessions' triangles of such pairs agreed (2 of 40). ``threads``: those that
+    fit the candidates' chunks (:func:`wandcal.sync.epipolar.lifted_inlier_counts`)."""
     D, thr = config.max_offset_frames, config.threshold_px
     offsets = np.arange(-D, D + 1)
-    coarse, _ = _scores(cam_i, _subsample(cam_j, config.coarse_frames), offsets, thr, False, label_free)
+    coarse, _ = _scores(cam_i, _subsample(cam_j, config.coarse_frames), offsets, thr, False, label_free, threads)
     k0 = int(np.argmax(coarse))
     lo, hi = _hill(coarse, k0)
     outside = np.r_[0:lo, hi + 1:offsets.size]
@@ -383,7 +415,7 @@ def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tupl
         near = np.sort(np.append(near, 0))
         rivals = rivals[rivals != 0]
     short = np.concatenate([near, rivals])
-    fine, matched = _scores(cam_i, _subsample(cam_j, config.fine_frames), short, thr, True, label_free)
+    fine, matched = _scores(cam_i, _subsample(cam_j, config.fine_frames), short, thr, True, label_free, threads)
     peak = fine[:near.size]
     tied = np.flatnonzero(peak >= (1.0 - TIE_TOLERANCE) * peak.max())
     k = int(tied[np.argmin(np.abs(near[tied]))])
@@ -454,7 +486,9 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
     to the reference). A single LED's cameras (three or more) are then kept only where their link
     is reliable with :data:`LED_SOLO_CONFIDENCE` or a triangle of cameras agrees, which also
     places cameras whose links were only ambiguous (:func:`_confirm_by_triangles`). A camera never
-    reliably linked keeps offset 0, with a warning that says why.
+    reliably linked keeps offset 0, with a warning that says why. The pairs of a round are scored
+    at once on ``config.threads`` (:func:`_pair_offsets`), then taken in order as one thread
+    takes them: every result is the same.
     """
     names = list(names)
     if len(slots) != len(names) or len(uvs) != len(names):
@@ -469,22 +503,22 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
     placed = {ref: (0, 1.0)}  # camera -> (offset relative to the reference, confidence of its path)
     confirmable = {}  # (camera, camera) -> a single LED's pair that a triangle may confirm (_pair_offset)
     link: dict = {}  # camera -> (PairOffset, confidence): the link that placed it, or its best unreliable one
-    pairs, new = [], [ref]
+    pairs, new, threads = [], [ref], _threads(config)
     while new and len(placed) < len(names):
         found = {}
-        for k in (k for k in range(len(names)) if k not in placed and n_full[k] > 0):
-            for r in new:
-                p, confirmable[names[r], names[k]] = _pair_offset(tracks[r], tracks[k], config, (names[r], names[k]),
-                                                                  label_free)
-                pairs.append(p)
-                log.debug("sync %s -> %s: offset %+d, score %d of %d, rival %s (%d), confidence %.3f%s", p.cam_i,
-                          p.cam_j, p.offset_frames, p.score, p.n_matched, p.rival_offset_frames, p.rival_score,
-                          p.confidence, "" if p.reliable else f" ({p.reason})")
-                conf = min(p.confidence, placed[r][1])
-                if p.reliable and (k not in found or conf > found[k][2]):
-                    found[k] = (r, p, conf)
-                elif k not in found and (k not in link or p.score > link[k][0].score):
-                    link[k] = (p, conf)
+        round_ = [(r, k) for k in range(len(names)) if k not in placed and n_full[k] > 0 for r in new]
+        scored = _pair_offsets([(tracks[r], tracks[k], (names[r], names[k])) for r, k in round_], config, label_free,
+                               threads)
+        for (r, k), (p, confirmable[names[r], names[k]]) in zip(round_, scored):
+            pairs.append(p)
+            log.debug("sync %s -> %s: offset %+d, score %d of %d, rival %s (%d), confidence %.3f%s", p.cam_i,
+                      p.cam_j, p.offset_frames, p.score, p.n_matched, p.rival_offset_frames, p.rival_score,
+                      p.confidence, "" if p.reliable else f" ({p.reason})")
+            conf = min(p.confidence, placed[r][1])
+            if p.reliable and (k not in found or conf > found[k][2]):
+                found[k] = (r, p, conf)
+            elif k not in found and (k not in link or p.score > link[k][0].score):
+                link[k] = (p, conf)
         for k, (r, p, conf) in found.items():
             placed[k] = (placed[r][0] + p.offset_frames, conf)
             link[k] = (p, conf)
@@ -492,12 +526,13 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
     triangles, dropped = {}, {}
     if len(shown) == 1:  # a single LED
         triangles, dropped = _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed, link, pairs,
-                                                   confirmable)
+                                                   confirmable, threads)
     return names[ref], [_camera_offset(k, names, ref, placed, link, triangles.get(k), dropped.get(k))
                         for k in range(len(names))], pairs
 
 
-def _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed, link, pairs, confirmable) -> tuple:
+def _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed, link, pairs, confirmable,
+                          threads=1) -> tuple:
     """A single LED's placements, each confirmed by a triangle of cameras (three cameras or more).
 
     Every camera with an estimate (placed by a reliable link, or a link only confirmable,
@@ -513,7 +548,8 @@ def _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed
     wrongly, where the pairs alone placed 12, one of them one frame off). Updates ``placed``
     (and ``pairs`` with the pairs scored for it); returns ``({camera index: (name, name)}``, the
     other two cameras of the triangle of each camera kept, and ``{camera index: (estimate,
-    why)}`` for those dropped).
+    why)}`` for those dropped). The pairs it scores, one at a time, fit their candidates' chunks on
+    ``threads``.
     """
     est, conf, solo, guessed = {ref: 0}, {ref: 1.0}, {}, set()  # guessed: estimates from confirmable links
     for k in range(len(names)):
@@ -538,7 +574,7 @@ def _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed
         p = scored.get((names[a], names[b])) or scored.get((names[b], names[a]))
         if p is None:
             p, confirmable[names[a], names[b]] = _pair_offset(tracks[a], tracks[b], config, (names[a], names[b]),
-                                                              label_free)
+                                                              label_free, threads)
             scored[names[a], names[b]] = p
             pairs.append(p)
         i, j = names.index(p.cam_i), names.index(p.cam_j)

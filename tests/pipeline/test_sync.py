@@ -219,6 +219,8 @@ def test_bad_arguments_name_themselves(kwargs, message):
     ("min_inlier_fraction", float("nan"), r"min_inlier_fraction must be a number in \(0, 1\], got nan"),
     ("coarse_frames", 0, "coarse_frames must be an integer >= 1"),
     ("n_rivals", True, r"n_rivals must be an integer >= 1, got True \(bool\)"),
+    ("threads", -1, r"threads must be an integer >= 0, got -1 \(int\)"),
+    ("threads", 2.0, r"threads must be an integer >= 0, got 2.0 \(float\)"),
 ])
 def test_offset_config_validated(field, value, message):
     with pytest.raises(ValueError, match=message):
