@@ -26,7 +26,7 @@ from wandcal.calib.focal import FocalEstimate, focal_given_other, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
 from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian, matrix_from_rotvec, rotvec_from_matrix
-from wandcal.calib.triangulation import _adjugate4, triangulate_dlt
+from wandcal.calib.triangulation import _smallest_eigenvector, adjugate4_symmetric
 
 
 def focal_from_fov(width_px: int, fov_deg: float) -> float:
@@ -56,39 +56,100 @@ def cost6_residuals(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     return _cost6(x, c_i, c_j, wand, rho1, rho2)[0]
 
 
-def _pair_state(x, c_i, c_j) -> tuple:
-    """``(f_i, f_j, R, t, n, m, y_i, y_j)`` of the pair's parameters ``x`` (f_i, f_j, rvec, t) and its
-    centred pixels (n, m, 2): the normalised coordinates ``y = c / f`` flattened to (n * m, 2)."""
-    f_i, f_j = x[0], x[1]
+@dataclass(frozen=True, eq=False)
+class _PairDLT:
+    """Cost (6)'s parameters ``x`` and its points, triangulated by the homogeneous DLT
+    (:func:`wandcal.calib.triangulation.triangulate_dlt`'s, two views) in the pair's conditioned
+    frame, points last, with what :func:`cost6_jacobian` differentiates.
+
+    ``f_i, f_j, R, t``: of ``x`` (``X_j = R X_i + t``); ``n, m``: samples and markers a sample;
+    ``y`` (4, N): the rows' coordinates (view i: u, v; view j: u, v), ``y = c / f``, 0 where not
+    finite; ``s, mid``: the conditioning ``X = s X' + mid`` (centres 0 and ``-R^T t``: ``s = |t| /
+    2``, ``mid = -R^T t / 2``), ``P3, Pr`` (4, 4): each row's third and own row of the
+    conditioned cameras ``[s I | mid]`` and ``[s R | t / 2]``; ``a`` (4, 4, N): the unit rows
+    ``y_k P3_k - Pr_k``, ``inv`` (4, N) their inverse lengths before normalising; ``v`` (4, N)
+    the unit homogeneous conditioned points; ``points`` (N, 3) in camera i's frame, NaN where a
+    view is missing or the rays are parallel.
+    """
+
+    f_i: float
+    f_j: float
+    R: np.ndarray
+    t: np.ndarray
+    n: int
+    m: int
+    y: np.ndarray
+    s: float
+    mid: np.ndarray
+    P3: np.ndarray
+    Pr: np.ndarray
+    a: np.ndarray
+    inv: np.ndarray
+    v: np.ndarray
+    points: np.ndarray
+
+
+def _pair_dlt(x, c_i, c_j) -> _PairDLT:
+    """:class:`_PairDLT` of the pair's parameters ``x`` (f_i, f_j, rvec, t) and its centred
+    pixels (n, m, 2)."""
+    f_i, f_j = float(x[0]), float(x[1])
     n, m = c_i.shape[:2]
-    return f_i, f_j, matrix_from_rotvec(x[2:5]), x[5:8], n, m, c_i.reshape(-1, 2) / f_i, c_j.reshape(-1, 2) / f_j
+    R, t = matrix_from_rotvec(x[2:5]), np.array(x[5:8], dtype=np.float64)
+    y = np.concatenate([c_i.reshape(-1, 2).T / f_i, c_j.reshape(-1, 2).T / f_j])  # (4, N)
+    seen = np.all(np.isfinite(y), axis=0)
+    y = np.where(seen, y, 0.0)
+    s = 0.5 * float(np.linalg.norm(t))
+    if not np.isfinite(s) or s <= 0:
+        s = 1.0
+    mid = -0.5 * (R.T @ t)
+    P3 = np.zeros((4, 4))
+    P3[:2, 2], P3[:2, 3] = s, mid[2]
+    P3[2:, :3], P3[2:, 3] = s * R[2], 0.5 * t[2]
+    Pr = np.zeros((4, 4))
+    Pr[0, 0] = Pr[1, 1] = s
+    Pr[:2, 3] = mid[:2]
+    Pr[2:, :3], Pr[2:, 3] = s * R[:2], 0.5 * t[:2]
+    a = y[:, None, :] * P3[:, :, None] - Pr[:, :, None]  # (4 rows, 4, N)
+    inv = 1.0 / np.maximum(np.sqrt(np.einsum("rcn,rcn->rn", a, a)), 1e-300)
+    a *= inv[:, None, :]
+    a *= seen
+    M = np.einsum("rcn,rdn->cdn", a, a)
+    M[:, :, ~seen] = np.eye(4)[:, :, None]
+    v, ok = _smallest_eigenvector(M)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = (v[:3] / v[3]) * s + mid[:, None]
+    X[:, ~(ok & seen)] = np.nan
+    return _PairDLT(f_i, f_j, R, t, n, m, y, s, mid, P3, Pr, a, inv, v, X.T)
 
 
-def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`cost6_residuals` and the triangulated points ``(n * m, 3)`` they were measured on."""
-    f_i, f_j, R, t, n, m, y_i, y_j = _pair_state(x, c_i, c_j)
-    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
-    points = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))
-    X = points.reshape(n, m, 3)
+def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float) -> tuple[np.ndarray, _PairDLT]:
+    """:func:`cost6_residuals` and the :class:`_PairDLT` they were measured on."""
+    g = _pair_dlt(x, c_i, c_j)
+    X = g.points.reshape(g.n, g.m, 3)
     ac = np.linalg.norm(X[:, -1] - X[:, 0], axis=1)
-    E = cross_matrix(t) @ R
-    hi = np.column_stack([y_i, np.ones(len(y_i))])
-    hj = np.column_stack([y_j, np.ones(len(y_j))])
-    g5 = np.sum(hj * (hi @ E.T), axis=1)
     s1, s2 = np.sqrt(rho1), np.sqrt(rho2)
+    g5 = _epipolar(g)
     if wand.n_markers == 2:
-        return np.concatenate([s1 * (ac - wand.ac_mm), s2 * g5]), points
+        return np.concatenate([s1 * (ac - wand.ac_mm), s2 * g5]), g
     ab = np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
     bc = np.linalg.norm(X[:, 2] - X[:, 1], axis=1)
     return np.concatenate([s1 * (ab - wand.ab_mm), s1 * (bc - wand.bc_mm), s1 * (ac - wand.ac_mm),
-                           s2 * (ac - ab - bc), s2 * g5]), points
+                           s2 * (ac - ab - bc), s2 * g5]), g
+
+
+def _epipolar(g: _PairDLT) -> np.ndarray:
+    """(N,) the algebraic epipolar residuals ``g5 = h_j^T [t]x R h_i`` (h = (y, 1))."""
+    E = cross_matrix(g.t) @ g.R
+    return (g.y[2] * (E[0, :2] @ g.y[:2] + E[0, 2]) + g.y[3] * (E[1, :2] @ g.y[:2] + E[1, 2])
+            + (E[2, :2] @ g.y[:2] + E[2, 2]))
 
 
 def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
-                   rho1: float, rho2: float, points: np.ndarray | None = None) -> np.ndarray:
+                   rho1: float, rho2: float, points: _PairDLT | None = None) -> np.ndarray:
     """Jacobian (rows of :func:`cost6_residuals`, 8 columns of ``x``) of cost (6)'s residuals.
 
-    ``points``: the triangulated points ``(n * m, 3)`` at ``x``, if at hand (else computed).
+    ``points``: the triangulation at ``x`` (:class:`_PairDLT`, the second value of
+    ``_cost6``), if at hand (else computed).
 
     Notes
     -----
@@ -103,74 +164,61 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     points are the last axis throughout and the rows' derivatives are only ever needed along a
     vector, so they are contracted with it before they are formed (``along``): no array has
     more than 32 entries per point. Checked against central differences of
-    :func:`cost6_residuals` (tests/calib/test_pairwise_jacobian.py); it costs about 2-3
-    evaluations of the residuals, the triangulation given.
+    :func:`cost6_residuals` (tests/calib/test_pairwise_jacobian.py).
     """
-    f_i, f_j, R, t, n, m, y_i, y_j = _pair_state(x, c_i, c_j)
-    X = _cost6(x, c_i, c_j, wand, rho1, rho2)[1] if points is None else points  # (N, 3)
+    g = _pair_dlt(x, c_i, c_j) if points is None else points
+    f_i, f_j, R, t, n, m, y, s = g.f_i, g.f_j, g.R, g.t, g.n, g.m, g.y, g.s
+    X, a, inv, v, P3 = g.points, g.a, g.inv, g.v, g.P3
     N = X.shape[0]
-    s, mid = 0.5 * np.linalg.norm(t), -0.5 * (R.T @ t)
     Jl = exp_and_left_jacobian(x[None, 2:5])[1][0]
     omega, dt = np.zeros((8, 3)), np.zeros((8, 3))  # per column q of x: dR = [omega_q]x R, dt_q
     omega[2:5], dt[5:8] = Jl.T, np.eye(3)
     ds = dt @ t / (4.0 * s)
-    dmid = 0.5 * (np.cross(omega, t) - dt) @ R  # R^T (omega x t - dt) / 2
-    Pc = np.zeros((2, 3, 4))  # the conditioned cameras and (dPc) their derivatives
-    Pc[0, :, :3], Pc[0, :, 3], Pc[1, :, :3], Pc[1, :, 3] = s * np.eye(3), mid, s * R, 0.5 * t
-    dPc = np.zeros((8, 2, 3, 4))
-    dPc[:, 0, :, :3] = ds[:, None, None] * np.eye(3)
-    dPc[:, 0, :, 3] = dmid
-    dPc[:, 1, :, :3] = ds[:, None, None] * R + s * (cross_matrix(omega) @ R)
-    dPc[:, 1, :, 3] = 0.5 * dt
-    # rows k = (view i: u, v; view j: u, v), a_k = y_k P3_k - Pr_k, points last (N)
-    y = np.stack([y_i.T, y_j.T]).reshape(4, N)
-    P3 = np.repeat(Pc[:, 2, :], 2, axis=0)  # (4, 4)
-    Pr = Pc[:, :2, :].reshape(4, 4)
-    dP3 = np.repeat(dPc[:, :, 2, :], 2, axis=1)  # (8, 4, 4): d P3_k / d x_q
-    dPr = dPc[:, :, :2, :].reshape(8, 4, 4)
+    tx = cross_matrix(t)
+    dmid = 0.5 * (omega @ tx - dt) @ R  # R^T (omega x t - dt) / 2 (omega x t = omega @ [t]x by rows)
+    dRs = np.einsum("qij,jk->qik", cross_matrix(omega), R)  # (8, 3, 3): [omega_q]x R
+    # the rows' derivatives: dP3 (8, 4, 4) and dPr (8, 4, 4) of P3 and Pr, row by row
+    dP3, dPr = np.zeros((8, 4, 4)), np.zeros((8, 4, 4))
+    dP3[:, :2, 2], dP3[:, :2, 3] = ds[:, None], dmid[:, 2:3]
+    dP3[:, 2:, :3] = (ds[:, None] * R[2] + s * dRs[:, 2])[:, None, :]
+    dP3[:, 2:, 3] = 0.5 * dt[:, 2:3]
+    dPr[:, 0, 0], dPr[:, 1, 1] = ds, ds
+    dPr[:, :2, 3] = dmid[:, :2]
+    dPr[:, 2:, :3] = ds[:, None, None] * R[:2] + s * dRs[:, :2]
+    dPr[:, 2:, 3] = 0.5 * dt[:, :2]
     dy = np.zeros((8, 4, N))  # d y_k / d f
     dy[0, :2] = -y[:2] / f_i
     dy[1, 2:] = -y[2:] / f_j
-    a = y[:, None, :] * P3[:, :, None] - Pr[:, :, None]  # (4, 4, N)
-    inv = 1.0 / np.sqrt(np.sum(a * a, axis=1))  # (4, N)
-    a *= inv[:, None, :]  # the normalised rows a_hat
-    Xc = (X.T - mid[:, None]) / s  # (3, N), the conditioned points: v ~ (Xc, 1)
-    v = np.vstack([Xc, np.ones(N)])
-    v /= np.sqrt(np.sum(v * v, axis=0))
-
     dP = np.concatenate([dP3, dPr])  # (16, 4, 4)
+    dP_k = np.ascontiguousarray(dP.transpose(1, 0, 2))  # (4, 16, 4): row k's derivatives, one matrix a row
 
     def along(u):  # (8, 4, N): da_k . u_k for per-row vectors u (4, 4, N), or da_k . u for one u (4, N)
-        out = np.empty((8, 4, N))
-        for k in range(4):
-            d = dP[:, k, :] @ (u[k] if u.ndim == 3 else u)  # (16, N): dP3_k . u, dPr_k . u
-            out[:, k] = y[k] * d[:8] - d[8:]
-        p3 = np.sum(P3[:, :, None] * u, axis=1) if u.ndim == 3 else P3 @ u
+        d = (np.matmul(dP_k, u).transpose(1, 0, 2) if u.ndim == 3
+             else (dP.reshape(64, 4) @ u).reshape(16, 4, N))  # (16, 4, N): dP3_k . u, dPr_k . u
+        out = y * d[:8] - d[8:]
+        p3 = np.einsum("kc,kcn->kn", P3, u) if u.ndim == 3 else P3 @ u
         out[0, :2] += dy[0, :2] * p3[:2]
         out[1, 2:] += dy[1, 2:] * p3[2:]
         return out
 
-    av = np.sum(a * v, axis=1)  # (4, N)
+    av = np.einsum("kcn,cn->kn", a, v)  # (4, N)
     da_v, da_a = along(v), along(a)  # the unnormalised rows' derivatives along v and along a_hat
     w = av * inv
     dav = (da_v - av * da_a) * inv  # d(a_hat) = (da - a_hat (a_hat . da)) / |a|, so d(a_hat) . v
-    g = dav - da_a * w
+    gk = dav - da_a * w
     # (dM) v = sum_k d(a_hat_k) (a_hat_k . v) + a_hat_k (d(a_hat_k) . v): da_k w_k + a_hat_k g_k
     dMv = (dP3.transpose(0, 2, 1).reshape(32, 4) @ (y * w) - dPr.transpose(0, 2, 1).reshape(32, 4) @ w).reshape(8, 4, N)
     dMv[0] += P3[:2].T @ (dy[0, :2] * w[:2])
     dMv[1] += P3[2:].T @ (dy[1, 2:] * w[2:])
     for k in range(4):
-        dMv += a[k][None] * g[:, k, None, :]
-    M = np.sum(a[:, :, None, :] * a[:, None, :, :], axis=0)  # (4, 4, N)
-    lam = np.sum(av * av, axis=0)
-    B = M + v[:, None, :] * v[None, :, :]
+        dMv += a[k][None] * gk[:, k, None, :]
+    lam = np.einsum("kn,kn->n", av, av)
+    B = np.einsum("kcn,kdn->cdn", a, a) + v[:, None, :] * v[None, :, :]
     B[[0, 1, 2, 3], [0, 1, 2, 3]] -= lam  # M - lambda I + v v^T
-    adj = _adjugate4(np.ascontiguousarray(B.transpose(2, 0, 1))).transpose(1, 2, 0)  # (4, 4, N)
-    det = np.sum(B[0] * adj[:, 0], axis=0)
-    dv = adj[None, :, 0] * dMv[:, None, 0]
-    for j in range(1, 4):
-        dv += adj[None, :, j] * dMv[:, None, j]
-    dv *= -1.0 / det  # -B^-1 (dM) v: dv up to a multiple of v
+    adj = adjugate4_symmetric(B)
+    det = np.einsum("cn,cn->n", B[0], adj[:, 0])
+    dv = np.einsum("cdn,qdn->qcn", adj, dMv) * (-1.0 / det)  # -B^-1 (dM) v: dv up to a multiple of v
+    Xc = v[:3] / v[3]
     dX = s * (dv[:, :3] - Xc[None] * dv[:, 3:]) / v[3] + ds[:, None, None] * Xc[None] + dmid[:, :, None]  # (8, 3, N)
     dX = dX.reshape(8, 3, n, m)
     Xs = X.reshape(n, m, 3)
@@ -178,23 +226,32 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     def length(p: int, q: int) -> np.ndarray:  # d|X_q - X_p| (8, n)
         d = Xs[:, q] - Xs[:, p]
         u = (d / np.linalg.norm(d, axis=1)[:, None]).T  # (3, n)
-        return np.sum(u[None] * (dX[..., q] - dX[..., p]), axis=1)  # (8, n)
+        return np.einsum("cn,qcn->qn", u, dX[..., q] - dX[..., p])  # (8, n)
 
-    hi = np.column_stack([y_i, np.ones(len(y_i))])
-    hj = np.column_stack([y_j, np.ones(len(y_j))])
-    E = cross_matrix(t) @ R
-    g5 = np.empty((len(hi), 8))  # g5 = hj^T [t]x R hi
-    g5[:, 0] = -np.sum(hj * (y_i @ E[:, :2].T), axis=1) / f_i
-    g5[:, 1] = -np.sum(y_j * (hi @ E.T)[:, :2], axis=1) / f_j
-    Rhi = hi @ R.T
-    g5[:, 2:5] = np.cross(Rhi, np.cross(hj, t)) @ Jl
-    g5[:, 5:8] = np.cross(Rhi, hj)
+    E = tx @ R
+    hi = np.vstack([y[:2], np.ones(N)])  # (3, N)
+    hj = np.vstack([y[2:], np.ones(N)])
+    Ehi, Ethj = E @ hi, E.T @ hj  # (3, N)
+    g5 = np.empty((8, N))  # g5 = hj^T [t]x R hi
+    g5[0] = -np.einsum("cn,cn->n", Ethj[:2], y[:2]) / f_i
+    g5[1] = -np.einsum("cn,cn->n", Ehi[:2], y[2:]) / f_j
+    Rhi = R @ hi
+    # along rvec: ((R hi) x (hj x t))^T J_l; along t: (R hi) x hj
+    c1 = _cross_last(Rhi, _cross_last(hj, t[:, None]))
+    g5[2:5] = Jl.T @ c1
+    g5[5:8] = _cross_last(Rhi, hj)
     s1, s2 = np.sqrt(rho1), np.sqrt(rho2)
     dac = length(0, -1)
     if wand.n_markers == 2:
-        return np.concatenate([s1 * dac.T, s2 * g5])
+        return np.concatenate([s1 * dac.T, s2 * g5.T])
     dab, dbc = length(0, 1), length(1, 2)
-    return np.concatenate([s1 * dab.T, s1 * dbc.T, s1 * dac.T, s2 * (dac - dab - dbc).T, s2 * g5])
+    return np.concatenate([s1 * dab.T, s1 * dbc.T, s1 * dac.T, s2 * (dac - dab - dbc).T, s2 * g5.T])
+
+
+def _cross_last(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Cross products of (3, N) vectors, coordinates first (``np.cross`` on the last axis would
+    need two transposed copies)."""
+    return np.stack([p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]])
 
 
 @dataclass(frozen=True, eq=False)
@@ -248,7 +305,7 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:
         raise CalibrationError("cost (6) refinement diverged")
     pose = Pose(matrix_from_rotvec(x[2:5]), x[5:8])
-    return float(x[0]), float(x[1]), _in_front(pose, _cost6(x, c_i, c_j, wand, rho1, rho2)[1]), float(2.0 * res.cost)
+    return float(x[0]), float(x[1]), _in_front(pose, _cost6(x, c_i, c_j, wand, rho1, rho2)[1].points), float(2.0 * res.cost)
 
 
 def _in_front(j_from_i: Pose, points: np.ndarray) -> Pose:

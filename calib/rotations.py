@@ -32,9 +32,13 @@ def check_matrix(R, name: str = "R", tol: float = 1e-6) -> np.ndarray:
 def cross_matrix(v) -> np.ndarray:
     """Skew-symmetric ``[v]x`` with ``[v]x w = v x w``; (..., 3) vectors give (..., 3, 3)."""
     v = np.asarray(v, dtype=np.float64)
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    o = np.zeros_like(x)
-    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)
+    if v.shape == (3,):  # one vector: its nine entries directly (the stacks below cost ~20x more)
+        x, y, z = (float(e) for e in v)
+        return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
 
 
 def exp_and_left_jacobian(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -52,22 +52,12 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
     A = A.reshape(n, 2 * k, 4)
     A /= np.maximum(np.sqrt(np.einsum("nri,nri->nr", A, A)), 1e-300)[..., None]
     A *= np.repeat(seen.T, 2, axis=1)[..., None]
-    # Homogeneous DLT: X = smallest eigenvector of M4 = A^T A, by three steps of inverse
-    # iteration from e4, each a product with the adjugate (adj M = det(M) M^-1: no division, so
-    # the singular M4 of exact data is fine). As lambda_min / lambda_2 is tiny, this reaches the
-    # SVD's answer to ~1e-12 at about half its cost.
+    # Homogeneous DLT: X = smallest eigenvector of M4 = A^T A (_smallest_eigenvector)
     M4 = np.matmul(A.transpose(0, 2, 1), A)
     few = seen.sum(axis=0) < 2
     M4[few] = np.eye(4)
-    adj = _adjugate4(M4)
-    M3 = M4[:, :3, :3]
-    tr = np.trace(M3, axis1=1, axis2=2) / 3.0
-    det3 = adj[:, 3, 3]  # the (3, 3) cofactor is det of the top-left 3x3 block
-    ok = (det3 > 1e-12 * tr**3) & ~few  # rays not parallel
-    v = adj[:, :, 3].copy()
-    for _ in range(3):
-        v = np.matmul(adj, v[:, :, None])[:, :, 0]
-        v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
+    v, ok = _smallest_eigenvector(np.ascontiguousarray(M4.transpose(1, 2, 0)))
+    v, ok = v.T, ok & ~few
     with np.errstate(divide="ignore", invalid="ignore"):
         X = v[:, :3] / v[:, 3:4]
     X[~ok] = np.nan
@@ -76,24 +66,50 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
     return X
 
 
-def _adjugate4(M: np.ndarray) -> np.ndarray:
-    """Adjugate of a batch of 4x4 matrices (n, 4, 4) by explicit cofactors.
+def adjugate4_symmetric(m: np.ndarray) -> np.ndarray:
+    """Adjugate (``det(M) M^-1``, defined for singular ``M`` too) of symmetric 4x4 matrices
+    stored entries first: ``m`` (4, 4, n) -> (4, 4, n), symmetric.
 
-    The entries are read from an (4, 4, n) copy, so each minor's nine entries are contiguous
-    rows, not gathered copies (faster for the few hundred to few thousand points of a pair).
+    Laplace expansion over the 2x2 minors of rows 0-1 and of rows 2-3 (11 of the 12 minors, then
+    each cofactor of the upper triangle a 3-term sum of them); only the upper triangle of ``m`` is read. With the points
+    last every operation is one pass over n contiguous values.
     """
-    Mt = np.ascontiguousarray(M.transpose(1, 2, 0))
-    adj = np.empty((4, 4, M.shape[0]))
-    idx = [[0, 1, 2, 3][:k] + [0, 1, 2, 3][k + 1:] for k in range(4)]
-    for i in range(4):
-        r = idx[i]
-        for j in range(4):
-            m = [[Mt[r[a], c] for c in idx[j]] for a in range(3)]
-            det = (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-                   - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-                   + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
-            adj[j, i] = (-1) ** (i + j) * det
-    return np.ascontiguousarray(adj.transpose(2, 0, 1))  # the layout the callers' einsum was written for
+    a00, a01, a02, a03 = m[0]
+    a11, a12, a13 = m[1, 1], m[1, 2], m[1, 3]
+    a22, a23, a33 = m[2, 2], m[2, 3], m[3, 3]
+    s0, s1, s2 = a00 * a11 - a01 * a01, a00 * a12 - a01 * a02, a00 * a13 - a01 * a03
+    s3, s4, s5 = a01 * a12 - a11 * a02, a01 * a13 - a11 * a03, a02 * a13 - a12 * a03
+    c5, c4, c3 = a22 * a33 - a23 * a23, a12 * a33 - a13 * a23, a12 * a23 - a13 * a22
+    c2, c1 = a02 * a33 - a03 * a23, a02 * a23 - a03 * a22  # (c0 = a02 a13 - a03 a12 enters only the lower triangle)
+    out = np.empty(m.shape)
+    out[0, 0] = a11 * c5 - a12 * c4 + a13 * c3
+    out[0, 1] = out[1, 0] = a02 * c4 - a01 * c5 - a03 * c3
+    out[0, 2] = out[2, 0] = a13 * s5 - a23 * s4 + a33 * s3
+    out[0, 3] = out[3, 0] = a22 * s4 - a12 * s5 - a23 * s3
+    out[1, 1] = a00 * c5 - a02 * c2 + a03 * c1
+    out[1, 2] = out[2, 1] = a23 * s2 - a03 * s5 - a33 * s1
+    out[1, 3] = out[3, 1] = a02 * s5 - a22 * s2 + a23 * s1
+    out[2, 2] = a03 * s4 - a13 * s2 + a33 * s0
+    out[2, 3] = out[3, 2] = a12 * s2 - a02 * s4 - a23 * s0
+    out[3, 3] = a02 * s3 - a12 * s1 + a22 * s0
+    return out
+
+
+def _smallest_eigenvector(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(v, ok)`` of symmetric positive semi-definite ``M`` (4, 4, n), entries first: ``v`` (4, n)
+    the unit eigenvector of the smallest eigenvalue, by three steps of inverse iteration from
+    the adjugate's last column (each a product with the adjugate, no division: the singular
+    ``M`` of exact data is fine; as lambda_min / lambda_2 is tiny this reaches the SVD's answer
+    to ~1e-12); ``ok`` False where the top-left 3x3 block is singular (rays parallel: the point
+    at infinity)."""
+    adj = adjugate4_symmetric(M)
+    tr = (M[0, 0] + M[1, 1] + M[2, 2]) / 3.0
+    ok = adj[3, 3] > 1e-12 * tr**3  # the (3, 3) cofactor is det of the top-left 3x3 block
+    v = adj[3].copy()
+    for _ in range(3):
+        v = np.einsum("ijn,jn->in", adj, v)
+        v /= np.maximum(np.sqrt(np.einsum("in,in->n", v, v)), 1e-300)
+    return v, ok
 
 
 def _conditioning(P: np.ndarray) -> np.ndarray:

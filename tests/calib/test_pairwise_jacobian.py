@@ -105,7 +105,30 @@ def test_refine_cost6_returns_the_twin_in_front_of_the_cameras():
     twin = Pose(R, -t)  # start in the mirrored twin: the same cost, points behind both cameras
     x_twin = np.concatenate([[f, f], np.zeros(3), -t])
     x_twin[2:5] = np.array([0.05, -0.6, 0.02])
-    assert np.median(_cost6(x_twin, c_i, c_j, wand, 1500.0, 1.0)[1][:, 2]) < 0
+    assert np.median(_cost6(x_twin, c_i, c_j, wand, 1500.0, 1.0)[1].points[:, 2]) < 0
     f_i, f_j, pose, cost = refine_cost6(f, f, twin, c_i, c_j, wand, 1500.0, 1.0)
     assert cost < 1e-12  # noise-free: the minimum (measured ~1e-20)
     np.testing.assert_allclose(pose.t, t, rtol=1e-6)  # the twin in front, not -t
+
+
+@pytest.mark.parametrize("scene", sorted(SCENES))
+def test_pair_triangulation_is_triangulate_dlt(scene):
+    """cost (6)'s own two-view DLT (points last, in the pair's conditioned frame, kept for the
+    Jacobian) gives triangulate_dlt's points: within 1e-9 of the wand's scale (measured
+    ~1e-13 relative: rounding), NaN where a view is missing; its unit homogeneous points ``v``
+    map back to the same points."""
+    from wandcal.calib.pairwise import _pair_dlt
+    from wandcal.calib.triangulation import triangulate_dlt
+
+    x, c_i, c_j, wand = _pair(SCENES[scene](), 4)
+    c_i = c_i.copy()
+    c_i[2, 1] = np.nan  # one marker missing in view i
+    g = _pair_dlt(x, c_i, c_j)
+    R = matrix_from_rotvec(x[2:5])
+    P = np.stack([np.hstack([np.eye(3), np.zeros((3, 1))]), np.hstack([R, x[5:, None]])])
+    want = triangulate_dlt(P, np.stack([c_i.reshape(-1, 2) / x[0], c_j.reshape(-1, 2) / x[1]]))
+    assert np.array_equal(np.isnan(g.points), np.isnan(want)) and np.isnan(g.points[7]).all()
+    assert np.nanmax(np.abs(g.points - want)) < 1e-9 * wand.ac_mm
+    ok = np.isfinite(g.points[:, 0])
+    back = (g.v[:3] / g.v[3] * g.s + g.mid[:, None]).T
+    assert np.abs(back[ok] - g.points[ok]).max() < 1e-9 * wand.ac_mm

@@ -5,7 +5,7 @@ import pytest
 
 from wandcal.calib.camera import Intrinsics
 from wandcal.calib.rotations import matrix_from_rotvec
-from wandcal.calib.triangulation import triangulate_dlt, triangulate_two_view
+from wandcal.calib.triangulation import adjugate4_symmetric, triangulate_dlt, triangulate_two_view
 from wandcal.renders.scenes import look_at_pose
 
 
@@ -134,3 +134,24 @@ def test_noisy_error_band_guards_world_conditioning(seed):
     ratio = rms / pred
     assert 0.9 < ratio < 1.35, f"RMS 3-D error {rms:.3f} mm is {ratio:.3f} x the ML prediction {pred:.3f} mm"
     assert 0.2 < rms < 1.0, f"RMS 3-D error {rms:.3f} mm outside 0.2-1.0 mm"
+
+
+def test_symmetric_adjugate_is_det_times_inverse_and_exists_for_singular_matrices():
+    """adjugate4_symmetric (entries first) against det(M) M^-1 of random symmetric matrices:
+    within 1e-13 of the largest entry (measured 5.6e-16); a rank-3 PSD matrix (a noise-free
+    DLT's M = A^T A) has the adjugate (product of the other eigenvalues) v v^T of its null vector
+    v (measured 2e-16), which the inverse iteration of triangulate_dlt relies on; a sign or
+    index slip in any one cofactor fails both."""
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(500, 4, 4))
+    S = A + A.transpose(0, 2, 1)
+    want = np.linalg.det(S)[:, None, None] * np.linalg.inv(S)
+    got = adjugate4_symmetric(np.ascontiguousarray(S.transpose(1, 2, 0))).transpose(2, 0, 1)
+    assert np.abs(got - want).max() < 1e-13 * np.abs(want).max()
+    B = rng.normal(size=(200, 3, 4))
+    M = B.transpose(0, 2, 1) @ B  # rank 3
+    w, V = np.linalg.eigh(M)
+    null = V[:, :, 0]
+    want = np.prod(w[:, 1:], axis=1)[:, None, None] * null[:, :, None] * null[:, None, :]
+    got = adjugate4_symmetric(np.ascontiguousarray(M.transpose(1, 2, 0))).transpose(2, 0, 1)
+    assert np.abs(got - want).max() < 1e-12 * np.abs(want).max()
