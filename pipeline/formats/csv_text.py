@@ -25,14 +25,17 @@ FIXED_LIMIT = 2.0 ** 52
 spacing is at most 1/2, so the rounding below is exact); larger values are formatted by Python."""
 
 
-def _digits(a: np.ndarray, width: int) -> np.ndarray:
-    """(n, width) uint8: the ASCII decimal digits of non-negative int64 ``a``, right-aligned,
-    zero-padded."""
-    out = np.empty((a.size, width), np.uint8)
-    rest = a.copy()
+def _digits(a: np.ndarray, width: int, out: np.ndarray | None = None) -> np.ndarray:
+    """(n, width) uint8: the ASCII decimal digits of non-negative int64 ``a`` (each below
+    ``10**width``), right-aligned, zero-padded; written into ``out`` (a (n, width) uint8 view)
+    when given. One ``divmod`` a digit, in int32 when ``10**width`` fits it (faster there)."""
+    out = np.empty((a.size, width), np.uint8) if out is None else out
+    rest = a.astype(np.int32 if width <= 9 else np.int64)
+    columns = np.empty((width, a.size), np.uint8)  # a digit's column, contiguous, then laid out at once
     for j in range(width - 1, -1, -1):
-        out[:, j] = rest % 10 + 48
-        rest //= 10
+        rest, digit = np.divmod(rest, 10)
+        columns[j] = digit
+    np.add(columns.T, 48, out=out)
     return out
 
 
@@ -58,8 +61,20 @@ def int_text(a) -> tuple:
         raise ValueError("int_text: |value| must fit an int64")
     nd = _n_digits(mag)
     width = int(nd.max()) if a.size else 1
-    chars = np.concatenate([np.full((a.size, 1), ord("-"), np.uint8), _digits(mag, width)], axis=1)
-    used = np.concatenate([neg[:, None], np.arange(width)[None, :] >= width - nd[:, None]], axis=1)
+    chars, used = _int_columns(a.size, width, 0)
+    _digits(mag, width, chars[:, 1:])
+    used[:, 0] = neg
+    np.greater_equal(np.arange(width)[None, :], width - nd[:, None], out=used[:, 1:])
+    return chars, used
+
+
+def _int_columns(n: int, width: int, tail: int) -> tuple:
+    """``(chars, used)`` of n rows laid out as a sign, ``width`` integer digits and ``tail``
+    more bytes: the sign's byte ``-``, the tail used, the rest for the caller to fill."""
+    chars = np.empty((n, 1 + width + tail), np.uint8)
+    chars[:, 0] = ord("-")
+    used = np.empty((n, 1 + width + tail), bool)
+    used[:, 1 + width:] = True
     return chars, used
 
 
@@ -93,14 +108,16 @@ def fixed_text(x, decimals: int = 6) -> tuple:
     r -= (d == -0.5) & (e < 0)
     r = r.astype(np.int64)
     whole, frac = np.divmod(r, 10 ** decimals)
-    ints, int_used = int_text(whole)
-    ints[:, 0] = ord("-")
-    int_used[:, 0] = np.signbit(x)
-    if decimals == 0:
-        return ints, int_used
-    n = x.size
-    chars = np.concatenate([ints, np.full((n, 1), ord("."), np.uint8), _digits(frac, decimals)], axis=1)
-    return chars, np.concatenate([int_used, np.ones((n, 1 + decimals), bool)], axis=1)
+    nd = _n_digits(whole)
+    width = int(nd.max()) if x.size else 1
+    chars, used = _int_columns(x.size, width, 1 + decimals if decimals else 0)
+    _digits(whole, width, chars[:, 1:1 + width])
+    used[:, 0] = np.signbit(x)
+    np.greater_equal(np.arange(width)[None, :], width - nd[:, None], out=used[:, 1:1 + width])
+    if decimals:
+        chars[:, 1 + width] = ord(".")
+        _digits(frac, decimals, chars[:, 2 + width:])
+    return chars, used
 
 
 def bytes_text(items) -> tuple:

@@ -40,6 +40,7 @@ from wandcal.formats.atomic import remove_stale_temporaries, write_json_files_at
 from wandcal.formats.lock import folder_lock
 from wandcal.formats.json_io import read_cameras_json, read_frame_offsets, read_observations_csv, rig_to_dict
 from wandcal.stages.axis import AXIS_FILE
+from wandcal.stages.bundle import run_bundle, with_clock_checks
 from wandcal.stages.cache import StageCache
 from wandcal.stages.ingest import discover_session
 from wandcal.calib.rejections import without_rejected
@@ -454,8 +455,6 @@ def _calibrate_locked(input_dir, out_dir: Path, config: CalibrateConfig) -> Cali
             log.warning("%s: background points are used by the bundle adjustment only (--method bundle); "
                         "--method paper ignores them", inputs.points_path)
         if config.method == "bundle":
-            from wandcal.stages.bundle import run_bundle
-
             bundle_config, prior = bundle_settings(config.bundle, inputs.intrinsics_mode, inputs.known,
                                                    start.paper.rig)
             step = run_bundle(sync, inputs.tracks, start, config.wand, bundle_config, config.sync, stages,
@@ -644,8 +643,6 @@ def points_report(inputs: InputResult, fit) -> dict:
 def _report(inputs: InputResult, sync, names, config: CalibrateConfig, start, rig, used, fit, clock_checks,
             cached: dict) -> dict:
     """The report of a calibration before the world frame is set (:mod:`wandcal.stages.report`)."""
-    from wandcal.stages.bundle import with_clock_checks
-
     evaluation = evaluate_rig(rig, used)
     report = build_report(sync.obs, names, config.wand, start.paper, evaluation, config.method, start.config,
                           {"cameras": str(inputs.cameras_path), "observations": str(inputs.data_path)}, rig=rig)
