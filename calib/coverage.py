@@ -45,7 +45,7 @@ def coverage_counts(uv, width: int, height: int, cell_px: int = 32) -> np.ndarra
     width, height = check_int(width, "width", ge=1), check_int(height, "height", ge=1)
     rows, cols = -(-height // cell_px), -(-width // cell_px)
     p = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    p = p[np.all(np.isfinite(p), axis=1)]
+    p = p[np.isfinite(p[:, 0]) & np.isfinite(p[:, 1])]
     inside = (p[:, 0] >= -0.5) & (p[:, 0] < width - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] < height - 0.5)
     p = p[inside]
     col = np.floor((p[:, 0] + 0.5) / cell_px).astype(np.int64)
@@ -100,7 +100,7 @@ def image_coverage(uv, width: int, height: int, cell_px: int = 32, min_region_pc
     counts = coverage_counts(uv, width, height, cell_px)
     n = 3 * region_split
     p = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    p = p[np.all(np.isfinite(p), axis=1)]
+    p = p[np.isfinite(p[:, 0]) & np.isfinite(p[:, 1])]
     p = p[(p[:, 0] >= -0.5) & (p[:, 0] < width - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] < height - 0.5)]
     col = np.minimum(((p[:, 0] + 0.5) * n / width).astype(np.int64), n - 1)
     row = np.minimum(((p[:, 1] + 0.5) * n / height).astype(np.int64), n - 1)

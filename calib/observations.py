@@ -43,8 +43,11 @@ def complete_views(uv, marker_names: tuple | None = None) -> np.ndarray:
     markers they hold, :func:`markers_shown`) is seen, u and v finite."""
     uv = np.asarray(uv)
     names = markers_shown(uv) if marker_names is None else tuple(marker_names)
-    index = [MARKERS.index(m) for m in names]
-    return np.all(np.isfinite(uv[..., index, :]), axis=(-2, -1))
+    ok = np.ones(uv.shape[:-2], bool)
+    for i in [MARKERS.index(m) for m in names]:  # slice by slice: NumPy's all() over the two short
+        for k in range(uv.shape[-1]):  # last axes is over ten times slower
+            ok &= np.isfinite(uv[..., i, k])
+    return ok if ok.ndim else ok[()]
 
 
 def natural_key(name: str) -> tuple:
