@@ -292,9 +292,12 @@ def _column(parsed, chunk: np.ndarray, start, end, convert, dtype) -> np.ndarray
 def _camera_tracks(path, specs, cam, s_idx, sample_frames, uv, t, lines) -> dict:
     """Each camera's frames (its rows' frame numbers), with their times when ``t`` is given."""
     tracks = {}
+    if t is None:  # a camera's frames: those it has a row of (every row's u and v are finite)
+        has_row = np.zeros(uv.shape[:2], bool)
+        has_row[cam, s_idx] = True
     for c, spec in enumerate(specs):
         if t is None:
-            has = np.any(np.isfinite(uv[c]), axis=(1, 2))
+            has = has_row[c]
             tracks[spec.name] = CameraTrack(sample_frames[has], None, uv[c, has])
             continue
         rows = cam == c
@@ -415,7 +418,7 @@ def write_samples_csv(path, obs: WandObservations) -> None:
     name with a comma, a quote or a line break quoted), formatted a column at a time rather than
     by ``repr`` and the csv module's writer (``wandcal bench scale``'s read_s times it).
     """
-    finite = np.all(np.isfinite(obs.uv), axis=-1)  # (n_cams, n_samples, 3)
+    finite = np.isfinite(obs.uv[..., 0]) & np.isfinite(obs.uv[..., 1])  # (n_cams, n_samples, 3)
     s_idx, c_idx, m_idx = np.nonzero(finite.transpose(1, 0, 2))
     uv = obs.uv[c_idx, s_idx, m_idx]
     samples = np.asarray(obs.frames)[s_idx]
