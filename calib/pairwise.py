@@ -256,7 +256,8 @@ def _cross_last(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class PairResult:
-    """A calibrated pair: ``j_from_i`` pose (mm), focal lengths (px), cost (6) at the optimum."""
+    """A calibrated pair: ``j_from_i`` pose (mm), focal lengths (px), cost (6) at the optimum
+    (:func:`calibrate_pair` with ``n_refine`` 0: on the scored samples, scaled to all of them)."""
 
     f_i: float
     f_j: float
@@ -364,9 +365,11 @@ def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refin
     """``(f_i, f_j, pose, cost)`` of the lowest cost (6) from the focal ``starts``, or None if none
     refines: each scored by a short refinement (on ``score_samples`` of the samples) if there are
     several, the ``n_refine`` best refined fully (to ``final_tol``, default ``refine_tol``), scoring
-    stopped once ``n_agree`` starts agree on the lowest minimum so far."""
+    stopped once ``n_agree`` starts agree on the lowest minimum so far. ``n_refine`` 0: no full
+    refinement; every start (a single one too) is refined on the ``score_samples`` only and the
+    best returned, its cost scaled to all the samples (``cost * n / n_scored``)."""
     s_i, s_j = c_i, c_j
-    if len(starts) > 1 and score_samples is not None and c_i.shape[0] > score_samples:
+    if (len(starts) > 1 or n_refine == 0) and score_samples is not None and c_i.shape[0] > score_samples:
         sub = np.unique(np.linspace(0, c_i.shape[0] - 1, score_samples).round().astype(int))
         s_i, s_j = c_i[sub], c_j[sub]
     scored = []
@@ -374,7 +377,7 @@ def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refin
         try:
             pose0 = _start_from_focal(F, f_i0, f_j0, s_i, s_j, wand)
             quick = (refine_cost6(f_i0, f_j0, pose0, s_i, s_j, wand, rho1, rho2, max_nfev=60, tol=refine_tol,
-                                  hold=hold) if len(starts) > 1 else (f_i0, f_j0, pose0, 0.0))
+                                  hold=hold) if len(starts) > 1 or n_refine == 0 else (f_i0, f_j0, pose0, 0.0))
         except CalibrationError:
             continue
         scored.append((quick[3], quick))
@@ -383,6 +386,11 @@ def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refin
             break  # n_agree starts agree on the lowest minimum so far: stop (a heuristic; the ends of
             # the field-of-view range are tried last and rarely win)
     scored.sort(key=lambda e: e[0])
+    if n_refine == 0:
+        if not scored:
+            return None
+        f_i, f_j, pose, cost = scored[0][1]
+        return f_i, f_j, pose, cost * c_i.shape[0] / s_i.shape[0]
     best = None
     for _, (f_i0, f_j0, pose0, _) in scored[:n_refine]:
         try:
@@ -427,7 +435,9 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         cost (6) costs time in proportion to its samples, and the ranking of the starts needs
         far fewer than the final refinement.
     n_refine : how many of the best-scored starts are refined fully on all the samples (the
-        lowest cost (6) wins).
+        lowest cost (6) wins). 0: none; the starts (even a single one) are refined on the
+        ``score_samples`` alone and the best is the result, its ``cost`` scaled to all the
+        samples (for a start that a bundle adjustment over the same samples refines anyway).
     refine_tol : tolerance of every cost (6) refinement (:func:`refine_cost6` ``tol``).
     n_agree : the scoring of focal starts stops once this many of them reach the lowest cost (6)
         so far (within 1e-6 of it; the middle of the field-of-view range is tried first). Default 3.
@@ -475,7 +485,7 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
                          f"{uv_j.shape}")
     score_samples = check_int(score_samples, "score_samples", ge=3, allow_none=True)
     check_instance(wand, Wand, "wand")
-    n_refine = check_int(n_refine, "n_refine", ge=1)
+    n_refine = check_int(n_refine, "n_refine", ge=0)
     n_agree = check_int(n_agree, "n_agree", ge=1)
     final_tol = check_number(final_tol, "final_tol", gt=0, lt=1, allow_none=True)
     refine_tol = check_number(refine_tol, "refine_tol", gt=0, lt=1)

@@ -8,7 +8,12 @@ and chains them over the view graph; this one refines a single pair:
 1. the pair of cameras sharing most wand samples (ties: natural order), by the paper's method
    (:func:`wandcal.calib.pairwise.calibrate_pair`, on at most ``max_pair_samples`` of them, as
    the paper's start for the bundle adjustment does, its field-of-view starts scored on
-   :data:`FIRST_SCORE_SAMPLES`): two focals and a pose in mm, the wand's lengths setting the scale;
+   :data:`FIRST_SCORE_SAMPLES`): two focals and a pose in mm, the wand's lengths setting the scale.
+   Where the pair is every camera there is to calibrate, the best scored start is the start: the
+   refinement of cost (6) on all the samples would only do what the bundle adjustment over the
+   same samples does next (it serves the resections' markers, which a 2-camera rig has none of);
+   measured on bench scale's 2 x 400 ring: the bundle adjustment took the same steps (6 + 6) to
+   the same rig from either start;
 2. every wand marker both cameras see, triangulated;
 3. every other camera, most triangulated markers first, resected from at most
    :data:`RESECTION_SAMPLES` samples' worth of them (:mod:`wandcal.calib.resection`): a DLT
@@ -118,7 +123,8 @@ def calibrate_resection(obs: WandObservations, specs, wand: Wand, reference: str
     try:
         r = calibrate_pair(obs.uv[ia, idx], obs.uv[ib, idx], spec_of[a], spec_of[b], wand, rho1=config.rho1,
                            rho2=config.rho2, robust=config.robust, fov_range_deg=tuple(config.fov_range_deg), rng=rng,
-                           score_samples=max(config.min_shared, FIRST_SCORE_SAMPLES), n_refine=1, n_agree=FIRST_AGREE,
+                           score_samples=max(config.min_shared, FIRST_SCORE_SAMPLES),
+                           n_refine=0 if len(names) == 2 else 1, n_agree=FIRST_AGREE,
                            final_tol=FIRST_FINAL_TOL,
                            refine_tol=START_REFINE_TOL, known_i=known.get(a), known_j=known.get(b),
                            refine_known=refine_known)

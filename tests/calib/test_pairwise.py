@@ -239,3 +239,35 @@ def test_fewer_agreeing_starts_and_a_looser_final_refinement_reach_the_same_mini
     assert abs(fast.f_i / ref.f_i - 1) < 1e-4 and abs(fast.f_j / ref.f_j - 1) < 1e-4
     assert rotation_angle_deg(fast.j_from_i.R, ref.j_from_i.R) < 1e-3
     assert np.linalg.norm(fast.j_from_i.t - ref.j_from_i.t) < 0.05
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_no_full_refinement_returns_the_best_scored_start(seed, monkeypatch):
+    """n_refine=0 (the resection start of a 2-camera rig): every refinement on the 60 scored
+    samples, none on all 300; the result is the start the full refinement would have begun
+    from, its cost that of the 60 samples scaled by 300 / 60 (to 1e-12: the same numbers), and
+    as near the truth as a 60-sample pair is (measured on seeds 0-1: the worse focal 2.2 % and
+    0.7 % off, bound 5 %; after the full refinement 1.1 % and 0.14 %, bound 2 %)."""
+    import wandcal.calib.pairwise as pairwise
+
+    scene, uv_i, uv_j, cam_i, cam_j = _ring_pair(300, 0.5, seed)
+    calls = []
+    real = pairwise.refine_cost6
+
+    def spy(*a, **k):
+        r = real(*a, **k)
+        calls.append((a[4].shape[0], k.get("max_nfev"), r))
+        return r
+
+    monkeypatch.setattr(pairwise, "refine_cost6", spy)
+    args = (uv_i, uv_j, cam_i.spec, cam_j.spec, scene.wand)
+    quick = calibrate_pair(*args, rng=np.random.default_rng(0), score_samples=60, n_refine=0, n_agree=2)
+    assert calls and all(n == 60 and nfev == 60 for n, nfev, _ in calls)
+    best = min((r for _, _, r in calls), key=lambda r: r[3])
+    assert (quick.f_i, quick.f_j) == best[:2]
+    assert quick.cost == pytest.approx(best[3] * 300 / 60, rel=1e-12)
+    calls.clear()
+    full = calibrate_pair(*args, rng=np.random.default_rng(0), score_samples=60, n_refine=1, n_agree=2)
+    assert [n for n, _, _ in calls].count(300) == 1
+    for res, bound in ((quick, 0.05), (full, 0.02)):
+        assert abs(res.f_i / cam_i.intrinsics.f_px - 1) < bound and abs(res.f_j / cam_j.intrinsics.f_px - 1) < bound
