@@ -16,7 +16,7 @@ from wandcal.calib.camera import Pose
 from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian, matrix_from_rotvec
 from wandcal.calib.triangulation import triangulate_dlt
 
-__all__ = ["dlt_focal", "resect_camera", "triangulate_placed"]
+__all__ = ["dlt_focal", "resect_camera", "robust_pose_fit", "triangulate_placed"]
 
 
 def _view_errors(R: np.ndarray, t: np.ndarray, f: float, X: np.ndarray, xc: np.ndarray) -> tuple:
@@ -138,12 +138,61 @@ def pose_jacobian(p: np.ndarray, X: np.ndarray, xc: np.ndarray, f: float | None)
     return J.reshape(-1, p.size)
 
 
+POSE_FTOL = 1e-8
+"""Relative decrease of the robust cost under which :func:`robust_pose_fit` stops (scipy's
+``least_squares`` default ``ftol``, which the fit replaced)."""
+
+
+def robust_pose_fit(p0: np.ndarray, X: np.ndarray, xc: np.ndarray, f: float | None, scale_px: float,
+                    max_iterations: int = 100) -> np.ndarray:
+    """The parameters ``p`` of :func:`pose_residuals` (6, or 7 with the focal's log where ``f`` is
+    None) minimising the soft-L1 cost ``sum scale^2 (sqrt(1 + (r / scale)^2) - 1)`` over every
+    residual ``r`` (scipy's ``loss="soft_l1"``, ``f_scale=scale_px``), from ``p0``.
+
+    Levenberg-Marquardt on the iteratively re-weighted normal equations ``J^T W J`` (``W`` the
+    loss's ``rho' = 1 / sqrt(1 + (r / scale)^2)`` per residual: the robust cost's gradient is
+    ``J^T W r``), damped on the diagonal; a step is taken where it lowers the cost. Stops once a
+    step lowers it by at most :data:`POSE_FTOL` of itself (or no step can): a 6- or 7-parameter
+    problem needs none of a general solver's set-up, whose cost was most of a resection's.
+    """
+    p = np.array(p0, dtype=np.float64)
+
+    def cost(r):
+        return float(scale_px**2 * np.sum(np.sqrt(1.0 + (r / scale_px) ** 2) - 1.0))
+
+    r = pose_residuals(p, X, xc, f)
+    c, lam = cost(r), 1e-3
+    for _ in range(max_iterations):
+        J = pose_jacobian(p, X, xc, f)
+        w = 1.0 / np.sqrt(1.0 + (r / scale_px) ** 2)
+        A = (J * w[:, None]).T @ J
+        g = J.T @ (w * r)
+        d = np.maximum(np.diag(A), 1e-12 * max(1.0, float(np.abs(np.diag(A)).max())))
+        while lam <= 1e12:
+            try:
+                step = -np.linalg.solve(A + lam * np.diag(d), g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            r_new = pose_residuals(p + step, X, xc, f)
+            c_new = cost(r_new)
+            if np.isfinite(c_new) and c_new < c:
+                break
+            lam *= 10.0
+        else:
+            return p  # no step lowers the cost: a minimum to rounding
+        p, r, decrease, c = p + step, r_new, c - c_new, c_new
+        lam = max(lam / 10.0, 1e-12)
+        if decrease <= POSE_FTOL * c:
+            break
+    return p
+
+
 def resect_camera(X: np.ndarray, xc: np.ndarray, focals, threshold_px: float, refine_focal: bool):
     """``(pose, focal, n_inliers, inliers)`` of a camera from points ``X`` (n, 3) and its centred
     pixels ``xc`` (n, 2): PnP RANSAC at each focal of ``focals``, the one with most inliers (then
     the least error) refined, its focal too when ``refine_focal``. None if none works."""
     import cv2
-    from scipy.optimize import least_squares
 
     best = None
     obj = np.ascontiguousarray(X, dtype=np.float64)
@@ -172,9 +221,8 @@ def resect_camera(X: np.ndarray, xc: np.ndarray, focals, threshold_px: float, re
 
     X_in, x_in = obj[inl], img[inl]
     p0 = np.concatenate([rvec, tvec, [np.log(f)] if refine_focal else []])
-    sol = least_squares(pose_residuals, p0, jac=pose_jacobian, loss="soft_l1", f_scale=threshold_px / 3.0,
-                        x_scale="jac", args=(X_in, x_in, None if refine_focal else f))
-    p = sol.x if np.all(np.isfinite(sol.x)) else p0
+    p = robust_pose_fit(p0, X_in, x_in, None if refine_focal else f, threshold_px / 3.0)
+    p = p if np.all(np.isfinite(p)) else p0
     f_out = float(np.exp(p[6])) if refine_focal else float(f)
     R = matrix_from_rotvec(p[:3])
     depth, err = _view_errors(R, p[3:6], f_out, obj, img)
