@@ -120,7 +120,7 @@ def read_observations_csv(path, specs) -> dict:
     except OverflowError:  # a frame number of 20 digits or more
         i = next(k for k, f in enumerate(frames) if abs(f) > MAX_FRAME)
         frame_number(f"{path}: line {lines[i]}", str(frames[i]))  # raises, naming the line
-    sample_frames, s_idx = np.unique(frames, return_inverse=True)
+    sample_frames, s_idx = _unique_inverse(frames)
     _check_in_image(path, specs, cam, u, v, lines)
     _check_unique(path, specs, cam, s_idx, mk, sample_frames, lines)
     uv = np.full((len(specs), sample_frames.size, 3, 2), np.nan)
@@ -255,21 +255,49 @@ def _parse_columns(path, cam_index, marker_index) -> tuple | None:
     return cam, mk, frames, u, v, times, np.arange(2, n + 2)
 
 
+def _unique_inverse(frames: np.ndarray) -> tuple:
+    """``np.unique(frames, return_inverse=True)`` of int64 ``frames``; by marking the numbers
+    present when they span a range not much wider than their count (a session's frames), which
+    needs no sort."""
+    if frames.size:
+        lo, hi = int(frames.min()), int(frames.max())
+        if hi - lo < 4 * frames.size + 1024:
+            present = np.zeros(hi - lo + 1, bool)
+            present[frames - lo] = True
+            rank = np.cumsum(present) - 1  # each number's place among those present
+            return (np.flatnonzero(present) + lo).astype(frames.dtype), rank[frames - lo]
+    return np.unique(frames, return_inverse=True)
+
+
 def _name_table(cam_index) -> tuple:
-    """``(sorted names as bytes, their camera indices)`` of the names a field can equal (one with
-    a NUL cannot: the file has none, and NumPy's bytes drop trailing NULs)."""
+    """``(sorted names as bytes, their camera indices, keys)`` of the names a field can equal
+    (one with a NUL cannot: the file has none, and NumPy's bytes drop trailing NULs). ``keys``:
+    when every name has 8 bytes or fewer, ``(sorted uint64 of the names' bytes zero-padded to
+    8, their camera indices)``, which :func:`_camera_column` compares faster than bytes; else
+    None."""
     items = sorted((name.encode(), k) for name, k in cam_index.items() if "\0" not in name)
     width = max([len(b) for b, _ in items] + [1])
-    return np.array([b for b, _ in items], f"S{width}"), np.array([k for _, k in items], np.intp)
+    names, index = np.array([b for b, _ in items], f"S{width}"), np.array([k for _, k in items], np.intp)
+    keys = None
+    if width <= 8:
+        words = np.array([b for b, _ in items], "S8").view("<u8")
+        order = np.argsort(words)
+        keys = words[order], index[order]
+    return names, index, keys
 
 
 def _camera_column(chunk, start, end, cameras) -> np.ndarray | None:
     """Camera indices of the fields ``chunk[start:end]``, or None if one names no camera."""
-    names, index = cameras
+    names, index, keys = cameras
     width = names.dtype.itemsize
     length = end - start
     if names.size == 0 or np.any(length > width):
         return None
+    if keys is not None:  # a field's bytes zero-padded to 8 as one uint64
+        words, index = keys
+        text = field_chars(chunk, start, length, 8).view("<u8").ravel()
+        k = np.minimum(np.searchsorted(words, text), words.size - 1)
+        return index[k] if np.all(words[k] == text) else None
     text = field_chars(chunk, start, length, width).view(f"S{width}").ravel()
     k = np.minimum(np.searchsorted(names, text), names.size - 1)
     return index[k] if np.all(names[k] == text) else None
