@@ -145,8 +145,10 @@ def _cmd_bench(args) -> int:
 
     if args.seeds is not None and args.seeds <= 0:
         raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
+    if args.repeat is not None and args.repeat <= 0:
+        raise ValueError(f"--repeat must be a positive integer, got {args.repeat}")
     report = bench.run_bench(args.kind, seeds=args.seeds, quick=args.quick, cases=args.cases, seed=args.seed,
-                             sizes=args.sizes, memory=args.memory, peers=args.peers)
+                             sizes=args.sizes, memory=args.memory, peers=args.peers, repeat=args.repeat)
     print(bench.format_bench_table(report))
     return 0
 
@@ -337,6 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seed", type=int, metavar="S",
                        help="fuzz: the random seed (default 0); e2e: the renders' (default 11)")
     bench.add_argument("--sizes", metavar="CAMSxSAMPLES,...", help="scale: these rings only, e.g. 24x5000,48x20000")
+    bench.add_argument("--repeat", type=int, metavar="N", help="scale: run each size N times and print the medians "
+                       "(default 1)")
     bench.add_argument("--memory", action="store_true",
                        help="detect: the detect stage's peak memory on 10k, 30k and 100k frames of one camera instead")
     bench.add_argument("--peers", action="store_true", help="scale: aniposelib's bundle adjustment on the same "

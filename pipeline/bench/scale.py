@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from wandcal.bench.tables import machine_description
+from wandcal.calib.checks import check_int
 
 SIZES = [(2, 400), (6, 400), (12, 2000), (24, 5000), (48, 20000)]
 
@@ -94,13 +95,35 @@ PEER_TIMEOUT_S = 3600.0
 take hours."""
 
 
+TIMED = ("read_s", "start_s", "bundle_s", "model_s", "report_s", "time_s", "oracle_s", "cpu_s", "oracle_cpu_s",
+         "peak_rss_mb")
+"""The figures of a run that :func:`median_run` takes the median of."""
+
+
+def median_run(runs: list) -> dict:
+    """One run's figures from several runs of the same size: the median of each of :data:`TIMED`
+    (and ``ratio``, ``cpu_ratio``: the medians of the runs' own ratios, each run's calibration
+    against its own oracle); the rest (views, model, accuracy) from the first run, as every run
+    calibrates the same observations."""
+    out = dict(runs[0])
+    for key in TIMED:
+        if all(key in r for r in runs):
+            out[key] = float(np.median([r[key] for r in runs]))
+    for key, num, den in (("ratio", "time_s", "oracle_s"), ("cpu_ratio", "cpu_s", "oracle_cpu_s")):
+        out[key] = float(np.median([r[num] / r.get(den, float("nan")) for r in runs]))
+    return out
+
+
 def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True, peers: bool = False,
-                    peer_timeout_s: float | None = PEER_TIMEOUT_S) -> dict:
+                    peer_timeout_s: float | None = PEER_TIMEOUT_S, repeat: int = 1) -> dict:
     """Calibrate rings of 2 .. 48 cameras (``quick``: up to 12; ``sizes``: these
     ``(cameras, samples)``, or their text for :func:`parse_sizes`, instead) and fit the growth
     exponent; ``oracle``: time the oracle bundle adjustment of each size too; ``peers``:
     aniposelib's bundle adjustment on the same observations beside ours
-    (:func:`wandcal.bench.peers.peer_row`, a second table)."""
+    (:func:`wandcal.bench.peers.peer_row`, a second table); ``repeat``: each size run this many
+    times (each in its own child process), its figures the medians (:func:`median_run`): wall
+    times on a shared machine swing by up to 2x from run to run."""
+    repeat = check_int(repeat, "repeat", ge=1)
     if peers:
         from wandcal.bench.peers import peer_row, require_aniposelib, ring_session
 
@@ -112,10 +135,10 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True, peers:
     rows, logs = [], []
     for n_cams, n_samples in sizes:
         t0 = time.perf_counter()
-        r = _run_one(n_cams, n_samples, oracle)
-        oracle_s, oracle_cpu_s = r.get("oracle_s", float("nan")), r.get("oracle_cpu_s", float("nan"))
+        r = median_run([_run_one(n_cams, n_samples, oracle) for _ in range(repeat)])
+        oracle_s = r.get("oracle_s", float("nan"))
         rows.append([n_cams, n_samples, r["n_views"], r["read_s"], r["start_s"], r["bundle_s"], r["model_s"],
-                     r["report_s"], r["time_s"], oracle_s, r["time_s"] / oracle_s, r["cpu_s"] / oracle_cpu_s,
+                     r["report_s"], r["time_s"], oracle_s, r["ratio"], r["cpu_ratio"],
                      r["peak_rss_mb"], r["model"],
                      r["n_rejected"], r["worst_focal_pct"], r["worst_rotation_deg"], r["worst_position_mm"],
                      time.perf_counter() - t0])
@@ -144,6 +167,9 @@ def run_bench_scale(quick: bool = False, sizes=None, oracle: bool = True, peers:
                   "observations; ratio = time_s / oracle_s (the figure to drive down, issue 17: <= 3); "
                   "cpu_ratio = the same in process CPU time (steadier than wall time on a shared machine)",
                   "peak_MB = the child's peak resident memory (the calibration's; the oracle runs after it)",
+                  (f"each size run {repeat} times, each in its own process: every time and peak_MB is the median "
+                   "of the runs', ratio and cpu_ratio the median of the runs' own ratios; wall_s the runs' total"
+                   if repeat > 1 else "one run a size (--repeat N: the medians of N)"),
                   "rejected = entries of report.json 'rejected' (clean data: every one is a good view or marker "
                   "rejected by chance; the threshold aims at 0.5 good markers flagged per round)"],
     }

@@ -16,12 +16,16 @@ def machine_description() -> str:
 
 
 def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: int | None = None,
-              seed: int | None = None, sizes: str | None = None, memory: bool = False, peers: bool = False) -> dict:
+              seed: int | None = None, sizes: str | None = None, memory: bool = False, peers: bool = False,
+              repeat: int | None = None) -> dict:
     """Run benchmark ``kind``: ``paper``, ``detect`` (``memory``: its peak memory on long sessions
     instead), ``scale`` (``sizes``: its rings, e.g. ``"24x5000"``), ``e2e`` (its renders seeded
-    ``seed``) or ``fuzz`` (``cases`` per reader under ``seed``)."""
+    ``seed``) or ``fuzz`` (``cases`` per reader under ``seed``); ``repeat``: scale's runs a size
+    (medians)."""
     if peers and kind != "scale":
         raise ValueError(f"--peers is an option of `wandcal bench scale`, got bench {kind!r}")
+    if repeat is not None and kind != "scale":
+        raise ValueError(f"--repeat is an option of `wandcal bench scale`, got bench {kind!r}")
     if memory and kind != "detect":
         raise ValueError(f"--memory is an option of `wandcal bench detect`, got bench {kind!r}")
     if memory:
@@ -43,7 +47,7 @@ def run_bench(kind: str, seeds: int | None = None, quick: bool = False, cases: i
     if kind == "scale":
         from wandcal.bench.scale import run_bench_scale
 
-        return run_bench_scale(quick=quick, sizes=sizes, peers=peers)
+        return run_bench_scale(quick=quick, sizes=sizes, peers=peers, repeat=1 if repeat is None else repeat)
     if kind == "lens":
         from wandcal.bench.lens import run_bench_lens
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from wandcal.bench.scale import _run_one, parse_sizes
+from wandcal.bench.scale import _run_one, median_run, parse_sizes
 from wandcal.bench.tables import format_bench_table
 
 
@@ -18,6 +18,26 @@ def test_scale_child_calibrates_a_small_ring_and_reports_memory():
     # the oracle (the chosen model, started from the truth) runs and lands in the calibration's loose band
     assert r["oracle_s"] > 0 and 0 < r["oracle_worst_mm"] < 50
     assert r["cpu_s"] > 0 and r["oracle_cpu_s"] > 0  # process CPU beside the wall times
+
+
+def test_scale_repeats_are_medians_of_their_runs():
+    """--repeat: each time the median of the runs', the ratios the median of each run's own ratio
+    (the median of ratios 4.0, 2.0, 3.0 is 3.0, not 7 / 2.2), the rest the first run's."""
+    runs = [dict(time_s=t, oracle_s=o, cpu_s=t, oracle_cpu_s=o / 2, read_s=t / 4, start_s=0.1, bundle_s=0.1,
+                 model_s=0.1, report_s=0.1, peak_rss_mb=m, model=k)
+            for t, o, m, k in ((8.0, 2.0, 100.0, "f"), (7.0, 3.5, 300.0, "x"), (6.0, 2.0, 200.0, "y"))]
+    r = median_run(runs)
+    assert r["time_s"] == 7.0 and r["oracle_s"] == 2.0 and r["read_s"] == 1.75 and r["peak_rss_mb"] == 200.0
+    assert r["ratio"] == 3.0 and r["cpu_ratio"] == 6.0 and r["model"] == "f"
+
+
+def test_bench_repeat_is_checked(capsys):
+    from wandcal.cli import main
+
+    assert main(["bench", "scale", "--repeat", "0"]) == 2
+    assert "--repeat must be a positive integer, got 0" in capsys.readouterr().err
+    assert main(["bench", "lens", "--repeat", "2"]) == 2
+    assert "--repeat is an option of `wandcal bench scale`" in capsys.readouterr().err
 
 
 def test_scale_sizes_are_parsed_and_checked():
