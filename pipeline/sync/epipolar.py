@@ -291,17 +291,36 @@ in 5-6 refits on ci-small (3 % of the frames then differ from the truth, as many
 geometry of the true labels: the wand along an epipolar line, distortion)."""
 
 
-def fit_end_labels(a, b, threshold_px: float, T_i=None, T_j=None, rounds: int = LABEL_ROUNDS) -> tuple:
+def fit_end_labels(a, b, threshold_px: float, T_i=None, T_j=None, rounds: int = LABEL_ROUNDS,
+                   threads: int = 1) -> tuple:
     """:func:`end_distances` of a 2-marker wand's paired frames, refitted until the labelling
     they choose (swapped where ``swapped < same``) stops changing, ``rounds`` refits at most; the
-    first fit is the midpoints'. Returns the last ``(same, swapped)``."""
-    same, swapped = end_distances(a, b, threshold_px, None, T_i, T_j)
-    for _ in range(rounds):
-        labels = swapped < same
-        same, swapped = end_distances(a, b, threshold_px, labels, T_i, T_j)
-        if np.array_equal(swapped < same, labels):
-            break
-    return same, swapped
+    first fit is the midpoints'. Returns the last ``(same, swapped)``.
+
+    The K sets are refitted in chunks of about :data:`CHUNK_PAIRS` pairs (:func:`end_distances`
+    fits and measures at most ``6 n`` pairs a set), on ``threads`` threads, each chunk until its
+    own labelling settles: a set is fitted alone, and one whose labelling no longer changes is
+    refitted to the same numbers, so its result is the same whichever sets it is refitted with
+    and however often (``T_i``, ``T_j``, when not given, are the whole batch's, as before). The
+    temporaries of a chunk stay in the caches, and the chunks that settle stop early."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    T_i = point_normalizer(a[..., [0, 2], :]) if T_i is None else T_i
+    T_j = point_normalizer(b[..., [0, 2], :]) if T_j is None else T_j
+    K, n = a.shape[:2]
+    step = max(1, CHUNK_PAIRS // max(6 * n, 1))
+
+    def fit(s):
+        a_s, b_s = a[s:s + step], b[s:s + step]
+        same, swapped = end_distances(a_s, b_s, threshold_px, None, T_i, T_j)
+        for _ in range(rounds):
+            labels = swapped < same
+            same, swapped = end_distances(a_s, b_s, threshold_px, labels, T_i, T_j)
+            if np.array_equal(swapped < same, labels):
+                break
+        return same, swapped
+
+    parts = thread_map(fit, range(0, max(K, 1), step), threads)
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
 def point_normalizer(uv) -> np.ndarray:

@@ -256,13 +256,13 @@ def _paired(slots_i, uv_i, slots_j, uv_j, offsets) -> tuple:
     return a.reshape(K, 3 * n, 2), b.reshape(K, 3 * n, 2), valid.reshape(K, 3 * n)
 
 
-def _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j) -> np.ndarray:
+def _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j, threads=1) -> np.ndarray:
     """(K, n, 3, 2): camera j's 2-marker frames labelled, per candidate offset and frame, as its
     ends fit camera i's better (:func:`wandcal.sync.epipolar.end_distances` from the midpoints, then refitted
-    until the labelling settles, :func:`wandcal.sync.epipolar.fit_end_labels`)."""
+    until the labelling settles, :func:`wandcal.sync.epipolar.fit_end_labels`, on ``threads``)."""
     a, _ = _paired_frames(slots_i, uv_i, slots_j, offsets)
     b = np.broadcast_to(uv_j, a.shape)
-    same, swapped = fit_end_labels(a, b, threshold_px, T_i, T_j)
+    same, swapped = fit_end_labels(a, b, threshold_px, T_i, T_j, threads=threads)
     return np.where((swapped < same)[..., None, None], b[..., ::-1, :], b)
 
 
@@ -282,7 +282,7 @@ def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False, threa
     slots_j, uv_j, T_j = cam_j.slots, cam_j.uv, cam_j.T
     if label_free or slots_i.size == 0:
         if label_free:
-            uv_j = _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j)
+            uv_j = _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j, threads)
         a, b, valid = _paired(slots_i, uv_i, slots_j, uv_j, offsets)
         return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j, threads), valid.sum(axis=1)
     K, n = offsets.size, 3 * slots_j.size

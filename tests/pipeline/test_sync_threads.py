@@ -211,3 +211,37 @@ def test_available_cores(monkeypatch):
     assert threads.available_cores() == 6
     monkeypatch.setattr(threads.os, "cpu_count", lambda: None)
     assert threads.available_cores() == 1
+
+
+def test_end_labels_in_chunks_and_threads_as_in_one_batch(monkeypatch):
+    """fit_end_labels of a 2-marker wand's 41 candidate offsets (ci-small, +37 frames, B blanked,
+    0.2 px noise, ends swapped per stretch of ~40 frames): in chunks of one set, on 1 and 2
+    threads, the distances equal one batch's exactly, though the sets then stop refitting each
+    when its own labelling settles (measured: 266 refits of single sets, against 9 of all 41
+    in one batch); the 2 threads run at once (the barrier)."""
+    rng = np.random.default_rng(3)
+    tracks = []
+    for f, uv in list(_windows(_plan(), [0, 37, 0, 0], n_own=200).values())[:2]:
+        uv = uv.copy()
+        uv[:, 1] = np.nan
+        uv += rng.normal(0, 0.2, uv.shape)
+        seg = np.cumsum(rng.random(uv.shape[0]) < 1 / 40)
+        flip = (rng.random(seg.max() + 1) < 0.5)[seg]
+        uv[flip] = uv[flip][:, ::-1]
+        tracks.append(offsets._check_track(f, uv, "x"))
+    ti, tj = tracks
+    a, _ = offsets._paired_frames(ti.slots, ti.uv, tj.slots, np.arange(17, 58))
+    b = np.broadcast_to(tj.uv, a.shape)
+    monkeypatch.setattr(epipolar, "CHUNK_PAIRS", 10**9)
+    want = epipolar.fit_end_labels(a, b, 2.0, ti.T, tj.T)
+    monkeypatch.setattr(epipolar, "CHUNK_PAIRS", 6 * a.shape[1])  # one set a chunk
+    for n in (1, 2):
+        spy = _Spy(epipolar.end_distances, threads_arg=lambda args, kwargs: args[0].shape[0],
+                   meet=_in_pool if n > 1 else lambda: False)
+        monkeypatch.setattr(epipolar, "end_distances", spy)
+        got = epipolar.fit_end_labels(a, b, 2.0, ti.T, tj.T, threads=n)
+        monkeypatch.setattr(epipolar, "end_distances", spy.fn)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        assert {k for _, k in spy.calls} == {1} and 41 < len(spy.calls) < 41 * (1 + epipolar.LABEL_ROUNDS)
+        assert spy.met == (2 if n > 1 else 0)
