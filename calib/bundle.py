@@ -64,7 +64,7 @@ import numpy as np
 
 from wandcal.calib.bundle_init import initial_wand_poses
 from wandcal.calib.bundle_problem import MODELS, BundleState, counted_errors
-from wandcal.calib.bundle_auto import choose_again, choose_model, posed_afresh
+from wandcal.calib.bundle_auto import choice_posed_every_sample, choose_again, choose_model, posed_afresh
 from wandcal.calib.bundle_family import (FAMILY_MODELS, choose_family, clearly_fisheye, fisheye_fit, no_radial_pattern,
                                          radial_gain)
 from wandcal.calib.bundle_rounds import Fit, Setup, check_coverage, run_rounds
@@ -530,11 +530,17 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         chosen, model, families = choose_family(setup, chosen, keep, sigma, model, rms, fish_fit=probe.get("fit"),
                                                 gain=probe.get("gain"))
         # a changed lens family starts the rounds from its own fit, every sample re-posed there; lenses
-        # that need distortion from the choice's cameras, every sample posed afresh (posed_afresh)
+        # that need distortion from the choice's cameras, every sample posed afresh (posed_afresh); a
+        # simpler model from the choice's state where its fits posed every sample (a small session:
+        # bench scale's 2 x 400 and 6 x 400 rings then solve their first round in 4 steps, not 6 and
+        # 5; where the fits saw a thinned subset, the other samples' start poses belong to the start's
+        # cameras and cost the rounds a step: 12 x 2000 4 + 3 -> 5 + 3)
         if chosen.fisheye_mask.any():
             state = chosen
         elif model in FAMILY_MODELS and np.all(chosen.intrinsics[:, 0] > 0):  # (a lost focal: the rounds say so)
             state = posed_afresh(_rig_from_state(initial, chosen, ref), obs, wand, config, chosen, state)
+        elif np.all(chosen.intrinsics[:, 0] > 0) and choice_posed_every_sample(config, keep):
+            state = chosen  # its training fit and held-out re-fit posed every sample under its cameras
         lap("model_choice")
     else:
         model = "full" if config.intrinsics == "fisheye" else config.intrinsics

@@ -26,7 +26,7 @@ from wandcal.calib.bundle_solver import linearize
 from wandcal.calib.bundle_uncertainty import camera_covariance, reduced_inverse
 from wandcal.calib.errors import CalibrationError
 
-__all__ = ["camera_rms", "choose_again", "choose_model", "holdout_split", "posed_afresh"]
+__all__ = ["camera_rms", "choice_posed_every_sample", "choose_again", "choose_model", "holdout_split", "posed_afresh"]
 
 log = logging.getLogger(__name__)
 
@@ -188,6 +188,13 @@ def holdout_split(cfg, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if trained.size > n_train:
         train[:, np.random.default_rng(cfg.seed + 1).permutation(trained)[n_train:]] = False
     return train, test
+
+
+def choice_posed_every_sample(cfg, keep: np.ndarray) -> bool:
+    """Whether the choice's training and held-out samples (:func:`holdout_split`) are every sample
+    of ``keep``: then its chosen state poses each of them under the chosen model's cameras."""
+    train, test = holdout_split(cfg, keep)
+    return bool(np.array_equal((train | test).any(axis=0), keep.any(axis=0)))
 
 
 def _last_gain(fit) -> float:
