@@ -3,7 +3,7 @@
 The search's work is NumPy on arrays of thousands of elements (ufunc loops, ``matmul``, the
 ``linalg`` gufuncs), which releases the GIL, so Python threads share it out over the cores
 (:mod:`wandcal.sync.offsets`: the camera pairs of a round; :mod:`wandcal.sync.epipolar`: the
-chunks of candidate sets). Each task computes what it would alone and the results are collected
+chunks of candidate sets, fitted or relabelled). Each task computes what it would alone and the results are collected
 in the order of the tasks: no number depends on the thread count.
 """
 
