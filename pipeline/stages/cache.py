@@ -35,7 +35,6 @@ import logging
 import math
 import os
 import struct
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -72,13 +71,12 @@ _ENTRY = "entry"
 
 # ------------------------------------------------------------------------------------ fingerprints
 
-@functools.cache
 def _version() -> str:
-    """The installed wandcal version, read once per process (as :func:`code_fingerprint` is)."""
-    try:
-        return metadata.version("wandcal")
-    except metadata.PackageNotFoundError:
-        return "unknown"
+    """The installed wandcal version: ``wandcal.__version__``, which the package read from its
+    metadata when it was imported (``"0+unknown"`` for sources without an install)."""
+    from wandcal import __version__
+
+    return __version__
 
 
 def source_roots() -> list[Path]:
