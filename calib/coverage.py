@@ -44,15 +44,20 @@ def coverage_counts(uv, width: int, height: int, cell_px: int = 32) -> np.ndarra
     cell_px = check_int(cell_px, "cell_px", ge=1)
     width, height = check_int(width, "width", ge=1), check_int(height, "height", ge=1)
     rows, cols = -(-height // cell_px), -(-width // cell_px)
+    u, v = _inside(uv, width, height)
+    col = np.floor((u + 0.5) / cell_px).astype(np.int64)
+    row = np.floor((v + 0.5) / cell_px).astype(np.int64)
+    return np.bincount(row * cols + col, minlength=rows * cols).astype(np.int64).reshape(rows, cols)
+
+
+def _inside(uv, width: int, height: int) -> tuple:
+    """``(u, v)``: the 1-D pixel columns of the (..., 2) points ``uv`` that lie in
+    ``[-0.5, width - 0.5) x [-0.5, height - 0.5)`` (NaN and infinite ones do not), a column at
+    a time (faster than selecting rows of the (n, 2) points)."""
     p = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    p = p[np.isfinite(p[:, 0]) & np.isfinite(p[:, 1])]
-    inside = (p[:, 0] >= -0.5) & (p[:, 0] < width - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] < height - 0.5)
-    p = p[inside]
-    col = np.floor((p[:, 0] + 0.5) / cell_px).astype(np.int64)
-    row = np.floor((p[:, 1] + 0.5) / cell_px).astype(np.int64)
-    counts = np.zeros(rows * cols, dtype=np.int64)
-    np.add.at(counts, row * cols + col, 1)
-    return counts.reshape(rows, cols)
+    u, v = p[:, 0], p[:, 1]
+    keep = (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)  # False for NaN
+    return u[keep], v[keep]
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,11 +104,9 @@ def image_coverage(uv, width: int, height: int, cell_px: int = 32, min_region_pc
     region_split = check_int(region_split, "region_split", ge=1)
     counts = coverage_counts(uv, width, height, cell_px)
     n = 3 * region_split
-    p = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    p = p[np.isfinite(p[:, 0]) & np.isfinite(p[:, 1])]
-    p = p[(p[:, 0] >= -0.5) & (p[:, 0] < width - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] < height - 0.5)]
-    col = np.minimum(((p[:, 0] + 0.5) * n / width).astype(np.int64), n - 1)
-    row = np.minimum(((p[:, 1] + 0.5) * n / height).astype(np.int64), n - 1)
+    u, v = _inside(uv, width, height)
+    col = np.minimum(((u + 0.5) * n / width).astype(np.int64), n - 1)
+    row = np.minimum(((v + 0.5) * n / height).astype(np.int64), n - 1)
     parts = np.zeros((n, n), bool)
     parts[row, col] = True
     pct = 100.0 * parts.reshape(3, region_split, 3, region_split).mean(axis=(1, 3))
