@@ -382,16 +382,14 @@ def _threads(config: OffsetConfig) -> int:
 
 def _pair_offsets(jobs: list, config: OffsetConfig, label_free: bool, threads: int) -> list:
     """``[_pair_offset(cam_i, cam_j, config, names, label_free) for cam_i, cam_j, names in jobs]``
-    on ``threads`` threads, never more at once: whole pairs on each while there are ``threads``
-    of them or more to run, and the last ``r`` pairs (fewer than ``threads``, all of them for a
-    short list) on ``r`` threads, each fitting its chunks on ``threads // r`` (a 2-camera rig's
-    one pair: on all of them). The same results as one thread, in the order of ``jobs``."""
-    def run(chunk_threads):
-        return lambda job: _pair_offset(job[0], job[1], config, job[2], label_free, chunk_threads)
-
-    head = len(jobs) - len(jobs) % threads
-    tail = len(jobs) - head
-    return thread_map(run(1), jobs[:head], threads) + thread_map(run(threads // max(tail, 1)), jobs[head:], tail)
+    on ``threads`` threads, never more at once: the pairs at once on ``min(threads, len(jobs))``,
+    each fitting its candidates' chunks on ``threads // len(jobs)`` (a 2-camera rig's one pair:
+    on all of them). The same results as one thread, in the order of ``jobs``. Whole pairs share
+    out better than chunks: a last pair left over (5 pairs on 2 threads) was no faster with its
+    chunks on both threads after the other pairs (bench scale's 6 x 400 ring)."""
+    chunk_threads = max(1, threads // max(len(jobs), 1))
+    return thread_map(lambda job: _pair_offset(job[0], job[1], config, job[2], label_free, chunk_threads), jobs,
+                      threads)
 
 
 def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tuple, label_free: bool,

@@ -71,10 +71,10 @@ def _threads_arg(args, kwargs) -> int:
 
 
 @pytest.mark.parametrize("case,n_threads,chunk_threads", [
-    # 3 pairs on 2 threads: 2 whole pairs at once, then the third alone with its chunks on 2
-    (_known_offsets, 2, [1, 1, 2]),
-    # 3 pairs on 3 threads: all at once; 2 then 1 pair on 4 threads: 2 chunk threads each, then 4
-    (_known_offsets, 3, [1, 1, 1]),
+    # 3 pairs on 2 or 3 threads: whole pairs at once; on 6: 2 chunk threads each
+    (_known_offsets, 2, [1, 1, 1]),
+    (_known_offsets, 6, [2, 2, 2]),
+    # a round of 2 pairs then 1 on 4 threads: 2 chunk threads each, then 4
     (_chained, 4, [2, 2, 4]),
 ])
 def test_pairs_of_a_round_run_at_once_with_the_same_results(monkeypatch, case, n_threads, chunk_threads):
@@ -100,7 +100,7 @@ def test_default_threads_are_the_cores_available(monkeypatch):
     spy = _Spy(offsets._pair_offset, _threads_arg)
     monkeypatch.setattr(offsets, "_pair_offset", spy)
     assert estimate_offsets(names, slots, uvs) == want
-    assert [t for _, t in spy.calls] == [1, 1, 2]
+    assert [t for _, t in spy.calls] == [1, 1, 1]
 
 
 def test_one_pair_fits_its_chunks_at_once_with_the_same_results(monkeypatch):
@@ -143,9 +143,9 @@ def test_chunks_on_threads_give_one_threads_counts(monkeypatch):
 
 
 def test_pair_split_never_runs_more_threads_than_asked(monkeypatch):
-    """_pair_offsets' split of P pairs on T threads: whole pairs while T or more remain, then the
-    last r on r threads with T // r chunk threads each; pools of at most T threads, none for one
-    thread; results in the order of the jobs."""
+    """_pair_offsets of P pairs on T threads: the pairs on min(T, P) threads, each with T // P
+    chunk threads (at least 1); pools of at most T threads, none for one thread or one pair;
+    results in the order of the jobs."""
     pools = []
 
     class Pool(threads.ThreadPoolExecutor):
@@ -155,8 +155,8 @@ def test_pair_split_never_runs_more_threads_than_asked(monkeypatch):
 
     monkeypatch.setattr(threads, "ThreadPoolExecutor", Pool)
     monkeypatch.setattr(offsets, "_pair_offset", lambda ci, cj, config, names, label_free, t=1: (names, t))
-    for P, T, chunk, pool in [(5, 2, [1, 1, 1, 1, 2], [2]), (2, 4, [2, 2], [2]), (1, 2, [2], []),
-                              (4, 1, [1, 1, 1, 1], []), (7, 3, [1] * 6 + [3], [3]), (8, 3, [1] * 6 + [1, 1], [3, 2])]:
+    for P, T, chunk, pool in [(5, 2, [1] * 5, [2]), (2, 4, [2, 2], [2]), (2, 5, [2, 2], [2]), (1, 2, [2], []),
+                              (4, 1, [1] * 4, []), (7, 3, [1] * 7, [3]), (0, 2, [], [])]:
         pools.clear()
         jobs = [(None, None, ("c0", f"c{k}")) for k in range(1, P + 1)]
         out = offsets._pair_offsets(jobs, OffsetConfig(), False, T)
