@@ -10,7 +10,6 @@ in the order of the tasks: no number depends on the thread count.
 from __future__ import annotations
 
 import os
-import threading
 from concurrent.futures import ThreadPoolExecutor
 
 __all__ = ["available_cores", "thread_map"]
@@ -26,40 +25,22 @@ def available_cores() -> int:
 
 
 def thread_map(fn, items, threads: int) -> list:
-    """``[fn(x) for x in items]``, on ``min(threads, len(items))`` threads: the caller's and
-    helpers from a pool made for the call, each taking the next item not yet taken.
+    """``[fn(x) for x in items]``, on ``min(threads, len(items))`` threads.
 
-    One thread (or one item) runs in the caller's thread with no pool. The caller works too, so
-    it holds on to its core rather than sleeping while the helpers work. No helper outlives the
-    call. An exception of a task is raised unchanged: once a task raises no further item is
-    taken, so every item before the first that raised (in the order of ``items``) was run to
-    its end and that first one's exception is raised, as the loop would raise it.
+    One thread (or one item) runs in the caller's thread with no pool. Otherwise a pool is made
+    for the call and shut down before it returns (no thread outlives it); an exception of a task
+    is raised unchanged, the first in the order of ``items`` that raised, as the loop would, and
+    the tasks not started yet are cancelled.
     """
     items = list(items)
     n = min(int(threads), len(items))
     if n <= 1:
         return [fn(x) for x in items]
-    results, errors = [None] * len(items), {}
-    lock, order = threading.Lock(), iter(range(len(items)))
-
-    def work():
-        while True:
-            with lock:
-                k = None if errors else next(order, None)
-            if k is None:
-                return
-            try:
-                results[k] = fn(items[k])
-            except BaseException as e:
-                with lock:
-                    errors[k] = e
-                return
-
-    with ThreadPoolExecutor(n - 1, thread_name_prefix="wandcal-sync") as pool:
-        helpers = [pool.submit(work) for _ in range(n - 1)]
-        work()
-    for h in helpers:
-        h.result()
-    if errors:
-        raise errors[min(errors)]
-    return results
+    with ThreadPoolExecutor(n, thread_name_prefix="wandcal-sync") as pool:
+        futures = [pool.submit(fn, x) for x in items]
+        try:
+            return [f.result() for f in futures]
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise

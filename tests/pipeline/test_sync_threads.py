@@ -41,6 +41,10 @@ def _chained():
     return names, [np.arange(b - a) for a, b in spans.values()], uvs, {"max_offset_frames": 250}
 
 
+def _in_pool() -> bool:
+    return threading.current_thread().name.startswith("wandcal-sync")
+
+
 class _Spy:
     """Wraps a function: records each call's thread and ``threads`` argument (``threads_arg`` of
     the call's arguments), and makes the first two calls for which ``meet()`` holds (default:
@@ -101,18 +105,18 @@ def test_default_threads_are_the_cores_available(monkeypatch):
 
 def test_one_pair_fits_its_chunks_at_once_with_the_same_results(monkeypatch):
     """A 2-camera search (one pair, offset +37) on 2 threads: the coarse scan's chunks are fitted
-    at once (the barrier in the first two chunk fits), the PairOffset is one
+    at once (the barrier in the chunk fits on the pool's threads), the PairOffset is one
     thread's in every field, and the label-free path's (chunks through epipolar_inlier_counts)
     likewise."""
     (fi, ui), (fj, uj) = [_spoil(np.random.default_rng(1), f, uv) for f, uv in
                           _windows(_plan(), [0, 37, 0, 0]).values()][:2]
     for label_free in (False, True):
         want = estimate_pair_offset(fi, ui, fj, uj, OffsetConfig(threads=1), label_free=label_free)
-        spy = _Spy(epipolar._robust_fit)
+        spy = _Spy(epipolar._robust_fit, meet=_in_pool)
         monkeypatch.setattr(epipolar, "_robust_fit", spy)
         assert estimate_pair_offset(fi, ui, fj, uj, OffsetConfig(threads=2), label_free=label_free) == want
         monkeypatch.undo()
-        assert spy.met == 2 and len({ident for ident, _ in spy.calls[:2]}) == 2
+        assert spy.met == 2 and len({ident for ident, _ in spy.calls} - {threading.get_ident()}) == 2
         assert want.reliable or label_free
         assert want.offset_frames == 37 or label_free
 
@@ -120,7 +124,7 @@ def test_one_pair_fits_its_chunks_at_once_with_the_same_results(monkeypatch):
 def test_chunks_on_threads_give_one_threads_counts(monkeypatch):
     """lifted_inlier_counts of 201 candidate offsets (the coarse scan) in chunks of two sets' pairs
     (101 chunks, the last of one set) on 1, 2 and 3 threads: equal counts; each chunk fitted
-    once, on as many threads as asked (the caller's among them)."""
+    once, on the pool's threads."""
     (fi, ui), (fj, uj) = [_spoil(np.random.default_rng(1), f, uv) for f, uv in
                           _windows(_plan(), [0, 37, 0, 0]).values()][:2]
     ti, tj = offsets._check_track(fi, ui, "i"), offsets._subsample(offsets._check_track(fj, uj, "j"), 200)
@@ -128,20 +132,20 @@ def test_chunks_on_threads_give_one_threads_counts(monkeypatch):
     cand = np.arange(-100, 101)
     want, _ = offsets._scores(ti, tj, cand, 2.0, False, threads=1)
     for n in (2, 3):
-        spy = _Spy(epipolar._robust_fit)
+        spy = _Spy(epipolar._robust_fit, meet=_in_pool)
         monkeypatch.setattr(epipolar, "_robust_fit", spy)
         got, _ = offsets._scores(ti, tj, cand, 2.0, False, threads=n)
         monkeypatch.setattr(epipolar, "_robust_fit", spy.fn)
         np.testing.assert_array_equal(got, want)
         assert len(spy.calls) == 101 and spy.met == 2
-        assert len({ident for ident, _ in spy.calls[:2]}) == 2 and len({ident for ident, _ in spy.calls}) <= n
+        assert 2 <= len({ident for ident, _ in spy.calls} - {threading.get_ident()}) <= n
     assert cand[np.argmax(want)] == 37
 
 
 def test_pair_split_never_runs_more_threads_than_asked(monkeypatch):
     """_pair_offsets of P pairs on T threads: the pairs on min(T, P) threads, each with T // P
-    chunk threads (at least 1); the caller works with a pool of min(T, P) - 1 helpers, no pool
-    for one thread or one pair; results in the order of the jobs."""
+    chunk threads (at least 1); pools of at most T threads, none for one thread or one pair;
+    results in the order of the jobs."""
     pools = []
 
     class Pool(threads.ThreadPoolExecutor):
@@ -151,8 +155,8 @@ def test_pair_split_never_runs_more_threads_than_asked(monkeypatch):
 
     monkeypatch.setattr(threads, "ThreadPoolExecutor", Pool)
     monkeypatch.setattr(offsets, "_pair_offset", lambda ci, cj, config, names, label_free, t=1: (names, t))
-    for P, T, chunk, pool in [(5, 2, [1] * 5, [1]), (2, 4, [2, 2], [1]), (2, 5, [2, 2], [1]), (1, 2, [2], []),
-                              (4, 1, [1] * 4, []), (7, 3, [1] * 7, [2]), (0, 2, [], [])]:
+    for P, T, chunk, pool in [(5, 2, [1] * 5, [2]), (2, 4, [2, 2], [2]), (2, 5, [2, 2], [2]), (1, 2, [2], []),
+                              (4, 1, [1] * 4, []), (7, 3, [1] * 7, [3]), (0, 2, [], [])]:
         pools.clear()
         jobs = [(None, None, ("c0", f"c{k}")) for k in range(1, P + 1)]
         out = offsets._pair_offsets(jobs, OffsetConfig(), False, T)
@@ -161,17 +165,13 @@ def test_pair_split_never_runs_more_threads_than_asked(monkeypatch):
 
 
 def test_thread_map_order_errors_and_no_thread_left():
-    """Results in the order given, on the caller's thread and the helpers; the first task (in
-    that order) that raises, raises its own exception object, and no item after it is started
-    once it raised; no helper is alive afterwards; one thread or one item runs in the caller's
-    thread."""
+    """Results in the order given; the first task (in that order) that raises, raises its own
+    exception object; no pool thread is alive afterwards; one thread or one item runs in the
+    caller's thread."""
     caller = threading.get_ident()
     assert threads.thread_map(lambda x: (x, threading.get_ident()), [7], 4) == [(7, caller)]
     assert threads.thread_map(lambda x: threading.get_ident(), range(3), 1) == [caller] * 3
     assert threads.thread_map(lambda x: x * x, range(20), 3) == [x * x for x in range(20)]
-    barrier = threading.Barrier(2, timeout=BARRIER_S)  # the caller and one helper at once
-    ran = threads.thread_map(lambda x: (barrier.wait() if x < 2 else None, threading.get_ident())[1], range(6), 2)
-    assert caller in ran and len(set(ran)) == 2
     errors = {3: ValueError("camera c3: slots must be strictly increasing"), 5: KeyError("c5")}
 
     def task(x):
@@ -179,16 +179,9 @@ def test_thread_map_order_errors_and_no_thread_left():
             raise errors[x]
         return x
 
-    started = []
-
-    def slow_task(x):
-        started.append(x)
-        return task(x)
-
     with pytest.raises(ValueError) as e:
-        threads.thread_map(slow_task, range(40), 2)
+        threads.thread_map(task, range(8), 2)
     assert e.value is errors[3]
-    assert max(started) <= 5  # not all 40: the other thread stops at 5 at the latest (5 raises too)
     assert not any(t.name.startswith("wandcal-sync") for t in threading.enumerate())
 
 
@@ -244,7 +237,7 @@ def test_end_labels_in_chunks_and_threads_as_in_one_batch(monkeypatch):
     monkeypatch.setattr(epipolar, "CHUNK_PAIRS", 6 * a.shape[1])  # one set a chunk
     for n in (1, 2):
         spy = _Spy(epipolar.end_distances, threads_arg=lambda args, kwargs: args[0].shape[0],
-                   meet=lambda: n > 1)
+                   meet=_in_pool if n > 1 else lambda: False)
         monkeypatch.setattr(epipolar, "end_distances", spy)
         got = epipolar.fit_end_labels(a, b, 2.0, ti.T, tj.T, threads=n)
         monkeypatch.setattr(epipolar, "end_distances", spy.fn)
