@@ -532,9 +532,9 @@ def bundle_adjust(obs: WandObservations, initial: Rig, wand: Wand, config: Bundl
         # a changed lens family starts the rounds from its own fit, every sample re-posed there; lenses
         # that need distortion from the choice's cameras, every sample posed afresh (posed_afresh); a
         # simpler model from the choice's state where its fits posed every sample (a small session:
-        # bench scale's 2 x 400 and 6 x 400 rings then solve their first round in 4 steps, not 6 and
-        # 5; where the fits saw a thinned subset, the other samples' start poses belong to the start's
-        # cameras and cost the rounds a step: 12 x 2000 4 + 3 -> 5 + 3)
+        # its first round then starts nearer its minimum; where the fits saw a thinned subset, the
+        # other samples' poses belong to the start's cameras, and starting there cost the rounds a
+        # step, so those start from the start)
         if chosen.fisheye_mask.any():
             state = chosen
         elif model in FAMILY_MODELS and np.all(chosen.intrinsics[:, 0] > 0):  # (a lost focal: the rounds say so)

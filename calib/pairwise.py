@@ -64,7 +64,7 @@ class _PairDLT:
 
     ``f_i, f_j, R, t``: of ``x`` (``X_j = R X_i + t``); ``n, m``: samples and markers a sample;
     ``y`` (4, N): the rows' coordinates (view i: u, v; view j: u, v), ``y = c / f``, 0 where not
-    finite; ``s, mid``: the conditioning ``X = s X' + mid`` (centres 0 and ``-R^T t``: ``s = |t| /
+    finite; ``seen`` (N,): where all four are finite; ``s, mid``: the conditioning ``X = s X' + mid`` (centres 0 and ``-R^T t``: ``s = |t| /
     2``, ``mid = -R^T t / 2``), ``P3, Pr`` (4, 4): each row's third and own row of the
     conditioned cameras ``[s I | mid]`` and ``[s R | t / 2]``; ``a`` (4, 4, N): the unit rows
     ``y_k P3_k - Pr_k``, ``inv`` (4, N) their inverse lengths before normalising; ``v`` (4, N)
@@ -79,6 +79,7 @@ class _PairDLT:
     n: int
     m: int
     y: np.ndarray
+    seen: np.ndarray
     s: float
     mid: np.ndarray
     P3: np.ndarray
@@ -119,7 +120,7 @@ def _pair_dlt(x, c_i, c_j) -> _PairDLT:
     with np.errstate(divide="ignore", invalid="ignore"):
         X = (v[:3] / v[3]) * s + mid[:, None]
     X[:, ~(ok & seen)] = np.nan
-    return _PairDLT(f_i, f_j, R, t, n, m, y, s, mid, P3, Pr, a, inv, v, X.T)
+    return _PairDLT(f_i, f_j, R, t, n, m, y, seen, s, mid, P3, Pr, a, inv, v, X.T)
 
 
 def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float) -> tuple[np.ndarray, _PairDLT]:
@@ -138,23 +139,25 @@ def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float) -> tuple[np.ndarra
 
 
 def _epipolar(g: _PairDLT) -> np.ndarray:
-    """(N,) the algebraic epipolar residuals ``g5 = h_j^T [t]x R h_i`` (h = (y, 1))."""
+    """(N,) the algebraic epipolar residuals ``g5 = h_j^T [t]x R h_i`` (h = (y, 1)); NaN where a
+    view is missing."""
     E = cross_matrix(g.t) @ g.R
-    return (g.y[2] * (E[0, :2] @ g.y[:2] + E[0, 2]) + g.y[3] * (E[1, :2] @ g.y[:2] + E[1, 2])
-            + (E[2, :2] @ g.y[:2] + E[2, 2]))
+    g5 = (g.y[2] * (E[0, :2] @ g.y[:2] + E[0, 2]) + g.y[3] * (E[1, :2] @ g.y[:2] + E[1, 2])
+          + (E[2, :2] @ g.y[:2] + E[2, 2]))
+    return np.where(g.seen, g5, np.nan)
 
 
 def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
-                   rho1: float, rho2: float, points: _PairDLT | None = None) -> np.ndarray:
+                   rho1: float, rho2: float, *, dlt: _PairDLT | None = None) -> np.ndarray:
     """Jacobian (rows of :func:`cost6_residuals`, 8 columns of ``x``) of cost (6)'s residuals.
 
-    ``points``: the triangulation at ``x`` (:class:`_PairDLT`, the second value of
-    ``_cost6``), if at hand (else computed).
+    ``dlt``: the triangulation at ``x`` (:class:`_PairDLT`, the second value of ``_cost6``), if
+    at hand (else computed).
 
     Notes
     -----
     The exact derivative of the residuals as computed, the DLT triangulation included
-    (:func:`wandcal.calib.triangulation.triangulate_dlt`): in its conditioned frame (centres 0 and
+    (:func:`_pair_dlt`, :func:`wandcal.calib.triangulation.triangulate_dlt`'s to rounding): in its conditioned frame (centres 0 and
     ``-R^T t``, so ``X = s X' + mid`` with ``s = |t| / 2``, ``mid = -R^T t / 2``) the cameras
     are ``[s I | mid]`` and ``[s R | t / 2]``; each point's four rows ``a = u P_3 - P_1`` are
     normalised, ``M`` is the sum of their outer products and ``X'`` its smallest eigenvector
@@ -163,10 +166,10 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     ``X' = v_123 / v_4`` does not see that). Rotations: ``dR = [J_l(rvec) d rvec]x R``. The
     points are the last axis throughout and the rows' derivatives are only ever needed along a
     vector, so they are contracted with it before they are formed (``along``): no array has
-    more than 32 entries per point. Checked against central differences of
+    more than 64 entries per point. Checked against central differences of
     :func:`cost6_residuals` (tests/calib/test_pairwise_jacobian.py).
     """
-    g = _pair_dlt(x, c_i, c_j) if points is None else points
+    g = _pair_dlt(x, c_i, c_j) if dlt is None else dlt
     f_i, f_j, R, t, n, m, y, s = g.f_i, g.f_j, g.R, g.t, g.n, g.m, g.y, g.s
     X, a, inv, v, P3 = g.points, g.a, g.inv, g.v, g.P3
     N = X.shape[0]
@@ -291,13 +294,13 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
         return x
 
     def residuals(z):
-        r, last["points"] = _cost6(full(z), c_i, c_j, wand, rho1, rho2)
+        r, last["dlt"] = _cost6(full(z), c_i, c_j, wand, rho1, rho2)
         last["z"] = np.array(z, copy=True)
         return r
 
     def jacobian(z):
-        points = last["points"] if np.array_equal(last.get("z"), z) else None
-        return cost6_jacobian(full(z), c_i, c_j, wand, rho1, rho2, points=points)[:, free]
+        dlt = last["dlt"] if np.array_equal(last.get("z"), z) else None
+        return cost6_jacobian(full(z), c_i, c_j, wand, rho1, rho2, dlt=dlt)[:, free]
 
     res = least_squares(residuals, x0[free], jac=jacobian, method="lm", x_scale="jac", ftol=tol, xtol=tol,
                         gtol=tol, max_nfev=max_nfev)

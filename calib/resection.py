@@ -13,6 +13,7 @@ import numpy as np
 import scipy.linalg
 
 from wandcal.calib.camera import Pose
+from wandcal.calib.checks import check_array, check_positive
 from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian, matrix_from_rotvec
 from wandcal.calib.triangulation import triangulate_dlt
 
@@ -140,7 +141,7 @@ def pose_jacobian(p: np.ndarray, X: np.ndarray, xc: np.ndarray, f: float | None)
 
 POSE_FTOL = 1e-8
 """Relative decrease of the robust cost under which :func:`robust_pose_fit` stops (scipy's
-``least_squares`` default ``ftol``, which the fit replaced)."""
+``least_squares`` default ``ftol``)."""
 
 
 def robust_pose_fit(p0: np.ndarray, X: np.ndarray, xc: np.ndarray, f: float | None, scale_px: float,
@@ -155,7 +156,12 @@ def robust_pose_fit(p0: np.ndarray, X: np.ndarray, xc: np.ndarray, f: float | No
     step lowers it by at most :data:`POSE_FTOL` of itself (or no step can): a 6- or 7-parameter
     problem needs none of a general solver's set-up, whose cost was most of a resection's.
     """
-    p = np.array(p0, dtype=np.float64)
+    p = check_array(p0, (6,) if f is not None else (7,), "p0")
+    X = check_array(X, (-1, 3), "X")
+    xc = check_array(xc, (X.shape[0], 2), "xc")
+    scale_px = check_positive(scale_px, "scale_px")
+    if f is not None:
+        f = check_positive(f, "f")
 
     def cost(r):
         return float(scale_px**2 * np.sum(np.sqrt(1.0 + (r / scale_px) ** 2) - 1.0))

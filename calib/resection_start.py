@@ -11,9 +11,8 @@ and chains them over the view graph; this one refines a single pair:
    :data:`FIRST_SCORE_SAMPLES`): two focals and a pose in mm, the wand's lengths setting the scale.
    Where the pair is every camera there is to calibrate, the best scored start is the start: the
    refinement of cost (6) on all the samples would only do what the bundle adjustment over the
-   same samples does next (it serves the resections' markers, which a 2-camera rig has none of);
-   measured on bench scale's 2 x 400 ring: the bundle adjustment took the same steps (6 + 6) to
-   the same rig from either start;
+   same samples does next (it serves the resections' markers, which a 2-camera rig has none of),
+   and the bundle adjustment reaches the same rig from either start;
 2. every wand marker both cameras see, triangulated;
 3. every other camera, most triangulated markers first, resected from at most
    :data:`RESECTION_SAMPLES` samples' worth of them (:mod:`wandcal.calib.resection`): a DLT

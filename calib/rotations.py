@@ -32,7 +32,7 @@ def check_matrix(R, name: str = "R", tol: float = 1e-6) -> np.ndarray:
 def cross_matrix(v) -> np.ndarray:
     """Skew-symmetric ``[v]x`` with ``[v]x w = v x w``; (..., 3) vectors give (..., 3, 3)."""
     v = np.asarray(v, dtype=np.float64)
-    if v.shape == (3,):  # one vector: its nine entries directly (the stacks below cost ~20x more)
+    if v.shape == (3,):  # one vector: its nine entries directly
         x, y, z = (float(e) for e in v)
         return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     out = np.zeros(v.shape[:-1] + (3, 3))

@@ -104,7 +104,13 @@ def median_run(runs: list) -> dict:
     """One run's figures from several runs of the same size: the median of each of :data:`TIMED`
     (and ``ratio``, ``cpu_ratio``: the medians of the runs' own ratios, each run's calibration
     against its own oracle); the rest (views, model, accuracy) from the first run, as every run
-    calibrates the same observations."""
+    calibrates the same observations: runs that disagree there raise a RuntimeError (the
+    calibration is deterministic)."""
+    same = ("n_views", "model", "n_rejected", "worst_focal_pct", "worst_position_mm", "worst_rotation_deg")
+    differ = [k for k in same if any(r.get(k) != runs[0].get(k) for r in runs)]
+    if differ:
+        raise RuntimeError(f"bench scale: runs of the same size disagree on {', '.join(differ)}: "
+                           f"{[tuple(r.get(k) for k in differ) for r in runs]}")
     out = dict(runs[0])
     for key in TIMED:
         if all(key in r for r in runs):

@@ -385,8 +385,8 @@ def _pair_offsets(jobs: list, config: OffsetConfig, label_free: bool, threads: i
     on ``threads`` threads, never more at once: the pairs at once on ``min(threads, len(jobs))``,
     each fitting its candidates' chunks on ``threads // len(jobs)`` (a 2-camera rig's one pair:
     on all of them). The same results as one thread, in the order of ``jobs``. Whole pairs share
-    out better than chunks: a last pair left over (5 pairs on 2 threads) was no faster with its
-    chunks on both threads after the other pairs (bench scale's 6 x 400 ring)."""
+    out better than chunks: a last pair left over (5 pairs on 2 threads) gained nothing from its
+    chunks on both threads after the other pairs."""
     chunk_threads = max(1, threads // max(len(jobs), 1))
     return thread_map(lambda job: _pair_offset(job[0], job[1], config, job[2], label_free, chunk_threads), jobs,
                       threads)

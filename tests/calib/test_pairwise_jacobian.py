@@ -132,3 +132,5 @@ def test_pair_triangulation_is_triangulate_dlt(scene):
     ok = np.isfinite(g.points[:, 0])
     back = (g.v[:3] / g.v[3] * g.s + g.mid[:, None]).T
     assert np.abs(back[ok] - g.points[ok]).max() < 1e-9 * wand.ac_mm
+    g5 = cost6_residuals(x, c_i, c_j, wand, RHO1, RHO2)[-ok.size:]  # the epipolar residuals, one a marker
+    assert np.isnan(g5[7]) and np.isfinite(np.delete(g5, 7)).all()

@@ -80,3 +80,12 @@ def test_robust_pose_fit_reaches_scipys_soft_l1_minimum(seed):
 
     assert abs(cost(got) / cost(want) - 1) < 1e-9
     assert np.abs(got - want).max() < 1e-3
+
+
+def test_robust_pose_fit_names_a_bad_argument():
+    rng = np.random.default_rng(9)
+    X, xc, p = _scene(rng, n=50)
+    for args, match in (((p[:6], X, xc, None, 1.0), "p0"), ((p, X, xc[:10], None, 1.0), "xc"),
+                        ((p, X, xc, None, 0.0), "scale_px"), ((p[:6], X, xc, -5.0, 1.0), "f")):
+        with pytest.raises(ValueError, match=match):
+            robust_pose_fit(*args)

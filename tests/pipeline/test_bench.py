@@ -22,13 +22,16 @@ def test_scale_child_calibrates_a_small_ring_and_reports_memory():
 
 def test_scale_repeats_are_medians_of_their_runs():
     """--repeat: each time the median of the runs', the ratios the median of each run's own ratio
-    (the median of ratios 4.0, 2.0, 3.0 is 3.0, not 7 / 2.2), the rest the first run's."""
+    (the median of ratios 4.0, 2.0, 3.0 is 3.0, not 7 / 2.2), the rest the first run's, which
+    every run must share."""
     runs = [dict(time_s=t, oracle_s=o, cpu_s=t, oracle_cpu_s=o / 2, read_s=t / 4, start_s=0.1, bundle_s=0.1,
                  model_s=0.1, report_s=0.1, peak_rss_mb=m, model=k)
-            for t, o, m, k in ((8.0, 2.0, 100.0, "f"), (7.0, 3.5, 300.0, "x"), (6.0, 2.0, 200.0, "y"))]
+            for t, o, m, k in ((8.0, 2.0, 100.0, "f"), (7.0, 3.5, 300.0, "f"), (6.0, 2.0, 200.0, "f"))]
     r = median_run(runs)
     assert r["time_s"] == 7.0 and r["oracle_s"] == 2.0 and r["read_s"] == 1.75 and r["peak_rss_mb"] == 200.0
     assert r["ratio"] == 3.0 and r["cpu_ratio"] == 6.0 and r["model"] == "f"
+    with pytest.raises(RuntimeError, match="disagree on model"):
+        median_run([dict(runs[0], model="f"), dict(runs[0], model="full")])
 
 
 def test_bench_repeat_is_checked(capsys):

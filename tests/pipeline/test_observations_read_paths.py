@@ -10,7 +10,7 @@ import pytest
 
 from wandcal.calib.observations import WandObservations
 from wandcal.formats.json_io import read_cameras_json, read_observations_csv, write_observations_csv
-from wandcal.formats.observations_csv import _unique_inverse
+from wandcal.formats.observations_csv import MARKERS, _name_table, _parse_columns, _unique_inverse
 
 
 @pytest.mark.parametrize("names", [("c", "cam_0001", "12345678"),  # every name 8 bytes or fewer: words
@@ -29,6 +29,10 @@ def test_written_observations_read_back_exactly(tmp_path, names, frames):
     (tmp_path / "cameras.json").write_text(json.dumps({c: {"width": 640, "height": 480} for c in names}))
     write_observations_csv(tmp_path / "observations.csv", obs)
     tracks = read_observations_csv(tmp_path / "observations.csv", read_cameras_json(tmp_path / "cameras.json"))
+    cam_index = {name: k for k, name in enumerate(names)}
+    # the way this case is for: the column reader (not its row-by-row fallback), names as words or bytes
+    assert _parse_columns(tmp_path / "observations.csv", cam_index, {m: i for i, m in enumerate(MARKERS)}) is not None
+    assert (_name_table(cam_index)[2] is not None) == all(len(name) <= 8 for name in names)
     for c, name in enumerate(names):
         seen = np.isfinite(uv[c]).any(axis=(1, 2))
         track = tracks[name]
