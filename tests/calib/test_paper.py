@@ -194,7 +194,7 @@ def test_scoring_the_focal_starts_on_a_subset_finds_the_same_minimum():
     with pytest.raises(ValueError, match="score_samples"):
         calibrate_pair(*args, score_samples=2)
     with pytest.raises(ValueError, match="n_refine"):
-        calibrate_pair(*args, n_refine=0)
+        calibrate_pair(*args, n_refine=-1)
     with pytest.raises(ValueError, match="refine_tol"):
         calibrate_pair(*args, refine_tol=0.0)
 
