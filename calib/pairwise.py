@@ -26,7 +26,7 @@ from wandcal.calib.focal import FocalEstimate, focal_given_other, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
 from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian, matrix_from_rotvec, rotvec_from_matrix
-from wandcal.calib.triangulation import _smallest_eigenvector, adjugate4_symmetric
+from wandcal.calib.triangulation import _conditioning, adjugate4_symmetric, homogeneous_points
 
 
 def focal_from_fov(width_px: int, fov_deg: float) -> float:
@@ -99,28 +99,16 @@ def _pair_dlt(x, c_i, c_j) -> _PairDLT:
     y = np.concatenate([c_i.reshape(-1, 2).T / f_i, c_j.reshape(-1, 2).T / f_j])  # (4, N)
     seen = np.all(np.isfinite(y), axis=0)
     y = np.where(seen, y, 0.0)
-    s = 0.5 * float(np.linalg.norm(t))
-    if not np.isfinite(s) or s <= 0:
-        s = 1.0
-    mid = -0.5 * (R.T @ t)
-    P3 = np.zeros((4, 4))
-    P3[:2, 2], P3[:2, 3] = s, mid[2]
-    P3[2:, :3], P3[2:, 3] = s * R[2], 0.5 * t[2]
-    Pr = np.zeros((4, 4))
-    Pr[0, 0] = Pr[1, 1] = s
-    Pr[:2, 3] = mid[:2]
-    Pr[2:, :3], Pr[2:, 3] = s * R[:2], 0.5 * t[:2]
+    P = np.stack([np.eye(3, 4), np.hstack([R, t[:, None]])])
+    H = _conditioning(P)  # triangulate_dlt's: s = |t| / 2, mid = -R^T t / 2
+    Pc = P @ H  # [s I | mid], [s R | t / 2]
+    P3, Pr = np.repeat(Pc[:, 2], 2, axis=0), Pc[:, :2].reshape(4, 4)  # each row's third and own row
     a = y[:, None, :] * P3[:, :, None] - Pr[:, :, None]  # (4 rows, 4, N)
     inv = 1.0 / np.maximum(np.sqrt(np.einsum("rcn,rcn->rn", a, a)), 1e-300)
     a *= inv[:, None, :]
     a *= seen
-    M = np.einsum("rcn,rdn->cdn", a, a)
-    M[:, :, ~seen] = np.eye(4)[:, :, None]
-    v, ok = _smallest_eigenvector(M)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        X = (v[:3] / v[3]) * s + mid[:, None]
-    X[:, ~(ok & seen)] = np.nan
-    return _PairDLT(f_i, f_j, R, t, n, m, y, seen, s, mid, P3, Pr, a, inv, v, X.T)
+    v, X = homogeneous_points(np.einsum("rcn,rdn->cdn", a, a), seen, H)
+    return _PairDLT(f_i, f_j, R, t, n, m, y, seen, float(H[0, 0]), H[:3, 3].copy(), P3, Pr, a, inv, v, X.T)
 
 
 def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float) -> tuple[np.ndarray, _PairDLT]:
@@ -372,7 +360,8 @@ def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refin
     refinement; every start (a single one too) is refined on the ``score_samples`` only and the
     best returned, its cost scaled to all the samples (``cost * n / n_scored``)."""
     s_i, s_j = c_i, c_j
-    if (len(starts) > 1 or n_refine == 0) and score_samples is not None and c_i.shape[0] > score_samples:
+    score = len(starts) > 1 or n_refine == 0  # each start refined on the scored samples
+    if score and score_samples is not None and c_i.shape[0] > score_samples:
         sub = np.unique(np.linspace(0, c_i.shape[0] - 1, score_samples).round().astype(int))
         s_i, s_j = c_i[sub], c_j[sub]
     scored = []
@@ -380,7 +369,7 @@ def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refin
         try:
             pose0 = _start_from_focal(F, f_i0, f_j0, s_i, s_j, wand)
             quick = (refine_cost6(f_i0, f_j0, pose0, s_i, s_j, wand, rho1, rho2, max_nfev=60, tol=refine_tol,
-                                  hold=hold) if len(starts) > 1 or n_refine == 0 else (f_i0, f_j0, pose0, 0.0))
+                                  hold=hold) if score else (f_i0, f_j0, pose0, 0.0))
         except CalibrationError:
             continue
         scored.append((quick[3], quick))

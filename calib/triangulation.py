@@ -52,18 +52,22 @@ def triangulate_dlt(projections, points_2d) -> np.ndarray:
     A = A.reshape(n, 2 * k, 4)
     A /= np.maximum(np.sqrt(np.einsum("nri,nri->nr", A, A)), 1e-300)[..., None]
     A *= np.repeat(seen.T, 2, axis=1)[..., None]
-    # Homogeneous DLT: X = smallest eigenvector of M4 = A^T A (_smallest_eigenvector)
+    # Homogeneous DLT: X = smallest eigenvector of M4 = A^T A (homogeneous_points)
     M4 = np.matmul(A.transpose(0, 2, 1), A)
-    few = seen.sum(axis=0) < 2
-    M4[few] = np.eye(4)
-    v, ok = _smallest_eigenvector(np.ascontiguousarray(M4.transpose(1, 2, 0)))
-    v, ok = v.T, ok & ~few
+    return homogeneous_points(np.ascontiguousarray(M4.transpose(1, 2, 0)), seen.sum(axis=0) >= 2, H)[1].T
+
+
+def homogeneous_points(M: np.ndarray, seen: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(v, X)`` of the DLT's normal matrices ``M`` (4, 4, n), entries first (changed in place):
+    ``v`` (4, n) the unit homogeneous points in the conditioned frame of ``H``
+    (:func:`_conditioning`; :func:`_smallest_eigenvector`), ``X`` (3, n) the world points, NaN
+    where not ``seen`` (n,) (fewer than two views) or the rays are parallel."""
+    M[:, :, ~seen] = np.eye(4)[:, :, None]
+    v, ok = _smallest_eigenvector(M)
     with np.errstate(divide="ignore", invalid="ignore"):
-        X = v[:, :3] / v[:, 3:4]
-    X[~ok] = np.nan
-    X = X * H[0, 0] + H[:3, 3]
-    X[seen.sum(axis=0) < 2] = np.nan
-    return X
+        X = (v[:3] / v[3]) * H[0, 0] + H[:3, 3, None]
+    X[:, ~(ok & seen)] = np.nan
+    return v, X
 
 
 def adjugate4_symmetric(m: np.ndarray) -> np.ndarray:
