@@ -402,7 +402,10 @@ class StageCache:
         return entry["value"]
 
     def save(self, stage: str, key: str, value) -> None:
-        """Write ``value`` for ``stage`` atomically (the folder is created if needed).
+        """Write ``value`` for ``stage`` atomically (the folder is created if needed), without
+        fsync (:func:`wandcal.formats.atomic.atomic_path`'s ``sync``): :meth:`load` checks the
+        file (the archive's checksums, the entry's fields) and a file a power failure left empty
+        or short is recomputed, never read.
 
         A value that :func:`encode_value` cannot hold is not cached (a warning says why; the
         stage is then recomputed by the next run), any earlier file of the stage is removed.
@@ -420,7 +423,7 @@ class StageCache:
         buf = io.BytesIO()
         np.savez(buf, **{_ENTRY: np.frombuffer(text.encode("utf-8"), np.uint8)}, **arrays)
         self.folder.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomic(path, buf.getvalue())
+        write_bytes_atomic(path, buf.getvalue(), sync=False)  # checked when read
         self.folder.joinpath(f"{stage}.stage.pkl").unlink(missing_ok=True)  # an earlier version's pickle
 
     def get_or_compute(self, stage: str, key: str, compute):

@@ -211,11 +211,22 @@ def test_constructing_a_cache_removes_dead_writers_temporaries(tmp_path):
     assert not (tmp_path / "absent").exists()
 
 
-def test_truncated_file_is_recomputed(tmp_path):
+@pytest.mark.parametrize("damage", ["truncated", "empty", "flipped byte"])
+def test_damaged_file_is_recomputed(tmp_path, damage):
+    """Cache files are written without fsync: what a power failure can leave (an empty or short
+    file) and a flipped byte inside an array (the archive's checksum) are recomputed, never read."""
     cache = StageCache(tmp_path / "w")
     cache.save("start", "k", {"x": np.arange(1000.0)})
-    data = cache.path("start").read_bytes()
-    cache.path("start").write_bytes(data[: len(data) // 2])
+    data = bytearray(cache.path("start").read_bytes())
+    assert StageCache(tmp_path / "w").load("start", "k")["x"].tolist() == list(range(1000))  # intact: read
+    if damage == "truncated":
+        data = data[: len(data) // 2]
+    elif damage == "empty":
+        data = b""
+    else:
+        at = bytes(data).index(np.float64(500.0).tobytes())  # inside the array's stored bytes
+        data[at + 7] ^= 0x01
+    cache.path("start").write_bytes(bytes(data))
     again = StageCache(tmp_path / "w")
     assert again.get_or_compute("start", "k", lambda: "recomputed") == "recomputed"
     assert again.status == {"start": "computed"}
