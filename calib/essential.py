@@ -62,22 +62,37 @@ def decompose_essential(E, y_i, y_j) -> tuple[Pose, int]:
     CalibrationError
         If no candidate puts a majority of points in front of both cameras.
     """
+    pose, n_front, _ = decompose_essential_points(E, y_i, y_j)
+    return pose, n_front
+
+
+def decompose_essential_points(E, y_i, y_j) -> tuple[Pose, int, np.ndarray]:
+    """:func:`decompose_essential`'s ``(pose, n_front)`` and the points (n, 3, camera i's frame)
+    triangulated with that pose (:func:`wandcal.calib.triangulation.triangulate_dlt`).
+
+    Two triangulations for the four candidates: ``(R, -t)`` images the points ``-X`` of ``(R,
+    t)`` alike, and the DLT's arithmetic is symmetric under that sign (its conditioned frame's
+    fourth coordinate changes sign throughout), so its points are exactly ``-X``, in front of
+    both cameras where those of ``(R, t)`` are behind both.
+    """
     y_i = check_array(y_i, (-1, 2), "y_i")
     y_j = check_array(y_j, (-1, 2), "y_j")
     P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
+    y = np.stack([y_i, y_j])
     best, best_n = None, -1
-    for R, t in essential_candidates(E):
-        P_j = np.hstack([R, t[:, None]])
-        X = triangulate_dlt(np.stack([P_i, P_j]), np.stack([y_i, y_j]))
+    cands = essential_candidates(E)
+    for R, t in cands[::2]:  # (R, t); its twin (R, -t) follows it in the candidates' order
+        X = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), y)
         z_i = X[:, 2]
         z_j = X @ R[2] + t[2]
-        n_front = int(np.sum((z_i > 0) & (z_j > 0)))
-        if n_front > best_n:
-            best, best_n = (R, t), n_front
+        for sign in (1.0, -1.0):
+            n_front = int(np.sum((sign * z_i > 0) & (sign * z_j > 0)))
+            if n_front > best_n:
+                best, best_n = (R, sign * t, sign * X), n_front
     if best_n <= y_i.shape[0] // 2:
         raise CalibrationError(f"no decomposition of E puts most points in front of both cameras "
                                f"({best_n} of {y_i.shape[0]}): the pair's correspondences are inconsistent")
-    return Pose(best[0], best[1]), best_n
+    return Pose(best[0], best[1]), best_n, best[2]
 
 
 def wand_scale(j_from_i: Pose, y_i, y_j, ac_mm: float) -> float:
@@ -92,7 +107,11 @@ def wand_scale(j_from_i: Pose, y_i, y_j, ac_mm: float) -> float:
     n, m = y_i.shape[:2]
     P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
     X = triangulate_dlt(np.stack([P_i, j_from_i.P]), np.stack([y_i.reshape(-1, 2), y_j.reshape(-1, 2)]))
-    X = X.reshape(n, m, 3)
+    return scale_from_points(X.reshape(n, m, 3), ac_mm)
+
+
+def scale_from_points(X: np.ndarray, ac_mm: float) -> float:
+    """:func:`wand_scale` of the triangulated markers ``X`` (n, m, 3; A first, C last)."""
     ac = np.linalg.norm(X[:, -1] - X[:, 0], axis=1)
     ok = np.isfinite(ac) & (ac > 0)
     if not ok.any():

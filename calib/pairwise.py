@@ -21,7 +21,7 @@ from scipy.optimize import least_squares
 from wandcal.calib.camera import CameraSpec, Intrinsics, Pose, Wand, image_center_px
 from wandcal.calib.checks import check_instance, check_int, check_number
 from wandcal.calib.errors import CalibrationError
-from wandcal.calib.essential import decompose_essential, essential_from_fundamental, wand_scale
+from wandcal.calib.essential import decompose_essential_points, essential_from_fundamental, scale_from_points
 from wandcal.calib.focal import FocalEstimate, focal_given_other, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
@@ -297,7 +297,9 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:
         raise CalibrationError("cost (6) refinement diverged")
     pose = Pose(matrix_from_rotvec(x[2:5]), x[5:8])
-    return float(x[0]), float(x[1]), _in_front(pose, _cost6(x, c_i, c_j, wand, rho1, rho2)[1].points), float(2.0 * res.cost)
+    # the points at the minimum: those of the last evaluation where MINPACK's last step was taken
+    points = (last["dlt"] if np.array_equal(last.get("z"), res.x) else _cost6(x, c_i, c_j, wand, rho1, rho2)[1]).points
+    return float(x[0]), float(x[1]), _in_front(pose, points), float(2.0 * res.cost)
 
 
 def _in_front(j_from_i: Pose, points: np.ndarray) -> Pose:
@@ -328,8 +330,8 @@ def _centred(uv: np.ndarray, spec: CameraSpec, known: Intrinsics | None) -> np.n
 def _start_from_focal(F: np.ndarray, f_i: float, f_j: float, c_i, c_j, wand: Wand) -> Pose:
     E = essential_from_fundamental(F, np.diag([f_i, f_i, 1.0]), np.diag([f_j, f_j, 1.0]))
     y_i, y_j = c_i / f_i, c_j / f_j
-    pose, _ = decompose_essential(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
-    lam = wand_scale(pose, y_i, y_j, wand.ac_mm)
+    pose, _, X = decompose_essential_points(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
+    lam = scale_from_points(X.reshape(y_i.shape[0], -1, 3), wand.ac_mm)  # wand_scale's, its points at hand
     return Pose(pose.R, lam * pose.t)
 
 

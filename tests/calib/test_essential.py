@@ -5,7 +5,9 @@ import pytest
 
 from wandcal.calib.camera import Pose, Wand
 from wandcal.calib.errors import CalibrationError
-from wandcal.calib.essential import decompose_essential, essential_candidates, essential_from_fundamental, wand_scale
+from wandcal.calib.essential import (decompose_essential, decompose_essential_points, essential_candidates,
+                                     essential_from_fundamental, scale_from_points, wand_scale)
+from wandcal.calib.triangulation import triangulate_dlt
 from wandcal.calib.rotations import cross_matrix, matrix_from_rotvec
 
 WAND = Wand(70.0, 140.0)
@@ -95,6 +97,37 @@ def test_decompose_essential_picks_the_true_pose_noise_free():
         assert np.abs(pose.R - R).max() < 1e-9, f"trial {trial}: wrong rotation"
         t_unit = t / np.linalg.norm(t)
         assert np.abs(pose.t - t_unit).max() < 1e-9, f"trial {trial}: t {pose.t} vs {t_unit}"
+
+
+def test_decompose_essential_points_match_four_triangulations():
+    """decompose_essential_points triangulates two of the four candidates and reads the twins'
+    points as -X: noisy points (1e-3 in normalised coordinates, some behind a camera), against
+    triangulating every candidate: the same pose and count (each candidate's count taken from
+    its own triangulation) and the chosen pose's points bit for bit (the DLT is exactly
+    symmetric under the twin's sign; both kinds chosen); its scale is wand_scale's bit for bit."""
+    rng = np.random.default_rng(86)
+    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
+    n_twin = 0
+    for trial in range(40):
+        R, t = _random_pair(rng)
+        M = _wand_samples(rng, R, t, 30)
+        y_i = _normalised(M) + rng.normal(scale=1e-3, size=M.shape[:2] + (2,))
+        y_j = _normalised(M @ R.T + t) + rng.normal(scale=1e-3, size=M.shape[:2] + (2,))
+        E = _unit_E(R, t) * rng.choice([-1, 1])
+        pose, n_front, X = decompose_essential_points(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
+        counts = []
+        for Rc, tc in essential_candidates(E):
+            Xc = triangulate_dlt(np.stack([P_i, np.hstack([Rc, tc[:, None]])]), np.stack([y_i.reshape(-1, 2),
+                                                                                       y_j.reshape(-1, 2)]))
+            counts.append((int(np.sum((Xc[:, 2] > 0) & (Xc @ Rc[2] + tc[2] > 0))), Rc, tc, Xc))
+        best = max(range(4), key=lambda k: (counts[k][0], -k))  # the first of the most
+        n_twin += best % 2
+        assert n_front == counts[best][0], f"trial {trial}"
+        assert np.array_equal(pose.R, counts[best][1]) and np.array_equal(pose.t, counts[best][2]), f"trial {trial}"
+        assert np.array_equal(X, counts[best][3]), f"trial {trial}: the points differ"
+        assert decompose_essential(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))[1] == n_front
+        assert scale_from_points(X.reshape(M.shape), WAND.ac_mm) == wand_scale(pose, y_i, y_j, WAND.ac_mm)
+    assert 5 <= n_twin <= 35, f"{n_twin} of 40 chose a twin (E's SVD signs): both kinds must be tested"
 
 
 def test_decompose_essential_rejects_inconsistent_points():
