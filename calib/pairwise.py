@@ -13,6 +13,7 @@ wand B's ray meets it) the bundle adjustment, started from this, does not need.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,8 +26,8 @@ from wandcal.calib.essential import decompose_essential_points, essential_from_f
 from wandcal.calib.focal import FocalEstimate, focal_given_other, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
-from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian, matrix_from_rotvec, rotvec_from_matrix
-from wandcal.calib.triangulation import _conditioning, adjugate4_symmetric, homogeneous_points
+from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian_one, matrix_from_rotvec, rotvec_from_matrix
+from wandcal.calib.triangulation import adjugate4_symmetric, homogeneous_points
 
 
 def focal_from_fov(width_px: int, fov_deg: float) -> float:
@@ -62,19 +63,23 @@ class _PairDLT:
     (:func:`wandcal.calib.triangulation.triangulate_dlt`'s, two views) in the pair's conditioned
     frame, points last, with what :func:`cost6_jacobian` differentiates.
 
-    ``f_i, f_j, R, t``: of ``x`` (``X_j = R X_i + t``); ``n, m``: samples and markers a sample;
-    ``y`` (4, N): the rows' coordinates (view i: u, v; view j: u, v), ``y = c / f``, 0 where not
-    finite; ``seen`` (N,): where all four are finite; ``s, mid``: the conditioning ``X = s X' + mid`` (centres 0 and ``-R^T t``: ``s = |t| /
-    2``, ``mid = -R^T t / 2``), ``P3, Pr`` (4, 4): each row's third and own row of the
-    conditioned cameras ``[s I | mid]`` and ``[s R | t / 2]``; ``a`` (4, 4, N): the unit rows
-    ``y_k P3_k - Pr_k``, ``inv`` (4, N) their inverse lengths before normalising; ``v`` (4, N)
-    the unit homogeneous conditioned points; ``points`` (N, 3) in camera i's frame, NaN where a
-    view is missing or the rays are parallel.
+    ``f_i, f_j, R, t``: of ``x`` (``X_j = R X_i + t``), ``Jl`` the left Jacobian of ``R``; ``n,
+    m``: samples and markers a sample; ``y`` (4, N): the rows' coordinates (view i: u, v; view j:
+    u, v), ``y = c / f``, 0 where not finite; ``seen`` (N,): where all four are finite; ``s,
+    mid``: the conditioning ``X = s X' + mid`` (triangulate_dlt's: the centres 0 and ``-R^T t``,
+    so ``s = |t| / 2``, ``mid = -R^T t / 2``), ``P3, Pr`` (4, 4): each row's third and own row of
+    the conditioned cameras ``[s I | mid]`` and ``[s R | t / 2]``; ``a`` (4, 4, N): the unit rows
+    ``y_k P3_k - Pr_k``, ``inv`` (4, N) their inverse lengths before normalising; ``M`` (4, 4, N)
+    the sums of their outer products (identity where not seen), ``v`` (4, N) the unit
+    homogeneous conditioned points (the smallest eigenvectors of ``M``); ``points`` (N, 3) in
+    camera i's frame, NaN where a view is missing or the rays are parallel (a view of the (3, N)
+    ``points.T``).
     """
 
     f_i: float
     f_j: float
     R: np.ndarray
+    Jl: np.ndarray
     t: np.ndarray
     n: int
     m: int
@@ -86,53 +91,84 @@ class _PairDLT:
     Pr: np.ndarray
     a: np.ndarray
     inv: np.ndarray
+    M: np.ndarray
     v: np.ndarray
     points: np.ndarray
 
 
-def _pair_dlt(x, c_i, c_j) -> _PairDLT:
+def _pair_pixels(c_i, c_j) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(c, seen, all_seen)`` of a pair's centred pixels (n, m, 2) each: ``c`` (4, N) the rows'
+    pixels (view i: u, v; view j: u, v), 0 where not all four are finite; ``seen`` (N,) where
+    they are. What :func:`_pair_dlt` needs of them at every ``x``."""
+    c = np.concatenate([c_i.reshape(-1, 2).T, c_j.reshape(-1, 2).T])
+    seen = np.all(np.isfinite(c), axis=0)
+    all_seen = bool(seen.all())
+    return (c if all_seen else np.where(seen, c, 0.0)), seen, all_seen
+
+
+def _pair_dlt(x, c_i, c_j, pixels: tuple | None = None) -> _PairDLT:
     """:class:`_PairDLT` of the pair's parameters ``x`` (f_i, f_j, rvec, t) and its centred
-    pixels (n, m, 2)."""
+    pixels (n, m, 2); ``pixels``: their :func:`_pair_pixels`, if at hand."""
     f_i, f_j = float(x[0]), float(x[1])
     n, m = c_i.shape[:2]
-    R, t = matrix_from_rotvec(x[2:5]), np.array(x[5:8], dtype=np.float64)
-    y = np.concatenate([c_i.reshape(-1, 2).T / f_i, c_j.reshape(-1, 2).T / f_j])  # (4, N)
-    seen = np.all(np.isfinite(y), axis=0)
-    y = np.where(seen, y, 0.0)
-    P = np.stack([np.eye(3, 4), np.hstack([R, t[:, None]])])
-    H = _conditioning(P)  # triangulate_dlt's: s = |t| / 2, mid = -R^T t / 2
-    Pc = P @ H  # [s I | mid], [s R | t / 2]
-    P3, Pr = np.repeat(Pc[:, 2], 2, axis=0), Pc[:, :2].reshape(4, 4)  # each row's third and own row
+    c, seen, all_seen = _pair_pixels(c_i, c_j) if pixels is None else pixels
+    R, Jl = exp_and_left_jacobian_one(x[2:5])
+    t = np.array(x[5:8], dtype=np.float64)
+    y = c / np.array([[f_i], [f_i], [f_j], [f_j]])
+    # triangulate_dlt's conditioning (its _conditioning) of the centres 0 and -R^T t, in closed form
+    s = 0.5 * math.sqrt(float(t @ t))
+    if not np.isfinite(s) or s <= 0:
+        s = 1.0
+    mid = -0.5 * (t @ R)
+    P3 = np.zeros((4, 4))  # each row's third row of its conditioned camera, [s I | mid] or [s R | t / 2]
+    P3[:2, 2], P3[:2, 3] = s, mid[2]
+    P3[2:, :3], P3[2:, 3] = s * R[2], 0.5 * t[2]
+    Pr = np.zeros((4, 4))  # each row's own row
+    Pr[0, 0], Pr[1, 1], Pr[:2, 3] = s, s, mid[:2]
+    Pr[2:, :3], Pr[2:, 3] = s * R[:2], 0.5 * t[:2]
     a = y[:, None, :] * P3[:, :, None] - Pr[:, :, None]  # (4 rows, 4, N)
     inv = 1.0 / np.maximum(np.sqrt(np.einsum("rcn,rcn->rn", a, a)), 1e-300)
     a *= inv[:, None, :]
-    a *= seen
-    v, X = homogeneous_points(np.einsum("rcn,rdn->cdn", a, a), seen, H)
-    return _PairDLT(f_i, f_j, R, t, n, m, y, seen, float(H[0, 0]), H[:3, 3].copy(), P3, Pr, a, inv, v, X.T)
+    if not all_seen:
+        a *= seen
+    M = np.einsum("rcn,rdn->cdn", a, a)
+    H = np.eye(4)
+    H[:3, :3] *= s
+    H[:3, 3] = mid
+    v, X = homogeneous_points(M, seen, H)
+    return _PairDLT(f_i, f_j, R, Jl, t, n, m, y, seen, s, mid, P3, Pr, a, inv, M, v, X.T)
 
 
-def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float) -> tuple[np.ndarray, _PairDLT]:
-    """:func:`cost6_residuals` and the :class:`_PairDLT` they were measured on."""
-    g = _pair_dlt(x, c_i, c_j)
-    X = g.points.reshape(g.n, g.m, 3)
-    ac = np.linalg.norm(X[:, -1] - X[:, 0], axis=1)
-    s1, s2 = np.sqrt(rho1), np.sqrt(rho2)
-    g5 = _epipolar(g)
-    if wand.n_markers == 2:
-        return np.concatenate([s1 * (ac - wand.ac_mm), s2 * g5]), g
-    ab = np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
-    bc = np.linalg.norm(X[:, 2] - X[:, 1], axis=1)
-    return np.concatenate([s1 * (ab - wand.ab_mm), s1 * (bc - wand.bc_mm), s1 * (ac - wand.ac_mm),
-                           s2 * (ac - ab - bc), s2 * g5]), g
+def _cost6(x, c_i, c_j, wand: Wand, rho1: float, rho2: float,
+           pixels: tuple | None = None) -> tuple[np.ndarray, _PairDLT]:
+    """:func:`cost6_residuals` and the :class:`_PairDLT` they were measured on (``pixels``:
+    :func:`_pair_pixels` of ``c_i, c_j``, if at hand)."""
+    g = _pair_dlt(x, c_i, c_j, pixels)
+    n, m = g.n, g.m
+    X = g.points.T.reshape(3, n, m)
+    s1, s2 = math.sqrt(rho1), math.sqrt(rho2)
+    out = np.empty((4 * n if m == 3 else n) + n * m)
+    if m == 2:
+        d = X[:, :, 1] - X[:, :, 0]
+        out[:n] = s1 * (np.sqrt(np.einsum("cn,cn->n", d, d)) - wand.ac_mm)
+    else:
+        d = X[:, :, [1, 2, 2]] - X[:, :, [0, 1, 0]]  # AB, BC, AC (3, n, 3)
+        lengths = np.sqrt(np.einsum("cnk,cnk->kn", d, d))  # |AB|, |BC|, |AC| (3, n)
+        out[:3 * n] = (s1 * (lengths - np.array([[wand.ab_mm], [wand.bc_mm], [wand.ac_mm]]))).ravel()
+        out[3 * n:4 * n] = s2 * (lengths[2] - lengths[0] - lengths[1])
+    out[-n * m:] = s2 * _epipolar(g)
+    return out, g
 
 
 def _epipolar(g: _PairDLT) -> np.ndarray:
     """(N,) the algebraic epipolar residuals ``g5 = h_j^T [t]x R h_i`` (h = (y, 1)); NaN where a
     view is missing."""
     E = cross_matrix(g.t) @ g.R
-    g5 = (g.y[2] * (E[0, :2] @ g.y[:2] + E[0, 2]) + g.y[3] * (E[1, :2] @ g.y[:2] + E[1, 2])
-          + (E[2, :2] @ g.y[:2] + E[2, 2]))
-    return np.where(g.seen, g5, np.nan)
+    Ehi = E[:, :2] @ g.y[:2] + E[:, 2:]
+    g5 = g.y[2] * Ehi[0] + g.y[3] * Ehi[1] + Ehi[2]
+    if not g.seen.all():
+        g5[~g.seen] = np.nan
+    return g5
 
 
 def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
@@ -159,17 +195,18 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     """
     g = _pair_dlt(x, c_i, c_j) if dlt is None else dlt
     f_i, f_j, R, t, n, m, y, s = g.f_i, g.f_j, g.R, g.t, g.n, g.m, g.y, g.s
-    X, a, inv, v, P3 = g.points, g.a, g.inv, g.v, g.P3
-    N = X.shape[0]
-    Jl = exp_and_left_jacobian(x[None, 2:5])[1][0]
+    a, inv, v, P3 = g.a, g.inv, g.v, g.P3
+    N = y.shape[1]
+    Jl = g.Jl
     omega, dt = np.zeros((8, 3)), np.zeros((8, 3))  # per column q of x: dR = [omega_q]x R, dt_q
     omega[2:5], dt[5:8] = Jl.T, np.eye(3)
     ds = dt @ t / (4.0 * s)
     tx = cross_matrix(t)
     dmid = 0.5 * (omega @ tx - dt) @ R  # R^T (omega x t - dt) / 2 (omega x t = omega @ [t]x by rows)
     dRs = np.einsum("qij,jk->qik", cross_matrix(omega), R)  # (8, 3, 3): [omega_q]x R
-    # the rows' derivatives: dP3 (8, 4, 4) and dPr (8, 4, 4) of P3 and Pr, row by row
-    dP3, dPr = np.zeros((8, 4, 4)), np.zeros((8, 4, 4))
+    # the rows' derivatives: dP3 (8, 4, 4) and dPr (8, 4, 4) of P3 and Pr, row by row, in one array
+    dP = np.zeros((16, 4, 4))
+    dP3, dPr = dP[:8], dP[8:]
     dP3[:, :2, 2], dP3[:, :2, 3] = ds[:, None], dmid[:, 2:3]
     dP3[:, 2:, :3] = (ds[:, None] * R[2] + s * dRs[:, 2])[:, None, :]
     dP3[:, 2:, 3] = 0.5 * dt[:, 2:3]
@@ -177,10 +214,7 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     dPr[:, :2, 3] = dmid[:, :2]
     dPr[:, 2:, :3] = ds[:, None, None] * R[:2] + s * dRs[:, :2]
     dPr[:, 2:, 3] = 0.5 * dt[:, :2]
-    dy = np.zeros((8, 4, N))  # d y_k / d f
-    dy[0, :2] = -y[:2] / f_i
-    dy[1, 2:] = -y[2:] / f_j
-    dP = np.concatenate([dP3, dPr])  # (16, 4, 4)
+    dy_i, dy_j = -y[:2] / f_i, -y[2:] / f_j  # d y / d f_i of view i's rows, d y / d f_j of view j's
     dP_k = np.ascontiguousarray(dP.transpose(1, 0, 2))  # (4, 16, 4): row k's derivatives, one matrix a row
 
     def along(u):  # (8, 4, N): da_k . u_k for per-row vectors u (4, 4, N), or da_k . u for one u (4, N)
@@ -188,8 +222,8 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
              else (dP.reshape(64, 4) @ u).reshape(16, 4, N))  # (16, 4, N): dP3_k . u, dPr_k . u
         out = y * d[:8] - d[8:]
         p3 = np.einsum("kc,kcn->kn", P3, u) if u.ndim == 3 else P3 @ u
-        out[0, :2] += dy[0, :2] * p3[:2]
-        out[1, 2:] += dy[1, 2:] * p3[2:]
+        out[0, :2] += dy_i * p3[:2]
+        out[1, 2:] += dy_j * p3[2:]
         return out
 
     av = np.einsum("kcn,cn->kn", a, v)  # (4, N)
@@ -199,12 +233,11 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     gk = dav - da_a * w
     # (dM) v = sum_k d(a_hat_k) (a_hat_k . v) + a_hat_k (d(a_hat_k) . v): da_k w_k + a_hat_k g_k
     dMv = (dP3.transpose(0, 2, 1).reshape(32, 4) @ (y * w) - dPr.transpose(0, 2, 1).reshape(32, 4) @ w).reshape(8, 4, N)
-    dMv[0] += P3[:2].T @ (dy[0, :2] * w[:2])
-    dMv[1] += P3[2:].T @ (dy[1, 2:] * w[2:])
-    for k in range(4):
-        dMv += a[k][None] * gk[:, k, None, :]
+    dMv[0] += P3[:2].T @ (dy_i * w[:2])
+    dMv[1] += P3[2:].T @ (dy_j * w[2:])
+    dMv += np.einsum("kcn,qkn->qcn", a, gk)
     lam = np.einsum("kn,kn->n", av, av)
-    B = np.einsum("kcn,kdn->cdn", a, a) + v[:, None, :] * v[None, :, :]
+    B = g.M + v[:, None, :] * v[None, :, :]
     B[[0, 1, 2, 3], [0, 1, 2, 3]] -= lam  # M - lambda I + v v^T
     adj = adjugate4_symmetric(B)
     det = np.einsum("cn,cn->n", B[0], adj[:, 0])
@@ -212,37 +245,40 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     Xc = v[:3] / v[3]
     dX = s * (dv[:, :3] - Xc[None] * dv[:, 3:]) / v[3] + ds[:, None, None] * Xc[None] + dmid[:, :, None]  # (8, 3, N)
     dX = dX.reshape(8, 3, n, m)
-    Xs = X.reshape(n, m, 3)
+    X = g.points.T.reshape(3, n, m)
 
     def length(p: int, q: int) -> np.ndarray:  # d|X_q - X_p| (8, n)
-        d = Xs[:, q] - Xs[:, p]
-        u = (d / np.linalg.norm(d, axis=1)[:, None]).T  # (3, n)
+        d = X[:, :, q] - X[:, :, p]
+        u = d / np.sqrt(np.einsum("cn,cn->n", d, d))  # (3, n)
         return np.einsum("cn,qcn->qn", u, dX[..., q] - dX[..., p])  # (8, n)
 
     E = tx @ R
-    hi = np.vstack([y[:2], np.ones(N)])  # (3, N)
-    hj = np.vstack([y[2:], np.ones(N)])
-    Ehi, Ethj = E @ hi, E.T @ hj  # (3, N)
-    g5 = np.empty((8, N))  # g5 = hj^T [t]x R hi
+    Ehi = E[:, :2] @ y[:2] + E[:, 2:]  # E h_i (3, N), h = (y, 1)
+    Ethj = E[:2].T @ y[2:] + E[2:].T  # E^T h_j
+    s1, s2 = math.sqrt(rho1), math.sqrt(rho2)
+    rows = 4 * n if m == 3 else n
+    out = np.empty((rows + N, 8))  # rows of the residuals, transposed below
+    J = out.T  # (8, rows + N)
+    g5 = J[:, rows:]  # g5 = hj^T [t]x R hi
     g5[0] = -np.einsum("cn,cn->n", Ethj[:2], y[:2]) / f_i
     g5[1] = -np.einsum("cn,cn->n", Ehi[:2], y[2:]) / f_j
-    Rhi = R @ hi
-    # along rvec: ((R hi) x (hj x t))^T J_l; along t: (R hi) x hj
-    c1 = _cross_last(Rhi, _cross_last(hj, t[:, None]))
-    g5[2:5] = Jl.T @ c1
-    g5[5:8] = _cross_last(Rhi, hj)
-    s1, s2 = np.sqrt(rho1), np.sqrt(rho2)
+    Rhi = R[:, :2] @ y[:2] + R[:, 2:]
+    # along rvec: ((R hi) x (hj x t))^T J_l = (hj (R hi . t) - t (R hi . hj))^T J_l; along t: (R hi) x hj
+    Rhi_hj = np.einsum("cn,cn->n", Rhi[:2], y[2:]) + Rhi[2]
+    Jhj = Jl[:2].T @ y[2:] + Jl[2:].T  # J_l^T hj (3, N)
+    g5[2:5] = Jhj * (t @ Rhi) - (t @ Jl)[:, None] * Rhi_hj
+    g5[5] = Rhi[1] - Rhi[2] * y[3]
+    g5[6] = Rhi[2] * y[2] - Rhi[0]
+    g5[7] = Rhi[0] * y[3] - Rhi[1] * y[2]
+    g5 *= s2
     dac = length(0, -1)
-    if wand.n_markers == 2:
-        return np.concatenate([s1 * dac.T, s2 * g5.T])
+    if m == 2:
+        J[:, :n] = s1 * dac
+        return out
     dab, dbc = length(0, 1), length(1, 2)
-    return np.concatenate([s1 * dab.T, s1 * dbc.T, s1 * dac.T, s2 * (dac - dab - dbc).T, s2 * g5.T])
-
-
-def _cross_last(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Cross products of (3, N) vectors, coordinates first (``np.cross`` on the last axis would
-    need two transposed copies)."""
-    return np.stack([p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]])
+    J[:, :n], J[:, n:2 * n], J[:, 2 * n:3 * n] = s1 * dab, s1 * dbc, s1 * dac
+    J[:, 3 * n:4 * n] = s2 * (dac - dab - dbc)
+    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -59,6 +59,29 @@ def exp_and_left_jacobian(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, Jl
 
 
+def exp_and_left_jacobian_one(rvec) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`exp_and_left_jacobian` of one rotation vector (3,): ``(R, J_l)``, (3, 3) each, the
+    same series below 1e-5 rad, computed in Python floats (for a rotation evaluated once per
+    function evaluation, where the batched form's array set-up costs more than its arithmetic)."""
+    x, y, z = (float(e) for e in rvec)
+    th2 = x * x + y * y + z * z
+    th = math.sqrt(th2)
+    if th < 1e-5:
+        a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        sin_t = math.sin(th)
+        a, b, c = sin_t / th, (1.0 - math.cos(th)) / th2, (th - sin_t) / (th2 * th)
+    xy, xz, yz = x * y, x * z, y * z
+    k00, k11, k22 = -(y * y + z * z), -(x * x + z * z), -(x * x + y * y)  # [r]x^2 = r r^T - |r|^2 I
+
+    def series(p: float, q: float) -> np.ndarray:  # I + p [r]x + q [r]x^2
+        return np.array([[1.0 + q * k00, q * xy - p * z, q * xz + p * y],
+                         [q * xy + p * z, 1.0 + q * k11, q * yz - p * x],
+                         [q * xz - p * y, q * yz + p * x, 1.0 + q * k22]])
+
+    return series(a, b), series(b, c)
+
+
 def matrix_from_rotvec(rvec) -> np.ndarray:
     """Rotation matrix from a Rodrigues vector (axis * angle in radians)."""
     r = check_array(rvec, (3,), "rvec")
