@@ -62,13 +62,14 @@ def decompose_essential(E, y_i, y_j) -> tuple[Pose, int]:
     CalibrationError
         If no candidate puts a majority of points in front of both cameras.
     """
-    pose, n_front, _ = decompose_essential_points(E, y_i, y_j)
-    return pose, n_front
+    R, t, n_front, _ = decompose_essential_points(E, y_i, y_j)
+    return Pose(R, t), n_front
 
 
-def decompose_essential_points(E, y_i, y_j) -> tuple[Pose, int, np.ndarray]:
-    """:func:`decompose_essential`'s ``(pose, n_front)`` and the points (n, 3, camera i's frame)
-    triangulated with that pose (:func:`wandcal.calib.triangulation.triangulate_dlt`).
+def decompose_essential_points(E, y_i, y_j) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """:func:`decompose_essential`'s choice as ``(R, t, n_front, X)``: its pose's rotation and unit
+    translation, the count, and the points (n, 3, camera i's frame) triangulated with that pose
+    (:func:`wandcal.calib.triangulation.triangulate_dlt`).
 
     Two triangulations for the four candidates: ``(R, -t)`` images the points ``-X`` of ``(R,
     t)`` alike, and the DLT's arithmetic is symmetric under that sign (its conditioned frame's
@@ -92,7 +93,7 @@ def decompose_essential_points(E, y_i, y_j) -> tuple[Pose, int, np.ndarray]:
     if best_n <= y_i.shape[0] // 2:
         raise CalibrationError(f"no decomposition of E puts most points in front of both cameras "
                                f"({best_n} of {y_i.shape[0]}): the pair's correspondences are inconsistent")
-    return Pose(best[0], best[1]), best_n, best[2]
+    return best[0], best[1], best_n, best[2]
 
 
 def wand_scale(j_from_i: Pose, y_i, y_j, ac_mm: float) -> float:

@@ -17,12 +17,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from wandcal.calib.camera import CameraSpec, Intrinsics, Pose, Wand, image_center_px
 from wandcal.calib.checks import check_instance, check_int, check_number
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.essential import decompose_essential_points, essential_from_fundamental, scale_from_points
+from wandcal.calib.levmar import levenberg_marquardt
 from wandcal.calib.focal import FocalEstimate, focal_given_other, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
@@ -300,42 +300,38 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
                  tol: float = 1e-14, hold: tuple = (False, False)) -> tuple[float, float, Pose, float]:
     """Levenberg-Marquardt on cost (6) from a start; returns ``(f_i, f_j, pose, cost)``.
 
-    ``tol`` is least_squares' ``ftol``, ``xtol`` and ``gtol``: 1e-14 polishes to the rounding
-    floor; most of its iterations go from 1e-8 down (measured on aimed rings: 18 evaluations
-    per short refinement and 13 per full one at 1e-14, 6 and 4 at 1e-8, the same start rig to
-    4 digits). ``hold``: ``(hold f_i, hold f_j)``, a held focal keeps its start (a camera of
-    known intrinsics). The Jacobian is :func:`cost6_jacobian` (finite differences cost 9
-    evaluations of the residuals per linearisation).
+    The solver is :func:`wandcal.calib.levmar.levenberg_marquardt` (MINPACK's lmder, as scipy's
+    ``least_squares(method="lm", x_scale="jac")``), each evaluation's triangulation reused by the
+    Jacobian at the same point and by the final cheirality test. ``tol`` is its ``ftol``,
+    ``xtol`` and ``gtol``: 1e-14 polishes to the rounding floor; most of its iterations go from
+    1e-8 down (measured on aimed rings: 18 evaluations per short refinement and 13 per full one
+    at 1e-14, 6 and 4 at 1e-8, the same start rig to 4 digits). ``hold``: ``(hold f_i, hold
+    f_j)``, a held focal keeps its start (a camera of known intrinsics). The Jacobian is
+    :func:`cost6_jacobian` (finite differences cost 9 evaluations of the residuals per
+    linearisation).
     """
     x0 = np.concatenate([[f_i, f_j], rotvec_from_matrix(j_from_i.R), j_from_i.t])
     free = np.array([not hold[0], not hold[1]] + [True] * 6)
-
-    last = {}  # the points of the last evaluation: MINPACK asks for the Jacobian where it evaluated last
+    pixels = _pair_pixels(c_i, c_j)
 
     def full(z):
         x = x0.copy()
         x[free] = z
         return x
 
-    def residuals(z):
-        r, last["dlt"] = _cost6(full(z), c_i, c_j, wand, rho1, rho2)
-        last["z"] = np.array(z, copy=True)
-        return r
+    def evaluate(z):
+        return _cost6(full(z), c_i, c_j, wand, rho1, rho2, pixels)
 
-    def jacobian(z):
-        dlt = last["dlt"] if np.array_equal(last.get("z"), z) else None
-        return cost6_jacobian(full(z), c_i, c_j, wand, rho1, rho2, dlt=dlt)[:, free]
+    def jacobian(z, dlt):
+        J = cost6_jacobian(full(z), c_i, c_j, wand, rho1, rho2, dlt=dlt)
+        return J if free.all() else J[:, free]
 
-    res = least_squares(residuals, x0[free], jac=jacobian, method="lm", x_scale="jac", ftol=tol, xtol=tol,
-                        gtol=tol, max_nfev=max_nfev)
-    x = x0.copy()
-    x[free] = res.x
+    res = levenberg_marquardt(evaluate, jacobian, x0[free], ftol=tol, xtol=tol, gtol=tol, max_nfev=max_nfev)
+    x = full(res.x)
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:
         raise CalibrationError("cost (6) refinement diverged")
     pose = Pose(matrix_from_rotvec(x[2:5]), x[5:8])
-    # the points at the minimum: those of the last evaluation where MINPACK's last step was taken
-    points = (last["dlt"] if np.array_equal(last.get("z"), res.x) else _cost6(x, c_i, c_j, wand, rho1, rho2)[1]).points
-    return float(x[0]), float(x[1]), _in_front(pose, points), float(2.0 * res.cost)
+    return float(x[0]), float(x[1]), _in_front(pose, res.aux.points), res.sum_sq
 
 
 def _in_front(j_from_i: Pose, points: np.ndarray) -> Pose:
@@ -366,9 +362,9 @@ def _centred(uv: np.ndarray, spec: CameraSpec, known: Intrinsics | None) -> np.n
 def _start_from_focal(F: np.ndarray, f_i: float, f_j: float, c_i, c_j, wand: Wand) -> Pose:
     E = essential_from_fundamental(F, np.diag([f_i, f_i, 1.0]), np.diag([f_j, f_j, 1.0]))
     y_i, y_j = c_i / f_i, c_j / f_j
-    pose, _, X = decompose_essential_points(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
+    R, t, _, X = decompose_essential_points(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
     lam = scale_from_points(X.reshape(y_i.shape[0], -1, 3), wand.ac_mm)  # wand_scale's, its points at hand
-    return Pose(pose.R, lam * pose.t)
+    return Pose(R, lam * t)
 
 
 MAX_WAND_MISFIT = 0.05

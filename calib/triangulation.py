@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from wandcal.calib.checks import check_array
@@ -62,11 +64,14 @@ def homogeneous_points(M: np.ndarray, seen: np.ndarray, H: np.ndarray) -> tuple[
     ``v`` (4, n) the unit homogeneous points in the conditioned frame of ``H``
     (:func:`_conditioning`; :func:`_smallest_eigenvector`), ``X`` (3, n) the world points, NaN
     where not ``seen`` (n,) (fewer than two views) or the rays are parallel."""
-    M[:, :, ~seen] = np.eye(4)[:, :, None]
+    all_seen = bool(seen.all())
+    if not all_seen:
+        M[:, :, ~seen] = np.eye(4)[:, :, None]
     v, ok = _smallest_eigenvector(M)
     with np.errstate(divide="ignore", invalid="ignore"):
         X = (v[:3] / v[3]) * H[0, 0] + H[:3, 3, None]
-    X[:, ~(ok & seen)] = np.nan
+    if not (all_seen and ok.all()):
+        X[:, ~(ok & seen)] = np.nan
     return v, X
 
 
@@ -120,8 +125,9 @@ def _conditioning(P: np.ndarray) -> np.ndarray:
     """``H`` (4, 4) with ``X_world = s X' + m``: m, s the centroid and spread of the centres."""
     M, p4 = P[:, :, :3], P[:, :, 3]
     C = -np.linalg.solve(M, p4[..., None])[..., 0]
-    m = C.mean(axis=0)
-    s = float(np.sqrt(np.mean(np.sum((C - m) ** 2, axis=1))))
+    k = C.shape[0]
+    m = np.add.reduce(C, axis=0) / k  # C.mean(axis=0), without np.mean's call overhead (the same sums)
+    s = math.sqrt(float(np.add.reduce(np.add.reduce((C - m) ** 2, axis=1)) / k))
     if not np.isfinite(s) or s <= 0:
         s = 1.0
     H = np.eye(4)

@@ -114,7 +114,8 @@ def test_decompose_essential_points_match_four_triangulations():
         y_i = _normalised(M) + rng.normal(scale=1e-3, size=M.shape[:2] + (2,))
         y_j = _normalised(M @ R.T + t) + rng.normal(scale=1e-3, size=M.shape[:2] + (2,))
         E = _unit_E(R, t) * rng.choice([-1, 1])
-        pose, n_front, X = decompose_essential_points(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
+        R_c, t_c, n_front, X = decompose_essential_points(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
+        pose = Pose(R_c, t_c)
         counts = []
         for Rc, tc in essential_candidates(E):
             Xc = triangulate_dlt(np.stack([P_i, np.hstack([Rc, tc[:, None]])]), np.stack([y_i.reshape(-1, 2),
