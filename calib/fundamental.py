@@ -197,9 +197,15 @@ def _rank2(g: np.ndarray, s: np.ndarray, m: int) -> EpipolarFit:
     return EpipolarFit((U * sg[:, None, :]) @ Vt, s)
 
 
-PRODUCT_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2), (0, 3), (1, 3), (2, 3), (3, 3))
+PRODUCT_PAIRS = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2), (2, 3), (0, 3), (1, 3), (3, 3))
 """Coordinate pairs ``(p, r)``, ``p <= r``, of :func:`symmetric_products`: the six of a homogeneous
-point first, so that a lifted point's first six products are its homogeneous point's."""
+point first, so that a lifted point's first six products are its homogeneous point's; products 3
+to 3 + m (``(p, 2)``) are the point's own coordinates where its third one is 1 (a homogeneous or
+lifted point: :data:`COORDINATE_PRODUCTS`)."""
+
+COORDINATE_PRODUCTS = slice(3, 7)
+"""The products ``x_p x_2`` (p = 0..3) of :func:`symmetric_products`: of a point whose third
+coordinate is 1, its coordinates themselves (bit for bit), planes at a fixed stride."""
 
 
 def _product_index(m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -220,10 +226,10 @@ _PRODUCT_INDEX = {m: _product_index(m) for m in (3, 4)}
 
 
 def symmetric_products(x: np.ndarray, m: int) -> np.ndarray:
-    """(K, m(m+1)/2, n) products ``x_p x_r`` (:data:`PRODUCT_PAIRS`) of the first ``m`` (3 or 4)
-    coordinates of (K, k, n) points given coordinate by coordinate: what :func:`fit_epipolar_products`
-    takes."""
-    return np.stack([x[:, p] * x[:, r] for p, r in PRODUCT_PAIRS[:m * (m + 1) // 2]], axis=1)
+    """(m(m+1)/2, ...) products ``x_p x_r`` (:data:`PRODUCT_PAIRS`) of the first ``m`` (3 or 4)
+    coordinates of (k, ...) points given coordinate by coordinate (planes first): what
+    :func:`fit_epipolar_products` takes."""
+    return np.stack([x[p] * x[r] for p, r in PRODUCT_PAIRS[:m * (m + 1) // 2]])
 
 
 def fit_epipolar_products(qa, qb, weight, *, ridge: float = 0.0) -> EpipolarFit:
@@ -240,9 +246,9 @@ def fit_epipolar_products(qa, qb, weight, *, ridge: float = 0.0) -> EpipolarFit:
 
     Parameters
     ----------
-    qa, qb : (K, t, n) array_like
-        :func:`symmetric_products` of the normalised points of images i and j, ``t`` 6 or 10
-        (``m`` 3 or 4); ``qb`` may have a leading 1, broadcast over the K sets.
+    qa, qb : (t, K, n) array_like
+        :func:`symmetric_products` of the normalised points of images i and j (planes first), ``t``
+        6 or 10 (``m`` 3 or 4); ``qb`` may have K = 1, broadcast over the K sets.
     weight : (K, n) array_like
         Weight (>= 0) of each pair.
     ridge : float
@@ -253,26 +259,34 @@ def fit_epipolar_products(qa, qb, weight, *, ridge: float = 0.0) -> EpipolarFit:
     EpipolarFit
     """
     qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
-    if qa.ndim != 3 or qa.shape[1] not in (6, 10) or qb.ndim != 3 or qb.shape[1:] != qa.shape[1:] \
-            or qb.shape[0] not in (1, qa.shape[0]):
-        raise ValueError(f"qa and qb must be arrays of shape (K, 6 or 10, n) (qb's K may be 1), got shapes {qa.shape} "
+    if qa.ndim != 3 or qa.shape[0] not in (6, 10) or qb.ndim != 3 or qb.shape[0] != qa.shape[0] \
+            or qb.shape[2] != qa.shape[2] or qb.shape[1] not in (1, qa.shape[1]):
+        raise ValueError(f"qa and qb must be arrays of shape (6 or 10, K, n) (qb's K may be 1), got shapes {qa.shape} "
                          f"and {qb.shape}")
-    K, t, n = qa.shape
+    t, K, n = qa.shape
     weight = _check_weight(weight, K, n)
-    m = {6: 3, 10: 4}[t]
     ridge = check_number(ridge, "ridge", ge=0)
-    if ridge and m != 4:
+    if ridge and t != 10:
         raise ValueError(f"ridge must be 0 for products of homogeneous points, got {ridge:g}")
+    return fit_products(qa, qb, weight, ridge)
+
+
+def fit_products(qa: np.ndarray, qb: np.ndarray, weight: np.ndarray, ridge: float) -> EpipolarFit:
+    """:func:`fit_epipolar_products` on arguments known good (float64 products, weights (K, n) float64
+    or bool, 0/1), e.g. :mod:`wandcal.sync.epipolar`'s, without their checks."""
+    t, K, n = qa.shape
+    m = {6: 3, 10: 4}[t]
     step = max(1, NORMAL_CHUNK_ENTRIES // (t * t))
-    if K and qb.shape[0] == 1 and n <= step:  # one set of image j's points: sets stacked into one product
-        wa = (qa * weight[:, None, :]).reshape(K * t, n)
+    if K and qb.shape[1] == 1 and n <= step:  # one set of image j's points: sets stacked into one product
+        wa = np.multiply(qa.transpose(1, 0, 2), weight[:, None, :], out=np.empty((K, t, n))).reshape(K * t, n)
         per = max(1, NORMAL_CHUNK_ENTRIES // (t * t * max(n, 1)))  # sets per product
-        C = np.concatenate([wa[s * t:(s + per) * t] @ qb[0].T for s in range(0, K, per)]).reshape(K, t, t)
+        C = np.concatenate([wa[s * t:(s + per) * t] @ qb[:, 0].T for s in range(0, K, per)]).reshape(K, t, t)
         C = C.transpose(0, 2, 1)  # [k, beta, alpha] -> [k, alpha, beta]
     else:
         C = np.zeros((K, t, t))
+        A, B = qa.transpose(1, 0, 2), qb.transpose(1, 0, 2)
         for s in range(0, max(n, 1), step):
-            C += np.matmul(qb[:, :, s:s + step] * weight[:, None, s:s + step], qa[:, :, s:s + step].transpose(0, 2, 1))
+            C += np.matmul(B[:, :, s:s + step] * weight[:, None, s:s + step], A[:, :, s:s + step].transpose(0, 2, 1))
     IA, IB = _PRODUCT_INDEX[m]
     return _solve_normal(C[:, IA, IB], ridge, m)
 
@@ -315,7 +329,7 @@ def sampson_distance_batch(G, a, b, scale_a: float = 1.0, scale_b: float = 1.0) 
 def _sampson(G: np.ndarray, a: np.ndarray, b: np.ndarray, scale_a: float, scale_b: float) -> np.ndarray:
     """:func:`sampson_distance_batch` on checked arguments: the square root of
     :func:`sampson_squared_planes` of the points' coordinate planes."""
-    return np.sqrt(sampson_squared_planes(G, a.transpose(0, 2, 1), b.transpose(0, 2, 1), scale_a, scale_b))
+    return np.sqrt(sampson_squared_planes(G, a.transpose(2, 0, 1), b.transpose(2, 0, 1), scale_a, scale_b))
 
 
 def sampson_squared_planes(G: np.ndarray, A: np.ndarray, B: np.ndarray, scale_a: float = 1.0,
@@ -326,11 +340,12 @@ def sampson_squared_planes(G: np.ndarray, A: np.ndarray, B: np.ndarray, scale_a:
     ----------
     G : (K, m, m) float64
         ``b^T G a = 0``; ``m`` 3 or 4.
-    A : (K, k, n) float64
-        Image i's points, coordinate planes (``k >= m``: the first ``m`` are used), e.g. a
-        transposed view; each set's ``(m, n)`` block one matrix product.
-    B : (K, k, n) or (1, k, n) float64
-        Image j's (a leading 1: the same points for every set).
+    A : (k, K, n) float64
+        Image i's points, coordinate planes first (``k >= m``: the first ``m`` are used; planes
+        at a fixed stride, e.g. a transposed view or :data:`COORDINATE_PRODUCTS` of
+        :func:`symmetric_products`); each set's ``(m, n)`` block one matrix product.
+    B : (k, K, n) or (k, 1, n) float64
+        Image j's (K = 1: the same points for every set, all sets' ``G^T b`` one matrix product).
     scale_a, scale_b : float
         As :func:`sampson_distance_batch`.
 
@@ -342,21 +357,26 @@ def sampson_squared_planes(G: np.ndarray, A: np.ndarray, B: np.ndarray, scale_a:
     squared for comparison with squared thresholds (no square root); every Sampson distance of
     this module is its square root. Unchecked arguments (the callers check them).
     """
-    m = G.shape[-1]
-    Ga = np.matmul(G, A[:, :m])  # (K, m, n): G a
-    Gtb = np.matmul(G.transpose(0, 2, 1)[:, [0, 1, 3][:m - 1]], B[:, :m])  # G^T b's rows 0, 1 (and 3)
-    r = B[:, 0] * Ga[:, 0]
-    for k in range(1, m):
-        r += B[:, k] * Ga[:, k]
-    gax, gay, gbx, gby = Gtb[:, 0], Gtb[:, 1], Ga[:, 0], Ga[:, 1]
+    K, m = G.shape[0], G.shape[-1]
+    n = A.shape[-1]
+    rows = [0, 1, 3][:m - 1]  # G^T b's rows 0, 1 (and 3): the gradient in a's pixels
+    Ga = np.matmul(G, A[:m].transpose(1, 0, 2))  # (K, m, n): G a
+    Gt = G.transpose(0, 2, 1)[:, rows]
+    if B.shape[1] == 1:
+        Gtb = (Gt.reshape(-1, m) @ B[:m, 0]).reshape(K, m - 1, n)
+    else:
+        Gtb = np.matmul(Gt, B[:m].transpose(1, 0, 2))
+    r = np.einsum("ckn,kcn->kn", B[:m], Ga)  # b^T G a, summed over c in order
     if m == 4:
-        gax = gax + 2.0 * A[:, 0] * Gtb[:, 2]
-        gay = gay + 2.0 * A[:, 1] * Gtb[:, 2]
-        gbx = gbx + 2.0 * B[:, 0] * Ga[:, 3]
-        gby = gby + 2.0 * B[:, 1] * Ga[:, 3]
-    den = scale_a**2 * (gax * gax + gay * gay) + scale_b**2 * (gbx * gbx + gby * gby)
+        Gtb = np.stack([Gtb[:, 0] + 2.0 * A[0] * Gtb[:, 2], Gtb[:, 1] + 2.0 * A[1] * Gtb[:, 2]], axis=1)
+        Ga = np.stack([Ga[:, 0] + 2.0 * B[0] * Ga[:, 3], Ga[:, 1] + 2.0 * B[1] * Ga[:, 3]], axis=1)
+    den = np.einsum("kcn,kcn->kn", Gtb[:, :2], Gtb[:, :2])  # the gradient's squares in a's pixels ...
+    den *= scale_a**2
+    db = np.einsum("kcn,kcn->kn", Ga[:, :2], Ga[:, :2])  # ... and in b's
+    db *= scale_b**2
+    den += db
     r *= r
-    r /= np.maximum(den, 1e-300)
+    r /= np.maximum(den, 1e-300, out=den)
     return r
 
 

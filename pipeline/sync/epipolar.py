@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from wandcal.calib.fundamental import (fit_epipolar_products, hartley_normalization, lift_points, normalize_points,
-                                       sampson_squared_planes, symmetric_products)
+from wandcal.calib.fundamental import (COORDINATE_PRODUCTS, fit_products, hartley_normalization, lift_points,
+                                       normalize_points, sampson_squared_planes, symmetric_products)
 from wandcal.sync.threads import thread_map
 
 __all__ = ["CHUNK_PAIRS", "LABEL_ROUNDS", "LIFT_RIDGE", "MIN_PAIRS", "TRIM_FRACTION", "end_distances",
            "epipolar_distances", "epipolar_inlier_counts", "fit_end_labels", "lift_normalized", "lifted_inlier_counts",
-           "point_normalizer"]
+           "lifted_products", "point_normalizer"]
 
 
 MIN_PAIRS = 16
@@ -88,8 +88,8 @@ def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = 
     CVPR 2001 (the division model, whose undistorted point is linear in ``lift(x)``); Hartley &
     Zisserman sec. 11.2 (normalisation), 11.4.3 (Sampson distance).
     """
-    la, lb, valid, T_i, T_j = _lifted_planes(x_i, x_j, valid, T_i, T_j)
-    return lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], threads)
+    qa, qb, valid, T_i, T_j = _lifted_planes(x_i, x_j, valid, T_i, T_j, lifted)
+    return lifted_inlier_counts(qa, qb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], threads)
 
 
 def epipolar_distances(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
@@ -116,14 +116,15 @@ def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit=None)
     """``(K, n)`` distances under the final fit of :func:`epipolar_inlier_counts` and ``(K,)`` valid pairs;
     ``fit`` (K, n) bool, optional: the pairs the geometry is fitted to (default every valid one),
     the others only measured under it."""
-    la, lb, valid, T_i, T_j = _lifted_planes(x_i, x_j, valid, T_i, T_j)
-    d2, n_valid = _robust_fit(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], fit)
+    qa, qb, valid, T_i, T_j = _lifted_planes(x_i, x_j, valid, T_i, T_j, lifted)
+    d2, n_valid = _robust_fit(qa, qb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], fit)
     return np.sqrt(d2), n_valid
 
 
-def _lifted_planes(x_i, x_j, valid, T_i, T_j) -> tuple:
-    """``(la, lb, valid, T_i, T_j)``: pixel pairs (K, n, 2) checked, normalised (by ``T``, from the
-    valid points where None) and lifted, coordinates first (4, K, n); pairs not valid at 0."""
+def _lifted_planes(x_i, x_j, valid, T_i, T_j, lifted) -> tuple:
+    """``(qa, qb, valid, T_i, T_j)``: pixel pairs (K, n, 2) checked, normalised (by ``T``, from the
+    valid points where None), lifted and multiplied out, planes first (:func:`lifted_products`:
+    (10, K, n), the first 6 without ``lifted``); pairs not valid at 0."""
     x_i, x_j = np.asarray(x_i, np.float64), np.asarray(x_j, np.float64)
     valid = np.asarray(valid, bool)
     if valid.ndim != 2:
@@ -136,34 +137,41 @@ def _lifted_planes(x_i, x_j, valid, T_i, T_j) -> tuple:
     x_j = np.where(valid[..., None], x_j, 0.0)
     T_i = point_normalizer(x_i[valid]) if T_i is None else np.asarray(T_i, np.float64)
     T_j = point_normalizer(x_j[valid]) if T_j is None else np.asarray(T_j, np.float64)
-    la = np.ascontiguousarray(lift_points(normalize_points(x_i, T_i)).transpose(2, 0, 1))
-    lb = np.ascontiguousarray(lift_points(normalize_points(x_j, T_j)).transpose(2, 0, 1))
-    return la, lb, valid, T_i, T_j
+    return lifted_products(x_i, T_i, lifted), lifted_products(x_j, T_j, lifted), valid, T_i, T_j
 
 
 def lift_normalized(uv, T) -> np.ndarray:
     """(..., 4) :func:`wandcal.calib.fundamental.lift_points` of (..., 2) pixel points moved by the
     similarity ``T`` (:func:`point_normalizer`); a point with a non-finite coordinate is taken as
     ``(0, 0)`` first, as :func:`epipolar_inlier_counts` does with pairs that are not valid (they
-    weigh 0 in every fit). Lifting each camera's points once serves every candidate pairing of
-    them (:func:`lifted_inlier_counts`)."""
+    weigh 0 in every fit)."""
     x = np.asarray(uv, np.float64)
     x = np.where(np.all(np.isfinite(x), axis=-1, keepdims=True), x, 0.0)
     return lift_points(normalize_points(x, T))
 
 
-def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale_i: float,
+def lifted_products(uv, T, lifted: bool = True) -> np.ndarray:
+    """(10, ...) :func:`wandcal.calib.fundamental.symmetric_products` of the :func:`lift_normalized`
+    points of (..., 2) pixels ``uv``, planes first (the first 6, those of the homogeneous points,
+    without ``lifted``): what :func:`lifted_inlier_counts` fits, the points' coordinates among them
+    (:data:`wandcal.calib.fundamental.COORDINATE_PRODUCTS`). Multiplying each camera's points out
+    once serves every candidate pairing of them (a gather of the products, the same numbers)."""
+    x = lift_normalized(uv, T)
+    return symmetric_products(np.moveaxis(x, -1, 0), 4 if lifted else 3)
+
+
+def lifted_inlier_counts(qa, qb, valid, threshold_px: float, lifted: bool, scale_i: float,
                          scale_j: float, threads: int = 1) -> np.ndarray:
-    """:func:`epipolar_inlier_counts` of pairs already normalised and lifted, coordinates first.
+    """:func:`epipolar_inlier_counts` of pairs already normalised, lifted and multiplied out.
 
     Parameters
     ----------
-    la : (4, K, n) array_like
-        :func:`lift_normalized` points of image i, coordinate by coordinate (e.g. a gather of one
-        camera's points; without ``lifted`` the first three coordinates suffice); finite, any
-        values where not ``valid``.
-    lb : (4, K, n) or (4, 1, n) array_like
-        Those of image j (a leading 1: the same points in every set, e.g. the other camera's).
+    qa : (t, K, n) array_like
+        :func:`lifted_products` of image i's points, planes first (e.g. a gather of one camera's
+        products; without ``lifted`` the first 6 suffice, t >= 6, else t = 10); finite, any values
+        where not ``valid``.
+    qb : (t, K, n) or (t, 1, n) array_like
+        Those of image j (K = 1: the same points in every set, e.g. the other camera's).
     valid : (K, n) bool
     threshold_px, lifted : as :func:`epipolar_inlier_counts`
     scale_i, scale_j : float
@@ -177,49 +185,48 @@ def lifted_inlier_counts(la, lb, valid, threshold_px: float, lifted: bool, scale
     -------
     (K,) int
         What :func:`epipolar_inlier_counts` counts (which normalises, lifts and calls this), to
-        rounding where ``lb`` is given once (the sets' normal matrices then come from one stacked
+        rounding where ``qb`` is given once (the sets' normal matrices then come from one stacked
         product, :func:`wandcal.calib.fundamental.fit_epipolar_products`), so that a count could
         differ only for a pair within rounding of the threshold (none did in the sync, LED and
         two-marker tests, bench scale's rings and the demo). The sets are
         fitted in chunks of about :data:`CHUNK_PAIRS` pairs so that the temporaries stay in the
         caches (each set is fitted alone: chunks change no number).
     """
-    la, lb = np.asarray(la, np.float64), np.asarray(lb, np.float64)
+    qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
     valid = np.asarray(valid, bool)
     K, n = valid.shape
     step = max(1, CHUNK_PAIRS // max(n, 1))
 
     def count(s):
-        b = lb if lb.shape[1] == 1 else lb[:, s:s + step]
-        d2, n_valid = _robust_fit(la[:, s:s + step], b, valid[s:s + step], threshold_px, lifted, scale_i, scale_j)
+        b = qb if qb.shape[1] == 1 else qb[:, s:s + step]
+        d2, n_valid = _robust_fit(qa[:, s:s + step], b, valid[s:s + step], threshold_px, lifted, scale_i, scale_j)
         return np.where(n_valid >= MIN_PAIRS, (d2 < threshold_px**2).sum(axis=1), 0)
 
     counts = thread_map(count, range(0, K, step), threads)
     return np.concatenate(counts) if counts else np.zeros(0, np.int64)
 
 
-def _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j, fit=None) -> tuple:
+def _robust_fit(qa, qb, valid, threshold_px, lifted, scale_i, scale_j, fit=None) -> tuple:
     """``(d2, n_valid)``: (K, n) squared Sampson distances (px^2; inf where not ``valid``) under the
-    final fit of :func:`epipolar_inlier_counts` and (K,) pairs fitted, of normalised, lifted points
-    ``la`` (4, K, n) and ``lb`` (4, K or 1, n), coordinates first; ``fit``: as
+    final fit of :func:`epipolar_inlier_counts` and (K,) pairs fitted, of the :func:`lifted_products`
+    ``qa`` (t, K, n) and ``qb`` (t, K or 1, n) of normalised points; ``fit``: as
     :func:`_robust_distances`.
 
     The normal matrices come from the points' symmetric products
     (:func:`wandcal.calib.fundamental.fit_epipolar_products`, no rows formed) and the distances
-    on coordinate planes, compared squared (:func:`wandcal.calib.fundamental.sampson_squared_planes`):
-    the fits of the rows and the distances of :func:`wandcal.calib.fundamental.sampson_distance_batch`,
-    equal to rounding."""
+    on the coordinate planes among them, compared squared
+    (:func:`wandcal.calib.fundamental.sampson_squared_planes`): the fits of the rows and the
+    distances of :func:`wandcal.calib.fundamental.sampson_distance_batch`, equal to rounding."""
     fit = valid if fit is None else valid & np.asarray(fit, bool)
     n_valid = fit.sum(axis=1)
-    A = la.transpose(1, 0, 2)  # (K, 4, n) views: each set's coordinates a BLAS operand
-    B = lb.transpose(1, 0, 2)
-    qa, qb = symmetric_products(A, 4 if lifted else 3), symmetric_products(B, 4 if lifted else 3)
+    A, B = qa[COORDINATE_PRODUCTS], qb[COORDINATE_PRODUCTS]  # (x, y, 1, r^2) planes at a fixed stride
+    invalid = ~valid
 
     def distances2(weight, m):
         t = m * (m + 1) // 2
-        G = fit_epipolar_products(qa[:, :t], qb[:, :t], weight, ridge=LIFT_RIDGE if m == 4 else 0.0).G
+        G = fit_products(qa[:t], qb[:t], weight, LIFT_RIDGE if m == 4 else 0.0).G
         r = sampson_squared_planes(G, A, B, scale_i, scale_j)
-        r[~valid] = np.inf
+        r[invalid] = np.inf
         return r
 
     def refit(weight, factor, m):
@@ -227,14 +234,26 @@ def _robust_fit(la, lb, valid, threshold_px, lifted, scale_i, scale_j, fit=None)
         return np.where((new.sum(axis=1) >= MIN_PAIRS)[:, None], new, weight)
 
     d2 = distances2(fit, 3)
-    d_fit = np.where(fit, d2, np.inf)
     kth = np.maximum(np.ceil(TRIM_FRACTION * n_valid).astype(int) - 1, 0)
-    cut = np.take_along_axis(np.partition(d_fit, kth, axis=1), kth[:, None], axis=1)
-    weight = refit(fit & (d2 <= cut), 4.0, 3)
+    weight = refit(fit & (d2 <= _kth_smallest(np.where(fit, d2, np.inf), kth)[:, None]), 4.0, 3)
     m = 3
     if lifted:
         weight, m = refit(weight, 1.0, 3), 4
     return distances2(weight, m), n_valid
+
+
+def _kth_smallest(d: np.ndarray, kth: np.ndarray) -> np.ndarray:
+    """(K,) the ``kth[k]``-th smallest (from 0) of each row of (K, n) ``d`` (no NaN): one partition at
+    one index, the rows padded with ``-inf`` (``max(kth) - kth[k]`` of them) and ``inf``."""
+    K, n = d.shape
+    if K == 0:
+        return np.zeros(0)
+    top = int(kth.max())
+    extra = top - int(kth.min())
+    padded = np.empty((K, n + extra))
+    padded[:, :n] = d
+    padded[:, n:] = np.where(np.arange(extra) < (top - kth)[:, None], -np.inf, np.inf)
+    return np.partition(padded, top, axis=1)[:, top]
 
 
 def end_distances(a, b, threshold_px: float, labels=None, T_i=None, T_j=None) -> tuple:

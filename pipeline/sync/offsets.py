@@ -38,7 +38,7 @@ import numpy as np
 
 from wandcal.calib.checks import check_array, check_frame_numbers, check_int, check_number, check_positive
 from wandcal.calib.observations import complete_views, markers_shown
-from wandcal.sync.epipolar import (epipolar_inlier_counts, fit_end_labels, lift_normalized, lifted_inlier_counts,
+from wandcal.sync.epipolar import (epipolar_inlier_counts, fit_end_labels, lifted_inlier_counts, lifted_products,
                                    point_normalizer)
 from wandcal.sync.threads import available_cores, thread_map
 
@@ -226,14 +226,27 @@ class CameraOffset:
         return d
 
 
+SLOT_TABLE_SPAN = 16
+"""Camera i's slots span at most this many times their number (plus 64) for :func:`_slot_index` to
+look candidates up in a table of the span (one gather) instead of a binary search each."""
+
+
 def _slot_index(slots_i, slots_j, offsets) -> tuple:
     """``(idx, hit)`` (K, n): the index into camera i's slots of slot ``offsets`` after each of camera
-    j's slots, where ``hit``; clipped to a valid index (of a non-empty ``slots_i``) elsewhere."""
+    j's slots, where ``hit``; clipped to a valid index (of a non-empty ``slots_i``) elsewhere:
+    ``searchsorted``'s, looked up (for slots spanning at most :data:`SLOT_TABLE_SPAN` times their
+    number) in a table of every slot of the span."""
     K, n = offsets.size, slots_j.size
+    if not slots_i.size:
+        return np.zeros((K, n), np.int64), np.zeros((K, n), bool)
     target = slots_j[None, :] + offsets[:, None]
-    idx = np.clip(np.searchsorted(slots_i, target), 0, max(slots_i.size - 1, 0))
-    hit = slots_i[idx] == target if slots_i.size else np.zeros((K, n), bool)
-    return idx, hit
+    span = int(slots_i[-1] - slots_i[0]) + 1
+    if span <= SLOT_TABLE_SPAN * slots_i.size + 64:
+        table = np.searchsorted(slots_i, np.arange(slots_i[0], slots_i[-1] + 1))  # the last entry: size - 1
+        idx = table[np.clip(target - slots_i[0], 0, span - 1)]
+    else:
+        idx = np.minimum(np.searchsorted(slots_i, target), slots_i.size - 1)
+    return idx, slots_i[idx] == target
 
 
 def _paired_frames(slots_i, uv_i, slots_j, offsets) -> tuple:
@@ -269,15 +282,16 @@ def _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j, t
 def _subsample(track, n_max: int) -> "_Track":
     """Every k-th frame of a :class:`_Track`, so that at most ``n_max`` remain (deterministic)."""
     step = max(1, int(np.ceil(track.slots.size / n_max)))
-    return _Track(track.slots[::step], track.uv[::step], track.T, track.lifted[:, ::step], track.finite[::step])
+    return _Track(track.slots[::step], track.uv[::step], track.T, track.products[:, ::step], track.finite[::step])
 
 
 def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False, threads=1) -> tuple:
     """``(scores, n_matched)`` of each candidate offset of two :class:`_Track`:
     :func:`wandcal.sync.epipolar.epipolar_inlier_counts` of its marker pairs (:func:`_paired`)
-    and how many there are. Each camera's points, normalised and lifted once, are gathered per
-    candidate (the same numbers, fitted alike), unless camera j's labelling differs per
-    candidate (``label_free``). ``threads``: of the fits' chunks."""
+    and how many there are. Each camera's points, normalised, lifted and multiplied out once
+    (:func:`wandcal.sync.epipolar.lifted_products`), are gathered per candidate (the same numbers,
+    fitted alike), unless camera j's labelling differs per candidate (``label_free``).
+    ``threads``: of the fits' chunks."""
     slots_i, uv_i, T_i = cam_i.slots, cam_i.uv, cam_i.T
     slots_j, uv_j, T_j = cam_j.slots, cam_j.uv, cam_j.T
     if label_free or slots_i.size == 0:
@@ -287,12 +301,11 @@ def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False, threa
         return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j, threads), valid.sum(axis=1)
     K, n = offsets.size, 3 * slots_j.size
     idx, hit = _slot_index(slots_i, slots_j, offsets)
-    marker = (idx[..., None] * 3 + np.arange(3)).reshape(K, n)  # into camera i's markers, frame by frame
-    valid = np.repeat(hit, 3, axis=1) & cam_i.finite.reshape(-1)[marker] & cam_j.finite.reshape(1, n)
-    c = 4 if lifted else 3  # the coordinates the fits use
-    la = np.take(cam_i.lifted.reshape(4, -1)[:c], marker, axis=1)
-    lb = cam_j.lifted.reshape(4, 1, n)[:c]
-    return (lifted_inlier_counts(la, lb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], threads),
+    valid = (hit[..., None] & np.take(cam_i.finite, idx, axis=0)).reshape(K, n) & cam_j.finite.reshape(1, n)
+    t = 10 if lifted else 6  # the products the fits use
+    qa = np.take(cam_i.products[:t], idx, axis=1).reshape(t, K, n)  # camera i's frames, planes first
+    qb = cam_j.products[:t].reshape(t, 1, n)
+    return (lifted_inlier_counts(qa, qb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], threads),
             valid.sum(axis=1))
 
 
@@ -317,15 +330,15 @@ def _hill(score: np.ndarray, k: int) -> tuple[int, int]:
 class _Track:
     """One camera's frames as the offset search uses them, prepared once per camera (its pairs
     share them): ``slots`` (n,) int64 strictly increasing, ``uv`` (n, 3, 2) px (NaN allowed),
-    ``T`` its :func:`wandcal.sync.epipolar.point_normalizer`, ``lifted`` (4, n, 3) its
-    :func:`wandcal.sync.epipolar.lift_normalized` points coordinate by coordinate (each
-    coordinate's gather contiguous), ``finite`` (n, 3) which markers are
+    ``T`` its :func:`wandcal.sync.epipolar.point_normalizer`, ``products`` (10, n, 3) its
+    :func:`wandcal.sync.epipolar.lifted_products` planes first (a frame's three markers contiguous
+    in each plane: a candidate's gather takes whole frames), ``finite`` (n, 3) which markers are
     seen, prepared once per camera instead of in each of its pairs (the same results)."""
 
     slots: np.ndarray
     uv: np.ndarray
     T: np.ndarray
-    lifted: np.ndarray
+    products: np.ndarray
     finite: np.ndarray
 
 
@@ -335,8 +348,7 @@ def _check_track(slots, uv, name) -> _Track:
     slots = check_frame_numbers(slots, f"camera {name}: slots")
     uv = check_array(uv, (slots.size, 3, 2), f"camera {name}: uv", finite=False)
     T = point_normalizer(uv)
-    return _Track(slots, uv, T, np.ascontiguousarray(lift_normalized(uv, T).transpose(2, 0, 1)),
-                  np.all(np.isfinite(uv), axis=-1))
+    return _Track(slots, uv, T, lifted_products(uv, T), np.all(np.isfinite(uv), axis=-1))
 
 
 def estimate_pair_offset(slots_i, uv_i, slots_j, uv_j, config: OffsetConfig = OffsetConfig(),

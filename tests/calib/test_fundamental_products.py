@@ -4,14 +4,15 @@ symmetric products, by the normal equations) against fit_epipolar_batch (the SVD
 import numpy as np
 import pytest
 
-from wandcal.calib.fundamental import (NORMAL_CHUNK_ENTRIES, PRODUCT_PAIRS, epipolar_rows, fit_epipolar_batch,
-                                       fit_epipolar_products, lift_points, symmetric_products)
+from wandcal.calib.fundamental import (COORDINATE_PRODUCTS, NORMAL_CHUNK_ENTRIES, PRODUCT_PAIRS, epipolar_rows,
+                                       fit_epipolar_batch, fit_epipolar_products, lift_points, sampson_distance_batch,
+                                       sampson_squared_planes, symmetric_products)
 from tests.calib.test_fundamental import _normalised_sets, _same_up_to_sign
 
 
 def _planes(x):
-    """(K, n, k) points -> (K, k, n) coordinate planes."""
-    return np.ascontiguousarray(x.transpose(0, 2, 1))
+    """(K, n, k) points -> (k, K, n) coordinate planes (planes first)."""
+    return np.ascontiguousarray(x.transpose(2, 0, 1))
 
 
 def test_products_give_the_rows_least_squares_fit():
@@ -53,29 +54,50 @@ def test_products_give_the_rows_least_squares_fit():
 
 
 def test_products_are_the_pairs_of_coordinates_homogeneous_first():
-    """symmetric_products: the products of PRODUCT_PAIRS, the homogeneous point's six first (a
-    lifted point's first six products are its homogeneous point's, bit for bit)."""
+    """symmetric_products: the products of PRODUCT_PAIRS, planes first, the homogeneous point's six
+    first (a lifted point's first six products are its homogeneous point's, bit for bit), and
+    COORDINATE_PRODUCTS the lifted point's four coordinates themselves, bit for bit (its third is 1)."""
     x = _planes(lift_points(np.random.default_rng(3).normal(size=(2, 7, 2))))
     q4, q3 = symmetric_products(x, 4), symmetric_products(x, 3)
-    assert q4.shape == (2, 10, 7) and q3.shape == (2, 6, 7)
-    np.testing.assert_array_equal(q4[:, :6], q3)
+    assert q4.shape == (10, 2, 7) and q3.shape == (6, 2, 7)
+    np.testing.assert_array_equal(q4[:6], q3)
     for k, (p, r) in enumerate(PRODUCT_PAIRS):
-        np.testing.assert_array_equal(q4[:, k], x[:, p] * x[:, r])
+        np.testing.assert_array_equal(q4[k], x[p] * x[r])
+    np.testing.assert_array_equal(q4[COORDINATE_PRODUCTS], x)
+    np.testing.assert_array_equal(q3[COORDINATE_PRODUCTS], x[:3])
 
 
 def test_products_reject_bad_shapes_and_a_ridge_on_homogeneous_points():
-    q6, q10 = np.ones((2, 6, 20)), np.ones((2, 10, 20))
+    q6, q10 = np.ones((6, 2, 20)), np.ones((10, 2, 20))
     with pytest.raises(ValueError, match="shape"):
-        fit_epipolar_products(np.ones((2, 9, 20)), np.ones((2, 9, 20)), np.ones((2, 20)))
+        fit_epipolar_products(np.ones((9, 2, 20)), np.ones((9, 2, 20)), np.ones((2, 20)))
     with pytest.raises(ValueError, match="shape"):
         fit_epipolar_products(q6, q10, np.ones((2, 20)))
     with pytest.raises(ValueError, match="shape"):
         fit_epipolar_products(q6, q6, np.ones((2, 19)))
     with pytest.raises(ValueError, match="shape"):
-        fit_epipolar_products(q6, np.ones((3, 6, 20)), np.ones((2, 20)))
+        fit_epipolar_products(q6, np.ones((6, 3, 20)), np.ones((2, 20)))
+    with pytest.raises(ValueError, match="shape"):
+        fit_epipolar_products(q6, np.ones((6, 2, 21)), np.ones((2, 20)))
     with pytest.raises(ValueError, match="ridge must be 0"):
         fit_epipolar_products(q6, q6, np.ones((2, 20)), ridge=1e-3)
     with pytest.raises(ValueError, match="weight must be >= 0"):
         fit_epipolar_products(q6, q6, -np.ones((2, 20)))
     with pytest.raises(ValueError, match="weight must be"):
         fit_epipolar_products(q6, q6, np.full((2, 20), np.nan))
+
+
+def test_points_given_once_give_each_sets_distances():
+    """sampson_squared_planes with image j's points given once (K = 1: all sets' G^T b one matrix
+    product) equals the same points given per set, bit for bit (measured: equal), and both are
+    sampson_distance_batch squared to 1e-12 relative (measured 4e-16), plain and lifted, on five
+    seeded sets of 40 lifted points."""
+    rng = np.random.default_rng(11)
+    a, b = lift_points(rng.normal(size=(5, 40, 2))), lift_points(rng.normal(size=(1, 40, 2)))
+    b5 = np.ascontiguousarray(np.broadcast_to(b, a.shape))
+    for m in (3, 4):
+        G = rng.normal(size=(5, m, m))
+        once = sampson_squared_planes(G, _planes(a), _planes(b), 0.3, 0.7)
+        each = sampson_squared_planes(G, _planes(a), _planes(b5), 0.3, 0.7)
+        np.testing.assert_array_equal(once, each)
+        np.testing.assert_allclose(once, sampson_distance_batch(G, a, b5, 0.3, 0.7) ** 2, rtol=1e-12)

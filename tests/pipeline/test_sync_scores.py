@@ -1,12 +1,12 @@
-"""The offset search's gathered scoring (wandcal.sync.offsets._scores: each camera's lifted points
-gathered coordinate by coordinate, wandcal.sync.epipolar.lifted_inlier_counts) against the
+"""The offset search's gathered scoring (wandcal.sync.offsets._scores: each camera's lifted points'
+products gathered frame by frame, wandcal.sync.epipolar.lifted_inlier_counts) against the
 general path (epipolar_inlier_counts on the marker pairs of _paired), on ci-small ground truth with
 a known offset, dropped frames, blanked markers and A/C swapped in some frames."""
 
 import numpy as np
 
-from wandcal.sync.epipolar import epipolar_inlier_counts
-from wandcal.sync.offsets import _check_track, _paired, _scores, _subsample
+from wandcal.sync.epipolar import _kth_smallest, epipolar_inlier_counts
+from wandcal.sync.offsets import SLOT_TABLE_SPAN, _check_track, _paired, _scores, _slot_index, _subsample
 from tests.pipeline.test_sync import _plan, _spoil, _windows
 
 
@@ -41,3 +41,35 @@ def test_gathered_scores_are_the_general_counts_and_peak_at_the_true_offset():
         far = np.abs(offsets - offsets[k]) >= 3
         assert got[far].max() < 0.5 * got[k], (got[far].max(), got[k])
 
+
+
+def test_slot_lookup_is_the_binary_search():
+    """_slot_index (a table of the span for slots spanning at most SLOT_TABLE_SPAN times their
+    number, else a binary search each) against searchsorted clipped to a valid index, on 200 seeded
+    slot sets with gaps of 1-3 frames (the table) and 1-200 frames (the search), empty ones among
+    them: the same indices and hits, exactly."""
+    rng = np.random.default_rng(4)
+    paths = set()
+    for trial in range(200):
+        gap = 4 if trial % 2 else 201
+        si = np.cumsum(rng.integers(1, gap, size=int(rng.integers(0, 50)))) + int(rng.integers(-60, 60))
+        sj = np.sort(rng.choice(np.arange(-150, 300), size=int(rng.integers(0, 40)), replace=False))
+        offsets = np.arange(-int(rng.integers(0, 30)), int(rng.integers(0, 30)) + 1)
+        idx, hit = _slot_index(si, sj, offsets)
+        target = sj[None, :] + offsets[:, None]
+        want = np.clip(np.searchsorted(si, target), 0, max(si.size - 1, 0))
+        np.testing.assert_array_equal(idx, want)
+        np.testing.assert_array_equal(hit, si[want] == target if si.size else np.zeros(target.shape, bool))
+        if si.size:
+            paths.add(int(si[-1] - si[0]) + 1 <= SLOT_TABLE_SPAN * si.size + 64)
+    assert paths == {True, False}
+
+
+def test_kth_smallest_of_each_row_is_the_sorted_rows_entry():
+    """_kth_smallest (one partition of rows padded with -inf and inf) against np.sort, on 50 seeded
+    rows of 0-40 finite distances among inf, each its own k (0 to the last finite one): equal."""
+    rng = np.random.default_rng(6)
+    d = np.where(rng.random((50, 40)) < rng.random((50, 1)), rng.exponential(size=(50, 40)), np.inf)
+    n_finite = np.isfinite(d).sum(axis=1)
+    kth = np.minimum((rng.random(50) * n_finite).astype(int), np.maximum(n_finite - 1, 0))
+    np.testing.assert_array_equal(_kth_smallest(d, kth), np.sort(d, axis=1)[np.arange(50), kth])
