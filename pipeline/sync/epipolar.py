@@ -108,17 +108,9 @@ def epipolar_distances(x_i, x_j, valid, threshold_px: float, lifted: bool = True
         Distances (px); ``inf`` where not ``valid`` and for every pair of a set with fewer than
         :data:`MIN_PAIRS` valid pairs to fit.
     """
-    d, n_valid = _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit)
-    return np.where((n_valid >= MIN_PAIRS)[:, None], d, np.inf)
-
-
-def _robust_distances(x_i, x_j, valid, threshold_px, lifted, T_i, T_j, fit=None) -> tuple:
-    """``(K, n)`` distances under the final fit of :func:`epipolar_inlier_counts` and ``(K,)`` valid pairs;
-    ``fit`` (K, n) bool, optional: the pairs the geometry is fitted to (default every valid one),
-    the others only measured under it."""
     qa, qb, valid, T_i, T_j = _lifted_planes(x_i, x_j, valid, T_i, T_j, lifted)
     d2, n_valid = _robust_fit(qa, qb, valid, threshold_px, lifted, T_i[0, 0], T_j[0, 0], fit)
-    return np.sqrt(d2), n_valid
+    return np.where((n_valid >= MIN_PAIRS)[:, None], np.sqrt(d2), np.inf)
 
 
 def _lifted_planes(x_i, x_j, valid, T_i, T_j, lifted) -> tuple:
@@ -209,8 +201,9 @@ def lifted_inlier_counts(qa, qb, valid, threshold_px: float, lifted: bool, scale
 def _robust_fit(qa, qb, valid, threshold_px, lifted, scale_i, scale_j, fit=None) -> tuple:
     """``(d2, n_valid)``: (K, n) squared Sampson distances (px^2; inf where not ``valid``) under the
     final fit of :func:`epipolar_inlier_counts` and (K,) pairs fitted, of the :func:`lifted_products`
-    ``qa`` (t, K, n) and ``qb`` (t, K or 1, n) of normalised points; ``fit``: as
-    :func:`_robust_distances`.
+    ``qa`` (t, K, n) and ``qb`` (t, K or 1, n) of normalised points; ``fit`` (K, n) bool, optional:
+    the pairs the geometry is fitted to (default every valid one), the others only measured under
+    it (:func:`epipolar_distances`).
 
     The normal matrices come from the points' symmetric products
     (:func:`wandcal.calib.fundamental.fit_epipolar_products`, no rows formed) and the distances
@@ -282,25 +275,44 @@ def end_distances(a, b, threshold_px: float, labels=None, T_i=None, T_j=None) ->
         where the frame does not count or its set has too few frames.
     """
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    K, n = a.shape[:2]
+    T_i = point_normalizer(a[..., [0, 2], :]) if T_i is None else T_i
+    T_j = point_normalizer(b[..., [0, 2], :]) if T_j is None else T_j
+    return _end_fit(_end_planes(a, b, T_i, T_j), threshold_px, labels)
+
+
+def _end_planes(a, b, T_i, T_j) -> tuple:
+    """What :func:`end_distances` fits whatever the labels, of (K, n, 3, 2) ``a`` and ``b``:
+    ``(x_i, x_j, q_i, q_j, ok, T_i, T_j)``, the ends (slots 0 and 2) of each camera (2, K, n, 2),
+    0 in the frames that do not count (``ok`` (K, n) False), and their :func:`lifted_products`
+    (6, 2, K, n): each labelling's pairs are a selection of them (the same numbers)."""
     ok = np.all(np.isfinite(a[..., [0, 2], :]), axis=(-2, -1)) & np.all(np.isfinite(b[..., [0, 2], :]),
                                                                        axis=(-2, -1))
-    a0, a2, b0, b2 = a[..., 0, :], a[..., 2, :], b[..., 0, :], b[..., 2, :]
+    x_i = np.where(ok[..., None], np.stack([a[..., 0, :], a[..., 2, :]]), 0.0)
+    x_j = np.where(ok[..., None], np.stack([b[..., 0, :], b[..., 2, :]]), 0.0)
+    T_i, T_j = np.asarray(T_i, np.float64), np.asarray(T_j, np.float64)
+    return x_i, x_j, lifted_products(x_i, T_i, False), lifted_products(x_j, T_j, False), ok, T_i, T_j
+
+
+def _end_fit(planes: tuple, threshold_px: float, labels) -> tuple:
+    """:func:`end_distances` of its :func:`_end_planes`: the geometry fitted to the ends' midpoints
+    (``labels`` None) or to the ends as labelled, every labelling's distances measured under it."""
+    x_i, x_j, q_i, q_j, ok, T_i, T_j = planes
+    K, n = ok.shape
     if labels is None:
-        fit_i, fit_j = 0.5 * (a0 + a2), 0.5 * (b0 + b2)
+        fit_i = lifted_products(0.5 * (x_i[0] + x_i[1]), T_i, False)
+        fit_j = lifted_products(0.5 * (x_j[0] + x_j[1]), T_j, False)
     else:
-        sw = np.asarray(labels, bool)[..., None]
-        fit_i, fit_j = np.concatenate([a0, a2], 1), np.concatenate([np.where(sw, b2, b0), np.where(sw, b0, b2)], 1)
-    m = fit_i.shape[1]
-    x_i = np.concatenate([fit_i, a0, a2, a0, a2], axis=1)
-    x_j = np.concatenate([fit_j, b0, b2, b2, b0], axis=1)
+        sw = np.asarray(labels, bool)
+        fit_i = np.concatenate([q_i[:, 0], q_i[:, 1]], axis=-1)
+        fit_j = np.concatenate([np.where(sw, q_j[:, 1], q_j[:, 0]), np.where(sw, q_j[:, 0], q_j[:, 1])], axis=-1)
+    m = fit_i.shape[-1]
+    qa = np.concatenate([fit_i, q_i[:, 0], q_i[:, 1], q_i[:, 0], q_i[:, 1]], axis=-1)
+    qb = np.concatenate([fit_j, q_j[:, 0], q_j[:, 1], q_j[:, 1], q_j[:, 0]], axis=-1)
     valid = np.concatenate([ok] * (m // n + 4), axis=1)
     fit = np.zeros_like(valid)
     fit[:, :m] = valid[:, :m]
-    T_i = point_normalizer(a[..., [0, 2], :]) if T_i is None else T_i
-    T_j = point_normalizer(b[..., [0, 2], :]) if T_j is None else T_j
-    d, n_fit = _robust_distances(x_i, x_j, valid, threshold_px, False, T_i, T_j, fit)
-    d = np.where((n_fit >= MIN_PAIRS)[:, None], d, np.inf)[:, m:].reshape(K, 4, n)
+    d2, n_fit = _robust_fit(qa, qb, valid, threshold_px, False, T_i[0, 0], T_j[0, 0], fit)
+    d = np.where((n_fit >= MIN_PAIRS)[:, None], np.sqrt(d2), np.inf)[:, m:].reshape(K, 4, n)
     return np.maximum(d[:, 0], d[:, 1]), np.maximum(d[:, 2], d[:, 3])
 
 
@@ -321,7 +333,9 @@ def fit_end_labels(a, b, threshold_px: float, T_i=None, T_j=None, rounds: int = 
     own labelling settles: a set is fitted alone, and one whose labelling no longer changes is
     refitted to the same numbers, so its result is the same whichever sets it is refitted with
     and however often (``T_i``, ``T_j``, when not given, are the whole batch's, as before). The
-    temporaries of a chunk stay in the caches, and the chunks that settle stop early."""
+    temporaries of a chunk stay in the caches, and the chunks that settle stop early. A chunk's
+    ends are normalised, lifted and multiplied out once (:func:`_end_planes`): each refit takes
+    its labelling's selection of them (the same numbers as :func:`end_distances` of the chunk)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     T_i = point_normalizer(a[..., [0, 2], :]) if T_i is None else T_i
     T_j = point_normalizer(b[..., [0, 2], :]) if T_j is None else T_j
@@ -329,11 +343,11 @@ def fit_end_labels(a, b, threshold_px: float, T_i=None, T_j=None, rounds: int = 
     step = max(1, CHUNK_PAIRS // max(6 * n, 1))
 
     def fit(s):
-        a_s, b_s = a[s:s + step], b[s:s + step]
-        same, swapped = end_distances(a_s, b_s, threshold_px, None, T_i, T_j)
+        planes = _end_planes(a[s:s + step], b[s:s + step], T_i, T_j)
+        same, swapped = _end_fit(planes, threshold_px, None)
         for _ in range(rounds):
             labels = swapped < same
-            same, swapped = end_distances(a_s, b_s, threshold_px, labels, T_i, T_j)
+            same, swapped = _end_fit(planes, threshold_px, labels)
             if np.array_equal(swapped < same, labels):
                 break
         return same, swapped

@@ -236,11 +236,11 @@ def test_end_labels_in_chunks_and_threads_as_in_one_batch(monkeypatch):
     want = epipolar.fit_end_labels(a, b, 2.0, ti.T, tj.T)
     monkeypatch.setattr(epipolar, "CHUNK_PAIRS", 6 * a.shape[1])  # one set a chunk
     for n in (1, 2):
-        spy = _Spy(epipolar.end_distances, threads_arg=lambda args, kwargs: args[0].shape[0],
+        spy = _Spy(epipolar._end_fit, threads_arg=lambda args, kwargs: args[0][4].shape[0],  # its sets (ok)
                    meet=_in_pool if n > 1 else lambda: False)
-        monkeypatch.setattr(epipolar, "end_distances", spy)
+        monkeypatch.setattr(epipolar, "_end_fit", spy)
         got = epipolar.fit_end_labels(a, b, 2.0, ti.T, tj.T, threads=n)
-        monkeypatch.setattr(epipolar, "end_distances", spy.fn)
+        monkeypatch.setattr(epipolar, "_end_fit", spy.fn)
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_array_equal(got[1], want[1])
         assert {k for _, k in spy.calls} == {1} and 41 < len(spy.calls) < 41 * (1 + epipolar.LABEL_ROUNDS)
