@@ -198,28 +198,34 @@ def lifted_inlier_counts(qa, qb, valid, threshold_px: float, lifted: bool, scale
     return np.concatenate(counts) if counts else np.zeros(0, np.int64)
 
 
-def _robust_fit(qa, qb, valid, threshold_px, lifted, scale_i, scale_j, fit=None) -> tuple:
+def _robust_fit(qa, qb, valid, threshold_px, lifted, scale_i, scale_j, fit=None, fit_cols=None) -> tuple:
     """``(d2, n_valid)``: (K, n) squared Sampson distances (px^2; inf where not ``valid``) under the
     final fit of :func:`epipolar_inlier_counts` and (K,) pairs fitted, of the :func:`lifted_products`
     ``qa`` (t, K, n) and ``qb`` (t, K or 1, n) of normalised points; ``fit`` (K, n) bool, optional:
     the pairs the geometry is fitted to (default every valid one), the others only measured under
-    it (:func:`epipolar_distances`).
+    it (:func:`epipolar_distances`); ``fit_cols``, optional: only the first ``fit_cols`` pairs of
+    each set are fitted, the others only measured, and the fits before the last measure only those.
 
     The normal matrices come from the points' symmetric products
     (:func:`wandcal.calib.fundamental.fit_epipolar_products`, no rows formed) and the distances
     on the coordinate planes among them, compared squared
     (:func:`wandcal.calib.fundamental.sampson_squared_planes`): the fits of the rows and the
     distances of :func:`wandcal.calib.fundamental.sampson_distance_batch`, equal to rounding."""
-    fit = valid if fit is None else valid & np.asarray(fit, bool)
+    c = valid.shape[1] if fit_cols is None else fit_cols
+    fit = valid[:, :c] if fit is None else valid[:, :c] & np.asarray(fit, bool)[:, :c]
     n_valid = fit.sum(axis=1)
+    qa_fit, qb_fit = qa[:, :, :c], qb[:, :, :c]
     A, B = qa[COORDINATE_PRODUCTS], qb[COORDINATE_PRODUCTS]  # (x, y, 1, r^2) planes at a fixed stride
-    invalid = ~valid
 
-    def distances2(weight, m):
+    def distances2(weight, m, final=False):
+        """The fitted pairs' squared distances under the fit to ``weight``; every pair's (inf where not
+        ``valid``) when ``final``."""
         t = m * (m + 1) // 2
-        G = fit_products(qa[:t], qb[:t], weight, LIFT_RIDGE if m == 4 else 0.0).G
+        G = fit_products(qa_fit[:t], qb_fit[:t], weight, LIFT_RIDGE if m == 4 else 0.0).G
+        if not final:
+            return sampson_squared_planes(G, A[:, :, :c], B[:, :, :c], scale_i, scale_j)
         r = sampson_squared_planes(G, A, B, scale_i, scale_j)
-        r[invalid] = np.inf
+        r[~valid] = np.inf
         return r
 
     def refit(weight, factor, m):
@@ -232,7 +238,7 @@ def _robust_fit(qa, qb, valid, threshold_px, lifted, scale_i, scale_j, fit=None)
     m = 3
     if lifted:
         weight, m = refit(weight, 1.0, 3), 4
-    return distances2(weight, m), n_valid
+    return distances2(weight, m, final=True), n_valid
 
 
 def _kth_smallest(d: np.ndarray, kth: np.ndarray) -> np.ndarray:
@@ -309,9 +315,7 @@ def _end_fit(planes: tuple, threshold_px: float, labels) -> tuple:
     qa = np.concatenate([fit_i, q_i[:, 0], q_i[:, 1], q_i[:, 0], q_i[:, 1]], axis=-1)
     qb = np.concatenate([fit_j, q_j[:, 0], q_j[:, 1], q_j[:, 1], q_j[:, 0]], axis=-1)
     valid = np.concatenate([ok] * (m // n + 4), axis=1)
-    fit = np.zeros_like(valid)
-    fit[:, :m] = valid[:, :m]
-    d2, n_fit = _robust_fit(qa, qb, valid, threshold_px, False, T_i[0, 0], T_j[0, 0], fit)
+    d2, n_fit = _robust_fit(qa, qb, valid, threshold_px, False, T_i[0, 0], T_j[0, 0], fit_cols=m)
     d = np.where((n_fit >= MIN_PAIRS)[:, None], np.sqrt(d2), np.inf)[:, m:].reshape(K, 4, n)
     return np.maximum(d[:, 0], d[:, 1]), np.maximum(d[:, 2], d[:, 3])
 
