@@ -204,24 +204,29 @@ def _robust_fit(qa, qb, valid, threshold_px, lifted, scale_i, scale_j, fit=None,
     ``qa`` (t, K, n) and ``qb`` (t, K or 1, n) of normalised points; ``fit`` (K, n) bool, optional:
     the pairs the geometry is fitted to (default every valid one), the others only measured under
     it (:func:`epipolar_distances`); ``fit_cols``, optional: only the first ``fit_cols`` pairs of
-    each set are fitted, the others only measured, and the fits before the last measure only those.
+    each set are fitted (their weights summed over all pairs, 0 beyond them: the same sums as the
+    ``fit`` mask of them), the others only measured, and the fits before the last measure only those.
 
     The normal matrices come from the points' symmetric products
     (:func:`wandcal.calib.fundamental.fit_epipolar_products`, no rows formed) and the distances
     on the coordinate planes among them, compared squared
     (:func:`wandcal.calib.fundamental.sampson_squared_planes`): the fits of the rows and the
     distances of :func:`wandcal.calib.fundamental.sampson_distance_batch`, equal to rounding."""
-    c = valid.shape[1] if fit_cols is None else fit_cols
+    K, n = valid.shape
+    c = n if fit_cols is None else fit_cols
     fit = valid[:, :c] if fit is None else valid[:, :c] & np.asarray(fit, bool)[:, :c]
     n_valid = fit.sum(axis=1)
-    qa_fit, qb_fit = qa[:, :, :c], qb[:, :, :c]
     A, B = qa[COORDINATE_PRODUCTS], qb[COORDINATE_PRODUCTS]  # (x, y, 1, r^2) planes at a fixed stride
+    padded = np.zeros((K, n), bool)  # a weight of the first c pairs over all of them: the sums of every pair
 
     def distances2(weight, m, final=False):
         """The fitted pairs' squared distances under the fit to ``weight``; every pair's (inf where not
         ``valid``) when ``final``."""
         t = m * (m + 1) // 2
-        G = fit_products(qa_fit[:t], qb_fit[:t], weight, LIFT_RIDGE if m == 4 else 0.0).G
+        if c < n:
+            padded[:, :c] = weight
+            weight = padded
+        G = fit_products(qa[:t], qb[:t], weight, LIFT_RIDGE if m == 4 else 0.0).G
         if not final:
             return sampson_squared_planes(G, A[:, :, :c], B[:, :, :c], scale_i, scale_j)
         r = sampson_squared_planes(G, A, B, scale_i, scale_j)

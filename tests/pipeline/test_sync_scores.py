@@ -5,7 +5,7 @@ a known offset, dropped frames, blanked markers and A/C swapped in some frames."
 
 import numpy as np
 
-from wandcal.sync.epipolar import _kth_smallest, epipolar_inlier_counts
+from wandcal.sync.epipolar import _kth_smallest, _robust_fit, epipolar_inlier_counts, lifted_products
 from wandcal.sync.offsets import SLOT_TABLE_SPAN, _check_track, _paired, _scores, _slot_index, _subsample
 from tests.pipeline.test_sync import _plan, _spoil, _windows
 
@@ -73,3 +73,22 @@ def test_kth_smallest_of_each_row_is_the_sorted_rows_entry():
     n_finite = np.isfinite(d).sum(axis=1)
     kth = np.minimum((rng.random(50) * n_finite).astype(int), np.maximum(n_finite - 1, 0))
     np.testing.assert_array_equal(_kth_smallest(d, kth), np.sort(d, axis=1)[np.arange(50), kth])
+
+
+def test_fitting_the_first_pairs_is_the_fit_mask_of_them():
+    """_robust_fit with fit_cols (the first pairs of each set fitted, only they measured until the
+    last fit: end_distances' fitted ends) against the fit mask of those pairs over all of them: the
+    same distances, exactly (measured: equal), on 12 candidate offsets of ci-small with dropped
+    frames and blanked markers, the first 40 % of each set's pairs fitted."""
+    (fi, ui), (fj, uj) = _pair()
+    ti, tj = _check_track(fi, ui, "i"), _check_track(fj, uj, "j")
+    a, b, valid = _paired(ti.slots, ti.uv, tj.slots, tj.uv, np.arange(31, 43))
+    qa, qb = lifted_products(a, ti.T, False), lifted_products(b, tj.T, False)
+    c = int(0.4 * valid.shape[1])
+    mask = np.zeros_like(valid)
+    mask[:, :c] = True
+    want, n_want = _robust_fit(qa, qb, valid, 2.0, False, ti.T[0, 0], tj.T[0, 0], fit=mask)
+    got, n_got = _robust_fit(qa, qb, valid, 2.0, False, ti.T[0, 0], tj.T[0, 0], fit_cols=c)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(n_got, n_want)
+    assert np.isfinite(got).sum() == valid.sum() and n_got.min() > 100
