@@ -71,29 +71,37 @@ def decompose_essential_points(E, y_i, y_j) -> tuple[np.ndarray, np.ndarray, int
     translation, the count, and the points (n, 3, camera i's frame) triangulated with that pose
     (:func:`wandcal.calib.triangulation.triangulate_dlt`).
 
-    Two triangulations for the four candidates: ``(R, -t)`` images the points ``-X`` of ``(R,
-    t)`` alike, and the DLT's arithmetic is symmetric under that sign (its conditioned frame's
-    fourth coordinate changes sign throughout), so its points are exactly ``-X``, in front of
-    both cameras where those of ``(R, t)`` are behind both.
+    The candidates are ranked by the signs of each point's two depths along its rays, ``(z_i,
+    z_j)`` minimising ``|z_j h_j - z_i R h_i - t|`` (``h = (y, 1)``; closed form, a 2 x 2 system a
+    point), and only the best is triangulated, its count (``n_front``) that of the DLT's points:
+    both put a point in front of both cameras alike except where it lies near a camera's plane
+    or at infinity (parallel rays), so the ranking differs only where no candidate has a clear
+    majority. ``(R, -t)`` negates the depths of ``(R, t)``: two rotations to rank.
     """
     y_i = check_array(y_i, (-1, 2), "y_i")
     y_j = check_array(y_j, (-1, 2), "y_j")
-    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
-    y = np.stack([y_i, y_j])
-    best, best_n = None, -1
+    n = y_i.shape[0]
+    h_i = np.vstack([y_i.T, np.ones(n)])
+    h_j = np.vstack([y_j.T, np.ones(n)])
+    bb = np.einsum("cn,cn->n", h_j, h_j)
     cands = essential_candidates(E)
+    best, best_n = None, -1
     for R, t in cands[::2]:  # (R, t); its twin (R, -t) follows it in the candidates' order
-        X = triangulate_dlt(np.stack([P_i, np.hstack([R, t[:, None]])]), y)
-        z_i = X[:, 2]
-        z_j = X @ R[2] + t[2]
+        a = R @ h_i
+        aa, ab = np.einsum("cn,cn->n", a, a), np.einsum("cn,cn->n", a, h_j)
+        at, bt = t @ a, t @ h_j
+        z_i, z_j = ab * bt - bb * at, aa * bt - ab * at  # the depths times aa bb - ab^2 >= 0
         for sign in (1.0, -1.0):
             n_front = int(np.sum((sign * z_i > 0) & (sign * z_j > 0)))
             if n_front > best_n:
-                best, best_n = (R, sign * t, sign * X), n_front
-    if best_n <= y_i.shape[0] // 2:
+                best, best_n = (R, sign * t), n_front
+    R, t = best
+    X = triangulate_dlt(np.stack([np.eye(3, 4), np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))
+    n_front = int(np.sum((X[:, 2] > 0) & (X @ R[2] + t[2] > 0)))
+    if n_front <= n // 2:
         raise CalibrationError(f"no decomposition of E puts most points in front of both cameras "
-                               f"({best_n} of {y_i.shape[0]}): the pair's correspondences are inconsistent")
-    return best[0], best[1], best_n, best[2]
+                               f"({n_front} of {n}): the pair's correspondences are inconsistent")
+    return R, t, n_front, X
 
 
 def wand_scale(j_from_i: Pose, y_i, y_j, ac_mm: float) -> float:

@@ -26,8 +26,8 @@ from wandcal.calib.levmar import levenberg_marquardt
 from wandcal.calib.focal import FocalEstimate, focal_given_other, focal_hartley
 from wandcal.calib.fundamental import fundamental_8point, fundamental_ransac
 from wandcal.calib.projection import normalize_pixels
-from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian_one, matrix_from_rotvec, rotvec_from_matrix
-from wandcal.calib.triangulation import adjugate4_symmetric, homogeneous_points
+from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian_one, rotvec_from_matrix
+from wandcal.calib.triangulation import homogeneous_points
 
 
 def focal_from_fov(width_px: int, fov_deg: float) -> float:
@@ -184,10 +184,14 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     (:func:`_pair_dlt`, :func:`wandcal.calib.triangulation.triangulate_dlt`'s to rounding): in its conditioned frame (centres 0 and
     ``-R^T t``, so ``X = s X' + mid`` with ``s = |t| / 2``, ``mid = -R^T t / 2``) the cameras
     are ``[s I | mid]`` and ``[s R | t / 2]``; each point's four rows ``a = u P_3 - P_1`` are
-    normalised, ``M`` is the sum of their outer products and ``X'`` its smallest eigenvector
-    ``v``, whose derivative is ``-(M - lambda I)^+ (dM) v`` (first-order perturbation; the
-    pseudo-inverse as ``(M - lambda I + v v^T)^-1``, which differs by a multiple of ``v``, and
-    ``X' = v_123 / v_4`` does not see that). Rotations: ``dR = [J_l(rvec) d rvec]x R``. The
+    normalised, ``M`` is the sum of their outer products and ``X' = v_123 / v_4`` of its smallest
+    eigenvector ``v`` (eigenvalue ``lambda``). Rows 0-2 of ``(M - lambda I) v = 0`` read ``(C -
+    lambda I) X' = -m`` (``C`` the top-left 3 x 3 block, ``m`` the rest of the fourth column), so
+    ``dX' = -(C - lambda I)^-1 ((dM) v - (v . (dM) v) v)_123 / v_4`` (``d lambda = v . (dM) v``,
+    first-order perturbation; ``det(C - lambda I)`` is ``v_4^2`` times the product of the other
+    eigenvalues' gaps, so this loses a factor ``v_4^2``, ~0.01-0.25 in the conditioned frame, of
+    the precision the 4 x 4 pseudo-inverse ``(M - lambda I)^+`` would keep: measured 1e-12
+    relative). Rotations: ``dR = [J_l(rvec) d rvec]x R``. The
     points are the last axis throughout and the rows' derivatives are only ever needed along a
     vector, so they are contracted with it before they are formed (``along``): no array has
     more than 64 entries per point. Checked against central differences of
@@ -236,14 +240,22 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     dMv[0] += P3[:2].T @ (dy_i * w[:2])
     dMv[1] += P3[2:].T @ (dy_j * w[2:])
     dMv += np.einsum("kcn,qkn->qcn", a, gk)
+    # X' = v_123 / v_4 solves rows 0-2 of (M - lambda I) v = 0: (C - lambda I) X' = -m (C = M_123,123, m =
+    # M_123,4), so dX' = -(C - lambda I)^-1 ((dM) v - (v . (dM) v) v)_123 / v_4 (d lambda = v . (dM) v)
     lam = np.einsum("kn,kn->n", av, av)
-    B = g.M + v[:, None, :] * v[None, :, :]
-    B[[0, 1, 2, 3], [0, 1, 2, 3]] -= lam  # M - lambda I + v v^T
-    adj = adjugate4_symmetric(B)
-    det = np.einsum("cn,cn->n", B[0], adj[:, 0])
-    dv = np.einsum("cdn,qdn->qcn", adj, dMv) * (-1.0 / det)  # -B^-1 (dM) v: dv up to a multiple of v
+    M = g.M
+    c00, c11, c22 = M[0, 0] - lam, M[1, 1] - lam, M[2, 2] - lam
+    c01, c02, c12 = M[0, 1], M[0, 2], M[1, 2]
+    adj = np.empty((3, 3, N))  # the adjugate of C - lambda I (symmetric)
+    adj[0, 0], adj[1, 1], adj[2, 2] = c11 * c22 - c12 * c12, c00 * c22 - c02 * c02, c00 * c11 - c01 * c01
+    adj[0, 1] = adj[1, 0] = c02 * c12 - c01 * c22
+    adj[0, 2] = adj[2, 0] = c01 * c12 - c02 * c11
+    adj[1, 2] = adj[2, 1] = c01 * c02 - c00 * c12
+    det = c00 * adj[0, 0] + c01 * adj[0, 1] + c02 * adj[0, 2]
+    rhs = dMv[:, :3] - np.einsum("cn,qcn->qn", v, dMv)[:, None, :] * v[:3]
     Xc = v[:3] / v[3]
-    dX = s * (dv[:, :3] - Xc[None] * dv[:, 3:]) / v[3] + ds[:, None, None] * Xc[None] + dmid[:, :, None]  # (8, 3, N)
+    dX = (np.einsum("cdn,qdn->qcn", adj, rhs) * (-s / (det * v[3]))  # (8, 3, N)
+          + ds[:, None, None] * Xc[None] + dmid[:, :, None])
     dX = dX.reshape(8, 3, n, m)
     X = g.points.T.reshape(3, n, m)
 
@@ -330,7 +342,7 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
     x = full(res.x)
     if not np.all(np.isfinite(x)) or x[0] <= 0 or x[1] <= 0:
         raise CalibrationError("cost (6) refinement diverged")
-    pose = Pose(matrix_from_rotvec(x[2:5]), x[5:8])
+    pose = Pose(res.aux.R, x[5:8])  # R(rvec) as its last evaluation computed it
     return float(x[0]), float(x[1]), _in_front(pose, res.aux.points), res.sum_sq
 
 

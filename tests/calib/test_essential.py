@@ -100,19 +100,20 @@ def test_decompose_essential_picks_the_true_pose_noise_free():
 
 
 def test_decompose_essential_points_match_four_triangulations():
-    """decompose_essential_points triangulates two of the four candidates and reads the twins'
-    points as -X: noisy points (1e-3 in normalised coordinates, some behind a camera), against
-    triangulating every candidate: the same pose and count (each candidate's count taken from
-    its own triangulation) and the chosen pose's points bit for bit (the DLT is exactly
-    symmetric under the twin's sign; both kinds chosen); its scale is wand_scale's bit for bit."""
+    """decompose_essential_points ranks the candidates by closed-form depths and triangulates
+    only the best: noisy points (1e-3 and 3e-2 in normalised coordinates, 1 and 25 px at f 800),
+    against triangulating every candidate: the same pose (the first of the highest DLT count),
+    its count and its points bit for bit, both kinds of candidate (a twin or not) chosen; its
+    scale is wand_scale's bit for bit."""
     rng = np.random.default_rng(86)
     P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
     n_twin = 0
     for trial in range(40):
         R, t = _random_pair(rng)
         M = _wand_samples(rng, R, t, 30)
-        y_i = _normalised(M) + rng.normal(scale=1e-3, size=M.shape[:2] + (2,))
-        y_j = _normalised(M @ R.T + t) + rng.normal(scale=1e-3, size=M.shape[:2] + (2,))
+        noise = 1e-3 if trial % 2 else 3e-2
+        y_i = _normalised(M) + rng.normal(scale=noise, size=M.shape[:2] + (2,))
+        y_j = _normalised(M @ R.T + t) + rng.normal(scale=noise, size=M.shape[:2] + (2,))
         E = _unit_E(R, t) * rng.choice([-1, 1])
         R_c, t_c, n_front, X = decompose_essential_points(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
         pose = Pose(R_c, t_c)
