@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from wandcal.calib.levmar import levenberg_marquardt
-from wandcal.calib.pairwise import _cost6, cost6_jacobian, cost6_residuals
+from wandcal.calib.cost6 import _cost6, cost6_jacobian, cost6_residuals
 
 from .test_pairwise_jacobian import RHO1, RHO2, SCENES, _pair
 

@@ -1,5 +1,5 @@
-"""wandcal.calib.pairwise.cost6_jacobian against central differences of cost6_residuals, and
-refine_cost6 (which uses it) stopping at a stationary point of cost (6) itself.
+"""wandcal.calib.cost6.cost6_jacobian against central differences of cost6_residuals, and
+wandcal.calib.pairwise.refine_cost6 (which uses it) stopping at a stationary point of cost (6) itself.
 
 Pairs: the paper's stereo rig and an aimed ring pair (degenerate for Hartley: optical axes
 coplanar), 3-marker and 2-marker wands, sampled at sigma 0.5 px, evaluated at the truth moved
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from wandcal.calib.camera import Wand, image_center_px
-from wandcal.calib.pairwise import cost6_jacobian, cost6_residuals, refine_cost6
+from wandcal.calib.cost6 import cost6_jacobian, cost6_residuals
+from wandcal.calib.pairwise import refine_cost6
 from wandcal.calib.rotations import matrix_from_rotvec, rotvec_from_matrix
 from wandcal.renders.observations import generate_observations
 from wandcal.renders.scenes import ring_aimed, stereo_paper
@@ -88,7 +89,7 @@ def test_refine_cost6_returns_the_twin_in_front_of_the_cameras():
     import numpy as np
 
     from wandcal.calib.camera import Pose, Wand
-    from wandcal.calib.pairwise import _cost6, refine_cost6
+    from wandcal.calib.cost6 import _cost6
     from wandcal.calib.rotations import matrix_from_rotvec
 
     rng = np.random.default_rng(3)
@@ -117,7 +118,7 @@ def test_pair_triangulation_is_triangulate_dlt(scene):
     Jacobian) gives triangulate_dlt's points: within 1e-9 of the wand's scale (measured
     ~1e-13 relative: rounding), NaN where a view is missing; its unit homogeneous points ``v``
     map back to the same points."""
-    from wandcal.calib.pairwise import _pair_dlt
+    from wandcal.calib.cost6 import _pair_dlt
     from wandcal.calib.triangulation import triangulate_dlt
 
     x, c_i, c_j, wand = _pair(SCENES[scene](), 4)
