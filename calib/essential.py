@@ -81,21 +81,16 @@ def decompose_essential_points(E, y_i, y_j) -> tuple[np.ndarray, np.ndarray, int
     y_i = check_array(y_i, (-1, 2), "y_i")
     y_j = check_array(y_j, (-1, 2), "y_j")
     n = y_i.shape[0]
+    cands = essential_candidates(E)
+    Rs, t = np.stack([cands[0][0], cands[2][0]]), cands[0][1]  # the two rotations; t, then -t, for each
     h_i = np.vstack([y_i.T, np.ones(n)])
     h_j = np.vstack([y_j.T, np.ones(n)])
-    bb = np.einsum("cn,cn->n", h_j, h_j)
-    cands = essential_candidates(E)
-    best, best_n = None, -1
-    for R, t in cands[::2]:  # (R, t); its twin (R, -t) follows it in the candidates' order
-        a = R @ h_i
-        aa, ab = np.einsum("cn,cn->n", a, a), np.einsum("cn,cn->n", a, h_j)
-        at, bt = t @ a, t @ h_j
-        z_i, z_j = ab * bt - bb * at, aa * bt - ab * at  # the depths times aa bb - ab^2 >= 0
-        for sign in (1.0, -1.0):
-            n_front = int(np.sum((sign * z_i > 0) & (sign * z_j > 0)))
-            if n_front > best_n:
-                best, best_n = (R, sign * t), n_front
-    R, t = best
+    a = Rs @ h_i  # (2, 3, n): R h_i
+    aa, ab = np.einsum("kcn,kcn->kn", a, a), np.einsum("kcn,cn->kn", a, h_j)
+    bb, at, bt = np.einsum("cn,cn->n", h_j, h_j), t @ a, t @ h_j
+    z_i, z_j = ab * bt - bb * at, aa * bt - ab * at  # the depths times aa bb - ab^2 >= 0, for +t
+    ahead = np.stack([(z_i > 0) & (z_j > 0), (z_i < 0) & (z_j < 0)], axis=1).sum(axis=2)  # (R_k, +-t)
+    R, t = cands[int(np.argmax(ahead.ravel()))]  # the first of the most, in the candidates' order
     X = triangulate_dlt(np.stack([np.eye(3, 4), np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))
     n_front = int(np.sum((X[:, 2] > 0) & (X @ R[2] + t[2] > 0)))
     if n_front <= n // 2:
