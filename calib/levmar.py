@@ -60,10 +60,17 @@ def levenberg_marquardt(evaluate: Callable, jacobian: Callable, x0, *, ftol: flo
         accepted at (its ``aux``).
     ftol, xtol, gtol, max_nfev, factor : lmder's (scipy's ``ftol``, ``xtol``, ``gtol``,
         ``max_nfev``; ``factor`` the initial step bound's, scipy's 100).
+
+    Raises
+    ------
+    ValueError
+        If the residuals at ``x0`` are not all finite.
     """
     x = np.array(x0, dtype=np.float64)
     n = x.size
     r, aux = evaluate(x)
+    if not np.all(np.isfinite(r)):
+        raise ValueError("the residuals are not finite at x0")  # as scipy's least_squares
     nfev, njev, it, info = 1, 0, 1, 0
     fnorm = _norm(r)
     par, delta, xnorm, diag = 0.0, 0.0, 0.0, None

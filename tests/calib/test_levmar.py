@@ -112,3 +112,9 @@ def test_follows_minpack_on_cost6(scene, two_marker, tol):
         np.testing.assert_allclose(got.x, want.x, rtol=1e-5)
     assert got.sum_sq == pytest.approx(2.0 * want.cost, rel=1e-12)
     np.testing.assert_array_equal(got.aux.points, _cost6(got.x, c_i, c_j, wand, RHO1, RHO2)[1].points)
+
+
+def test_refuses_residuals_not_finite_at_the_start():
+    """As least_squares: a NaN residual at x0 is a ValueError (no iteration on it)."""
+    with pytest.raises(ValueError, match="not finite at x0"):
+        levenberg_marquardt(lambda x: (np.array([x[0], np.nan]), None), lambda x, aux: np.eye(2)[:, :1], [1.0])
