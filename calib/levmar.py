@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
+from scipy.linalg import lapack
 
 __all__ = ["LMResult", "levenberg_marquardt"]
 
@@ -82,8 +83,10 @@ def levenberg_marquardt(evaluate: Callable, jacobian: Callable, x0, *, ftol: flo
             diag = np.where(acnorm == 0.0, 1.0, acnorm)
             xnorm = _norm(diag * x)
             delta = factor * xnorm if xnorm != 0.0 else factor
-        Ra = np.linalg.qr(np.column_stack([J, r]), mode="r")  # R of [J | r]: J's R beside Q^T r
-        Rm, qtf = Ra[:n, :n], Ra[:n, n]
+        Jr = np.empty((r.size, n + 1), order="F")  # [J | r]: its R is J's R beside Q^T r
+        Jr[:, :n], Jr[:, n] = J, r
+        Ra = lapack.dgeqrf(Jr, overwrite_a=1)[0]  # np.linalg.qr's Householder QR, without its set-up
+        Rm, qtf = np.triu(Ra[:n, :n]), Ra[:n, n].copy()
         gnorm = 0.0
         if fnorm != 0.0:  # max |J^T r|_j / (|J_j| |r|)
             gnorm = float(np.max(np.abs(Rm.T @ (qtf / fnorm)) / np.where(acnorm == 0.0, np.inf, acnorm)))
@@ -92,11 +95,8 @@ def levenberg_marquardt(evaluate: Callable, jacobian: Callable, x0, *, ftol: flo
             break
         diag = np.maximum(diag, acnorm)
         svd = None
-        try:
-            gauss_newton = np.linalg.solve(Rm, qtf)  # R^-1 Q^T r
-            gn_norm = _norm(diag * gauss_newton)
-        except np.linalg.LinAlgError:  # R singular: lmpar's rank-deficient step (_lm_parameter)
-            gauss_newton, gn_norm = None, math.inf
+        gauss_newton, singular = lapack.dtrtrs(Rm, qtf)  # R^-1 Q^T r by back substitution
+        gn_norm = math.inf if singular else _norm(diag * gauss_newton)  # singular: lmpar's rank-deficient step
         while True:
             if gn_norm - delta <= 0.1 * delta:  # lmpar's par 0: the Gauss-Newton step within 10 % of delta
                 par, step = 0.0, -gauss_newton
