@@ -9,8 +9,9 @@ of ``delta``), the same step-bound updates and the same ``ftol``, ``xtol`` and `
 linear algebra differs: a QR of the Jacobian without pivoting and the singular value
 decomposition of ``R D^-1`` (n x n) stand for lmder's pivoted QR and lmpar's Givens
 eliminations, so that every trial ``par`` costs a few operations on n-vectors. The steps are the
-same in exact arithmetic; in floating point the iterates agree with MINPACK's to rounding (a
-decision on a tie can differ).
+same in exact arithmetic; in floating point the iterates agree with MINPACK's to rounding, and
+so do its evaluations, except where a test decides on rounding: at tolerances near it (1e-14),
+how many polishing steps the rounding floor of the cost takes (tests/calib/test_levmar.py).
 
 What the general solver adds and this does not need: its set-up per call, an evaluation of the
 Jacobian at the end (for its result's gradient), and a callback into Python per evaluation

@@ -60,8 +60,8 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
     1e-8 down (measured on aimed rings: 18 evaluations per short refinement and 13 per full one
     at 1e-14, 6 and 4 at 1e-8, the same start rig to 4 digits). ``hold``: ``(hold f_i, hold
     f_j)``, a held focal keeps its start (a camera of known intrinsics). The Jacobian is
-    :func:`wandcal.calib.cost6.cost6_jacobian` (finite differences cost 9 evaluations of the residuals per
-    linearisation).
+    :func:`wandcal.calib.cost6.cost6_jacobian` (finite differences cost 9 evaluations of the
+    residuals per linearisation).
     """
     x0 = np.concatenate([[f_i, f_j], rotvec_from_matrix(j_from_i.R), j_from_i.t])
     free = np.array([not hold[0], not hold[1]] + [True] * 6)
