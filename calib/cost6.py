@@ -192,7 +192,10 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     ds = dt @ t / (4.0 * s)
     tx = cross_matrix(t)
     dmid = 0.5 * (omega @ tx - dt) @ R  # R^T (omega x t - dt) / 2 (omega x t = omega @ [t]x by rows)
-    dRs = np.einsum("qij,jk->qik", cross_matrix(omega), R)  # (8, 3, 3): [omega_q]x R
+    dRs = np.zeros((8, 3, 3))  # [omega_q]x R = sum_l omega_ql [e_l]x R, nonzero for rvec's columns only
+    zero = np.zeros(3)
+    eR = np.array([[zero, -R[2], R[1]], [R[2], zero, -R[0]], [-R[1], R[0], zero]])  # [e_l]x R (l, 3, 3)
+    dRs[2:5] = np.einsum("lq,lik->qik", Jl, eR)
     # the rows' derivatives: dP3 (8, 4, 4) and dPr (8, 4, 4) of P3 and Pr, row by row, in one array
     dP = np.zeros((16, 4, 4))
     dP3, dPr = dP[:8], dP[8:]
@@ -243,11 +246,10 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
           + ds[:, None, None] * Xc[None] + dmid[:, :, None])
     dX = dX.reshape(8, 3, n, m)
     X = g.points.T.reshape(3, n, m)
-
-    def length(p: int, q: int) -> np.ndarray:  # d|X_q - X_p| (8, n)
-        d = X[:, :, q] - X[:, :, p]
-        u = d / np.sqrt(np.einsum("cn,cn->n", d, d))  # (3, n)
-        return np.einsum("cn,qcn->qn", u, dX[..., q] - dX[..., p])  # (8, n)
+    ends = ([1, 2, 2], [0, 1, 0]) if m == 3 else ([1], [0])  # AB, BC, AC (or a 2-marker wand's AC)
+    d = X[:, :, ends[0]] - X[:, :, ends[1]]  # (3, n, lengths)
+    u = d / np.sqrt(np.einsum("cnk,cnk->nk", d, d))  # unit vectors along the wand's segments
+    dlen = np.einsum("cnk,qcnk->qkn", u, dX[..., ends[0]] - dX[..., ends[1]])  # d|X_q - X_p| (8, lengths, n)
 
     E = tx @ R
     Ehi = E[:, :2] @ y[:2] + E[:, 2:]  # E h_i (3, N), h = (y, 1)
@@ -268,11 +270,9 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     g5[6] = Rhi[2] * y[2] - Rhi[0]
     g5[7] = Rhi[0] * y[3] - Rhi[1] * y[2]
     g5 *= s2
-    dac = length(0, -1)
     if m == 2:
-        J[:, :n] = s1 * dac
+        J[:, :n] = s1 * dlen[:, 0]
         return out
-    dab, dbc = length(0, 1), length(1, 2)
-    J[:, :n], J[:, n:2 * n], J[:, 2 * n:3 * n] = s1 * dab, s1 * dbc, s1 * dac
-    J[:, 3 * n:4 * n] = s2 * (dac - dab - dbc)
+    J[:, :3 * n] = s1 * dlen.reshape(8, 3 * n)
+    J[:, 3 * n:4 * n] = s2 * (dlen[:, 2] - dlen[:, 0] - dlen[:, 1])
     return out
