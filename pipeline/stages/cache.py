@@ -35,6 +35,7 @@ import logging
 import math
 import os
 import struct
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +43,7 @@ import numpy as np
 from wandcal.formats.atomic import remove_stale_temporaries, write_bytes_atomic
 
 __all__ = ["CACHE_FORMAT", "VALUE_TYPES", "SOURCE_PACKAGES", "StageCache", "fingerprint", "code_fingerprint",
-           "hash_sources", "source_roots", "encode_value", "decode_value"]
+           "prefetch_code_fingerprint", "hash_sources", "source_roots", "encode_value", "decode_value"]
 
 log = logging.getLogger(__name__)
 
@@ -152,9 +153,38 @@ def _read_bytes(path: str) -> bytes:
 
 
 @functools.cache
-def code_fingerprint() -> str:
-    """:func:`hash_sources` of :func:`source_roots`, computed once per process."""
+def _code_fingerprint() -> str:
     return hash_sources(source_roots())
+
+
+_FINGERPRINT_LOCK = threading.Lock()
+
+
+def code_fingerprint() -> str:
+    """:func:`hash_sources` of :func:`source_roots`, computed once per process (by the first
+    caller, or by :func:`prefetch_code_fingerprint`'s thread: a caller meanwhile waits for it)."""
+    with _FINGERPRINT_LOCK:
+        return _code_fingerprint()
+
+
+code_fingerprint.cache_clear = _code_fingerprint.cache_clear
+
+
+def prefetch_code_fingerprint() -> None:
+    """Start :func:`code_fingerprint` in a daemon thread unless it is known: a command calls this
+    first, and the reading and hashing of the sources (mostly outside the GIL: ``os.read``, and
+    ``hashlib`` on large buffers) then overlaps the work before the first stage fingerprint.
+    An error there is left to the caller of :func:`code_fingerprint`, which computes it again."""
+    if _code_fingerprint.cache_info().currsize:
+        return
+
+    def compute():
+        try:
+            code_fingerprint()
+        except Exception:  # e.g. a package folder gone: the caller's own call says so
+            pass
+
+    threading.Thread(target=compute, name="wandcal-code-fingerprint", daemon=True).start()
 
 
 def _canonical(part):

@@ -362,6 +362,53 @@ def test_code_fingerprint_hashes_the_installed_packages_once(monkeypatch):
         code_fingerprint.cache_clear()
 
 
+def test_prefetched_code_fingerprint_is_computed_once_and_waited_for(monkeypatch):
+    """prefetch_code_fingerprint hashes in a thread; a caller meanwhile waits for that result (one
+    hash, not two), a later prefetch does nothing, and a hash that failed in the thread is
+    computed again by the caller, whose call then raises."""
+    import threading
+
+    calls, release = [], threading.Event()
+
+    def slow_hash(roots):
+        calls.append(threading.current_thread().name)
+        release.wait(5.0)
+        return "h"
+
+    monkeypatch.setattr(cache_module, "hash_sources", slow_hash)
+    code_fingerprint.cache_clear()
+    try:
+        cache_module.prefetch_code_fingerprint()
+        for _ in range(500):  # until the thread holds the lock
+            if calls:
+                break
+            threading.Event().wait(0.01)
+        threading.Timer(0.1, release.set).start()
+        assert code_fingerprint() == "h"
+        assert calls == ["wandcal-code-fingerprint"]
+        cache_module.prefetch_code_fingerprint()  # known: no thread, no hash
+        assert code_fingerprint() == "h" and calls == ["wandcal-code-fingerprint"]
+
+        def broken(roots):
+            calls.append(threading.current_thread().name)
+            raise OSError("sources unreadable")
+
+        monkeypatch.setattr(cache_module, "hash_sources", broken)
+        code_fingerprint.cache_clear()
+        cache_module.prefetch_code_fingerprint()
+        for _ in range(500):  # until the thread's hash has failed
+            if calls.count("wandcal-code-fingerprint") == 2:
+                break
+            threading.Event().wait(0.01)
+        with cache_module._FINGERPRINT_LOCK:  # and the thread has let go
+            assert calls.count("wandcal-code-fingerprint") == 2
+        with pytest.raises(OSError, match="sources unreadable"):
+            code_fingerprint()
+        assert calls[-1] == threading.current_thread().name
+    finally:
+        code_fingerprint.cache_clear()
+
+
 def test_editing_the_code_detects_again(tmp_path, monkeypatch):
     """The detect stage's fingerprint (:func:`wandcal.stages.detect.session_fingerprint`) follows
     the code as well: the committed frames session with the same settings, before and after an
