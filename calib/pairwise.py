@@ -53,12 +53,10 @@ def refine_cost6(f_i: float, f_j: float, j_from_i: Pose, c_i, c_j, wand: Wand,
                  tol: float = 1e-14, hold: tuple = (False, False)) -> tuple[float, float, Pose, float]:
     """Levenberg-Marquardt on cost (6) from a start; returns ``(f_i, f_j, pose, cost)``.
 
-    The solver is :func:`wandcal.calib.levmar.levenberg_marquardt` (MINPACK's lmder, as scipy's
-    ``least_squares(method="lm", x_scale="jac")``), each evaluation's triangulation reused by the
-    Jacobian at the same point and by the final cheirality test. ``tol`` is its ``ftol``,
-    ``xtol`` and ``gtol``: 1e-14 polishes to the rounding floor; most of its iterations go from
-    1e-8 down (measured on aimed rings: 18 evaluations per short refinement and 13 per full one
-    at 1e-14, 6 and 4 at 1e-8, the same start rig to 4 digits). ``hold``: ``(hold f_i, hold
+    The solver is :func:`wandcal.calib.levmar.levenberg_marquardt` (Marquardt-scaled), each
+    evaluation's triangulation reused by the Jacobian at the same point and by the final
+    cheirality test. ``tol`` is its ``ftol``, ``xtol`` and ``gtol``: 1e-14 polishes to the
+    rounding floor, 1e-8 leaves the cost within ~1e-11 of it (tests/calib/test_levmar.py). ``hold``: ``(hold f_i, hold
     f_j)``, a held focal keeps its start (a camera of known intrinsics). The Jacobian is
     :func:`wandcal.calib.cost6.cost6_jacobian` (finite differences cost 9 evaluations of the
     residuals per linearisation).

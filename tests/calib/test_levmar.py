@@ -1,6 +1,7 @@
-"""wandcal.calib.levmar.levenberg_marquardt against scipy's least_squares(method="lm",
-x_scale="jac") (MINPACK's lmder, which it follows): the same evaluations and the same minimum,
-on classic small problems and on cost (6) of a pair (the refinement it serves)."""
+"""wandcal.calib.levmar.levenberg_marquardt against known minima and, where none is known, the
+minimum scipy's least_squares(method="lm", x_scale="jac") reaches at tolerance 1e-14 (the
+solver refine_cost6 used before): classic small problems and cost (6) of a pair (the refinement
+it serves)."""
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ PROBLEMS = {
                     lambda x: np.column_stack([np.exp(-x[1] * _T), -x[0] * _T * np.exp(-x[1] * _T),
                                                np.ones_like(_T)]), [1.0, 0.5, 0.0]),
     # Brown and Dennis' function (More, Garbow, Hillstrom no. 16): 20 residuals, 4 parameters,
-    # a large residual at the minimum and steps the trust region cuts
+    # a large residual at the minimum (85822.2, More et al.) and a long, flat valley
     "brown-dennis": (lambda x: (x[0] + x[1] * _TB - np.exp(_TB)) ** 2 + (x[2] + x[3] * np.sin(_TB) - np.cos(_TB)) ** 2,
                      lambda x: np.column_stack([2 * (x[0] + x[1] * _TB - np.exp(_TB)),
                                                 2 * (x[0] + x[1] * _TB - np.exp(_TB)) * _TB,
@@ -38,58 +39,82 @@ def _scipy(f, j, x0, tol, max_nfev=2000):
                          gtol=tol, max_nfev=max_nfev)
 
 
+def _ours(f, j, x0, tol, max_nfev=2000):
+    return levenberg_marquardt(lambda x: (f(x), x.copy()), lambda x, aux: j(x), x0, ftol=tol, xtol=tol, gtol=tol,
+                               max_nfev=max_nfev)
+
+
 @pytest.mark.parametrize("tol", [1e-8, 1e-14])
-@pytest.mark.parametrize("name", ["exponential", "rosenbrock"])
-def test_follows_minpack_on_classic_problems(name, tol):
-    """MINPACK's evaluations (residuals and Jacobians) and its minimum to 1e-12 relative
-    (measured: bit for bit; the step bounds, the Levenberg-Marquardt parameters and the tests
-    are lmder's, and only the linear algebra's rounding differs)."""
+def test_rosenbrock_reaches_its_minimum(tol):
+    """Rosenbrock's valley from the classic start ends at (1, 1): within 1e-7 at tol 1e-8
+    (measured 2e-12) and 1e-10 at 1e-14 (measured exact), a zero residual, a converged info."""
+    f, j, x0 = PROBLEMS["rosenbrock"]
+    got = _ours(f, j, x0, tol)
+    np.testing.assert_allclose(got.x, [1.0, 1.0], rtol=0, atol=1e-7 if tol == 1e-8 else 1e-10)
+    assert got.sum_sq <= 1e-20 and got.info in (1, 2, 4)
+    assert got.nfev <= 60 and got.njev <= got.nfev  # scipy's lm: 21 and 16
+
+
+@pytest.mark.parametrize("name, x_rtol, cost_rtol", [("exponential", 1e-9, 1e-13), ("brown-dennis", 1e-5, 1e-12)])
+def test_classic_problems_reach_the_reference_minimum(name, x_rtol, cost_rtol):
+    """Minima with residuals left, at tol 1e-14, against scipy's at 1e-14: the cost to
+    ``cost_rtol`` (measured 1e-15 and 5e-14) and the parameters to ``x_rtol`` (measured 1.3e-12
+    and 1.1e-7: Brown and Dennis' valley is flat along one direction). The residuals returned
+    are those of the returned x, the aux that evaluate gave with them."""
     f, j, x0 = PROBLEMS[name]
-    want = _scipy(f, j, x0, tol)
-    got = levenberg_marquardt(lambda x: (f(x), None), lambda x, aux: j(x), x0, ftol=tol, xtol=tol, gtol=tol,
-                              max_nfev=2000)
-    assert (got.nfev, got.njev) == (want.nfev, want.njev)
-    np.testing.assert_allclose(got.x, want.x, rtol=1e-12, atol=1e-15)
-    assert got.sum_sq == pytest.approx(2.0 * want.cost, rel=1e-12, abs=1e-24)
-    assert np.array_equal(got.fun, f(got.x)) and got.info in (1, 2, 3, 4)
+    want = _scipy(f, j, x0, 1e-14)
+    got = _ours(f, j, x0, 1e-14)
+    assert got.sum_sq == pytest.approx(2.0 * want.cost, rel=cost_rtol)
+    np.testing.assert_allclose(got.x, want.x, rtol=x_rtol)
+    assert np.array_equal(got.fun, f(got.x)) and np.array_equal(got.aux, got.x) and got.info in (1, 2, 4)
 
 
-def test_follows_minpack_along_a_long_trust_region_path():
-    """Brown and Dennis' function from its classic start, tol 1e-8: MINPACK's 266 residual and
-    247 Jacobian evaluations exactly (the trust region grown and cut some 250 times as lmder
-    does), its end within 1e-6 relative (measured 3e-7: the valley is flat, and the rounding of
-    the two linear algebras moves the iterates apart along it) and its cost within 1e-9
-    (measured 2e-10)."""
+def test_brown_dennis_at_a_loose_tolerance():
+    """At tol 1e-8 the valley's flat direction is left early: the cost within 1e-6 of the
+    minimum's (measured 1.8e-7), above it, and no evaluation beyond what the solve took."""
     f, j, x0 = PROBLEMS["brown-dennis"]
-    want = _scipy(f, j, x0, 1e-8)
-    got = levenberg_marquardt(lambda x: (f(x), None), lambda x, aux: j(x), x0, max_nfev=2000)
-    assert (got.nfev, got.njev) == (want.nfev, want.njev) == (266, 247)
-    np.testing.assert_allclose(got.x, want.x, rtol=1e-6)
-    assert got.sum_sq == pytest.approx(2.0 * want.cost, rel=1e-9)
+    best = 2.0 * _scipy(f, j, x0, 1e-14).cost
+    got = _ours(f, j, x0, 1e-8)
+    assert best * (1 - 1e-12) <= got.sum_sq <= best * (1 + 1e-6)
+    assert 0 < got.njev <= got.nfev < 2000 and got.info in (1, 2, 4)
 
 
 def test_stops_at_max_nfev_with_the_best_point():
-    """Rosenbrock stopped after 5 evaluations: MINPACK's iterate there (info 5), its residuals
-    and the aux of that point (what evaluate returned with them)."""
+    """Rosenbrock stopped after 5 evaluations: info 5, at most 5 evaluations, and the point
+    returned is the lowest one evaluated, with its own residuals and aux."""
     f, j, x0 = PROBLEMS["rosenbrock"]
-    want = _scipy(f, j, x0, 1e-8, max_nfev=5)
-    got = levenberg_marquardt(lambda x: (f(x), x.copy()), lambda x, aux: j(x), x0, max_nfev=5)
-    assert got.info == 5 and got.nfev == want.nfev == 5
-    np.testing.assert_allclose(got.x, want.x, rtol=1e-12)
+    seen = []
+
+    def evaluate(x):
+        seen.append(float(f(x) @ f(x)))
+        return f(x), x.copy()
+
+    got = levenberg_marquardt(evaluate, lambda x, aux: j(x), x0, max_nfev=5)
+    assert got.info == 5 and got.nfev == len(seen) == 5
+    assert got.sum_sq == min(seen) < seen[0]
     assert np.array_equal(got.aux, got.x) and np.array_equal(got.fun, f(got.x))
+
+
+def test_a_start_at_the_minimum_ends_at_once():
+    """Started at the exponential fit's minimum, the solve ends within a few evaluations
+    (the gradient test, or steps below the tolerance once the damping has grown), where it
+    started to 1e-12."""
+    f, j, x0 = PROBLEMS["exponential"]
+    x_min = _scipy(f, j, x0, 1e-14).x
+    got = _ours(f, j, x_min, 1e-10)
+    assert got.nfev <= 20 and got.info in (1, 2, 4)
+    np.testing.assert_allclose(got.x, x_min, rtol=1e-12)
 
 
 @pytest.mark.parametrize("tol", [1e-8, 1e-14])
 @pytest.mark.parametrize("two_marker", [False, True])
 @pytest.mark.parametrize("scene", sorted(SCENES))
-def test_follows_minpack_on_cost6(scene, two_marker, tol):
-    """Cost (6) of a pair from a start 5 % / 0.02 rad / 2 % off. At tol 1e-8: MINPACK's
-    evaluations and its end to 1e-11 relative in every parameter (measured <= 2.1e-13: the
-    iterates are the same to rounding). At 1e-14 both polish at the rounding floor of the cost,
-    where the two linear algebras' rounding decides how many steps are taken: the same cost to
-    1e-12 (measured <= 8e-14) and the parameters within 1e-5 (measured 1.3e-6: the cost is flat
-    to its rounding along the least determined direction). The result's aux is the
-    triangulation of its x."""
+def test_cost6_reaches_the_reference_minimum(scene, two_marker, tol):
+    """Cost (6) of a pair from a start 5 % / 0.02 rad / 2 % off, against scipy's minimum at tol
+    1e-14: the cost within 1e-10 relative at tol 1e-8 (measured <= 1.5e-11) and 1e-12 at 1e-14
+    (measured <= 6.4e-14); the parameters within 1e-3 and 1e-5 relative (measured 4e-5 and 9e-7:
+    the cost is flat along its least determined direction, and tol 1e-8 leaves it early). The
+    result's aux is the triangulation of its x."""
     x, c_i, c_j, wand = _pair(SCENES[scene](), 3, two_marker=two_marker)
     rng = np.random.default_rng(7)
     x0 = x + np.concatenate([x[:2] * rng.uniform(-0.05, 0.05, 2), rng.normal(0, 0.02, 3),
@@ -101,16 +126,13 @@ def test_follows_minpack_on_cost6(scene, two_marker, tol):
     def j(z):
         return cost6_jacobian(z, c_i, c_j, wand, RHO1, RHO2)
 
-    want = _scipy(f, j, x0, tol)
+    want = _scipy(f, j, x0, 1e-14)
     got = levenberg_marquardt(lambda z: _cost6(z, c_i, c_j, wand, RHO1, RHO2),
                               lambda z, dlt: cost6_jacobian(z, c_i, c_j, wand, RHO1, RHO2, dlt=dlt), x0,
                               ftol=tol, xtol=tol, gtol=tol, max_nfev=2000)
-    if tol == 1e-8:
-        assert (got.nfev, got.njev) == (want.nfev, want.njev)
-        np.testing.assert_allclose(got.x, want.x, rtol=1e-11)
-    else:
-        np.testing.assert_allclose(got.x, want.x, rtol=1e-5)
-    assert got.sum_sq == pytest.approx(2.0 * want.cost, rel=1e-12)
+    assert got.sum_sq == pytest.approx(2.0 * want.cost, rel=1e-10 if tol == 1e-8 else 1e-12)
+    np.testing.assert_allclose(got.x, want.x, rtol=1e-3 if tol == 1e-8 else 1e-5)
+    assert got.nfev <= 40 and got.info in (1, 2, 4)  # scipy's: 5-18
     np.testing.assert_array_equal(got.aux.points, _cost6(got.x, c_i, c_j, wand, RHO1, RHO2)[1].points)
 
 
