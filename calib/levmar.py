@@ -76,7 +76,6 @@ def levenberg_marquardt(evaluate: Callable, jacobian: Callable, x0, *, ftol: flo
         If the residuals at ``x0`` are not all finite.
     """
     x = np.array(x0, dtype=np.float64)
-    n = x.size
     r, aux = evaluate(x)
     if not np.all(np.isfinite(r)):
         raise ValueError("the residuals are not finite at x0")
