@@ -76,7 +76,9 @@ def decompose_essential_points(E, y_i, y_j) -> tuple[np.ndarray, np.ndarray, int
     point), and only the best is triangulated, its count (``n_front``) that of the DLT's points:
     both put a point in front of both cameras alike except where it lies near a camera's plane
     or at infinity (parallel rays), so the ranking differs only where no candidate has a clear
-    majority. ``(R, -t)`` negates the depths of ``(R, t)``: two rotations to rank.
+    majority; there (the best's count not a majority) all four are triangulated and the first of
+    the most is taken, as the DLT counts alone would. ``(R, -t)`` negates the depths of ``(R, t)``:
+    two rotations to rank.
     """
     y_i = check_array(y_i, (-1, 2), "y_i")
     y_j = check_array(y_j, (-1, 2), "y_j")
@@ -91,12 +93,20 @@ def decompose_essential_points(E, y_i, y_j) -> tuple[np.ndarray, np.ndarray, int
     z_i, z_j = ab * bt - bb * at, aa * bt - ab * at  # the depths times aa bb - ab^2 >= 0, for +t
     ahead = np.stack([(z_i > 0) & (z_j > 0), (z_i < 0) & (z_j < 0)], axis=1).sum(axis=2)  # (R_k, +-t)
     R, t = cands[int(np.argmax(ahead.ravel()))]  # the first of the most, in the candidates' order
-    X = triangulate_dlt(np.stack([np.eye(3, 4), np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))
-    n_front = int(np.sum((X[:, 2] > 0) & (X @ R[2] + t[2] > 0)))
+    R, t, n_front, X = _in_front_count(R, t, y_i, y_j)
+    if n_front <= n // 2:  # no clear majority (low parallax, noise): all four triangulated, the first of the most
+        R, t, n_front, X = max((_in_front_count(Rc, tc, y_i, y_j) for Rc, tc in cands), key=lambda c: c[2])
     if n_front <= n // 2:
         raise CalibrationError(f"no decomposition of E puts most points in front of both cameras "
                                f"({n_front} of {n}): the pair's correspondences are inconsistent")
     return R, t, n_front, X
+
+
+def _in_front_count(R, t, y_i, y_j) -> tuple:
+    """``(R, t, n_front, X)``: the points triangulated with ``(R, t)`` and how many lie in front of
+    both cameras."""
+    X = triangulate_dlt(np.stack([np.eye(3, 4), np.hstack([R, t[:, None]])]), np.stack([y_i, y_j]))
+    return R, t, int(np.sum((X[:, 2] > 0) & (X @ R[2] + t[2] > 0))), X
 
 
 def wand_scale(j_from_i: Pose, y_i, y_j, ac_mm: float) -> float:

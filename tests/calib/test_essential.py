@@ -132,6 +132,53 @@ def test_decompose_essential_points_match_four_triangulations():
     assert 5 <= n_twin <= 35, f"{n_twin} of 40 chose a twin (E's SVD signs): both kinds must be tested"
 
 
+def test_decompose_essential_points_low_parallax_as_four_triangulations(monkeypatch):
+    """Baselines of 1e-3 to 1e-2 of the depth, 4-60 points, 1e-4 to 3e-2 normalised noise, E
+    sometimes perturbed, some trials with half the points 100 times farther: where the
+    closed-form ranking's choice has no majority of DLT points in front, every candidate is
+    triangulated as before. The outcome of each trial (refused, or the pose and its count) is
+    that of four triangulations (the first of the most, a majority needed); some trials take
+    that fallback (measured: 20 of 1000) and some are refused (24)."""
+    import wandcal.calib.essential as essential
+
+    calls = []
+    counted = essential._in_front_count
+    monkeypatch.setattr(essential, "_in_front_count", lambda *a: calls.append(1) or counted(*a))
+    rng = np.random.default_rng(123)
+    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
+    fallbacks = refused = 0
+    for trial in range(1000):
+        R = matrix_from_rotvec(rng.normal(0, 0.3, 3))
+        t = rng.normal(size=3)
+        t *= 10 ** rng.uniform(-3, -2) / np.linalg.norm(t)
+        n = int(rng.integers(4, 60))
+        X = rng.uniform(-0.5, 0.5, (n, 3)) + [0, 0, 1.0]
+        if trial % 5 == 0:  # half the points far away
+            X[: n // 2, 2] *= 100
+        noise = 10 ** rng.uniform(-4, -1.5)
+        y_i = X[:, :2] / X[:, 2:] + rng.normal(0, noise, (n, 2))
+        Xj = X @ R.T + t
+        y_j = Xj[:, :2] / Xj[:, 2:] + rng.normal(0, noise, (n, 2))
+        E = cross_matrix(t / np.linalg.norm(t)) @ R * rng.choice([-1, 1])
+        E = E + rng.normal(0, noise, (3, 3)) * (trial % 3 == 0)
+        counts = []
+        for Rc, tc in essential_candidates(E):
+            Xc = triangulate_dlt(np.stack([P_i, np.hstack([Rc, tc[:, None]])]), np.stack([y_i, y_j]))
+            counts.append((int(np.sum((Xc[:, 2] > 0) & (Xc @ Rc[2] + tc[2] > 0))), Rc, tc))
+        best = max(range(4), key=lambda k: (counts[k][0], -k))
+        calls.clear()
+        if counts[best][0] <= n // 2:
+            with pytest.raises(CalibrationError, match="no decomposition of E"):
+                decompose_essential_points(E, y_i, y_j)
+            refused += 1
+            continue
+        R_c, t_c, n_front, _ = decompose_essential_points(E, y_i, y_j)
+        fallbacks += len(calls) > 1
+        assert n_front == counts[best][0], f"trial {trial}"
+        assert np.array_equal(R_c, counts[best][1]) and np.array_equal(t_c, counts[best][2]), f"trial {trial}"
+    assert fallbacks >= 5 and refused >= 5, (fallbacks, refused)
+
+
 def test_decompose_essential_rejects_inconsistent_points():
     """Half the correspondences from (R, t), half from (R, -t): both satisfy the same E up to
     sign, but each candidate puts at most half the points in front of both cameras, so no
