@@ -42,6 +42,7 @@ from wandcal.calib.bundle_planar import WAND_COLS, gram_plan, gram_upper
 from wandcal.calib.bundle_problem import (N_WAND, BundleProblem, obs_chunks, point_errors, point_jacobian_blocks,
                                   prior_residuals, reprojection_errors, shared_terms, wand_planar)
 from wandcal.calib.checks import check_choice
+from wandcal.calib.levmar import damping_shrink
 
 _CHUNK_ENTRIES = 4_000_000  # entries of one dense chunk of A (32 MB)
 # Observations of one chunk of :func:`linearize`: its planar arrays (rows x chunk, 48 kB a plane
@@ -501,7 +502,7 @@ def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: fl
                      | (step <= xtol * (xtol + np.linalg.norm(wx[idx], axis=1))))
         wx[idx[ok]] = xs[c0:].reshape(-1, N_WAND)[ok]
         per[idx] = np.where(ok, per_new, per_i)
-        lam[idx] = np.where(ok, lam_i * np.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3),
+        lam[idx] = np.where(ok, lam_i * damping_shrink(gain),
                             lam_i * np.where(act, nu[idx], 1.0))
         nu[idx] = np.where(ok, 2.0, np.where(act, 2.0 * nu[idx], nu[idx]))
         active[idx] &= ~done & (lam[idx] <= 1e16)
@@ -582,7 +583,7 @@ def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "lin
             x, cost, err_x, perr_x = x_new, cost_new, err_new, perr_new
             costs.append(cost)
             n_iter += 1
-            lam *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+            lam *= float(damping_shrink(gain))
             nu = 2.0
             if decrease <= ftol * cost_new or cost_new == 0.0:
                 status, message = 1, "relative cost decrease below ftol"

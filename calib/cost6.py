@@ -248,7 +248,8 @@ def cost6_jacobian(x: np.ndarray, c_i: np.ndarray, c_j: np.ndarray, wand: Wand,
     X = g.points.T.reshape(3, n, m)
     ends = ([1, 2, 2], [0, 1, 0]) if m == 3 else ([1], [0])  # AB, BC, AC (or a 2-marker wand's AC)
     d = X[:, :, ends[0]] - X[:, :, ends[1]]  # (3, n, lengths)
-    u = d / np.sqrt(np.einsum("cnk,cnk->nk", d, d))  # unit vectors along the wand's segments
+    with np.errstate(invalid="ignore", divide="ignore"):  # two markers at one point: NaN rows (levmar stops)
+        u = d / np.sqrt(np.einsum("cnk,cnk->nk", d, d))  # unit vectors along the wand's segments
     dlen = np.einsum("cnk,qcnk->qkn", u, dX[..., ends[0]] - dX[..., ends[1]])  # d|X_q - X_p| (8, lengths, n)
 
     E = tx @ R

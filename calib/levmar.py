@@ -25,12 +25,20 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["LMResult", "levenberg_marquardt"]
+__all__ = ["LMResult", "damping_shrink", "levenberg_marquardt"]
 
 LAMBDA0 = 1e-3
 """The first damping, relative to the scaled diagonal ``D^2``."""
 LAMBDA_MAX = 1e16
 """Damping at which no step can decrease the cost any more (info 6)."""
+
+
+def damping_shrink(gain):
+    """Nielsen's factor for the damping after a step taken with gain ratio ``gain`` (the actual
+    over the predicted decrease of the cost; a float or an array of them): ``max(1/3, 1 - (2 gain
+    - 1)^3)``, 1/3 for a step the quadratic model predicted well, near 1 for a poor one. After a
+    step refused, both solvers multiply lambda by a factor that doubles with each refusal."""
+    return np.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,7 +47,8 @@ class LMResult:
     ``sum_sq`` ``fun . fun``; ``nfev``, ``njev`` the evaluations of each; ``info``: 1 the
     relative decrease of the cost below ``ftol``, 2 the scaled step below ``xtol``, 4 the scaled
     gradient below ``gtol``, 5 ``max_nfev`` reached, 6 no step decreases the cost (the damping
-    reached :data:`LAMBDA_MAX`)."""
+    reached :data:`LAMBDA_MAX`), 7 the Jacobian at ``x`` is not finite (no step can be taken
+    from there: ``x`` is the last point that lowered the cost)."""
 
     x: np.ndarray
     fun: np.ndarray
@@ -85,6 +94,9 @@ def levenberg_marquardt(evaluate: Callable, jacobian: Callable, x0, *, ftol: flo
     while info == 0:
         J = jacobian(x, aux)
         njev += 1
+        if not np.all(np.isfinite(J)):
+            info = 7
+            break
         A, g = J.T @ J, J.T @ r
         col = np.diagonal(A).copy()
         d2 = np.where(col > 0.0, col, 1.0) if d2 is None else np.maximum(d2, col)
@@ -109,7 +121,7 @@ def levenberg_marquardt(evaluate: Callable, jacobian: Callable, x0, *, ftol: flo
                 pnorm = math.sqrt(float(d2 @ (p * p)))
                 if np.isfinite(new_sq) and actual > 0.0 and predicted > 0.0:
                     x, r, aux = x + p, r_new, aux_new
-                    lam *= max(1.0 / 3.0, 1.0 - (2.0 * actual / predicted - 1.0) ** 3)
+                    lam *= damping_shrink(actual / predicted)
                     nu = 2.0
                     converged = actual <= ftol * 0.5 * sum_sq
                     sum_sq = new_sq

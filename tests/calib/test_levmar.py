@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
+from wandcal.calib.camera import Pose
 from wandcal.calib.levmar import levenberg_marquardt
+from wandcal.calib.pairwise import refine_cost6
+from wandcal.calib.rotations import matrix_from_rotvec
 from wandcal.calib.cost6 import _cost6, cost6_jacobian, cost6_residuals
 
 from .test_pairwise_jacobian import RHO1, RHO2, SCENES, _pair
@@ -140,3 +143,31 @@ def test_refuses_residuals_not_finite_at_the_start():
     """As least_squares: a NaN residual at x0 is a ValueError (no iteration on it)."""
     with pytest.raises(ValueError, match="not finite at x0"):
         levenberg_marquardt(lambda x: (np.array([x[0], np.nan]), None), lambda x, aux: np.eye(2)[:, :1], [1.0])
+
+
+def test_a_jacobian_not_finite_ends_the_solve_at_the_last_point():
+    """A NaN in the Jacobian (e.g. cost (6) of a sample whose two markers coincide: a length's
+    direction 0 / 0) ends the solve with info 7 at the last point taken, here the start, with
+    its residuals, instead of raising."""
+    calls = []
+
+    def jac(x, aux):
+        calls.append(1)
+        return np.array([[1.0, 0.0], [0.0, np.nan], [1.0, 1.0]])
+
+    got = levenberg_marquardt(lambda x: (np.array([x[0] - 1.0, x[1], x[0] + x[1]]), None), jac, [3.0, 2.0])
+    assert got.info == 7 and got.nfev == 1 and got.njev == len(calls) == 1
+    np.testing.assert_array_equal(got.x, [3.0, 2.0])
+    assert got.sum_sq == 2.0**2 + 2.0**2 + 5.0**2
+
+
+def test_refine_cost6_with_two_markers_at_one_pixel_returns():
+    """A stereo pair one of whose samples shows B at A's pixel in both views: its AB length's
+    derivative is not finite, and refine_cost6 returns a pair (the refinement stops where it is)
+    rather than raising, as calibrate_pair's callers expect."""
+    x, c_i, c_j, wand = _pair(SCENES["stereo"](), 3)
+    c_i, c_j = c_i.copy(), c_j.copy()
+    c_i[0, 1], c_j[0, 1] = c_i[0, 0], c_j[0, 0]
+    f_i, f_j, pose, cost = refine_cost6(x[0] * 1.02, x[1] * 0.98, Pose(matrix_from_rotvec(x[2:5]), x[5:8]), c_i, c_j,
+                                        wand, RHO1, RHO2, tol=1e-8)
+    assert np.isfinite([f_i, f_j, cost]).all() and f_i > 0 and f_j > 0
