@@ -187,6 +187,10 @@ def lifted_inlier_counts(qa, qb, valid, threshold_px: float, lifted: bool, scale
     qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
     valid = np.asarray(valid, bool)
     K, n = valid.shape
+    need = 10 if lifted else 6
+    if qa.shape[0] < need or qb.shape[0] < need:
+        raise ValueError(f"qa and qb must hold {need} products (lifted_products) for lifted={lifted}, got "
+                         f"{qa.shape[0]} and {qb.shape[0]}")
     step = max(1, CHUNK_PAIRS // max(n, 1))
 
     def count(s):

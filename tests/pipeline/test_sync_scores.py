@@ -4,8 +4,10 @@ general path (epipolar_inlier_counts on the marker pairs of _paired), on ci-smal
 a known offset, dropped frames, blanked markers and A/C swapped in some frames."""
 
 import numpy as np
+import pytest
 
-from wandcal.sync.epipolar import _kth_smallest, _robust_fit, epipolar_inlier_counts, lifted_products
+from wandcal.sync.epipolar import (_kth_smallest, _robust_fit, epipolar_inlier_counts, lifted_inlier_counts,
+                                   lifted_products)
 from wandcal.sync.offsets import SLOT_TABLE_SPAN, _check_track, _paired, _scores, _slot_index, _subsample
 from tests.pipeline.test_sync import _plan, _spoil, _windows
 
@@ -92,3 +94,12 @@ def test_fitting_the_first_pairs_is_the_fit_mask_of_them():
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(n_got, n_want)
     assert np.isfinite(got).sum() == valid.sum() and n_got.min() > 100
+
+
+@pytest.mark.parametrize("lifted, t", [(True, 6), (False, 3)])
+def test_lifted_inlier_counts_names_missing_products(lifted, t):
+    """Too few products for the model (the lifted G needs all 10, F the first 6) is a ValueError
+    that says so, not an index error deep in the fit."""
+    qa = np.ones((t, 2, 20))
+    with pytest.raises(ValueError, match=f"must hold {10 if lifted else 6} products"):
+        lifted_inlier_counts(qa, qa[:, :1], np.ones((2, 20), bool), 2.0, lifted, 1.0, 1.0)
