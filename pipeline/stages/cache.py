@@ -167,7 +167,13 @@ def code_fingerprint() -> str:
         return _code_fingerprint()
 
 
-code_fingerprint.cache_clear = _code_fingerprint.cache_clear
+def _clear_code_fingerprint() -> None:
+    """Forget the hash (under the lock: not while a prefetch computes it), as a cache's ``cache_clear``."""
+    with _FINGERPRINT_LOCK:
+        _code_fingerprint.cache_clear()
+
+
+code_fingerprint.cache_clear = _clear_code_fingerprint  # functools.cache's name for it, which the tests call
 
 
 def prefetch_code_fingerprint() -> None:
