@@ -294,9 +294,10 @@ def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False, threa
     ``threads``: of the fits' chunks."""
     slots_i, uv_i, T_i = cam_i.slots, cam_i.uv, cam_i.T
     slots_j, uv_j, T_j = cam_j.slots, cam_j.uv, cam_j.T
-    if label_free or slots_i.size == 0:
-        if label_free:
-            uv_j = _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j, threads)
+    if slots_i.size == 0 or slots_j.size == 0:  # a camera without wand frames: nothing pairs
+        return np.zeros(offsets.size, np.int64), np.zeros(offsets.size, np.int64)
+    if label_free:
+        uv_j = _relabelled(slots_i, uv_i, slots_j, uv_j, offsets, threshold_px, T_i, T_j, threads)
         a, b, valid = _paired(slots_i, uv_i, slots_j, uv_j, offsets)
         return epipolar_inlier_counts(a, b, valid, threshold_px, lifted, T_i, T_j, threads), valid.sum(axis=1)
     K, n = offsets.size, 3 * slots_j.size

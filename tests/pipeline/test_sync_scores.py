@@ -103,3 +103,18 @@ def test_lifted_inlier_counts_names_missing_products(lifted, t):
     qa = np.ones((t, 2, 20))
     with pytest.raises(ValueError, match=f"must hold {10 if lifted else 6} products"):
         lifted_inlier_counts(qa, qa[:, :1], np.ones((2, 20), bool), 2.0, lifted, 1.0, 1.0)
+
+
+@pytest.mark.parametrize("empty", ["i", "j", "both"])
+def test_a_pair_with_a_camera_without_frames_is_not_reliable(empty):
+    """estimate_pair_offset of a camera that has no wand frames (either side, or both): no
+    offset scores, and the estimate is not reliable for too few shared frames (no error)."""
+    from wandcal.sync.offsets import estimate_pair_offset
+
+    rng = np.random.default_rng(5)
+    slots, uv = np.arange(50), rng.uniform(0, 640, (50, 3, 2))
+    none, no_uv = np.zeros(0, np.int64), np.zeros((0, 3, 2))
+    i = (none, no_uv) if empty in ("i", "both") else (slots, uv)
+    j = (none, no_uv) if empty in ("j", "both") else (slots, uv)
+    p = estimate_pair_offset(*i, *j)
+    assert not p.reliable and p.score == 0 and p.n_matched == 0 and "too few shared wand frames" in p.reason
