@@ -242,7 +242,8 @@ def fit_epipolar_products(qa, qb, weight, *, ridge: float = 0.0) -> EpipolarFit:
     of the rows (16 x 16: 10 x 10), and no rows are formed; summed over products of at most
     :data:`NORMAL_CHUNK_ENTRIES` / ``t**2`` pairs (single-threaded BLAS calls). The normal
     equations square the rows' condition number: equal to :func:`fit_epipolar_batch` to that
-    rounding (tested), not bit for bit.
+    rounding (tested), not bit for bit. The offset search's fits call :func:`fit_products`, this
+    without the argument checks (the same arithmetic).
 
     Parameters
     ----------
