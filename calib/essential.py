@@ -109,23 +109,12 @@ def _in_front_count(R, t, y_i, y_j) -> tuple:
     return R, t, int(np.sum((X[:, 2] > 0) & (X @ R[2] + t[2] > 0))), X
 
 
-def wand_scale(j_from_i: Pose, y_i, y_j, ac_mm: float) -> float:
-    """``lambda = mean(L / |A~C~|)`` over samples (METHOD.md step 5).
-
-    ``y_i``, ``y_j`` are (n, m, 2) normalised coordinates of the wand's markers per sample, A
-    first and C last (A, B, C, or a 2-marker wand's A, C); the reconstruction with ``j_from_i``
-    (any translation length) is scaled so the wand has length L.
-    """
-    y_i = np.asarray(y_i, dtype=np.float64)
-    y_j = np.asarray(y_j, dtype=np.float64)
-    n, m = y_i.shape[:2]
-    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
-    X = triangulate_dlt(np.stack([P_i, j_from_i.P]), np.stack([y_i.reshape(-1, 2), y_j.reshape(-1, 2)]))
-    return scale_from_points(X.reshape(n, m, 3), ac_mm)
-
-
 def scale_from_points(X: np.ndarray, ac_mm: float) -> float:
-    """:func:`wand_scale` of the triangulated markers ``X`` (n, m, 3; A first, C last)."""
+    """``lambda = mean(L / |A~C~|)`` over samples (METHOD.md step 5): the scale that gives the
+    wand its length ``L`` (``ac_mm``) in a reconstruction ``X`` (n, m, 3) of its markers per
+    sample, A first and C last (A, B, C, or a 2-marker wand's A, C), triangulated with the pair's
+    pose of any translation length (:func:`decompose_essential_points` returns them); samples
+    not triangulated (NaN) are left out."""
     ac = np.linalg.norm(X[:, -1] - X[:, 0], axis=1)
     ok = np.isfinite(ac) & (ac > 0)
     if not ok.any():

@@ -114,7 +114,7 @@ def _start_from_focal(F: np.ndarray, f_i: float, f_j: float, c_i, c_j, wand: Wan
     E = essential_from_fundamental(F, np.diag([f_i, f_i, 1.0]), np.diag([f_j, f_j, 1.0]))
     y_i, y_j = c_i / f_i, c_j / f_j
     R, t, _, X = decompose_essential_points(E, y_i.reshape(-1, 2), y_j.reshape(-1, 2))
-    lam = scale_from_points(X.reshape(y_i.shape[0], -1, 3), wand.ac_mm)  # wand_scale's, its points at hand
+    lam = scale_from_points(X.reshape(y_i.shape[0], -1, 3), wand.ac_mm)
     return Pose(R, lam * t)
 
 

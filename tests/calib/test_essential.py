@@ -6,7 +6,7 @@ import pytest
 from wandcal.calib.camera import Pose, Wand
 from wandcal.calib.errors import CalibrationError
 from wandcal.calib.essential import (decompose_essential, decompose_essential_points, essential_candidates,
-                                     essential_from_fundamental, scale_from_points, wand_scale)
+                                     essential_from_fundamental, scale_from_points)
 from wandcal.calib.triangulation import triangulate_dlt
 from wandcal.calib.rotations import cross_matrix, matrix_from_rotvec
 
@@ -191,6 +191,13 @@ def test_decompose_essential_rejects_inconsistent_points():
     y_j = np.vstack([_normalised(X_a @ R.T + t), _normalised(X_b @ R.T - t)])
     with pytest.raises(CalibrationError, match=r"no decomposition of E puts most points in front .*\(60 of 120\)"):
         decompose_essential(_unit_E(R, t), y_i, y_j)
+
+
+def wand_scale(pose, y_i, y_j, ac_mm):
+    """scale_from_points of the markers (n, m, 2 normalised) triangulated with ``pose``."""
+    n, m = y_i.shape[:2]
+    X = triangulate_dlt(np.stack([np.eye(3, 4), pose.P]), np.stack([y_i.reshape(-1, 2), y_j.reshape(-1, 2)]))
+    return scale_from_points(X.reshape(n, m, 3), ac_mm)
 
 
 def test_wand_scale_recovers_the_baseline_length():
