@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from wandcal.calib.camera import Wand
-from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian_one
-from wandcal.calib.triangulation import homogeneous_points
+from wandcal.calib.rotations import cross_matrix, exp_and_left_jacobian
+from wandcal.calib.triangulation import _conditioning, homogeneous_points
 
 __all__ = ["cost6_jacobian", "cost6_residuals"]
 
@@ -98,14 +98,11 @@ def _pair_dlt(x, c_i, c_j, pixels: tuple | None = None) -> _PairDLT:
     f_i, f_j = float(x[0]), float(x[1])
     n, m = c_i.shape[:2]
     c, seen, all_seen = _pair_pixels(c_i, c_j) if pixels is None else pixels
-    R, Jl = exp_and_left_jacobian_one(x[2:5])
+    R, Jl = exp_and_left_jacobian(np.asarray(x[2:5], dtype=np.float64))
     t = np.array(x[5:8], dtype=np.float64)
     y = c / np.array([[f_i], [f_i], [f_j], [f_j]])
-    # triangulate_dlt's conditioning (its _conditioning) of the centres 0 and -R^T t, in closed form
-    s = 0.5 * math.sqrt(float(t @ t))
-    if not np.isfinite(s) or s <= 0:
-        s = 1.0
-    mid = -0.5 * (t @ R)
+    H = _conditioning(np.stack([np.eye(3, 4), np.hstack([R, t[:, None]])]))  # triangulate_dlt's
+    s, mid = float(H[0, 0]), H[:3, 3]  # |t| / 2 and -R^T t / 2: the centres 0 and -R^T t
     P3 = np.zeros((4, 4))  # each row's third row of its conditioned camera, [s I | mid] or [s R | t / 2]
     P3[:2, 2], P3[:2, 3] = s, mid[2]
     P3[2:, :3], P3[2:, 3] = s * R[2], 0.5 * t[2]
@@ -118,9 +115,6 @@ def _pair_dlt(x, c_i, c_j, pixels: tuple | None = None) -> _PairDLT:
     if not all_seen:
         a *= seen
     M = np.einsum("rcn,rdn->cdn", a, a)
-    H = np.eye(4)
-    H[:3, :3] *= s
-    H[:3, 3] = mid
     v, X = homogeneous_points(M, seen, H)
     return _PairDLT(f_i, f_j, R, Jl, t, n, m, y, seen, s, mid, P3, Pr, a, inv, M, v, X.T)
 

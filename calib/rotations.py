@@ -44,7 +44,11 @@ def cross_matrix(v) -> np.ndarray:
 def exp_and_left_jacobian(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``exp([delta]x)`` and the left Jacobian ``J_l(delta)`` for (n, 3) rotation vectors (``exp([delta +
     d]x) ~ exp([J_l d]x) exp([delta]x)``), series near 0: the updates of the bundle adjustment's
-    and the pairs' Jacobians."""
+    and the pairs' Jacobians. One vector (3,) gives (3, 3) each, computed in Python floats (a
+    pair's rotation, evaluated once per cost evaluation, where the batched form's array set-up
+    costs more than its arithmetic; the same to rounding)."""
+    if np.shape(delta) == (3,):
+        return _exp_and_left_jacobian_one(delta)
     th = np.linalg.norm(delta, axis=1)
     K = cross_matrix(delta)
     K2 = K @ K
@@ -59,10 +63,8 @@ def exp_and_left_jacobian(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, Jl
 
 
-def exp_and_left_jacobian_one(rvec) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`exp_and_left_jacobian` of one rotation vector (3,): ``(R, J_l)``, (3, 3) each, the
-    same series below 1e-5 rad, computed in Python floats (for a rotation evaluated once per
-    function evaluation, where the batched form's array set-up costs more than its arithmetic)."""
+def _exp_and_left_jacobian_one(rvec) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`exp_and_left_jacobian` of one rotation vector (3,), the same series below 1e-5 rad."""
     x, y, z = (float(e) for e in rvec)
     th2 = x * x + y * y + z * z
     th = math.sqrt(th2)

@@ -12,7 +12,6 @@ from wandcal.calib.rotations import (
     cross_matrix,
     euler_paper_from_matrix,
     exp_and_left_jacobian,
-    exp_and_left_jacobian_one,
     matrix_from_euler_paper,
     matrix_from_rotvec,
     rotation_angle_deg,
@@ -244,8 +243,8 @@ def test_exp_and_left_jacobian():
             assert np.abs(dR - cross_matrix(Jl[k][:, j]) @ R[k]).max() < 1e-8
 
 
-def test_exp_and_left_jacobian_one_is_the_batched_one():
-    """The one-vector form gives exp_and_left_jacobian's R and J_l to 1e-14 (rounding: measured
+def test_exp_and_left_jacobian_of_one_vector_is_the_batched_one():
+    """One vector (3,) gives exp_and_left_jacobian's R and J_l to 1e-14 (rounding: measured
     6.7e-16) at generic angles up to ~2 pi, in the series below 1e-5 rad and on both sides of it,
     at 0 and at a half turn."""
     rng = np.random.default_rng(12)
@@ -254,6 +253,6 @@ def test_exp_and_left_jacobian_one_is_the_batched_one():
     assert (np.linalg.norm(d, axis=1) < 1e-5).sum() >= 12 and (np.linalg.norm(d[60:70], axis=1) > 1e-5).any()
     R, Jl = exp_and_left_jacobian(d)
     for k, v in enumerate(d):
-        R1, Jl1 = exp_and_left_jacobian_one(v)
+        R1, Jl1 = exp_and_left_jacobian(v)
         assert R1.shape == Jl1.shape == (3, 3)
         assert np.abs(R1 - R[k]).max() < 1e-14 and np.abs(Jl1 - Jl[k]).max() < 1e-14, f"vector {k}: {v}"
