@@ -16,9 +16,10 @@ that cannot be read (truncated by a full disk, a type not in the list, made by a
 is ignored and recomputed, never an error. The ``<stage>.stage.pkl`` pickles of earlier versions
 are never read; saving a stage deletes its one.
 
-The fingerprint (:func:`fingerprint`) holds the installed version and a hash of the package's
-sources (:func:`code_fingerprint`), because an editable install keeps its version while its
-code changes: a result is reused only by the code that made it.
+The fingerprint (:func:`fingerprint`) holds the installed version and a hash of the state of the
+package's sources (:func:`code_fingerprint`: each file's status, and its bytes where it changed
+lately), because an editable install keeps its version while its code changes: a result is
+reused only by the code that made it.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import logging
 import math
 import os
 import struct
-import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,7 @@ import numpy as np
 from wandcal.formats.atomic import remove_stale_temporaries, write_bytes_atomic
 
 __all__ = ["CACHE_FORMAT", "VALUE_TYPES", "SOURCE_PACKAGES", "StageCache", "fingerprint", "code_fingerprint",
-           "prefetch_code_fingerprint", "hash_sources", "source_roots", "encode_value", "decode_value"]
+           "hash_sources", "source_roots", "encode_value", "decode_value"]
 
 log = logging.getLogger(__name__)
 
@@ -91,15 +92,37 @@ def source_roots() -> list[Path]:
     return roots
 
 
-def hash_sources(roots) -> str:
-    """SHA-256 (hex) of every file under ``roots`` whose name ends in :data:`SOURCE_SUFFIXES`.
+RACY_SECONDS = 2.0
+"""A source file whose modification or status-change time lies within this many seconds of the
+hash (or after it) counts by its bytes as well as its status (:func:`hash_sources`): file system
+clocks tick coarsely (ext4 a few milliseconds, FAT 2 s), so two writes of the same size within one
+tick can leave the same status, and a file that changed this recently might change again unseen."""
 
-    Each file counts by its root's position in ``roots``, its path below the root and its bytes;
-    ``__pycache__`` and hidden folders are skipped, symbolic links to folders are not followed,
-    and a file under two roots (a sub-package inside its parent's folder) counts once. A folder's
-    files come in name order, then its sub-folders, each in name order (the order of a sorted
-    ``os.walk``).
+
+STATUS_SEES_WRITES = os.name == "posix"
+"""Whether every write to a file moves its status-change time (``st_ctime``: POSIX). Windows's
+``st_ctime`` is the creation time and a file's modification time can be set back, so there every
+file counts by its bytes (:func:`hash_sources`)."""
+
+
+def hash_sources(roots, now_ns: int | None = None) -> str:
+    """SHA-256 (hex) of the state of every file under ``roots`` whose name ends in
+    :data:`SOURCE_SUFFIXES`.
+
+    Each file counts by its root's position in ``roots``, its path below the root, and its status
+    (``os.stat``: size, inode, modification and status-change times in ns), as git's index tells an
+    unchanged file from its status; a file that changed within :data:`RACY_SECONDS` of ``now_ns``
+    (default: the clock now) by its bytes too. Any write to a file sets its status-change time,
+    which no program can set back (POSIX), so every change of a file's bytes changes the hash; so
+    may a change of its status alone (``touch``, a reinstall of the same code): the stage caches
+    are then recomputed, never reused wrongly. Without :data:`STATUS_SEES_WRITES` every file counts
+    by its bytes. The status costs one ``stat`` a file where the bytes cost reading and hashing all
+    of them (README: the calibration's timings). ``__pycache__`` and hidden folders
+    are skipped, symbolic links to folders are not followed, and a file under two roots (a
+    sub-package inside its parent's folder) counts once. A folder's files come in name order, then
+    its sub-folders, each in name order (the order of a sorted ``os.walk``).
     """
+    racy_after = (time.time_ns() if now_ns is None else int(now_ns)) - int(RACY_SECONDS * 1e9)
     h, seen = hashlib.sha256(), set()
     for k, root in enumerate(Path(r) for r in roots):
         folders = [(os.fspath(root), "")]  # (folder, its path below the root), the next one last
@@ -109,7 +132,6 @@ def hash_sources(roots) -> str:
                 entries = sorted(os.scandir(folder), key=lambda e: e.name)
             except OSError:  # vanished, or not a folder
                 continue
-            real = os.path.realpath(folder)  # once a folder: its files' real paths are below it
             subfolders = []
             for entry in entries:
                 name = entry.name
@@ -123,20 +145,29 @@ def hash_sources(roots) -> str:
                     continue
                 if not name.endswith(SOURCE_SUFFIXES):
                     continue
-                key = os.path.realpath(entry.path) if entry.is_symlink() else os.path.join(real, name)
-                if key in seen:
+                try:
+                    st = entry.stat()  # a symbolic link's target's
+                except OSError:  # vanished while listed: the name counts alone
+                    h.update(f"{k}:{below}{name}:gone\0".encode())
                     continue
-                seen.add(key)
-                data = _read_bytes(entry.path)
-                h.update(f"{k}:{below}{name}:{len(data)}\0".encode())
-                h.update(data)
+                same = (st.st_dev, st.st_ino) if st.st_ino else os.path.realpath(entry.path)  # Windows: no inode
+                if same in seen:  # the same file, reached before
+                    continue
+                seen.add(same)
+                h.update(f"{k}:{below}{name}:{st.st_size}:{st.st_ino}:{st.st_mtime_ns}:{st.st_ctime_ns}".encode())
+                if not STATUS_SEES_WRITES or max(st.st_mtime_ns, st.st_ctime_ns) > racy_after:
+                    data = _read_bytes(entry.path)
+                    h.update(f":bytes {len(data)}\0".encode())
+                    h.update(data)
+                else:
+                    h.update(b"\0")
             folders.extend(reversed(subfolders))
     return h.hexdigest()
 
 
 def _read_bytes(path: str) -> bytes:
-    """The bytes of file ``path`` (through ``os.read``, without a file object: hashing the sources
-    opens every one); empty when it cannot be read (vanished while listed: the name counts alone)."""
+    """The bytes of file ``path`` (through ``os.read``, without a file object); empty when it
+    cannot be read (vanished since its status was read)."""
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
@@ -153,44 +184,10 @@ def _read_bytes(path: str) -> bytes:
 
 
 @functools.cache
-def _code_fingerprint() -> str:
-    return hash_sources(source_roots())
-
-
-_FINGERPRINT_LOCK = threading.Lock()
-
-
 def code_fingerprint() -> str:
-    """:func:`hash_sources` of :func:`source_roots`, computed once per process (by the first
-    caller, or by :func:`prefetch_code_fingerprint`'s thread: a caller meanwhile waits for it)."""
-    with _FINGERPRINT_LOCK:
-        return _code_fingerprint()
-
-
-def _clear_code_fingerprint() -> None:
-    """Forget the hash (under the lock: not while a prefetch computes it), as a cache's ``cache_clear``."""
-    with _FINGERPRINT_LOCK:
-        _code_fingerprint.cache_clear()
-
-
-code_fingerprint.cache_clear = _clear_code_fingerprint  # functools.cache's name for it, which the tests call
-
-
-def prefetch_code_fingerprint() -> None:
-    """Start :func:`code_fingerprint` in a daemon thread unless it is known: a command calls this
-    first, and the reading and hashing of the sources (mostly outside the GIL: ``os.read``, and
-    ``hashlib`` on large buffers) then overlaps the work before the first stage fingerprint.
-    An error there is left to the caller of :func:`code_fingerprint`, which computes it again."""
-    if _code_fingerprint.cache_info().currsize:
-        return
-
-    def compute():
-        try:
-            code_fingerprint()
-        except Exception:  # e.g. a package folder gone: the caller's own call says so
-            pass
-
-    threading.Thread(target=compute, name="wandcal-code-fingerprint", daemon=True).start()
+    """:func:`hash_sources` of :func:`source_roots`, computed once per process (its first caller:
+    the first stage fingerprint)."""
+    return hash_sources(source_roots())
 
 
 def _canonical(part):

@@ -41,7 +41,7 @@ from wandcal.formats.lock import folder_lock
 from wandcal.formats.json_io import read_cameras_json, read_frame_offsets, read_observations_csv, rig_to_dict
 from wandcal.stages.axis import AXIS_FILE
 from wandcal.stages.bundle import run_bundle, with_clock_checks
-from wandcal.stages.cache import StageCache, prefetch_code_fingerprint
+from wandcal.stages.cache import StageCache
 from wandcal.stages.ingest import discover_session
 from wandcal.calib.rejections import without_rejected
 from wandcal.stages.report import build_report, bundle_report, finite, finite_floats
@@ -401,7 +401,6 @@ def run_calibrate(input_dir, out_dir, config: CalibrateConfig) -> CalibrateResul
     """
     if not isinstance(config, CalibrateConfig):
         raise ValueError(f"config must be a wandcal.stages.calibrate.CalibrateConfig, got {type(config).__name__}")
-    prefetch_code_fingerprint()  # the stage caches' code hash, while the input is read and synchronised
     out_dir = Path(out_dir)
     check_writable_folder(out_dir)
     if config.origin_dir is not None:  # before any work: a wrong folder must not cost a calibration

@@ -16,6 +16,8 @@ import pickle
 import struct
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -362,51 +364,63 @@ def test_code_fingerprint_hashes_the_installed_packages_once(monkeypatch):
         code_fingerprint.cache_clear()
 
 
-def test_prefetched_code_fingerprint_is_computed_once_and_waited_for(monkeypatch):
-    """prefetch_code_fingerprint hashes in a thread; a caller meanwhile waits for that result (one
-    hash, not two), a later prefetch does nothing, and a hash that failed in the thread is
-    computed again by the caller, whose call then raises."""
-    import threading
+def _read_log(monkeypatch):
+    """The paths whose bytes hash_sources reads from now on."""
+    read, real = [], cache_module._read_bytes
+    monkeypatch.setattr(cache_module, "_read_bytes", lambda path: read.append(Path(path).name) or real(path))
+    return read
 
-    calls, release = [], threading.Event()
 
-    def slow_hash(roots):
-        calls.append(threading.current_thread().name)
-        release.wait(5.0)
-        return "h"
+def test_source_hash_reads_only_the_files_that_changed_lately(tmp_path, monkeypatch):
+    """Files whose status is older than RACY_SECONDS count by their status alone (no bytes read);
+    the status follows every write (a new inode, another size, another time) and a status change
+    alone (touch) changes the hash too; files changed within RACY_SECONDS are read."""
+    root = tmp_path / "pkg"
+    _fake_package(root)
+    read = _read_log(monkeypatch)
+    later = time.time_ns() + 10**10  # 10 s on: every file's status is older than RACY_SECONDS
+    before = hash_sources([root], now_ns=later)
+    assert read == [] and hash_sources([root], now_ns=later) == before
+    (root / "stage.py.new").write_text("def run():\n    return 2\n")  # an editor's save: a new inode
+    os.replace(root / "stage.py.new", root / "stage.py")
+    replaced = hash_sources([root], now_ns=later)
+    assert read == [] and replaced != before
+    (root / "sub" / "kernel.c").write_text("int f(void) { return 22; }\n")  # in place, another size
+    grown = hash_sources([root], now_ns=later)
+    assert read == [] and grown != replaced
+    st = (root / "stage.py").stat()
+    os.utime(root / "stage.py", ns=(st.st_atime_ns, st.st_mtime_ns - 10**9))  # status alone
+    assert hash_sources([root], now_ns=later) != grown
+    hash_sources([root])  # now: every file was written or touched within RACY_SECONDS
+    assert sorted(read) == ["kernel.c", "stage.py"]
 
-    monkeypatch.setattr(cache_module, "hash_sources", slow_hash)
-    code_fingerprint.cache_clear()
-    try:
-        cache_module.prefetch_code_fingerprint()
-        for _ in range(500):  # until the thread holds the lock
-            if calls:
-                break
-            threading.Event().wait(0.01)
-        threading.Timer(0.1, release.set).start()
-        assert code_fingerprint() == "h"
-        assert calls == ["wandcal-code-fingerprint"]
-        cache_module.prefetch_code_fingerprint()  # known: no thread, no hash
-        assert code_fingerprint() == "h" and calls == ["wandcal-code-fingerprint"]
 
-        def broken(roots):
-            calls.append(threading.current_thread().name)
-            raise OSError("sources unreadable")
+def test_source_hash_reads_every_file_where_the_status_misses_writes(tmp_path, monkeypatch):
+    """Without STATUS_SEES_WRITES (Windows) every file counts by its bytes: a rewrite of the same
+    size whose modification time is set back still changes the hash."""
+    root = tmp_path / "pkg"
+    _fake_package(root)
+    monkeypatch.setattr(cache_module, "STATUS_SEES_WRITES", False)
+    read = _read_log(monkeypatch)
+    later = time.time_ns() + 10**10
+    before = hash_sources([root], now_ns=later)
+    assert sorted(read) == ["kernel.c", "stage.py"]
+    path = root / "stage.py"
+    st = path.stat()
+    path.write_text("def run():\n    return 2\n")
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert hash_sources([root], now_ns=later) != before
 
-        monkeypatch.setattr(cache_module, "hash_sources", broken)
-        code_fingerprint.cache_clear()
-        cache_module.prefetch_code_fingerprint()
-        for _ in range(500):  # until the thread's hash has failed
-            if calls.count("wandcal-code-fingerprint") == 2:
-                break
-            threading.Event().wait(0.01)
-        with cache_module._FINGERPRINT_LOCK:  # and the thread has let go
-            assert calls.count("wandcal-code-fingerprint") == 2
-        with pytest.raises(OSError, match="sources unreadable"):
-            code_fingerprint()
-        assert calls[-1] == threading.current_thread().name
-    finally:
-        code_fingerprint.cache_clear()
+
+def test_a_file_under_two_roots_counts_once(tmp_path):
+    """A root inside another (a sub-package in its parent's folder): its files' second appearance
+    adds nothing, so the hash is that of the outer root alone."""
+    root = tmp_path / "pkg"
+    _fake_package(root)
+    for later in (None, time.time_ns() + 10**10):  # by their bytes and by their status
+        alone = hash_sources([root], now_ns=later)
+        assert hash_sources([root, root / "sub"], now_ns=later) == alone
+        assert hash_sources([root / "sub", root], now_ns=later) != alone  # sub's files count as root 0's
 
 
 def test_editing_the_code_detects_again(tmp_path, monkeypatch):
