@@ -24,7 +24,7 @@ from wandcal.calib.fundamental import (COORDINATE_PRODUCTS, fit_products, hartle
                                        normalize_points, sampson_squared_planes, symmetric_products)
 from wandcal.sync.threads import thread_map
 
-__all__ = ["CHUNK_PAIRS", "LABEL_CHUNK_PAIRS", "LABEL_ROUNDS", "LIFT_RIDGE", "MIN_PAIRS", "TRIM_FRACTION", "end_distances",
+__all__ = ["CHUNK_PAIRS", "LABEL_ROUNDS", "LIFT_RIDGE", "MIN_PAIRS", "TRIM_FRACTION", "end_distances",
            "epipolar_distances", "epipolar_inlier_counts", "fit_end_labels", "lift_normalized", "lifted_inlier_counts",
            "lifted_products", "point_normalizer"]
 
@@ -39,18 +39,11 @@ little distortion the 16 entries have near-null directions away from the plain `
 fitted ``G`` then keeps none of the true offset's pairs once made rank 2 (paper6, cam2-cam1: 0 of
 565); 1e-3 keeps 562 there and still fits studio12's distortion (all 1649 pairs of cam0-cam10)."""
 
-CHUNK_PAIRS = 64000
-"""Most pairs of the candidate sets that :func:`lifted_inlier_counts` fits at once, the sets split
-evenly among the fewest chunks that hold them: the coarse scan's 201 sets of 600 pairs in two.
-Chosen by timing the offset search of bench scale's 2- and 6-camera rings (2 threads: one pair's
-chunks, or the pairs of a round at once) and the coarse scan alone on one thread, in chunks of
-20,000 to 120,000 pairs: fewer, larger chunks hold the GIL for fewer calls, so two threads overlap
-more, while a single chunk of all 201 sets no longer stays in the caches (README: session 16).
-The chunks are also what several threads share out (``threads``): their bounds depend on the
-sets' sizes alone."""
-LABEL_CHUNK_PAIRS = 20000
-"""Pairs of the candidate sets that :func:`fit_end_labels` refits at once (each chunk until its
-own labelling settles: smaller chunks stop earlier)."""
+CHUNK_PAIRS = 20000
+"""Pairs of the candidate sets that :func:`lifted_inlier_counts` fits at once: its temporaries then
+stay in the caches (chosen by timing the coarse scan's 201 sets of 600 pairs in chunks of 5,000 to
+40,000 pairs and all at once: 20,000 and 40,000 were the fastest). The chunks are also what
+several threads share out (``threads``): their bounds depend on the sets' sizes alone."""
 
 
 def epipolar_inlier_counts(x_i, x_j, valid, threshold_px: float, lifted: bool = True, T_i=None,
@@ -198,8 +191,7 @@ def lifted_inlier_counts(qa, qb, valid, threshold_px: float, lifted: bool, scale
     if qa.shape[0] < need or qb.shape[0] < need:
         raise ValueError(f"qa and qb must hold {need} products (lifted_products) for lifted={lifted}, got "
                          f"{qa.shape[0]} and {qb.shape[0]}")
-    chunks = max(1, -(-K * n // CHUNK_PAIRS))
-    step = max(1, -(-K // chunks))  # the sets split evenly
+    step = max(1, CHUNK_PAIRS // max(n, 1))
 
     def count(s):
         b = qb if qb.shape[1] == 1 else qb[:, s:s + step]
@@ -349,7 +341,7 @@ def fit_end_labels(a, b, threshold_px: float, T_i=None, T_j=None, rounds: int = 
     they choose (swapped where ``swapped < same``) stops changing, ``rounds`` refits at most; the
     first fit is the midpoints'. Returns the last ``(same, swapped)``.
 
-    The K sets are refitted in chunks of about :data:`LABEL_CHUNK_PAIRS` pairs (:func:`end_distances`
+    The K sets are refitted in chunks of about :data:`CHUNK_PAIRS` pairs (:func:`end_distances`
     fits and measures at most ``6 n`` pairs a set), on ``threads`` threads, each chunk until its
     own labelling settles: a set is fitted alone, and one whose labelling no longer changes is
     refitted to the same numbers, so its result is the same whichever sets it is refitted with
@@ -361,7 +353,7 @@ def fit_end_labels(a, b, threshold_px: float, T_i=None, T_j=None, rounds: int = 
     T_i = point_normalizer(a[..., [0, 2], :]) if T_i is None else T_i
     T_j = point_normalizer(b[..., [0, 2], :]) if T_j is None else T_j
     K, n = a.shape[:2]
-    step = max(1, LABEL_CHUNK_PAIRS // max(6 * n, 1))
+    step = max(1, CHUNK_PAIRS // max(6 * n, 1))
 
     def fit(s):
         planes = _end_planes(a[s:s + step], b[s:s + step], T_i, T_j)

@@ -232,9 +232,9 @@ def test_end_labels_in_chunks_and_threads_as_in_one_batch(monkeypatch):
     ti, tj = tracks
     a, _ = offsets._paired_frames(ti.slots, ti.uv, tj.slots, np.arange(17, 58))
     b = np.broadcast_to(tj.uv, a.shape)
-    monkeypatch.setattr(epipolar, "LABEL_CHUNK_PAIRS", 10**9)
+    monkeypatch.setattr(epipolar, "CHUNK_PAIRS", 10**9)
     want = epipolar.fit_end_labels(a, b, 2.0, ti.T, tj.T)
-    monkeypatch.setattr(epipolar, "LABEL_CHUNK_PAIRS", 6 * a.shape[1])  # one set a chunk
+    monkeypatch.setattr(epipolar, "CHUNK_PAIRS", 6 * a.shape[1])  # one set a chunk
     for n in (1, 2):
         spy = _Spy(epipolar._end_fit, threads_arg=lambda args, kwargs: args[0][4].shape[0],  # its sets (ok)
                    meet=_in_pool if n > 1 else lambda: False)
