@@ -118,6 +118,13 @@ def _start_from_focal(F: np.ndarray, f_i: float, f_j: float, c_i, c_j, wand: Wan
     return Pose(R, lam * t)
 
 
+DEGENERATE_HARTLEY_AFTER = 2
+"""Where a pair is degenerate for Hartley's formula (the optical axes nearly meet: the focal it
+gives can be anything) but the focal is plausible, the field-of-view grid's middle this many are
+tried before it. Measured on ``wandcal bench scale``'s 6-camera ring (every pair aimed at one
+point): Hartley's 345 px for lenses of ~800 took 16 evaluations of cost (6) to the minimum, the
+grid's 70 and 80 deg 7 and 5, and those two agree (the resection start's first pair needs two)."""
+
 MAX_WAND_MISFIT = 0.05
 """A pair whose refined wand lengths miss theirs by more than this RMS fraction of ``|AC|`` does
 not fit the wand (:func:`wand_misfit`): its focal search is extended (:func:`calibrate_pair`).
@@ -300,7 +307,9 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         fovs = np.linspace(fov_range_deg[0], fov_range_deg[1], n_fov)
         fovs = fovs[np.argsort(np.abs(fovs - np.mean(fov_range_deg)))]  # middle of the range first
         grid = [(focal_from_fov(spec_i.width, a), focal_from_fov(spec_j.width, a)) for a in fovs]
-        starts += [tuple(f_known[k] if known[k] else f for k, f in enumerate(g)) for g in grid]
+        grid = [tuple(f_known[k] if known[k] else f for k, f in enumerate(g)) for g in grid]
+        # a degenerate pair's plausible Hartley focal after the grid's middle two (DEGENERATE_HARTLEY_AFTER)
+        starts = grid[:DEGENERATE_HARTLEY_AFTER] + starts + grid[DEGENERATE_HARTLEY_AFTER:]
     hold = tuple(k and not refine_known for k in known)
     search = dict(F=F, c_i=c_i, c_j=c_j, wand=wand, rho1=rho1, rho2=rho2, score_samples=score_samples,
                   n_refine=n_refine, refine_tol=refine_tol, hold=hold, n_agree=n_agree, final_tol=final_tol)
