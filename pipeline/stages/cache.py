@@ -92,11 +92,14 @@ def source_roots() -> list[Path]:
     return roots
 
 
-RACY_SECONDS = 2.0
+RACY_SECONDS = 3.0
 """A source file whose modification or status-change time lies within this many seconds of the
 hash (or after it) counts by its bytes as well as its status (:func:`hash_sources`): file system
 clocks tick coarsely (ext4 a few milliseconds, FAT 2 s), so two writes of the same size within one
-tick can leave the same status, and a file that changed this recently might change again unseen."""
+tick can leave the same status, and a file that changed this recently might change again unseen.
+The same unchanged file therefore hashes one way until this long after its last change and
+another way after: a stage cached by a run that close to an edit, a checkout or an install is
+computed again by the next run (once)."""
 
 
 STATUS_SEES_WRITES = os.name == "posix"
@@ -112,18 +115,25 @@ def hash_sources(roots, now_ns: int | None = None) -> str:
     Each file counts by its root's position in ``roots``, its path below the root, and its status
     (``os.stat``: size, inode, modification and status-change times in ns), as git's index tells an
     unchanged file from its status; a file that changed within :data:`RACY_SECONDS` of ``now_ns``
-    (default: the clock now) by its bytes too. Any write to a file sets its status-change time,
-    which no program can set back (POSIX), so every change of a file's bytes changes the hash; so
-    may a change of its status alone (``touch``, a reinstall of the same code): the stage caches
-    are then recomputed, never reused wrongly. Without :data:`STATUS_SEES_WRITES` every file counts
-    by its bytes. The status costs one ``stat`` a file where the bytes cost reading and hashing all
-    of them (README: the calibration's timings). ``__pycache__`` and hidden folders
-    are skipped, symbolic links to folders are not followed, and a file under two roots (a
-    sub-package inside its parent's folder) counts once. A folder's files come in name order, then
-    its sub-folders, each in name order (the order of a sorted ``os.walk``).
+    (default: the clock now) by its bytes too. On a local POSIX file system any write to a file
+    sets its status-change time, which no program can set back, so every change of a file's bytes
+    changes the hash; so may a change of its status alone (``touch``, a reinstall of the same
+    code): the stage caches are then recomputed, never reused wrongly. File systems that do not
+    keep that promise can hide a change that keeps a file's size: those that report a change time
+    equal to the modification time (sshfs) or none (vfat, exFAT), and an NFS client's cached
+    attributes (up to its ``acregmax``, about a minute, after an edit on another host); after
+    editing wandcal's sources on such a file system, ``--overwrite`` recomputes every stage.
+    Without :data:`STATUS_SEES_WRITES` every file counts by its bytes. The status costs one
+    ``stat`` a file where the bytes cost reading and hashing all of them (README: the
+    calibration's timings). ``__pycache__`` and hidden folders are skipped, symbolic links to
+    folders are not followed, and a file reached twice (a sub-package inside its parent's folder
+    given as a second root; the same device and inode, and the same real path) counts once. A
+    folder's files come in name order, then its sub-folders, each in name order (the order of a
+    sorted ``os.walk``).
     """
     racy_after = (time.time_ns() if now_ns is None else int(now_ns)) - int(RACY_SECONDS * 1e9)
-    h, seen = hashlib.sha256(), set()
+    h = hashlib.sha256()
+    seen, seen_real = {}, set()  # (device, inode) -> the first path with them; real paths compared
     for k, root in enumerate(Path(r) for r in roots):
         folders = [(os.fspath(root), "")]  # (folder, its path below the root), the next one last
         while folders:
@@ -150,10 +160,8 @@ def hash_sources(roots, now_ns: int | None = None) -> str:
                 except OSError:  # vanished while listed: the name counts alone
                     h.update(f"{k}:{below}{name}:gone\0".encode())
                     continue
-                same = (st.st_dev, st.st_ino) if st.st_ino else os.path.realpath(entry.path)  # Windows: no inode
-                if same in seen:  # the same file, reached before
+                if _reached_before(entry.path, (st.st_dev, st.st_ino) if st.st_ino else None, seen, seen_real):
                     continue
-                seen.add(same)
                 h.update(f"{k}:{below}{name}:{st.st_size}:{st.st_ino}:{st.st_mtime_ns}:{st.st_ctime_ns}".encode())
                 if not STATUS_SEES_WRITES or max(st.st_mtime_ns, st.st_ctime_ns) > racy_after:
                     data = _read_bytes(entry.path)
@@ -163,6 +171,21 @@ def hash_sources(roots, now_ns: int | None = None) -> str:
                     h.update(b"\0")
             folders.extend(reversed(subfolders))
     return h.hexdigest()
+
+
+def _reached_before(path: str, ident, seen: dict, seen_real: set) -> bool:
+    """Whether the file at ``path`` was hashed already (recording it if not): its ``(device,
+    inode)`` ``ident`` not seen, it is new; seen (or None: Windows's listing has no inodes), its
+    real path decides, so that a file system that gives two files one inode number (some FUSE and
+    9p mounts) cannot hide the second."""
+    if ident is not None and ident not in seen:
+        seen[ident] = path
+        return False
+    real = os.path.realpath(path)
+    if real in seen_real or (ident is not None and os.path.realpath(seen[ident]) == real):
+        return True
+    seen_real.add(real)
+    return False
 
 
 def _read_bytes(path: str) -> bytes:

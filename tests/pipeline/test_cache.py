@@ -311,7 +311,8 @@ def _fake_package(root):
     (root / "__pycache__" / "stage.cpython-311.py").write_text("ignored\n")
 
 
-def test_source_hash_follows_the_code_only(tmp_path):
+def test_source_hash_follows_the_code_only(tmp_path, monkeypatch):
+    monkeypatch.setattr(cache_module, "RACY_SECONDS", 1e9)  # every file by its bytes: no clock in the test
     root = tmp_path / "pkg"
     _fake_package(root)
     before = hash_sources([root])
@@ -329,7 +330,23 @@ def test_source_hash_follows_the_code_only(tmp_path):
         before = after
 
 
+def test_two_files_under_one_inode_number_both_count(tmp_path):
+    """A file system that gives two files one (device, inode) (some FUSE and 9p mounts): the
+    second still counts, decided by its real path; the same file reached again does not."""
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("1\n")
+    b.write_text("2\n")
+    seen, seen_real = {}, set()
+    reached = cache_module._reached_before
+    assert not reached(str(a), (1, 7), seen, seen_real)
+    assert not reached(str(b), (1, 7), seen, seen_real)  # one inode number, another file
+    assert reached(str(tmp_path / "." / "b.py"), (1, 7), seen, seen_real)  # b again
+    assert reached(str(a), (1, 7), seen, seen_real)  # a again
+    assert not reached(str(a), None, {}, set()) and reached(str(a), None, {}, {os.path.realpath(a)})  # no inodes
+
+
 def test_editing_a_stage_source_invalidates_its_cache(tmp_path, monkeypatch):
+    monkeypatch.setattr(cache_module, "RACY_SECONDS", 1e9)  # every file by its bytes: no clock in the test
     root = tmp_path / "pkg"
     _fake_package(root)
     monkeypatch.setattr(cache_module, "source_roots", lambda: [root])
@@ -375,10 +392,11 @@ def test_source_hash_reads_only_the_files_that_changed_lately(tmp_path, monkeypa
     """Files whose status is older than RACY_SECONDS count by their status alone (no bytes read);
     the status follows every write (a new inode, another size, another time) and a status change
     alone (touch) changes the hash too; files changed within RACY_SECONDS are read."""
+    start = time.time_ns()
     root = tmp_path / "pkg"
     _fake_package(root)
     read = _read_log(monkeypatch)
-    later = time.time_ns() + 10**10  # 10 s on: every file's status is older than RACY_SECONDS
+    later = start + 10**11  # 100 s on: every file's status is older than RACY_SECONDS
     before = hash_sources([root], now_ns=later)
     assert read == [] and hash_sources([root], now_ns=later) == before
     (root / "stage.py.new").write_text("def run():\n    return 2\n")  # an editor's save: a new inode
@@ -391,7 +409,7 @@ def test_source_hash_reads_only_the_files_that_changed_lately(tmp_path, monkeypa
     st = (root / "stage.py").stat()
     os.utime(root / "stage.py", ns=(st.st_atime_ns, st.st_mtime_ns - 10**9))  # status alone
     assert hash_sources([root], now_ns=later) != grown
-    hash_sources([root])  # now: every file was written or touched within RACY_SECONDS
+    hash_sources([root], now_ns=start)  # every file was written or touched since then
     assert sorted(read) == ["kernel.c", "stage.py"]
 
 
@@ -402,7 +420,7 @@ def test_source_hash_reads_every_file_where_the_status_misses_writes(tmp_path, m
     _fake_package(root)
     monkeypatch.setattr(cache_module, "STATUS_SEES_WRITES", False)
     read = _read_log(monkeypatch)
-    later = time.time_ns() + 10**10
+    later = time.time_ns() + 10**11
     before = hash_sources([root], now_ns=later)
     assert sorted(read) == ["kernel.c", "stage.py"]
     path = root / "stage.py"
@@ -417,7 +435,8 @@ def test_a_file_under_two_roots_counts_once(tmp_path):
     adds nothing, so the hash is that of the outer root alone."""
     root = tmp_path / "pkg"
     _fake_package(root)
-    for later in (None, time.time_ns() + 10**10):  # by their bytes and by their status
+    now = time.time_ns()
+    for later in (now, now + 10**11):  # by their bytes and by their status
         alone = hash_sources([root], now_ns=later)
         assert hash_sources([root, root / "sub"], now_ns=later) == alone
         assert hash_sources([root / "sub", root], now_ns=later) != alone  # sub's files count as root 0's
@@ -434,6 +453,7 @@ def test_editing_the_code_detects_again(tmp_path, monkeypatch):
     root = tmp_path / "pkg"
     _fake_package(root)
     monkeypatch.setattr(cache_module, "source_roots", lambda: [root])
+    monkeypatch.setattr(cache_module, "RACY_SECONDS", 1e9)  # every file by its bytes: no clock in the test
     session = discover_session(FRAMES_DIR)
     try:
         code_fingerprint.cache_clear()
