@@ -33,7 +33,7 @@ step is nearly Gauss-Newton's, as MINPACK's ``lmder`` takes it (its trust region
 x0|`` wide). Measured on the first pair of ``wandcal bench scale``'s 6-camera ring (degenerate for
 Hartley: its focal estimate 345 px where the lenses have about 800), refined from Hartley's focal
 and the ten fields of view of the pair's search: from 1e-3, Hartley's start damped its first step
-into a basin of cost (6) six thousand times above the minimum (the pair's start then refined a
+into a basin of cost (6) nearly 8,000 times above the minimum (the pair's start then refined a
 third focal to find two that agree), which ``least_squares(method="lm")`` did not; from 1e-4 down
 to 1e-9 every start that ``least_squares`` brings to the minimum reaches it (10 of the 11: from
 the widest field of view both end in the far basin), in about as many evaluations in all

@@ -144,13 +144,14 @@ def wand_misfit(cost: float, n_samples: int, wand: Wand, rho1: float) -> float:
 
 
 def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refine, refine_tol, hold,
-                n_agree=3, final_tol=None):
+                n_agree=3, final_tol=None, tried=None):
     """``(f_i, f_j, pose, cost)`` of the lowest cost (6) from the focal ``starts``, or None if none
     refines: each scored by a short refinement (on ``score_samples`` of the samples) if there are
     several, the ``n_refine`` best refined fully (to ``final_tol``, default ``refine_tol``), scoring
     stopped once ``n_agree`` starts agree on the lowest minimum so far. ``n_refine`` 0: no full
     refinement; every start (a single one too) is refined on the ``score_samples`` only and the
-    best returned, its cost scaled to all the samples (``cost * n / n_scored``)."""
+    best returned, its cost scaled to all the samples (``cost * n / n_scored``). ``tried``: a list
+    that each start taken up is appended to (those after the agreement are not)."""
     s_i, s_j = c_i, c_j
     score = len(starts) > 1 or n_refine == 0  # each start refined on the scored samples
     if score and score_samples is not None and c_i.shape[0] > score_samples:
@@ -158,6 +159,8 @@ def _best_start(starts, *, F, c_i, c_j, wand, rho1, rho2, score_samples, n_refin
         s_i, s_j = c_i[sub], c_j[sub]
     scored = []
     for f_i0, f_j0 in starts:
+        if tried is not None:
+            tried.append((f_i0, f_j0))
         try:
             pose0 = _start_from_focal(F, f_i0, f_j0, s_i, s_j, wand)
             quick = (refine_cost6(f_i0, f_j0, pose0, s_i, s_j, wand, rho1, rho2, max_nfev=60, tol=refine_tol,
@@ -256,8 +259,9 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         ``focal_source`` is ``"hartley"`` when the linear focal lengths were plausible and the
         pair not degenerate, so they alone started the refinement; ``"fov-search"`` when the pair
         was degenerate (optical axes nearly coplanar, f^2 < 0 or f outside the field-of-view
-        range) and the start with the lowest refined cost (6) among the grid (and Hartley's, if
-        plausible) was kept; ``"other-pairs"`` when ``focal_hint`` started it instead of the
+        range) and the start with the lowest refined cost (6) among those scored was kept (the
+        grid's, Hartley's if plausible: on a degenerate pair after the grid's middle two,
+        :data:`DEGENERATE_HARTLEY_AFTER`); ``"other-pairs"`` when ``focal_hint`` started it instead of the
         search; ``"known"`` when both cameras' intrinsics were known; ``"known+hartley"``,
         ``"known+fov-search"`` or ``"known+other-pairs"`` when one was, and the other's focal
         came as named.
@@ -327,8 +331,9 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
         if hint[0] is not None:
             best = _best_start([tuple(hint)], **search)
             hinted = best is not None and wand_misfit(best[3], c_i.shape[0], wand, rho1) <= MAX_WAND_MISFIT
+    tried = []  # the starts the search took up (it stops once enough agree)
     if not hinted:
-        best = _best_start(starts, **search)
+        best = _best_start(starts, **search, tried=tried)
     if not all(known) and (best is None or wand_misfit(best[3], c_i.shape[0], wand, rho1) > MAX_WAND_MISFIT):
         # No start fits the wand (the refinement fell to the trivial solution, every length ~0, or
         # stopped far from L): the focal may lie beyond the field-of-view range (a long lens).
@@ -340,7 +345,9 @@ def calibrate_pair(uv_i, uv_j, spec_i: CameraSpec, spec_j: CameraSpec, wand: Wan
                   for a in fov_range_deg[0] / NARROW_FOV_FACTORS]
         finite = ([(h.f_i, h.f_j)] if np.isfinite(h.f_i) and np.isfinite(h.f_j) else [])
         extra = [tuple(f_known[k] if known[k] else f for k, f in enumerate(g)) for g in finite + narrow + wide]
-        again = _best_start([s for s in extra if s not in starts], **search)
+        # every start not taken up yet: a degenerate pair's Hartley focal too, after the grid's
+        # middle two that agreed (DEGENERATE_HARTLEY_AFTER); the grid's others are not in extra
+        again = _best_start([s for s in extra if s not in tried], **search)
         if again is not None and (best is None or again[3] < best[3]):
             best, starts = again, starts + extra
     if best is not None:

@@ -83,9 +83,10 @@ def test_brown_dennis_at_a_loose_tolerance():
 
 
 def test_stops_at_max_nfev_with_the_best_point():
-    """Rosenbrock stopped after 8 evaluations (its first Gauss-Newton steps overshoot and are
-    refused until the damping has grown, then steps are taken): info 5, 8 evaluations, and the
-    point returned is the lowest one evaluated, with its own residuals and aux."""
+    """Rosenbrock stopped after 12 evaluations (its first Gauss-Newton steps overshoot and are
+    refused until the damping has grown, then steps are taken; it converges after 20): info 5, 12
+    evaluations, and the point returned is the lowest one evaluated, with its own residuals and
+    aux."""
     f, j, x0 = PROBLEMS["rosenbrock"]
     seen = []
 
@@ -93,8 +94,8 @@ def test_stops_at_max_nfev_with_the_best_point():
         seen.append(float(f(x) @ f(x)))
         return f(x), x.copy()
 
-    got = levenberg_marquardt(evaluate, lambda x, aux: j(x), x0, max_nfev=8)
-    assert got.info == 5 and got.nfev == len(seen) == 8
+    got = levenberg_marquardt(evaluate, lambda x, aux: j(x), x0, max_nfev=12)
+    assert got.info == 5 and got.nfev == len(seen) == 12
     assert got.sum_sq == min(seen) < seen[0]
     assert np.array_equal(got.aux, got.x) and np.array_equal(got.fun, f(got.x))
 
@@ -178,26 +179,25 @@ def test_a_degenerate_pairs_focal_starts_reach_the_minimum_where_scipys_lm_does(
     """The first pair of bench scale's 6-camera ring (optical axes meeting at one point: Hartley's
     focal is 345 px where the lenses have about 800) refined on 60 of its samples from Hartley's
     focal and each of the ten fields of view of the pair's search (30-120 deg): from every start
-    where least_squares(method="lm", x_scale="jac") ends at the pair's minimum (all but the widest
-    field of view's, 296 px), refine_cost6 ends there too, to 1e-6 of its cost. With the first
-    damping at 1e-3, Hartley's start ended 6,000-fold above it."""
-    from wandcal.bench.peers import ring_session
+    where least_squares(method="lm", x_scale="jac") ends at the pair's minimum (10 of the 11 here:
+    all but the widest field of view's, 296 px), refine_cost6 ends there too, to 1e-6 of its
+    cost. With the first damping at 1e-3, Hartley's start ended nearly 8,000-fold above it."""
     from wandcal.calib.camera import image_center_px
     from wandcal.calib.focal import focal_hartley
     from wandcal.calib.fundamental import fundamental_8point
     from wandcal.calib.pairwise import _start_from_focal, focal_from_fov
     from wandcal.calib.rotations import rotvec_from_matrix
 
-    scene, sess = ring_session(6, 400)
-    (a, cam_a), (b, cam_b) = list(enumerate(scene.rig.cameras))[:2]
-    both = np.flatnonzero(sess.obs.seen()[a] & sess.obs.seen()[b])
-    c = [sess.obs.uv[k, both] - image_center_px(cam.width, cam.height) for k, cam in ((a, cam_a), (b, cam_b))]
+    from .test_pairwise import degenerate_ring_pair
+
+    uv_i, uv_j, spec_i, spec_j, wand, f_true = degenerate_ring_pair()
+    c = [uv - image_center_px(spec.width, spec.height) for uv, spec in ((uv_i, spec_i), (uv_j, spec_j))]
     F = fundamental_8point(c[0].reshape(-1, 2), c[1].reshape(-1, 2))
     h = focal_hartley(F)
-    assert 300 < h.f_i < 400 and 300 < h.f_j < 400 and cam_a.intrinsics.f_px > 700  # degenerate for Hartley
-    sub = np.unique(np.linspace(0, both.size - 1, 60).round().astype(int))
-    s_i, s_j, wand = c[0][sub], c[1][sub], scene.wand
-    starts = [(h.f_i, h.f_j)] + [(focal_from_fov(cam_a.width, d), focal_from_fov(cam_b.width, d))
+    assert 300 < h.f_i < 400 and 300 < h.f_j < 400 and f_true > 700  # degenerate for Hartley
+    sub = np.unique(np.linspace(0, uv_i.shape[0] - 1, 60).round().astype(int))
+    s_i, s_j = c[0][sub], c[1][sub]
+    starts = [(h.f_i, h.f_j)] + [(focal_from_fov(spec_i.width, d), focal_from_fov(spec_j.width, d))
                                  for d in np.linspace(30.0, 120.0, 10)]
     ours, theirs = [], []
     for f_i, f_j in starts:

@@ -271,3 +271,69 @@ def test_no_full_refinement_returns_the_best_scored_start(seed, monkeypatch):
     assert [n for n, _, _ in calls].count(300) == 1
     for res, bound in ((quick, 0.05), (full, 0.02)):
         assert abs(res.f_i / cam_i.intrinsics.f_px - 1) < bound and abs(res.f_j / cam_j.intrinsics.f_px - 1) < bound
+
+
+def degenerate_ring_pair():
+    """The first pair of ``wandcal bench scale``'s 6-camera ring (every optical axis through one
+    point: degenerate for Hartley's formula): ``(uv_i, uv_j, spec_i, spec_j, wand, f_true)``, the
+    pixels (n, 3, 2) of the samples both see."""
+    from wandcal.bench.peers import ring_session
+
+    scene, sess = ring_session(6, 400)
+    cams = scene.rig.cameras[:2]
+    both = np.flatnonzero(sess.obs.seen()[0] & sess.obs.seen()[1])
+    return sess.obs.uv[0, both], sess.obs.uv[1, both], cams[0].spec, cams[1].spec, scene.wand, cams[0].intrinsics.f_px
+
+
+def _first_pair_scorings(monkeypatch, c_i, c_j, spec_i, spec_j, wand):
+    """calibrate_pair as the resection start calls it for its first pair (scored on 60 samples,
+    two starts agreeing, one full refinement): ``(result, the focal starts its short
+    refinements started from)``."""
+    from wandcal.calib import pairwise
+    from wandcal.calib.resection_start import FIRST_AGREE, FIRST_FINAL_TOL, FIRST_SCORE_SAMPLES, START_REFINE_TOL
+
+    starts, real = [], pairwise.refine_cost6
+
+    def spy(f_i, f_j, *args, **kwargs):
+        if kwargs.get("max_nfev") == 60:  # a short refinement, scoring a start
+            starts.append((f_i, f_j))
+        return real(f_i, f_j, *args, **kwargs)
+
+    monkeypatch.setattr(pairwise, "refine_cost6", spy)
+    res = calibrate_pair(c_i, c_j, spec_i, spec_j, wand, rng=np.random.default_rng(0),
+                         score_samples=FIRST_SCORE_SAMPLES, n_refine=1, n_agree=FIRST_AGREE,
+                         final_tol=FIRST_FINAL_TOL, refine_tol=START_REFINE_TOL)
+    return res, starts
+
+
+def test_a_degenerate_pairs_grid_middle_comes_before_its_hartley_focal(monkeypatch):
+    """On the degenerate ring pair Hartley's focal is plausible (in the field-of-view range) but
+    far off (345 px for lenses of ~800): the grid's middle two fields of view (70, 80 deg) are
+    scored first, agree, and Hartley's is not scored; the pair is calibrated (focal within 2 %)."""
+    from wandcal.calib.pairwise import DEGENERATE_HARTLEY_AFTER
+
+    c_i, c_j, spec_i, spec_j, wand, f_true = degenerate_ring_pair()
+    res, starts = _first_pair_scorings(monkeypatch, c_i, c_j, spec_i, spec_j, wand)
+    assert res.focal_source == "fov-search" and res.hartley.axis_gap_px < 1.0
+    assert 300 < res.hartley.f_i < 400 and f_true > 700
+    grid = [(focal_from_fov(spec_i.width, d), focal_from_fov(spec_j.width, d)) for d in (70.0, 80.0)]
+    assert DEGENERATE_HARTLEY_AFTER == 2 and np.allclose(sorted(starts), sorted(grid))
+    assert abs(res.f_i / f_true - 1.0) < 0.02
+
+
+def test_an_unscored_hartley_focal_is_tried_when_no_start_fits_the_wand(monkeypatch):
+    """Where the starts scored do not fit the wand (wand_misfit forced above MAX_WAND_MISFIT), the
+    extended search takes up a degenerate pair's Hartley focal that the agreement of the grid's
+    middle two left unscored (and the narrow fields of view), and only those."""
+    from wandcal.calib import pairwise
+
+    c_i, c_j, spec_i, spec_j, wand, _ = degenerate_ring_pair()
+    monkeypatch.setattr(pairwise, "wand_misfit", lambda *a: 1.0)
+    searched, real = [], pairwise._best_start
+    monkeypatch.setattr(pairwise, "_best_start", lambda starts, **k: searched.append(list(starts)) or real(starts, **k))
+    res, scored = _first_pair_scorings(monkeypatch, c_i, c_j, spec_i, spec_j, wand)
+    hartley = (res.hartley.f_i, res.hartley.f_j)
+    assert len(searched) == 2 and hartley in searched[0] and hartley not in scored[:2]
+    narrow = [(focal_from_fov(spec_i.width, 30.0 / k), focal_from_fov(spec_j.width, 30.0 / k))
+              for k in pairwise.NARROW_FOV_FACTORS]
+    assert searched[1] == [hartley] + narrow
