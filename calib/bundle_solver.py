@@ -42,18 +42,12 @@ from wandcal.calib.bundle_planar import WAND_COLS, gram_plan, gram_upper
 from wandcal.calib.bundle_problem import (N_WAND, BundleProblem, obs_chunks, point_errors, point_jacobian_blocks,
                                   prior_residuals, reprojection_errors, shared_terms, wand_planar)
 from wandcal.calib.checks import check_choice
-from wandcal.calib.levmar import damping_shrink
+from wandcal.calib.levmar import LAMBDA0, LAMBDA_MAX, damping_shrink
 
 _CHUNK_ENTRIES = 4_000_000  # entries of one dense chunk of A (32 MB)
 # Observations of one chunk of :func:`linearize`: its planar arrays (rows x chunk, 48 kB a plane
 # at 6 rows) stay in cache; measured on the 24-camera x 5000 ring, 8000 was faster than 20,000.
 LINEARIZE_CHUNK = 8000
-# Starting damping (Marquardt's, relative to the diagonal). Small: starts are usually close,
-# and a large lambda creeps along the ill-conditioned directions (the depth of a wand seen by
-# two nearly parallel rays) at most 3x less damped per step (Nielsen); measured on the paper's
-# six-camera rig, the final polish took 20 iterations from 1e-3 and 5-9 from 1e-7. A start
-# that is far costs a few rejected trial steps (lambda grows 2, 4, 8, ... fold).
-LAMBDA0 = 1e-7
 LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
 
 
@@ -505,7 +499,7 @@ def _lm_wand_only(problem: BundleProblem, x0: np.ndarray, loss: str, f_scale: fl
         lam[idx] = np.where(ok, lam_i * damping_shrink(gain),
                             lam_i * np.where(act, nu[idx], 1.0))
         nu[idx] = np.where(ok, 2.0, np.where(act, 2.0 * nu[idx], nu[idx]))
-        active[idx] &= ~done & (lam[idx] <= 1e16)
+        active[idx] &= ~done & (lam[idx] <= LAMBDA_MAX)
         if active.any():
             if subsets:
                 idx = np.flatnonzero(active)
@@ -555,7 +549,7 @@ def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "lin
             dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), ne.g_c - proj)
         except np.linalg.LinAlgError:
             lam, nu = lam * nu, nu * 2.0
-            if lam > 1e16:
+            if lam > LAMBDA_MAX:
                 status, message = 3, "normal equations not positive definite"
                 break
             continue
@@ -595,7 +589,7 @@ def levenberg_marquardt(problem: BundleProblem, x0: np.ndarray, loss: str = "lin
             fresh = True
         else:
             lam, nu = lam * nu, nu * 2.0
-            if lam > 1e16:
+            if lam > LAMBDA_MAX:
                 status, message = 3, "no further decrease possible"
                 break
     return SolveResult(x, cost, tuple(costs), n_iter, nfev, status, message, err_x, perr_x)

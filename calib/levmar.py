@@ -28,18 +28,24 @@ import numpy as np
 __all__ = ["LMResult", "damping_shrink", "levenberg_marquardt"]
 
 LAMBDA0 = 1e-7
-"""The first damping, relative to the scaled diagonal ``D^2`` (the bundle solver's too): the first
-step is nearly Gauss-Newton's, as MINPACK's ``lmder`` takes it (its trust region starts ``100 |D
-x0|`` wide). Measured on the first pair of ``wandcal bench scale``'s 6-camera ring (degenerate for
-Hartley: its focal estimate 345 px where the lenses have about 800), refined from Hartley's focal
-and the ten fields of view of the pair's search: from 1e-3, Hartley's start damped its first step
-into a basin of cost (6) nearly 8,000 times above the minimum (the pair's start then refined a
-third focal to find two that agree), which ``least_squares(method="lm")`` did not; from 1e-4 down
-to 1e-9 every start that ``least_squares`` brings to the minimum reaches it (10 of the 11: from
-the widest field of view both end in the far basin), in about as many evaluations in all
-(tests/calib/test_levmar.py)."""
+"""The first damping, relative to the scaled diagonal ``D^2``, of this solver and of the bundle
+adjustment's (:func:`wandcal.calib.bundle_solver.levenberg_marquardt`, whose wand-only form
+damps each sample from it). Small, so that the first step is nearly Gauss-Newton's, as MINPACK's
+``lmder`` takes it (its trust region starts ``100 |D x0|`` wide); a far start costs a few refused
+steps (lambda grows 2, 4, 8, ... fold). Measured:
+
+- the bundle adjustment on the paper's six-camera rig: its final polish took 20 iterations from
+  1e-3 and 5-9 from 1e-7 (a large lambda creeps along the ill-conditioned directions, such as the
+  depth of a wand seen by two nearly parallel rays, at most 3x less damped a step: Nielsen);
+- cost (6) of the first pair of ``wandcal bench scale``'s 6-camera ring (degenerate for Hartley:
+  its focal estimate 345 px where the lenses have about 800), refined from Hartley's focal and
+  the ten fields of view of the pair's search: from 1e-3, Hartley's start damped its first step
+  into a basin nearly 8,000 times above the minimum, which ``least_squares(method="lm")`` did
+  not; from 1e-4 down to 1e-9 every start that ``least_squares`` brings to the minimum reaches
+  it (10 of the 11: from the widest field of view both end in the far basin), in about as many
+  evaluations in all (tests/calib/test_levmar.py)."""
 LAMBDA_MAX = 1e16
-"""Damping at which no step can decrease the cost any more (info 6)."""
+"""Damping at which no step can decrease the cost any more (info 6; the bundle solver's too)."""
 
 
 def damping_shrink(gain):
