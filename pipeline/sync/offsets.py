@@ -12,7 +12,8 @@ offsets +-1 score 90 % of the best, +-2 70 %; they are no rival).
 
 Cost: every candidate is scored at once (batched normal equations from the points' products,
 :func:`wandcal.calib.fundamental.fit_epipolar_products`) on every k-th frame, at most
-``coarse_frames``; a short list (the peak's top five, the best rivals) is rescored on at most
+``quick_frames`` first and, unless their peak stands clear of every rival (``quick_confidence``),
+at most ``coarse_frames``; a short list (the peak's top five, the best rivals) is rescored on at most
 ``fine_frames`` frames with the distortion-aware model. The work per camera pair grows with
 those two counts and the search range rather than with the session's length. It runs on the
 cores available (``OffsetConfig.threads``): the pairs of a round of :func:`estimate_offsets` at
@@ -119,6 +120,21 @@ class OffsetConfig:
         of 400 frames or more the first verdict changes at 150 frames and the first offset at 100
         (31 -> 30). 600 keeps a factor of 3 over the first change; confidences of reliable pairs
         then move by at most -0.03 from 1500's.
+    quick_frames : int
+        Frames of the second camera that score every candidate first (>= 0; 0, or a pair with
+        no more than ``quick_frames`` of the ``coarse_frames`` frames: straight to those). Their
+        scores stand for the coarse scan's where their peak is clear (``quick_confidence``); a
+        quarter of its work by default. Default 50.
+    quick_confidence : float
+        ``1 - rival / best`` of the quick scores (the best outside the peak, :func:`_hill`, over
+        the best) from which they are kept (in (0, 1]). Default 0.8, measured on 428 recorded
+        pair searches (the sync, LED, two-marker, MultiCamSelfCal, import and real-data tests,
+        bench scale's rings 2 x 400 to 24 x 5000, the demo): of the 374 with more than 50 frames
+        the 106 kept all end with the same offset and verdict as the coarse scan gives (their
+        confidences within 0.072, all of them 0.80 or more), the rings' pairs among them
+        (0.89-0.91); the first verdict changes where 0.6-0.7 is kept. Real recordings' pairs
+        score 0.75-0.88 and are scanned on ``coarse_frames`` after the quick scan (a quarter more
+        work) where they miss 0.8.
     n_rivals : int
         Best candidates outside the peak that are rescored (>= 1). Default 4.
     threads : int
@@ -135,14 +151,18 @@ class OffsetConfig:
     min_inlier_frames: int = 30
     coarse_frames: int = 200
     fine_frames: int = 600
+    quick_frames: int = 50
+    quick_confidence: float = 0.8
     n_rivals: int = 4
     threads: int = 0
 
     def __post_init__(self):
         for name, low in (("max_offset_frames", 0), ("min_inlier_frames", 0), ("coarse_frames", 1),
-                          ("fine_frames", 1), ("n_rivals", 1), ("threads", 0)):
+                          ("fine_frames", 1), ("quick_frames", 0), ("n_rivals", 1), ("threads", 0)):
             object.__setattr__(self, name, check_int(getattr(self, name), name, ge=low))
         object.__setattr__(self, "threshold_px", check_positive(self.threshold_px, "threshold_px"))
+        object.__setattr__(self, "quick_confidence",
+                           check_number(self.quick_confidence, "quick_confidence", gt=0, le=1))
         object.__setattr__(self, "min_confidence", check_number(self.min_confidence, "min_confidence", ge=0, lt=1))
         object.__setattr__(self, "min_inlier_fraction",
                            check_number(self.min_inlier_fraction, "min_inlier_fraction", gt=0, le=1))
@@ -416,7 +436,7 @@ def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tupl
     fit the candidates' chunks (:func:`wandcal.sync.epipolar.lifted_inlier_counts`)."""
     D, thr = config.max_offset_frames, config.threshold_px
     offsets = np.arange(-D, D + 1)
-    coarse, _ = _scores(cam_i, _subsample(cam_j, config.coarse_frames), offsets, thr, False, label_free, threads)
+    coarse = _coarse_scores(cam_i, cam_j, offsets, config, label_free, threads)
     k0 = int(np.argmax(coarse))
     lo, hi = _hill(coarse, k0)
     outside = np.r_[0:lo, hi + 1:offsets.size]
@@ -464,6 +484,31 @@ def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tupl
     # ambiguous alone, or confident but short of the share that moves a camera off equal frame numbers
     confirmable = n_markers == 1 and not (few or loose or at_end) and (ambiguous != (thin or tied_zero))
     return PairOffset(names[0], names[1], d1, s1, m1, d2, s2, float(confidence), not reason, reason), confirmable
+
+
+def _coarse_scores(cam_i: _Track, cam_j: _Track, offsets, config: OffsetConfig, label_free: bool,
+                   threads: int) -> np.ndarray:
+    """(K,) the coarse scan's scores of the candidate ``offsets`` (plain ``F``): on at most
+    ``config.quick_frames`` of camera j's frames first, kept where their peak's confidence
+    (:func:`_peak_confidence`) reaches ``config.quick_confidence``; otherwise (and where the quick
+    scan would not be shorter) on at most ``config.coarse_frames``."""
+    thr, q = config.threshold_px, config.quick_frames
+    if 0 < q < min(cam_j.slots.size, config.coarse_frames):
+        quick, _ = _scores(cam_i, _subsample(cam_j, q), offsets, thr, False, label_free, threads)
+        if _peak_confidence(quick) >= config.quick_confidence:
+            return quick
+    return _scores(cam_i, _subsample(cam_j, config.coarse_frames), offsets, thr, False, label_free, threads)[0]
+
+
+def _peak_confidence(score: np.ndarray) -> float:
+    """``1 - rival / best`` of candidate scores: the best score over the best outside its peak
+    (:func:`_hill`); 1 where every candidate is in the peak, 0 where the best is 0."""
+    k = int(np.argmax(score))
+    if score[k] <= 0:
+        return 0.0
+    lo, hi = _hill(score, k)
+    outside = np.r_[score[:lo], score[hi + 1:]]
+    return 1.0 - float(outside.max()) / float(score[k]) if outside.size else 1.0
 
 
 def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), label_free: bool = False) -> tuple:

@@ -218,6 +218,9 @@ def test_bad_arguments_name_themselves(kwargs, message):
     ("min_inlier_fraction", 0.0, r"min_inlier_fraction must be a number in \(0, 1\]"),
     ("min_inlier_fraction", float("nan"), r"min_inlier_fraction must be a number in \(0, 1\], got nan"),
     ("coarse_frames", 0, "coarse_frames must be an integer >= 1"),
+    ("quick_frames", -1, "quick_frames must be an integer >= 0"),
+    ("quick_confidence", 0.0, r"quick_confidence must be a number in \(0, 1\], got 0.0"),
+    ("quick_confidence", 1.5, r"quick_confidence must be a number in \(0, 1\], got 1.5"),
     ("n_rivals", True, r"n_rivals must be an integer >= 1, got True \(bool\)"),
     ("threads", -1, r"threads must be an integer >= 0, got -1 \(int\)"),
     ("threads", 2.0, r"threads must be an integer >= 0, got 2.0 \(float\)"),
@@ -269,23 +272,43 @@ def test_offsets_unchanged_by_the_shared_fit():
     (fit_epipolar_products, the sums in another order); since then counts, offsets and
     confidences still equal, distances within 4.0e-10 relative, and the median distances of
     noise-free sets (~1e-12 px) within 1.3e-13 px: rounding magnified by the lifted normal
-    matrices' squared condition."""
+    matrices' squared condition. The searches run as recorded, without the quick scan
+    (``quick_frames`` 0); with it (the default) every offset, score, verdict and reason is the
+    recording's and the confidences are within 0.072 (the bound measured on 428 recorded
+    searches: OffsetConfig.quick_confidence), as its rivals are found on 50 frames."""
     want = json.loads((Path(__file__).parent / "data" / "sync_offsets_before_shared_fit.json").read_text())
     plan = _plan()
     rng = np.random.default_rng(1)
     tracks = {n: (*_spoil(rng, f, uv),) for n, (f, uv) in _windows(plan, [0, 50, -50, 37]).items()}
     names = list(tracks)
-    _, cams, pairs = estimate_offsets(names, [tracks[n][0] for n in names], [tracks[n][1] for n in names])
+    recorded = OffsetConfig(quick_frames=0)
+
+    def assert_quick_agrees(config: OffsetConfig, p, w: dict):
+        got = dataclasses.asdict(estimate_pair_offset(*p, config)) if isinstance(p, tuple) else dataclasses.asdict(p)
+        fields = ("cam_i", "cam_j", "offset_frames", "score", "n_matched", "reliable", "reason")
+        assert {k: got[k] for k in fields} == {k: w[k] for k in fields}
+        assert abs(got["confidence"] - w["confidence"]) <= 0.072, (got, w)
+
+    frames, uvs = [tracks[n][0] for n in names], [tracks[n][1] for n in names]
+    _, cams, pairs = estimate_offsets(names, frames, uvs, recorded)
     assert [dataclasses.asdict(p) for p in pairs] == want["estimate_offsets_ci_small"]["pairs"]
     assert [dataclasses.asdict(c) for c in cams] == want["estimate_offsets_ci_small"]["cameras"]
+    _, quick_cams, quick_pairs = estimate_offsets(names, frames, uvs)
+    assert len(quick_pairs) == len(pairs)
+    for p, w in zip(quick_pairs, want["estimate_offsets_ci_small"]["pairs"]):
+        assert_quick_agrees(OffsetConfig(), p, w)
+    want_cams = want["estimate_offsets_ci_small"]["cameras"]
+    assert [c.offset_frames for c in quick_cams] == [c["offset_frames"] for c in want_cams]
     cases = [("ci_small cam0-cam1 offsets 45..55", *tracks[names[0]], *tracks[names[1]], np.arange(45, 56))]
     rs = studio12()
     rs = dataclasses.replace(rs, faults=dataclasses.replace(rs.faults, dropped_rate=0.0), sync=SyncConfig())
     obs = plan_session(rs, 240, np.random.default_rng(4)).observations()
     s = np.arange(obs.frames.size)
     for ci, cj in [(0, 10), (7, 5), (2, 3)]:
-        p = estimate_pair_offset(s, obs.uv[ci], s, obs.uv[cj], OffsetConfig(max_offset_frames=20))
+        p = estimate_pair_offset(s, obs.uv[ci], s, obs.uv[cj], OffsetConfig(max_offset_frames=20, quick_frames=0))
         assert dataclasses.asdict(p) == want[f"estimate_pair_offset studio12 cam{ci}-cam{cj}"]
+        assert_quick_agrees(OffsetConfig(max_offset_frames=20), (s, obs.uv[ci], s, obs.uv[cj]),
+                            want[f"estimate_pair_offset studio12 cam{ci}-cam{cj}"])
         cases.append((f"studio12 cam{ci}-cam{cj} offsets -3..3", s, obs.uv[ci], s, obs.uv[cj], np.arange(-3, 4)))
     for what, s_i, uv_i, s_j, uv_j, offsets in cases:
         a, b, valid = _paired(s_i, uv_i, s_j, uv_j, offsets)

@@ -8,7 +8,10 @@ import pytest
 
 from wandcal.sync.epipolar import (_kth_smallest, _robust_fit, epipolar_inlier_counts, lifted_inlier_counts,
                                    lifted_products)
-from wandcal.sync.offsets import SLOT_TABLE_SPAN, _check_track, _paired, _scores, _slot_index, _subsample
+from wandcal.sync.offsets import (SLOT_TABLE_SPAN, OffsetConfig, _check_track, _coarse_scores, _pair_offset, _paired,
+                                  _peak_confidence, _scores, _slot_index, _subsample)
+from wandcal.renders.presets import ci_small
+from wandcal.renders.render import plan_session
 from tests.pipeline.test_sync import _plan, _spoil, _windows
 
 
@@ -118,3 +121,65 @@ def test_a_pair_with_a_camera_without_frames_is_not_reliable(empty):
     j = (none, no_uv) if empty in ("j", "both") else (slots, uv)
     p = estimate_pair_offset(*i, *j)
     assert not p.reliable and p.score == 0 and p.n_matched == 0 and "too few shared wand frames" in p.reason
+
+
+def test_peak_confidence_is_the_best_over_the_best_outside_its_hill():
+    """_peak_confidence: 1 - rival / best with the rival the best outside _hill's peak. Scores
+    whose median is 7.5 put the hill's level at 30.6: the hill around 100 takes 50 and 60 and
+    what falls away from them (indices 0-7), so the rival is the 20 beyond (0.8, not the 60 of
+    the peak's shoulder: 0.4); every candidate in the peak: 1; no consistent pair: 0; a tie
+    outside the peak: 0."""
+    score = np.array([1, 2, 10, 50, 100, 60, 5, 3, 20, 2])
+    assert _peak_confidence(score) == pytest.approx(0.8, abs=1e-15)
+    assert _peak_confidence(np.array([1, 5, 9, 5, 1])) == 1.0
+    assert _peak_confidence(np.zeros(7, int)) == 0.0
+    assert _peak_confidence(np.array([9, 1, 0, 1, 0, 9])) == 0.0  # the hill ends where the scores rise again
+
+
+def _ring_tracks():
+    from wandcal.bench.peers import ring_session
+
+    obs = ring_session(2, 400)[1].obs
+    return _check_track(obs.frames, obs.uv[0], "cam0"), _check_track(obs.frames, obs.uv[1], "cam1")
+
+
+def test_quick_scan_stands_for_the_coarse_scan_where_its_peak_is_clear():
+    """bench scale's 2 x 400 ring (synchronised, 0.5 px): the quick scan (every 8th frame of
+    camera j, 50) peaks at offset 0 with confidence 0.91 (>= quick_confidence 0.8), so its
+    scores are the coarse scan's, and the search ends where the 200 frames' scan does: offset 0,
+    1200 of 1200 pairs, reliable, the confidence within 0.01 (measured 0.979 against 0.976; its
+    rival moved). Without the quick scan (quick_frames 0) the coarse scores are the 200 frames'
+    exactly, and so they are with quick_confidence 1 (the gate decides) and with coarse_frames 40
+    (no quick scan longer than the coarse one)."""
+    ti, tj = _ring_tracks()
+    config = OffsetConfig(threads=1)
+    offsets = np.arange(-100, 101)
+    quick, _ = _scores(ti, _subsample(tj, 50), offsets, 2.0, False)
+    coarse, _ = _scores(ti, _subsample(tj, 200), offsets, 2.0, False)
+    assert 0.85 < _peak_confidence(quick) < 0.95 and offsets[np.argmax(quick)] == 0
+    np.testing.assert_array_equal(_coarse_scores(ti, tj, offsets, config, False, 1), quick)
+    np.testing.assert_array_equal(_coarse_scores(ti, tj, offsets, OffsetConfig(quick_frames=0), False, 1), coarse)
+    np.testing.assert_array_equal(_coarse_scores(ti, tj, offsets, OffsetConfig(quick_confidence=1.0), False, 1),
+                                  coarse)
+    np.testing.assert_array_equal(_coarse_scores(ti, tj, offsets, OffsetConfig(coarse_frames=40, quick_confidence=1e-9),
+                                                 False, 1), _scores(ti, _subsample(tj, 40), offsets, 2.0, False)[0])
+    got = _pair_offset(ti, tj, config, ("cam0", "cam1"), False)[0]
+    want = _pair_offset(ti, tj, OffsetConfig(quick_frames=0, threads=1), ("cam0", "cam1"), False)[0]
+    assert (got.offset_frames, got.score, got.n_matched, got.reliable) == (want.offset_frames, want.score,
+                                                                          want.n_matched, want.reliable) == \
+        (0, 1200, 1200, True)
+    assert abs(got.confidence - want.confidence) < 0.01 and got.confidence > 0.95
+
+
+def test_an_unclear_quick_scan_falls_back_to_the_coarse_scan():
+    """A camera filming another session (test_sync's unrelated pair): the quick scan's best (19
+    pairs) ties with a candidate outside its peak, confidence 0 < 0.8, and the coarse scores are
+    the 200 frames' exactly."""
+    a = plan_session(ci_small(), 240, np.random.default_rng(6)).observations()
+    b = plan_session(ci_small(), 240, np.random.default_rng(106)).observations()
+    ti, tj = _check_track(a.frames, a.uv[0], "cam0"), _check_track(b.frames, b.uv[1], "cam1")
+    offsets = np.arange(-100, 101)
+    quick, _ = _scores(ti, _subsample(tj, 50), offsets, 2.0, False)
+    coarse, _ = _scores(ti, _subsample(tj, 200), offsets, 2.0, False)
+    assert _peak_confidence(quick) < 0.5 and not np.array_equal(quick, coarse)
+    np.testing.assert_array_equal(_coarse_scores(ti, tj, offsets, OffsetConfig(), False, 1), coarse)
