@@ -107,7 +107,8 @@ class OffsetConfig:
         Least number of whole-wand frames' worth of consistent pairs (``score / 3``, a 2-marker
         wand's ``score / 2``) for an estimate to be applied. Default 30 (90 pairs for the lifted model's 16 entries).
     coarse_frames : int
-        Frames of the second camera used to score every candidate (>= 1). Default 200 (measured
+        Frames of the second camera used to score every candidate where the quick scan's are not
+        kept (>= 1). Default 200 (measured
         on the pairs named under ``fine_frames``: with 100 the rivals found differ, and 9
         verdicts of short LED and slow-wand pairs change, 4 of them reliable ones).
     fine_frames : int
@@ -132,8 +133,8 @@ class OffsetConfig:
         bench scale's rings 2 x 400 to 24 x 5000, the demo): of the 374 with more than 50 frames
         the 106 kept all end with the same offset and verdict as the coarse scan gives (their
         confidences within 0.072, all of them 0.80 or more), the rings' pairs among them
-        (0.89-0.91); the first verdict changes where 0.6-0.7 is kept. Real recordings' pairs
-        score 0.75-0.88 and are scanned on ``coarse_frames`` after the quick scan (a quarter more
+        (0.86-0.91); the first verdict changes where 0.6-0.7 is kept. Real recordings' pairs
+        score 0.75-0.87 and are scanned on ``coarse_frames`` after the quick scan (a quarter more
         work) where they miss 0.8.
     n_rivals : int
         Best candidates outside the peak that are rescored (>= 1). Default 4.
