@@ -130,7 +130,7 @@ class OffsetConfig:
         ``1 - rival / best`` of the quick scores (the best outside the peak, :func:`_hill`, over
         the best) from which they are kept (in (0, 1]). Default 0.8, measured on 428 recorded
         pair searches (the sync, LED, two-marker, MultiCamSelfCal, import and real-data tests,
-        bench scale's rings 2 x 400 to 24 x 5000, the demo): of the 374 with more than 50 frames
+        bench scale's rings 2 x 400 to 24 x 5000, the demo): of the 413 with more than 50 frames
         the 106 kept all end with the same offset and verdict as the coarse scan gives (their
         confidences within 0.072, all of them 0.80 or more), the rings' pairs among them
         (0.86-0.91); the first verdict changes where 0.6-0.7 is kept. Real recordings' pairs
