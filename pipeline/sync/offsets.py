@@ -42,6 +42,7 @@ from wandcal.calib.observations import complete_views, markers_shown
 from wandcal.sync.epipolar import (epipolar_inlier_counts, fit_end_labels, lifted_inlier_counts, lifted_products,
                                    point_normalizer)
 from wandcal.sync.threads import available_cores, thread_map
+from wandcal.sync.triangles import confirm_by_triangles
 
 __all__ = ["OffsetConfig", "PairOffset", "CameraOffset", "estimate_pair_offset", "estimate_offsets"]
 
@@ -56,20 +57,6 @@ cam7-cam5 scores offset +1 at 0.65 and 0 at 0.49: without this rule +1 would be 
 ZERO_MARGIN = 1.2
 """A non-zero offset must score this many times offset 0's score to be applied (when 0 is in the
 search range): equal frame numbers are the default (DESIGN.md)."""
-LED_SOLO_CONFIDENCE = 0.8
-"""A single LED's camera (in a session of three cameras or more) is placed by its link alone when
-the link is reliable with this confidence; otherwise only where a triangle of cameras confirms
-it (:func:`estimate_offsets`). One point a frame fits a wrong geometry more easily than a wand:
-cameras that watched unrelated LED sessions (150 frames of slow 0.15-0.6 Hz synthetic paths)
-scored 78 of 90 pairs consistent at confidence 0.54 and 102 of 122 at 0.65, reliable under the
-wands' rules; true links measure 0.59-0.85 (synthetic, 300 frames), 0.59-0.90 (ci-small-led
-renders of 120 frames), 0.95-0.96 (MultiCamSelfCal's real recording)."""
-TRIANGLE_SLACK_FRAMES = 1
-"""Frames by which a triangle's reliable pair between reliably placed cameras may miss their
-estimates and still agree: cameras a fraction of a frame apart round their pairs' whole-frame
-offsets each their own way (38.4 - 28.7 = 9.7: -10, where the estimates 38 and 29 say -9). A pair
-or an estimate that is only confirmable must agree exactly: on slow paths the neighbours of the
-true offset score nearly as well, and one frame of slack confirmed a camera one frame off."""
 TIE_TOLERANCE = 0.01
 """Offsets of the peak scoring within this fraction of the best count as tied, and the one
 nearest 0 is taken: equal frame numbers stay simultaneous (DESIGN.md) unless the wand clearly
@@ -432,7 +419,7 @@ def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tupl
     ``confirmable`` True for a single LED's pair that is not reliable only for its confidence, or
     only for the share of its pairs needed to move a camera off equal frame numbers (a fraction of
     a frame between the cameras: neither whole offset fits all): a consistent triangle of cameras may confirm it
-    (:func:`_confirm_by_triangles`). With both failings, or a pair that fails otherwise, it is
+    (:func:`wandcal.sync.triangles.confirm_by_triangles`). With both failings, or a pair that fails otherwise, it is
     not: unrelated sessions' triangles of such pairs agreed (2 of 40). ``threads``: those that
     fit the candidates' chunks (:func:`wandcal.sync.epipolar.lifted_inlier_counts`)."""
     D, thr = config.max_offset_frames, config.threshold_px
@@ -541,8 +528,8 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
     placed. Each camera still unplaced is then paired with the cameras placed in the last round,
     and so on, taking its most confident reliable link (its confidence is the weakest on its way
     to the reference). A single LED's cameras (three or more) are then kept only where their link
-    is reliable with :data:`LED_SOLO_CONFIDENCE` or a triangle of cameras agrees, which also
-    places cameras whose links were only ambiguous (:func:`_confirm_by_triangles`). A camera never
+    is reliable with :data:`wandcal.sync.triangles.LED_SOLO_CONFIDENCE` or a triangle of cameras agrees, which also
+    places cameras whose links were only ambiguous (:func:`wandcal.sync.triangles.confirm_by_triangles`). A camera never
     reliably linked keeps offset 0, with a warning that says why. The pairs of a round are scored
     at once on ``config.threads`` (:func:`_pair_offsets`), then taken in order as one thread
     takes them: every result is the same.
@@ -582,99 +569,12 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
         new = list(found)
     triangles, dropped = {}, {}
     if len(shown) == 1:  # a single LED
-        triangles, dropped = _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed, link, pairs,
-                                                   confirmable, threads)
+        def score_pair(a: int, b: int) -> tuple:
+            return _pair_offset(tracks[a], tracks[b], config, (names[a], names[b]), label_free, threads)
+
+        triangles, dropped = confirm_by_triangles(names, n_full, ref, placed, link, pairs, confirmable, score_pair)
     return names[ref], [_camera_offset(k, names, ref, placed, link, triangles.get(k), dropped.get(k))
                         for k in range(len(names))], pairs
-
-
-def _confirm_by_triangles(names, tracks, config, label_free, n_full, ref, placed, link, pairs, confirmable,
-                          threads=1) -> tuple:
-    """A single LED's placements, each confirmed by a triangle of cameras (three cameras or more).
-
-    Every camera with an estimate (placed by a reliable link, or a link only confirmable,
-    ``confirmable[(camera, camera)]`` of :func:`_pair_offset`; the reference's is 0) is kept when
-    the link that placed it is reliable with :data:`LED_SOLO_CONFIDENCE` from a kept camera, or
-    when it belongs to a triangle of kept cameras whose three pairs, each reliable or
-    confirmable, agree with their estimates (camera j's estimate is camera i's plus the best
-    offset of the pair (i, j), exactly or within :data:`TRIANGLE_SLACK_FRAMES`);
-    cameras with neither are dropped until every camera kept has one. Three pairs' best offsets
-    agreeing by chance is unlikely (measured: no camera of 40 unrelated four-camera sessions of
-    150 frames moved, where the pairs alone moved one in 2), while each pair of a short true
-    session may be ambiguous alone (150 frames of slow paths: 30 of 36 cameras placed, none
-    wrongly, where the pairs alone placed 12, one of them one frame off). Updates ``placed``
-    (and ``pairs`` with the pairs scored for it); returns ``({camera index: (name, name)}``, the
-    other two cameras of the triangle of each camera kept, and ``{camera index: (estimate,
-    why)}`` for those dropped). The pairs it scores, one at a time, fit their candidates' chunks on
-    ``threads``.
-    """
-    est, conf, solo, guessed = {ref: 0}, {ref: 1.0}, {}, set()  # guessed: estimates from confirmable links
-    for k in range(len(names)):
-        if k == ref or n_full[k] == 0:
-            continue
-        if k in placed:
-            est[k], conf[k] = placed[k]
-            p = link[k][0]
-            if p.reliable and p.confidence >= LED_SOLO_CONFIDENCE:
-                solo[k] = names.index(p.cam_i)
-        elif k in link and confirmable.get((link[k][0].cam_i, names[k])) and names.index(link[k][0].cam_i) in placed:
-            p, conf[k] = link[k]
-            est[k] = placed[names.index(p.cam_i)][0] + p.offset_frames
-            guessed.add(k)
-    if sum(1 for k in range(len(names)) if n_full[k] > 0) < 3:
-        return {}, {}  # no triangle to be had: two cameras keep what their pair says
-    scored = {(p.cam_i, p.cam_j): p for p in pairs}
-
-    def agrees(a, b) -> float | None:
-        """The confidence of the pair (a, b) (scored once, either way round) when it is reliable or
-        confirmable and agrees with the estimates; else None."""
-        p = scored.get((names[a], names[b])) or scored.get((names[b], names[a]))
-        if p is None:
-            p, confirmable[names[a], names[b]] = _pair_offset(tracks[a], tracks[b], config, (names[a], names[b]),
-                                                              label_free, threads)
-            scored[names[a], names[b]] = p
-            pairs.append(p)
-        i, j = names.index(p.cam_i), names.index(p.cam_j)
-        ok = p.reliable or confirmable.get((p.cam_i, p.cam_j), False)
-        slack = TRIANGLE_SLACK_FRAMES if p.reliable and i not in guessed and j not in guessed else 0
-        return p.confidence if ok and abs(est[i] + p.offset_frames - est[j]) <= slack else None
-
-    kept, triangle, changed = set(est), {}, True
-    while changed:
-        changed = False
-        for k in sorted(kept - {ref}):
-            if solo.get(k) in kept:
-                continue
-            found = None
-            others = sorted(kept - {k})
-            for x, a in enumerate(others):
-                c_a = agrees(a, k)
-                if c_a is None:
-                    continue
-                for b in others[x + 1:]:
-                    c_b = agrees(b, k)
-                    c_ab = agrees(a, b) if c_b is not None else None
-                    if c_ab is not None:
-                        found = ((a, b), min(c_a, c_b, c_ab))
-                        break
-                if found:
-                    break
-            if found is None:
-                kept.discard(k)
-                changed = True
-            else:
-                triangle[k] = found
-    dropped = {}
-    for k, offset in est.items():
-        if k == ref:
-            continue
-        if k in kept:
-            placed[k] = (offset, min(conf[k], triangle[k][1]) if k in triangle else conf[k])
-            continue
-        placed.pop(k, None)
-        dropped[k] = (offset, f"no triangle of cameras confirms offset {offset:+d} (a single LED's pair alone can "
-                              "fit a wrong offset: each camera's must agree with two others')")
-    return {k: (names[a], names[b]) for k, ((a, b), _) in triangle.items() if k in kept and k not in solo}, dropped
 
 
 def _camera_offset(k: int, names: list, ref: int, placed: dict, link: dict, triangle: tuple | None = None,
