@@ -15,7 +15,7 @@ Cost: every candidate is scored at once (batched normal equations from the point
 ``quick_frames`` first and, unless their peak stands clear of every rival (``quick_confidence``),
 at most ``coarse_frames``; a short list (the peak's top five, the best rivals) is rescored on at most
 ``fine_frames`` frames with the distortion-aware model. The work per camera pair grows with
-those two counts and the search range rather than with the session's length. It runs on the
+those three counts and the search range rather than with the session's length. It runs on the
 cores available (``OffsetConfig.threads``): the pairs of a round of :func:`estimate_offsets` at
 once, and a pair alone (a 2-camera rig) with its candidates' chunks at once; the results do not
 depend on the number of threads (:mod:`wandcal.sync.threads`).
@@ -109,20 +109,22 @@ class OffsetConfig:
         (31 -> 30). 600 keeps a factor of 3 over the first change; confidences of reliable pairs
         then move by at most -0.03 from 1500's.
     quick_frames : int
-        Frames of the second camera that score every candidate first (>= 0; 0, or a pair with
-        no more than ``quick_frames`` of the ``coarse_frames`` frames: straight to those). Their
-        scores stand for the coarse scan's where their peak is clear (``quick_confidence``); a
-        quarter of its work by default. Default 50.
+        Frames of the second camera that score every candidate first (>= 0; 0, or where they
+        would be as many as the coarse scan's: straight to those). Their scores stand for the
+        coarse scan's where their peak is clear (``quick_confidence``). Default 50: a quarter of
+        the coarse scan's frames, about half its time (each candidate's three 9 x 9 eigen-solves
+        do not shrink with the frames).
     quick_confidence : float
         ``1 - rival / best`` of the quick scores (the best outside the peak, :func:`_hill`, over
         the best) from which they are kept (in (0, 1]). Default 0.8, measured on 428 recorded
         pair searches (the sync, LED, two-marker, MultiCamSelfCal, import and real-data tests,
         bench scale's rings 2 x 400 to 24 x 5000, the demo): of the 413 with more than 50 frames
         the 106 kept all end with the same offset and verdict as the coarse scan gives (their
-        confidences within 0.072, all of them 0.80 or more), the rings' pairs among them
-        (0.86-0.91); the first verdict changes where 0.6-0.7 is kept. Real recordings' pairs
-        score 0.75-0.87 and are scanned on ``coarse_frames`` after the quick scan (a quarter more
-        work) where they miss 0.8.
+        final confidences within 0.072 of it, all of them 0.80 or more; a single LED's three
+        among them stay above :data:`wandcal.sync.triangles.LED_SOLO_CONFIDENCE`), the rings'
+        pairs among them (0.86-0.91); the first verdict changes where 0.6-0.7 is kept. Real
+        recordings' pairs score 0.75-0.87 and are scanned on ``coarse_frames`` after the quick
+        scan (about half as much again) where they miss 0.8.
     n_rivals : int
         Best candidates outside the peak that are rescored (>= 1). Default 4.
     threads : int
@@ -318,6 +320,14 @@ def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False, threa
             valid.sum(axis=1))
 
 
+def _peak(score: np.ndarray) -> tuple:
+    """``(k, lo, hi, outside)`` of candidate scores: the best (the first of equals), the first and
+    last index of its peak (:func:`_hill`) and the indices outside it, in order."""
+    k = int(np.argmax(score))
+    lo, hi = _hill(score, k)
+    return k, lo, hi, np.r_[0:lo, hi + 1:score.size]
+
+
 def _hill(score: np.ndarray, k: int) -> tuple[int, int]:
     """First and last index of the peak around ``score[k]``.
 
@@ -418,16 +428,15 @@ def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tupl
     """``(PairOffset, confirmable)`` of :func:`estimate_pair_offset` (of two :class:`_Track`):
     ``confirmable`` True for a single LED's pair that is not reliable only for its confidence, or
     only for the share of its pairs needed to move a camera off equal frame numbers (a fraction of
-    a frame between the cameras: neither whole offset fits all): a consistent triangle of cameras may confirm it
-    (:func:`wandcal.sync.triangles.confirm_by_triangles`). With both failings, or a pair that fails otherwise, it is
-    not: unrelated sessions' triangles of such pairs agreed (2 of 40). ``threads``: those that
+    a frame between the cameras: neither whole offset fits all): a consistent triangle of cameras
+    may confirm it (:func:`wandcal.sync.triangles.confirm_by_triangles`). With both failings, or a
+    pair that fails otherwise, it is not: unrelated sessions' triangles of such pairs agreed (2 of
+    40). ``threads``: those that
     fit the candidates' chunks (:func:`wandcal.sync.epipolar.lifted_inlier_counts`)."""
     D, thr = config.max_offset_frames, config.threshold_px
     offsets = np.arange(-D, D + 1)
     coarse = _coarse_scores(cam_i, cam_j, offsets, config, label_free, threads)
-    k0 = int(np.argmax(coarse))
-    lo, hi = _hill(coarse, k0)
-    outside = np.r_[0:lo, hi + 1:offsets.size]
+    k0, lo, hi, outside = _peak(coarse)
     rivals = offsets[outside[np.argsort(-coarse[outside], kind="stable")[:config.n_rivals]]]
     near = offsets[max(lo, k0 - PEAK_HALF_WIDTH):min(hi, k0 + PEAK_HALF_WIDTH) + 1]
     if not np.any(near == 0):  # offset 0 (equal frame numbers) is always rescored: see TIE_TOLERANCE
@@ -478,25 +487,27 @@ def _coarse_scores(cam_i: _Track, cam_j: _Track, offsets, config: OffsetConfig, 
                    threads: int) -> np.ndarray:
     """(K,) the coarse scan's scores of the candidate ``offsets`` (plain ``F``): on at most
     ``config.quick_frames`` of camera j's frames first, kept where their peak's confidence
-    (:func:`_peak_confidence`) reaches ``config.quick_confidence``; otherwise (and where the quick
-    scan would not be shorter) on at most ``config.coarse_frames``."""
-    thr, q = config.threshold_px, config.quick_frames
-    if 0 < q < min(cam_j.slots.size, config.coarse_frames):
-        quick, _ = _scores(cam_i, _subsample(cam_j, q), offsets, thr, False, label_free, threads)
-        if _peak_confidence(quick) >= config.quick_confidence:
-            return quick
-    return _scores(cam_i, _subsample(cam_j, config.coarse_frames), offsets, thr, False, label_free, threads)[0]
+    (:func:`_peak_confidence`) reaches ``config.quick_confidence``; otherwise, and where the quick
+    scan would take as many frames (``quick_frames`` 0, or a short camera j), on at most
+    ``config.coarse_frames``."""
+    thr = config.threshold_px
+    coarse = _subsample(cam_j, config.coarse_frames)
+    quick = _subsample(cam_j, config.quick_frames) if config.quick_frames else coarse
+    if quick.slots.size < coarse.slots.size:
+        score, _ = _scores(cam_i, quick, offsets, thr, False, label_free, threads)
+        if _peak_confidence(score) >= config.quick_confidence:
+            return score
+    return _scores(cam_i, coarse, offsets, thr, False, label_free, threads)[0]
 
 
 def _peak_confidence(score: np.ndarray) -> float:
     """``1 - rival / best`` of candidate scores: the best score over the best outside its peak
-    (:func:`_hill`); 1 where every candidate is in the peak, 0 where the best is 0."""
-    k = int(np.argmax(score))
-    if score[k] <= 0:
+    (:func:`_peak`); 0 where the best is 0 or every candidate is in the peak (no rival: nothing
+    the peak is seen to stand clear of)."""
+    k, _, _, outside = _peak(score)
+    if score[k] <= 0 or not outside.size:
         return 0.0
-    lo, hi = _hill(score, k)
-    outside = np.r_[score[:lo], score[hi + 1:]]
-    return 1.0 - float(outside.max()) / float(score[k]) if outside.size else 1.0
+    return 1.0 - float(score[outside].max()) / float(score[k])
 
 
 def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), label_free: bool = False) -> tuple:

@@ -54,7 +54,8 @@ def confirm_by_triangles(names, n_full, ref, placed, link, pairs, confirmable, s
         :func:`wandcal.sync.offsets.estimate_offsets`'s: ``{camera: (offset, confidence)}`` of
         the cameras placed, ``{camera: (PairOffset, confidence)}`` of the link that placed each
         (or its best unreliable one), the pairs scored, and ``{(name, name): bool}`` of the pairs
-        a triangle may confirm (``_pair_offset``'s second result).
+        a triangle may confirm (a single LED's pairs that fail only on their confidence, or only
+        on the share of pairs that moves a camera off equal frame numbers).
     score_pair : callable
         ``score_pair(a, b) -> (PairOffset, confirmable)`` of cameras ``a`` and ``b`` (indices),
         for the pairs a triangle needs that were not scored yet (one at a time).

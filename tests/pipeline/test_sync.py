@@ -273,9 +273,10 @@ def test_offsets_unchanged_by_the_shared_fit():
     confidences still equal, distances within 4.0e-10 relative, and the median distances of
     noise-free sets (~1e-12 px) within 1.3e-13 px: rounding magnified by the lifted normal
     matrices' squared condition. The searches run as recorded, without the quick scan
-    (``quick_frames`` 0); with it (the default) every offset, score, verdict and reason is the
-    recording's and the confidences are within 0.072 (the bound measured on 428 recorded
-    searches: OffsetConfig.quick_confidence), as its rivals are found on 50 frames."""
+    (``quick_frames`` 0); with it (the default) every pair's offset, score, matched pairs,
+    verdict and reason and every camera's applied offset and status are the recording's, and the
+    pairs' confidences within 0.072 (the bound measured on 428 recorded searches, these among
+    them: OffsetConfig.quick_confidence; here 0.033 at most), as rivals are found on 50 frames."""
     want = json.loads((Path(__file__).parent / "data" / "sync_offsets_before_shared_fit.json").read_text())
     plan = _plan()
     rng = np.random.default_rng(1)
@@ -283,8 +284,8 @@ def test_offsets_unchanged_by_the_shared_fit():
     names = list(tracks)
     recorded = OffsetConfig(quick_frames=0)
 
-    def assert_quick_agrees(config: OffsetConfig, p, w: dict):
-        got = dataclasses.asdict(estimate_pair_offset(*p, config)) if isinstance(p, tuple) else dataclasses.asdict(p)
+    def assert_quick_agrees(p, w: dict):
+        got = dataclasses.asdict(p)
         fields = ("cam_i", "cam_j", "offset_frames", "score", "n_matched", "reliable", "reason")
         assert {k: got[k] for k in fields} == {k: w[k] for k in fields}
         assert abs(got["confidence"] - w["confidence"]) <= 0.072, (got, w)
@@ -296,9 +297,10 @@ def test_offsets_unchanged_by_the_shared_fit():
     _, quick_cams, quick_pairs = estimate_offsets(names, frames, uvs)
     assert len(quick_pairs) == len(pairs)
     for p, w in zip(quick_pairs, want["estimate_offsets_ci_small"]["pairs"]):
-        assert_quick_agrees(OffsetConfig(), p, w)
+        assert_quick_agrees(p, w)
     want_cams = want["estimate_offsets_ci_small"]["cameras"]
-    assert [c.offset_frames for c in quick_cams] == [c["offset_frames"] for c in want_cams]
+    assert [(c.offset_frames, c.applied, c.status) for c in quick_cams] == \
+        [(c["offset_frames"], c["applied"], c["status"]) for c in want_cams]
     cases = [("ci_small cam0-cam1 offsets 45..55", *tracks[names[0]], *tracks[names[1]], np.arange(45, 56))]
     rs = studio12()
     rs = dataclasses.replace(rs, faults=dataclasses.replace(rs.faults, dropped_rate=0.0), sync=SyncConfig())
@@ -307,7 +309,7 @@ def test_offsets_unchanged_by_the_shared_fit():
     for ci, cj in [(0, 10), (7, 5), (2, 3)]:
         p = estimate_pair_offset(s, obs.uv[ci], s, obs.uv[cj], OffsetConfig(max_offset_frames=20, quick_frames=0))
         assert dataclasses.asdict(p) == want[f"estimate_pair_offset studio12 cam{ci}-cam{cj}"]
-        assert_quick_agrees(OffsetConfig(max_offset_frames=20), (s, obs.uv[ci], s, obs.uv[cj]),
+        assert_quick_agrees(estimate_pair_offset(s, obs.uv[ci], s, obs.uv[cj], OffsetConfig(max_offset_frames=20)),
                             want[f"estimate_pair_offset studio12 cam{ci}-cam{cj}"])
         cases.append((f"studio12 cam{ci}-cam{cj} offsets -3..3", s, obs.uv[ci], s, obs.uv[cj], np.arange(-3, 4)))
     for what, s_i, uv_i, s_j, uv_j, offsets in cases:

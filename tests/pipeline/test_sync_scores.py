@@ -1,17 +1,18 @@
 """The offset search's gathered scoring (wandcal.sync.offsets._scores: each camera's lifted points'
 products gathered frame by frame, wandcal.sync.epipolar.lifted_inlier_counts) against the
 general path (epipolar_inlier_counts on the marker pairs of _paired), on ci-small ground truth with
-a known offset, dropped frames, blanked markers and A/C swapped in some frames."""
+a known offset, dropped frames, blanked markers and A/C swapped in some frames; and the quick scan
+that stands for the coarse one where its peak is clear (_coarse_scores, _peak_confidence)."""
 
 import numpy as np
 import pytest
 
+from wandcal.renders.presets import ci_small
+from wandcal.renders.render import plan_session
 from wandcal.sync.epipolar import (_kth_smallest, _robust_fit, epipolar_inlier_counts, lifted_inlier_counts,
                                    lifted_products)
 from wandcal.sync.offsets import (SLOT_TABLE_SPAN, OffsetConfig, _check_track, _coarse_scores, _pair_offset, _paired,
                                   _peak_confidence, _scores, _slot_index, _subsample)
-from wandcal.renders.presets import ci_small
-from wandcal.renders.render import plan_session
 from tests.pipeline.test_sync import _plan, _spoil, _windows
 
 
@@ -127,11 +128,11 @@ def test_peak_confidence_is_the_best_over_the_best_outside_its_hill():
     """_peak_confidence: 1 - rival / best with the rival the best outside _hill's peak. Scores
     whose median is 7.5 put the hill's level at 30.6: the hill around 100 takes 50 and 60 and
     what falls away from them (indices 0-7), so the rival is the 20 beyond (0.8, not the 60 of
-    the peak's shoulder: 0.4); every candidate in the peak: 1; no consistent pair: 0; a tie
-    outside the peak: 0."""
+    the peak's shoulder: 0.4); every candidate in the peak (no rival to stand clear of), no
+    consistent pair, a tie outside the peak: 0."""
     score = np.array([1, 2, 10, 50, 100, 60, 5, 3, 20, 2])
     assert _peak_confidence(score) == pytest.approx(0.8, abs=1e-15)
-    assert _peak_confidence(np.array([1, 5, 9, 5, 1])) == 1.0
+    assert _peak_confidence(np.array([1, 5, 9, 5, 1])) == 0.0
     assert _peak_confidence(np.zeros(7, int)) == 0.0
     assert _peak_confidence(np.array([9, 1, 0, 1, 0, 9])) == 0.0  # the hill ends where the scores rise again
 
@@ -181,5 +182,5 @@ def test_an_unclear_quick_scan_falls_back_to_the_coarse_scan():
     offsets = np.arange(-100, 101)
     quick, _ = _scores(ti, _subsample(tj, 50), offsets, 2.0, False)
     coarse, _ = _scores(ti, _subsample(tj, 200), offsets, 2.0, False)
-    assert _peak_confidence(quick) < 0.5 and not np.array_equal(quick, coarse)
+    assert _peak_confidence(quick) == 0.0 and not np.array_equal(quick, coarse)
     np.testing.assert_array_equal(_coarse_scores(ti, tj, offsets, OffsetConfig(), False, 1), coarse)
