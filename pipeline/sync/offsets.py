@@ -13,8 +13,8 @@ offsets +-1 score 90 % of the best, +-2 70 %; they are no rival).
 Cost: every candidate is scored at once (batched normal equations from the points' products,
 :func:`wandcal.calib.fundamental.fit_epipolar_products`) on every k-th frame, at most
 ``quick_frames`` first and, unless their peak stands clear of every rival (``quick_confidence``),
-at most ``coarse_frames``; a short list (the peak's top five, the best rivals) is rescored on at most
-``fine_frames`` frames with the distortion-aware model. The work per camera pair grows with
+at most ``coarse_frames``; a short list (the peak's top five, the best rivals) is rescored on at
+most ``fine_frames`` frames with the distortion-aware model. The work per camera pair grows with
 those three counts and the search range rather than with the session's length. It runs on the
 cores available (``OffsetConfig.threads``): the pairs of a round of :func:`estimate_offsets` at
 once, and a pair alone (a 2-camera rig) with its candidates' chunks at once; the results do not
@@ -95,9 +95,9 @@ class OffsetConfig:
         wand's ``score / 2``) for an estimate to be applied. Default 30 (90 pairs for the lifted model's 16 entries).
     coarse_frames : int
         Frames of the second camera used to score every candidate where the quick scan's are not
-        kept (>= 1). Default 200 (measured
-        on the pairs named under ``fine_frames``: with 100 the rivals found differ, and 9
-        verdicts of short LED and slow-wand pairs change, 4 of them reliable ones).
+        kept (>= 1). Default 200 (measured on the pairs named under ``fine_frames``: with 100 the
+        rivals found differ, and 9 verdicts of short LED and slow-wand pairs change, 4 of them
+        reliable ones).
     fine_frames : int
         Frames used to rescore the short list (>= 1), every k-th frame of a longer session.
         Default 600. Measured on the 414 camera pairs scored in the sync, LED, two-marker and
@@ -115,7 +115,7 @@ class OffsetConfig:
         the coarse scan's frames, about half its time (each candidate's three 9 x 9 eigen-solves
         do not shrink with the frames).
     quick_confidence : float
-        ``1 - rival / best`` of the quick scores (the best outside the peak, :func:`_hill`, over
+        ``1 - rival / best`` of the quick scores (the best outside the peak, :func:`_peak`, over
         the best) from which they are kept (in (0, 1]). Default 0.8, measured on 428 recorded
         pair searches (the sync, LED, two-marker, MultiCamSelfCal, import and real-data tests,
         bench scale's rings 2 x 400 to 24 x 5000, the demo): of the 413 with more than 50 frames
@@ -321,20 +321,14 @@ def _scores(cam_i, cam_j, offsets, threshold_px, lifted, label_free=False, threa
 
 
 def _peak(score: np.ndarray) -> tuple:
-    """``(k, lo, hi, outside)`` of candidate scores: the best (the first of equals), the first and
-    last index of its peak (:func:`_hill`) and the indices outside it, in order."""
-    k = int(np.argmax(score))
-    lo, hi = _hill(score, k)
-    return k, lo, hi, np.r_[0:lo, hi + 1:score.size]
-
-
-def _hill(score: np.ndarray, k: int) -> tuple[int, int]:
-    """First and last index of the peak around ``score[k]``.
+    """``(k, lo, hi, outside)`` of candidate scores: the best ``k`` (the first of equals), the
+    first and last index of the peak around it and the indices outside it, in order.
 
     The peak reaches as far as the score stays above a quarter of the way from the background
     (the median score) to the top, and beyond that as long as it keeps falling; a rival is a
     candidate outside it.
     """
+    k = int(np.argmax(score))
     level = np.median(score) + 0.25 * (score[k] - np.median(score))
     lo = k
     while lo > 0 and (score[lo - 1] > level or score[lo - 1] <= score[lo]):
@@ -342,7 +336,13 @@ def _hill(score: np.ndarray, k: int) -> tuple[int, int]:
     hi = k
     while hi < score.size - 1 and (score[hi + 1] > level or score[hi + 1] <= score[hi]):
         hi += 1
-    return lo, hi
+    return k, lo, hi, np.r_[0:lo, hi + 1:score.size]
+
+
+def _confidence(best, rival) -> float:
+    """``1 - rival / best`` (at least 0; 0 where ``best`` is 0): how clearly a best score stands
+    above its rival's."""
+    return max(0.0, 1.0 - float(rival) / float(best)) if best > 0 else 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -431,8 +431,8 @@ def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tupl
     a frame between the cameras: neither whole offset fits all): a consistent triangle of cameras
     may confirm it (:func:`wandcal.sync.triangles.confirm_by_triangles`). With both failings, or a
     pair that fails otherwise, it is not: unrelated sessions' triangles of such pairs agreed (2 of
-    40). ``threads``: those that
-    fit the candidates' chunks (:func:`wandcal.sync.epipolar.lifted_inlier_counts`)."""
+    40). ``threads``: those that fit the candidates' chunks
+    (:func:`wandcal.sync.epipolar.lifted_inlier_counts`)."""
     D, thr = config.max_offset_frames, config.threshold_px
     offsets = np.arange(-D, D + 1)
     coarse = _coarse_scores(cam_i, cam_j, offsets, config, label_free, threads)
@@ -452,7 +452,7 @@ def _pair_offset(cam_i: _Track, cam_j: _Track, config: OffsetConfig, names: tupl
     if rivals.size:
         k2 = near.size + int(np.argmax(fine[near.size:]))
         d2, s2 = int(short[k2]), int(fine[k2])
-    confidence = max(0.0, 1.0 - s2 / s1) if s1 > 0 else 0.0
+    confidence = _confidence(s1, s2)
     zero_score = int(peak[np.flatnonzero(near == 0)[0]]) if np.any(near == 0) else None
     reason = ""
     n_markers = len(markers_shown(np.concatenate([cam_i.uv, cam_j.uv])))
@@ -501,13 +501,11 @@ def _coarse_scores(cam_i: _Track, cam_j: _Track, offsets, config: OffsetConfig, 
 
 
 def _peak_confidence(score: np.ndarray) -> float:
-    """``1 - rival / best`` of candidate scores: the best score over the best outside its peak
-    (:func:`_peak`); 0 where the best is 0 or every candidate is in the peak (no rival: nothing
-    the peak is seen to stand clear of)."""
+    """:func:`_confidence` of candidate scores' best over the best outside its peak
+    (:func:`_peak`); 0 where every candidate is in the peak (no rival: nothing the peak is seen to
+    stand clear of)."""
     k, _, _, outside = _peak(score)
-    if score[k] <= 0 or not outside.size:
-        return 0.0
-    return 1.0 - float(score[outside].max()) / float(score[k])
+    return _confidence(score[k], score[outside].max()) if outside.size else 0.0
 
 
 def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), label_free: bool = False) -> tuple:
@@ -539,11 +537,12 @@ def estimate_offsets(names, slots, uvs, config: OffsetConfig = OffsetConfig(), l
     placed. Each camera still unplaced is then paired with the cameras placed in the last round,
     and so on, taking its most confident reliable link (its confidence is the weakest on its way
     to the reference). A single LED's cameras (three or more) are then kept only where their link
-    is reliable with :data:`wandcal.sync.triangles.LED_SOLO_CONFIDENCE` or a triangle of cameras agrees, which also
-    places cameras whose links were only ambiguous (:func:`wandcal.sync.triangles.confirm_by_triangles`). A camera never
-    reliably linked keeps offset 0, with a warning that says why. The pairs of a round are scored
-    at once on ``config.threads`` (:func:`_pair_offsets`), then taken in order as one thread
-    takes them: every result is the same.
+    is reliable with :data:`wandcal.sync.triangles.LED_SOLO_CONFIDENCE` or a triangle of cameras
+    agrees, which also places cameras whose links were only ambiguous
+    (:func:`wandcal.sync.triangles.confirm_by_triangles`). A camera never reliably linked keeps
+    offset 0, with a warning that says why. The pairs of a round are scored at once on
+    ``config.threads`` (:func:`_pair_offsets`), then taken in order as one thread takes them:
+    every result is the same.
     """
     names = list(names)
     if len(slots) != len(names) or len(uvs) != len(names):

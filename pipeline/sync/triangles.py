@@ -15,10 +15,10 @@ LED_SOLO_CONFIDENCE = 0.8
 """A single LED's camera (in a session of three cameras or more) is placed by its link alone when
 the link is reliable with this confidence; otherwise only where a triangle of cameras confirms
 it (:func:`wandcal.sync.offsets.estimate_offsets`). One point a frame fits a wrong geometry more
-easily than a wand: cameras that watched unrelated LED sessions (150 frames of slow 0.15-0.6 Hz synthetic paths)
-scored 78 of 90 pairs consistent at confidence 0.54 and 102 of 122 at 0.65, reliable under the
-wands' rules; true links measure 0.59-0.85 (synthetic, 300 frames), 0.59-0.90 (ci-small-led
-renders of 120 frames), 0.95-0.96 (MultiCamSelfCal's real recording)."""
+easily than a wand: cameras that watched unrelated LED sessions (150 frames of slow 0.15-0.6 Hz
+synthetic paths) scored 78 of 90 pairs consistent at confidence 0.54 and 102 of 122 at 0.65,
+reliable under the wands' rules; true links measure 0.59-0.85 (synthetic, 300 frames),
+0.59-0.90 (ci-small-led renders of 120 frames), 0.95-0.96 (MultiCamSelfCal's real recording)."""
 TRIANGLE_SLACK_FRAMES = 1
 """Frames by which a triangle's reliable pair between reliably placed cameras may miss their
 estimates and still agree: cameras a fraction of a frame apart round their pairs' whole-frame

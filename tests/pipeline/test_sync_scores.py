@@ -124,9 +124,9 @@ def test_a_pair_with_a_camera_without_frames_is_not_reliable(empty):
     assert not p.reliable and p.score == 0 and p.n_matched == 0 and "too few shared wand frames" in p.reason
 
 
-def test_peak_confidence_is_the_best_over_the_best_outside_its_hill():
-    """_peak_confidence: 1 - rival / best with the rival the best outside _hill's peak. Scores
-    whose median is 7.5 put the hill's level at 30.6: the hill around 100 takes 50 and 60 and
+def test_peak_confidence_is_the_best_over_the_best_outside_its_peak():
+    """_peak_confidence: 1 - rival / best with the rival the best outside _peak's peak. Scores
+    whose median is 7.5 put the peak's level at 30.6: the peak around 100 takes 50 and 60 and
     what falls away from them (indices 0-7), so the rival is the 20 beyond (0.8, not the 60 of
     the peak's shoulder: 0.4); every candidate in the peak (no rival to stand clear of), no
     consistent pair, a tie outside the peak: 0."""
@@ -134,7 +134,7 @@ def test_peak_confidence_is_the_best_over_the_best_outside_its_hill():
     assert _peak_confidence(score) == pytest.approx(0.8, abs=1e-15)
     assert _peak_confidence(np.array([1, 5, 9, 5, 1])) == 0.0
     assert _peak_confidence(np.zeros(7, int)) == 0.0
-    assert _peak_confidence(np.array([9, 1, 0, 1, 0, 9])) == 0.0  # the hill ends where the scores rise again
+    assert _peak_confidence(np.array([9, 1, 0, 1, 0, 9])) == 0.0  # the peak ends where the scores rise again
 
 
 def _ring_tracks():
