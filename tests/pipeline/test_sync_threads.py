@@ -47,22 +47,30 @@ def _in_pool() -> bool:
 
 class _Spy:
     """Wraps a function: records each call's thread and ``threads`` argument (``threads_arg`` of
-    the call's arguments), and makes the first two calls for which ``meet()`` holds (default:
-    any) wait for each other at a barrier: they must run at once."""
+    the call's arguments) and the most calls in progress at once (``most_at_once``), and makes
+    the first two calls for which ``meet()`` holds (default: any) wait for each other at a
+    barrier: they must run at once."""
 
     def __init__(self, fn, threads_arg=lambda args, kwargs: None, meet=lambda: True):
         self.fn, self.threads_arg, self.meet = fn, threads_arg, meet
         self.barrier = threading.Barrier(2, timeout=BARRIER_S)
         self.calls, self.met, self.lock = [], 0, threading.Lock()
+        self.at_once = self.most_at_once = 0
 
     def __call__(self, *args, **kwargs):
         with self.lock:
             self.calls.append((threading.get_ident(), self.threads_arg(args, kwargs)))
             wait = self.meet() and self.met < 2
             self.met += wait
-        if wait:
-            self.barrier.wait()
-        return self.fn(*args, **kwargs)
+            self.at_once += 1
+            self.most_at_once = max(self.most_at_once, self.at_once)
+        try:
+            if wait:
+                self.barrier.wait()
+            return self.fn(*args, **kwargs)
+        finally:
+            with self.lock:
+                self.at_once -= 1
 
 
 def _threads_arg(args, kwargs) -> int:
@@ -105,9 +113,10 @@ def test_default_threads_are_the_cores_available(monkeypatch):
 
 def test_one_pair_fits_its_chunks_at_once_with_the_same_results(monkeypatch):
     """A 2-camera search (one pair, offset +37) on 2 threads: the coarse scan's chunks are fitted
-    at once (the barrier in the chunk fits on the pool's threads), the PairOffset is one
-    thread's in every field, and the label-free path's (chunks through epipolar_inlier_counts)
-    likewise."""
+    at once (the barrier in the chunk fits on the pool's threads), never more than 2 at once
+    (counted, not by thread identity: the quick and the coarse scan each make a pool, whose
+    threads may or may not reuse the last one's identities), the PairOffset is one thread's in
+    every field, and the label-free path's (chunks through epipolar_inlier_counts) likewise."""
     (fi, ui), (fj, uj) = [_spoil(np.random.default_rng(1), f, uv) for f, uv in
                           _windows(_plan(), [0, 37, 0, 0]).values()][:2]
     for label_free in (False, True):
@@ -116,7 +125,7 @@ def test_one_pair_fits_its_chunks_at_once_with_the_same_results(monkeypatch):
         monkeypatch.setattr(epipolar, "_robust_fit", spy)
         assert estimate_pair_offset(fi, ui, fj, uj, OffsetConfig(threads=2), label_free=label_free) == want
         monkeypatch.undo()
-        assert spy.met == 2 and len({ident for ident, _ in spy.calls} - {threading.get_ident()}) == 2
+        assert spy.met == 2 and spy.most_at_once == 2
         assert want.reliable or label_free
         assert want.offset_frames == 37 or label_free
 
